@@ -1,0 +1,212 @@
+"""Alignment of RTLS samples with ground truth (paper Fig. 8).
+
+- static: each sample gets the GT point of the window it falls in (half-open windows);
+- mobile along a route: GT interpolated linearly in time between passage times;
+- mobile against a reference trajectory: the reference interpolated at each sample time,
+  never extrapolated and never across reference gaps longer than ``max_gap_s``;
+- CV -> UWB resampling for the CV-UWB delta, with the same gap rule.
+
+Every function returns the aligned samples and a ``{reason: count}`` dict of the samples
+that were not used; nothing is dropped without being counted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.io.groundtruth import Route
+
+#: Reason codes of :func:`interp_at`.
+OK, OUTSIDE, GAP = 0, 1, 2
+
+
+def apply_window(
+    pos: pd.DataFrame, window: tuple[float, float] | None
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Keep samples with ``t_start_s <= t_s <= t_end_s``; count the others."""
+    if window is None:
+        return pos, {}
+    t = pos["t_s"].to_numpy()
+    keep = (t >= window[0]) & (t <= window[1])
+    n_out = int((~keep).sum())
+    return (pos[keep].reset_index(drop=True), {"outside_window": n_out} if n_out else {})
+
+
+def filter_ids(
+    pos: pd.DataFrame, ids: tuple[str, ...] | None
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Keep samples whose ``id`` is in ``ids`` (all if None); count the others."""
+    if ids is None:
+        return pos, {}
+    keep = pos["id"].isin(ids).to_numpy()
+    n_out = int((~keep).sum())
+    return pos[keep].reset_index(drop=True), ({"other_id": n_out} if n_out else {})
+
+
+def align_static(
+    pos: pd.DataFrame, windows: pd.DataFrame, points: pd.DataFrame
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Give each sample the GT point of the static window it falls in.
+
+    Parameters
+    ----------
+    pos
+        Positions frame (sorted or not).
+    windows
+        ``point, t_start_s, t_end_s``, sorted and non-overlapping (see
+        :func:`rtls_eval.io.groundtruth.read_windows`); windows are half-open.
+    points
+        Ground-truth points.
+
+    Returns
+    -------
+    (DataFrame, dict)
+        The samples inside a window with ``point, x_gt_m, y_gt_m`` added, and
+        ``{"outside_static_windows": n}``.
+    """
+    t = pos["t_s"].to_numpy()
+    t0 = windows["t_start_s"].to_numpy()
+    t1 = windows["t_end_s"].to_numpy()
+    k = np.searchsorted(t0, t, side="right") - 1
+    inside = k >= 0
+    kk = np.where(inside, k, 0)
+    inside &= t < t1[kk]
+    out = pos[inside].reset_index(drop=True)
+    names = windows["point"].to_numpy(dtype=object)[kk[inside]]
+    gt = points.set_index("point")
+    out["point"] = names
+    out["x_gt_m"] = gt.loc[names, "x_m"].to_numpy(dtype="float64")
+    out["y_gt_m"] = gt.loc[names, "y_m"].to_numpy(dtype="float64")
+    n_out = int((~inside).sum())
+    return out, ({"outside_static_windows": n_out} if n_out else {})
+
+
+def nearest_point(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> np.ndarray:
+    """Name of the GT point nearest to each (x, y) [m] (for location-specific statistics)."""
+    px = points["x_m"].to_numpy()
+    py = points["y_m"].to_numpy()
+    names = points["point"].to_numpy(dtype=object)
+    if len(names) == 0:
+        return np.full(len(x), "", dtype=object)
+    best = np.zeros(len(x), dtype=np.intp)
+    best_d = np.full(len(x), np.inf)
+    for j in range(len(names)):  # loop over points (few), vectorised over samples
+        d = (x - px[j]) ** 2 + (y - py[j]) ** 2
+        better = d < best_d
+        best[better] = j
+        best_d[better] = d[better]
+    return names[best]
+
+
+def align_route(
+    pos: pd.DataFrame, route: Route, points: pd.DataFrame
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Interpolate the GT position along ``route`` at each sample time (paper Fig. 8).
+
+    Samples before the first or after the last passage time are counted as
+    ``outside_route``. ``point`` is the route point nearest to the interpolated GT position.
+    """
+    x, y, inside = route.position_at(pos["t_s"].to_numpy())
+    out = pos[inside].reset_index(drop=True)
+    out["x_gt_m"] = x[inside]
+    out["y_gt_m"] = y[inside]
+    on_route = points[points["point"].isin(route.points)]
+    out["point"] = nearest_point(x[inside], y[inside], on_route)
+    n_out = int((~inside).sum())
+    return out, ({"outside_route": n_out} if n_out else {})
+
+
+def interp_at(
+    t_ref: np.ndarray, values: np.ndarray, t: np.ndarray, max_gap_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation of ``values`` (M, k) sampled at ``t_ref`` at times ``t``.
+
+    No extrapolation outside ``[t_ref[0], t_ref[-1]]`` and no interpolation across a gap
+    between consecutive reference samples longer than ``max_gap_s`` [s].
+
+    Parameters
+    ----------
+    t_ref
+        (M,) strictly increasing reference times [s].
+    values
+        (M, k) reference values.
+    t
+        (N,) query times [s].
+    max_gap_s
+        Longest reference gap bridged [s].
+
+    Returns
+    -------
+    (out, code)
+        (N, k) interpolated values (NaN where not available) and (N,) int8 reason codes:
+        :data:`OK`, :data:`OUTSIDE`, :data:`GAP`.
+    """
+    t_ref = np.asarray(t_ref, dtype="float64")
+    values = np.asarray(values, dtype="float64")
+    t = np.asarray(t, dtype="float64")
+    m = t_ref.size
+    j = np.searchsorted(t_ref, t, side="right")  # t_ref[j-1] <= t < t_ref[j]
+    exact_last = t == t_ref[-1]
+    j = np.where(exact_last, m - 1, j)
+    outside = (j == 0) | (j >= m)
+    jj = np.clip(j, 1, m - 1)
+    t0 = t_ref[jj - 1]
+    t1 = t_ref[jj]
+    gap = ~outside & ((t1 - t0) > max_gap_s)
+    w = (t - t0) / (t1 - t0)
+    out = values[jj - 1] + w[:, None] * (values[jj] - values[jj - 1])
+    code = np.zeros(t.size, dtype=np.int8)
+    code[outside] = OUTSIDE
+    code[gap] = GAP
+    out[code != OK] = np.nan
+    return out, code
+
+
+def align_trajectory(
+    pos: pd.DataFrame, traj: pd.DataFrame, max_gap_s: float, points: pd.DataFrame | None = None
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Interpolate a reference trajectory at each sample time.
+
+    Samples outside the reference's time span are counted as ``outside_reference``, those
+    inside a reference gap longer than ``max_gap_s`` [s] as ``reference_gap``.
+    """
+    xy, code = interp_at(traj["t_s"].to_numpy(), traj[["x_m", "y_m"]].to_numpy(),
+                         pos["t_s"].to_numpy(), max_gap_s)
+    ok = code == OK
+    out = pos[ok].reset_index(drop=True)
+    out["x_gt_m"] = xy[ok, 0]
+    out["y_gt_m"] = xy[ok, 1]
+    if points is not None and len(points):
+        out["point"] = nearest_point(xy[ok, 0], xy[ok, 1], points)
+    else:
+        out["point"] = ""
+    excluded = {}
+    for reason, c in (("outside_reference", OUTSIDE), ("reference_gap", GAP)):
+        n = int((code == c).sum())
+        if n:
+            excluded[reason] = n
+    return out, excluded
+
+
+def resample_positions(
+    a: pd.DataFrame, t: np.ndarray, max_gap_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate the positions ``a`` (one person) at times ``t`` (CV -> UWB, Fig. 8).
+
+    Returns
+    -------
+    (xy, code)
+        (N, 2) positions [m] (NaN where unavailable) and :func:`interp_at` reason codes.
+    """
+    a = a.sort_values("t_s", kind="stable")
+    ta = a["t_s"].to_numpy()
+    xy = a[["x_m", "y_m"]].to_numpy()
+    # Several detections in one frame (duplicate time): use their mean.
+    if ta.size > 1 and np.any(np.diff(ta) == 0):
+        g = a.groupby("t_s", sort=True)[["x_m", "y_m"]].mean()
+        ta = g.index.to_numpy(dtype="float64")
+        xy = g.to_numpy()
+    if ta.size < 2:
+        return np.full((len(t), 2), np.nan), np.full(len(t), OUTSIDE, dtype=np.int8)
+    return interp_at(ta, xy, t, max_gap_s)

@@ -1,0 +1,423 @@
+"""Campaign manifests (TOML, read with the standard library's :mod:`tomllib`).
+
+A manifest names the ground-truth points, the recorded sources and the configurations to
+evaluate: ``[[static]]`` (a person standing on points during windows), ``[[mobile]]`` (a
+walk along a route, or against a reference trajectory) and ``[[delta]]`` (the CV-UWB
+difference of two configurations, paper Eq. 3). Paths are relative to the manifest.
+
+Unknown keys, missing files, unknown units and formats raise :class:`InputError` naming the
+key, the file and what is allowed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rtls_eval.exceptions import InputError
+from rtls_eval.io import COMMON_OPTIONS, get_reader
+from rtls_eval.schema import LENGTH_UNITS, TIME_UNITS
+
+_TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta"}
+_CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
+_GT_KEYS = {"points", "columns", "length_unit"}
+_SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", *COMMON_OPTIONS} - {"source_name"}
+_CONFIG_COMMON = {"name", "label", "source", "window"}
+_STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
+_MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s"}
+_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id"}
+_ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
+_REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s"}
+_WINDOW_KEYS = {"t_start_s", "t_end_s"}
+
+#: Default largest reference/CV gap bridged by interpolation [s].
+DEFAULT_MAX_GAP_S = 1.0
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A recorded source: one file of one system.
+
+    Attributes
+    ----------
+    name, system, format
+        Manifest table name, system ("uwb", "cv", ...) and reader name.
+    path
+        Absolute file path.
+    options
+        Reader options (``columns``, ``time_unit``, ``length_unit`` and format options).
+    offset_s
+        Constant clock offset added to the source's times [s].
+    ids
+        Tag/track ids to keep (None: all).
+    """
+
+    name: str
+    system: str
+    format: str
+    path: Path
+    options: Mapping[str, Any] = field(default_factory=dict)
+    offset_s: float = 0.0
+    ids: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """A walked route: a file of passage times, or points with a start and end time."""
+
+    path: Path | None
+    points: tuple[str, ...] | None
+    t_start_s: float | None
+    t_end_s: float | None
+    time_unit: str = "s"
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """A reference trajectory file (ISO/IEC 18305's second kind of ground truth)."""
+
+    path: Path
+    columns: Mapping[str, str] | None
+    time_unit: str = "s"
+    length_unit: str = "m"
+    offset_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class StaticSpec:
+    """A static configuration: samples inside windows are compared with the window's point."""
+
+    name: str
+    label: str
+    source: str
+    windows: Path
+    time_unit: str = "s"
+    window: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class MobileSpec:
+    """A mobile configuration: GT from a route or a reference trajectory."""
+
+    name: str
+    label: str
+    source: str
+    route: RouteSpec | None = None
+    reference: ReferenceSpec | None = None
+    window: tuple[float, float] | None = None
+    max_gap_s: float = DEFAULT_MAX_GAP_S
+
+
+@dataclass(frozen=True)
+class DeltaSpec:
+    """A CV-UWB difference (paper Eq. 3) between configurations ``a`` (CV) and ``b`` (UWB)."""
+
+    name: str
+    label: str
+    a: str
+    b: str
+    max_gap_s: float = DEFAULT_MAX_GAP_S
+    a_id: str | None = None
+    b_id: str | None = None
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A parsed campaign manifest."""
+
+    name: str
+    path: Path
+    points_path: Path
+    points_columns: Mapping[str, str] | None
+    points_length_unit: str
+    sources: Mapping[str, SourceSpec]
+    static: tuple[StaticSpec, ...]
+    mobile: tuple[MobileSpec, ...]
+    delta: tuple[DeltaSpec, ...]
+    site_extent_m: float | None = None
+    raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def configuration_names(self) -> tuple[str, ...]:
+        """Names of all configurations in manifest order (static, mobile, delta)."""
+        return (*(c.name for c in self.static), *(c.name for c in self.mobile),
+                *(c.name for c in self.delta))
+
+
+class _Ctx:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.base = path.parent
+
+    def err(self, msg: str, key: str) -> InputError:
+        return InputError(msg, path=self.path, field=key)
+
+    def keys(self, table: Any, allowed: set[str], key: str) -> Mapping[str, Any]:
+        if not isinstance(table, Mapping):
+            raise self.err(f"expected a table, got {type(table).__name__}", key)
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise self.err(
+                f"unknown key {unknown[0]!r} in [{key}]; allowed: {', '.join(sorted(allowed))}",
+                f"{key}.{unknown[0]}",
+            )
+        return table
+
+    def need(self, table: Mapping[str, Any], name: str, key: str) -> Any:
+        if name not in table:
+            raise self.err(f"missing required key {name!r} in [{key}]", f"{key}.{name}")
+        return table[name]
+
+    def str_(self, v: Any, key: str) -> str:
+        if not isinstance(v, str) or not v:
+            raise self.err(f"expected a non-empty string, got {v!r}", key)
+        return v
+
+    def num(self, v: Any, key: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.err(f"expected a number, got {v!r}", key)
+        return float(v)
+
+    def file(self, v: Any, key: str) -> Path:
+        p = (self.base / self.str_(v, key)).resolve()
+        if not p.is_file():
+            raise self.err(f"file not found: {p}", key)
+        return p
+
+    def unit(self, v: Any, allowed: Mapping[str, float], key: str) -> str:
+        if v not in allowed:
+            raise self.err(f"unknown unit {v!r}; allowed: {', '.join(allowed)}", key)
+        return str(v)
+
+    def columns(self, v: Any, key: str) -> dict[str, str] | None:
+        if v is None:
+            return None
+        if not isinstance(v, Mapping) or not all(isinstance(x, str) for x in v.values()):
+            raise self.err("expected a table of canonical name = \"file column\"", key)
+        return dict(v)
+
+    def window(self, v: Any, key: str) -> tuple[float, float] | None:
+        if v is None:
+            return None
+        w = self.keys(v, _WINDOW_KEYS, key)
+        t0 = self.num(self.need(w, "t_start_s", key), f"{key}.t_start_s")
+        t1 = self.num(self.need(w, "t_end_s", key), f"{key}.t_end_s")
+        if not t1 > t0:
+            raise self.err("window t_end_s must be after t_start_s", f"{key}.t_end_s")
+        return (t0, t1)
+
+    def gap(self, v: Any, key: str) -> float:
+        g = self.num(v, key)
+        if not g > 0:
+            raise self.err(f"max_gap_s must be positive, got {g}", key)
+        return g
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Parse and check a campaign manifest.
+
+    Parameters
+    ----------
+    path
+        TOML manifest.
+
+    Returns
+    -------
+    Campaign
+        With absolute paths; every referenced file exists.
+
+    Raises
+    ------
+    InputError
+        Unreadable TOML, unknown or missing keys, missing files, unknown units or formats,
+        duplicate configuration names, references to unknown sources or configurations.
+    """
+    p = Path(path).resolve()
+    if not p.is_file():
+        raise InputError("campaign manifest not found", path=p)
+    try:
+        with p.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"not valid TOML: {exc}", path=p) from None
+    return parse_campaign(doc, p)
+
+
+def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
+    """Check a manifest already parsed into ``doc``; paths are relative to ``path``'s folder."""
+    c = _Ctx(path)
+    c.keys(doc, _TOP_KEYS, "manifest")
+    camp = c.keys(doc.get("campaign", {}), _CAMPAIGN_KEYS, "campaign")
+    name = c.str_(camp.get("name", path.stem), "campaign.name")
+    extent = camp.get("site_extent_m")
+    gt = c.keys(c.need(doc, "ground_truth", "manifest"), _GT_KEYS, "ground_truth")
+    points_path = c.file(c.need(gt, "points", "ground_truth"), "ground_truth.points")
+    gt_lu = c.unit(gt.get("length_unit", "m"), LENGTH_UNITS, "ground_truth.length_unit")
+
+    sources: dict[str, SourceSpec] = {}
+    raw_sources = doc.get("sources", {})
+    if not isinstance(raw_sources, Mapping) or not raw_sources:
+        raise c.err("no [sources.<name>] table", "sources")
+    for sname, s in raw_sources.items():
+        key = f"sources.{sname}"
+        fmt = c.str_(c.need(c.keys(s, _SOURCE_KEYS | _all_reader_options(), key), "format", key),
+                     f"{key}.format")
+        spec = get_reader(fmt, path=str(path), key=f"{key}.format")
+        c.keys(s, _SOURCE_KEYS | spec.options, key)
+        opts: dict[str, Any] = {k: v for k, v in s.items()
+                                if k in spec.options or k in ("columns",)}
+        if "columns" in opts:
+            opts["columns"] = c.columns(opts["columns"], f"{key}.columns")
+        for k, allowed in (("time_unit", TIME_UNITS), ("length_unit", LENGTH_UNITS)):
+            if k in s:
+                opts[k] = c.unit(s[k], allowed, f"{key}.{k}")
+        ids = s.get("ids")
+        if ids is not None:
+            if isinstance(ids, str | int):
+                ids = [ids]
+            ids = tuple(str(i) for i in ids)
+        sources[sname] = SourceSpec(
+            name=sname,
+            system=c.str_(c.need(s, "system", key), f"{key}.system"),
+            format=fmt,
+            path=c.file(c.need(s, "path", key), f"{key}.path"),
+            options=opts,
+            offset_s=c.num(s.get("offset_s", 0.0), f"{key}.offset_s"),
+            ids=ids,
+        )
+
+    def src(v: Any, key: str) -> str:
+        sname = c.str_(v, key)
+        if sname not in sources:
+            raise c.err(f"unknown source {sname!r}; defined: {', '.join(sources)}", key)
+        return sname
+
+    def items(kind: str) -> list[Mapping[str, Any]]:
+        v = doc.get(kind, [])
+        if isinstance(v, Mapping):
+            v = [v]
+        if not isinstance(v, list):
+            raise c.err(f"expected [[{kind}]] tables", kind)
+        return v
+
+    static: list[StaticSpec] = []
+    for i, t in enumerate(items("static")):
+        key = f"static[{i}]"
+        c.keys(t, _STATIC_KEYS, key)
+        nm = c.str_(c.need(t, "name", key), f"{key}.name")
+        static.append(StaticSpec(
+            name=nm, label=str(t.get("label", nm)), source=src(c.need(t, "source", key),
+                                                                  f"{key}.source"),
+            windows=c.file(c.need(t, "windows", key), f"{key}.windows"),
+            time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
+            window=c.window(t.get("window"), f"{key}.window"),
+        ))
+
+    mobile: list[MobileSpec] = []
+    for i, t in enumerate(items("mobile")):
+        key = f"mobile[{i}]"
+        c.keys(t, _MOBILE_KEYS, key)
+        nm = c.str_(c.need(t, "name", key), f"{key}.name")
+        route = _route(c, t["route"], f"{key}.route") if "route" in t else None
+        ref = _reference(c, t["reference"], f"{key}.reference") if "reference" in t else None
+        if (route is None) == (ref is None):
+            raise c.err("a mobile configuration needs exactly one of 'route' or 'reference'",
+                        key)
+        mobile.append(MobileSpec(
+            name=nm, label=str(t.get("label", nm)),
+            source=src(c.need(t, "source", key), f"{key}.source"),
+            route=route, reference=ref, window=c.window(t.get("window"), f"{key}.window"),
+            max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
+        ))
+
+    names_so_far = [st.name for st in static] + [mo.name for mo in mobile]
+    _unique(c, names_so_far)
+    delta: list[DeltaSpec] = []
+    for i, t in enumerate(items("delta")):
+        key = f"delta[{i}]"
+        c.keys(t, _DELTA_KEYS, key)
+        nm = c.str_(c.need(t, "name", key), f"{key}.name")
+        ab = []
+        for side in ("a", "b"):
+            v = c.str_(c.need(t, side, key), f"{key}.{side}")
+            if v not in names_so_far:
+                raise c.err(f"unknown configuration {v!r}; static/mobile configurations: "
+                            f"{', '.join(names_so_far)}", f"{key}.{side}")
+            ab.append(v)
+        delta.append(DeltaSpec(
+            name=nm, label=str(t.get("label", nm)), a=ab[0], b=ab[1],
+            max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
+            a_id=None if t.get("a_id") is None else str(t["a_id"]),
+            b_id=None if t.get("b_id") is None else str(t["b_id"]),
+        ))
+
+    seen = _unique(c, [*names_so_far, *(d.name for d in delta)])
+    if not seen:
+        raise c.err("no configuration: add [[static]], [[mobile]] or [[delta]] tables",
+                    "manifest")
+    return Campaign(
+        name=name, path=path, points_path=points_path,
+        points_columns=c.columns(gt.get("columns"), "ground_truth.columns"),
+        points_length_unit=gt_lu, sources=sources, static=tuple(static),
+        mobile=tuple(mobile), delta=tuple(delta),
+        site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
+        raw=doc,
+    )
+
+
+def _unique(c: _Ctx, names: list[str]) -> set[str]:
+    seen: set[str] = set()
+    for nm in names:
+        if nm in seen:
+            raise c.err(f"configuration name {nm!r} used twice; names must be unique "
+                        "(use 'label' for the table heading)", "name")
+        seen.add(nm)
+    return seen
+
+
+def _all_reader_options() -> set[str]:
+    from rtls_eval.io import READERS, _load_builtin_readers
+
+    _load_builtin_readers()
+    out: set[str] = set()
+    for spec in READERS.values():
+        out |= spec.options
+    return out
+
+
+def _route(c: _Ctx, v: Any, key: str) -> RouteSpec:
+    if isinstance(v, str):
+        return RouteSpec(path=c.file(v, key), points=None, t_start_s=None, t_end_s=None)
+    t = c.keys(v, _ROUTE_KEYS, key)
+    path = c.file(t["path"], f"{key}.path") if "path" in t else None
+    pts = t.get("points")
+    if (path is None) == (pts is None):
+        raise c.err("a route table needs exactly one of 'path' or 'points'", key)
+    if pts is not None and (not isinstance(pts, list) or len(pts) < 2):
+        raise c.err("route points must be a list of at least two point names", f"{key}.points")
+    t0 = c.num(t["t_start_s"], f"{key}.t_start_s") if "t_start_s" in t else None
+    t1 = c.num(t["t_end_s"], f"{key}.t_end_s") if "t_end_s" in t else None
+    if pts is not None and (t0 is None or t1 is None):
+        raise c.err("a route given by points needs t_start_s and t_end_s", key)
+    return RouteSpec(path=path, points=None if pts is None else tuple(map(str, pts)),
+                     t_start_s=t0, t_end_s=t1,
+                     time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"))
+
+
+def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
+    if isinstance(v, str):
+        return ReferenceSpec(path=c.file(v, key), columns=None)
+    t = c.keys(v, _REFERENCE_KEYS, key)
+    fmt = t.get("format", "csv")
+    if fmt not in ("csv", "parquet"):
+        raise c.err(f"unknown reference format {fmt!r}; allowed: csv, parquet", f"{key}.format")
+    return ReferenceSpec(
+        path=c.file(c.need(t, "path", key), f"{key}.path"),
+        columns=c.columns(t.get("columns"), f"{key}.columns"),
+        time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
+        length_unit=c.unit(t.get("length_unit", "m"), LENGTH_UNITS, f"{key}.length_unit"),
+        offset_s=c.num(t.get("offset_s", 0.0), f"{key}.offset_s"),
+    )

@@ -1,0 +1,63 @@
+"""Exception hierarchy of rtls_eval.
+
+Every error raised on bad input names what was wrong and where (file, line, field or key)
+so that a user can fix the input without reading a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class RtlsEvalError(Exception):
+    """Base class of all rtls_eval errors."""
+
+
+class InputError(RtlsEvalError, ValueError):
+    """Bad input: a file, manifest key, column or value that cannot be used.
+
+    Parameters
+    ----------
+    message
+        What is wrong and what was expected.
+    path
+        The file concerned, if any.
+    line
+        1-based line number in ``path`` (header is line 1 for CSV), if known.
+    field
+        Column or manifest key concerned, if any.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        path: str | Path | None = None,
+        line: int | None = None,
+        field: str | None = None,
+    ) -> None:
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.field = field
+        self.detail = message
+        where = []
+        if self.path is not None:
+            where.append(self.path if line is None else f"{self.path}:{line}")
+        elif line is not None:
+            where.append(f"line {line}")
+        if field is not None:
+            where.append(f"field {field!r}")
+        prefix = ", ".join(where)
+        super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+class AlignmentError(RtlsEvalError):
+    """Samples cannot be aligned with ground truth (no usable samples, inconsistent GT)."""
+
+
+class FitError(RtlsEvalError):
+    """A model cannot be fitted to the data (too few values, zeros, degenerate sample)."""
+
+
+class InputWarning(UserWarning):
+    """Partial or suspicious input that was used with a correction (sorted, counted, skipped)."""

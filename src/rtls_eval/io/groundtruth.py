@@ -1,0 +1,305 @@
+"""Ground truth: surveyed points, static windows, routes and reference trajectories.
+
+Two kinds of ground truth are supported, as in ISO/IEC 18305: surveyed points (a person
+stands on a point during a time window, or walks a route through the points) and a
+reference trajectory recorded by a more accurate system (motion capture, RTK, a total
+station in tracking mode).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.io.tabular import numeric, read_table, resolve_columns, row_label, times_to_seconds
+from rtls_eval.schema import length_factor, require_columns, time_factor
+
+
+def read_points(
+    path: str | Path,
+    *,
+    columns: Mapping[str, str] | None = None,
+    length_unit: str = "m",
+) -> pd.DataFrame:
+    """Read surveyed ground-truth points.
+
+    Parameters
+    ----------
+    path
+        CSV/Parquet with columns ``point, x_m, y_m[, z_m]`` (or mapped by ``columns``).
+    length_unit
+        Unit of the coordinates (m, cm, mm).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``point`` (str), ``x_m``, ``y_m``, ``z_m`` [m] (NaN if absent), one row per point.
+
+    Raises
+    ------
+    InputError
+        Missing columns, non-numeric or NaN coordinates, duplicate point names.
+    """
+    raw = read_table(path)
+    cmap = resolve_columns(raw, columns, path=path, required=("point", "x_m", "y_m"),
+                           mappable=("point", "x_m", "y_m", "z_m"))
+    lf = length_factor(length_unit, path=str(path))
+    out = pd.DataFrame({"point": raw[cmap["point"]].astype(str).str.strip()})
+    for c in ("x_m", "y_m", "z_m"):
+        out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
+    for c in ("x_m", "y_m"):
+        bad = np.flatnonzero(np.isnan(out[c].to_numpy()))
+        if bad.size:
+            raise InputError("missing coordinate of a ground-truth point", path=path,
+                             line=row_label(path, int(bad[0])), field=cmap[c])
+    dup = out["point"].duplicated(keep="first").to_numpy()
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        raise InputError(f"point {out['point'].iloc[i]!r} defined twice", path=path,
+                         line=row_label(path, i), field=cmap["point"])
+    if out.empty:
+        raise InputError("no ground-truth points", path=path)
+    return out.reset_index(drop=True)
+
+
+def check_points_known(
+    names: Sequence[str], points: pd.DataFrame, *, path: str | Path, field: str = "point"
+) -> None:
+    """Raise :class:`InputError` if a point named in ``names`` is not in ``points``."""
+    known = set(points["point"])
+    for i, name in enumerate(names):
+        if name not in known:
+            raise InputError(
+                f"point {name!r} is not in the ground-truth points file "
+                f"(known: {', '.join(sorted(known))})",
+                path=path,
+                line=row_label(path, i),
+                field=field,
+            )
+
+
+def read_windows(
+    path: str | Path, points: pd.DataFrame, *, time_unit: str = "s", offset_s: float = 0.0
+) -> pd.DataFrame:
+    """Read static windows: when a person (or tripod) stood on each point.
+
+    Parameters
+    ----------
+    path
+        CSV/Parquet with ``point, t_start_s, t_end_s``. A window is half-open,
+        ``t_start_s <= t < t_end_s``.
+    points
+        Ground-truth points, to check names.
+    time_unit
+        Unit of the times.
+    offset_s
+        Added to every time [s].
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``point``, ``t_start_s``, ``t_end_s`` sorted by start.
+
+    Raises
+    ------
+    InputError
+        Unknown point, end not after start, overlapping windows (naming both lines).
+    """
+    raw = read_table(path)
+    require_columns(raw, ("point", "t_start_s", "t_end_s"), path=str(path))
+    names = raw["point"].astype(str).str.strip().tolist()
+    check_points_known(names, points, path=path)
+    t0 = times_to_seconds(raw, "t_start_s", time_unit, path=path) + offset_s
+    t1 = times_to_seconds(raw, "t_end_s", time_unit, path=path) + offset_s
+    for arr, col in ((t0, "t_start_s"), (t1, "t_end_s")):
+        bad = np.flatnonzero(np.isnan(arr))
+        if bad.size:
+            raise InputError("missing time", path=path, line=row_label(path, int(bad[0])),
+                             field=col)
+    bad = np.flatnonzero(t1 <= t0)
+    if bad.size:
+        raise InputError("window ends before it starts (t_end_s <= t_start_s)", path=path,
+                         line=row_label(path, int(bad[0])), field="t_end_s")
+    order = np.argsort(t0, kind="stable")
+    s0, s1 = t0[order], t1[order]
+    over = np.flatnonzero(s0[1:] < s1[:-1])
+    if over.size:
+        a, b = int(order[over[0]]), int(order[over[0] + 1])
+        raise InputError(
+            f"windows overlap: line {row_label(path, a)} ({names[a]}) and line "
+            f"{row_label(path, b)} ({names[b]})",
+            path=path, line=row_label(path, b), field="t_start_s",
+        )
+    return pd.DataFrame({"point": [names[i] for i in order], "t_start_s": s0, "t_end_s": s1})
+
+
+@dataclass(frozen=True)
+class Route:
+    """A walked route: polyline vertices and the time each vertex was passed.
+
+    Attributes
+    ----------
+    points
+        GT point names in walking order (a point may repeat: there and back).
+    xy_m
+        (K, 2) vertex coordinates [m].
+    t_s
+        (K,) passage times [s], strictly increasing.
+    """
+
+    points: tuple[str, ...]
+    xy_m: np.ndarray
+    t_s: np.ndarray
+
+    @property
+    def length_m(self) -> float:
+        """Polyline length [m]."""
+        return float(np.hypot(*np.diff(self.xy_m, axis=0).T).sum())
+
+    def position_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Interpolate the GT position at times ``t`` [s] (linear in time between vertices).
+
+        Returns
+        -------
+        (x, y, inside)
+            Coordinates [m] and a mask of the samples within the route's time span.
+        """
+        t = np.asarray(t, dtype="float64")
+        x = np.interp(t, self.t_s, self.xy_m[:, 0])
+        y = np.interp(t, self.t_s, self.xy_m[:, 1])
+        inside = (t >= self.t_s[0]) & (t <= self.t_s[-1])
+        return x, y, inside
+
+    @classmethod
+    def constant_speed(
+        cls, points: Sequence[str], gt: pd.DataFrame, t_start_s: float, t_end_s: float
+    ) -> Route:
+        """Build a route walked at constant speed from ``t_start_s`` to ``t_end_s`` [s]."""
+        xy = _xy_of(points, gt)
+        seg = np.hypot(*np.diff(xy, axis=0).T)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if cum[-1] <= 0:
+            raise InputError("route has zero length", field="route")
+        if not t_end_s > t_start_s:
+            raise InputError("route t_end_s must be after t_start_s", field="route.t_end_s")
+        t = t_start_s + (t_end_s - t_start_s) * cum / cum[-1]
+        if np.any(np.diff(t) <= 0):
+            raise InputError("a constant-speed route cannot stay on a point (repeated vertex)",
+                             field="route.points")
+        return cls(tuple(points), xy, t)
+
+
+def _xy_of(names: Sequence[str], gt: pd.DataFrame) -> np.ndarray:
+    idx = gt.set_index("point")
+    return idx.loc[list(names), ["x_m", "y_m"]].to_numpy(dtype="float64")
+
+
+def read_route(
+    path: str | Path,
+    points: pd.DataFrame,
+    *,
+    time_unit: str = "s",
+    offset_s: float = 0.0,
+    t_start_s: float | None = None,
+    t_end_s: float | None = None,
+) -> Route:
+    """Read a route: ordered points with the time each was passed.
+
+    Parameters
+    ----------
+    path
+        CSV/Parquet with ``point, t_s`` (passage times), or just ``point`` when
+        ``t_start_s`` and ``t_end_s`` give a constant walking speed along the polyline.
+    points
+        Ground-truth points.
+    time_unit, offset_s
+        Unit of the times, and a clock offset [s] added to them.
+
+    Raises
+    ------
+    InputError
+        Unknown point, fewer than two vertices, passage times not strictly increasing.
+    """
+    raw = read_table(path)
+    require_columns(raw, ("point",), path=str(path))
+    names = raw["point"].astype(str).str.strip().tolist()
+    check_points_known(names, points, path=path)
+    if len(names) < 2:
+        raise InputError("a route needs at least two points", path=path)
+    if "t_s" in raw.columns and t_start_s is None:
+        t = times_to_seconds(raw, "t_s", time_unit, path=path) + offset_s
+        bad = np.flatnonzero(np.isnan(t))
+        if bad.size:
+            raise InputError("missing passage time", path=path,
+                             line=row_label(path, int(bad[0])), field="t_s")
+        back = np.flatnonzero(np.diff(t) <= 0)
+        if back.size:
+            i = int(back[0]) + 1
+            raise InputError("passage times must be strictly increasing", path=path,
+                             line=row_label(path, i), field="t_s")
+        return Route(tuple(names), _xy_of(names, points), t)
+    if t_start_s is None or t_end_s is None:
+        raise InputError("route file has no t_s column: give t_start_s and t_end_s for a "
+                         "constant-speed route", path=path, field="t_s")
+    f = time_factor(time_unit)
+    return Route.constant_speed(names, points, t_start_s * f + offset_s, t_end_s * f + offset_s)
+
+
+def read_trajectory(
+    path: str | Path,
+    *,
+    columns: Mapping[str, str] | None = None,
+    time_unit: str = "s",
+    length_unit: str = "m",
+    offset_s: float = 0.0,
+) -> pd.DataFrame:
+    """Read a reference trajectory (time-stamped positions of a reference system).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``t_s``, ``x_m``, ``y_m``, ``z_m`` sorted by time [s, m].
+
+    Raises
+    ------
+    InputError
+        Missing columns, non-numeric values, two positions at one time (naming both lines).
+    """
+    raw = read_table(path)
+    cmap = resolve_columns(raw, columns, path=path, required=("t_s", "x_m", "y_m"),
+                           mappable=("t_s", "x_m", "y_m", "z_m"))
+    lf = length_factor(length_unit, path=str(path))
+    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path) + offset_s
+    out = pd.DataFrame({"t_s": t})
+    for c in ("x_m", "y_m", "z_m"):
+        out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
+    bad = np.flatnonzero(np.isnan(t) | np.isnan(out["x_m"].to_numpy())
+                         | np.isnan(out["y_m"].to_numpy()))
+    if bad.size:
+        warnings.warn(f"{path}: {bad.size} reference row(s) without time or position skipped "
+                      f"(first on line {row_label(path, int(bad[0]))}); they count as gaps",
+                      InputWarning, stacklevel=2)
+        out = out.iloc[np.setdiff1d(np.arange(len(out)), bad)]
+    order = np.argsort(out["t_s"].to_numpy(), kind="stable")
+    if np.any(np.diff(order) < 0):
+        warnings.warn(f"{path}: reference timestamps not monotonic; sorted", InputWarning,
+                      stacklevel=2)
+    ts = out["t_s"].to_numpy()[order]
+    same = np.flatnonzero(np.diff(ts) == 0)
+    if same.size:
+        a, b = out.index[order[same[0]]], out.index[order[same[0] + 1]]
+        raise InputError(
+            f"two reference positions at one time t={ts[same[0]]!r} s (lines "
+            f"{row_label(path, int(a))} and {row_label(path, int(b))}); a trajectory must be a "
+            "function of time",
+            path=path, line=row_label(path, int(b)), field=cmap["t_s"],
+        )
+    if len(ts) < 2:
+        raise InputError("a reference trajectory needs at least two positions", path=path)
+    return out.iloc[order].reset_index(drop=True)

@@ -1,0 +1,287 @@
+"""Generic tabular positions: CSV and Parquet with a column map and units.
+
+A source is described in the manifest by a column map from canonical names to the file's
+columns, e.g. ``columns = { t_s = "timestamp", id = "tag", x_m = "x", y_m = "y" }``, a
+``time_unit`` (s, ms, us, ns) and a ``length_unit`` (m, cm, mm). Units are converted here,
+once; the returned frame is canonical (see :mod:`rtls_eval.schema`).
+
+Line numbers in error messages are 1-based file lines with the header on line 1 (CSV) or
+0-based row numbers (Parquet, which has no lines).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.io import register_reader
+from rtls_eval.io.meta import ReadMeta
+from rtls_eval.schema import length_factor, time_factor
+
+#: Canonical position columns a column map may name.
+MAPPABLE: tuple[str, ...] = ("t_s", "id", "x_m", "y_m", "z_m", "camera", "quality", "t_rx_s")
+#: Canonical columns that must be present.
+REQUIRED: tuple[str, ...] = ("t_s", "x_m", "y_m")
+
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """Read a CSV or Parquet file into a raw frame (no conversion).
+
+    The format is chosen by the suffix: ``.parquet``/``.pq`` for Parquet, anything else CSV.
+
+    Raises
+    ------
+    InputError
+        The file is missing, empty or not parseable.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("file not found", path=p)
+    try:
+        if p.suffix.lower() in (".parquet", ".pq"):
+            return pd.read_parquet(p)
+        return pd.read_csv(p, skipinitialspace=True, comment=None)
+    except pd.errors.EmptyDataError:
+        raise InputError("file is empty (no header line)", path=p) from None
+    except pd.errors.ParserError as exc:
+        raise InputError(f"cannot parse as CSV: {exc}", path=p) from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read: {exc}", path=p) from None
+
+
+def is_parquet(path: str | Path) -> bool:
+    """Return True if ``path`` is read as Parquet."""
+    return Path(path).suffix.lower() in (".parquet", ".pq")
+
+
+def row_label(path: str | Path, index: int) -> int:
+    """Return the line (CSV: header is line 1) or row (Parquet) number of raw row ``index``."""
+    return index if is_parquet(path) else index + 2
+
+
+def numeric(raw: pd.DataFrame, column: str, *, path: str | Path, field: str) -> np.ndarray:
+    """Return ``raw[column]`` as float64, naming the first non-numeric line if any.
+
+    Empty cells become NaN (counted by the caller); any other text is an error.
+
+    Raises
+    ------
+    InputError
+        Naming the file, line, field and offending value.
+    """
+    s = raw[column]
+    if s.dtype.kind in "fiu":
+        return s.to_numpy(dtype="float64")
+    if s.dtype.kind == "b":
+        raise InputError("expected numbers, got booleans", path=path, field=field)
+    conv = pd.to_numeric(s, errors="coerce")
+    bad = conv.isna() & s.notna() & (s.astype(str).str.strip() != "")
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        raise InputError(
+            f"non-numeric value {s.iloc[i]!r} (expected a number; {int(bad.sum())} such row(s))",
+            path=path,
+            line=row_label(path, i),
+            field=column,
+        )
+    return conv.to_numpy(dtype="float64")
+
+
+def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | Path) -> np.ndarray:
+    """Convert a time column to float64 seconds, exactly for integer nanoseconds epochs."""
+    factor = time_factor(unit, path=str(path))
+    s = raw[column]
+    if s.dtype.kind in "iu" and factor < 1.0:
+        per = round(1.0 / factor)
+        v = s.to_numpy(dtype="int64")
+        whole, frac = np.divmod(v, per)
+        return whole.astype("float64") + frac.astype("float64") / per
+    return numeric(raw, column, path=path, field=column) * factor
+
+
+def resolve_columns(
+    raw: pd.DataFrame,
+    columns: Mapping[str, str] | None,
+    *,
+    path: str | Path,
+    required: tuple[str, ...] = REQUIRED,
+    mappable: tuple[str, ...] = MAPPABLE,
+) -> dict[str, str]:
+    """Return the map canonical name -> file column, checking both sides.
+
+    Without a column map, canonical names are looked up in the file as they are.
+    """
+    if columns is None:
+        cmap = {c: c for c in mappable if c in raw.columns}
+    else:
+        unknown = [k for k in columns if k not in mappable]
+        if unknown:
+            raise InputError(
+                f"column map names unknown canonical column {unknown[0]!r}; "
+                f"allowed: {', '.join(mappable)}",
+                path=path,
+                field=f"columns.{unknown[0]}",
+            )
+        cmap = dict(columns)
+        for c in mappable:
+            if c not in cmap and c in raw.columns and c not in cmap.values():
+                cmap[c] = c
+    missing = [c for c in required if c not in cmap]
+    if missing:
+        raise InputError(
+            f"no column for {', '.join(missing)}: map it with "
+            f"columns = {{ {missing[0]} = \"...\" }}; "
+            f"file columns: {', '.join(map(str, raw.columns))}",
+            path=path,
+            field=missing[0],
+        )
+    for canon, col in cmap.items():
+        if col not in raw.columns:
+            raise InputError(
+                f"column {col!r} (mapped to {canon}) is not in the file; file columns: "
+                f"{', '.join(map(str, raw.columns))}",
+                path=path, field=col,
+            )
+    return cmap
+
+
+def sort_by_time(
+    df: pd.DataFrame, *, path: str | Path, notes: list[str], by: tuple[str, ...] = ("t_s",)
+) -> pd.DataFrame:
+    """Sort ``df`` by time (stable) if it is not, with an :class:`InputWarning` and a note."""
+    t = df["t_s"].to_numpy()
+    if t.size > 1 and bool(np.any(np.diff(t) < 0)):
+        n_back = int(np.count_nonzero(np.diff(t) < 0))
+        msg = f"{path}: timestamps not monotonic ({n_back} step(s) back in time); sorted"
+        warnings.warn(msg, InputWarning, stacklevel=3)
+        notes.append(msg)
+        df = df.sort_values(list(by), kind="stable").reset_index(drop=True)
+    return df
+
+
+def to_positions(
+    raw: pd.DataFrame,
+    *,
+    path: str | Path,
+    fmt: str,
+    columns: Mapping[str, str] | None = None,
+    time_unit: str = "s",
+    length_unit: str = "m",
+    system: str = "unknown",
+    source_name: str | None = None,
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Turn a raw table into a canonical positions frame.
+
+    Rows with NaN time or NaN x/y are not returned; they are counted in
+    ``meta.skipped`` (``nan_time``, ``nan_position``). Rows out of time order are sorted
+    (warning, note); duplicate timestamps of one id are kept and noted.
+    """
+    lf = length_factor(length_unit, path=str(path))
+    cmap = resolve_columns(raw, columns, path=path)
+    n = len(raw)
+    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path)
+    data: dict[str, object] = {"t_s": t}
+    data["system"] = np.full(n, system, dtype=object)
+    if "id" in cmap:
+        data["id"] = raw[cmap["id"]].astype(str).to_numpy(dtype=object)
+    else:
+        data["id"] = np.full(n, source_name or Path(path).stem, dtype=object)
+    for c in ("x_m", "y_m", "z_m"):
+        if c in cmap:
+            data[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf
+        else:
+            data[c] = np.full(n, np.nan)
+    if "camera" in cmap:
+        data["camera"] = raw[cmap["camera"]].astype(str).to_numpy(dtype=object)
+    if "quality" in cmap:
+        data["quality"] = numeric(raw, cmap["quality"], path=path, field=cmap["quality"])
+    if "t_rx_s" in cmap:
+        data["t_rx_s"] = times_to_seconds(raw, cmap["t_rx_s"], time_unit, path=path)
+    df = pd.DataFrame(data)
+    skipped: dict[str, int] = {}
+    nan_t = np.isnan(t)
+    nan_xy = ~nan_t & (np.isnan(df["x_m"].to_numpy()) | np.isnan(df["y_m"].to_numpy()))
+    for reason, mask in (("nan_time", nan_t), ("nan_position", nan_xy)):
+        k = int(mask.sum())
+        if k:
+            skipped[reason] = k
+    notes: list[str] = []
+    if skipped:
+        keep = ~(nan_t | nan_xy)
+        first = int(np.flatnonzero(~keep)[0])
+        msg = (
+            f"{path}: {sum(skipped.values())} row(s) without a usable time or position skipped "
+            f"({', '.join(f'{k}={v}' for k, v in skipped.items())}; first on line "
+            f"{row_label(path, first)})"
+        )
+        warnings.warn(msg, InputWarning, stacklevel=2)
+        notes.append(msg)
+        df = df[keep].reset_index(drop=True)
+    df = sort_by_time(df, path=path, notes=notes)
+    if len(df) > 1:
+        dup = df.duplicated(["id", "t_s"]).to_numpy()
+        if dup.any():
+            notes.append(f"{int(dup.sum())} duplicate timestamp(s) within one id kept")
+    meta = ReadMeta(format=fmt, path=str(path), lines_read=n, rows=len(df), skipped=skipped,
+                    notes=tuple(notes))
+    return df, meta
+
+
+@register_reader("csv", description="CSV positions with a column map and units")
+def read_csv(
+    path: str | Path,
+    *,
+    columns: Mapping[str, str] | None = None,
+    time_unit: str = "s",
+    length_unit: str = "m",
+    system: str = "unknown",
+    source_name: str | None = None,
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read positions from a CSV file.
+
+    Parameters
+    ----------
+    path
+        CSV file with a header line.
+    columns
+        Map canonical name -> file column (``t_s``, ``x_m``, ``y_m`` required; ``id``,
+        ``z_m``, ``camera``, ``quality``, ``t_rx_s`` optional). Without it the file must use
+        the canonical names.
+    time_unit
+        Unit of the time columns: s, ms, us or ns (UNIX epoch).
+    length_unit
+        Unit of the coordinates: m, cm or mm.
+    system
+        Value of the ``system`` column ("uwb", "cv", ...).
+    source_name
+        ``id`` of every row when the file has no id column (default: the file's stem).
+
+    Returns
+    -------
+    (pandas.DataFrame, ReadMeta)
+        Canonical positions [s, m] sorted by time, and what was read and skipped.
+    """
+    raw = read_table(path)
+    return to_positions(raw, path=path, fmt="csv", columns=columns, time_unit=time_unit,
+                        length_unit=length_unit, system=system, source_name=source_name)
+
+
+@register_reader("parquet", description="Parquet positions with a column map and units")
+def read_parquet(
+    path: str | Path,
+    *,
+    columns: Mapping[str, str] | None = None,
+    time_unit: str = "s",
+    length_unit: str = "m",
+    system: str = "unknown",
+    source_name: str | None = None,
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read positions from a Parquet file; the parameters are those of :func:`read_csv`."""
+    raw = read_table(path)
+    return to_positions(raw, path=path, fmt="parquet", columns=columns, time_unit=time_unit,
+                        length_unit=length_unit, system=system, source_name=source_name)

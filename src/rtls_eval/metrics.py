@@ -1,0 +1,178 @@
+"""Errors (paper Eq. 1-2), the CV-UWB delta (Eq. 3) and summary statistics.
+
+Conventions, fixed throughout: ``std`` is the sample standard deviation (ddof=1);
+percentiles use numpy's default linear interpolation between order statistics
+(Hyndman-Fan type 7); RMSE is sqrt(mean(error^2)).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.align import OK, resample_positions
+
+#: Percentile levels reported by :class:`SummaryStats` [%] and their JSON keys.
+PERCENTILES: Mapping[str, float] = {
+    "p50": 50.0, "p75": 75.0, "p90": 90.0, "p95": 95.0, "p99": 99.0, "p999": 99.9,
+}
+
+
+def add_errors(df: pd.DataFrame) -> pd.DataFrame:
+    """Add ``dx_m``, ``dy_m`` and the 2D Euclidean error ``error_m`` [m] (Eq. 1-2)."""
+    df["dx_m"] = df["x_m"].to_numpy() - df["x_gt_m"].to_numpy()
+    df["dy_m"] = df["y_m"].to_numpy() - df["y_gt_m"].to_numpy()
+    df["error_m"] = np.hypot(df["dx_m"].to_numpy(), df["dy_m"].to_numpy())
+    return df
+
+
+def _f(v: float) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+@dataclass(frozen=True)
+class SummaryStats:
+    """Summary statistics of error magnitudes [m].
+
+    Attributes
+    ----------
+    n
+        Sample count.
+    mean, std, median, max, rmse
+        [m]; ``std`` with ddof=1 (NaN for n < 2).
+    p50, p75, p90, p95, p99, p999
+        Percentiles [m] (linear interpolation, numpy's default).
+    bias_x, bias_y
+        Mean error vector [m] (NaN when only magnitudes are known, as for the delta).
+    cov_xx, cov_xy, cov_yy
+        Error covariance [m^2] (ddof=1).
+    """
+
+    n: int
+    mean: float
+    std: float
+    median: float
+    max: float
+    rmse: float
+    p50: float
+    p75: float
+    p90: float
+    p95: float
+    p99: float
+    p999: float
+    bias_x: float = math.nan
+    bias_y: float = math.nan
+    cov_xx: float = math.nan
+    cov_xy: float = math.nan
+    cov_yy: float = math.nan
+
+    @classmethod
+    def from_values(
+        cls, err: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None
+    ) -> SummaryStats:
+        """Compute the statistics of error magnitudes ``err`` and error vectors (dx, dy)."""
+        err = np.asarray(err, dtype="float64")
+        n = int(err.size)
+        if n == 0:
+            nan = math.nan
+            return cls(0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
+        q = np.percentile(err, list(PERCENTILES.values()))
+        std = float(err.std(ddof=1)) if n > 1 else math.nan
+        extra: dict[str, float] = {}
+        if dx is not None and dy is not None:
+            extra["bias_x"] = float(np.mean(dx))
+            extra["bias_y"] = float(np.mean(dy))
+            if n > 1:
+                c = np.cov(np.vstack([dx, dy]), ddof=1)
+                extra.update(cov_xx=float(c[0, 0]), cov_xy=float(c[0, 1]), cov_yy=float(c[1, 1]))
+        return cls(
+            n=n, mean=float(err.mean()), std=std, median=float(q[0]), max=float(err.max()),
+            rmse=float(np.sqrt(np.mean(err * err))),
+            **dict(zip(PERCENTILES, map(float, q), strict=True)), **extra,
+        )
+
+    def stats_dict(self) -> dict[str, float | None]:
+        """The ``stats_m`` block of results.json (mean, std, median, max, rmse, p50..p999)."""
+        keys = ("mean", "std", "median", "max", "rmse", *PERCENTILES)
+        return {k: _f(getattr(self, k)) for k in keys}
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields, JSON-ready (non-finite values as None)."""
+        return {k: (v if isinstance(v, int) else _f(v)) for k, v in asdict(self).items()}
+
+
+def summarize_by_point(df: pd.DataFrame, value: str = "error_m") -> dict[str, SummaryStats]:
+    """Location-specific statistics (ISO/IEC 18305): one :class:`SummaryStats` per point."""
+    out: dict[str, SummaryStats] = {}
+    if "point" not in df.columns or df.empty:
+        return out
+    has_vec = "dx_m" in df.columns
+    codes, names = pd.factorize(df["point"], sort=False)
+    order = np.argsort(codes, kind="stable")
+    bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+    v = df[value].to_numpy()[order]
+    dx = df["dx_m"].to_numpy()[order] if has_vec else None
+    dy = df["dy_m"].to_numpy()[order] if has_vec else None
+    for k, name in enumerate(names):  # loop over points, vectorised within
+        s = slice(bounds[k], bounds[k + 1])
+        out[str(name)] = SummaryStats.from_values(
+            v[s], None if dx is None else dx[s], None if dy is None else dy[s]
+        )
+    return out
+
+
+def static_delta(a: pd.DataFrame, b: pd.DataFrame) -> pd.DataFrame:
+    """Static CV-UWB delta (Eq. 3): distance between per-point average positions.
+
+    Parameters
+    ----------
+    a, b
+        Aligned static samples of the two configurations (columns ``point, x_m, y_m``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per GT point present in both: ``point``, ``t_s`` (mean time of b's
+        samples), ``delta_m`` [m].
+    """
+    ma = a.groupby("point", sort=False)[["x_m", "y_m"]].mean()
+    mb = b.groupby("point", sort=False)[["x_m", "y_m", "t_s"]].mean()
+    common = [p for p in mb.index if p in ma.index]
+    da = ma.loc[common]
+    db = mb.loc[common]
+    d = np.hypot(da["x_m"].to_numpy() - db["x_m"].to_numpy(),
+                 da["y_m"].to_numpy() - db["y_m"].to_numpy())
+    return pd.DataFrame({"t_s": db["t_s"].to_numpy(), "point": common, "delta_m": d})
+
+
+def mobile_delta(
+    a: pd.DataFrame, b: pd.DataFrame, max_gap_s: float
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Mobile CV-UWB delta (Eq. 3) at each sample of ``b`` (UWB).
+
+    ``a`` (CV) is interpolated at b's timestamps, never across a gap of ``a`` longer than
+    ``max_gap_s`` [s] nor outside a's time span.
+
+    Returns
+    -------
+    (DataFrame, dict)
+        ``t_s``, ``point``, ``delta_m`` [m] per usable sample of b, and the counts of b's
+        samples not used (``outside_a``, ``a_gap``).
+    """
+    tb = b["t_s"].to_numpy()
+    xy, code = resample_positions(a, tb, max_gap_s)
+    ok = code == OK
+    d = np.hypot(xy[ok, 0] - b["x_m"].to_numpy()[ok], xy[ok, 1] - b["y_m"].to_numpy()[ok])
+    pts = b["point"].to_numpy()[ok] if "point" in b.columns else np.full(int(ok.sum()), "")
+    out = pd.DataFrame({"t_s": tb[ok], "point": pts, "delta_m": d})
+    excluded = {}
+    for reason, c in (("outside_a", 1), ("a_gap", 2)):
+        n = int((code == c).sum())
+        if n:
+            excluded[reason] = n
+    return out, excluded

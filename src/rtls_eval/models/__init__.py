@@ -1,0 +1,1 @@
+"""Error models: Gamma MLE on sufficient statistics, goodness of fit, comparison, bootstrap."""

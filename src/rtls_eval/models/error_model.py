@@ -1,0 +1,160 @@
+"""Exportable error models: sample error magnitudes, perturb ground truth (digital twin).
+
+An :class:`ErrorModel` is a distribution of 2D error magnitudes [m]. ``perturb`` adds errors
+with that magnitude law and a uniformly distributed direction to ground-truth positions,
+which is how a digital twin or a system-level simulator uses the paper's models.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+from scipy import stats
+
+from rtls_eval.exceptions import InputError
+
+#: Families and their scipy distribution, parameter names (with units) and constructor.
+FAMILIES: Mapping[str, tuple[str, ...]] = {
+    "gamma": ("shape", "scale_m"),
+    "rayleigh": ("sigma_m",),
+    "weibull": ("shape", "scale_m"),
+    "lognormal": ("mu_log_m", "sigma_log"),
+}
+
+
+def _frozen(family: str, p: Mapping[str, float]) -> Any:
+    if family == "gamma":
+        return stats.gamma(p["shape"], scale=p["scale_m"])
+    if family == "rayleigh":
+        return stats.rayleigh(scale=p["sigma_m"])
+    if family == "weibull":
+        return stats.weibull_min(p["shape"], scale=p["scale_m"])
+    if family == "lognormal":
+        return stats.lognorm(p["sigma_log"], scale=float(np.exp(p["mu_log_m"])))
+    raise InputError(f"unknown model family {family!r}; allowed: {', '.join(FAMILIES)}",
+                     field="family")
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """A distribution of 2D error magnitudes [m].
+
+    Attributes
+    ----------
+    family
+        One of :data:`FAMILIES` ("gamma", "rayleigh", "weibull", "lognormal").
+    params
+        Parameters by name; lengths in metres (``scale_m``, ``sigma_m``, ``mu_log_m``).
+    name
+        Configuration the model describes.
+    n
+        Number of samples it was fitted on (0 if not fitted).
+    provenance
+        Free-form: source campaign, paper table, fit method, version.
+    """
+
+    family: str
+    params: Mapping[str, float]
+    name: str = ""
+    n: int = 0
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        want = FAMILIES.get(self.family)
+        if want is None:
+            raise InputError(f"unknown model family {self.family!r}; allowed: "
+                             f"{', '.join(FAMILIES)}", field="family")
+        missing = [k for k in want if k not in self.params]
+        if missing:
+            raise InputError(f"{self.family} model needs parameter(s) {', '.join(missing)}",
+                             field="params")
+
+    @classmethod
+    def gamma(cls, shape: float, scale_m: float, **kw: Any) -> ErrorModel:
+        """A Gamma model with location 0 (paper Eq. 4): shape alpha, scale beta [m]."""
+        return cls("gamma", {"shape": float(shape), "scale_m": float(scale_m)}, **kw)
+
+    @property
+    def dist(self) -> Any:
+        """The frozen scipy.stats distribution."""
+        return _frozen(self.family, self.params)
+
+    @property
+    def mean_m(self) -> float:
+        """Mean error [m]."""
+        return float(self.dist.mean())
+
+    def ppf(self, q: Any) -> np.ndarray:
+        """Quantiles [m] at probabilities ``q``."""
+        return np.asarray(self.dist.ppf(q))
+
+    def cdf(self, x: Any) -> np.ndarray:
+        """CDF at ``x`` [m]."""
+        return np.asarray(self.dist.cdf(x))
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``n`` error magnitudes [m] with the generator ``rng``."""
+        if self.family == "gamma":
+            return rng.gamma(self.params["shape"], self.params["scale_m"], size=n)
+        return np.asarray(self.dist.rvs(size=n, random_state=rng), dtype="float64")
+
+    def perturb(self, xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Add 2D errors to positions ``xy`` (N, 2) [m].
+
+        Magnitudes follow the model; directions are uniform on the circle.
+        """
+        xy = np.asarray(xy, dtype="float64")
+        n = xy.shape[0]
+        r = self.sample(n, rng)
+        th = rng.uniform(0.0, 2.0 * np.pi, size=n)
+        return xy + np.column_stack([r * np.cos(th), r * np.sin(th)])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the per-configuration entry of models.json)."""
+        return {"name": self.name, "family": self.family, "params": dict(self.params),
+                "units": {k: ("m" if k.endswith("_m") else "1") for k in self.params},
+                "n": self.n, "provenance": dict(self.provenance)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ErrorModel:
+        """Inverse of :meth:`to_dict`."""
+        try:
+            return cls(family=str(d["family"]), params={k: float(v) for k, v in
+                                                         d["params"].items()},
+                       name=str(d.get("name", "")), n=int(d.get("n", 0)),
+                       provenance=dict(d.get("provenance", {})))
+        except KeyError as exc:
+            raise InputError(f"model entry lacks key {exc.args[0]!r}", field=str(exc.args[0]))\
+                from None
+
+    @classmethod
+    def from_json(cls, src: str | Path | Mapping[str, Any], name: str | None = None
+                  ) -> ErrorModel:
+        """Load a model from models.json (a path, JSON text or parsed dict).
+
+        ``name`` picks a configuration when the document holds several.
+        """
+        doc: Any
+        if isinstance(src, Mapping):
+            doc = src
+        else:
+            p = Path(str(src))
+            text = p.read_bytes() if p.suffix == ".json" or p.is_file() else str(src).encode()
+            doc = orjson.loads(text)
+        if "models" in doc:
+            models = doc["models"]
+            if name is None:
+                if len(models) != 1:
+                    raise InputError(f"several models ({', '.join(m['name'] for m in models)}):"
+                                     " pass name=", field="name")
+                return cls.from_dict(models[0])
+            for m in models:
+                if m.get("name") == name:
+                    return cls.from_dict(m)
+            raise InputError(f"no model named {name!r}", field="name")
+        return cls.from_dict(doc)

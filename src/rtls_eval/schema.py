@@ -1,0 +1,116 @@
+"""Canonical column names, units and validation of the library's DataFrames.
+
+All lengths inside rtls_eval are metres and all times are seconds (float64 UNIX epoch).
+Units are converted once, at the reader, with the factors below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import pandas as pd
+
+from rtls_eval.exceptions import InputError
+
+#: Columns every positions frame has.
+POSITION_COLUMNS: tuple[str, ...] = ("t_s", "system", "id", "x_m", "y_m", "z_m")
+#: Optional columns of a positions frame.
+OPTIONAL_POSITION_COLUMNS: tuple[str, ...] = ("camera", "quality", "t_rx_s")
+#: Columns of a ground-truth points frame.
+POINT_COLUMNS: tuple[str, ...] = ("point", "x_m", "y_m", "z_m")
+#: Columns of an errors frame (added to the positions columns).
+ERROR_COLUMNS: tuple[str, ...] = ("point", "x_gt_m", "y_gt_m", "error_m")
+
+#: Multiplier from a time unit to seconds.
+TIME_UNITS: Mapping[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: Multiplier from a length unit to metres.
+LENGTH_UNITS: Mapping[str, float] = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+
+
+def time_factor(unit: str, *, key: str = "time_unit", path: str | None = None) -> float:
+    """Return the factor that converts ``unit`` to seconds.
+
+    Raises
+    ------
+    InputError
+        If ``unit`` is not one of :data:`TIME_UNITS`.
+    """
+    try:
+        return TIME_UNITS[unit]
+    except (KeyError, TypeError):
+        raise InputError(
+            f"unknown time unit {unit!r}; allowed: {', '.join(TIME_UNITS)}", path=path, field=key
+        ) from None
+
+
+def length_factor(unit: str, *, key: str = "length_unit", path: str | None = None) -> float:
+    """Return the factor that converts ``unit`` to metres.
+
+    Raises
+    ------
+    InputError
+        If ``unit`` is not one of :data:`LENGTH_UNITS`.
+    """
+    try:
+        return LENGTH_UNITS[unit]
+    except (KeyError, TypeError):
+        raise InputError(
+            f"unknown length unit {unit!r}; allowed: {', '.join(LENGTH_UNITS)}",
+            path=path,
+            field=key,
+        ) from None
+
+
+def require_columns(
+    df: pd.DataFrame, columns: Iterable[str], *, path: str | None = None, what: str = "file"
+) -> None:
+    """Raise :class:`InputError` naming the first missing column and the columns present."""
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(
+            f"{what} lacks column(s) {', '.join(map(repr, missing))}; "
+            f"columns present: {', '.join(map(repr, map(str, df.columns)))}",
+            path=path,
+            field=missing[0],
+        )
+
+
+def validate_positions(df: pd.DataFrame, *, path: str | None = None) -> pd.DataFrame:
+    """Check that ``df`` is a canonical positions frame and return it.
+
+    Parameters
+    ----------
+    df
+        Frame with at least :data:`POSITION_COLUMNS`.
+    path
+        Source file, for error messages.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``df`` itself (no copy).
+
+    Raises
+    ------
+    InputError
+        A column is missing or has the wrong dtype.
+    """
+    require_columns(df, POSITION_COLUMNS, path=path, what="positions frame")
+    for col in ("t_s", "x_m", "y_m", "z_m"):
+        if df[col].dtype.kind != "f":
+            raise InputError(f"column must be float64, got {df[col].dtype}", path=path, field=col)
+    return df
+
+
+def empty_positions() -> pd.DataFrame:
+    """Return an empty positions frame with the canonical columns and dtypes."""
+    return pd.DataFrame(
+        {
+            "t_s": pd.Series(dtype="float64"),
+            "system": pd.Series(dtype="object"),
+            "id": pd.Series(dtype="object"),
+            "x_m": pd.Series(dtype="float64"),
+            "y_m": pd.Series(dtype="float64"),
+            "z_m": pd.Series(dtype="float64"),
+        }
+    )

@@ -1,0 +1,467 @@
+"""Synthetic campaigns from error models: the bundled sample and digital-twin use.
+
+:func:`simulate_campaign` writes a campaign that looks like the paper's lab: the 11 GT
+points of :mod:`rtls_eval.site`, static UWB (tripod; tag on a human) at 50 Hz, CV at 25 Hz
+with detection dropouts, a walk GT1 -> GT11 -> GT1 at about 1 m/s, and a manifest.
+
+Each configuration's error magnitudes are an iid sample of its generating model (paper
+Table 4 by default), *reordered* so that the recording has per-point bias and temporal
+correlation: magnitudes are assigned in the rank order of a latent Gaussian process
+(per-point level + AR(1) in time), directions follow a per-point mean direction plus an
+AR(1) wander. Reordering keeps the set of magnitudes an exact iid draw of the model while
+making the data look like a recording rather than white noise.
+
+The CV-UWB deltas are shaped too: in the static case the UWB cloud at each point is
+rotated (which keeps every magnitude) so that the distance between the per-point mean
+positions follows stratified quantiles of the static-delta model; in the mobile case the
+angle between simultaneous CV and UWB errors is chosen so that their distance follows the
+mobile-delta model where the triangle inequality allows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import orjson
+import pandas as pd
+from scipy import signal
+
+from rtls_eval.models.error_model import ErrorModel
+from rtls_eval.site import derive_layout
+
+#: Paper Table 4 (alpha, beta [cm]) by sample-campaign configuration name.
+PAPER_TABLE4_CM: Mapping[str, tuple[float, float]] = {
+    "CV static": (8.88, 1.45),
+    "UWB (tripod)": (2.44, 4.93),
+    "UWB (human)": (2.20, 8.80),
+    "CV mobile": (2.13, 14.58),
+    "UWB mobile": (2.46, 10.34),
+    "static case": (3.01, 5.53),
+    "mobile case": (3.42, 11.97),
+}
+
+
+def paper_models() -> dict[str, ErrorModel]:
+    """The paper's Table 4 Gamma models as :class:`ErrorModel` objects (scale in metres)."""
+    return {
+        name: ErrorModel.gamma(a, b / 100.0, name=name,
+                               provenance={"source": "Valiollahi et al., IEEE Access 2024",
+                                           "table": "4"})
+        for name, (a, b) in PAPER_TABLE4_CM.items()
+    }
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Knobs of :func:`simulate_campaign` (defaults give the bundled sample).
+
+    Attributes
+    ----------
+    seed
+        Seed of the generator.
+    t0_s
+        Start time (UNIX epoch) [s].
+    dwell_s
+        Time standing on each GT point [s] (the paper: about 120 s).
+    transit_s
+        Time moving between points in static sessions [s] (samples outside windows).
+    uwb_rate_hz, cv_rate_hz
+        Update rates [Hz] (paper: 50 and 25).
+    uwb_loss
+        Fraction of UWB updates lost.
+    cv_detect
+        Long-run fraction of CV frames with a detection; dropouts come in bursts.
+    speed_m_s
+        Mean walking speed [m/s].
+    rho_point
+        Weight of the per-point level in the latent process (0: no per-point bias).
+    phi_s
+        Time constant of the temporal correlation [s].
+    """
+
+    seed: int = 20240612
+    t0_s: float = 1734501000.0
+    dwell_s: float = 30.0
+    transit_s: float = 8.0
+    uwb_rate_hz: float = 50.0
+    cv_rate_hz: float = 25.0
+    uwb_loss: float = 0.03
+    cv_detect: float = 0.8
+    speed_m_s: float = 1.0
+    rho_point: float = 0.5
+    phi_s: float = 0.5
+
+
+def ar1(n: int, rate_hz: float, tau_s: float, rng: np.random.Generator) -> np.ndarray:
+    """Unit-variance AR(1) series of ``n`` samples with time constant ``tau_s`` [s]."""
+    phi = float(np.exp(-1.0 / (rate_hz * tau_s)))
+    e = rng.standard_normal(n) * np.sqrt(1.0 - phi * phi)
+    e[0] = rng.standard_normal()
+    return np.asarray(signal.lfilter([1.0], [1.0, -phi], e))
+
+
+def assign_by_rank(values: np.ndarray, latent: np.ndarray) -> np.ndarray:
+    """Reorder ``values`` so that their ranks follow the ranks of ``latent``."""
+    out = np.empty_like(values)
+    out[np.argsort(latent, kind="stable")] = np.sort(values)
+    return out
+
+
+def _bursty_mask(n: int, p_on: float, mean_off: int, rng: np.random.Generator) -> np.ndarray:
+    """Two-state Markov on/off mask with long-run on fraction ``p_on`` and mean off run."""
+    q_on = 1.0 / mean_off  # off -> on
+    p_off = q_on * (1.0 - p_on) / p_on  # on -> off
+    u = rng.random(n)
+    mask = np.empty(n, dtype=bool)
+    state = True
+    # Two-state chain: vectorised through run lengths.
+    runs_on = rng.geometric(p_off, size=n // 2 + 2)
+    runs_off = rng.geometric(q_on, size=n // 2 + 2)
+    del u
+    pos = 0
+    k = 0
+    while pos < n:  # loop over runs (few), not samples
+        length = int(runs_on[k] if state else runs_off[k])
+        mask[pos:pos + length] = state
+        pos += length
+        if not state:
+            k += 1
+        state = not state
+    return mask
+
+
+def static_session(
+    model: ErrorModel, gt_xy: np.ndarray, t_start: float, s: SimulationSettings, rate_hz: float,
+    rng: np.random.Generator, *, dir_spread: float, keep: float, bursty: bool,
+) -> tuple[pd.DataFrame, pd.DataFrame, np.ndarray]:
+    """Samples of one static session over all points.
+
+    Returns
+    -------
+    (samples, windows, point_index)
+        ``t_s, x_m, y_m`` of every kept sample (including those in transit, which fall
+        outside the windows), the windows, and each in-window sample's point index
+        (-1 in transit).
+    """
+    p = gt_xy.shape[0]
+    n_dwell = round(s.dwell_s * rate_hz)
+    n_tr = round(s.transit_s * rate_hz)
+    dt = 1.0 / rate_hz
+    # Dwell samples: magnitudes from the model, reordered by a latent process.
+    n = p * n_dwell
+    level = np.repeat(rng.standard_normal(p), n_dwell)
+    latent = s.rho_point * level + np.sqrt(1 - s.rho_point**2) * ar1(n, rate_hz, s.phi_s, rng)
+    r = assign_by_rank(model.sample(n, rng), latent)
+    mean_dir = np.repeat(rng.uniform(0, 2 * np.pi, p), n_dwell)
+    th = mean_dir + dir_spread * ar1(n, rate_hz, 2 * s.phi_s, rng)
+    pidx = np.repeat(np.arange(p), n_dwell)
+    ex = gt_xy[pidx, 0] + r * np.cos(th)
+    ey = gt_xy[pidx, 1] + r * np.sin(th)
+    period = s.dwell_s + s.transit_s
+    t_dwell = (t_start + pidx * period + np.tile(np.arange(n_dwell) * dt, p)
+               + rng.uniform(0, 0.2 * dt, n))
+    # Transit samples between consecutive points (outside every window).
+    tt, tx, ty = [], [], []
+    for k in range(p - 1):  # loop over points
+        f = (np.arange(n_tr) + 0.5) / n_tr
+        tt.append(t_start + k * period + s.dwell_s + f * s.transit_s)
+        tx.append(gt_xy[k, 0] + f * (gt_xy[k + 1, 0] - gt_xy[k, 0])
+                  + rng.normal(0, 0.1, n_tr))
+        ty.append(gt_xy[k, 1] + f * (gt_xy[k + 1, 1] - gt_xy[k, 1])
+                  + rng.normal(0, 0.1, n_tr))
+    t_all = np.concatenate([t_dwell, *tt])
+    x_all = np.concatenate([ex, *tx])
+    y_all = np.concatenate([ey, *ty])
+    pidx_all = np.concatenate([pidx, np.full(sum(map(len, tt)), -1)])
+    order = np.argsort(t_all, kind="stable")
+    t_all, x_all, y_all, pidx_all = t_all[order], x_all[order], y_all[order], pidx_all[order]
+    if bursty:
+        km = _bursty_mask(t_all.size, keep, 6, rng)
+    else:
+        km = rng.random(t_all.size) < keep
+    windows = pd.DataFrame({
+        "t_start_s": t_start + np.arange(p) * period - 0.5 * dt,
+        "t_end_s": t_start + np.arange(p) * period + s.dwell_s,
+    })
+    df = pd.DataFrame({"t_s": t_all[km], "x_m": x_all[km], "y_m": y_all[km]})
+    return df, windows, pidx_all[km]
+
+
+def rotate_to_delta(
+    uwb: pd.DataFrame, uwb_pidx: np.ndarray, cv: pd.DataFrame, cv_pidx: np.ndarray,
+    gt_xy: np.ndarray, model: ErrorModel, rng: np.random.Generator,
+) -> None:
+    """Rotate each point's UWB cloud about its GT point so that the static delta (distance
+    of per-point means) follows stratified quantiles of ``model``. In place."""
+    p = gt_xy.shape[0]
+    mu = np.zeros((p, 2))
+    mc = np.zeros((p, 2))
+    for k in range(p):  # loop over points
+        su, sc = uwb_pidx == k, cv_pidx == k
+        mu[k] = uwb.loc[su, ["x_m", "y_m"]].mean().to_numpy() - gt_xy[k]
+        mc[k] = cv.loc[sc, ["x_m", "y_m"]].mean().to_numpy() - gt_xy[k]
+    target = model.ppf((np.arange(p) + 0.5) / p)
+    cap = np.hypot(*mu.T) + np.hypot(*mc.T)
+    d = np.empty(p)
+    d[np.argsort(cap)] = target  # largest deltas where they are reachable
+    for k in range(p):
+        a, b = np.hypot(*mc[k]), np.hypot(*mu[k])
+        cosg = np.clip((a * a + b * b - d[k] ** 2) / (2 * a * b), -1.0, 1.0)
+        g = np.arccos(cosg) * (1 if rng.random() < 0.5 else -1)
+        want = np.arctan2(mc[k, 1], mc[k, 0]) + g
+        w = want - np.arctan2(mu[k, 1], mu[k, 0])
+        su = uwb_pidx == k
+        ex = uwb.loc[su, "x_m"].to_numpy() - gt_xy[k, 0]
+        ey = uwb.loc[su, "y_m"].to_numpy() - gt_xy[k, 1]
+        c, sn = np.cos(w), np.sin(w)
+        uwb.loc[su, "x_m"] = gt_xy[k, 0] + c * ex - sn * ey
+        uwb.loc[su, "y_m"] = gt_xy[k, 1] + sn * ex + c * ey
+
+
+def walk_route(
+    gt: pd.DataFrame, t_start: float, s: SimulationSettings, rng: np.random.Generator
+) -> pd.DataFrame:
+    """Passage times of a walk GT1 -> GT11 -> GT1 at about ``speed_m_s``."""
+    names = list(gt["point"])
+    order = names + names[-2::-1]
+    xy = gt.set_index("point").loc[order, ["x_m", "y_m"]].to_numpy()
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    speed = s.speed_m_s * rng.uniform(0.9, 1.1, seg.size)
+    t = t_start + np.concatenate([[0.0], np.cumsum(seg / speed)])
+    return pd.DataFrame({"point": order, "t_s": t})
+
+
+def mobile_session(
+    route: pd.DataFrame, gt: pd.DataFrame, models: Mapping[str, ErrorModel],
+    s: SimulationSettings, rng: np.random.Generator,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """UWB and CV samples of the walk, with CV-UWB deltas shaped by the delta model."""
+    rate = s.uwb_rate_hz
+    t0, t1 = float(route["t_s"].iloc[0]), float(route["t_s"].iloc[-1])
+    n = int((t1 - t0) * rate) + 1
+    t = t0 + np.arange(n) / rate
+    xy = gt.set_index("point").loc[list(route["point"]), ["x_m", "y_m"]].to_numpy()
+    gx = np.interp(t, route["t_s"], xy[:, 0])
+    gy = np.interp(t, route["t_s"], xy[:, 1])
+    zu = ar1(n, rate, s.phi_s, rng)
+    zc = ar1(n, rate, s.phi_s, rng)
+    zd = 0.6 * zu + 0.6 * zc + np.sqrt(0.28) * ar1(n, rate, s.phi_s, rng)
+    ru = assign_by_rank(models["UWB mobile"].sample(n, rng), zu)
+    rc = assign_by_rank(models["CV mobile"].sample(n, rng), zc)
+    rd = assign_by_rank(models["mobile case"].sample(n, rng), zd)
+    thu = rng.uniform(0, 2 * np.pi) + 0.6 * np.cumsum(rng.standard_normal(n)) / np.sqrt(rate)
+    cosg = np.clip((rc**2 + ru**2 - rd**2) / (2 * rc * ru), -1.0, 1.0)
+    sign = np.where(ar1(n, rate, 3.0, rng) >= 0, 1.0, -1.0)
+    thc = thu + sign * np.arccos(cosg)
+    step = max(1, round(rate / s.cv_rate_hz))
+    frames = np.arange(0, n, step)
+    fr = frames[_bursty_mask(frames.size, s.cv_detect, 5, rng)]
+    keep_u = rng.random(n) >= s.uwb_loss
+    uwb = pd.DataFrame({"t_s": t[keep_u], "x_m": gx[keep_u] + ru[keep_u] * np.cos(thu[keep_u]),
+                        "y_m": gy[keep_u] + ru[keep_u] * np.sin(thu[keep_u])})
+    cv = pd.DataFrame({"t_s": t[fr], "x_m": gx[fr] + rc[fr] * np.cos(thc[fr]),
+                       "y_m": gy[fr] + rc[fr] * np.sin(thc[fr])})
+    return uwb, cv
+
+
+_CAMERA_BY_POINT = {"GT1": "cam2", "GT2": "cam2", "GT3": "cam1", "GT4": "cam1",
+                    "GT5": "cam1", "GT6": "cam1"}
+
+MANIFEST = """\
+# Sample campaign generated by `rtls-eval simulate` (seed {seed}). It mimics the
+# AAU 5G Smart Production Lab of Valiollahi et al. (IEEE Access 2024): GT points from
+# the paper's Table 2, error magnitudes drawn from the paper's Table 4 Gamma models.
+[campaign]
+name = "AAU 5G Smart Production Lab (simulated sample)"
+
+[ground_truth]
+points = "gt_points.csv"
+
+[sources.uwb_tripod]
+system = "uwb"
+format = "{fmt}"
+path = "uwb_static_tripod.{ext}"
+columns = {{ t_s = "timestamp", id = "tag", x_m = "x", y_m = "y", z_m = "z" }}
+length_unit = "mm"
+
+[sources.uwb_human]
+system = "uwb"
+format = "{fmt}"
+path = "uwb_static_human.{ext}"
+columns = {{ t_s = "timestamp", id = "tag", x_m = "x", y_m = "y", z_m = "z" }}
+length_unit = "mm"
+
+[sources.cv_static]
+system = "cv"
+format = "{fmt}"
+path = "cv_static.{ext}"
+[sources.cv_static.columns]
+t_s = "t"
+id = "track"
+x_m = "x"
+y_m = "y"
+camera = "camera"
+quality = "confidence"
+
+[sources.uwb_walk]
+system = "uwb"
+format = "{fmt}"
+path = "uwb_mobile.{ext}"
+columns = {{ t_s = "timestamp", id = "tag", x_m = "x", y_m = "y", z_m = "z" }}
+length_unit = "mm"
+
+[sources.cv_walk]
+system = "cv"
+format = "{fmt}"
+path = "cv_mobile.{ext}"
+[sources.cv_walk.columns]
+t_s = "t"
+id = "track"
+x_m = "x"
+y_m = "y"
+camera = "camera"
+quality = "confidence"
+
+[[static]]
+name = "CV static"
+label = "CV"
+source = "cv_static"
+windows = "static_windows_human.csv"
+
+[[static]]
+name = "UWB (tripod)"
+source = "uwb_tripod"
+windows = "static_windows_tripod.csv"
+
+[[static]]
+name = "UWB (human)"
+source = "uwb_human"
+windows = "static_windows_human.csv"
+
+[[mobile]]
+name = "CV mobile"
+label = "CV"
+source = "cv_walk"
+route = "route.csv"
+
+[[mobile]]
+name = "UWB mobile"
+label = "UWB"
+source = "uwb_walk"
+route = "route.csv"
+
+[[delta]]
+name = "static case"
+a = "CV static"
+b = "UWB (human)"
+
+[[delta]]
+name = "mobile case"
+a = "CV mobile"
+b = "UWB mobile"
+max_gap_s = 0.5
+"""
+
+
+def simulate_campaign(
+    out_dir: str | Path,
+    *,
+    settings: SimulationSettings | None = None,
+    models: Mapping[str, ErrorModel] | None = None,
+    fmt: str = "csv",
+) -> Path:
+    """Write a simulated campaign (data files and ``campaign.toml``) into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir
+        Folder to write (created).
+    settings
+        Simulation knobs; defaults give the bundled sample.
+    models
+        Generating models by configuration name (default: :func:`paper_models`).
+    fmt
+        "csv" or "parquet" for the position files.
+
+    Returns
+    -------
+    pathlib.Path
+        The manifest written.
+    """
+    s = settings or SimulationSettings()
+    m = dict(paper_models())
+    if models:
+        m.update(models)
+    rng = np.random.default_rng(s.seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    gt = derive_layout().points
+    gt_xy = gt[["x_m", "y_m"]].to_numpy()
+    names = np.asarray(gt["point"], dtype=object)
+    gt.round(4).to_csv(out / "gt_points.csv", index=False)
+    period = s.dwell_s + s.transit_s
+    t_trip = s.t0_s
+    t_hum = t_trip + len(gt) * period + 600.0
+    t_walk = t_hum + len(gt) * period + 300.0
+
+    trip, w_trip, _ = static_session(m["UWB (tripod)"], gt_xy, t_trip, s, s.uwb_rate_hz, rng,
+                                     dir_spread=0.5, keep=1 - s.uwb_loss, bursty=False)
+    hum, w_hum, hp = static_session(m["UWB (human)"], gt_xy, t_hum, s, s.uwb_rate_hz, rng,
+                                    dir_spread=0.7, keep=1 - s.uwb_loss, bursty=False)
+    cv, _, cp = static_session(m["CV static"], gt_xy, t_hum, s, s.cv_rate_hz, rng,
+                               dir_spread=0.4, keep=s.cv_detect, bursty=True)
+    rotate_to_delta(hum, hp, cv, cp, gt_xy, m["static case"], rng)
+    for w in (w_trip, w_hum):
+        w.insert(0, "point", names)
+        w.round(3).to_csv(out / f"static_windows_{'tripod' if w is w_trip else 'human'}.csv",
+                          index=False)
+    route = walk_route(gt, t_walk, s, rng)
+    route.round(3).to_csv(out / "route.csv", index=False)
+    wu, wc = mobile_session(route, gt, m, s, rng)
+
+    ext = "parquet" if fmt == "parquet" else "csv"
+
+    def write_uwb(df: pd.DataFrame, name: str, tag: str, z_mm: int) -> None:
+        o = pd.DataFrame({
+            "timestamp": df["t_s"].round(3), "tag": tag,
+            "x": np.rint(df["x_m"] * 1000).astype("int64"),
+            "y": np.rint(df["y_m"] * 1000).astype("int64"),
+            "z": z_mm + rng.integers(-40, 41, len(df)),
+        })
+        _write(o, out / f"{name}.{ext}")
+
+    def write_cv(df: pd.DataFrame, pidx: np.ndarray | None, name: str) -> None:
+        if pidx is not None:
+            cam = np.array([_CAMERA_BY_POINT.get(str(names[k]), "cam3") if k >= 0 else "cam1"
+                            for k in pidx], dtype=object)
+        else:
+            cam = np.where(df["y_m"].to_numpy() < 11.0, "cam1", "cam3")
+        track = np.where(np.arange(len(df)) < len(df) // 2, "17", "23")  # a track id switch
+        o = pd.DataFrame({
+            "t": df["t_s"].round(3), "camera": cam, "track": track,
+            "x": df["x_m"].round(4), "y": df["y_m"].round(4),
+            "confidence": np.clip(rng.normal(0.9, 0.04, len(df)), 0.5, 0.99).round(3),
+        })
+        _write(o, out / f"{name}.{ext}")
+
+    write_uwb(trip, "uwb_static_tripod", "27197", 1980)
+    write_uwb(hum, "uwb_static_human", "27196", 1250)
+    write_cv(cv, cp, "cv_static")
+    write_uwb(wu, "uwb_mobile", "27196", 1250)
+    write_cv(wc, None, "cv_mobile")
+    (out / "generating_models.json").write_bytes(orjson.dumps(
+        {"models": [mm.to_dict() for mm in m.values()],
+         "settings": s.__dict__}, option=orjson.OPT_INDENT_2))
+    manifest = out / "campaign.toml"
+    manifest.write_text(MANIFEST.format(seed=s.seed, fmt=fmt, ext=ext))
+    return manifest
+
+
+def _write(df: pd.DataFrame, path: Path) -> None:
+    if path.suffix == ".parquet":
+        df.to_parquet(path, index=False)
+    else:
+        df.to_csv(path, index=False)

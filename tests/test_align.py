@@ -1,0 +1,53 @@
+"""Alignment primitives against closed-form cases and np.interp."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rtls_eval.align import GAP, OK, OUTSIDE, align_static, interp_at, nearest_point
+
+
+def test_interp_at_matches_numpy_inside_and_flags_outside_and_gaps():
+    rng = np.random.default_rng(1)
+    tr = np.cumsum(rng.uniform(0.01, 0.2, 1000))
+    tr[500:] += 2.0  # one 2 s gap
+    v = rng.normal(size=(tr.size, 2))
+    t = rng.uniform(tr[0] - 1, tr[-1] + 1, 20000)
+    out, code = interp_at(tr, v, t, max_gap_s=1.0)
+    ok = code == OK
+    np.testing.assert_allclose(out[ok, 0], np.interp(t[ok], tr, v[:, 0]), rtol=1e-12, atol=1e-14)
+    assert ((t < tr[0]) | (t > tr[-1])).sum() == (code == OUTSIDE).sum()
+    gap = (t > tr[499]) & (t < tr[500])
+    assert np.array_equal(gap, code == GAP)
+    assert np.isnan(out[~ok]).all()
+
+
+def test_interp_at_end_points_are_inside():
+    out, code = interp_at(np.array([0.0, 1.0]), np.array([[0.0], [2.0]]), np.array([0.0, 1.0]),
+                          0.5 + 1)
+    assert code.tolist() == [OK, OK] and out[:, 0].tolist() == [0.0, 2.0]
+
+
+def test_static_half_open_windows():
+    pts = pd.DataFrame({"point": ["A", "B"], "x_m": [0.0, 1.0], "y_m": [0.0, 0.0]})
+    win = pd.DataFrame({"point": ["A", "B"], "t_start_s": [0.0, 10.0], "t_end_s": [10.0, 20.0]})
+    pos = pd.DataFrame({"t_s": [-1.0, 0.0, 9.99, 10.0, 19.99, 20.0], "x_m": 0.0, "y_m": 0.0})
+    out, excl = align_static(pos, win, pts)
+    assert out["point"].tolist() == ["A", "A", "B", "B"]
+    assert out["x_gt_m"].tolist() == [0.0, 0.0, 1.0, 1.0]
+    assert excl == {"outside_static_windows": 2}
+
+
+def test_nearest_point():
+    pts = pd.DataFrame({"point": ["A", "B"], "x_m": [0.0, 10.0], "y_m": [0.0, 0.0]})
+    assert nearest_point(np.array([1.0, 6.0]), np.array([0.0, 0.0]), pts).tolist() == ["A", "B"]
+
+
+@pytest.mark.parametrize("max_gap", [0.05, 10.0])
+def test_interp_at_exact_reference_times(max_gap):
+    tr = np.arange(10.0)
+    _, code = interp_at(tr, tr[:, None] * 2, tr, max_gap)
+    expected_ok = max_gap >= 1.0
+    assert (code == OK).all() == expected_ok

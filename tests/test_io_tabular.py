@@ -1,0 +1,117 @@
+"""Generic CSV/Parquet reader: column maps, units, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.io import READERS, get_reader, read_positions
+from rtls_eval.io.tabular import read_csv, read_parquet
+
+
+def _write(tmp_path, text, name="p.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_units_and_column_map(tmp_path):
+    p = _write(tmp_path, "ts,tag,xx,yy\n1734501537125000000,A,1500,-250\n"
+                         "1734501537145000000,A,1510,-260\n")
+    df, meta = read_csv(p, columns={"t_s": "ts", "id": "tag", "x_m": "xx", "y_m": "yy"},
+                        time_unit="ns", length_unit="mm", system="uwb")
+    assert df["t_s"].tolist() == [1734501537.125, 1734501537.145]
+    np.testing.assert_allclose(df["x_m"], [1.5, 1.51])
+    np.testing.assert_allclose(df["y_m"], [-0.25, -0.26])
+    assert df["id"].tolist() == ["A", "A"] and df["system"].iloc[0] == "uwb"
+    assert np.isnan(df["z_m"]).all()
+    assert (meta.lines_read, meta.rows, dict(meta.skipped)) == (2, 2, {})
+
+
+@pytest.mark.parametrize(("unit", "factor"), [("s", 1), ("ms", 1e-3), ("us", 1e-6)])
+def test_time_units(tmp_path, unit, factor):
+    p = _write(tmp_path, "t_s,x_m,y_m\n1000,1,2\n2000,1,2\n")
+    df, _ = read_csv(p, time_unit=unit)
+    np.testing.assert_allclose(df["t_s"], np.array([1000, 2000]) * factor)
+
+
+def test_cm_and_default_id(tmp_path):
+    p = _write(tmp_path, "t_s,x_m,y_m\n1,150,20\n", name="rig.csv")
+    df, _ = read_csv(p, length_unit="cm")
+    assert df["x_m"].iloc[0] == pytest.approx(1.5)
+    assert df["id"].iloc[0] == "rig"
+    df, _ = read_csv(p, source_name="src")
+    assert df["id"].iloc[0] == "src"
+
+
+def test_parquet_round_trip(tmp_path):
+    raw = pd.DataFrame({"t": [2.0, 1.0], "x": [1.0, 2.0], "y": [3.0, 4.0]})
+    raw.to_parquet(tmp_path / "p.parquet")
+    with pytest.warns(InputWarning, match="not monotonic"):
+        df, meta = read_parquet(tmp_path / "p.parquet", columns={"t_s": "t", "x_m": "x",
+                                                                  "y_m": "y"})
+    assert df["t_s"].tolist() == [1.0, 2.0] and df["x_m"].tolist() == [2.0, 1.0]
+    assert meta.format == "parquet" and meta.notes
+
+
+def test_missing_column_names_it(tmp_path):
+    p = _write(tmp_path, "time,x,y\n1,2,3\n")
+    with pytest.raises(InputError, match="t_s") as ei:
+        read_csv(p, columns={"t_s": "timestamp", "x_m": "x", "y_m": "y"})
+    assert ei.value.path == str(p)
+    with pytest.raises(InputError, match="no column for t_s"):
+        read_csv(p)
+
+
+def test_unknown_canonical_name_in_map(tmp_path):
+    p = _write(tmp_path, "t,x,y\n1,2,3\n")
+    with pytest.raises(InputError, match="unknown canonical column 'xx_m'"):
+        read_csv(p, columns={"t_s": "t", "xx_m": "x", "y_m": "y"})
+
+
+def test_non_numeric_names_line_and_field(tmp_path):
+    p = _write(tmp_path, "t_s,x_m,y_m\n1,2,3\n2,2,3\n3,abc,3\n")
+    with pytest.raises(InputError, match=r"p\.csv:4.*field 'x_m'.*'abc'") as ei:
+        read_csv(p)
+    assert (ei.value.line, ei.value.field) == (4, "x_m")
+
+
+def test_nan_positions_counted_not_dropped_silently(tmp_path):
+    p = _write(tmp_path, "t_s,x_m,y_m\n1,2,3\n2,,3\n3,1,\n4,1,1\n,1,1\n")
+    with pytest.warns(InputWarning, match="first on line 3"):
+        df, meta = read_csv(p)
+    assert len(df) == 2
+    assert dict(meta.skipped) == {"nan_time": 1, "nan_position": 2}
+    assert meta.lines_read - meta.rows == sum(meta.skipped.values())
+
+
+def test_duplicate_timestamps_kept_and_noted(tmp_path):
+    p = _write(tmp_path, "t_s,id,x_m,y_m\n1,a,2,3\n1,a,2,3\n2,a,1,1\n")
+    df, meta = read_csv(p)
+    assert len(df) == 3 and "duplicate" in meta.notes[0]
+
+
+def test_bad_units_and_formats(tmp_path):
+    p = _write(tmp_path, "t_s,x_m,y_m\n1,2,3\n")
+    with pytest.raises(InputError, match="unknown length unit 'inch'; allowed: m, cm, mm"):
+        read_csv(p, length_unit="inch")
+    with pytest.raises(InputError, match="unknown time unit 'min'"):
+        read_csv(p, time_unit="min")
+    with pytest.raises(InputError, match=r"unknown format 'xml'; allowed: .*csv"):
+        get_reader("xml")
+
+
+def test_missing_and_empty_files(tmp_path):
+    with pytest.raises(InputError, match="file not found"):
+        read_csv(tmp_path / "nope.csv")
+    with pytest.raises(InputError, match="empty"):
+        read_csv(_write(tmp_path, ""))
+
+
+def test_registry_dispatch(tmp_path):
+    p = _write(tmp_path, "t_s,x_m,y_m\n1,2,3\n")
+    assert {"csv", "parquet"} <= set(READERS)
+    df, meta = read_positions("csv", str(p), system="cv")
+    assert df["system"].iloc[0] == "cv" and meta.format == "csv"

@@ -1,0 +1,182 @@
+"""End to end on the README's manifest example: every figure against plain numpy."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import rtls_eval
+from conftest import POINTS, ROUTE, WINDOWS
+from rtls_eval.exceptions import AlignmentError, InputError, InputWarning
+
+
+def _stats_ok(stats: dict, err: np.ndarray) -> None:
+    assert stats["mean"] == pytest.approx(err.mean(), rel=1e-12)
+    assert stats["std"] == pytest.approx(err.std(ddof=1), rel=1e-12)
+    assert stats["median"] == pytest.approx(np.median(err), rel=1e-12)
+    assert stats["max"] == pytest.approx(err.max(), rel=1e-12)
+    assert stats["rmse"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-9)
+    assert stats["p999"] == pytest.approx(np.percentile(err, 99.9), rel=1e-12)
+
+
+def test_example_manifest_runs_and_matches_numpy(example):
+    manifest, frames = example
+    res = rtls_eval.evaluate(manifest)
+    doc = res.to_dict()
+    assert [c["name"] for c in doc["configurations"]] == [
+        "UWB (tripod)", "UWB", "CV", "UWB vs reference trajectory", "mobile case"]
+
+    # Static: samples in half-open windows against the window's point (mm -> m).
+    u = frames["uwb_static_tripod"]
+    t, x, y = u["timestamp"].to_numpy(), u["x"].to_numpy() / 1000, u["y"].to_numpy() / 1000
+    err, inside = [], np.zeros(t.size, bool)
+    for _, w in WINDOWS.iterrows():
+        m = (t >= w.t_start_s) & (t < w.t_end_s)
+        inside |= m
+        p = POINTS.set_index("point").loc[w.point]
+        err.append(np.hypot(x[m] - p.x_m, y[m] - p.y_m))
+    err_s = np.concatenate(err)
+    c = res["UWB (tripod)"]
+    assert c.n == err_s.size
+    assert c.excluded == {"outside_static_windows": int((~inside).sum())}
+    _stats_ok(doc["configurations"][0]["stats_m"], err_s)
+    gt2 = POINTS.set_index("point").loc["P2"]
+    m2 = (t >= WINDOWS.t_start_s[1]) & (t < WINDOWS.t_end_s[1])
+    assert c.points["P2"].mean == pytest.approx(np.hypot(x[m2] - gt2.x_m, y[m2] - gt2.y_m).mean())
+    assert c.stats.bias_x == pytest.approx(np.mean(np.concatenate(
+        [x[(t >= w.t_start_s) & (t < w.t_end_s)] - POINTS.set_index("point").loc[w.point].x_m
+         for _, w in WINDOWS.iterrows()])))
+
+    # Mobile along the route: GT linear in time between passage times.
+    rxy = POINTS.set_index("point").loc[ROUTE.point, ["x_m", "y_m"]].to_numpy()
+    mob = {}
+    for name, key, scale, tcol in (("UWB", "uwb_mobile", 1000, "timestamp"),
+                                   ("CV", "cv_mobile", 1, "t")):
+        f = frames[key]
+        tt = f[tcol].to_numpy()
+        on = (tt >= ROUTE.t_s.iloc[0]) & (tt <= ROUTE.t_s.iloc[-1])
+        gx = np.interp(tt[on], ROUTE.t_s, rxy[:, 0])
+        gy = np.interp(tt[on], ROUTE.t_s, rxy[:, 1])
+        e = np.hypot(f.x.to_numpy()[on] / scale - gx, f.y.to_numpy()[on] / scale - gy)
+        c = res[name]
+        assert c.n == e.size
+        assert c.excluded == {"outside_route": int((~on).sum())}
+        np.testing.assert_allclose(c.values_m, e, rtol=1e-12)
+        mob[name] = (tt[on], f.x.to_numpy()[on] / scale, f.y.to_numpy()[on] / scale)
+
+    # Mobile delta: CV interpolated at UWB times, not across CV gaps > 0.5 s.
+    tu, xu, yu = mob["UWB"]
+    tc, xc, yc = mob["CV"]
+    j = np.searchsorted(tc, tu, side="right")
+    ok = (j > 0) & (j < tc.size) | (tu == tc[-1])
+    jj = np.clip(j, 1, tc.size - 1)
+    ok &= (tc[jj] - tc[jj - 1]) <= 0.5
+    d = np.hypot(np.interp(tu, tc, xc) - xu, np.interp(tu, tc, yc) - yu)[ok]
+    c = res["mobile case"]
+    np.testing.assert_allclose(c.values_m, d, rtol=1e-12)
+    assert sum(c.excluded.values()) == int((~ok).sum())
+    assert c.excluded["a_gap"] > 0
+
+    # Reference trajectory (ns), evaluation window, no interpolation across the 3 s gap.
+    tr = frames["trajectory"]
+    ls = frames["ls"]
+    tref = tr.timestamp.to_numpy() / 1e9
+    tl = ls.timestamp.to_numpy() / 1e9
+    win = (tl >= 1734501537.125) & (tl <= 1734501676.875)
+    k = np.searchsorted(tref, tl, side="right")
+    kk = np.clip(k, 1, tref.size - 1)
+    usable = win & (k > 0) & (k < tref.size) & ((tref[kk] - tref[kk - 1]) <= 1.0)
+    e = np.hypot(ls.x.to_numpy() - np.interp(tl, tref, tr.x.to_numpy()),
+                 ls.y.to_numpy() - np.interp(tl, tref, tr.y.to_numpy()))[usable]
+    c = res["UWB vs reference trajectory"]
+    assert c.n == e.size
+    assert c.stats.rmse == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-9)
+    assert c.excluded["outside_window"] == int((~win).sum())
+    assert c.excluded["reference_gap"] == int((win & ~usable).sum())
+
+
+def test_static_delta_is_distance_of_point_means(tmp_path):
+    pts = pd.DataFrame({"point": ["A", "B"], "x_m": [0.0, 5.0], "y_m": [0.0, 0.0]})
+    pts.to_csv(tmp_path / "p.csv", index=False)
+    pd.DataFrame({"point": ["A", "B"], "t_start_s": [0.0, 10.0], "t_end_s": [5.0, 15.0]}).to_csv(
+        tmp_path / "w.csv", index=False)
+    t = np.array([1.0, 2.0, 3.0, 11.0, 12.0])
+    pd.DataFrame({"t_s": t, "x_m": [0.1, 0.3, 0.2, 5.0, 5.0], "y_m": [0, 0, 0, 0.4, 0.2]}).to_csv(
+        tmp_path / "u.csv", index=False)
+    pd.DataFrame({"t_s": t, "x_m": [0.0, 0.0, 0.0, 5.3, 5.3], "y_m": [0, 0, 0, 0.7, 0.7]}).to_csv(
+        tmp_path / "c.csv", index=False)
+    (tmp_path / "m.toml").write_text('''
+[ground_truth]
+points = "p.csv"
+[sources.u]
+system = "uwb"
+format = "csv"
+path = "u.csv"
+[sources.c]
+system = "cv"
+format = "csv"
+path = "c.csv"
+[[static]]
+name = "U"
+source = "u"
+windows = "w.csv"
+[[static]]
+name = "C"
+source = "c"
+windows = "w.csv"
+[[delta]]
+name = "static case"
+a = "C"
+b = "U"
+''')
+    res = rtls_eval.evaluate(tmp_path / "m.toml")
+    c = res["static case"]
+    np.testing.assert_allclose(c.values_m, [0.2, np.hypot(0.3, 0.4)], rtol=1e-12)
+    assert c.n == 2
+
+
+def test_zero_usable_samples_names_configuration(example):
+    manifest, _ = example
+    text = manifest.read_text().replace('route = "route.csv"                      #',
+                                        'route = "late.csv" #')
+    manifest.write_text(text)
+    pd.DataFrame({"point": ["P1", "P2"], "t_s": [1.0e9, 1.0e9 + 5]}).to_csv(
+        manifest.parent / "late.csv", index=False)
+    with pytest.raises(AlignmentError, match=r"'UWB' has no usable sample.*outside_route"):
+        rtls_eval.evaluate(manifest)
+
+
+def test_mm_declared_as_m_warns(example):
+    manifest, _ = example
+    text = manifest.read_text()
+    text = text.replace('path = "uwb_static_tripod.csv"\ncolumns = { t_s = "timestamp", id = '
+                        '"tag", x_m = "x", y_m = "y" }\nlength_unit = "mm"',
+                        'path = "uwb_static_tripod.csv"\ncolumns = { t_s = "timestamp", id = '
+                        '"tag", x_m = "x", y_m = "y" }\nlength_unit = "m"')
+    manifest.write_text(text)
+    with pytest.warns(InputWarning, match="mm data declared as m"):
+        res = rtls_eval.evaluate(manifest)
+    assert any("exceeds the site's extent" in w for w in res.warnings)
+
+
+def test_nan_positions_counted_in_excluded(example):
+    manifest, frames = example
+    f = frames["uwb_static_tripod"].astype({"x": "float64"})
+    f.loc[[3, 4, 200], "x"] = np.nan
+    f.to_csv(Path(manifest).parent / "uwb_static_tripod.csv", index=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InputWarning)
+        res = rtls_eval.evaluate(manifest)
+    assert res["UWB (tripod)"].excluded["nan_position"] == 3
+    assert res.sources["uwb_tripod"].skipped == {"nan_position": 3}
+
+
+def test_delta_mixing_static_and_mobile_is_an_error(example):
+    manifest, _ = example
+    manifest.write_text(manifest.read_text().replace('a = "CV"', 'a = "UWB (tripod)"'))
+    with pytest.raises(InputError, match="both must be static or both mobile"):
+        rtls_eval.evaluate(manifest)
