@@ -51,3 +51,45 @@ def test_interp_at_exact_reference_times(max_gap):
     _, code = interp_at(tr, tr[:, None] * 2, tr, max_gap)
     expected_ok = max_gap >= 1.0
     assert (code == OK).all() == expected_ok
+
+
+def test_sorted_fast_paths_equal_general_paths():
+    from rtls_eval.align import align_route, window_index
+    from rtls_eval.io.groundtruth import Route
+
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0, 100, 5000))
+    t[100:110] = t[100]  # ties
+    t0 = np.array([5.0, 20.0, 40.0, 70.0])
+    t1 = np.array([15.0, 40.0, 60.0, 95.0])
+    k_sorted, in_sorted = window_index(t, t0, t1)
+    perm = rng.permutation(t.size)
+    k_gen, in_gen = window_index(t[perm], t0, t1)
+    assert np.array_equal(in_sorted[perm], in_gen)
+    ks = np.full(t.size, -1)
+    ks[in_sorted] = k_sorted
+    kg = np.full(t.size, -1)
+    kg[in_gen] = k_gen
+    assert np.array_equal(ks[perm], kg)
+    # Brute force
+    brute = np.full(t.size, -1)
+    for i, (a, b) in enumerate(zip(t0, t1, strict=True)):
+        brute[(t >= a) & (t < b)] = i
+    assert np.array_equal(ks, brute)
+
+    pts = pd.DataFrame({"point": ["A", "B", "C"], "x_m": [0.0, 10.0, 10.0],
+                        "y_m": [0.0, 0.0, 10.0]})
+    route = Route(("A", "B", "C", "B"), pts.set_index("point").loc[["A", "B", "C", "B"],
+                                                                   ["x_m", "y_m"]].to_numpy(),
+                  np.array([10.0, 30.0, 50.0, 90.0]))
+    pos = pd.DataFrame({"t_s": t, "x_m": 0.0, "y_m": 0.0})
+    a, ea = align_route(pos, route, pts)
+    b, eb = align_route(pos.iloc[perm].reset_index(drop=True), route, pts)
+    assert ea == eb
+    b = b.sort_values("t_s", kind="stable").reset_index(drop=True)
+    np.testing.assert_array_equal(a["x_gt_m"], b["x_gt_m"])
+    np.testing.assert_array_equal(a["point"].astype(str), b["point"].astype(str))
+    # Nearer end of the segment in time: t=19.9 -> A, 20.1 -> B, 70.1 -> B (C->B leg).
+    c, _ = align_route(pd.DataFrame({"t_s": [19.9, 20.1, 69.9, 70.1], "x_m": 0.0, "y_m": 0.0}),
+                       route, pts)
+    assert c["point"].astype(str).tolist() == ["A", "B", "C", "B"]

@@ -39,7 +39,7 @@ def filter_ids(
     """Keep samples whose ``id`` is in ``ids`` (all if None); count the others."""
     if ids is None:
         return pos, {}
-    keep = pos["id"].isin(ids).to_numpy()
+    keep = np.asarray(pos["id"].isin(ids))
     n_out = int((~keep).sum())
     return pos[keep].reset_index(drop=True), ({"other_id": n_out} if n_out else {})
 
@@ -68,35 +68,75 @@ def align_static(
     t = pos["t_s"].to_numpy()
     t0 = windows["t_start_s"].to_numpy()
     t1 = windows["t_end_s"].to_numpy()
-    k = np.searchsorted(t0, t, side="right") - 1
-    inside = k >= 0
-    kk = np.where(inside, k, 0)
-    inside &= t < t1[kk]
-    out = pos[inside].reset_index(drop=True)
-    names = windows["point"].to_numpy(dtype=object)[kk[inside]]
-    gt = points.set_index("point")
-    out["point"] = names
-    out["x_gt_m"] = gt.loc[names, "x_m"].to_numpy(dtype="float64")
-    out["y_gt_m"] = gt.loc[names, "y_m"].to_numpy(dtype="float64")
+    kin, inside = window_index(t, t0, t1)
+    out = _take(pos, inside)
+    names = list(points["point"])
+    wcode = pd.Index(names).get_indexer(windows["point"])  # window -> point index
+    code = wcode[kin]
+    out["point"] = pd.Categorical.from_codes(code, categories=names)
+    out["x_gt_m"] = points["x_m"].to_numpy(dtype="float64")[code]
+    out["y_gt_m"] = points["y_m"].to_numpy(dtype="float64")[code]
     n_out = int((~inside).sum())
     return out, ({"outside_static_windows": n_out} if n_out else {})
 
 
-def nearest_point(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> np.ndarray:
+def window_index(
+    t: np.ndarray, t0: np.ndarray, t1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Window of each sample for sorted, non-overlapping half-open windows [t0, t1).
+
+    Returns
+    -------
+    (k, inside)
+        The window index of each sample inside a window (in sample order) and the mask of
+        those samples. For time-sorted samples only the window edges are searched.
+    """
+    if t.size and bool(np.all(t[1:] >= t[:-1])):
+        i0 = np.searchsorted(t, t0, side="left")
+        i1 = np.searchsorted(t, t1, side="left")
+        delta = np.zeros(t.size + 1, dtype=np.int8)
+        np.add.at(delta, i0, 1)
+        np.add.at(delta, i1, -1)
+        inside = np.cumsum(delta[:-1], dtype=np.int8).astype(bool)
+        k = np.repeat(np.arange(t0.size), i1 - i0)
+        return k, inside
+    k = np.searchsorted(t0, t, side="right") - 1
+    inside = k >= 0
+    kk = np.where(inside, k, 0)
+    inside &= t < t1[kk]
+    return kk[inside], inside
+
+
+def _take(df: pd.DataFrame, mask: np.ndarray) -> pd.DataFrame:
+    """Rows of ``df`` where ``mask``, as a new frame (numpy indexing column by column, which
+    is much faster than a DataFrame take on frames of unconsolidated columns)."""
+    if mask.all():
+        return df.reset_index(drop=True)
+    cols: dict[str, object] = {}
+    for c in df.columns:
+        s = df[c]
+        if isinstance(s.dtype, pd.CategoricalDtype):
+            cols[c] = pd.Categorical.from_codes(s.cat.codes.to_numpy()[mask],
+                                                dtype=s.dtype)
+        else:
+            cols[c] = s.to_numpy()[mask]
+    return pd.DataFrame(cols, copy=False)
+
+
+def nearest_point(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> pd.Categorical:
     """Name of the GT point nearest to each (x, y) [m] (for location-specific statistics)."""
     px = points["x_m"].to_numpy()
     py = points["y_m"].to_numpy()
-    names = points["point"].to_numpy(dtype=object)
-    if len(names) == 0:
-        return np.full(len(x), "", dtype=object)
+    names = list(points["point"])
     best = np.zeros(len(x), dtype=np.intp)
-    best_d = np.full(len(x), np.inf)
-    for j in range(len(names)):  # loop over points (few), vectorised over samples
-        d = (x - px[j]) ** 2 + (y - py[j]) ** 2
-        better = d < best_d
-        best[better] = j
-        best_d[better] = d[better]
-    return names[best]
+    if names:
+        best_d = np.full(len(x), np.inf)
+        for j in range(len(names)):  # loop over points (few), vectorised over samples
+            d = (x - px[j]) ** 2 + (y - py[j]) ** 2
+            better = d < best_d
+            best[better] = j
+            best_d[better] = d[better]
+    return pd.Categorical.from_codes(best, categories=names or [""])
 
 
 def align_route(
@@ -107,14 +147,35 @@ def align_route(
     Samples before the first or after the last passage time are counted as
     ``outside_route``. ``point`` is the route point nearest to the interpolated GT position.
     """
-    x, y, inside = route.position_at(pos["t_s"].to_numpy())
-    out = pos[inside].reset_index(drop=True)
-    out["x_gt_m"] = x[inside]
-    out["y_gt_m"] = y[inside]
-    on_route = points[points["point"].isin(route.points)]
-    out["point"] = nearest_point(x[inside], y[inside], on_route)
-    n_out = int((~inside).sum())
+    t = pos["t_s"].to_numpy()
+    sel = within(t, route.t_s[0], route.t_s[-1])
+    out = pos.iloc[sel].reset_index(drop=True)
+    ti = t[sel]
+    # One complex interpolation gives x (real) and y (imaginary) in a single pass.
+    z = np.interp(ti, route.t_s, route.xy_m[:, 0] + 1j * route.xy_m[:, 1])
+    out["x_gt_m"] = z.real
+    out["y_gt_m"] = z.imag
+    # Location-specific statistics: the nearer (in time) end of the segment being walked.
+    mid = 0.5 * (route.t_s[1:] + route.t_s[:-1])
+    names = list(dict.fromkeys(route.points))
+    vcode = pd.Index(names).get_indexer(list(route.points)).astype(np.int16)
+    if isinstance(sel, slice):  # sorted: the vertex is constant over contiguous runs
+        edges = np.searchsorted(ti, mid, side="left")
+        codes = np.repeat(vcode, np.diff(edges, prepend=0, append=ti.size))
+    else:
+        codes = vcode[np.searchsorted(mid, ti, side="right")]
+    out["point"] = pd.Categorical.from_codes(codes, dtype=pd.CategoricalDtype(names),
+                                             validate=False)
+    n_out = len(t) - len(ti)
     return out, ({"outside_route": n_out} if n_out else {})
+
+
+def within(t: np.ndarray, lo: float, hi: float) -> slice | np.ndarray:
+    """Selector of the samples with ``lo <= t <= hi``: a slice when ``t`` is sorted (as
+    readers return it; no copy), a boolean mask otherwise."""
+    if t.size and bool(np.all(t[1:] >= t[:-1])):
+        return slice(int(np.searchsorted(t, lo, "left")), int(np.searchsorted(t, hi, "right")))
+    return (t >= lo) & (t <= hi)
 
 
 def interp_at(
@@ -174,13 +235,13 @@ def align_trajectory(
     xy, code = interp_at(traj["t_s"].to_numpy(), traj[["x_m", "y_m"]].to_numpy(),
                          pos["t_s"].to_numpy(), max_gap_s)
     ok = code == OK
-    out = pos[ok].reset_index(drop=True)
+    out = _take(pos, ok)
     out["x_gt_m"] = xy[ok, 0]
     out["y_gt_m"] = xy[ok, 1]
     if points is not None and len(points):
         out["point"] = nearest_point(xy[ok, 0], xy[ok, 1], points)
     else:
-        out["point"] = ""
+        out["point"] = pd.Categorical.from_codes(np.zeros(len(out), np.int8), categories=[""])
     excluded = {}
     for reason, c in (("outside_reference", OUTSIDE), ("reference_gap", GAP)):
         n = int((code == c).sum())

@@ -236,7 +236,7 @@ def _prepare(
     excl.update(e)
     df, e = apply_window(df, spec.window)
     excl.update(e)
-    return df.copy(), excl
+    return df, excl
 
 
 def _route(mo: MobileSpec, points: pd.DataFrame) -> Route:
@@ -282,7 +282,7 @@ def _finish(
 def _pick_id(df: pd.DataFrame, want: str | None, cfg: str, side: str) -> pd.DataFrame:
     if want is not None:
         return df[df["id"] == want]
-    if df["id"].nunique() > 1 and df.duplicated("t_s").any():
+    if df["id"].nunique() > 1 and bool(df["t_s"].duplicated().any()):
         raise InputError(
             f"configuration {cfg!r} has several ids at the same time; the delta needs one "
             f"person: set {side}_id in the [[delta]] table (ids: "

@@ -171,8 +171,8 @@ class Route:
             Coordinates [m] and a mask of the samples within the route's time span.
         """
         t = np.asarray(t, dtype="float64")
-        x = np.interp(t, self.t_s, self.xy_m[:, 0])
-        y = np.interp(t, self.t_s, self.xy_m[:, 1])
+        z = np.interp(t, self.t_s, self.xy_m[:, 0] + 1j * self.xy_m[:, 1])
+        x, y = z.real.copy(), z.imag.copy()
         inside = (t >= self.t_s[0]) & (t <= self.t_s[-1])
         return x, y, inside
 

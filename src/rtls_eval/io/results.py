@@ -18,6 +18,11 @@ import orjson
 from rtls_eval.pipeline import CampaignResult
 from rtls_eval.tables import table3, to_csv, to_markdown
 
+#: Columns of the per-sample error files (the rest is derivable or constant).
+ERROR_FILE_COLUMNS: tuple[str, ...] = (
+    "t_s", "id", "camera", "x_m", "y_m", "point", "x_gt_m", "y_gt_m", "error_m", "delta_m",
+)
+
 
 def slug(name: str) -> str:
     """File-system-safe name of a configuration: ``"UWB (tripod)" -> "UWB_tripod"``."""
@@ -59,7 +64,8 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
     written["table3"] = out / "tables" / "table3.csv"
     for cfg in result.configurations:
         p = out / "errors" / f"{slug(cfg.name)}.parquet"
-        cfg.data.to_parquet(p, index=False)
+        cols = [c for c in ERROR_FILE_COLUMNS if c in cfg.data.columns]
+        cfg.data[cols].to_parquet(p, index=False)
         written[f"errors:{cfg.name}"] = p
     (out / "results.json").write_bytes(dumps(doc))
     written["results"] = out / "results.json"

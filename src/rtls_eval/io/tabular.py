@@ -104,6 +104,24 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
     return numeric(raw, column, path=path, field=column) * factor
 
 
+def labels(s: pd.Series) -> pd.Categorical:
+    """A label column (ids, cameras) as a Categorical of strings.
+
+    Factorises in the column's own dtype (fast for integer tag ids), then names the
+    categories as strings; missing labels become the string "nan".
+    """
+    codes, uniques = pd.factorize(s, use_na_sentinel=False)
+    cats = pd.Index([str(u) for u in uniques])
+    if cats.has_duplicates:  # e.g. 1 and "1" in one column
+        return pd.Categorical(s.astype(str))
+    return pd.Categorical.from_codes(codes, categories=cats)
+
+
+def constant_labels(value: str, n: int) -> pd.Categorical:
+    """A Categorical of ``n`` copies of ``value``."""
+    return pd.Categorical.from_codes(np.zeros(n, dtype=np.int8), categories=[value])
+
+
 def resolve_columns(
     raw: pd.DataFrame,
     columns: Mapping[str, str] | None,
@@ -164,6 +182,19 @@ def sort_by_time(
     return df
 
 
+def duplicate_times(df: pd.DataFrame) -> int:
+    """Number of samples repeating the (id, t_s) of an earlier sample, for a time-sorted
+    frame (cheap: only runs of equal times are examined)."""
+    t = df["t_s"].to_numpy()
+    if t.size < 2:
+        return 0
+    same = np.flatnonzero(t[1:] == t[:-1])
+    if same.size == 0:
+        return 0
+    rows = np.unique(np.concatenate([same, same + 1]))
+    return int(df.iloc[rows].duplicated(["id", "t_s"]).sum())
+
+
 def to_positions(
     raw: pd.DataFrame,
     *,
@@ -186,23 +217,23 @@ def to_positions(
     n = len(raw)
     t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path)
     data: dict[str, object] = {"t_s": t}
-    data["system"] = np.full(n, system, dtype=object)
+    data["system"] = constant_labels(system, n)
     if "id" in cmap:
-        data["id"] = raw[cmap["id"]].astype(str).to_numpy(dtype=object)
+        data["id"] = labels(raw[cmap["id"]])
     else:
-        data["id"] = np.full(n, source_name or Path(path).stem, dtype=object)
+        data["id"] = constant_labels(source_name or Path(path).stem, n)
     for c in ("x_m", "y_m", "z_m"):
         if c in cmap:
             data[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf
         else:
             data[c] = np.full(n, np.nan)
     if "camera" in cmap:
-        data["camera"] = raw[cmap["camera"]].astype(str).to_numpy(dtype=object)
+        data["camera"] = labels(raw[cmap["camera"]])
     if "quality" in cmap:
         data["quality"] = numeric(raw, cmap["quality"], path=path, field=cmap["quality"])
     if "t_rx_s" in cmap:
         data["t_rx_s"] = times_to_seconds(raw, cmap["t_rx_s"], time_unit, path=path)
-    df = pd.DataFrame(data)
+    df = pd.DataFrame(data, copy=False)  # no block consolidation: one array per column
     skipped: dict[str, int] = {}
     nan_t = np.isnan(t)
     nan_xy = ~nan_t & (np.isnan(df["x_m"].to_numpy()) | np.isnan(df["y_m"].to_numpy()))
@@ -223,10 +254,9 @@ def to_positions(
         notes.append(msg)
         df = df[keep].reset_index(drop=True)
     df = sort_by_time(df, path=path, notes=notes)
-    if len(df) > 1:
-        dup = df.duplicated(["id", "t_s"]).to_numpy()
-        if dup.any():
-            notes.append(f"{int(dup.sum())} duplicate timestamp(s) within one id kept")
+    n_dup = duplicate_times(df)
+    if n_dup:
+        notes.append(f"{n_dup} duplicate timestamp(s) within one id kept")
     meta = ReadMeta(format=fmt, path=str(path), lines_read=n, rows=len(df), skipped=skipped,
                     notes=tuple(notes))
     return df, meta

@@ -1,0 +1,112 @@
+"""Pipeline benchmarks (issue: core pipeline). Prints ratios measured in this run.
+
+1. End-to-end ``rtls-eval fit`` of a simulated campaign with about 10^7 UWB samples (Parquet
+   sources): wall time and peak memory of the process, and the ratio to the floor of just
+   reading the same Parquet files.
+2. Mobile alignment throughput: :func:`rtls_eval.align.align_route` against a bare
+   ``np.interp`` of x and y on the same arrays.
+
+Run: ``.venv/bin/python benchmarks/bench_pipeline.py [--uwb-samples N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.align import align_route
+from rtls_eval.io.groundtruth import Route
+from rtls_eval.simulate import SimulationSettings, simulate_campaign
+from rtls_eval.site import derive_layout
+
+
+def best_of(fn, repeat: int = 5) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_fit(n_uwb: int) -> None:
+    # Two static UWB sessions (tripod, human) of 11 points at 50 Hz carry ~all UWB samples.
+    dwell = n_uwb / (2 * 11 * 50.0)
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        manifest = simulate_campaign(d, settings=SimulationSettings(dwell_s=dwell),
+                                     fmt="parquet")
+        t_sim = time.perf_counter() - t
+        files = sorted(Path(d).glob("*.parquet"))
+        n_rows = {f.name: len(pd.read_parquet(f)) for f in files}
+        uwb = sum(v for k, v in n_rows.items() if k.startswith("uwb"))
+        t_read = best_of(lambda: [pd.read_parquet(f) for f in files], repeat=3)
+        code = (
+            "import resource, sys, time\n"
+            "from rtls_eval.cli import main\n"
+            "t = time.perf_counter()\n"
+            "try:\n"
+            f"    main(['fit', {str(manifest)!r}, '--out', {d + '/out'!r}, '-q'])\n"
+            "except SystemExit:\n"
+            "    pass\n"
+            "print('WALL', time.perf_counter() - t)\n"
+            "print('RSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        )
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           check=True)
+        vals = dict(line.split() for line in r.stdout.splitlines()
+                    if line.startswith(("WALL", "RSS")))
+        wall = float(vals["WALL"])
+        rss_gb = int(vals["RSS"]) * 1024 / 1e9
+        print(f"fit end-to-end: {uwb:,} UWB samples ({sum(n_rows.values()):,} rows in all), "
+              f"simulated in {t_sim:.1f} s")
+        print(f"  wall {wall:.2f} s (target < 15 s), peak RSS {rss_gb:.2f} GB (target < 3 GB)")
+        print(f"  ratio to reading the Parquet files alone ({t_read:.2f} s): "
+              f"{wall / t_read:.1f}x")
+
+
+def bench_align(n: int) -> None:
+    gt = derive_layout().points
+    names = list(gt["point"]) + list(gt["point"])[-2::-1]
+    xy = gt.set_index("point").loc[names, ["x_m", "y_m"]].to_numpy()
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    ts = np.concatenate([[0.0], np.cumsum(seg)])
+    route = Route(tuple(names), xy, ts)
+    rng = np.random.default_rng(0)
+    t = np.sort(rng.uniform(-1.0, ts[-1] + 1.0, n))
+    pos = pd.DataFrame({"t_s": t, "system": "uwb", "id": "1", "x_m": rng.normal(size=n),
+                        "y_m": rng.normal(size=n), "z_m": np.nan})
+
+    def bare() -> None:
+        np.interp(t, ts, xy[:, 0])
+        np.interp(t, ts, xy[:, 1])
+
+    t_bare = best_of(bare)
+    t_ours = best_of(lambda: align_route(pos, route, gt))
+    print(f"mobile alignment, {n:,} samples on a {len(names)}-vertex route:")
+    print(f"  bare np.interp x+y {n / t_bare / 1e6:.1f} M samples/s, align_route "
+          f"{n / t_ours / 1e6:.1f} M samples/s: {t_bare / t_ours:.2f}x of bare "
+          f"(target >= 0.5x)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--uwb-samples", type=int, default=10_000_000)
+    ap.add_argument("--align-samples", type=int, default=10_000_000)
+    a = ap.parse_args()
+    bench_align(a.align_samples)
+    bench_fit(a.uwb_samples)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    print(f"(benchmark process peak RSS {rss:.2f} GB)")
+
+
+if __name__ == "__main__":
+    main()
