@@ -87,3 +87,45 @@ def test_simulate_command(tmp_path, capsys):
 def test_usage_errors_exit_2(args, capsys):
     code, _, _ = run(args, capsys)
     assert code == 2
+
+
+def test_fit_writes_model_tables_and_models_json(tmp_path, capsys):
+    from rtls_eval.models.error_model import ErrorModel
+
+    code, out, _ = run(["fit", "--out", str(tmp_path / "r"), "--levels", "95",
+                        "--bootstrap", "200"], capsys)
+    assert code == 0
+    assert "Table 4" in out and "Table 5" in out and "Table 6" in out
+    doc = json.loads((tmp_path / "r" / "results.json").read_text())
+    hum = next(c for c in doc["configurations"] if c["name"] == "UWB (human)")
+    assert set(hum["gamma"]) >= {"shape", "scale_m", "skewness_sample", "skewness_model",
+                                 "gof_mse", "ks", "ad", "cvm", "se_shape", "ci"}
+    assert set(hum["percentiles"]) == {"99.9", "95", "90"}
+    p = hum["percentiles"]["99.9"]
+    assert p["deviation_m"] == pytest.approx(p["estimated_m"] - p["experimental_m"])
+    assert doc["safety_margins"]["nominal"]["static"]["50"] == hum["stats_m"]["median"]
+    m = ErrorModel.from_json(tmp_path / "r" / "models.json", "UWB (human)")
+    assert m.params["shape"] == hum["gamma"]["shape"]
+    t5 = pd.read_csv(tmp_path / "r" / "tables" / "table5.csv", index_col=0)
+    assert len(t5) == 9
+    cmp_ = pd.read_csv(tmp_path / "r" / "tables" / "models_UWB_human.csv")
+    assert set(cmp_["family"]) == {"gamma", "rayleigh", "weibull", "lognormal", "gauss+gamma"}
+
+
+def test_zero_errors_need_min_error(tmp_path, capsys):
+    pts = "point,x_m,y_m\nA,0,0\n"
+    (tmp_path / "p.csv").write_text(pts)
+    (tmp_path / "w.csv").write_text("point,t_start_s,t_end_s\nA,0,10\n")
+    (tmp_path / "c.csv").write_text("t_s,x_m,y_m\n1,0,0\n2,0.025,0\n3,0,0.05\n4,0.025,0.025\n")
+    man = tmp_path / "m.toml"
+    man.write_text('[ground_truth]\npoints = "p.csv"\n[sources.c]\nsystem = "cv"\n'
+                   'format = "csv"\npath = "c.csv"\n[[static]]\nname = "CV"\nsource = "c"\n'
+                   'windows = "w.csv"\n')
+    code, _, err = run(["fit", str(man), "--out", str(tmp_path / "o")], capsys)
+    assert code == 1 and "'CV'" in err and "1 zero" in err and "min_error_m" in err
+    man.write_text(man.read_text() + "min_error_m = 0.0125\n")
+    code, _, _ = run(["fit", str(man), "--out", str(tmp_path / "o"), "--bootstrap", "0"],
+                     capsys)
+    assert code == 0
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert doc["configurations"][0]["gamma"]["n_floored"] == 1

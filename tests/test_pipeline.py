@@ -133,7 +133,7 @@ name = "static case"
 a = "C"
 b = "U"
 ''')
-    res = rtls_eval.evaluate(tmp_path / "m.toml")
+    res = rtls_eval.evaluate(tmp_path / "m.toml", models=False)
     c = res["static case"]
     np.testing.assert_allclose(c.values_m, [0.2, np.hypot(0.3, 0.4)], rtol=1e-12)
     assert c.n == 2

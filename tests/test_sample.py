@@ -67,3 +67,24 @@ def test_table2_layout_is_self_consistent():
     assert np.all((gaps > 1.8) & (gaps < 2.3))
     assert abs(xy.loc["GT1", "y_m"] - xy.loc["GT2", "y_m"]) < 0.05  # cross aisle
     assert len(TABLE2) == 11
+
+
+def test_fitted_models_cover_the_generating_table4_values(sample_result):
+    for c in sample_result.configurations:
+        a, b = PAPER_TABLE4_CM[c.name]
+        assert c.ci is not None, c.name
+        assert c.ci.shape[0] <= a <= c.ci.shape[1], (c.name, c.ci.shape, a)
+        assert c.ci.scale[0] <= b / 100 <= c.ci.scale[1], (c.name, c.ci.scale, b)
+
+
+def test_table6_follows_the_rule_on_the_sample(sample_result):
+    s = sample_result.safety
+    assert s is not None
+    assert s.sources == {"static": "UWB (human)", "mobile": "UWB mobile",
+                         "static_delta": "static case", "mobile_delta": "mobile case"}
+    hum = sample_result["UWB (human)"]
+    mc = sample_result["mobile case"]
+    assert s.nominal["static"][50.0] == hum.stats.median
+    assert s.nominal["static"][99.9] == hum.stats.p999
+    assert s.hazard["mobile"][90.0] == pytest.approx(
+        sample_result["UWB mobile"].stats.p90 + mc.stats.max, rel=1e-15)

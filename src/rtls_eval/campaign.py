@@ -21,14 +21,15 @@ from rtls_eval.exceptions import InputError
 from rtls_eval.io import COMMON_OPTIONS, get_reader
 from rtls_eval.schema import LENGTH_UNITS, TIME_UNITS
 
-_TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta"}
+_TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety"}
+_SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", *COMMON_OPTIONS} - {"source_name"}
-_CONFIG_COMMON = {"name", "label", "source", "window"}
+_CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s"}
-_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id"}
+_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s"}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
@@ -96,6 +97,7 @@ class StaticSpec:
     windows: Path
     time_unit: str = "s"
     window: tuple[float, float] | None = None
+    min_error_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -109,6 +111,7 @@ class MobileSpec:
     reference: ReferenceSpec | None = None
     window: tuple[float, float] | None = None
     max_gap_s: float = DEFAULT_MAX_GAP_S
+    min_error_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,7 @@ class DeltaSpec:
     max_gap_s: float = DEFAULT_MAX_GAP_S
     a_id: str | None = None
     b_id: str | None = None
+    min_error_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,7 @@ class Campaign:
     mobile: tuple[MobileSpec, ...]
     delta: tuple[DeltaSpec, ...]
     site_extent_m: float | None = None
+    safety: Mapping[str, str] = field(default_factory=dict)
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -208,6 +213,14 @@ class _Ctx:
         if not t1 > t0:
             raise self.err("window t_end_s must be after t_start_s", f"{key}.t_end_s")
         return (t0, t1)
+
+    def floor(self, v: Any, key: str) -> float | None:
+        if v is None:
+            return None
+        f = self.num(v, key)
+        if not f > 0:
+            raise self.err(f"min_error_m must be positive, got {f}", key)
+        return f
 
     def gap(self, v: Any, key: str) -> float:
         g = self.num(v, key)
@@ -314,6 +327,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             windows=c.file(c.need(t, "windows", key), f"{key}.windows"),
             time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
             window=c.window(t.get("window"), f"{key}.window"),
+            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
         ))
 
     mobile: list[MobileSpec] = []
@@ -331,6 +345,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             source=src(c.need(t, "source", key), f"{key}.source"),
             route=route, reference=ref, window=c.window(t.get("window"), f"{key}.window"),
             max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
+            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
         ))
 
     names_so_far = [st.name for st in static] + [mo.name for mo in mobile]
@@ -352,19 +367,24 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
             a_id=None if t.get("a_id") is None else str(t["a_id"]),
             b_id=None if t.get("b_id") is None else str(t["b_id"]),
+            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
         ))
 
     seen = _unique(c, [*names_so_far, *(d.name for d in delta)])
     if not seen:
         raise c.err("no configuration: add [[static]], [[mobile]] or [[delta]] tables",
                     "manifest")
+    safety = dict(c.keys(doc.get("safety", {}), _SAFETY_KEYS, "safety"))
+    for k, v in safety.items():
+        if c.str_(v, f"safety.{k}") not in seen:
+            raise c.err(f"unknown configuration {v!r}", f"safety.{k}")
     return Campaign(
         name=name, path=path, points_path=points_path,
         points_columns=c.columns(gt.get("columns"), "ground_truth.columns"),
         points_length_unit=gt_lu, sources=sources, static=tuple(static),
         mobile=tuple(mobile), delta=tuple(delta),
         site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
-        raw=doc,
+        safety=safety, raw=doc,
     )
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ import pandas as pd
 from rtls_eval import __version__
 from rtls_eval.align import align_route, align_static, align_trajectory, apply_window, filter_ids
 from rtls_eval.campaign import Campaign, DeltaSpec, MobileSpec, StaticSpec, load_campaign
-from rtls_eval.exceptions import AlignmentError, InputError, InputWarning
+from rtls_eval.exceptions import AlignmentError, FitError, InputError, InputWarning
 from rtls_eval.io import ReadMeta, read_positions
 from rtls_eval.io.groundtruth import (
     Route,
@@ -36,8 +36,19 @@ from rtls_eval.metrics import (
     static_delta,
     summarize_by_point,
 )
+from rtls_eval.models.bootstrap import BootstrapCI, bootstrap_gamma
+from rtls_eval.models.compare import ModelFit, compare_models
+from rtls_eval.models.gamma import GammaFit, fit_gamma
+from rtls_eval.safety import SafetyMargins, safety_margins
 
-Progress = Callable[[str], None]
+#: Progress callback: ``progress(message)`` before a step, or
+#: ``progress(message, done, total)`` during a long one.
+Progress = Callable[..., None]
+
+#: Percentile levels of Table 5 [%] (more can be asked for).
+DEFAULT_LEVELS: tuple[float, ...] = (99.9, 90.0)
+#: Largest sample used for the model-comparison table (an evenly spaced subsample).
+COMPARE_MAX_N = 200_000
 
 
 @dataclass(frozen=True)
@@ -74,6 +85,13 @@ class ConfigurationResult:
     stats: SummaryStats
     points: Mapping[str, SummaryStats]
     data: pd.DataFrame = field(repr=False)
+    scenario: str = ""
+    min_error_m: float | None = None
+    gamma: GammaFit | None = None
+    ci: BootstrapCI | None = None
+    models: tuple[ModelFit, ...] = ()
+    models_n: int = 0
+    levels: tuple[float, ...] = DEFAULT_LEVELS
 
     @property
     def values_m(self) -> np.ndarray:
@@ -97,7 +115,43 @@ class ConfigurationResult:
         if not math.isnan(s.bias_x):
             d["bias_m"] = [s.bias_x, s.bias_y]
             d["cov_m2"] = [[s.cov_xx, s.cov_xy], [s.cov_xy, s.cov_yy]]
+        d["scenario"] = self.scenario
+        if self.gamma is not None:
+            g = self.gamma.to_dict()
+            g["scale_m"] = g.pop("scale")
+            g["se_scale_m"] = g.pop("se_scale")
+            g["mean_m"] = g.pop("mean")
+            g["var_m2"] = g.pop("var")
+            if self.ci is not None:
+                g["ci"] = self.ci.to_dict()
+            d["gamma"] = g
+            d["percentiles"] = {
+                f"{lv:g}": {"experimental_m": e, "estimated_m": m, "deviation_m": m - e}
+                for lv, (e, m) in self.percentile_pairs().items()
+            }
+        if self.models:
+            d["model_comparison"] = {
+                "n_used": self.models_n,
+                "ranking": [{"family": m.family, "params": m.params, "k": m.k,
+                             "loglik": m.loglik, "aic": m.aic, "bic": m.bic,
+                             "gof_mse": m.gof_mse, "ks": m.ks} for m in self.models],
+            }
         return d
+
+    def experimental_percentile(self, level: float) -> float:
+        """Empirical percentile of the errors [m] (linear interpolation; 50 is the median)."""
+        key = {50.0: "p50", 75.0: "p75", 90.0: "p90", 95.0: "p95", 99.0: "p99",
+               99.9: "p999"}.get(float(level))
+        if key is not None:
+            return float(getattr(self.stats, key))
+        return float(np.percentile(self.values_m, level))
+
+    def percentile_pairs(self) -> dict[float, tuple[float, float]]:
+        """Table 5: level [%] -> (experimental [m], estimated by the Gamma model [m])."""
+        if self.gamma is None:
+            return {}
+        return {lv: (self.experimental_percentile(lv), float(self.gamma.ppf(lv / 100.0)))
+                for lv in self.levels}
 
 
 @dataclass(frozen=True)
@@ -109,6 +163,7 @@ class CampaignResult:
     configurations: tuple[ConfigurationResult, ...]
     sources: Mapping[str, ReadMeta]
     warnings: tuple[str, ...] = ()
+    safety: SafetyMargins | None = None
 
     def __getitem__(self, name: str) -> ConfigurationResult:
         for c in self.configurations:
@@ -126,6 +181,7 @@ class CampaignResult:
             "configurations": [c.to_dict() for c in self.configurations],
             "sources": {k: v.to_dict() for k, v in self.sources.items()},
             "warnings": list(self.warnings),
+            "safety_margins": None if self.safety is None else self.safety.to_dict(),
         }
 
 
@@ -137,7 +193,15 @@ def _site_extent(campaign: Campaign, points: pd.DataFrame) -> float:
 
 
 def evaluate(
-    campaign: Campaign | str | Path, *, progress: Progress | None = None
+    campaign: Campaign | str | Path,
+    *,
+    models: bool = True,
+    levels: tuple[float, ...] = DEFAULT_LEVELS,
+    bootstrap: int = 1000,
+    bootstrap_method: str = "block",
+    compare: bool = True,
+    seed: int = 0,
+    progress: Progress | None = None,
 ) -> CampaignResult:
     """Evaluate every configuration of a campaign.
 
@@ -145,6 +209,18 @@ def evaluate(
     ----------
     campaign
         A :class:`~rtls_eval.campaign.Campaign` or the path of its manifest.
+    models
+        Fit the Gamma models (Tables 4-6). False: errors and statistics only (Table 3).
+    levels
+        Percentile levels of Table 5 [%].
+    bootstrap
+        Resamples for the confidence intervals (0: none).
+    bootstrap_method
+        "block" (GT points for static configurations, time blocks for mobile ones) or "iid".
+    compare
+        Also fit the alternative families of :mod:`rtls_eval.models.compare`.
+    seed
+        Seed of the bootstrap.
     progress
         Called with a short message before each step (for progress displays).
 
@@ -158,20 +234,114 @@ def evaluate(
         Bad files or manifest.
     AlignmentError
         A configuration has no usable sample.
+    FitError
+        A configuration's errors cannot be modelled (e.g. exact zeros without min_error_m).
     """
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
-    say = progress or (lambda _msg: None)
+    say = progress or (lambda *_a: None)
     collected: list[str] = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", InputWarning)
-        result = _evaluate(camp, say)
+        points, configs, sources = _evaluate(camp, say)
     for w in caught:
         collected.append(str(w.message))
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return CampaignResult(
-        campaign=camp, points=result[0], configurations=result[1], sources=result[2],
-        warnings=tuple(collected),
-    )
+    safety = None
+    if models:
+        rng = np.random.default_rng(seed)
+        configs = tuple(
+            fit_configuration(c, levels=levels, bootstrap=bootstrap, method=bootstrap_method,
+                              compare=compare, rng=rng, progress=say)
+            for c in configs)
+        safety = safety_from(configs, camp.safety)
+    return CampaignResult(campaign=camp, points=points, configurations=configs,
+                          sources=sources, warnings=tuple(collected), safety=safety)
+
+
+def fit_configuration(
+    cfg: ConfigurationResult,
+    *,
+    levels: tuple[float, ...] = DEFAULT_LEVELS,
+    bootstrap: int = 1000,
+    method: str = "block",
+    compare: bool = True,
+    rng: np.random.Generator | None = None,
+    progress: Progress | None = None,
+) -> ConfigurationResult:
+    """Add the Gamma fit, bootstrap intervals and model comparison to a configuration."""
+    say = progress or (lambda *_a: None)
+    gen = rng if rng is not None else np.random.default_rng(0)
+    v = cfg.values_m
+    say(f"fitting {cfg.name}")
+    try:
+        g = fit_gamma(v, min_error=cfg.min_error_m, name=f"errors of {cfg.name!r}")
+    except FitError as exc:
+        hint = " (set min_error_m in its manifest table)" if "min_error" in str(exc) else ""
+        raise FitError(f"configuration {cfg.name!r}: {exc}{hint}") from None
+    vv = np.maximum(v, cfg.min_error_m) if cfg.min_error_m else v
+    ci = None
+    if bootstrap > 0:
+        blocks = None
+        if cfg.kind == "static" or (cfg.kind == "delta" and cfg.scenario == "static"):
+            blocks = cfg.data["point"].astype(str).to_numpy()
+        msg = f"bootstrap {cfg.name}"
+        say(msg, 0, bootstrap)
+        try:
+            ci = bootstrap_gamma(vv, blocks=blocks, method=method, n_resamples=bootstrap,
+                                 rng=gen, progress=lambda d, t: say(msg, d, t))
+        except FitError:
+            ci = None  # fewer than 2 blocks: no interval
+    fits: tuple[ModelFit, ...] = ()
+    n_used = 0
+    if compare:
+        say(f"comparing models for {cfg.name}")
+        step = max(1, math.ceil(vv.size / COMPARE_MAX_N))
+        sub = vv[::step]
+        n_used = int(sub.size)
+        fits = tuple(compare_models(sub))
+    return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels))
+
+
+def _pick(
+    configs: tuple[ConfigurationResult, ...],
+    named: str | None,
+    ok: Callable[[ConfigurationResult], bool],
+    key: Callable[[ConfigurationResult], float],
+) -> ConfigurationResult | None:
+    if named is not None:
+        return next(c for c in configs if c.name == named)
+    cands = [c for c in configs if ok(c)]
+    return max(cands, key=key) if cands else None
+
+
+def safety_from(
+    configs: tuple[ConfigurationResult, ...], named: Mapping[str, str]
+) -> SafetyMargins | None:
+    """Table 6 from a campaign's configurations (the rule: :mod:`rtls_eval.safety`).
+
+    Unless the manifest's ``[safety]`` table names them, the sources are the worst cases:
+    the static / mobile UWB configuration with the largest 99.9% error, and the static /
+    mobile delta with the largest maximum. None if one of the four is missing.
+    """
+
+    def uwb(kind: str) -> Callable[[ConfigurationResult], bool]:
+        return lambda c: c.kind == kind and c.system.lower() == "uwb"
+
+    def delta(sc: str) -> Callable[[ConfigurationResult], bool]:
+        return lambda c: c.kind == "delta" and c.scenario == sc
+
+    us = _pick(configs, named.get("static"), uwb("static"), lambda c: c.stats.p999)
+    um = _pick(configs, named.get("mobile"), uwb("mobile"), lambda c: c.stats.p999)
+    ds = _pick(configs, named.get("static_delta"), delta("static"), lambda c: c.stats.max)
+    dm = _pick(configs, named.get("mobile_delta"), delta("mobile"), lambda c: c.stats.max)
+    if us is None or um is None or ds is None or dm is None:
+        return None
+    lv = (99.9, 90.0, 50.0)
+    return safety_margins({x: us.experimental_percentile(x) for x in lv},
+                          {x: um.experimental_percentile(x) for x in lv},
+                          ds.stats.max, dm.stats.max,
+                          sources={"static": us.name, "mobile": um.name,
+                                   "static_delta": ds.name, "mobile_delta": dm.name})
 
 
 def _evaluate(
@@ -203,7 +373,7 @@ def _evaluate(
         df, e2 = align_static(df, windows, points)
         aligned[st.name] = df
         results[st.name] = _finish(st.name, st.label, "static", camp.sources[st.source].system,
-                                   add_errors(df), {**excl, **e2}, extent)
+                                   add_errors(df), {**excl, **e2}, extent, st.min_error_m)
     for mo in camp.mobile:
         say(f"aligning {mo.name}")
         df, excl = _prepare(camp, mo, source)
@@ -217,7 +387,7 @@ def _evaluate(
             df, e2 = align_trajectory(df, traj, mo.max_gap_s, points)
         aligned[mo.name] = df
         results[mo.name] = _finish(mo.name, mo.label, "mobile", camp.sources[mo.source].system,
-                                   add_errors(df), {**excl, **e2}, extent)
+                                   add_errors(df), {**excl, **e2}, extent, mo.min_error_m)
     kinds = {c.name: "static" for c in camp.static} | {c.name: "mobile" for c in camp.mobile}
     for de in camp.delta:
         say(f"computing delta {de.name}")
@@ -255,7 +425,8 @@ def _route(mo: MobileSpec, points: pd.DataFrame) -> Route:
 
 def _finish(
     name: str, label: str, kind: str, system: str, df: pd.DataFrame,
-    excluded: dict[str, int], extent: float,
+    excluded: dict[str, int], extent: float, min_error_m: float | None = None,
+    scenario: str | None = None,
 ) -> ConfigurationResult:
     if df.empty:
         why = ", ".join(f"{k}={v}" for k, v in excluded.items()) or "the source has no samples"
@@ -276,7 +447,8 @@ def _finish(
         )
     return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=len(df),
                                excluded=excluded, stats=stats,
-                               points=summarize_by_point(df, value), data=df)
+                               points=summarize_by_point(df, value), data=df,
+                               scenario=scenario or kind, min_error_m=min_error_m)
 
 
 def _pick_id(df: pd.DataFrame, want: str | None, cfg: str, side: str) -> pd.DataFrame:
@@ -308,4 +480,4 @@ def _delta(
         excl = {"points_not_in_both": len(missing)} if missing else {}
     else:
         df, excl = mobile_delta(a, b, de.max_gap_s)
-    return _finish(de.name, de.label, "delta", "cv-uwb", df, excl, extent)
+    return _finish(de.name, de.label, "delta", "cv-uwb", df, excl, extent, de.min_error_m, ka)

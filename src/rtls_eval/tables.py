@@ -118,12 +118,112 @@ def _tex(s: str) -> str:
 def _fmt(v: object, decimals: int) -> str:
     if isinstance(v, str):
         return v
+    if v is None:
+        return "–"
     try:
         f = float(v)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return str(v)
     if not np.isfinite(f):
         return "–"
-    if f != 0 and abs(f) < 10 ** (-decimals):
+    if decimals < 0:
         return f"{f:.1e}"
-    return f"{f:.{decimals}f}"
+    out = f"{f:.{decimals}f}"
+    return "0" if out in ("-0", "+0") else out
+
+
+def _fitted(result: CampaignResult) -> list[ConfigurationResult]:
+    return [c for c in ordered(result.configurations) if c.gamma is not None]
+
+
+def table4(result: CampaignResult) -> pd.DataFrame:
+    """Paper Table 4: alpha, beta [cm], S and GOF per configuration.
+
+    ``S`` is Eq. 5 on the data (sample skewness); the model's 2/sqrt(alpha), the 95%
+    interval bounds of alpha and beta (when bootstrapped) and n follow as extra rows.
+    """
+    cfgs = _fitted(result)
+    rows: dict[str, list[float]] = {
+        "α": [], "β [cm]": [], "S": [], "GOF": [], "S model (2/√α)": [],
+        "α 95% low": [], "α 95% high": [], "β 95% low [cm]": [], "β 95% high [cm]": [],
+        "n": [],
+    }
+    for c in cfgs:
+        g = c.gamma
+        assert g is not None
+        rows["α"].append(g.shape)
+        rows["β [cm]"].append(g.scale * 100)
+        rows["S"].append(g.skewness_sample)
+        rows["GOF"].append(g.gof_mse)
+        rows["S model (2/√α)"].append(g.skewness_model)
+        ci = c.ci
+        nan = float("nan")
+        rows["α 95% low"].append(ci.shape[0] if ci else nan)
+        rows["α 95% high"].append(ci.shape[1] if ci else nan)
+        rows["β 95% low [cm]"].append(ci.scale[0] * 100 if ci else nan)
+        rows["β 95% high [cm]"].append(ci.scale[1] * 100 if ci else nan)
+        rows["n"].append(float(g.n))
+    return pd.DataFrame(rows, index=columns_of(cfgs)).T
+
+
+def table5(result: CampaignResult) -> pd.DataFrame:
+    """Paper Table 5: experimental vs estimated (Gamma model) percentiles [cm].
+
+    Rows are (level, quantity) with quantity Experimental, Estimated and Deviation
+    (= Estimated - Experimental, the paper's sign).
+    """
+    cfgs = _fitted(result)
+    levels = sorted({lv for c in cfgs for lv in c.levels}, reverse=True)
+    idx = []
+    data = []
+    for lv in levels:
+        pairs = [c.percentile_pairs().get(lv, (np.nan, np.nan)) for c in cfgs]
+        for q, f in (("Experimental [cm]", lambda e, m: e), ("Estimated [cm]", lambda e, m: m),
+                     ("Deviation [cm]", lambda e, m: m - e)):
+            idx.append((f"{lv:g}%", q))
+            data.append([f(e, m) * 100 for e, m in pairs])
+    return pd.DataFrame(data, index=pd.MultiIndex.from_tuples(idx, names=["level", ""]),
+                        columns=columns_of(cfgs))
+
+
+def table6(result: CampaignResult) -> pd.DataFrame | None:
+    """Paper Table 6: safety margins [m] (None if the campaign lacks a source of the rule)."""
+    s = result.safety
+    if s is None:
+        return None
+    cols = pd.MultiIndex.from_tuples(
+        [("Nominal Safety", "Static Human Worker"), ("Nominal Safety", "Mobile Human Worker"),
+         ("Hazard Situation", "Static Human Worker"),
+         ("Hazard Situation", "Mobile Human Worker")])
+    rows = []
+    for lv in (99.9, 90.0, 50.0):
+        rows.append([s.nominal["static"][lv], s.nominal["mobile"][lv], s.hazard["static"][lv],
+                     s.hazard["mobile"][lv]])
+    return pd.DataFrame(rows, index=["99.9% [m]", "90% [m]", "50% [m]"], columns=cols)
+
+
+def flat_index(df: pd.DataFrame) -> pd.DataFrame:
+    """Join a MultiIndex row index into strings (for rendering)."""
+    if isinstance(df.index, pd.MultiIndex):
+        df = df.copy()
+        df.index = [" ".join(str(p) for p in t if p) for t in df.index]
+    return df
+
+
+def to_markdown_any(df: pd.DataFrame, *, decimals: int | dict[str, int] = 0,
+                    title: str | None = None) -> str:
+    """Markdown with per-row decimals (``{"GOF": -1}`` renders in scientific notation)."""
+    df = flat_index(df)
+    if isinstance(decimals, int):
+        return to_markdown(df, decimals=decimals, title=title)
+    text = df.astype(object).copy()
+    for r in df.index:
+        d = decimals.get(str(r), 2)
+        text.loc[r] = [_fmt(v, d) for v in df.loc[r]]
+    return to_markdown(text, title=title)
+
+
+#: Display decimals of Table 4's rows.
+TABLE4_DECIMALS: dict[str, int] = {"α": 2, "β [cm]": 2, "S": 2, "GOF": -1,
+                                   "S model (2/√α)": 2, "α 95% low": 2, "α 95% high": 2,
+                                   "β 95% low [cm]": 2, "β 95% high [cm]": 2, "n": 0}

@@ -4,6 +4,9 @@ Layout of an output folder (``rtls-eval fit CAMPAIGN --out DIR``)::
 
     DIR/results.json                 the contract (docs/results-json.md)
     DIR/tables/table3.csv, .md       paper Table 3 [cm]
+    DIR/tables/table4 .. table6      Gamma parameters, percentile validation, safety margins
+    DIR/tables/models_<configuration>.csv  model comparison (ranked by AIC)
+    DIR/models.json                  exportable error models (ErrorModel.from_json)
     DIR/errors/<configuration>.parquet  per-sample errors (or deltas)
 """
 
@@ -15,8 +18,20 @@ from typing import Any
 
 import orjson
 
+from rtls_eval import __version__
+from rtls_eval.models.compare import comparison_table
+from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.pipeline import CampaignResult
-from rtls_eval.tables import table3, to_csv, to_markdown
+from rtls_eval.tables import (
+    TABLE4_DECIMALS,
+    flat_index,
+    table3,
+    table4,
+    table5,
+    table6,
+    to_csv,
+    to_markdown_any,
+)
 
 #: Columns of the per-sample error files (the rest is derivable or constant).
 ERROR_FILE_COLUMNS: tuple[str, ...] = (
@@ -57,16 +72,52 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
     (out / "errors").mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     doc = results_document(result)
-    t3 = table3(result)
-    (out / "tables" / "table3.csv").write_text(to_csv(t3))
-    (out / "tables" / "table3.md").write_text(
-        to_markdown(t3, title=f"Table 3 — {result.campaign.name}"))
-    written["table3"] = out / "tables" / "table3.csv"
+    name = result.campaign.name
+    tables: list[tuple[str, Any, int | dict[str, int], str]] = [
+        ("table3", table3(result), 0, "Table 3")]
+    if any(c.gamma is not None for c in result.configurations):
+        tables += [("table4", table4(result), TABLE4_DECIMALS, "Table 4"),
+                   ("table5", table5(result), 0, "Table 5")]
+        t6 = table6(result)
+        if t6 is not None:
+            tables.append(("table6", t6, 2, "Table 6"))
+    for key, df, dec, title in tables:
+        (out / "tables" / f"{key}.csv").write_text(to_csv(flat_index(df), decimals=6))
+        (out / "tables" / f"{key}.md").write_text(
+            to_markdown_any(df, decimals=dec, title=f"{title} — {name}"))
+        written[key] = out / "tables" / f"{key}.csv"
     for cfg in result.configurations:
+        if cfg.models:
+            p = out / "tables" / f"models_{slug(cfg.name)}.csv"
+            comparison_table(list(cfg.models), unit_scale=100.0).assign(
+                n_used=cfg.models_n, length_unit="cm").to_csv(p, index=False)
+            written[f"models:{cfg.name}"] = p
         p = out / "errors" / f"{slug(cfg.name)}.parquet"
         cols = [c for c in ERROR_FILE_COLUMNS if c in cfg.data.columns]
         cfg.data[cols].to_parquet(p, index=False)
         written[f"errors:{cfg.name}"] = p
+    models = models_document(result)
+    if models["models"]:
+        (out / "models.json").write_bytes(dumps(models))
+        written["models"] = out / "models.json"
     (out / "results.json").write_bytes(dumps(doc))
     written["results"] = out / "results.json"
     return written
+
+
+def models_document(result: CampaignResult) -> dict[str, Any]:
+    """models.json: one Gamma :class:`ErrorModel` per fitted configuration."""
+    models = []
+    for c in result.configurations:
+        g = c.gamma
+        if g is None:
+            continue
+        m = ErrorModel.gamma(
+            g.shape, g.scale, name=c.name, n=g.n,
+            provenance={"campaign": result.campaign.name, "configuration": c.name,
+                        "kind": c.kind, "system": c.system,
+                        "fit": "Gamma MLE, location 0, on sufficient statistics",
+                        "gof_mse": g.gof_mse, "ks": g.ks, "loglik": g.loglik,
+                        "min_error_m": g.min_error, "rtls_eval_version": __version__})
+        models.append(m.to_dict())
+    return {"schema": "rtls-eval/models/1", "campaign": result.campaign.name, "models": models}

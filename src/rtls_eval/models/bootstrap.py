@@ -1,0 +1,207 @@
+"""Bootstrap confidence intervals for Gamma fits, vectorised on sufficient statistics.
+
+Samples of a person standing still at 50 Hz are strongly autocorrelated: an iid bootstrap
+then gives intervals far too narrow. The default resamples *blocks* — the GT points of a
+static configuration, or consecutive time blocks of a mobile one — with replacement. Each
+block is summarised once by its sufficient statistics ``(n, sum x, sum log x)``, so a
+resample costs a (B x K) count matrix times a (K x 3) matrix and a vectorised Newton solve:
+1000 resamples of 10^6 samples take well under a second.
+
+The iid option (each value its own block) uses the Poisson bootstrap (counts ~ Poisson(1)),
+which is exact in distribution as n grows and needs no (B x n) multinomial.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from scipy import special
+
+from rtls_eval.exceptions import FitError
+from rtls_eval.models.gamma import gamma_shape_mle_vec
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class BootstrapCI:
+    """Bootstrap intervals of a Gamma fit.
+
+    Attributes
+    ----------
+    method
+        "block" or "iid".
+    blocks
+        What a block is: "point", "time", or "sample" (iid).
+    n_blocks
+        Number of blocks resampled.
+    block_len
+        Mean samples per block.
+    n_resamples
+        Resamples drawn.
+    level
+        Confidence level (e.g. 0.95).
+    shape, scale
+        (low, high) percentile intervals of alpha and beta [unit].
+    q90, q999
+        (low, high) intervals of the model's 90% and 99.9% quantiles [unit].
+    n_eff
+        Effective sample size: var(x) / (bootstrap variance of the mean).
+    tau_int
+        Integrated autocorrelation time of the series [samples] (1 for iid data).
+    """
+
+    method: str
+    blocks: str
+    n_blocks: int
+    block_len: float
+    n_resamples: int
+    level: float
+    shape: tuple[float, float]
+    scale: tuple[float, float]
+    q90: tuple[float, float]
+    q999: tuple[float, float]
+    n_eff: float
+    tau_int: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        d = asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0) -> float:
+    """Integrated autocorrelation time with Sokal's automatic window [samples].
+
+    ``tau = 1 + 2 sum_{k=1}^{M} rho_k`` with the smallest window ``M >= c tau(M)``;
+    computed with an FFT.
+    """
+    n = x.size
+    if n < 4:
+        return 1.0
+    d = x - x.mean()
+    f = np.fft.rfft(d, n=2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[:n]
+    if acf[0] <= 0:
+        return 1.0
+    rho = acf / acf[0]
+    taus = 2.0 * np.cumsum(rho) - 1.0
+    m = np.arange(n)
+    ok = np.flatnonzero(m >= c * taus)
+    tau = float(taus[ok[0]]) if ok.size else float(taus[-1])
+    return max(tau, 1.0)
+
+
+def block_codes_time(n: int, block_len: int) -> np.ndarray:
+    """Consecutive non-overlapping time blocks of ``block_len`` samples."""
+    return np.arange(n) // max(1, block_len)
+
+
+def default_time_block(x: np.ndarray) -> int:
+    """Block length for a time series: max(n^(1/3), 2 tau_int) samples."""
+    tau = integrated_autocorrelation_time(x)
+    return int(max(math.ceil(x.size ** (1 / 3)), math.ceil(2 * tau)))
+
+
+def bootstrap_gamma(
+    x: Any,
+    *,
+    blocks: np.ndarray | None = None,
+    block_kind: str = "point",
+    method: str = "block",
+    n_resamples: int = 1000,
+    level: float = 0.95,
+    rng: np.random.Generator | int | None = 0,
+    chunk: int = 100,
+    progress: Progress | None = None,
+) -> BootstrapCI:
+    """Percentile bootstrap intervals of the Gamma MLE and its 90% / 99.9% quantiles.
+
+    Parameters
+    ----------
+    x
+        Positive values in time order [unit].
+    blocks
+        Block label of each value (e.g. GT point codes). None with ``method="block"``:
+        consecutive time blocks of :func:`default_time_block` samples.
+    block_kind
+        Description stored in the result ("point", "time").
+    method
+        "block" (default) or "iid".
+    n_resamples
+        Number of resamples.
+    level
+        Confidence level of the intervals.
+    rng
+        Generator or seed.
+    chunk
+        Resamples drawn at once (memory: chunk x blocks counts).
+    progress
+        Called with (done, total) after each chunk.
+
+    Raises
+    ------
+    FitError
+        Fewer than 2 blocks, or invalid values.
+    """
+    a = np.asarray(x, dtype="float64").ravel()
+    if a.size < 2 or not np.all(np.isfinite(a)) or np.min(a) <= 0:
+        raise FitError("bootstrap needs at least 2 positive, finite values")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    la = np.log(a)
+    tau = integrated_autocorrelation_time(a)
+    if method == "iid":
+        codes = np.arange(a.size)
+        kind = "sample"
+    elif method == "block":
+        if blocks is None:
+            codes = block_codes_time(a.size, default_time_block(a))
+            kind = "time"
+        else:
+            codes = np.unique(np.asarray(blocks), return_inverse=True)[1].ravel()
+            kind = block_kind
+    else:
+        raise FitError(f"unknown bootstrap method {method!r}; allowed: block, iid")
+    k = int(codes.max()) + 1
+    if k < 2:
+        raise FitError("bootstrap needs at least 2 blocks")
+    stats = np.stack([np.bincount(codes, minlength=k).astype("float64"),
+                      np.bincount(codes, a, minlength=k),
+                      np.bincount(codes, la, minlength=k)], axis=1)  # (K, 3)
+    out = np.empty((n_resamples, 3))
+    done = 0
+    while done < n_resamples:
+        b = min(chunk, n_resamples - done)
+        if method == "iid":
+            counts = gen.poisson(1.0, size=(b, k)).astype("float64")
+        else:
+            counts = gen.multinomial(k, np.full(k, 1.0 / k), size=b).astype("float64")
+        out[done:done + b] = counts @ stats
+        done += b
+        if progress is not None:
+            progress(done, n_resamples)
+    n, sx, sl = out.T
+    mean = sx / n
+    s = np.log(mean) - sl / n
+    good = s > 0
+    shape = gamma_shape_mle_vec(np.where(good, s, 1.0))[good]
+    scale = mean[good] / shape
+    alpha = (1 - level) / 2
+    qs = [alpha * 100, (1 - alpha) * 100]
+
+    def ci(v: np.ndarray) -> tuple[float, float]:
+        lo, hi = np.percentile(v, qs)
+        return float(lo), float(hi)
+
+    q90 = special.gammaincinv(shape, 0.9) * scale
+    q999 = special.gammaincinv(shape, 0.999) * scale
+    var_mean = float(np.var(mean, ddof=1))
+    n_eff = float(np.var(a, ddof=1) / var_mean) if var_mean > 0 else math.inf
+    return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=a.size / k,
+                       n_resamples=int(good.sum()), level=level, shape=ci(shape),
+                       scale=ci(scale), q90=ci(q90), q999=ci(q999), n_eff=n_eff,
+                       tau_int=tau)

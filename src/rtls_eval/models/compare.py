@@ -1,0 +1,222 @@
+"""Model comparison for error magnitudes: Gamma against the usual alternatives.
+
+Families fitted by maximum likelihood (location 0 for all):
+
+- ``gamma`` — the paper's model (Eq. 4), from sufficient statistics;
+- ``rayleigh`` — the exact law of the error norm of an isotropic 2D Gaussian error;
+- ``weibull`` — shape by Newton/Brent on its profile-likelihood equation;
+- ``lognormal`` — closed form on log x;
+- ``gauss+gamma`` — the literature's two-component model (a Gaussian for LOS plus a Gamma
+  for NLOS, e.g. Otim et al. 2019), fitted by EM.
+
+They are ranked by AIC; the table also gives log-likelihood, BIC, the paper's GOF and the
+Kolmogorov-Smirnov statistic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import optimize, special, stats
+
+from rtls_eval.exceptions import FitError
+from rtls_eval.models.gamma import ecdf_at_sorted, fit_gamma, gamma_shape_mle
+
+_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+@dataclass(frozen=True)
+class ModelFit:
+    """One family fitted to one sample.
+
+    Attributes
+    ----------
+    family
+        Family name.
+    params
+        Parameters by name (lengths in the input's unit).
+    k
+        Number of free parameters.
+    loglik, aic, bic
+        Log-likelihood, Akaike and Bayesian information criteria.
+    gof_mse, ks
+        The paper's GOF (right-continuous ECDF vs model CDF, squared, mean) and the KS
+        statistic.
+    iterations
+        EM iterations (mixture only).
+    """
+
+    family: str
+    params: dict[str, float]
+    k: int
+    loglik: float
+    aic: float
+    bic: float
+    gof_mse: float
+    ks: float
+    iterations: int = 0
+    cdf: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False,
+                                                    default=lambda x: x)
+
+
+def _finish(family: str, params: dict[str, float], k: int, loglik: float, xs: np.ndarray,
+            cdf: Callable[[np.ndarray], np.ndarray], iterations: int = 0) -> ModelFit:
+    n = xs.size
+    f = cdf(xs)
+    gof = float(np.mean((ecdf_at_sorted(xs) - f) ** 2))
+    i = np.arange(1, n + 1)
+    ks = float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
+    return ModelFit(family, params, k, float(loglik), 2 * k - 2 * loglik,
+                    k * math.log(n) - 2 * loglik, gof, ks, iterations, cdf)
+
+
+def fit_rayleigh(xs: np.ndarray) -> ModelFit:
+    """Rayleigh MLE: sigma^2 = sum(x^2) / (2n)."""
+    n = xs.size
+    s2 = float(np.dot(xs, xs)) / (2 * n)
+    ll = float(np.sum(np.log(xs))) - n * math.log(s2) - n
+    sig = math.sqrt(s2)
+    return _finish("rayleigh", {"sigma": sig}, 1, ll, xs,
+                   lambda x: -np.expm1(-(x * x) / (2 * s2)))
+
+
+def fit_lognormal(xs: np.ndarray) -> ModelFit:
+    """Lognormal MLE: mu and sigma of log x (ddof = 0)."""
+    lx = np.log(xs)
+    mu = float(lx.mean())
+    sig = float(lx.std())
+    if sig == 0:
+        raise FitError("lognormal: all values equal")
+    n = xs.size
+    ll = -float(lx.sum()) - n * (math.log(sig) + _LOG_SQRT_2PI) - n / 2
+    return _finish("lognormal", {"mu_log": mu, "sigma_log": sig}, 2, ll, xs,
+                   lambda x: special.ndtr((np.log(x) - mu) / sig))
+
+
+def fit_weibull(xs: np.ndarray) -> ModelFit:
+    """Weibull MLE (location 0): the shape solves the profile equation, by Brent."""
+    lx = np.log(xs)
+    mlx = float(lx.mean())
+    z = lx - lx.max()  # x^k / max^k, for overflow safety
+
+    def eq(k: float) -> float:
+        w = np.exp(k * z)
+        return float(np.dot(w, lx) / w.sum()) - 1.0 / k - mlx
+
+    lo, hi = 1e-3, 1.0
+    while eq(hi) < 0 and hi < 1e4:
+        hi *= 2
+    k = optimize.brentq(eq, lo, hi, xtol=1e-14, rtol=1e-13)
+    lam = math.exp(lx.max()) * float(np.mean(np.exp(k * z))) ** (1 / k)
+    n = xs.size
+    ll = n * (math.log(k) - k * math.log(lam)) + (k - 1) * float(lx.sum()) - n
+    return _finish("weibull", {"shape": k, "scale": lam}, 2, ll, xs,
+                   lambda x: -np.expm1(-((x / lam) ** k)))
+
+
+def fit_gamma_model(xs: np.ndarray) -> ModelFit:
+    """The paper's Gamma model (location 0)."""
+    g = fit_gamma(xs, full=False)
+    return _finish("gamma", {"shape": g.shape, "scale": g.scale}, 2, g.loglik, xs, g.cdf)
+
+
+def fit_gauss_gamma(xs: np.ndarray, *, max_iter: int = 500, tol: float = 1e-9) -> ModelFit:
+    """Two-component mixture: weight*Normal(mu, sigma) + (1-weight)*Gamma(shape, scale), EM.
+
+    Starts with the Gaussian on the lower half of the sample and the Gamma on all of it;
+    stops when the log-likelihood changes by less than ``tol`` (relative).
+    """
+    n = xs.size
+    lx = np.log(xs)
+    half = xs[: max(2, n // 2)]
+    w, mu, sd = 0.5, float(half.mean()), float(half.std()) or float(xs.std())
+    g = fit_gamma(xs, full=False)
+    a, b = g.shape, g.scale
+    ll_old = -np.inf
+    it = 0
+    while it < max_iter:  # EM iterations, each vectorised over the sample
+        it += 1
+        lp1 = math.log(w) - 0.5 * ((xs - mu) / sd) ** 2 - math.log(sd) - _LOG_SQRT_2PI
+        lp2 = (math.log1p(-w) - special.gammaln(a) - a * math.log(b) + (a - 1) * lx - xs / b)
+        m = np.maximum(lp1, lp2)
+        tot = m + np.log(np.exp(lp1 - m) + np.exp(lp2 - m))
+        ll = float(tot.sum())
+        r = np.exp(lp1 - tot)
+        sr = float(r.sum())
+        if abs(ll - ll_old) <= tol * abs(ll) or sr < 1e-9 or sr > n - 1e-9:
+            break
+        ll_old = ll
+        w = min(max(sr / n, 1e-9), 1 - 1e-9)
+        mu = float(np.dot(r, xs) / sr)
+        sd = max(math.sqrt(float(np.dot(r, (xs - mu) ** 2)) / sr), 1e-12)
+        q = 1.0 - r
+        sq = n - sr
+        mean_q = float(np.dot(q, xs)) / sq
+        s = math.log(mean_q) - float(np.dot(q, lx)) / sq
+        if s > 0:
+            a, _ = gamma_shape_mle(s)
+            b = mean_q / a
+    params = {"weight_gauss": w, "mu": mu, "sigma": sd, "shape": a, "scale": b}
+
+    def cdf(x: np.ndarray) -> np.ndarray:
+        return np.asarray(w * special.ndtr((x - mu) / sd)
+                          + (1 - w) * special.gammainc(a, x / b))
+
+    return _finish("gauss+gamma", params, 5, ll, xs, cdf, iterations=it)
+
+
+FAMILIES: dict[str, Callable[[np.ndarray], ModelFit]] = {
+    "gamma": fit_gamma_model,
+    "rayleigh": fit_rayleigh,
+    "weibull": fit_weibull,
+    "lognormal": fit_lognormal,
+    "gauss+gamma": fit_gauss_gamma,
+}
+
+
+def compare_models(x: Any, families: tuple[str, ...] = tuple(FAMILIES)) -> list[ModelFit]:
+    """Fit each family to the positive values ``x``; return the fits ranked by AIC.
+
+    A family that cannot be fitted is left out of the list (never silently: its failure is
+    raised if it is the only one asked for).
+    """
+    xs = np.sort(np.asarray(x, dtype="float64").ravel())
+    if xs.size < 2 or not np.all(np.isfinite(xs)) or xs[0] <= 0:
+        fit_gamma(xs)  # raises the specific FitError
+    out = []
+    errors = []
+    for f in families:
+        try:
+            out.append(FAMILIES[f](xs))
+        except (FitError, ValueError, RuntimeError) as exc:
+            errors.append(f"{f}: {exc}")
+    if not out:
+        raise FitError("no model could be fitted: " + "; ".join(errors))
+    return sorted(out, key=lambda m: m.aic)
+
+
+def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.DataFrame:
+    """One row per family: rank, k, loglik, AIC, BIC, delta AIC, GOF, KS, parameters.
+
+    ``unit_scale`` multiplies length parameters (e.g. 100 for cm).
+    """
+    best = min(m.aic for m in fits)
+    rows = []
+    for rank, m in enumerate(fits, start=1):
+        p = {k: (v * unit_scale if k in ("sigma", "scale", "mu") else v)
+             for k, v in m.params.items()}
+        if m.family == "lognormal":
+            p["mu_log"] = m.params["mu_log"] + math.log(unit_scale)
+        rows.append({"rank": rank, "family": m.family, "k": m.k, "loglik": m.loglik,
+                     "aic": m.aic, "bic": m.bic, "delta_aic": m.aic - best,
+                     "gof_mse": m.gof_mse, "ks": m.ks,
+                     "params": "; ".join(f"{k}={v:.6g}" for k, v in p.items())})
+    return pd.DataFrame(rows)
+
+
+__all__ = ["FAMILIES", "ModelFit", "compare_models", "comparison_table", "stats"]

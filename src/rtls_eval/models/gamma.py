@@ -1,0 +1,417 @@
+"""Gamma error models (paper Eq. 4-5): maximum likelihood on sufficient statistics.
+
+The location is fixed at 0 (errors are distances). The MLE depends on the data only through
+``(n, sum x, sum log x)``: with ``s = log(mean x) - mean(log x)`` the shape solves
+``log(a) - digamma(a) = s`` and the scale is ``mean x / a``. :class:`GammaSuffStats` holds
+those sums and merges with ``+``, so files, chunks, live streams and Dask partitions fit the
+same way and give the same answer as one pass over all the data.
+
+A free location is deliberately not offered: scipy's three-parameter fit is ill-posed for
+large samples and returns wrong answers there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import special, stats
+
+from rtls_eval.exceptions import FitError
+
+#: Newton stops when the relative change of the shape is below this.
+RTOL = 1e-12
+#: Iteration cap (Minka's start converges in 3-5 steps; the cap is never reached in practice).
+MAX_ITER = 50
+
+
+@dataclass(frozen=True)
+class GammaSuffStats:
+    """Sufficient statistics of a Gamma sample with location 0.
+
+    Attributes
+    ----------
+    n
+        Number of values.
+    sum_x
+        Sum of the values [input unit].
+    sum_log_x
+        Sum of their natural logarithms [log of input unit].
+
+    Merge with ``a + b`` (associative and commutative, exact up to floating-point
+    summation order).
+    """
+
+    n: int = 0
+    sum_x: float = 0.0
+    sum_log_x: float = 0.0
+
+    def __add__(self, other: GammaSuffStats) -> GammaSuffStats:
+        if not isinstance(other, GammaSuffStats):
+            return NotImplemented
+        return GammaSuffStats(self.n + other.n, self.sum_x + other.sum_x,
+                              self.sum_log_x + other.sum_log_x)
+
+    def __radd__(self, other: Any) -> GammaSuffStats:
+        if other == 0:  # sum() starts from 0
+            return self
+        return self.__add__(other)
+
+    @classmethod
+    def from_array(cls, x: Any, *, min_error: float | None = None,
+                   name: str = "values") -> GammaSuffStats:
+        """Statistics of the values ``x`` (one pass for the sums, one for the logs).
+
+        Parameters
+        ----------
+        x
+            Positive, finite values.
+        min_error
+            Optional floor: values below it are raised to it (the caller chooses it, e.g.
+            the quantisation step of a camera; see :func:`fit_gamma`).
+        name
+            What the values are, for error messages.
+
+        Raises
+        ------
+        FitError
+            Empty input, NaN or inf, negative values, or exact zeros without ``min_error``
+            (with the count of each).
+        """
+        a = np.asarray(x, dtype="float64").ravel()
+        if min_error is not None:
+            if not min_error > 0:
+                raise FitError(f"min_error must be positive, got {min_error!r}")
+            a = np.maximum(a, min_error)
+        if a.size == 0:
+            raise FitError(f"cannot fit a Gamma model: no {name}")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sx = float(a.sum())
+            sl = float(np.log(a).sum())
+        if not (math.isfinite(sx) and math.isfinite(sl)):
+            raise FitError(describe_bad_values(a, name))
+        return cls(int(a.size), sx, sl)
+
+    @classmethod
+    def from_chunks(cls, chunks: Iterable[Any], *, min_error: float | None = None
+                    ) -> GammaSuffStats:
+        """Statistics of a stream of arrays (files, chunks, messages)."""
+        total = cls()
+        for c in chunks:
+            if np.size(c):
+                total = total + cls.from_array(c, min_error=min_error)
+        return total
+
+    @property
+    def mean(self) -> float:
+        """Sample mean [input unit]."""
+        return self.sum_x / self.n if self.n else math.nan
+
+    @property
+    def s(self) -> float:
+        """``log(mean x) - mean(log x)`` (>= 0 by Jensen; 0 only if all values are equal)."""
+        return math.log(self.mean) - self.sum_log_x / self.n
+
+
+#: Bernoulli-number coefficients of log(a) - digamma(a) - 1/(2a) = sum c_k / a^(2k).
+_ASYM = (1 / 12, -1 / 120, 1 / 252, -1 / 240, 1 / 132, -691 / 32760)
+
+
+def log_minus_digamma(a: Any) -> Any:
+    """``log(a) - digamma(a)`` without cancellation for large ``a``.
+
+    For a >= 20 the asymptotic series (to a^-12, relative error below 1e-16) replaces the
+    difference of two nearly equal numbers; scalars and arrays.
+    """
+    a = np.asarray(a, dtype="float64")
+    big = a >= 20.0
+    out = np.empty_like(a)
+    small = ~big
+    out[small] = np.log(a[small]) - special.digamma(a[small])
+    ab = a[big]
+    inv2 = 1.0 / (ab * ab)
+    series = np.zeros_like(ab)
+    for c in reversed(_ASYM):
+        series = (series + c) * inv2
+    out[big] = 0.5 / ab + series
+    return out if out.ndim else float(out)
+
+
+def gamma_shape_mle(s: float) -> tuple[float, int]:
+    """Solve ``log(a) - digamma(a) = s`` for the shape ``a`` (Newton in log a).
+
+    Starts from Minka's approximation ``(3 - s + sqrt((s - 3)^2 + 24 s)) / (12 s)``.
+
+    Returns
+    -------
+    (shape, iterations)
+
+    Raises
+    ------
+    FitError
+        If ``s <= 0`` (all values equal: the MLE shape diverges) or not finite.
+    """
+    if not math.isfinite(s):
+        raise FitError(f"cannot fit a Gamma model: log(mean) - mean(log) is {s}")
+    if s <= 0.0:
+        raise FitError("cannot fit a Gamma model: all values are equal (log(mean) - mean(log) "
+                       f"= {s:.3g}), so the maximum-likelihood shape diverges")
+    a = (3.0 - s + math.sqrt((s - 3.0) ** 2 + 24.0 * s)) / (12.0 * s)
+    for it in range(1, MAX_ITER + 1):
+        g = float(log_minus_digamma(a)) - s
+        dg = 1.0 - a * float(special.polygamma(1, a))  # d g / d log(a)
+        step = g / dg
+        a_new = a * math.exp(-step)
+        if abs(a_new - a) <= RTOL * a:
+            return a_new, it
+        a = a_new
+    return a, MAX_ITER
+
+
+def gamma_shape_mle_vec(s: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """Vectorised :func:`gamma_shape_mle` over an array of ``s`` > 0 (fixed iterations)."""
+    s = np.asarray(s, dtype="float64")
+    a = (3.0 - s + np.sqrt((s - 3.0) ** 2 + 24.0 * s)) / (12.0 * s)
+    for _ in range(iterations):
+        g = log_minus_digamma(a) - s
+        a = a * np.exp(-g / (1.0 - a * special.polygamma(1, a)))
+    return a
+
+
+def describe_bad_values(a: np.ndarray, name: str = "values") -> str:
+    """Say how many NaN, inf, negative and zero values ``a`` has (for FitError)."""
+    parts = []
+    for label, mask in (("NaN", np.isnan(a)), ("infinite", np.isinf(a)),
+                        ("negative", a < 0), ("zero", a == 0)):
+        k = int(mask.sum())
+        if k:
+            first = int(np.flatnonzero(mask)[0])
+            parts.append(f"{k} {label} (first at index {first})")
+    msg = f"cannot fit a Gamma model: {name} contain " + ", ".join(parts)
+    if np.any(a == 0):
+        msg += ("; log(0) is undefined. Exact zeros are real (e.g. camera outputs quantised to "
+                "a grid): pass min_error=<floor> (e.g. the quantisation step) to raise them to "
+                "an explicit floor")
+    else:
+        msg += "; a Gamma model needs positive, finite values"
+    return msg
+
+
+@dataclass(frozen=True)
+class GammaFit:
+    """A fitted Gamma model (location 0) with its goodness of fit.
+
+    Attributes
+    ----------
+    shape
+        alpha [-].
+    scale
+        beta [unit of the input].
+    n
+        Values fitted.
+    loglik
+        Log-likelihood at the MLE.
+    mean, var
+        Model mean alpha*beta [unit] and variance alpha*beta^2 [unit^2].
+    skewness_sample
+        Eq. 5 on the data: ``E[(x - mu)^3] / sigma^3`` with population moments (g1).
+    skewness_model
+        2 / sqrt(alpha).
+    gof_mse
+        The paper's GOF: mean over the sample points of (ECDF - model CDF)^2, with the
+        empirical CDF taken right-continuous, ``F_n(x_(i)) = i / n`` at the i-th order
+        statistic (ties get the ECDF value after the tie). 0 is a perfect fit.
+    ks
+        Kolmogorov-Smirnov statistic ``sup |F_n - F|`` (as :func:`scipy.stats.kstest`).
+    cvm
+        Cramér-von Mises statistic W^2 (as :func:`scipy.stats.cramervonmises`).
+    ad
+        Anderson-Darling statistic A^2 against the fitted model.
+    se_shape, se_scale
+        Standard errors from the observed Fisher information (asymptotic, iid).
+    n_floored
+        Values raised to ``min_error`` (0 if no floor was set).
+    min_error
+        The floor used, or None.
+    iterations
+        Newton iterations used.
+    """
+
+    shape: float
+    scale: float
+    n: int
+    loglik: float
+    mean: float
+    var: float
+    skewness_sample: float
+    skewness_model: float
+    gof_mse: float
+    ks: float
+    cvm: float
+    ad: float
+    se_shape: float
+    se_scale: float
+    n_floored: int = 0
+    min_error: float | None = None
+    iterations: int = 0
+
+    @property
+    def dist(self) -> Any:
+        """The frozen :data:`scipy.stats.gamma` distribution."""
+        return stats.gamma(self.shape, scale=self.scale)
+
+    def ppf(self, q: Any) -> np.ndarray:
+        """Quantiles at probabilities ``q`` [unit]."""
+        return np.asarray(special.gammaincinv(self.shape, np.asarray(q, dtype="float64"))
+                          * self.scale)
+
+    def cdf(self, x: Any) -> np.ndarray:
+        """CDF at ``x`` [unit]."""
+        return np.asarray(special.gammainc(self.shape, np.asarray(x, dtype="float64")
+                                           / self.scale))
+
+    def pdf(self, x: Any) -> np.ndarray:
+        """Density at ``x`` [1/unit]."""
+        return np.asarray(stats.gamma.pdf(x, self.shape, scale=self.scale))
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` draws from the model with the generator ``rng`` [unit]."""
+        return rng.gamma(self.shape, self.scale, size=n)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (non-finite values as None)."""
+        d = asdict(self)
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in d.items()}
+
+    def to_series(self) -> pd.Series:
+        """The fields as a pandas Series."""
+        return pd.Series(asdict(self))
+
+
+def fit_from_stats(st: GammaSuffStats) -> GammaFit:
+    """Fit from sufficient statistics alone: shape, scale, loglik and standard errors.
+
+    The GOF statistics and the sample skewness need the values; they are NaN here.
+
+    Raises
+    ------
+    FitError
+        Fewer than 2 values, or all values equal.
+    """
+    if st.n < 2:
+        raise FitError(f"cannot fit a Gamma model to {st.n} value(s): at least 2 are needed")
+    a, it = gamma_shape_mle(st.s)
+    b = st.mean / a
+    n = st.n
+    loglik = (-n * (float(special.gammaln(a)) + a * math.log(b))
+              + (a - 1.0) * st.sum_log_x - st.sum_x / b)
+    # Observed Fisher information at the MLE: n [[psi1(a), 1/b], [1/b, a/b^2]].
+    psi1 = float(special.polygamma(1, a))
+    det = psi1 * a / b**2 - 1.0 / b**2
+    se_a = math.sqrt((a / b**2) / det / n)
+    se_b = math.sqrt(psi1 / det / n)
+    nan = math.nan
+    return GammaFit(shape=a, scale=b, n=n, loglik=loglik, mean=a * b, var=a * b * b,
+                    skewness_sample=nan, skewness_model=2.0 / math.sqrt(a), gof_mse=nan, ks=nan,
+                    cvm=nan, ad=nan, se_shape=se_a, se_scale=se_b, iterations=it)
+
+
+def fit_gamma(x: Any, *, min_error: float | None = None, full: bool = True,
+              name: str = "values") -> GammaFit:
+    """Fit a Gamma model with location 0 by maximum likelihood.
+
+    Parameters
+    ----------
+    x
+        Error magnitudes (any unit; the scale comes back in the same unit). Must be
+        positive and finite.
+    min_error
+        Optional explicit floor [unit of x]: values below it (exact zeros of a quantised
+        output) are raised to it and counted in ``n_floored``. There is no default: zeros
+        are an error unless the user chooses a floor.
+    full
+        Also compute the sample skewness and the GOF statistics (needs a sort of ``x``).
+        With ``full=False`` only the MLE, log-likelihood and standard errors are computed
+        (one pass for the sums, one for the logs).
+    name
+        What the values are, for error messages.
+
+    Returns
+    -------
+    GammaFit
+
+    Raises
+    ------
+    FitError
+        Empty input, one value, NaN/inf/negative values, zeros without ``min_error``, or all
+        values equal.
+    """
+    a = np.asarray(x, dtype="float64").ravel()
+    n_floored = 0
+    if min_error is not None:
+        n_floored = int(np.count_nonzero(a < min_error))
+    st = GammaSuffStats.from_array(a, min_error=min_error, name=name)
+    fit = fit_from_stats(st)
+    extra: dict[str, Any] = {"n_floored": n_floored, "min_error": min_error}
+    if full:
+        v = np.maximum(a, min_error) if min_error is not None else a
+        extra.update(gof_statistics(np.sort(v), fit.shape, fit.scale))
+        extra["skewness_sample"] = sample_skewness(v)
+    return _replace(fit, **extra)
+
+
+def _replace(fit: GammaFit, **kw: Any) -> GammaFit:
+    d = asdict(fit)
+    d.update(kw)
+    return GammaFit(**d)
+
+
+def sample_skewness(x: np.ndarray) -> float:
+    """Eq. 5 on the data: ``mean((x - mean)^3) / mean((x - mean)^2)^1.5`` (population g1)."""
+    d = x - x.mean()
+    m2 = float(np.mean(d * d))
+    if m2 == 0:
+        return math.nan
+    return float(np.mean(d * d * d)) / m2**1.5
+
+
+def gof_statistics(xs: np.ndarray, shape: float, scale: float) -> dict[str, float]:
+    """GOF statistics of sorted values ``xs`` against Gamma(shape, scale).
+
+    Returns
+    -------
+    dict
+        ``gof_mse`` (the paper's: mean of (i/n - F(x_(i)))^2, right-continuous ECDF, ties
+        taking the ECDF value after the tie), ``ks``, ``cvm`` and ``ad``.
+    """
+    n = xs.size
+    f = special.gammainc(shape, xs / scale)
+    ecdf = ecdf_at_sorted(xs)
+    gof = float(np.mean((ecdf - f) ** 2))
+    i = np.arange(1, n + 1, dtype="float64")
+    ks = float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
+    cvm = float(1.0 / (12 * n) + np.sum(((2 * i - 1) / (2 * n) - f) ** 2))
+    with np.errstate(divide="ignore"):
+        lf = np.log(f)
+        l1f = np.log1p(-f[::-1])
+    ad = float(-n - np.sum((2 * i - 1) * (lf + l1f)) / n)
+    return {"gof_mse": gof, "ks": ks, "cvm": cvm, "ad": ad}
+
+
+def ecdf_at_sorted(xs: np.ndarray) -> np.ndarray:
+    """Right-continuous empirical CDF at each value of the sorted array ``xs``.
+
+    ``F_n(x_(i)) = i / n``; tied values all get the ECDF value after the tie (the
+    count of values <= x divided by n). O(n).
+    """
+    n = xs.size
+    new = xs[1:] != xs[:-1]
+    if bool(new.all()):
+        return np.arange(1, n + 1, dtype="float64") / n
+    ends = np.append(np.flatnonzero(new), n - 1)  # last index of each run of equal values
+    return np.repeat((ends + 1) / n, np.diff(ends, prepend=-1))

@@ -1,0 +1,83 @@
+"""Model comparison: each family's MLE against scipy or closed forms; EM on a mixture."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from rtls_eval.exceptions import FitError
+from rtls_eval.models.compare import (
+    compare_models,
+    comparison_table,
+    fit_gauss_gamma,
+    fit_lognormal,
+    fit_rayleigh,
+    fit_weibull,
+)
+
+
+@pytest.fixture(scope="module")
+def x():
+    return np.sort(np.random.default_rng(5).gamma(2.2, 0.088, 20_000))
+
+
+def test_rayleigh(x):
+    m = fit_rayleigh(x)
+    _, scale = stats.rayleigh.fit(x, floc=0)
+    assert m.params["sigma"] == pytest.approx(scale, rel=1e-6)
+    assert m.loglik == pytest.approx(stats.rayleigh.logpdf(x, scale=m.params["sigma"]).sum(),
+                                     rel=1e-10)
+
+
+def test_weibull(x):
+    m = fit_weibull(x)
+    c, _, scale = stats.weibull_min.fit(x, floc=0)
+    # scipy's generic optimiser stops a little short of the maximum; ours solves the
+    # likelihood equation, so it is at least as likely and close to scipy's answer.
+    assert m.loglik >= stats.weibull_min.logpdf(x, c, scale=scale).sum() - 1e-9
+    assert m.params["shape"] == pytest.approx(c, rel=1e-4)
+    assert m.params["scale"] == pytest.approx(scale, rel=1e-4)
+    assert m.loglik == pytest.approx(stats.weibull_min.logpdf(
+        x, m.params["shape"], scale=m.params["scale"]).sum(), rel=1e-10)
+
+
+def test_lognormal(x):
+    m = fit_lognormal(x)
+    s, _, scale = stats.lognorm.fit(x, floc=0)
+    assert m.params["sigma_log"] == pytest.approx(s, rel=1e-6)
+    assert np.exp(m.params["mu_log"]) == pytest.approx(scale, rel=1e-6)
+    assert m.loglik == pytest.approx(stats.lognorm.logpdf(
+        x, m.params["sigma_log"], scale=np.exp(m.params["mu_log"])).sum(), rel=1e-10)
+
+
+def test_gamma_wins_on_gamma_data_and_ranking(x):
+    fits = compare_models(x)
+    assert fits[0].family in ("gamma", "gauss+gamma")
+    aics = [f.aic for f in fits]
+    assert aics == sorted(aics)
+    g = next(f for f in fits if f.family == "gamma")
+    assert g.aic == pytest.approx(2 * 2 - 2 * g.loglik)
+    assert g.bic == pytest.approx(2 * np.log(x.size) - 2 * g.loglik)
+    t = comparison_table(fits, unit_scale=100)
+    assert list(t["rank"]) == list(range(1, 6)) and t["delta_aic"].min() == 0
+
+
+def test_em_recovers_a_los_nlos_mixture():
+    rng = np.random.default_rng(6)
+    n = 40_000
+    los = rng.normal(0.10, 0.02, int(n * 0.6))
+    nlos = rng.gamma(3.0, 0.15, n - los.size)
+    xs = np.sort(np.abs(np.concatenate([los, nlos])))
+    m = fit_gauss_gamma(xs)
+    p = m.params
+    assert p["weight_gauss"] == pytest.approx(0.6, abs=0.02)
+    assert p["mu"] == pytest.approx(0.10, abs=0.005)
+    assert p["sigma"] == pytest.approx(0.02, rel=0.1)
+    assert p["shape"] == pytest.approx(3.0, rel=0.15)
+    assert fit_gauss_gamma(xs).loglik > compare_models(xs, ("gamma",))[0].loglik
+
+
+def test_bad_input_is_raised():
+    with pytest.raises(FitError, match="zero"):
+        compare_models(np.array([0.0, 0.1, 0.2]))

@@ -1,0 +1,155 @@
+"""Gamma MLE on sufficient statistics: scipy as the reference, closed forms, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import special, stats
+
+from rtls_eval.exceptions import FitError
+from rtls_eval.models.gamma import (
+    GammaSuffStats,
+    ecdf_at_sorted,
+    fit_from_stats,
+    fit_gamma,
+    gamma_shape_mle,
+    gamma_shape_mle_vec,
+)
+
+
+@pytest.mark.parametrize("shape", [0.3, 2.2, 8.88, 500.0])
+@pytest.mark.parametrize("n", [10, 1_000, 100_000, 10_000_000])
+def test_agrees_with_scipy_floc0(shape, n):
+    rng = np.random.default_rng(int(shape * 1000) + n)
+    x = rng.gamma(shape, 0.0493, n)
+    fit = fit_gamma(x, full=False)
+    a, loc, b = stats.gamma.fit(x, floc=0)
+    assert loc == 0
+    assert fit.shape == pytest.approx(a, rel=1e-9)
+    assert fit.scale == pytest.approx(b, rel=1e-9)
+    assert fit.iterations <= 5
+    assert fit.loglik == pytest.approx(stats.gamma.logpdf(x, a, scale=b).sum(), rel=1e-9)
+
+
+def test_newton_solves_the_likelihood_equation():
+    for s in [1e-4, 0.01, 0.3, 2.0, 10.0]:
+        a, it = gamma_shape_mle(s)
+        assert math.log(a) - special.digamma(a) == pytest.approx(s, rel=1e-12)
+        assert it <= 6
+    v = gamma_shape_mle_vec(np.array([1e-4, 0.3, 10.0]))
+    np.testing.assert_allclose(v, [gamma_shape_mle(s)[0] for s in (1e-4, 0.3, 10.0)],
+                               rtol=1e-12)
+
+
+def test_sufficient_statistics_merge_exactly():
+    rng = np.random.default_rng(1)
+    x = rng.gamma(2.2, 0.088, 100_001)
+    parts = np.array_split(x, 7)
+    merged = sum(GammaSuffStats.from_array(p) for p in parts)
+    assert isinstance(merged, GammaSuffStats)
+    whole = GammaSuffStats.from_array(x)
+    assert merged.n == whole.n
+    assert merged.sum_x == pytest.approx(whole.sum_x, rel=1e-13)
+    streamed = GammaSuffStats.from_chunks(iter(parts))
+    f1, f2 = fit_from_stats(streamed), fit_gamma(x, full=False)
+    assert f1.shape == pytest.approx(f2.shape, rel=1e-11)
+    assert f1.scale == pytest.approx(f2.scale, rel=1e-11)
+    assert (GammaSuffStats.from_array(parts[0]) + GammaSuffStats.from_array(parts[1])
+            == GammaSuffStats.from_array(parts[1]) + GammaSuffStats.from_array(parts[0]))
+
+
+def test_standard_errors_from_observed_information():
+    rng = np.random.default_rng(2)
+    x = rng.gamma(2.44, 0.0493, 5000)
+    f = fit_gamma(x)
+
+    def nll(p):
+        return -stats.gamma.logpdf(x, p[0], scale=p[1]).sum()
+
+    # Numerical Hessian of the negative log-likelihood at the MLE.
+    p0 = np.array([f.shape, f.scale])
+    h = np.empty((2, 2))
+    eps = p0 * 1e-4
+    for i in range(2):
+        for j in range(2):
+            e_i, e_j = np.eye(2)[i] * eps[i], np.eye(2)[j] * eps[j]
+            h[i, j] = (nll(p0 + e_i + e_j) - nll(p0 + e_i - e_j) - nll(p0 - e_i + e_j)
+                       + nll(p0 - e_i - e_j)) / (4 * eps[i] * eps[j])
+    cov = np.linalg.inv(h)
+    assert f.se_shape == pytest.approx(math.sqrt(cov[0, 0]), rel=1e-3)
+    assert f.se_scale == pytest.approx(math.sqrt(cov[1, 1]), rel=1e-3)
+    # and the MLE is a stationary point (central differences, relative steps).
+    grad = [(nll(p0 + e) - nll(p0 - e)) / (2 * e.sum()) for e in np.diag(p0 * 1e-6)]
+    assert np.abs(np.array(grad) * p0).max() < 1e-3
+
+
+def test_gof_statistics_against_scipy():
+    rng = np.random.default_rng(3)
+    x = rng.gamma(2.2, 0.088, 2000)
+    f = fit_gamma(x)
+    d = stats.gamma(f.shape, scale=f.scale)
+    assert f.ks == pytest.approx(stats.kstest(x, d.cdf).statistic, rel=1e-12)
+    assert f.cvm == pytest.approx(stats.cramervonmises(x, d.cdf).statistic, rel=1e-10)
+    ad = stats.goodness_of_fit(stats.gamma, x[:300], known_params={
+        "a": f.shape, "scale": f.scale, "loc": 0}, statistic="ad", n_mc_samples=9, rng=0)
+    f300 = fit_gamma(x[:300])
+    # Same statistic formula, evaluated against the 2000-sample fit's parameters:
+    xs = np.sort(x[:300])
+    from rtls_eval.models.gamma import gof_statistics
+
+    assert gof_statistics(xs, f.shape, f.scale)["ad"] == pytest.approx(ad.statistic, rel=1e-9)
+    assert f300.ad > 0
+    # The paper's GOF: right-continuous ECDF at the sample points vs the model CDF.
+    xs = np.sort(x)
+    ref = np.mean((np.arange(1, xs.size + 1) / xs.size - d.cdf(xs)) ** 2)
+    assert f.gof_mse == pytest.approx(ref, rel=1e-10)
+    assert f.skewness_sample == pytest.approx(stats.skew(x), rel=1e-10)
+    assert f.skewness_model == pytest.approx(2 / math.sqrt(f.shape))
+
+
+def test_ecdf_ties_take_the_value_after_the_tie():
+    np.testing.assert_allclose(ecdf_at_sorted(np.array([1.0, 2.0, 2.0, 3.0])),
+                               [0.25, 0.75, 0.75, 1.0])
+    np.testing.assert_allclose(ecdf_at_sorted(np.array([1.0, 2.0])), [0.5, 1.0])
+
+
+def test_model_functions():
+    f = fit_gamma(np.random.default_rng(4).gamma(3.0, 2.0, 1000))
+    d = stats.gamma(f.shape, scale=f.scale)
+    q = np.array([0.1, 0.5, 0.9, 0.999])
+    np.testing.assert_allclose(f.ppf(q), d.ppf(q), rtol=1e-10)
+    np.testing.assert_allclose(f.cdf([1.0, 5.0]), d.cdf([1.0, 5.0]), rtol=1e-12)
+    np.testing.assert_allclose(f.pdf([1.0, 5.0]), d.pdf([1.0, 5.0]), rtol=1e-12)
+    s = f.sample(200_000, np.random.default_rng(0))
+    assert s.mean() == pytest.approx(f.mean, rel=0.01)
+    d2 = f.to_dict()
+    assert d2["shape"] == f.shape and set(d2) >= {"gof_mse", "ks", "se_shape", "loglik"}
+    assert f.to_series()["n"] == 1000
+
+
+@pytest.mark.parametrize(("x", "match"), [
+    ([], "no values"),
+    ([0.2], "1 value"),
+    ([0.1, 0.1, 0.1], "all values are equal"),
+    ([0.1, 0.0, 0.2, 0.0], "2 zero .*min_error"),
+    ([0.1, -0.2], "1 negative"),
+    ([0.1, np.nan, 0.3], "1 NaN"),
+    ([0.1, np.inf], "1 infinite"),
+])
+def test_bad_input(x, match):
+    with pytest.raises(FitError, match=match):
+        fit_gamma(np.array(x, dtype=float))
+
+
+def test_min_error_floor_is_explicit_and_counted():
+    x = np.array([0.0, 0.025, 0.05, 0.0, 0.075, 0.1, 0.025])  # a 2.5 cm grid
+    with pytest.raises(FitError, match="min_error"):
+        fit_gamma(x)
+    f = fit_gamma(x, min_error=0.0125)
+    assert f.n_floored == 2 and f.min_error == 0.0125 and f.n == 7
+    ref = stats.gamma.fit(np.maximum(x, 0.0125), floc=0)
+    assert f.shape == pytest.approx(ref[0], rel=1e-9)
+    with pytest.raises(FitError, match="min_error must be positive"):
+        fit_gamma(x, min_error=0.0)
