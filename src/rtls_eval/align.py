@@ -69,7 +69,7 @@ def align_static(
     t0 = windows["t_start_s"].to_numpy()
     t1 = windows["t_end_s"].to_numpy()
     kin, inside = window_index(t, t0, t1)
-    out = _take(pos, inside)
+    out = _take(pos, inside, runs=_runs(t, t0, t1))
     names = list(points["point"])
     wcode = pd.Index(names).get_indexer(windows["point"])  # window -> point index
     code = wcode[kin]
@@ -107,19 +107,36 @@ def window_index(
     return kk[inside], inside
 
 
-def _take(df: pd.DataFrame, mask: np.ndarray) -> pd.DataFrame:
-    """Rows of ``df`` where ``mask``, as a new frame (numpy indexing column by column, which
-    is much faster than a DataFrame take on frames of unconsolidated columns)."""
+def _runs(t: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> list[slice] | None:
+    """For sorted ``t``: the index ranges of the windows [t0, t1) (None if unsorted)."""
+    if not (t.size and bool(np.all(t[1:] >= t[:-1]))):
+        return None
+    i0 = np.searchsorted(t, t0, side="left")
+    i1 = np.searchsorted(t, t1, side="left")
+    return [slice(int(a), int(b)) for a, b in zip(i0, i1, strict=True) if b > a]
+
+
+def _take(df: pd.DataFrame, mask: np.ndarray, runs: list[slice] | None = None
+          ) -> pd.DataFrame:
+    """Rows of ``df`` where ``mask``, as a new frame, column by column with numpy (much
+    faster than a DataFrame take on frames of unconsolidated columns). ``runs``, the
+    contiguous ranges where ``mask`` is true, lets it copy ranges instead of masking."""
     if mask.all():
         return df.reset_index(drop=True)
+
+    def pick(a: np.ndarray) -> np.ndarray:
+        if runs is not None:
+            return np.concatenate([a[r] for r in runs]) if runs else a[:0]
+        return a[mask]
+
     cols: dict[str, object] = {}
     for c in df.columns:
         s = df[c]
         if isinstance(s.dtype, pd.CategoricalDtype):
-            cols[c] = pd.Categorical.from_codes(s.cat.codes.to_numpy()[mask],
-                                                dtype=s.dtype)
+            cols[c] = pd.Categorical.from_codes(pick(s.cat.codes.to_numpy()), dtype=s.dtype,
+                                                validate=False)
         else:
-            cols[c] = s.to_numpy()[mask]
+            cols[c] = pick(s.to_numpy())
     return pd.DataFrame(cols, copy=False)
 
 

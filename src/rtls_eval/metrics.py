@@ -82,17 +82,25 @@ class SummaryStats:
             nan = math.nan
             return cls(0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
         q = np.percentile(err, list(PERCENTILES.values()))
-        std = float(err.std(ddof=1)) if n > 1 else math.nan
+        mean = float(err.mean())
+        ssq = float(np.dot(err, err))
+        std = math.sqrt(max(ssq - n * mean * mean, 0.0) / (n - 1)) if n > 1 else math.nan
+        if n > 1 and std < 0.1 * abs(mean):  # one pass would lose > 1e-14: use two
+
+            std = float(err.std(ddof=1))
         extra: dict[str, float] = {}
         if dx is not None and dy is not None:
             extra["bias_x"] = float(np.mean(dx))
             extra["bias_y"] = float(np.mean(dy))
             if n > 1:
-                c = np.cov(np.vstack([dx, dy]), ddof=1)
-                extra.update(cov_xx=float(c[0, 0]), cov_xy=float(c[0, 1]), cov_yy=float(c[1, 1]))
+                ux = dx - extra["bias_x"]
+                uy = dy - extra["bias_y"]
+                extra.update(cov_xx=float(np.dot(ux, ux)) / (n - 1),
+                             cov_xy=float(np.dot(ux, uy)) / (n - 1),
+                             cov_yy=float(np.dot(uy, uy)) / (n - 1))
         return cls(
-            n=n, mean=float(err.mean()), std=std, median=float(q[0]), max=float(err.max()),
-            rmse=float(np.sqrt(np.mean(err * err))),
+            n=n, mean=mean, std=std, median=float(q[0]), max=float(err.max()),
+            rmse=math.sqrt(ssq / n),
             **dict(zip(PERCENTILES, map(float, q), strict=True)), **extra,
         )
 
@@ -113,13 +121,26 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m") -> dict[str, Su
         return out
     has_vec = "dx_m" in df.columns
     codes, names = pd.factorize(df["point"], sort=False)
-    order = np.argsort(codes, kind="stable")
-    bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
-    v = df[value].to_numpy()[order]
-    dx = df["dx_m"].to_numpy()[order] if has_vec else None
-    dy = df["dy_m"].to_numpy()[order] if has_vec else None
+    v = df[value].to_numpy()
+    dx = df["dx_m"].to_numpy() if has_vec else None
+    dy = df["dy_m"].to_numpy() if has_vec else None
+    change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
+    if change.size + 1 == len(names):
+        # Each point is one contiguous run (static samples in time order): slice, no copy.
+        starts = np.concatenate([[0], change])
+        ends = np.concatenate([change, [codes.size]])
+        order = None
+        spans = {int(codes[a]): slice(int(a), int(b)) for a, b in zip(starts, ends,
+                                                                      strict=True)}
+    else:
+        order = np.argsort(codes, kind="stable")
+        bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+        v = v[order]
+        dx = None if dx is None else dx[order]
+        dy = None if dy is None else dy[order]
+        spans = {k: slice(int(bounds[k]), int(bounds[k + 1])) for k in range(len(names))}
     for k, name in enumerate(names):  # loop over points, vectorised within
-        s = slice(bounds[k], bounds[k + 1])
+        s = spans[k]
         out[str(name)] = SummaryStats.from_values(
             v[s], None if dx is None else dx[s], None if dy is None else dy[s]
         )
@@ -140,14 +161,21 @@ def static_delta(a: pd.DataFrame, b: pd.DataFrame) -> pd.DataFrame:
         One row per GT point present in both: ``point``, ``t_s`` (mean time of b's
         samples), ``delta_m`` [m].
     """
-    ma = a.groupby("point", sort=False)[["x_m", "y_m"]].mean()
-    mb = b.groupby("point", sort=False)[["x_m", "y_m", "t_s"]].mean()
-    common = [p for p in mb.index if p in ma.index]
-    da = ma.loc[common]
-    db = mb.loc[common]
-    d = np.hypot(da["x_m"].to_numpy() - db["x_m"].to_numpy(),
-                 da["y_m"].to_numpy() - db["y_m"].to_numpy())
-    return pd.DataFrame({"t_s": db["t_s"].to_numpy(), "point": common, "delta_m": d})
+    ma = _point_means(a, ("x_m", "y_m"))
+    mb = _point_means(b, ("x_m", "y_m", "t_s"))
+    common = [p for p in mb if p in ma]
+    d = np.array([math.hypot(ma[p][0] - mb[p][0], ma[p][1] - mb[p][1]) for p in common])
+    return pd.DataFrame({"t_s": np.array([mb[p][2] for p in common], dtype="float64"),
+                         "point": pd.Categorical(common, categories=common),
+                         "delta_m": d.astype("float64")})
+
+
+def _point_means(df: pd.DataFrame, cols: tuple[str, ...]) -> dict[str, tuple[float, ...]]:
+    """Per-point means of ``cols`` (bincount on the point codes; order of first sight)."""
+    codes, names = pd.factorize(df["point"], sort=False)
+    n = np.bincount(codes, minlength=len(names))
+    sums = [np.bincount(codes, df[c].to_numpy(), minlength=len(names)) for c in cols]
+    return {str(p): tuple(float(s[k] / n[k]) for s in sums) for k, p in enumerate(names)}
 
 
 def mobile_delta(

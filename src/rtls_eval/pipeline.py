@@ -48,7 +48,7 @@ Progress = Callable[..., None]
 #: Percentile levels of Table 5 [%] (more can be asked for).
 DEFAULT_LEVELS: tuple[float, ...] = (99.9, 90.0)
 #: Largest sample used for the model-comparison table (an evenly spaced subsample).
-COMPARE_MAX_N = 200_000
+COMPARE_MAX_N = 50_000
 
 
 @dataclass(frozen=True)
@@ -283,7 +283,9 @@ def fit_configuration(
     if bootstrap > 0:
         blocks = None
         if cfg.kind == "static" or (cfg.kind == "delta" and cfg.scenario == "static"):
-            blocks = cfg.data["point"].astype(str).to_numpy()
+            pt = cfg.data["point"]
+            blocks = (pt.cat.codes.to_numpy() if isinstance(pt.dtype, pd.CategoricalDtype)
+                      else pt.astype(str).to_numpy())
         msg = f"bootstrap {cfg.name}"
         say(msg, 0, bootstrap)
         try:
@@ -476,7 +478,7 @@ def _delta(
     extent = 1e9
     if ka == "static":
         df = static_delta(a, b)
-        missing = sorted(set(b["point"]) ^ set(a["point"]))
+        missing = set(map(str, pd.unique(b["point"]))) ^ set(map(str, pd.unique(a["point"])))
         excl = {"points_not_in_both": len(missing)} if missing else {}
     else:
         df, excl = mobile_delta(a, b, de.max_gap_s)

@@ -44,7 +44,7 @@ def read_table(path: str | Path) -> pd.DataFrame:
         raise InputError("file not found", path=p)
     try:
         if p.suffix.lower() in (".parquet", ".pq"):
-            return pd.read_parquet(p)
+            return _read_parquet_table(p)
         return pd.read_csv(p, skipinitialspace=True, comment=None)
     except pd.errors.EmptyDataError:
         raise InputError("file is empty (no header line)", path=p) from None
@@ -52,6 +52,19 @@ def read_table(path: str | Path) -> pd.DataFrame:
         raise InputError(f"cannot parse as CSV: {exc}", path=p) from None
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read: {exc}", path=p) from None
+
+
+def _read_parquet_table(p: Path) -> pd.DataFrame:
+    """Parquet -> DataFrame with string columns dictionary-encoded (categoricals): ids and
+    cameras repeat, and factorising millions of strings afterwards is the slow part."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = pq.read_schema(p)
+    strings = [f.name for f in schema if pa.types.is_string(f.type)
+               or pa.types.is_large_string(f.type)]
+    table = pq.read_table(p, read_dictionary=strings or None)
+    return table.to_pandas(split_blocks=True, self_destruct=True)
 
 
 def is_parquet(path: str | Path) -> bool:
@@ -110,6 +123,12 @@ def labels(s: pd.Series) -> pd.Categorical:
     Factorises in the column's own dtype (fast for integer tag ids), then names the
     categories as strings; missing labels become the string "nan".
     """
+    if isinstance(s.dtype, pd.CategoricalDtype):
+        cats = pd.Index([str(u) for u in s.cat.categories])
+        if not cats.has_duplicates and not bool(s.isna().any()):
+            return pd.Categorical.from_codes(s.cat.codes.to_numpy(), categories=cats,
+                                             validate=False)
+        s = s.astype(object)
     codes, uniques = pd.factorize(s, use_na_sentinel=False)
     cats = pd.Index([str(u) for u in uniques])
     if cats.has_duplicates:  # e.g. 1 and "1" in one column

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from scipy import fft as sp_fft
 from scipy import special
 
 from rtls_eval.exceptions import FitError
@@ -74,21 +75,28 @@ class BootstrapCI:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
-def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0) -> float:
+def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
+                                    max_segment: int = 2**18) -> float:
     """Integrated autocorrelation time with Sokal's automatic window [samples].
 
     ``tau = 1 + 2 sum_{k=1}^{M} rho_k`` with the smallest window ``M >= c tau(M)``;
-    computed with an FFT.
+    computed with an FFT. Series longer than ``2 * max_segment`` are cut into consecutive
+    segments whose autocovariances are averaged (lags up to ``max_segment``).
     """
     n = x.size
     if n < 4:
         return 1.0
     d = x - x.mean()
-    f = np.fft.rfft(d, n=2 * n)
-    acf = np.fft.irfft(f * np.conj(f))[:n]
+    # Long series: average the autocovariance of consecutive segments (lags < segment).
+    seg = n if n <= 2 * max_segment else max_segment
+    k = n // seg
+    size = sp_fft.next_fast_len(2 * seg, real=True)
+    f = sp_fft.rfft(d[: k * seg].reshape(k, seg), n=size, axis=1, workers=-1)
+    acf = sp_fft.irfft(f * np.conj(f), n=size, axis=1, workers=-1)[:, :seg].sum(axis=0)
     if acf[0] <= 0:
         return 1.0
     rho = acf / acf[0]
+    n = seg
     taus = 2.0 * np.cumsum(rho) - 1.0
     m = np.arange(n)
     ok = np.flatnonzero(m >= c * taus)
@@ -101,9 +109,10 @@ def block_codes_time(n: int, block_len: int) -> np.ndarray:
     return np.arange(n) // max(1, block_len)
 
 
-def default_time_block(x: np.ndarray) -> int:
+def default_time_block(x: np.ndarray, tau: float | None = None) -> int:
     """Block length for a time series: max(n^(1/3), 2 tau_int) samples."""
-    tau = integrated_autocorrelation_time(x)
+    if tau is None:
+        tau = integrated_autocorrelation_time(x)
     return int(max(math.ceil(x.size ** (1 / 3)), math.ceil(2 * tau)))
 
 
@@ -159,10 +168,15 @@ def bootstrap_gamma(
         kind = "sample"
     elif method == "block":
         if blocks is None:
-            codes = block_codes_time(a.size, default_time_block(a))
+            codes = block_codes_time(a.size, default_time_block(a, tau))
             kind = "time"
         else:
-            codes = np.unique(np.asarray(blocks), return_inverse=True)[1].ravel()
+            bl = np.asarray(blocks)
+            if bl.dtype.kind in "iu" and bl.size and bl.min() >= 0:
+                used = np.flatnonzero(np.bincount(bl))  # relabel to 0..K-1
+                codes = np.searchsorted(used, bl)
+            else:
+                codes = np.unique(bl, return_inverse=True)[1].ravel()
             kind = block_kind
     else:
         raise FitError(f"unknown bootstrap method {method!r}; allowed: block, iid")

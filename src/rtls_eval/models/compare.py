@@ -125,7 +125,7 @@ def fit_gamma_model(xs: np.ndarray) -> ModelFit:
     return _finish("gamma", {"shape": g.shape, "scale": g.scale}, 2, g.loglik, xs, g.cdf)
 
 
-def fit_gauss_gamma(xs: np.ndarray, *, max_iter: int = 500, tol: float = 1e-9) -> ModelFit:
+def fit_gauss_gamma(xs: np.ndarray, *, max_iter: int = 300, tol: float = 1e-9) -> ModelFit:
     """Two-component mixture: weight*Normal(mu, sigma) + (1-weight)*Gamma(shape, scale), EM.
 
     Starts with the Gaussian on the lower half of the sample and the Gamma on all of it;

@@ -12,8 +12,11 @@ large samples and returns wrong answers there.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -89,12 +92,14 @@ class GammaSuffStats:
             a = np.maximum(a, min_error)
         if a.size == 0:
             raise FitError(f"cannot fit a Gamma model: no {name}")
+        # One pass for the sum, one for the logs; invalid values (NaN, inf, <= 0) make a sum
+        # non-finite, and only then are they located and counted.
         with np.errstate(divide="ignore", invalid="ignore"):
             sx = float(a.sum())
             sl = float(np.log(a).sum())
-        if not (math.isfinite(sx) and math.isfinite(sl)):
-            raise FitError(describe_bad_values(a, name))
-        return cls(int(a.size), sx, sl)
+        if math.isfinite(sx) and math.isfinite(sl):
+            return cls(int(a.size), sx, sl)
+        raise FitError(describe_bad_values(a, name))
 
     @classmethod
     def from_chunks(cls, chunks: Iterable[Any], *, min_error: float | None = None
@@ -141,6 +146,26 @@ def log_minus_digamma(a: Any) -> Any:
     return out if out.ndim else float(out)
 
 
+def _lmd(a: float) -> float:
+    """Scalar :func:`log_minus_digamma` (no array overhead)."""
+    if a >= 20.0:
+        inv2 = 1.0 / (a * a)
+        series = 0.0
+        for c in reversed(_ASYM):
+            series = (series + c) * inv2
+        return 0.5 / a + series
+    return math.log(a) - float(_digamma(a))
+
+
+_digamma = special.digamma
+_zeta = special.zeta
+
+
+def _trigamma(a: float) -> float:
+    """psi'(a) = zeta(2, a) (Hurwitz zeta; cheaper than ``polygamma``)."""
+    return float(_zeta(2.0, a))
+
+
 def gamma_shape_mle(s: float) -> tuple[float, int]:
     """Solve ``log(a) - digamma(a) = s`` for the shape ``a`` (Newton in log a).
 
@@ -162,8 +187,8 @@ def gamma_shape_mle(s: float) -> tuple[float, int]:
                        f"= {s:.3g}), so the maximum-likelihood shape diverges")
     a = (3.0 - s + math.sqrt((s - 3.0) ** 2 + 24.0 * s)) / (12.0 * s)
     for it in range(1, MAX_ITER + 1):
-        g = float(log_minus_digamma(a)) - s
-        dg = 1.0 - a * float(special.polygamma(1, a))  # d g / d log(a)
+        g = _lmd(a) - s
+        dg = 1.0 - a * _trigamma(a)  # d g / d log(a)
         step = g / dg
         a_new = a * math.exp(-step)
         if abs(a_new - a) <= RTOL * a:
@@ -178,7 +203,7 @@ def gamma_shape_mle_vec(s: np.ndarray, iterations: int = 8) -> np.ndarray:
     a = (3.0 - s + np.sqrt((s - 3.0) ** 2 + 24.0 * s)) / (12.0 * s)
     for _ in range(iterations):
         g = log_minus_digamma(a) - s
-        a = a * np.exp(-g / (1.0 - a * special.polygamma(1, a)))
+        a = a * np.exp(-g / (1.0 - a * special.zeta(2.0, a)))
     return a
 
 
@@ -311,7 +336,7 @@ def fit_from_stats(st: GammaSuffStats) -> GammaFit:
     loglik = (-n * (float(special.gammaln(a)) + a * math.log(b))
               + (a - 1.0) * st.sum_log_x - st.sum_x / b)
     # Observed Fisher information at the MLE: n [[psi1(a), 1/b], [1/b, a/b^2]].
-    psi1 = float(special.polygamma(1, a))
+    psi1 = _trigamma(a)
     det = psi1 * a / b**2 - 1.0 / b**2
     se_a = math.sqrt((a / b**2) / det / n)
     se_b = math.sqrt(psi1 / det / n)
@@ -357,6 +382,8 @@ def fit_gamma(x: Any, *, min_error: float | None = None, full: bool = True,
         n_floored = int(np.count_nonzero(a < min_error))
     st = GammaSuffStats.from_array(a, min_error=min_error, name=name)
     fit = fit_from_stats(st)
+    if not full and min_error is None:
+        return fit
     extra: dict[str, Any] = {"n_floored": n_floored, "min_error": min_error}
     if full:
         v = np.maximum(a, min_error) if min_error is not None else a
@@ -366,9 +393,7 @@ def fit_gamma(x: Any, *, min_error: float | None = None, full: bool = True,
 
 
 def _replace(fit: GammaFit, **kw: Any) -> GammaFit:
-    d = asdict(fit)
-    d.update(kw)
-    return GammaFit(**d)
+    return dataclasses.replace(fit, **kw)
 
 
 def sample_skewness(x: np.ndarray) -> float:
@@ -390,7 +415,7 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float) -> dict[str, floa
         taking the ECDF value after the tie), ``ks``, ``cvm`` and ``ad``.
     """
     n = xs.size
-    f = special.gammainc(shape, xs / scale)
+    f = gamma_cdf(shape, scale, xs)
     ecdf = ecdf_at_sorted(xs)
     gof = float(np.mean((ecdf - f) ** 2))
     i = np.arange(1, n + 1, dtype="float64")
@@ -398,7 +423,7 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float) -> dict[str, floa
     cvm = float(1.0 / (12 * n) + np.sum(((2 * i - 1) / (2 * n) - f) ** 2))
     with np.errstate(divide="ignore"):
         lf = np.log(f)
-        l1f = np.log1p(-f[::-1])
+        l1f = np.log1p(-f)[::-1]  # log1p on the contiguous array, then reversed
     ad = float(-n - np.sum((2 * i - 1) * (lf + l1f)) / n)
     return {"gof_mse": gof, "ks": ks, "cvm": cvm, "ad": ad}
 
@@ -415,3 +440,22 @@ def ecdf_at_sorted(xs: np.ndarray) -> np.ndarray:
         return np.arange(1, n + 1, dtype="float64") / n
     ends = np.append(np.flatnonzero(new), n - 1)  # last index of each run of equal values
     return np.repeat((ends + 1) / n, np.diff(ends, prepend=-1))
+
+
+def gamma_cdf(shape: float, scale: float, x: np.ndarray) -> np.ndarray:
+    """Gamma CDF at ``x``; large arrays are split over threads (the ufunc releases the GIL;
+    the regularised incomplete gamma function costs ~100 ns a value)."""
+    n = x.size
+    workers = min(os.cpu_count() or 1, 4)
+    if n < 500_000 or workers < 2:
+        return np.asarray(special.gammainc(shape, x / scale))
+    out = np.empty(n)
+    edges = np.linspace(0, n, workers + 1).astype(int)
+
+    def work(i: int) -> None:
+        sl = slice(edges[i], edges[i + 1])
+        special.gammainc(shape, x[sl] / scale, out=out[sl])
+
+    with ThreadPoolExecutor(workers) as ex:
+        list(ex.map(work, range(workers)))
+    return out

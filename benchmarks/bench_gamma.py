@@ -1,0 +1,61 @@
+"""Gamma fit benchmarks (issue: Gamma error models). Prints ratios measured in this run.
+
+- ``fit_gamma(x, full=False)`` against ``scipy.stats.gamma.fit(x, floc=0)`` and against the
+  floor of one pass over the data (``x.sum()`` plus ``np.log(x).sum()``), n = 10^4..10^7.
+  Targets: within 1.3x of the floor at 10^6 and 10^7; faster than scipy at every n.
+- A full Table 4 + Table 5 row (``fit_gamma(x)`` with the sort behind GOF/KS/AD/CvM, the
+  experimental percentiles and the model quantiles) for 10^7 values: target under 3 s.
+- 1000 block-bootstrap resamples of 10^6 values (1000 time blocks).
+
+Run: ``.venv/bin/python benchmarks/bench_gamma.py``
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy import stats
+
+from rtls_eval.models.bootstrap import bootstrap_gamma
+from rtls_eval.models.gamma import fit_gamma
+
+
+def best_of(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    print(f"{'n':>10} {'floor ms':>9} {'fit ms':>9} {'scipy ms':>9} {'fit/floor':>9} "
+          f"{'scipy/fit':>9}")
+    for n in (10**4, 10**5, 10**6, 10**7):
+        x = rng.gamma(2.2, 0.088, n)
+        rep = 20 if n <= 10**5 else 5
+        t_floor = best_of(lambda x=x: (x.sum(), np.log(x).sum()), rep)
+        t_fit = best_of(lambda x=x: fit_gamma(x, full=False), rep)
+        t_sp = best_of(lambda x=x: stats.gamma.fit(x, floc=0), max(2, rep // 4))
+        print(f"{n:>10,} {t_floor * 1e3:9.2f} {t_fit * 1e3:9.2f} {t_sp * 1e3:9.2f} "
+              f"{t_fit / t_floor:9.2f} {t_sp / t_fit:9.1f}")
+    x = rng.gamma(2.2, 0.088, 10**7)
+
+    def row() -> None:
+        g = fit_gamma(x)
+        np.percentile(x, [90.0, 99.9])
+        g.ppf([0.9, 0.999])
+
+    t_row = best_of(row, 3)
+    print(f"full Table 4 + 5 row, 10^7 values: {t_row:.2f} s (target < 3 s)")
+    y = x[:10**6]
+    t_b = best_of(lambda: bootstrap_gamma(y, blocks=np.arange(y.size) // 1000,
+                                          n_resamples=1000, rng=1), 3)
+    print(f"block bootstrap, 1000 resamples of 10^6 values in 1000 blocks: {t_b:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
