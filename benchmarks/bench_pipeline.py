@@ -49,28 +49,31 @@ def bench_fit(n_uwb: int) -> None:
         n_rows = {f.name: len(pd.read_parquet(f)) for f in files}
         uwb = sum(v for k, v in n_rows.items() if k.startswith("uwb"))
         t_read = best_of(lambda: [pd.read_parquet(f) for f in files], repeat=3)
-        code = (
-            "import resource, sys, time\n"
-            "from rtls_eval.cli import main\n"
-            "t = time.perf_counter()\n"
-            "try:\n"
-            f"    main(['fit', {str(manifest)!r}, '--out', {d + '/out'!r}, '-q'])\n"
-            "except SystemExit:\n"
-            "    pass\n"
-            "print('WALL', time.perf_counter() - t)\n"
-            "print('RSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
-        )
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           check=True)
-        vals = dict(line.split() for line in r.stdout.splitlines()
-                    if line.startswith(("WALL", "RSS")))
-        wall = float(vals["WALL"])
-        rss_gb = int(vals["RSS"]) * 1024 / 1e9
         print(f"fit end-to-end: {uwb:,} UWB samples ({sum(n_rows.values()):,} rows in all), "
-              f"simulated in {t_sim:.1f} s")
-        print(f"  wall {wall:.2f} s (target < 15 s), peak RSS {rss_gb:.2f} GB (target < 3 GB)")
-        print(f"  ratio to reading the Parquet files alone ({t_read:.2f} s): "
-              f"{wall / t_read:.1f}x")
+              f"simulated in {t_sim:.1f} s; reading the Parquet files alone: {t_read:.2f} s")
+        for label, extra in (("Table 3 only (--no-models)", ["--no-models"]),
+                             ("with models (Tables 3-6, 1000 bootstrap resamples, comparison)",
+                              [])):
+            args = ["fit", str(manifest), "--out", d + "/out", "-q", *extra]
+            code = (
+                "import resource, sys, time\n"
+                "t = time.perf_counter()\n"
+                "from rtls_eval.cli import main\n"
+                "try:\n"
+                f"    main({args!r})\n"
+                "except SystemExit:\n"
+                "    pass\n"
+                "print('WALL', time.perf_counter() - t)\n"
+                "print('RSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+            )
+            r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                               check=True)
+            vals = dict(line.split() for line in r.stdout.splitlines()
+                        if line.startswith(("WALL", "RSS")))
+            wall = float(vals["WALL"])
+            rss_gb = int(vals["RSS"]) * 1024 / 1e9
+            print(f"  {label}: wall {wall:.2f} s (target < 15 s), peak RSS {rss_gb:.2f} GB "
+                  f"(target < 3 GB); {wall / t_read:.1f}x the read floor")
 
 
 def bench_align(n: int) -> None:
