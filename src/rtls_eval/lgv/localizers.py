@@ -269,6 +269,16 @@ def locate_nlls(
     u = start.copy()
     ok = ~np.isnan(u[:, 0]) & (avail.sum(axis=1) >= 2)
     u[~ok] = 0.0
+
+    def cost(p: np.ndarray) -> np.ndarray:
+        ex = p[:, None, 0] - s[None, :, 0]
+        ey = p[:, None, 1] - s[None, :, 1]
+        a = np.abs(np.sqrt(ex * ex + ey * ey) - rr)
+        rho = np.where(a <= huber_m, 0.5 * a * a, huber_m * (a - 0.5 * huber_m))
+        return np.asarray((wv * rho).sum(axis=1))
+
+    c_best = cost(u)
+    best = u.copy()
     for _ in range(iterations):  # iterations over all rounds at once
         dx = u[:, None, 0] - s[None, :, 0]
         dy = u[:, None, 1] - s[None, :, 1]
@@ -285,6 +295,13 @@ def locate_nlls(
         det = hxx * hyy - hxy * hxy
         step_x = (hyy * gx - hxy * gy) / det
         step_y = (hxx * gy - hxy * gx) / det
-        u = u - np.column_stack([step_x, step_y])
-    u[~ok] = np.nan
-    return u
+        step = np.column_stack([step_x, step_y])
+        norm = np.hypot(step_x, step_y)
+        step *= np.minimum(1.0, 0.5 / np.maximum(norm, 1e-12))[:, None]  # at most 0.5 m
+        u = u - np.nan_to_num(step)
+        c = cost(u)
+        better = c < c_best  # keep the best point seen: the robust cost never increases
+        best[better] = u[better]
+        c_best = np.where(better, c, c_best)
+    best[~ok] = np.nan
+    return best
