@@ -184,7 +184,7 @@ def test_vectorised_equals_scalar_reference_exactly():
 
 @pytest.mark.parametrize(("ranges", "vp", "match"), [
     ([[1.0, 2.0]], None, r"shape \(N, 3\)"),
-    ([[1.0, -2.0, 3.0]], None, r"r1 = -2.0 in row 0 is not positive"),
+    ([[1.0, -2.0, 3.0]], None, r"r1 = -2.0 in row 0 is not a positive"),
     ([[1.0, 2.0, 3.0], [0.0, 1.0, 1.0]], None, r"r0 = 0.0 in row 1"),
     ([[1.0, 2.0, 3.0]], [[1.0, 2.0]], "vpeak must have the shape"),
     ([[1.0, 2.0, 3.0]], [[1.0, np.nan, 3.0]], r"vPeak1 is NaN in row 0"),

@@ -46,12 +46,12 @@ class LGVGeometry:
 def circle_intersections(
     c1: np.ndarray, r1: np.ndarray, c2: np.ndarray, r2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Intersections of circles (c1, r1) and (c2, r2), vectorised.
+    """Intersections of the circles (c1, r1) and (c2, r2), vectorised over the radii.
 
     Parameters
     ----------
     c1, c2
-        (2,) or (N, 2) centres [m].
+        (2,) centres [m] (the anchors).
     r1, r2
         (N,) radii [m] (NaN: no circle).
 
@@ -60,53 +60,100 @@ def circle_intersections(
     (points, ok)
         (N, 2, 2) points (NaN where empty) and (N,) mask of non-empty intersections.
     """
-    r1 = np.asarray(r1, dtype="float64")
-    r2 = np.asarray(r2, dtype="float64")
-    c1 = np.broadcast_to(np.asarray(c1, dtype="float64"), (*r1.shape, 2))
-    c2 = np.broadcast_to(np.asarray(c2, dtype="float64"), (*r1.shape, 2))
-    dx = c2[..., 0] - c1[..., 0]
-    dy = c2[..., 1] - c1[..., 1]
-    d2 = dx * dx + dy * dy
-    d = np.sqrt(d2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        a = (r1 * r1 - r2 * r2 + d2) / (2.0 * d)
-        h2 = r1 * r1 - a * a
-        ok = (d > 0) & (d <= r1 + r2) & (d >= np.abs(r1 - r2))
-        h = np.sqrt(np.where(ok, np.maximum(h2, 0.0), np.nan))
-        ux = dx / d
-        uy = dy / d
-    bx = c1[..., 0] + a * ux
-    by = c1[..., 1] + a * uy
-    px = -uy * h
-    py = ux * h
-    pts = np.empty((*r1.shape, 2, 2))
-    pts[..., 0, 0] = bx + px
-    pts[..., 0, 1] = by + py
-    pts[..., 1, 0] = bx - px
-    pts[..., 1, 1] = by - py
+    sv, ok = circle_intersections_soa(np.asarray(c1, float), np.atleast_1d(
+        np.asarray(r1, float)), np.asarray(c2, float), np.atleast_1d(np.asarray(r2, float)))
+    pts = _aos(sv)
     pts[~ok] = np.nan
     return pts, ok
 
 
+Soa = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def circle_intersections_soa(
+    c1: np.ndarray, r1: np.ndarray, c2: np.ndarray, r2: np.ndarray
+) -> tuple[Soa, np.ndarray]:
+    """:func:`circle_intersections` as separate coordinate arrays (x0, y0, x1, y1) for fixed
+    centres (2,): the form the localizers use internally (no strided (N, 2, 2) access)."""
+    dx = float(c2[0] - c1[0])
+    dy = float(c2[1] - c1[1])
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    ux = dx / d
+    uy = dy / d
+    r1s = r1 * r1
+    with np.errstate(invalid="ignore"):
+        a = r1s - r2 * r2
+        a += d2
+        a /= 2.0 * d
+        s = r1 + r2
+        ok = d <= s
+        np.subtract(r1, r2, out=s)
+        np.abs(s, out=s)
+        ok &= d >= s
+        if not d > 0:
+            ok[:] = False
+        h = a * a  # h = sqrt(max(r1^2 - a^2, 0)), NaN where the circles do not meet
+        np.subtract(r1s, h, out=h)
+        np.maximum(h, 0.0, out=h)
+        np.sqrt(h, out=h)
+        h[~ok] = np.nan
+    bx = a * ux
+    bx += c1[0]
+    by = a * uy
+    by += c1[1]
+    px = h * -uy
+    py = h * ux
+    return (bx + px, by + py, np.subtract(bx, px, out=bx), np.subtract(by, py, out=by)), ok
+
+
+def find_nearer_soa(a: Soa, b: Soa) -> Soa:
+    """:func:`find_nearer` on coordinate arrays: returns (px, py, qx, qy)."""
+    ax0, ay0, ax1, ay1 = a
+    bx0, by0, bx1, by1 = b
+
+    def d(px: np.ndarray, py: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+        ex = px - qx
+        ey = py - qy
+        ex *= ex
+        ey *= ey
+        ex += ey
+        return ex
+
+    best = d(ax0, ay0, bx0, by0)
+    ia = np.zeros(best.shape, dtype=bool)
+    ib = np.zeros(best.shape, dtype=bool)
+    for i_a, i_b, (px, py, qx, qy) in ((False, True, (ax0, ay0, bx1, by1)),
+                                       (True, False, (ax1, ay1, bx0, by0)),
+                                       (True, True, (ax1, ay1, bx1, by1))):
+        dd = d(px, py, qx, qy)
+        better = dd < best  # strict: ties keep the earlier pair
+        np.copyto(best, dd, where=better)
+        if i_a:
+            ia |= better
+        else:
+            ia &= ~better
+        if i_b:
+            ib |= better
+        else:
+            ib &= ~better
+    return (np.where(ia, ax1, ax0), np.where(ia, ay1, ay0),
+            np.where(ib, bx1, bx0), np.where(ib, by1, by0))
+
+
+def circle_line_soa(c: np.ndarray, r: np.ndarray, toward: np.ndarray) -> Soa:
+    """:func:`circle_line_points` as coordinate arrays (x0, y0, x1, y1)."""
+    dx = float(toward[0] - c[0])
+    dy = float(toward[1] - c[1])
+    nrm = np.sqrt(dx * dx + dy * dy)
+    ux, uy = dx / nrm, dy / nrm
+    return (c[0] + r * ux, c[1] + r * uy, c[0] - r * ux, c[1] - r * uy)
+
+
 def circle_line_points(c: np.ndarray, r: np.ndarray, toward: np.ndarray) -> np.ndarray:
     """The circle (c, r) cut by the line through ``c`` and ``toward``: (N, 2, 2) points."""
-    r = np.asarray(r, dtype="float64")
-    c = np.asarray(c, dtype="float64")
-    t = np.asarray(toward, dtype="float64")
-    dx = t[0] - c[0]
-    dy = t[1] - c[1]
-    n = np.sqrt(dx * dx + dy * dy)
-    ux, uy = dx / n, dy / n
-    pts = np.empty((*r.shape, 2, 2))
-    pts[..., 0, 0] = c[0] + r * ux
-    pts[..., 0, 1] = c[1] + r * uy
-    pts[..., 1, 0] = c[0] - r * ux
-    pts[..., 1, 1] = c[1] - r * uy
-    return pts
-
-
-#: Order of the candidate pairs in :func:`find_nearer` (index into A, index into B).
-_PAIRS = ((0, 0), (0, 1), (1, 0), (1, 1))
+    return _aos(circle_line_soa(np.asarray(c, float), np.asarray(r, float),
+                                np.asarray(toward, float)))
 
 
 def find_nearer(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -115,20 +162,27 @@ def find_nearer(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Parameters
     ----------
     a, b
-        (N, 2, 2) point sets.
+        (N, 2, 2) point sets (rows of empty sets give meaningless pairs: select the rows
+        with both sets before calling).
 
     Returns
     -------
     (p, q)
-        (N, 2) points p in A and q in B with the smallest distance.
+        (N, 2) points p in A and q in B with the smallest distance (ties: the first pair in
+        the order (a0, b0), (a0, b1), (a1, b0), (a1, b1)).
     """
-    d = np.stack([(a[..., i, 0] - b[..., j, 0]) ** 2 + (a[..., i, 1] - b[..., j, 1]) ** 2
-                  for i, j in _PAIRS], axis=-1)
-    k = np.argmin(np.where(np.isnan(d), np.inf, d), axis=-1)
-    ia = np.array([p[0] for p in _PAIRS])[k]
-    ib = np.array([p[1] for p in _PAIRS])[k]
-    idx = np.arange(a.shape[0])
-    return a[idx, ia], b[idx, ib]
+    px, py, qx, qy = find_nearer_soa(_soa(a), _soa(b))
+    return np.column_stack([px, py]), np.column_stack([qx, qy])
+
+
+def _soa(a: np.ndarray) -> Soa:
+    return (a[:, 0, 0], a[:, 0, 1], a[:, 1, 0], a[:, 1, 1])
+
+
+def _aos(sv: Soa) -> np.ndarray:
+    out = np.empty((sv[0].shape[0], 2, 2))
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = sv
+    return out
 
 
 def min_abscissa(a: np.ndarray) -> np.ndarray:

@@ -22,11 +22,10 @@ import numpy as np
 from rtls_eval.exceptions import InputError
 from rtls_eval.lgv.geometry import (
     LGVGeometry,
-    circle_intersections,
-    circle_line_points,
-    find_nearer,
-    max_abscissa,
-    min_abscissa,
+    Soa,
+    circle_intersections_soa,
+    circle_line_soa,
+    find_nearer_soa,
 )
 
 #: Branch codes of :attr:`LocateResult.branch` (index -> description, with the listing line).
@@ -49,6 +48,29 @@ BRANCHES: tuple[str, ...] = (
     "NoS1: J empty, too far: not estimable",                        # 15
     "case 4: r1 and r2 missing: not estimable",                     # 16
 )
+def _branch_table() -> np.ndarray:
+    """Branch code by procedure (0 none, 1 Listing 1, 2 NoS2, 3 NoS1, 4 case 4) and the bits
+    ok_i (8), ok_j (4), near_i (2), near_j (1): the case analysis of the listings."""
+    lut = np.zeros(5 * 16, dtype=np.int8)
+    for bits in range(16):
+        oi, oj, n1, n2 = bool(bits & 8), bool(bits & 4), bool(bits & 2), bool(bits & 1)
+        if oi and oj:
+            b1 = 1
+        elif oj:
+            b1 = 2 if n1 else 3
+        elif oi:
+            b1 = 4 if n2 else 5
+        else:
+            b1 = 6 if n1 and n2 else 7 if n1 else 8 if n2 else 9
+        lut[16 + bits] = b1
+        lut[32 + bits] = 10 if oi else 11 if n1 else 12
+        lut[48 + bits] = 13 if oj else 14 if n2 else 15
+        lut[64 + bits] = 16
+    return lut
+
+
+_BRANCH_LUT = _branch_table()
+
 #: Branches that give no estimate.
 NOT_ESTIMABLE: frozenset[int] = frozenset({0, 9, 12, 15, 16})
 
@@ -93,10 +115,12 @@ def _check(ranges: Any, vpeak: Any) -> tuple[np.ndarray, np.ndarray | None]:
     if r.ndim != 2 or r.shape[1] != 3:
         raise InputError(f"ranges must have shape (N, 3) [r0, r1, r2], got {r.shape}",
                          field="ranges")
-    bad = np.argwhere(~np.isnan(r) & ~(r > 0))
+    nonpos = (r <= 0) | np.isinf(r)
+    bad = np.argwhere(nonpos) if bool(nonpos.any()) else np.empty((0, 2), dtype=int)
     if bad.size:
         i, j = map(int, bad[0])
-        raise InputError(f"range r{j} = {float(r[i, j])!r} in row {i} is not positive "
+        raise InputError(f"range r{j} = {float(r[i, j])!r} in row {i} is not a positive "
+                         "finite number "
                          f"({len(bad)} such value(s)); an unavailable range is NaN",
                          field=f"r{j}")
     if vpeak is None:
@@ -107,7 +131,8 @@ def _check(ranges: Any, vpeak: Any) -> tuple[np.ndarray, np.ndarray | None]:
     if v.shape != r.shape:
         raise InputError(f"vpeak must have the shape of ranges {r.shape}, got {v.shape}",
                          field="vpeak")
-    bad = np.argwhere(~np.isnan(r) & np.isnan(v))
+    nan_v = np.isnan(v)
+    bad = np.argwhere(~np.isnan(r) & nan_v) if bool(nan_v.any()) else np.empty((0, 2), int)
     if bad.size:
         i, j = map(int, bad[0])
         raise InputError(f"vPeak{j} is NaN in row {i} but r{j} is available "
@@ -115,14 +140,10 @@ def _check(ranges: Any, vpeak: Any) -> tuple[np.ndarray, np.ndarray | None]:
     return r, v
 
 
-def _mid(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    return 0.5 * (p + q)
-
-
-def _dist(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    dx = p[:, 0] - q[:, 0]
-    dy = p[:, 1] - q[:, 1]
-    return np.sqrt(dx * dx + dy * dy)
+def _dist_soa(pq: Soa) -> np.ndarray:
+    dx = pq[0] - pq[2]
+    dy = pq[1] - pq[3]
+    return np.asarray(np.sqrt(dx * dx + dy * dy))
 
 
 def locate(
@@ -184,55 +205,68 @@ def locate(
         dropped[use_nos2] = 2
         dropped[use_nos1] = 1
 
-    big_i, ok_i = circle_intersections(s0, r0, s1, r1)
-    big_j, ok_j = circle_intersections(s0, r0, s2, r2)
-    p0, p1 = find_nearer(circle_line_points(s0, r0, s1), circle_line_points(s1, r1, s0))
-    q0, q1 = find_nearer(circle_line_points(s0, r0, s2), circle_line_points(s2, r2, s0))
-    d1 = _dist(p0, p1)
-    d2 = _dist(q0, q1)
-    near_i = np.stack([p0, p1], axis=1)
-    near_j = np.stack([q0, q1], axis=1)
-    n1 = d1 <= d_th
-    n2 = d2 <= d_th
+    big_i, ok_i = circle_intersections_soa(s0, r0, s1, r1)
+    big_j, ok_j = circle_intersections_soa(s0, r0, s2, r2)
+    # Nearest points of C0-C1 (C0-C2) on the line through their centres, where needed; kept
+    # compact (only those rows), with a row -> compact index map.
+    need1 = ~ok_i & ((proc == 1) | (proc == 2))
+    need2 = ~ok_j & ((proc == 1) | (proc == 3))
+    n1 = np.zeros(n, dtype=bool)
+    n2 = np.zeros(n, dtype=bool)
+    pos1 = np.zeros(n, dtype=np.intp)
+    pos2 = np.zeros(n, dtype=np.intp)
+    near_i: Soa = (np.empty(0),) * 4
+    near_j: Soa = (np.empty(0),) * 4
+    if need1.any():
+        near_i = find_nearer_soa(circle_line_soa(s0, r0[need1], s1),
+                                 circle_line_soa(s1, r1[need1], s0))
+        n1[need1] = _dist_soa(near_i) <= d_th
+        pos1[need1] = np.arange(int(need1.sum()))
+    if need2.any():
+        near_j = find_nearer_soa(circle_line_soa(s0, r0[need2], s2),
+                                 circle_line_soa(s2, r2[need2], s0))
+        n2[need2] = _dist_soa(near_j) <= d_th
+        pos2[need2] = np.arange(int(need2.sum()))
 
-    branch = np.zeros(n, dtype=np.int8)
-    L1 = proc == 1
-    branch[L1 & ok_i & ok_j] = 1
-    branch[L1 & ~ok_i & ok_j & n1] = 2
-    branch[L1 & ~ok_i & ok_j & ~n1] = 3
-    branch[L1 & ok_i & ~ok_j & n2] = 4
-    branch[L1 & ok_i & ~ok_j & ~n2] = 5
-    both_empty = L1 & ~ok_i & ~ok_j
-    branch[both_empty & n1 & n2] = 6
-    branch[both_empty & n1 & ~n2] = 7
-    branch[both_empty & ~n1 & n2] = 8
-    branch[both_empty & ~n1 & ~n2] = 9
-    ns2 = proc == 2
-    branch[ns2 & ok_i] = 10
-    branch[ns2 & ~ok_i & n1] = 11
-    branch[ns2 & ~ok_i & ~n1] = 12
-    ns1 = proc == 3
-    branch[ns1 & ok_j] = 13
-    branch[ns1 & ~ok_j & n2] = 14
-    branch[ns1 & ~ok_j & ~n2] = 15
-    branch[proc == 4] = 16
+    bits = (ok_i.astype(np.uint8) << 3) | (ok_j.astype(np.uint8) << 2) \
+        | (n1.astype(np.uint8) << 1) | n2.astype(np.uint8)
+    branch = _BRANCH_LUT[proc.astype(np.intp) * 16 + bits]
 
     xy = np.full((n, 2), np.nan)
 
-    def put(codes: tuple[int, ...], value: Any) -> None:
-        m = np.isin(branch, codes)
-        if m.any():
-            val = value() if callable(value) else value
-            xy[m] = val[m]
+    def take(sv: Soa, m: np.ndarray) -> Soa:
+        return (sv[0][m], sv[1][m], sv[2][m], sv[3][m])
 
-    put((1,), lambda: _mid(*find_nearer(big_i, big_j)))
-    put((2,), lambda: _mid(*find_nearer(near_i, big_j)))
-    put((3, 13), lambda: max_abscissa(big_j))
-    put((4,), lambda: _mid(*find_nearer(big_i, near_j)))
-    put((5, 10), lambda: min_abscissa(big_i))
-    put((6,), lambda: _mid(*find_nearer(near_i, near_j)))
-    put((7, 11), lambda: _mid(p0, p1))
-    put((8, 14), lambda: _mid(q0, q1))
+    def put_mid(m: np.ndarray, pq: Soa) -> None:
+        xy[m, 0] = 0.5 * (pq[0] + pq[2])
+        xy[m, 1] = 0.5 * (pq[1] + pq[3])
+
+    # Each candidate is computed only on the rounds whose branch selects it.
+    m = branch == 1
+    if m.any():  # the common branch: computed on all rounds (cheaper than gathering)
+        px, py, qx, qy = find_nearer_soa(big_i, big_j)
+        xy[:, 0] = np.where(m, 0.5 * (px + qx), np.nan)
+        xy[:, 1] = np.where(m, 0.5 * (py + qy), np.nan)
+    m = branch == 2
+    if m.any():
+        put_mid(m, find_nearer_soa(take(near_i, pos1[m]), take(big_j, m)))
+    m = branch == 4
+    if m.any():
+        put_mid(m, find_nearer_soa(take(big_i, m), take(near_j, pos2[m])))
+    m = branch == 6
+    if m.any():
+        put_mid(m, find_nearer_soa(take(near_i, pos1[m]), take(near_j, pos2[m])))
+    for codes, sv, larger in (((3, 13), big_j, True), ((5, 10), big_i, False)):
+        m = (branch == codes[0]) | (branch == codes[1])
+        if m.any():
+            x0, y0, x1, y1 = take(sv, m)
+            second = (x1 > x0) if larger else (x1 < x0)  # ties: point 0
+            xy[m, 0] = np.where(second, x1, x0)
+            xy[m, 1] = np.where(second, y1, y0)
+    for codes, sv, pos in (((7, 11), near_i, pos1), ((8, 14), near_j, pos2)):
+        m = (branch == codes[0]) | (branch == codes[1])
+        if m.any():
+            put_mid(m, take(sv, pos[m]))
     return LocateResult(xy=xy, branch=branch, case=case, vpeak_dropped=dropped)
 
 
