@@ -194,6 +194,11 @@ def test_bad_input(ranges, vp, match):
         locate(np.array(ranges), vpeak=None if vp is None else np.array(vp))
 
 
+def test_vpeak_without_ranges():
+    with pytest.raises(InputError, match="ranges are required"):
+        locate(None, vpeak=np.ones((2, 3)))
+
+
 def test_nan_vpeak_for_missing_range_is_fine():
     r = true_ranges([-2.0, 3.0])
     res = locate(np.array([[r[0], r[1], np.nan]]), vpeak=np.array([[9e3, 9e3, np.nan]]))

@@ -109,6 +109,8 @@ class LocateResult:
 
 
 def _check(ranges: Any, vpeak: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    if ranges is None:
+        raise InputError("ranges are required (vPeak alone locates nothing)", field="ranges")
     r = np.asarray(ranges, dtype="float64")
     if r.ndim == 1 and r.size == 3:
         r = r[None, :]
