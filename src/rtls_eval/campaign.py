@@ -21,11 +21,15 @@ from rtls_eval.exceptions import InputError
 from rtls_eval.io import COMMON_OPTIONS, get_reader
 from rtls_eval.schema import LENGTH_UNITS, TIME_UNITS
 
-_TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety"}
+_TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety",
+             "cameras"}
+_CAMERAS_KEYS = {"declared", "regions", "thresholds", "frame_s"}
+_THRESHOLD_KEYS = {"avg_ratio", "sd_ratio", "var_ratio", "numel_ratio", "rule"}
 _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
-_SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", *COMMON_OPTIONS} - {"source_name"}
+_SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras",
+                *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s"}
@@ -63,6 +67,17 @@ class SourceSpec:
     options: Mapping[str, Any] = field(default_factory=dict)
     offset_s: float = 0.0
     ids: tuple[str, ...] | None = None
+    cameras: Path | None = None
+
+
+@dataclass(frozen=True)
+class CamerasSpec:
+    """The ``[cameras]`` table: declared cameras, confidence regions, Algorithm 1 settings."""
+
+    declared: tuple[str, ...] = ()
+    regions: tuple[Any, ...] = ()
+    thresholds: Mapping[str, Any] = field(default_factory=dict)
+    frame_s: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -143,6 +158,7 @@ class Campaign:
     delta: tuple[DeltaSpec, ...]
     site_extent_m: float | None = None
     safety: Mapping[str, str] = field(default_factory=dict)
+    cameras: CamerasSpec | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -300,6 +316,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             options=opts,
             offset_s=c.num(s.get("offset_s", 0.0), f"{key}.offset_s"),
             ids=ids,
+            cameras=c.file(s["cameras"], f"{key}.cameras") if "cameras" in s else None,
         )
 
     def src(v: Any, key: str) -> str:
@@ -384,7 +401,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         points_length_unit=gt_lu, sources=sources, static=tuple(static),
         mobile=tuple(mobile), delta=tuple(delta),
         site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
-        safety=safety, raw=doc,
+        safety=safety, cameras=_cameras(c, doc.get("cameras")), raw=doc,
     )
 
 
@@ -396,6 +413,34 @@ def _unique(c: _Ctx, names: list[str]) -> set[str]:
                         "(use 'label' for the table heading)", "name")
         seen.add(nm)
     return seen
+
+
+def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
+    if v is None:
+        return None
+    from rtls_eval.camera import Region, Thresholds
+
+    t = c.keys(v, _CAMERAS_KEYS, "cameras")
+    regs = t.get("regions", [])
+    if not isinstance(regs, list):
+        raise c.err("expected [[cameras.regions]] tables", "cameras.regions")
+    try:
+        regions = tuple(Region.from_table(r, key=f"cameras.regions[{i}]")
+                        for i, r in enumerate(regs))
+    except InputError as exc:
+        raise c.err(exc.detail, exc.field or "cameras.regions") from None
+    declared = tuple(str(x) for x in t.get("declared", sorted({r.camera for r in regions})))
+    for r in regions:
+        if declared and r.camera not in declared:
+            raise c.err(f"region of camera {r.camera!r}, which is not declared "
+                        f"({', '.join(declared)})", "cameras.regions")
+    th = dict(c.keys(t.get("thresholds", {}), _THRESHOLD_KEYS, "cameras.thresholds"))
+    try:
+        Thresholds(**th)
+    except (InputError, TypeError) as exc:
+        raise c.err(str(exc), "cameras.thresholds") from None
+    frame_s = c.gap(t.get("frame_s", 0.04), "cameras.frame_s")
+    return CamerasSpec(declared=declared, regions=regions, thresholds=th, frame_s=frame_s)
 
 
 def _all_reader_options() -> set[str]:

@@ -199,6 +199,75 @@ def simulate(
     out_console.print(f"wrote {manifest}", highlight=False)
 
 
+@app.command()
+def cameras(
+    args: Annotated[list[str], typer.Argument(
+        help="CAMPAIGN, or: calibrate CAMPAIGN", metavar="[calibrate] CAMPAIGN")],
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Output folder (report) or calibration JSON (calibrate).")] = None,
+    configuration: Annotated[str | None, typer.Option(
+        "--configuration", help="Static configuration to use.")] = None,
+) -> None:
+    """Per-camera accuracy and best-camera selection (paper Algorithm 1, Fig. 11).
+
+    `rtls-eval cameras CAMPAIGN` prints per point each camera's accuracy and the selected
+    camera, and the fused CV against the averaging baseline; writes DIR/cameras.csv and
+    DIR/fig11_cameras.png. `rtls-eval cameras calibrate CAMPAIGN -o cameras.json` stores
+    the calibration that `cameras = "cameras.json"` in a manifest source applies.
+    """
+    from rtls_eval.exceptions import InputError
+    from rtls_eval.pipeline import evaluate_cameras
+
+    if args and args[0] == "calibrate":
+        if len(args) != 2:
+            raise InputError("usage: rtls-eval cameras calibrate CAMPAIGN -o cameras.json",
+                             field="CAMPAIGN")
+        ev = evaluate_cameras(Path(args[1]), configuration=configuration)
+        target = out or Path("cameras.json")
+        target.write_bytes(ev.calibration.to_json())
+        out_console.print(f"calibration of {len(ev.calibration.points)} points written to "
+                          f"{target}", highlight=False)
+        return
+    if len(args) != 1:
+        raise InputError("usage: rtls-eval cameras CAMPAIGN [-o DIR]", field="CAMPAIGN")
+    ev = evaluate_cameras(Path(args[0]), configuration=configuration)
+    tab = ev.table()
+    cams = sorted(ev.calibration.stats["camera"].unique())
+    t = Table(title=escape(f"Per-camera accuracy — {ev.configuration}: d_avg ± SD [cm] (n)"),
+              title_justify="left")
+    for col in ("point", *cams, "candidates", "c_best", "reason"):
+        t.add_column(col, justify="right" if col in cams else "left")
+    for idx, row in tab.iterrows():
+        cells = []
+        for cam in cams:
+            avg, sd, n = row[f"{cam} d_avg [cm]"], row[f"{cam} SD [cm]"], row[f"{cam} n"]
+            cells.append("–" if pd.isna(avg) else f"{avg:.1f} ± {sd:.1f} ({int(n)})")
+        t.add_row(str(idx), *cells, str(row["candidates"]), str(row["c_best"]),
+                  str(row["reason"]))
+    out_console.print(t)
+    cmp_ = Table(title=escape("Fused CV vs averaging baseline [cm]"), title_justify="left")
+    for col in ("", "average", "median", "maximum"):
+        cmp_.add_column(col, justify="right")
+    for name, st in (("best-camera selection", ev.fused), ("averaging baseline", ev.baseline)):
+        cmp_.add_row(name, f"{st.mean * 100:.0f}", f"{st.median * 100:.0f}",
+                     f"{st.max * 100:.0f}")
+    out_console.print(cmp_)
+    c = ev.fusion_counts
+    out_console.print(f"frames {c['frames']}: fused {c['fused']}, best camera missing "
+                      f"{c['best_camera_missing']}, no candidate {c['no_candidate']}",
+                      highlight=False)
+    target = out or Path("cameras")
+    target.mkdir(parents=True, exist_ok=True)
+    tab.to_csv(target / "cameras.csv")
+    from rtls_eval.camera import fig11
+
+    ax = fig11(ev)
+    ax.figure.tight_layout()
+    ax.figure.savefig(target / "fig11_cameras.png", dpi=120)
+    out_console.print(f"written to {target}/ (cameras.csv, fig11_cameras.png)",
+                      highlight=False)
+
+
 lgv_app = typer.Typer(help="LGV-mounted three-anchor UWB localizers (Monica & Ferrari 2020).",
                       no_args_is_help=True)
 app.add_typer(lgv_app, name="lgv")

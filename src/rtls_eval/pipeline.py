@@ -357,13 +357,8 @@ def _evaluate(
 
     def source(name: str) -> tuple[pd.DataFrame, ReadMeta]:
         if name not in cache:
-            spec = camp.sources[name]
-            say(f"reading {spec.path.name}")
-            df, meta = read_positions(spec.format, str(spec.path), system=spec.system,
-                                      source_name=name, **dict(spec.options))
-            if spec.offset_s:
-                df["t_s"] = df["t_s"] + spec.offset_s
-            cache[name] = (df, meta)
+            say(f"reading {camp.sources[name].path.name}")
+            cache[name] = read_source(camp, name)
         return cache[name]
 
     results: dict[str, ConfigurationResult] = {}
@@ -396,6 +391,36 @@ def _evaluate(
         results[de.name] = _delta(camp, de, kinds, aligned)
     order = camp.configuration_names
     return points, tuple(results[n] for n in order), {k: v[1] for k, v in cache.items()}
+
+
+def read_source(camp: Campaign, name: str, *, fuse: bool = True
+                ) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read one source of a campaign: the reader, the clock offset, and the camera fusion
+    when the source names a calibration (``cameras = "cameras.json"``; ``fuse=False`` keeps
+    every camera's detections). Detections fusion leaves out are counted in
+    ``meta.skipped`` (``other_camera``; ``best_camera_missing`` frames in the notes)."""
+    spec = camp.sources[name]
+    df, meta = read_positions(spec.format, str(spec.path), system=spec.system,
+                              source_name=name, **dict(spec.options))
+    if spec.offset_s:
+        df["t_s"] = df["t_s"] + spec.offset_s
+    if fuse and spec.cameras is not None:
+        from rtls_eval.camera import Calibration
+        from rtls_eval.camera import fuse as fuse_cameras
+
+        cal = Calibration.from_json(spec.cameras)
+        frame_s = camp.cameras.frame_s if camp.cameras is not None else 0.04
+        fused, counts = fuse_cameras(df, cal, frame_s=frame_s)
+        skipped = dict(meta.skipped)
+        if len(df) - len(fused):
+            skipped["other_camera"] = len(df) - len(fused)
+        notes = (*meta.notes, f"camera fusion ({spec.cameras.name}): {counts['frames']} "
+                 f"frames, {counts['fused']} fused, {counts['best_camera_missing']} without "
+                 f"a detection of the best camera, {counts['no_candidate']} without a "
+                 "candidate")
+        meta = replace(meta, rows=len(fused), skipped=skipped, notes=notes)
+        df = fused
+    return df, meta
 
 
 def _prepare(
@@ -483,3 +508,109 @@ def _delta(
     else:
         df, excl = mobile_delta(a, b, de.max_gap_s)
     return _finish(de.name, de.label, "delta", "cv-uwb", df, excl, extent, de.min_error_m, ka)
+
+
+@dataclass(frozen=True)
+class CameraEvaluation:
+    """Per-camera accuracy, Algorithm 1 per GT point, fused CV vs the averaging baseline.
+
+    Attributes
+    ----------
+    configuration
+        The static configuration evaluated.
+    calibration
+        Per-point statistics, candidates and c_best (:class:`rtls_eval.camera.Calibration`).
+    errors
+        Aligned raw detections of every camera (``camera, point, error_m`` ...).
+    fused, baseline
+        Error statistics [m] of the fused stream and of per-frame averaging.
+    fusion_counts
+        Frames, fused detections, frames without the best camera or without a candidate.
+    """
+
+    configuration: str
+    calibration: Any
+    errors: pd.DataFrame = field(repr=False)
+    fused: SummaryStats
+    baseline: SummaryStats
+    fusion_counts: Mapping[str, int]
+    fused_points: Mapping[str, SummaryStats] = field(default_factory=dict)
+    baseline_points: Mapping[str, SummaryStats] = field(default_factory=dict)
+
+    def table(self) -> pd.DataFrame:
+        """Per point: each camera's d_avg / SD [cm] and numel, candidates and c_best."""
+        st = self.calibration.stats
+        wide = st.pivot(index="point", columns="camera",
+                        values=["d_avg_m", "d_sd_m", "numel"])
+        out = pd.DataFrame(index=self.calibration.points["point"])
+        for cam in sorted(st["camera"].unique()):
+            out[f"{cam} d_avg [cm]"] = wide["d_avg_m"].get(cam) * 100
+            out[f"{cam} SD [cm]"] = wide["d_sd_m"].get(cam) * 100
+            out[f"{cam} n"] = wide["numel"].get(cam)
+        pts = self.calibration.points.set_index("point")
+        out["candidates"] = pts["candidates"].str.replace(";", ", ")
+        out["c_best"] = pts["c_best"]
+        out["reason"] = pts["reason"]
+        return out
+
+
+def evaluate_cameras(
+    campaign: Campaign | str | Path, *, configuration: str | None = None
+) -> CameraEvaluation:
+    """Per-camera accuracy and best-camera selection on a static campaign (paper IV-B).
+
+    Parameters
+    ----------
+    campaign
+        Campaign (or manifest path) with a static configuration whose CV source has a
+        ``camera`` column; its ``[cameras]`` table gives regions and thresholds.
+    configuration
+        Which static configuration (default: the first whose source has cameras).
+
+    Raises
+    ------
+    InputError
+        No static configuration with per-camera detections; undeclared cameras.
+    """
+    from rtls_eval.camera import Thresholds, baseline_average, calibrate, fuse
+
+    camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
+    points = read_points(camp.points_path, columns=camp.points_columns,
+                         length_unit=camp.points_length_unit)
+    spec = camp.cameras
+    cands = [st for st in camp.static if configuration in (None, st.name)]
+    chosen = None
+    raw = None
+    for st in cands:
+        df, _ = read_source(camp, st.source, fuse=False)
+        if "camera" in df.columns and df["camera"].nunique() > 1:
+            chosen, raw = st, df
+            break
+    if chosen is None or raw is None:
+        raise InputError("no static configuration with detections from several cameras (a "
+                         "source with a camera column)" + (f" named {configuration!r}"
+                                                           if configuration else ""),
+                         path=camp.path, field="static")
+    windows = read_windows(chosen.windows, points, time_unit=chosen.time_unit)
+    raw, _ = apply_window(raw, chosen.window)
+    aligned, _ = align_static(raw, windows, points)
+    aligned = add_errors(aligned)
+    th = Thresholds(**dict(spec.thresholds)) if spec is not None else Thresholds()
+    regions = spec.regions if spec is not None else ()
+    declared = (spec.declared or None) if spec is not None else None
+    cal = calibrate(aligned, points, regions=regions, thresholds=th, cameras=declared)
+    frame_s = spec.frame_s if spec is not None else 0.04
+    fused_raw, counts = fuse(raw, cal, frame_s=frame_s)
+    fused, _ = align_static(fused_raw, windows, points)
+    base = baseline_average(raw, frame_s=frame_s)
+    base, _ = align_static(base, windows, points)
+
+    def stats_of(df: pd.DataFrame) -> SummaryStats:
+        return SummaryStats.from_values(df["error_m"].to_numpy(), df["dx_m"].to_numpy(),
+                                        df["dy_m"].to_numpy())
+
+    fused, base = add_errors(fused), add_errors(base)
+    return CameraEvaluation(configuration=chosen.name, calibration=cal, errors=aligned,
+                            fused=stats_of(fused), baseline=stats_of(base),
+                            fusion_counts=counts, fused_points=summarize_by_point(fused),
+                            baseline_points=summarize_by_point(base))

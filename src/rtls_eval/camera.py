@@ -1,0 +1,458 @@
+"""Multi-camera CV fusion: confidence regions and best-camera selection (paper Algorithm 1).
+
+The CV system is several independent cameras; each reports its own coordinates of a person.
+Fusion keeps, per place, the detections of the best camera:
+
+1. per-camera accuracy at each GT point of a static campaign (d_avg, SD, variance, numel;
+   paper Fig. 11) from detections that carry their camera;
+2. confidence regions per camera (polygons or ellipses in site metres): a camera is a
+   candidate at a point only if the point lies in one of its regions;
+3. Algorithm 1 picks c_best among the candidates (see :func:`select_best`);
+4. the calibration (per point: candidates, statistics, c_best) is stored as JSON; fusing a
+   campaign or a live stream assigns each frame to the nearest calibrated point and keeps
+   the detection of that point's c_best (none when c_best did not detect: counted).
+
+The paper's baseline, direct averaging of all cameras' simultaneous readings, is
+:func:`baseline_average`.
+
+Algorithm 1 (pseudo-code, the default): with s1, s2 the two candidates of lowest d_avg,
+choose s2 if ``d_avg(s2)/d_avg(s1) < 1.3 and sd(s2)/sd(s1) < 1`` or
+``var(s2)/var(s1) < 1.7 and numel(s2)/numel(s1) > 5``; otherwise s1. The paper's prose
+states the second condition differently — the second camera "not less than 70% worse" in
+mean accuracy with more than 5 times the samples — read here as
+``d_avg(s2)/d_avg(s1) < 1.7 and numel(s2)/numel(s1) > 5`` (``rule="prose"``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pandas as pd
+
+from rtls_eval.exceptions import InputError, InputWarning
+
+
+@dataclass(frozen=True)
+class Region:
+    """A confidence region of one camera.
+
+    Attributes
+    ----------
+    camera
+        Camera name.
+    polygon
+        (K, 2) vertices [m], or None for an ellipse.
+    centre, semi_axes, angle_deg
+        Ellipse centre [m], semi-axes [m] and rotation [deg, counter-clockwise].
+    """
+
+    camera: str
+    polygon: np.ndarray | None = None
+    centre: tuple[float, float] | None = None
+    semi_axes: tuple[float, float] | None = None
+    angle_deg: float = 0.0
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) mask of the points (N, 2) [m] inside the region (boundary counts as inside)."""
+        xy = np.atleast_2d(np.asarray(xy, dtype="float64"))
+        if self.polygon is not None:
+            from matplotlib.path import Path as MplPath
+
+            return np.asarray(MplPath(self.polygon).contains_points(xy, radius=1e-9)) | \
+                np.asarray(MplPath(self.polygon).contains_points(xy, radius=-1e-9))
+        assert self.centre is not None and self.semi_axes is not None
+        th = math.radians(self.angle_deg)
+        dx = xy[:, 0] - self.centre[0]
+        dy = xy[:, 1] - self.centre[1]
+        u = (dx * math.cos(th) + dy * math.sin(th)) / self.semi_axes[0]
+        v = (-dx * math.sin(th) + dy * math.cos(th)) / self.semi_axes[1]
+        return np.asarray(u * u + v * v <= 1.0 + 1e-12)
+
+    @classmethod
+    def from_table(cls, t: Mapping[str, Any], *, key: str = "cameras.regions") -> Region:
+        """From a manifest table ``{camera = "cam1", polygon = [[x, y], ...]}`` or
+        ``{camera = "cam1", ellipse = {centre = [x, y], semi_axes = [a, b], angle_deg = 0}}``.
+        """
+        allowed = {"camera", "polygon", "ellipse"}
+        unknown = sorted(set(t) - allowed)
+        if unknown:
+            raise InputError(f"unknown key {unknown[0]!r}; allowed: {', '.join(sorted(allowed))}",
+                             field=f"{key}.{unknown[0]}")
+        if "camera" not in t:
+            raise InputError("a region needs a camera", field=f"{key}.camera")
+        cam = str(t["camera"])
+        if ("polygon" in t) == ("ellipse" in t):
+            raise InputError("a region needs exactly one of polygon or ellipse", field=key)
+        if "polygon" in t:
+            poly = np.asarray(t["polygon"], dtype="float64")
+            if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
+                raise InputError("polygon must be a list of at least 3 [x, y] vertices",
+                                 field=f"{key}.polygon")
+            return cls(cam, polygon=poly)
+        e = t["ellipse"]
+        try:
+            c = (float(e["centre"][0]), float(e["centre"][1]))
+            ax = (float(e["semi_axes"][0]), float(e["semi_axes"][1]))
+        except (KeyError, TypeError, IndexError, ValueError):
+            raise InputError("ellipse needs centre = [x, y] and semi_axes = [a, b]",
+                             field=f"{key}.ellipse") from None
+        if min(ax) <= 0:
+            raise InputError("ellipse semi-axes must be positive", field=f"{key}.ellipse")
+        return cls(cam, centre=c, semi_axes=ax, angle_deg=float(e.get("angle_deg", 0.0)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Manifest/JSON form."""
+        if self.polygon is not None:
+            return {"camera": self.camera, "polygon": self.polygon.tolist()}
+        return {"camera": self.camera, "ellipse": {"centre": list(self.centre or ()),
+                                                   "semi_axes": list(self.semi_axes or ()),
+                                                   "angle_deg": self.angle_deg}}
+
+
+def in_regions(regions: Sequence[Region], camera: str, xy: np.ndarray) -> np.ndarray:
+    """Mask of the points inside any region of ``camera`` (all True if it has none)."""
+    mine = [r for r in regions if r.camera == camera]
+    xy = np.atleast_2d(np.asarray(xy, dtype="float64"))
+    if not mine:
+        return np.ones(len(xy), dtype=bool)
+    out = np.zeros(len(xy), dtype=bool)
+    for r in mine:
+        out |= r.contains(xy)
+    return out
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Algorithm 1's thresholds and the reading of its second condition."""
+
+    avg_ratio: float = 1.3
+    sd_ratio: float = 1.0
+    var_ratio: float = 1.7
+    numel_ratio: float = 5.0
+    rule: str = "pseudocode"  # or "prose"
+
+    def __post_init__(self) -> None:
+        if self.rule not in ("pseudocode", "prose"):
+            raise InputError(f"unknown Algorithm 1 rule {self.rule!r}; allowed: pseudocode, "
+                             "prose", field="rule")
+
+
+@dataclass(frozen=True)
+class CameraStats:
+    """Accuracy of one camera at one place (paper Fig. 11): d_avg, SD [m], var [m^2], numel."""
+
+    camera: str
+    d_avg_m: float
+    d_sd_m: float
+    d_var_m2: float
+    numel: int
+
+
+def select_best(
+    candidates: Sequence[CameraStats], thresholds: Thresholds | None = None
+) -> tuple[str | None, str]:
+    """Algorithm 1: the best camera among candidates (already filtered by region).
+
+    Returns
+    -------
+    (camera, reason)
+        ``camera`` is None when there is no candidate; ``reason`` says which branch decided:
+        "none", "single", "s1", "s2:condition1", "s2:condition2".
+    """
+    t = thresholds or Thresholds()
+    k = [c for c in candidates if c.numel > 0]
+    if not k:
+        return None, "none"
+    if len(k) == 1:
+        return k[0].camera, "single"
+    s1, s2 = sorted(k, key=lambda c: c.d_avg_m)[:2]
+
+    def ratio(a: float, b: float) -> float:
+        return a / b if b > 0 else (math.inf if a > 0 else 1.0)
+
+    cond1 = (ratio(s2.d_avg_m, s1.d_avg_m) < t.avg_ratio
+             and ratio(s2.d_sd_m, s1.d_sd_m) < t.sd_ratio)
+    first = (ratio(s2.d_var_m2, s1.d_var_m2) if t.rule == "pseudocode"
+             else ratio(s2.d_avg_m, s1.d_avg_m))
+    cond2 = first < t.var_ratio and s2.numel / s1.numel > t.numel_ratio
+    if cond1:
+        return s2.camera, "s2:condition1"
+    if cond2:
+        return s2.camera, "s2:condition2"
+    return s1.camera, "s1"
+
+
+def per_camera_stats(errors: pd.DataFrame) -> pd.DataFrame:
+    """Per (camera, point) accuracy from aligned detections with ``camera, point, error_m``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``camera, point, d_avg_m, d_sd_m, d_var_m2, numel`` (SD and variance with ddof=1).
+    """
+    g = errors.groupby(["camera", "point"], observed=True, sort=True)["error_m"]
+    out = pd.DataFrame({"d_avg_m": g.mean(), "d_sd_m": g.std(ddof=1),
+                        "d_var_m2": g.var(ddof=1), "numel": g.size()}).reset_index()
+    out["camera"] = out["camera"].astype(str)
+    out["point"] = out["point"].astype(str)
+    return out
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per-point camera statistics and c_best (JSON: ``rtls-eval/cameras/1``)."""
+
+    points: pd.DataFrame  # point, x_m, y_m, c_best, reason, candidates (";"-joined)
+    stats: pd.DataFrame  # camera, point, d_avg_m, d_sd_m, d_var_m2, numel
+    thresholds: Thresholds = field(default_factory=Thresholds)
+    regions: tuple[Region, ...] = ()
+    cameras: tuple[str, ...] = ()
+
+    def best(self) -> dict[str, str]:
+        """point -> c_best."""
+        return dict(zip(self.points["point"], self.points["c_best"], strict=True))
+
+    def to_json(self) -> bytes:
+        """Serialise (stable, human-readable)."""
+        cells = []
+        for _, p in self.points.iterrows():
+            st = self.stats[self.stats["point"] == p["point"]]
+            cells.append({
+                "point": p["point"], "x_m": float(p["x_m"]), "y_m": float(p["y_m"]),
+                "c_best": p["c_best"], "reason": p["reason"],
+                "candidates": [c for c in str(p["candidates"]).split(";") if c],
+                "stats": {r.camera: {"d_avg_m": float(r.d_avg_m),
+                                     "d_sd_m": None if pd.isna(r.d_sd_m) else float(r.d_sd_m),
+                                     "d_var_m2": None if pd.isna(r.d_var_m2)
+                                     else float(r.d_var_m2),
+                                     "numel": int(r.numel)} for r in st.itertuples()},
+            })
+        doc = {"schema": "rtls-eval/cameras/1", "cameras": list(self.cameras),
+               "thresholds": {k: getattr(self.thresholds, k) for k in
+                              ("avg_ratio", "sd_ratio", "var_ratio", "numel_ratio", "rule")},
+               "regions": [r.to_dict() for r in self.regions], "cells": cells}
+        return orjson.dumps(doc, option=orjson.OPT_INDENT_2) + b"\n"
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> Calibration:
+        """Load a calibration written by :meth:`to_json`."""
+        p = Path(path)
+        if not p.is_file():
+            raise InputError("camera calibration not found", path=p)
+        try:
+            doc = orjson.loads(p.read_bytes())
+            cells = doc["cells"]
+        except (orjson.JSONDecodeError, KeyError, TypeError) as exc:
+            raise InputError(f"not a camera calibration (rtls-eval/cameras/1): {exc}",
+                             path=p) from None
+        pts = pd.DataFrame([{"point": c["point"], "x_m": c["x_m"], "y_m": c["y_m"],
+                             "c_best": c["c_best"], "reason": c.get("reason", ""),
+                             "candidates": ";".join(c.get("candidates", []))} for c in cells])
+        st = pd.DataFrame([{"camera": cam, "point": c["point"], **v} for c in cells
+                           for cam, v in c.get("stats", {}).items()])
+        return cls(points=pts, stats=st, thresholds=Thresholds(**doc.get("thresholds", {})),
+                   regions=tuple(Region.from_table(r) for r in doc.get("regions", [])),
+                   cameras=tuple(doc.get("cameras", [])))
+
+
+def calibrate(
+    errors: pd.DataFrame,
+    points: pd.DataFrame,
+    *,
+    regions: Sequence[Region] = (),
+    thresholds: Thresholds | None = None,
+    cameras: Sequence[str] | None = None,
+) -> Calibration:
+    """Algorithm 1 at every GT point of a static campaign.
+
+    Parameters
+    ----------
+    errors
+        Aligned raw detections (all cameras) with ``camera, point, error_m``.
+    points
+        GT points (``point, x_m, y_m``).
+    regions
+        Confidence regions; a camera is a candidate at a point inside one of its regions
+        (every camera everywhere when it has no region).
+    cameras
+        Declared cameras; a detection from another camera is an error naming it.
+
+    Warns
+    -----
+    InputWarning
+        GT points no region covers; regions whose camera has no sample.
+    """
+    t = thresholds or Thresholds()
+    cams = sorted(map(str, pd.unique(errors["camera"])))
+    if cameras is not None:
+        unknown = [c for c in cams if c not in set(cameras)]
+        if unknown:
+            raise InputError(f"detections from camera {unknown[0]!r}, which is not declared "
+                             f"(declared: {', '.join(cameras)})", field="camera")
+    stats = per_camera_stats(errors)
+    for cam in sorted({r.camera for r in regions} - set(cams)):
+        warnings.warn(f"confidence region of camera {cam!r}, which has no samples",
+                      InputWarning, stacklevel=2)
+    xy = points[["x_m", "y_m"]].to_numpy()
+    if regions:
+        covered = np.zeros(len(points), dtype=bool)
+        for r in regions:
+            covered |= r.contains(xy)
+        if not covered.all():
+            names = ", ".join(points["point"].to_numpy()[~covered])
+            warnings.warn(f"GT point(s) {names} lie in no confidence region: every camera is "
+                          "a candidate there", InputWarning, stacklevel=2)
+    else:
+        covered = np.ones(len(points), dtype=bool)
+    rows = []
+    for i, p in enumerate(points.itertuples()):  # loop over points (few)
+        st = stats[stats["point"] == p.point]
+        cand = []
+        for r in st.itertuples():
+            inside = in_regions(regions, r.camera, xy[i:i + 1])[0] if covered[i] else True
+            if inside:
+                cand.append(CameraStats(r.camera, r.d_avg_m, 0.0 if pd.isna(r.d_sd_m)
+                                        else r.d_sd_m, 0.0 if pd.isna(r.d_var_m2)
+                                        else r.d_var_m2, int(r.numel)))
+        best, reason = select_best(cand, t)
+        rows.append({"point": p.point, "x_m": p.x_m, "y_m": p.y_m, "c_best": best or "",
+                     "reason": reason, "candidates": ";".join(c.camera for c in cand)})
+    return Calibration(points=pd.DataFrame(rows), stats=stats, thresholds=t,
+                       regions=tuple(regions), cameras=tuple(cameras or cams))
+
+
+def frames(df: pd.DataFrame, frame_s: float) -> np.ndarray:
+    """Frame index of each detection: time rounded to the camera frame period."""
+    return np.rint(df["t_s"].to_numpy() / frame_s).astype("int64")
+
+
+def fuse(
+    detections: pd.DataFrame, calibration: Calibration, *, frame_s: float = 0.04
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Fused CV stream: per frame, the detection of the best camera of the nearest point.
+
+    Parameters
+    ----------
+    detections
+        Positions with a ``camera`` column (one person; several cameras per frame).
+    calibration
+        From :func:`calibrate` or :meth:`Calibration.from_json`.
+    frame_s
+        Camera frame period [s] (detections within half a period are simultaneous).
+
+    Returns
+    -------
+    (DataFrame, counts)
+        The selected detections (same columns), and ``{"frames": n, "fused": n,
+        "best_camera_missing": n, "no_candidate": n}``.
+
+    Raises
+    ------
+    InputError
+        Detections from a camera the calibration does not declare.
+    """
+    if "camera" not in detections.columns:
+        raise InputError("camera fusion needs a camera column", field="camera")
+    cam = detections["camera"].astype(str).to_numpy()
+    declared = set(calibration.cameras)
+    if declared:
+        unknown = sorted(set(cam) - declared)
+        if unknown:
+            raise InputError(f"detections from camera {unknown[0]!r}, which the calibration "
+                             f"does not declare ({', '.join(sorted(declared))})",
+                             field="camera")
+    xy = detections[["x_m", "y_m"]].to_numpy()
+    fr = frames(detections, frame_s)
+    inside = np.ones(len(xy), dtype=bool)
+    for c in np.unique(cam):
+        m = cam == c
+        inside[m] = in_regions(calibration.regions, c, xy[m])
+    codes, uniq = pd.factorize(fr)
+    n_fr = len(uniq)
+    cnt = np.bincount(codes, weights=inside.astype(float), minlength=n_fr)
+    sx = np.bincount(codes, weights=np.where(inside, xy[:, 0], 0.0), minlength=n_fr)
+    sy = np.bincount(codes, weights=np.where(inside, xy[:, 1], 0.0), minlength=n_fr)
+    has = cnt > 0
+    cx = np.where(has, sx / np.maximum(cnt, 1), np.nan)
+    cy = np.where(has, sy / np.maximum(cnt, 1), np.nan)
+    px = calibration.points["x_m"].to_numpy()
+    py = calibration.points["y_m"].to_numpy()
+    d2 = (cx[:, None] - px[None, :]) ** 2 + (cy[:, None] - py[None, :]) ** 2
+    cell = np.argmin(np.where(np.isnan(d2), np.inf, d2), axis=1)
+    best = calibration.points["c_best"].to_numpy(dtype=object)[cell]
+    keep = inside & has[codes] & (cam == best[codes].astype(str))
+    # One detection per frame: the first of the best camera.
+    keep_idx = np.flatnonzero(keep)
+    _, first = np.unique(codes[keep_idx], return_index=True)
+    sel = keep_idx[first]
+    out = detections.iloc[np.sort(sel)].reset_index(drop=True)
+    fused_frames = np.zeros(n_fr, dtype=bool)
+    fused_frames[codes[sel]] = True
+    counts = {"frames": int(n_fr), "fused": len(sel),
+              "best_camera_missing": int((has & ~fused_frames).sum()),
+              "no_candidate": int((~has).sum())}
+    return out, counts
+
+
+def baseline_average(detections: pd.DataFrame, *, frame_s: float = 0.04) -> pd.DataFrame:
+    """The paper's baseline: per frame, the mean of all cameras' readings (no regions)."""
+    fr = frames(detections, frame_s)
+    g = detections.assign(_frame=fr).groupby("_frame", sort=True)
+    out = g[["t_s", "x_m", "y_m"]].mean().reset_index(drop=True)
+    out["n_cameras"] = g.size().to_numpy()
+    return out
+
+
+#: Colours of Fig. 11 (camera 1 orange, camera 2 blue, camera 3 red).
+CAMERA_COLOURS = {"cam1": "tab:orange", "cam2": "tab:blue", "cam3": "tab:red"}
+
+
+def fig11(ev: Any, ax: Any = None) -> Any:
+    """Paper Fig. 11: per-camera error at each GT point, the selection and the baseline.
+
+    Parameters
+    ----------
+    ev
+        :class:`rtls_eval.pipeline.CameraEvaluation`.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(9, 4.5))
+    pts = list(ev.calibration.points["point"])
+    x = np.arange(len(pts))
+    st = ev.calibration.stats
+    cams = sorted(st["camera"].unique())
+    for j, cam in enumerate(cams):
+        s = st[st["camera"] == cam].set_index("point").reindex(pts)
+        off = (j - (len(cams) - 1) / 2) * 0.12
+        ax.errorbar(x + off, s["d_avg_m"] * 100, yerr=s["d_sd_m"] * 100, fmt="o", ms=5,
+                    capsize=2, color=CAMERA_COLOURS.get(cam), label=f"{cam} (mean ± SD)")
+    fz = [ev.fused_points[p].mean * 100 if p in ev.fused_points else np.nan for p in pts]
+    bl = [ev.baseline_points[p].mean * 100 if p in ev.baseline_points else np.nan for p in pts]
+    ax.plot(x, fz, "-", color="tab:green", lw=2,
+            label=f"best-camera selection (mean {ev.fused.mean * 100:.0f} cm)")
+    ax.plot(x, bl, "--", color="k",
+            label=f"averaging baseline (mean {ev.baseline.mean * 100:.0f} cm)")
+    for xi, p in zip(x, pts, strict=True):
+        best = ev.calibration.best().get(p, "")
+        ax.annotate(best, (xi, 0.0), xycoords=("data", "axes fraction"), xytext=(0, 4),
+                    textcoords="offset points", ha="center", fontsize=8,
+                    color=CAMERA_COLOURS.get(best, "k"))
+    ax.set_yscale("log")
+    ax.set_xticks(x, pts)
+    ax.set_xlabel("GT point (label: selected camera)")
+    ax.set_ylabel("CV error d_CV [cm]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return ax

@@ -1,0 +1,192 @@
+"""Multi-camera fusion: Algorithm 1 branches, regions, calibration, fusion, the sample."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import SAMPLE
+from rtls_eval.camera import (
+    Calibration,
+    CameraStats,
+    Region,
+    Thresholds,
+    baseline_average,
+    calibrate,
+    fuse,
+    select_best,
+)
+from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.pipeline import evaluate_cameras
+
+
+def cs(cam, avg, sd, n):
+    return CameraStats(cam, avg, sd, sd * sd, n)
+
+
+def test_algorithm1_every_branch():
+    assert select_best([]) == (None, "none")
+    assert select_best([cs("a", 0.1, 0.02, 0)]) == (None, "none")  # numel 0: not a candidate
+    assert select_best([cs("a", 0.3, 0.1, 10)]) == ("a", "single")
+    # s1 clearly better: keep it.
+    assert select_best([cs("a", 0.10, 0.02, 500), cs("b", 0.30, 0.08, 500)]) == ("a", "s1")
+    # Condition 1: s2 less than 30% worse on average and steadier.
+    assert select_best([cs("a", 0.10, 0.04, 500), cs("b", 0.12, 0.03, 500)]) == (
+        "b", "s2:condition1")
+    # Same averages but s2 not steadier: condition 1 fails.
+    assert select_best([cs("a", 0.10, 0.03, 500), cs("b", 0.12, 0.04, 500)])[0] == "a"
+    # Condition 2: s1 is a few lucky detections; s2 has 20x the samples, similar variance.
+    assert select_best([cs("a", 0.10, 0.030, 20), cs("b", 0.12, 0.035, 400)]) == (
+        "b", "s2:condition2")
+    # ... but not with only 4x the samples.
+    assert select_best([cs("a", 0.10, 0.030, 100), cs("b", 0.12, 0.035, 400)])[0] == "a"
+    # The two best of three are compared; order of input does not matter.
+    three = [cs("c", 0.5, 0.1, 900), cs("b", 0.12, 0.03, 500), cs("a", 0.10, 0.04, 500)]
+    assert select_best(three)[0] == "b"
+
+
+def test_pseudocode_and_prose_readings_differ():
+    # var ratio (0.05/0.02)^2 = 6.25 >= 1.7, mean ratio 1.5 < 1.7, 10x the samples.
+    c = [cs("a", 0.10, 0.02, 50), cs("b", 0.15, 0.05, 500)]
+    assert select_best(c, Thresholds(rule="pseudocode"))[0] == "a"
+    assert select_best(c, Thresholds(rule="prose")) == ("b", "s2:condition2")
+    with pytest.raises(InputError, match="unknown Algorithm 1 rule"):
+        Thresholds(rule="vote")
+    # Thresholds are configurable.
+    assert select_best([cs("a", 0.10, 0.04, 500), cs("b", 0.12, 0.03, 500)],
+                       Thresholds(avg_ratio=1.1))[0] == "a"
+
+
+def test_regions():
+    sq = Region("c", polygon=np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]))
+    np.testing.assert_array_equal(
+        sq.contains(np.array([[1.0, 0.5], [2.0, 0.5], [2.1, 0.5], [0.0, 0.0]])),
+        [True, True, False, True])
+    el = Region("c", centre=(0.0, 0.0), semi_axes=(2.0, 0.5), angle_deg=90.0)
+    np.testing.assert_array_equal(el.contains(np.array([[0.0, 1.9], [1.9, 0.0], [0.4, 0.0]])),
+                                  [True, False, True])
+    r = Region.from_table({"camera": "cam1", "ellipse": {"centre": [1, 2], "semi_axes": [3, 1]}})
+    assert r.semi_axes == (3.0, 1.0) and Region.from_table(r.to_dict()) == r
+    with pytest.raises(InputError, match="exactly one of polygon or ellipse"):
+        Region.from_table({"camera": "c"})
+    with pytest.raises(InputError, match="unknown key 'circle'"):
+        Region.from_table({"camera": "c", "circle": 1})
+
+
+def _errors():
+    rows = []
+    rng = np.random.default_rng(0)
+    for point, cams in (("A", {"c1": 0.1, "c2": 0.3}), ("B", {"c2": 0.12}), ("C", {})):
+        for cam, scale in cams.items():
+            e = rng.gamma(8.0, scale / 8.0, 50)
+            rows.append(pd.DataFrame({"camera": cam, "point": point, "error_m": e}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def test_calibrate_warnings_and_errors():
+    pts = pd.DataFrame({"point": ["A", "B", "C"], "x_m": [0.0, 5.0, 9.0], "y_m": 0.0})
+    regions = [Region("c1", polygon=np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)),
+               Region("c2", polygon=np.array([[-1, -1], [6, -1], [6, 1], [-1, 1]], float)),
+               Region("c9", polygon=np.array([[8, -1], [10, -1], [10, 1], [8, 1]], float))]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        cal = calibrate(_errors(), pts, regions=regions)
+    msgs = " ".join(str(x.message) for x in w)
+    assert "camera 'c9', which has no samples" in msgs
+    best = cal.best()
+    assert best["A"] == "c1" and best["B"] == "c2"  # B: one candidate only -> use it
+    assert best["C"] == ""  # no candidate
+    reasons = dict(zip(cal.points["point"], cal.points["reason"], strict=True))
+    assert reasons == {"A": "s1", "B": "single", "C": "none"}
+    with pytest.warns(InputWarning, match=r"GT point\(s\) C lie in no confidence region"):
+        calibrate(_errors(), pts, regions=regions[:2])
+    with pytest.raises(InputError, match="camera 'c2', which is not declared"):
+        calibrate(_errors(), pts, cameras=["c1"])
+
+
+def test_fuse_and_baseline_counts(tmp_path):
+    pts = pd.DataFrame({"point": ["A"], "x_m": [0.0], "y_m": [0.0]})
+    cal = Calibration(points=pd.DataFrame({"point": ["A"], "x_m": [0.0], "y_m": [0.0],
+                                           "c_best": ["c1"], "reason": ["s1"],
+                                           "candidates": ["c1;c2"]}),
+                      stats=pd.DataFrame(columns=["camera", "point"]), cameras=("c1", "c2"))
+    det = pd.DataFrame({"t_s": [0.00, 0.001, 0.04, 0.08], "camera": ["c1", "c2", "c2", "c1"],
+                        "x_m": [0.1, 0.5, 0.4, 0.2], "y_m": 0.0})
+    out, counts = fuse(det, cal)
+    assert out["camera"].tolist() == ["c1", "c1"]
+    assert counts == {"frames": 3, "fused": 2, "best_camera_missing": 1, "no_candidate": 0}
+    base = baseline_average(det)
+    np.testing.assert_allclose(base["x_m"], [0.3, 0.4, 0.2])
+    with pytest.raises(InputError, match="camera 'c7', which the calibration"):
+        fuse(det.assign(camera="c7"), cal)
+    p = tmp_path / "cal.json"
+    p.write_bytes(cal.to_json())
+    back = Calibration.from_json(p)
+    assert back.best() == {"A": "c1"} and back.cameras == ("c1", "c2")
+    with pytest.raises(InputError, match="not a camera calibration"):
+        (tmp_path / "bad.json").write_text("{}")
+        Calibration.from_json(tmp_path / "bad.json")
+    assert pts.shape == (1, 3)
+
+
+@pytest.fixture(scope="module")
+def sample_eval():
+    return evaluate_cameras(SAMPLE / "campaign.toml")
+
+
+def test_sample_selection_matches_the_paper(sample_eval):
+    best = sample_eval.calibration.best()
+    want = {**{f"GT{i}": "cam2" for i in (1, 2)}, **{f"GT{i}": "cam1" for i in range(3, 7)},
+            **{f"GT{i}": "cam3" for i in range(7, 12)}}
+    assert best == want
+    reasons = set(sample_eval.calibration.points["reason"])
+    assert {"s1", "single", "s2:condition1", "s2:condition2"} <= reasons
+
+
+def test_sample_fused_beats_baseline(sample_eval):
+    f, b = sample_eval.fused, sample_eval.baseline
+    assert f.mean < b.mean and f.max < b.max
+    assert b.max > 3 * f.max
+
+
+def test_sample_calibration_is_the_bundled_one(sample_eval):
+    assert Calibration.from_json(SAMPLE / "cameras.json").best() == \
+        sample_eval.calibration.best()
+
+
+def test_manifest_camera_errors(example):
+    manifest, _ = example
+    text = manifest.read_text()
+    manifest.write_text(text + '\n[cameras]\ndeclared = ["cam1"]\n[[cameras.regions]]\n'
+                               'camera = "cam2"\npolygon = [[0, 0], [1, 0], [1, 1]]\n')
+    from rtls_eval.campaign import load_campaign
+
+    with pytest.raises(InputError, match="region of camera 'cam2', which is not declared"):
+        load_campaign(manifest)
+    manifest.write_text(text.replace('path = "cv_mobile.csv"',
+                                     'path = "cv_mobile.csv"\ncameras = "nope.json"'))
+    with pytest.raises(InputError, match=r"sources.cv_walk.cameras.*not found"):
+        load_campaign(manifest)
+
+
+def test_cli_cameras(tmp_path, capsys):
+    from rtls_eval.cli import main
+
+    def run(args):
+        try:
+            main(args)
+        except SystemExit as exc:
+            return int(exc.code or 0)
+        return 0
+
+    assert run(["cameras", str(SAMPLE / "campaign.toml"), "-o", str(tmp_path / "c")]) == 0
+    out = capsys.readouterr().out
+    assert "best-camera selection" in out and "averaging baseline" in out
+    assert (tmp_path / "c" / "fig11_cameras.png").stat().st_size > 10_000
+    assert run(["cameras", "calibrate", str(SAMPLE / "campaign.toml"), "-o",
+                str(tmp_path / "cal.json")]) == 0
+    assert (tmp_path / "cal.json").read_bytes() == (SAMPLE / "cameras.json").read_bytes()
+    assert run(["cameras"]) == 2
