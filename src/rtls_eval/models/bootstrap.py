@@ -7,8 +7,10 @@ block is summarised once by its sufficient statistics ``(n, sum x, sum log x)``,
 resample costs a (B x K) count matrix times a (K x 3) matrix and a vectorised Newton solve:
 1000 resamples of 10^6 samples take well under a second.
 
-The iid option (each value its own block) uses the Poisson bootstrap (counts ~ Poisson(1)),
-which is exact in distribution as n grows and needs no (B x n) multinomial.
+The iid option treats each value as its own block; above ``max_iid_groups`` values it
+resamples random groups of exchangeable values instead (for iid data the group sums are iid,
+so the bootstrap distribution is the iid one to within O(1/K)), which keeps it as fast as
+the block bootstrap.
 """
 
 from __future__ import annotations
@@ -127,6 +129,7 @@ def bootstrap_gamma(
     rng: np.random.Generator | int | None = 0,
     chunk: int = 100,
     progress: Progress | None = None,
+    max_iid_groups: int = 4096,
 ) -> BootstrapCI:
     """Percentile bootstrap intervals of the Gamma MLE and its 90% / 99.9% quantiles.
 
@@ -164,8 +167,14 @@ def bootstrap_gamma(
     la = np.log(a)
     tau = integrated_autocorrelation_time(a)
     if method == "iid":
-        codes = np.arange(a.size)
-        kind = "sample"
+        if a.size > max_iid_groups:
+            # Random groups of exchangeable samples: for iid data their sums are iid, so
+            # resampling groups has the iid bootstrap's distribution to within O(1/K).
+            codes = gen.permutation(a.size) % max_iid_groups
+            kind = f"sample (random groups of {a.size / max_iid_groups:.0f})"
+        else:
+            codes = np.arange(a.size)
+            kind = "sample"
     elif method == "block":
         if blocks is None:
             codes = block_codes_time(a.size, default_time_block(a, tau))
@@ -190,10 +199,7 @@ def bootstrap_gamma(
     done = 0
     while done < n_resamples:
         b = min(chunk, n_resamples - done)
-        if method == "iid":
-            counts = gen.poisson(1.0, size=(b, k)).astype("float64")
-        else:
-            counts = gen.multinomial(k, np.full(k, 1.0 / k), size=b).astype("float64")
+        counts = gen.multinomial(k, np.full(k, 1.0 / k), size=b).astype("float64")
         out[done:done + b] = counts @ stats
         done += b
         if progress is not None:
