@@ -268,6 +268,100 @@ def cameras(
                       highlight=False)
 
 
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Reproduction JSON to write.")]
+    = Path("reproduction.json"),
+    seed: Annotated[int, typer.Option(help="Seed of the LGV simulation.")] = 0,
+) -> None:
+    """Recompute the papers' derivable numbers (for `rtls-eval regress` against
+    data/reference/), and list the IEEE Access paper's internal inconsistencies."""
+    from rtls_eval.io.results import dumps
+    from rtls_eval.regress import paper_consistency
+    from rtls_eval.regress import reproduce as do_reproduce
+
+    doc = do_reproduce(seed=seed)
+    findings = paper_consistency()
+    doc["inconsistencies"] = [{"what": f.what, "printed": f.printed, "derived": f.derived,
+                               "size": f.size, "unit": f.unit} for f in findings]
+    out.write_bytes(dumps(doc))
+    t = Table(title="Inconsistencies within the IEEE Access paper", title_justify="left")
+    for col in ("where", "printed", "derived", "size"):
+        t.add_column(col, justify="left" if col == "where" else "right")
+    for f in findings:
+        t.add_row(escape(f.what), f"{f.printed:g} {f.unit}", f"{f.derived:.3g} {f.unit}",
+                  f"{f.size:+.3g}")
+    out_console.print(t)
+    out_console.print(f"reproduction written to {out}", highlight=False)
+
+
+@app.command()
+def regress(
+    results: Annotated[Path, typer.Argument(
+        help="results.json, a reproduction.json, or a campaign manifest (evaluated first).")],
+    reference: Annotated[Path | None, typer.Option(
+        "--reference", "-r", help="Reference file to compare with.")] = None,
+    tolerance: Annotated[str | None, typer.Option(
+        help="Override every cell's tolerance: abs=X, rel=X or printed=X.")] = None,
+    write_reference: Annotated[Path | None, typer.Option(
+        "--write-reference", help="Freeze RESULTS as a reference file instead.")] = None,
+    show_all: Annotated[bool, typer.Option("--all", help="List every cell.")] = False,
+) -> None:
+    """Compare results with a reference table; exit 1 on any regression."""
+    from rtls_eval import regress as rg
+    from rtls_eval.exceptions import InputError
+    from rtls_eval.io.results import dumps, results_document
+
+    if results.suffix == ".toml":
+        from rtls_eval.pipeline import evaluate
+
+        doc = results_document(evaluate(results))
+    else:
+        if not results.is_file():
+            raise InputError("results file not found", path=results)
+        try:
+            import orjson
+
+            doc = orjson.loads(results.read_bytes())
+        except ValueError as exc:
+            raise InputError(f"not JSON: {exc}", path=results) from None
+    tol = rg.parse_tolerance(tolerance) if tolerance else None
+    if write_reference is not None:
+        ref = rg.write_reference(doc, tolerance=tol)
+        write_reference.write_bytes(dumps(ref))
+        out_console.print(f"{len(ref['cells'])} cells frozen into {write_reference}",
+                          highlight=False)
+        return
+    if reference is None:
+        raise InputError("give --reference REF (or --write-reference REF)", field="--reference")
+    rep = rg.regress(doc, rg.load_reference(reference), tolerance=tol)
+    t = Table(title=escape(f"Regression against {reference.name}: {rep.title}"),
+              title_justify="left")
+    for col in ("cell", "reference", "measured", "difference", "tolerance", "status"):
+        t.add_column(col, justify="left" if col in ("cell", "status") else "right")
+    for c in rep.cells:
+        if not show_all and c.status in ("pass", "not compared"):
+            continue
+        diff = c.difference
+        t.add_row(escape(c.id), f"{c.reference:.6g} {c.unit}" if isinstance(
+            c.reference, int | float) else str(c.reference),
+            "–" if c.measured is None else (f"{c.measured:.6g}" if isinstance(
+                c.measured, int | float) else str(c.measured)),
+            "–" if diff is None else f"{diff:+.3g}", c.tolerance,
+            {"FAIL": "[red]FAIL[/]", "missing": "[red]missing[/]",
+             "known": "[yellow]known[/]"}.get(c.status, c.status)
+            + (f" ({escape(c.note)})" if c.note and c.status != "not compared" else ""))
+    if t.row_count:
+        out_console.print(t)
+    counts = rep.counts()
+    out_console.print(", ".join(f"{k}: {v}" for k, v in sorted(counts.items())),
+                      highlight=False)
+    if not rep.passed:
+        err_console.print(f"[red]regression:[/] {len(rep.failed)} cell(s) outside tolerance",
+                          highlight=False)
+        raise typer.Exit(1)
+
+
 lgv_app = typer.Typer(help="LGV-mounted three-anchor UWB localizers (Monica & Ferrari 2020).",
                       no_args_is_help=True)
 app.add_typer(lgv_app, name="lgv")

@@ -2,10 +2,15 @@
 
 Samples of a person standing still at 50 Hz are strongly autocorrelated: an iid bootstrap
 then gives intervals far too narrow. The default resamples *blocks* — the GT points of a
-static configuration, or consecutive time blocks of a mobile one — with replacement. Each
-block is summarised once by its sufficient statistics ``(n, sum x, sum log x)``, so a
-resample costs a (B x K) count matrix times a (K x 3) matrix and a vectorised Newton solve:
+static configuration (each point summarised once by its sufficient statistics
+``(n, sum x, sum log x)``; a resample is a (B x K) count matrix times a (K x 3) matrix), or,
+for a time series, the circular block bootstrap with blocks of max(n^(1/3), 5 tau_int)
+samples (block sums from prefix sums). Then a vectorised Newton solve gives the B fits:
 1000 resamples of 10^6 samples take well under a second.
+
+Limitation, measured by :mod:`rtls_eval.models.coverage`: with few effective samples (a
+strongly correlated walk of a few thousand samples, n_eff ~ 20-50) every block interval
+under-covers (about 75-90% for a nominal 95%); campaign-sized static data cover 93-97%.
 
 The iid option treats each value as its own block; above ``max_iid_groups`` values it
 resamples random groups of exchangeable values instead (for iid data the group sums are iid,
@@ -106,16 +111,15 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     return max(tau, 1.0)
 
 
-def block_codes_time(n: int, block_len: int) -> np.ndarray:
-    """Consecutive non-overlapping time blocks of ``block_len`` samples."""
-    return np.arange(n) // max(1, block_len)
-
-
 def default_time_block(x: np.ndarray, tau: float | None = None) -> int:
-    """Block length for a time series: max(n^(1/3), 2 tau_int) samples."""
+    """Block length for a time series: max(n^(1/3), 5 tau_int) samples.
+
+    Blocks much longer than the correlation time keep the variance that crosses block
+    boundaries (with 2 tau, about a fifth of it is lost and intervals under-cover).
+    """
     if tau is None:
         tau = integrated_autocorrelation_time(x)
-    return int(max(math.ceil(x.size ** (1 / 3)), math.ceil(2 * tau)))
+    return int(max(math.ceil(x.size ** (1 / 3)), math.ceil(5 * tau)))
 
 
 def bootstrap_gamma(
@@ -177,8 +181,8 @@ def bootstrap_gamma(
             kind = "sample"
     elif method == "block":
         if blocks is None:
-            codes = block_codes_time(a.size, default_time_block(a, tau))
-            kind = "time"
+            return _circular_block(a, la, default_time_block(a, tau), n_resamples, level,
+                                   gen, tau, chunk, progress)
         else:
             bl = np.asarray(blocks)
             if bl.dtype.kind in "iu" and bl.size and bl.min() >= 0:
@@ -204,6 +208,38 @@ def bootstrap_gamma(
         done += b
         if progress is not None:
             progress(done, n_resamples)
+    return _summarise(a, out, method=method, kind=kind, k=k, level=level, tau=tau)
+
+
+def _circular_block(a: np.ndarray, la: np.ndarray, length: int, n_resamples: int,
+                    level: float, gen: np.random.Generator, tau: float, chunk: int,
+                    progress: Progress | None) -> BootstrapCI:
+    """Circular block bootstrap (Politis & Romano): blocks of ``length`` consecutive values
+    starting anywhere (wrapping around), ceil(n / length) of them per resample; block sums
+    come from prefix sums, so a resample costs O(n / length)."""
+    n = a.size
+    length = max(1, min(length, n))
+    k = math.ceil(n / length)
+    ext = np.concatenate([a, a[:length]])
+    lext = np.concatenate([la, la[:length]])
+    cx = np.concatenate([[0.0], np.cumsum(ext)])
+    cl = np.concatenate([[0.0], np.cumsum(lext)])
+    out = np.empty((n_resamples, 3))
+    done = 0
+    while done < n_resamples:
+        b = min(chunk, n_resamples - done)
+        st = gen.integers(0, n, size=(b, k))
+        out[done:done + b, 0] = k * length
+        out[done:done + b, 1] = (cx[st + length] - cx[st]).sum(axis=1)
+        out[done:done + b, 2] = (cl[st + length] - cl[st]).sum(axis=1)
+        done += b
+        if progress is not None:
+            progress(done, n_resamples)
+    return _summarise(a, out, method="block", kind="time", k=k, level=level, tau=tau)
+
+
+def _summarise(a: np.ndarray, out: np.ndarray, *, method: str, kind: str, k: int,
+               level: float, tau: float) -> BootstrapCI:
     n, sx, sl = out.T
     mean = sx / n
     s = np.log(mean) - sl / n
