@@ -129,3 +129,10 @@ def test_zero_errors_need_min_error(tmp_path, capsys):
     assert code == 0
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     assert doc["configurations"][0]["gamma"]["n_floored"] == 1
+
+
+def test_public_api_names_resolve():
+    import rtls_eval
+
+    for name in rtls_eval.__all__:
+        assert getattr(rtls_eval, name) is not None, name

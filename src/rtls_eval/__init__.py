@@ -18,6 +18,8 @@ from rtls_eval.exceptions import (
     InputWarning,
     RtlsEvalError,
 )
+from rtls_eval.models.error_model import ErrorModel
+from rtls_eval.models.gamma import GammaFit, GammaSuffStats, fit_gamma
 from rtls_eval.pipeline import CampaignResult, ConfigurationResult, evaluate
 
 __all__ = [

@@ -422,10 +422,7 @@ def fig11(ev: Any, ax: Any = None) -> Any:
     ev
         :class:`rtls_eval.pipeline.CameraEvaluation`.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # headless machines fall back to Agg by themselves
 
     if ax is None:
         _, ax = plt.subplots(figsize=(9, 4.5))

@@ -144,6 +144,9 @@ def fit(
                                          help="Fit error models (Tables 4-6).")] = True,
     compare: Annotated[bool, typer.Option("--compare/--no-compare",
                                           help="Model comparison tables.")] = True,
+    figures: Annotated[bool, typer.Option("--figures/--no-figures",
+                                          help="Write DIR/figures/*.png.")] = True,
+    svg: Annotated[bool, typer.Option("--svg", help="SVG figures too.")] = False,
 ) -> None:
     """Evaluate a campaign: align, compute errors, fit models, print Tables 3-6, write DIR/."""
     from rtls_eval.exceptions import InputError
@@ -166,6 +169,11 @@ def fit(
                           progress=say)
         say("writing results")
         write_results(result, out)
+        if figures:
+            say("drawing figures")
+            from rtls_eval.plotting import save_figures
+
+            save_figures(result, out / "figures", svg=svg)
     if json_out:
         sys.stdout.buffer.write(dumps(results_document(result)))
         return
@@ -182,6 +190,30 @@ def fit(
 
 
 @app.command()
+def report(
+    campaign: Annotated[Path | None, typer.Argument(
+        help="Campaign manifest (default: the bundled sample).")] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="HTML file to write.")]
+    = Path("report.html"),
+    bootstrap: Annotated[int, typer.Option(help="Bootstrap resamples.")] = 1000,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+) -> None:
+    """Write one self-contained HTML report: Tables 3-6, figures, exclusions, manifest."""
+    from rtls_eval.pipeline import evaluate
+    from rtls_eval.report import build_report
+    from rtls_eval.sample import sample_manifest
+
+    manifest = campaign if campaign is not None else sample_manifest()
+    with _progress(quiet) as say, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = evaluate(manifest, bootstrap=bootstrap, progress=say)
+        say("drawing the report")
+        text = build_report(result)
+    out.write_text(text, encoding="utf-8")
+    out_console.print(f"report written to {out} ({len(text) / 1e6:.1f} MB)", highlight=False)
+
+
+@app.command()
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write.")] = Path("sample"),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 20240612,
@@ -194,8 +226,10 @@ def simulate(
 
     if fmt not in ("csv", "parquet"):
         raise InputError(f"unknown format {fmt!r}; allowed: csv, parquet", field="--format")
-    manifest = simulate_campaign(out, settings=SimulationSettings(seed=seed, dwell_s=dwell_s),
-                                 fmt=fmt)
+    with _progress(False) as say:
+        say("simulating the campaign")
+        manifest = simulate_campaign(out, settings=SimulationSettings(seed=seed,
+                                                                      dwell_s=dwell_s), fmt=fmt)
     out_console.print(f"wrote {manifest}", highlight=False)
 
 

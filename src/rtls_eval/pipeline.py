@@ -375,7 +375,7 @@ def _evaluate(
         say(f"aligning {mo.name}")
         df, excl = _prepare(camp, mo, source)
         if mo.route is not None:
-            df, e2 = align_route(df, _route(mo, points), points)
+            df, e2 = align_route(df, route_of(mo, points), points)
         else:
             assert mo.reference is not None
             r = mo.reference
@@ -436,7 +436,8 @@ def _prepare(
     return df, excl
 
 
-def _route(mo: MobileSpec, points: pd.DataFrame) -> Route:
+def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
+    """The GT route of a mobile configuration (file of passage times or constant speed)."""
     r = mo.route
     assert r is not None
     if r.path is not None:

@@ -21,10 +21,7 @@ TITLES = {"distance": "distance-based (Listing 1)", "vpeak": "distance + vPeak (
 
 
 def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # headless machines fall back to Agg by themselves
 
     return plt
 

@@ -1,0 +1,227 @@
+"""Figures of an accuracy study (the reference paper's Figs. 9-16), with matplotlib.
+
+matplotlib is imported lazily (``import rtls_eval`` stays light). Every function takes an
+optional Axes and returns the Axes it drew on; lengths are shown in centimetres as the paper
+does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rtls_eval.pipeline import CampaignResult, ConfigurationResult
+
+#: Colour of each system in scatter plots.
+SYSTEM_COLOURS = {"uwb": "tab:blue", "cv": "tab:orange", "cv-uwb": "tab:purple"}
+#: Colour cycle of the configurations in CDF plots.
+CYCLE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def _plt() -> Any:
+    import matplotlib.pyplot as plt  # headless machines fall back to Agg by themselves
+
+    return plt
+
+
+def _ax(ax: Any, size: tuple[float, float] = (6.5, 4.5)) -> Any:
+    if ax is None:
+        _, ax = _plt().subplots(figsize=size)
+    return ax
+
+
+def _title(c: ConfigurationResult) -> str:
+    kind = {"static": "static", "mobile": "mobile", "delta": "CV vs UWB"}.get(c.kind, c.kind)
+    return f"{c.label} ({kind})"
+
+
+def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bool = False,
+             logx: bool = False, model: bool = True) -> Any:
+    """Empirical CDF (or CCDF) of each configuration's errors with its Gamma model dashed
+    (paper Figs. 13, 14, 16)."""
+    ax = _ax(ax)
+    for i, c in enumerate(configs):
+        col = CYCLE[i % len(CYCLE)]
+        x = np.sort(c.values_m) * 100
+        f = np.arange(1, x.size + 1) / x.size
+        ax.step(x, 1 - f if ccdf else f, where="post", color=col, lw=1.6,
+                label=f"{_title(c)}, n = {c.n}")
+        if model and c.gamma is not None:
+            grid = np.linspace(max(x[0] * 0.5, 1e-3) if logx else 0, x[-1] * 1.05, 400)
+            fm = c.gamma.cdf(grid / 100)
+            ax.plot(grid, 1 - fm if ccdf else fm, "--", color=col, lw=1.2,
+                    label=f"Gamma α = {c.gamma.shape:.2f}, β = {c.gamma.scale * 100:.2f} cm")
+    if logx:
+        ax.set_xscale("log")
+    if ccdf:
+        ax.set_yscale("log")
+        ax.set_ylabel("P(error > x)")
+    else:
+        ax.set_ylabel("P(error ≤ x)")
+        ax.set_ylim(0, 1.01)
+    ax.set_xlabel("error x [cm]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="lower right" if not ccdf else "lower left")
+    return ax
+
+
+def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResult],
+                    ax: Any = None, *, route: bool = True, max_points: int = 20000) -> Any:
+    """Raw positions around the GT points, one colour per system, GT labels and the walked
+    route (paper Figs. 9, 10, 12, 15)."""
+    from matplotlib.lines import Line2D
+
+    ax = _ax(ax, (6.5, 7.5))
+    rng = np.random.default_rng(0)
+    handles = []
+    for i, c in enumerate(configs):
+        d = c.data
+        if len(d) > max_points:  # thin for the picture only (every value was used)
+            d = d.iloc[np.sort(rng.choice(len(d), max_points, replace=False))]
+        unique_systems = len({x.system for x in configs}) == len(configs)
+        col = (SYSTEM_COLOURS.get(c.system, CYCLE[i % len(CYCLE)]) if unique_systems
+               else CYCLE[i % len(CYCLE)])
+        ax.scatter(d["x_m"], d["y_m"], s=2, alpha=0.25, color=col, rasterized=True)
+        handles.append(Line2D([], [], ls="", marker="o", ms=5, color=col,
+                              label=f"{_title(c)}, n = {c.n}"))
+    pts = result.points
+    if route:
+        for mo in result.campaign.mobile:
+            if mo.route is not None and any(c.name == mo.name for c in configs):
+                from rtls_eval.pipeline import route_of
+
+                r = route_of(mo, pts)
+                ax.plot(r.xy_m[:, 0], r.xy_m[:, 1], "-", color="k", lw=0.8, alpha=0.7)
+                handles.append(Line2D([], [], color="k", lw=0.8, label="GT route"))
+                break
+    ax.plot(pts["x_m"], pts["y_m"], "o", mfc="none", mec="k", ms=7)
+    handles.append(Line2D([], [], ls="", marker="o", mfc="none", mec="k", ms=7,
+                          label="GT points"))
+    for _, p in pts.iterrows():
+        ax.annotate(p["point"], (p["x_m"], p["y_m"]), xytext=(6, -3),
+                    textcoords="offset points", fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(handles=handles, fontsize=7, loc="upper left")
+    return ax
+
+
+def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any:
+    """Empirical quantiles against the fitted Gamma model's quantiles."""
+    ax = _ax(ax, (4.5, 4.5))
+    assert c.gamma is not None, "fit the configuration first"
+    x = np.sort(c.values_m)
+    q = (np.arange(1, x.size + 1) - 0.5) / x.size
+    idx = np.unique(np.linspace(0, x.size - 1, min(n_max, x.size)).astype(int))
+    mq = c.gamma.ppf(q[idx]) * 100
+    ax.plot(mq, x[idx] * 100, ".", ms=3, label="data")
+    lim = [0, max(mq.max(), x[-1] * 100) * 1.05]
+    ax.plot(lim, lim, "k--", lw=1, label="y = x")
+    ax.set_xlabel("Gamma model quantile [cm]")
+    ax.set_ylabel("empirical quantile [cm]")
+    ax.set_title(f"QQ: {_title(c)}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any:
+    """Empirical CDF against the model CDF at the sample points (the paper's GOF is the
+    mean squared vertical distance of this plot from the diagonal)."""
+    ax = _ax(ax, (4.5, 4.5))
+    assert c.gamma is not None, "fit the configuration first"
+    x = np.sort(c.values_m)
+    f = np.arange(1, x.size + 1) / x.size
+    idx = np.unique(np.linspace(0, x.size - 1, min(n_max, x.size)).astype(int))
+    ax.plot(c.gamma.cdf(x[idx]), f[idx], ".", ms=3, label=f"data (GOF {c.gamma.gof_mse:.1e})")
+    ax.plot([0, 1], [0, 1], "k--", lw=1, label="y = x")
+    ax.set_xlabel("Gamma model CDF")
+    ax.set_ylabel("empirical CDF")
+    ax.set_title(f"PP: {_title(c)}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def percentiles_plot(result: CampaignResult, ax: Any = None) -> Any:
+    """Table 5 as a plot: experimental vs model percentiles per configuration [cm]."""
+    ax = _ax(ax, (8, 4.5))
+    cfgs = [c for c in result.configurations if c.gamma is not None]
+    levels = sorted({lv for c in cfgs for lv in c.levels})
+    x = np.arange(len(cfgs))
+    w = 0.8 / (2 * len(levels))
+    for j, lv in enumerate(levels):
+        e = [c.percentile_pairs()[lv][0] * 100 for c in cfgs]
+        m = [c.percentile_pairs()[lv][1] * 100 for c in cfgs]
+        off = (2 * j - len(levels)) * w
+        ax.bar(x + off, e, w, color=CYCLE[j % 6], label=f"{lv:g}% experimental")
+        ax.bar(x + off + w, m, w, color=CYCLE[j % 6], alpha=0.45, hatch="//",
+               label=f"{lv:g}% Gamma model")
+    ax.set_xticks(x, [_title(c) for c in cfgs], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("percentile of the error [cm]")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7, ncol=2)
+    return ax
+
+
+def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False
+                 ) -> list[Path]:
+    """Write the study's figures (PNG, and SVG with ``svg``) into ``out_dir``.
+
+    Files: ``cdf_<kind>.png`` per configuration kind, ``ccdf_<kind>.png``, ``scatter_<kind>``
+    for static and mobile, ``model_checks.png`` (QQ and PP of each configuration) and
+    ``percentiles.png``.
+    """
+    plt = _plt()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        for ext in ("png", "svg") if svg else ("png",):
+            p = out / f"{name}.{ext}"
+            fig.savefig(p, dpi=110)
+            written.append(p)
+        plt.close(fig)
+
+    by_kind: dict[str, list[ConfigurationResult]] = {}
+    for c in result.configurations:
+        by_kind.setdefault(c.kind, []).append(c)
+    for kind, cfgs in by_kind.items():
+        for cc in (False, True):
+            fig, ax = plt.subplots(figsize=(6.5, 4.5))
+            cdf_plot(cfgs, ax, ccdf=cc)
+            ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {kind} errors with Gamma models",
+                         fontsize=10)
+            save(fig, f"{'ccdf' if cc else 'cdf'}_{kind}")
+        if kind == "static":  # one panel per configuration (paper Figs. 9, 10, 12)
+            fig, axes = plt.subplots(1, len(cfgs), figsize=(4.2 * len(cfgs), 7.5),
+                                     squeeze=False)
+            for ax, c in zip(axes[0], cfgs, strict=True):
+                spatial_scatter(result, [c], ax)
+                ax.set_title(_title(c), fontsize=10)
+            save(fig, "scatter_static")
+        elif kind == "mobile":  # all systems over the route (paper Fig. 15)
+            fig, ax = plt.subplots(figsize=(5.5, 7.5))
+            spatial_scatter(result, cfgs, ax)
+            ax.set_title("Mobile positions and the GT route", fontsize=10)
+            save(fig, "scatter_mobile")
+    fitted = [c for c in result.configurations if c.gamma is not None]
+    if fitted:
+        fig, axes = plt.subplots(2, len(fitted), figsize=(3.2 * len(fitted), 6.4),
+                                 squeeze=False)
+        for j, c in enumerate(fitted):
+            qq_plot(c, axes[0, j])
+            pp_plot(c, axes[1, j])
+        save(fig, "model_checks")
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        percentiles_plot(result, ax)
+        ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
+        save(fig, "percentiles")
+    return written

@@ -1,0 +1,119 @@
+"""One self-contained HTML report of a campaign: tables, figures, manifest, exclusions.
+
+Figures are embedded as base64 PNG and the style is inline, so the file opens anywhere,
+offline, and can be attached to a ticket or an audit.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import platform
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from rtls_eval import __version__
+from rtls_eval.pipeline import CampaignResult
+from rtls_eval.tables import _fmt, flat_index, table3, table4, table5, table6
+
+_CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1150px; color: #222; }
+h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
+table { border-collapse: collapse; margin: .6em 0 1.4em; font-size: .85em; }
+th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
+th { background: #f2f4f7; } td:first-child, th:first-child { text-align: left; }
+img { max-width: 100%; border: 1px solid #eee; margin: .4em 0; }
+pre { background: #f6f8fa; padding: .8em; overflow-x: auto; font-size: .8em; }
+.warn { color: #8a5300; } .muted { color: #666; font-size: .85em; }
+figure { margin: 0 0 1.2em; } figcaption { color: #555; font-size: .85em; }
+"""
+
+
+def _table_html(df: pd.DataFrame, decimals: int | dict[str, int] = 0) -> str:
+    df = flat_index(df)
+    out = df.astype(object).copy()
+    for r in df.index:
+        d = decimals if isinstance(decimals, int) else decimals.get(str(r), 2)
+        out.loc[r] = [_fmt(v, d) for v in df.loc[r]]
+    if isinstance(out.columns, pd.MultiIndex):
+        out.columns = [f"{a}<br>{b}" if b else a for a, b in out.columns]
+    return out.to_html(escape=False, border=0)
+
+
+def _versions() -> dict[str, str]:
+    import matplotlib
+    import numpy
+    import scipy
+
+    return {"rtls_eval": __version__, "python": platform.python_version(),
+            "numpy": numpy.__version__, "scipy": scipy.__version__,
+            "pandas": pd.__version__, "matplotlib": matplotlib.__version__,
+            "platform": platform.platform()}
+
+
+def build_report(result: CampaignResult, *, figures: bool = True) -> str:
+    """The report of an evaluated campaign, as one HTML string."""
+    from rtls_eval.tables import TABLE4_DECIMALS
+
+    name = html.escape(result.campaign.name)
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+             f"<title>rtls-eval report — {name}</title><style>{_CSS}</style></head><body>",
+             f"<h1>Accuracy report — {name}</h1>",
+             f"<p class='muted'>rtls-eval {__version__}; manifest "
+             f"{html.escape(result.campaign.path.name)}; "
+             f"{sum(c.n for c in result.configurations)} samples in "
+             f"{len(result.configurations)} configurations.</p>"]
+    parts.append("<h2>Table 3 — accuracy statistics [cm]</h2>" + _table_html(table3(result)))
+    if any(c.gamma is not None for c in result.configurations):
+        parts.append("<h2>Table 4 — Gamma error models</h2>"
+                     + _table_html(table4(result), TABLE4_DECIMALS))
+        parts.append("<h2>Table 5 — experimental vs model percentiles [cm]</h2>"
+                     + _table_html(table5(result)))
+        t6 = table6(result)
+        if t6 is not None:
+            src = result.safety.sources if result.safety else {}
+            parts.append("<h2>Table 6 — operational safety margins [m]</h2>"
+                         + _table_html(t6, 2)
+                         + "<p class='muted'>Nominal = UWB error percentile (50%: median); "
+                           "hazard = nominal + the scenario's maximum CV–UWB difference. "
+                           "From: " + html.escape(", ".join(f"{k}: {v}" for k, v in
+                                                            src.items())) + "</p>")
+    if figures:
+        from rtls_eval.plotting import save_figures
+
+        parts.append("<h2>Figures</h2>")
+        with tempfile.TemporaryDirectory() as d:
+            for p in save_figures(result, d):
+                data = base64.b64encode(Path(p).read_bytes()).decode()
+                parts.append(f"<figure><img alt='{html.escape(p.stem)}' "
+                             f"src='data:image/png;base64,{data}'><figcaption>"
+                             f"{html.escape(p.stem.replace('_', ' '))}</figcaption></figure>")
+    rows = []
+    for c in result.configurations:
+        excl = ", ".join(f"{k}: {v}" for k, v in c.excluded.items()) or "none"
+        rows.append(f"<tr><td>{html.escape(c.name)}</td><td>{c.kind}</td><td>{c.n}</td>"
+                    f"<td style='text-align:left'>{html.escape(excl)}</td></tr>")
+    parts.append("<h2>What was used and what was excluded</h2><table><tr><th>configuration"
+                 "</th><th>kind</th><th>samples used</th><th>not used, by reason</th></tr>"
+                 + "".join(rows) + "</table>")
+    srows = []
+    for k, m in result.sources.items():
+        notes = "; ".join(m.notes) or ""
+        skipped = ", ".join(f"{a}: {b}" for a, b in m.skipped.items()) or "none"
+        srows.append(f"<tr><td>{html.escape(k)}</td><td>{html.escape(m.format)}</td>"
+                     f"<td>{m.lines_read}</td><td>{m.rows}</td>"
+                     f"<td style='text-align:left'>{html.escape(skipped)}</td>"
+                     f"<td style='text-align:left'>{html.escape(notes)}</td></tr>")
+    parts.append("<table><tr><th>source</th><th>format</th><th>lines read</th><th>rows</th>"
+                 "<th>skipped</th><th>notes</th></tr>" + "".join(srows) + "</table>")
+    if result.warnings:
+        parts.append("<h2>Warnings</h2><ul>" + "".join(
+            f"<li class='warn'>{html.escape(w)}</li>" for w in result.warnings) + "</ul>")
+    parts.append("<h2>Manifest</h2><pre>"
+                 + html.escape(result.campaign.path.read_text()) + "</pre>")
+    parts.append("<h2>Versions</h2><table>" + "".join(
+        f"<tr><td>{k}</td><td style='text-align:left'>{html.escape(v)}</td></tr>"
+        for k, v in _versions().items()) + "</table></body></html>")
+    return "\n".join(parts)

@@ -1,0 +1,130 @@
+"""Figures, the HTML report in a real headless Chromium, and the executed notebooks."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import rtls_eval
+from conftest import REPO, SAMPLE
+from rtls_eval.plotting import cdf_plot, percentiles_plot, pp_plot, qq_plot, save_figures
+
+
+@pytest.fixture(scope="module")
+def result():
+    return rtls_eval.evaluate(SAMPLE / "campaign.toml", bootstrap=100)
+
+
+def test_figures_have_units_legends_and_models(result, tmp_path):
+    import matplotlib.pyplot as plt
+
+    static = [c for c in result.configurations if c.kind == "static"]
+    ax = cdf_plot(static)
+    assert "[cm]" in ax.get_xlabel() and ax.get_legend() is not None
+    # Each configuration: a step (data) and a dashed model line that follows it.
+    lines = ax.get_lines()
+    assert len(lines) == 2 * len(static)
+    model = lines[1]
+    xd, yd = lines[0].get_data()
+    xm, ym = model.get_data()
+    assert np.max(np.abs(np.interp(xd, xm, ym) - yd)) < 0.05  # KS-like distance
+    plt.close("all")
+    c = result["UWB (human)"]
+    assert "[cm]" in qq_plot(c).get_xlabel()
+    assert pp_plot(c).get_legend() is not None
+    assert "[cm]" in percentiles_plot(result).get_ylabel()
+    plt.close("all")
+    files = save_figures(result, tmp_path, svg=True)
+    names = {p.name for p in files}
+    assert {"cdf_static.png", "ccdf_mobile.png", "scatter_static.png", "scatter_mobile.png",
+            "model_checks.png", "percentiles.png", "cdf_delta.svg"} <= names
+    assert all(p.stat().st_size > 5000 for p in files)
+
+
+def test_fit_writes_figures(tmp_path):
+    from rtls_eval.cli import main
+
+    with pytest.raises(SystemExit) as ei:
+        main(["fit", "--out", str(tmp_path / "r"), "-q", "--bootstrap", "50", "--no-compare"])
+    assert ei.value.code == 0
+    assert (tmp_path / "r" / "figures" / "cdf_static.png").is_file()
+
+
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        p = shutil.which(name)
+        if p:
+            return p
+    return None
+
+
+def test_report_renders_in_headless_chromium(result, tmp_path):
+    from rtls_eval.report import build_report
+
+    html = build_report(result)
+    for t in ("Table 3", "Table 4", "Table 5", "Table 6", "What was used and what was excluded",
+              "Manifest", "Versions", "data:image/png;base64,"):
+        assert t in html
+    page = tmp_path / "report.html"
+    page.write_text(html, encoding="utf-8")
+    browser = _chromium()
+    if browser is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("chromium is not installed (.ci/run installs it)")
+        pytest.skip("chromium not installed (apt-get install chromium chromium-driver)")
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update",
+             "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}"]
+    dom = subprocess.run([browser, *flags, "--dump-dom", page.as_uri()], capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    assert "<table" in dom and "Table 6" in dom and dom.count("<img") >= 8
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, *flags, f"--screenshot={shot}", "--window-size=1280,2200",
+                    page.as_uri()], capture_output=True, timeout=120, check=True)
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(shot)
+    assert img.shape[0] >= 2000 and img.shape[1] >= 1200
+    assert img[..., :3].std() > 0.05  # not blank: text, tables and figures
+    assert (img[..., :3].mean(axis=2) < 0.5).mean() > 0.01  # dark ink somewhere
+
+
+def test_cli_report(tmp_path):
+    from rtls_eval.cli import main
+
+    with pytest.raises(SystemExit) as ei:
+        main(["report", str(SAMPLE / "campaign.toml"), "-o", str(tmp_path / "r.html"),
+              "--bootstrap", "50", "-q"])
+    assert ei.value.code == 0
+    assert (tmp_path / "r.html").stat().st_size > 100_000
+
+
+@pytest.mark.parametrize("name", ["01-campaign-walkthrough.ipynb", "02-lgv-localizers.ipynb"])
+def test_notebooks_execute(name, tmp_path, monkeypatch):
+    import json
+
+    import nbformat
+    from nbclient import NotebookClient
+
+    path = REPO / "notebooks" / name
+    nb = nbformat.read(path, as_version=4)
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), \
+        "notebooks are stored without outputs"
+    # A kernel spec for this very interpreter (the one with rtls_eval installed).
+    spec = tmp_path / "jupyter" / "kernels" / "rtls-eval-test"
+    spec.mkdir(parents=True)
+    (spec / "kernel.json").write_text(json.dumps({
+        "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+        "display_name": "rtls-eval test", "language": "python"}))
+    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path / "jupyter"))
+    client = NotebookClient(nb, kernel_name="rtls-eval-test", timeout=600,
+                            resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    outs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outs if o.get("output_type") == "error"]
+    assert any("image/png" in o.get("data", {}) for o in outs)
