@@ -219,6 +219,7 @@ def simulate(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 20240612,
     dwell_s: Annotated[float, typer.Option(help="Time on each static point [s].")] = 30.0,
     fmt: Annotated[str, typer.Option("--format", help="csv or parquet.")] = "csv",
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
     """Write a simulated campaign like the paper's lab (the bundled sample by default)."""
     from rtls_eval.exceptions import InputError
@@ -226,7 +227,7 @@ def simulate(
 
     if fmt not in ("csv", "parquet"):
         raise InputError(f"unknown format {fmt!r}; allowed: csv, parquet", field="--format")
-    with _progress(False) as say:
+    with _progress(quiet) as say:
         say("simulating the campaign")
         manifest = simulate_campaign(out, settings=SimulationSettings(seed=seed,
                                                                       dwell_s=dwell_s), fmt=fmt)
@@ -264,7 +265,9 @@ def cameras(
         return
     if len(args) != 1:
         raise InputError("usage: rtls-eval cameras CAMPAIGN [-o DIR]", field="CAMPAIGN")
-    ev = evaluate_cameras(Path(args[0]), configuration=configuration)
+    with _progress(False) as say:
+        say("per-camera accuracy and selection")
+        ev = evaluate_cameras(Path(args[0]), configuration=configuration)
     tab = ev.table()
     cams = sorted(ev.calibration.stats["camera"].unique())
     t = Table(title=escape(f"Per-camera accuracy — {ev.configuration}: d_avg ± SD [cm] (n)"),
@@ -307,6 +310,7 @@ def reproduce(
     out: Annotated[Path, typer.Option("--out", "-o", help="Reproduction JSON to write.")]
     = Path("reproduction.json"),
     seed: Annotated[int, typer.Option(help="Seed of the LGV simulation.")] = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
     """Recompute the papers' derivable numbers (for `rtls-eval regress` against
     data/reference/), and list the IEEE Access paper's internal inconsistencies."""
@@ -314,7 +318,9 @@ def reproduce(
     from rtls_eval.regress import paper_consistency
     from rtls_eval.regress import reproduce as do_reproduce
 
-    doc = do_reproduce(seed=seed)
+    with _progress(quiet) as say:
+        say("reproducing the papers' numbers (LGV simulation)")
+        doc = do_reproduce(seed=seed)
     findings = paper_consistency()
     doc["inconsistencies"] = [{"what": f.what, "printed": f.printed, "derived": f.derived,
                                "size": f.size, "unit": f.unit} for f in findings]
@@ -340,6 +346,7 @@ def regress(
     write_reference: Annotated[Path | None, typer.Option(
         "--write-reference", help="Freeze RESULTS as a reference file instead.")] = None,
     show_all: Annotated[bool, typer.Option("--all", help="List every cell.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
     """Compare results with a reference table; exit 1 on any regression."""
     from rtls_eval import regress as rg
@@ -349,7 +356,9 @@ def regress(
     if results.suffix == ".toml":
         from rtls_eval.pipeline import evaluate
 
-        doc = results_document(evaluate(results))
+        with _progress(quiet) as say, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            doc = results_document(evaluate(results, progress=say))
     else:
         if not results.is_file():
             raise InputError("results file not found", path=results)

@@ -62,7 +62,8 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     else:
         ax.set_ylabel("P(error ≤ x)")
         ax.set_ylim(0, 1.01)
-    ax.set_xlabel("error x [cm]")
+    delta = all(c.kind == "delta" for c in configs)
+    ax.set_xlabel("CV–UWB difference Δ [cm]" if delta else "error x [cm]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="lower right" if not ccdf else "lower left")
     return ax
@@ -197,7 +198,8 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
         for cc in (False, True):
             fig, ax = plt.subplots(figsize=(6.5, 4.5))
             cdf_plot(cfgs, ax, ccdf=cc)
-            ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {kind} errors with Gamma models",
+            what = "CV–UWB differences" if kind == "delta" else f"{kind} errors"
+            ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {what} with Gamma models",
                          fontsize=10)
             save(fig, f"{'ccdf' if cc else 'cdf'}_{kind}")
         if kind == "static":  # one panel per configuration (paper Figs. 9, 10, 12)
@@ -225,3 +227,11 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
         ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
         save(fig, "percentiles")
     return written
+
+
+def camera_errors(ev: Any, ax: Any = None) -> Any:
+    """Per-camera, per-point error with the selection and the baseline (paper Fig. 11);
+    ``ev`` is :func:`rtls_eval.pipeline.evaluate_cameras`'s result."""
+    from rtls_eval.camera import fig11
+
+    return fig11(ev, ax)
