@@ -12,22 +12,12 @@ Run: ``.venv/bin/python benchmarks/bench_gamma.py``
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from scipy import stats
 
+from _timing import best_of
 from rtls_eval.models.bootstrap import bootstrap_gamma
 from rtls_eval.models.gamma import fit_gamma
-
-
-def best_of(fn, repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def main() -> None:

@@ -22,19 +22,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from _timing import best_of
 from rtls_eval.align import align_route
 from rtls_eval.io.groundtruth import Route
 from rtls_eval.simulate import SimulationSettings, simulate_campaign
 from rtls_eval.site import derive_layout
-
-
-def best_of(fn, repeat: int = 5) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def bench_fit(n_uwb: int) -> None:

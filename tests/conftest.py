@@ -131,3 +131,14 @@ def example(tmp_path: Path) -> tuple[Path, dict[str, pd.DataFrame]]:
     """(manifest path, frames written) of the example campaign in a temporary folder."""
     frames = write_example(tmp_path)
     return tmp_path / "campaign.toml", frames
+
+
+def run_cli(args: list[str]) -> int:
+    """Run ``rtls-eval ARGS`` in-process; return the exit code."""
+    from rtls_eval.cli import main
+
+    try:
+        main(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0

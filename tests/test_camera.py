@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import SAMPLE
+from conftest import SAMPLE, run_cli
 from rtls_eval.camera import (
     Calibration,
     CameraStats,
@@ -173,15 +173,7 @@ def test_manifest_camera_errors(example):
 
 
 def test_cli_cameras(tmp_path, capsys):
-    from rtls_eval.cli import main
-
-    def run(args):
-        try:
-            main(args)
-        except SystemExit as exc:
-            return int(exc.code or 0)
-        return 0
-
+    run = run_cli
     assert run(["cameras", str(SAMPLE / "campaign.toml"), "-o", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
     assert "best-camera selection" in out and "averaging baseline" in out

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import run_cli
 from rtls_eval.lgv import locate
 from rtls_eval.lgv.evaluate import crb_map, default_positions, evaluate_rounds
 from rtls_eval.lgv.simulate import nlos_probability, simulate_rounds
@@ -90,15 +91,7 @@ def test_crb_map_closed_form():
 
 
 def test_cli_lgv(tmp_path, capsys):
-    from rtls_eval.cli import main
-
-    def run(args):
-        try:
-            main(args)
-        except SystemExit as exc:
-            return int(exc.code or 0)
-        return 0
-
+    run = run_cli
     assert run(["lgv", "simulate", "--out", str(tmp_path / "r.csv"), "--rounds", "20"]) == 0
     assert "wrote 1320 rounds at 66 positions" in capsys.readouterr().out
     assert run(["lgv", "evaluate", str(tmp_path / "r.csv"), "--out", str(tmp_path / "ev"),

@@ -180,3 +180,18 @@ def test_delta_mixing_static_and_mobile_is_an_error(example):
     manifest.write_text(manifest.read_text().replace('a = "CV"', 'a = "UWB (tripod)"'))
     with pytest.raises(InputError, match="both must be static or both mobile"):
         rtls_eval.evaluate(manifest)
+
+
+def test_source_clock_offset_shifts_alignment(example):
+    manifest, frames = example
+    base = rtls_eval.evaluate(manifest, models=False)
+    text = manifest.read_text().replace('path = "uwb_static_tripod.csv"\n',
+                                        'path = "uwb_static_tripod.csv"\noffset_s = 11.0\n')
+    manifest.write_text(text)
+    shifted = rtls_eval.evaluate(manifest, models=False)
+    b, s = base["UWB (tripod)"], shifted["UWB (tripod)"]
+    # +11 s moves samples of t in [T0+1, T0+9) into the P2 window [T0+12, T0+20).
+    t = frames["uwb_static_tripod"]["timestamp"].to_numpy() + 11.0
+    in_p2 = (t >= WINDOWS.t_start_s[1]) & (t < WINDOWS.t_end_s[1])
+    assert s.points["P2"].n == int(in_p2.sum())
+    assert s.n != b.n or s.stats.mean != b.stats.mean

@@ -7,8 +7,7 @@ import math
 
 import pytest
 
-from conftest import REPO, SAMPLE
-from rtls_eval.cli import main
+from conftest import REPO, SAMPLE, run_cli
 from rtls_eval.exceptions import InputError
 from rtls_eval.regress import (
     load_reference,
@@ -23,12 +22,6 @@ from rtls_eval.site import TABLE2, derive_layout
 REF = REPO / "data" / "reference"
 
 
-def run(args):
-    try:
-        main(args)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    return 0
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +44,8 @@ def test_every_reference_file_has_provenance():
 
 @pytest.mark.parametrize("name", ["ieee-access-2024", "lgv-aisy-2020"])
 def test_papers_regress_against_the_reproduction(tmp_path, capsys, name):
-    assert run(["reproduce", "-o", str(tmp_path / "r.json")]) == 0
-    assert run(["regress", str(tmp_path / "r.json"), "-r", str(REF / f"{name}.json")]) == 0
+    assert run_cli(["reproduce", "-o", str(tmp_path / "r.json")]) == 0
+    assert run_cli(["regress", str(tmp_path / "r.json"), "-r", str(REF / f"{name}.json")]) == 0
     out = capsys.readouterr().out
     assert "pass:" in out
 
@@ -113,9 +106,9 @@ def test_lgv_claims_direction(reproduction):
 
 
 def test_sample_campaign_against_its_frozen_reference(tmp_path, capsys):
-    assert run(["fit", "--out", str(tmp_path / "r"), "-q"]) == 0
+    assert run_cli(["fit", "--out", str(tmp_path / "r"), "-q"]) == 0
     res = tmp_path / "r" / "results.json"
-    assert run(["regress", str(res), "-r", str(REF / "sample-campaign.json")]) == 0
+    assert run_cli(["regress", str(res), "-r", str(REF / "sample-campaign.json")]) == 0
     capsys.readouterr()
     # A deliberately perturbed result fails with a readable diff.
     doc = json.loads(res.read_text())
@@ -123,12 +116,12 @@ def test_sample_campaign_against_its_frozen_reference(tmp_path, capsys):
     hum["stats_m"]["p999"] *= 1.02
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(doc))
-    assert run(["regress", str(bad), "-r", str(REF / "sample-campaign.json")]) == 1
+    assert run_cli(["regress", str(bad), "-r", str(REF / "sample-campaign.json")]) == 1
     out = capsys.readouterr()
     assert "UWB (human)/stats/p999" in out.out and "FAIL" in out.out
     assert "1 cell(s) outside tolerance" in out.err
     # A manifest is evaluated first.
-    assert run(["regress", str(SAMPLE / "campaign.toml"), "-r",
+    assert run_cli(["regress", str(SAMPLE / "campaign.toml"), "-r",
                 str(REF / "sample-campaign.json")]) == 0
 
 

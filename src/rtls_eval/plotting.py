@@ -47,6 +47,10 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
         col = CYCLE[i % len(CYCLE)]
         x = np.sort(c.values_m) * 100
         f = np.arange(1, x.size + 1) / x.size
+        if x.size > 4000:  # draw the ECDF at 4000 ranks (the extremes included)
+            k = np.unique(np.concatenate([np.linspace(0, x.size - 1, 4000).astype(int),
+                                          np.arange(max(0, x.size - 50), x.size)]))
+            x, f = x[k], f[k]
         ax.step(x, 1 - f if ccdf else f, where="post", color=col, lw=1.6,
                 label=f"{_title(c)}, n = {c.n}")
         if model and c.gamma is not None:

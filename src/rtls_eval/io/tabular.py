@@ -315,9 +315,7 @@ def read_csv(
     (pandas.DataFrame, ReadMeta)
         Canonical positions [s, m] sorted by time, and what was read and skipped.
     """
-    raw = read_table(path)
-    return to_positions(raw, path=path, fmt="csv", columns=columns, time_unit=time_unit,
-                        length_unit=length_unit, system=system, source_name=source_name)
+    return _read(path, "csv", columns, time_unit, length_unit, system, source_name)
 
 
 @register_reader("parquet", description="Parquet positions with a column map and units")
@@ -331,6 +329,12 @@ def read_parquet(
     source_name: str | None = None,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read positions from a Parquet file; the parameters are those of :func:`read_csv`."""
-    raw = read_table(path)
-    return to_positions(raw, path=path, fmt="parquet", columns=columns, time_unit=time_unit,
-                        length_unit=length_unit, system=system, source_name=source_name)
+    return _read(path, "parquet", columns, time_unit, length_unit, system, source_name)
+
+
+def _read(path: str | Path, fmt: str, columns: Mapping[str, str] | None, time_unit: str,
+          length_unit: str, system: str, source_name: str | None
+          ) -> tuple[pd.DataFrame, ReadMeta]:
+    return to_positions(read_table(path), path=path, fmt=fmt, columns=columns,
+                        time_unit=time_unit, length_unit=length_unit, system=system,
+                        source_name=source_name)
