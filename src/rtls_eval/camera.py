@@ -63,10 +63,7 @@ class Region:
         """(N,) mask of the points (N, 2) [m] inside the region (boundary counts as inside)."""
         xy = np.atleast_2d(np.asarray(xy, dtype="float64"))
         if self.polygon is not None:
-            from matplotlib.path import Path as MplPath
-
-            return np.asarray(MplPath(self.polygon).contains_points(xy, radius=1e-9)) | \
-                np.asarray(MplPath(self.polygon).contains_points(xy, radius=-1e-9))
+            return points_in_polygon(xy, self.polygon)
         assert self.centre is not None and self.semi_axes is not None
         th = math.radians(self.angle_deg)
         dx = xy[:, 0] - self.centre[0]
@@ -114,6 +111,29 @@ class Region:
         return {"camera": self.camera, "ellipse": {"centre": list(self.centre or ()),
                                                    "semi_axes": list(self.semi_axes or ()),
                                                    "angle_deg": self.angle_deg}}
+
+
+def points_in_polygon(xy: np.ndarray, poly: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """(N,) mask of points inside a polygon (even-odd rule; points within ``eps`` [m] of an
+    edge count as inside), vectorised over points, looping over the few edges."""
+    x, y = xy[:, 0], xy[:, 1]
+    inside = np.zeros(len(xy), dtype=bool)
+    on_edge = np.zeros(len(xy), dtype=bool)
+    k = len(poly)
+    for i in range(k):
+        x1, y1 = poly[i]
+        x2, y2 = poly[(i + 1) % k]
+        crosses = (y1 > y) != (y2 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xint = (x2 - x1) * (y - y1) / (y2 - y1) + x1
+        inside ^= crosses & (x < xint)
+        dx, dy = x2 - x1, y2 - y1
+        seg2 = dx * dx + dy * dy
+        tpar = np.clip(((x - x1) * dx + (y - y1) * dy) / seg2, 0.0, 1.0) if seg2 > 0 else 0.0
+        ex = x - (x1 + tpar * dx)
+        ey = y - (y1 + tpar * dy)
+        on_edge |= ex * ex + ey * ey <= eps * eps
+    return inside | on_edge
 
 
 def in_regions(regions: Sequence[Region], camera: str, xy: np.ndarray) -> np.ndarray:
@@ -360,10 +380,11 @@ def fuse(
     """
     if "camera" not in detections.columns:
         raise InputError("camera fusion needs a camera column", field="camera")
-    cam = detections["camera"].astype(str).to_numpy()
+    cam_code, cam_names = pd.factorize(detections["camera"].astype("category"), sort=False)
+    cam_names = [str(c) for c in cam_names]
     declared = set(calibration.cameras)
     if declared:
-        unknown = sorted(set(cam) - declared)
+        unknown = sorted(set(cam_names) - declared)
         if unknown:
             raise InputError(f"detections from camera {unknown[0]!r}, which the calibration "
                              f"does not declare ({', '.join(sorted(declared))})",
@@ -371,28 +392,41 @@ def fuse(
     xy = detections[["x_m", "y_m"]].to_numpy()
     fr = frames(detections, frame_s)
     inside = np.ones(len(xy), dtype=bool)
-    for c in np.unique(cam):
-        m = cam == c
+    for k, c in enumerate(cam_names):  # loop over cameras (few)
+        m = cam_code == k
         inside[m] = in_regions(calibration.regions, c, xy[m])
     codes, uniq = pd.factorize(fr)
     n_fr = len(uniq)
-    cnt = np.bincount(codes, weights=inside.astype(float), minlength=n_fr)
-    sx = np.bincount(codes, weights=np.where(inside, xy[:, 0], 0.0), minlength=n_fr)
-    sy = np.bincount(codes, weights=np.where(inside, xy[:, 1], 0.0), minlength=n_fr)
+    w = inside.astype(float)
+    cnt = np.bincount(codes, weights=w, minlength=n_fr)
+    sx = np.bincount(codes, weights=xy[:, 0] * w, minlength=n_fr)
+    sy = np.bincount(codes, weights=xy[:, 1] * w, minlength=n_fr)
     has = cnt > 0
-    cx = np.where(has, sx / np.maximum(cnt, 1), np.nan)
-    cy = np.where(has, sy / np.maximum(cnt, 1), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cx = np.where(has, sx / cnt, np.nan)
+        cy = np.where(has, sy / cnt, np.nan)
     px = calibration.points["x_m"].to_numpy()
     py = calibration.points["y_m"].to_numpy()
-    d2 = (cx[:, None] - px[None, :]) ** 2 + (cy[:, None] - py[None, :]) ** 2
-    cell = np.argmin(np.where(np.isnan(d2), np.inf, d2), axis=1)
-    best = calibration.points["c_best"].to_numpy(dtype=object)[cell]
-    keep = inside & has[codes] & (cam == best[codes].astype(str))
+    best_d = np.full(n_fr, np.inf)
+    cell = np.zeros(n_fr, dtype=np.intp)
+    for j in range(len(px)):  # loop over calibrated points (few)
+        d2 = (cx - px[j]) ** 2 + (cy - py[j]) ** 2
+        better = d2 < best_d
+        cell[better] = j
+        best_d[better] = d2[better]
+    name_to_code = {c: k for k, c in enumerate(cam_names)}
+    best_code = np.array([name_to_code.get(str(b), -1)
+                          for b in calibration.points["c_best"]], dtype=np.intp)
+    keep = inside & has[codes] & (cam_code == best_code[cell][codes])
     # One detection per frame: the first of the best camera.
     keep_idx = np.flatnonzero(keep)
-    _, first = np.unique(codes[keep_idx], return_index=True)
-    sel = keep_idx[first]
-    out = detections.iloc[np.sort(sel)].reset_index(drop=True)
+    kc = codes[keep_idx]
+    if kc.size and bool(np.all(kc[1:] >= kc[:-1])):  # time-sorted input
+        first = np.flatnonzero(np.diff(kc, prepend=-1) != 0)
+    else:
+        _, first = np.unique(kc, return_index=True)
+    sel = np.sort(keep_idx[first])
+    out = detections.iloc[sel].reset_index(drop=True)
     fused_frames = np.zeros(n_fr, dtype=bool)
     fused_frames[codes[sel]] = True
     counts = {"frames": int(n_fr), "fused": len(sel),

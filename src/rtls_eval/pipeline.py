@@ -6,6 +6,7 @@ printing; warnings go through :mod:`warnings` and are also collected in the resu
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Callable, Mapping
@@ -98,6 +99,11 @@ class ConfigurationResult:
         """Error (or delta) magnitudes [m], in sample order."""
         col = "delta_m" if self.kind == "delta" else "error_m"
         return self.data[col].to_numpy(dtype="float64")
+
+    @functools.cached_property
+    def sorted_m(self) -> np.ndarray:
+        """Error magnitudes sorted ascending [m] (computed once; for CDFs and QQ plots)."""
+        return np.sort(self.values_m)
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration's entry of results.json."""

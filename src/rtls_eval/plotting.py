@@ -45,7 +45,7 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     ax = _ax(ax)
     for i, c in enumerate(configs):
         col = CYCLE[i % len(CYCLE)]
-        x = np.sort(c.values_m) * 100
+        x = c.sorted_m * 100
         f = np.arange(1, x.size + 1) / x.size
         if x.size > 4000:  # draw the ECDF at 4000 ranks (the extremes included)
             k = np.unique(np.concatenate([np.linspace(0, x.size - 1, 4000).astype(int),
@@ -80,12 +80,11 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
     from matplotlib.lines import Line2D
 
     ax = _ax(ax, (6.5, 7.5))
-    rng = np.random.default_rng(0)
     handles = []
     for i, c in enumerate(configs):
         d = c.data
         if len(d) > max_points:  # thin for the picture only (every value was used)
-            d = d.iloc[np.sort(rng.choice(len(d), max_points, replace=False))]
+            d = d.iloc[np.linspace(0, len(d) - 1, max_points).astype(int)]
         unique_systems = len({x.system for x in configs}) == len(configs)
         col = (SYSTEM_COLOURS.get(c.system, CYCLE[i % len(CYCLE)]) if unique_systems
                else CYCLE[i % len(CYCLE)])
@@ -120,7 +119,7 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     """Empirical quantiles against the fitted Gamma model's quantiles."""
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
-    x = np.sort(c.values_m)
+    x = c.sorted_m
     q = (np.arange(1, x.size + 1) - 0.5) / x.size
     idx = np.unique(np.linspace(0, x.size - 1, min(n_max, x.size)).astype(int))
     mq = c.gamma.ppf(q[idx]) * 100
@@ -140,7 +139,7 @@ def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     mean squared vertical distance of this plot from the diagonal)."""
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
-    x = np.sort(c.values_m)
+    x = c.sorted_m
     f = np.arange(1, x.size + 1) / x.size
     idx = np.unique(np.linspace(0, x.size - 1, min(n_max, x.size)).astype(int))
     ax.plot(c.gamma.cdf(x[idx]), f[idx], ".", ms=3, label=f"data (GOF {c.gamma.gof_mse:.1e})")
