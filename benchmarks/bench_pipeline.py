@@ -43,9 +43,11 @@ def bench_fit(n_uwb: int) -> None:
         t_read = best_of(lambda: [pd.read_parquet(f) for f in files], repeat=3)
         print(f"fit end-to-end: {uwb:,} UWB samples ({sum(n_rows.values()):,} rows in all), "
               f"simulated in {t_sim:.1f} s; reading the Parquet files alone: {t_read:.2f} s")
-        for label, extra in (("Table 3 only (--no-models)", ["--no-models"]),
-                             ("with models (Tables 3-6, 1000 bootstrap resamples, comparison)",
-                              [])):
+        for label, extra in (("Table 3 only (--no-models --no-figures)",
+                              ["--no-models", "--no-figures"]),
+                             ("Table 3 and figures (--no-models)", ["--no-models"]),
+                             ("everything (Tables 3-6, 1000 bootstrap resamples, model "
+                              "comparison, figures)", [])):
             args = ["fit", str(manifest), "--out", d + "/out", "-q", *extra]
             code = (
                 "import resource, sys, time\n"

@@ -116,6 +116,19 @@ def _runs(t: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> list[slice] | None:
     return [slice(int(a), int(b)) for a, b in zip(i0, i1, strict=True) if b > a]
 
 
+def take_rows(df: pd.DataFrame, index: np.ndarray) -> pd.DataFrame:
+    """Rows ``index`` of ``df`` as a new frame, column by column with numpy."""
+    cols: dict[str, object] = {}
+    for c in df.columns:
+        s = df[c]
+        if isinstance(s.dtype, pd.CategoricalDtype):
+            cols[c] = pd.Categorical.from_codes(s.cat.codes.to_numpy()[index], dtype=s.dtype,
+                                                validate=False)
+        else:
+            cols[c] = s.to_numpy()[index]
+    return pd.DataFrame(cols, copy=False)
+
+
 def _take(df: pd.DataFrame, mask: np.ndarray, runs: list[slice] | None = None
           ) -> pd.DataFrame:
     """Rows of ``df`` where ``mask``, as a new frame, column by column with numpy (much

@@ -426,7 +426,9 @@ def fuse(
     else:
         _, first = np.unique(kc, return_index=True)
     sel = np.sort(keep_idx[first])
-    out = detections.iloc[sel].reset_index(drop=True)
+    from rtls_eval.align import take_rows
+
+    out = take_rows(detections, sel)
     fused_frames = np.zeros(n_fr, dtype=bool)
     fused_frames[codes[sel]] = True
     counts = {"frames": int(n_fr), "fused": len(sel),

@@ -94,7 +94,7 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
             written[f"models:{cfg.name}"] = p
         p = out / "errors" / f"{slug(cfg.name)}.parquet"
         cols = [c for c in ERROR_FILE_COLUMNS if c in cfg.data.columns]
-        cfg.data[cols].to_parquet(p, index=False)
+        cfg.data[cols].to_parquet(p, index=False, compression="lz4")
         written[f"errors:{cfg.name}"] = p
     models = models_document(result)
     if models["models"]:
