@@ -185,8 +185,11 @@ def fit(
             out_console.print(f"  {c.name}: {c.n} samples used; not used: "
                               + ", ".join(f"{k}={v}" for k, v in c.excluded.items()),
                               highlight=False)
-    out_console.print(f"results written to {out}/ (results.json, models.json, tables/, "
-                      "errors/)", highlight=False)
+    written = "results.json, models.json, tables/, errors/" if models else \
+        "results.json, tables/, errors/"
+    if figures:
+        written += ", figures/"
+    out_console.print(f"results written to {out}/ ({written})", highlight=False)
 
 
 @app.command()
