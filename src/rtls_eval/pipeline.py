@@ -280,7 +280,8 @@ def fit_configuration(
     v = cfg.values_m
     say(f"fitting {cfg.name}")
     try:
-        g = fit_gamma(v, min_error=cfg.min_error_m, name=f"errors of {cfg.name!r}")
+        # Order does not matter to the fit; the sorted copy is shared with the GOF and plots.
+        g = fit_gamma(cfg.sorted_m, min_error=cfg.min_error_m, name=f"errors of {cfg.name!r}")
     except FitError as exc:
         hint = " (set min_error_m in its manifest table)" if "min_error" in str(exc) else ""
         raise FitError(f"configuration {cfg.name!r}: {exc}{hint}") from None
@@ -307,7 +308,9 @@ def fit_configuration(
         sub = vv[::step]
         n_used = int(sub.size)
         fits = tuple(compare_models(sub))
-    return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels))
+    new = replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels))
+    new.__dict__["sorted_m"] = cfg.sorted_m  # carry the cached sort over (same data)
+    return new
 
 
 def _pick(

@@ -387,7 +387,9 @@ def fit_gamma(x: Any, *, min_error: float | None = None, full: bool = True,
     extra: dict[str, Any] = {"n_floored": n_floored, "min_error": min_error}
     if full:
         v = np.maximum(a, min_error) if min_error is not None else a
-        extra.update(gof_statistics(np.sort(v), fit.shape, fit.scale))
+        # The pipeline passes sorted values (shared with its plots): no second sort then.
+        xs = v if v.size < 2 or bool(np.all(v[1:] >= v[:-1])) else np.sort(v)
+        extra.update(gof_statistics(xs, fit.shape, fit.scale))
         extra["skewness_sample"] = sample_skewness(v)
     return _replace(fit, **extra)
 
