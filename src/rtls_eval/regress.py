@@ -258,7 +258,7 @@ def _cells(ref: Mapping[str, Any], prefix: str) -> dict[str, Any]:
 
 
 def reproduce(
-    ieee: Mapping[str, Any] | None = None, lgv: Mapping[str, Any] | None = None,
+    ieee: Mapping[str, Any] | None = None,
     *, seed: int = 0, rounds: int = 100,
 ) -> dict[str, Any]:
     """Recompute the papers' derivable numbers.
@@ -274,7 +274,6 @@ def reproduce(
     from rtls_eval.site import derive_layout
 
     ieee = ieee or load_reference(REFERENCE_DIR / "ieee-access-2024.json")
-    lgv = lgv or load_reference(REFERENCE_DIR / "lgv-aisy-2020.json")
     out: dict[str, Any] = {"schema": "rtls-eval/reproduction/1", "rtls_eval_version": __version__}
     lay = derive_layout()
     cams = lay.cameras.set_index("camera")
@@ -338,7 +337,6 @@ def reproduce(
                              for q in ("d_avg", "d_max")}
     lg["settings"] = {"seed": seed, "rounds": rounds}
     out["lgv"] = lg
-    _ = lgv  # the LGV reference is compared by regress(); kept for a symmetric API
     return out
 
 

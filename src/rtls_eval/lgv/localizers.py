@@ -71,9 +71,6 @@ def _branch_table() -> np.ndarray:
 
 _BRANCH_LUT = _branch_table()
 
-#: Branches that give no estimate.
-NOT_ESTIMABLE: frozenset[int] = frozenset({0, 9, 12, 15, 16})
-
 
 @dataclass(frozen=True)
 class LocateResult:

@@ -379,18 +379,20 @@ def fit_gamma(x: Any, *, min_error: float | None = None, full: bool = True,
     a = np.asarray(x, dtype="float64").ravel()
     n_floored = 0
     if min_error is not None:
+        if not min_error > 0:
+            raise FitError(f"min_error must be positive, got {min_error!r}")
         n_floored = int(np.count_nonzero(a < min_error))
-    st = GammaSuffStats.from_array(a, min_error=min_error, name=name)
+        a = np.maximum(a, min_error)  # floored once; the statistics and the GOF use it
+    st = GammaSuffStats.from_array(a, name=name)
     fit = fit_from_stats(st)
     if not full and min_error is None:
         return fit
     extra: dict[str, Any] = {"n_floored": n_floored, "min_error": min_error}
     if full:
-        v = np.maximum(a, min_error) if min_error is not None else a
         # The pipeline passes sorted values (shared with its plots): no second sort then.
-        xs = v if v.size < 2 or bool(np.all(v[1:] >= v[:-1])) else np.sort(v)
+        xs = a if a.size < 2 or bool(np.all(a[1:] >= a[:-1])) else np.sort(a)
         extra.update(gof_statistics(xs, fit.shape, fit.scale))
-        extra["skewness_sample"] = sample_skewness(v)
+        extra["skewness_sample"] = sample_skewness(a)
     return _replace(fit, **extra)
 
 
