@@ -553,6 +553,10 @@ def lgv_locate(
                           highlight=False)
 
 
+# The MQTT commands live in their own module; importing it registers them on ``app``.
+from rtls_eval import cli_mqtt as _cli_mqtt  # noqa: E402, F401
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs the app, turning rtls_eval errors into exit 1.
 

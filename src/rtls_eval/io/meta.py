@@ -26,6 +26,9 @@ class ReadMeta:
         their sum: nothing is dropped without a reason.
     notes
         Corrections applied to what was returned (sorted timestamps, duplicates kept, ...).
+    details
+        Reader-specific figures (MQTT readers: messages per topic, per-tag availability,
+        line numbers of every problem).
     """
 
     format: str
@@ -34,6 +37,7 @@ class ReadMeta:
     rows: int
     skipped: Mapping[str, int] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    details: Mapping[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready dict."""
@@ -44,4 +48,5 @@ class ReadMeta:
             "rows": self.rows,
             "skipped": dict(self.skipped),
             "notes": list(self.notes),
+            **({"details": dict(self.details)} if self.details else {}),
         }

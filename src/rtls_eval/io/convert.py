@@ -1,0 +1,102 @@
+"""Convert MQTT captures to canonical positions (``rtls-eval convert``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from itertools import islice
+from pathlib import Path
+
+import pandas as pd
+
+from rtls_eval.exceptions import InputError
+from rtls_eval.io.captures import CaptureLog, Message, check_container, iter_messages
+from rtls_eval.io.meta import ReadMeta
+
+#: Message kinds a capture may hold.
+KINDS: tuple[str, ...] = ("pozyx", "cv")
+
+
+def kind_of(m: Message) -> str | None:
+    """``pozyx``, ``cv`` or None, from the topic or else the payload's shape."""
+    if m.topic is not None:
+        if m.topic == "tags" or m.topic.startswith("tags/"):
+            return "pozyx"
+        if m.topic.startswith("cv/"):
+            return "cv"
+    p = m.payload
+    if isinstance(p, list) and p:
+        p = p[0][0] if isinstance(p[0], list) and p[0] else p[0]
+    if isinstance(p, dict):
+        if "tagId" in p:
+            return "pozyx"
+        if "detections" in p:
+            return "cv"
+    return None
+
+
+def sniff_kinds(path: str | Path, *, container: str | None = None, n: int = 2000
+                ) -> list[str]:
+    """Kinds found in the first ``n`` readable messages of a capture."""
+    found: set[str] = set()
+    for m in islice(iter_messages(path, container=container, log=CaptureLog(path)), n):
+        k = kind_of(m)
+        if k is not None:
+            found.add(k)
+    return [k for k in KINDS if k in found]
+
+
+def convert_capture(path: str | Path, *, kind: str = "auto",
+                    tags: Sequence[str] | None = None, cameras: Sequence[str] | None = None,
+                    container: str | None = None, strict: bool = False
+                    ) -> tuple[pd.DataFrame, list[ReadMeta]]:
+    """Read a capture's Pozyx positions and/or CV detections into one positions frame.
+
+    Parameters
+    ----------
+    path
+        Capture file.
+    kind
+        ``pozyx``, ``cv``, or ``auto`` (every kind found in the capture's first messages).
+    tags, cameras
+        Filters passed to the readers.
+    container, strict
+        As for the readers.
+
+    Returns
+    -------
+    (pandas.DataFrame, list of ReadMeta)
+        Positions sorted by time (``system`` tells UWB from CV), and one meta per kind.
+
+    Raises
+    ------
+    InputError
+        Unknown kind, or nothing readable in the capture.
+    """
+    from rtls_eval.io.cv import read_cv_mqtt
+    from rtls_eval.io.pozyx import read_pozyx
+
+    container = check_container(container, path)
+    if kind == "auto":
+        kinds = sniff_kinds(path, container=container)
+        if not kinds:
+            raise InputError("no Pozyx or CV message found in the capture's first messages; "
+                             "give --kind", path=path, field="--kind")
+    elif kind in KINDS:
+        kinds = [kind]
+    else:
+        raise InputError(f"unknown kind {kind!r}; allowed: auto, {', '.join(KINDS)}",
+                         path=path, field="--kind")
+    frames, metas = [], []
+    for k in kinds:
+        if k == "pozyx":
+            df, meta = read_pozyx(path, tags=tags, container=container, strict=strict)
+        else:
+            df, meta = read_cv_mqtt(path, cameras=cameras, container=container, strict=strict)
+        frames.append(df)
+        metas.append(meta)
+    if len(frames) == 1:
+        return frames[0], metas
+    out = pd.concat([f.astype({c: str for c in ("system", "id", "camera") if c in f})
+                     for f in frames], ignore_index=True)
+    out = out.sort_values("t_s", kind="stable").reset_index(drop=True)
+    return out, metas

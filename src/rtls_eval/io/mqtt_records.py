@@ -1,0 +1,210 @@
+"""Shared machinery of the MQTT message readers (Pozyx, CV): flat record tables.
+
+A reader turns each message into *records* (Pozyx updates, CV detections) of a fixed flat
+pyarrow schema. ``jsonl`` captures are parsed in blocks by pyarrow's JSON reader with an
+explicit schema (the fast path); a block that does not fit the schema (a torn line, a
+payload of another shape, a number where a string belongs) is re-read message by message
+with orjson, so one bad line costs one line and not its block.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from rtls_eval.io.captures import (
+    Block,
+    CaptureLog,
+    Message,
+    check_container,
+    iter_blocks,
+    iter_messages,
+    topic_matches,
+)
+
+#: Flattens one parsed pyarrow block into a record table, or None when the block holds
+#: anything the fast path does not handle.
+FastFn = Callable[[pa.Table, int, CaptureLog], pa.Table | None]
+#: Turns one message into record rows (dicts of the flat schema's fields).
+SlowFn = Callable[[Message, CaptureLog], Iterable[dict[str, Any]]]
+
+
+def read_records(
+    path: str | Path, *, container: str | None, log: CaptureLog, flat: pa.Schema,
+    envelope: pa.Schema | None, fast: FastFn | None, slow: SlowFn,
+    topics: Sequence[str] | None, topic_counts: dict[str, int],
+    chunk_bytes: int = 32 << 20,
+) -> tuple[pa.Table, int]:
+    """Read every record of a capture into one table of schema ``flat``.
+
+    Parameters
+    ----------
+    path, container, log
+        The capture, its container (None: detect) and where problems are counted.
+    flat
+        Schema of the record table (must contain ``line`` and ``t_rx``).
+    envelope, fast
+        pyarrow schema of a ``jsonl`` line and the block flattener (fast path); None to
+        read everything message by message.
+    slow
+        Per-message fallback.
+    topics
+        MQTT topic filters; messages on other topics are counted in ``log``
+        (``other_topic``). None accepts every topic (and containers without topics).
+    topic_counts
+        Filled with messages per topic.
+
+    Returns
+    -------
+    (pyarrow.Table, int)
+        The records and the number of messages read.
+    """
+    import pyarrow.json as pj
+
+    container = check_container(container, path)
+    tables: list[pa.Table] = []
+    n_msgs = 0
+    if container == "jsonl" and fast is not None and envelope is not None:
+        po = pj.ParseOptions(explicit_schema=envelope, unexpected_field_behavior="ignore")
+        ro = pj.ReadOptions(block_size=4 << 20, use_threads=True)
+        line = 1
+        for blk in iter_blocks(path, chunk_bytes=chunk_bytes):
+            block = _fast_block(blk, line, po, ro, path, log, topics, topic_counts, fast)
+            if block is not None:
+                tb, n_rows = block
+                line += n_rows
+            else:
+                data = blk.tobytes()
+                msgs = iter_messages(path, container=container, log=log, start_line=line,
+                                     data=data)
+                tb, n_rows = _slow_block(msgs, flat, slow, log, topics, topic_counts)
+                line += blk.count_lines()
+            tables.append(tb)
+            n_msgs += n_rows
+    else:
+        msgs = iter_messages(path, container=container, log=log)
+        block_tb, n_msgs = _slow_block(msgs, flat, slow, log, topics, topic_counts)
+        tables.append(block_tb)
+    if not tables:
+        return flat.empty_table(), n_msgs
+    return pa.concat_tables(tables).cast(flat), n_msgs
+
+
+def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: CaptureLog,
+                topics: Sequence[str] | None, topic_counts: dict[str, int], fast: FastFn
+                ) -> tuple[pa.Table, int] | None:
+    """Parse a block with pyarrow; None when it must be read message by message."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import pyarrow.json as pj
+
+    # pyarrow parses without the GIL: count the lines meanwhile.
+    with ThreadPoolExecutor(1) as pool:
+        fut = pool.submit(pj.read_json, pa.BufferReader(pa.py_buffer(blk.view)),
+                          parse_options=po, read_options=ro)
+        n_lines = blk.count_lines() + (not blk.ends_with_newline())
+        try:
+            tb = fut.result()
+        except pa.ArrowInvalid:
+            return None
+    if tb.num_rows != n_lines:
+        return None  # blank lines: row numbers would not be line numbers
+    # Count into scratch copies: they are merged only if the block is taken.
+    scratch = CaptureLog(path, strict=log.strict)
+    counts: dict[str, int] = {}
+    out = fast(_filter_topics(tb, topics, scratch, counts, line), line, scratch)
+    if out is None:
+        return None
+    log.merge(scratch)
+    for k, v in counts.items():
+        topic_counts[k] = topic_counts.get(k, 0) + v
+    return out, tb.num_rows
+
+
+def _filter_topics(tb: pa.Table, topics: Sequence[str] | None, log: CaptureLog,
+                   counts: dict[str, int], first: int) -> pa.Table:
+    import pyarrow.compute as pc
+
+    enc = pc.dictionary_encode(tb.column("topic")).combine_chunks()
+    vc = pc.value_counts(enc)
+    for item in vc.to_pylist():
+        key = "(none)" if item["values"] is None else str(item["values"])
+        counts[key] = counts.get(key, 0) + int(item["counts"])
+    if topics is None:
+        return tb
+    names = enc.dictionary.to_pylist()
+    ok = np.array([t is not None and any(topic_matches(p, t) for p in topics) for t in names],
+                  dtype=bool)
+    codes = enc.indices.to_numpy(zero_copy_only=False)
+    valid = ~np.asarray(enc.is_null().to_numpy(zero_copy_only=False), dtype=bool)
+    keep = np.zeros(len(codes), dtype=bool)
+    keep[valid] = ok[codes[valid].astype(np.int64)]
+    n_bad = int((~keep).sum())
+    if n_bad:
+        log.bad("other_topic", first + int(np.flatnonzero(~keep)[0]),
+                "message on a topic the reader does not take", n=n_bad, field="topic")
+        tb = tb.filter(pa.array(keep))
+    return tb
+
+
+def _slow_block(msgs: Iterator[Message], flat: pa.Schema, slow: SlowFn, log: CaptureLog,
+                topics: Sequence[str] | None, counts: dict[str, int]
+                ) -> tuple[pa.Table, int]:
+    cols: dict[str, list[Any]] = {f.name: [] for f in flat}
+    n = 0
+    for m in msgs:
+        n += 1
+        key = "(none)" if m.topic is None else m.topic
+        counts[key] = counts.get(key, 0) + 1
+        if topics is not None and m.topic is not None and not any(
+                topic_matches(p, m.topic) for p in topics):
+            log.bad("other_topic", m.line or None, f"topic {m.topic!r} is not read",
+                    field="topic")
+            continue
+        for rec in slow(m, log):
+            for name, lst in cols.items():
+                lst.append(rec.get(name))
+    return pa.table({f.name: pa.array(cols[f.name], type=f.type) for f in flat}), n
+
+
+def num(v: Any) -> float | None:
+    """``v`` as a float when it is a JSON number (not a bool), else None."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    return float(v)
+
+
+def column(tb: pa.Table, name: str, dtype: str = "float64") -> np.ndarray:
+    """A record column as numpy (nulls as NaN for floats)."""
+    a = tb.column(name)
+    if isinstance(a, pa.ChunkedArray) and a.num_chunks != 1:
+        a = a.combine_chunks()
+    if dtype == "float64":
+        return np.asarray(a.to_numpy(zero_copy_only=False), dtype="float64")
+    return np.asarray(a.to_numpy(zero_copy_only=False))
+
+
+def categorical(a: pa.ChunkedArray | pa.Array) -> pd.Categorical:
+    """A string column as a pandas Categorical (dictionary-encoded by pyarrow)."""
+    import pyarrow.compute as pc
+
+    enc = pc.dictionary_encode(a)
+    if isinstance(enc, pa.ChunkedArray):
+        enc = (enc.combine_chunks() if enc.num_chunks
+               else pa.array([], pa.string()).dictionary_encode())
+    cats = [str(c) for c in enc.dictionary.to_pylist()]
+    codes = enc.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int32)
+    return pd.Categorical.from_codes(codes, categories=pd.Index(cats, dtype=object),
+                                     validate=False)
+
+
+def first_line(lines: np.ndarray, mask: np.ndarray) -> int | None:
+    """The smallest nonzero line number among ``mask``, or None."""
+    sel = lines[mask]
+    sel = sel[sel > 0]
+    return int(sel.min()) if sel.size else None

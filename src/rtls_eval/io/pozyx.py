@@ -1,0 +1,324 @@
+"""Pozyx UWB position messages recorded from MQTT (manifest ``format = "pozyx-mqtt"``).
+
+Pozyx publishes on topic ``tags`` (or ``tags/<tagId>``) a JSON array of *updates*; the
+local stream sends one update per message, the cloud stream may batch several. A v1
+update::
+
+    {"version": "1", "alive": true, "tagId": "27196", "success": true,
+     "timestamp": 1589960921.2,
+     "data": {"tagData": {}, "anchorData": [],
+              "coordinates": {"x": 11680, "y": 44505, "z": 783},
+              "orientation": {"yaw": 3.437, "roll": -0.003, "pitch": -0.036},
+              "metrics": {"latency": 33.6, "rates": {"update": 12.9, "success": 12.9}}}}
+
+Coordinates are in mm, ``timestamp`` in UNIX seconds, ``metrics.latency`` in ms. Version
+"2.0" adds ``data.tagData`` (IMU), ``data.anchorData`` ({tagId, anchorId, rss}) and
+``metrics.rates.packetLoss``; those extra fields are read past.
+
+An update with ``success: false`` has no usable position: it is never returned as one,
+and is counted per tag (``meta.details["tags"]``) as the availability figure of
+ISO/IEC 18305 (successful updates / all updates of the tag).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from rtls_eval.exceptions import InputError
+from rtls_eval.io import register_reader
+from rtls_eval.io.captures import CaptureLog, Message
+from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.mqtt_records import categorical, column, first_line, num, read_records
+from rtls_eval.schema import length_factor
+
+#: Topics Pozyx publishes positions on.
+POZYX_TOPICS: tuple[str, ...] = ("tags", "tags/+")
+
+_F = pa.float64()
+_COORDS = pa.struct([("x", _F), ("y", _F), ("z", _F)])
+_RATES = pa.struct([("update", _F), ("success", _F), ("packetLoss", _F)])
+_METRICS = pa.struct([("latency", _F), ("rates", _RATES)])
+_DATA = pa.struct([("coordinates", _COORDS), ("metrics", _METRICS)])
+_UPDATE = pa.struct([("tagId", pa.string()), ("success", pa.bool_()), ("timestamp", _F),
+                     ("data", _DATA)])
+#: A ``jsonl`` capture line as the fast path parses it (other fields are read past).
+ENVELOPE = pa.schema([("t_rx", _F), ("topic", pa.string()), ("payload", pa.list_(_UPDATE))])
+#: One record per update.
+FLAT = pa.schema([("line", pa.int64()), ("t_rx", _F), ("tag", pa.string()),
+                  ("bad", pa.bool_()), ("success", pa.bool_()), ("ts", _F), ("x", _F),
+                  ("y", _F), ("z", _F), ("latency", _F), ("rate_update", _F),
+                  ("rate_success", _F), ("packet_loss", _F)])
+
+#: Optional columns of the positions frame, from the update's metrics.
+METRIC_COLUMNS: dict[str, str] = {"latency": "latency_ms", "rate_update": "update_rate_hz",
+                                  "rate_success": "success_rate_hz",
+                                  "packet_loss": "packet_loss"}
+
+
+def _fast(tb: pa.Table, first: int, log: CaptureLog) -> pa.Table | None:
+    import pyarrow.compute as pc
+
+    payload = tb.column("payload").combine_chunks()
+    n_null = payload.null_count
+    if n_null:
+        lines = np.flatnonzero(payload.is_null().to_numpy(zero_copy_only=False)) + first
+        log.bad("wrong_shape_message", int(lines[0]),
+                "message without a payload array of updates",
+                n=n_null)
+    parent = pc.list_parent_indices(payload).to_numpy(zero_copy_only=False)
+    upd = pc.list_flatten(payload)
+    data = pc.struct_field(upd, "data")
+    coords = pc.struct_field(data, "coordinates")
+    metrics = pc.struct_field(data, "metrics")
+    rates = pc.struct_field(metrics, "rates")
+    t_rx = tb.column("t_rx").combine_chunks().take(pa.array(parent))
+    return pa.table({
+        "line": pa.array(parent.astype(np.int64) + first),
+        "t_rx": t_rx,
+        "tag": pc.struct_field(upd, "tagId"),
+        "bad": pa.nulls(len(upd), pa.bool_()),
+        "success": pc.struct_field(upd, "success"),
+        "ts": pc.struct_field(upd, "timestamp"),
+        "x": pc.struct_field(coords, "x"),
+        "y": pc.struct_field(coords, "y"),
+        "z": pc.struct_field(coords, "z"),
+        "latency": pc.struct_field(metrics, "latency"),
+        "rate_update": pc.struct_field(rates, "update"),
+        "rate_success": pc.struct_field(rates, "success"),
+        "packet_loss": pc.struct_field(rates, "packetLoss"),
+    })
+
+
+def _updates(payload: Any) -> Iterable[Any] | None:
+    if isinstance(payload, dict):
+        return [payload]
+    if isinstance(payload, list):
+        out: list[Any] = []
+        for u in payload:  # a saved array of payloads is a list of lists
+            out.extend(u if isinstance(u, list) else [u])
+        return out
+    return None
+
+
+def _slow(m: Message, log: CaptureLog) -> Iterable[dict[str, Any]]:
+    ups = _updates(m.payload)
+    if ups is None:
+        log.bad("wrong_shape_message", m.line or None,
+                f"payload is a JSON {type(m.payload).__name__}, not an array of updates")
+        return []
+    out = []
+    for u in ups:
+        rec: dict[str, Any] = {"line": m.line, "t_rx": m.t_rx}
+        if not isinstance(u, dict):
+            rec["bad"] = True
+            out.append(rec)
+            continue
+        tag = u.get("tagId")
+        rec["tag"] = None if tag is None else str(tag)
+        ok = u.get("success")
+        rec["success"] = ok if isinstance(ok, bool) else None
+        rec["ts"] = num(u.get("timestamp"))
+        data = u.get("data")
+        data = data if isinstance(data, dict) else {}
+        c = data.get("coordinates")
+        c = c if isinstance(c, dict) else {}
+        rec["x"], rec["y"], rec["z"] = num(c.get("x")), num(c.get("y")), num(c.get("z"))
+        met = data.get("metrics")
+        met = met if isinstance(met, dict) else {}
+        rec["latency"] = num(met.get("latency"))
+        r = met.get("rates")
+        r = r if isinstance(r, dict) else {}
+        rec["rate_update"] = num(r.get("update"))
+        rec["rate_success"] = num(r.get("success"))
+        rec["packet_loss"] = num(r.get("packetLoss"))
+        out.append(rec)
+    return out
+
+
+@register_reader("pozyx-mqtt", options={"tags", "topics", "container", "strict"},
+                 description="Pozyx UWB position messages from an MQTT capture")
+def read_pozyx(
+    path: str | Path,
+    *,
+    tags: Sequence[str | int] | None = None,
+    topics: Sequence[str] | None = POZYX_TOPICS,
+    container: str | None = None,
+    strict: bool = False,
+    system: str = "uwb",
+    source_name: str | None = None,
+    columns: Any = None,
+    time_unit: str = "s",
+    length_unit: str = "mm",
+    chunk_bytes: int = 32 << 20,
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read Pozyx position updates from an MQTT capture.
+
+    Parameters
+    ----------
+    path
+        Capture file in any container of :mod:`rtls_eval.io.captures` (gzip allowed).
+    tags
+        Tag ids to keep (None: all); updates of other tags are counted as ``other_tag``.
+    topics
+        MQTT topic filters of position messages (default ``tags`` and ``tags/+``); messages
+        on other topics are counted as ``other_topic``. None takes every topic.
+    container
+        Capture container, or None to detect it.
+    strict
+        Raise :class:`InputError` at the first unreadable line or update.
+    system
+        Value of the ``system`` column.
+    source_name
+        Unused (every update names its tag); accepted for the reader interface.
+    columns, time_unit, length_unit
+        The Pozyx schema is fixed: no column map; times in s; ``length_unit`` is the unit of
+        the coordinates (mm as Pozyx publishes; change it only for a re-scaled feed).
+    chunk_bytes
+        Block size of the fast path [bytes]: memory is bounded by the output plus a block.
+
+    Returns
+    -------
+    (pandas.DataFrame, ReadMeta)
+        Canonical positions [s, m] sorted by time, with ``t_rx_s`` (when the capture has
+        receive times) and ``latency_ms``, ``update_rate_hz``, ``success_rate_hz``,
+        ``packet_loss`` (NaN where the update has none). ``meta.skipped`` counts every
+        update or message not returned, by reason: ``not_success``, ``missing_data`` (no
+        coordinates), ``missing_timestamp``, ``wrong_shape``, ``other_tag``,
+        ``other_topic``, ``duplicate`` (same tag and timestamp: a QoS 1 redelivery),
+        ``malformed_line``, ``payload_not_json``, ``payload_not_utf8``.
+        ``meta.details`` has per-tag update counts and availability, messages per topic
+        and the line numbers of every problem.
+    """
+    if columns is not None:
+        raise InputError("pozyx-mqtt has a fixed message schema: remove 'columns'",
+                         path=path, field="columns")
+    if time_unit != "s":
+        raise InputError("Pozyx timestamps are UNIX seconds: remove 'time_unit'", path=path,
+                         field="time_unit")
+    lf = length_factor(length_unit, path=str(path))
+    log = CaptureLog(path, strict=strict)
+    counts: dict[str, int] = {}
+    topic_list = None if topics is None else [str(t) for t in topics]
+    tb, n_msgs = read_records(path, container=container, log=log, flat=FLAT,
+                              envelope=ENVELOPE, fast=_fast, slow=_slow, topics=topic_list,
+                              topic_counts=counts, chunk_bytes=chunk_bytes)
+    lines = column(tb, "line", "int64")
+    tag_cat = categorical(tb.column("tag"))
+    tag_codes = tag_cat.codes
+    bad = np.asarray(tb.column("bad").fill_null(False).to_numpy(zero_copy_only=False), bool)
+    wrong = bad | (tag_codes < 0)
+    keep_tags = None if tags is None else {str(t) for t in tags}
+    if keep_tags is not None:
+        ok_cat = np.array([c in keep_tags for c in tag_cat.categories], dtype=bool)
+        other = ~wrong & ~ok_cat[np.maximum(tag_codes, 0)]
+    else:
+        other = np.zeros(len(lines), dtype=bool)
+    success = np.asarray(tb.column("success").fill_null(True).to_numpy(zero_copy_only=False),
+                         bool)
+    x, y, ts = column(tb, "x"), column(tb, "y"), column(tb, "ts")
+    live = ~wrong & ~other
+    failed = live & ~success
+    missing = live & success & (np.isnan(x) | np.isnan(y))
+    no_time = live & success & ~missing & np.isnan(ts)
+    per_tag = _per_tag(tag_cat, live, failed)
+    for reason, mask, what in (
+            ("wrong_shape", wrong, "update is not an object with a tagId"),
+            ("other_tag", other, "update of a tag not in 'tags'"),
+            ("not_success", failed, "update with success=false (no position)"),
+            ("missing_data", missing, "update without data.coordinates x/y"),
+            ("missing_timestamp", no_time, "update without a numeric timestamp")):
+        k = int(mask.sum())
+        if k:
+            log.bad(reason, first_line(lines, mask), what, n=k,
+                    field="tagId" if reason in ("wrong_shape", "other_tag") else reason)
+    keep = live & success & ~missing & ~no_time
+    every = bool(keep.all())
+
+    def sel(a: np.ndarray) -> np.ndarray:
+        return a if every else a[keep]
+
+    t_rx = sel(column(tb, "t_rx"))
+    n_keep = len(t_rx)
+    data: dict[str, Any] = {
+        "t_s": sel(ts),
+        "system": pd.Categorical.from_codes(np.zeros(n_keep, np.int8), categories=[system]),
+        "id": pd.Categorical.from_codes(sel(tag_codes), categories=tag_cat.categories,
+                                        validate=False),
+        "x_m": sel(x) * lf,
+        "y_m": sel(y) * lf,
+        "z_m": sel(column(tb, "z")) * lf,
+    }
+    if not np.all(np.isnan(t_rx)):
+        data["t_rx_s"] = t_rx
+    for src, dst in METRIC_COLUMNS.items():
+        v = sel(column(tb, src))
+        if not np.all(np.isnan(v)):
+            data[dst] = v
+    df = pd.DataFrame(data, copy=False)
+    return finish(df, log, path=path, fmt="pozyx-mqtt", n_records=len(lines) + _lost(log),
+                  n_msgs=n_msgs, topics=counts, details={"tags": per_tag}, key="id")
+
+
+def _lost(log: CaptureLog) -> int:
+    """Messages lost before they had records (counted one record each)."""
+    return sum(log.counts.get(r, 0) for r in MESSAGE_REASONS)
+
+
+#: Reasons counted per message (the message never became records).
+MESSAGE_REASONS: tuple[str, ...] = ("malformed_line", "payload_not_json", "payload_not_utf8",
+                                    "other_topic", "wrong_shape_message")
+
+
+def _per_tag(tag_cat: pd.Categorical, live: np.ndarray, failed: np.ndarray
+             ) -> dict[str, dict[str, float]]:
+    codes = tag_cat.codes
+    n_cat = len(tag_cat.categories)
+    tot = np.bincount(codes[live], minlength=n_cat)
+    bad = np.bincount(codes[failed], minlength=n_cat)
+    out = {}
+    for k, name in enumerate(tag_cat.categories):
+        if tot[k]:
+            out[str(name)] = {"updates": int(tot[k]), "failed": int(bad[k]),
+                              "availability": float(1.0 - bad[k] / tot[k])}
+    return out
+
+
+def finish(df: pd.DataFrame, log: CaptureLog, *, path: str | Path, fmt: str, n_records: int,
+           n_msgs: int, topics: dict[str, int], details: dict[str, Any], key: str
+           ) -> tuple[pd.DataFrame, ReadMeta]:
+    """Sort by time, drop repeated (``key``, t_s) records (QoS 1 redeliveries) and build
+    the meta of an MQTT reader."""
+    notes: list[str] = []
+    keys = [df[k].cat.codes.to_numpy() for k in ("camera", key) if k in df.columns]
+    order = np.lexsort((*keys, df["t_s"].to_numpy()))
+    if np.any(order != np.arange(len(order))):
+        df = df.take(order).reset_index(drop=True)
+        keys = [k[order] for k in keys]
+    t = df["t_s"].to_numpy()
+    dup = np.zeros(len(df), dtype=bool)
+    if len(df) > 1:
+        dup[1:] = t[1:] == t[:-1]
+        for k in keys:
+            dup[1:] &= k[1:] == k[:-1]
+    n_dup = int(dup.sum())
+    if n_dup:
+        log.bad("duplicate", None, "same source and timestamp as an earlier record", n=n_dup)
+        df = df[~dup].reset_index(drop=True)
+    skipped = {r: c for r, c in log.counts.items()}
+    if skipped:
+        notes.append(f"{path}: {sum(skipped.values())} record(s) not returned: "
+                     f"{log.summary()}")
+    if "wrong_shape_message" in skipped:  # one name per reason in the report
+        skipped["wrong_shape"] = skipped.get("wrong_shape", 0) + skipped.pop(
+            "wrong_shape_message")
+    meta = ReadMeta(format=fmt, path=str(path), lines_read=n_records, rows=len(df),
+                    skipped=skipped, notes=tuple(notes),
+                    details={"messages": n_msgs, "topics": topics, "problems": log.to_dict(),
+                             **details})
+    return df, meta

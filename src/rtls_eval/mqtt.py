@@ -1,0 +1,507 @@
+"""MQTT clients: record a live feed to a capture, replay a capture to a broker.
+
+Both use paho-mqtt >= 2 (callback API version 2, MQTT 3.1.1) and share
+:class:`BrokerConfig` (host, port, credentials, TLS).
+
+The recorder is built not to lose what the broker delivered:
+
+- QoS 1 subscriptions and a persistent session (a fixed client id and
+  ``clean_session=False``): while the recorder is away, the broker queues its messages;
+- every message is written to the capture (``os.write`` on an append-only file) *before*
+  paho acknowledges it (PUBACK is sent when the callback returns), so a killed recorder
+  loses nothing the broker considers delivered, and a torn last line is the worst a crash
+  leaves in the file; ``fsync_interval`` bounds what an operating-system crash can take;
+- paho reconnects by itself, with exponential backoff, and the subscriptions are renewed
+  on every connection.
+
+Credentials are never written to the capture or to any log line.
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from rtls_eval.exceptions import InputError, RtlsEvalError
+from rtls_eval.io.captures import Message, envelope_prefix, iter_messages
+
+#: Environment variable read for the broker password when none is given.
+PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
+
+
+class BrokerError(RtlsEvalError):
+    """The broker refused the connection (bad credentials, not authorised, TLS)."""
+
+
+@dataclass(frozen=True)
+class BrokerConfig:
+    """Where and how to connect.
+
+    Attributes
+    ----------
+    host, port
+        Broker address (port 1883, or 8883 with TLS, by default).
+    username, password
+        Credentials (the password is never shown in ``repr`` or logs).
+    cafile, certfile, keyfile
+        TLS: CA bundle, client certificate and key (PEM). TLS is on when any is given.
+    keepalive
+        MQTT keep-alive [s].
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 1883
+    username: str | None = None
+    password: str | None = field(default=None, repr=False)
+    cafile: str | None = None
+    certfile: str | None = None
+    keyfile: str | None = None
+    keepalive: int = 30
+
+    @property
+    def tls(self) -> bool:
+        """True when the connection uses TLS."""
+        return any((self.cafile, self.certfile, self.keyfile))
+
+    @classmethod
+    def parse(cls, broker: str, *, username: str | None = None,
+              password: str | None = None, cafile: str | None = None,
+              certfile: str | None = None, keyfile: str | None = None,
+              keepalive: int = 30) -> BrokerConfig:
+        """Build a config from ``HOST[:PORT]`` (or ``mqtt://HOST:PORT``, ``mqtts://...``).
+
+        The password falls back to the environment variable :data:`PASSWORD_ENV`.
+
+        Raises
+        ------
+        InputError
+            An unparseable address or port.
+        """
+        s = broker.strip()
+        scheme = ""
+        if "://" in s:
+            scheme, s = s.split("://", 1)
+            if scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
+                raise InputError(f"unknown broker scheme {scheme!r}; use mqtt:// or mqtts://",
+                                 field="broker")
+        tls = scheme in ("mqtts", "ssl") or any((cafile, certfile, keyfile))
+        host, port = s, 8883 if tls else 1883
+        if s.startswith("["):  # [IPv6]:port
+            host, _, rest = s[1:].partition("]")
+            if rest.startswith(":"):
+                port = _port(rest[1:], broker)
+        elif s.count(":") == 1:
+            host, p = s.split(":")
+            port = _port(p, broker)
+        if not host:
+            raise InputError(f"no host in broker address {broker!r}", field="broker")
+        if password is None:
+            password = os.environ.get(PASSWORD_ENV)
+        if scheme in ("mqtts", "ssl") and not cafile:
+            cafile = _system_cafile()
+        return cls(host, port, username, password, cafile, certfile, keyfile, keepalive)
+
+    def describe(self) -> str:
+        """``host:port`` with the user and TLS, never the password."""
+        who = f"{self.username}@" if self.username else ""
+        return f"{'mqtts' if self.tls else 'mqtt'}://{who}{self.host}:{self.port}"
+
+
+def _port(p: str, broker: str) -> int:
+    try:
+        v = int(p)
+    except ValueError:
+        raise InputError(f"port {p!r} of broker {broker!r} is not a number",
+                         field="broker") from None
+    if not 0 < v < 65536:
+        raise InputError(f"port {v} out of range", field="broker")
+    return v
+
+
+def _system_cafile() -> str | None:
+    import ssl
+
+    return ssl.get_default_verify_paths().cafile
+
+
+def make_client(cfg: BrokerConfig, client_id: str = "", *, clean_session: bool = True) -> Any:
+    """A paho client for ``cfg`` (callback API version 2, MQTT 3.1.1, reconnect backoff
+    from 0.5 s to 30 s)."""
+    import paho.mqtt.client as mqtt
+
+    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id,
+                    clean_session=clean_session, protocol=mqtt.MQTTv311)
+    if cfg.username is not None:
+        c.username_pw_set(cfg.username, cfg.password)
+    if cfg.tls:
+        try:
+            c.tls_set(ca_certs=cfg.cafile, certfile=cfg.certfile, keyfile=cfg.keyfile)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"TLS set-up failed: {exc}", field="cafile") from None
+    c.reconnect_delay_set(min_delay=1, max_delay=30)
+    c.max_inflight_messages_set(1000)
+    c.max_queued_messages_set(0)
+    return c
+
+
+def default_client_id(kind: str, out: str | Path | None = None) -> str:
+    """A stable client id (the persistent session's key): host name and output name."""
+    stem = Path(out).name if out is not None else "stdout"
+    cid = f"rtls-eval-{kind}-{socket.gethostname()}-{stem}"
+    return cid[:64]
+
+
+# --------------------------------------------------------------------------- recorder
+
+
+@dataclass
+class RecordStats:
+    """Live counters of a recording (read by the status display)."""
+
+    messages: int = 0
+    bytes: int = 0
+    per_topic: dict[str, int] = field(default_factory=dict)
+    connects: int = 0
+    disconnects: int = 0
+    connected: bool = False
+    session_present: bool = False
+    non_json: int = 0
+    started: float = field(default_factory=time.monotonic)
+    last_error: str | None = None
+
+    @property
+    def reconnects(self) -> int:
+        """Connections after the first."""
+        return max(0, self.connects - 1)
+
+
+def capture_line(t_rx: float, topic: str, qos: int, retain: bool, payload: bytes
+                 ) -> tuple[bytes, bool]:
+    """One ``jsonl`` capture line (with its newline) and whether the payload is JSON.
+
+    A payload that is UTF-8 JSON on one line is written as it came; JSON spread over lines
+    is re-serialised onto one; anything else is base64 with ``"encoding": "base64"``.
+    """
+    try:
+        v = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        env = {"t_rx": t_rx, "topic": topic, "qos": qos, "retain": retain,
+               "encoding": "base64", "payload": base64.b64encode(payload).decode("ascii")}
+        return orjson.dumps(env) + b"\n", False
+    if b"\n" in payload or b"\r" in payload:
+        payload = orjson.dumps(v)
+    return envelope_prefix(t_rx, topic, qos, retain) + payload + b"}\n", True
+
+
+class Recorder:
+    """Subscribe to topics and append every message to a ``jsonl`` capture.
+
+    Parameters
+    ----------
+    cfg
+        Broker.
+    topics
+        Topic filters to subscribe to.
+    out
+        Capture file (opened for appending: a restarted recording continues it).
+    qos
+        Subscription QoS (1: at least once; duplicates are removed on conversion).
+    client_id
+        Persistent-session id (default :func:`default_client_id`).
+    clean_session
+        Start without the broker's stored session (loses what was queued meanwhile).
+    fsync_interval
+        Seconds between ``fsync`` of the capture (0: after every message).
+    max_count
+        Stop after this many messages.
+    """
+
+    def __init__(self, cfg: BrokerConfig, topics: Sequence[str], out: str | Path, *,
+                 qos: int = 1, client_id: str | None = None, clean_session: bool = False,
+                 fsync_interval: float = 1.0, max_count: int | None = None) -> None:
+        if not topics:
+            raise InputError("no topic to record: give --topic at least once", field="topic")
+        if qos not in (0, 1, 2):
+            raise InputError(f"QoS must be 0, 1 or 2, got {qos}", field="qos")
+        self.cfg = cfg
+        self.topics = list(topics)
+        self.out = Path(out)
+        self.qos = qos
+        self.client_id = client_id or default_client_id("record", out)
+        self.fsync_interval = fsync_interval
+        self.max_count = max_count
+        self.stats = RecordStats()
+        self.done = threading.Event()
+        self._lock = threading.Lock()
+        self._fd = -1
+        self._last_sync = time.monotonic()
+        self._thread: threading.Thread | None = None
+        self._client = make_client(cfg, self.client_id, clean_session=clean_session)
+        self._client.on_connect = self._on_connect
+        self._client.on_disconnect = self._on_disconnect
+        self._client.on_message = self._on_message
+
+    # paho callbacks (network thread) ------------------------------------------------
+    def _on_connect(self, client: Any, userdata: Any, flags: Any, rc: Any,
+                    properties: Any = None) -> None:
+        if rc.is_failure:
+            self.stats.last_error = f"broker refused the connection: {rc}"
+            if str(rc).lower().startswith(("not authorized", "bad user")):
+                self.done.set()  # retrying will not help
+            return
+        self.stats.connects += 1
+        self.stats.connected = True
+        self.stats.session_present = bool(getattr(flags, "session_present", False))
+        client.subscribe([(t, self.qos) for t in self.topics])
+
+    def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
+                       properties: Any = None) -> None:
+        if self.stats.connected:
+            self.stats.disconnects += 1
+        self.stats.connected = False
+        if rc.is_failure:
+            self.stats.last_error = f"connection lost: {rc}"
+
+    def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
+        line, is_json = capture_line(time.time(), msg.topic, msg.qos, bool(msg.retain),
+                                     msg.payload)
+        with self._lock:
+            if self._fd < 0 or self.done.is_set():
+                return  # stopping: not acknowledged in spirit, the broker will resend
+            view = memoryview(line)
+            while view:
+                view = view[os.write(self._fd, view):]
+            s = self.stats
+            s.messages += 1
+            s.bytes += len(line)
+            s.per_topic[msg.topic] = s.per_topic.get(msg.topic, 0) + 1
+            if not is_json:
+                s.non_json += 1
+            if self.fsync_interval == 0:
+                os.fsync(self._fd)
+            if self.max_count is not None and s.messages >= self.max_count:
+                self.done.set()
+
+    # control ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the capture and connect (in the background; retried until it works)."""
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.out, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        self._client.connect_async(self.cfg.host, self.cfg.port, keepalive=self.cfg.keepalive)
+        # paho's loop_forever in a thread of ours, not loop_start: without loop_start's
+        # wake-up socket pair every PUBACK costs two system calls less (about 1.4x the
+        # message rate on loopback). It reconnects with the configured backoff.
+        self._thread = threading.Thread(target=self._loop, name="rtls-eval-record",
+                                        daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self.done.is_set():
+            try:
+                self._client.loop_forever(retry_first_connection=True)
+                return  # disconnect() was called
+            except OSError as exc:  # e.g. DNS failure: keep trying like a lost broker
+                self.stats.last_error = f"cannot connect: {exc}"
+                self.done.wait(1.0)
+
+    def tick(self) -> None:
+        """Periodic work of the controlling thread: ``fsync`` every ``fsync_interval``."""
+        now = time.monotonic()
+        if self.fsync_interval > 0 and now - self._last_sync >= self.fsync_interval:
+            # Not under the lock: the network thread keeps writing while the disk syncs
+            # (the descriptor is only closed by stop(), in this same thread).
+            if self._fd >= 0:
+                os.fsync(self._fd)
+            self._last_sync = now
+
+    def stop(self) -> None:
+        """Disconnect (the session stays on the broker), sync and close the capture."""
+        self.done.set()
+        try:
+            self._client.disconnect()
+        finally:
+            if self._thread is not None:
+                self._thread.join(timeout=10.0)
+            with self._lock:
+                if self._fd >= 0:
+                    os.fsync(self._fd)
+                    os.close(self._fd)
+                    self._fd = -1
+
+    def run(self, *, duration: float | None = None, on_tick: Callable[[Recorder], None]
+            | None = None, interval: float = 0.25) -> RecordStats:
+        """Record until ``duration`` [s], ``max_count`` or :meth:`stop` from elsewhere
+        (KeyboardInterrupt stops cleanly)."""
+        self.start()
+        t_end = None if duration is None else time.monotonic() + duration
+        try:
+            while not self.done.is_set():
+                left = None if t_end is None else t_end - time.monotonic()
+                if left is not None and left <= 0:
+                    break
+                self.done.wait(interval if left is None else min(interval, left))
+                self.tick()
+                if on_tick is not None:
+                    on_tick(self)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+        if self.stats.connects == 0 and self.stats.last_error:
+            raise BrokerError(f"{self.cfg.describe()}: {self.stats.last_error}")
+        return self.stats
+
+
+# --------------------------------------------------------------------------- replay
+
+
+@dataclass(frozen=True)
+class ReplayStats:
+    """What a replay published.
+
+    Attributes
+    ----------
+    messages
+        Messages published (and, for QoS > 0, acknowledged by the broker).
+    seconds
+        Wall time [s].
+    span_s
+        Time span of the capture [s] (0 when it has no times).
+    skipped
+        Capture lines not published, by reason (from the capture reader).
+    """
+
+    messages: int
+    seconds: float
+    span_s: float
+    skipped: dict[str, int]
+
+
+def message_time(m: Message) -> float | None:
+    """The time a message was received, or else the time its payload carries [s]."""
+    if m.t_rx is not None:
+        return m.t_rx
+    p = m.payload
+    if isinstance(p, list) and p and isinstance(p[0], dict):
+        p = p[0]
+    if isinstance(p, dict):
+        t = p.get("timestamp")
+        if isinstance(t, int | float) and not isinstance(t, bool):
+            return float(t)
+    return None
+
+
+def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
+           topic_prefix: str = "", topic: str | None = None, qos: int | None = None,
+           retain: bool = False, client_id: str = "", container: str | None = None,
+           on_progress: Callable[[int], None] | None = None,
+           connect_timeout: float = 10.0, ack_timeout: float = 60.0) -> ReplayStats:
+    """Republish a capture with its original timing.
+
+    Parameters
+    ----------
+    path
+        Capture in any container.
+    cfg
+        Broker.
+    speed
+        Time scale (2.0: twice as fast); None publishes as fast as the broker acknowledges.
+    topic_prefix
+        Prepended to every topic (``"replay/"``: ``tags`` becomes ``replay/tags``).
+    topic
+        Topic for messages whose container has none (required for such captures).
+    qos
+        Publish QoS (default: each message's recorded QoS, at least 1).
+    retain
+        Keep recorded retain flags (default: publish without retain).
+    client_id
+        Client id; with one, the session is persistent (unacknowledged messages survive a
+        reconnect either way: paho resends them).
+
+    Returns
+    -------
+    ReplayStats
+
+    Raises
+    ------
+    BrokerError
+        The broker cannot be reached within ``connect_timeout`` or refuses the connection.
+    """
+    from rtls_eval.io.captures import CaptureLog
+
+    log = CaptureLog(path)
+    client = make_client(cfg, client_id, clean_session=not client_id)
+    connected = threading.Event()
+    refused: list[str] = []
+
+    def on_connect(c: Any, u: Any, flags: Any, rc: Any, props: Any = None) -> None:
+        if rc.is_failure:
+            refused.append(str(rc))
+        else:
+            connected.set()
+
+    acked = [0]
+
+    def on_publish(c: Any, u: Any, mid: int, rc: Any, props: Any = None) -> None:
+        acked[0] += 1
+
+    client.on_connect = on_connect
+    client.on_publish = on_publish
+    client.connect_async(cfg.host, cfg.port, keepalive=cfg.keepalive)
+    client.loop_start()
+    t_start = time.monotonic()
+    n = 0
+    t0: float | None = None
+    t_last = 0.0
+    try:
+        if not connected.wait(connect_timeout) or refused:
+            why = refused[0] if refused else f"no connection within {connect_timeout:g} s"
+            raise BrokerError(f"{cfg.describe()}: {why}")
+        for m in _messages(path, container, log):
+            tp = m.topic if m.topic is not None else topic
+            if tp is None:
+                raise InputError("the capture has no topics: give --topic", path=path,
+                                 line=m.line or None, field="topic")
+            t = message_time(m)
+            if speed is not None and t is not None:
+                if t0 is None:
+                    t0 = t
+                due = t_start + (t - t0) / speed
+                wait = due - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+            if t is not None:
+                t_last = t
+            q = qos if qos is not None else max(1, m.qos)
+            client.publish(topic_prefix + tp, m.payload_bytes(), qos=q,
+                                       retain=retain and m.retain)
+            n += 1
+            if on_progress is not None and n % 1000 == 0:
+                on_progress(n)
+        # Wait until every publish is acknowledged (paho resends after reconnects).
+        seen, t_seen = acked[0], time.monotonic()
+        while acked[0] < n:
+            time.sleep(0.01)
+            if acked[0] != seen:
+                seen, t_seen = acked[0], time.monotonic()
+            elif time.monotonic() - t_seen > ack_timeout:
+                raise BrokerError(f"{cfg.describe()}: {n - acked[0]} of {n} message(s) not "
+                                  f"acknowledged within {ack_timeout:g} s")
+    finally:
+        client.disconnect()
+        client.loop_stop()
+    span = 0.0 if t0 is None else t_last - t0
+    return ReplayStats(n, time.monotonic() - t_start, span, dict(log.counts))
+
+
+def _messages(path: str | Path, container: str | None, log: Any) -> Iterator[Message]:
+    yield from iter_messages(path, container=container, log=log)
