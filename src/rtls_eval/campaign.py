@@ -28,7 +28,7 @@ _THRESHOLD_KEYS = {"avg_ratio", "sd_ratio", "var_ratio", "numel_ratio", "rule"}
 _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
-_SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras",
+_SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
@@ -298,6 +298,32 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         c.keys(s, _SOURCE_KEYS | spec.options, key)
         opts: dict[str, Any] = {k: v for k, v in s.items()
                                 if k in spec.options or k in ("columns",)}
+        # ``cameras``: a calibration file (a string) or, for readers that filter cameras,
+        # a list of camera names; ``calibration`` names the file unambiguously.
+        cal_key, cal = ("calibration", s["calibration"]) if "calibration" in s else ("", None)
+        cams = s.get("cameras")
+        if isinstance(cams, str):
+            if cal is not None:
+                raise c.err("give the calibration once: 'calibration' or 'cameras'",
+                            f"{key}.cameras")
+            cal_key, cal = "cameras", cams
+            opts.pop("cameras", None)
+        elif cams is not None and "cameras" not in spec.options:
+            raise c.err(f"format {fmt!r} does not filter cameras: 'cameras' must name a "
+                        "calibration file", f"{key}.cameras")
+        for k in ("tags", "cameras", "topics"):
+            if k in opts:
+                v = opts[k]
+                if isinstance(v, str | int):
+                    v = [v]
+                if not isinstance(v, list) or not all(isinstance(i, str | int) for i in v):
+                    raise c.err("expected a list of names", f"{key}.{k}")
+                opts[k] = [str(i) for i in v]
+        for k in ("strict",):
+            if k in opts and not isinstance(opts[k], bool):
+                raise c.err("expected true or false", f"{key}.{k}")
+        if "container" in opts:
+            opts["container"] = c.str_(opts["container"], f"{key}.container")
         if "columns" in opts:
             opts["columns"] = c.columns(opts["columns"], f"{key}.columns")
         for k, allowed in (("time_unit", TIME_UNITS), ("length_unit", LENGTH_UNITS)):
@@ -316,7 +342,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             options=opts,
             offset_s=c.num(s.get("offset_s", 0.0), f"{key}.offset_s"),
             ids=ids,
-            cameras=c.file(s["cameras"], f"{key}.cameras") if "cameras" in s else None,
+            cameras=c.file(cal, f"{key}.{cal_key}") if cal is not None else None,
         )
 
     def src(v: Any, key: str) -> str:

@@ -221,15 +221,17 @@ def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write.")] = Path("sample"),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 20240612,
     dwell_s: Annotated[float, typer.Option(help="Time on each static point [s].")] = 30.0,
-    fmt: Annotated[str, typer.Option("--format", help="csv or parquet.")] = "csv",
+    fmt: Annotated[str, typer.Option(
+        "--format", help="mqtt (Pozyx and CV captures), csv or parquet.")] = "mqtt",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
     """Write a simulated campaign like the paper's lab (the bundled sample by default)."""
     from rtls_eval.exceptions import InputError
     from rtls_eval.simulate import SimulationSettings, simulate_campaign
 
-    if fmt not in ("csv", "parquet"):
-        raise InputError(f"unknown format {fmt!r}; allowed: csv, parquet", field="--format")
+    if fmt not in ("mqtt", "csv", "parquet"):
+        raise InputError(f"unknown format {fmt!r}; allowed: mqtt, csv, parquet",
+                         field="--format")
     with _progress(quiet) as say:
         say("simulating the campaign")
         manifest = simulate_campaign(out, settings=SimulationSettings(seed=seed,

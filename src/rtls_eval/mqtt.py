@@ -19,7 +19,6 @@ Credentials are never written to the capture or to any log line.
 
 from __future__ import annotations
 
-import base64
 import os
 import socket
 import threading
@@ -29,10 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import orjson
-
 from rtls_eval.exceptions import InputError, RtlsEvalError
-from rtls_eval.io.captures import Message, envelope_prefix, iter_messages
+from rtls_eval.io.captures import Message, capture_line, iter_messages
 
 #: Environment variable read for the broker password when none is given.
 PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
@@ -182,24 +179,6 @@ class RecordStats:
     def reconnects(self) -> int:
         """Connections after the first."""
         return max(0, self.connects - 1)
-
-
-def capture_line(t_rx: float, topic: str, qos: int, retain: bool, payload: bytes
-                 ) -> tuple[bytes, bool]:
-    """One ``jsonl`` capture line (with its newline) and whether the payload is JSON.
-
-    A payload that is UTF-8 JSON on one line is written as it came; JSON spread over lines
-    is re-serialised onto one; anything else is base64 with ``"encoding": "base64"``.
-    """
-    try:
-        v = orjson.loads(payload)
-    except orjson.JSONDecodeError:
-        env = {"t_rx": t_rx, "topic": topic, "qos": qos, "retain": retain,
-               "encoding": "base64", "payload": base64.b64encode(payload).decode("ascii")}
-        return orjson.dumps(env) + b"\n", False
-    if b"\n" in payload or b"\r" in payload:
-        payload = orjson.dumps(v)
-    return envelope_prefix(t_rx, topic, qos, retain) + payload + b"}\n", True
 
 
 class Recorder:

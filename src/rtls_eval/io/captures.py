@@ -31,10 +31,10 @@ import base64
 import gzip
 import io
 import re
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, cast
 
 import orjson
 
@@ -155,7 +155,8 @@ def open_capture(path: str | Path) -> IO[bytes]:
         magic = fh.read(2)
         fh.seek(0)
         if magic == b"\x1f\x8b":
-            return gzip.GzipFile(fileobj=fh, mode="rb")  # type: ignore[return-value]
+            fh.close()
+            return cast(IO[bytes], gzip.open(p, "rb"))
         return fh
     except OSError as exc:
         raise InputError(f"cannot open: {exc}", path=p) from None
@@ -294,6 +295,41 @@ def envelope_prefix(t_rx: float, topic: str, qos: int, retain: bool) -> bytes:
     return (b'{"t_rx":' + repr(t_rx).encode() + b',"topic":' + orjson.dumps(topic)
             + b',"qos":' + str(qos).encode() + (b',"retain":true' if retain else
                                                 b',"retain":false') + b',"payload":')
+
+
+def capture_line(t_rx: float, topic: str, qos: int, retain: bool, payload: bytes
+                 ) -> tuple[bytes, bool]:
+    """One ``jsonl`` capture line (with its newline) and whether the payload is JSON.
+
+    A payload that is UTF-8 JSON on one line is written as it came; JSON spread over lines
+    is re-serialised onto one; anything else is base64 with ``"encoding": "base64"``.
+    """
+    try:
+        v = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        env = {"t_rx": t_rx, "topic": topic, "qos": qos, "retain": retain,
+               "encoding": "base64", "payload": base64.b64encode(payload).decode("ascii")}
+        return orjson.dumps(env) + b"\n", False
+    if b"\n" in payload or b"\r" in payload:
+        payload = orjson.dumps(v)
+    return envelope_prefix(t_rx, topic, qos, retain) + payload + b"}\n", True
+
+
+def write_capture(path: str | Path, lines: Iterable[bytes]) -> Path:
+    """Write capture lines (from :func:`capture_line`) to ``path``; a ``.gz`` name is
+    gzip-compressed reproducibly (no time stamp or name in the gzip header)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with p.open("wb") as raw:
+        if p.suffix == ".gz":
+            with gzip.GzipFile(filename="", fileobj=raw, mode="wb", compresslevel=9,
+                               mtime=0) as gz:
+                for line in lines:
+                    gz.write(line)
+        else:
+            for line in lines:
+                raw.write(line)
+    return p
 
 
 def _raw_payload(line: bytes, env: dict[str, Any]) -> bytes | None:
@@ -442,6 +478,7 @@ __all__ = [
     "Block",
     "CaptureLog",
     "Message",
+    "capture_line",
     "check_container",
     "detect_container",
     "envelope_prefix",
@@ -449,4 +486,5 @@ __all__ = [
     "iter_messages",
     "open_capture",
     "topic_matches",
+    "write_capture",
 ]
