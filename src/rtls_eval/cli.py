@@ -574,5 +574,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(1)
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # ``python -m rtls_eval.cli``: run the imported module's app
+    from rtls_eval.cli import main as _main
+
+    _main()

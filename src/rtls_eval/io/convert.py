@@ -9,7 +9,13 @@ from pathlib import Path
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
-from rtls_eval.io.captures import CaptureLog, Message, check_container, iter_messages
+from rtls_eval.io.captures import (
+    CaptureLog,
+    Message,
+    check_container,
+    iter_messages,
+    topic_matches,
+)
 from rtls_eval.io.meta import ReadMeta
 
 #: Message kinds a capture may hold.
@@ -45,6 +51,16 @@ def sniff_kinds(path: str | Path, *, container: str | None = None, n: int = 2000
     return [k for k in KINDS if k in found]
 
 
+#: Containers that record topics.
+TOPIC_CONTAINERS: tuple[str, ...] = ("jsonl", "mosquitto-v", "mosquitto-f")
+
+
+def _not_pozyx(meta: ReadMeta) -> int:
+    """Records of a Pozyx read that were other messages (another topic or shape)."""
+    sk = meta.skipped
+    return sk.get("other_topic", 0) + sk.get("wrong_shape", 0)
+
+
 def convert_capture(path: str | Path, *, kind: str = "auto",
                     tags: Sequence[str] | None = None, cameras: Sequence[str] | None = None,
                     container: str | None = None, strict: bool = False
@@ -72,28 +88,32 @@ def convert_capture(path: str | Path, *, kind: str = "auto",
     InputError
         Unknown kind, or nothing readable in the capture.
     """
-    from rtls_eval.io.cv import read_cv_mqtt
-    from rtls_eval.io.pozyx import read_pozyx
+    from rtls_eval.io.cv import CV_TOPICS, read_cv_mqtt
+    from rtls_eval.io.pozyx import POZYX_TOPICS, read_pozyx
 
     container = check_container(container, path)
-    if kind == "auto":
-        kinds = sniff_kinds(path, container=container)
-        if not kinds:
-            raise InputError("no Pozyx or CV message found in the capture's first messages; "
-                             "give --kind", path=path, field="--kind")
-    elif kind in KINDS:
-        kinds = [kind]
-    else:
+    if kind not in ("auto", *KINDS):
         raise InputError(f"unknown kind {kind!r}; allowed: auto, {', '.join(KINDS)}",
                          path=path, field="--kind")
     frames, metas = [], []
-    for k in kinds:
-        if k == "pozyx":
-            df, meta = read_pozyx(path, tags=tags, container=container, strict=strict)
-        else:
-            df, meta = read_cv_mqtt(path, cameras=cameras, container=container, strict=strict)
+    if kind in ("auto", "pozyx"):
+        df, meta = read_pozyx(path, tags=tags, container=container, strict=strict,
+                              topics=POZYX_TOPICS if container in TOPIC_CONTAINERS else None)
+        topics = list(meta.details.get("topics", {}))
+        if kind == "pozyx" or meta.lines_read - _not_pozyx(meta) > 0:
+            frames.append(df)
+            metas.append(meta)
+    if kind == "cv" or (kind == "auto" and (
+            any(topic_matches(p, t) for t in topics for p in CV_TOPICS)
+            if container in TOPIC_CONTAINERS else "cv" in sniff_kinds(path,
+                                                                       container=container))):
+        df, meta = read_cv_mqtt(path, cameras=cameras, container=container, strict=strict,
+                                topics=CV_TOPICS if container in TOPIC_CONTAINERS else None)
         frames.append(df)
         metas.append(meta)
+    if not frames:
+        raise InputError("no Pozyx or CV message found in the capture; give --kind",
+                         path=path, field="--kind")
     if len(frames) == 1:
         return frames[0], metas
     out = pd.concat([f.astype({c: str for c in ("system", "id", "camera") if c in f})

@@ -1,0 +1,270 @@
+"""record / replay / convert against a real mosquitto broker on a free loopback port.
+
+Every test starts its own broker (tests/broker.py), bounds its own time and stops what it
+started.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import orjson
+import pytest
+from broker import Mosquitto, need
+from conftest import SAMPLE
+
+from rtls_eval.io.captures import capture_line, write_capture
+from rtls_eval.io.convert import convert_capture
+from rtls_eval.io.pozyx import read_pozyx
+from rtls_eval.mqtt import BrokerConfig, make_client, replay
+
+READY = "ready/ping"
+
+
+@pytest.fixture()
+def broker(tmp_path):
+    b = Mosquitto(tmp_path / "broker")
+    b.start()
+    yield b
+    b.stop()
+
+
+def start_recorder(b: Mosquitto, out: Path, *extra: str, client_id: str = "rec-test"
+                   ) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "rtls_eval", "record", "--broker", b.address,
+           "-t", "tags", "-t", "tags/+", "-t", "cv/+/detections", "-t", "ready/#",
+           "-o", str(out), "--client-id", client_id, "--quiet", *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def wait_ready(b: Mosquitto, files: list[Path], timeout: float = 20.0) -> None:
+    """Publish on ``ready/ping`` until every capture file has seen it (subscribed)."""
+    c = make_client(BrokerConfig.parse(b.address))
+    c.connect(b.host if hasattr(b, "host") else "127.0.0.1", b.port)
+    c.loop_start()
+    try:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            c.publish(READY, b'{"ready": true}', qos=1).wait_for_publish(2)
+            time.sleep(0.2)
+            if all(f.is_file() and READY.encode() in f.read_bytes() for f in files):
+                return
+        raise AssertionError(f"subscribers not ready within {timeout} s")
+    finally:
+        c.disconnect()
+        c.loop_stop()
+
+
+def wait_lines(path: Path, n: int, timeout: float) -> int:
+    """Wait until ``path`` has at least ``n`` lines; return the count."""
+    t_end = time.monotonic() + timeout
+    k = 0
+    while time.monotonic() < t_end:
+        k = path.read_bytes().count(b"\n") if path.is_file() else 0
+        if k >= n:
+            return k
+        time.sleep(0.1)
+    return k
+
+
+def stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGINT) -> tuple[int, str]:
+    proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return proc.returncode, (out + err).decode(errors="replace")
+
+
+def pozyx_capture(path: Path, n: int, *, tag: str, t0: float = 1_700_000_000.0,
+                  rate_hz: float = 500.0) -> Path:
+    """A capture of ``n`` one-update Pozyx messages of ``tag`` at ``rate_hz``."""
+    lines = []
+    for k in range(n):
+        t = round(t0 + k / rate_hz, 4)
+        upd = {"version": "1", "tagId": tag, "success": True, "timestamp": t,
+               "data": {"coordinates": {"x": k, "y": 2 * k, "z": 1000}}}
+        lines.append(capture_line(t, "tags", 1, False, orjson.dumps([upd]))[0])
+    return write_capture(path, lines)
+
+
+def test_record_and_mosquitto_sub_convert_identically(broker, tmp_path):
+    sub_bin = need("mosquitto_sub")
+    rec_out, sub_out = tmp_path / "rec.jsonl", tmp_path / "sub.txt"
+    rec = start_recorder(broker, rec_out)
+    with sub_out.open("wb") as fh:
+        sub = subprocess.Popen([sub_bin, "-h", "127.0.0.1", "-p", str(broker.port), "-q", "1",
+                                "-t", "tags", "-t", "tags/+", "-t", "cv/+/detections",
+                                "-t", "ready/#", "-F", "%U %t %p"], stdout=fh)
+        try:
+            wait_ready(broker, [rec_out, sub_out])
+            cfg = BrokerConfig.parse(broker.address)
+            uwb, cv = SAMPLE / "uwb_mobile.jsonl.gz", SAMPLE / "cv_mobile.jsonl.gz"
+            st = replay(uwb, cfg, speed=20.0)
+            # the original timing, 20 times faster
+            assert st.messages == 2035 and st.seconds == pytest.approx(st.span_s / 20, rel=0.2)
+            st2 = replay(cv, cfg, speed=None)
+            # bad payloads travel too: counted on conversion, never fatal
+            c = make_client(cfg)
+            c.connect("127.0.0.1", broker.port)
+            c.loop_start()
+            for p in (b"\xff\xfe not utf-8", b"[1, 2", b'{"detections": 5}'):
+                c.publish("tags", p, qos=1).wait_for_publish(5)
+            c.disconnect()
+            c.loop_stop()
+            n = 2035 + st2.messages + 3
+            k_sub = wait_lines(sub_out, n, 20)
+            k_rec = wait_lines(rec_out, n, 20)
+        finally:
+            sub.terminate()
+            sub.wait(10)
+    code, log = stop(rec)
+    assert code == 0, log
+    assert "recorded" in log
+    assert k_rec >= n and k_sub >= n
+    a, ma = convert_capture(rec_out)
+    b, mb = convert_capture(sub_out)
+    assert [m.format for m in ma] == ["pozyx-mqtt", "cv-mqtt"]
+    cols = ["t_s", "system", "id", "x_m", "y_m", "z_m", "camera", "quality"]
+    assert a[cols].equals(b[cols])
+    # the same except for the readiness pings each subscriber happened to see
+    assert ({k: v for k, v in ma[0].skipped.items() if k != "other_topic"}
+            == {k: v for k, v in mb[0].skipped.items() if k != "other_topic"})
+    sk = ma[0].skipped
+    assert (sk["payload_not_utf8"], sk["payload_not_json"], sk["wrong_shape"]) == (1, 1, 1)
+    assert sk["other_topic"] >= st2.messages + 1  # CV messages and pings, for this reader
+    # ... and equal to the capture that was replayed
+    ref, _ = read_pozyx(uwb)
+    got = a[a["system"] == "uwb"].reset_index(drop=True)
+    np.testing.assert_array_equal(got["t_s"], ref["t_s"])
+    np.testing.assert_array_equal(got["x_m"], ref["x_m"])
+    # the recorder's receive times are wall clock, not the capture's
+    assert abs(float(a["t_rx_s"].iloc[0]) - time.time()) < 300
+
+
+def _replay_in_thread(path: Path, cfg: BrokerConfig, speed: float, cid: str,
+                      errors: list[BaseException]) -> threading.Thread:
+    def run() -> None:
+        try:
+            replay(path, cfg, speed=speed, client_id=cid, ack_timeout=60)
+        except BaseException as exc:  # reported by the test
+            errors.append(exc)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+def test_broker_sigkill_during_recording_loses_nothing(broker, tmp_path):
+    out = tmp_path / "rec.jsonl"
+    rec = start_recorder(broker, out)
+    try:
+        wait_ready(broker, [out])
+        cfg = BrokerConfig.parse(broker.address)
+        n = 2500
+        caps = [pozyx_capture(tmp_path / f"p{k}.jsonl", n, tag=f"7{k}", rate_hz=400)
+                for k in range(2)]
+        errors: list[BaseException] = []
+        threads = [_replay_in_thread(p, cfg, 1.0, f"pub-{k}", errors)
+                   for k, p in enumerate(caps)]
+        time.sleep(2.0)
+        broker.kill()  # SIGKILL mid-stream: publishers and recorder lose the connection
+        time.sleep(1.0)
+        broker.start()
+        for th in threads:
+            th.join(90)
+        assert not errors, errors
+        wait_lines(out, 2 * n + 1, 30)
+    finally:
+        code, log = stop(rec)
+    assert code == 0, log
+    df, meta = read_pozyx(out)
+    # every published update is there exactly once; QoS 1 redeliveries were removed
+    assert len(df) == 2 * n, meta.skipped
+    for k in range(2):
+        mine = df[df["id"] == f"7{k}"]
+        np.testing.assert_array_equal(np.sort(mine["x_m"].to_numpy() * 1000).round(),
+                                      np.arange(n))
+    assert meta.lines_read - meta.rows == sum(meta.skipped.values())
+    assert "reconnects 1" in log or "reconnects 2" in log, log
+
+
+def test_recorder_sigkill_keeps_every_complete_line(broker, tmp_path):
+    out = tmp_path / "rec.jsonl"
+    rec = start_recorder(broker, out)
+    cfg = BrokerConfig.parse(broker.address)
+    n = 4000
+    cap = pozyx_capture(tmp_path / "p.jsonl", n, tag="55", rate_hz=1000)
+    errors: list[BaseException] = []
+    try:
+        wait_ready(broker, [out])
+        th = _replay_in_thread(cap, cfg, 1.0, "pub-kill", errors)
+        wait_lines(out, 1500, 20)
+        rec.send_signal(signal.SIGKILL)
+        rec.wait(10)
+        data = out.read_bytes()
+        complete = data.count(b"\n")
+        df, meta = read_pozyx(out)
+        # every complete line is read; a torn last line would be the only loss
+        torn = 0 if data.endswith(b"\n") else 1
+        assert meta.details["messages"] == complete
+        assert len(df) == complete - 1 - meta.skipped.get("duplicate", 0)  # minus ready
+        assert meta.skipped.get("malformed_line", 0) == torn
+        # restarted with the same persistent session, it gets what the broker kept
+        rec = start_recorder(broker, out)
+        th.join(60)
+        assert not errors, errors
+        wait_lines(out, n + 1, 30)
+        time.sleep(0.5)
+    finally:
+        code, log = stop(rec)
+    df, meta = read_pozyx(out)
+    assert len(df) == n, meta.skipped
+    np.testing.assert_array_equal(np.sort(df["x_m"].to_numpy() * 1000).round(), np.arange(n))
+
+
+@pytest.mark.slow
+def test_20000_messages_per_second_for_30_s_without_loss(broker, tmp_path):
+    pub_bin = need("mosquitto_pub")
+    out = tmp_path / "rec.jsonl"
+    rec = start_recorder(broker, out, "--fsync-interval", "1")
+    rate, seconds = 20_000, 30.0
+    n = int(rate * seconds)
+    try:
+        wait_ready(broker, [out])
+        pub = subprocess.Popen([pub_bin, "-h", "127.0.0.1", "-p", str(broker.port), "-q", "1",
+                                "-t", "tags", "-l"], stdin=subprocess.PIPE)
+        assert pub.stdin is not None
+        base = orjson.dumps([{"version": "1", "tagId": "900", "success": True,
+                              "timestamp": 0.0, "data": {"coordinates": {"x": 1, "y": 2,
+                                                                         "z": 3}}}])
+        head, tail = base.split(b"0.0", 1)
+        t0 = time.monotonic()
+        sent = 0
+        while sent < n:
+            due = min(n, int((time.monotonic() - t0) * rate))
+            if due > sent:
+                pub.stdin.write(b"".join(head + str(1e9 + k * 1e-4).encode() + tail + b"\n"
+                                         for k in range(sent, due)))
+                pub.stdin.flush()
+                sent = due
+            time.sleep(0.005)
+        pub.stdin.close()
+        pub.wait(60)
+        feed_s = time.monotonic() - t0
+        got = wait_lines(out, n + 1, 60)
+    finally:
+        code, log = stop(rec)
+    assert feed_s < seconds * 1.1
+    assert got >= n + 1, f"{got - 1} of {n} recorded"
+    df, meta = read_pozyx(out)
+    assert len(df) == n and meta.skipped.get("duplicate", 0) == 0
+    os.remove(out)
