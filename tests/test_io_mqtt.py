@@ -10,8 +10,8 @@ import numpy as np
 import orjson
 import pandas as pd
 import pytest
-from conftest import SAMPLE, run_cli
 
+from conftest import SAMPLE, run_cli
 from rtls_eval.exceptions import InputError
 from rtls_eval.io import read_positions
 from rtls_eval.io.captures import capture_line, detect_container, iter_messages

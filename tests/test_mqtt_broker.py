@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import orjson
 import pytest
+
 from broker import Mosquitto, need
 from conftest import SAMPLE
-
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.io.convert import convert_capture
 from rtls_eval.io.pozyx import read_pozyx
@@ -47,7 +47,7 @@ def start_recorder(b: Mosquitto, out: Path, *extra: str, client_id: str = "rec-t
 def wait_ready(b: Mosquitto, files: list[Path], timeout: float = 20.0) -> None:
     """Publish on ``ready/ping`` until every capture file has seen it (subscribed)."""
     c = make_client(BrokerConfig.parse(b.address))
-    c.connect(b.host if hasattr(b, "host") else "127.0.0.1", b.port)
+    c.connect("127.0.0.1", b.port)
     c.loop_start()
     try:
         t_end = time.monotonic() + timeout
@@ -226,6 +226,7 @@ def test_recorder_sigkill_keeps_every_complete_line(broker, tmp_path):
         time.sleep(0.5)
     finally:
         code, log = stop(rec)
+    assert code == 0, log
     df, meta = read_pozyx(out)
     assert len(df) == n, meta.skipped
     np.testing.assert_array_equal(np.sort(df["x_m"].to_numpy() * 1000).round(), np.arange(n))
@@ -263,6 +264,7 @@ def test_20000_messages_per_second_for_30_s_without_loss(broker, tmp_path):
         got = wait_lines(out, n + 1, 60)
     finally:
         code, log = stop(rec)
+    assert code == 0, log
     assert feed_s < seconds * 1.1
     assert got >= n + 1, f"{got - 1} of {n} recorded"
     df, meta = read_pozyx(out)
