@@ -60,7 +60,10 @@ class Mosquitto:
             "autosave_on_changes true\n"
             "max_queued_messages 0\n"
             "max_inflight_messages 100\n"
-            f"log_dest file {folder}/mosquitto.log\n")
+            f"log_dest file {folder}/mosquitto.log\n"
+            # as root, mosquitto would switch to its own user, which cannot enter the
+            # tests' private temporary folders
+            + ("user root\n" if os.geteuid() == 0 else ""))
 
     @property
     def address(self) -> str:

@@ -270,3 +270,42 @@ def test_20000_messages_per_second_for_30_s_without_loss(broker, tmp_path):
     df, meta = read_pozyx(out)
     assert len(df) == n and meta.skipped.get("duplicate", 0) == 0
     os.remove(out)
+
+
+def test_credentials_refused_and_never_written(tmp_path):
+    passwd = need("mosquitto_passwd")
+    b = Mosquitto(tmp_path / "broker")
+    pw_file = tmp_path / "broker" / "passwd"
+    subprocess.run([passwd, "-b", "-c", str(pw_file), "alice", "s3cret-Pw"], check=True)
+    b.conf.write_text(b.conf.read_text().replace("allow_anonymous true",
+                                                 f"allow_anonymous false\npassword_file {pw_file}"))
+    b.start()
+    try:
+        out = tmp_path / "rec.jsonl"
+        bad = start_recorder(b, out, "--username", "alice", "--password", "wrong-Pw",
+                             "--duration", "20")
+        try:
+            bad.wait(15)
+        finally:
+            code, log = stop(bad)
+        assert code == 1 and "refused" in log and "wrong-Pw" not in log, log
+        env = {**os.environ, "RTLS_EVAL_MQTT_PASSWORD": "s3cret-Pw"}
+        cmd = [sys.executable, "-m", "rtls_eval", "record", "--broker", b.address, "-t", "#",
+               "-o", str(out), "--username", "alice", "--quiet", "--count", "1",
+               "--duration", "20"]
+        good = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        c = make_client(BrokerConfig.parse(b.address, username="alice", password="s3cret-Pw"))
+        c.connect("127.0.0.1", b.port)
+        c.loop_start()
+        t_end = time.monotonic() + 15
+        while good.poll() is None and time.monotonic() < t_end:
+            c.publish("x/y", b"{}", qos=1).wait_for_publish(2)
+            time.sleep(0.2)
+        c.disconnect()
+        c.loop_stop()
+        code, log = stop(good)
+        assert code == 0, log
+        text = out.read_bytes() + log.encode()
+        assert b"s3cret" not in text and b'"topic":"x/y"' in out.read_bytes()
+    finally:
+        b.stop()
