@@ -39,12 +39,14 @@ def need(binary: str) -> str:
 class Mosquitto:
     """One broker process on 127.0.0.1:``port`` with persistence in ``folder``.
 
-    ``autosave_on_changes`` with an interval of 1 saves the in-memory database after every
-    change (subscription, queued message), so that a SIGKILL loses (almost) nothing: the
-    fault tests kill it.
+    With ``durable``, ``autosave_on_changes`` and an interval of 1 save the in-memory
+    database after every change (subscription, queued message), so that a SIGKILL loses
+    (almost) nothing: the fault tests kill it. It costs throughput, so the load test runs
+    without it (the database is then saved every 60 s and on shutdown).
     """
 
-    def __init__(self, folder: Path, *, port: int | None = None) -> None:
+    def __init__(self, folder: Path, *, port: int | None = None,
+                 durable: bool = False) -> None:
         self.binary = need("mosquitto")
         self.folder = folder
         self.port = port or free_port()
@@ -56,9 +58,9 @@ class Mosquitto:
             "allow_anonymous true\n"
             "persistence true\n"
             f"persistence_location {folder}/\n"
-            "autosave_interval 1\n"
-            "autosave_on_changes true\n"
-            "max_queued_messages 0\n"
+            + ("autosave_interval 1\nautosave_on_changes true\n" if durable
+               else "autosave_interval 60\n")
+            + "max_queued_messages 0\n"
             "max_inflight_messages 100\n"
             f"log_dest file {folder}/mosquitto.log\n"
             # as root, mosquitto would switch to its own user, which cannot enter the

@@ -36,6 +36,15 @@ def broker(tmp_path):
     b.stop()
 
 
+@pytest.fixture()
+def durable_broker(tmp_path):
+    """A broker that saves every change: what survives its SIGKILL is what was sent."""
+    b = Mosquitto(tmp_path / "broker", durable=True)
+    b.start()
+    yield b
+    b.stop()
+
+
 def start_recorder(b: Mosquitto, out: Path, *extra: str, client_id: str = "rec-test"
                    ) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, "-m", "rtls_eval", "record", "--broker", b.address,
@@ -163,7 +172,8 @@ def _replay_in_thread(path: Path, cfg: BrokerConfig, speed: float, cid: str,
     return th
 
 
-def test_broker_sigkill_during_recording_loses_nothing(broker, tmp_path):
+def test_broker_sigkill_during_recording_loses_nothing(durable_broker, tmp_path):
+    broker = durable_broker
     out = tmp_path / "rec.jsonl"
     rec = start_recorder(broker, out)
     try:
@@ -197,7 +207,8 @@ def test_broker_sigkill_during_recording_loses_nothing(broker, tmp_path):
     assert "reconnects 1" in log or "reconnects 2" in log, log
 
 
-def test_recorder_sigkill_keeps_every_complete_line(broker, tmp_path):
+def test_recorder_sigkill_keeps_every_complete_line(durable_broker, tmp_path):
+    broker = durable_broker
     out = tmp_path / "rec.jsonl"
     rec = start_recorder(broker, out)
     cfg = BrokerConfig.parse(broker.address)
@@ -248,16 +259,18 @@ def test_20000_messages_per_second_for_30_s_without_loss(broker, tmp_path):
                               "timestamp": 0.0, "data": {"coordinates": {"x": 1, "y": 2,
                                                                          "z": 3}}}])
         head, tail = base.split(b"0.0", 1)
+        # made beforehand, so that the feeder only paces the writes
+        lines = [head + str(1e9 + k * 1e-4).encode() + tail + b"\n" for k in range(n)]
         t0 = time.monotonic()
         sent = 0
         while sent < n:
             due = min(n, int((time.monotonic() - t0) * rate))
             if due > sent:
-                pub.stdin.write(b"".join(head + str(1e9 + k * 1e-4).encode() + tail + b"\n"
-                                         for k in range(sent, due)))
+                pub.stdin.write(b"".join(lines[sent:due]))
                 pub.stdin.flush()
                 sent = due
             time.sleep(0.005)
+        del lines
         pub.stdin.close()
         pub.wait(60)
         feed_s = time.monotonic() - t0

@@ -82,3 +82,267 @@ def safety_margins(
     return SafetyMargins(nominal=nominal, hazard=hazard,
                          thresholds={"static": max_delta_static, "mobile": max_delta_mobile},
                          sources=dict(sources or {}))
+
+
+def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
+    """Load the Table 6 margins of a fitted campaign (``results.json``, or its dict).
+
+    Raises
+    ------
+    InputError
+        The file is not a results.json or has no ``safety_margins`` (the campaign lacks a
+        static or mobile UWB configuration or a delta).
+    """
+    from pathlib import Path
+
+    import orjson
+
+    from rtls_eval.exceptions import InputError
+
+    where = None
+    doc = path_or_doc
+    if isinstance(path_or_doc, str | Path):
+        where = str(path_or_doc)
+        try:
+            doc = orjson.loads(Path(path_or_doc).read_bytes())
+        except FileNotFoundError:
+            raise InputError("results file not found", path=where) from None
+        except orjson.JSONDecodeError as exc:
+            raise InputError(f"not JSON: {exc}", path=where) from None
+    sm = doc.get("safety_margins") if isinstance(doc, Mapping) else None
+    if not isinstance(sm, Mapping):
+        raise InputError("no safety_margins: fit a campaign with static and mobile UWB "
+                         "configurations and both deltas (rtls-eval fit)", path=where,
+                         field="safety_margins")
+    try:
+        def lv(d: Mapping[str, Any]) -> dict[str, dict[float, float]]:
+            return {sc: {float(k): float(v) for k, v in m.items()} for sc, m in d.items()}
+
+        return SafetyMargins(nominal=lv(sm["nominal"]), hazard=lv(sm["hazard"]),
+                             thresholds={k: float(v) for k, v in sm["thresholds_m"].items()},
+                             sources=dict(sm.get("sources", {})))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"malformed safety_margins ({exc})", path=where,
+                         field="safety_margins") from None
+
+
+#: Labels of :func:`classify`.
+NOMINAL, HAZARD, TAG_ONLY = "nominal", "hazard", "tag_only"
+
+
+@dataclass(frozen=True)
+class MonitorSettings:
+    """Knobs of the run-time classification (defaults suit 50 Hz UWB and 25 fps CV).
+
+    Attributes
+    ----------
+    level
+        Table 6 confidence level of the radii [%].
+    speed_mobile_m_s
+        A person moving faster than this is in the mobile scenario [m/s].
+    speed_window_s
+        Time over which the speed is estimated [s].
+    max_age_s
+        A position older than this (relative to the newest data) is not used [s].
+    merge_m
+        CV detections of different cameras closer than this are one person [m]
+        (default: the static CV-UWB threshold).
+    """
+
+    level: float = 99.9
+    speed_mobile_m_s: float = 0.3
+    speed_window_s: float = 1.0
+    max_age_s: float = 0.5
+    merge_m: float | None = None
+
+
+def radius(margins: SafetyMargins, label: str, state: str, level: float) -> float:
+    """Safety radius [m] of a person: ``label`` nominal or hazard, ``state`` static or
+    mobile, at Table 6 ``level`` [%].
+
+    Raises
+    ------
+    KeyError
+        ``level`` is not a level of the margins.
+    """
+    table = margins.hazard if label == HAZARD else margins.nominal
+    by_level = table[state]
+    for k, v in by_level.items():
+        if abs(float(k) - level) < 1e-9:
+            return float(v)
+    raise KeyError(f"level {level:g} not in the margins (have "
+                   f"{', '.join(f'{float(k):g}' for k in by_level)})")
+
+
+def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
+    """Optimal assignment of CV persons to UWB tags by distance, gated per person.
+
+    Parameters
+    ----------
+    cv_xy, uwb_xy
+        (n, 2) and (m, 2) positions [m].
+    gates
+        (n,) association thresholds [m]: a pair farther apart is no match.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        For each CV person the matched tag's index (-1: none) and the distance to its
+        nearest tag [m] (inf without tags).
+    """
+    import numpy as np
+    from scipy.optimize import linear_sum_assignment
+
+    cv_xy = np.asarray(cv_xy, dtype=float).reshape(-1, 2)
+    uwb_xy = np.asarray(uwb_xy, dtype=float).reshape(-1, 2)
+    n, m = len(cv_xy), len(uwb_xy)
+    out = np.full(n, -1, dtype=np.int64)
+    if n == 0 or m == 0:
+        return out, np.full(n, np.inf)
+    d = np.hypot(cv_xy[:, None, 0] - uwb_xy[None, :, 0], cv_xy[:, None, 1] - uwb_xy[None, :, 1])
+    nearest = d.min(axis=1)
+    g = np.asarray(gates, dtype=float).reshape(-1, 1)
+    big = 1e6
+    cost = np.where(d <= g, d, big)
+    rows, cols = linear_sum_assignment(cost)
+    ok = cost[rows, cols] < big
+    out[rows[ok]] = cols[ok]
+    return out, nearest
+
+
+def _latest(df: Any, t: float, max_age: float) -> Any:
+    """Latest sample of each id in (t - max_age, t]."""
+    w = df[(df["t_s"] <= t) & (df["t_s"] > t - max_age)]
+    return w.sort_values("t_s", kind="stable").groupby("key", observed=True).tail(1)
+
+
+def classify(uwb: Any, cv: Any, *, margins: SafetyMargins, slot_s: float = 0.2,
+             settings: MonitorSettings | None = None) -> Any:
+    """Label every person in every time slot: nominal, hazard or tag only (section IV-D).
+
+    In each slot (ending at a multiple of ``slot_s``) the latest CV detection of every
+    track and the latest position of every UWB tag (no older than ``max_age_s``) are
+    matched by optimal assignment on distance (:func:`match`), gated by the maximum
+    CV-UWB difference of the person's scenario — static or mobile from the track's speed
+    over ``speed_window_s``. A matched person is *nominal* (the nominal radius); a CV
+    person with no tag within the threshold is a *hazard* (the hazard radius: a worker
+    without a working tag); a tag with no CV person is reported as *tag_only* (the nominal
+    radius; a tag left on a shelf, or a person the cameras do not see).
+
+    Parameters
+    ----------
+    uwb
+        Positions frame of the UWB tags (``t_s``, ``id``, ``x_m``, ``y_m``) [s, m].
+    cv
+        Positions frame of the CV detections (``t_s``, ``id``, ``x_m``, ``y_m`` and
+        optionally ``camera``); detections of different cameras within ``merge_m`` in one
+        slot are one person.
+    margins
+        Table 6 margins and thresholds of a fitted campaign
+        (:func:`margins_from_results`).
+    slot_s
+        Slot length [s].
+    settings
+        :class:`MonitorSettings`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per person and slot: ``t_s`` (slot end), ``label``, ``person`` (CV
+        ``camera/id``, or the tag id for tag_only), ``tag`` (matched tag or ""),
+        ``x_m``, ``y_m``, ``state`` (static/mobile), ``radius_m``, ``distance_m`` (to the
+        nearest tag or person), ``reason``.
+    """
+    import numpy as np
+    import pandas as pd
+
+    st = settings or MonitorSettings()
+    merge = st.merge_m if st.merge_m is not None else margins.thresholds["static"]
+    u = pd.DataFrame({"t_s": uwb["t_s"].to_numpy(float), "key": uwb["id"].astype(str),
+                      "x_m": uwb["x_m"].to_numpy(float), "y_m": uwb["y_m"].to_numpy(float)})
+    cam = cv["camera"].astype(str) if "camera" in cv else pd.Series("cv", index=cv.index)
+    c = pd.DataFrame({"t_s": cv["t_s"].to_numpy(float),
+                      "key": (cam + "/" + cv["id"].astype(str)).to_numpy(),
+                      "cam": cam.to_numpy(),
+                      "x_m": cv["x_m"].to_numpy(float), "y_m": cv["y_m"].to_numpy(float)})
+    rows: list[dict[str, Any]] = []
+    if u.empty and c.empty:
+        return pd.DataFrame(rows, columns=_CLASS_COLUMNS)
+    t0 = min(u["t_s"].min() if len(u) else np.inf, c["t_s"].min() if len(c) else np.inf)
+    t1 = max(u["t_s"].max() if len(u) else -np.inf, c["t_s"].max() if len(c) else -np.inf)
+    ends = np.arange(np.ceil(t0 / slot_s) * slot_s, t1 + slot_s, slot_s)
+    for t in ends:
+        lu = _latest(u, t, st.max_age_s)
+        lc = _latest(c, t, st.max_age_s)
+        if len(lc) > 1:
+            lc = _merge_cameras(lc, merge)
+        speed = _speeds(c, lc, t, st.speed_window_s)
+        state = np.where(speed > st.speed_mobile_m_s, "mobile", "static")
+        gates = np.array([margins.thresholds[s] for s in state])
+        idx, nearest = match(lc[["x_m", "y_m"]].to_numpy(), lu[["x_m", "y_m"]].to_numpy(),
+                             gates)
+        tags = lu["key"].to_numpy()
+        for k, (key, x, y) in enumerate(zip(lc["key"], lc["x_m"], lc["y_m"], strict=True)):
+            if idx[k] >= 0:
+                lab, tag = NOMINAL, str(tags[idx[k]])
+                why = f"tag {tag} at {nearest[k]:.2f} m"
+            else:
+                lab, tag = HAZARD, ""
+                why = (f"no UWB tag within {gates[k]:.2f} m ({state[k]} threshold); "
+                       + (f"nearest {nearest[k]:.2f} m" if np.isfinite(nearest[k])
+                          else "no tag seen"))
+            rows.append({"t_s": float(t), "label": lab, "person": key, "tag": tag,
+                         "x_m": float(x), "y_m": float(y), "state": str(state[k]),
+                         "radius_m": radius(margins, lab, str(state[k]), st.level),
+                         "distance_m": float(nearest[k]), "reason": why})
+        used = set(idx[idx >= 0].tolist())
+        if len(lu):
+            cxy = lc[["x_m", "y_m"]].to_numpy()
+            for j, (key, x, y) in enumerate(zip(lu["key"], lu["x_m"], lu["y_m"],
+                                                strict=True)):
+                if j in used:
+                    continue
+                dist = float(np.hypot(cxy[:, 0] - x, cxy[:, 1] - y).min()) if len(cxy) \
+                    else float("inf")
+                rows.append({"t_s": float(t), "label": TAG_ONLY, "person": str(key),
+                             "tag": str(key), "x_m": float(x), "y_m": float(y),
+                             "state": "static", "radius_m": radius(margins, NOMINAL,
+                                                                   "static", st.level),
+                             "distance_m": dist,
+                             "reason": "tag not matched to any CV detection"})
+    return pd.DataFrame(rows, columns=_CLASS_COLUMNS)
+
+
+_CLASS_COLUMNS = ["t_s", "label", "person", "tag", "x_m", "y_m", "state", "radius_m",
+                  "distance_m", "reason"]
+
+
+def _merge_cameras(lc: Any, merge_m: float) -> Any:
+    """Greedy: a detection within ``merge_m`` of a kept one of another camera is dropped."""
+    import numpy as np
+
+    xy = lc[["x_m", "y_m"]].to_numpy()
+    cams = lc["cam"].to_numpy()
+    keep: list[int] = []
+    for i in range(len(lc)):
+        if not any(cams[j] != cams[i] and np.hypot(*(xy[i] - xy[j])) < merge_m for j in keep):
+            keep.append(i)
+    return lc.iloc[keep]
+
+
+def _speeds(c: Any, lc: Any, t: float, window: float) -> Any:
+    """Speed [m/s] of each latest CV track over the last ``window`` seconds."""
+    import numpy as np
+
+    out = np.zeros(len(lc))
+    w = c[(c["t_s"] <= t) & (c["t_s"] > t - window)]
+    g = w.groupby("key", observed=True)
+    first = g.head(1).set_index("key")
+    for k, (key, t_l, x, y) in enumerate(zip(lc["key"], lc["t_s"], lc["x_m"], lc["y_m"],
+                                             strict=True)):
+        if key in first.index:
+            f = first.loc[key]
+            dt = t_l - float(f["t_s"])
+            if dt > 0.1:
+                out[k] = float(np.hypot(x - f["x_m"], y - f["y_m"])) / dt
+    return out

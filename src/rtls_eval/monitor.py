@@ -1,0 +1,454 @@
+"""Run-time safety monitor: CV–UWB agreement and hazard alerts (paper section IV-D).
+
+In run time UWB is the primary RTLS and CV the backup. A CV detection with no UWB tag
+within the maximum observed CV–UWB difference of its scenario is a person without a
+working tag: a hazard, whose safety radius is Table 6's hazard margin instead of the
+nominal one. :class:`SafetyEngine` is the event-driven core (no I/O): feed it UWB updates
+and CV frames in arrival order and it returns alerts. :class:`Monitor` runs it on a live
+MQTT feed and publishes the alerts and a periodic status.
+
+Alert semantics, per CV track (``camera/id``):
+
+- ``hazard``: the track had no tag within the gate in ``confirm_frames`` consecutive
+  frames (a single noisy frame raises nothing); published once, again when the person's
+  scenario (hence radius) changes, and every ``repeat_s`` while it lasts;
+- ``cleared``: a hazard track matched a tag in ``confirm_frames`` consecutive frames, or
+  was not seen for ``lost_s``.
+
+A hazard track within ``merge_m`` of an active hazard of another camera is the same person
+seen twice: it is linked to it and raises no second alert.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import orjson
+
+from rtls_eval.mqtt import BrokerConfig, BrokerError, make_client
+from rtls_eval.safety import (
+    HAZARD,
+    NOMINAL,
+    MonitorSettings,
+    SafetyMargins,
+    match,
+    radius,
+)
+
+
+@dataclass
+class _Track:
+    key: str
+    camera: str
+    id: str
+    hist: deque[tuple[float, float, float]] = field(default_factory=deque)
+    unmatched: int = 0
+    matched: int = 0
+    hazard: bool = False
+    linked: str | None = None
+    state: str = "static"
+    last_alert: float = -np.inf
+
+    @property
+    def last(self) -> tuple[float, float, float]:
+        return self.hist[-1]
+
+
+class SafetyEngine:
+    """Event-driven classification of CV persons against UWB tags.
+
+    Parameters
+    ----------
+    margins
+        Table 6 margins and thresholds of a fitted campaign (never hard-coded:
+        :func:`rtls_eval.safety.margins_from_results`).
+    settings
+        Level, speed threshold and windows (:class:`rtls_eval.safety.MonitorSettings`).
+    confirm_frames
+        Consecutive frames that raise or clear a hazard.
+    lost_s
+        A track not seen for this long is gone [s, data time].
+    repeat_s
+        Re-publish an ongoing hazard this often [s, data time]; 0 never.
+    clock
+        Wall clock for the alerts' ``t_alert`` (time.time).
+    """
+
+    def __init__(self, margins: SafetyMargins, settings: MonitorSettings | None = None, *,
+                 confirm_frames: int = 3, lost_s: float = 1.0, repeat_s: float = 5.0,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.margins = margins
+        self.settings = settings or MonitorSettings()
+        radius(margins, HAZARD, "static", self.settings.level)  # the level must exist
+        self.merge_m = (self.settings.merge_m if self.settings.merge_m is not None
+                        else margins.thresholds["static"])
+        self.confirm_frames = confirm_frames
+        self.lost_s = lost_s
+        self.repeat_s = repeat_s
+        self.clock = clock
+        self.tags: dict[str, tuple[float, float, float]] = {}
+        self.tracks: dict[str, _Track] = {}
+        self.t_data = -np.inf
+        self.counts = {"uwb_updates": 0, "cv_frames": 0, "detections": 0, "hazards": 0,
+                       "cleared": 0}
+
+    # inputs ----------------------------------------------------------------------------
+    def on_uwb(self, tag: str, t: float, x: float, y: float) -> None:
+        """A UWB position of ``tag`` at ``t`` [s] and (x, y) [m]."""
+        old = self.tags.get(tag)
+        if old is None or t >= old[0]:
+            self.tags[tag] = (t, x, y)
+        self.t_data = max(self.t_data, t)
+        self.counts["uwb_updates"] += 1
+
+    def on_cv_frame(self, camera: str, t: float,
+                    detections: Sequence[tuple[str, float, float]],
+                    t_rx: float | None = None) -> list[dict[str, Any]]:
+        """One camera frame at ``t`` [s] with (id, x, y) [m] detections; returns alerts."""
+        st = self.settings
+        self.t_data = max(self.t_data, t)
+        self.counts["cv_frames"] += 1
+        self.counts["detections"] += len(detections)
+        alerts: list[dict[str, Any]] = []
+        if not detections:
+            return alerts
+        trks = []
+        for tid, x, y in detections:
+            key = f"{camera}/{tid}"
+            tr = self.tracks.get(key)
+            if tr is None:
+                tr = self.tracks[key] = _Track(key, camera, str(tid))
+            tr.hist.append((t, x, y))
+            while tr.hist and tr.hist[0][0] < t - st.speed_window_s:
+                tr.hist.popleft()
+            trks.append(tr)
+        states = [self._state(tr) for tr in trks]
+        gates = np.array([self.margins.thresholds[s] for s in states])
+        fresh = [(k, v) for k, v in self.tags.items() if v[0] > t - st.max_age_s
+                 and v[0] <= t + st.max_age_s]
+        tag_xy = np.array([[v[1], v[2]] for _, v in fresh]).reshape(-1, 2)
+        det_xy = np.array([[d[1], d[2]] for d in detections]).reshape(-1, 2)
+        idx, nearest = match(det_xy, tag_xy, gates)
+        for k, tr in enumerate(trks):
+            near_tag = fresh[int(np.argmin(np.hypot(*(tag_xy - det_xy[k]).T)))][0] \
+                if len(fresh) else None
+            changed = states[k] != tr.state
+            tr.state = states[k]
+            if idx[k] >= 0:
+                tr.matched += 1
+                tr.unmatched = 0
+                if tr.hazard and tr.matched >= self.confirm_frames:
+                    tr.hazard = False
+                    if tr.linked is None:
+                        alerts.append(self._alert("cleared", tr, t, t_rx, near_tag, nearest[k],
+                                                  f"tag {fresh[idx[k]][0]} within "
+                                                  f"{nearest[k]:.2f} m"))
+                    tr.linked = None
+                continue
+            tr.matched = 0
+            tr.unmatched += 1
+            why = (f"no UWB tag within {gates[k]:.2f} m ({tr.state} threshold); "
+                   + (f"nearest {near_tag} at {nearest[k]:.2f} m" if near_tag is not None
+                      else "no tag seen"))
+            if not tr.hazard and tr.unmatched >= self.confirm_frames:
+                tr.hazard = True
+                tr.linked = self._twin(tr)
+                if tr.linked is None:
+                    alerts.append(self._alert("hazard", tr, t, t_rx, near_tag, nearest[k], why))
+            elif tr.hazard and tr.linked is None and (
+                    changed or (self.repeat_s > 0 and t - tr.last_alert >= self.repeat_s)):
+                alerts.append(self._alert("hazard", tr, t, t_rx, near_tag, nearest[k], why,
+                                          update=True))
+        return alerts
+
+    def expire(self) -> list[dict[str, Any]]:
+        """Drop tracks not seen for ``lost_s`` (a hazard among them is cleared) and tags
+        silent for 10 x ``max_age_s``; returns the alerts."""
+        alerts = []
+        for key in [k for k, tr in self.tracks.items() if tr.last[0] < self.t_data
+                    - self.lost_s]:
+            tr = self.tracks.pop(key)
+            if tr.hazard and tr.linked is None:
+                alerts.append(self._alert("cleared", tr, tr.last[0], None, None, np.inf,
+                                          f"track not seen for {self.lost_s:g} s"))
+        old = self.t_data - 10 * self.settings.max_age_s
+        for tag in [k for k, v in self.tags.items() if v[0] < old]:
+            del self.tags[tag]
+        return alerts
+
+    def status(self) -> dict[str, Any]:
+        """Counts and the active hazards (a JSON-ready dict)."""
+        t = self.t_data
+        fresh = sum(v[0] > t - self.settings.max_age_s for v in self.tags.values())
+        hz = [tr for tr in self.tracks.values() if tr.hazard and tr.linked is None]
+        return {"t_data": None if not np.isfinite(t) else t, "tags": len(self.tags),
+                "tags_fresh": fresh, "tracks": len(self.tracks),
+                "active_hazards": [{"person": tr.key, "x": tr.last[1], "y": tr.last[2],
+                                    "state": tr.state} for tr in hz], **self.counts}
+
+    # helpers ---------------------------------------------------------------------------
+    def _state(self, tr: _Track) -> str:
+        t1, x1, y1 = tr.hist[-1]
+        t0, x0, y0 = tr.hist[0]
+        if t1 - t0 < 0.1:
+            return tr.state
+        v = float(np.hypot(x1 - x0, y1 - y0)) / (t1 - t0)
+        return "mobile" if v > self.settings.speed_mobile_m_s else "static"
+
+    def _twin(self, tr: _Track) -> str | None:
+        _, x, y = tr.last
+        for other in self.tracks.values():
+            if other is tr or other.camera == tr.camera or not other.hazard \
+                    or other.linked is not None:
+                continue
+            t_o, xo, yo = other.last
+            if abs(t_o - tr.last[0]) <= self.settings.max_age_s and \
+                    float(np.hypot(xo - x, yo - y)) < self.merge_m:
+                return other.key
+        return None
+
+    def _alert(self, kind: str, tr: _Track, t: float, t_rx: float | None,
+               tag: str | None, dist: float, reason: str, *, update: bool = False
+               ) -> dict[str, Any]:
+        tr.last_alert = t
+        self.counts["hazards" if kind == "hazard" and not update else
+                    "cleared" if kind == "cleared" else "hazards"] += 0 if update else 1
+        lab = HAZARD if kind == "hazard" else NOMINAL
+        now = self.clock()
+        _, x, y = tr.last
+        return {"type": kind, "update": update, "person": tr.key, "camera": tr.camera,
+                "track": tr.id, "x": round(x, 4), "y": round(y, 4), "state": tr.state,
+                "radius_m": radius(self.margins, lab, tr.state, self.settings.level),
+                "level": self.settings.level, "reason": reason, "nearest_tag": tag,
+                "nearest_m": None if not np.isfinite(dist) else round(float(dist), 4),
+                "t_detection": t, "t_rx": t_rx, "t_alert": now,
+                "latency_s": now - t,
+                "processing_s": None if t_rx is None else now - t_rx}
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def pozyx_positions(payload: bytes, length_factor: float = 1e-3
+                    ) -> list[tuple[str, float, float, float]]:
+    """(tag, t, x, y) [s, m] of the successful updates of a Pozyx message ([] if none)."""
+    try:
+        v = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return []
+    ups = v if isinstance(v, list) else [v]
+    out = []
+    for u in ups:
+        if not isinstance(u, dict) or u.get("success") is False:
+            continue
+        try:
+            c = u["data"]["coordinates"]
+            out.append((str(u["tagId"]), float(u["timestamp"]), float(c["x"]) * length_factor,
+                        float(c["y"]) * length_factor))
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
+def cv_frame(payload: bytes, topic: str) -> tuple[str, float, list[tuple[str, float, float]]
+                                                   ] | None:
+    """(camera, t, [(id, x, y)]) of a CV detections message, or None if malformed."""
+    try:
+        v = orjson.loads(payload)
+        cam = v.get("camera") or topic.split("/")[1]
+        dets = [(str(d["id"]), float(d["x"]), float(d["y"])) for d in v["detections"]]
+        return str(cam), float(v["timestamp"]), dets
+    except (orjson.JSONDecodeError, KeyError, TypeError, ValueError, IndexError,
+            AttributeError):
+        return None
+
+
+# --------------------------------------------------------------------------- MQTT
+
+
+@dataclass
+class MonitorStats:
+    """Live counters of a monitor."""
+
+    uwb_messages: int = 0
+    cv_messages: int = 0
+    malformed: int = 0
+    alerts: int = 0
+    connects: int = 0
+    connected: bool = False
+    last_error: str | None = None
+    started: float = field(default_factory=time.monotonic)
+    processing_s: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
+
+    @property
+    def reconnects(self) -> int:
+        """Connections after the first."""
+        return max(0, self.connects - 1)
+
+
+class Monitor:
+    """Subscribe to UWB and CV topics, classify, publish alerts and a status.
+
+    Parameters
+    ----------
+    cfg
+        Broker.
+    engine
+        The classification core.
+    uwb_topics, cv_topics
+        Topic filters of Pozyx and CV messages.
+    alerts_topic
+        Alerts are published here (QoS 1), the status on ``<alerts_topic>/status``.
+    status_interval
+        Seconds between status messages.
+    client_id, persistent_session
+        By default a clean session: after an outage a live monitor wants the present, not
+        a backlog of stale positions; ``persistent_session=True`` keeps the backlog.
+    """
+
+    def __init__(self, cfg: BrokerConfig, engine: SafetyEngine, *,
+                 uwb_topics: Sequence[str] = ("tags", "tags/+"),
+                 cv_topics: Sequence[str] = ("cv/+/detections",),
+                 alerts_topic: str = "rtls-eval/alerts", status_interval: float = 1.0,
+                 client_id: str = "", persistent_session: bool = False,
+                 uwb_length_factor: float = 1e-3) -> None:
+        from rtls_eval.io.captures import topic_matches
+
+        self.cfg = cfg
+        self.engine = engine
+        self.uwb_topics = list(uwb_topics)
+        self.cv_topics = list(cv_topics)
+        self.alerts_topic = alerts_topic
+        self.status_topic = alerts_topic.rstrip("/") + "/status"
+        self.status_interval = status_interval
+        self.lf = uwb_length_factor
+        self.stats = MonitorStats()
+        self.done = threading.Event()
+        self.lock = threading.Lock()
+        self._match = topic_matches
+        cid = client_id or (f"rtls-eval-monitor-{threading.get_ident()}"
+                            if not persistent_session else "rtls-eval-monitor")
+        self._client = make_client(cfg, cid, clean_session=not persistent_session)
+        self._client.on_connect = self._on_connect
+        self._client.on_disconnect = self._on_disconnect
+        self._client.on_message = self._on_message
+        self._thread: threading.Thread | None = None
+
+    def _on_connect(self, client: Any, userdata: Any, flags: Any, rc: Any,
+                    properties: Any = None) -> None:
+        if rc.is_failure:
+            self.stats.last_error = f"broker refused the connection: {rc}"
+            if str(rc).lower().startswith(("not authorized", "bad user")):
+                self.done.set()
+            return
+        self.stats.connects += 1
+        self.stats.connected = True
+        client.subscribe([(t, 1) for t in (*self.uwb_topics, *self.cv_topics)])
+
+    def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
+                       properties: Any = None) -> None:
+        self.stats.connected = False
+        if rc.is_failure:
+            self.stats.last_error = f"connection lost: {rc}"
+
+    def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
+        t_rx = time.time()
+        topic = msg.topic
+        alerts: list[dict[str, Any]] = []
+        with self.lock:
+            if any(self._match(p, topic) for p in self.cv_topics):
+                self.stats.cv_messages += 1
+                fr = cv_frame(msg.payload, topic)
+                if fr is None:
+                    self.stats.malformed += 1
+                    return
+                alerts = self.engine.on_cv_frame(fr[0], fr[1], fr[2], t_rx=t_rx)
+                alerts += self.engine.expire()
+            else:
+                self.stats.uwb_messages += 1
+                pos = pozyx_positions(msg.payload, self.lf)
+                if not pos:
+                    self.stats.malformed += 1
+                for tag, t, x, y in pos:
+                    self.engine.on_uwb(tag, t, x, y)
+        for a in alerts:
+            a["t_alert"] = time.time()
+            a["processing_s"] = a["t_alert"] - t_rx
+            client.publish(self.alerts_topic, orjson.dumps(a), qos=1)
+            self.stats.alerts += 1
+            self.stats.processing_s.append(a["processing_s"])
+
+    def start(self) -> None:
+        """Connect in the background (retried until it works)."""
+        self._client.connect_async(self.cfg.host, self.cfg.port, keepalive=self.cfg.keepalive)
+
+        def loop() -> None:
+            while not self.done.is_set():
+                try:
+                    self._client.loop_forever(retry_first_connection=True)
+                    return
+                except OSError as exc:
+                    self.stats.last_error = f"cannot connect: {exc}"
+                    self.done.wait(1.0)
+
+        self._thread = threading.Thread(target=loop, name="rtls-eval-monitor", daemon=True)
+        self._thread.start()
+
+    def publish_status(self) -> dict[str, Any]:
+        """Publish (and return) one status message."""
+        with self.lock:
+            st = self.engine.status()
+        proc = np.array(self.stats.processing_s) if self.stats.processing_s else None
+        st.update({"t": time.time(), "connected": self.stats.connected,
+                   "reconnects": self.stats.reconnects,
+                   "uwb_messages": self.stats.uwb_messages,
+                   "cv_messages": self.stats.cv_messages, "malformed": self.stats.malformed,
+                   "alerts": self.stats.alerts,
+                   "processing_p50_s": None if proc is None else float(np.median(proc)),
+                   "processing_p99_s": None if proc is None else float(np.quantile(proc,
+                                                                                    0.99))})
+        if self.stats.connected:
+            self._client.publish(self.status_topic, orjson.dumps(st), qos=1)
+        return st
+
+    def stop(self) -> None:
+        """Disconnect and wait for the network thread."""
+        self.done.set()
+        self._client.disconnect()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+
+    def run(self, *, duration: float | None = None,
+            on_status: Callable[[dict[str, Any]], None] | None = None) -> MonitorStats:
+        """Monitor until ``duration`` [s], :meth:`stop` or KeyboardInterrupt."""
+        self.start()
+        t_end = None if duration is None else time.monotonic() + duration
+        next_status = time.monotonic() + self.status_interval
+        try:
+            while not self.done.is_set():
+                now = time.monotonic()
+                if t_end is not None and now >= t_end:
+                    break
+                wait = next_status - now
+                if t_end is not None:
+                    wait = min(wait, t_end - now)
+                if wait > 0:
+                    self.done.wait(wait)
+                if time.monotonic() >= next_status:
+                    next_status += self.status_interval
+                    st = self.publish_status()
+                    if on_status is not None:
+                        on_status(st)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+        if self.stats.connects == 0 and self.stats.last_error:
+            raise BrokerError(f"{self.cfg.describe()}: {self.stats.last_error}")
+        return self.stats
