@@ -196,3 +196,85 @@ def _print_meta(meta: Any) -> None:
         if t["failed"]:
             out_console.print(f"  tag {tag}: {t['updates']:,} updates, availability "
                               f"{t['availability']:.2%}", highlight=False)
+
+
+def _monitor_view(st: dict[str, Any], cfg: BrokerConfig) -> Table:
+    t = Table(title=f"safety monitor on {escape(cfg.describe())}", title_justify="left")
+    for col in ("person", "x [m]", "y [m]", "state"):
+        t.add_column(col)
+    for h in st["active_hazards"]:
+        t.add_row(f"[red]{escape(h['person'])}[/]", f"{h['x']:.2f}", f"{h['y']:.2f}",
+                  h["state"])
+    p99 = st.get("processing_p99_s")
+    state = "[green]connected[/]" if st["connected"] else "[red]disconnected[/]"
+    t.caption = (f"{state} · tags {st['tags_fresh']}/{st['tags']} · CV tracks {st['tracks']} · "
+                 f"hazards raised {st['hazards']} · cleared {st['cleared']} · "
+                 f"UWB {st['uwb_messages']:,} / CV {st['cv_messages']:,} messages · "
+                 f"malformed {st['malformed']} · reconnects {st['reconnects']}"
+                 + (f" · p99 processing {p99 * 1000:.1f} ms" if p99 is not None else ""))
+    return t
+
+
+@app.command()
+def monitor(
+    margins: Annotated[Path, typer.Option(
+        "--margins", help="results.json of a fitted campaign (Table 6 and the thresholds).")],
+    broker: Broker = "127.0.0.1:1883",
+    uwb_topic: Annotated[list[str] | None, typer.Option(
+        "--uwb-topic", help="Pozyx topic filter (repeatable; default tags, tags/+).")] = None,
+    cv_topic: Annotated[list[str] | None, typer.Option(
+        "--cv-topic", help="CV topic filter (repeatable; default cv/+/detections).")] = None,
+    alerts_topic: Annotated[str, typer.Option(
+        help="Where alerts go (status on TOPIC/status).")] = "rtls-eval/alerts",
+    level: Annotated[float, typer.Option(help="Table 6 level of the radii [%].")] = 99.9,
+    speed_mobile: Annotated[float, typer.Option(
+        help="Faster than this is the mobile scenario [m/s].")] = 0.3,
+    confirm_frames: Annotated[int, typer.Option(
+        help="Consecutive frames that raise or clear a hazard.")] = 3,
+    status_interval: Annotated[float, typer.Option(help="Seconds between status messages.")]
+    = 1.0,
+    duration: Annotated[float | None, typer.Option(help="Stop after SECONDS.")] = None,
+    persistent_session: Annotated[bool, typer.Option(
+        help="Keep a broker session (and its backlog) across reconnects.")] = False,
+    client_id: Annotated[str, typer.Option(help="Client id.")] = "",
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
+    username: Username = None, password: Password = None, cafile: CaFile = None,
+    cert: CertFile = None, key: KeyFile = None,
+) -> None:
+    """Run-time safety monitor: CV persons without a UWB tag raise hazard alerts."""
+    import signal
+
+    from rtls_eval.monitor import Monitor, SafetyEngine
+    from rtls_eval.safety import MonitorSettings, margins_from_results
+
+    cfg = _cfg(broker, username, password, cafile, cert, key)
+    m = margins_from_results(margins)
+    try:
+        engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),
+                              confirm_frames=confirm_frames)
+    except KeyError as exc:
+        raise InputError(str(exc).strip('"'), path=margins, field="--level") from None
+    mon = Monitor(cfg, engine, uwb_topics=uwb_topic or ("tags", "tags/+"),
+                  cv_topics=cv_topic or ("cv/+/detections",), alerts_topic=alerts_topic,
+                  status_interval=status_interval, client_id=client_id,
+                  persistent_session=persistent_session)
+    old = signal.signal(signal.SIGTERM, lambda *_: mon.done.set())
+    out_console.print(
+        f"monitoring {cfg.describe()}: thresholds static {m.thresholds['static']:.2f} m, "
+        f"mobile {m.thresholds['mobile']:.2f} m; hazard radius at {level:g}%: static "
+        f"{m.hazard['static'][level]:.2f} m, mobile {m.hazard['mobile'][level]:.2f} m; "
+        f"alerts on {alerts_topic}", highlight=False)
+    try:
+        if quiet or not err_console.is_terminal:
+            stats = mon.run(duration=duration)
+        else:
+            from rich.live import Live
+
+            with Live(console=err_console, refresh_per_second=4) as live:
+                stats = mon.run(duration=duration,
+                                on_status=lambda st: live.update(_monitor_view(st, cfg)))
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    out_console.print(f"monitored {stats.uwb_messages:,} UWB and {stats.cv_messages:,} CV "
+                      f"messages; {stats.alerts} alert(s); reconnects {stats.reconnects}",
+                      highlight=False)
