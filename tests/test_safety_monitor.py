@@ -98,15 +98,16 @@ def test_match_is_the_optimal_assignment():
         assert len(set(idx[idx >= 0])) == int((idx >= 0).sum())
 
         # brute force: most matches, then least total distance
-        def score(assign: tuple[int, ...]) -> tuple[int, float]:
-            pairs = [(i, j) for i, j in enumerate(assign) if j >= 0 and d[i, j] <= gates[i]]
-            return -len(pairs), sum(d[i, j] for i, j in pairs)
-
         opts = [p for p in itertools.product(range(-1, m), repeat=n)
                 if len({j for j in p if j >= 0}) == sum(j >= 0 for j in p)]
-        best = min(score(p) for p in opts)
-        got = score(tuple(int(j) for j in idx))
+        best = min(_score(p, d, gates) for p in opts)
+        got = _score(tuple(int(j) for j in idx), d, gates)
         assert got[0] == best[0] and got[1] == pytest.approx(best[1])
+
+
+def _score(assign: tuple[int, ...], d: np.ndarray, gates: np.ndarray) -> tuple[int, float]:
+    pairs = [(i, j) for i, j in enumerate(assign) if j >= 0 and d[i, j] <= gates[i]]
+    return -len(pairs), sum(d[i, j] for i, j in pairs)
 
 
 def feed(engine: SafetyEngine, uwb: pd.DataFrame, cv: pd.DataFrame) -> list[dict]:
