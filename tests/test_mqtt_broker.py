@@ -322,3 +322,51 @@ def test_credentials_refused_and_never_written(tmp_path):
         assert b"s3cret" not in text and b'"topic":"x/y"' in out.read_bytes()
     finally:
         b.stop()
+
+
+def test_tls_broker_recorded_with_a_ca_file(tmp_path):
+    openssl = need("openssl")
+    d = tmp_path / "pki"
+    d.mkdir()
+
+    def run(*args: str) -> None:
+        subprocess.run([openssl, *args], check=True, capture_output=True, cwd=d)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=test-ca",
+        "-keyout", "ca.key", "-out", "ca.crt")
+    run("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=127.0.0.1", "-keyout",
+        "server.key", "-out", "server.csr")
+    (d / "san.cnf").write_text("subjectAltName=IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "server.csr", "-CA", "ca.crt", "-CAkey", "ca.key",
+        "-CAcreateserial", "-days", "2", "-extfile", "san.cnf", "-out", "server.crt")
+    b = Mosquitto(tmp_path / "broker")
+    b.conf.write_text(b.conf.read_text().replace(
+        f"listener {b.port} 127.0.0.1\n",
+        f"listener {b.port} 127.0.0.1\ncafile {d}/ca.crt\ncertfile {d}/server.crt\n"
+        f"keyfile {d}/server.key\n"))
+    b.start()
+    try:
+        out = tmp_path / "rec.jsonl"
+        cmd = [sys.executable, "-m", "rtls_eval", "record", "--broker", b.address, "-t", "#",
+               "-o", str(out), "--cafile", str(d / "ca.crt"), "--quiet", "--count", "1",
+               "--duration", "20"]
+        rec = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        cfg = BrokerConfig.parse(b.address, cafile=str(d / "ca.crt"))
+        assert cfg.tls
+        c = make_client(cfg)
+        c.connect("127.0.0.1", b.port)
+        c.loop_start()
+        t_end = time.monotonic() + 15
+        while rec.poll() is None and time.monotonic() < t_end:
+            c.publish("secure/x", b'{"ok": true}', qos=1).wait_for_publish(2)
+            time.sleep(0.2)
+        c.disconnect()
+        c.loop_stop()
+        code, log = stop(rec)
+        assert code == 0, log
+        assert b'"topic":"secure/x"' in out.read_bytes()
+        # replayed over TLS too, with the topic prefix
+        st = replay(out, cfg, speed=None, topic_prefix="again/")
+        assert st.messages >= 1
+    finally:
+        b.stop()
