@@ -58,6 +58,11 @@ class SourceSpec:
         Constant clock offset added to the source's times [s].
     ids
         Tag/track ids to keep (None: all).
+    cameras
+        Camera calibration of the best-camera fusion, if any.
+    paths
+        Every file of the source: ``path`` may be a glob (``captures/uwb-*.jsonl.gz``),
+        whose matches are read in name order as one source; ``path`` is the first.
     """
 
     name: str
@@ -68,6 +73,7 @@ class SourceSpec:
     offset_s: float = 0.0
     ids: tuple[str, ...] | None = None
     cameras: Path | None = None
+    paths: tuple[Path, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -334,11 +340,13 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             if isinstance(ids, str | int):
                 ids = [ids]
             ids = tuple(str(i) for i in ids)
+        paths = _source_paths(c, c.need(s, "path", key), f"{key}.path", fmt)
         sources[sname] = SourceSpec(
             name=sname,
             system=c.str_(c.need(s, "system", key), f"{key}.system"),
             format=fmt,
-            path=c.file(c.need(s, "path", key), f"{key}.path"),
+            path=paths[0],
+            paths=paths,
             options=opts,
             offset_s=c.num(s.get("offset_s", 0.0), f"{key}.offset_s"),
             ids=ids,
@@ -467,6 +475,22 @@ def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
         raise c.err(str(exc), "cameras.thresholds") from None
     frame_s = c.gap(t.get("frame_s", 0.04), "cameras.frame_s")
     return CamerasSpec(declared=declared, regions=regions, thresholds=th, frame_s=frame_s)
+
+
+def _source_paths(c: _Ctx, v: Any, key: str, fmt: str) -> tuple[Path, ...]:
+    """The file(s) of a source: one file, the matches of a glob, or a store folder."""
+    raw = c.str_(v, key)
+    if fmt == "store":
+        p = (c.base / raw).resolve()
+        if not p.is_dir():
+            raise c.err(f"store source folder not found: {p} (run rtls-eval ingest)", key)
+        return (p,)
+    if any(ch in raw for ch in "*?["):
+        matches = sorted(p.resolve() for p in c.base.glob(raw) if p.is_file())
+        if not matches:
+            raise c.err(f"no file matches {raw!r} (relative to {c.base})", key)
+        return tuple(matches)
+    return (c.file(raw, key),)
 
 
 def _all_reader_options() -> set[str]:

@@ -411,6 +411,10 @@ def read_source(camp: Campaign, name: str, *, fuse: bool = True
     spec = camp.sources[name]
     df, meta = read_positions(spec.format, str(spec.path), system=spec.system,
                               source_name=name, **dict(spec.options))
+    if len(spec.paths) > 1:  # a glob: the files in name order, as one source
+        more = [read_positions(spec.format, str(p), system=spec.system, source_name=name,
+                               **dict(spec.options)) for p in spec.paths[1:]]
+        df, meta = _concat_reads([(df, meta), *more])
     if spec.offset_s:
         df["t_s"] = df["t_s"] + spec.offset_s
     if fuse and spec.cameras is not None:
@@ -429,6 +433,28 @@ def read_source(camp: Campaign, name: str, *, fuse: bool = True
                  "candidate")
         meta = replace(meta, rows=len(fused), skipped=skipped, notes=notes)
         df = fused
+    return df, meta
+
+
+def _concat_reads(reads: list[tuple[pd.DataFrame, ReadMeta]]
+                  ) -> tuple[pd.DataFrame, ReadMeta]:
+    """Several files of one source as one frame (time-sorted) and one meta."""
+    from rtls_eval.io.tabular import labels
+
+    frames = [d for d, _ in reads]
+    df = pd.concat(frames, ignore_index=True)
+    for c in ("system", "id", "camera"):
+        if c in df.columns and not isinstance(df[c].dtype, pd.CategoricalDtype):
+            df[c] = labels(df[c].astype(str))
+    df = df.sort_values("t_s", kind="stable").reset_index(drop=True)
+    skipped: dict[str, int] = {}
+    for _, m in reads:
+        for k, v in m.skipped.items():
+            skipped[k] = skipped.get(k, 0) + v
+    metas = [m for _, m in reads]
+    meta = ReadMeta(format=metas[0].format, path=", ".join(m.path for m in metas),
+                    lines_read=sum(m.lines_read for m in metas), rows=len(df),
+                    skipped=skipped, notes=tuple(n for m in metas for n in m.notes))
     return df, meta
 
 

@@ -90,6 +90,7 @@ def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, R
 
 def _load_builtin_readers() -> None:
     # Importing the modules registers their readers.
+    from rtls_eval import store  # noqa: F401
     from rtls_eval.io import cv, pozyx, tabular  # noqa: F401
 
 

@@ -1,0 +1,265 @@
+"""Mergeable summaries of error samples: what a Dask partition sends back.
+
+An :class:`ErrorSummary` holds, for one configuration (and per GT point):
+
+- exact sums: n, sum e, sum e^2, sum e^3, sum log e (the Gamma sufficient statistics), min,
+  max, and the error-vector sums (dx, dy, dx^2, dy^2, dx dy) and GT-position sums;
+- a sparse fine histogram of the magnitudes: bin ``floor(e / width)`` -> count.
+
+Merging is exact and associative (``a + b``). From a merged summary come the exact
+statistics (n, mean, std, max, RMSE, bias, covariance, Gamma MLE, log-likelihood, standard
+errors, skewness) and the approximate ones, from the histogram, with a bound:
+
+- percentiles: every value is known to within one bin, so a percentile (numpy's linear
+  interpolation) is within ``width`` of the exact one (default 1 µm: 0.001 mm, well inside
+  the documented 0.1 mm);
+- GOF (the paper's MSE, KS, CvM, AD): each value is replaced by its bin centre, ranks kept
+  distinct, so every model-CDF term moves by at most ``f_max * width / 2`` with ``f_max``
+  the largest Gamma density; :func:`gof_error_bound` gives the bound for a fit (about
+  3e-6 for the paper's models at 1 µm; the documented target is 1e-5).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import special
+
+from rtls_eval.metrics import PERCENTILES, SummaryStats
+
+#: Default histogram bin width [m].
+DEFAULT_WIDTH_M = 1e-6
+
+
+@dataclass(frozen=True)
+class Moments:
+    """Exact, mergeable sums of one sample of error magnitudes (and vectors).
+
+    ``s1, s2`` are sums of the raw magnitudes (statistics); ``g1, g2, g3, glog`` those of
+    the magnitudes raised to the configuration's ``min_error_m`` floor (the Gamma fit and
+    its skewness, as the in-memory engine).
+    """
+
+    n: int = 0
+    s1: float = 0.0
+    s2: float = 0.0
+    g1: float = 0.0
+    g2: float = 0.0
+    g3: float = 0.0
+    glog: float = 0.0
+    vmin: float = math.inf
+    vmax: float = -math.inf
+    n_floored: int = 0
+    dx: float = 0.0
+    dy: float = 0.0
+    dxx: float = 0.0
+    dyy: float = 0.0
+    dxy: float = 0.0
+    x: float = 0.0
+    y: float = 0.0
+    has_vec: bool = False
+
+    def __add__(self, o: Moments) -> Moments:
+        return Moments(self.n + o.n, self.s1 + o.s1, self.s2 + o.s2, self.g1 + o.g1,
+                       self.g2 + o.g2, self.g3 + o.g3, self.glog + o.glog,
+                       min(self.vmin, o.vmin), max(self.vmax, o.vmax),
+                       self.n_floored + o.n_floored, self.dx + o.dx, self.dy + o.dy,
+                       self.dxx + o.dxx, self.dyy + o.dyy, self.dxy + o.dxy, self.x + o.x,
+                       self.y + o.y, self.has_vec or o.has_vec)
+
+
+@dataclass(frozen=True)
+class Histogram:
+    """Sparse histogram: sorted bin indices ``floor(e / width)`` and their counts."""
+
+    width: float
+    bins: np.ndarray = field(repr=False)
+    counts: np.ndarray = field(repr=False)
+
+    @classmethod
+    def of(cls, v: np.ndarray, width: float) -> Histogram:
+        """Histogram of the values ``v`` [m]."""
+        b, c = np.unique(np.floor(v / width).astype(np.int64), return_counts=True)
+        return cls(width, b, c.astype(np.int64))
+
+    def __add__(self, o: Histogram) -> Histogram:
+        if self.width != o.width:
+            raise ValueError("histograms of different widths")
+        b = np.concatenate([self.bins, o.bins])
+        c = np.concatenate([self.counts, o.counts])
+        u, inv = np.unique(b, return_inverse=True)
+        return Histogram(self.width, u, np.bincount(inv, weights=c).astype(np.int64))
+
+    @property
+    def n(self) -> int:
+        """Values counted."""
+        return int(self.counts.sum())
+
+    def centres(self) -> np.ndarray:
+        """Bin centres [m]."""
+        return (self.bins + 0.5) * self.width
+
+    def order_statistic(self, rank: np.ndarray) -> np.ndarray:
+        """Approximate sorted values at 0-based ``rank`` (the bin centres) [m]."""
+        cum = np.cumsum(self.counts)
+        return self.centres()[np.searchsorted(cum, np.asarray(rank) + 1, side="left")]
+
+    def percentile(self, q: Any) -> np.ndarray:
+        """numpy-style (linear interpolation) percentiles ``q`` [%] of the counted values."""
+        n = self.n
+        h = (n - 1) * np.asarray(q, dtype=float) / 100.0
+        lo = np.floor(h).astype(np.int64)
+        hi = np.minimum(lo + 1, n - 1)
+        xl, xh = self.order_statistic(lo), self.order_statistic(hi)
+        return np.asarray(xl + (h - lo) * (xh - xl))
+
+
+@dataclass(frozen=True)
+class ErrorSummary:
+    """Mergeable summary of a configuration's errors: overall and per GT point."""
+
+    total: Moments
+    hist: Histogram
+    points: dict[str, tuple[Moments, Histogram]]
+    excluded: dict[str, int] = field(default_factory=dict)
+
+    def __add__(self, o: ErrorSummary) -> ErrorSummary:
+        pts = dict(self.points)
+        for k, (m, h) in o.points.items():
+            if k in pts:
+                pm, ph = pts[k]
+                pts[k] = (pm + m, ph + h)
+            else:
+                pts[k] = (m, h)
+        ex = dict(self.excluded)
+        for k, v in o.excluded.items():
+            ex[k] = ex.get(k, 0) + v
+        return ErrorSummary(self.total + o.total, self.hist + o.hist, pts, ex)
+
+
+def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
+            gx: np.ndarray | None = None, gy: np.ndarray | None = None,
+            floor: float | None = None) -> Moments:
+    """Exact sums of magnitudes ``e`` [m] (floored at ``floor`` for the Gamma sums only,
+    as :func:`rtls_eval.models.gamma.fit_gamma`), vectors and GT positions."""
+    e = np.asarray(e, dtype=float)
+    if e.size == 0:
+        return Moments()
+    ef = np.maximum(e, floor) if floor else e
+    with np.errstate(divide="ignore"):
+        glog = float(np.log(ef).sum())
+    kw: dict[str, Any] = {}
+    if dx is not None and dy is not None:
+        kw = {"dx": float(dx.sum()), "dy": float(dy.sum()), "dxx": float(dx @ dx),
+              "dyy": float(dy @ dy), "dxy": float(dx @ dy), "has_vec": True}
+    if gx is not None and gy is not None:
+        kw.update(x=float(gx.sum()), y=float(gy.sum()))
+    return Moments(int(e.size), float(e.sum()), float(e @ e), float(ef.sum()),
+                   float(ef @ ef), float((ef ** 3).sum()), glog, float(e.min()),
+                   float(e.max()),
+                   int(np.count_nonzero(e < floor)) if floor else 0, **kw)
+
+
+def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None = None,
+              dy: np.ndarray | None = None, px: np.ndarray | None = None,
+              py: np.ndarray | None = None, width: float = DEFAULT_WIDTH_M,
+              floor: float | None = None, excluded: dict[str, int] | None = None
+              ) -> ErrorSummary:
+    """The :class:`ErrorSummary` of one partition's errors ``e`` [m] with their GT
+    ``point`` labels, error vectors (dx, dy) and measured positions (px, py) [m]."""
+    pts: dict[str, tuple[Moments, Histogram]] = {}
+    if point is not None and len(point):
+        codes, names = _factorize(point)
+        order = np.argsort(codes, kind="stable")
+        bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+        for k, name in enumerate(names):
+            idx = order[bounds[k]:bounds[k + 1]]
+
+            def sel(a: np.ndarray | None, i: np.ndarray = idx) -> np.ndarray | None:
+                return None if a is None else a[i]
+
+            pts[str(name)] = (moments(e[idx], sel(dx), sel(dy), sel(px), sel(py), floor),
+                              Histogram.of(e[idx], width))
+    return ErrorSummary(moments(e, dx, dy, px, py, floor), Histogram.of(e, width), pts,
+                        dict(excluded or {}))
+
+
+def _factorize(point: Any) -> tuple[np.ndarray, list[Any]]:
+    import pandas as pd
+
+    codes, names = pd.factorize(point, sort=False)
+    return np.asarray(codes), list(names)
+
+
+def summary_stats(m: Moments, h: Histogram) -> SummaryStats:
+    """:class:`SummaryStats` of a summary: exact moments, histogram percentiles."""
+    n = m.n
+    nan = math.nan
+    if n == 0:
+        return SummaryStats(0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
+    mean = m.s1 / n
+    q = h.percentile(list(PERCENTILES.values()))
+    std = math.sqrt(max(m.s2 - n * mean * mean, 0.0) / (n - 1)) if n > 1 else nan
+    extra: dict[str, float] = {}
+    if m.has_vec:
+        bx, by = m.dx / n, m.dy / n
+        extra = {"bias_x": bx, "bias_y": by}
+        if n > 1:
+            extra.update(cov_xx=(m.dxx - n * bx * bx) / (n - 1),
+                         cov_xy=(m.dxy - n * bx * by) / (n - 1),
+                         cov_yy=(m.dyy - n * by * by) / (n - 1))
+    return SummaryStats(n=n, mean=mean, std=std, median=float(q[0]), max=m.vmax,
+                        rmse=math.sqrt(m.s2 / n),
+                        **dict(zip(PERCENTILES, map(float, q), strict=True)), **extra)
+
+
+def skewness(m: Moments) -> float:
+    """Population skewness g1 of the (floored) magnitudes, from raw moments."""
+    n = m.n
+    mu = m.g1 / n
+    m2 = m.g2 / n - mu * mu
+    if m2 <= 0:
+        return math.nan
+    m3 = m.g3 / n - 3 * mu * m.g2 / n + 2 * mu**3
+    return m3 / m2**1.5
+
+
+def gof_from_histogram(h: Histogram, shape: float, scale: float) -> dict[str, float]:
+    """The GOF statistics of :func:`rtls_eval.models.gamma.gof_statistics` with each value
+    at its bin centre and distinct ranks (see :func:`gof_error_bound`)."""
+    n = h.n
+    f = special.gammainc(shape, h.centres() / scale)
+    c = h.counts.astype(float)
+    hi = np.cumsum(c)             # last rank of each bin (1-based)
+    lo = hi - c + 1               # first rank
+    # sums over the ranks i of a bin: S0 = c, S1 = sum i, S2 = sum i^2
+    s1 = (lo + hi) * c / 2
+    s2 = (hi * (hi + 1) * (2 * hi + 1) - (lo - 1) * lo * (2 * lo - 1)) / 6
+    # paper's GOF: mean (i/n - F)^2
+    gof = float(np.sum(s2 / n**2 - 2 * f * s1 / n + c * f * f) / n)
+    ks = float(max(np.max(hi / n - f), np.max(f - (lo - 1) / n)))
+    # CvM: sum ((2i - 1)/(2n) - F)^2 = sum (i/n - (F + 1/(2n)))^2
+    g = f + 1 / (2 * n)
+    cvm = float(1 / (12 * n) + np.sum(s2 / n**2 - 2 * g * s1 / n + c * g * g))
+    # AD: -n - (1/n) sum_i (2i - 1) [ln F(x_i) + ln(1 - F(x_{n+1-i}))]
+    with np.errstate(divide="ignore"):
+        lf, l1f = np.log(f), np.log1p(-f)
+    a1 = np.sum((2 * s1 - c) * lf)
+    # ln(1 - F(x_j)) enters with weight 2(n + 1 - j) - 1 = 2n + 1 - 2j
+    a2 = np.sum(((2 * n + 1) * c - 2 * s1) * l1f)
+    ad = float(-n - (a1 + a2) / n)
+    return {"gof_mse": gof, "ks": ks, "cvm": cvm, "ad": ad}
+
+
+def gof_error_bound(shape: float, scale: float, width: float) -> float:
+    """Largest change of a model-CDF term when values move by ``width / 2``:
+    ``f_max * width / 2`` with ``f_max`` the Gamma density at its mode (shape > 1)."""
+    if shape <= 1:
+        return math.inf  # unbounded density at 0
+    mode = (shape - 1) * scale
+    logf = ((shape - 1) * math.log(mode) - mode / scale - special.gammaln(shape)
+            - shape * math.log(scale))
+    return math.exp(logf) * width / 2

@@ -1,0 +1,281 @@
+"""A Parquet campaign store: positions partitioned by source and day (``rtls-eval ingest``).
+
+Layout of a store folder::
+
+    store.json                 what was ingested: per source, per input file (size,
+                               modification time, rows, skipped counts, Parquet parts)
+    campaign.toml              the campaign's manifest with its sources pointing here
+    data/source=<name>/day=<YYYY-MM-DD>/<file>-<hash>.parquet
+    gt/                        copies of the ground-truth files the manifest names
+
+The Parquet files hold canonical positions (the readers' output: units converted, tag
+filters applied, unreadable records counted in ``store.json``). Clock offsets and camera
+fusion stay in the manifest and are applied when the store is read, so they can change
+without a new ingest. Ingest is incremental: an input file already ingested with the same
+size and modification time is not read again; new files (a source ``path`` may be a glob
+such as ``captures/uwb-*.jsonl.gz``) are appended as new Parquet parts.
+
+Sources of ``format = "store"`` read such a folder; the in-memory engine and the Dask engine
+(:mod:`rtls_eval.engine_dask`) both use them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pandas as pd
+
+from rtls_eval.exceptions import InputError
+from rtls_eval.io import register_reader
+from rtls_eval.io.meta import ReadMeta
+
+STORE_SCHEMA = "rtls-eval/store/1"
+
+
+@dataclass(frozen=True)
+class IngestReport:
+    """What an ingest did.
+
+    Attributes
+    ----------
+    store, manifest
+        The store folder and its manifest.
+    added, unchanged
+        Input files read now / skipped as already ingested, by source.
+    rows
+        Positions written now, by source.
+    parts
+        Parquet files written now.
+    skipped
+        Records not stored (unreadable, filtered), by source and reason.
+    """
+
+    store: Path
+    manifest: Path
+    added: dict[str, list[str]] = field(default_factory=dict)
+    unchanged: dict[str, list[str]] = field(default_factory=dict)
+    rows: dict[str, int] = field(default_factory=dict)
+    parts: int = 0
+    skipped: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+def _log_path(store: Path) -> Path:
+    return store / "store.json"
+
+
+def load_log(store: Path) -> dict[str, Any]:
+    """The store's ``store.json`` (an empty log for a new store)."""
+    p = _log_path(store)
+    if not p.is_file():
+        return {"schema": STORE_SCHEMA, "sources": {}}
+    doc: dict[str, Any] = orjson.loads(p.read_bytes())
+    if doc.get("schema") != STORE_SCHEMA:
+        raise InputError(f"not an rtls-eval store (schema {doc.get('schema')!r})", path=p,
+                         field="schema")
+    return doc
+
+
+def _day_of(t: np.ndarray) -> np.ndarray:
+    return np.floor(t / 86400.0).astype(np.int64)
+
+
+def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
+    """Convert a campaign's sources into the Parquet store ``store`` (incrementally).
+
+    Raises
+    ------
+    InputError
+        Bad manifest or input files (as the readers), or ``store`` is not a store.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from rtls_eval.campaign import load_campaign
+    from rtls_eval.io import read_positions
+
+    camp = load_campaign(campaign)
+    root = Path(store)
+    root.mkdir(parents=True, exist_ok=True)
+    log = load_log(root)
+    rep = IngestReport(store=root, manifest=root / "campaign.toml")
+    for name, spec in camp.sources.items():
+        slog = log["sources"].setdefault(name, {"system": spec.system, "files": {}})
+        for f in spec.paths or (spec.path,):
+            st = f.stat()
+            key = str(f)
+            known = slog["files"].get(key)
+            if known and known["size"] == st.st_size and known["mtime_ns"] == st.st_mtime_ns:
+                rep.unchanged.setdefault(name, []).append(key)
+                continue
+            if known:  # the file changed (a capture still being recorded): replace its parts
+                for part in known["parts"]:
+                    (root / part).unlink(missing_ok=True)
+            df, meta = read_positions(spec.format, str(f), system=spec.system,
+                                      source_name=name, **dict(spec.options))
+            tag = hashlib.sha1(f"{key}:{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:8]
+            parts = []
+            if len(df):
+                days = _day_of(df["t_s"].to_numpy())
+                for d in np.unique(days):
+                    date = datetime.fromtimestamp(int(d) * 86400, UTC).strftime("%Y-%m-%d")
+                    rel = Path("data") / f"source={name}" / f"day={date}" / \
+                        f"{_stem(f)}-{tag}.parquet"
+                    (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                    sel = df[days == d]
+                    pq.write_table(pa.Table.from_pandas(sel, preserve_index=False), root / rel)
+                    parts.append(rel.as_posix())
+            slog["files"][key] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                                  "format": spec.format, "lines_read": meta.lines_read,
+                                  "rows": meta.rows, "skipped": dict(meta.skipped),
+                                  "parts": parts}
+            rep.added.setdefault(name, []).append(key)
+            rep.rows[name] = rep.rows.get(name, 0) + len(df)
+            for k, v in meta.skipped.items():
+                rep.skipped.setdefault(name, {})[k] = rep.skipped.get(name, {}).get(k, 0) + v
+            object.__setattr__(rep, "parts", rep.parts + len(parts))
+    log["campaign"] = camp.name
+    _log_path(root).write_bytes(orjson.dumps(log, option=orjson.OPT_INDENT_2))
+    _write_manifest(camp, root)
+    return rep
+
+
+def _stem(p: Path) -> str:
+    s = p.name
+    for suf in (".gz", ".jsonl", ".json", ".txt", ".csv", ".parquet", ".pq"):
+        s = s.removesuffix(suf)
+    return s or "part"
+
+
+def _write_manifest(camp: Any, root: Path) -> None:
+    """The campaign's manifest with its sources reading the store and its ground-truth
+    files copied into ``gt/``."""
+    import copy
+
+    import tomli_w
+
+    doc = copy.deepcopy(dict(camp.raw))
+    base = camp.path.parent
+    gt = root / "gt"
+    gt.mkdir(exist_ok=True)
+
+    def copied(rel: str) -> str:
+        src = (base / rel).resolve()
+        dst = gt / src.name
+        if dst.exists() and dst.resolve() != src and dst.read_bytes() != src.read_bytes():
+            dst = gt / f"{hashlib.sha1(str(src).encode()).hexdigest()[:6]}-{src.name}"
+        if dst.resolve() != src:
+            shutil.copyfile(src, dst)
+        return dst.relative_to(root).as_posix()
+
+    doc["ground_truth"]["points"] = copied(doc["ground_truth"]["points"])
+    for t in _tables(doc.get("static")):
+        if "windows" in t:
+            t["windows"] = copied(t["windows"])
+    for t in _tables(doc.get("mobile")):
+        r = t.get("route")
+        if isinstance(r, str):
+            t["route"] = copied(r)
+        elif isinstance(r, dict) and "path" in r:
+            r["path"] = copied(r["path"])
+        ref = t.get("reference")
+        if isinstance(ref, dict) and "path" in ref:
+            ref["path"] = copied(ref["path"])
+    new_sources = {}
+    for name, s in doc["sources"].items():
+        ns: dict[str, Any] = {"system": s["system"], "format": "store",
+                              "path": f"data/source={name}"}
+        for k in ("offset_s", "ids"):
+            if k in s:
+                ns[k] = s[k]
+        cal = s.get("calibration", s.get("cameras"))
+        if isinstance(cal, str):
+            ns["calibration"] = copied(cal)
+        new_sources[name] = ns
+    doc["sources"] = new_sources
+    head = (f"# rtls-eval store of {camp.name!r}, written by `rtls-eval ingest` from "
+            f"{camp.path.name}.\n# Sources read the Parquet parts under data/; ground "
+            "truth is copied into gt/.\n")
+    (root / "campaign.toml").write_text(head + tomli_w.dumps(doc))
+
+
+def _tables(v: Any) -> list[dict[str, Any]]:
+    if isinstance(v, dict):
+        return [v]
+    return list(v or [])
+
+
+def source_parts(path: str | Path) -> list[Path]:
+    """Parquet parts of a store source folder (``data/source=<name>``), in time order of
+    their days and then by name."""
+    p = Path(path)
+    if not p.is_dir():
+        raise InputError("store source folder not found (run rtls-eval ingest)", path=p)
+    return sorted(p.glob("day=*/*.parquet"))
+
+
+def _store_root(source_dir: Path) -> Path:
+    return source_dir.parent.parent
+
+
+def read_part(path: str | Path) -> pd.DataFrame:
+    """One Parquet part of a store as a positions frame."""
+    from rtls_eval.io.tabular import _read_parquet_table
+
+    return _read_parquet_table(Path(path))
+
+
+@register_reader("store", description="a source folder of an rtls-eval Parquet store")
+def read_store(
+    path: str | Path,
+    *,
+    system: str = "unknown",
+    source_name: str | None = None,
+    columns: Any = None,
+    time_unit: str = "s",
+    length_unit: str = "m",
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read every part of a store source (``data/source=<name>``) into one frame.
+
+    The counts of what the original readers skipped come from ``store.json``, so the meta
+    is the same as reading the inputs directly.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if columns is not None or time_unit != "s" or length_unit != "m":
+        raise InputError("a store holds canonical positions: no columns or units",
+                         path=path, field="columns")
+    src = Path(path)
+    parts = source_parts(src)
+    name = src.name.removeprefix("source=")
+    tables = [pq.read_table(p) for p in parts]
+    if tables:
+        tb = pa.concat_tables(tables, promote_options="default").unify_dictionaries()
+        df = tb.to_pandas()
+        df = df.sort_values("t_s", kind="stable").reset_index(drop=True)
+    else:
+        from rtls_eval.schema import empty_positions
+
+        df = empty_positions()
+    for c in ("system", "id", "camera"):
+        if c in df.columns and not isinstance(df[c].dtype, pd.CategoricalDtype):
+            df[c] = df[c].astype(str).astype("category")
+    lines = len(df)
+    skipped: dict[str, int] = {}
+    log = load_log(_store_root(src))
+    files = log["sources"].get(name, {}).get("files", {})
+    if files:
+        lines = sum(int(f["lines_read"]) for f in files.values())
+        for f in files.values():
+            for k, v in f["skipped"].items():
+                skipped[k] = skipped.get(k, 0) + int(v)
+    return df, ReadMeta(format="store", path=str(src), lines_read=lines, rows=len(df),
+                        skipped=skipped, notes=(f"{len(parts)} Parquet part(s) from "
+                                                f"{len(files)} input file(s)",))
