@@ -147,6 +147,11 @@ def fit(
     figures: Annotated[bool, typer.Option("--figures/--no-figures",
                                           help="Write DIR/figures/*.png.")] = True,
     svg: Annotated[bool, typer.Option("--svg", help="SVG figures too.")] = False,
+    engine: Annotated[str, typer.Option(
+        help="memory, or dask (a Parquet store from rtls-eval ingest).")] = "memory",
+    scheduler: Annotated[str | None, typer.Option(
+        help="Dask scheduler address (tcp://HOST:8786); default: a local cluster.")] = None,
+    workers: Annotated[int, typer.Option(help="Workers of the local Dask cluster.")] = 2,
 ) -> None:
     """Evaluate a campaign: align, compute errors, fit models, print Tables 3-6, write DIR/."""
     from rtls_eval.exceptions import InputError
@@ -164,9 +169,21 @@ def fit(
     manifest = campaign if campaign is not None else sample_manifest()
     with _progress(quiet or json_out) as say, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = evaluate(manifest, models=models, levels=lv, bootstrap=bootstrap,
-                          bootstrap_method=bootstrap_method, compare=compare, seed=seed,
-                          progress=say)
+        if engine == "dask":
+            from rtls_eval.engine_dask import evaluate_dask
+
+            result = evaluate_dask(manifest, scheduler=scheduler, workers=workers,
+                                   models=models, levels=lv, bootstrap=bootstrap,
+                                   bootstrap_method=bootstrap_method, compare=compare,
+                                   seed=seed, progress=say)
+            figures = False  # figures need the per-sample errors
+        elif engine == "memory":
+            result = evaluate(manifest, models=models, levels=lv, bootstrap=bootstrap,
+                              bootstrap_method=bootstrap_method, compare=compare, seed=seed,
+                              progress=say)
+        else:
+            raise InputError(f"unknown engine {engine!r}; allowed: memory, dask",
+                             field="--engine")
         say("writing results")
         write_results(result, out)
         if figures:
@@ -185,8 +202,9 @@ def fit(
             out_console.print(f"  {c.name}: {c.n} samples used; not used: "
                               + ", ".join(f"{k}={v}" for k, v in c.excluded.items()),
                               highlight=False)
-    written = "results.json, models.json, tables/, errors/" if models else \
-        "results.json, tables/, errors/"
+    written = "results.json, models.json, tables/" if models else "results.json, tables/"
+    if engine == "memory":
+        written += ", errors/"
     if figures:
         written += ", figures/"
     out_console.print(f"results written to {out}/ ({written})", highlight=False)

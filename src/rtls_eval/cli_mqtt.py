@@ -278,3 +278,24 @@ def monitor(
     out_console.print(f"monitored {stats.uwb_messages:,} UWB and {stats.cv_messages:,} CV "
                       f"messages; {stats.alerts} alert(s); reconnects {stats.reconnects}",
                       highlight=False)
+
+
+@app.command()
+def ingest(
+    campaign: Annotated[Path, typer.Argument(help="Campaign manifest (TOML).")],
+    store: Annotated[Path, typer.Option("--store", help="Store folder (created).")],
+) -> None:
+    """Convert a campaign's sources into a Parquet store (incremental) for --engine dask."""
+    from rtls_eval.store import ingest as do_ingest
+
+    rep = do_ingest(campaign, store)
+    for name in sorted({*rep.added, *rep.unchanged}):
+        new, old = rep.added.get(name, []), rep.unchanged.get(name, [])
+        sk = rep.skipped.get(name, {})
+        out_console.print(
+            f"{name}: {len(new)} file(s) added ({rep.rows.get(name, 0):,} positions), "
+            f"{len(old)} already in the store"
+            + (f"; not stored: {', '.join(f'{k}={v}' for k, v in sk.items())}" if sk else ""),
+            highlight=False)
+    out_console.print(f"wrote {rep.parts} Parquet part(s); manifest {rep.manifest} "
+                      f"(rtls-eval fit {rep.manifest} --engine dask)", highlight=False)

@@ -254,14 +254,22 @@ def evaluate(
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     safety = None
     if models:
-        rng = np.random.default_rng(seed)
         configs = tuple(
             fit_configuration(c, levels=levels, bootstrap=bootstrap, method=bootstrap_method,
-                              compare=compare, rng=rng, progress=say)
+                              compare=compare, rng=config_rng(seed, c.name), progress=say)
             for c in configs)
         safety = safety_from(configs, camp.safety)
     return CampaignResult(campaign=camp, points=points, configurations=configs,
                           sources=sources, warnings=tuple(collected), safety=safety)
+
+
+def config_rng(seed: int, name: str) -> np.random.Generator:
+    """The bootstrap generator of one configuration: from the seed and the configuration's
+    name, so that its intervals do not depend on the other configurations (or their
+    order, or the engine)."""
+    import zlib
+
+    return np.random.default_rng([seed, zlib.crc32(name.encode())])
 
 
 def fit_configuration(

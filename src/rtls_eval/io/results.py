@@ -54,9 +54,15 @@ def dumps(doc: Any) -> bytes:
 def results_document(result: CampaignResult) -> dict[str, Any]:
     """results.json content, with the relative paths of the per-sample error files."""
     doc = result.to_dict()
-    for entry in doc["configurations"]:
-        entry["errors_file"] = f"errors/{slug(entry['name'])}.parquet"
+    for entry, cfg in zip(doc["configurations"], result.configurations, strict=True):
+        if _has_samples(cfg):
+            entry["errors_file"] = f"errors/{slug(entry['name'])}.parquet"
     return doc
+
+
+def _has_samples(cfg: Any) -> bool:
+    """False for a configuration of the Dask engine (a summary, no per-sample frame)."""
+    return getattr(cfg, "summary", None) is None
 
 
 def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
@@ -92,6 +98,8 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
             comparison_table(list(cfg.models), unit_scale=100.0).assign(
                 n_used=cfg.models_n, length_unit="cm").to_csv(p, index=False)
             written[f"models:{cfg.name}"] = p
+        if not _has_samples(cfg):
+            continue
         p = out / "errors" / f"{slug(cfg.name)}.parquet"
         cols = [c for c in ERROR_FILE_COLUMNS if c in cfg.data.columns]
         cfg.data[cols].to_parquet(p, index=False, compression="lz4")

@@ -199,6 +199,23 @@ def bootstrap_gamma(
     stats = np.stack([np.bincount(codes, minlength=k).astype("float64"),
                       np.bincount(codes, a, minlength=k),
                       np.bincount(codes, la, minlength=k)], axis=1)  # (K, 3)
+    return bootstrap_blocks(stats, a.size, float(np.var(a, ddof=1)), method=method,
+                            kind=kind, n_resamples=n_resamples, level=level, rng=gen,
+                            tau=tau, chunk=chunk, progress=progress)
+
+
+def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "block",
+                     kind: str = "point", n_resamples: int = 1000, level: float = 0.95,
+                     rng: np.random.Generator | int | None = 0, tau: float = math.nan,
+                     chunk: int = 100, progress: Progress | None = None) -> BootstrapCI:
+    """The block bootstrap of :func:`bootstrap_gamma` from the blocks' sufficient
+    statistics alone: ``stats`` is (K, 3) of (count, sum x, sum log x) per block (for GT
+    points, mergeable across files and Dask partitions); ``n`` and ``var`` are the
+    sample's size and variance (for ``n_eff``)."""
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    k = stats.shape[0]
+    if k < 2:
+        raise FitError("bootstrap needs at least 2 blocks")
     out = np.empty((n_resamples, 3))
     done = 0
     while done < n_resamples:
@@ -208,7 +225,7 @@ def bootstrap_gamma(
         done += b
         if progress is not None:
             progress(done, n_resamples)
-    return _summarise(a, out, method=method, kind=kind, k=k, level=level, tau=tau)
+    return _summarise(n, var, out, method=method, kind=kind, k=k, level=level, tau=tau)
 
 
 def _circular_block(a: np.ndarray, la: np.ndarray, length: int, n_resamples: int,
@@ -235,10 +252,11 @@ def _circular_block(a: np.ndarray, la: np.ndarray, length: int, n_resamples: int
         done += b
         if progress is not None:
             progress(done, n_resamples)
-    return _summarise(a, out, method="block", kind="time", k=k, level=level, tau=tau)
+    return _summarise(a.size, float(np.var(a, ddof=1)), out, method="block", kind="time",
+                      k=k, level=level, tau=tau)
 
 
-def _summarise(a: np.ndarray, out: np.ndarray, *, method: str, kind: str, k: int,
+def _summarise(n_a: int, var_a: float, out: np.ndarray, *, method: str, kind: str, k: int,
                level: float, tau: float) -> BootstrapCI:
     n, sx, sl = out.T
     mean = sx / n
@@ -256,8 +274,8 @@ def _summarise(a: np.ndarray, out: np.ndarray, *, method: str, kind: str, k: int
     q90 = special.gammaincinv(shape, 0.9) * scale
     q999 = special.gammaincinv(shape, 0.999) * scale
     var_mean = float(np.var(mean, ddof=1))
-    n_eff = float(np.var(a, ddof=1) / var_mean) if var_mean > 0 else math.inf
-    return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=a.size / k,
+    n_eff = float(var_a / var_mean) if var_mean > 0 else math.inf
+    return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n_a / k,
                        n_resamples=int(good.sum()), level=level, shape=ci(shape),
                        scale=ci(scale), q90=ci(q90), q999=ci(q999), n_eff=n_eff,
                        tau_int=tau)

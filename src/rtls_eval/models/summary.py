@@ -60,6 +60,7 @@ class Moments:
     dxy: float = 0.0
     x: float = 0.0
     y: float = 0.0
+    t: float = 0.0
     has_vec: bool = False
 
     def __add__(self, o: Moments) -> Moments:
@@ -68,7 +69,7 @@ class Moments:
                        min(self.vmin, o.vmin), max(self.vmax, o.vmax),
                        self.n_floored + o.n_floored, self.dx + o.dx, self.dy + o.dy,
                        self.dxx + o.dxx, self.dyy + o.dyy, self.dxy + o.dxy, self.x + o.x,
-                       self.y + o.y, self.has_vec or o.has_vec)
+                       self.y + o.y, self.t + o.t, self.has_vec or o.has_vec)
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,7 @@ class ErrorSummary:
 
 def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
             gx: np.ndarray | None = None, gy: np.ndarray | None = None,
-            floor: float | None = None) -> Moments:
+            floor: float | None = None, t: np.ndarray | None = None) -> Moments:
     """Exact sums of magnitudes ``e`` [m] (floored at ``floor`` for the Gamma sums only,
     as :func:`rtls_eval.models.gamma.fit_gamma`), vectors and GT positions."""
     e = np.asarray(e, dtype=float)
@@ -157,6 +158,8 @@ def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None =
               "dyy": float(dy @ dy), "dxy": float(dx @ dy), "has_vec": True}
     if gx is not None and gy is not None:
         kw.update(x=float(gx.sum()), y=float(gy.sum()))
+    if t is not None:
+        kw["t"] = float(t.sum())
     return Moments(int(e.size), float(e.sum()), float(e @ e), float(ef.sum()),
                    float(ef @ ef), float((ef ** 3).sum()), glog, float(e.min()),
                    float(e.max()),
@@ -165,11 +168,13 @@ def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None =
 
 def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None = None,
               dy: np.ndarray | None = None, px: np.ndarray | None = None,
-              py: np.ndarray | None = None, width: float = DEFAULT_WIDTH_M,
+              py: np.ndarray | None = None, t: np.ndarray | None = None,
+              width: float = DEFAULT_WIDTH_M,
               floor: float | None = None, excluded: dict[str, int] | None = None
               ) -> ErrorSummary:
     """The :class:`ErrorSummary` of one partition's errors ``e`` [m] with their GT
-    ``point`` labels, error vectors (dx, dy) and measured positions (px, py) [m]."""
+    ``point`` labels, error vectors (dx, dy), measured positions (px, py) [m] and times
+    ``t`` [s] (per-point means: the static delta)."""
     pts: dict[str, tuple[Moments, Histogram]] = {}
     if point is not None and len(point):
         codes, names = _factorize(point)
@@ -181,9 +186,9 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
             def sel(a: np.ndarray | None, i: np.ndarray = idx) -> np.ndarray | None:
                 return None if a is None else a[i]
 
-            pts[str(name)] = (moments(e[idx], sel(dx), sel(dy), sel(px), sel(py), floor),
-                              Histogram.of(e[idx], width))
-    return ErrorSummary(moments(e, dx, dy, px, py, floor), Histogram.of(e, width), pts,
+            pts[str(name)] = (moments(e[idx], sel(dx), sel(dy), sel(px), sel(py), floor,
+                                      sel(t)), Histogram.of(e[idx], width))
+    return ErrorSummary(moments(e, dx, dy, px, py, floor, t), Histogram.of(e, width), pts,
                         dict(excluded or {}))
 
 

@@ -1,0 +1,176 @@
+"""Parquet store (rtls-eval ingest) and the Dask engine on a real LocalCluster.
+
+The engine must give the in-memory engine's results: exact fields (counts, moments, RMSE,
+bias, covariance, the Gamma MLE and its standard errors, skewness, the GT-point bootstrap
+intervals) to 1e-9 relative; percentiles within 0.1 mm; the paper's GOF and KS within
+1e-5 (and within the bound of the histogram, rtls_eval.models.summary.gof_error_bound).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import warnings
+
+import pytest
+
+from conftest import SAMPLE, run_cli
+from rtls_eval.engine_dask import evaluate_dask
+from rtls_eval.models.summary import DEFAULT_WIDTH_M, gof_error_bound
+from rtls_eval.pipeline import evaluate
+from rtls_eval.store import ingest, load_log
+
+EXACT = ("n",)
+EXACT_STATS = ("mean", "std", "max", "rmse")
+PCT = ("median", "p50", "p75", "p90", "p95", "p99", "p999")
+EXACT_GAMMA = ("shape", "scale_m", "loglik", "se_shape", "se_scale_m", "mean_m", "var_m2",
+               "skewness_sample", "skewness_model", "n")
+
+
+@pytest.fixture(scope="module")
+def client():
+    distributed = pytest.importorskip("distributed")
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None)
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def rel(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(a), abs(b), 1e-300)
+
+
+def assert_same(mem: dict, dk: dict) -> dict[str, float]:
+    """Compare two results documents; return the largest approximate differences."""
+    worst = {"pct_m": 0.0, "gof_mse": 0.0, "ks": 0.0}
+    assert [c["name"] for c in mem["configurations"]] == [c["name"]
+                                                          for c in dk["configurations"]]
+    for a, b in zip(mem["configurations"], dk["configurations"], strict=True):
+        name = a["name"]
+        assert a["n"] == b["n"] and a["excluded"] == b["excluded"], name
+        for k in EXACT_STATS:
+            assert rel(a["stats_m"][k], b["stats_m"][k]) < 1e-9, (name, k)
+        for k in PCT:
+            d = abs(a["stats_m"][k] - b["stats_m"][k])
+            worst["pct_m"] = max(worst["pct_m"], d)
+            assert d < 1e-4, (name, k, d)  # 0.1 mm
+        if "bias_m" in a:
+            for u, v in zip(a["bias_m"] + sum(a["cov_m2"], []),
+                            b["bias_m"] + sum(b["cov_m2"], []), strict=True):
+                assert abs(u - v) <= 1e-9 * max(abs(u), 1e-12), name
+        assert set(a["points"]) == set(b["points"]), name
+        for p, pa in a["points"].items():
+            pb = b["points"][p]
+            assert pa["n"] == pb["n"] and rel(pa["mean"], pb["mean"]) < 1e-9, (name, p)
+            assert abs(pa["p90"] - pb["p90"]) < 1e-4, (name, p)
+        ga, gb = a["gamma"], b["gamma"]
+        for k in EXACT_GAMMA:
+            assert rel(ga[k], gb[k]) < 1e-9, (name, k, ga[k], gb[k])
+        bound = gof_error_bound(ga["shape"], ga["scale_m"], DEFAULT_WIDTH_M)
+        for k in ("gof_mse", "ks"):
+            d = abs(ga[k] - gb[k])
+            worst[k] = max(worst[k], d)
+            assert d < 1e-5, (name, k, d)
+        assert abs(ga["ks"] - gb["ks"]) <= bound + 1 / a["n"], name
+        for k in ("cvm", "ad"):  # sums over n terms: n times the per-term bound
+            assert abs(ga[k] - gb[k]) <= a["n"] * bound, (name, k)
+        if a["kind"] == "static" or a.get("scenario") == "static":
+            for k in ("shape", "scale", "q90", "q999"):
+                for u, v in zip(ga["ci"][k], gb["ci"][k], strict=True):
+                    assert rel(u, v) < 1e-9, (name, "ci", k)
+        else:
+            assert "ci" not in gb  # time blocks need the series: documented
+        for lv, pa in a["percentiles"].items():
+            assert abs(pa["experimental_m"] - b["percentiles"][lv]["experimental_m"]) < 1e-4
+            assert rel(pa["estimated_m"], b["percentiles"][lv]["estimated_m"]) < 1e-9
+    sa, sb = mem["safety_margins"], dk["safety_margins"]
+    for kind in ("nominal", "hazard"):
+        for sc in ("static", "mobile"):
+            for lv, v in sa[kind][sc].items():
+                assert abs(v - sb[kind][sc][lv]) < 1e-4
+    for sc, v in sa["thresholds_m"].items():
+        assert rel(v, sb["thresholds_m"][sc]) < 1e-9
+    return worst
+
+
+def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
+    rep = ingest(SAMPLE / "campaign.toml", tmp_path / "store")
+    assert rep.parts == 5 and rep.rows["uwb_human"] == 19_900
+    man = rep.manifest
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mem = evaluate(SAMPLE / "campaign.toml", compare=False).to_dict()
+        via_store = evaluate(man, compare=False).to_dict()
+        dk = evaluate_dask(man, client=client, compare=False).to_dict()
+    # the store itself changes nothing for the in-memory engine
+    assert via_store["configurations"] == mem["configurations"]
+    assert via_store["sources"]["uwb_human"]["skipped"] == mem["sources"]["uwb_human"][
+        "skipped"]
+    worst = assert_same(mem, dk)
+    assert worst["pct_m"] < 1e-6  # 1 µm bins
+
+
+def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
+    d = tmp_path / "camp"
+    shutil.copytree(SAMPLE, d)
+    man = d / "campaign.toml"
+    # the tripod session as two captures and a glob
+    text = man.read_text().replace('path = "uwb_static_tripod.jsonl.gz"',
+                                   'path = "captures/tripod-*.jsonl.gz"')
+    (d / "captures").mkdir()
+    import gzip
+
+    lines = gzip.decompress((d / "uwb_static_tripod.jsonl.gz").read_bytes()).splitlines(True)
+    half = len(lines) // 2
+    (d / "captures" / "tripod-1.jsonl.gz").write_bytes(gzip.compress(b"".join(lines[:half])))
+    man.write_text(text)
+    store = tmp_path / "store"
+    assert run_cli(["ingest", str(man), "--store", str(store)]) == 0
+    log = load_log(store)
+    assert len(log["sources"]["uwb_tripod"]["files"]) == 1
+    parts_before = sorted(p.name for p in (store / "data").rglob("*.parquet"))
+    (d / "captures" / "tripod-2.jsonl.gz").write_bytes(gzip.compress(b"".join(lines[half:])))
+    rep = ingest(man, store)
+    assert list(rep.added) == ["uwb_tripod"] and len(rep.unchanged["uwb_tripod"]) == 1
+    assert sum(len(v) for v in rep.unchanged.values()) == 5  # nothing else re-read
+    parts_after = sorted(p.name for p in (store / "data").rglob("*.parquet"))
+    assert set(parts_before) < set(parts_after) and len(parts_after) == 6
+    out_m, out_d = tmp_path / "mem", tmp_path / "dask"
+    assert run_cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out_m), "--quiet",
+                    "--no-compare", "--no-figures"]) == 0
+    assert run_cli(["fit", str(store / "campaign.toml"), "--engine", "dask", "--workers",
+                    "2", "--out", str(out_d), "--quiet", "--no-compare"]) == 0
+    t3m = (out_m / "tables" / "table3.md").read_text()
+    t3d = (out_d / "tables" / "table3.md").read_text()
+    assert t3m == t3d  # Table 3 at its printed precision
+    assert (out_m / "tables" / "table6.md").read_text() == \
+        (out_d / "tables" / "table6.md").read_text()
+    # per-sample errors stay on the workers; the static delta (one value per GT point) is
+    # computed on the client and written as in memory
+    from rtls_eval.io.results import slug
+
+    assert {p.name for p in (out_d / "errors").iterdir()} == {f"{slug('static case')}.parquet"}
+    # the Dask engine refuses a manifest that does not read a store
+    assert run_cli(["fit", str(man), "--engine", "dask", "--out", str(tmp_path / "x"),
+                    "--quiet"]) == 1
+
+
+@pytest.mark.slow
+def test_ten_million_samples_equal_the_in_memory_engine(client, tmp_path):
+    from rtls_eval.simulate import SimulationSettings, simulate_campaign
+
+    n_uwb = 7_700_000
+    man = simulate_campaign(tmp_path / "camp", fmt="parquet",
+                            settings=SimulationSettings(dwell_s=n_uwb / (2 * 11 * 50.0)))
+    rep = ingest(man, tmp_path / "store")
+    total = sum(rep.rows.values())
+    assert total >= 10_000_000
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mem = evaluate(man, compare=False, bootstrap=200).to_dict()
+        dk = evaluate_dask(rep.manifest, client=client, compare=False,
+                           bootstrap=200).to_dict()
+    worst = assert_same(mem, dk)
+    assert worst["pct_m"] < 1e-6 and math.isfinite(worst["ks"])
