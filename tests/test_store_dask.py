@@ -57,8 +57,9 @@ def assert_same(mem: dict, dk: dict) -> dict[str, float]:
             worst["pct_m"] = max(worst["pct_m"], d)
             assert d < 1e-4, (name, k, d)  # 0.1 mm
         if "bias_m" in a:
-            for u, v in zip(a["bias_m"] + sum(a["cov_m2"], []),
-                            b["bias_m"] + sum(b["cov_m2"], []), strict=True):
+            flat_a = [*a["bias_m"], *a["cov_m2"][0], *a["cov_m2"][1]]
+            flat_b = [*b["bias_m"], *b["cov_m2"][0], *b["cov_m2"][1]]
+            for u, v in zip(flat_a, flat_b, strict=True):
                 assert abs(u - v) <= 1e-9 * max(abs(u), 1e-12), name
         assert set(a["points"]) == set(b["points"]), name
         for p, pa in a["points"].items():
