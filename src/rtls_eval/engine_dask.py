@@ -139,7 +139,7 @@ def _align_part(df: pd.DataFrame, cfg: dict[str, Any]) -> tuple[pd.DataFrame,
 
 def _config_part(df: pd.DataFrame, cfg: dict[str, Any]) -> ErrorSummary:
     df, excl = _align_part(df, cfg)
-    return summarize(df["error_m"].to_numpy(), df["point"].to_numpy(),
+    return summarize(df["error_m"].to_numpy(), df["point"].array,
                      dx=df["dx_m"].to_numpy(), dy=df["dy_m"].to_numpy(),
                      px=df["x_m"].to_numpy(), py=df["y_m"].to_numpy(),
                      t=df["t_s"].to_numpy(), width=cfg["width"], floor=cfg["min_error_m"],
@@ -354,7 +354,8 @@ def evaluate_dask(
                              compare=compare, rng=config_rng(seed, c.name), say=say)
                         for c in configs)
         safety = safety_from(configs, camp.safety)
-    notes = []
+    notes = ["Dask engine: per-sample errors files and figures are not written (they need "
+             "every sample on one machine)"]
     if bootstrap and models and any(c.kind != "static" and c.scenario != "static"
                                     for c in configs):
         notes.append("Dask engine: no time-block bootstrap intervals for mobile "

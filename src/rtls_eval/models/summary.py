@@ -82,17 +82,36 @@ class Histogram:
 
     @classmethod
     def of(cls, v: np.ndarray, width: float) -> Histogram:
-        """Histogram of the values ``v`` [m]."""
-        b, c = np.unique(np.floor(v / width).astype(np.int64), return_counts=True)
-        return cls(width, b, c.astype(np.int64))
+        """Histogram of the values ``v`` [m] (a bincount over the values' bin range, or a
+        sort when that range is much wider than the sample)."""
+        b = np.floor(np.asarray(v, dtype=float) / width).astype(np.int64)
+        if b.size == 0:
+            return cls(width, np.empty(0, np.int64), np.empty(0, np.int64))
+        lo, hi = int(b.min()), int(b.max())
+        if hi - lo > 16 * b.size + 1_000_000:
+            u, c = np.unique(b, return_counts=True)
+            return cls(width, u, c.astype(np.int64))
+        dense = np.bincount(b - lo)
+        nz = np.flatnonzero(dense)
+        return cls(width, nz + lo, dense[nz].astype(np.int64))
 
     def __add__(self, o: Histogram) -> Histogram:
         if self.width != o.width:
             raise ValueError("histograms of different widths")
-        b = np.concatenate([self.bins, o.bins])
-        c = np.concatenate([self.counts, o.counts])
-        u, inv = np.unique(b, return_inverse=True)
-        return Histogram(self.width, u, np.bincount(inv, weights=c).astype(np.int64))
+        if not self.bins.size or not o.bins.size:
+            return self if o.bins.size == 0 else o
+        lo = int(min(self.bins[0], o.bins[0]))
+        hi = int(max(self.bins[-1], o.bins[-1]))
+        if hi - lo > 16 * (self.bins.size + o.bins.size) + 1_000_000:
+            b = np.concatenate([self.bins, o.bins])
+            c = np.concatenate([self.counts, o.counts])
+            u, inv = np.unique(b, return_inverse=True)
+            return Histogram(self.width, u, np.bincount(inv, weights=c).astype(np.int64))
+        dense = np.zeros(hi - lo + 1, dtype=np.int64)
+        dense[self.bins - lo] += self.counts  # bins are unique within a histogram
+        dense[o.bins - lo] += o.counts
+        nz = np.flatnonzero(dense)
+        return Histogram(self.width, nz + lo, dense[nz])
 
     @property
     def n(self) -> int:
@@ -176,7 +195,7 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
     ``point`` labels, error vectors (dx, dy), measured positions (px, py) [m] and times
     ``t`` [s] (per-point means: the static delta)."""
     pts: dict[str, tuple[Moments, Histogram]] = {}
-    if point is not None and len(point):
+    if point is not None and len(point):  # labels, or a pandas Categorical (fast)
         codes, names = _factorize(point)
         order = np.argsort(codes, kind="stable")
         bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
@@ -195,6 +214,15 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
 def _factorize(point: Any) -> tuple[np.ndarray, list[Any]]:
     import pandas as pd
 
+    if isinstance(point, pd.Series):
+        point = point.array
+    if isinstance(point, pd.Categorical):  # codes as they are: no string work
+        codes = np.asarray(point.codes)
+        used = np.flatnonzero(np.bincount(codes[codes >= 0],
+                                          minlength=len(point.categories)))
+        remap = np.full(len(point.categories), -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        return remap[codes], [point.categories[k] for k in used]
     codes, names = pd.factorize(point, sort=False)
     return np.asarray(codes), list(names)
 
