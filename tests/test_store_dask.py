@@ -153,6 +153,10 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
     from rtls_eval.io.results import slug
 
     assert {p.name for p in (out_d / "errors").iterdir()} == {f"{slug('static case')}.parquet"}
+    # the same figures, drawn from the histograms and a sample of positions
+    assert {p.name for p in (out_d / "figures").iterdir()} == {
+        f"{k}_{kind}.png" for k in ("cdf", "ccdf") for kind in ("static", "mobile", "delta")
+    } | {"scatter_static.png", "scatter_mobile.png", "model_checks.png", "percentiles.png"}
     # the Dask engine refuses a manifest that does not read a store
     assert run_cli(["fit", str(man), "--engine", "dask", "--out", str(tmp_path / "x"),
                     "--quiet"]) == 1

@@ -176,7 +176,6 @@ def fit(
                                    models=models, levels=lv, bootstrap=bootstrap,
                                    bootstrap_method=bootstrap_method, compare=compare,
                                    seed=seed, progress=say)
-            figures = False  # figures need the per-sample errors
         elif engine == "memory":
             result = evaluate(manifest, models=models, levels=lv, bootstrap=bootstrap,
                               bootstrap_method=bootstrap_method, compare=compare, seed=seed,

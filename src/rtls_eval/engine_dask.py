@@ -56,6 +56,9 @@ from rtls_eval.pipeline import (
 
 Progress = Callable[..., None]
 
+#: Positions kept per partition for the scatter figures (every sample is in the statistics).
+SAMPLE_PER_PART = 2000
+
 
 @dataclass(frozen=True)
 class DistributedConfigurationResult(ConfigurationResult):
@@ -73,6 +76,11 @@ class DistributedConfigurationResult(ConfigurationResult):
     def sorted_m(self) -> np.ndarray:
         """Not kept by the distributed engine."""
         return self.values_m
+
+    def order_stats(self, ranks: Any) -> np.ndarray:
+        """Sorted values at ``ranks`` from the histogram (bin centres, within 1 bin)."""
+        assert self.summary is not None
+        return self.summary.hist.order_statistic(np.asarray(ranks, dtype=np.int64))
 
     def experimental_percentile(self, level: float) -> float:
         """Percentile from the merged histogram (within its bin width)."""
@@ -139,6 +147,13 @@ def _align_part(df: pd.DataFrame, cfg: dict[str, Any]) -> tuple[pd.DataFrame,
 
 def _config_part(df: pd.DataFrame, cfg: dict[str, Any]) -> ErrorSummary:
     df, excl = _align_part(df, cfg)
+    k = np.linspace(0, len(df) - 1, min(len(df), SAMPLE_PER_PART)).astype(np.int64)
+    return replace(_summarize_part(df, cfg, excl),
+                   sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
+
+
+def _summarize_part(df: pd.DataFrame, cfg: dict[str, Any], excl: dict[str, int]
+                    ) -> ErrorSummary:
     return summarize(df["error_m"].to_numpy(), df["point"].array,
                      dx=df["dx_m"].to_numpy(), dy=df["dy_m"].to_numpy(),
                      px=df["x_m"].to_numpy(), py=df["y_m"].to_numpy(),
@@ -354,8 +369,8 @@ def evaluate_dask(
                              compare=compare, rng=config_rng(seed, c.name), say=say)
                         for c in configs)
         safety = safety_from(configs, camp.safety)
-    notes = ["Dask engine: per-sample errors files and figures are not written (they need "
-             "every sample on one machine)"]
+    notes = ["Dask engine: no per-sample errors files (the samples stay on the workers); "
+             "figures drawn from the histograms and a sample of positions"]
     if bootstrap and models and any(c.kind != "static" and c.scenario != "static"
                                     for c in configs):
         notes.append("Dask engine: no time-block bootstrap intervals for mobile "
@@ -386,10 +401,11 @@ def _result(name: str, label: str, kind: str, system: str, s: ErrorSummary,
                       f"the site's extent ({extent:.3g} m); is a length_unit wrong?",
                       InputWarning, stacklevel=2)
     pts = {p: summary_stats(m, h) for p, (m, h) in _ordered(s.points, order).items()}
+    data = s.sample if s.sample is not None else pd.DataFrame(columns=["t_s", "x_m", "y_m"])
     return DistributedConfigurationResult(
         name=name, label=label, kind=kind, system=system, n=s.total.n,
         excluded={**skipped, **s.excluded}, stats=stats, points=pts,
-        data=pd.DataFrame(), scenario=scenario or kind, min_error_m=min_error_m, summary=s)
+        data=data, scenario=scenario or kind, min_error_m=min_error_m, summary=s)
 
 
 def _static_delta(de: Any, a: ErrorSummary, b: ErrorSummary, order: list[str]

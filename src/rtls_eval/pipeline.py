@@ -105,6 +105,11 @@ class ConfigurationResult:
         """Error magnitudes sorted ascending [m] (computed once; for CDFs and QQ plots)."""
         return np.sort(self.values_m)
 
+    def order_stats(self, ranks: Any) -> np.ndarray:
+        """Sorted error magnitudes at 0-based ``ranks`` [m] (what the figures draw; the
+        Dask engine answers from its histogram)."""
+        return self.sorted_m[np.asarray(ranks, dtype=np.int64)]
+
     def to_dict(self) -> dict[str, Any]:
         """The configuration's entry of results.json."""
         s = self.stats

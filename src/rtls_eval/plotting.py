@@ -45,12 +45,13 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     ax = _ax(ax)
     for i, c in enumerate(configs):
         col = CYCLE[i % len(CYCLE)]
-        x = c.sorted_m * 100
-        f = np.arange(1, x.size + 1) / x.size
-        if x.size > 4000:  # draw the ECDF at 4000 ranks (the extremes included)
-            k = np.unique(np.concatenate([np.linspace(0, x.size - 1, 4000).astype(int),
-                                          np.arange(max(0, x.size - 50), x.size)]))
-            x, f = x[k], f[k]
+        n = c.n
+        k = np.arange(n)
+        if n > 4000:  # draw the ECDF at 4000 ranks (the extremes included)
+            k = np.unique(np.concatenate([np.linspace(0, n - 1, 4000).astype(int),
+                                          np.arange(max(0, n - 50), n)]))
+        x = c.order_stats(k) * 100
+        f = (k + 1) / n
         ax.step(x, 1 - f if ccdf else f, where="post", color=col, lw=1.6,
                 label=f"{_title(c)}, n = {c.n}")
         if model and c.gamma is not None:
@@ -119,11 +120,11 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     """Empirical quantiles against the fitted Gamma model's quantiles."""
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
-    x = c.sorted_m
-    q = (np.arange(1, x.size + 1) - 0.5) / x.size
-    idx = np.unique(np.linspace(0, x.size - 1, min(n_max, x.size)).astype(int))
-    mq = c.gamma.ppf(q[idx]) * 100
-    ax.plot(mq, x[idx] * 100, ".", ms=3, label="data")
+    n = c.n
+    idx = np.unique(np.linspace(0, n - 1, min(n_max, n)).astype(int))
+    x = c.order_stats(idx)
+    mq = c.gamma.ppf((idx + 0.5) / n) * 100
+    ax.plot(mq, x * 100, ".", ms=3, label="data")
     lim = [0, max(mq.max(), x[-1] * 100) * 1.05]
     ax.plot(lim, lim, "k--", lw=1, label="y = x")
     ax.set_xlabel("Gamma model quantile [cm]")
@@ -139,10 +140,10 @@ def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     mean squared vertical distance of this plot from the diagonal)."""
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
-    x = c.sorted_m
-    f = np.arange(1, x.size + 1) / x.size
-    idx = np.unique(np.linspace(0, x.size - 1, min(n_max, x.size)).astype(int))
-    ax.plot(c.gamma.cdf(x[idx]), f[idx], ".", ms=3, label=f"data (GOF {c.gamma.gof_mse:.1e})")
+    n = c.n
+    idx = np.unique(np.linspace(0, n - 1, min(n_max, n)).astype(int))
+    ax.plot(c.gamma.cdf(c.order_stats(idx)), (idx + 1) / n, ".", ms=3,
+            label=f"data (GOF {c.gamma.gof_mse:.1e})")
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="y = x")
     ax.set_xlabel("Gamma model CDF")
     ax.set_ylabel("empirical CDF")

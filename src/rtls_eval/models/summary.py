@@ -30,6 +30,8 @@ from scipy import special
 
 from rtls_eval.metrics import PERCENTILES, SummaryStats
 
+#: Positions an :class:`ErrorSummary` keeps for figures (evenly thinned when merged).
+MAX_SAMPLE = 20_000
 #: Default histogram bin width [m].
 DEFAULT_WIDTH_M = 1e-6
 
@@ -145,6 +147,7 @@ class ErrorSummary:
     hist: Histogram
     points: dict[str, tuple[Moments, Histogram]]
     excluded: dict[str, int] = field(default_factory=dict)
+    sample: Any = field(default=None, repr=False)  # a few positions, for figures
 
     def __add__(self, o: ErrorSummary) -> ErrorSummary:
         pts = dict(self.points)
@@ -157,7 +160,16 @@ class ErrorSummary:
         ex = dict(self.excluded)
         for k, v in o.excluded.items():
             ex[k] = ex.get(k, 0) + v
-        return ErrorSummary(self.total + o.total, self.hist + o.hist, pts, ex)
+        sample = self.sample
+        if o.sample is not None:
+            import pandas as pd
+
+            sample = o.sample if sample is None else pd.concat([sample, o.sample],
+                                                               ignore_index=True)
+            if len(sample) > MAX_SAMPLE:
+                keep = np.linspace(0, len(sample) - 1, MAX_SAMPLE).astype(np.int64)
+                sample = sample.iloc[keep].reset_index(drop=True)
+        return ErrorSummary(self.total + o.total, self.hist + o.hist, pts, ex, sample)
 
 
 def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
