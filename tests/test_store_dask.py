@@ -1,7 +1,7 @@
 """Parquet store (rtls-eval ingest) and the Dask engine on a real LocalCluster.
 
 The engine must give the in-memory engine's results: exact fields (counts, moments, RMSE,
-bias, covariance, the Gamma MLE and its standard errors, skewness, the GT-point bootstrap
+bias, covariance, the Gamma MLE and its standard errors, skewness, the bootstrap
 intervals) to 1e-9 relative; percentiles within 0.1 mm; the paper's GOF and KS within
 1e-5 (and within the bound of the histogram, rtls_eval.models.summary.gof_error_bound).
 """
@@ -77,12 +77,11 @@ def assert_same(mem: dict, dk: dict) -> dict[str, float]:
         assert abs(ga["ks"] - gb["ks"]) <= bound + 1 / a["n"], name
         for k in ("cvm", "ad"):  # sums over n terms: n times the per-term bound
             assert abs(ga[k] - gb[k]) <= a["n"] * bound, (name, k)
-        if a["kind"] == "static" or a.get("scenario") == "static":
-            for k in ("shape", "scale", "q90", "q999"):
-                for u, v in zip(ga["ci"][k], gb["ci"][k], strict=True):
-                    assert rel(u, v) < 1e-9, (name, "ci", k)
-        else:
-            assert "ci" not in gb  # time blocks need the series: documented
+        # GT-point blocks from per-point sums; time blocks from the gathered series
+        for k in ("shape", "scale", "q90", "q999"):
+            for u, v in zip(ga["ci"][k], gb["ci"][k], strict=True):
+                assert rel(u, v) < 1e-9, (name, "ci", k)
+        assert ga["ci"]["n_blocks"] == gb["ci"]["n_blocks"], name
         for lv, pa in a["percentiles"].items():
             assert abs(pa["experimental_m"] - b["percentiles"][lv]["experimental_m"]) < 1e-4
             assert rel(pa["estimated_m"], b["percentiles"][lv]["estimated_m"]) < 1e-9

@@ -14,12 +14,14 @@ The same pipeline as :func:`rtls_eval.pipeline.evaluate`, on a Parquet store
 - the client fits the Gamma models from the merged sufficient statistics (exact), the
   GT-point block bootstrap from per-point sufficient statistics (exact, the same random
   draws as in memory), and the percentiles, GOF and model comparison from the histogram
-  (bounds in :mod:`rtls_eval.models.summary`).
+  (bounds in :mod:`rtls_eval.models.summary`). The time-block bootstrap of a mobile
+  configuration needs its series in time order: up to ``series_limit`` samples (16 bytes
+  each) it comes to the client and the interval equals the in-memory one; above, there is
+  no interval and a warning says so.
 
-Not computed (the per-sample series would have to travel): the time-block bootstrap of
-mobile configurations and of the mobile delta (their ``gamma.ci`` is absent) and
-``tau_int`` of the static intervals; per-sample errors files and figures are not written.
-Memory per worker is one partition and its summary.
+Not written: the per-sample errors files (the samples stay on the workers); ``tau_int`` of
+the static intervals is not computed. The figures are drawn from the histograms and a
+sample of positions. Memory per worker is one partition and its summary.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ Progress = Callable[..., None]
 
 #: Positions kept per partition for the scatter figures (every sample is in the statistics).
 SAMPLE_PER_PART = 2000
+#: Largest mobile configuration whose error series comes to the client [samples].
+SERIES_LIMIT = 50_000_000
 
 
 @dataclass(frozen=True)
@@ -148,8 +152,16 @@ def _align_part(df: pd.DataFrame, cfg: dict[str, Any]) -> tuple[pd.DataFrame,
 def _config_part(df: pd.DataFrame, cfg: dict[str, Any]) -> ErrorSummary:
     df, excl = _align_part(df, cfg)
     k = np.linspace(0, len(df) - 1, min(len(df), SAMPLE_PER_PART)).astype(np.int64)
-    return replace(_summarize_part(df, cfg, excl),
-                   sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
+    out = replace(_summarize_part(df, cfg, excl),
+                  sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
+    if cfg["kind"] == "mobile" and cfg["series_limit"]:
+        out = _with_series(out, df["t_s"].to_numpy(), df["error_m"].to_numpy(),
+                           cfg["series_limit"])
+    return out
+
+
+def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int) -> ErrorSummary:
+    return replace(s, series=(t, e) if e.size <= limit else None, series_limit=limit)
 
 
 def _summarize_part(df: pd.DataFrame, cfg: dict[str, Any], excl: dict[str, int]
@@ -198,8 +210,11 @@ def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], cfg_a: dict[s
         n = int((code == c).sum())
         if n:
             excl[reason] = n
-    return summarize(d, b["point"].to_numpy()[ok], t=tb[ok], width=de["width"],
-                     floor=de["min_error_m"], excluded=excl)
+    out = summarize(d, b["point"].to_numpy()[ok], t=tb[ok], width=de["width"],
+                    floor=de["min_error_m"], excluded=excl)
+    if de["series_limit"]:
+        out = _with_series(out, tb[ok], d, de["series_limit"])
+    return out
 
 
 def _a_span(parts: Sequence[str], cfg_a: dict[str, Any]) -> tuple[float, float]:
@@ -240,6 +255,7 @@ def evaluate_dask(
     compare: bool = True,
     seed: int = 0,
     width_m: float = DEFAULT_WIDTH_M,
+    series_limit: int = SERIES_LIMIT,
     progress: Progress | None = None,
 ) -> CampaignResult:
     """Evaluate a store campaign on a Dask cluster (see the module notes).
@@ -258,6 +274,10 @@ def evaluate_dask(
     width_m
         Histogram bin width [m] (percentiles within it; GOF bound in
         :func:`rtls_eval.models.summary.gof_error_bound`).
+    series_limit
+        A mobile configuration (or mobile delta) of at most this many samples brings its
+        error series (16 bytes a sample) to the client for the time-block bootstrap, which
+        then equals the in-memory one; above it, no interval (a warning says so).
 
     Returns
     -------
@@ -306,7 +326,9 @@ def evaluate_dask(
         cfgs[mo.name] = {"kind": "mobile", "source": src_spec(mo.source, mo.window),
                          "route": route_of(mo, points) if mo.route is not None else None,
                          "trajectory": traj, "max_gap_s": mo.max_gap_s, "points": points,
-                         "width": width_m, "min_error_m": mo.min_error_m, "spec": mo}
+                         "width": width_m, "min_error_m": mo.min_error_m,
+                         "series_limit": series_limit if bootstrap and models else 0,
+                         "spec": mo}
 
     own = None
     if client is None:
@@ -329,7 +351,8 @@ def evaluate_dask(
             a_parts = parts[ca["spec"].source]
             span = _a_span(a_parts, wa)
             d = {"max_gap_s": de.max_gap_s, "a_id": de.a_id, "b_id": de.b_id, "a_span": span,
-                 "width": width_m, "min_error_m": de.min_error_m}
+                 "width": width_m, "min_error_m": de.min_error_m,
+                 "series_limit": series_limit if bootstrap and models else 0}
             ddf = dd.read_parquet(parts[cb["spec"].source], split_row_groups=False)
             graphs[de.name] = _tree_sum([delayed(_mobile_delta_part)(p, a_parts, wa, wb, d)
                                          for p in ddf.to_delayed()])
@@ -371,10 +394,12 @@ def evaluate_dask(
         safety = safety_from(configs, camp.safety)
     notes = ["Dask engine: no per-sample errors files (the samples stay on the workers); "
              "figures drawn from the histograms and a sample of positions"]
-    if bootstrap and models and any(c.kind != "static" and c.scenario != "static"
-                                    for c in configs):
-        notes.append("Dask engine: no time-block bootstrap intervals for mobile "
-                     "configurations (they need the per-sample series)")
+    if bootstrap and models:
+        for c in configs:
+            if c.scenario == "mobile" and c.ci is None:
+                notes.append(f"Dask engine: no time-block bootstrap interval for {c.name!r} "
+                             f"({c.n:,} samples; the series comes to the client up to "
+                             f"series_limit = {series_limit:,})")
     return CampaignResult(campaign=camp, points=points, configurations=configs,
                           sources=metas, warnings=tuple(notes), safety=safety)
 
@@ -433,7 +458,7 @@ def _fit(cfg: ConfigurationResult, *, levels: tuple[float, ...], bootstrap: int,
          compare: bool, rng: np.random.Generator, say: Progress) -> ConfigurationResult:
     """fit_configuration on a summary."""
     from rtls_eval.exceptions import FitError
-    from rtls_eval.models.bootstrap import bootstrap_blocks
+    from rtls_eval.models.bootstrap import bootstrap_blocks, bootstrap_gamma
     from rtls_eval.models.compare import compare_models
     from rtls_eval.models.gamma import GammaSuffStats, fit_from_stats
     from rtls_eval.pipeline import fit_configuration
@@ -456,7 +481,18 @@ def _fit(cfg: ConfigurationResult, *, levels: tuple[float, ...], bootstrap: int,
     extra.update(skewness_sample=skewness(m), n_floored=m.n_floored, min_error=cfg.min_error_m)
     g = replace(g, **extra)
     ci = None
-    if bootstrap > 0 and (cfg.kind == "static" or method == "iid"):
+    if bootstrap > 0 and s.series is not None:
+        # the series in the in-memory engine's order (time, stably): the same interval
+        order = np.argsort(s.series[0], kind="stable")
+        vv = s.series[1][order]
+        if cfg.min_error_m:
+            vv = np.maximum(vv, cfg.min_error_m)
+        try:
+            ci = bootstrap_gamma(vv, blocks=None, method=method, n_resamples=bootstrap,
+                                 rng=rng)
+        except FitError:
+            ci = None
+    elif bootstrap > 0 and (cfg.kind == "static" or method == "iid"):
         if method == "iid":
             ci = None  # the iid resampling needs the values
         else:

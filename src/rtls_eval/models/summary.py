@@ -148,6 +148,10 @@ class ErrorSummary:
     points: dict[str, tuple[Moments, Histogram]]
     excluded: dict[str, int] = field(default_factory=dict)
     sample: Any = field(default=None, repr=False)  # a few positions, for figures
+    #: (t, e) of every sample, for the time-block bootstrap of mobile configurations;
+    #: None when not collected or over the limit (``series_dropped`` then says why).
+    series: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    series_limit: int = 0
 
     def __add__(self, o: ErrorSummary) -> ErrorSummary:
         pts = dict(self.points)
@@ -169,7 +173,14 @@ class ErrorSummary:
             if len(sample) > MAX_SAMPLE:
                 keep = np.linspace(0, len(sample) - 1, MAX_SAMPLE).astype(np.int64)
                 sample = sample.iloc[keep].reset_index(drop=True)
-        return ErrorSummary(self.total + o.total, self.hist + o.hist, pts, ex, sample)
+        series = None
+        limit = max(self.series_limit, o.series_limit)
+        if self.series is not None and o.series is not None:
+            if self.total.n + o.total.n <= limit:
+                series = (np.concatenate([self.series[0], o.series[0]]),
+                          np.concatenate([self.series[1], o.series[1]]))
+        return ErrorSummary(self.total + o.total, self.hist + o.hist, pts, ex, sample,
+                            series, limit)
 
 
 def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
