@@ -349,13 +349,14 @@ class Monitor:
             return
         self.stats.connects += 1
         self.stats.connected = True
+        self.stats.last_error = None
         client.subscribe([(t, 1) for t in (*self.uwb_topics, *self.cv_topics)])
 
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
                        properties: Any = None) -> None:
         self.stats.connected = False
-        if rc.is_failure:
-            self.stats.last_error = f"connection lost: {rc}"
+        if rc.is_failure and not (self.stats.last_error or "").startswith("broker refused"):
+            self.stats.last_error = f"connection lost: {rc}"  # a refusal's reason is kept
 
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         t_rx = time.time()

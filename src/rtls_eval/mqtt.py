@@ -239,6 +239,7 @@ class Recorder:
             return
         self.stats.connects += 1
         self.stats.connected = True
+        self.stats.last_error = None
         self.stats.session_present = bool(getattr(flags, "session_present", False))
         client.subscribe([(t, self.qos) for t in self.topics])
 
@@ -247,8 +248,8 @@ class Recorder:
         if self.stats.connected:
             self.stats.disconnects += 1
         self.stats.connected = False
-        if rc.is_failure:
-            self.stats.last_error = f"connection lost: {rc}"
+        if rc.is_failure and not (self.stats.last_error or "").startswith("broker refused"):
+            self.stats.last_error = f"connection lost: {rc}"  # a refusal's reason is kept
 
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         line, is_json = capture_line(time.time(), msg.topic, msg.qos, bool(msg.retain),
