@@ -142,6 +142,12 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
                     "--no-compare", "--no-figures"]) == 0
     assert run_cli(["fit", str(store / "campaign.toml"), "--engine", "dask", "--workers",
                     "2", "--out", str(out_d), "--quiet", "--no-compare"]) == 0
+    # the glob source, read in memory, is the original single file
+    out_g = tmp_path / "glob"
+    assert run_cli(["fit", str(man), "--out", str(out_g), "--quiet", "--no-compare",
+                    "--no-figures"]) == 0
+    assert (out_g / "tables" / "table3.md").read_text().split("\n", 1)[1] == \
+        (out_m / "tables" / "table3.md").read_text().split("\n", 1)[1]
     t3m = (out_m / "tables" / "table3.md").read_text()
     t3d = (out_d / "tables" / "table3.md").read_text()
     assert t3m == t3d  # Table 3 at its printed precision
