@@ -71,7 +71,8 @@ def record(
     fsync_interval: Annotated[float, typer.Option(
         help="Seconds between fsyncs of the capture (0: every message).")] = 1.0,
     duration: Annotated[float | None, typer.Option(help="Stop after SECONDS.")] = None,
-    count: Annotated[int | None, typer.Option(help="Stop after N messages.")] = None,
+    count: Annotated[int | None, typer.Option(
+        help="Stop after N messages (a few in flight may follow).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live status.")] = False,
     username: Username = None, password: Password = None, cafile: CaFile = None,
     cert: CertFile = None, key: KeyFile = None,

@@ -201,7 +201,8 @@ class Recorder:
     fsync_interval
         Seconds between ``fsync`` of the capture (0: after every message).
     max_count
-        Stop after this many messages.
+        Stop after this many messages (messages already on their way when it is reached
+        are written too: they are acknowledged either way).
     """
 
     def __init__(self, cfg: BrokerConfig, topics: Sequence[str], out: str | Path, *,
@@ -255,8 +256,10 @@ class Recorder:
         line, is_json = capture_line(time.time(), msg.topic, msg.qos, bool(msg.retain),
                                      msg.payload)
         with self._lock:
-            if self._fd < 0 or self.done.is_set():
-                return  # stopping: not acknowledged in spirit, the broker will resend
+            if self._fd < 0:  # only after the network thread ended: cannot happen
+                return
+            # Written even while stopping: paho acknowledges every message delivered to
+            # this callback, so a message not written here would be lost.
             view = memoryview(line)
             while view:
                 view = view[os.write(self._fd, view):]
