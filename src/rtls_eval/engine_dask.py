@@ -286,8 +286,13 @@ def evaluate_dask(
         and tables as the in-memory engine (exact fields equal to rounding; approximate
         ones within their bound).
     """
-    import dask.dataframe as dd
-    from dask import delayed
+    try:
+        import dask.dataframe as dd
+        import distributed  # noqa: F401
+        from dask import delayed
+    except ImportError as exc:
+        raise RtlsEvalError(f"the Dask engine needs dask and distributed ({exc}): "
+                            "pip install 'rtls-eval[dask]'") from None
 
     from rtls_eval.io.groundtruth import read_points, read_trajectory, read_windows
     from rtls_eval.pipeline import route_of
