@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import orjson
 
-from rtls_eval.mqtt import BrokerConfig, BrokerError, make_client
+from rtls_eval.mqtt import BrokerConfig, ConnectionStats, Subscriber
 from rtls_eval.safety import (
     HAZARD,
     NOMINAL,
@@ -273,26 +273,17 @@ def cv_frame(payload: bytes, topic: str) -> tuple[str, float, list[tuple[str, fl
 
 
 @dataclass
-class MonitorStats:
+class MonitorStats(ConnectionStats):
     """Live counters of a monitor."""
 
     uwb_messages: int = 0
     cv_messages: int = 0
     malformed: int = 0
     alerts: int = 0
-    connects: int = 0
-    connected: bool = False
-    last_error: str | None = None
-    started: float = field(default_factory=time.monotonic)
     processing_s: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
 
-    @property
-    def reconnects(self) -> int:
-        """Connections after the first."""
-        return max(0, self.connects - 1)
 
-
-class Monitor:
+class Monitor(Subscriber):
     """Subscribe to UWB and CV topics, classify, publish alerts and a status.
 
     Parameters
@@ -320,7 +311,6 @@ class Monitor:
                  uwb_length_factor: float = 1e-3) -> None:
         from rtls_eval.io.captures import topic_matches
 
-        self.cfg = cfg
         self.engine = engine
         self.uwb_topics = list(uwb_topics)
         self.cv_topics = list(cv_topics)
@@ -328,35 +318,14 @@ class Monitor:
         self.status_topic = alerts_topic.rstrip("/") + "/status"
         self.status_interval = status_interval
         self.lf = uwb_length_factor
-        self.stats = MonitorStats()
-        self.done = threading.Event()
+        self.stats: MonitorStats = MonitorStats()
         self.lock = threading.Lock()
         self._match = topic_matches
         cid = client_id or (f"rtls-eval-monitor-{threading.get_ident()}"
                             if not persistent_session else "rtls-eval-monitor")
-        self._client = make_client(cfg, cid, clean_session=not persistent_session)
-        self._client.on_connect = self._on_connect
-        self._client.on_disconnect = self._on_disconnect
-        self._client.on_message = self._on_message
-        self._thread: threading.Thread | None = None
-
-    def _on_connect(self, client: Any, userdata: Any, flags: Any, rc: Any,
-                    properties: Any = None) -> None:
-        if rc.is_failure:
-            self.stats.last_error = f"broker refused the connection: {rc}"
-            if str(rc).lower().startswith(("not authorized", "bad user")):
-                self.done.set()
-            return
-        self.stats.connects += 1
-        self.stats.connected = True
-        self.stats.last_error = None
-        client.subscribe([(t, 1) for t in (*self.uwb_topics, *self.cv_topics)])
-
-    def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
-                       properties: Any = None) -> None:
-        self.stats.connected = False
-        if rc.is_failure and not (self.stats.last_error or "").startswith("broker refused"):
-            self.stats.last_error = f"connection lost: {rc}"  # a refusal's reason is kept
+        super().__init__(cfg, cid, [(t, 1) for t in (*self.uwb_topics, *self.cv_topics)],
+                         clean_session=not persistent_session,
+                         thread_name="rtls-eval-monitor")
 
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         t_rx = time.time()
@@ -387,19 +356,7 @@ class Monitor:
 
     def start(self) -> None:
         """Connect in the background (retried until it works)."""
-        self._client.connect_async(self.cfg.host, self.cfg.port, keepalive=self.cfg.keepalive)
-
-        def loop() -> None:
-            while not self.done.is_set():
-                try:
-                    self._client.loop_forever(retry_first_connection=True)
-                    return
-                except OSError as exc:
-                    self.stats.last_error = f"cannot connect: {exc}"
-                    self.done.wait(1.0)
-
-        self._thread = threading.Thread(target=loop, name="rtls-eval-monitor", daemon=True)
-        self._thread.start()
+        self._start_network()
 
     def publish_status(self) -> dict[str, Any]:
         """Publish (and return) one status message."""
@@ -420,10 +377,7 @@ class Monitor:
 
     def stop(self) -> None:
         """Disconnect and wait for the network thread."""
-        self.done.set()
-        self._client.disconnect()
-        if self._thread is not None:
-            self._thread.join(timeout=10.0)
+        self._stop_network()
 
     def run(self, *, duration: float | None = None,
             on_status: Callable[[dict[str, Any]], None] | None = None) -> MonitorStats:
@@ -450,6 +404,5 @@ class Monitor:
             pass
         finally:
             self.stop()
-        if self.stats.connects == 0 and self.stats.last_error:
-            raise BrokerError(f"{self.cfg.describe()}: {self.stats.last_error}")
+        self._check_connected_once()
         return self.stats

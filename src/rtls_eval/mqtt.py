@@ -23,7 +23,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -161,19 +161,15 @@ def default_client_id(kind: str, out: str | Path | None = None) -> str:
 
 
 @dataclass
-class RecordStats:
-    """Live counters of a recording (read by the status display)."""
+class ConnectionStats:
+    """Connection counters of a :class:`Subscriber` (read by status displays)."""
 
-    messages: int = 0
-    bytes: int = 0
-    per_topic: dict[str, int] = field(default_factory=dict)
     connects: int = 0
     disconnects: int = 0
     connected: bool = False
     session_present: bool = False
-    non_json: int = 0
-    started: float = field(default_factory=time.monotonic)
     last_error: str | None = None
+    started: float = field(default_factory=time.monotonic)
 
     @property
     def reconnects(self) -> int:
@@ -181,7 +177,96 @@ class RecordStats:
         return max(0, self.connects - 1)
 
 
-class Recorder:
+@dataclass
+class RecordStats(ConnectionStats):
+    """Live counters of a recording."""
+
+    messages: int = 0
+    bytes: int = 0
+    per_topic: dict[str, int] = field(default_factory=dict)
+    non_json: int = 0
+
+
+class Subscriber:
+    """A paho client subscribed to ``subscriptions`` on a network thread of its own.
+
+    paho's ``loop_forever`` runs in a thread of ours, not ``loop_start``: without
+    loop_start's wake-up socket pair every PUBACK costs two system calls less (about 1.4x
+    the message rate on loopback). paho reconnects with the configured backoff and the
+    subscriptions are renewed on every connection; refused credentials stop it.
+    Subclasses set ``stats`` (a :class:`ConnectionStats`) and define ``_on_message``.
+    """
+
+    stats: ConnectionStats
+
+    def __init__(self, cfg: BrokerConfig, client_id: str, subscriptions: list[tuple[str, int]],
+                 *, clean_session: bool, thread_name: str) -> None:
+        self.cfg = cfg
+        self.subscriptions = subscriptions
+        self.done = threading.Event()
+        self._thread_name = thread_name
+        self._thread: threading.Thread | None = None
+        self._client = make_client(cfg, client_id, clean_session=clean_session)
+        self._client.on_connect = self._on_connect
+        self._client.on_disconnect = self._on_disconnect
+        self._client.on_message = self._on_message
+
+    def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
+        raise NotImplementedError
+
+    def _on_connect(self, client: Any, userdata: Any, flags: Any, rc: Any,
+                    properties: Any = None) -> None:
+        if rc.is_failure:
+            self.stats.last_error = f"broker refused the connection: {rc}"
+            if str(rc).lower().startswith(("not authorized", "bad user")):
+                self.done.set()  # retrying will not help
+            return
+        self.stats.connects += 1
+        self.stats.connected = True
+        self.stats.last_error = None
+        self.stats.session_present = bool(getattr(flags, "session_present", False))
+        client.subscribe(self.subscriptions)
+
+    def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
+                       properties: Any = None) -> None:
+        if self.stats.connected:
+            self.stats.disconnects += 1
+        self.stats.connected = False
+        if rc.is_failure and not (self.stats.last_error or "").startswith("broker refused"):
+            self.stats.last_error = f"connection lost: {rc}"  # a refusal's reason is kept
+
+    def _start_network(self) -> None:
+        """Connect in the background (retried until it works)."""
+        self._client.connect_async(self.cfg.host, self.cfg.port, keepalive=self.cfg.keepalive)
+        self._thread = threading.Thread(target=self._loop, name=self._thread_name,
+                                        daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self.done.is_set():
+            try:
+                self._client.loop_forever(retry_first_connection=True)
+                return  # disconnect() was called
+            except OSError as exc:  # e.g. DNS failure: keep trying like a lost broker
+                self.stats.last_error = f"cannot connect: {exc}"
+                self.done.wait(1.0)
+
+    def _stop_network(self) -> None:
+        """Disconnect and wait for the network thread."""
+        self.done.set()
+        try:
+            self._client.disconnect()
+        finally:
+            if self._thread is not None:
+                self._thread.join(timeout=10.0)
+
+    def _check_connected_once(self) -> None:
+        """Raise :class:`BrokerError` if the broker was never reached."""
+        if self.stats.connects == 0 and self.stats.last_error:
+            raise BrokerError(f"{self.cfg.describe()}: {self.stats.last_error}")
+
+
+class Recorder(Subscriber):
     """Subscribe to topics and append every message to a ``jsonl`` capture.
 
     Parameters
@@ -212,46 +297,20 @@ class Recorder:
             raise InputError("no topic to record: give --topic at least once", field="topic")
         if qos not in (0, 1, 2):
             raise InputError(f"QoS must be 0, 1 or 2, got {qos}", field="qos")
-        self.cfg = cfg
         self.topics = list(topics)
         self.out = Path(out)
         self.qos = qos
         self.client_id = client_id or default_client_id("record", out)
         self.fsync_interval = fsync_interval
         self.max_count = max_count
-        self.stats = RecordStats()
-        self.done = threading.Event()
+        self.stats: RecordStats = RecordStats()
         self._lock = threading.Lock()
         self._fd = -1
         self._last_sync = time.monotonic()
-        self._thread: threading.Thread | None = None
-        self._client = make_client(cfg, self.client_id, clean_session=clean_session)
-        self._client.on_connect = self._on_connect
-        self._client.on_disconnect = self._on_disconnect
-        self._client.on_message = self._on_message
+        super().__init__(cfg, self.client_id, [(t, qos) for t in self.topics],
+                         clean_session=clean_session, thread_name="rtls-eval-record")
 
-    # paho callbacks (network thread) ------------------------------------------------
-    def _on_connect(self, client: Any, userdata: Any, flags: Any, rc: Any,
-                    properties: Any = None) -> None:
-        if rc.is_failure:
-            self.stats.last_error = f"broker refused the connection: {rc}"
-            if str(rc).lower().startswith(("not authorized", "bad user")):
-                self.done.set()  # retrying will not help
-            return
-        self.stats.connects += 1
-        self.stats.connected = True
-        self.stats.last_error = None
-        self.stats.session_present = bool(getattr(flags, "session_present", False))
-        client.subscribe([(t, self.qos) for t in self.topics])
-
-    def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
-                       properties: Any = None) -> None:
-        if self.stats.connected:
-            self.stats.disconnects += 1
-        self.stats.connected = False
-        if rc.is_failure and not (self.stats.last_error or "").startswith("broker refused"):
-            self.stats.last_error = f"connection lost: {rc}"  # a refusal's reason is kept
-
+    # paho callback (network thread) ------------------------------------------------------
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         line, is_json = capture_line(time.time(), msg.topic, msg.qos, bool(msg.retain),
                                      msg.payload)
@@ -279,22 +338,7 @@ class Recorder:
         """Open the capture and connect (in the background; retried until it works)."""
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self._fd = os.open(self.out, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-        self._client.connect_async(self.cfg.host, self.cfg.port, keepalive=self.cfg.keepalive)
-        # paho's loop_forever in a thread of ours, not loop_start: without loop_start's
-        # wake-up socket pair every PUBACK costs two system calls less (about 1.4x the
-        # message rate on loopback). It reconnects with the configured backoff.
-        self._thread = threading.Thread(target=self._loop, name="rtls-eval-record",
-                                        daemon=True)
-        self._thread.start()
-
-    def _loop(self) -> None:
-        while not self.done.is_set():
-            try:
-                self._client.loop_forever(retry_first_connection=True)
-                return  # disconnect() was called
-            except OSError as exc:  # e.g. DNS failure: keep trying like a lost broker
-                self.stats.last_error = f"cannot connect: {exc}"
-                self.done.wait(1.0)
+        self._start_network()
 
     def tick(self) -> None:
         """Periodic work of the controlling thread: ``fsync`` every ``fsync_interval``."""
@@ -308,12 +352,9 @@ class Recorder:
 
     def stop(self) -> None:
         """Disconnect (the session stays on the broker), sync and close the capture."""
-        self.done.set()
         try:
-            self._client.disconnect()
+            self._stop_network()
         finally:
-            if self._thread is not None:
-                self._thread.join(timeout=10.0)
             with self._lock:
                 if self._fd >= 0:
                     os.fsync(self._fd)
@@ -339,8 +380,7 @@ class Recorder:
             pass
         finally:
             self.stop()
-        if self.stats.connects == 0 and self.stats.last_error:
-            raise BrokerError(f"{self.cfg.describe()}: {self.stats.last_error}")
+        self._check_connected_once()
         return self.stats
 
 
@@ -449,7 +489,7 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         if not connected.wait(connect_timeout) or refused:
             why = refused[0] if refused else f"no connection within {connect_timeout:g} s"
             raise BrokerError(f"{cfg.describe()}: {why}")
-        for m in _messages(path, container, log):
+        for m in iter_messages(path, container=container, log=log):
             tp = m.topic if m.topic is not None else topic
             if tp is None:
                 raise InputError("the capture has no topics: give --topic", path=path,
@@ -484,7 +524,3 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         client.loop_stop()
     span = 0.0 if t0 is None else t_last - t0
     return ReplayStats(n, time.monotonic() - t_start, span, dict(log.counts))
-
-
-def _messages(path: str | Path, container: str | None, log: Any) -> Iterator[Message]:
-    yield from iter_messages(path, container=container, log=log)
