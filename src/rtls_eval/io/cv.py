@@ -26,11 +26,18 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from rtls_eval.exceptions import InputError
 from rtls_eval.io import register_reader
 from rtls_eval.io.captures import CaptureLog, Message
 from rtls_eval.io.meta import ReadMeta
-from rtls_eval.io.mqtt_records import categorical, column, first_line, num, read_records
+from rtls_eval.io.mqtt_records import (
+    categorical,
+    column,
+    finish,
+    first_line,
+    fixed_schema,
+    num,
+    read_records,
+)
 from rtls_eval.io.tabular import read_table, to_positions
 
 #: Topics CV detections are published on.
@@ -193,16 +200,7 @@ def read_cv_mqtt(
         ``duplicate``, ``malformed_line``, ``payload_not_json``, ``payload_not_utf8``);
         ``meta.details`` has frames per camera and the lines of every problem.
     """
-    from rtls_eval.io.pozyx import MESSAGE_REASONS, finish
-    from rtls_eval.schema import length_factor
-
-    if columns is not None:
-        raise InputError("cv-mqtt has a fixed payload schema: remove 'columns'", path=path,
-                         field="columns")
-    if time_unit != "s":
-        raise InputError("CV timestamps are UNIX seconds: remove 'time_unit'", path=path,
-                         field="time_unit")
-    lf = length_factor(length_unit, path=str(path))
+    lf = fixed_schema(path, "cv-mqtt", "payload", "CV", columns, time_unit, length_unit)
     log = CaptureLog(path, strict=strict)
     frames = _Frames()
     counts: dict[str, int] = {}
@@ -265,8 +263,7 @@ def read_cv_mqtt(
     if not np.all(np.isnan(t_rx)):
         data["t_rx_s"] = t_rx
     df = pd.DataFrame(data, copy=False)
-    lost = sum(log.counts.get(r, 0) for r in MESSAGE_REASONS)
-    return finish(df, log, path=path, fmt="cv-mqtt", n_records=len(lines) + lost,
+    return finish(df, log, path=path, fmt="cv-mqtt", n_rows=len(lines),
                   n_msgs=n_msgs, topics=counts, key="id",
                   details={"frames": dict(frames.per_camera), "empty_frames": frames.empty})
 

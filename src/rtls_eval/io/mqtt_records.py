@@ -26,6 +26,7 @@ from rtls_eval.io.captures import (
     iter_messages,
     topic_matches,
 )
+from rtls_eval.io.meta import ReadMeta
 
 #: Flattens one parsed pyarrow block into a record table, or None when the block holds
 #: anything the fast path does not handle.
@@ -208,3 +209,67 @@ def first_line(lines: np.ndarray, mask: np.ndarray) -> int | None:
     sel = lines[mask]
     sel = sel[sel > 0]
     return int(sel.min()) if sel.size else None
+
+
+def fixed_schema(path: str | Path, fmt: str, noun: str, system: str, columns: Any,
+                 time_unit: str, length_unit: str) -> float:
+    """Check that a fixed-schema reader got no column map and seconds; return the factor of
+    ``length_unit`` to metres.
+
+    Raises
+    ------
+    InputError
+        A column map, a time unit other than s, or an unknown length unit.
+    """
+    from rtls_eval.exceptions import InputError
+    from rtls_eval.schema import length_factor
+
+    if columns is not None:
+        raise InputError(f"{fmt} has a fixed {noun} schema: remove 'columns'", path=path,
+                         field="columns")
+    if time_unit != "s":
+        raise InputError(f"{system} timestamps are UNIX seconds: remove 'time_unit'",
+                         path=path, field="time_unit")
+    return length_factor(length_unit, path=str(path))
+
+
+#: Reasons counted per message (the message never became records).
+MESSAGE_REASONS: tuple[str, ...] = ("malformed_line", "payload_not_json", "payload_not_utf8",
+                                    "other_topic", "wrong_shape_message")
+
+
+def finish(df: pd.DataFrame, log: CaptureLog, *, path: str | Path, fmt: str, n_rows: int,
+           n_msgs: int, topics: dict[str, int], details: dict[str, Any], key: str
+           ) -> tuple[pd.DataFrame, ReadMeta]:
+    """Sort by time, drop repeated (``key``, t_s) records (QoS 1 redeliveries) and build
+    the meta of an MQTT reader; ``n_rows`` records were read, besides the messages that
+    never became records (:data:`MESSAGE_REASONS`, one record each)."""
+    n_records = n_rows + sum(log.counts.get(r, 0) for r in MESSAGE_REASONS)
+    notes: list[str] = []
+    keys = [df[k].cat.codes.to_numpy() for k in ("camera", key) if k in df.columns]
+    order = np.lexsort((*keys, df["t_s"].to_numpy()))
+    if np.any(order != np.arange(len(order))):
+        df = df.take(order).reset_index(drop=True)
+        keys = [k[order] for k in keys]
+    t = df["t_s"].to_numpy()
+    dup = np.zeros(len(df), dtype=bool)
+    if len(df) > 1:
+        dup[1:] = t[1:] == t[:-1]
+        for k in keys:
+            dup[1:] &= k[1:] == k[:-1]
+    n_dup = int(dup.sum())
+    if n_dup:
+        log.bad("duplicate", None, "same source and timestamp as an earlier record", n=n_dup)
+        df = df[~dup].reset_index(drop=True)
+    skipped = {r: c for r, c in log.counts.items()}
+    if skipped:
+        notes.append(f"{path}: {sum(skipped.values())} record(s) not returned: "
+                     f"{log.summary()}")
+    if "wrong_shape_message" in skipped:  # one name per reason in the report
+        skipped["wrong_shape"] = skipped.get("wrong_shape", 0) + skipped.pop(
+            "wrong_shape_message")
+    meta = ReadMeta(format=fmt, path=str(path), lines_read=n_records, rows=len(df),
+                    skipped=skipped, notes=tuple(notes),
+                    details={"messages": n_msgs, "topics": topics, "problems": log.to_dict(),
+                             **details})
+    return df, meta

@@ -30,12 +30,18 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from rtls_eval.exceptions import InputError
 from rtls_eval.io import register_reader
 from rtls_eval.io.captures import CaptureLog, Message
 from rtls_eval.io.meta import ReadMeta
-from rtls_eval.io.mqtt_records import categorical, column, first_line, num, read_records
-from rtls_eval.schema import length_factor
+from rtls_eval.io.mqtt_records import (
+    categorical,
+    column,
+    finish,
+    first_line,
+    fixed_schema,
+    num,
+    read_records,
+)
 
 #: Topics Pozyx publishes positions on.
 POZYX_TOPICS: tuple[str, ...] = ("tags", "tags/+")
@@ -195,13 +201,7 @@ def read_pozyx(
         ``meta.details`` has per-tag update counts and availability, messages per topic
         and the line numbers of every problem.
     """
-    if columns is not None:
-        raise InputError("pozyx-mqtt has a fixed message schema: remove 'columns'",
-                         path=path, field="columns")
-    if time_unit != "s":
-        raise InputError("Pozyx timestamps are UNIX seconds: remove 'time_unit'", path=path,
-                         field="time_unit")
-    lf = length_factor(length_unit, path=str(path))
+    lf = fixed_schema(path, "pozyx-mqtt", "message", "Pozyx", columns, time_unit, length_unit)
     log = CaptureLog(path, strict=strict)
     counts: dict[str, int] = {}
     topic_list = None if topics is None else [str(t) for t in topics]
@@ -261,18 +261,8 @@ def read_pozyx(
         if not np.all(np.isnan(v)):
             data[dst] = v
     df = pd.DataFrame(data, copy=False)
-    return finish(df, log, path=path, fmt="pozyx-mqtt", n_records=len(lines) + _lost(log),
+    return finish(df, log, path=path, fmt="pozyx-mqtt", n_rows=len(lines),
                   n_msgs=n_msgs, topics=counts, details={"tags": per_tag}, key="id")
-
-
-def _lost(log: CaptureLog) -> int:
-    """Messages lost before they had records (counted one record each)."""
-    return sum(log.counts.get(r, 0) for r in MESSAGE_REASONS)
-
-
-#: Reasons counted per message (the message never became records).
-MESSAGE_REASONS: tuple[str, ...] = ("malformed_line", "payload_not_json", "payload_not_utf8",
-                                    "other_topic", "wrong_shape_message")
 
 
 def _per_tag(tag_cat: pd.Categorical, live: np.ndarray, failed: np.ndarray
@@ -287,38 +277,3 @@ def _per_tag(tag_cat: pd.Categorical, live: np.ndarray, failed: np.ndarray
             out[str(name)] = {"updates": int(tot[k]), "failed": int(bad[k]),
                               "availability": float(1.0 - bad[k] / tot[k])}
     return out
-
-
-def finish(df: pd.DataFrame, log: CaptureLog, *, path: str | Path, fmt: str, n_records: int,
-           n_msgs: int, topics: dict[str, int], details: dict[str, Any], key: str
-           ) -> tuple[pd.DataFrame, ReadMeta]:
-    """Sort by time, drop repeated (``key``, t_s) records (QoS 1 redeliveries) and build
-    the meta of an MQTT reader."""
-    notes: list[str] = []
-    keys = [df[k].cat.codes.to_numpy() for k in ("camera", key) if k in df.columns]
-    order = np.lexsort((*keys, df["t_s"].to_numpy()))
-    if np.any(order != np.arange(len(order))):
-        df = df.take(order).reset_index(drop=True)
-        keys = [k[order] for k in keys]
-    t = df["t_s"].to_numpy()
-    dup = np.zeros(len(df), dtype=bool)
-    if len(df) > 1:
-        dup[1:] = t[1:] == t[:-1]
-        for k in keys:
-            dup[1:] &= k[1:] == k[:-1]
-    n_dup = int(dup.sum())
-    if n_dup:
-        log.bad("duplicate", None, "same source and timestamp as an earlier record", n=n_dup)
-        df = df[~dup].reset_index(drop=True)
-    skipped = {r: c for r, c in log.counts.items()}
-    if skipped:
-        notes.append(f"{path}: {sum(skipped.values())} record(s) not returned: "
-                     f"{log.summary()}")
-    if "wrong_shape_message" in skipped:  # one name per reason in the report
-        skipped["wrong_shape"] = skipped.get("wrong_shape", 0) + skipped.pop(
-            "wrong_shape_message")
-    meta = ReadMeta(format=fmt, path=str(path), lines_read=n_records, rows=len(df),
-                    skipped=skipped, notes=tuple(notes),
-                    details={"messages": n_msgs, "topics": topics, "problems": log.to_dict(),
-                             **details})
-    return df, meta
