@@ -108,7 +108,7 @@ def _client(scheduler: str | None, workers: int) -> tuple[Any, Any]:
 def _prepare_part(df: pd.DataFrame, spec: dict[str, Any]) -> tuple[pd.DataFrame,
                                                                   dict[str, int]]:
     """What read_source and _prepare do to a source, on one partition."""
-    from rtls_eval.align import apply_window, filter_ids
+    from rtls_eval.pipeline import select_samples
 
     excl: dict[str, int] = {}
     df = df.reset_index(drop=True)
@@ -125,11 +125,8 @@ def _prepare_part(df: pd.DataFrame, spec: dict[str, Any]) -> tuple[pd.DataFrame,
         if len(df) - len(fused):
             excl["other_camera"] = len(df) - len(fused)
         df = fused
-    df, e = filter_ids(df, spec["ids"])
-    excl.update(e)
-    df, e = apply_window(df, spec["window"])
-    excl.update(e)
-    return df, excl
+    df, e = select_samples(df, spec["ids"], spec["window"])
+    return df, {**excl, **e}
 
 
 def _align_part(df: pd.DataFrame, cfg: dict[str, Any]) -> tuple[pd.DataFrame,
@@ -215,19 +212,6 @@ def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], cfg_a: dict[s
     if de["series_limit"]:
         out = _with_series(out, tb[ok], d, de["series_limit"])
     return out
-
-
-def _a_span(parts: Sequence[str], cfg_a: dict[str, Any]) -> tuple[float, float]:
-    """Time span of a's aligned samples (the first and last partition suffice: parts are
-    in time order, and alignment only removes samples)."""
-    import pyarrow.parquet as pq
-
-    lo, hi = math.inf, -math.inf
-    for p in parts:
-        a, _ = _align_part(pq.read_table(p).to_pandas(), cfg_a)
-        if len(a):
-            lo, hi = min(lo, float(a["t_s"].min())), max(hi, float(a["t_s"].max()))
-    return lo, hi
 
 
 def _tree_sum(items: list[Any]) -> Any:
@@ -340,30 +324,37 @@ def evaluate_dask(
         client, own = _client(scheduler, workers)
     try:
         say("computing on the Dask cluster")
-        graphs: dict[str, Any] = {}
-        for name, cfg in cfgs.items():
-            src = cfg["spec"].source
-            ddf = dd.read_parquet(parts[src], split_row_groups=False)
-            w = {k: v for k, v in cfg.items() if k != "spec"}
-            graphs[name] = _tree_sum([delayed(_config_part)(p, w) for p in ddf.to_delayed()])
+        # what the tasks need of each configuration (its spec stays on the client)
+        work = {n: {k: v for k, v in cfg.items() if k != "spec"} for n, cfg in cfgs.items()}
+
+        def compute(graphs: dict[str, Any]) -> dict[str, ErrorSummary]:
+            if not graphs:
+                return {}
+            keys = list(graphs)
+            futures = client.compute([graphs[k] for k in keys])
+            return dict(zip(keys, client.gather(futures), strict=True))
+
+        summaries = compute({
+            name: _tree_sum([delayed(_config_part)(p, work[name]) for p in dd.read_parquet(
+                parts[cfg["spec"].source], split_row_groups=False).to_delayed()])
+            for name, cfg in cfgs.items()})
         kinds = {c.name: "static" for c in camp.static} | {c.name: "mobile"
                                                            for c in camp.mobile}
-        mobile_deltas = [de for de in camp.delta if kinds[de.a] == "mobile"]
-        for de in mobile_deltas:
-            ca, cb = cfgs[de.a], cfgs[de.b]
-            wa = {k: v for k, v in ca.items() if k != "spec"}
-            wb = {k: v for k, v in cb.items() if k != "spec"}
-            a_parts = parts[ca["spec"].source]
-            span = _a_span(a_parts, wa)
-            d = {"max_gap_s": de.max_gap_s, "a_id": de.a_id, "b_id": de.b_id, "a_span": span,
-                 "width": width_m, "min_error_m": de.min_error_m,
+        # Mobile deltas second: a's time span comes from its configuration's summary.
+        deltas: dict[str, Any] = {}
+        for de in camp.delta:
+            if kinds[de.a] != "mobile":
+                continue
+            a_tot = summaries[de.a].total
+            d = {"max_gap_s": de.max_gap_s, "a_id": de.a_id, "b_id": de.b_id,
+                 "a_span": (a_tot.tmin, a_tot.tmax), "width": width_m,
+                 "min_error_m": de.min_error_m,
                  "series_limit": series_limit if bootstrap and models else 0}
-            ddf = dd.read_parquet(parts[cb["spec"].source], split_row_groups=False)
-            graphs[de.name] = _tree_sum([delayed(_mobile_delta_part)(p, a_parts, wa, wb, d)
-                                         for p in ddf.to_delayed()])
-        keys = list(graphs)
-        futures = client.compute([graphs[k] for k in keys])
-        summaries = dict(zip(keys, client.gather(futures), strict=True))
+            a_parts = parts[cfgs[de.a]["spec"].source]
+            ddf = dd.read_parquet(parts[cfgs[de.b]["spec"].source], split_row_groups=False)
+            deltas[de.name] = _tree_sum([delayed(_mobile_delta_part)(
+                p, a_parts, work[de.a], work[de.b], d) for p in ddf.to_delayed()])
+        summaries.update(compute(deltas))
     finally:
         if own is not None:
             client.close()
@@ -481,7 +472,7 @@ def _fit(cfg: ConfigurationResult, *, levels: tuple[float, ...], bootstrap: int,
     g = fit_from_stats(GammaSuffStats(m.n, m.g1, m.glog))
     hist = s.hist
     if cfg.min_error_m:
-        hist = Histogram.of(np.empty(0), hist.width) + _floor_hist(hist, cfg.min_error_m)
+        hist = _floor_hist(hist, cfg.min_error_m)
     extra: dict[str, Any] = dict(gof_from_histogram(hist, g.shape, g.scale))
     extra.update(skewness_sample=skewness(m), n_floored=m.n_floored, min_error=cfg.min_error_m)
     g = replace(g, **extra)

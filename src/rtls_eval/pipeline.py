@@ -476,10 +476,18 @@ def _prepare(
     source: Callable[[str], tuple[pd.DataFrame, ReadMeta]],
 ) -> tuple[pd.DataFrame, dict[str, int]]:
     df, meta = source(spec.source)
-    excl: dict[str, int] = dict(meta.skipped)
-    df, e = filter_ids(df, camp.sources[spec.source].ids)
+    df, e = select_samples(df, camp.sources[spec.source].ids, spec.window)
+    return df, {**meta.skipped, **e}
+
+
+def select_samples(df: pd.DataFrame, ids: tuple[str, ...] | None, window: Any
+                   ) -> tuple[pd.DataFrame, dict[str, int]]:
+    """A source's id filter and a configuration's evaluation window, with the counts of
+    the samples they leave out (``other_id``, ``outside_window``)."""
+    excl: dict[str, int] = {}
+    df, e = filter_ids(df, ids)
     excl.update(e)
-    df, e = apply_window(df, spec.window)
+    df, e = apply_window(df, window)
     excl.update(e)
     return df, excl
 

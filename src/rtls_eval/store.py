@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -105,6 +105,7 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
     root.mkdir(parents=True, exist_ok=True)
     log = load_log(root)
     rep = IngestReport(store=root, manifest=root / "campaign.toml")
+    n_parts = 0
     for name, spec in camp.sources.items():
         slog = log["sources"].setdefault(name, {"system": spec.system, "files": {}})
         for f in spec.paths or (spec.path,):
@@ -139,11 +140,11 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
             rep.rows[name] = rep.rows.get(name, 0) + len(df)
             for k, v in meta.skipped.items():
                 rep.skipped.setdefault(name, {})[k] = rep.skipped.get(name, {}).get(k, 0) + v
-            object.__setattr__(rep, "parts", rep.parts + len(parts))
+            n_parts += len(parts)
     log["campaign"] = camp.name
     _log_path(root).write_bytes(orjson.dumps(log, option=orjson.OPT_INDENT_2))
     _write_manifest(camp, root)
-    return rep
+    return replace(rep, parts=n_parts)
 
 
 def _stem(p: Path) -> str:

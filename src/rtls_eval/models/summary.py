@@ -63,6 +63,8 @@ class Moments:
     x: float = 0.0
     y: float = 0.0
     t: float = 0.0
+    tmin: float = math.inf
+    tmax: float = -math.inf
     has_vec: bool = False
 
     def __add__(self, o: Moments) -> Moments:
@@ -71,7 +73,8 @@ class Moments:
                        min(self.vmin, o.vmin), max(self.vmax, o.vmax),
                        self.n_floored + o.n_floored, self.dx + o.dx, self.dy + o.dy,
                        self.dxx + o.dxx, self.dyy + o.dyy, self.dxy + o.dxy, self.x + o.x,
-                       self.y + o.y, self.t + o.t, self.has_vec or o.has_vec)
+                       self.y + o.y, self.t + o.t, min(self.tmin, o.tmin),
+                       max(self.tmax, o.tmax), self.has_vec or o.has_vec)
 
 
 @dataclass(frozen=True)
@@ -201,7 +204,7 @@ def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None =
     if gx is not None and gy is not None:
         kw.update(x=float(gx.sum()), y=float(gy.sum()))
     if t is not None:
-        kw["t"] = float(t.sum())
+        kw.update(t=float(t.sum()), tmin=float(t.min()), tmax=float(t.max()))
     return Moments(int(e.size), float(e.sum()), float(e @ e), float(ef.sum()),
                    float(ef @ ef), float((ef ** 3).sum()), glog, float(e.min()),
                    float(e.max()),
