@@ -1,34 +1,92 @@
-"""Bootstrap intervals on sufficient statistics: against a plain resampling loop, coverage."""
+"""Intervals on sufficient statistics: against scipy loops, closed forms, dependence."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
-from scipy import signal, special, stats
+from scipy import linalg, signal, special, stats
 
 from rtls_eval.exceptions import FitError
-from rtls_eval.models.bootstrap import bootstrap_gamma, integrated_autocorrelation_time
+from rtls_eval.models import bootstrap as bs
+from rtls_eval.models.bootstrap import bootstrap_gamma, fit_ar, integrated_autocorrelation_time
 from rtls_eval.models.gamma import fit_gamma
 
 
-def test_block_bootstrap_equals_a_plain_loop():
+def _jackknife_t(groups: list[np.ndarray], level: float = 0.95) -> dict[str, tuple]:
+    """The delete-one-block jackknife-t interval on the log scale, one scipy fit at a time."""
+    k = len(groups)
+    full = stats.gamma.fit(np.concatenate(groups), floc=0)
+    loo = [stats.gamma.fit(np.concatenate(groups[:i] + groups[i + 1:]), floc=0)
+           for i in range(k)]
+    t = stats.t.ppf(0.5 + level / 2, k - 1)
+    out = {}
+    for name, f in (("shape", lambda p: p[0]), ("scale", lambda p: p[2]),
+                    ("q999", lambda p: stats.gamma.ppf(0.999, p[0], scale=p[2]))):
+        th = math.log(f(full))
+        v = np.log([f(p) for p in loo])
+        se = math.sqrt((k - 1) / k * np.sum((v - v.mean()) ** 2))
+        out[name] = (math.exp(th - t * se), math.exp(th + t * se))
+    return out
+
+
+def test_point_jackknife_equals_a_scipy_loop():
     rng = np.random.default_rng(0)
     x = rng.gamma(2.2, 0.088, 3000)
     blocks = np.repeat(np.arange(10), 300)
-    ci = bootstrap_gamma(x, blocks=blocks, n_resamples=200, rng=np.random.default_rng(7),
-                         chunk=50)
-    # The same resamples, one by one with scipy.
-    g = np.random.default_rng(7)
-    shapes = []
-    for _ in range(4):
-        counts = g.multinomial(10, np.full(10, 0.1), size=50)
-        for c in counts:
-            xs = np.concatenate([np.repeat(x[blocks == k][None, :], c[k], axis=0).ravel()
-                                 for k in range(10) if c[k]])
-            shapes.append(stats.gamma.fit(xs, floc=0)[0])
-    lo, hi = np.percentile(shapes, [2.5, 97.5])
-    assert ci.shape == pytest.approx((lo, hi), rel=1e-8)
-    assert ci.n_blocks == 10 and ci.blocks == "point" and ci.n_resamples == 200
+    ci = bootstrap_gamma(x, blocks=blocks)
+    ref = _jackknife_t([x[blocks == k] for k in range(10)])
+    assert ci.shape == pytest.approx(ref["shape"], rel=1e-6)
+    assert ci.scale == pytest.approx(ref["scale"], rel=1e-6)
+    assert ci.q999 == pytest.approx(ref["q999"], rel=1e-6)
+    assert ci.n_blocks == 10 and ci.blocks == "point" and ci.interval == "jackknife-t"
+    assert ci.n_resamples == 0
+    # the same from the points' sufficient statistics alone (the Dask engine's path)
+    st = np.array([[300, x[blocks == k].sum(), np.log(x[blocks == k]).sum()]
+                   for k in range(10)])
+    assert bs.jackknife_blocks(st, x.size, float(np.var(x, ddof=1))).shape == pytest.approx(
+        ci.shape, rel=1e-12)
+
+
+def test_fit_ar_recovers_an_ar2_and_its_variance():
+    rng = np.random.default_rng(4)
+    phi1, phi2 = 1.2, -0.5
+    z = signal.lfilter([1.0], [1.0, -phi1, -phi2], rng.standard_normal(200_000))[1000:]
+    coef, ratio = fit_ar(z)
+    assert coef[:2] == pytest.approx([phi1, phi2], abs=0.01)
+    assert np.all(np.abs(coef[2:]) < 0.01)
+    # closed form of var(z) / var(e) for an AR(2)
+    closed = (1 - phi2) / ((1 + phi2) * ((1 - phi2) ** 2 - phi1**2))
+    assert ratio == pytest.approx(closed, rel=0.03)
+    # at a fixed order it is the Yule-Walker solution
+    c1, _ = fit_ar(z, max_order=1)
+    r = np.array([np.dot(z[: z.size - k] - z.mean(), z[k:] - z.mean()) for k in range(2)])
+    assert c1 == pytest.approx(linalg.solve_toeplitz(r[:1], r[1:2]), rel=1e-3)
+
+
+def test_calibrated_interval_covers_at_few_effective_samples():
+    """A strongly correlated walk (AR(1) copula, phi = 0.96, ~20 effective samples): the
+    calibrated jackknife-t covers about 95% where the Student t interval on the same
+    batches under-covers. 120 seeds: the bounds are about 2 binomial sd wide."""
+    from rtls_eval.models.coverage import draw
+
+    a, b, n = 2.13, 0.1458, 936
+    hits_cal = hits_t = 0
+    root = np.random.default_rng(11)
+    trials = 120
+    t4 = stats.t.ppf(0.975, 4)
+    for _ in range(trials):
+        rng = np.random.default_rng(root.integers(2**63))
+        x = draw(a, b, 1, n, correlated=True, rng=rng)
+        ci = bootstrap_gamma(x, n_resamples=199, rng=rng)
+        assert ci.interval == "calibrated jackknife-t" and ci.n_blocks == 5
+        hits_cal += ci.shape[0] <= a <= ci.shape[1]
+        full, se, _ = bs._jackknife(bs._batch_sums(x, np.log(x), 5))
+        lo, hi = np.exp(full[0] - t4 * se[0]), np.exp(full[0] + t4 * se[0])
+        hits_t += lo <= a <= hi
+    assert hits_cal / trials >= 0.91
+    assert hits_t < hits_cal
 
 
 def test_iid_coverage_of_shape_and_quantile():
@@ -54,12 +112,32 @@ def test_correlated_series_gets_wider_intervals_and_small_n_eff():
     x = stats.gamma.ppf(special.ndtr(z), 2.2, scale=0.088)
     iid = bootstrap_gamma(x, method="iid", n_resamples=300, rng=0)
     blk = bootstrap_gamma(x, n_resamples=300, rng=0)
-    assert blk.blocks == "time"
+    assert blk.blocks == "time" and blk.interval == "calibrated jackknife-t"
+    assert blk.ar_order >= 1
     assert (blk.shape[1] - blk.shape[0]) > 3 * (iid.shape[1] - iid.shape[0])
     tau = integrated_autocorrelation_time(x)
     assert 30 < tau < 150  # AR(1) with phi = 0.98 on the normal scale: ~ (1+phi)/(1-phi)
     assert iid.n_eff == pytest.approx(n, rel=0.25)
     assert blk.n_eff < n / 10
+
+
+def test_long_series_gets_student_t_batches():
+    """Far more effective samples than CALIBRATE_MAX_NEFF: no simulation, batches of at
+    least T_BATCH_TAUS autocorrelation times, Student t with K - 1 degrees of freedom."""
+    rng = np.random.default_rng(3)
+    n = 400_000
+    phi = 0.5
+    z = signal.lfilter([1], [1, -phi], rng.standard_normal(n) * np.sqrt(1 - phi**2))
+    x = stats.gamma.ppf(special.ndtr(z), 2.2, scale=0.088)
+    ci = bootstrap_gamma(x, n_resamples=300, rng=0)
+    assert ci.interval == "jackknife-t" and ci.n_resamples == 0
+    assert 5 <= ci.n_blocks <= 30 and ci.block_len >= bs.T_BATCH_TAUS * ci.tau_int
+    full, se, _ = bs._jackknife(bs._batch_sums(x, np.log(x), ci.n_blocks))
+    t = stats.t.ppf(0.975, ci.n_blocks - 1)
+    assert ci.shape == pytest.approx((math.exp(full[0] - t * se[0]),
+                                      math.exp(full[0] + t * se[0])), rel=1e-12)
+    g = fit_gamma(x)
+    assert ci.shape[0] < g.shape < ci.shape[1]
 
 
 def test_bad_input():

@@ -149,28 +149,29 @@ def test_write_reference_and_tolerances(tmp_path):
 def test_parameter_recovery_coverage():
     """Paper sample counts, 200 seeds: how often the 95% intervals cover the truth.
 
-    Pooled over configurations so that the 93-97% band is about +-2.5 binomial standard
-    deviations wide: iid draws with the iid interval over all five configurations (1000
-    campaigns per check); correlated draws (AR(1) Gaussian copula per GT point, phi = 0.96
-    at 50 Hz) with the block interval over the three static configurations (600). The
-    mobile configurations' correlated draws have only ~20-50 effective samples, where every
-    block interval under-covers: measured and documented in docs/reproduction.md.
+    Pooled over the five configurations (1000 campaigns per check) so that the 93-97% band
+    is about +-2.5 binomial standard deviations wide: iid draws with the iid interval, and
+    correlated draws (AR(1) Gaussian copula per GT point, phi = 0.96 at 50 Hz) with the
+    block interval the pipeline reports: the GT-point jackknife-t for the three static
+    configurations, the calibrated time-batch jackknife-t for the two walks (only ~20-50
+    effective samples each). Per-configuration figures over 1000 seeds are in
+    docs/reproduction.md.
     """
     from rtls_eval.models.coverage import coverage
 
     static = [(8.88, 0.0145, 11, 2496), (2.44, 0.0493, 11, 6509), (2.20, 0.0880, 11, 6774)]
     mobile = [(2.13, 0.1458, 1, 936), (2.46, 0.1034, 1, 2406)]
-    for correlated, method, configs in ((False, "iid", static + mobile),
-                                        (True, "block", static)):
-        hits_a = hits_b = 0.0
-        for k, (a, b, pts, n) in enumerate(configs):
+    for correlated, method in ((False, "iid"), (True, "block")):
+        hits: dict[str, list[float]] = {"static": [0.0, 0.0], "mobile": [0.0, 0.0]}
+        for k, (a, b, pts, n) in enumerate(static + mobile):
             c = coverage(a, b, pts, n, seeds=200, correlated=correlated, method=method,
-                         n_resamples=400, seed=k)
-            hits_a += c.shape * 200
-            hits_b += c.scale * 200
-        total = 200 * len(configs)
-        # iid: the 93-97% target. Correlated: measured 92.7-93.3% in this test (the
-        # target's edge; the issue stays open on it), so the check guards against worse.
-        low = 0.93 if not correlated else 0.90
-        for hits in (hits_a, hits_b):
-            assert low <= hits / total <= 0.97, (correlated, hits_a / total, hits_b / total)
+                         n_resamples=399, seed=k)
+            group = hits["static" if pts > 1 else "mobile"]
+            group[0] += c.shape * 200
+            group[1] += c.scale * 200
+        for j in range(2):  # alpha, beta
+            pooled = (hits["static"][j] + hits["mobile"][j]) / 1000
+            assert 0.93 <= pooled <= 0.97, (correlated, j, hits)
+            # each group alone (600 / 400 campaigns): no gross failure hidden by the other
+            assert hits["static"][j] / 600 >= 0.91 and hits["mobile"][j] / 400 >= 0.90, (
+                correlated, j, hits)

@@ -454,7 +454,7 @@ def _fit(cfg: ConfigurationResult, *, levels: tuple[float, ...], bootstrap: int,
          compare: bool, rng: np.random.Generator, say: Progress) -> ConfigurationResult:
     """fit_configuration on a summary."""
     from rtls_eval.exceptions import FitError
-    from rtls_eval.models.bootstrap import bootstrap_blocks, bootstrap_gamma
+    from rtls_eval.models.bootstrap import bootstrap_gamma, jackknife_blocks
     from rtls_eval.models.compare import compare_models
     from rtls_eval.models.gamma import GammaSuffStats, fit_from_stats
     from rtls_eval.pipeline import fit_configuration
@@ -497,7 +497,7 @@ def _fit(cfg: ConfigurationResult, *, levels: tuple[float, ...], bootstrap: int,
                            for p in cfg.points], dtype=float)
             var = (m.g2 - m.g1 * m.g1 / m.n) / (m.n - 1)
             try:
-                ci = bootstrap_blocks(st, m.n, var, n_resamples=bootstrap, rng=rng)
+                ci = jackknife_blocks(st, m.n, var)
             except FitError:
                 ci = None
     fits: tuple[Any, ...] = ()

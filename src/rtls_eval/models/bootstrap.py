@@ -1,21 +1,32 @@
-"""Bootstrap confidence intervals for Gamma fits, vectorised on sufficient statistics.
+"""Confidence intervals for Gamma fits of autocorrelated errors, on sufficient statistics.
 
 Samples of a person standing still at 50 Hz are strongly autocorrelated: an iid bootstrap
-then gives intervals far too narrow. The default resamples *blocks* — the GT points of a
-static configuration (each point summarised once by its sufficient statistics
-``(n, sum x, sum log x)``; a resample is a (B x K) count matrix times a (K x 3) matrix), or,
-for a time series, the circular block bootstrap with blocks of max(n^(1/3), 5 tau_int)
-samples (block sums from prefix sums). Then a vectorised Newton solve gives the B fits:
-1000 resamples of 10^6 samples take well under a second.
+then gives intervals far too narrow. The default ("block") method works on *blocks* and on
+the log scale of alpha, beta and the 90% / 99.9% model quantiles:
 
-Limitation, measured by :mod:`rtls_eval.models.coverage`: with few effective samples (a
-strongly correlated walk of a few thousand samples, n_eff ~ 20-50) every block interval
-under-covers (about 75-90% for a nominal 95%); campaign-sized static data cover 93-97%.
+- GT points (static configurations): each point is its own session, so the points are
+  independent blocks. The delete-one-point jackknife gives a standard error and the interval
+  is ``exp(log theta +- t_{K-1} se)`` (Student t with K - 1 degrees of freedom for K points).
+  Only the points' sufficient statistics ``(n, sum x, sum log x)`` are needed (mergeable
+  across files and Dask partitions).
+- A time series (mobile configurations): K = 5 consecutive batches give a delete-one-batch
+  jackknife t statistic (a fixed-b interval: valid for any dependence shorter than a batch).
+  With few effective samples the batches are not independent and the statistic is not
+  Student t, so its quantiles are *calibrated*: ``n_resamples`` series are simulated from a
+  Gaussian copula fitted to the data (the Gamma fit's marginal; an AR(p) latent process,
+  p <= 8 by AIC, on the normal scores of the ranks) and the interval is the bootstrap-t
+  interval of those statistics. Above ``CALIBRATE_MAX_NEFF`` effective samples (or
+  ``CALIBRATE_MAX_VALUES`` simulated values) the batches are long enough for Student t:
+  K = n / (50 tau_int) batches, between 5 and 30.
 
-The iid option treats each value as its own block; above ``max_iid_groups`` values it
-resamples random groups of exchangeable values instead (for iid data the group sums are iid,
-so the bootstrap distribution is the iid one to within O(1/K)), which keeps it as fast as
-the block bootstrap.
+Measured by :mod:`rtls_eval.models.coverage` at the paper's sample counts (AR(1) copula,
+phi = 0.96 at 50 Hz), these cover the generating alpha and beta in 93-97% of campaigns,
+including the mobile ones with only 20-50 effective samples, where a circular block
+bootstrap covers 71-85% and a GT-point percentile bootstrap 90-91%.
+
+The iid option ("iid") is the percentile bootstrap of single values, for comparison; above
+``max_iid_groups`` values it resamples random groups of exchangeable values instead (for iid
+data the group sums are iid, so the bootstrap distribution is the iid one to within O(1/K)).
 """
 
 from __future__ import annotations
@@ -28,16 +39,31 @@ from typing import Any
 import numpy as np
 from scipy import fft as sp_fft
 from scipy import special
+from scipy import stats as sp_stats
+from scipy.signal import lfilter
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle_vec
 
 Progress = Callable[[int, int], None]
 
+#: Batches of a time series in the calibrated interval.
+TIME_BATCHES = 5
+#: Largest AR order of the calibration's latent process.
+AR_MAX_ORDER = 8
+#: Above this many effective samples (n / tau_int), Student t quantiles (no calibration).
+CALIBRATE_MAX_NEFF = 2000.0
+#: Above this many simulated values (n x n_resamples), Student t quantiles.
+CALIBRATE_MAX_VALUES = 2 * 10**8
+#: Batches of at least this many tau_int when the quantiles are Student t.
+T_BATCH_TAUS = 50.0
+#: Values simulated at once (memory: 8 bytes x 3 per value).
+_SIM_CHUNK_VALUES = 4 * 10**6
+
 
 @dataclass(frozen=True)
 class BootstrapCI:
-    """Bootstrap intervals of a Gamma fit.
+    """Confidence intervals of a Gamma fit.
 
     Attributes
     ----------
@@ -46,21 +72,29 @@ class BootstrapCI:
     blocks
         What a block is: "point", "time", or "sample" (iid).
     n_blocks
-        Number of blocks resampled.
+        Number of blocks (GT points, time batches, or resampled groups).
     block_len
         Mean samples per block.
     n_resamples
-        Resamples drawn.
+        Resamples (iid) or simulated series (calibrated) drawn; 0 for a Student t interval.
     level
         Confidence level (e.g. 0.95).
     shape, scale
-        (low, high) percentile intervals of alpha and beta [unit].
+        (low, high) intervals of alpha and beta [unit].
     q90, q999
         (low, high) intervals of the model's 90% and 99.9% quantiles [unit].
     n_eff
-        Effective sample size: var(x) / (bootstrap variance of the mean).
+        Effective sample size: var(x) / (the interval method's variance of the mean).
     tau_int
-        Integrated autocorrelation time of the series [samples] (1 for iid data).
+        Integrated autocorrelation time of the series [samples] (1 for iid data; NaN when
+        only block statistics were available).
+    interval
+        "percentile" (iid bootstrap), "jackknife-t" (independent blocks, or batches long
+        against tau_int: Student t with n_blocks - 1 degrees of freedom) or "calibrated
+        jackknife-t" (quantiles of the batch jackknife t statistic simulated from a fitted
+        Gaussian-copula AR model).
+    ar_order
+        AR order of the calibration's latent process (0 when not calibrated).
     """
 
     method: str
@@ -75,6 +109,8 @@ class BootstrapCI:
     q999: tuple[float, float]
     n_eff: float
     tau_int: float
+    interval: str = "percentile"
+    ar_order: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -111,17 +147,6 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     return max(tau, 1.0)
 
 
-def default_time_block(x: np.ndarray, tau: float | None = None) -> int:
-    """Block length for a time series: max(n^(1/3), 5 tau_int) samples.
-
-    Blocks much longer than the correlation time keep the variance that crosses block
-    boundaries (with 2 tau, about a fifth of it is lost and intervals under-cover).
-    """
-    if tau is None:
-        tau = integrated_autocorrelation_time(x)
-    return int(max(math.ceil(x.size ** (1 / 3)), math.ceil(5 * tau)))
-
-
 def bootstrap_gamma(
     x: Any,
     *,
@@ -135,29 +160,31 @@ def bootstrap_gamma(
     progress: Progress | None = None,
     max_iid_groups: int = 4096,
 ) -> BootstrapCI:
-    """Percentile bootstrap intervals of the Gamma MLE and its 90% / 99.9% quantiles.
+    """Intervals of the Gamma MLE and of its 90% / 99.9% quantiles (see the module notes).
 
     Parameters
     ----------
     x
         Positive values in time order [unit].
     blocks
-        Block label of each value (e.g. GT point codes). None with ``method="block"``:
-        consecutive time blocks of :func:`default_time_block` samples.
+        Block label of each value (e.g. GT point codes): independent blocks, jackknife-t.
+        None with ``method="block"``: a time series, calibrated batch jackknife-t.
     block_kind
-        Description stored in the result ("point", "time").
+        Description stored in the result ("point", ...).
     method
-        "block" (default) or "iid".
+        "block" (default) or "iid" (percentile bootstrap of single values).
     n_resamples
-        Number of resamples.
+        Resamples (iid) or simulated series (calibration) [count].
     level
         Confidence level of the intervals.
     rng
         Generator or seed.
     chunk
-        Resamples drawn at once (memory: chunk x blocks counts).
+        Resamples drawn at once by the iid bootstrap (memory: chunk x groups counts).
     progress
-        Called with (done, total) after each chunk.
+        Called with (done, total) as resamples or simulated series are made.
+    max_iid_groups
+        Above this many values the iid bootstrap resamples random groups.
 
     Raises
     ------
@@ -181,16 +208,15 @@ def bootstrap_gamma(
             kind = "sample"
     elif method == "block":
         if blocks is None:
-            return _circular_block(a, la, default_time_block(a, tau), n_resamples, level,
-                                   gen, tau, chunk, progress)
+            return time_series_interval(a, la, tau=tau, n_resamples=n_resamples, level=level,
+                                        rng=gen, progress=progress)
+        bl = np.asarray(blocks)
+        if bl.dtype.kind in "iu" and bl.size and bl.min() >= 0:
+            used = np.flatnonzero(np.bincount(bl))  # relabel to 0..K-1
+            codes = np.searchsorted(used, bl)
         else:
-            bl = np.asarray(blocks)
-            if bl.dtype.kind in "iu" and bl.size and bl.min() >= 0:
-                used = np.flatnonzero(np.bincount(bl))  # relabel to 0..K-1
-                codes = np.searchsorted(used, bl)
-            else:
-                codes = np.unique(bl, return_inverse=True)[1].ravel()
-            kind = block_kind
+            codes = np.unique(bl, return_inverse=True)[1].ravel()
+        kind = block_kind
     else:
         raise FitError(f"unknown bootstrap method {method!r}; allowed: block, iid")
     k = int(codes.max()) + 1
@@ -199,19 +225,224 @@ def bootstrap_gamma(
     stats = np.stack([np.bincount(codes, minlength=k).astype("float64"),
                       np.bincount(codes, a, minlength=k),
                       np.bincount(codes, la, minlength=k)], axis=1)  # (K, 3)
-    return bootstrap_blocks(stats, a.size, float(np.var(a, ddof=1)), method=method,
-                            kind=kind, n_resamples=n_resamples, level=level, rng=gen,
-                            tau=tau, chunk=chunk, progress=progress)
+    var = float(np.var(a, ddof=1))
+    if method == "block":
+        return jackknife_blocks(stats, a.size, var, kind=kind, level=level, tau=tau)
+    return bootstrap_blocks(stats, a.size, var, method=method, kind=kind,
+                            n_resamples=n_resamples, level=level, rng=gen, tau=tau,
+                            chunk=chunk, progress=progress)
 
 
-def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "block",
-                     kind: str = "point", n_resamples: int = 1000, level: float = 0.95,
+def _log_params(n: np.ndarray, sx: np.ndarray, sl: np.ndarray) -> np.ndarray:
+    """log alpha, log beta, log q90, log q999 of the Gamma MLE of each set of sums (..., 4).
+
+    NaN where the sums have no spread (log mean - mean log <= 0)."""
+    mean = sx / n
+    s = np.log(mean) - sl / n
+    good = s > 0
+    shape = gamma_shape_mle_vec(np.where(good, s, 1.0))
+    scale = mean / shape
+    out = np.stack([np.log(shape), np.log(scale),
+                    np.log(special.gammaincinv(shape, 0.9) * scale),
+                    np.log(special.gammaincinv(shape, 0.999) * scale)], axis=-1)
+    out[~good] = np.nan
+    return out
+
+
+def _jackknife(stats: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Delete-one-block jackknife of :func:`_log_params` from (..., K, 3) block sums.
+
+    Returns the full-sample estimates (..., 4), their jackknife standard errors (..., 4)
+    and the jackknife variance of the mean (...)."""
+    k = stats.shape[-2]
+    tot = stats.sum(axis=-2)
+    full = _log_params(tot[..., 0], tot[..., 1], tot[..., 2])
+    rest = tot[..., None, :] - stats
+    loo = _log_params(rest[..., 0], rest[..., 1], rest[..., 2])  # (..., K, 4)
+    se = np.sqrt((k - 1) / k * ((loo - loo.mean(axis=-2, keepdims=True)) ** 2).sum(axis=-2))
+    m = rest[..., 1] / rest[..., 0]
+    var_mean = (k - 1) / k * ((m - m.mean(axis=-1, keepdims=True)) ** 2).sum(axis=-1)
+    return full, se, var_mean
+
+
+def _make_ci(full: np.ndarray, se: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, n: int,
+             var: float, var_mean: float, method: str, kind: str, k: int, resamples: int,
+             level: float, tau: float, interval: str, ar_order: int = 0) -> BootstrapCI:
+    """BootstrapCI from log-scale estimates, standard errors and pivot quantiles:
+    ``exp(theta - hi se), exp(theta - lo se)``."""
+    if not (np.all(np.isfinite(full)) and np.all(np.isfinite(se))):
+        raise FitError("the blocks have no spread: no interval")
+    ends = [(float(np.exp(full[j] - hi[j] * se[j])), float(np.exp(full[j] - lo[j] * se[j])))
+            for j in range(4)]
+    n_eff = float(var / var_mean) if var_mean > 0 else math.inf
+    return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n / k,
+                       n_resamples=resamples, level=level, shape=ends[0], scale=ends[1],
+                       q90=ends[2], q999=ends[3], n_eff=n_eff, tau_int=tau,
+                       interval=interval, ar_order=ar_order)
+
+
+def jackknife_blocks(stats: np.ndarray, n: int, var: float, *, kind: str = "point",
+                     level: float = 0.95, tau: float = math.nan) -> BootstrapCI:
+    """Jackknife-t intervals from independent blocks' sufficient statistics.
+
+    Parameters
+    ----------
+    stats
+        (K, 3) array of (count, sum x, sum log x) per block, e.g. per GT point [-, unit,
+        log unit].
+    n, var
+        The sample's size and variance [unit^2] (for ``n_eff``).
+    kind
+        What a block is ("point").
+    level
+        Confidence level.
+    tau
+        The series' integrated autocorrelation time, if known [samples].
+    """
+    st = np.asarray(stats, dtype="float64")
+    k = st.shape[0]
+    if k < 2:
+        raise FitError("bootstrap needs at least 2 blocks")
+    full, se, var_mean = _jackknife(st)
+    t = float(sp_stats.t.ppf(0.5 + level / 2, k - 1))
+    q = np.full(4, t)
+    return _make_ci(full, se, -q, q, n=n, var=var, var_mean=float(var_mean), method="block",
+                    kind=kind, k=k, resamples=0, level=level, tau=tau, interval="jackknife-t")
+
+
+def _batch_sums(a: np.ndarray, la: np.ndarray, k: int) -> np.ndarray:
+    """(..., k, 3) sums of k consecutive, near-equal batches along the last axis."""
+    n = a.shape[-1]
+    edges = np.linspace(0, n, k + 1).astype(np.int64)[:-1]
+    cnt = np.diff(np.append(edges, n)).astype("float64")
+    sx = np.add.reduceat(a, edges, axis=-1)
+    sl = np.add.reduceat(la, edges, axis=-1)
+    return np.stack([np.broadcast_to(cnt, sx.shape), sx, sl], axis=-1)
+
+
+def fit_ar(z: np.ndarray, max_order: int = AR_MAX_ORDER) -> tuple[np.ndarray, float]:
+    """Yule-Walker AR(p) fit with the order chosen by AIC (Levinson-Durbin).
+
+    Returns the coefficients ``phi_1..phi_p`` of ``z_t = sum phi_i z_{t-i} + e_t`` and the
+    ratio var(z) / var(e) of the fitted model."""
+    n = z.size
+    d = z - z.mean()
+    size = sp_fft.next_fast_len(2 * n, real=True)
+    f = sp_fft.rfft(d, n=size)
+    r = sp_fft.irfft(f * np.conj(f), n=size)[: max_order + 1] / n
+    if r[0] <= 0:
+        return np.zeros(0), 1.0
+    best = (n * math.log(r[0]), np.zeros(0), r[0])
+    a = np.zeros(0)
+    e = r[0]
+    for k in range(1, min(max_order, n // 10) + 1):
+        lam = (r[k] - a @ r[k - 1:0:-1]) / e if k > 1 else r[1] / e
+        a = np.append(a - lam * a[::-1], lam)
+        e *= 1.0 - lam * lam
+        if e <= 0:
+            break
+        aic = n * math.log(e) + 2 * k
+        if aic < best[0]:
+            best = (aic, a.copy(), e)
+    return best[1], float(r[0] / best[2])
+
+
+def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
+                         tau: float | None = None, n_resamples: int = 1000,
+                         level: float = 0.95, rng: np.random.Generator | int | None = 0,
+                         progress: Progress | None = None) -> BootstrapCI:
+    """Batch jackknife-t intervals of a time series, calibrated when it has few
+    effective samples (see the module notes).
+
+    Parameters
+    ----------
+    a
+        Positive values in time order [unit].
+    la
+        ``log(a)``, if already computed.
+    tau
+        Integrated autocorrelation time [samples]; estimated when None.
+    n_resamples
+        Simulated series for the calibration [count].
+    level
+        Confidence level.
+    rng
+        Generator or seed.
+    progress
+        Called with (done, total) simulated series.
+    """
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    la = np.log(a) if la is None else la
+    n = a.size
+    tau = integrated_autocorrelation_time(a) if tau is None else tau
+    var = float(np.var(a, ddof=1))
+    calibrate = (n / tau < CALIBRATE_MAX_NEFF and n * n_resamples <= CALIBRATE_MAX_VALUES
+                 and n_resamples >= math.ceil(2 / (1 - level)))
+    k = TIME_BATCHES if calibrate else int(np.clip(n // (T_BATCH_TAUS * tau), TIME_BATCHES, 30))
+    if n < 2 * k:
+        raise FitError("bootstrap needs at least 2 blocks")
+    full, se, var_mean = _jackknife(_batch_sums(a, la, k))
+    if not calibrate:
+        t = float(sp_stats.t.ppf(0.5 + level / 2, k - 1))
+        q = np.full(4, t)
+        return _make_ci(full, se, -q, q, n=n, var=var, var_mean=float(var_mean),
+                        method="block", kind="time", k=k, resamples=0, level=level, tau=tau,
+                        interval="jackknife-t")
+    pv, coef = _simulate_pivots(a, full, k, n_resamples, gen, progress)
+    lo, hi = np.empty(4), np.empty(4)
+    for j in range(4):  # order statistics: the pivot quantiles' coverage is exact
+        v = np.sort(pv[np.isfinite(pv[:, j]), j])  # (degenerate simulated series dropped)
+        m = v.size
+        if m < math.ceil(2 / (1 - level)):
+            raise FitError("too few usable simulated series for the interval")
+        k_lo = max(1, math.floor((m + 1) * (1 - level) / 2))
+        lo[j], hi[j] = v[k_lo - 1], v[m - k_lo]
+    return _make_ci(full, se, lo, hi, n=n, var=var, var_mean=float(var_mean),
+                    method="block", kind="time", k=k, resamples=n_resamples, level=level,
+                    tau=tau, interval="calibrated jackknife-t", ar_order=int(coef.size))
+
+
+def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
+                     gen: np.random.Generator, progress: Progress | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Jackknife-t statistics ``(theta* - theta) / se*`` (m, 4) of ``m`` series simulated
+    from the Gaussian copula fitted to ``a``, and the latent AR coefficients."""
+    n = a.size
+    z = special.ndtri(sp_stats.rankdata(a) / (n + 1))  # normal scores of the ranks
+    coef, var_ratio = fit_ar(z)
+    shape, scale = math.exp(full[0]), math.exp(full[1])
+    # the fitted marginal's log quantile function on a normal-score grid (interpolated)
+    grid = np.linspace(-9.0, 9.0, 8193)
+    logq = np.log(special.gammaincinv(shape, special.ndtr(grid))) + math.log(scale)
+    roots = np.abs(np.roots(np.r_[1.0, -coef])) if coef.size else np.zeros(1)
+    rmax = min(float(roots.max()) if roots.size else 0.0, 1.0 - 1e-6)
+    burn = int(min(10**5, math.ceil(math.log(1e-8) / math.log(rmax)))) if rmax > 0 else 0
+    sd = math.sqrt(var_ratio)
+    out = np.empty((m, 4))
+    step = max(1, _SIM_CHUNK_VALUES // (n + burn))
+    done = 0
+    while done < m:
+        b = min(step, m - done)
+        e = gen.standard_normal((b, n + burn))
+        lat = lfilter([1.0], np.r_[1.0, -coef], e, axis=1)[:, burn:] if coef.size else e
+        lx = np.interp(lat / sd, grid, logq)
+        st = _batch_sums(np.exp(lx), lx, k)
+        f, s, _ = _jackknife(st)
+        out[done:done + b] = (f - full) / s
+        done += b
+        if progress is not None:
+            progress(done, m)
+    return out, coef
+
+
+def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "iid",
+                     kind: str = "sample", n_resamples: int = 1000, level: float = 0.95,
                      rng: np.random.Generator | int | None = 0, tau: float = math.nan,
                      chunk: int = 100, progress: Progress | None = None) -> BootstrapCI:
-    """The block bootstrap of :func:`bootstrap_gamma` from the blocks' sufficient
-    statistics alone: ``stats`` is (K, 3) of (count, sum x, sum log x) per block (for GT
-    points, mergeable across files and Dask partitions); ``n`` and ``var`` are the
-    sample's size and variance (for ``n_eff``)."""
+    """Percentile bootstrap of blocks from their sufficient statistics: ``stats`` is (K, 3)
+    of (count, sum x, sum log x) per block; ``n`` and ``var`` are the sample's size and
+    variance (for ``n_eff``). A resample is a multinomial count vector times ``stats``.
+    Used for the iid interval (single values or random groups of them)."""
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     k = stats.shape[0]
     if k < 2:
@@ -225,57 +456,15 @@ def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "bl
         done += b
         if progress is not None:
             progress(done, n_resamples)
-    return _summarise(n, var, out, method=method, kind=kind, k=k, level=level, tau=tau)
-
-
-def _circular_block(a: np.ndarray, la: np.ndarray, length: int, n_resamples: int,
-                    level: float, gen: np.random.Generator, tau: float, chunk: int,
-                    progress: Progress | None) -> BootstrapCI:
-    """Circular block bootstrap (Politis & Romano): blocks of ``length`` consecutive values
-    starting anywhere (wrapping around), ceil(n / length) of them per resample; block sums
-    come from prefix sums, so a resample costs O(n / length)."""
-    n = a.size
-    length = max(1, min(length, n))
-    k = math.ceil(n / length)
-    ext = np.concatenate([a, a[:length]])
-    lext = np.concatenate([la, la[:length]])
-    cx = np.concatenate([[0.0], np.cumsum(ext)])
-    cl = np.concatenate([[0.0], np.cumsum(lext)])
-    out = np.empty((n_resamples, 3))
-    done = 0
-    while done < n_resamples:
-        b = min(chunk, n_resamples - done)
-        st = gen.integers(0, n, size=(b, k))
-        out[done:done + b, 0] = k * length
-        out[done:done + b, 1] = (cx[st + length] - cx[st]).sum(axis=1)
-        out[done:done + b, 2] = (cl[st + length] - cl[st]).sum(axis=1)
-        done += b
-        if progress is not None:
-            progress(done, n_resamples)
-    return _summarise(a.size, float(np.var(a, ddof=1)), out, method="block", kind="time",
-                      k=k, level=level, tau=tau)
-
-
-def _summarise(n_a: int, var_a: float, out: np.ndarray, *, method: str, kind: str, k: int,
-               level: float, tau: float) -> BootstrapCI:
-    n, sx, sl = out.T
-    mean = sx / n
-    s = np.log(mean) - sl / n
-    good = s > 0
-    shape = gamma_shape_mle_vec(np.where(good, s, 1.0))[good]
-    scale = mean[good] / shape
+    nn, sx, sl = out.T
+    lp = _log_params(nn, sx, sl)
+    good = np.all(np.isfinite(lp), axis=1)
     alpha = (1 - level) / 2
-    qs = [alpha * 100, (1 - alpha) * 100]
-
-    def ci(v: np.ndarray) -> tuple[float, float]:
-        lo, hi = np.percentile(v, qs)
-        return float(lo), float(hi)
-
-    q90 = special.gammaincinv(shape, 0.9) * scale
-    q999 = special.gammaincinv(shape, 0.999) * scale
-    var_mean = float(np.var(mean, ddof=1))
-    n_eff = float(var_a / var_mean) if var_mean > 0 else math.inf
-    return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n_a / k,
-                       n_resamples=int(good.sum()), level=level, shape=ci(shape),
-                       scale=ci(scale), q90=ci(q90), q999=ci(q999), n_eff=n_eff,
-                       tau_int=tau)
+    lo, hi = np.percentile(np.exp(lp[good]), [alpha * 100, (1 - alpha) * 100], axis=0)
+    ends = [(float(lo[j]), float(hi[j])) for j in range(4)]
+    var_mean = float(np.var(sx / nn, ddof=1))
+    n_eff = float(var / var_mean) if var_mean > 0 else math.inf
+    return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n / k,
+                       n_resamples=int(good.sum()), level=level, shape=ends[0],
+                       scale=ends[1], q90=ends[2], q999=ends[3], n_eff=n_eff, tau_int=tau,
+                       interval="percentile")

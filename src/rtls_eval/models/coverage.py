@@ -2,9 +2,10 @@
 
 Campaign-sized samples are drawn from a Gamma model either iid or *correlated* — a Gaussian
 copula of an AR(1) latent process per GT point (magnitudes ``F^-1(Phi(z_t))``), the way a
-person standing still at 50 Hz produces errors — and the bootstrap interval of
+person standing still at 50 Hz produces errors — and the interval of
 :func:`~rtls_eval.models.bootstrap.bootstrap_gamma` is checked against the true alpha and
-beta. With the matching interval (iid for iid draws, block for correlated ones) the
+beta. With the matching interval (iid for iid draws, block for correlated ones: GT-point
+blocks for a static campaign and time batches for a walk, as the pipeline chooses) the
 coverage should be close to the nominal 95%.
 """
 
@@ -43,11 +44,15 @@ def draw(shape: float, scale: float, n_points: int, n_per_point: int, *,
 
 def coverage(shape: float, scale: float, n_points: int, n_per_point: int, *, seeds: int = 200,
              correlated: bool = False, method: str = "iid", n_resamples: int = 1000,
-             blocks: str = "time", seed: int = 0) -> Coverage:
-    """Coverage of the 95% bootstrap intervals over ``seeds`` simulated campaigns.
+             blocks: str = "auto", seed: int = 0) -> Coverage:
+    """Coverage of the 95% intervals over ``seeds`` simulated campaigns.
 
-    ``blocks`` ("time" or "point") chooses the blocks of the block method.
+    ``blocks`` chooses the blocks of the block method: "point" (GT points), "time" (the
+    series in time order), or "auto": points when there are several, as the pipeline does
+    for static configurations, else time.
     """
+    if blocks == "auto":
+        blocks = "point" if n_points > 1 else "time"
     hit_a = hit_b = 0
     root = np.random.default_rng(seed)
     for _ in range(seeds):  # loop over simulated campaigns
