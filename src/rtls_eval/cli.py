@@ -135,11 +135,12 @@ def fit(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
     levels: Annotated[list[float] | None, typer.Option(
         "--levels", help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
-    bootstrap: Annotated[int, typer.Option(help="Bootstrap resamples (0: no intervals).")]
-    = 1000,
+    bootstrap: Annotated[int, typer.Option(
+        help="Simulated series (block intervals of walks) or resamples (iid) of the 95% "
+             "intervals (0: no intervals).")] = 1000,
     bootstrap_method: Annotated[str, typer.Option(
-        help="block (GT points / time blocks) or iid.")] = "block",
-    seed: Annotated[int, typer.Option(help="Seed of the bootstrap.")] = 0,
+        help="block (GT points / time batches) or iid.")] = "block",
+    seed: Annotated[int, typer.Option(help="Seed of the intervals' random draws.")] = 0,
     models: Annotated[bool, typer.Option("--models/--no-models",
                                          help="Fit error models (Tables 4-6).")] = True,
     compare: Annotated[bool, typer.Option("--compare/--no-compare",
