@@ -5,7 +5,9 @@
   Targets: within 1.3x of the floor at 10^6 and 10^7; faster than scipy at every n.
 - A full Table 4 + Table 5 row (``fit_gamma(x)`` with the sort behind GOF/KS/AD/CvM, the
   experimental percentiles and the model quantiles) for 10^7 values: target under 3 s.
-- 1000 block-bootstrap resamples of 10^6 values (1000 time blocks).
+- Intervals: the GT-point jackknife-t of 10^6 values in 11 points, and the calibrated
+  time-batch jackknife-t of walks (1000 simulated series) against the floor of simulating
+  those series (normal draws, the AR filter and the quantile interpolation alone).
 
 Run: ``.venv/bin/python benchmarks/bench_gamma.py``
 """
@@ -17,6 +19,7 @@ from scipy import stats
 
 from _timing import best_of
 from rtls_eval.models.bootstrap import bootstrap_gamma
+from rtls_eval.models.coverage import draw
 from rtls_eval.models.gamma import fit_gamma
 
 
@@ -42,10 +45,24 @@ def main() -> None:
     t_row = best_of(row, 3)
     print(f"full Table 4 + 5 row, 10^7 values: {t_row:.2f} s (target < 3 s)")
     y = x[:10**6]
-    t_b = best_of(lambda: bootstrap_gamma(y, blocks=np.arange(y.size) // 1000,
-                                          n_resamples=1000, rng=1), 3)
-    print(f"block bootstrap, 1000 resamples of 10^6 values in 1000 blocks: {t_b:.2f} s")
+    t_b = best_of(lambda: bootstrap_gamma(y, blocks=np.arange(y.size) * 11 // y.size), 3)
+    print(f"GT-point jackknife-t, 10^6 values in 11 points: {t_b:.2f} s")
+    from scipy import signal, special
+    grid = np.linspace(-9, 9, 8193)
+    logq = np.log(special.gammaincinv(2.13, special.ndtr(grid)))
+    for n in (936, 2406, 20_000):
+        w = draw(2.13, 0.1458, 1, n, correlated=True, rng=np.random.default_rng(n))
 
+        def floor(n: int = n) -> None:
+            e = rng.standard_normal((1000, n + 500))
+            z = signal.lfilter([1.0], [1.0, -0.96], e, axis=1)[:, 500:]
+            np.interp(z / 3.6, grid, logq)
+
+        t_f = best_of(floor, 3)
+        t_c = best_of(lambda w=w: bootstrap_gamma(w, n_resamples=1000, rng=1), 3)
+        ci = bootstrap_gamma(w, n_resamples=1000, rng=1)
+        print(f"calibrated time-batch interval, walk of {n:,} ({ci.interval}, AR({ci.ar_order})):"
+              f" {t_c:.2f} s = {t_c / t_f:.1f}x the floor of simulating its 1000 series")
 
 if __name__ == "__main__":
     main()

@@ -148,3 +148,18 @@ def test_bad_input():
     with pytest.raises(FitError, match="method"):
         bootstrap_gamma(np.array([0.1, 0.2]), method="jackknife")
     assert fit_gamma(np.array([0.1, 0.2])).n == 2
+
+
+def test_time_series_edge_cases_are_named():
+    from rtls_eval.models.coverage import draw
+
+    x = draw(2.13, 0.1458, 1, 936, correlated=True, rng=np.random.default_rng(5))
+    # too few simulated series for a 95% interval: Student t, labelled as uncalibrated
+    ci = bootstrap_gamma(x, n_resamples=20, rng=0)
+    assert ci.interval == "jackknife-t (uncalibrated)" and ci.n_resamples == 0
+    cal = bootstrap_gamma(x, n_resamples=199, rng=0)
+    assert (cal.shape[1] - cal.shape[0]) > (ci.shape[1] - ci.shape[0])
+    with pytest.raises(FitError, match="at least 10 values"):
+        bootstrap_gamma(x[:8])
+    with pytest.raises(FitError, match="no spread"):
+        bootstrap_gamma(np.full(100, 0.3))

@@ -225,13 +225,15 @@ def evaluate(
     levels
         Percentile levels of Table 5 [%].
     bootstrap
-        Resamples for the confidence intervals (0: none).
+        Simulated series (the calibrated time-batch intervals of walks) or resamples (the
+        iid bootstrap) of the 95% intervals (0: no intervals).
     bootstrap_method
-        "block" (GT points for static configurations, time blocks for mobile ones) or "iid".
+        "block" (GT-point jackknife-t for static configurations, calibrated time-batch
+        jackknife-t for mobile ones; see :mod:`rtls_eval.models.bootstrap`) or "iid".
     compare
         Also fit the alternative families of :mod:`rtls_eval.models.compare`.
     seed
-        Seed of the bootstrap.
+        Seed of the intervals' random draws.
     progress
         Called with a short message before each step (for progress displays).
 
@@ -287,7 +289,7 @@ def fit_configuration(
     rng: np.random.Generator | None = None,
     progress: Progress | None = None,
 ) -> ConfigurationResult:
-    """Add the Gamma fit, bootstrap intervals and model comparison to a configuration."""
+    """Add the Gamma fit, 95% intervals and model comparison to a configuration."""
     say = progress or (lambda *_a: None)
     gen = rng if rng is not None else np.random.default_rng(0)
     v = cfg.values_m

@@ -90,9 +90,11 @@ class BootstrapCI:
         only block statistics were available).
     interval
         "percentile" (iid bootstrap), "jackknife-t" (independent blocks, or batches long
-        against tau_int: Student t with n_blocks - 1 degrees of freedom) or "calibrated
+        against tau_int: Student t with n_blocks - 1 degrees of freedom), "calibrated
         jackknife-t" (quantiles of the batch jackknife t statistic simulated from a fitted
-        Gaussian-copula AR model).
+        Gaussian-copula AR model) or "jackknife-t (uncalibrated)" (few effective samples,
+        but fewer than 2 / (1 - level) simulated series were asked for, or more than
+        ``CALIBRATE_MAX_VALUES`` values would be simulated: Student t, which under-covers).
     ar_order
         AR order of the calibration's latent process (0 when not calibrated).
     """
@@ -194,6 +196,8 @@ def bootstrap_gamma(
     a = np.asarray(x, dtype="float64").ravel()
     if a.size < 2 or not np.all(np.isfinite(a)) or np.min(a) <= 0:
         raise FitError("bootstrap needs at least 2 positive, finite values")
+    if a.max() == a.min():
+        raise FitError("the values have no spread: no interval")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     la = np.log(a)
     tau = integrated_autocorrelation_time(a)
@@ -380,14 +384,19 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
                  and n_resamples >= math.ceil(2 / (1 - level)))
     k = TIME_BATCHES if calibrate else int(np.clip(n // (T_BATCH_TAUS * tau), TIME_BATCHES, 30))
     if n < 2 * k:
-        raise FitError("bootstrap needs at least 2 blocks")
+        raise FitError(f"a time-series interval needs at least {2 * k} values, got {n}")
     full, se, var_mean = _jackknife(_batch_sums(a, la, k))
     if not calibrate:
         t = float(sp_stats.t.ppf(0.5 + level / 2, k - 1))
         q = np.full(4, t)
+        # few effective samples but too few (or too costly) simulated series: say so
+        label = ("jackknife-t" if n / tau >= CALIBRATE_MAX_NEFF
+                 else "jackknife-t (uncalibrated)")
         return _make_ci(full, se, -q, q, n=n, var=var, var_mean=float(var_mean),
                         method="block", kind="time", k=k, resamples=0, level=level, tau=tau,
-                        interval="jackknife-t")
+                        interval=label)
+    if not (np.all(np.isfinite(full)) and np.all(np.isfinite(se))):
+        raise FitError("the batches have no spread: no interval")
     pv, coef = _simulate_pivots(a, full, k, n_resamples, gen, progress)
     lo, hi = np.empty(4), np.empty(4)
     for j in range(4):  # order statistics: the pivot quantiles' coverage is exact
