@@ -46,8 +46,8 @@ def bench_fit(n_uwb: int) -> None:
         for label, extra in (("Table 3 only (--no-models --no-figures)",
                               ["--no-models", "--no-figures"]),
                              ("Table 3 and figures (--no-models)", ["--no-models"]),
-                             ("everything (Tables 3-6, 1000 bootstrap resamples, model "
-                              "comparison, figures)", [])):
+                             ("everything (Tables 3-6, block intervals with 1000 simulated "
+                              "series, model comparison, figures)", [])):
             args = ["fit", str(manifest), "--out", d + "/out", "-q", *extra]
             code = (
                 "import resource, sys, time\n"
