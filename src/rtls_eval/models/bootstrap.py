@@ -120,6 +120,14 @@ class BootstrapCI:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
+def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
+    """Sums ``sum_t d_t d_{t+k}`` for k < ``lags`` along the last axis of centred ``d``
+    (an FFT, zero-padded so that nothing wraps around)."""
+    size = sp_fft.next_fast_len(2 * d.shape[-1], real=True)
+    f = sp_fft.rfft(d, n=size, axis=-1, workers=-1)
+    return sp_fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
+
+
 def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
                                     max_segment: int = 2**18) -> float:
     """Integrated autocorrelation time with Sokal's automatic window [samples].
@@ -135,9 +143,7 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     # Long series: average the autocovariance of consecutive segments (lags < segment).
     seg = n if n <= 2 * max_segment else max_segment
     k = n // seg
-    size = sp_fft.next_fast_len(2 * seg, real=True)
-    f = sp_fft.rfft(d[: k * seg].reshape(k, seg), n=size, axis=1, workers=-1)
-    acf = sp_fft.irfft(f * np.conj(f), n=size, axis=1, workers=-1)[:, :seg].sum(axis=0)
+    acf = _autocov(d[: k * seg].reshape(k, seg), seg).sum(axis=0)
     if acf[0] <= 0:
         return 1.0
     rho = acf / acf[0]
@@ -285,6 +291,11 @@ def _make_ci(full: np.ndarray, se: np.ndarray, lo: np.ndarray, hi: np.ndarray, *
                        interval=interval, ar_order=ar_order)
 
 
+def _student_t(k: int, level: float) -> np.ndarray:
+    """The jackknife-t pivot's upper quantile for the 4 quantities: Student t, k - 1 dof."""
+    return np.full(4, float(sp_stats.t.ppf(0.5 + level / 2, k - 1)))
+
+
 def jackknife_blocks(stats: np.ndarray, n: int, var: float, *, kind: str = "point",
                      level: float = 0.95, tau: float = math.nan) -> BootstrapCI:
     """Jackknife-t intervals from independent blocks' sufficient statistics.
@@ -308,8 +319,7 @@ def jackknife_blocks(stats: np.ndarray, n: int, var: float, *, kind: str = "poin
     if k < 2:
         raise FitError("bootstrap needs at least 2 blocks")
     full, se, var_mean = _jackknife(st)
-    t = float(sp_stats.t.ppf(0.5 + level / 2, k - 1))
-    q = np.full(4, t)
+    q = _student_t(k, level)
     return _make_ci(full, se, -q, q, n=n, var=var, var_mean=float(var_mean), method="block",
                     kind=kind, k=k, resamples=0, level=level, tau=tau, interval="jackknife-t")
 
@@ -330,10 +340,7 @@ def fit_ar(z: np.ndarray, max_order: int = AR_MAX_ORDER) -> tuple[np.ndarray, fl
     Returns the coefficients ``phi_1..phi_p`` of ``z_t = sum phi_i z_{t-i} + e_t`` and the
     ratio var(z) / var(e) of the fitted model."""
     n = z.size
-    d = z - z.mean()
-    size = sp_fft.next_fast_len(2 * n, real=True)
-    f = sp_fft.rfft(d, n=size)
-    r = sp_fft.irfft(f * np.conj(f), n=size)[: max_order + 1] / n
+    r = _autocov(z - z.mean(), max_order + 1) / n
     if r[0] <= 0:
         return np.zeros(0), 1.0
     best = (n * math.log(r[0]), np.zeros(0), r[0])
@@ -387,8 +394,7 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
         raise FitError(f"a time-series interval needs at least {2 * k} values, got {n}")
     full, se, var_mean = _jackknife(_batch_sums(a, la, k))
     if not calibrate:
-        t = float(sp_stats.t.ppf(0.5 + level / 2, k - 1))
-        q = np.full(4, t)
+        q = _student_t(k, level)
         # few effective samples but too few (or too costly) simulated series: say so
         label = ("jackknife-t" if n / tau >= CALIBRATE_MAX_NEFF
                  else "jackknife-t (uncalibrated)")
