@@ -79,9 +79,8 @@ def main() -> None:
     args = ap.parse_args()
     from distributed import Client, LocalCluster
 
-    from rtls_eval.engine_dask import evaluate_dask
-    from rtls_eval.pipeline import evaluate
-    from rtls_eval.store import ingest
+    from rtls_eval.engine import evaluate
+    from rtls_eval.engine.ingest import ingest
 
     n = int(args.samples)
     with tempfile.TemporaryDirectory() as tmp:
@@ -105,10 +104,10 @@ def main() -> None:
                 r_small_mem = evaluate(small, compare=False)
                 t_mem = time.perf_counter() - t
                 t = time.perf_counter()
-                evaluate_dask(rep_small.manifest, client=client, compare=False)
+                evaluate(rep_small.manifest, engine="dask", client=client, compare=False)
                 t_dask_small = time.perf_counter() - t
                 t = time.perf_counter()
-                r_big = evaluate_dask(rep_big.manifest, client=client, compare=False)
+                r_big = evaluate(rep_big.manifest, engine="dask", client=client, compare=False)
                 t_big = time.perf_counter() - t
             peaks = worker_peak(client)
         finally:

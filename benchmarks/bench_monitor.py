@@ -52,7 +52,7 @@ def people(t: float, n: int = 20) -> np.ndarray:
 def run(port: int, results: Path, seconds: float, n_tags: int) -> dict[str, float]:
     import paho.mqtt.client as mqtt
 
-    from rtls_eval.mqtt import BrokerConfig, make_client
+    from rtls_eval.live.mqtt import BrokerConfig, make_client
 
     mon = subprocess.Popen([sys.executable, "-m", "rtls_eval", "monitor", "--broker",
                             f"127.0.0.1:{port}", "--margins", str(results), "--quiet",

@@ -23,8 +23,7 @@ import numpy as np
 import pandas as pd
 
 from _timing import best_of
-from rtls_eval.align import align_route
-from rtls_eval.io.groundtruth import Route
+from rtls_eval.align import Route, align_route
 from rtls_eval.simulate import SimulationSettings, simulate_campaign
 from rtls_eval.site import derive_layout
 

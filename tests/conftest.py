@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SAMPLE = REPO / "data" / "sample"
+SAMPLE = REPO / "src" / "rtls_eval" / "data" / "sample"
 
 #: The manifest example of the README, verbatim.
 EXAMPLE_MANIFEST = '''\

@@ -54,8 +54,7 @@ def test_interp_at_exact_reference_times(max_gap):
 
 
 def test_sorted_fast_paths_equal_general_paths():
-    from rtls_eval.align import align_route, window_index
-    from rtls_eval.io.groundtruth import Route
+    from rtls_eval.align import Route, align_route, window_index
 
     rng = np.random.default_rng(3)
     t = np.sort(rng.uniform(0, 100, 5000))

@@ -19,8 +19,8 @@ from rtls_eval.camera import (
     fuse,
     select_best,
 )
+from rtls_eval.engine import evaluate_cameras
 from rtls_eval.exceptions import InputError, InputWarning
-from rtls_eval.pipeline import evaluate_cameras
 
 
 def cs(cam, avg, sd, n):

@@ -12,7 +12,7 @@ import pytest
 
 import rtls_eval
 from conftest import REPO, SAMPLE
-from rtls_eval.plotting import cdf_plot, percentiles_plot, pp_plot, qq_plot, save_figures
+from rtls_eval.output.plotting import cdf_plot, percentiles_plot, pp_plot, qq_plot, save_figures
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def _chromium() -> str | None:
 
 
 def test_report_renders_in_headless_chromium(result, tmp_path):
-    from rtls_eval.report import build_report
+    from rtls_eval.output.report import build_report
 
     html = build_report(result)
     for t in ("Table 3", "Table 4", "Table 5", "Table 6", "What was used and what was excluded",

@@ -6,8 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from rtls_eval.align import Route
 from rtls_eval.exceptions import InputError
-from rtls_eval.io.groundtruth import Route, read_points, read_route, read_trajectory, read_windows
+from rtls_eval.io.groundtruth import read_points, read_route, read_trajectory, read_windows
 
 
 @pytest.fixture()

@@ -281,7 +281,7 @@ def test_manifest_sources_with_filters(tmp_path):
             (tmp_path / f.name).write_bytes(f.read_bytes())
     man.write_text(text.replace('tags = ["27197"]', 'tags = ["nope"]', 1))
     from rtls_eval.campaign import load_campaign
-    from rtls_eval.pipeline import read_source
+    from rtls_eval.engine import read_source
 
     camp = load_campaign(man)
     df, meta = read_source(camp, "uwb_tripod")

@@ -16,7 +16,7 @@ import pytest
 from broker import Mosquitto
 from conftest import SAMPLE, run_cli
 from rtls_eval.io.captures import capture_line, write_capture
-from rtls_eval.mqtt import BrokerConfig, make_client, replay
+from rtls_eval.live.mqtt import BrokerConfig, make_client, replay
 
 ALERTS = "test/alerts"
 

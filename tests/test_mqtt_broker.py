@@ -21,9 +21,9 @@ import pytest
 from broker import Mosquitto, need
 from conftest import SAMPLE
 from rtls_eval.io.captures import capture_line, write_capture
-from rtls_eval.io.convert import convert_capture
 from rtls_eval.io.pozyx import read_pozyx
-from rtls_eval.mqtt import BrokerConfig, make_client, replay
+from rtls_eval.live.mqtt import BrokerConfig, make_client, replay
+from rtls_eval.output.convert import convert_capture
 
 READY = "ready/ping"
 

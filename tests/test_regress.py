@@ -19,7 +19,7 @@ from rtls_eval.regress import (
 )
 from rtls_eval.site import TABLE2, derive_layout
 
-REF = REPO / "data" / "reference"
+REF = REPO / "src" / "rtls_eval" / "data" / "reference"
 
 
 

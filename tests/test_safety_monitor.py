@@ -11,7 +11,7 @@ import pytest
 
 from conftest import SAMPLE, run_cli
 from rtls_eval.exceptions import InputError
-from rtls_eval.monitor import SafetyEngine, cv_frame, pozyx_positions
+from rtls_eval.live.monitor import SafetyEngine, cv_frame, pozyx_positions
 from rtls_eval.safety import (
     HAZARD,
     NOMINAL,

@@ -15,10 +15,10 @@ import warnings
 import pytest
 
 from conftest import SAMPLE, run_cli
-from rtls_eval.engine_dask import evaluate_dask
+from rtls_eval.engine import evaluate
+from rtls_eval.engine.ingest import ingest
+from rtls_eval.io.store import load_log
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, gof_error_bound
-from rtls_eval.pipeline import evaluate
-from rtls_eval.store import ingest, load_log
 
 EXACT = ("n",)
 EXACT_STATS = ("mean", "std", "max", "rmse")
@@ -103,7 +103,7 @@ def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
         warnings.simplefilter("ignore")
         mem = evaluate(SAMPLE / "campaign.toml", compare=False).to_dict()
         via_store = evaluate(man, compare=False).to_dict()
-        dk = evaluate_dask(man, client=client, compare=False).to_dict()
+        dk = evaluate(man, engine="dask", client=client, compare=False).to_dict()
     # the store itself changes nothing for the in-memory engine
     assert via_store["configurations"] == mem["configurations"]
     assert via_store["sources"]["uwb_human"]["skipped"] == mem["sources"]["uwb_human"][
@@ -155,7 +155,7 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
         (out_d / "tables" / "table6.md").read_text()
     # per-sample errors stay on the workers; the static delta (one value per GT point) is
     # computed on the client and written as in memory
-    from rtls_eval.io.results import slug
+    from rtls_eval.output.writers import slug
 
     assert {p.name for p in (out_d / "errors").iterdir()} == {f"{slug('static case')}.parquet"}
     # the same figures, drawn from the histograms and a sample of positions
@@ -180,7 +180,7 @@ def test_ten_million_samples_equal_the_in_memory_engine(client, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mem = evaluate(man, compare=False, bootstrap=200).to_dict()
-        dk = evaluate_dask(rep.manifest, client=client, compare=False,
+        dk = evaluate(rep.manifest, engine="dask", client=client, compare=False,
                            bootstrap=200).to_dict()
     worst = assert_same(mem, dk)
     assert worst["pct_m"] < 1e-6 and math.isfinite(worst["ks"])

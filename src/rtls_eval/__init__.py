@@ -8,9 +8,9 @@ The public API is re-exported here::
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
+from rtls_eval._version import __version__
 from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.engine import evaluate, evaluate_cameras
 from rtls_eval.exceptions import (
     AlignmentError,
     FitError,
@@ -20,13 +20,14 @@ from rtls_eval.exceptions import (
 )
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.models.gamma import GammaFit, GammaSuffStats, fit_gamma
-from rtls_eval.pipeline import CampaignResult, ConfigurationResult, evaluate
+from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
 
 __all__ = [
     "AlignmentError",
     "Campaign",
     "CampaignResult",
     "ConfigurationResult",
+    "ErrorData",
     "ErrorModel",
     "FitError",
     "GammaFit",
@@ -36,6 +37,7 @@ __all__ = [
     "RtlsEvalError",
     "__version__",
     "evaluate",
+    "evaluate_cameras",
     "fit_gamma",
     "load_campaign",
 ]

@@ -12,13 +12,78 @@ that were not used; nothing is dropped without being counted.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
-from rtls_eval.io.groundtruth import Route
+from rtls_eval.exceptions import InputError
 
 #: Reason codes of :func:`interp_at`.
 OK, OUTSIDE, GAP = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Route:
+    """A walked route: polyline vertices and the time each vertex was passed.
+
+    Attributes
+    ----------
+    points
+        GT point names in walking order (a point may repeat: there and back).
+    xy_m
+        (K, 2) vertex coordinates [m].
+    t_s
+        (K,) passage times [s], strictly increasing.
+    """
+
+    points: tuple[str, ...]
+    xy_m: np.ndarray
+    t_s: np.ndarray
+
+    @property
+    def length_m(self) -> float:
+        """Polyline length [m]."""
+        return float(np.hypot(*np.diff(self.xy_m, axis=0).T).sum())
+
+    def position_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Interpolate the GT position at times ``t`` [s] (linear in time between vertices).
+
+        Returns
+        -------
+        (x, y, inside)
+            Coordinates [m] and a mask of the samples within the route's time span.
+        """
+        t = np.asarray(t, dtype="float64")
+        z = np.interp(t, self.t_s, self.xy_m[:, 0] + 1j * self.xy_m[:, 1])
+        x, y = z.real.copy(), z.imag.copy()
+        inside = (t >= self.t_s[0]) & (t <= self.t_s[-1])
+        return x, y, inside
+
+    @classmethod
+    def constant_speed(
+        cls, points: Sequence[str], gt: pd.DataFrame, t_start_s: float, t_end_s: float
+    ) -> Route:
+        """Build a route walked at constant speed from ``t_start_s`` to ``t_end_s`` [s]."""
+        xy = xy_of(points, gt)
+        seg = np.hypot(*np.diff(xy, axis=0).T)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if cum[-1] <= 0:
+            raise InputError("route has zero length", field="route")
+        if not t_end_s > t_start_s:
+            raise InputError("route t_end_s must be after t_start_s", field="route.t_end_s")
+        t = t_start_s + (t_end_s - t_start_s) * cum / cum[-1]
+        if np.any(np.diff(t) <= 0):
+            raise InputError("a constant-speed route cannot stay on a point (repeated vertex)",
+                             field="route.points")
+        return cls(tuple(points), xy, t)
+
+
+def xy_of(names: Sequence[str], gt: pd.DataFrame) -> np.ndarray:
+    """(K, 2) coordinates [m] of the GT points ``names`` (in that order)."""
+    idx = gt.set_index("point")
+    return idx.loc[list(names), ["x_m", "y_m"]].to_numpy(dtype="float64")
 
 
 def apply_window(

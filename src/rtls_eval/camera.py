@@ -37,6 +37,7 @@ import orjson
 import pandas as pd
 
 from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.schema import CV_FRAME_PERIOD_S
 
 
 @dataclass(frozen=True)
@@ -354,7 +355,7 @@ def frames(df: pd.DataFrame, frame_s: float) -> np.ndarray:
 
 
 def fuse(
-    detections: pd.DataFrame, calibration: Calibration, *, frame_s: float = 0.04
+    detections: pd.DataFrame, calibration: Calibration, *, frame_s: float = CV_FRAME_PERIOD_S
 ) -> tuple[pd.DataFrame, dict[str, int]]:
     """Fused CV stream: per frame, the detection of the best camera of the nearest point.
 
@@ -437,7 +438,8 @@ def fuse(
     return out, counts
 
 
-def baseline_average(detections: pd.DataFrame, *, frame_s: float = 0.04) -> pd.DataFrame:
+def baseline_average(detections: pd.DataFrame, *,
+                     frame_s: float = CV_FRAME_PERIOD_S) -> pd.DataFrame:
     """The paper's baseline: per frame, the mean of all cameras' readings (no regions)."""
     fr = frames(detections, frame_s)
     g = detections.assign(_frame=fr).groupby("_frame", sort=True)
@@ -456,7 +458,7 @@ def fig11(ev: Any, ax: Any = None) -> Any:
     Parameters
     ----------
     ev
-        :class:`rtls_eval.pipeline.CameraEvaluation`.
+        :class:`rtls_eval.results.CameraEvaluation`.
     """
     import matplotlib.pyplot as plt  # headless machines fall back to Agg by themselves
 

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from rtls_eval.exceptions import InputError
-from rtls_eval.io import COMMON_OPTIONS, get_reader
-from rtls_eval.schema import LENGTH_UNITS, TIME_UNITS
+from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
+from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
 
 _TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety",
              "cameras"}
@@ -83,7 +83,7 @@ class CamerasSpec:
     declared: tuple[str, ...] = ()
     regions: tuple[Any, ...] = ()
     thresholds: Mapping[str, Any] = field(default_factory=dict)
-    frame_s: float = 0.04
+    frame_s: float = CV_FRAME_PERIOD_S
 
 
 @dataclass(frozen=True)
@@ -473,7 +473,7 @@ def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
         Thresholds(**th)
     except (InputError, TypeError) as exc:
         raise c.err(str(exc), "cameras.thresholds") from None
-    frame_s = c.gap(t.get("frame_s", 0.04), "cameras.frame_s")
+    frame_s = c.gap(t.get("frame_s", CV_FRAME_PERIOD_S), "cameras.frame_s")
     return CamerasSpec(declared=declared, regions=regions, thresholds=th, frame_s=frame_s)
 
 
@@ -494,9 +494,6 @@ def _source_paths(c: _Ctx, v: Any, key: str, fmt: str) -> tuple[Path, ...]:
 
 
 def _all_reader_options() -> set[str]:
-    from rtls_eval.io import READERS, _load_builtin_readers
-
-    _load_builtin_readers()
     out: set[str] = set()
     for spec in READERS.values():
         out |= spec.options

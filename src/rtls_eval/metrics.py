@@ -147,13 +147,65 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m") -> dict[str, Su
     return out
 
 
+def point_position_sums(df: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Per GT point: (count, sum t [s], sum x [m], sum y [m]) of aligned samples.
+
+    Mergeable (add the arrays of the same point), so an engine can collect them per chunk;
+    :func:`static_delta_from_sums` turns two configurations' sums into the static delta.
+    Points in order of first sight.
+    """
+    if df.empty:
+        return {}
+    codes, names = pd.factorize(df["point"], sort=False)
+    k = len(names)
+    cols = [np.bincount(codes, minlength=k).astype("float64")]
+    cols += [np.bincount(codes, df[c].to_numpy(dtype="float64"), minlength=k)
+             for c in ("t_s", "x_m", "y_m")]
+    arr = np.stack(cols, axis=1)
+    return {str(p): arr[q] for q, p in enumerate(names)}
+
+
+def merge_position_sums(*parts: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Sum per-point position sums of several chunks (see :func:`point_position_sums`)."""
+    out: dict[str, np.ndarray] = {}
+    for part in parts:
+        for p, v in part.items():
+            out[p] = out[p] + v if p in out else np.array(v, dtype="float64")
+    return out
+
+
+def static_delta_from_sums(
+    a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]
+) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Static CV-UWB delta (Eq. 3) from per-point position sums of a and b.
+
+    Returns
+    -------
+    (DataFrame, dict)
+        One row per GT point present in both, in b's order: ``t_s`` (mean time of b's
+        samples), ``point``, ``delta_m`` [m]; and ``{"points_not_in_both": k}`` when some
+        point is in only one of them.
+    """
+    common = [p for p in b if p in a]
+    ma = {p: a[p][1:] / a[p][0] for p in common}
+    mb = {p: b[p][1:] / b[p][0] for p in common}
+    d = np.array([math.hypot(ma[p][1] - mb[p][1], ma[p][2] - mb[p][2]) for p in common],
+                 dtype="float64")
+    df = pd.DataFrame({"t_s": np.array([mb[p][0] for p in common], dtype="float64"),
+                       "point": pd.Categorical(common, categories=common),
+                       "delta_m": d})
+    missing = len(set(a) ^ set(b))
+    return df, ({"points_not_in_both": missing} if missing else {})
+
+
 def static_delta(a: pd.DataFrame, b: pd.DataFrame) -> pd.DataFrame:
     """Static CV-UWB delta (Eq. 3): distance between per-point average positions.
 
     Parameters
     ----------
     a, b
-        Aligned static samples of the two configurations (columns ``point, x_m, y_m``).
+        Aligned static samples of the two configurations (columns ``point, t_s, x_m,
+        y_m``).
 
     Returns
     -------
@@ -161,21 +213,7 @@ def static_delta(a: pd.DataFrame, b: pd.DataFrame) -> pd.DataFrame:
         One row per GT point present in both: ``point``, ``t_s`` (mean time of b's
         samples), ``delta_m`` [m].
     """
-    ma = _point_means(a, ("x_m", "y_m"))
-    mb = _point_means(b, ("x_m", "y_m", "t_s"))
-    common = [p for p in mb if p in ma]
-    d = np.array([math.hypot(ma[p][0] - mb[p][0], ma[p][1] - mb[p][1]) for p in common])
-    return pd.DataFrame({"t_s": np.array([mb[p][2] for p in common], dtype="float64"),
-                         "point": pd.Categorical(common, categories=common),
-                         "delta_m": d.astype("float64")})
-
-
-def _point_means(df: pd.DataFrame, cols: tuple[str, ...]) -> dict[str, tuple[float, ...]]:
-    """Per-point means of ``cols`` (bincount on the point codes; order of first sight)."""
-    codes, names = pd.factorize(df["point"], sort=False)
-    n = np.bincount(codes, minlength=len(names))
-    sums = [np.bincount(codes, df[c].to_numpy(), minlength=len(names)) for c in cols]
-    return {str(p): tuple(float(s[k] / n[k]) for s in sums) for k, p in enumerate(names)}
+    return static_delta_from_sums(point_position_sums(a), point_position_sums(b))[0]
 
 
 def mobile_delta(

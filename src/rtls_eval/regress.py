@@ -22,6 +22,7 @@ comparisons from the simulation).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,18 +32,28 @@ import numpy as np
 import orjson
 from scipy import special
 
-from rtls_eval import __version__
+from rtls_eval._version import __version__
+from rtls_eval.data import reference_path
+from rtls_eval.engine import evaluate
 from rtls_eval.exceptions import InputError
+from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
+from rtls_eval.lgv.simulate import simulate_rounds
+from rtls_eval.output.writers import results_document
+from rtls_eval.safety import safety_margins
+from rtls_eval.schema import Progress, no_progress
+from rtls_eval.site import derive_layout
 
 SCHEMA = "rtls-eval/reference/1"
-REFERENCE_DIR = Path(__file__).resolve().parents[2] / "data" / "reference"
 
 
 def load_reference(path: str | Path) -> dict[str, Any]:
-    """Read and check a reference file."""
+    """Read and check a reference: a file, or a bundled name (``ieee-access-2024``,
+    ``lgv-aisy-2020``, ``sample-campaign``; see :data:`rtls_eval.data.BUNDLED_REFERENCES`)."""
     p = Path(path)
     if not p.is_file():
-        raise InputError("reference file not found", path=p)
+        if p.parent != Path(".") or p.suffix not in ("", ".json"):
+            raise InputError("reference file not found", path=p)
+        p = reference_path(p.name)
     try:
         doc = orjson.loads(p.read_bytes())
     except orjson.JSONDecodeError as exc:
@@ -253,6 +264,29 @@ def write_reference(
 # Reproduction of the papers' derivable numbers
 
 
+def load_results(path: str | Path, *, progress: Progress = no_progress) -> dict[str, Any]:
+    """The results document to regress: a results.json or reproduction.json, or a campaign
+    manifest (``.toml``), evaluated first with the default settings.
+
+    Raises
+    ------
+    InputError
+        A missing file, or one that is not JSON.
+    """
+    p = Path(path)
+    if p.suffix == ".toml":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return results_document(evaluate(p, progress=progress))
+    if not p.is_file():
+        raise InputError("results file not found", path=p)
+    try:
+        doc: dict[str, Any] = orjson.loads(p.read_bytes())
+    except orjson.JSONDecodeError as exc:
+        raise InputError(f"not JSON: {exc}", path=p) from None
+    return doc
+
+
 def _cells(ref: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     return {c["id"]: c["value"] for c in ref["cells"] if c["id"].startswith(prefix)}
 
@@ -271,9 +305,7 @@ def reproduce(
     - section IV-D: the association thresholds (Table 3's maximum CV-UWB differences) [m];
     - the LGV paper's comparisons, on the simulation (seed ``seed``, ``rounds`` per position).
     """
-    from rtls_eval.site import derive_layout
-
-    ieee = ieee or load_reference(REFERENCE_DIR / "ieee-access-2024.json")
+    ieee = ieee or load_reference("ieee-access-2024")
     out: dict[str, Any] = {"schema": "rtls-eval/reproduction/1", "rtls_eval_version": __version__}
     lay = derive_layout()
     cams = lay.cameras.set_index("camera")
@@ -304,8 +336,6 @@ def reproduce(
         tab5[lv] = {"estimated": est, "deviation": dev}
     out["table5"] = tab5
     t3 = _cells(ieee, "table3/")
-    from rtls_eval.safety import safety_margins
-
     def pct(col: str) -> dict[float, float]:
         return {99.9: t5[f"table5/99.9/{col}/Experimental"],
                 90.0: t5[f"table5/90/{col}/Experimental"],
@@ -319,9 +349,6 @@ def reproduce(
                      for kind in ("nominal", "hazard")}
     out["section4d"] = {"static_threshold": sm.thresholds["static"] / 100.0,
                         "mobile_threshold": sm.thresholds["mobile"] / 100.0}
-    from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
-    from rtls_eval.lgv.simulate import simulate_rounds
-
     ev = evaluate_rounds(simulate_rounds(default_positions(), rounds, rng=seed))
     cnt: dict[str, Any] = ev.counts
     lg: dict[str, Any] = {k: {"vpeak_minus_distance": cnt["vpeak"][k] - cnt["distance"][k],
@@ -366,7 +393,7 @@ def paper_consistency(ieee: Mapping[str, Any] | None = None) -> list[Finding]:
     Table 5's Deviation against Estimated - Experimental; section IV-A's and IV-B's text
     against Table 3.
     """
-    ieee = ieee or load_reference(REFERENCE_DIR / "ieee-access-2024.json")
+    ieee = ieee or load_reference("ieee-access-2024")
     t3 = _cells(ieee, "table3/")
     t4 = _cells(ieee, "table4/")
     t5 = _cells(ieee, "table5/")

@@ -20,6 +20,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from rtls_eval.exceptions import InputError
+
 #: Confidence levels of Table 6 [%].
 LEVELS: tuple[float, ...] = (99.9, 90.0, 50.0)
 
@@ -97,8 +99,6 @@ def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
 
     import orjson
 
-    from rtls_eval.exceptions import InputError
-
     where = None
     doc = path_or_doc
     if isinstance(path_or_doc, str | Path):
@@ -162,7 +162,7 @@ def radius(margins: SafetyMargins, label: str, state: str, level: float) -> floa
 
     Raises
     ------
-    KeyError
+    InputError
         ``level`` is not a level of the margins.
     """
     table = margins.hazard if label == HAZARD else margins.nominal
@@ -170,8 +170,8 @@ def radius(margins: SafetyMargins, label: str, state: str, level: float) -> floa
     for k, v in by_level.items():
         if abs(float(k) - level) < 1e-9:
             return float(v)
-    raise KeyError(f"level {level:g} not in the margins (have "
-                   f"{', '.join(f'{float(k):g}' for k in by_level)})")
+    raise InputError(f"level {level:g} not in the margins (have "
+                     f"{', '.join(f'{float(k):g}' for k in by_level)})", field="level")
 
 
 def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:

@@ -6,7 +6,7 @@ Units are converted once, at the reader, with the factors below.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 import pandas as pd
 
@@ -20,6 +20,18 @@ OPTIONAL_POSITION_COLUMNS: tuple[str, ...] = ("camera", "quality", "t_rx_s")
 POINT_COLUMNS: tuple[str, ...] = ("point", "x_m", "y_m", "z_m")
 #: Columns of an errors frame (added to the positions columns).
 ERROR_COLUMNS: tuple[str, ...] = ("point", "x_gt_m", "y_gt_m", "error_m")
+
+#: Frame period of the camera-vision system [s] (25 fps: the paper's cameras and the sample).
+CV_FRAME_PERIOD_S: float = 0.04
+
+#: Progress callback of long library calls: ``progress(message)`` before a step, or
+#: ``progress(message, done, total)`` during one (the CLI draws it; the library never prints).
+Progress = Callable[..., None]
+
+
+def no_progress(*_args: object) -> None:
+    """The silent :data:`Progress`."""
+
 
 #: Multiplier from a time unit to seconds.
 TIME_UNITS: Mapping[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}

@@ -20,6 +20,7 @@ mobile-delta model where the triangle inequality allows.
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ import orjson
 import pandas as pd
 from scipy import signal
 
+from rtls_eval.exceptions import InputError
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.site import derive_layout
@@ -458,12 +460,20 @@ max_gap_s = 0.5
 """
 
 
+class SampleFormat(enum.StrEnum):
+    """How :func:`simulate_campaign` stores positions."""
+
+    mqtt = "mqtt"        # Pozyx and CV MQTT captures (the bundled sample)
+    csv = "csv"
+    parquet = "parquet"
+
+
 def simulate_campaign(
     out_dir: str | Path,
     *,
     settings: SimulationSettings | None = None,
     models: Mapping[str, ErrorModel] | None = None,
-    fmt: str = "mqtt",
+    fmt: str | SampleFormat = "mqtt",
 ) -> Path:
     """Write a simulated campaign (data files and ``campaign.toml``) into ``out_dir``.
 
@@ -516,8 +526,11 @@ def simulate_campaign(
     route.round(3).to_csv(out / "route.csv", index=False)
     wu, wc = mobile_session(route, gt, m, s, rng)
 
-    if fmt not in ("mqtt", "csv", "parquet"):
-        raise ValueError(f"unknown sample format {fmt!r}; allowed: mqtt, csv, parquet")
+    try:
+        fmt = SampleFormat(fmt).value
+    except ValueError:
+        raise InputError(f"unknown format {fmt!r}; allowed: "
+                         f"{', '.join(f.value for f in SampleFormat)}", field="format") from None
     ext = {"parquet": "parquet", "csv": "csv", "mqtt": "jsonl.gz"}[fmt]
     # Receive times and failed updates of the captures: their own stream, so that the
     # positions are the same whatever the format.
@@ -576,7 +589,7 @@ def simulate_campaign(
     (out / "cameras.json").write_bytes(b'{"schema": "rtls-eval/cameras/1", "cells": []}')
     sources = MQTT_SOURCES if fmt == "mqtt" else TABLE_SOURCES.format(fmt=fmt, ext=ext)
     manifest.write_text(MANIFEST.format(seed=s.seed, sources=sources, regions=regions))
-    from rtls_eval.pipeline import evaluate_cameras
+    from rtls_eval.engine import evaluate_cameras
 
     (out / "cameras.json").write_bytes(evaluate_cameras(manifest).calibration.to_json())
     return manifest

@@ -1,6 +1,7 @@
 """Readers: one module per input format, each ``read_<fmt>(path, ...) -> (DataFrame, meta)``.
 
-Readers are registered by the manifest's ``format`` key in :data:`READERS`, so new formats
+Readers are registered by the manifest's ``format`` key in :data:`READERS`
+(:mod:`rtls_eval.io.registry`), so new formats
 (MQTT captures, vendor logs) plug in without touching the pipeline::
 
     @register_reader("myformat", options={"tag_ids"})
@@ -9,90 +10,17 @@ Readers are registered by the manifest's ``format`` key in :data:`READERS`, so n
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
-
-import pandas as pd
-
-from rtls_eval.exceptions import InputError
+# Importing the reader modules registers their formats.
+from rtls_eval.io import cv, pozyx, store, tabular  # noqa: F401
 from rtls_eval.io.meta import ReadMeta
-
-ReaderFn = Callable[..., tuple[pd.DataFrame, ReadMeta]]
-
-#: Options every positions reader accepts (the generic manifest source keys).
-COMMON_OPTIONS: frozenset[str] = frozenset(
-    {"columns", "time_unit", "length_unit", "system", "source_name"}
+from rtls_eval.io.registry import (
+    COMMON_OPTIONS,
+    READERS,
+    ReaderSpec,
+    get_reader,
+    read_positions,
+    register_reader,
 )
-
-
-@dataclass(frozen=True)
-class ReaderSpec:
-    """A registered positions reader.
-
-    Attributes
-    ----------
-    name
-        The manifest ``format`` value.
-    func
-        ``func(path, **options) -> (DataFrame, ReadMeta)``.
-    options
-        Keyword options the reader accepts beyond :data:`COMMON_OPTIONS`.
-    description
-        One line for ``--help`` and error messages.
-    """
-
-    name: str
-    func: ReaderFn
-    options: frozenset[str]
-    description: str = ""
-
-
-READERS: dict[str, ReaderSpec] = {}
-
-
-def register_reader(
-    name: str, *, options: set[str] | frozenset[str] = frozenset(), description: str = ""
-) -> Callable[[ReaderFn], ReaderFn]:
-    """Register a positions reader under the manifest format ``name`` (decorator)."""
-
-    def deco(func: ReaderFn) -> ReaderFn:
-        READERS[name] = ReaderSpec(name, func, frozenset(options), description)
-        return func
-
-    return deco
-
-
-def get_reader(name: str, *, path: str | None = None, key: str = "format") -> ReaderSpec:
-    """Return the reader registered as ``name``.
-
-    Raises
-    ------
-    InputError
-        Naming the allowed formats when ``name`` is unknown.
-    """
-    _load_builtin_readers()
-    try:
-        return READERS[name]
-    except KeyError:
-        raise InputError(
-            f"unknown format {name!r}; allowed: {', '.join(sorted(READERS))}",
-            path=path,
-            field=key,
-        ) from None
-
-
-def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, ReadMeta]:
-    """Read a positions file with the reader registered for ``fmt``."""
-    spec = get_reader(fmt, path=path)
-    return spec.func(path, **options)
-
-
-def _load_builtin_readers() -> None:
-    # Importing the modules registers their readers.
-    from rtls_eval import store  # noqa: F401
-    from rtls_eval.io import cv, pozyx, tabular  # noqa: F401
-
 
 __all__ = [
     "COMMON_OPTIONS",

@@ -26,7 +26,6 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from rtls_eval.io import register_reader
 from rtls_eval.io.captures import CaptureLog, Message
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import (
@@ -38,6 +37,7 @@ from rtls_eval.io.mqtt_records import (
     num,
     read_records,
 )
+from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import read_table, to_positions
 
 #: Topics CV detections are published on.

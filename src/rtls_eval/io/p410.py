@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import csv
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,8 @@ import pandas as pd
 
 from rtls_eval.exceptions import InputError
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.tabular import numeric, read_table
+from rtls_eval.schema import require_columns
 
 #: The RcmRangeInfo fields, in order (the log's header line).
 FIELDS: tuple[str, ...] = (
@@ -179,3 +181,84 @@ def read_p410_rounds(
                     notes=tuple(f"{k}={v}" for k, v in counts.items()
                                 if k.startswith("failed_") and v))
     return out, meta
+
+
+#: Columns of a rounds table: the three ranges [m] and, optionally, their vPeak values.
+ROUND_RANGE_COLUMNS: tuple[str, ...] = ("r0_m", "r1_m", "r2_m")
+ROUND_VPEAK_COLUMNS: tuple[str, ...] = ("vpeak0", "vpeak1", "vpeak2")
+#: Columns of a rounds table with the true positions (``rtls-eval lgv evaluate``).
+TRUTH_ROUND_COLUMNS: tuple[str, ...] = ("position", "x_true_m", "y_true_m",
+                                        *ROUND_RANGE_COLUMNS, *ROUND_VPEAK_COLUMNS)
+
+
+def read_rounds(sources: Sequence[str | Path],
+                anchor_ids: tuple[int, int, int] | None = None
+                ) -> tuple[pd.DataFrame, ReadMeta | None]:
+    """Ranging rounds from what a user has: a rounds table (CSV/Parquet with ``r0_m``,
+    ``r1_m``, ``r2_m``[, ``vpeak0..2``]), one P410 log with a RequesterId column and
+    ``anchor_ids`` (AN0, AN1, AN2), or three P410 logs (AN0, AN1, AN2).
+
+    Returns
+    -------
+    (DataFrame, ReadMeta or None)
+        The rounds; the P410 reader's meta (None for a rounds table).
+
+    Raises
+    ------
+    InputError
+        Another number of sources, one log without ``anchor_ids``, or a table whose range
+        columns are missing or not numeric.
+    """
+    paths = [Path(p) for p in sources]
+    if len(paths) == 3:
+        return read_p410_rounds(dict(zip(("AN0", "AN1", "AN2"), paths, strict=True)))
+    if len(paths) != 1:
+        raise InputError("give one rounds table, one P410 log or three (AN0 AN1 AN2)",
+                         field="SOURCE")
+    p = paths[0]
+    if p.suffix.lower() in (".csv", ".parquet", ".pq"):
+        df = read_table(p)
+        if "r0_m" in df.columns or anchor_ids is None:
+            require_columns(df, ROUND_RANGE_COLUMNS, path=str(p))
+            for c in (*ROUND_RANGE_COLUMNS, *ROUND_VPEAK_COLUMNS):
+                if c in df.columns:
+                    df[c] = numeric(df, c, path=str(p), field=c)
+            return df, None
+    if anchor_ids is None:
+        raise InputError("one P410 log needs --anchor-ids AN0,AN1,AN2", path=p,
+                         field="--anchor-ids")
+    return read_p410_rounds(p, anchor_ids=dict(zip(("AN0", "AN1", "AN2"), anchor_ids,
+                                                   strict=True)))
+
+
+def parse_anchor_ids(text: str) -> tuple[int, int, int]:
+    """``"101,102,103"`` -> the requester ids of AN0, AN1, AN2.
+
+    Raises
+    ------
+    InputError
+        Not three integers.
+    """
+    try:
+        ids = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--anchor-ids takes three integers, got {text!r}",
+                         field="--anchor-ids") from None
+    if len(ids) != 3:
+        raise InputError(f"--anchor-ids takes three ids, got {text!r}", field="--anchor-ids")
+    return ids[0], ids[1], ids[2]
+
+
+def read_truth_rounds(path: str | Path) -> pd.DataFrame:
+    """A rounds table with the true positions (``rtls-eval lgv simulate`` writes one).
+
+    Raises
+    ------
+    InputError
+        A missing column of :data:`TRUTH_ROUND_COLUMNS`, or a non-numeric value.
+    """
+    df = read_table(path)
+    require_columns(df, TRUTH_ROUND_COLUMNS, path=str(path))
+    for c in TRUTH_ROUND_COLUMNS[1:]:
+        df[c] = numeric(df, c, path=str(path), field=c)
+    return df

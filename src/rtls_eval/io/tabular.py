@@ -19,8 +19,8 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.exceptions import InputError, InputWarning
-from rtls_eval.io import register_reader
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.registry import register_reader
 from rtls_eval.schema import length_factor, time_factor
 
 #: Canonical position columns a column map may name.

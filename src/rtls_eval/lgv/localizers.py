@@ -338,3 +338,35 @@ def locate_nlls(
         c_best = np.where(better, c, c_best)
     best[~ok] = np.nan
     return best
+
+
+def locate_rounds(rounds: Any, *, vpeak: bool = True, d_th: float = 0.5,
+                  vpeak_th: float = 5000.0) -> tuple[Any, LocateResult]:
+    """:func:`locate` over a rounds table (``r0_m, r1_m, r2_m``[, ``vpeak0..2``]).
+
+    Parameters
+    ----------
+    rounds
+        pandas DataFrame of rounds [m].
+    vpeak
+        Use Listing 2 when the table has vPeak columns (else Listing 1).
+    d_th, vpeak_th
+        Distance threshold [m] and vPeak threshold.
+
+    Returns
+    -------
+    (DataFrame, LocateResult)
+        The rounds with ``x_m, y_m`` (vehicle frame), ``case`` and ``branch`` added.
+    """
+    r = rounds[["r0_m", "r1_m", "r2_m"]].to_numpy(dtype="float64")
+    vp = None
+    cols = ["vpeak0", "vpeak1", "vpeak2"]
+    if vpeak and set(cols) <= set(rounds.columns):
+        vp = rounds[cols].to_numpy(dtype="float64")
+    res = locate(r, vpeak=vp, d_th=d_th, vpeak_th=vpeak_th)
+    est = rounds.copy()
+    est["x_m"] = res.xy[:, 0]
+    est["y_m"] = res.xy[:, 1]
+    est["case"] = res.case
+    est["branch"] = [BRANCHES[b] for b in res.branch]
+    return est, res

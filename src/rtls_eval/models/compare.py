@@ -63,6 +63,12 @@ class ModelFit:
     cdf: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False,
                                                     default=lambda x: x)
 
+    def to_dict(self) -> dict[str, Any]:
+        """The ranking entry of results.json."""
+        return {"family": self.family, "params": self.params, "k": self.k,
+                "loglik": self.loglik, "aic": self.aic, "bic": self.bic,
+                "gof_mse": self.gof_mse, "ks": self.ks}
+
 
 def _finish(family: str, params: dict[str, float], k: int, loglik: float, xs: np.ndarray,
             cdf: Callable[[np.ndarray], np.ndarray], iterations: int = 0) -> ModelFit:

@@ -423,6 +423,26 @@ def message_time(m: Message) -> float | None:
     return None
 
 
+def parse_speed(text: str) -> float | None:
+    """A replay speed: a positive time scale, or ``"max"`` (None: as fast as acknowledged).
+
+    Raises
+    ------
+    InputError
+        Neither a positive number nor "max".
+    """
+    if text == "max":
+        return None
+    try:
+        sp = float(text)
+    except ValueError:
+        raise InputError(f"speed {text!r} is neither a number nor 'max'",
+                         field="--speed") from None
+    if not sp > 0:
+        raise InputError("speed must be > 0", field="--speed")
+    return sp
+
+
 def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
            topic_prefix: str = "", topic: str | None = None, qos: int | None = None,
            retain: bool = False, client_id: str = "", container: str | None = None,

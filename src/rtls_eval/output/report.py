@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from rtls_eval import __version__
-from rtls_eval.pipeline import CampaignResult
-from rtls_eval.tables import _fmt, flat_index, table3, table4, table5, table6
+from rtls_eval._version import __version__
+from rtls_eval.output.tables import flat_index, fmt_cell, table3, table4, table5, table6
+from rtls_eval.results import CampaignResult
 
 _CSS = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1150px; color: #222; }
@@ -36,7 +36,7 @@ def _table_html(df: pd.DataFrame, decimals: int | dict[str, int] = 0) -> str:
     out = df.astype(object).copy()
     for r in df.index:
         d = decimals if isinstance(decimals, int) else decimals.get(str(r), 2)
-        out.loc[r] = [_fmt(v, d) for v in df.loc[r]]
+        out.loc[r] = [fmt_cell(v, d) for v in df.loc[r]]
     if isinstance(out.columns, pd.MultiIndex):
         out.columns = [f"{a}<br>{b}" if b else a for a, b in out.columns]
     return out.to_html(escape=False, border=0)
@@ -55,7 +55,7 @@ def _versions() -> dict[str, str]:
 
 def build_report(result: CampaignResult, *, figures: bool = True) -> str:
     """The report of an evaluated campaign, as one HTML string."""
-    from rtls_eval.tables import TABLE4_DECIMALS
+    from rtls_eval.output.tables import TABLE4_DECIMALS
 
     name = html.escape(result.campaign.name)
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
@@ -81,7 +81,7 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                            "From: " + html.escape(", ".join(f"{k}: {v}" for k, v in
                                                             src.items())) + "</p>")
     if figures:
-        from rtls_eval.plotting import save_figures
+        from rtls_eval.output.plotting import save_figures
 
         parts.append("<h2>Figures</h2>")
         with tempfile.TemporaryDirectory() as d:

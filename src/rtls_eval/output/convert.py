@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Sequence
 from itertools import islice
 from pathlib import Path
@@ -16,7 +17,9 @@ from rtls_eval.io.captures import (
     iter_messages,
     topic_matches,
 )
+from rtls_eval.io.cv import CV_TOPICS, read_cv_mqtt
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.pozyx import POZYX_TOPICS, read_pozyx
 
 #: Message kinds a capture may hold.
 KINDS: tuple[str, ...] = ("pozyx", "cv")
@@ -61,7 +64,38 @@ def _not_pozyx(meta: ReadMeta) -> int:
     return sk.get("other_topic", 0) + sk.get("wrong_shape", 0)
 
 
-def convert_capture(path: str | Path, *, kind: str = "auto",
+class CaptureKind(enum.StrEnum):
+    """What :func:`convert_capture` reads of a capture."""
+
+    auto = "auto"
+    pozyx = "pozyx"
+    cv = "cv"
+
+
+#: File suffixes :func:`write_positions` writes.
+POSITION_SUFFIXES: tuple[str, ...] = (".parquet", ".pq", ".csv")
+
+
+def write_positions(df: pd.DataFrame, out: str | Path) -> Path:
+    """Write a positions frame as Parquet or CSV (by the suffix; CSV with exact floats).
+
+    Raises
+    ------
+    InputError
+        Another suffix.
+    """
+    p = Path(out)
+    if p.suffix.lower() not in POSITION_SUFFIXES:
+        raise InputError("output must end in .parquet or .csv", path=p, field="--out")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    if p.suffix.lower() == ".csv":
+        df.to_csv(p, index=False, float_format="%.17g")
+    else:
+        df.to_parquet(p, index=False)
+    return p
+
+
+def convert_capture(path: str | Path, *, kind: str | CaptureKind = "auto",
                     tags: Sequence[str] | None = None, cameras: Sequence[str] | None = None,
                     container: str | None = None, strict: bool = False
                     ) -> tuple[pd.DataFrame, list[ReadMeta]]:
@@ -88,10 +122,8 @@ def convert_capture(path: str | Path, *, kind: str = "auto",
     InputError
         Unknown kind, or nothing readable in the capture.
     """
-    from rtls_eval.io.cv import CV_TOPICS, read_cv_mqtt
-    from rtls_eval.io.pozyx import POZYX_TOPICS, read_pozyx
-
     container = check_container(container, path)
+    kind = kind.value if isinstance(kind, CaptureKind) else kind
     if kind not in ("auto", *KINDS):
         raise InputError(f"unknown kind {kind!r}; allowed: auto, {', '.join(KINDS)}",
                          path=path, field="--kind")

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from rtls_eval.pipeline import CampaignResult, ConfigurationResult
+from rtls_eval.results import CampaignResult, ConfigurationResult
 
 #: Table heading of each configuration kind.
 SCENARIOS: dict[str, str] = {
@@ -62,7 +62,7 @@ def to_markdown(df: pd.DataFrame, *, decimals: int = 0, title: str | None = None
         header = [head1, head2]
     else:
         header = [[""] + [str(c) for c in cols]]
-    rows = [[str(idx)] + [_fmt(v, decimals) for v in row] for idx, row in
+    rows = [[str(idx)] + [fmt_cell(v, decimals) for v in row] for idx, row in
             zip(df.index, df.to_numpy(), strict=True)]
     lines = []
     if title:
@@ -102,7 +102,7 @@ def to_latex(df: pd.DataFrame, *, decimals: int = 0) -> str:
         lines.append(" & " + " & ".join(_tex(str(c)) for c in cols) + " \\\\")
     lines.append("\\midrule")
     for idx, row in zip(df.index, df.to_numpy(), strict=True):
-        lines.append(_tex(str(idx)) + " & " + " & ".join(_fmt(v, decimals) for v in row)
+        lines.append(_tex(str(idx)) + " & " + " & ".join(fmt_cell(v, decimals) for v in row)
                      + " \\\\")
     lines += ["\\bottomrule", "\\end{tabular}"]
     return "\n".join(lines) + "\n"
@@ -115,7 +115,8 @@ def _tex(s: str) -> str:
     return s
 
 
-def _fmt(v: object, decimals: int) -> str:
+def fmt_cell(v: object, decimals: int) -> str:
+    """One table cell as text: ``decimals`` places (-1: scientific), "–" for missing."""
     if isinstance(v, str):
         return v
     if v is None:
@@ -219,7 +220,7 @@ def to_markdown_any(df: pd.DataFrame, *, decimals: int | dict[str, int] = 0,
     text = df.astype(object).copy()
     for r in df.index:
         d = decimals.get(str(r), 2)
-        text.loc[r] = [_fmt(v, d) for v in df.loc[r]]
+        text.loc[r] = [fmt_cell(v, d) for v in df.loc[r]]
     return to_markdown(text, title=title)
 
 

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import orjson
 
-from rtls_eval.mqtt import BrokerConfig, ConnectionStats, Subscriber
+from rtls_eval.live.mqtt import BrokerConfig, ConnectionStats, Subscriber
 from rtls_eval.safety import (
     HAZARD,
     NOMINAL,

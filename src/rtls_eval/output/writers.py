@@ -18,11 +18,10 @@ from typing import Any
 
 import orjson
 
-from rtls_eval import __version__
+from rtls_eval._version import __version__
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
-from rtls_eval.pipeline import CampaignResult
-from rtls_eval.tables import (
+from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
     flat_index,
     table3,
@@ -32,6 +31,7 @@ from rtls_eval.tables import (
     to_csv,
     to_markdown_any,
 )
+from rtls_eval.results import CampaignResult, ConfigurationResult
 
 #: Columns of the per-sample error files (the rest is derivable or constant).
 ERROR_FILE_COLUMNS: tuple[str, ...] = (
@@ -60,9 +60,9 @@ def results_document(result: CampaignResult) -> dict[str, Any]:
     return doc
 
 
-def _has_samples(cfg: Any) -> bool:
-    """False for a configuration of the Dask engine (a summary, no per-sample frame)."""
-    return getattr(cfg, "summary", None) is None
+def _has_samples(cfg: ConfigurationResult) -> bool:
+    """Whether the engine kept the configuration's per-sample rows (its notes say why not)."""
+    return cfg.errors.frame is not None
 
 
 def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
@@ -101,8 +101,10 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
         if not _has_samples(cfg):
             continue
         p = out / "errors" / f"{slug(cfg.name)}.parquet"
-        cols = [c for c in ERROR_FILE_COLUMNS if c in cfg.data.columns]
-        cfg.data[cols].to_parquet(p, index=False, compression="lz4")
+        frame = cfg.errors.frame
+        assert frame is not None
+        cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
+        frame[cols].to_parquet(p, index=False, compression="lz4")
         written[f"errors:{cfg.name}"] = p
     models = models_document(result)
     if models["models"]:

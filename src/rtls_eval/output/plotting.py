@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from rtls_eval.pipeline import CampaignResult, ConfigurationResult
+from rtls_eval.engine.plan import route_of
+from rtls_eval.results import CampaignResult, ConfigurationResult
 
 #: Colour of each system in scatter plots.
 SYSTEM_COLOURS = {"uwb": "tab:blue", "cv": "tab:orange", "cv-uwb": "tab:purple"}
@@ -83,7 +84,7 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
     ax = _ax(ax, (6.5, 7.5))
     handles = []
     for i, c in enumerate(configs):
-        d = c.data
+        d = c.errors.positions
         if len(d) > max_points:  # thin for the picture only (every value was used)
             d = d.iloc[np.linspace(0, len(d) - 1, max_points).astype(int)]
         unique_systems = len({x.system for x in configs}) == len(configs)
@@ -96,8 +97,6 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
     if route:
         for mo in result.campaign.mobile:
             if mo.route is not None and any(c.name == mo.name for c in configs):
-                from rtls_eval.pipeline import route_of
-
                 r = route_of(mo, pts)
                 ax.plot(r.xy_m[:, 0], r.xy_m[:, 1], "-", color="k", lw=0.8, alpha=0.7)
                 handles.append(Line2D([], [], color="k", lw=0.8, label="GT route"))
@@ -235,7 +234,7 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
 
 def camera_errors(ev: Any, ax: Any = None) -> Any:
     """Per-camera, per-point error with the selection and the baseline (paper Fig. 11);
-    ``ev`` is :func:`rtls_eval.pipeline.evaluate_cameras`'s result."""
+    ``ev`` is :func:`rtls_eval.engine.evaluate_cameras`'s result."""
     from rtls_eval.camera import fig11
 
     return fig11(ev, ax)

@@ -1,7 +1,8 @@
-"""``rtls-eval record | replay | convert``: the MQTT commands (registered on the main app)."""
+"""``rtls-eval record | replay | convert | monitor``: the MQTT commands."""
 
 from __future__ import annotations
 
+import signal
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -10,9 +11,19 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from rtls_eval.cli import app, err_console, out_console
+from rtls_eval.cli._app import app, err_console, out_console
 from rtls_eval.exceptions import InputError
-from rtls_eval.mqtt import PASSWORD_ENV, BrokerConfig
+from rtls_eval.io.meta import ReadMeta
+from rtls_eval.live import mqtt
+from rtls_eval.live.monitor import Monitor, SafetyEngine
+from rtls_eval.live.mqtt import PASSWORD_ENV, BrokerConfig, Recorder
+from rtls_eval.output.convert import (
+    POSITION_SUFFIXES,
+    CaptureKind,
+    convert_capture,
+    write_positions,
+)
+from rtls_eval.safety import MonitorSettings, margins_from_results
 
 Broker = Annotated[str, typer.Option("--broker", "-b",
                                      help="Broker HOST[:PORT] (mqtts://HOST for TLS).")]
@@ -36,25 +47,36 @@ def _cfg(broker: str, username: str | None, password: str | None, cafile: Path |
                               keyfile=None if key is None else str(key))
 
 
-def _status_table(rec: Any) -> Table:
-    s = rec.stats
-    el = max(time.monotonic() - s.started, 1e-9)
-    t = Table(title=f"recording {escape(str(rec.out))} from {escape(rec.cfg.describe())}",
-              title_justify="left")
-    t.add_column("topic")
-    t.add_column("messages", justify="right")
-    t.add_column("msg/s", justify="right")
-    prev = getattr(rec, "_prev_counts", {})
-    dt = max(time.monotonic() - getattr(rec, "_prev_t", s.started), 1e-9)
-    for topic, n in sorted(s.per_topic.items()):
-        t.add_row(escape(topic), f"{n:,}", f"{(n - prev.get(topic, 0)) / dt:,.0f}")
-    rec._prev_counts = dict(s.per_topic)
-    rec._prev_t = time.monotonic()
-    state = "[green]connected[/]" if s.connected else "[red]disconnected[/]"
-    t.caption = (f"{state} · {s.messages:,} messages · {s.bytes / 1e6:,.1f} MB · "
-                 f"{s.messages / el:,.0f} msg/s mean · reconnects {s.reconnects}"
-                 + (f" · {escape(s.last_error)}" if s.last_error and not s.connected else ""))
-    return t
+class _StatusView:
+    """The live status of a recording: per-topic counts and rates since the last view."""
+
+    def __init__(self) -> None:
+        self.prev: dict[str, int] = {}
+        self.prev_t: float | None = None
+
+    def __call__(self, rec: Recorder) -> Table:
+        s = rec.stats
+        now = time.monotonic()
+        el = max(now - s.started, 1e-9)
+        dt = max(now - (self.prev_t if self.prev_t is not None else s.started), 1e-9)
+        t = Table(title=f"recording {escape(str(rec.out))} from {escape(rec.cfg.describe())}",
+                  title_justify="left")
+        t.add_column("topic")
+        t.add_column("messages", justify="right")
+        t.add_column("msg/s", justify="right")
+        for topic, n in sorted(s.per_topic.items()):
+            t.add_row(escape(topic), f"{n:,}", f"{(n - self.prev.get(topic, 0)) / dt:,.0f}")
+        self.prev, self.prev_t = dict(s.per_topic), now
+        return self._caption(t, s, el)
+
+    @staticmethod
+    def _caption(t: Table, s: Any, el: float) -> Table:
+        state = "[green]connected[/]" if s.connected else "[red]disconnected[/]"
+        t.caption = (f"{state} · {s.messages:,} messages · {s.bytes / 1e6:,.1f} MB · "
+                     f"{s.messages / el:,.0f} msg/s mean · reconnects {s.reconnects}"
+                     + (f" · {escape(s.last_error)}" if s.last_error and not s.connected
+                        else ""))
+        return t
 
 
 @app.command()
@@ -78,10 +100,6 @@ def record(
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
     """Record MQTT messages to a capture (Ctrl-C stops cleanly)."""
-    import signal
-
-    from rtls_eval.mqtt import Recorder
-
     cfg = _cfg(broker, username, password, cafile, cert, key)
     rec = Recorder(cfg, topic, out, qos=qos, client_id=client_id, clean_session=clean_session,
                    fsync_interval=fsync_interval, max_count=count)
@@ -96,10 +114,10 @@ def record(
         else:
             from rich.live import Live
 
-            with Live(_status_table(rec), console=err_console, refresh_per_second=4,
+            view = _StatusView()
+            with Live(view(rec), console=err_console, refresh_per_second=4,
                       transient=False) as live:
-                stats = rec.run(duration=duration,
-                                on_tick=lambda r: live.update(_status_table(r)))
+                stats = rec.run(duration=duration, on_tick=lambda r: live.update(view(r)))
     finally:
         signal.signal(signal.SIGTERM, old)
     el = time.monotonic() - stats.started
@@ -129,21 +147,9 @@ def replay(
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
     """Republish a capture with its original timing (or as fast as possible)."""
-    from rtls_eval.mqtt import replay as do_replay
-
     cfg = _cfg(broker, username, password, cafile, cert, key)
-    if speed == "max":
-        sp: float | None = None
-    else:
-        try:
-            sp = float(speed)
-        except ValueError:
-            raise InputError(f"speed {speed!r} is neither a number nor 'max'",
-                             field="--speed") from None
-        if not sp > 0:
-            raise InputError("speed must be > 0", field="--speed")
-    st = do_replay(capture, cfg, speed=sp, topic_prefix=topic_prefix, topic=topic, qos=qos,
-                   retain=retain, container=container)
+    st = mqtt.replay(capture, cfg, speed=mqtt.parse_speed(speed), topic_prefix=topic_prefix,
+                     topic=topic, qos=qos, retain=retain, container=container)
     out_console.print(f"replayed {st.messages:,} messages ({st.span_s:,.1f} s of capture) in "
                       f"{st.seconds:,.1f} s to {cfg.describe()}", highlight=False)
     if st.skipped:
@@ -155,7 +161,8 @@ def replay(
 def convert(
     capture: Annotated[Path, typer.Argument(help="Capture (any container, gzip allowed).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="positions .parquet or .csv")],
-    kind: Annotated[str, typer.Option(help="pozyx, cv, or auto (both, as found).")] = "auto",
+    kind: Annotated[CaptureKind, typer.Option(help="pozyx, cv, or auto (both, as found).")]
+    = CaptureKind.auto,
     tags: Annotated[list[str] | None, typer.Option("--tag", help="Keep this tag (repeatable).")]
     = None,
     cameras: Annotated[list[str] | None, typer.Option(
@@ -166,23 +173,17 @@ def convert(
     = False,
 ) -> None:
     """Convert an MQTT capture to canonical positions (Parquet or CSV)."""
-    from rtls_eval.io.convert import convert_capture
-
-    if out.suffix.lower() not in (".parquet", ".pq", ".csv"):
+    if out.suffix.lower() not in POSITION_SUFFIXES:  # before reading a large capture
         raise InputError("output must end in .parquet or .csv", path=out, field="--out")
     df, metas = convert_capture(capture, kind=kind, tags=tags, cameras=cameras,
                                 container=container, strict=strict)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if out.suffix.lower() == ".csv":
-        df.to_csv(out, index=False, float_format="%.17g")
-    else:
-        df.to_parquet(out, index=False)
+    write_positions(df, out)
     for meta in metas:
         _print_meta(meta)
     out_console.print(f"wrote {len(df):,} positions to {out}", highlight=False)
 
 
-def _print_meta(meta: Any) -> None:
+def _print_meta(meta: ReadMeta) -> None:
     d = meta.details
     out_console.print(f"{meta.format}: {d.get('messages', 0):,} messages, {meta.lines_read:,} "
                       f"records, {meta.rows:,} positions", highlight=False)
@@ -243,18 +244,10 @@ def monitor(
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
     """Run-time safety monitor: CV persons without a UWB tag raise hazard alerts."""
-    import signal
-
-    from rtls_eval.monitor import Monitor, SafetyEngine
-    from rtls_eval.safety import MonitorSettings, margins_from_results
-
     cfg = _cfg(broker, username, password, cafile, cert, key)
     m = margins_from_results(margins)
-    try:
-        engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),
-                              confirm_frames=confirm_frames)
-    except KeyError as exc:
-        raise InputError(str(exc).strip('"'), path=margins, field="--level") from None
+    engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),
+                          confirm_frames=confirm_frames)
     mon = Monitor(cfg, engine, uwb_topics=uwb_topic or ("tags", "tags/+"),
                   cv_topics=cv_topic or ("cv/+/detections",), alerts_topic=alerts_topic,
                   status_interval=status_interval, client_id=client_id,
@@ -279,24 +272,3 @@ def monitor(
     out_console.print(f"monitored {stats.uwb_messages:,} UWB and {stats.cv_messages:,} CV "
                       f"messages; {stats.alerts} alert(s); reconnects {stats.reconnects}",
                       highlight=False)
-
-
-@app.command()
-def ingest(
-    campaign: Annotated[Path, typer.Argument(help="Campaign manifest (TOML).")],
-    store: Annotated[Path, typer.Option("--store", help="Store folder (created).")],
-) -> None:
-    """Convert a campaign's sources into a Parquet store (incremental) for --engine dask."""
-    from rtls_eval.store import ingest as do_ingest
-
-    rep = do_ingest(campaign, store)
-    for name in sorted({*rep.added, *rep.unchanged}):
-        new, old = rep.added.get(name, []), rep.unchanged.get(name, [])
-        sk = rep.skipped.get(name, {})
-        out_console.print(
-            f"{name}: {len(new)} file(s) added ({rep.rows.get(name, 0):,} positions), "
-            f"{len(old)} already in the store"
-            + (f"; not stored: {', '.join(f'{k}={v}' for k, v in sk.items())}" if sk else ""),
-            highlight=False)
-    out_console.print(f"wrote {rep.parts} Parquet part(s); manifest {rep.manifest} "
-                      f"(rtls-eval fit {rep.manifest} --engine dask)", highlight=False)

@@ -1,0 +1,127 @@
+"""The ``rtls-eval`` app, its consoles and rendering helpers; it imports no command.
+
+Each command module of :mod:`rtls_eval.cli` registers its commands on :data:`app` (the
+pattern of spaCy's CLI); :func:`rtls_eval.cli.main` imports them all and runs the app.
+Exit codes: 0 success, 1 bad input or failed check, 2 usage error (typer).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Callable, Iterator, Mapping
+from typing import Annotated
+
+import pandas as pd
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from rtls_eval._version import __version__
+from rtls_eval.output.tables import fmt_cell, table3, table4, table5, table6
+from rtls_eval.results import CampaignResult
+
+app = typer.Typer(
+    name="rtls-eval",
+    help="Evaluate and model the accuracy of real-time locating systems (UWB, camera vision).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+out_console = Console(width=None if sys.stdout.isatty() else 120)
+err_console = Console(stderr=True, soft_wrap=True)
+
+
+class State:
+    """Options of the root command that the entry point reads."""
+
+    debug = False
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"rtls-eval {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False,
+) -> None:
+    State.debug = debug
+
+
+@contextlib.contextmanager
+def progress(quiet: bool) -> Iterator[Callable[..., None]]:
+    """A rich progress display on stderr; ``say(msg)`` starts a step, ``say(msg, done,
+    total)`` advances a bar. Silent when quiet or when stderr is not a terminal."""
+    if quiet or not err_console.is_terminal:
+        yield lambda *_a: None
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        SpinnerColumn,
+        TextColumn,
+        TimeElapsedColumn,
+    )
+
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(),
+                  MofNCompleteColumn(), TimeElapsedColumn(), console=err_console,
+                  transient=True) as prog:
+        task = prog.add_task("starting", total=None)
+
+        def say(msg: str, done: int | None = None, total: int | None = None) -> None:
+            prog.update(task, description=msg, completed=done or 0, total=total)
+
+        yield say
+
+
+#: Short scenario headings for the terminal (the files keep the paper's full headings).
+_SHORT = {"Static Scenario": "Static", "Mobile Scenario": "Mobile",
+          "Run-time Safety (CV vs. UWB)": "CV vs. UWB"}
+
+
+def rich_table(df: pd.DataFrame, title: str, decimals: Mapping[str, int] | None = None,
+               default: int = 0, short: bool = True) -> Table:
+    """A rich table of a (scenario, label) columned frame; ``decimals`` per row label."""
+    t = Table(title=escape(title), title_justify="left", show_lines=False)
+    t.add_column("", no_wrap=True)
+    for c in df.columns:
+        if isinstance(c, tuple):
+            head = f"{_SHORT.get(c[0], c[0]) if short else c[0]}\n{c[1]}"
+        else:
+            head = str(c)
+        t.add_column(escape(head), justify="right", overflow="fold")
+    dec = decimals or {}
+    for idx, row in zip(df.index, df.to_numpy(), strict=True):
+        d = dec.get(str(idx), default)
+        t.add_row(escape(str(idx)), *[fmt_cell(v, d) for v in row])
+    return t
+
+
+def print_tables(result: CampaignResult) -> None:
+    """Tables 3-6 of a result on stdout."""
+    name = result.campaign.name
+    out_console.print(rich_table(table3(result), f"Table 3 — {name} [cm]"))
+    if any(c.gamma is not None for c in result.configurations):
+        t4 = table4(result)
+        out_console.print(rich_table(t4, "Table 4 — Gamma models (β in cm; GOF = MSE of CDFs)",
+                                     decimals={"GOF": -1, "n": 0}, default=2))
+        t5 = table5(result)
+        t5.index = [f"{a} {b}" for a, b in t5.index]
+        out_console.print(rich_table(t5, "Table 5 — experimental vs model percentiles [cm]"))
+        t6 = table6(result)
+        if t6 is not None:
+            out_console.print(rich_table(t6, "Table 6 — safety margins [m]", default=2,
+                                         short=False))
+
+
+def print_warnings(messages: list[str]) -> None:
+    """Warnings on stderr, one line each."""
+    for m in messages:
+        err_console.print(f"[yellow]warning:[/] {escape(m)}", highlight=False)

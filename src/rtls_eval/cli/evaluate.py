@@ -1,0 +1,101 @@
+"""``rtls-eval fit`` and ``rtls-eval report``: evaluate a campaign, write and render it."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rtls_eval.cli._app import app, out_console, print_tables, print_warnings, progress
+from rtls_eval.data import sample_manifest
+from rtls_eval.engine import BootstrapMethod, EngineName, evaluate
+from rtls_eval.output.writers import dumps, results_document, write_results
+
+Campaign = Annotated[Path | None, typer.Argument(
+    help="Campaign manifest (TOML). Default: the bundled sample campaign.")]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
+
+
+@app.command()
+def fit(
+    campaign: Campaign = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("results"),
+    json_out: Annotated[bool, typer.Option("--json", help="Print results.json to stdout.")]
+    = False,
+    quiet: Quiet = False,
+    levels: Annotated[list[float] | None, typer.Option(
+        "--levels", help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
+    bootstrap: Annotated[int, typer.Option(
+        min=0, help="Simulated series (block intervals of walks) or resamples (iid) of the "
+                    "95% intervals (0: no intervals).")] = 1000,
+    bootstrap_method: Annotated[BootstrapMethod, typer.Option(
+        help="block (GT points / time batches) or iid.")] = BootstrapMethod.block,
+    seed: Annotated[int, typer.Option(help="Seed of the intervals' random draws.")] = 0,
+    models: Annotated[bool, typer.Option("--models/--no-models",
+                                         help="Fit error models (Tables 4-6).")] = True,
+    compare: Annotated[bool, typer.Option("--compare/--no-compare",
+                                          help="Model comparison tables.")] = True,
+    figures: Annotated[bool, typer.Option("--figures/--no-figures",
+                                          help="Write DIR/figures/*.png.")] = True,
+    svg: Annotated[bool, typer.Option("--svg", help="SVG figures too.")] = False,
+    engine: Annotated[EngineName, typer.Option(
+        help="memory, or dask (a Parquet store from rtls-eval ingest).")] = EngineName.memory,
+    scheduler: Annotated[str | None, typer.Option(
+        help="Dask scheduler address (tcp://HOST:8786); default: a local cluster.")] = None,
+    workers: Annotated[int | None, typer.Option(
+        min=1, help="Workers of the local Dask cluster (default 2).")] = None,
+) -> None:
+    """Evaluate a campaign: align, compute errors, fit models, print Tables 3-6, write DIR/."""
+    manifest = campaign if campaign is not None else sample_manifest()
+    with progress(quiet or json_out) as say, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = evaluate(manifest, engine=engine, models=models, levels=tuple(levels or ()),
+                          bootstrap=bootstrap, bootstrap_method=bootstrap_method,
+                          compare=compare, seed=seed, progress=say, scheduler=scheduler,
+                          workers=workers)
+        say("writing results")
+        written = write_results(result, out)
+        if figures:
+            say("drawing figures")
+            from rtls_eval.output.plotting import save_figures  # matplotlib: only when drawn
+
+            save_figures(result, out / "figures", svg=svg)
+    if json_out:
+        sys.stdout.buffer.write(dumps(results_document(result)))
+        return
+    print_warnings([str(w.message) for w in caught])
+    print_tables(result)
+    for c in result.configurations:
+        if c.excluded:
+            out_console.print(f"  {c.name}: {c.n} samples used; not used: "
+                              + ", ".join(f"{k}={v}" for k, v in c.excluded.items()),
+                              highlight=False)
+    roles = sorted({k.split(":")[0] for k in written})
+    what = ", ".join({"errors": "errors/", "models": "models.json", "results": "results.json",
+                      "table3": "tables/"}.get(r, "") for r in roles)
+    what = ", ".join(x for x in what.split(", ") if x) + (", figures/" if figures else "")
+    out_console.print(f"results written to {out}/ ({what})", highlight=False)
+
+
+@app.command()
+def report(
+    campaign: Campaign = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="HTML file to write.")]
+    = Path("report.html"),
+    bootstrap: Annotated[int, typer.Option(min=0, help="Bootstrap resamples.")] = 1000,
+    quiet: Quiet = False,
+) -> None:
+    """Write one self-contained HTML report: Tables 3-6, figures, exclusions, manifest."""
+    from rtls_eval.output.report import build_report  # matplotlib
+
+    manifest = campaign if campaign is not None else sample_manifest()
+    with progress(quiet) as say, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = evaluate(manifest, bootstrap=bootstrap, progress=say)
+        say("drawing the report")
+        text = build_report(result)
+    out.write_text(text, encoding="utf-8")
+    out_console.print(f"report written to {out} ({len(text) / 1e6:.1f} MB)", highlight=False)

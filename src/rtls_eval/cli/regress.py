@@ -1,0 +1,97 @@
+"""``rtls-eval reproduce`` and ``rtls-eval regress``: the papers' numbers and CI checks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from rtls_eval import regress as rg
+from rtls_eval.cli._app import app, err_console, out_console, progress
+from rtls_eval.data import BUNDLED_REFERENCES
+from rtls_eval.exceptions import InputError
+from rtls_eval.output.writers import dumps
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Reproduction JSON to write.")]
+    = Path("reproduction.json"),
+    seed: Annotated[int, typer.Option(help="Seed of the LGV simulation.")] = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+) -> None:
+    """Recompute the papers' derivable numbers (for `rtls-eval regress` against the bundled
+    references), and list the IEEE Access paper's internal inconsistencies."""
+    with progress(quiet) as say:
+        say("reproducing the papers' numbers (LGV simulation)")
+        doc = rg.reproduce(seed=seed)
+    findings = rg.paper_consistency()
+    doc["inconsistencies"] = [{"what": f.what, "printed": f.printed, "derived": f.derived,
+                               "size": f.size, "unit": f.unit} for f in findings]
+    out.write_bytes(dumps(doc))
+    t = Table(title="Inconsistencies within the IEEE Access paper", title_justify="left")
+    for col in ("where", "printed", "derived", "size"):
+        t.add_column(col, justify="left" if col == "where" else "right")
+    for f in findings:
+        t.add_row(escape(f.what), f"{f.printed:g} {f.unit}", f"{f.derived:.3g} {f.unit}",
+                  f"{f.size:+.3g}")
+    out_console.print(t)
+    out_console.print(f"reproduction written to {out}", highlight=False)
+
+
+@app.command()
+def regress(
+    results: Annotated[Path, typer.Argument(
+        help="results.json, a reproduction.json, or a campaign manifest (evaluated first).")],
+    reference: Annotated[str | None, typer.Option(
+        "--reference", "-r", help="Reference file, or a bundled one: "
+                                  + ", ".join(BUNDLED_REFERENCES) + ".")] = None,
+    tolerance: Annotated[str | None, typer.Option(
+        help="Override every cell's tolerance: abs=X, rel=X or printed=X.")] = None,
+    write_reference: Annotated[Path | None, typer.Option(
+        "--write-reference", help="Freeze RESULTS as a reference file instead.")] = None,
+    show_all: Annotated[bool, typer.Option("--all", help="List every cell.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+) -> None:
+    """Compare results with a reference table; exit 1 on any regression."""
+    tol = rg.parse_tolerance(tolerance) if tolerance else None
+    if write_reference is None and reference is None:
+        raise InputError("give --reference REF (or --write-reference REF)", field="--reference")
+    with progress(quiet) as say:
+        doc = rg.load_results(results, progress=say)
+    if write_reference is not None:
+        ref = rg.write_reference(doc, tolerance=tol)
+        write_reference.write_bytes(dumps(ref))
+        out_console.print(f"{len(ref['cells'])} cells frozen into {write_reference}",
+                          highlight=False)
+        return
+    assert reference is not None
+    rep = rg.regress(doc, rg.load_reference(reference), tolerance=tol)
+    t = Table(title=escape(f"Regression against {Path(reference).name}: {rep.title}"),
+              title_justify="left")
+    for col in ("cell", "reference", "measured", "difference", "tolerance", "status"):
+        t.add_column(col, justify="left" if col in ("cell", "status") else "right")
+    for c in rep.cells:
+        if not show_all and c.status in ("pass", "not compared"):
+            continue
+        diff = c.difference
+        t.add_row(escape(c.id), f"{c.reference:.6g} {c.unit}" if isinstance(
+            c.reference, int | float) else str(c.reference),
+            "–" if c.measured is None else (f"{c.measured:.6g}" if isinstance(
+                c.measured, int | float) else str(c.measured)),
+            "–" if diff is None else f"{diff:+.3g}", c.tolerance,
+            {"FAIL": "[red]FAIL[/]", "missing": "[red]missing[/]",
+             "known": "[yellow]known[/]"}.get(c.status, c.status)
+            + (f" ({escape(c.note)})" if c.note and c.status != "not compared" else ""))
+    if t.row_count:
+        out_console.print(t)
+    counts = rep.counts()
+    out_console.print(", ".join(f"{k}: {v}" for k, v in sorted(counts.items())),
+                      highlight=False)
+    if not rep.passed:
+        err_console.print(f"[red]regression:[/] {len(rep.failed)} cell(s) outside tolerance",
+                          highlight=False)
+        raise typer.Exit(1)

@@ -1,0 +1,303 @@
+"""The Dask engine: ``rtls_eval.evaluate(store_manifest, engine="dask")``.
+
+The same plan as the in-memory engine (:mod:`rtls_eval.engine.plan`), on a Parquet store
+(:mod:`rtls_eval.io.store`) read with ``dask.dataframe``, one partition per Parquet part:
+
+- every partition is prepared (:func:`~rtls_eval.engine.plan.prepare_source`: clock
+  offset, camera fusion) and aligned where it is
+  (:func:`~rtls_eval.engine.plan.align_configuration`) — static windows and routes are
+  small and travel with the task; samples need no neighbours for either. A mobile CV–UWB
+  delta interpolates ``a`` at the times of a partition of ``b`` from the rows of ``a`` in
+  that partition's time span widened on both sides (read with a Parquet filter), and
+  classifies gaps against ``a``'s global span, so no sample loses its neighbours at a
+  partition boundary; a static delta merges per-point position sums;
+- each partition returns an :class:`~rtls_eval.models.summary.ErrorSummary` (exact sums
+  and a sparse 1 µm histogram, overall and per GT point), merged by a tree reduction, and
+  the client wraps it as :class:`~rtls_eval.engine.summary.SummaryErrors`;
+- the fit (:mod:`rtls_eval.engine.fit`) is the in-memory engine's code on that protocol.
+  The time series of a configuration comes to the client (16 bytes a sample) up to
+  ``series_limit`` samples, for the time-batch intervals of walks and the integrated
+  autocorrelation time; above, there is no such interval and the configuration's notes
+  say so.
+
+Not kept: the per-sample rows (no errors files; the figures draw from the histograms and a
+sample of positions). Memory per worker is one partition and its summary.
+"""
+
+from __future__ import annotations
+
+import operator
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+
+from rtls_eval.align import OK, resample_positions
+from rtls_eval.engine.memory import Reduction, SampleErrors
+from rtls_eval.engine.plan import (
+    ConfigurationPlan,
+    DeltaPlan,
+    Plan,
+    SourcePlan,
+    align_configuration,
+    as_categories,
+    pick_id,
+    prepare_source,
+)
+from rtls_eval.engine.summary import SummaryErrors
+from rtls_eval.exceptions import InputError, RtlsEvalError
+from rtls_eval.io.store import read_store, source_parts
+from rtls_eval.metrics import merge_position_sums, point_position_sums, static_delta_from_sums
+from rtls_eval.models.summary import DEFAULT_WIDTH_M, ErrorSummary, summarize
+from rtls_eval.schema import Progress, no_progress
+
+#: Positions kept per partition for the scatter figures (every sample is in the statistics).
+SAMPLE_PER_PART = 2000
+#: Largest configuration whose error series comes to the client [samples].
+SERIES_LIMIT = 50_000_000
+#: What this engine never keeps (a note of every configuration it reduces).
+NOT_KEPT = ("Dask engine: no per-sample errors file (the samples stay on the workers); "
+            "order statistics and figures from the 1 µm histograms and a sample of positions")
+
+
+@dataclass(frozen=True)
+class _Task:
+    """What a partition task needs of one configuration (pickled to the workers)."""
+
+    cfg: ConfigurationPlan
+    src: SourcePlan
+    width_m: float
+    series_limit: int
+
+
+# ---------------------------------------------------------------- partition work (workers)
+
+
+def _align_part(df: pd.DataFrame, task: _Task) -> tuple[pd.DataFrame, dict[str, int]]:
+    df = as_categories(df.reset_index(drop=True))
+    df, left, _ = prepare_source(df, task.src)
+    aligned, excl = align_configuration(df, task.cfg, task.src)
+    for k, v in left.items():
+        excl[k] = excl.get(k, 0) + v
+    return aligned, excl
+
+
+def _config_part(df: pd.DataFrame, task: _Task) -> ErrorSummary:
+    df, excl = _align_part(df, task)
+    k = np.linspace(0, len(df) - 1, min(len(df), SAMPLE_PER_PART)).astype(np.int64)
+    out = summarize(df["error_m"].to_numpy(), df["point"].array, dx=df["dx_m"].to_numpy(),
+                    dy=df["dy_m"].to_numpy(), px=df["x_m"].to_numpy(), py=df["y_m"].to_numpy(),
+                    t=df["t_s"].to_numpy(), width=task.width_m, floor=task.cfg.min_error_m,
+                    excluded=excl)
+    out = replace(out, sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
+    return _with_series(out, df["t_s"].to_numpy(), df["error_m"].to_numpy(),
+                        task.series_limit)
+
+
+def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int) -> ErrorSummary:
+    if not limit:
+        return s
+    return replace(s, series=(t, e) if e.size <= limit else None, series_limit=limit)
+
+
+def _position_sums_part(df: pd.DataFrame, task: _Task, want: str | None, delta: str,
+                        side: str) -> dict[str, np.ndarray]:
+    aligned, _ = _align_part(df, task)  # exclusions belong to the configuration
+    return point_position_sums(pick_id(aligned, want, delta, side))
+
+
+def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], ta: _Task, tb: _Task,
+                       de: DeltaPlan, a_span: tuple[float, float], width_m: float,
+                       series_limit: int) -> ErrorSummary:
+    """The mobile delta at the samples of one partition of b."""
+    b, _ = _align_part(b_df, tb)
+    if b.empty:
+        return summarize(np.empty(0), None, width=width_m)
+    lo, hi = float(b["t_s"].min()), float(b["t_s"].max())
+    pad = max(10.0, 2 * de.max_gap_s)
+    off = ta.src.offset_s
+    flt = [("t_s", ">=", lo - pad - off), ("t_s", "<=", hi + pad + off)]
+    a_raw = pd.concat([pq.read_table(p, filters=flt).to_pandas() for p in a_parts],
+                      ignore_index=True).sort_values("t_s", kind="stable")
+    a, _ = _align_part(a_raw, ta)
+    a = pick_id(a, de.a_id, de.name, "a")
+    b = pick_id(b, de.b_id, de.name, "b")
+    t = b["t_s"].to_numpy()
+    if len(a):
+        xy, code = resample_positions(a, t, de.max_gap_s)
+    else:
+        xy, code = np.full((t.size, 2), np.nan), np.ones(t.size, dtype=np.int8)
+    # outside a's local rows but inside its global span: a gap, as in memory
+    code = np.where((code == 1) & (t >= a_span[0]) & (t <= a_span[1]), 2, code)
+    ok = code == OK
+    d = np.hypot(xy[ok, 0] - b["x_m"].to_numpy()[ok], xy[ok, 1] - b["y_m"].to_numpy()[ok])
+    excl: dict[str, int] = {}
+    for reason, c in (("outside_a", 1), ("a_gap", 2)):
+        n = int((code == c).sum())
+        if n:
+            excl[reason] = n
+    out = summarize(d, b["point"].to_numpy()[ok], t=t[ok], width=width_m,
+                    floor=de.min_error_m, excluded=excl)
+    return _with_series(out, t[ok], d, series_limit)
+
+
+def _tree(items: list[Any], op: Any) -> Any:
+    from dask import delayed
+
+    if not items:
+        return delayed(lambda: None)()
+    while len(items) > 1:
+        items = [delayed(op)(items[i], items[i + 1]) if i + 1 < len(items)
+                 else items[i] for i in range(0, len(items), 2)]
+    return items[0]
+
+
+# ---------------------------------------------------------------- the engine (client)
+
+
+class DaskEngine:
+    """Reduce a plan on a Dask cluster (see the module notes).
+
+    Parameters
+    ----------
+    scheduler
+        Address of an existing Dask scheduler (``tcp://HOST:8786``); None starts a
+        ``LocalCluster`` of ``workers`` processes on 127.0.0.1.
+    workers
+        Workers of the local cluster.
+    client
+        An existing ``distributed.Client`` (takes precedence).
+    width_m
+        Histogram bin width [m] (percentiles within it; GOF bound in
+        :func:`rtls_eval.models.summary.gof_error_bound`).
+    series_limit
+        A configuration of at most this many samples brings its series to the client.
+
+    Raises
+    ------
+    RtlsEvalError
+        dask or distributed is not installed.
+    """
+
+    name = "dask"
+
+    def __init__(self, *, scheduler: str | None = None, workers: int = 2, client: Any = None,
+                 width_m: float = DEFAULT_WIDTH_M, series_limit: int = SERIES_LIMIT) -> None:
+        try:
+            import dask.dataframe  # noqa: F401
+            import distributed  # noqa: F401
+        except ImportError as exc:
+            raise RtlsEvalError(f"the Dask engine needs dask and distributed ({exc}): "
+                                "pip install 'rtls-eval[dask]'") from None
+        if workers < 1:
+            raise InputError(f"workers must be >= 1, got {workers}", field="workers")
+        self.scheduler, self.workers, self.client = scheduler, workers, client
+        self.width_m, self.series_limit = width_m, series_limit
+
+    def _connect(self) -> tuple[Any, Any]:
+        from distributed import Client, LocalCluster
+
+        if self.client is not None:
+            return self.client, None
+        if self.scheduler:
+            c = Client(self.scheduler)
+            return c, c
+        cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None)
+        return Client(cluster), cluster
+
+    def reduce(self, plan: Plan, *, keep_series: bool = True,
+               progress: Progress = no_progress) -> Reduction:
+        """Align and summarise every configuration and delta of a store campaign.
+
+        Raises
+        ------
+        InputError
+            A source is not a store (``format = "store"``).
+        """
+        import dask.dataframe as dd
+        from dask import delayed
+
+        camp = plan.campaign
+        bad = [n for n, s in camp.sources.items() if s.format != "store"]
+        if bad:
+            raise InputError(f"the Dask engine reads a Parquet store; source(s) "
+                             f"{', '.join(bad)} are not: run rtls-eval ingest CAMPAIGN --store "
+                             "DIR and fit DIR/campaign.toml", path=camp.path,
+                             field=f"sources.{bad[0]}.format")
+        limit = self.series_limit if keep_series else 0
+        parts = {n: [str(p) for p in source_parts(s.path)] for n, s in camp.sources.items()}
+        tasks = {c.name: _Task(c, plan.sources[c.source], self.width_m, limit)
+                 for c in plan.configurations}
+
+        def partitions(source: str) -> list[Any]:
+            return list(dd.read_parquet(parts[source], split_row_groups=False).to_delayed())
+
+        client, own = self._connect()
+        try:
+            progress("computing on the Dask cluster")
+
+            def compute(graphs: dict[str, Any]) -> dict[str, Any]:
+                keys = list(graphs)
+                futures = client.compute([graphs[k] for k in keys])
+                return dict(zip(keys, client.gather(futures), strict=True))
+
+            summaries: dict[str, Any] = compute({
+                n: _tree([delayed(_config_part)(p, t) for p in partitions(t.cfg.source)],
+                         operator.add) for n, t in tasks.items()})
+            graphs: dict[str, Any] = {}
+            for de in plan.deltas:
+                ta, tb = tasks[de.a], tasks[de.b]
+                if de.scenario == "static":
+                    for side, t, want in (("a", ta, de.a_id), ("b", tb, de.b_id)):
+                        graphs[f"{de.name}\0{side}"] = _tree(
+                            [delayed(_position_sums_part)(p, t, want, de.name, side)
+                             for p in partitions(t.cfg.source)], merge_position_sums)
+                else:
+                    a_tot = summaries[de.a].total
+                    graphs[de.name] = _tree(
+                        [delayed(_mobile_delta_part)(p, parts[ta.cfg.source], ta, tb, de,
+                                                     (a_tot.tmin, a_tot.tmax), self.width_m,
+                                                     limit)
+                         for p in partitions(tb.cfg.source)], operator.add)
+            summaries.update(compute(graphs) if graphs else {})
+        finally:
+            if own is not None:
+                own.close()
+                if own is not client:
+                    client.close()
+
+        progress("building the results")
+        metas = {n: read_store(s.path, system=s.system, source_name=n)[1]
+                 for n, s in camp.sources.items()}
+        order = [str(p) for p in plan.points["point"]]
+        errors: dict[str, Any] = {}
+        excluded: dict[str, dict[str, int]] = {}
+        notes: list[str] = []
+        for c in plan.configurations:
+            s = summaries[c.name]
+            errors[c.name] = SummaryErrors(s, c.min_error_m, order, note=self._note(s),
+                                           name=f"errors of {c.name!r}")
+            excluded[c.name] = {**metas[c.source].skipped, **s.excluded}
+        for de in plan.deltas:
+            if de.scenario == "static":
+                df, excl = static_delta_from_sums(summaries[f"{de.name}\0a"] or {},
+                                                  summaries[f"{de.name}\0b"] or {})
+                errors[de.name] = SampleErrors(df, "delta_m", de.min_error_m,
+                                               name=f"errors of {de.name!r}")
+            else:
+                s = summaries[de.name]
+                excl = dict(s.excluded)
+                errors[de.name] = SummaryErrors(s, de.min_error_m, order, note=self._note(s),
+                                                name=f"errors of {de.name!r}")
+            excluded[de.name] = excl
+        return Reduction(errors, excluded, metas, tuple(notes))
+
+    def _note(self, s: ErrorSummary) -> str:
+        if s.series is None and s.series_limit:
+            return (f"{NOT_KEPT}; the time series ({s.total.n:,} samples) is over "
+                    f"series_limit = {s.series_limit:,}, so there is no time-batch interval")
+        return NOT_KEPT

@@ -1,0 +1,177 @@
+"""The one evaluation driver: plan -> reduce (an engine) -> finish -> fit.
+
+:func:`evaluate` is what the CLI, the notebooks and the report call. Only the reduction
+depends on the engine; the plan (:mod:`rtls_eval.engine.plan`) and the finish and fit
+(:mod:`rtls_eval.engine.fit`) are written once.
+"""
+
+from __future__ import annotations
+
+import enum
+import warnings
+from pathlib import Path
+from typing import Any, Protocol
+
+from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.engine.fit import (
+    BootstrapMethod,
+    config_rng,
+    finish,
+    fit_configuration,
+    safety_from,
+    table5_levels,
+)
+from rtls_eval.engine.fit import bootstrap_method as parse_bootstrap_method
+from rtls_eval.engine.memory import MemoryEngine, Reduction
+from rtls_eval.engine.plan import Plan, make_plan
+from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
+from rtls_eval.schema import Progress, no_progress
+
+
+class EngineName(enum.StrEnum):
+    """The engines :func:`evaluate` can run."""
+
+    memory = "memory"
+    dask = "dask"
+
+
+class Engine(Protocol):
+    """A reduction of a :class:`~rtls_eval.engine.plan.Plan` to per-configuration
+    :class:`rtls_eval.results.ErrorData` (see docs/architecture.md, "Adding an engine")."""
+
+    name: str
+
+    def reduce(self, plan: Plan, *, keep_series: bool = True,
+               progress: Progress = no_progress) -> Reduction:
+        """Align every configuration and delta of ``plan`` and reduce their magnitudes."""
+        ...
+
+
+def get_engine(name: str | EngineName, **options: Any) -> Engine:
+    """The engine called ``name``, configured with ``options``.
+
+    Parameters
+    ----------
+    name
+        "memory" (no options) or "dask" (``scheduler``, ``workers``, ``client``,
+        ``width_m``, ``series_limit``; see :class:`rtls_eval.engine.dask.DaskEngine`).
+
+    Raises
+    ------
+    InputError
+        Unknown engine, or options the engine does not take.
+    RtlsEvalError
+        The Dask engine without dask installed.
+    """
+    try:
+        which = EngineName(name)
+    except ValueError:
+        raise InputError(f"unknown engine {name!r}; allowed: "
+                         f"{', '.join(e.value for e in EngineName)}", field="engine") from None
+    if which is EngineName.memory:
+        bad = [k for k, v in options.items() if v is not None]
+        if bad:
+            raise InputError(f"the memory engine takes no option {', '.join(bad)} (those are "
+                             "the Dask engine's)", field=bad[0])
+        return MemoryEngine()
+    from rtls_eval.engine.dask import DaskEngine  # dask is an optional, heavy extra
+
+    return DaskEngine(**{k: v for k, v in options.items() if v is not None})
+
+
+def evaluate(
+    campaign: Campaign | str | Path,
+    *,
+    engine: str | EngineName = EngineName.memory,
+    models: bool = True,
+    levels: tuple[float, ...] = DEFAULT_LEVELS,
+    bootstrap: int = 1000,
+    bootstrap_method: str | BootstrapMethod = BootstrapMethod.block,
+    compare: bool = True,
+    seed: int = 0,
+    progress: Progress | None = None,
+    **engine_options: Any,
+) -> CampaignResult:
+    """Evaluate every configuration of a campaign.
+
+    Parameters
+    ----------
+    campaign
+        A :class:`~rtls_eval.campaign.Campaign` or the path of its manifest.
+    engine
+        "memory" (every sample kept, exact) or "dask" (a Parquet store from ``rtls-eval
+        ingest`` on a Dask cluster; mergeable summaries).
+    models
+        Fit the Gamma models (Tables 4-6). False: errors and statistics only (Table 3).
+    levels
+        Percentile levels of Table 5 [%]; 99.9 and 90 are always included.
+    bootstrap
+        Simulated series (the calibrated time-batch intervals of walks) or resamples (the
+        iid bootstrap) of the 95% intervals (0: no intervals).
+    bootstrap_method
+        "block" (GT-point jackknife-t for static configurations, calibrated time-batch
+        jackknife-t for mobile ones; see :mod:`rtls_eval.models.bootstrap`) or "iid".
+    compare
+        Also fit the alternative families of :mod:`rtls_eval.models.compare`.
+    seed
+        Seed of the intervals' random draws.
+    progress
+        Called with a short message before each step (for progress displays).
+    **engine_options
+        Passed to the engine (:func:`get_engine`).
+
+    Returns
+    -------
+    CampaignResult
+
+    Raises
+    ------
+    InputError
+        Bad files, manifest or options.
+    AlignmentError
+        A configuration has no usable sample.
+    FitError
+        A configuration's errors cannot be modelled (e.g. exact zeros without min_error_m).
+    """
+    meth = parse_bootstrap_method(bootstrap_method)
+    lv = table5_levels(levels)
+    if bootstrap < 0:
+        raise InputError(f"bootstrap must be >= 0, got {bootstrap}", field="bootstrap")
+    say = progress or no_progress
+    eng = get_engine(engine, **engine_options)
+    camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", InputWarning)
+        say("reading ground truth")
+        plan = make_plan(camp)
+        red = eng.reduce(plan, keep_series=models and bootstrap > 0, progress=say)
+        configs = _finish_all(plan, red)
+    collected = [str(w.message) for w in caught]
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    safety = None
+    if models:
+        configs = tuple(
+            fit_configuration(c, levels=lv, bootstrap=bootstrap, method=meth,
+                              compare=compare, rng=config_rng(seed, c.name), progress=say)
+            for c in configs)
+        safety = safety_from(configs, camp.safety)
+    notes = [*collected, *red.notes]
+    for c in configs:  # what a configuration lacks, once, in the campaign's warnings too
+        notes.extend(n for n in c.notes if n not in notes)
+    return CampaignResult(campaign=camp, points=plan.points, configurations=configs,
+                          sources=red.sources, warnings=tuple(notes), safety=safety,
+                          engine=eng.name)
+
+
+def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
+    results: dict[str, ConfigurationResult] = {}
+    for cfg in plan.configurations:
+        results[cfg.name] = finish(cfg.name, cfg.label, cfg.kind, cfg.system,
+                                   red.errors[cfg.name], red.excluded[cfg.name],
+                                   scenario=cfg.kind, extent_m=plan.extent_m)
+    for de in plan.deltas:
+        results[de.name] = finish(de.name, de.label, "delta", "cv-uwb", red.errors[de.name],
+                                  red.excluded[de.name], scenario=de.scenario, extent_m=None)
+    return tuple(results[n] for n in plan.order)

@@ -1,0 +1,213 @@
+"""Finish and fit, for every engine: ErrorData -> ConfigurationResult -> models, Table 6.
+
+Everything here reads the :class:`rtls_eval.results.ErrorData` protocol only, so the
+Gamma fit, its intervals, the model comparison and the safety margins are the same code
+whichever engine reduced the samples.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import zlib
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+
+import numpy as np
+
+from rtls_eval.engine.plan import no_sample_error, warn_extent
+from rtls_eval.exceptions import FitError, InputError
+from rtls_eval.models.bootstrap import (
+    BootstrapCI,
+    bootstrap_gamma,
+    integrated_autocorrelation_time,
+    jackknife_blocks,
+)
+from rtls_eval.models.compare import ModelFit, compare_models
+from rtls_eval.models.gamma import fit_from_stats
+from rtls_eval.results import DEFAULT_LEVELS, ConfigurationResult, ErrorData
+from rtls_eval.safety import SafetyMargins, safety_margins
+from rtls_eval.schema import Progress, no_progress
+
+#: Largest sample used for the model-comparison table (evenly spaced values).
+COMPARE_MAX_N = 50_000
+
+
+class BootstrapMethod(enum.StrEnum):
+    """How the 95% intervals are made (see :mod:`rtls_eval.models.bootstrap`)."""
+
+    block = "block"
+    iid = "iid"
+
+
+def bootstrap_method(value: str | BootstrapMethod) -> BootstrapMethod:
+    """The :class:`BootstrapMethod` named ``value``.
+
+    Raises
+    ------
+    InputError
+        Naming the allowed methods.
+    """
+    try:
+        return BootstrapMethod(value)
+    except ValueError:
+        raise InputError(f"unknown bootstrap method {value!r}; allowed: "
+                         f"{', '.join(m.value for m in BootstrapMethod)}",
+                         field="bootstrap_method") from None
+
+
+def table5_levels(extra: tuple[float, ...] | list[float] | None = None) -> tuple[float, ...]:
+    """Table 5's levels [%]: 99.9 and 90 and the ``extra`` ones, descending.
+
+    Raises
+    ------
+    InputError
+        A level outside (0, 100).
+    """
+    lv = tuple(sorted({*DEFAULT_LEVELS, *(extra or ())}, reverse=True))
+    for x in lv:
+        if not 0 < x < 100:
+            raise InputError(f"level {x:g} is not a percentage in (0, 100)", field="levels")
+    return lv
+
+
+def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
+           excluded: Mapping[str, int], *, scenario: str, extent_m: float | None) -> (
+        ConfigurationResult):
+    """A configuration's result from its reduced errors (statistics, per-point, checks).
+
+    Raises
+    ------
+    AlignmentError
+        No usable sample (the exclusions say why).
+    """
+    if errors.n == 0:
+        raise no_sample_error(name, excluded)
+    stats = errors.summary()
+    if extent_m is not None:
+        warn_extent(name, stats, extent_m)
+    notes = (errors.note,) if errors.note else ()
+    return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=errors.n,
+                               excluded=dict(excluded), stats=stats,
+                               points=errors.point_summaries(), errors=errors,
+                               scenario=scenario, min_error_m=errors.min_error_m, notes=notes)
+
+
+def config_rng(seed: int, name: str) -> np.random.Generator:
+    """The bootstrap generator of one configuration: from the seed and the configuration's
+    name, so that its intervals do not depend on the other configurations (or their
+    order, or the engine)."""
+    return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
+
+def fit_configuration(
+    cfg: ConfigurationResult,
+    *,
+    levels: tuple[float, ...] = DEFAULT_LEVELS,
+    bootstrap: int = 1000,
+    method: str | BootstrapMethod = BootstrapMethod.block,
+    compare: bool = True,
+    rng: np.random.Generator | None = None,
+    progress: Progress = no_progress,
+) -> ConfigurationResult:
+    """Add the Gamma fit, 95% intervals and model comparison to a configuration.
+
+    Intervals: a static configuration (or static delta) uses its GT points as independent
+    blocks (delete-one-point jackknife-t); a walk the calibrated time-batch jackknife-t of
+    its series; ``method="iid"`` the iid percentile bootstrap. When the engine does not
+    keep what an interval needs, there is no interval and ``notes`` says why.
+
+    Raises
+    ------
+    FitError
+        The errors cannot be modelled (zeros without ``min_error_m``; no spread).
+    """
+    meth = bootstrap_method(method)
+    gen = rng if rng is not None else np.random.default_rng(0)
+    e = cfg.errors
+    progress(f"fitting {cfg.name}")
+    try:
+        g = fit_from_stats(e.gamma_stats())
+    except FitError as exc:
+        hint = " (set min_error_m in its manifest table)" if "min_error" in str(exc) else ""
+        raise FitError(f"configuration {cfg.name!r}: {exc}{hint}") from None
+    gof = e.gof(g.shape, g.scale)
+    g = replace(g, gof_mse=gof["gof_mse"], ks=gof["ks"], cvm=gof["cvm"], ad=gof["ad"],
+                skewness_sample=e.skewness(), n_floored=e.n_floored, min_error=e.min_error_m)
+    notes = list(cfg.notes)
+    ci = None
+    if bootstrap > 0:
+        ci, why = _interval(cfg, meth, bootstrap, gen, progress)
+        if why:
+            notes.append(f"no 95% interval for {cfg.name!r}: {why}")
+    fits: tuple[ModelFit, ...] = ()
+    n_used = 0
+    if compare:
+        progress(f"comparing models for {cfg.name}")
+        sub = e.compare_sample(COMPARE_MAX_N)
+        n_used = int(sub.size)
+        fits = tuple(compare_models(sub))
+    return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels),
+                   notes=tuple(notes))
+
+
+def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,
+              gen: np.random.Generator, progress: Progress) -> tuple[BootstrapCI | None, str]:
+    e = cfg.errors
+    series = e.series()
+    msg = f"bootstrap {cfg.name}"
+    progress(msg, 0, n)
+    try:
+        if method is BootstrapMethod.block and cfg.scenario == "static":
+            tau = (integrated_autocorrelation_time(series)
+                   if series is not None and series.size > 1 else math.nan)
+            return jackknife_blocks(e.point_sums(), e.n, e.variance, kind="point",
+                                    tau=tau), ""
+        if series is None:
+            return None, e.note or "the engine keeps no series"
+        return bootstrap_gamma(series, blocks=None, method=method.value, n_resamples=n,
+                               rng=gen, progress=lambda d, t: progress(msg, d, t)), ""
+    except FitError as exc:
+        return None, str(exc)
+
+
+def _pick(
+    configs: tuple[ConfigurationResult, ...],
+    named: str | None,
+    ok: Callable[[ConfigurationResult], bool],
+    key: Callable[[ConfigurationResult], float],
+) -> ConfigurationResult | None:
+    if named is not None:
+        return next(c for c in configs if c.name == named)
+    cands = [c for c in configs if ok(c)]
+    return max(cands, key=key) if cands else None
+
+
+def safety_from(
+    configs: tuple[ConfigurationResult, ...], named: Mapping[str, str]
+) -> SafetyMargins | None:
+    """Table 6 from a campaign's configurations (the rule: :mod:`rtls_eval.safety`).
+
+    Unless the manifest's ``[safety]`` table names them, the sources are the worst cases:
+    the static / mobile UWB configuration with the largest 99.9% error, and the static /
+    mobile delta with the largest maximum. None if one of the four is missing.
+    """
+
+    def uwb(kind: str) -> Callable[[ConfigurationResult], bool]:
+        return lambda c: c.kind == kind and c.system.lower() == "uwb"
+
+    def delta(sc: str) -> Callable[[ConfigurationResult], bool]:
+        return lambda c: c.kind == "delta" and c.scenario == sc
+
+    us = _pick(configs, named.get("static"), uwb("static"), lambda c: c.stats.p999)
+    um = _pick(configs, named.get("mobile"), uwb("mobile"), lambda c: c.stats.p999)
+    ds = _pick(configs, named.get("static_delta"), delta("static"), lambda c: c.stats.max)
+    dm = _pick(configs, named.get("mobile_delta"), delta("mobile"), lambda c: c.stats.max)
+    if us is None or um is None or ds is None or dm is None:
+        return None
+    lv = (99.9, 90.0, 50.0)
+    return safety_margins({x: us.experimental_percentile(x) for x in lv},
+                          {x: um.experimental_percentile(x) for x in lv},
+                          ds.stats.max, dm.stats.max,
+                          sources={"static": us.name, "mobile": um.name,
+                                   "static_delta": ds.name, "mobile_delta": dm.name})

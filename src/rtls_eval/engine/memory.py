@@ -1,0 +1,287 @@
+"""The in-memory engine: every sample is kept, every statistic exact.
+
+It reads each source once (all the files of a glob, in name order), prepares it
+(:func:`rtls_eval.engine.plan.prepare_source`), aligns each configuration
+(:func:`rtls_eval.engine.plan.align_configuration`) and keeps the per-sample frames as
+:class:`SampleErrors`, the :class:`rtls_eval.results.ErrorData` of this engine.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.campaign import Campaign
+from rtls_eval.engine.plan import (
+    DeltaPlan,
+    Plan,
+    add_counts,
+    as_categories,
+    pick_id,
+    prepare_source,
+)
+from rtls_eval.io import ReadMeta, read_positions
+from rtls_eval.metrics import (
+    SummaryStats,
+    mobile_delta,
+    point_position_sums,
+    static_delta_from_sums,
+    summarize_by_point,
+)
+from rtls_eval.models.gamma import (
+    GammaSuffStats,
+    gof_statistics,
+    sample_skewness,
+)
+from rtls_eval.schema import Progress, no_progress
+
+_POSITION_COLUMNS = ["t_s", "x_m", "y_m"]
+
+
+class SampleErrors:
+    """:class:`rtls_eval.results.ErrorData` of kept samples: exact order statistics.
+
+    Parameters
+    ----------
+    frame
+        Per-sample rows in time order (an errors frame, or a delta frame).
+    value
+        Column of the magnitudes: ``error_m`` or ``delta_m``.
+    min_error_m
+        Floor of the Gamma answers [m], or None.
+    name
+        What the values are, for error messages.
+    """
+
+    resolution_m = 0.0
+    note = ""
+
+    def __init__(self, frame: pd.DataFrame, value: str = "error_m",
+                 min_error_m: float | None = None, *, name: str = "values") -> None:
+        self.frame: pd.DataFrame | None = frame
+        self.value = value
+        self.min_error_m = min_error_m
+        self.name = name
+        self._v = frame[value].to_numpy(dtype="float64")
+        self.n = int(self._v.size)
+        floor = min_error_m
+        self.n_floored = int(np.count_nonzero(self._v < floor)) if floor else 0
+
+    @property
+    def positions(self) -> pd.DataFrame:
+        """Measured positions of every sample (empty for a delta)."""
+        f = self.frame
+        if f is None or "x_m" not in f.columns:
+            return pd.DataFrame({c: np.empty(0) for c in _POSITION_COLUMNS})
+        return f[_POSITION_COLUMNS]
+
+    @functools.cached_property
+    def _sorted(self) -> np.ndarray:
+        return np.sort(self._v)
+
+    @functools.cached_property
+    def _floored(self) -> np.ndarray:  # sample (time) order
+        return np.maximum(self._v, self.min_error_m) if self.min_error_m else self._v
+
+    @functools.cached_property
+    def _floored_sorted(self) -> np.ndarray:
+        s = self._sorted
+        return np.maximum(s, self.min_error_m) if self.min_error_m else s
+
+    def summary(self) -> SummaryStats:
+        """Statistics of the magnitudes [m] (error vectors too, when the frame has them)."""
+        f = self.frame
+        assert f is not None
+        if "dx_m" in f.columns:
+            return SummaryStats.from_values(self._v, f["dx_m"].to_numpy(), f["dy_m"].to_numpy())
+        return SummaryStats.from_values(self._v)
+
+    def point_summaries(self) -> dict[str, SummaryStats]:
+        """Per GT point statistics [m] (points in order of first sight)."""
+        assert self.frame is not None
+        return summarize_by_point(self.frame, self.value)
+
+    def point_means(self) -> dict[str, tuple[int, float, float, float]]:
+        """Per point (count, mean t [s], mean x [m], mean y [m])."""
+        assert self.frame is not None
+        return {p: (int(v[0]), v[1] / v[0], v[2] / v[0], v[3] / v[0])
+                for p, v in point_position_sums(self.frame).items()}
+
+    def order_stats(self, ranks: Any) -> np.ndarray:
+        """Sorted magnitudes at 0-based ranks [m] (exact)."""
+        return self._sorted[np.asarray(ranks, dtype=np.int64)]
+
+    def percentile(self, levels: Any) -> np.ndarray:
+        """Percentiles [m] at ``levels`` [%] (numpy's linear interpolation)."""
+        return np.asarray(np.percentile(self._v, levels), dtype="float64")
+
+    def gamma_stats(self) -> GammaSuffStats:
+        """Sufficient statistics of the floored values (FitError naming bad values)."""
+        return GammaSuffStats.from_array(self._floored_sorted, name=self.name)
+
+    def gof(self, shape: float, scale: float) -> dict[str, float]:
+        """The GOF statistics of the floored values (exact ECDF)."""
+        return gof_statistics(self._floored_sorted, shape, scale)
+
+    def skewness(self) -> float:
+        """Sample skewness of the floored values."""
+        return sample_skewness(self._floored_sorted)
+
+    @property
+    def variance(self) -> float:
+        """Sample variance of the floored values (ddof = 1) [m^2]."""
+        return float(np.var(self._floored, ddof=1)) if self.n > 1 else math.nan
+
+    def point_sums(self) -> np.ndarray:
+        """(K, 3) count, sum, sum of logs of the floored values per GT point."""
+        assert self.frame is not None
+        pt = self.frame["point"]
+        if isinstance(pt.dtype, pd.CategoricalDtype):
+            bl = pt.cat.codes.to_numpy()
+            used = np.flatnonzero(np.bincount(bl))
+            codes = np.searchsorted(used, bl)
+        else:
+            codes = np.unique(pt.astype(str).to_numpy(), return_inverse=True)[1].ravel()
+        a = self._floored
+        k = int(codes.max()) + 1 if codes.size else 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            la = np.log(a)
+        return np.stack([np.bincount(codes, minlength=k).astype("float64"),
+                         np.bincount(codes, a, minlength=k),
+                         np.bincount(codes, la, minlength=k)], axis=1)
+
+    def series(self) -> np.ndarray:
+        """The floored values in sample (time) order."""
+        return self._floored
+
+    def compare_sample(self, max_n: int) -> np.ndarray:
+        """Every ``ceil(n / max_n)``-th floored value in sample order."""
+        step = max(1, math.ceil(self.n / max_n))
+        return self._floored[::step]
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """What an engine returns for a plan.
+
+    Attributes
+    ----------
+    errors
+        Per configuration and delta, its :class:`rtls_eval.results.ErrorData`.
+    excluded
+        Per configuration and delta, the samples not used by reason.
+    sources
+        Per source, what its reader read and skipped.
+    notes
+        What the engine could not keep and why (go into the result's warnings).
+    """
+
+    errors: dict[str, Any]
+    excluded: dict[str, dict[str, int]]
+    sources: dict[str, ReadMeta]
+    notes: tuple[str, ...] = ()
+
+
+def read_source(camp: Campaign, name: str, *, fuse: bool = True,
+                plan: Plan | None = None) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read one source of a campaign: the reader(s), the clock offset, and the camera fusion
+    when the source names a calibration (``cameras = "cameras.json"``; ``fuse=False`` keeps
+    every camera's detections). Detections fusion leaves out are counted in
+    ``meta.skipped`` (``other_camera``; ``best_camera_missing`` frames in the notes)."""
+    from rtls_eval.engine.plan import SourcePlan
+    from rtls_eval.schema import CV_FRAME_PERIOD_S
+
+    spec = camp.sources[name]
+    reads = [read_positions(spec.format, str(p), system=spec.system, source_name=name,
+                            **dict(spec.options)) for p in (spec.paths or (spec.path,))]
+    df, meta = reads[0] if len(reads) == 1 else _concat_reads(reads)
+    if plan is not None:
+        src = plan.sources[name]
+    else:
+        frame_s = camp.cameras.frame_s if camp.cameras is not None else CV_FRAME_PERIOD_S
+        src = SourcePlan(name=name, system=spec.system, ids=spec.ids, offset_s=spec.offset_s,
+                         calibration=spec.cameras, frame_s=frame_s)
+    if not fuse:
+        src = replace(src, calibration=None)
+    n_in = len(df)
+    df, left, counts = prepare_source(df, src)
+    if counts is not None:
+        assert spec.cameras is not None
+        notes = (*meta.notes, f"camera fusion ({spec.cameras.name}): {counts['frames']} "
+                 f"frames, {counts['fused']} fused, {counts['best_camera_missing']} without "
+                 f"a detection of the best camera, {counts['no_candidate']} without a "
+                 "candidate")
+        meta = replace(meta, rows=len(df), skipped=add_counts(meta.skipped, left),
+                       notes=notes)
+    assert len(df) + sum(left.values()) == n_in
+    return df, meta
+
+
+def _concat_reads(reads: list[tuple[pd.DataFrame, ReadMeta]]
+                  ) -> tuple[pd.DataFrame, ReadMeta]:
+    """Several files of one source as one frame (time-sorted) and one meta."""
+    df = pd.concat([d for d, _ in reads], ignore_index=True)
+    df = as_categories(df).sort_values("t_s", kind="stable").reset_index(drop=True)
+    skipped: dict[str, int] = {}
+    for _, m in reads:
+        skipped = add_counts(skipped, m.skipped)
+    metas = [m for _, m in reads]
+    meta = ReadMeta(format=metas[0].format, path=", ".join(m.path for m in metas),
+                    lines_read=sum(m.lines_read for m in metas), rows=len(df),
+                    skipped=skipped, notes=tuple(n for m in metas for n in m.notes))
+    return df, meta
+
+
+class MemoryEngine:
+    """Reduce a plan in this process, keeping every sample."""
+
+    name = "memory"
+
+    def reduce(self, plan: Plan, *, keep_series: bool = True,
+               progress: Progress = no_progress) -> Reduction:
+        """Read, align and keep the errors of every configuration and delta.
+
+        ``keep_series`` is accepted for the engine interface; this engine always keeps
+        the samples.
+        """
+        from rtls_eval.engine.plan import align_configuration
+
+        camp = plan.campaign
+        cache: dict[str, tuple[pd.DataFrame, ReadMeta]] = {}
+
+        def source(name: str) -> tuple[pd.DataFrame, ReadMeta]:
+            if name not in cache:
+                progress(f"reading {camp.sources[name].path.name}")
+                cache[name] = read_source(camp, name, plan=plan)
+            return cache[name]
+
+        errors: dict[str, Any] = {}
+        excluded: dict[str, dict[str, int]] = {}
+        for cfg in plan.configurations:
+            progress(f"aligning {cfg.name}")
+            df, meta = source(cfg.source)
+            aligned, excl = align_configuration(df, cfg, plan.sources[cfg.source])
+            errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
+                                            name=f"errors of {cfg.name!r}")
+            excluded[cfg.name] = add_counts(meta.skipped, excl)
+        for de in plan.deltas:
+            progress(f"computing delta {de.name}")
+            df, excl = self._delta(de, errors)
+            errors[de.name] = SampleErrors(df, "delta_m", de.min_error_m,
+                                           name=f"errors of {de.name!r}")
+            excluded[de.name] = excl
+        return Reduction(errors, excluded, {k: v[1] for k, v in cache.items()})
+
+    @staticmethod
+    def _delta(de: DeltaPlan, errors: dict[str, Any]
+               ) -> tuple[pd.DataFrame, dict[str, int]]:
+        a = pick_id(errors[de.a].frame, de.a_id, de.name, "a")
+        b = pick_id(errors[de.b].frame, de.b_id, de.name, "b")
+        if de.scenario == "static":
+            return static_delta_from_sums(point_position_sums(a), point_position_sums(b))
+        return mobile_delta(a, b, de.max_gap_s)

@@ -1,0 +1,329 @@
+"""The evaluation plan, written once for every engine: manifest -> what to compute.
+
+:func:`make_plan` reads the ground truth (points, static windows, routes, reference
+trajectories), resolves the configurations, routes each CV–UWB delta (static or mobile),
+and fixes the site extent. An engine then reduces the plan (:mod:`rtls_eval.engine.memory`,
+:mod:`rtls_eval.engine.dask`); both apply the same per-chunk steps defined here:
+:func:`prepare_source` (clock offset, camera fusion) and :func:`align_configuration`
+(id filter, evaluation window, alignment, errors).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.align import (
+    Route,
+    align_route,
+    align_static,
+    align_trajectory,
+    apply_window,
+    filter_ids,
+)
+from rtls_eval.camera import Calibration, fuse
+from rtls_eval.campaign import Campaign, MobileSpec
+from rtls_eval.exceptions import AlignmentError, InputError, InputWarning
+from rtls_eval.io.groundtruth import (
+    check_points_known,
+    read_points,
+    read_route,
+    read_trajectory,
+    read_windows,
+)
+from rtls_eval.io.tabular import labels
+from rtls_eval.metrics import SummaryStats, add_errors
+from rtls_eval.schema import CV_FRAME_PERIOD_S, time_factor
+
+#: Smallest site extent assumed for the unit sanity check [m].
+MIN_SITE_EXTENT_M = 10.0
+
+
+@dataclass(frozen=True)
+class SourcePlan:
+    """How to prepare one source's positions.
+
+    Attributes
+    ----------
+    name, system
+        Manifest name and system ("uwb", "cv", ...).
+    ids
+        Tag / track ids to keep (None: all).
+    offset_s
+        Clock offset added to ``t_s`` [s].
+    calibration
+        Camera calibration to fuse at read time, or None.
+    frame_s
+        CV frame period [s] (fusion groups detections by frame).
+    """
+
+    name: str
+    system: str
+    ids: tuple[str, ...] | None = None
+    offset_s: float = 0.0
+    calibration: Path | None = None
+    frame_s: float = CV_FRAME_PERIOD_S
+
+
+@dataclass(frozen=True)
+class ConfigurationPlan:
+    """One static or mobile configuration, its ground truth read.
+
+    Attributes
+    ----------
+    name, label, kind, system, source
+        As in the manifest; ``kind`` is "static" or "mobile".
+    window
+        Evaluation window ``(t0, t1)`` [s], or None.
+    min_error_m
+        Floor of the Gamma fit [m], or None.
+    points
+        GT points.
+    windows
+        Static windows (``point, t_start_s, t_end_s``), static only.
+    route, trajectory, max_gap_s
+        Mobile ground truth: a route, or a reference trajectory with its largest gap [s].
+    """
+
+    name: str
+    label: str
+    kind: str
+    system: str
+    source: str
+    points: pd.DataFrame = field(repr=False)
+    window: tuple[float, float] | None = None
+    min_error_m: float | None = None
+    windows: pd.DataFrame | None = field(default=None, repr=False)
+    route: Route | None = field(default=None, repr=False)
+    trajectory: pd.DataFrame | None = field(default=None, repr=False)
+    max_gap_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class DeltaPlan:
+    """A CV–UWB delta between configurations ``a`` (CV) and ``b`` (UWB).
+
+    Attributes
+    ----------
+    scenario
+        "static" (distance of per-point mean positions) or "mobile" (a interpolated at
+        each sample of b, never across a gap of a longer than ``max_gap_s`` [s]).
+    a_id, b_id
+        The one id of a and b to use (None: the configuration's only person).
+    """
+
+    name: str
+    label: str
+    a: str
+    b: str
+    scenario: str
+    max_gap_s: float = 0.0
+    a_id: str | None = None
+    b_id: str | None = None
+    min_error_m: float | None = None
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything an engine needs to evaluate a campaign.
+
+    Attributes
+    ----------
+    campaign
+        The manifest.
+    points
+        GT points.
+    extent_m
+        Site extent [m]: a median error above it suggests a wrong length unit.
+    sources
+        Per source, how to prepare its positions.
+    configurations, deltas
+        What to evaluate.
+    """
+
+    campaign: Campaign
+    points: pd.DataFrame = field(repr=False)
+    extent_m: float
+    sources: Mapping[str, SourcePlan]
+    configurations: tuple[ConfigurationPlan, ...]
+    deltas: tuple[DeltaPlan, ...]
+
+    @property
+    def order(self) -> tuple[str, ...]:
+        """Configuration names in manifest order (results and tables follow it)."""
+        return tuple(self.campaign.configuration_names)
+
+
+def site_extent(campaign: Campaign, points: pd.DataFrame) -> float:
+    """The manifest's ``site_extent_m``, or the diagonal of the GT points (at least
+    :data:`MIN_SITE_EXTENT_M`) [m]."""
+    if campaign.site_extent_m is not None:
+        return campaign.site_extent_m
+    span = float(np.hypot(np.ptp(points["x_m"]), np.ptp(points["y_m"])))
+    return max(span, MIN_SITE_EXTENT_M)
+
+
+def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
+    """The GT route of a mobile configuration (file of passage times or constant speed)."""
+    r = mo.route
+    if r is None:
+        raise InputError(f"configuration {mo.name!r} has no route", field=f"{mo.name}.route")
+    if r.path is not None:
+        return read_route(r.path, points, time_unit=r.time_unit, t_start_s=r.t_start_s,
+                          t_end_s=r.t_end_s)
+    if r.points is None or r.t_start_s is None or r.t_end_s is None:
+        raise InputError(f"configuration {mo.name!r}: a constant-speed route needs points, "
+                         "t_start_s and t_end_s", field=f"{mo.name}.route")
+    check_points_known(list(r.points), points, path="manifest", field=f"{mo.name}.route.points")
+    f = time_factor(r.time_unit)
+    return Route.constant_speed(r.points, points, r.t_start_s * f, r.t_end_s * f)
+
+
+def make_plan(camp: Campaign) -> Plan:
+    """Read a campaign's ground truth and resolve what to compute.
+
+    Raises
+    ------
+    InputError
+        Bad ground-truth files, or a delta that pairs a static and a mobile configuration.
+    """
+    points = read_points(camp.points_path, columns=camp.points_columns,
+                         length_unit=camp.points_length_unit)
+    frame_s = camp.cameras.frame_s if camp.cameras is not None else CV_FRAME_PERIOD_S
+    sources = {n: SourcePlan(name=n, system=s.system, ids=s.ids, offset_s=s.offset_s,
+                             calibration=s.cameras, frame_s=frame_s)
+               for n, s in camp.sources.items()}
+    cfgs: list[ConfigurationPlan] = []
+    for st in camp.static:
+        cfgs.append(ConfigurationPlan(
+            name=st.name, label=st.label, kind="static", system=camp.sources[st.source].system,
+            source=st.source, points=points, window=st.window, min_error_m=st.min_error_m,
+            windows=read_windows(st.windows, points, time_unit=st.time_unit)))
+    for mo in camp.mobile:
+        traj = None
+        if mo.reference is not None:
+            r = mo.reference
+            traj = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
+                                   length_unit=r.length_unit, offset_s=r.offset_s)
+        cfgs.append(ConfigurationPlan(
+            name=mo.name, label=mo.label, kind="mobile", system=camp.sources[mo.source].system,
+            source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
+            route=route_of(mo, points) if mo.route is not None else None, trajectory=traj,
+            max_gap_s=mo.max_gap_s))
+    kinds = {c.name: c.kind for c in cfgs}
+    deltas = []
+    for de in camp.delta:
+        ka, kb = kinds[de.a], kinds[de.b]
+        if ka != kb:
+            raise InputError(f"delta {de.name!r} pairs a {ka} and a {kb} configuration; both "
+                             "must be static or both mobile", path=camp.path,
+                             field=f"{de.name}.b")
+        deltas.append(DeltaPlan(name=de.name, label=de.label, a=de.a, b=de.b, scenario=ka,
+                                max_gap_s=de.max_gap_s, a_id=de.a_id, b_id=de.b_id,
+                                min_error_m=de.min_error_m))
+    return Plan(campaign=camp, points=points, extent_m=site_extent(camp, points),
+                sources=sources, configurations=tuple(cfgs), deltas=tuple(deltas))
+
+
+def as_categories(df: pd.DataFrame) -> pd.DataFrame:
+    """Label columns (system, id, camera) as pandas categories (codes, not strings)."""
+    for c in ("system", "id", "camera"):
+        if c in df.columns and not isinstance(df[c].dtype, pd.CategoricalDtype):
+            df[c] = labels(df[c].astype(str))
+    return df
+
+
+def prepare_source(df: pd.DataFrame, src: SourcePlan
+                   ) -> tuple[pd.DataFrame, dict[str, int], dict[str, int] | None]:
+    """A source's clock offset and camera fusion, on the whole source or one chunk.
+
+    Returns
+    -------
+    (DataFrame, dict, dict or None)
+        The prepared positions, the counts left out (``other_camera``), and the fusion's
+        frame counts (None without a calibration).
+    """
+    if src.offset_s:
+        df["t_s"] = df["t_s"] + src.offset_s
+    if src.calibration is None or df.empty:
+        return df, {}, None
+    fused, counts = fuse(df, Calibration.from_json(src.calibration), frame_s=src.frame_s)
+    left = len(df) - len(fused)
+    return fused, ({"other_camera": left} if left else {}), counts
+
+
+def select_samples(df: pd.DataFrame, ids: tuple[str, ...] | None,
+                   window: tuple[float, float] | None) -> tuple[pd.DataFrame, dict[str, int]]:
+    """A source's id filter and a configuration's evaluation window, with the counts of
+    the samples they leave out (``other_id``, ``outside_window``)."""
+    df, excl = filter_ids(df, ids)
+    df, e = apply_window(df, window)
+    return df, add_counts(excl, e)
+
+
+def add_counts(a: Mapping[str, int], b: Mapping[str, int]) -> dict[str, int]:
+    """Exclusion counts of a and b, added by reason."""
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = out.get(k, 0) + int(v)
+    return out
+
+
+def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
+                        ) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Select, align and compute the errors of one configuration's samples (a whole source
+    or one chunk of it); returns the errors frame and the counts of samples not used."""
+    df, excl = select_samples(df, src.ids, cfg.window)
+    if cfg.kind == "static":
+        if cfg.windows is None:
+            raise InputError(f"static configuration {cfg.name!r} has no windows")
+        df, e = align_static(df, cfg.windows, cfg.points)
+    elif cfg.route is not None:
+        df, e = align_route(df, cfg.route, cfg.points)
+    elif cfg.trajectory is not None:
+        df, e = align_trajectory(df, cfg.trajectory, cfg.max_gap_s, cfg.points)
+    else:
+        raise InputError(f"mobile configuration {cfg.name!r} has neither route nor reference")
+    return add_errors(df), add_counts(excl, e)
+
+
+def pick_id(df: pd.DataFrame, want: str | None, delta: str, side: str) -> pd.DataFrame:
+    """The samples of one person for a delta: ``want`` when given, else every sample when
+    one id is seen at a time.
+
+    Raises
+    ------
+    InputError
+        Several ids at the same time and no ``<side>_id`` to choose one.
+    """
+    if want is not None:
+        return df[df["id"] == want]
+    if df["id"].nunique() > 1 and bool(df["t_s"].duplicated().any()):
+        ids = ", ".join(map(str, df["id"].unique()[:10]))
+        raise InputError(f"configuration {delta!r} has several ids at the same time; the delta "
+                         f"needs one person: set {side}_id in the [[delta]] table (ids: {ids})",
+                         field=f"delta.{side}_id")
+    return df
+
+
+def no_sample_error(name: str, excluded: Mapping[str, int]) -> AlignmentError:
+    """The error of a configuration without a usable sample (the exclusions say why)."""
+    why = ", ".join(f"{k}={v}" for k, v in excluded.items()) or "the source has no samples"
+    return AlignmentError(f"configuration {name!r} has no usable sample ({why}); check its "
+                          "windows, route or reference times against the source's times and "
+                          "the source's offset_s")
+
+
+def warn_extent(name: str, stats: SummaryStats, extent_m: float) -> None:
+    """Warn (InputWarning) when the median error exceeds the site: a unit is likely wrong."""
+    if stats.median > extent_m:
+        warnings.warn(
+            f"configuration {name!r}: median error {stats.median:.3g} m exceeds the site's "
+            f"extent ({extent_m:.3g} m); is a length_unit wrong (mm data declared as m?)",
+            InputWarning, stacklevel=3,
+        )

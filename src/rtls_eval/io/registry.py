@@ -1,0 +1,84 @@
+"""The reader registry: manifest ``format`` -> reader function.
+
+Readers register with :func:`register_reader`; :mod:`rtls_eval.io` imports the built-in
+reader modules, so every format is known once the package is imported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import pandas as pd
+
+from rtls_eval.exceptions import InputError
+from rtls_eval.io.meta import ReadMeta
+
+ReaderFn = Callable[..., tuple[pd.DataFrame, ReadMeta]]
+
+#: Options every positions reader accepts (the generic manifest source keys).
+COMMON_OPTIONS: frozenset[str] = frozenset(
+    {"columns", "time_unit", "length_unit", "system", "source_name"}
+)
+
+
+@dataclass(frozen=True)
+class ReaderSpec:
+    """A registered positions reader.
+
+    Attributes
+    ----------
+    name
+        The manifest ``format`` value.
+    func
+        ``func(path, **options) -> (DataFrame, ReadMeta)``.
+    options
+        Keyword options the reader accepts beyond :data:`COMMON_OPTIONS`.
+    description
+        One line for ``--help`` and error messages.
+    """
+
+    name: str
+    func: ReaderFn
+    options: frozenset[str]
+    description: str = ""
+
+
+READERS: dict[str, ReaderSpec] = {}
+
+
+def register_reader(
+    name: str, *, options: set[str] | frozenset[str] = frozenset(), description: str = ""
+) -> Callable[[ReaderFn], ReaderFn]:
+    """Register a positions reader under the manifest format ``name`` (decorator)."""
+
+    def deco(func: ReaderFn) -> ReaderFn:
+        READERS[name] = ReaderSpec(name, func, frozenset(options), description)
+        return func
+
+    return deco
+
+
+def get_reader(name: str, *, path: str | None = None, key: str = "format") -> ReaderSpec:
+    """Return the reader registered as ``name``.
+
+    Raises
+    ------
+    InputError
+        Naming the allowed formats when ``name`` is unknown.
+    """
+    try:
+        return READERS[name]
+    except KeyError:
+        raise InputError(
+            f"unknown format {name!r}; allowed: {', '.join(sorted(READERS))}",
+            path=path,
+            field=key,
+        ) from None
+
+
+def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, ReadMeta]:
+    """Read a positions file with the reader registered for ``fmt``."""
+    spec = get_reader(fmt, path=path)
+    return spec.func(path, **options)

@@ -1,0 +1,353 @@
+"""Result types of an evaluation, and the protocol every engine fills.
+
+An engine (:mod:`rtls_eval.engine`) reduces each configuration's error (or CV–UWB delta)
+magnitudes to an object of the :class:`ErrorData` protocol: the in-memory engine keeps the
+samples (:class:`rtls_eval.engine.memory.SampleErrors`), the Dask engine mergeable summaries
+(:class:`rtls_eval.engine.summary.SummaryErrors`). Tables, figures, writers and the model
+fit read only this protocol, never an engine's own type, so adding an engine changes
+nothing downstream.
+
+The layer rule: this module imports the domain (metrics, models, safety) and the campaign,
+and is imported by the engines and everything above them.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval._version import __version__
+from rtls_eval.camera import Calibration
+from rtls_eval.campaign import Campaign
+from rtls_eval.io.meta import ReadMeta
+from rtls_eval.metrics import PERCENTILES, SummaryStats
+from rtls_eval.models.bootstrap import BootstrapCI
+from rtls_eval.models.compare import ModelFit
+from rtls_eval.models.gamma import GammaFit, GammaSuffStats
+from rtls_eval.safety import SafetyMargins
+
+#: Percentile levels of Table 5 [%] (more can be asked for).
+DEFAULT_LEVELS: tuple[float, ...] = (99.9, 90.0)
+
+#: results.json schema identifier.
+RESULTS_SCHEMA = "rtls-eval/results/1"
+
+
+@runtime_checkable
+class ErrorData(Protocol):
+    """What an engine keeps of one configuration's magnitudes (errors or deltas) [m].
+
+    Gamma-related answers (:meth:`gamma_stats`, :meth:`gof`, :meth:`skewness`,
+    :meth:`point_sums`, :meth:`series`, :attr:`variance`) are of the values raised to the
+    configuration's floor ``min_error_m`` (when set); order statistics, percentiles and the
+    summaries are of the values as measured.
+
+    Attributes
+    ----------
+    n
+        Number of values.
+    min_error_m
+        The floor applied for the Gamma answers [m], or None.
+    n_floored
+        Values below the floor.
+    resolution_m
+        0 when order statistics are exact; otherwise the width [m] within which they are
+        known (the Dask engine's histogram bin).
+    frame
+        Per-sample rows (positions, ``point``, ``x_gt_m``, ``y_gt_m``, ``dx_m``, ``dy_m``,
+        ``error_m``; for a delta ``t_s, point, delta_m``), or None when the engine keeps
+        no per-sample rows (:attr:`note` says so).
+    positions
+        Measured positions ``t_s, x_m, y_m`` to draw (every sample, or an even sample).
+    note
+        What the engine does not keep and why ("" when it keeps everything).
+    """
+
+    n: int
+    min_error_m: float | None
+    n_floored: int
+    resolution_m: float
+    frame: pd.DataFrame | None
+    positions: pd.DataFrame
+    note: str
+
+    def summary(self) -> SummaryStats:
+        """Statistics of the magnitudes (Table 3) [m]."""
+        ...
+
+    def point_summaries(self) -> dict[str, SummaryStats]:
+        """Location-specific statistics per GT point [m]."""
+        ...
+
+    def point_means(self) -> dict[str, tuple[int, float, float, float]]:
+        """Per GT point: (count, mean time [s], mean x [m], mean y [m]) of the measured
+        positions (the static CV–UWB delta)."""
+        ...
+
+    def order_stats(self, ranks: Any) -> np.ndarray:
+        """Sorted magnitudes at 0-based ``ranks`` [m]."""
+        ...
+
+    def percentile(self, levels: Any) -> np.ndarray:
+        """Percentiles at ``levels`` [%] (linear interpolation) [m]."""
+        ...
+
+    def gamma_stats(self) -> GammaSuffStats:
+        """Gamma sufficient statistics of the floored values (FitError when a value is not
+        positive)."""
+        ...
+
+    def gof(self, shape: float, scale: float) -> dict[str, float]:
+        """``gof_mse``, ``ks``, ``cvm``, ``ad`` of the floored values against
+        Gamma(shape, scale [m])."""
+        ...
+
+    def skewness(self) -> float:
+        """Sample skewness g1 of the floored values."""
+        ...
+
+    @property
+    def variance(self) -> float:
+        """Sample variance (ddof = 1) of the floored values [m^2]."""
+        ...
+
+    def point_sums(self) -> np.ndarray:
+        """(K, 3) count, sum and sum of logs of the floored values per GT point."""
+        ...
+
+    def series(self) -> np.ndarray | None:
+        """The floored values in time order, or None when not kept (see :attr:`note`)."""
+        ...
+
+    def compare_sample(self, max_n: int) -> np.ndarray:
+        """At most ``max_n`` evenly spaced floored values for the model comparison."""
+        ...
+
+
+@dataclass(frozen=True)
+class ConfigurationResult:
+    """Evaluation of one configuration (a column of the paper's Table 3).
+
+    Attributes
+    ----------
+    name, label
+        Unique name and table heading.
+    kind
+        "static", "mobile" or "delta".
+    system
+        System evaluated ("uwb", "cv", ...; "cv-uwb" for a delta).
+    n
+        Samples used.
+    excluded
+        Samples not used, by reason.
+    stats
+        Statistics of the error magnitudes [m].
+    points
+        Location-specific statistics per GT point [m].
+    errors
+        The engine's :class:`ErrorData` of the magnitudes.
+    scenario
+        "static" or "mobile" (a delta's scenario is the kind of its two configurations).
+    min_error_m
+        Floor of the Gamma fit [m], or None.
+    gamma, ci, models, models_n, levels
+        Filled by the fit: the Gamma model, its 95% intervals (None: see ``notes``), the
+        model comparison on ``models_n`` values, and Table 5's levels [%].
+    notes
+        Why something is missing (an interval, the per-sample file).
+    """
+
+    name: str
+    label: str
+    kind: str
+    system: str
+    n: int
+    excluded: Mapping[str, int]
+    stats: SummaryStats
+    points: Mapping[str, SummaryStats]
+    errors: ErrorData = field(repr=False)
+    scenario: str = ""
+    min_error_m: float | None = None
+    gamma: GammaFit | None = None
+    ci: BootstrapCI | None = None
+    models: tuple[ModelFit, ...] = ()
+    models_n: int = 0
+    levels: tuple[float, ...] = DEFAULT_LEVELS
+    notes: tuple[str, ...] = ()
+
+    @property
+    def data(self) -> pd.DataFrame | None:
+        """Per-sample frame (see :attr:`ErrorData.frame`); None when the engine keeps none."""
+        return self.errors.frame
+
+    @property
+    def values_m(self) -> np.ndarray | None:
+        """Magnitudes [m] in sample order; None when the engine keeps no per-sample rows."""
+        d = self.errors.frame
+        if d is None:
+            return None
+        col = "delta_m" if self.kind == "delta" else "error_m"
+        return d[col].to_numpy(dtype="float64")
+
+    @functools.cached_property
+    def sorted_m(self) -> np.ndarray:
+        """Every magnitude sorted ascending [m] (order statistics; within
+        ``errors.resolution_m`` when the engine bins them)."""
+        return self.errors.order_stats(np.arange(self.n))
+
+    def order_stats(self, ranks: Any) -> np.ndarray:
+        """Sorted magnitudes at 0-based ``ranks`` [m] (what the figures draw)."""
+        return self.errors.order_stats(np.asarray(ranks, dtype=np.int64))
+
+    def experimental_percentile(self, level: float) -> float:
+        """Empirical percentile of the errors [m] (linear interpolation; 50 is the median)."""
+        for key, lv in PERCENTILES.items():
+            if float(level) == lv:
+                return float(getattr(self.stats, key))
+        return float(self.errors.percentile([level])[0])
+
+    def percentile_pairs(self) -> dict[float, tuple[float, float]]:
+        """Table 5: level [%] -> (experimental [m], estimated by the Gamma model [m])."""
+        if self.gamma is None:
+            return {}
+        return {lv: (self.experimental_percentile(lv), float(self.gamma.ppf(lv / 100.0)))
+                for lv in self.levels}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration's entry of results.json."""
+        s = self.stats
+        d: dict[str, Any] = {
+            "name": self.name,
+            "label": self.label,
+            "kind": self.kind,
+            "system": self.system,
+            "n": self.n,
+            "excluded": dict(self.excluded),
+            "stats_m": s.stats_dict(),
+            "points": {p: {"n": v.n, **v.stats_dict()} for p, v in self.points.items()},
+        }
+        if not math.isnan(s.bias_x):
+            d["bias_m"] = [s.bias_x, s.bias_y]
+            d["cov_m2"] = [[s.cov_xx, s.cov_xy], [s.cov_xy, s.cov_yy]]
+        d["scenario"] = self.scenario
+        if self.gamma is not None:
+            g = self.gamma.to_dict()
+            g["scale_m"] = g.pop("scale")
+            g["se_scale_m"] = g.pop("se_scale")
+            g["mean_m"] = g.pop("mean")
+            g["var_m2"] = g.pop("var")
+            if self.ci is not None:
+                g["ci"] = self.ci.to_dict()
+            d["gamma"] = g
+            d["percentiles"] = {
+                f"{lv:g}": {"experimental_m": e, "estimated_m": m, "deviation_m": m - e}
+                for lv, (e, m) in self.percentile_pairs().items()
+            }
+        if self.models:
+            d["model_comparison"] = {
+                "n_used": self.models_n,
+                "ranking": [m.to_dict() for m in self.models],
+            }
+        if self.notes:
+            d["notes"] = list(self.notes)
+        return d
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """Everything :func:`rtls_eval.evaluate` computed for a campaign.
+
+    Attributes
+    ----------
+    campaign
+        The manifest evaluated.
+    points
+        GT points (``point, x_m, y_m``).
+    configurations
+        One result per configuration, in manifest order.
+    sources
+        What each source's reader read and skipped.
+    warnings
+        Every warning raised while evaluating.
+    safety
+        Table 6, or None when a source configuration is missing.
+    engine
+        The engine that ran ("memory", "dask").
+    """
+
+    campaign: Campaign
+    points: pd.DataFrame = field(repr=False)
+    configurations: tuple[ConfigurationResult, ...]
+    sources: Mapping[str, ReadMeta]
+    warnings: tuple[str, ...] = ()
+    safety: SafetyMargins | None = None
+    engine: str = "memory"
+
+    def __getitem__(self, name: str) -> ConfigurationResult:
+        for c in self.configurations:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The results.json document (see docs/results-json.md)."""
+        return {
+            "schema": RESULTS_SCHEMA,
+            "rtls_eval_version": __version__,
+            "campaign": self.campaign.name,
+            "manifest": self.campaign.path.name,
+            "configurations": [c.to_dict() for c in self.configurations],
+            "sources": {k: v.to_dict() for k, v in self.sources.items()},
+            "warnings": list(self.warnings),
+            "safety_margins": None if self.safety is None else self.safety.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class CameraEvaluation:
+    """Per-camera accuracy, Algorithm 1 per GT point, fused CV vs the averaging baseline.
+
+    Attributes
+    ----------
+    configuration
+        The static configuration evaluated.
+    calibration
+        Per-point statistics, candidates and c_best.
+    errors
+        Aligned raw detections of every camera (``camera, point, error_m`` ...).
+    fused, baseline
+        Error statistics [m] of the fused stream and of per-frame averaging.
+    fusion_counts
+        Frames, fused detections, frames without the best camera or without a candidate.
+    """
+
+    configuration: str
+    calibration: Calibration
+    errors: pd.DataFrame = field(repr=False)
+    fused: SummaryStats
+    baseline: SummaryStats
+    fusion_counts: Mapping[str, int]
+    fused_points: Mapping[str, SummaryStats] = field(default_factory=dict)
+    baseline_points: Mapping[str, SummaryStats] = field(default_factory=dict)
+
+    def table(self) -> pd.DataFrame:
+        """Per point: each camera's d_avg / SD [cm] and numel, candidates and c_best."""
+        st = self.calibration.stats
+        wide = st.pivot(index="point", columns="camera",
+                        values=["d_avg_m", "d_sd_m", "numel"])
+        out = pd.DataFrame(index=self.calibration.points["point"])
+        for cam in sorted(st["camera"].unique()):
+            out[f"{cam} d_avg [cm]"] = wide["d_avg_m"].get(cam) * 100
+            out[f"{cam} SD [cm]"] = wide["d_sd_m"].get(cam) * 100
+            out[f"{cam} n"] = wide["numel"].get(cam)
+        pts = self.calibration.points.set_index("point")
+        out["candidates"] = pts["candidates"].str.replace(";", ", ")
+        out["c_best"] = pts["c_best"]
+        out["reason"] = pts["reason"]
+        return out
