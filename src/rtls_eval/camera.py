@@ -36,6 +36,7 @@ import numpy as np
 import orjson
 import pandas as pd
 
+from rtls_eval.align import take_rows
 from rtls_eval.exceptions import InputError, InputWarning
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 
@@ -427,7 +428,6 @@ def fuse(
     else:
         _, first = np.unique(kc, return_index=True)
     sel = np.sort(keep_idx[first])
-    from rtls_eval.align import take_rows
 
     out = take_rows(detections, sel)
     fused_frames = np.zeros(n_fr, dtype=bool)

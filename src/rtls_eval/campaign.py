@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rtls_eval.camera import Region, Thresholds
 from rtls_eval.exceptions import InputError
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
@@ -452,7 +453,6 @@ def _unique(c: _Ctx, names: list[str]) -> set[str]:
 def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
     if v is None:
         return None
-    from rtls_eval.camera import Region, Thresholds
 
     t = c.keys(v, _CAMERAS_KEYS, "cameras")
     regs = t.get("regions", [])

@@ -18,7 +18,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+import orjson
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
 
 from rtls_eval.exceptions import InputError
 
@@ -95,9 +101,7 @@ def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
         The file is not a results.json or has no ``safety_margins`` (the campaign lacks a
         static or mobile UWB configuration or a delta).
     """
-    from pathlib import Path
 
-    import orjson
 
     where = None
     doc = path_or_doc
@@ -190,8 +194,6 @@ def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
         For each CV person the matched tag's index (-1: none) and the distance to its
         nearest tag [m] (inf without tags).
     """
-    import numpy as np
-    from scipy.optimize import linear_sum_assignment
 
     cv_xy = np.asarray(cv_xy, dtype=float).reshape(-1, 2)
     uwb_xy = np.asarray(uwb_xy, dtype=float).reshape(-1, 2)
@@ -253,8 +255,6 @@ def classify(uwb: Any, cv: Any, *, margins: SafetyMargins, slot_s: float = 0.2,
         ``x_m``, ``y_m``, ``state`` (static/mobile), ``radius_m``, ``distance_m`` (to the
         nearest tag or person), ``reason``.
     """
-    import numpy as np
-    import pandas as pd
 
     st = settings or MonitorSettings()
     merge = st.merge_m if st.merge_m is not None else margins.thresholds["static"]
@@ -319,7 +319,6 @@ _CLASS_COLUMNS = ["t_s", "label", "person", "tag", "x_m", "y_m", "state", "radiu
 
 def _merge_cameras(lc: Any, merge_m: float) -> Any:
     """Greedy: a detection within ``merge_m`` of a kept one of another camera is dropped."""
-    import numpy as np
 
     xy = lc[["x_m", "y_m"]].to_numpy()
     cams = lc["cam"].to_numpy()
@@ -332,7 +331,6 @@ def _merge_cameras(lc: Any, merge_m: float) -> Any:
 
 def _speeds(c: Any, lc: Any, t: float, window: float) -> Any:
     """Speed [m/s] of each latest CV track over the last ``window`` seconds."""
-    import numpy as np
 
     out = np.zeros(len(lc))
     w = c[(c["t_s"] <= t) & (c["t_s"] > t - window)]

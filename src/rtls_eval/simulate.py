@@ -30,6 +30,7 @@ import orjson
 import pandas as pd
 from scipy import signal
 
+from rtls_eval.engine import evaluate_cameras
 from rtls_eval.exceptions import InputError
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.models.error_model import ErrorModel
@@ -589,7 +590,6 @@ def simulate_campaign(
     (out / "cameras.json").write_bytes(b'{"schema": "rtls-eval/cameras/1", "cells": []}')
     sources = MQTT_SOURCES if fmt == "mqtt" else TABLE_SOURCES.format(fmt=fmt, ext=ext)
     manifest.write_text(MANIFEST.format(seed=s.seed, sources=sources, regions=regions))
-    from rtls_eval.engine import evaluate_cameras
 
     (out / "cameras.json").write_bytes(evaluate_cameras(manifest).calibration.to_json())
     return manifest

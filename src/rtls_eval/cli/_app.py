@@ -61,7 +61,7 @@ def progress(quiet: bool) -> Iterator[Callable[..., None]]:
     if quiet or not err_console.is_terminal:
         yield lambda *_a: None
         return
-    from rich.progress import (
+    from rich.progress import (  # only for a terminal
         BarColumn,
         MofNCompleteColumn,
         Progress,

@@ -112,7 +112,7 @@ def record(
         if quiet or not err_console.is_terminal:
             stats = rec.run(duration=duration)
         else:
-            from rich.live import Live
+            from rich.live import Live  # only for a live terminal view
 
             view = _StatusView()
             with Live(view(rec), console=err_console, refresh_per_second=4,
@@ -262,7 +262,7 @@ def monitor(
         if quiet or not err_console.is_terminal:
             stats = mon.run(duration=duration)
         else:
-            from rich.live import Live
+            from rich.live import Live  # only for a live terminal view
 
             with Live(console=err_console, refresh_per_second=4) as live:
                 stats = mon.run(duration=duration,

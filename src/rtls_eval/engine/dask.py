@@ -145,7 +145,7 @@ def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], ta: _Task, tb
 
 
 def _tree(items: list[Any], op: Any) -> Any:
-    from dask import delayed
+    from dask import delayed  # dask: an optional extra
 
     if not items:
         return delayed(lambda: None)()
@@ -198,7 +198,7 @@ class DaskEngine:
         self.width_m, self.series_limit = width_m, series_limit
 
     def _connect(self) -> tuple[Any, Any]:
-        from distributed import Client, LocalCluster
+        from distributed import Client, LocalCluster  # distributed: an optional extra
 
         if self.client is not None:
             return self.client, None
@@ -218,8 +218,8 @@ class DaskEngine:
         InputError
             A source is not a store (``format = "store"``).
         """
-        import dask.dataframe as dd
-        from dask import delayed
+        import dask.dataframe as dd  # dask: an optional extra
+        from dask import delayed  # dask: an optional extra
 
         camp = plan.campaign
         bad = [n for n, s in camp.sources.items() if s.format != "store"]

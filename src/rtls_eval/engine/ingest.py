@@ -21,6 +21,7 @@ Sources of ``format = "store"`` read such a folder; the in-memory engine and the
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import shutil
 from dataclasses import dataclass, field, replace
@@ -30,7 +31,12 @@ from typing import Any
 
 import numpy as np
 import orjson
+import pyarrow as pa
+import pyarrow.parquet as pq
+import tomli_w
 
+from rtls_eval.campaign import load_campaign
+from rtls_eval.io import read_positions
 from rtls_eval.io.store import load_log, log_path
 
 
@@ -74,11 +80,7 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
     InputError
         Bad manifest or input files (as the readers), or ``store`` is not a store.
     """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    from rtls_eval.campaign import load_campaign
-    from rtls_eval.io import read_positions
 
     camp = load_campaign(campaign)
     root = Path(store)
@@ -137,9 +139,7 @@ def _stem(p: Path) -> str:
 def _write_manifest(camp: Any, root: Path) -> None:
     """The campaign's manifest with its sources reading the store and its ground-truth
     files copied into ``gt/``."""
-    import copy
 
-    import tomli_w
 
     doc = copy.deepcopy(dict(camp.raw))
     base = camp.path.parent

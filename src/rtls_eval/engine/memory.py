@@ -20,7 +20,9 @@ from rtls_eval.campaign import Campaign
 from rtls_eval.engine.plan import (
     DeltaPlan,
     Plan,
+    SourcePlan,
     add_counts,
+    align_configuration,
     as_categories,
     pick_id,
     prepare_source,
@@ -38,7 +40,7 @@ from rtls_eval.models.gamma import (
     gof_statistics,
     sample_skewness,
 )
-from rtls_eval.schema import Progress, no_progress
+from rtls_eval.schema import CV_FRAME_PERIOD_S, Progress, no_progress
 
 _POSITION_COLUMNS = ["t_s", "x_m", "y_m"]
 
@@ -193,8 +195,6 @@ def read_source(camp: Campaign, name: str, *, fuse: bool = True,
     when the source names a calibration (``cameras = "cameras.json"``; ``fuse=False`` keeps
     every camera's detections). Detections fusion leaves out are counted in
     ``meta.skipped`` (``other_camera``; ``best_camera_missing`` frames in the notes)."""
-    from rtls_eval.engine.plan import SourcePlan
-    from rtls_eval.schema import CV_FRAME_PERIOD_S
 
     spec = camp.sources[name]
     reads = [read_positions(spec.format, str(p), system=spec.system, source_name=name,
@@ -249,7 +249,6 @@ class MemoryEngine:
         ``keep_series`` is accepted for the engine interface; this engine always keeps
         the samples.
         """
-        from rtls_eval.engine.plan import align_configuration
 
         camp = plan.campaign
         cache: dict[str, tuple[pd.DataFrame, ReadMeta]] = {}

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rtls_eval.io.captures import CaptureLog, Message
 from rtls_eval.io.meta import ReadMeta
@@ -77,7 +78,6 @@ class _Frames:
 
 def _fast_fn(frames: _Frames) -> Any:
     def fast(tb: pa.Table, first: int, log: CaptureLog) -> pa.Table | None:
-        import pyarrow.compute as pc
 
         payload = tb.column("payload").combine_chunks()
         dets = pc.struct_field(payload, "detections")

@@ -10,13 +10,17 @@ with orjson, so one bad line costs one line and not its block.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.json as pj
 
+from rtls_eval.exceptions import InputError
 from rtls_eval.io.captures import (
     Block,
     CaptureLog,
@@ -27,6 +31,7 @@ from rtls_eval.io.captures import (
     topic_matches,
 )
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.schema import length_factor
 
 #: Flattens one parsed pyarrow block into a record table, or None when the block holds
 #: anything the fast path does not handle.
@@ -65,7 +70,6 @@ def read_records(
     (pyarrow.Table, int)
         The records and the number of messages read.
     """
-    import pyarrow.json as pj
 
     container = check_container(container, path)
     tables: list[pa.Table] = []
@@ -100,9 +104,7 @@ def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: 
                 topics: Sequence[str] | None, topic_counts: dict[str, int], fast: FastFn
                 ) -> tuple[pa.Table, int] | None:
     """Parse a block with pyarrow; None when it must be read message by message."""
-    from concurrent.futures import ThreadPoolExecutor
 
-    import pyarrow.json as pj
 
     # pyarrow parses without the GIL: count the lines meanwhile.
     with ThreadPoolExecutor(1) as pool:
@@ -129,7 +131,6 @@ def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: 
 
 def _filter_topics(tb: pa.Table, topics: Sequence[str] | None, log: CaptureLog,
                    counts: dict[str, int], first: int) -> pa.Table:
-    import pyarrow.compute as pc
 
     enc = pc.dictionary_encode(tb.column("topic")).combine_chunks()
     vc = pc.value_counts(enc)
@@ -192,7 +193,6 @@ def column(tb: pa.Table, name: str, dtype: str = "float64") -> np.ndarray:
 
 def categorical(a: pa.ChunkedArray | pa.Array) -> pd.Categorical:
     """A string column as a pandas Categorical (dictionary-encoded by pyarrow)."""
-    import pyarrow.compute as pc
 
     enc = pc.dictionary_encode(a)
     if isinstance(enc, pa.ChunkedArray):
@@ -221,8 +221,6 @@ def fixed_schema(path: str | Path, fmt: str, noun: str, system: str, columns: An
     InputError
         A column map, a time unit other than s, or an unknown length unit.
     """
-    from rtls_eval.exceptions import InputError
-    from rtls_eval.schema import length_factor
 
     if columns is not None:
         raise InputError(f"{fmt} has a fixed {noun} schema: remove 'columns'", path=path,

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rtls_eval.io.captures import CaptureLog, Message
 from rtls_eval.io.meta import ReadMeta
@@ -68,7 +69,6 @@ METRIC_COLUMNS: dict[str, str] = {"latency": "latency_ms", "rate_update": "updat
 
 
 def _fast(tb: pa.Table, first: int, log: CaptureLog) -> pa.Table | None:
-    import pyarrow.compute as pc
 
     payload = tb.column("payload").combine_chunks()
     n_null = payload.null_count

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from rtls_eval.exceptions import InputError, InputWarning
 from rtls_eval.io.meta import ReadMeta
@@ -57,8 +59,6 @@ def read_table(path: str | Path) -> pd.DataFrame:
 def _read_parquet_table(p: Path) -> pd.DataFrame:
     """Parquet -> DataFrame with string columns dictionary-encoded (categoricals): ids and
     cameras repeat, and factorising millions of strings afterwards is the slow part."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
 
     schema = pq.read_schema(p)
     strings = [f.name for f in schema if pa.types.is_string(f.type)

@@ -5,6 +5,7 @@ Every function takes an optional Axes (or array of two) and returns what it drew
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,7 +29,7 @@ def _plt() -> Any:
 
 def draw_vehicle(ax: Any, geometry: LGVGeometry | None = None) -> Any:
     """The anchors, mast and forks in the vehicle frame."""
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Rectangle  # matplotlib: only when drawing
 
     g = geometry or LGVGeometry()
     for x0, x1, y0, y1 in (MAST, *FORKS):
@@ -105,7 +106,7 @@ def fig8_histograms(ev: LGVEvaluation, x: float, y: float, axes: Any = None) -> 
 def crb_figure(ax: Any = None, *, sigma_m: float = 0.02, extent: float = 8.0) -> Any:
     """CRB map (GDOP x range sigma) around the vehicle, log colour scale."""
     plt = _plt()
-    from matplotlib.colors import LogNorm
+    from matplotlib.colors import LogNorm  # matplotlib: only when drawing
 
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 6))
@@ -126,7 +127,6 @@ def crb_figure(ax: Any = None, *, sigma_m: float = 0.02, extent: float = 8.0) ->
 def save_all(ev: LGVEvaluation, out_dir: Any, *, svg: bool = False) -> list[str]:
     """Write fig4 (two algorithms and all three), fig7 and fig8 at [-3, 8], [-1, -3] and
     [-3, 7], and the CRB map as PNG (and SVG) into ``out_dir``; return the file names."""
-    from pathlib import Path
 
     plt = _plt()
     out = Path(out_dir)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from rtls_eval.io.captures import topic_matches
 from rtls_eval.live.mqtt import BrokerConfig, ConnectionStats, Subscriber
 from rtls_eval.safety import (
     HAZARD,
@@ -309,7 +310,6 @@ class Monitor(Subscriber):
                  alerts_topic: str = "rtls-eval/alerts", status_interval: float = 1.0,
                  client_id: str = "", persistent_session: bool = False,
                  uwb_length_factor: float = 1e-3) -> None:
-        from rtls_eval.io.captures import topic_matches
 
         self.engine = engine
         self.uwb_topics = list(uwb_topics)

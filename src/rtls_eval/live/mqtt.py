@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import socket
+import ssl
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -28,8 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import paho.mqtt.client as mqtt
+
 from rtls_eval.exceptions import InputError, RtlsEvalError
-from rtls_eval.io.captures import Message, capture_line, iter_messages
+from rtls_eval.io.captures import CaptureLog, Message, capture_line, iter_messages
 
 #: Environment variable read for the broker password when none is given.
 PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
@@ -125,7 +128,6 @@ def _port(p: str, broker: str) -> int:
 
 
 def _system_cafile() -> str | None:
-    import ssl
 
     return ssl.get_default_verify_paths().cafile
 
@@ -133,7 +135,6 @@ def _system_cafile() -> str | None:
 def make_client(cfg: BrokerConfig, client_id: str = "", *, clean_session: bool = True) -> Any:
     """A paho client for ``cfg`` (callback API version 2, MQTT 3.1.1, reconnect backoff
     from 0.5 s to 30 s)."""
-    import paho.mqtt.client as mqtt
 
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id,
                     clean_session=clean_session, protocol=mqtt.MQTTv311)
@@ -479,7 +480,6 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
     BrokerError
         The broker cannot be reached within ``connect_timeout`` or refuses the connection.
     """
-    from rtls_eval.io.captures import CaptureLog
 
     log = CaptureLog(path)
     client = make_client(cfg, client_id, clean_session=not client_id)

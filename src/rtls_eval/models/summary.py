@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from scipy import special
 
 from rtls_eval.metrics import PERCENTILES, SummaryStats
@@ -169,7 +170,6 @@ class ErrorSummary:
             ex[k] = ex.get(k, 0) + v
         sample = self.sample
         if o.sample is not None:
-            import pandas as pd
 
             sample = o.sample if sample is None else pd.concat([sample, o.sample],
                                                                ignore_index=True)
@@ -238,7 +238,6 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
 
 
 def _factorize(point: Any) -> tuple[np.ndarray, list[Any]]:
-    import pandas as pd
 
     if isinstance(point, pd.Series):
         point = point.array

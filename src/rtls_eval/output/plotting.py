@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from rtls_eval.camera import fig11
 from rtls_eval.engine.plan import route_of
 from rtls_eval.results import CampaignResult, ConfigurationResult
 
@@ -79,7 +80,7 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
                     ax: Any = None, *, route: bool = True, max_points: int = 20000) -> Any:
     """Raw positions around the GT points, one colour per system, GT labels and the walked
     route (paper Figs. 9, 10, 12, 15)."""
-    from matplotlib.lines import Line2D
+    from matplotlib.lines import Line2D  # matplotlib: only when drawing
 
     ax = _ax(ax, (6.5, 7.5))
     handles = []
@@ -235,6 +236,5 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
 def camera_errors(ev: Any, ax: Any = None) -> Any:
     """Per-camera, per-point error with the selection and the baseline (paper Fig. 11);
     ``ev`` is :func:`rtls_eval.engine.evaluate_cameras`'s result."""
-    from rtls_eval.camera import fig11
 
     return fig11(ev, ax)

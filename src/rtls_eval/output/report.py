@@ -10,12 +10,22 @@ import base64
 import html
 import platform
 import tempfile
+from importlib.metadata import version
 from pathlib import Path
 
 import pandas as pd
 
 from rtls_eval._version import __version__
-from rtls_eval.output.tables import flat_index, fmt_cell, table3, table4, table5, table6
+from rtls_eval.output.plotting import save_figures
+from rtls_eval.output.tables import (
+    TABLE4_DECIMALS,
+    flat_index,
+    fmt_cell,
+    table3,
+    table4,
+    table5,
+    table6,
+)
 from rtls_eval.results import CampaignResult
 
 _CSS = """
@@ -43,19 +53,15 @@ def _table_html(df: pd.DataFrame, decimals: int | dict[str, int] = 0) -> str:
 
 
 def _versions() -> dict[str, str]:
-    import matplotlib
-    import numpy
-    import scipy
 
     return {"rtls_eval": __version__, "python": platform.python_version(),
-            "numpy": numpy.__version__, "scipy": scipy.__version__,
-            "pandas": pd.__version__, "matplotlib": matplotlib.__version__,
+            "numpy": version("numpy"), "scipy": version("scipy"),
+            "pandas": version("pandas"), "matplotlib": version("matplotlib"),
             "platform": platform.platform()}
 
 
 def build_report(result: CampaignResult, *, figures: bool = True) -> str:
     """The report of an evaluated campaign, as one HTML string."""
-    from rtls_eval.output.tables import TABLE4_DECIMALS
 
     name = html.escape(result.campaign.name)
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
@@ -81,7 +87,6 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                            "From: " + html.escape(", ".join(f"{k}: {v}" for k, v in
                                                             src.items())) + "</p>")
     if figures:
-        from rtls_eval.output.plotting import save_figures
 
         parts.append("<h2>Figures</h2>")
         with tempfile.TemporaryDirectory() as d:
