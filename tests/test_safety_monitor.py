@@ -11,7 +11,9 @@ import pytest
 
 from conftest import SAMPLE, run_cli
 from rtls_eval.exceptions import InputError
-from rtls_eval.live.monitor import SafetyEngine, cv_frame, pozyx_positions
+from rtls_eval.io.cv import decode_frame as cv_frame
+from rtls_eval.io.pozyx import decode_positions as pozyx_positions
+from rtls_eval.live.monitor import SafetyEngine
 from rtls_eval.safety import (
     HAZARD,
     NOMINAL,

@@ -32,6 +32,7 @@ from scipy import signal
 
 from rtls_eval.engine import evaluate_cameras
 from rtls_eval.exceptions import InputError
+from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.site import derive_layout
@@ -612,21 +613,17 @@ def pozyx_messages(o: pd.DataFrame, rng: np.random.Generator, *, p_fail: float =
         ts = float(t[k])
         lat_ms = round(float(lat[k]) * 1000.0, 1)
         rates = {"update": 50.0, "success": 49.5}
-        upd = {"version": "1", "alive": True, "tagId": str(tags[k]), "success": True,
-               "timestamp": ts,
-               "data": {"tagData": {}, "anchorData": [],
-                        "coordinates": {"x": int(xs[k]), "y": int(ys[k]), "z": int(zs[k])},
-                        "metrics": {"latency": lat_ms, "rates": rates}}}
+        upd = pozyx.encode_update(str(tags[k]), ts, (int(xs[k]), int(ys[k]), int(zs[k])),
+                                  latency_ms=lat_ms, rates=rates)
         t_rx = max(t_prev, round(ts + float(lat[k]), 6))
         t_prev = t_rx
-        yield capture_line(t_rx, "tags", 1, False, orjson.dumps([upd]))[0]
+        yield capture_line(t_rx, pozyx.POZYX_TOPICS[0], 1, False, orjson.dumps([upd]))[0]
         if fail[k]:
-            bad = {"version": "1", "alive": True, "tagId": str(tags[k]), "success": False,
-                   "timestamp": round(ts + 0.01, 3),
-                   "data": {"tagData": {}, "anchorData": [],
-                            "metrics": {"latency": lat_ms, "rates": rates}}}
+            bad = pozyx.encode_update(str(tags[k]), round(ts + 0.01, 3), None,
+                                      latency_ms=lat_ms, rates=rates)
             t_prev = round(t_prev + 0.01, 6)
-            yield capture_line(t_prev, "tags", 1, False, orjson.dumps([bad]))[0]
+            yield capture_line(t_prev, pozyx.POZYX_TOPICS[0], 1, False,
+                               orjson.dumps([bad]))[0]
 
 
 def cv_messages(o: pd.DataFrame, rng: np.random.Generator) -> Iterator[bytes]:
@@ -644,12 +641,11 @@ def cv_messages(o: pd.DataFrame, rng: np.random.Generator) -> Iterator[bytes]:
         j = k + 1
         while j < n and t[j] == t[k] and cams[j] == cams[k]:
             j += 1
-        dets = [{"id": str(tracks[i]), "x": float(xs[i]), "y": float(ys[i]),
-                 "confidence": float(cs[i])} for i in range(k, j)]
-        payload = {"timestamp": float(t[k]), "camera": str(cams[k]), "detections": dets}
+        payload = cv.encode_frame(float(t[k]), str(cams[k]),
+                                  [(tracks[i], xs[i], ys[i], cs[i]) for i in range(k, j)])
         t_rx = max(t_prev, round(float(t[k]) + float(lat[k]), 6))
         t_prev = t_rx
-        yield capture_line(t_rx, f"cv/{cams[k]}/detections", 1, False,
+        yield capture_line(t_rx, cv.topic_of(str(cams[k])), 1, False,
                            orjson.dumps(payload))[0]
         k = j
 

@@ -13,7 +13,9 @@ from rich.table import Table
 
 from rtls_eval.cli._app import app, err_console, out_console
 from rtls_eval.exceptions import InputError
+from rtls_eval.io.cv import CV_TOPICS
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.pozyx import POZYX_TOPICS
 from rtls_eval.live import mqtt
 from rtls_eval.live.monitor import Monitor, SafetyEngine
 from rtls_eval.live.mqtt import PASSWORD_ENV, BrokerConfig, Recorder
@@ -248,8 +250,8 @@ def monitor(
     m = margins_from_results(margins)
     engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),
                           confirm_frames=confirm_frames)
-    mon = Monitor(cfg, engine, uwb_topics=uwb_topic or ("tags", "tags/+"),
-                  cv_topics=cv_topic or ("cv/+/detections",), alerts_topic=alerts_topic,
+    mon = Monitor(cfg, engine, uwb_topics=uwb_topic or POZYX_TOPICS,
+                  cv_topics=cv_topic or CV_TOPICS, alerts_topic=alerts_topic,
                   status_interval=status_interval, client_id=client_id,
                   persistent_session=persistent_session)
     old = signal.signal(signal.SIGTERM, lambda *_: mon.done.set())

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -43,6 +44,11 @@ from rtls_eval.io.tabular import read_table, to_positions
 
 #: Topics CV detections are published on.
 CV_TOPICS: tuple[str, ...] = ("cv/+/detections",)
+
+
+def topic_of(camera: str) -> str:
+    """The topic a camera publishes its detections on (``cv/<camera>/detections``)."""
+    return f"cv/{camera}/detections"
 
 _F = pa.float64()
 _DET = pa.struct([("id", pa.string()), ("x", _F), ("y", _F), ("confidence", _F)])
@@ -293,3 +299,32 @@ def read_cv_csv(
     df, meta = to_positions(raw, path=path, fmt="cv-csv", columns=cmap, time_unit=time_unit,
                             length_unit=length_unit, system=system, source_name=source_name)
     return df, meta
+
+
+# --------------------------------------------------------------------------- payloads
+# The one place the detections layout is written (simulator) and read outside the tabular
+# fast path (the run-time monitor).
+
+
+def encode_frame(timestamp: float, camera: str,
+                 detections: Sequence[tuple[str, float, float, float]]) -> dict[str, Any]:
+    """A detections message of one camera frame: ``(id, x [m], y [m], confidence)`` each."""
+    return {"timestamp": timestamp, "camera": str(camera),
+            "detections": [{"id": str(i), "x": float(x), "y": float(y),
+                            "confidence": float(q)} for i, x, y, q in detections]}
+
+
+def decode_frame(payload: bytes, topic: str
+                 ) -> tuple[str, float, list[tuple[str, float, float]]] | None:
+    """(camera, t [s], [(id, x [m], y [m])]) of one detections message; None when malformed
+    (the camera comes from the topic when the message names none)."""
+    try:
+        v = orjson.loads(payload)
+        cam = v.get("camera") or camera_of_topic(topic)
+        if cam is None:
+            return None
+        dets = [(str(d["id"]), float(d["x"]), float(d["y"])) for d in v["detections"]]
+        return str(cam), float(v["timestamp"]), dets
+    except (orjson.JSONDecodeError, KeyError, TypeError, ValueError, IndexError,
+            AttributeError):
+        return None

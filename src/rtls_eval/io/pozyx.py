@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -43,6 +44,9 @@ from rtls_eval.io.mqtt_records import (
     read_records,
 )
 from rtls_eval.io.registry import register_reader
+
+#: Pozyx coordinates are millimetres: the factor to metres.
+LENGTH_FACTOR = 1e-3
 
 #: Topics Pozyx publishes positions on.
 POZYX_TOPICS: tuple[str, ...] = ("tags", "tags/+")
@@ -276,4 +280,43 @@ def _per_tag(tag_cat: pd.Categorical, live: np.ndarray, failed: np.ndarray
         if tot[k]:
             out[str(name)] = {"updates": int(tot[k]), "failed": int(bad[k]),
                               "availability": float(1.0 - bad[k] / tot[k])}
+    return out
+
+
+# --------------------------------------------------------------------------- payloads
+# The one place the Pozyx update layout is written (simulator) and read outside the
+# tabular fast path (the run-time monitor).
+
+
+def encode_update(tag: str, timestamp: float, xyz_mm: tuple[int, int, int] | None, *,
+                  latency_ms: float, rates: dict[str, float]) -> dict[str, Any]:
+    """A Pozyx v1 update (the module docstring's layout): a position in mm, or, with
+    ``xyz_mm=None``, a failed update (``success: false``, no coordinates)."""
+    data: dict[str, Any] = {"tagData": {}, "anchorData": []}
+    if xyz_mm is not None:
+        data["coordinates"] = {"x": xyz_mm[0], "y": xyz_mm[1], "z": xyz_mm[2]}
+    data["metrics"] = {"latency": latency_ms, "rates": rates}
+    return {"version": "1", "alive": True, "tagId": str(tag), "success": xyz_mm is not None,
+            "timestamp": timestamp, "data": data}
+
+
+def decode_positions(payload: bytes, length_factor: float = LENGTH_FACTOR
+                     ) -> list[tuple[str, float, float, float]]:
+    """(tag, t [s], x [m], y [m]) of the successful updates of one Pozyx message; [] when
+    the payload is not JSON or has none (the monitor counts such messages)."""
+    try:
+        v = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return []
+    ups = v if isinstance(v, list) else [v]
+    out = []
+    for u in ups:
+        if not isinstance(u, dict) or u.get("success") is False:
+            continue
+        try:
+            c = u["data"]["coordinates"]
+            out.append((str(u["tagId"]), float(u["timestamp"]), float(c["x"]) * length_factor,
+                        float(c["y"]) * length_factor))
+        except (KeyError, TypeError, ValueError):
+            continue
     return out

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import topic_matches
 from rtls_eval.live.mqtt import BrokerConfig, ConnectionStats, Subscriber
 from rtls_eval.safety import (
@@ -233,43 +234,6 @@ class SafetyEngine:
                 "processing_s": None if t_rx is None else now - t_rx}
 
 
-# --------------------------------------------------------------------------- parsing
-
-
-def pozyx_positions(payload: bytes, length_factor: float = 1e-3
-                    ) -> list[tuple[str, float, float, float]]:
-    """(tag, t, x, y) [s, m] of the successful updates of a Pozyx message ([] if none)."""
-    try:
-        v = orjson.loads(payload)
-    except orjson.JSONDecodeError:
-        return []
-    ups = v if isinstance(v, list) else [v]
-    out = []
-    for u in ups:
-        if not isinstance(u, dict) or u.get("success") is False:
-            continue
-        try:
-            c = u["data"]["coordinates"]
-            out.append((str(u["tagId"]), float(u["timestamp"]), float(c["x"]) * length_factor,
-                        float(c["y"]) * length_factor))
-        except (KeyError, TypeError, ValueError):
-            continue
-    return out
-
-
-def cv_frame(payload: bytes, topic: str) -> tuple[str, float, list[tuple[str, float, float]]
-                                                   ] | None:
-    """(camera, t, [(id, x, y)]) of a CV detections message, or None if malformed."""
-    try:
-        v = orjson.loads(payload)
-        cam = v.get("camera") or topic.split("/")[1]
-        dets = [(str(d["id"]), float(d["x"]), float(d["y"])) for d in v["detections"]]
-        return str(cam), float(v["timestamp"]), dets
-    except (orjson.JSONDecodeError, KeyError, TypeError, ValueError, IndexError,
-            AttributeError):
-        return None
-
-
 # --------------------------------------------------------------------------- MQTT
 
 
@@ -305,8 +269,8 @@ class Monitor(Subscriber):
     """
 
     def __init__(self, cfg: BrokerConfig, engine: SafetyEngine, *,
-                 uwb_topics: Sequence[str] = ("tags", "tags/+"),
-                 cv_topics: Sequence[str] = ("cv/+/detections",),
+                 uwb_topics: Sequence[str] = pozyx.POZYX_TOPICS,
+                 cv_topics: Sequence[str] = cv.CV_TOPICS,
                  alerts_topic: str = "rtls-eval/alerts", status_interval: float = 1.0,
                  client_id: str = "", persistent_session: bool = False,
                  uwb_length_factor: float = 1e-3) -> None:
@@ -334,7 +298,7 @@ class Monitor(Subscriber):
         with self.lock:
             if any(self._match(p, topic) for p in self.cv_topics):
                 self.stats.cv_messages += 1
-                fr = cv_frame(msg.payload, topic)
+                fr = cv.decode_frame(msg.payload, topic)
                 if fr is None:
                     self.stats.malformed += 1
                     return
@@ -342,7 +306,7 @@ class Monitor(Subscriber):
                 alerts += self.engine.expire()
             else:
                 self.stats.uwb_messages += 1
-                pos = pozyx_positions(msg.payload, self.lf)
+                pos = pozyx.decode_positions(msg.payload, self.lf)
                 if not pos:
                     self.stats.malformed += 1
                 for tag, t, x, y in pos:
