@@ -193,3 +193,51 @@ def test_margins_come_from_a_fitted_results_json(tmp_path):
         margins_from_results(tmp_path / "bad.json")
     with pytest.raises(InputError, match="not found"):
         margins_from_results(tmp_path / "nope.json")
+
+
+def test_batch_and_streaming_classifiers_decide_alike():
+    """One recorded stream through both: every CV person in every frame gets the same
+    hazard/nominal decision and the same scenario from classify and from SafetyEngine."""
+    rng = np.random.default_rng(11)
+    frame = 0.25  # exact in binary: frame times and classify's slot ends coincide
+    tc = np.arange(1, 41) * frame
+    tu = np.round(np.arange(0, 10.5, 0.02), 6)
+    people = {  # id: (x0, y0, vx, tagged): tagged walker, untagged walker, still ones
+        "1": (1.0, 1.0, 1.0, True), "2": (1.0, 8.0, 1.2, False),
+        "3": (5.0, 15.0, 0.0, False), "4": (12.0, 3.0, 0.0, True),
+        "5": (3.0, 12.0, 0.15, True)}  # a slow walker: static by speed
+    uwb, cv = [], []
+    for pid, (x0, y0, vx, tagged) in people.items():
+        if tagged:
+            uwb.append(pd.DataFrame({"t_s": tu, "id": f"tag{pid}", "x_m": x0 + vx * tu
+                                     + rng.normal(0, 0.05, tu.size), "y_m": y0}))
+        cv.append(pd.DataFrame({"t_s": tc, "id": pid, "x_m": x0 + vx * tc, "y_m": y0
+                                + rng.normal(0, 0.05, tc.size)}))
+    stop = np.minimum(tc, 5.0)  # walks at 1 m/s, stands from t = 5 s: the window decides when
+    cv.append(pd.DataFrame({"t_s": tc, "id": "6", "x_m": 14.0 + stop, "y_m": 9.0}))
+    uwb_df = pd.concat(uwb, ignore_index=True)
+    cv_df = pd.concat(cv, ignore_index=True).assign(camera="cam1")
+    batch = classify(uwb_df, cv_df, margins=M, slot_s=frame)
+    batch = batch[batch["label"] != TAG_ONLY]
+    frames = set(np.round(tc, 6))  # classify's slots after the last frame hold stale frames
+    want = {(round(r.t_s, 6), r.person): (r.label == HAZARD, r.state)
+            for r in batch.itertuples() if round(r.t_s, 6) in frames}
+
+    eng = SafetyEngine(M, confirm_frames=1, repeat_s=0)
+    got = {}
+    u = uwb_df.sort_values("t_s", kind="stable").to_numpy()
+    k = 0
+    for t in tc:
+        while k < len(u) and u[k][0] <= t:
+            eng.on_uwb(str(u[k][1]), float(u[k][0]), float(u[k][2]), float(u[k][3]))
+            k += 1
+        f = cv_df[cv_df["t_s"] == t]
+        eng.on_cv_frame("cam1", float(t), list(zip(f["id"], f["x_m"], f["y_m"], strict=True)))
+        for pid in f["id"]:
+            tr = eng.tracks[f"cam1/{pid}"]
+            got[(round(float(t), 6), f"cam1/{pid}")] = (tr.hazard, tr.state)
+    assert got.keys() == want.keys() and len(got) == 6 * tc.size
+    assert got == want
+    # the stream exercises every decision: hazards and matches, both scenarios
+    assert {v for v in got.values()} >= {(True, "mobile"), (True, "static"),
+                                          (False, "mobile"), (False, "static")}

@@ -212,9 +212,47 @@ def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
     return out, nearest
 
 
+#: Shortest time span over which a track's speed is estimated [s]; over a shorter span the
+#: track keeps its previous scenario.
+MIN_SPEED_SPAN_S = 0.1
+
+
+# The decision rules shared by the batch :func:`classify` and the streaming
+# :class:`rtls_eval.live.monitor.SafetyEngine` (a test feeds both the same stream).
+
+
+def in_window(t_sample: Any, t: float, window_s: float) -> Any:
+    """Whether samples at ``t_sample`` [s] are in the window ``(t - window_s, t]``."""
+    return (t_sample > t - window_s) & (t_sample <= t)
+
+
+def scenario_of(span_s: float, moved_m: float, settings: MonitorSettings,
+                previous: str = "static") -> str:
+    """"mobile" when a track moved faster than ``settings.speed_mobile_m_s`` over its
+    window (``moved_m`` [m] in ``span_s`` [s]), else "static"; ``previous`` when the span is
+    at most :data:`MIN_SPEED_SPAN_S`."""
+    if span_s <= MIN_SPEED_SPAN_S:
+        return previous
+    return "mobile" if moved_m / span_s > settings.speed_mobile_m_s else "static"
+
+
+def assign(det_xy: Any, tag_xy: Any, states: Any, margins: SafetyMargins
+           ) -> tuple[Any, Any, Any]:
+    """Match CV persons (``det_xy``) to tags (``tag_xy``) gated by each person's scenario
+    threshold; returns (tag index or -1, nearest tag distance [m], gates [m])."""
+    gates = np.array([margins.thresholds[s] for s in states], dtype=float)
+    idx, nearest = match(det_xy, tag_xy, gates)
+    return idx, nearest, gates
+
+
+def same_person(camera_a: str, camera_b: str, distance_m: float, merge_m: float) -> bool:
+    """Detections of two different cameras closer than ``merge_m`` [m] are one person."""
+    return camera_a != camera_b and distance_m < merge_m
+
+
 def _latest(df: Any, t: float, max_age: float) -> Any:
     """Latest sample of each id in (t - max_age, t]."""
-    w = df[(df["t_s"] <= t) & (df["t_s"] > t - max_age)]
+    w = df[in_window(df["t_s"], t, max_age)]
     return w.sort_values("t_s", kind="stable").groupby("key", observed=True).tail(1)
 
 
@@ -276,11 +314,9 @@ def classify(uwb: Any, cv: Any, *, margins: SafetyMargins, slot_s: float = 0.2,
         lc = _latest(c, t, st.max_age_s)
         if len(lc) > 1:
             lc = _merge_cameras(lc, merge)
-        speed = _speeds(c, lc, t, st.speed_window_s)
-        state = np.where(speed > st.speed_mobile_m_s, "mobile", "static")
-        gates = np.array([margins.thresholds[s] for s in state])
-        idx, nearest = match(lc[["x_m", "y_m"]].to_numpy(), lu[["x_m", "y_m"]].to_numpy(),
-                             gates)
+        state = _scenarios(c, lc, t, st)
+        idx, nearest, gates = assign(lc[["x_m", "y_m"]].to_numpy(),
+                                     lu[["x_m", "y_m"]].to_numpy(), state, margins)
         tags = lu["key"].to_numpy()
         for k, (key, x, y) in enumerate(zip(lc["key"], lc["x_m"], lc["y_m"], strict=True)):
             if idx[k] >= 0:
@@ -324,23 +360,23 @@ def _merge_cameras(lc: Any, merge_m: float) -> Any:
     cams = lc["cam"].to_numpy()
     keep: list[int] = []
     for i in range(len(lc)):
-        if not any(cams[j] != cams[i] and np.hypot(*(xy[i] - xy[j])) < merge_m for j in keep):
+        if not any(same_person(cams[i], cams[j], float(np.hypot(*(xy[i] - xy[j]))), merge_m)
+                   for j in keep):
             keep.append(i)
     return lc.iloc[keep]
 
 
-def _speeds(c: Any, lc: Any, t: float, window: float) -> Any:
-    """Speed [m/s] of each latest CV track over the last ``window`` seconds."""
-
-    out = np.zeros(len(lc))
-    w = c[(c["t_s"] <= t) & (c["t_s"] > t - window)]
-    g = w.groupby("key", observed=True)
-    first = g.head(1).set_index("key")
-    for k, (key, t_l, x, y) in enumerate(zip(lc["key"], lc["t_s"], lc["x_m"], lc["y_m"],
-                                             strict=True)):
+def _scenarios(c: Any, lc: Any, t: float, st: MonitorSettings) -> list[str]:
+    """Scenario of each latest CV track from its first and latest sample in the speed
+    window (:func:`scenario_of`)."""
+    w = c[in_window(c["t_s"], t, st.speed_window_s)]
+    first = w.groupby("key", observed=True).head(1).set_index("key")
+    out = []
+    for key, t_l, x, y in zip(lc["key"], lc["t_s"], lc["x_m"], lc["y_m"], strict=True):
         if key in first.index:
             f = first.loc[key]
-            dt = t_l - float(f["t_s"])
-            if dt > 0.1:
-                out[k] = float(np.hypot(x - f["x_m"], y - f["y_m"])) / dt
+            out.append(scenario_of(t_l - float(f["t_s"]),
+                                   float(np.hypot(x - f["x_m"], y - f["y_m"])), st))
+        else:
+            out.append("static")
     return out

@@ -39,8 +39,11 @@ from rtls_eval.safety import (
     NOMINAL,
     MonitorSettings,
     SafetyMargins,
-    match,
+    assign,
+    in_window,
     radius,
+    same_person,
+    scenario_of,
 )
 
 
@@ -127,16 +130,15 @@ class SafetyEngine:
             if tr is None:
                 tr = self.tracks[key] = _Track(key, camera, str(tid))
             tr.hist.append((t, x, y))
-            while tr.hist and tr.hist[0][0] < t - st.speed_window_s:
+            while tr.hist and not in_window(tr.hist[0][0], t, st.speed_window_s):
                 tr.hist.popleft()
             trks.append(tr)
         states = [self._state(tr) for tr in trks]
-        gates = np.array([self.margins.thresholds[s] for s in states])
         fresh = [(k, v) for k, v in self.tags.items() if v[0] > t - st.max_age_s
                  and v[0] <= t + st.max_age_s]
         tag_xy = np.array([[v[1], v[2]] for _, v in fresh]).reshape(-1, 2)
         det_xy = np.array([[d[1], d[2]] for d in detections]).reshape(-1, 2)
-        idx, nearest = match(det_xy, tag_xy, gates)
+        idx, nearest, gates = assign(det_xy, tag_xy, states, self.margins)
         for k, tr in enumerate(trks):
             near_tag = fresh[int(np.argmin(np.hypot(*(tag_xy - det_xy[k]).T)))][0] \
                 if len(fresh) else None
@@ -198,20 +200,17 @@ class SafetyEngine:
     def _state(self, tr: _Track) -> str:
         t1, x1, y1 = tr.hist[-1]
         t0, x0, y0 = tr.hist[0]
-        if t1 - t0 < 0.1:
-            return tr.state
-        v = float(np.hypot(x1 - x0, y1 - y0)) / (t1 - t0)
-        return "mobile" if v > self.settings.speed_mobile_m_s else "static"
+        return scenario_of(t1 - t0, float(np.hypot(x1 - x0, y1 - y0)), self.settings,
+                           tr.state)
 
     def _twin(self, tr: _Track) -> str | None:
         _, x, y = tr.last
         for other in self.tracks.values():
-            if other is tr or other.camera == tr.camera or not other.hazard \
-                    or other.linked is not None:
+            if other is tr or not other.hazard or other.linked is not None:
                 continue
             t_o, xo, yo = other.last
-            if abs(t_o - tr.last[0]) <= self.settings.max_age_s and \
-                    float(np.hypot(xo - x, yo - y)) < self.merge_m:
+            if abs(t_o - tr.last[0]) <= self.settings.max_age_s and same_person(
+                    tr.camera, other.camera, float(np.hypot(xo - x, yo - y)), self.merge_m):
                 return other.key
         return None
 
