@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from rtls_eval._version import __version__
 from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.data import sample_manifest
 from rtls_eval.engine import evaluate, evaluate_cameras
 from rtls_eval.exceptions import (
     AlignmentError,
@@ -40,4 +41,5 @@ __all__ = [
     "evaluate_cameras",
     "fit_gamma",
     "load_campaign",
+    "sample_manifest",
 ]
