@@ -25,8 +25,8 @@ def x():
 def test_rayleigh(x):
     m = fit_rayleigh(x)
     _, scale = stats.rayleigh.fit(x, floc=0)
-    assert m.params["sigma"] == pytest.approx(scale, rel=1e-6)
-    assert m.loglik == pytest.approx(stats.rayleigh.logpdf(x, scale=m.params["sigma"]).sum(),
+    assert m.params["sigma_m"] == pytest.approx(scale, rel=1e-6)
+    assert m.loglik == pytest.approx(stats.rayleigh.logpdf(x, scale=m.params["sigma_m"]).sum(),
                                      rel=1e-10)
 
 
@@ -37,18 +37,18 @@ def test_weibull(x):
     # likelihood equation, so it is at least as likely and close to scipy's answer.
     assert m.loglik >= stats.weibull_min.logpdf(x, c, scale=scale).sum() - 1e-9
     assert m.params["shape"] == pytest.approx(c, rel=1e-4)
-    assert m.params["scale"] == pytest.approx(scale, rel=1e-4)
+    assert m.params["scale_m"] == pytest.approx(scale, rel=1e-4)
     assert m.loglik == pytest.approx(stats.weibull_min.logpdf(
-        x, m.params["shape"], scale=m.params["scale"]).sum(), rel=1e-10)
+        x, m.params["shape"], scale=m.params["scale_m"]).sum(), rel=1e-10)
 
 
 def test_lognormal(x):
     m = fit_lognormal(x)
     s, _, scale = stats.lognorm.fit(x, floc=0)
     assert m.params["sigma_log"] == pytest.approx(s, rel=1e-6)
-    assert np.exp(m.params["mu_log"]) == pytest.approx(scale, rel=1e-6)
+    assert np.exp(m.params["mu_log_m"]) == pytest.approx(scale, rel=1e-6)
     assert m.loglik == pytest.approx(stats.lognorm.logpdf(
-        x, m.params["sigma_log"], scale=np.exp(m.params["mu_log"])).sum(), rel=1e-10)
+        x, m.params["sigma_log"], scale=np.exp(m.params["mu_log_m"])).sum(), rel=1e-10)
 
 
 def test_gamma_wins_on_gamma_data_and_ranking(x):
@@ -72,8 +72,8 @@ def test_em_recovers_a_los_nlos_mixture():
     m = fit_gauss_gamma(xs)
     p = m.params
     assert p["weight_gauss"] == pytest.approx(0.6, abs=0.02)
-    assert p["mu"] == pytest.approx(0.10, abs=0.005)
-    assert p["sigma"] == pytest.approx(0.02, rel=0.1)
+    assert p["mu_m"] == pytest.approx(0.10, abs=0.005)
+    assert p["sigma_m"] == pytest.approx(0.02, rel=0.1)
     assert p["shape"] == pytest.approx(3.0, rel=0.15)
     assert fit_gauss_gamma(xs).loglik > compare_models(xs, ("gamma",))[0].loglik
 

@@ -17,36 +17,41 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from rtls_eval.exceptions import FitError
+from rtls_eval.models.families import Distribution, check_params, family, scaled
 from rtls_eval.models.gamma import ecdf_at_sorted, fit_gamma, gamma_shape_mle
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
 @dataclass(frozen=True)
-class ModelFit:
-    """One family fitted to one sample.
+class ModelFit(Distribution):
+    """One family fitted to one sample: a :class:`~rtls_eval.models.families.Distribution`
+    with its fit statistics.
 
     Attributes
     ----------
     family
-        Family name.
+        Family name (:data:`rtls_eval.models.families.FAMILIES`).
     params
-        Parameters by name (lengths in the input's unit).
+        Parameters by name, lengths in metres (``scale_m``, ``sigma_m``, ``mu_m``,
+        ``mu_log_m``).
     k
         Number of free parameters.
     loglik, aic, bic
-        Log-likelihood, Akaike and Bayesian information criteria.
+        Log-likelihood (of the values in metres), Akaike and Bayesian information criteria.
     gof_mse, ks
         The paper's GOF (right-continuous ECDF vs model CDF, squared, mean) and the KS
         statistic.
+    n
+        Values fitted.
     iterations
         EM iterations (mixture only).
     """
@@ -59,9 +64,8 @@ class ModelFit:
     bic: float
     gof_mse: float
     ks: float
+    n: int = 0
     iterations: int = 0
-    cdf: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False,
-                                                    default=lambda x: x)
 
     def to_dict(self) -> dict[str, Any]:
         """The ranking entry of results.json."""
@@ -70,15 +74,18 @@ class ModelFit:
                 "gof_mse": self.gof_mse, "ks": self.ks}
 
 
-def _finish(family: str, params: dict[str, float], k: int, loglik: float, xs: np.ndarray,
-            cdf: Callable[[np.ndarray], np.ndarray], iterations: int = 0) -> ModelFit:
+def _finish(fam: str, params: dict[str, float], loglik: float, xs: np.ndarray,
+            iterations: int = 0) -> ModelFit:
     n = xs.size
-    f = cdf(xs)
+    spec = family(fam)
+    p = check_params(fam, params)
+    f = spec.cdf(p, xs)
     gof = float(np.mean((ecdf_at_sorted(xs) - f) ** 2))
     i = np.arange(1, n + 1)
     ks = float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
-    return ModelFit(family, params, k, float(loglik), 2 * k - 2 * loglik,
-                    k * math.log(n) - 2 * loglik, gof, ks, iterations, cdf)
+    k = spec.k
+    return ModelFit(fam, p, k, float(loglik), 2 * k - 2 * loglik,
+                    k * math.log(n) - 2 * loglik, gof, ks, n, iterations)
 
 
 def fit_rayleigh(xs: np.ndarray) -> ModelFit:
@@ -87,8 +94,7 @@ def fit_rayleigh(xs: np.ndarray) -> ModelFit:
     s2 = float(np.dot(xs, xs)) / (2 * n)
     ll = float(np.sum(np.log(xs))) - n * math.log(s2) - n
     sig = math.sqrt(s2)
-    return _finish("rayleigh", {"sigma": sig}, 1, ll, xs,
-                   lambda x: -np.expm1(-(x * x) / (2 * s2)))
+    return _finish("rayleigh", {"sigma_m": sig}, ll, xs)
 
 
 def fit_lognormal(xs: np.ndarray) -> ModelFit:
@@ -100,8 +106,7 @@ def fit_lognormal(xs: np.ndarray) -> ModelFit:
         raise FitError("lognormal: all values equal")
     n = xs.size
     ll = -float(lx.sum()) - n * (math.log(sig) + _LOG_SQRT_2PI) - n / 2
-    return _finish("lognormal", {"mu_log": mu, "sigma_log": sig}, 2, ll, xs,
-                   lambda x: special.ndtr((np.log(x) - mu) / sig))
+    return _finish("lognormal", {"mu_log_m": mu, "sigma_log": sig}, ll, xs)
 
 
 def fit_weibull(xs: np.ndarray) -> ModelFit:
@@ -121,14 +126,13 @@ def fit_weibull(xs: np.ndarray) -> ModelFit:
     lam = math.exp(lx.max()) * float(np.mean(np.exp(k * z))) ** (1 / k)
     n = xs.size
     ll = n * (math.log(k) - k * math.log(lam)) + (k - 1) * float(lx.sum()) - n
-    return _finish("weibull", {"shape": k, "scale": lam}, 2, ll, xs,
-                   lambda x: -np.expm1(-((x / lam) ** k)))
+    return _finish("weibull", {"shape": k, "scale_m": lam}, ll, xs)
 
 
 def fit_gamma_model(xs: np.ndarray) -> ModelFit:
     """The paper's Gamma model (location 0)."""
     g = fit_gamma(xs, full=False)
-    return _finish("gamma", {"shape": g.shape, "scale": g.scale}, 2, g.loglik, xs, g.cdf)
+    return _finish("gamma", {"shape": g.shape, "scale_m": g.scale}, g.loglik, xs)
 
 
 def fit_gauss_gamma(xs: np.ndarray, *, max_iter: int = 300, tol: float = 1e-9) -> ModelFit:
@@ -167,16 +171,11 @@ def fit_gauss_gamma(xs: np.ndarray, *, max_iter: int = 300, tol: float = 1e-9) -
         if s > 0:
             a, _ = gamma_shape_mle(s)
             b = mean_q / a
-    params = {"weight_gauss": w, "mu": mu, "sigma": sd, "shape": a, "scale": b}
-
-    def cdf(x: np.ndarray) -> np.ndarray:
-        return np.asarray(w * special.ndtr((x - mu) / sd)
-                          + (1 - w) * special.gammainc(a, x / b))
-
-    return _finish("gauss+gamma", params, 5, ll, xs, cdf, iterations=it)
+    params = {"weight_gauss": w, "mu_m": mu, "sigma_m": sd, "shape": a, "scale_m": b}
+    return _finish("gauss+gamma", params, ll, xs, iterations=it)
 
 
-FAMILIES: dict[str, Callable[[np.ndarray], ModelFit]] = {
+FITTERS: dict[str, Callable[[np.ndarray], ModelFit]] = {
     "gamma": fit_gamma_model,
     "rayleigh": fit_rayleigh,
     "weibull": fit_weibull,
@@ -185,7 +184,7 @@ FAMILIES: dict[str, Callable[[np.ndarray], ModelFit]] = {
 }
 
 
-def compare_models(x: Any, families: tuple[str, ...] = tuple(FAMILIES)) -> list[ModelFit]:
+def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS)) -> list[ModelFit]:
     """Fit each family to the positive values ``x``; return the fits ranked by AIC.
 
     A family that cannot be fitted is left out of the list (never silently: its failure is
@@ -198,7 +197,7 @@ def compare_models(x: Any, families: tuple[str, ...] = tuple(FAMILIES)) -> list[
     errors = []
     for f in families:
         try:
-            out.append(FAMILIES[f](xs))
+            out.append(FITTERS[f](xs))
         except (FitError, ValueError, RuntimeError) as exc:
             errors.append(f"{f}: {exc}")
     if not out:
@@ -209,15 +208,13 @@ def compare_models(x: Any, families: tuple[str, ...] = tuple(FAMILIES)) -> list[
 def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.DataFrame:
     """One row per family: rank, k, loglik, AIC, BIC, delta AIC, GOF, KS, parameters.
 
-    ``unit_scale`` multiplies length parameters (e.g. 100 for cm).
+    ``unit_scale`` converts length parameters from metres (e.g. 100 for cm; the ``_m``
+    suffix is then dropped from their names and the caller states the unit).
     """
     best = min(m.aic for m in fits)
     rows = []
     for rank, m in enumerate(fits, start=1):
-        p = {k: (v * unit_scale if k in ("sigma", "scale", "mu") else v)
-             for k, v in m.params.items()}
-        if m.family == "lognormal":
-            p["mu_log"] = m.params["mu_log"] + math.log(unit_scale)
+        p = scaled(m.family, m.params, unit_scale)
         rows.append({"rank": rank, "family": m.family, "k": m.k, "loglik": m.loglik,
                      "aic": m.aic, "bic": m.bic, "delta_aic": m.aic - best,
                      "gof_mse": m.gof_mse, "ks": m.ks,
@@ -225,4 +222,4 @@ def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.Dat
     return pd.DataFrame(rows)
 
 
-__all__ = ["FAMILIES", "ModelFit", "compare_models", "comparison_table", "stats"]
+__all__ = ["FITTERS", "ModelFit", "compare_models", "comparison_table"]

@@ -7,6 +7,7 @@ which is how a digital twin or a system-level simulator uses the paper's models.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,42 +15,24 @@ from typing import Any
 
 import numpy as np
 import orjson
-from scipy import stats
 
 from rtls_eval.exceptions import InputError
-
-#: Families and their scipy distribution, parameter names (with units) and constructor.
-FAMILIES: Mapping[str, tuple[str, ...]] = {
-    "gamma": ("shape", "scale_m"),
-    "rayleigh": ("sigma_m",),
-    "weibull": ("shape", "scale_m"),
-    "lognormal": ("mu_log_m", "sigma_log"),
-}
-
-
-def _frozen(family: str, p: Mapping[str, float]) -> Any:
-    if family == "gamma":
-        return stats.gamma(p["shape"], scale=p["scale_m"])
-    if family == "rayleigh":
-        return stats.rayleigh(scale=p["sigma_m"])
-    if family == "weibull":
-        return stats.weibull_min(p["shape"], scale=p["scale_m"])
-    if family == "lognormal":
-        return stats.lognorm(p["sigma_log"], scale=float(np.exp(p["mu_log_m"])))
-    raise InputError(f"unknown model family {family!r}; allowed: {', '.join(FAMILIES)}",
-                     field="family")
+from rtls_eval.models.compare import ModelFit
+from rtls_eval.models.families import Distribution, check_params
 
 
 @dataclass(frozen=True)
-class ErrorModel:
-    """A distribution of 2D error magnitudes [m].
+class ErrorModel(Distribution):
+    """A distribution of 2D error magnitudes [m] to export and sample (a digital twin).
 
     Attributes
     ----------
     family
-        One of :data:`FAMILIES` ("gamma", "rayleigh", "weibull", "lognormal").
+        One of :data:`rtls_eval.models.families.FAMILIES` ("gamma", "rayleigh", "weibull",
+        "lognormal", "gauss+gamma").
     params
-        Parameters by name; lengths in metres (``scale_m``, ``sigma_m``, ``mu_log_m``).
+        Parameters by name; lengths in metres (``scale_m``, ``sigma_m``, ``mu_m``,
+        ``mu_log_m``), as the fitted :class:`~rtls_eval.models.compare.ModelFit`.
     name
         Configuration the model describes.
     n
@@ -65,43 +48,32 @@ class ErrorModel:
     provenance: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        want = FAMILIES.get(self.family)
-        if want is None:
-            raise InputError(f"unknown model family {self.family!r}; allowed: "
-                             f"{', '.join(FAMILIES)}", field="family")
-        missing = [k for k in want if k not in self.params]
-        if missing:
-            raise InputError(f"{self.family} model needs parameter(s) {', '.join(missing)}",
-                             field="params")
+        object.__setattr__(self, "params", check_params(self.family, self.params))
 
     @classmethod
     def gamma(cls, shape: float, scale_m: float, **kw: Any) -> ErrorModel:
         """A Gamma model with location 0 (paper Eq. 4): shape alpha, scale beta [m]."""
         return cls("gamma", {"shape": float(shape), "scale_m": float(scale_m)}, **kw)
 
-    @property
-    def dist(self) -> Any:
-        """The frozen scipy.stats distribution."""
-        return _frozen(self.family, self.params)
+    @classmethod
+    def from_fit(cls, fit: ModelFit, **kw: Any) -> ErrorModel:
+        """The exportable model of a fitted family (same parameters)."""
+        return cls(fit.family, dict(fit.params), n=kw.pop("n", fit.n), **kw)
 
     @property
     def mean_m(self) -> float:
-        """Mean error [m]."""
-        return float(self.dist.mean())
-
-    def ppf(self, q: Any) -> np.ndarray:
-        """Quantiles [m] at probabilities ``q``."""
-        return np.asarray(self.dist.ppf(q))
-
-    def cdf(self, x: Any) -> np.ndarray:
-        """CDF at ``x`` [m]."""
-        return np.asarray(self.dist.cdf(x))
-
-    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """Draw ``n`` error magnitudes [m] with the generator ``rng``."""
+        """Mean error [m] (closed form for every family)."""
+        p = self.params
         if self.family == "gamma":
-            return rng.gamma(self.params["shape"], self.params["scale_m"], size=n)
-        return np.asarray(self.dist.rvs(size=n, random_state=rng), dtype="float64")
+            return p["shape"] * p["scale_m"]
+        if self.family == "rayleigh":
+            return p["sigma_m"] * math.sqrt(math.pi / 2)
+        if self.family == "weibull":
+            return p["scale_m"] * math.gamma(1 + 1 / p["shape"])
+        if self.family == "lognormal":
+            return math.exp(p["mu_log_m"] + p["sigma_log"] ** 2 / 2)
+        w = p["weight_gauss"]  # gauss+gamma
+        return w * p["mu_m"] + (1 - w) * p["shape"] * p["scale_m"]
 
     def perturb(self, xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Add 2D errors to positions ``xy`` (N, 2) [m].
