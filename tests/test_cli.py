@@ -136,3 +136,27 @@ def test_public_api_names_resolve():
 
     for name in rtls_eval.__all__:
         assert getattr(rtls_eval, name) is not None, name
+
+
+@pytest.mark.parametrize("args", [["fit", "--engine", "spark"],
+                                  ["fit", "--bootstrap-method", "jack"],
+                                  ["simulate", "--format", "xml"],
+                                  ["convert", "x.jsonl", "-o", "x.csv", "--kind", "uwb"]])
+def test_a_bad_choice_is_a_usage_error_listed_in_help(args, capsys):
+    code, _, err = run(args, capsys)
+    assert code == 2 and "Invalid value" in err
+    code, out, _ = run([args[0], "--help"], capsys)
+    assert code == 0
+    allowed = {"fit": ["memory", "dask", "block", "iid"], "simulate": ["mqtt", "csv",
+                                                                       "parquet"],
+               "convert": ["auto", "pozyx", "cv"]}[args[0]]
+    assert all(a in out for a in allowed)
+
+
+def test_cameras_accepts_campaign_or_calibrate(tmp_path, capsys):
+    code, out, _ = run(["cameras", "--help"], capsys)
+    assert code == 0 and "calibrate" in out and "show" in out
+    code, _, err = run(["cameras", str(tmp_path / "missing.toml")], capsys)  # -> show
+    assert code == 1 and "missing.toml" in err
+    code, _, err = run(["cameras", "calibrate", str(tmp_path / "missing.toml")], capsys)
+    assert code == 1 and "missing.toml" in err

@@ -195,3 +195,27 @@ def test_source_clock_offset_shifts_alignment(example):
     in_p2 = (t >= WINDOWS.t_start_s[1]) & (t < WINDOWS.t_end_s[1])
     assert s.points["P2"].n == int(in_p2.sum())
     assert s.n != b.n or s.stats.mean != b.stats.mean
+
+
+def test_one_progress_callback_for_steps_and_bootstrap_counts(example):
+    calls: list[tuple] = []
+    res = rtls_eval.evaluate(example[0], bootstrap=60, compare=False,
+                             progress=lambda *a: calls.append(a))
+    steps = [c[0] for c in calls if len(c) == 1]
+    assert steps[0] == "reading ground truth" and any(s.startswith("fitting") for s in steps)
+    walks = [c.name for c in res.configurations if c.scenario == "mobile"]
+    assert walks
+    for name in walks:  # the calibrated walk interval counts its simulated series to the end
+        counts = [c[1:] for c in calls if len(c) == 3 and c[0] == f"bootstrap {name}"]
+        assert counts[0] == (0, 60) and counts[-1] == (60, 60)
+
+
+def test_engine_and_options_are_checked_by_the_library(example):
+    with pytest.raises(InputError, match="unknown engine 'spark'; allowed: memory, dask"):
+        rtls_eval.evaluate(example[0], engine="spark")
+    with pytest.raises(InputError, match="unknown bootstrap method 'jack'"):
+        rtls_eval.evaluate(example[0], bootstrap_method="jack")
+    with pytest.raises(InputError, match="level 100 is not a percentage"):
+        rtls_eval.evaluate(example[0], levels=(100.0,))
+    with pytest.raises(InputError, match="takes no option workers"):
+        rtls_eval.evaluate(example[0], workers=3)

@@ -166,7 +166,7 @@ def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,
         if series is None:
             return None, e.note or "the engine keeps no series"
         return bootstrap_gamma(series, blocks=None, method=method.value, n_resamples=n,
-                               rng=gen, progress=lambda d, t: progress(msg, d, t)), ""
+                               rng=gen, progress=progress, label=msg), ""
     except FitError as exc:
         return None, str(exc)
 

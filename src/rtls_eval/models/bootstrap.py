@@ -32,7 +32,6 @@ data the group sums are iid, so the bootstrap distribution is the iid one to wit
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -44,8 +43,7 @@ from scipy.signal import lfilter
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle_vec
-
-Progress = Callable[[int, int], None]
+from rtls_eval.schema import Progress
 
 #: Batches of a time series in the calibrated interval.
 TIME_BATCHES = 5
@@ -166,6 +164,7 @@ def bootstrap_gamma(
     rng: np.random.Generator | int | None = 0,
     chunk: int = 100,
     progress: Progress | None = None,
+    label: str = "bootstrap",
     max_iid_groups: int = 4096,
 ) -> BootstrapCI:
     """Intervals of the Gamma MLE and of its 90% / 99.9% quantiles (see the module notes).
@@ -189,8 +188,9 @@ def bootstrap_gamma(
         Generator or seed.
     chunk
         Resamples drawn at once by the iid bootstrap (memory: chunk x groups counts).
-    progress
-        Called with (done, total) as resamples or simulated series are made.
+    progress, label
+        :data:`rtls_eval.schema.Progress`, called as ``progress(label, done, total)`` as
+        resamples or simulated series are made.
     max_iid_groups
         Above this many values the iid bootstrap resamples random groups.
 
@@ -219,7 +219,7 @@ def bootstrap_gamma(
     elif method == "block":
         if blocks is None:
             return time_series_interval(a, la, tau=tau, n_resamples=n_resamples, level=level,
-                                        rng=gen, progress=progress)
+                                        rng=gen, progress=progress, label=label)
         bl = np.asarray(blocks)
         if bl.dtype.kind in "iu" and bl.size and bl.min() >= 0:
             used = np.flatnonzero(np.bincount(bl))  # relabel to 0..K-1
@@ -240,7 +240,7 @@ def bootstrap_gamma(
         return jackknife_blocks(stats, a.size, var, kind=kind, level=level, tau=tau)
     return bootstrap_blocks(stats, a.size, var, method=method, kind=kind,
                             n_resamples=n_resamples, level=level, rng=gen, tau=tau,
-                            chunk=chunk, progress=progress)
+                            chunk=chunk, progress=progress, label=label)
 
 
 def _log_params(n: np.ndarray, sx: np.ndarray, sl: np.ndarray) -> np.ndarray:
@@ -361,7 +361,8 @@ def fit_ar(z: np.ndarray, max_order: int = AR_MAX_ORDER) -> tuple[np.ndarray, fl
 def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
                          tau: float | None = None, n_resamples: int = 1000,
                          level: float = 0.95, rng: np.random.Generator | int | None = 0,
-                         progress: Progress | None = None) -> BootstrapCI:
+                         progress: Progress | None = None, label: str = "bootstrap"
+                         ) -> BootstrapCI:
     """Batch jackknife-t intervals of a time series, calibrated when it has few
     effective samples (see the module notes).
 
@@ -379,8 +380,8 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
         Confidence level.
     rng
         Generator or seed.
-    progress
-        Called with (done, total) simulated series.
+    progress, label
+        Called as ``progress(label, done, total)`` as series are simulated.
     """
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     la = np.log(a) if la is None else la
@@ -403,7 +404,7 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
                         interval=label)
     if not (np.all(np.isfinite(full)) and np.all(np.isfinite(se))):
         raise FitError("the batches have no spread: no interval")
-    pv, coef = _simulate_pivots(a, full, k, n_resamples, gen, progress)
+    pv, coef = _simulate_pivots(a, full, k, n_resamples, gen, progress, label)
     lo, hi = np.empty(4), np.empty(4)
     for j in range(4):  # order statistics: the pivot quantiles' coverage is exact
         v = np.sort(pv[np.isfinite(pv[:, j]), j])  # (degenerate simulated series dropped)
@@ -418,7 +419,7 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
 
 
 def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
-                     gen: np.random.Generator, progress: Progress | None
+                     gen: np.random.Generator, progress: Progress | None, label: str
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Jackknife-t statistics ``(theta* - theta) / se*`` (m, 4) of ``m`` series simulated
     from the Gaussian copula fitted to ``a``, and the latent AR coefficients."""
@@ -446,14 +447,15 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
         out[done:done + b] = (f - full) / s
         done += b
         if progress is not None:
-            progress(done, m)
+            progress(label, done, m)
     return out, coef
 
 
 def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "iid",
                      kind: str = "sample", n_resamples: int = 1000, level: float = 0.95,
                      rng: np.random.Generator | int | None = 0, tau: float = math.nan,
-                     chunk: int = 100, progress: Progress | None = None) -> BootstrapCI:
+                     chunk: int = 100, progress: Progress | None = None,
+                     label: str = "bootstrap") -> BootstrapCI:
     """Percentile bootstrap of blocks from their sufficient statistics: ``stats`` is (K, 3)
     of (count, sum x, sum log x) per block; ``n`` and ``var`` are the sample's size and
     variance (for ``n_eff``). A resample is a multinomial count vector times ``stats``.
@@ -470,7 +472,7 @@ def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "ii
         out[done:done + b] = counts @ stats
         done += b
         if progress is not None:
-            progress(done, n_resamples)
+            progress(label, done, n_resamples)
     nn, sx, sl = out.T
     lp = _log_params(nn, sx, sl)
     good = np.all(np.isfinite(lp), axis=1)
