@@ -48,14 +48,15 @@ class Engine(Protocol):
         ...
 
 
-def get_engine(name: str | EngineName, **options: Any) -> Engine:
+def get_engine(name: str | EngineName | Engine, **options: Any) -> Engine:
     """The engine called ``name``, configured with ``options``.
 
     Parameters
     ----------
     name
         "memory" (no options) or "dask" (``scheduler``, ``workers``, ``client``,
-        ``width_m``, ``series_limit``; see :class:`rtls_eval.engine.dask.DaskEngine`).
+        ``width_m``, ``series_limit``; see :class:`rtls_eval.engine.dask.DaskEngine`), or an
+        engine object (anything with ``name`` and ``reduce``; no options).
 
     Raises
     ------
@@ -64,6 +65,12 @@ def get_engine(name: str | EngineName, **options: Any) -> Engine:
     RtlsEvalError
         The Dask engine without dask installed.
     """
+    if not isinstance(name, str):
+        bad = [k for k, v in options.items() if v is not None]
+        if bad:
+            raise InputError(f"options {', '.join(bad)} are for a named engine; configure "
+                             "the engine object instead", field=bad[0])
+        return name
     try:
         which = EngineName(name)
     except ValueError:
@@ -83,7 +90,7 @@ def get_engine(name: str | EngineName, **options: Any) -> Engine:
 def evaluate(
     campaign: Campaign | str | Path,
     *,
-    engine: str | EngineName = EngineName.memory,
+    engine: str | EngineName | Engine = EngineName.memory,
     models: bool = True,
     levels: tuple[float, ...] = DEFAULT_LEVELS,
     bootstrap: int = 1000,
@@ -100,8 +107,8 @@ def evaluate(
     campaign
         A :class:`~rtls_eval.campaign.Campaign` or the path of its manifest.
     engine
-        "memory" (every sample kept, exact) or "dask" (a Parquet store from ``rtls-eval
-        ingest`` on a Dask cluster; mergeable summaries).
+        "memory" (every sample kept, exact), "dask" (a Parquet store from ``rtls-eval
+        ingest`` on a Dask cluster; mergeable summaries), or an :class:`Engine` object.
     models
         Fit the Gamma models (Tables 4-6). False: errors and statistics only (Table 3).
     levels

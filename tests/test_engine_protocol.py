@@ -1,0 +1,91 @@
+"""The engine seam: a new engine plugs in without any change downstream.
+
+A toy engine reduces with the in-memory engine and then keeps only mergeable summaries
+(:class:`rtls_eval.engine.summary.SummaryErrors`, as the Dask engine does, without Dask).
+Tables, writers, figures and the fit must work on it unchanged, and agree with the
+in-memory engine: exactly for moments and the Gamma MLE, within the histogram bin for
+order statistics.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+import rtls_eval
+from conftest import SAMPLE
+from rtls_eval.engine import MemoryEngine
+from rtls_eval.engine.memory import Reduction, SampleErrors
+from rtls_eval.engine.summary import SummaryErrors
+from rtls_eval.models.summary import summarize
+from rtls_eval.output import plotting, tables
+from rtls_eval.output.writers import write_results
+from rtls_eval.results import ErrorData
+
+WIDTH = 1e-6
+
+
+class SummariesOnly:
+    """Memory reduction, then every configuration's samples replaced by a summary."""
+
+    name = "summaries-only"
+
+    def reduce(self, plan, *, keep_series=True, progress=lambda *a: None):
+        red = MemoryEngine().reduce(plan, keep_series=keep_series, progress=progress)
+        errors = {}
+        order = [str(p) for p in plan.points["point"]]
+        for name, e in red.errors.items():
+            f = e.frame
+            if "dx_m" not in f.columns:  # a delta: keep it as samples (as Dask's static delta)
+                errors[name] = e
+                continue
+            s = summarize(f["error_m"].to_numpy(), f["point"].array, dx=f["dx_m"].to_numpy(),
+                          dy=f["dy_m"].to_numpy(), px=f["x_m"].to_numpy(),
+                          py=f["y_m"].to_numpy(), t=f["t_s"].to_numpy(), width=WIDTH,
+                          floor=e.min_error_m)
+            errors[name] = SummaryErrors(s, e.min_error_m, order, note="summaries only",
+                                         name=e.name)
+        return Reduction(errors, red.excluded, red.sources, ("toy engine",))
+
+
+@pytest.fixture(scope="module")
+def both():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mem = rtls_eval.evaluate(SAMPLE / "campaign.toml", bootstrap=0)
+        toy = rtls_eval.evaluate(SAMPLE / "campaign.toml", bootstrap=0,
+                                 engine=SummariesOnly())
+    return mem, toy
+
+
+def test_a_new_engine_needs_no_change_downstream(both, tmp_path):
+    mem, toy = both
+    assert toy.engine == "summaries-only" and "toy engine" in toy.warnings
+    for m, t in zip(mem.configurations, toy.configurations, strict=True):
+        assert isinstance(t.errors, ErrorData)
+        assert t.n == m.n and t.excluded == m.excluded
+        assert t.stats.mean == pytest.approx(m.stats.mean, rel=1e-12)
+        assert t.stats.p999 == pytest.approx(m.stats.p999, abs=WIDTH)
+        assert t.gamma.shape == pytest.approx(m.gamma.shape, rel=1e-12)
+        assert t.gamma.gof_mse == pytest.approx(m.gamma.gof_mse, abs=1e-6)
+        np.testing.assert_allclose(t.order_stats([0, t.n // 2, t.n - 1]),
+                                   m.order_stats([0, m.n // 2, m.n - 1]), atol=WIDTH)
+    # writers, tables and figures read the protocol only
+    written = write_results(toy, tmp_path)
+    doc = json.loads(written["results"].read_text())
+    kept = {c.name for c in toy.configurations if isinstance(c.errors, SampleErrors)}
+    assert {c["name"] for c in doc["configurations"] if "errors_file" in c} == kept
+    assert all("summaries only" in c.get("notes", []) for c in doc["configurations"]
+               if c["name"] not in kept)
+    t3m, t3t = tables.table3(mem), tables.table3(toy)
+    np.testing.assert_allclose(t3t.to_numpy(float), t3m.to_numpy(float), atol=1e-3)  # cm
+    figs = plotting.save_figures(toy, tmp_path / "figures")
+    assert figs and all(p.stat().st_size > 10_000 for p in figs)
+
+
+def test_an_engine_object_takes_no_named_options():
+    with pytest.raises(rtls_eval.InputError, match="configure the engine object"):
+        rtls_eval.evaluate(SAMPLE / "campaign.toml", engine=SummariesOnly(), workers=2)
