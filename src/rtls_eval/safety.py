@@ -250,14 +250,14 @@ def same_person(camera_a: str, camera_b: str, distance_m: float, merge_m: float)
     return camera_a != camera_b and distance_m < merge_m
 
 
-def _latest(df: Any, t: float, max_age: float) -> Any:
+def _latest(df: pd.DataFrame, t: float, max_age: float) -> pd.DataFrame:
     """Latest sample of each id in (t - max_age, t]."""
     w = df[in_window(df["t_s"], t, max_age)]
     return w.sort_values("t_s", kind="stable").groupby("key", observed=True).tail(1)
 
 
-def classify(uwb: Any, cv: Any, *, margins: SafetyMargins, slot_s: float = 0.2,
-             settings: MonitorSettings | None = None) -> Any:
+def classify(uwb: pd.DataFrame, cv: pd.DataFrame, *, margins: SafetyMargins,
+             slot_s: float = 0.2, settings: MonitorSettings | None = None) -> pd.DataFrame:
     """Label every person in every time slot: nominal, hazard or tag only (section IV-D).
 
     In each slot (ending at a multiple of ``slot_s``) the latest CV detection of every

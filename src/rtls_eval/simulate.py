@@ -35,6 +35,7 @@ from rtls_eval.exceptions import InputError
 from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.models.error_model import ErrorModel
+from rtls_eval.schema import CV_FRAME_PERIOD_S
 from rtls_eval.site import derive_layout
 
 #: Paper Table 4 (alpha, beta [cm]) by sample-campaign configuration name.
@@ -92,7 +93,7 @@ class SimulationSettings:
     dwell_s: float = 30.0
     transit_s: float = 8.0
     uwb_rate_hz: float = 50.0
-    cv_rate_hz: float = 25.0
+    cv_rate_hz: float = 1.0 / CV_FRAME_PERIOD_S
     uwb_loss: float = 0.03
     cv_detect: float = 0.8
     speed_m_s: float = 1.0

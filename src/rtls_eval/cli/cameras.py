@@ -85,7 +85,7 @@ def show(
     out_console.print(f"written to {out}/ (cameras.csv, fig11_cameras.png)", highlight=False)
 
 
-def _per_camera(ev: CameraEvaluation, tab: pd.DataFrame) -> Any:
+def _per_camera(ev: CameraEvaluation, tab: pd.DataFrame) -> Table:
     cams = sorted(ev.calibration.stats["camera"].unique())
     t = Table(title=escape(f"Per-camera accuracy — {ev.configuration}: d_avg ± SD [cm] (n)"),
               title_justify="left")

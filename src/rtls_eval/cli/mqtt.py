@@ -18,7 +18,7 @@ from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.pozyx import POZYX_TOPICS
 from rtls_eval.live import mqtt
 from rtls_eval.live.monitor import Monitor, SafetyEngine
-from rtls_eval.live.mqtt import PASSWORD_ENV, BrokerConfig, Recorder
+from rtls_eval.live.mqtt import PASSWORD_ENV, BrokerConfig, Recorder, RecordStats
 from rtls_eval.output.convert import (
     POSITION_SUFFIXES,
     CaptureKind,
@@ -72,7 +72,7 @@ class _StatusView:
         return self._caption(t, s, el)
 
     @staticmethod
-    def _caption(t: Table, s: Any, el: float) -> Table:
+    def _caption(t: Table, s: RecordStats, el: float) -> Table:
         state = "[green]connected[/]" if s.connected else "[red]disconnected[/]"
         t.caption = (f"{state} · {s.messages:,} messages · {s.bytes / 1e6:,.1f} MB · "
                      f"{s.messages / el:,.0f} msg/s mean · reconnects {s.reconnects}"

@@ -35,7 +35,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import tomli_w
 
-from rtls_eval.campaign import load_campaign
+from rtls_eval.campaign import Campaign, load_campaign
 from rtls_eval.io import read_positions
 from rtls_eval.io.store import load_log, log_path
 
@@ -136,7 +136,7 @@ def _stem(p: Path) -> str:
     return s or "part"
 
 
-def _write_manifest(camp: Any, root: Path) -> None:
+def _write_manifest(camp: Campaign, root: Path) -> None:
     """The campaign's manifest with its sources reading the store and its ground-truth
     files copied into ``gt/``."""
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from rtls_eval.exceptions import InputError
 from rtls_eval.lgv.geometry import (
@@ -340,8 +341,8 @@ def locate_nlls(
     return best
 
 
-def locate_rounds(rounds: Any, *, vpeak: bool = True, d_th: float = 0.5,
-                  vpeak_th: float = 5000.0) -> tuple[Any, LocateResult]:
+def locate_rounds(rounds: pd.DataFrame, *, vpeak: bool = True, d_th: float = 0.5,
+                  vpeak_th: float = 5000.0) -> tuple[pd.DataFrame, LocateResult]:
     """:func:`locate` over a rounds table (``r0_m, r1_m, r2_m``[, ``vpeak0..2``]).
 
     Parameters

@@ -151,7 +151,7 @@ class ErrorSummary:
     hist: Histogram
     points: dict[str, tuple[Moments, Histogram]]
     excluded: dict[str, int] = field(default_factory=dict)
-    sample: Any = field(default=None, repr=False)  # a few positions, for figures
+    sample: pd.DataFrame | None = field(default=None, repr=False)  # positions, for figures
     #: (t, e) of every sample, for the time-block bootstrap of mobile configurations;
     #: None when not collected or over the limit (``series_dropped`` then says why).
     series: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
