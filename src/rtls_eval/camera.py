@@ -38,6 +38,7 @@ import pandas as pd
 
 from rtls_eval.align import take_rows
 from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.fileio import read_bytes
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 
 
@@ -269,7 +270,7 @@ class Calibration:
         if not p.is_file():
             raise InputError("camera calibration not found", path=p)
         try:
-            doc = orjson.loads(p.read_bytes())
+            doc = orjson.loads(read_bytes(p))
             cells = doc["cells"]
         except (orjson.JSONDecodeError, KeyError, TypeError) as exc:
             raise InputError(f"not a camera calibration (rtls-eval/cameras/1): {exc}",

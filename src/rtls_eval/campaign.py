@@ -19,6 +19,7 @@ from typing import Any
 
 from rtls_eval.camera import Region, Thresholds
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
 
@@ -275,7 +276,7 @@ def load_campaign(path: str | Path) -> Campaign:
     if not p.is_file():
         raise InputError("campaign manifest not found", path=p)
     try:
-        with p.open("rb") as fh:
+        with reading(p), p.open("rb") as fh:
             doc = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML: {exc}", path=p) from None

@@ -61,3 +61,25 @@ class FitError(RtlsEvalError):
 
 class InputWarning(UserWarning):
     """Partial or suspicious input that was used with a correction (sorted, counted, skipped)."""
+
+
+class OutputError(RtlsEvalError):
+    """An output cannot be written (the folder is a file, not writable, the disk is full).
+
+    Nothing partial is left behind: outputs are staged and moved into place only when
+    complete (:mod:`rtls_eval.fileio`).
+    """
+
+    def __init__(self, message: str, *, path: str | Path | None = None) -> None:
+        self.path = None if path is None else str(path)
+        super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+#: Longest value quoted in a message [characters]; longer ones are cut with "…".
+QUOTE_MAX = 60
+
+
+def quote(value: object, limit: int = QUOTE_MAX) -> str:
+    """``repr`` of a value for a one-line message, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"

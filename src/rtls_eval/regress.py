@@ -36,6 +36,7 @@ from rtls_eval._version import __version__
 from rtls_eval.data import reference_path
 from rtls_eval.engine import evaluate
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import read_bytes
 from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
 from rtls_eval.lgv.simulate import simulate_rounds
 from rtls_eval.output.writers import results_document
@@ -55,7 +56,7 @@ def load_reference(path: str | Path) -> dict[str, Any]:
             raise InputError("reference file not found", path=p)
         p = reference_path(p.name)
     try:
-        doc = orjson.loads(p.read_bytes())
+        doc = orjson.loads(read_bytes(p))
     except orjson.JSONDecodeError as exc:
         raise InputError(f"not JSON: {exc}", path=p) from None
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA or "cells" not in doc:
@@ -281,7 +282,7 @@ def load_results(path: str | Path, *, progress: Progress = no_progress) -> dict[
     if not p.is_file():
         raise InputError("results file not found", path=p)
     try:
-        doc: dict[str, Any] = orjson.loads(p.read_bytes())
+        doc: dict[str, Any] = orjson.loads(read_bytes(p))
     except orjson.JSONDecodeError as exc:
         raise InputError(f"not JSON: {exc}", path=p) from None
     return doc

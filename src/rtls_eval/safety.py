@@ -27,6 +27,7 @@ import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import read_bytes
 
 #: Confidence levels of Table 6 [%].
 LEVELS: tuple[float, ...] = (99.9, 90.0, 50.0)
@@ -108,7 +109,7 @@ def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
     if isinstance(path_or_doc, str | Path):
         where = str(path_or_doc)
         try:
-            doc = orjson.loads(Path(path_or_doc).read_bytes())
+            doc = orjson.loads(read_bytes(path_or_doc))
         except FileNotFoundError:
             raise InputError("results file not found", path=where) from None
         except orjson.JSONDecodeError as exc:

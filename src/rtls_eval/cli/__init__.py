@@ -13,8 +13,9 @@ import traceback
 from rich.markup import escape
 
 from rtls_eval.cli import cameras, evaluate, lgv, mqtt, regress, simulate, store  # noqa: F401
-from rtls_eval.cli._app import State, app, err_console
+from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console
 from rtls_eval.exceptions import RtlsEvalError
+from rtls_eval.fileio import describe
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -25,11 +26,14 @@ def main(argv: list[str] | None = None) -> None:
     """
     try:
         app(args=argv, prog_name="rtls-eval")
-    except RtlsEvalError as exc:
+    except (RtlsEvalError, OSError) as exc:
         if State.debug:
             traceback.print_exc()
-        err_console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False)
-        sys.exit(1)
+        msg = str(exc)
+        if isinstance(exc, OSError) and not isinstance(exc, RtlsEvalError):
+            msg = f"{exc.filename}: {describe(exc)}" if exc.filename else describe(exc)
+        err_console.print(f"[red]error:[/] {escape(msg)}", highlight=False)
+        sys.exit(EXIT_FAILED)
 
 
 __all__ = ["app", "main"]

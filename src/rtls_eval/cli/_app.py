@@ -10,19 +10,41 @@ from __future__ import annotations
 import contextlib
 import sys
 from collections.abc import Callable, Iterator, Mapping
-from typing import Annotated
+from typing import Annotated, Any
 
 import pandas as pd
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperGroup
 
 from rtls_eval._version import __version__
+from rtls_eval.exceptions import InputError
 from rtls_eval.output.tables import fmt_cell, table3, table4, table5, table6
 from rtls_eval.results import CampaignResult
 
+
+class _Root(TyperGroup):
+    """The root command: Ctrl-C is exit 130 with one line (outputs are staged, so nothing
+    partial stays), and a damaged input that reaches the CLI is a one-line error."""
+
+    def invoke(self, ctx: Any) -> Any:
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            err_console.print("[red]interrupted[/] (exit 130): outputs of this run are kept "
+                              "only when complete", highlight=False)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        except EOFError:
+            raise InputError("an input ended early (a truncated gzip or capture?)") from None
+
+
+#: Exit codes of every command (README, "Exit status").
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
 app = typer.Typer(
+    cls=_Root,
     name="rtls-eval",
     help="Evaluate and model the accuracy of real-time locating systems (UWB, camera vision).",
     no_args_is_help=True,

@@ -12,7 +12,8 @@ import typer
 from rtls_eval.cli._app import app, out_console, print_tables, print_warnings, progress
 from rtls_eval.data import sample_manifest
 from rtls_eval.engine import BootstrapMethod, EngineName, evaluate
-from rtls_eval.output.writers import dumps, results_document, write_results
+from rtls_eval.fileio import atomic_write
+from rtls_eval.output.writers import dumps, results_document, write_run
 
 Campaign = Annotated[Path | None, typer.Argument(
     help="Campaign manifest (TOML). Default: the bundled sample campaign.")]
@@ -56,13 +57,8 @@ def fit(
                           bootstrap=bootstrap, bootstrap_method=bootstrap_method,
                           compare=compare, seed=seed, progress=say, scheduler=scheduler,
                           workers=workers)
-        say("writing results")
-        written = write_results(result, out)
-        if figures:
-            say("drawing figures")
-            from rtls_eval.output.plotting import save_figures  # matplotlib: only when drawn
-
-            save_figures(result, out / "figures", svg=svg)
+        say("writing results" + (" and drawing figures" if figures else ""))
+        written = write_run(result, out, figures=figures, svg=svg)
     if json_out:
         sys.stdout.buffer.write(dumps(results_document(result)))
         return
@@ -73,10 +69,10 @@ def fit(
             out_console.print(f"  {c.name}: {c.n} samples used; not used: "
                               + ", ".join(f"{k}={v}" for k, v in c.excluded.items()),
                               highlight=False)
-    roles = sorted({k.split(":")[0] for k in written})
-    what = ", ".join({"errors": "errors/", "models": "models.json", "results": "results.json",
-                      "table3": "tables/"}.get(r, "") for r in roles)
-    what = ", ".join(x for x in what.split(", ") if x) + (", figures/" if figures else "")
+    roles = {k.split(":")[0] for k in written}
+    what = ", ".join(v for k, v in (("results", "results.json"), ("models", "models.json"),
+                                    ("table3", "tables/"), ("errors", "errors/"),
+                                    ("figure", "figures/")) if k in roles)
     out_console.print(f"results written to {out}/ ({what})", highlight=False)
 
 
@@ -97,5 +93,5 @@ def report(
         result = evaluate(manifest, bootstrap=bootstrap, progress=say)
         say("drawing the report")
         text = build_report(result)
-    out.write_text(text, encoding="utf-8")
+    atomic_write(out, text)
     out_console.print(f"report written to {out} ({len(text) / 1e6:.1f} MB)", highlight=False)

@@ -21,6 +21,7 @@ Sources of ``format = "store"`` read such a folder; the in-memory engine and the
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import shutil
@@ -36,6 +37,8 @@ import pyarrow.parquet as pq
 import tomli_w
 
 from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.exceptions import OutputError
+from rtls_eval.fileio import atomic_write, describe
 from rtls_eval.io import read_positions
 from rtls_eval.io.store import load_log, log_path
 
@@ -75,17 +78,44 @@ def _day_of(t: np.ndarray) -> np.ndarray:
 def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
     """Convert a campaign's sources into the Parquet store ``store`` (incrementally).
 
+    The store changes as a unit: parts of this ingest are removed again when it fails (bad
+    input, a full disk, Ctrl-C), and ``store.json`` is replaced last, so the store is the
+    previous one or the new one.
+
     Raises
     ------
     InputError
         Bad manifest or input files (as the readers), or ``store`` is not a store.
+    OutputError
+        The store cannot be written.
     """
-
-
     camp = load_campaign(campaign)
     root = Path(store)
-    root.mkdir(parents=True, exist_ok=True)
+    if root.exists() and not root.is_dir():
+        raise OutputError("exists and is a file, not a store folder", path=root)
     log = load_log(root)
+    written: list[Path] = []
+    stale: list[Path] = []
+    try:
+        rep = _ingest(camp, root, log, written, stale)
+        log["campaign"] = camp.name
+        atomic_write(log_path(root), orjson.dumps(log, option=orjson.OPT_INDENT_2))
+    except BaseException as exc:
+        for part in written:
+            with contextlib.suppress(OSError):
+                part.unlink()
+        if isinstance(exc, OSError):
+            raise OutputError(f"cannot write the store: {describe(exc)}",
+                              path=getattr(exc, "filename", None) or root) from None
+        raise
+    for part in stale:  # parts of files that changed, replaced by this ingest
+        part.unlink(missing_ok=True)
+    _write_manifest(camp, root)
+    return rep
+
+
+def _ingest(camp: Campaign, root: Path, log: dict[str, Any], written: list[Path],
+            stale: list[Path]) -> IngestReport:
     rep = IngestReport(store=root, manifest=root / "campaign.toml")
     n_parts = 0
     for name, spec in camp.sources.items():
@@ -98,8 +128,7 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
                 rep.unchanged.setdefault(name, []).append(key)
                 continue
             if known:  # the file changed (a capture still being recorded): replace its parts
-                for part in known["parts"]:
-                    (root / part).unlink(missing_ok=True)
+                stale.extend(root / part for part in known["parts"])
             df, meta = read_positions(spec.format, str(f), system=spec.system,
                                       source_name=name, **dict(spec.options))
             tag = hashlib.sha1(f"{key}:{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:8]
@@ -112,6 +141,7 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
                         f"{_stem(f)}-{tag}.parquet"
                     (root / rel).parent.mkdir(parents=True, exist_ok=True)
                     sel = df[days == d]
+                    written.append(root / rel)
                     pq.write_table(pa.Table.from_pandas(sel, preserve_index=False), root / rel)
                     parts.append(rel.as_posix())
             slog["files"][key] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns,
@@ -123,9 +153,6 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
             for k, v in meta.skipped.items():
                 rep.skipped.setdefault(name, {})[k] = rep.skipped.get(name, {}).get(k, 0) + v
             n_parts += len(parts)
-    log["campaign"] = camp.name
-    log_path(root).write_bytes(orjson.dumps(log, option=orjson.OPT_INDENT_2))
-    _write_manifest(camp, root)
     return replace(rep, parts=n_parts)
 
 
@@ -183,7 +210,7 @@ def _write_manifest(camp: Campaign, root: Path) -> None:
     head = (f"# rtls-eval store of {camp.name!r}, written by `rtls-eval ingest` from "
             f"{camp.path.name}.\n# Sources read the Parquet parts under data/; ground "
             "truth is copied into gt/.\n")
-    (root / "campaign.toml").write_text(head + tomli_w.dumps(doc))
+    atomic_write(root / "campaign.toml", head + tomli_w.dumps(doc))
 
 
 def _tables(v: Any) -> list[dict[str, Any]]:

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import reading
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.tabular import numeric, read_table
 from rtls_eval.schema import require_columns
@@ -64,7 +65,7 @@ def read_range_info(path: str | Path) -> tuple[pd.DataFrame, dict[str, int]]:
     rows: list[list[str]] = []
     lines: list[int] = []
     counts: Counter[str] = Counter()
-    with p.open(newline="") as fh:
+    with reading(p), p.open(newline="") as fh:
         for lineno, rec in enumerate(csv.reader(fh, skipinitialspace=True), start=1):
             if not rec or not "".join(rec).strip():
                 continue

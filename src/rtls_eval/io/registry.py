@@ -13,6 +13,7 @@ from typing import Any
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import reading
 from rtls_eval.io.meta import ReadMeta
 
 ReaderFn = Callable[..., tuple[pd.DataFrame, ReadMeta]]
@@ -81,4 +82,5 @@ def get_reader(name: str, *, path: str | None = None, key: str = "format") -> Re
 def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, ReadMeta]:
     """Read a positions file with the reader registered for ``fmt``."""
     spec = get_reader(fmt, path=path)
-    return spec.func(path, **options)
+    with reading(path):
+        return spec.func(path, **options)

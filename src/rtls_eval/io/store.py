@@ -22,6 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import read_bytes
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import _read_parquet_table
@@ -40,7 +41,7 @@ def load_log(store: Path) -> dict[str, Any]:
     p = log_path(store)
     if not p.is_file():
         return {"schema": STORE_SCHEMA, "sources": {}}
-    doc: dict[str, Any] = orjson.loads(p.read_bytes())
+    doc: dict[str, Any] = orjson.loads(read_bytes(p))
     if doc.get("schema") != STORE_SCHEMA:
         raise InputError(f"not an rtls-eval store (schema {doc.get('schema')!r})", path=p,
                          field="schema")

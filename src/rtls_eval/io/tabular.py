@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.fileio import DAMAGED, describe
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
 from rtls_eval.schema import length_factor, time_factor
@@ -52,8 +53,10 @@ def read_table(path: str | Path) -> pd.DataFrame:
         raise InputError("file is empty (no header line)", path=p) from None
     except pd.errors.ParserError as exc:
         raise InputError(f"cannot parse as CSV: {exc}", path=p) from None
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read: {exc}", path=p) from None
+    except (OSError, ValueError, *DAMAGED) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"cannot read: {describe(exc)}", path=p) from None
 
 
 def _read_parquet_table(p: Path) -> pd.DataFrame:

@@ -32,6 +32,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 
 from rtls_eval.exceptions import InputError, RtlsEvalError
+from rtls_eval.fileio import guarded
 from rtls_eval.io.captures import CaptureLog, Message, capture_line, iter_messages
 
 #: Environment variable read for the broker password when none is given.
@@ -509,7 +510,7 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         if not connected.wait(connect_timeout) or refused:
             why = refused[0] if refused else f"no connection within {connect_timeout:g} s"
             raise BrokerError(f"{cfg.describe()}: {why}")
-        for m in iter_messages(path, container=container, log=log):
+        for m in guarded(iter_messages(path, container=container, log=log), path):
             tp = m.topic if m.topic is not None else topic
             if tp is None:
                 raise InputError("the capture has no topics: give --topic", path=path,

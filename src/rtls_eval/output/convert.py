@@ -10,6 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import reading
 from rtls_eval.io.captures import (
     CaptureLog,
     Message,
@@ -122,6 +123,15 @@ def convert_capture(path: str | Path, *, kind: str | CaptureKind = "auto",
     InputError
         Unknown kind, or nothing readable in the capture.
     """
+    with reading(path):
+        return _convert_capture(path, kind=kind, tags=tags, cameras=cameras,
+                                container=container, strict=strict)
+
+
+def _convert_capture(path: str | Path, *, kind: str | CaptureKind,
+                     tags: Sequence[str] | None, cameras: Sequence[str] | None,
+                     container: str | None, strict: bool
+                     ) -> tuple[pd.DataFrame, list[ReadMeta]]:
     container = check_container(container, path)
     kind = kind.value if isinstance(kind, CaptureKind) else kind
     if kind not in ("auto", *KINDS):

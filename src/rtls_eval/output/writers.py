@@ -13,12 +13,14 @@ Layout of an output folder (``rtls-eval fit CAMPAIGN --out DIR``)::
 from __future__ import annotations
 
 import re
+import zlib
 from pathlib import Path
 from typing import Any
 
 import orjson
 
 from rtls_eval._version import __version__
+from rtls_eval.fileio import staged_folder
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.output.tables import (
@@ -45,6 +47,23 @@ def slug(name: str) -> str:
     return s or "configuration"
 
 
+def file_names(names: list[str]) -> dict[str, str]:
+    """A distinct file name for each configuration: its :func:`slug`, and where two
+    configurations share one (``"UWB human"``, ``"UWB (human)"``), the slug and a short
+    hash of the full name (stable whatever the order), so no output replaces another."""
+    base = {n: slug(n) for n in names}
+    counts: dict[str, int] = {}
+    for b in base.values():
+        counts[b.lower()] = counts.get(b.lower(), 0) + 1  # case-insensitive file systems
+    return {n: (b if counts[b.lower()] == 1 else f"{b}-{zlib.crc32(n.encode()):08x}")
+            for n, b in base.items()}
+
+
+#: What an output folder of ``rtls-eval fit`` holds (a folder holding more is not replaced).
+OUTPUT_ENTRIES: tuple[str, ...] = ("results.json", "models.json", "tables", "errors",
+                                   "figures")
+
+
 def dumps(doc: Any) -> bytes:
     """JSON bytes as rtls_eval writes them (indented, NaN as null, numpy arrays as lists)."""
     return orjson.dumps(doc, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY
@@ -54,9 +73,10 @@ def dumps(doc: Any) -> bytes:
 def results_document(result: CampaignResult) -> dict[str, Any]:
     """results.json content, with the relative paths of the per-sample error files."""
     doc = result.to_dict()
+    names = file_names([c.name for c in result.configurations])
     for entry, cfg in zip(doc["configurations"], result.configurations, strict=True):
         if _has_samples(cfg):
-            entry["errors_file"] = f"errors/{slug(entry['name'])}.parquet"
+            entry["errors_file"] = f"errors/{names[cfg.name]}.parquet"
     return doc
 
 
@@ -65,8 +85,40 @@ def _has_samples(cfg: ConfigurationResult) -> bool:
     return cfg.errors.frame is not None
 
 
+def write_run(result: CampaignResult, out_dir: str | Path, *, figures: bool = True,
+              svg: bool = False) -> dict[str, Path]:
+    """Write a run's outputs into ``out_dir`` as one unit: staged beside it and swapped in
+    when complete (results.json last), so a failure leaves the previous folder.
+
+    Parameters
+    ----------
+    figures, svg
+        Also draw the figures (PNG; and SVG).
+
+    Returns
+    -------
+    dict
+        What was written, by role, at its final path.
+
+    Raises
+    ------
+    OutputError
+        ``out_dir`` is a file, holds files rtls-eval did not write, or cannot be written.
+    """
+    out = Path(out_dir)
+    with staged_folder(out, owned=OUTPUT_ENTRIES) as tmp:
+        written = write_results(result, tmp)
+        if figures:
+            from rtls_eval.output.plotting import save_figures  # matplotlib: only when drawn
+
+            for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg)):
+                written[f"figure:{i}"] = p
+    return {k: out / p.relative_to(tmp) for k, p in written.items()}
+
+
 def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write results.json, Table 3 and per-sample errors into ``out_dir``.
+    """Write results.json, the tables, models.json and per-sample errors into ``out_dir``
+    (as they are: :func:`write_run` makes the folder atomic).
 
     Returns
     -------
@@ -74,6 +126,7 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
         What was written, by role.
     """
     out = Path(out_dir)
+    names = file_names([c.name for c in result.configurations])
     (out / "tables").mkdir(parents=True, exist_ok=True)
     (out / "errors").mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
@@ -94,13 +147,13 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
         written[key] = out / "tables" / f"{key}.csv"
     for cfg in result.configurations:
         if cfg.models:
-            p = out / "tables" / f"models_{slug(cfg.name)}.csv"
+            p = out / "tables" / f"models_{names[cfg.name]}.csv"
             comparison_table(list(cfg.models), unit_scale=100.0).assign(
                 n_used=cfg.models_n, length_unit="cm").to_csv(p, index=False)
             written[f"models:{cfg.name}"] = p
         if not _has_samples(cfg):
             continue
-        p = out / "errors" / f"{slug(cfg.name)}.parquet"
+        p = out / "errors" / f"{names[cfg.name]}.parquet"
         frame = cfg.errors.frame
         assert frame is not None
         cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]

@@ -1,0 +1,169 @@
+"""File faults as one-line errors, and outputs that are complete or absent.
+
+- :func:`reading` turns what a damaged or unreadable input raises (a truncated gzip's
+  ``EOFError``, ``OSError``, a decode error) into an :class:`~rtls_eval.exceptions.InputError`
+  naming the file;
+- :func:`atomic_write` writes a file to a temporary sibling and renames it into place;
+- :func:`staged_folder` builds an output folder beside its target and swaps it in only
+  when everything in it was written, so a run that fails (an exception, a full disk,
+  Ctrl-C) leaves the previous complete folder, never a mix.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+import zlib
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import TypeVar
+
+from rtls_eval.exceptions import InputError, OutputError
+
+T = TypeVar("T")
+
+#: What a damaged input raises beside OSError.
+DAMAGED = (EOFError, zlib.error, UnicodeDecodeError)
+
+
+def describe(exc: BaseException) -> str:
+    """A short description of a file fault."""
+    if isinstance(exc, EOFError):
+        return "the file ends early (a truncated gzip or capture?)"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not text in the expected encoding ({exc.reason} at byte {exc.start})"
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc) or type(exc).__name__
+    return str(exc) or type(exc).__name__
+
+
+@contextlib.contextmanager
+def reading(path: str | Path) -> Iterator[None]:
+    """Turn a file fault while reading ``path`` into an InputError naming it."""
+    try:
+        yield
+    except (OSError, *DAMAGED) as exc:
+        if isinstance(exc, InputError):
+            raise
+        where = getattr(exc, "filename", None) or path
+        raise InputError(f"cannot read: {describe(exc)}", path=where) from None
+
+
+def _check_parent(target: Path) -> Path:
+    parent = target.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create the folder: {describe(exc)}", path=parent) from None
+    if not os.access(parent, os.W_OK):
+        raise OutputError("the folder is not writable", path=parent)
+    return parent
+
+
+def atomic_write(path: str | Path, data: bytes | str) -> Path:
+    """Write ``data`` to ``path`` through a temporary sibling (complete or unchanged).
+
+    Raises
+    ------
+    OutputError
+        ``path`` is a folder, its folder cannot be made or written, or the write fails.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError("is a folder, not a file", path=p)
+    parent = _check_parent(p)
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".partial", dir=parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+        os.replace(tmp, p)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise OutputError(f"cannot write: {describe(exc)}", path=p) from None
+        raise
+    return p
+
+
+@contextlib.contextmanager
+def staged_file(path: str | Path) -> Iterator[Path]:
+    """A temporary sibling of ``path`` to write (by any library) and rename into place."""
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError("is a folder, not a file", path=p)
+    parent = _check_parent(p)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".partial{p.suffix}", dir=parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, p)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise OutputError(f"cannot write: {describe(exc)}", path=p) from None
+        raise
+
+
+@contextlib.contextmanager
+def staged_folder(target: str | Path, *, owned: tuple[str, ...] = ()) -> Iterator[Path]:
+    """Build the output folder ``target`` in a temporary sibling; swap it in on success.
+
+    Parameters
+    ----------
+    target
+        The folder to (re)place.
+    owned
+        Names a previous run writes in ``target``. An existing ``target`` holding anything
+        else is refused, so that replacing it never deletes a user's files.
+
+    Raises
+    ------
+    OutputError
+        ``target`` is a file, holds foreign files, or cannot be written.
+    """
+    t = Path(target)
+    if t.exists() and not t.is_dir():
+        raise OutputError("exists and is a file, not a folder", path=t)
+    if t.is_dir() and owned:
+        foreign = sorted(p.name for p in t.iterdir() if p.name not in owned)
+        if foreign:
+            raise OutputError(f"exists and holds files rtls-eval did not write "
+                              f"({', '.join(foreign[:3])}); choose an empty or new folder",
+                              path=t)
+    parent = _check_parent(t)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
+    except OSError as exc:
+        raise OutputError(f"cannot write: {describe(exc)}", path=parent) from None
+    try:
+        yield tmp
+        old = None
+        if t.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".old", dir=parent))
+            os.replace(t, old / t.name)
+        os.replace(tmp, t)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError) and not isinstance(exc, InputError):
+            where = getattr(exc, "filename", None) or t
+            raise OutputError(f"cannot write: {describe(exc)}", path=where) from None
+        raise
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The bytes of ``path`` (InputError naming it when it cannot be read)."""
+    with reading(path):
+        return Path(path).read_bytes()
+
+
+def guarded(items: Iterable[T], path: str | Path) -> Iterator[T]:
+    """Iterate ``items`` (read lazily from ``path``), file faults as InputError."""
+    with reading(path):
+        yield from items

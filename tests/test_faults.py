@@ -1,0 +1,150 @@
+"""Nothing lost, nothing silent (issue 20): faults give one-line errors and leave either the
+previous complete output or the new one."""
+
+from __future__ import annotations
+
+import errno
+import gzip
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from rtls_eval.cli import main
+
+F = ["--no-figures", "--no-compare", "--bootstrap", "0", "-q"]
+
+
+def run(args, capsys):
+    code = 0
+    try:
+        main(args)
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def csv_campaign(tmp_path_factory):
+    d = tmp_path_factory.mktemp("csv") / "camp"
+    try:
+        main(["simulate", "--out", str(d), "--format", "csv", "-q"])
+    except SystemExit:
+        pass
+    return d
+
+
+@pytest.fixture
+def camp(csv_campaign, tmp_path):
+    d = tmp_path / "camp"
+    shutil.copytree(csv_campaign, d)
+    return d
+
+
+def one_line_error(err: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_configurations_whose_names_slug_alike_get_their_own_files(camp, tmp_path, capsys):
+    m = camp / "campaign.toml"
+    m.write_text(m.read_text().replace('name = "UWB (tripod)"', 'name = "UWB human"'))
+    code, _, err = run(["fit", str(m), "--out", str(tmp_path / "o"), *F], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    files = {c["name"]: c["errors_file"] for c in doc["configurations"]}
+    assert files["UWB human"] != files["UWB (human)"]
+    assert len(set(files.values())) == len(files)
+    assert all((tmp_path / "o" / f).is_file() for f in files.values())
+
+
+def _fit(camp, out, capsys, *extra):
+    return run(["fit", str(camp / "campaign.toml"), "--out", str(out), *F, *extra], capsys)
+
+
+def _snapshot(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("fault", [OSError(errno.ENOSPC, "No space left on device"),
+                                   KeyboardInterrupt()])
+def test_a_failed_write_leaves_the_previous_complete_folder(camp, tmp_path, capsys,
+                                                             monkeypatch, fault):
+    out = tmp_path / "o"
+    assert _fit(camp, out, capsys)[0] == 0
+    before = _snapshot(out)
+    import rtls_eval.output.writers as w
+
+    real = w.write_results
+
+    def failing(result, d):
+        written = real(result, d)  # everything written, then the disk fills / Ctrl-C
+        raise fault
+
+    monkeypatch.setattr(w, "write_results", failing)
+    code, _, err = _fit(camp, out, capsys)
+    if isinstance(fault, KeyboardInterrupt):
+        assert code == 130 and "interrupted" in err
+    else:
+        assert code == 1 and "No space left on device" in one_line_error(err)
+    assert _snapshot(out) == before
+    assert [p.name for p in tmp_path.iterdir()] == ["camp", "o"]  # no partial sibling
+
+
+def test_output_folder_problems_are_one_line_errors(camp, tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    code, _, err = _fit(camp, f, capsys)
+    assert code == 1 and "is a file" in one_line_error(err)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    code, _, err = _fit(camp, mine, capsys)
+    assert code == 1 and "notes.txt" in one_line_error(err)
+    assert (mine / "notes.txt").read_text() == "keep me"
+    code, _, err = run(["report", str(camp / "campaign.toml"), "-o",
+                        str(f / "sub" / "r.html"), "--bootstrap", "0", "-q"], capsys)
+    assert code == 1 and "afile" in one_line_error(err)
+
+
+def test_a_truncated_gzip_names_the_file(camp, tmp_path, capsys):
+    src = camp / "uwb_mobile.csv"
+    data = gzip.compress(src.read_bytes())
+    (camp / "uwb_mobile.csv.gz").write_bytes(data[: len(data) // 2])
+    m = camp / "campaign.toml"
+    m.write_text(m.read_text().replace('path = "uwb_mobile.csv"', 'path = "uwb_mobile.csv.gz"'))
+    code, _, err = _fit(camp, tmp_path / "o", capsys)
+    line = one_line_error(err)
+    assert code == 1 and "uwb_mobile.csv.gz" in line and "ends early" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_truncated_capture_names_the_file_for_convert_and_replay(tmp_path, capsys):
+    from conftest import SAMPLE
+
+    data = (SAMPLE / "uwb_mobile.jsonl.gz").read_bytes()
+    cut = tmp_path / "cut.jsonl.gz"
+    cut.write_bytes(data[: len(data) // 2])
+    code, _, err = run(["convert", str(cut), "-o", str(tmp_path / "p.csv")], capsys)
+    line = one_line_error(err)
+    assert code == 1 and "cut.jsonl.gz" in line and "ends early" in line
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_a_failed_ingest_leaves_the_store_as_it_was(camp, tmp_path, capsys):
+    store = tmp_path / "store"
+    assert run(["ingest", str(camp / "campaign.toml"), "--store", str(store)], capsys)[0] == 0
+    before = _snapshot(store)
+    (camp / "uwb_mobile.csv").write_text((camp / "uwb_mobile.csv").read_text() + "1,2\n")
+    data = gzip.compress((camp / "cv_mobile.csv").read_bytes())
+    (camp / "cv_mobile.csv").unlink()
+    (camp / "cv_mobile.csv.gz").write_bytes(data[:-100])
+    m = camp / "campaign.toml"
+    m.write_text(m.read_text().replace('path = "cv_mobile.csv"', 'path = "cv_mobile.csv.gz"'))
+    code, _, err = run(["ingest", str(m), "--store", str(store)], capsys)
+    assert code == 1 and "cv_mobile.csv.gz" in one_line_error(err)
+    assert _snapshot(store) == before
