@@ -82,7 +82,7 @@ def test_a_failed_write_leaves_the_previous_complete_folder(camp, tmp_path, caps
     real = w.write_results
 
     def failing(result, d):
-        written = real(result, d)  # everything written, then the disk fills / Ctrl-C
+        real(result, d)  # everything written, then the disk fills / Ctrl-C
         raise fault
 
     monkeypatch.setattr(w, "write_results", failing)
