@@ -241,3 +241,23 @@ def test_batch_and_streaming_classifiers_decide_alike():
     # the stream exercises every decision: hazards and matches, both scenarios
     assert {v for v in got.values()} >= {(True, "mobile"), (True, "static"),
                                           (False, "mobile"), (False, "static")}
+
+
+@pytest.mark.parametrize("mutate, msg", [
+    (lambda sm: sm["hazard"]["static"].update({"99.9": -1.0}), "non-negative"),
+    (lambda sm: sm.update(unit="cm"), "unit 'cm'"),
+    (lambda sm: sm["hazard"].pop("mobile"), "missing the mobile radii"),
+    (lambda sm: sm["thresholds_m"].update(static="far"), "'far' is not a number"),
+    (lambda sm: sm.pop("thresholds_m"), "missing thresholds_m"),
+])
+def test_margins_are_checked_before_a_monitor_trusts_them(tmp_path, mutate, msg, capsys):
+    sm = M.to_dict()
+    mutate(sm)
+    with pytest.raises(InputError, match=msg):
+        margins_from_results({"safety_margins": sm})
+    p = tmp_path / "results.json"
+    p.write_bytes(orjson.dumps({"safety_margins": sm}))
+    code = run_cli(["monitor", "--margins", str(p), "--broker", "127.0.0.1:9", "-q",
+                    "--duration", "1"])
+    err = capsys.readouterr().err
+    assert code == 1 and msg.split("'")[0] in err and str(p) in err

@@ -16,6 +16,7 @@ All 12 cells of the paper's Table 6 follow from Tables 3 and 5 by this rule exac
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,7 @@ import orjson
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import read_bytes
 
 #: Confidence levels of Table 6 [%].
@@ -100,10 +101,9 @@ def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
     ------
     InputError
         The file is not a results.json or has no ``safety_margins`` (the campaign lacks a
-        static or mobile UWB configuration or a delta).
+        static or mobile UWB configuration or a delta), or its margins are not usable
+        (another unit, a missing scenario, a negative or non-numeric radius).
     """
-
-
     where = None
     doc = path_or_doc
     if isinstance(path_or_doc, str | Path):
@@ -119,16 +119,62 @@ def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
         raise InputError("no safety_margins: fit a campaign with static and mobile UWB "
                          "configurations and both deltas (rtls-eval fit)", path=where,
                          field="safety_margins")
-    try:
-        def lv(d: Mapping[str, Any]) -> dict[str, dict[float, float]]:
-            return {sc: {float(k): float(v) for k, v in m.items()} for sc, m in d.items()}
+    return _parse_margins(sm, where)
 
-        return SafetyMargins(nominal=lv(sm["nominal"]), hazard=lv(sm["hazard"]),
-                             thresholds={k: float(v) for k, v in sm["thresholds_m"].items()},
-                             sources=dict(sm.get("sources", {})))
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise InputError(f"malformed safety_margins ({exc})", path=where,
-                         field="safety_margins") from None
+
+#: Scenarios every margins table has.
+SCENARIOS: tuple[str, ...] = ("static", "mobile")
+
+
+def _parse_margins(sm: Mapping[str, Any], where: str | None) -> SafetyMargins:
+    """Checked margins: metres, both scenarios in every table, finite non-negative radii."""
+
+    def bad(msg: str, key: str) -> InputError:
+        return InputError(msg, path=where, field=f"safety_margins.{key}")
+
+    unit = sm.get("unit", "m")
+    if unit != "m":
+        raise bad(f"unit {quote(unit)}: rtls-eval writes margins in metres ('m')", "unit")
+
+    def radius_of(v: Any, key: str) -> float:
+        try:
+            r = float(v)
+        except (TypeError, ValueError):
+            raise bad(f"{quote(v)} is not a number", key) from None
+        if not math.isfinite(r) or r < 0:
+            raise bad(f"radius {quote(v)} must be a finite, non-negative length [m]", key)
+        return r
+
+    def table(name: str) -> dict[str, dict[float, float]]:
+        t = sm.get(name)
+        if not isinstance(t, Mapping):
+            raise bad(f"missing the {name} table", name)
+        out: dict[str, dict[float, float]] = {}
+        for sc in SCENARIOS:
+            levels = t.get(sc)
+            if not isinstance(levels, Mapping) or not levels:
+                raise bad(f"missing the {sc} radii", f"{name}.{sc}")
+            out[sc] = {}
+            for k, v in levels.items():
+                try:
+                    lv = float(k)
+                except (TypeError, ValueError):
+                    raise bad(f"level {quote(k)} is not a percentage", f"{name}.{sc}") from None
+                out[sc][lv] = radius_of(v, f"{name}.{sc}.{k}")
+        return out
+
+    th = sm.get("thresholds_m")
+    if not isinstance(th, Mapping):
+        raise bad("missing thresholds_m", "thresholds_m")
+    thresholds = {}
+    for sc in SCENARIOS:
+        if sc not in th:
+            raise bad(f"missing the {sc} threshold", f"thresholds_m.{sc}")
+        thresholds[sc] = radius_of(th[sc], f"thresholds_m.{sc}")
+    src = sm.get("sources", {})
+    return SafetyMargins(nominal=table("nominal"), hazard=table("hazard"),
+                         thresholds=thresholds,
+                         sources={str(k): str(v) for k, v in dict(src or {}).items()})
 
 
 #: Labels of :func:`classify`.

@@ -37,8 +37,9 @@ from pathlib import Path
 from typing import IO, Any, cast
 
 import orjson
+from paho.mqtt.client import topic_matches_sub
 
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 
 #: Container names, in the order they are described above.
 CONTAINERS: tuple[str, ...] = ("jsonl", "mosquitto-v", "mosquitto-f", "json", "lines")
@@ -398,15 +399,28 @@ def _iter_json_document(path: str | Path, log: CaptureLog, data: bytes | None
 
 
 def topic_matches(pattern: str, topic: str) -> bool:
-    """MQTT topic-filter match (``+`` one level, ``#`` the rest)."""
-    pp = pattern.split("/")
-    tt = topic.split("/")
-    for k, p in enumerate(pp):
-        if p == "#":
-            return True
-        if k >= len(tt) or (p != "+" and p != tt[k]):
-            return False
-    return len(pp) == len(tt)
+    """MQTT topic-filter match, paho's own (``+`` one level, ``#`` the rest; a wildcard
+    first level does not match ``$SYS/...`` topics)."""
+    return bool(topic_matches_sub(pattern, topic))
+
+
+def check_topic_filter(pattern: str, *, field: str = "topic") -> str:
+    """A valid MQTT topic filter (MQTT 3.1.1 section 4.7), or InputError saying why.
+
+    ``#`` only as the last level and alone in it; ``+`` alone in its level; not empty; no
+    NUL character.
+    """
+    if not pattern or "\0" in pattern:
+        raise InputError(f"topic filter {quote(pattern)} is empty or holds a NUL", field=field)
+    levels = pattern.split("/")
+    for k, lev in enumerate(levels):
+        if "#" in lev and (lev != "#" or k != len(levels) - 1):
+            raise InputError(f"topic filter {quote(pattern)}: '#' must be a whole level and "
+                             "the last one (e.g. tags/#)", field=field)
+        if "+" in lev and lev != "+":
+            raise InputError(f"topic filter {quote(pattern)}: '+' must be a whole level "
+                             "(e.g. cv/+/detections)", field=field)
+    return pattern
 
 
 class Block:

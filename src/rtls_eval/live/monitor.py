@@ -32,7 +32,7 @@ import numpy as np
 import orjson
 
 from rtls_eval.io import cv, pozyx
-from rtls_eval.io.captures import topic_matches
+from rtls_eval.io.captures import check_topic_filter, topic_matches
 from rtls_eval.live.mqtt import BrokerConfig, ConnectionStats, Subscriber
 from rtls_eval.safety import (
     HAZARD,
@@ -275,8 +275,8 @@ class Monitor(Subscriber):
                  uwb_length_factor: float = 1e-3) -> None:
 
         self.engine = engine
-        self.uwb_topics = list(uwb_topics)
-        self.cv_topics = list(cv_topics)
+        self.uwb_topics = [check_topic_filter(t, field="uwb_topic") for t in uwb_topics]
+        self.cv_topics = [check_topic_filter(t, field="cv_topic") for t in cv_topics]
         self.alerts_topic = alerts_topic
         self.status_topic = alerts_topic.rstrip("/") + "/status"
         self.status_interval = status_interval

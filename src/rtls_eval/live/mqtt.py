@@ -33,7 +33,13 @@ import paho.mqtt.client as mqtt
 
 from rtls_eval.exceptions import InputError, RtlsEvalError
 from rtls_eval.fileio import guarded
-from rtls_eval.io.captures import CaptureLog, Message, capture_line, iter_messages
+from rtls_eval.io.captures import (
+    CaptureLog,
+    Message,
+    capture_line,
+    check_topic_filter,
+    iter_messages,
+)
 
 #: Environment variable read for the broker password when none is given.
 PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
@@ -189,6 +195,25 @@ class RecordStats(ConnectionStats):
     non_json: int = 0
 
 
+def probe(cfg: BrokerConfig, timeout: float = 2.0) -> str:
+    """Why a TCP connection to the broker fails ("cannot resolve host", "connection refused",
+    ...), or "TCP connects but MQTT does not" when it does not fail."""
+    try:
+        infos = socket.getaddrinfo(cfg.host, cfg.port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        return f"cannot resolve host {cfg.host!r} ({exc.strerror or exc})"
+    last = "no address"
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as sk:
+                sk.settimeout(timeout)
+                sk.connect(addr)
+            return "TCP connects but the MQTT handshake fails (TLS or another service?)"
+        except OSError as exc:
+            last = exc.strerror or str(exc) or type(exc).__name__
+    return f"{last} ({cfg.host}:{cfg.port})"
+
+
 class Subscriber:
     """A paho client subscribed to ``subscriptions`` on a network thread of its own.
 
@@ -210,6 +235,7 @@ class Subscriber:
         self._thread: threading.Thread | None = None
         self._client = make_client(cfg, client_id, clean_session=clean_session)
         self._client.on_connect = self._on_connect
+        self._client.on_connect_fail = self._on_connect_fail
         self._client.on_disconnect = self._on_disconnect
         self._client.on_message = self._on_message
 
@@ -228,6 +254,11 @@ class Subscriber:
         self.stats.last_error = None
         self.stats.session_present = bool(getattr(flags, "session_present", False))
         client.subscribe(self.subscriptions)
+
+    def _on_connect_fail(self, client: Any, userdata: Any) -> None:
+        # paho retries without saying why: find out once per failure streak
+        if self.stats.connected or not (self.stats.last_error or "").startswith("cannot"):
+            self.stats.last_error = f"cannot connect: {probe(self.cfg)}"
 
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
                        properties: Any = None) -> None:
@@ -263,9 +294,12 @@ class Subscriber:
                 self._thread.join(timeout=10.0)
 
     def _check_connected_once(self) -> None:
-        """Raise :class:`BrokerError` if the broker was never reached."""
-        if self.stats.connects == 0 and self.stats.last_error:
-            raise BrokerError(f"{self.cfg.describe()}: {self.stats.last_error}")
+        """Raise :class:`BrokerError` if no broker accepted a connection during the run."""
+        if self.stats.connects == 0:
+            why = self.stats.last_error or (
+                "no MQTT broker answered (the port accepts TCP connections but sent no "
+                "CONNACK: another service?)")
+            raise BrokerError(f"{self.cfg.describe()}: {why}")
 
 
 class Recorder(Subscriber):
@@ -299,7 +333,7 @@ class Recorder(Subscriber):
             raise InputError("no topic to record: give --topic at least once", field="topic")
         if qos not in (0, 1, 2):
             raise InputError(f"QoS must be 0, 1 or 2, got {qos}", field="qos")
-        self.topics = list(topics)
+        self.topics = [check_topic_filter(t) for t in topics]
         self.out = Path(out)
         self.qos = qos
         self.client_id = client_id or default_client_id("record", out)
