@@ -160,3 +160,18 @@ def test_cameras_accepts_campaign_or_calibrate(tmp_path, capsys):
     assert code == 1 and "missing.toml" in err
     code, _, err = run(["cameras", "calibrate", str(tmp_path / "missing.toml")], capsys)
     assert code == 1 and "missing.toml" in err
+
+
+@pytest.mark.parametrize("args", [["fit", "--levels", "150"], ["fit", "--bootstrap", "-5"],
+                                  ["replay", "x.jsonl", "--speed", "fast"],
+                                  ["regress", "r.json", "--tolerance", "foo=1"],
+                                  ["regress", "r.json"],
+                                  ["record", "-t", "a", "-o", "c.jsonl", "--duration", "-5"],
+                                  ["record", "-t", "a", "-o", "c.jsonl", "--qos", "3"],
+                                  ["simulate", "--dwell-s", "0"],
+                                  ["lgv", "simulate", "--rounds", "0"]])
+def test_out_of_range_options_are_usage_errors(args, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(args, capsys)
+    assert code == 2 and "Invalid value" in err, err
+    assert not any(tmp_path.iterdir())  # nothing was started or written

@@ -40,6 +40,22 @@ class _Root(TyperGroup):
             raise InputError("an input ended early (a truncated gzip or capture?)") from None
 
 
+def checked(parse: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """A typer callback: ``parse`` the option's value with the library's own check; its
+    InputError becomes a usage error (exit 2) naming the option."""
+
+    def callback(value: Any) -> Any:
+        if value is None or value == []:
+            return value
+        try:
+            parse(value)
+        except InputError as exc:
+            raise typer.BadParameter(exc.detail) from None
+        return value
+
+    return callback
+
+
 #: Exit codes of every command (README, "Exit status").
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 

@@ -9,9 +9,17 @@ from typing import Annotated
 
 import typer
 
-from rtls_eval.cli._app import app, out_console, print_tables, print_warnings, progress
+from rtls_eval.cli._app import (
+    app,
+    checked,
+    out_console,
+    print_tables,
+    print_warnings,
+    progress,
+)
 from rtls_eval.data import sample_manifest
 from rtls_eval.engine import BootstrapMethod, EngineName, evaluate
+from rtls_eval.engine.fit import table5_levels
 from rtls_eval.fileio import atomic_write
 from rtls_eval.output.writers import dumps, results_document, write_run
 
@@ -28,7 +36,8 @@ def fit(
     = False,
     quiet: Quiet = False,
     levels: Annotated[list[float] | None, typer.Option(
-        "--levels", help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
+        "--levels", callback=checked(lambda v: table5_levels(tuple(v))),
+        help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
     bootstrap: Annotated[int, typer.Option(
         min=0, help="Simulated series (block intervals of walks) or resamples (iid) of the "
                     "95% intervals (0: no intervals).")] = 1000,

@@ -25,7 +25,7 @@ app.add_typer(lgv_app, name="lgv")
 def lgv_simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Rounds CSV to write.")]
     = Path("lgv_rounds.csv"),
-    rounds: Annotated[int, typer.Option(help="Rounds per position (paper: 100).")] = 100,
+    rounds: Annotated[int, typer.Option(min=1, help="Rounds per position (paper: 100).")] = 100,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """Simulate ranging rounds at the 66 evaluation positions (LOS/NLOS, vPeak, dropouts)."""
@@ -41,7 +41,8 @@ def lgv_evaluate(
     rounds_csv: Annotated[Path | None, typer.Argument(
         help="Rounds with true positions (default: simulate them).")] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("lgv"),
-    rounds: Annotated[int, typer.Option(help="Rounds per position when simulating.")] = 100,
+    rounds: Annotated[int, typer.Option(min=1,
+                                        help="Rounds per position when simulating.")] = 100,
     seed: Annotated[int, typer.Option(help="Random seed when simulating.")] = 0,
     figures: Annotated[bool, typer.Option("--figures/--no-figures")] = True,
     svg: Annotated[bool, typer.Option("--svg", help="SVG figures too.")] = False,

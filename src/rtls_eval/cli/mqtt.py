@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from rtls_eval.cli._app import app, err_console, out_console
+from rtls_eval.cli._app import app, checked, err_console, out_console
 from rtls_eval.exceptions import InputError
 from rtls_eval.io.cv import CV_TOPICS
 from rtls_eval.io.meta import ReadMeta
@@ -87,15 +87,16 @@ def record(
                                              help="Topic filter (repeatable).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Capture file (JSONL, appended).")],
     broker: Broker = "127.0.0.1:1883",
-    qos: Annotated[int, typer.Option(help="Subscription QoS.")] = 1,
+    qos: Annotated[int, typer.Option(min=0, max=2, help="Subscription QoS.")] = 1,
     client_id: Annotated[str | None, typer.Option(
         help="Client id of the persistent session (default: host and capture name).")] = None,
     clean_session: Annotated[bool, typer.Option(
         "--clean-session", help="Drop what the broker kept for this client.")] = False,
-    fsync_interval: Annotated[float, typer.Option(
+    fsync_interval: Annotated[float, typer.Option(min=0.0,
         help="Seconds between fsyncs of the capture (0: every message).")] = 1.0,
-    duration: Annotated[float | None, typer.Option(help="Stop after SECONDS.")] = None,
-    count: Annotated[int | None, typer.Option(
+    duration: Annotated[float | None, typer.Option(min=0.0, help="Stop after SECONDS.")]
+    = None,
+    count: Annotated[int | None, typer.Option(min=1,
         help="Stop after N messages (a few in flight may follow).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live status.")] = False,
     username: Username = None, password: Password = None, cafile: CaFile = None,
@@ -134,12 +135,12 @@ def record(
 def replay(
     capture: Annotated[Path, typer.Argument(help="Capture (any container).")],
     broker: Broker = "127.0.0.1:1883",
-    speed: Annotated[str, typer.Option(
+    speed: Annotated[str, typer.Option(callback=checked(mqtt.parse_speed),
         help="Time scale of the original timing, or 'max'.")] = "1.0",
     topic_prefix: Annotated[str, typer.Option(help="Prefix added to every topic.")] = "",
     topic: Annotated[str | None, typer.Option(
         help="Topic for captures without topics (mosquitto_sub without -v).")] = None,
-    qos: Annotated[int | None, typer.Option(
+    qos: Annotated[int | None, typer.Option(min=0, max=2,
         help="Publish QoS (default: as recorded, at least 1).")] = None,
     retain: Annotated[bool, typer.Option("--retain", help="Keep recorded retain flags.")]
     = False,
@@ -233,11 +234,13 @@ def monitor(
     level: Annotated[float, typer.Option(help="Table 6 level of the radii [%].")] = 99.9,
     speed_mobile: Annotated[float, typer.Option(
         help="Faster than this is the mobile scenario [m/s].")] = 0.3,
-    confirm_frames: Annotated[int, typer.Option(
+    confirm_frames: Annotated[int, typer.Option(min=1,
         help="Consecutive frames that raise or clear a hazard.")] = 3,
-    status_interval: Annotated[float, typer.Option(help="Seconds between status messages.")]
+    status_interval: Annotated[float, typer.Option(
+        min=0.01, help="Seconds between status messages.")]
     = 1.0,
-    duration: Annotated[float | None, typer.Option(help="Stop after SECONDS.")] = None,
+    duration: Annotated[float | None, typer.Option(min=0.0, help="Stop after SECONDS.")]
+    = None,
     persistent_session: Annotated[bool, typer.Option(
         help="Keep a broker session (and its backlog) across reconnects.")] = False,
     client_id: Annotated[str, typer.Option(help="Client id.")] = "",

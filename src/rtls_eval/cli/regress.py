@@ -10,9 +10,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from rtls_eval import regress as rg
-from rtls_eval.cli._app import app, err_console, out_console, progress
+from rtls_eval.cli._app import app, checked, err_console, out_console, progress
 from rtls_eval.data import BUNDLED_REFERENCES
-from rtls_eval.exceptions import InputError
 from rtls_eval.output.writers import dumps
 
 
@@ -49,7 +48,7 @@ def regress(
     reference: Annotated[str | None, typer.Option(
         "--reference", "-r", help="Reference file, or a bundled one: "
                                   + ", ".join(BUNDLED_REFERENCES) + ".")] = None,
-    tolerance: Annotated[str | None, typer.Option(
+    tolerance: Annotated[str | None, typer.Option(callback=checked(rg.parse_tolerance),
         help="Override every cell's tolerance: abs=X, rel=X or printed=X.")] = None,
     write_reference: Annotated[Path | None, typer.Option(
         "--write-reference", help="Freeze RESULTS as a reference file instead.")] = None,
@@ -59,7 +58,8 @@ def regress(
     """Compare results with a reference table; exit 1 on any regression."""
     tol = rg.parse_tolerance(tolerance) if tolerance else None
     if write_reference is None and reference is None:
-        raise InputError("give --reference REF (or --write-reference REF)", field="--reference")
+        raise typer.BadParameter("give --reference REF (or --write-reference REF)",
+                                 param_hint="--reference")
     with progress(quiet) as say:
         doc = rg.load_results(results, progress=say)
     if write_reference is not None:

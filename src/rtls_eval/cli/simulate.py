@@ -15,7 +15,7 @@ from rtls_eval.simulate import SampleFormat, SimulationSettings, simulate_campai
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write.")] = Path("sample"),
     seed: Annotated[int, typer.Option(help="Random seed.")] = 20240612,
-    dwell_s: Annotated[float, typer.Option(help="Time on each static point [s].")] = 30.0,
+    dwell_s: Annotated[float, typer.Option(min=0.1, help="Time on each static point [s].")] = 30.0,
     fmt: Annotated[SampleFormat, typer.Option(
         "--format", help="mqtt (Pozyx and CV captures), csv or parquet.")] = SampleFormat.mqtt,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
