@@ -148,3 +148,45 @@ def test_a_failed_ingest_leaves_the_store_as_it_was(camp, tmp_path, capsys):
     code, _, err = run(["ingest", str(m), "--store", str(store)], capsys)
     assert code == 1 and "cv_mobile.csv.gz" in one_line_error(err)
     assert _snapshot(store) == before
+
+
+def test_an_absolute_glob_reads_the_files(camp, tmp_path, capsys):
+    m = camp / "campaign.toml"
+    m.write_text(m.read_text().replace('path = "uwb_mobile.csv"',
+                                       f'path = "{camp}/uwb_mob*.csv"'))
+    code, _, err = _fit(camp, tmp_path / "o", capsys)
+    assert code == 0, err
+    m.write_text(m.read_text().replace(f'{camp}/uwb_mob*.csv', f'{camp}/nothing*.csv'))
+    code, _, err = _fit(camp, tmp_path / "o2", capsys)
+    assert code == 1 and "no file matches" in one_line_error(err)
+
+
+@pytest.mark.parametrize("cells, msg", [
+    ([], "no cells"),
+    ([{"id": "a", "value": None, "path": ["n"], "tolerance": {"abs": 0}}], "neither a number"),
+    ([{"id": "a", "value": {"x": 1}, "path": ["n"], "tolerance": {"abs": 0}}], "neither"),
+])
+def test_unusable_references_are_refused(tmp_path, cells, msg, capsys):
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps({"schema": "rtls-eval/reference/1", "title": "t",
+                               "cells": cells}))
+    res = tmp_path / "r.json"
+    res.write_text(json.dumps({"n": 3}))
+    code, out, err = run(["regress", str(res), "-r", str(ref)], capsys)
+    assert code in (1, 2) and msg in err and "ref.json" in err
+
+
+def test_a_text_reference_against_a_number_fails_without_a_traceback(tmp_path, capsys):
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps({"schema": "rtls-eval/reference/1", "title": "t", "cells": [
+        {"id": "a", "value": "x", "path": ["n"], "tolerance": {"abs": 0}}]}))
+    res = tmp_path / "r.json"
+    res.write_text(json.dumps({"n": 3}))
+    code, out, err = run(["regress", str(res), "-r", str(ref)], capsys)
+    assert code == 1 and "FAIL" in out and "Traceback" not in err
+
+
+@pytest.mark.parametrize("addr", ["notaurl", "http://x:1", "tcp://:8786", "tcp://h:port"])
+def test_a_bad_scheduler_address_is_one_line(addr, capsys):
+    code, _, err = run(["fit", "--engine", "dask", "--scheduler", addr, "-q"], capsys)
+    assert code == 1 and "is not an address" in one_line_error(err)

@@ -11,6 +11,7 @@ key, the file and what is allowed.
 
 from __future__ import annotations
 
+import glob
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -487,7 +488,9 @@ def _source_paths(c: _Ctx, v: Any, key: str, fmt: str) -> tuple[Path, ...]:
             raise c.err(f"store source folder not found: {p} (run rtls-eval ingest)", key)
         return (p,)
     if any(ch in raw for ch in "*?["):
-        matches = sorted(p.resolve() for p in c.base.glob(raw) if p.is_file())
+        pattern = raw if Path(raw).is_absolute() else str(c.base / raw)
+        matches = sorted(Path(p).resolve() for p in glob.glob(pattern, recursive=True)
+                         if Path(p).is_file())
         if not matches:
             raise c.err(f"no file matches {raw!r} (relative to {c.base})", key)
         return tuple(matches)

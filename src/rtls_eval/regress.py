@@ -35,7 +35,7 @@ from scipy import special
 from rtls_eval._version import __version__
 from rtls_eval.data import reference_path
 from rtls_eval.engine import evaluate
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import read_bytes
 from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
 from rtls_eval.lgv.simulate import simulate_rounds
@@ -61,9 +61,16 @@ def load_reference(path: str | Path) -> dict[str, Any]:
         raise InputError(f"not JSON: {exc}", path=p) from None
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA or "cells" not in doc:
         raise InputError(f"not a reference file (schema {SCHEMA!r} with cells)", path=p)
+    if not doc["cells"]:
+        raise InputError("the reference has no cells: nothing would be checked", path=p,
+                         field="cells")
     for i, c in enumerate(doc["cells"]):
-        if "id" not in c or "value" not in c:
+        if not isinstance(c, dict) or "id" not in c or "value" not in c:
             raise InputError(f"cell {i} lacks id or value", path=p, field=f"cells[{i}]")
+        v = c["value"]
+        if v is None or not isinstance(v, int | float | str | bool):
+            raise InputError(f"cell {c['id']!r}: the reference value {quote(v)} is neither a "
+                             "number nor a text", path=p, field=f"cells[{i}].value")
         tol = c.get("tolerance")
         if c.get("path") is not None and (not isinstance(tol, dict) or not set(tol) & {
                 "abs", "rel", "printed", "sign"}):
@@ -207,7 +214,12 @@ def regress(
             out.append(CellResult(c["id"], c["value"], None, "missing", describe(tol), unit,
                                   f"no value at {path}"))
             continue
-        ok = within(m, c["value"], tol) if isinstance(m, int | float) else m == c["value"]
+        ref = c["value"]
+        number = isinstance(m, int | float) and not isinstance(m, bool)
+        if number and isinstance(ref, int | float) and not isinstance(ref, bool):
+            ok = within(m, ref, tol)
+        else:  # text, flags: equal or not
+            ok = m == ref
         known = c.get("known_inconsistency")
         status = "pass" if ok else ("known" if known else "FAIL")
         out.append(CellResult(c["id"], c["value"], m, status, describe(tol), unit,

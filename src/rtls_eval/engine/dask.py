@@ -26,10 +26,12 @@ sample of positions). Memory per worker is one partition and its summary.
 
 from __future__ import annotations
 
+import logging
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 import pandas as pd
@@ -48,7 +50,7 @@ from rtls_eval.engine.plan import (
     prepare_source,
 )
 from rtls_eval.engine.summary import SummaryErrors
-from rtls_eval.exceptions import InputError, RtlsEvalError
+from rtls_eval.exceptions import InputError, RtlsEvalError, quote
 from rtls_eval.io.store import read_store, source_parts
 from rtls_eval.metrics import merge_position_sums, point_position_sums, static_delta_from_sums
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, ErrorSummary, summarize
@@ -61,6 +63,32 @@ SERIES_LIMIT = 50_000_000
 #: What this engine never keeps (a note of every configuration it reduces).
 NOT_KEPT = ("Dask engine: no per-sample errors file (the samples stay on the workers); "
             "order statistics and figures from the 1 µm histograms and a sample of positions")
+
+
+#: How long a connection to a Dask scheduler may take [s].
+CONNECT_TIMEOUT_S = 10.0
+#: Schemes of Dask scheduler addresses.
+SCHEDULER_SCHEMES = ("tcp", "tls", "ucx", "inproc", "ws", "wss")
+
+
+def scheduler_address(text: str) -> str:
+    """A Dask scheduler address ``tcp://HOST:PORT`` (``HOST:PORT`` gets ``tcp://``).
+
+    Raises
+    ------
+    InputError
+        Not an address: another scheme, no host, or no port number.
+    """
+    addr = text if "://" in text else f"tcp://{text}"
+    u = urlsplit(addr)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme not in SCHEDULER_SCHEMES or not u.hostname or port is None or u.path:
+        raise InputError(f"scheduler {quote(text)} is not an address like "
+                         "tcp://HOST:8786", field="scheduler")
+    return addr
 
 
 @dataclass(frozen=True)
@@ -194,7 +222,8 @@ class DaskEngine:
                                 "pip install 'rtls-eval[dask]'") from None
         if workers < 1:
             raise InputError(f"workers must be >= 1, got {workers}", field="workers")
-        self.scheduler, self.workers, self.client = scheduler, workers, client
+        self.scheduler = scheduler_address(scheduler) if scheduler else None
+        self.workers, self.client = workers, client
         self.width_m, self.series_limit = width_m, series_limit
 
     def _connect(self) -> tuple[Any, Any]:
@@ -203,7 +232,17 @@ class DaskEngine:
         if self.client is not None:
             return self.client, None
         if self.scheduler:
-            c = Client(self.scheduler)
+            addr = self.scheduler
+            quiet = logging.getLogger("distributed")
+            level = quiet.level
+            quiet.setLevel(logging.CRITICAL)  # a failed connect logs dozens of retries
+            try:
+                c = Client(addr, timeout=CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise RtlsEvalError(f"cannot reach the Dask scheduler at {addr} within "
+                                    f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__})") from None
+            finally:
+                quiet.setLevel(level)
             return c, c
         cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None)
