@@ -172,8 +172,8 @@ def test_unusable_references_are_refused(tmp_path, cells, msg, capsys):
                                "cells": cells}))
     res = tmp_path / "r.json"
     res.write_text(json.dumps({"n": 3}))
-    code, out, err = run(["regress", str(res), "-r", str(ref)], capsys)
-    assert code in (1, 2) and msg in err and "ref.json" in err
+    code, _, err = run(["regress", str(res), "-r", str(ref)], capsys)
+    assert code == 2 and msg in err and "ref.json" in err  # unreadable input: 2, as linters
 
 
 def test_a_text_reference_against_a_number_fails_without_a_traceback(tmp_path, capsys):

@@ -10,8 +10,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from rtls_eval import regress as rg
-from rtls_eval.cli._app import app, checked, err_console, out_console, progress
+from rtls_eval.cli._app import EXIT_USAGE, app, checked, err_console, out_console, progress
 from rtls_eval.data import BUNDLED_REFERENCES
+from rtls_eval.exceptions import InputError
 from rtls_eval.output.writers import dumps
 
 
@@ -55,21 +56,27 @@ def regress(
     show_all: Annotated[bool, typer.Option("--all", help="List every cell.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
-    """Compare results with a reference table; exit 1 on any regression."""
+    """Compare results with a reference table: exit 0 when every cell passes, 1 on a
+    regression, 2 on a usage error or an unreadable input (the linters' convention)."""
     tol = rg.parse_tolerance(tolerance) if tolerance else None
     if write_reference is None and reference is None:
         raise typer.BadParameter("give --reference REF (or --write-reference REF)",
                                  param_hint="--reference")
-    with progress(quiet) as say:
-        doc = rg.load_results(results, progress=say)
+    try:  # the linters' convention: unreadable input is exit 2, a regression exit 1
+        with progress(quiet) as say:
+            doc = rg.load_results(results, progress=say)
+        ref_doc = rg.load_reference(reference) if reference is not None else None
+    except InputError as exc:
+        err_console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False)
+        raise typer.Exit(EXIT_USAGE) from None
     if write_reference is not None:
         ref = rg.write_reference(doc, tolerance=tol)
         write_reference.write_bytes(dumps(ref))
         out_console.print(f"{len(ref['cells'])} cells frozen into {write_reference}",
                           highlight=False)
         return
-    assert reference is not None
-    rep = rg.regress(doc, rg.load_reference(reference), tolerance=tol)
+    assert reference is not None and ref_doc is not None
+    rep = rg.regress(doc, ref_doc, tolerance=tol)
     t = Table(title=escape(f"Regression against {Path(reference).name}: {rep.title}"),
               title_justify="left")
     for col in ("cell", "reference", "measured", "difference", "tolerance", "status"):
