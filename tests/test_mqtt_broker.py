@@ -370,3 +370,41 @@ def test_tls_broker_recorded_with_a_ca_file(tmp_path):
         assert st.messages >= 1
     finally:
         b.stop()
+
+
+def test_replay_publishes_binary_payloads_as_recorded(broker, tmp_path):
+    """A base64 line (a payload that is not JSON) is replayed byte for byte, not skipped."""
+    blobs = [bytes(range(256)), b"\xff\x00not json", b'{"ok": 1}']
+    lines = [capture_line(1_700_000_000.0 + k, "raw/blob", 1, False, b)[0]
+             for k, b in enumerate(blobs)]
+    cap = write_capture(tmp_path / "bin.jsonl", lines)
+    got: list[bytes] = []
+    c = make_client(BrokerConfig.parse(broker.address))
+    c.on_message = lambda cl, u, msg: got.append(msg.payload)
+    c.connect("127.0.0.1", broker.port)
+    c.subscribe("again/#", qos=1)
+    c.loop_start()
+    try:
+        time.sleep(0.5)
+        st = replay(cap, BrokerConfig.parse(broker.address), speed=None, topic_prefix="again/")
+        t_end = time.monotonic() + 10
+        while len(got) < len(blobs) and time.monotonic() < t_end:
+            time.sleep(0.05)
+    finally:
+        c.disconnect()
+        c.loop_stop()
+    assert st.messages == len(blobs) and not st.skipped
+    assert got == blobs
+
+
+def test_replay_of_a_file_that_is_no_capture_fails(broker, tmp_path):
+    from rtls_eval.exceptions import InputError
+
+    csv = tmp_path / "positions.csv"
+    csv.write_text("t,x,y\n1,2,3\n")
+    with pytest.raises(InputError, match="capture"):
+        replay(csv, BrokerConfig.parse(broker.address), speed=None, topic="x")
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("")
+    with pytest.raises(InputError, match="empty"):
+        replay(empty, BrokerConfig.parse(broker.address), speed=None)

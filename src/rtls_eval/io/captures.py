@@ -65,11 +65,16 @@ class CaptureLog:
         The capture (named in errors).
     strict
         Raise :class:`InputError` at the first problem instead of counting it.
+    keep_raw
+        Yield messages whose payload is not JSON too (``payload`` None, the bytes in
+        ``raw``): what a replay publishes unchanged. Readers leave it off.
     """
 
-    def __init__(self, path: str | Path, *, strict: bool = False) -> None:
+    def __init__(self, path: str | Path, *, strict: bool = False,
+                 keep_raw: bool = False) -> None:
         self.path = str(path)
         self.strict = strict
+        self.keep_raw = keep_raw
         self.counts: dict[str, int] = {}
         self.lines: dict[str, list[int]] = {}
 
@@ -252,6 +257,8 @@ def _loads(b: bytes, line: int, log: CaptureLog, what: str) -> Any:
     try:
         return orjson.loads(b)
     except orjson.JSONDecodeError as exc:
+        if log.keep_raw:
+            return None  # the bytes travel in Message.raw
         try:
             b.decode("utf-8")
         except UnicodeDecodeError:

@@ -516,7 +516,7 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         The broker cannot be reached within ``connect_timeout`` or refuses the connection.
     """
 
-    log = CaptureLog(path)
+    log = CaptureLog(path, keep_raw=True)  # binary payloads are published as recorded
     client = make_client(cfg, client_id, clean_session=not client_id)
     connected = threading.Event()
     refused: list[str] = []
@@ -545,6 +545,10 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
             why = refused[0] if refused else f"no connection within {connect_timeout:g} s"
             raise BrokerError(f"{cfg.describe()}: {why}")
         for m in guarded(iter_messages(path, container=container, log=log), path):
+            if n == 0 and m.payload is None and m.topic is None:
+                raise InputError("not a capture: the first payload is not JSON (a capture "
+                                 "without topics holds one JSON payload per line)", path=path,
+                                 line=m.line or None)
             tp = m.topic if m.topic is not None else topic
             if tp is None:
                 raise InputError("the capture has no topics: give --topic", path=path,
@@ -577,5 +581,8 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
     finally:
         client.disconnect()
         client.loop_stop()
+    if n == 0:
+        why = ", ".join(f"{k}={v}" for k, v in log.counts.items()) or "the capture is empty"
+        raise InputError(f"nothing replayed ({why}); is it an MQTT capture?", path=path)
     span = 0.0 if t0 is None else t_last - t0
     return ReplayStats(n, time.monotonic() - t_start, span, dict(log.counts))

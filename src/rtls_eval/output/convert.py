@@ -128,6 +128,16 @@ def convert_capture(path: str | Path, *, kind: str | CaptureKind = "auto",
                                 container=container, strict=strict)
 
 
+def _skipped(meta: ReadMeta) -> str:
+    """``reason=count (first on line L)`` of what a reader skipped."""
+    probs = meta.details.get("problems", {})
+    out = []
+    for k, v in meta.skipped.items():
+        lines = probs.get(k, {}).get("lines") or []
+        out.append(f"{k}={v}" + (f" (first on line {lines[0]})" if lines else ""))
+    return ", ".join(out)
+
+
 def _convert_capture(path: str | Path, *, kind: str | CaptureKind,
                      tags: Sequence[str] | None, cameras: Sequence[str] | None,
                      container: str | None, strict: bool
@@ -156,6 +166,10 @@ def _convert_capture(path: str | Path, *, kind: str | CaptureKind,
     if not frames:
         raise InputError("no Pozyx or CV message found in the capture; give --kind",
                          path=path, field="--kind")
+    if sum(len(f) for f in frames) == 0:  # nothing converted: say why, never exit 0
+        why = "; ".join(_skipped(m) for m in metas if m.skipped) or "no records"
+        raise InputError(f"no position in the capture ({why}); is it an MQTT capture?",
+                         path=path)
     if len(frames) == 1:
         return frames[0], metas
     out = pd.concat([f.astype({c: str for c in ("system", "id", "camera") if c in f})
