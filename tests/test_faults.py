@@ -190,3 +190,22 @@ def test_a_text_reference_against_a_number_fails_without_a_traceback(tmp_path, c
 def test_a_bad_scheduler_address_is_one_line(addr, capsys):
     code, _, err = run(["fit", "--engine", "dask", "--scheduler", addr, "-q"], capsys)
     assert code == 1 and "is not an address" in one_line_error(err)
+
+
+def test_rows_exported_twice_are_counted_once(camp, tmp_path, capsys):
+    f = camp / "uwb_mobile.csv"
+    lines = f.read_text().splitlines()
+    f.write_text("\n".join([lines[0], *[x for x in lines[1:] for _ in (0, 1)]]) + "\n")
+    code, _, err = _fit(camp, tmp_path / "o", capsys)
+    assert code == 0
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    walk = next(c for c in doc["configurations"] if c["name"] == "UWB mobile")
+    assert walk["n"] == 2017 and walk["excluded"]["duplicate"] == len(lines) - 1
+    assert "duplicate" in err  # and the warning says so
+
+
+def test_convert_of_a_file_that_is_no_capture_fails(camp, tmp_path, capsys):
+    code, _, err = run(["convert", str(camp / "uwb_mobile.csv"), "-o",
+                        str(tmp_path / "c.csv")], capsys)
+    assert code == 1 and "no position" in one_line_error(err)
+    assert not (tmp_path / "c.csv").exists()

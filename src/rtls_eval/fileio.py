@@ -167,3 +167,42 @@ def guarded(items: Iterable[T], path: str | Path) -> Iterator[T]:
     """Iterate ``items`` (read lazily from ``path``), file faults as InputError."""
     with reading(path):
         yield from items
+
+
+@contextlib.contextmanager
+def staged_entries(target: str | Path, *, last: str | None = None) -> Iterator[Path]:
+    """Write files in a temporary sibling of the folder ``target``, then move each into
+    ``target`` (replacing its namesake, leaving other files alone), ``last`` at the end.
+
+    For folders that hold the user's files too (a campaign folder): the slow part (making
+    the files) is staged, and the entry that makes the set usable (a manifest) arrives
+    last.
+
+    Raises
+    ------
+    OutputError
+        ``target`` is a file, or cannot be written.
+    """
+    t = Path(target)
+    if t.exists() and not t.is_dir():
+        raise OutputError("exists and is a file, not a folder", path=t)
+    parent = _check_parent(t)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
+    try:
+        yield tmp
+        t.mkdir(parents=True, exist_ok=True)
+        names = sorted(p.name for p in tmp.iterdir())
+        if last in names:
+            names = [n for n in names if n != last] + [last]
+        for n in names:
+            dst = t / n
+            if dst.is_dir() and not dst.is_symlink():
+                shutil.rmtree(dst)
+            os.replace(tmp / n, dst)
+    except BaseException as exc:
+        if isinstance(exc, OSError) and not isinstance(exc, InputError):
+            where = getattr(exc, "filename", None) or t
+            raise OutputError(f"cannot write: {describe(exc)}", path=where) from None
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

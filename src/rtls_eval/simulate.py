@@ -32,6 +32,7 @@ from scipy import signal
 
 from rtls_eval.engine import evaluate_cameras
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import staged_entries
 from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.models.error_model import ErrorModel
@@ -498,6 +499,19 @@ def simulate_campaign(
     pathlib.Path
         The manifest written.
     """
+    final = Path(out_dir)
+    with staged_entries(final, last="campaign.toml") as tmp:
+        _simulate(tmp, settings=settings, fmt=fmt, models=models)
+    return final / "campaign.toml"
+
+
+def _simulate(
+    out_dir: str | Path,
+    *,
+    settings: SimulationSettings | None = None,
+    models: Mapping[str, ErrorModel] | None = None,
+    fmt: str | SampleFormat = "mqtt",
+) -> Path:
     s = settings or SimulationSettings()
     m = dict(paper_models())
     if models:

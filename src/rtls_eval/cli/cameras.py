@@ -13,6 +13,7 @@ from typer.core import TyperGroup
 
 from rtls_eval.cli._app import app, out_console, progress
 from rtls_eval.engine import evaluate_cameras
+from rtls_eval.fileio import atomic_write, staged_folder
 from rtls_eval.results import CameraEvaluation
 
 
@@ -46,7 +47,7 @@ def calibrate(
 ) -> None:
     """Store the calibration that ``cameras = "cameras.json"`` in a source applies."""
     ev = evaluate_cameras(campaign, configuration=configuration)
-    out.write_bytes(ev.calibration.to_json())
+    atomic_write(out, ev.calibration.to_json())
     out_console.print(f"calibration of {len(ev.calibration.points)} points written to {out}",
                       highlight=False)
 
@@ -75,13 +76,13 @@ def show(
     out_console.print(f"frames {c['frames']}: fused {c['fused']}, best camera missing "
                       f"{c['best_camera_missing']}, no candidate {c['no_candidate']}",
                       highlight=False)
-    out.mkdir(parents=True, exist_ok=True)
-    tab.to_csv(out / "cameras.csv")
     from rtls_eval.camera import fig11  # matplotlib: only when drawn
 
-    ax = fig11(ev)
-    ax.figure.tight_layout()
-    ax.figure.savefig(out / "fig11_cameras.png", dpi=120)
+    with staged_folder(out, owned=("cameras.csv", "fig11_cameras.png")) as tmp:
+        tab.to_csv(tmp / "cameras.csv")
+        ax = fig11(ev)
+        ax.figure.tight_layout()
+        ax.figure.savefig(tmp / "fig11_cameras.png", dpi=120)
     out_console.print(f"written to {out}/ (cameras.csv, fig11_cameras.png)", highlight=False)
 
 

@@ -10,11 +10,15 @@ import typer
 from rich.table import Table
 
 from rtls_eval.cli._app import app, out_console, progress
+from rtls_eval.fileio import staged_file, staged_folder
 from rtls_eval.io.p410 import parse_anchor_ids, read_rounds, read_truth_rounds
 from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
 from rtls_eval.lgv.localizers import locate_rounds
 from rtls_eval.lgv.simulate import simulate_rounds
 from rtls_eval.output.writers import dumps
+
+#: What ``rtls-eval lgv evaluate`` writes in its folder.
+LGV_OUTPUTS = ("positions.csv", "errors.csv", "counts.json", "figures")
 
 lgv_app = typer.Typer(help="LGV-mounted three-anchor UWB localizers (Monica & Ferrari 2020).",
                       no_args_is_help=True)
@@ -30,8 +34,8 @@ def lgv_simulate(
 ) -> None:
     """Simulate ranging rounds at the 66 evaluation positions (LOS/NLOS, vPeak, dropouts)."""
     df = simulate_rounds(default_positions(), rounds, rng=seed)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out, index=False)
+    with staged_file(out) as tmp:
+        df.to_csv(tmp, index=False)
     out_console.print(f"wrote {len(df)} rounds at {df['position'].nunique()} positions to "
                       f"{out}", highlight=False)
 
@@ -60,15 +64,15 @@ def lgv_evaluate(
             df = read_truth_rounds(rounds_csv)
         say("locating")
         ev = evaluate_rounds(df)
-        out.mkdir(parents=True, exist_ok=True)
-        ev.positions.to_csv(out / "positions.csv", index=False)
-        ev.errors.to_csv(out / "errors.csv", index=False)
-        (out / "counts.json").write_bytes(dumps(ev.counts))
-        if figures:
-            say("drawing figures")
-            from rtls_eval.lgv.figures import save_all  # matplotlib: only when drawn
+        with staged_folder(out, owned=LGV_OUTPUTS) as tmp:
+            ev.positions.to_csv(tmp / "positions.csv", index=False)
+            ev.errors.to_csv(tmp / "errors.csv", index=False)
+            (tmp / "counts.json").write_bytes(dumps(ev.counts))
+            if figures:
+                say("drawing figures")
+                from rtls_eval.lgv.figures import save_all  # matplotlib: only when drawn
 
-            save_all(ev, out / "figures", svg=svg)
+                save_all(ev, tmp / "figures", svg=svg)
     if json_out:
         sys.stdout.buffer.write(dumps(ev.counts))
         return
@@ -112,7 +116,8 @@ def lgv_locate(
     ids = parse_anchor_ids(anchor_ids) if anchor_ids is not None else None
     df, meta = read_rounds(source, anchor_ids=ids)
     est, res = locate_rounds(df, vpeak=vpeak, d_th=d_th, vpeak_th=vpeak_th)
-    est.to_csv(out, index=False)
+    with staged_file(out) as tmp:
+        est.to_csv(tmp, index=False)
     n_ok = int(res.estimable.sum())
     out_console.print(f"{len(est)} rounds, {n_ok} located ({n_ok / max(len(est), 1):.1%}); "
                       f"wrote {out}", highlight=False)

@@ -13,6 +13,7 @@ from rtls_eval import regress as rg
 from rtls_eval.cli._app import EXIT_USAGE, app, checked, err_console, out_console, progress
 from rtls_eval.data import BUNDLED_REFERENCES
 from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import atomic_write
 from rtls_eval.output.writers import dumps
 
 
@@ -31,7 +32,7 @@ def reproduce(
     findings = rg.paper_consistency()
     doc["inconsistencies"] = [{"what": f.what, "printed": f.printed, "derived": f.derived,
                                "size": f.size, "unit": f.unit} for f in findings]
-    out.write_bytes(dumps(doc))
+    atomic_write(out, dumps(doc))
     t = Table(title="Inconsistencies within the IEEE Access paper", title_justify="left")
     for col in ("where", "printed", "derived", "size"):
         t.add_column(col, justify="left" if col == "where" else "right")
@@ -71,7 +72,7 @@ def regress(
         raise typer.Exit(EXIT_USAGE) from None
     if write_reference is not None:
         ref = rg.write_reference(doc, tolerance=tol)
-        write_reference.write_bytes(dumps(ref))
+        atomic_write(write_reference, dumps(ref))
         out_console.print(f"{len(ref['cells'])} cells frozen into {write_reference}",
                           highlight=False)
         return

@@ -204,6 +204,23 @@ def sort_by_time(
     return df
 
 
+def duplicate_rows(df: pd.DataFrame) -> np.ndarray:
+    """Mask of the samples that repeat an earlier sample exactly (same id, camera, time and
+    position) in a time-sorted frame: a row exported twice. Only runs of equal times are
+    examined, so the usual case costs one comparison per row."""
+    t = df["t_s"].to_numpy()
+    out = np.zeros(t.size, dtype=bool)
+    if t.size < 2:
+        return out
+    same = np.flatnonzero(t[1:] == t[:-1])
+    if same.size == 0:
+        return out
+    rows = np.unique(np.concatenate([same, same + 1]))
+    cols = [c for c in ("id", "camera", "t_s", "x_m", "y_m", "z_m") if c in df.columns]
+    out[rows] = df.iloc[rows].duplicated(cols).to_numpy()
+    return out
+
+
 def duplicate_times(df: pd.DataFrame) -> int:
     """Number of samples repeating the (id, t_s) of an earlier sample, for a time-sorted
     frame (cheap: only runs of equal times are examined)."""
@@ -231,8 +248,10 @@ def to_positions(
     """Turn a raw table into a canonical positions frame.
 
     Rows with NaN time or NaN x/y are not returned; they are counted in
-    ``meta.skipped`` (``nan_time``, ``nan_position``). Rows out of time order are sorted
-    (warning, note); duplicate timestamps of one id are kept and noted.
+    ``meta.skipped`` (``nan_time``, ``nan_position``), and so are rows repeating an earlier
+    row exactly (``duplicate``: id, time and position). Rows out of time order are sorted
+    (warning, note); duplicate timestamps of one id with different positions are kept and
+    noted.
     """
     lf = length_factor(length_unit, path=str(path))
     cmap = resolve_columns(raw, columns, path=path)
@@ -276,9 +295,19 @@ def to_positions(
         notes.append(msg)
         df = df[keep].reset_index(drop=True)
     df = sort_by_time(df, path=path, notes=notes)
+    dup = duplicate_rows(df)
+    if dup.any():  # the same row twice would count twice in every statistic
+        k = int(dup.sum())
+        skipped["duplicate"] = k
+        msg = (f"{path}: {k} row(s) repeating an earlier row exactly (id, time, position) "
+               "skipped (duplicate)")
+        warnings.warn(msg, InputWarning, stacklevel=2)
+        notes.append(msg)
+        df = df[~dup].reset_index(drop=True)
     n_dup = duplicate_times(df)
     if n_dup:
-        notes.append(f"{n_dup} duplicate timestamp(s) within one id kept")
+        notes.append(f"{n_dup} duplicate timestamp(s) within one id kept (different "
+                     "positions)")
     meta = ReadMeta(format=fmt, path=str(path), lines_read=n, rows=len(df), skipped=skipped,
                     notes=tuple(notes))
     return df, meta

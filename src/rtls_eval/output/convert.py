@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
-from rtls_eval.fileio import reading
+from rtls_eval.fileio import reading, staged_file
 from rtls_eval.io.captures import (
     CaptureLog,
     Message,
@@ -88,11 +88,11 @@ def write_positions(df: pd.DataFrame, out: str | Path) -> Path:
     p = Path(out)
     if p.suffix.lower() not in POSITION_SUFFIXES:
         raise InputError("output must end in .parquet or .csv", path=p, field="--out")
-    p.parent.mkdir(parents=True, exist_ok=True)
-    if p.suffix.lower() == ".csv":
-        df.to_csv(p, index=False, float_format="%.17g")
-    else:
-        df.to_parquet(p, index=False)
+    with staged_file(p) as tmp:  # complete or absent
+        if p.suffix.lower() == ".csv":
+            df.to_csv(tmp, index=False, float_format="%.17g")
+        else:
+            df.to_parquet(tmp, index=False)
     return p
 
 
