@@ -209,3 +209,27 @@ def test_convert_of_a_file_that_is_no_capture_fails(camp, tmp_path, capsys):
                         str(tmp_path / "c.csv")], capsys)
     assert code == 1 and "no position" in one_line_error(err)
     assert not (tmp_path / "c.csv").exists()
+
+
+def test_hints_fit_the_cause(camp, tmp_path, capsys):
+    m = camp / "campaign.toml"
+    base = m.read_text()
+    # an ids filter matching nothing names the ids the source holds
+    m.write_text(base.replace('path = "uwb_mobile.csv"', 'path = "uwb_mobile.csv"\nids = ["9"]'))
+    code, _, err = _fit(camp, tmp_path / "o", capsys)
+    line = one_line_error(err)
+    assert code == 1 and "no sample has the ids ['9']" in line and "'27196'" in line
+    assert "windows, route" not in line
+    # a numeric id column keeps its integer spelling: 27196, not 27196.0
+    m.write_text(base.replace('path = "uwb_mobile.csv"', 'path = "uwb_mobile.csv"\n'
+                              'ids = ["27196"]'))
+    assert _fit(camp, tmp_path / "o", capsys)[0] == 0
+    # a delta of a configuration with itself is refused, not "2017 zeros"
+    m.write_text(base.replace('a = "CV mobile"', 'a = "UWB mobile"'))
+    code, _, err = _fit(camp, tmp_path / "o2", capsys)
+    assert code == 1 and "with itself" in one_line_error(err)
+    # a source whose every record is unreadable names the file and the reason
+    (camp / "uwb_mobile.csv").write_text("timestamp,tag,x,y,z\n" + "a,b,c,d,e\n" * 5)
+    m.write_text(base)
+    code, _, err = _fit(camp, tmp_path / "o3", capsys)
+    assert code == 1 and "uwb_mobile.csv" in one_line_error(err)

@@ -175,9 +175,12 @@ def evaluate(
 def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
     results: dict[str, ConfigurationResult] = {}
     for cfg in plan.configurations:
+        src = plan.campaign.sources[cfg.source]
+        context = {"source": src.path.name, "ids": src.ids,
+                   "ids_seen": red.ids_seen.get(cfg.source, ())}
         results[cfg.name] = finish(cfg.name, cfg.label, cfg.kind, cfg.system,
                                    red.errors[cfg.name], red.excluded[cfg.name],
-                                   scenario=cfg.kind, extent_m=plan.extent_m)
+                                   scenario=cfg.kind, extent_m=plan.extent_m, context=context)
     for de in plan.deltas:
         results[de.name] = finish(de.name, de.label, "delta", "cv-uwb", red.errors[de.name],
                                   red.excluded[de.name], scenario=de.scenario, extent_m=None)

@@ -72,17 +72,18 @@ def table5_levels(extra: tuple[float, ...] | list[float] | None = None) -> tuple
 
 
 def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
-           excluded: Mapping[str, int], *, scenario: str, extent_m: float | None) -> (
-        ConfigurationResult):
+           excluded: Mapping[str, int], *, scenario: str, extent_m: float | None,
+           context: Mapping[str, object] | None = None) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
 
     Raises
     ------
     AlignmentError
-        No usable sample (the exclusions say why).
+        No usable sample (the exclusions say why; ``context``: ``source``, ``ids``,
+        ``ids_seen`` for the hint).
     """
     if errors.n == 0:
-        raise no_sample_error(name, excluded)
+        raise no_sample_error(name, excluded, **dict(context or {}))  # type: ignore[arg-type]
     stats = errors.summary()
     if extent_m is not None:
         warn_extent(name, stats, extent_m)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -181,12 +181,15 @@ class Reduction:
         Per source, what its reader read and skipped.
     notes
         What the engine could not keep and why (go into the result's warnings).
+    ids_seen
+        Per source, the ids it holds (for the hint when an ids filter matches nothing).
     """
 
     errors: dict[str, Any]
     excluded: dict[str, dict[str, int]]
     sources: dict[str, ReadMeta]
     notes: tuple[str, ...] = ()
+    ids_seen: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 def read_source(camp: Campaign, name: str, *, fuse: bool = True,
@@ -274,7 +277,10 @@ class MemoryEngine:
             errors[de.name] = SampleErrors(df, "delta_m", de.min_error_m,
                                            name=f"errors of {de.name!r}")
             excluded[de.name] = excl
-        return Reduction(errors, excluded, {k: v[1] for k, v in cache.items()})
+        seen = {k: tuple(str(i) for i in pd.unique(v[0]["id"]))[:20]
+                for k, v in cache.items() if "id" in v[0].columns}
+        return Reduction(errors, excluded, {k: v[1] for k, v in cache.items()},
+                         ids_seen=seen)
 
     @staticmethod
     def _delta(de: DeltaPlan, errors: dict[str, Any]

@@ -218,6 +218,10 @@ def make_plan(camp: Campaign) -> Plan:
     kinds = {c.name: c.kind for c in cfgs}
     deltas = []
     for de in camp.delta:
+        if de.a == de.b:
+            raise InputError(f"delta {de.name!r} compares {de.a!r} with itself; a and b name "
+                             "the CV and the UWB configuration", path=camp.path,
+                             field=f"{de.name}.b")
         ka, kb = kinds[de.a], kinds[de.b]
         if ka != kb:
             raise InputError(f"delta {de.name!r} pairs a {ka} and a {kb} configuration; both "
@@ -311,12 +315,33 @@ def pick_id(df: pd.DataFrame, want: str | None, delta: str, side: str) -> pd.Dat
     return df
 
 
-def no_sample_error(name: str, excluded: Mapping[str, int]) -> AlignmentError:
-    """The error of a configuration without a usable sample (the exclusions say why)."""
-    why = ", ".join(f"{k}={v}" for k, v in excluded.items()) or "the source has no samples"
-    return AlignmentError(f"configuration {name!r} has no usable sample ({why}); check its "
-                          "windows, route or reference times against the source's times and "
-                          "the source's offset_s")
+#: Exclusion reasons that are about time (windows, routes, references, offsets).
+TIME_REASONS = frozenset({"outside_static_windows", "outside_route", "outside_reference",
+                          "reference_gap", "outside_window", "outside_a", "a_gap"})
+
+
+def no_sample_error(name: str, excluded: Mapping[str, int], *,
+                    source: str | None = None, ids: tuple[str, ...] | None = None,
+                    ids_seen: tuple[str, ...] = ()) -> AlignmentError:
+    """The error of a configuration without a usable sample: what the exclusions say, and
+    the hint that fits the largest of them (ids, unreadable records, or times)."""
+    why = ", ".join(f"{k}={v}" for k, v in excluded.items())
+    src = f" of {source}" if source else ""
+    if not excluded or not any(excluded.values()):
+        return AlignmentError(f"configuration {name!r} has no usable sample: the source{src} "
+                              "holds no position")
+    top = max(excluded, key=lambda k: excluded[k])
+    if top == "other_id":
+        seen = ", ".join(repr(i) for i in ids_seen[:8]) or "none"
+        hint = (f"no sample has the ids {list(ids or ())} (ids in the source: {seen}); fix "
+                "the source's ids (or tags) list")
+    elif top in TIME_REASONS:
+        hint = ("check its windows, route or reference times against the source's times "
+                "and the source's offset_s")
+    else:
+        hint = (f"the reader could use no record{src} ({top}); is the format or the "
+                "column mapping right?")
+    return AlignmentError(f"configuration {name!r} has no usable sample ({why}); {hint}")
 
 
 def warn_extent(name: str, stats: SummaryStats, extent_m: float) -> None:

@@ -124,7 +124,8 @@ def labels(s: pd.Series) -> pd.Categorical:
     """A label column (ids, cameras) as a Categorical of strings.
 
     Factorises in the column's own dtype (fast for integer tag ids), then names the
-    categories as strings; missing labels become the string "nan".
+    categories as strings (integral floats without ".0"); missing labels become the string
+    "nan".
     """
     if isinstance(s.dtype, pd.CategoricalDtype):
         cats = pd.Index([str(u) for u in s.cat.categories])
@@ -133,10 +134,18 @@ def labels(s: pd.Series) -> pd.Categorical:
                                              validate=False)
         s = s.astype(object)
     codes, uniques = pd.factorize(s, use_na_sentinel=False)
-    cats = pd.Index([str(u) for u in uniques])
+    cats = pd.Index([_label(u) for u in uniques])
     if cats.has_duplicates:  # e.g. 1 and "1" in one column
-        return pd.Categorical(s.astype(str))
+        return pd.Categorical([_label(u) for u in s])
     return pd.Categorical.from_codes(codes, categories=cats)
+
+
+def _label(u: object) -> str:
+    """A label as text; an integral float (a tag id column with a gap, read as float) keeps
+    its integer spelling: 27196.0 -> "27196"."""
+    if isinstance(u, float | np.floating) and np.isfinite(u) and float(u).is_integer():
+        return str(int(u))
+    return str(u)
 
 
 def constant_labels(value: str, n: int) -> pd.Categorical:
