@@ -87,10 +87,13 @@ def test_nan_positions_counted_not_dropped_silently(tmp_path):
     assert meta.lines_read - meta.rows == sum(meta.skipped.values())
 
 
-def test_duplicate_timestamps_kept_and_noted(tmp_path):
-    p = _write(tmp_path, "t_s,id,x_m,y_m\n1,a,2,3\n1,a,2,3\n2,a,1,1\n")
-    df, meta = read_csv(p)
-    assert len(df) == 3 and "duplicate" in meta.notes[0]
+def test_duplicate_rows_dropped_and_counted_same_times_kept(tmp_path):
+    p = _write(tmp_path, "t_s,id,x_m,y_m\n1,a,2,3\n1,a,2,3\n1,b,2,3\n1,a,2,4\n2,a,1,1\n")
+    with pytest.warns(InputWarning, match="repeating an earlier row exactly"):
+        df, meta = read_csv(p)
+    assert len(df) == 4 and meta.skipped == {"duplicate": 1}  # the exact repeat only
+    assert meta.lines_read - meta.rows == sum(meta.skipped.values())
+    assert any("1 duplicate timestamp(s) within one id kept" in n for n in meta.notes)
 
 
 def test_bad_units_and_formats(tmp_path):
