@@ -229,3 +229,20 @@ def test_nlls_refines_and_uses_all_ranges():
     e_nl = np.linalg.norm(nl - u, axis=1).mean()
     assert e_nl < e_ci
     assert LGVGeometry().anchors.shape == (3, 2)
+
+
+def test_locate_errors_name_the_file_line_and_column(tmp_path, capsys):
+    from conftest import run_cli
+
+    cases = {"r0_m,r1_m,r2_m,vpeak0,vpeak1,vpeak2\n1,2,3,6000,6000,6000\n1,2\n":
+             ("short.csv:3", "vpeak0"),
+             "r0_m,r1_m,r2_m\n1,abc,3\n": ("text.csv:2", "r1_m"),
+             "r0_m,r1_m\n1,2\n": ("missing.csv", "r2_m")}
+    for (text, (where, field)), name in zip(cases.items(), ["short", "text", "missing"],
+                                            strict=True):
+        p = tmp_path / f"{name}.csv"
+        p.write_text(text)
+        assert run_cli(["lgv", "locate", str(p), "-o", str(tmp_path / "e.csv")]) == 1
+        err = capsys.readouterr().err
+        assert where in err and field in err and "Traceback" not in err
+    assert not (tmp_path / "e.csv").exists()

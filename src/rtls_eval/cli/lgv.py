@@ -115,7 +115,8 @@ def lgv_locate(
     """Locate targets from recorded rounds; writes x_m, y_m (vehicle frame) and the branch."""
     ids = parse_anchor_ids(anchor_ids) if anchor_ids is not None else None
     df, meta = read_rounds(source, anchor_ids=ids)
-    est, res = locate_rounds(df, vpeak=vpeak, d_th=d_th, vpeak_th=vpeak_th)
+    table = str(source[0]) if meta is None else None  # a rounds table: errors name its lines
+    est, res = locate_rounds(df, vpeak=vpeak, d_th=d_th, vpeak_th=vpeak_th, path=table)
     with staged_file(out) as tmp:
         est.to_csv(tmp, index=False)
     n_ok = int(res.estimable.sum())

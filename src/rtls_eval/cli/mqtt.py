@@ -275,5 +275,10 @@ def monitor(
     finally:
         signal.signal(signal.SIGTERM, old)
     out_console.print(f"monitored {stats.uwb_messages:,} UWB and {stats.cv_messages:,} CV "
-                      f"messages; {stats.alerts} alert(s); reconnects {stats.reconnects}",
+                      f"messages ({stats.malformed:,} malformed, not used); "
+                      f"{stats.alerts} alert(s); reconnects {stats.reconnects}",
                       highlight=False)
+    if stats.malformed:
+        err_console.print(f"[yellow]warning:[/] {stats.malformed:,} message(s) could not be "
+                          "read (not JSON, NaN literals, missing fields): persons in them "
+                          "were not checked", highlight=False)

@@ -115,29 +115,41 @@ def _check(ranges: Any, vpeak: Any) -> tuple[np.ndarray, np.ndarray | None]:
     if r.ndim != 2 or r.shape[1] != 3:
         raise InputError(f"ranges must have shape (N, 3) [r0, r1, r2], got {r.shape}",
                          field="ranges")
-    nonpos = (r <= 0) | np.isinf(r)
-    bad = np.argwhere(nonpos) if bool(nonpos.any()) else np.empty((0, 2), dtype=int)
-    if bad.size:
-        i, j = map(int, bad[0])
-        raise InputError(f"range r{j} = {float(r[i, j])!r} in row {i} is not a positive "
-                         "finite number "
-                         f"({len(bad)} such value(s)); an unavailable range is NaN",
-                         field=f"r{j}")
     if vpeak is None:
-        return r, None
-    v = np.asarray(vpeak, dtype="float64")
-    if v.ndim == 1 and v.size == 3:
-        v = v[None, :]
-    if v.shape != r.shape:
-        raise InputError(f"vpeak must have the shape of ranges {r.shape}, got {v.shape}",
-                         field="vpeak")
-    nan_v = np.isnan(v)
-    bad = np.argwhere(~np.isnan(r) & nan_v) if bool(nan_v.any()) else np.empty((0, 2), int)
-    if bad.size:
-        i, j = map(int, bad[0])
-        raise InputError(f"vPeak{j} is NaN in row {i} but r{j} is available "
-                         f"({len(bad)} such value(s))", field=f"vpeak{j}")
+        v = None
+    else:
+        v = np.asarray(vpeak, dtype="float64")
+        if v.ndim == 1 and v.size == 3:
+            v = v[None, :]
+        if v.shape != r.shape:
+            raise InputError(f"vpeak must have the shape of ranges {r.shape}, got {v.shape}",
+                             field="vpeak")
+    bad = first_bad_value(r, v)
+    if bad is not None:
+        i, field, msg = bad
+        raise InputError(msg.format(where=f" in row {i}"), field=field)
     return r, v
+
+
+def first_bad_value(r: np.ndarray, v: np.ndarray | None) -> tuple[int, str, str] | None:
+    """The first unusable value of (N, 3) ranges [m] and vPeak values: (0-based row, field,
+    what is wrong, with ``{where}`` for the location), or None. A range must be a positive
+    finite number or NaN (no reply); a vPeak must be given where its range is."""
+    nonpos = (r <= 0) | np.isinf(r)
+    if bool(nonpos.any()):
+        bad = np.argwhere(nonpos)
+        i, j = map(int, bad[0])
+        return i, f"r{j}_m", (f"range r{j} = {float(r[i, j])!r}{{where}} is not a positive "
+                              f"finite number ({len(bad)} such value(s)); an unavailable "
+                              "range is NaN")
+    if v is not None:
+        miss = ~np.isnan(r) & np.isnan(v)
+        if bool(miss.any()):
+            bad = np.argwhere(miss)
+            i, j = map(int, bad[0])
+            return i, f"vpeak{j}", (f"vPeak{j} is NaN{{where}} but r{j} is available "
+                                    f"({len(bad)} such value(s))")
+    return None
 
 
 def _dist_soa(pq: Soa) -> np.ndarray:
@@ -342,7 +354,8 @@ def locate_nlls(
 
 
 def locate_rounds(rounds: pd.DataFrame, *, vpeak: bool = True, d_th: float = 0.5,
-                  vpeak_th: float = 5000.0) -> tuple[pd.DataFrame, LocateResult]:
+                  vpeak_th: float = 5000.0, path: str | None = None,
+                  first_line: int = 2) -> tuple[pd.DataFrame, LocateResult]:
     """:func:`locate` over a rounds table (``r0_m, r1_m, r2_m``[, ``vpeak0..2``]).
 
     Parameters
@@ -353,6 +366,9 @@ def locate_rounds(rounds: pd.DataFrame, *, vpeak: bool = True, d_th: float = 0.5
         Use Listing 2 when the table has vPeak columns (else Listing 1).
     d_th, vpeak_th
         Distance threshold [m] and vPeak threshold.
+    path, first_line
+        The table's file and the line of its first row (2 under a CSV header), named by an
+        error.
 
     Returns
     -------
@@ -364,6 +380,12 @@ def locate_rounds(rounds: pd.DataFrame, *, vpeak: bool = True, d_th: float = 0.5
     cols = ["vpeak0", "vpeak1", "vpeak2"]
     if vpeak and set(cols) <= set(rounds.columns):
         vp = rounds[cols].to_numpy(dtype="float64")
+    bad = first_bad_value(r, vp)
+    if bad is not None:
+        i, field, msg = bad
+        where = "" if path else f" in row {i + 1}"  # a file: its line; a frame: 1-based row
+        raise InputError(msg.format(where=where), path=path,
+                         line=first_line + i if path else None, field=field)
     res = locate(r, vpeak=vp, d_th=d_th, vpeak_th=vpeak_th)
     est = rounds.copy()
     est["x_m"] = res.xy[:, 0]
