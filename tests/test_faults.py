@@ -233,3 +233,18 @@ def test_hints_fit_the_cause(camp, tmp_path, capsys):
     m.write_text(base)
     code, _, err = _fit(camp, tmp_path / "o3", capsys)
     assert code == 1 and "uwb_mobile.csv" in one_line_error(err)
+
+
+def test_an_impossible_position_is_flagged(camp, tmp_path, capsys):
+    f = camp / "uwb_mobile.csv"
+    lines = f.read_text().splitlines()
+    head = lines[0].split(",")
+    row = lines[5].split(",")
+    row[head.index("x")] = "1e30"  # mm
+    lines[5] = ",".join(row)
+    f.write_text("\n".join(lines) + "\n")
+    code, _, err = _fit(camp, tmp_path / "o", capsys)
+    assert code == 0
+    assert "1 error(s) exceed the site's extent" in err and "UWB mobile" in err
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert any("impossible positions" in w for w in doc["warnings"])

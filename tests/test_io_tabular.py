@@ -118,3 +118,21 @@ def test_registry_dispatch(tmp_path):
     assert {"csv", "parquet"} <= set(READERS)
     df, meta = read_positions("csv", str(p), system="cv")
     assert df["system"].iloc[0] == "cv" and meta.format == "csv"
+
+
+def test_parquet_date_times_become_unix_seconds(tmp_path):
+    t = pd.to_datetime([1_700_000_000.25, 1_700_000_001.5], unit="s")
+    naive = tmp_path / "naive.parquet"
+    pd.DataFrame({"t_s": t, "x_m": [1.0, 2.0], "y_m": [0.0, 0.0]}).to_parquet(naive)
+    with pytest.warns(InputWarning, match="without a time zone; read as UTC"):
+        df, _ = read_parquet(naive)
+    np.testing.assert_allclose(df["t_s"], [1_700_000_000.25, 1_700_000_001.5], rtol=0,
+                               atol=1e-6)
+    aware = tmp_path / "aware.parquet"
+    pd.DataFrame({"t_s": t.tz_localize("UTC").tz_convert("Europe/Copenhagen"),
+                  "x_m": [1.0, 2.0], "y_m": [0.0, 0.0]}).to_parquet(aware)
+    df, _ = read_parquet(aware)
+    np.testing.assert_allclose(df["t_s"], [1_700_000_000.25, 1_700_000_001.5], rtol=0,
+                               atol=1e-6)
+    with pytest.raises(InputError, match="carries its own unit"):
+        read_parquet(aware, time_unit="ms")

@@ -98,6 +98,10 @@ class ErrorData(Protocol):
         """Percentiles at ``levels`` [%] (linear interpolation) [m]."""
         ...
 
+    def count_above(self, x_m: float) -> int:
+        """Values above ``x_m`` [m] (within ``resolution_m``)."""
+        ...
+
     def gamma_stats(self) -> GammaSuffStats:
         """Gamma sufficient statistics of the floored values (FitError when a value is not
         positive)."""

@@ -86,7 +86,8 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
         raise no_sample_error(name, excluded, **dict(context or {}))  # type: ignore[arg-type]
     stats = errors.summary()
     if extent_m is not None:
-        warn_extent(name, stats, extent_m)
+        warn_extent(name, stats, extent_m,
+                    errors.count_above(extent_m) if stats.max > extent_m else 0)
     notes = (errors.note,) if errors.note else ()
     return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=errors.n,
                                excluded=dict(excluded), stats=stats,

@@ -122,6 +122,10 @@ class SampleErrors:
         """Percentiles [m] at ``levels`` [%] (numpy's linear interpolation)."""
         return np.asarray(np.percentile(self._v, levels), dtype="float64")
 
+    def count_above(self, x_m: float) -> int:
+        """Values above ``x_m`` [m] (exact)."""
+        return int(self.n - np.searchsorted(self._sorted, x_m, side="right"))
+
     def gamma_stats(self) -> GammaSuffStats:
         """Sufficient statistics of the floored values (FitError naming bad values)."""
         return GammaSuffStats.from_array(self._floored_sorted, name=self.name)

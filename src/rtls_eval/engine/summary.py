@@ -104,6 +104,11 @@ class SummaryErrors:
         """Percentiles from the histogram (within one bin) [m]."""
         return np.asarray(self.s.hist.percentile(list(np.atleast_1d(levels))))
 
+    def count_above(self, x_m: float) -> int:
+        """Values in bins above ``x_m`` [m] (within one bin)."""
+        h = self.s.hist
+        return int(h.counts[h.bins > int(np.floor(x_m / h.width))].sum())
+
     def gamma_stats(self) -> GammaSuffStats:
         """Exact sufficient statistics (FitError for zeros without a floor)."""
         m = self.s.total

@@ -20,7 +20,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import DAMAGED, describe
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
@@ -100,7 +100,8 @@ def numeric(raw: pd.DataFrame, column: str, *, path: str | Path, field: str) -> 
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
         raise InputError(
-            f"non-numeric value {s.iloc[i]!r} (expected a number; {int(bad.sum())} such row(s))",
+            f"non-numeric value {quote(s.iloc[i])} (expected a number; {int(bad.sum())} such "
+            "row(s))",
             path=path,
             line=row_label(path, i),
             field=column,
@@ -109,9 +110,29 @@ def numeric(raw: pd.DataFrame, column: str, *, path: str | Path, field: str) -> 
 
 
 def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | Path) -> np.ndarray:
-    """Convert a time column to float64 seconds, exactly for integer nanoseconds epochs."""
+    """Convert a time column to float64 seconds, exactly for integer nanoseconds epochs.
+
+    A date-time column (Parquet timestamps) becomes UNIX seconds: UTC when it carries a
+    time zone, and read as UTC when it is naive (an InputWarning says so).
+    """
     factor = time_factor(unit, path=str(path))
     s = raw[column]
+    if s.dtype.kind == "M" or isinstance(s.dtype, pd.DatetimeTZDtype):
+        if unit != "s":
+            raise InputError("a date-time column carries its own unit: remove time_unit",
+                             path=path, field=column)
+        if isinstance(s.dtype, pd.DatetimeTZDtype):
+            s = s.dt.tz_convert("UTC").dt.tz_localize(None)
+        else:
+            warnings.warn(f"{path}: column {column!r} holds date-times without a time zone; "
+                          "read as UTC", InputWarning, stacklevel=3)
+        ns = s.to_numpy(dtype="datetime64[ns]")
+        nat = np.isnat(ns)
+        v = ns.astype("int64")
+        whole, frac = np.divmod(v, 1_000_000_000)
+        out = whole.astype("float64") + frac.astype("float64") / 1e9
+        out[nat] = np.nan
+        return out
     if s.dtype.kind in "iu" and factor < 1.0:
         per = round(1.0 / factor)
         v = s.to_numpy(dtype="int64")
