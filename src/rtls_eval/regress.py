@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import warnings
+import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,9 +156,16 @@ class CellResult:
 
     @property
     def difference(self) -> float | None:
+        """Measured - reference, for numbers; None otherwise."""
         if isinstance(self.measured, int | float) and isinstance(self.reference, int | float):
             return float(self.measured) - float(self.reference)
         return None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready cell (``rtls-eval regress --json``)."""
+        return {"id": self.id, "status": self.status, "reference": self.reference,
+                "measured": self.measured, "difference": self.difference,
+                "tolerance": self.tolerance, "unit": self.unit, "note": self.note}
 
 
 @dataclass(frozen=True)
@@ -166,6 +174,32 @@ class RegressionReport:
 
     title: str
     cells: tuple[CellResult, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready report (``rtls-eval regress --json``)."""
+        return {"schema": "rtls-eval/regression/1", "title": self.title,
+                "passed": self.passed, "counts": self.counts(),
+                "cells": [c.to_dict() for c in self.cells]}
+
+    def junit_xml(self, name: str = "rtls-eval regress") -> bytes:
+        """JUnit XML, one testcase per cell: FAIL and missing are failures, cells that are
+        not compared are skipped, known inconsistencies pass with their note."""
+        suite = ET.Element("testsuite", name=name, tests=str(len(self.cells)),
+                           failures=str(len(self.failed)),
+                           skipped=str(sum(c.status == "not compared" for c in self.cells)))
+        for c in self.cells:
+            case = ET.SubElement(suite, "testcase", classname=self.title or name, name=c.id)
+            detail = (f"reference {c.reference!r} {c.unit}, measured {c.measured!r}, "
+                      f"tolerance {c.tolerance}" + (f"; {c.note}" if c.note else ""))
+            if c.status in ("FAIL", "missing"):
+                ET.SubElement(case, "failure", message=c.status, type=c.status).text = detail
+            elif c.status == "not compared":
+                ET.SubElement(case, "skipped", message=c.note or "not compared")
+            elif c.note:
+                ET.SubElement(case, "system-out").text = detail
+        root = ET.Element("testsuites", name=name)
+        root.append(suite)
+        return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 
     @property
     def failed(self) -> tuple[CellResult, ...]:

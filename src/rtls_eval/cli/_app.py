@@ -22,6 +22,7 @@ from typer.core import TyperGroup
 from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
 from rtls_eval.output.tables import fmt_cell, table3, table4, table5, table6
+from rtls_eval.output.writers import dumps
 from rtls_eval.results import CampaignResult
 
 
@@ -64,7 +65,8 @@ app = typer.Typer(
     name="rtls-eval",
     help="Evaluate and model the accuracy of real-time locating systems (UWB, camera vision).",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
+    rich_markup_mode=None,  # help texts are plain: units like [s] and [m] stay visible
     pretty_exceptions_enable=False,
 )
 out_console = Console(width=None if sys.stdout.isatty() else 120)
@@ -157,6 +159,17 @@ def print_tables(result: CampaignResult) -> None:
         if t6 is not None:
             out_console.print(rich_table(t6, "Table 6 — safety margins [m]", default=2,
                                          short=False))
+
+
+#: The ``--json`` option of every command that produces results.
+JsonOut = Annotated[bool, typer.Option(
+    "--json", help="Print the result as JSON on stdout (and nothing else there).")]
+
+
+def emit_json(doc: Any) -> None:
+    """Write ``doc`` as JSON to stdout (the only thing a ``--json`` command prints there)."""
+    sys.stdout.buffer.write(dumps(doc))
+    sys.stdout.flush()
 
 
 def print_warnings(messages: list[str]) -> None:

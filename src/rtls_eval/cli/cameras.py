@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 from typer.core import TyperGroup
 
-from rtls_eval.cli._app import app, out_console, progress
+from rtls_eval.cli._app import JsonOut, app, emit_json, out_console, progress
 from rtls_eval.engine import evaluate_cameras
 from rtls_eval.fileio import atomic_write, staged_folder
 from rtls_eval.results import CameraEvaluation
@@ -44,10 +45,15 @@ def calibrate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Calibration JSON to write.")]
     = Path("cameras.json"),
     configuration: Configuration = None,
+    json_out: JsonOut = False,
 ) -> None:
     """Store the calibration that ``cameras = "cameras.json"`` in a source applies."""
     ev = evaluate_cameras(campaign, configuration=configuration)
     atomic_write(out, ev.calibration.to_json())
+    if json_out:
+        emit_json({"calibration": str(out), "points": len(ev.calibration.points),
+                   "configuration": ev.configuration})
+        return
     out_console.print(f"calibration of {len(ev.calibration.points)} points written to {out}",
                       highlight=False)
 
@@ -57,13 +63,27 @@ def show(
     campaign: Manifest,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("cameras"),
     configuration: Configuration = None,
+    json_out: JsonOut = False,
 ) -> None:
     """Print per point each camera's accuracy and the selected camera, and the fused CV
     against the averaging baseline; write DIR/cameras.csv and DIR/fig11_cameras.png."""
-    with progress(False) as say:
+    with progress(json_out) as say:
         say("per-camera accuracy and selection")
         ev = evaluate_cameras(campaign, configuration=configuration)
     tab = ev.table()
+    from rtls_eval.camera import fig11  # matplotlib: only when drawn
+
+    with staged_folder(out, owned=("cameras.csv", "fig11_cameras.png")) as tmp:
+        tab.to_csv(tmp / "cameras.csv")
+        ax = fig11(ev)
+        ax.figure.tight_layout()
+        ax.figure.savefig(tmp / "fig11_cameras.png", dpi=120)
+    if json_out:
+        emit_json({"configuration": ev.configuration,
+                   "points": json.loads(tab.to_json(orient="index")),
+                   "fused_m": ev.fused.stats_dict(), "baseline_m": ev.baseline.stats_dict(),
+                   "fusion_counts": dict(ev.fusion_counts), "written": str(out)})
+        return
     out_console.print(_per_camera(ev, tab))
     cmp_ = Table(title=escape("Fused CV vs averaging baseline [cm]"), title_justify="left")
     for col in ("", "average", "median", "maximum"):
@@ -76,13 +96,6 @@ def show(
     out_console.print(f"frames {c['frames']}: fused {c['fused']}, best camera missing "
                       f"{c['best_camera_missing']}, no candidate {c['no_candidate']}",
                       highlight=False)
-    from rtls_eval.camera import fig11  # matplotlib: only when drawn
-
-    with staged_folder(out, owned=("cameras.csv", "fig11_cameras.png")) as tmp:
-        tab.to_csv(tmp / "cameras.csv")
-        ax = fig11(ev)
-        ax.figure.tight_layout()
-        ax.figure.savefig(tmp / "fig11_cameras.png", dpi=120)
     out_console.print(f"written to {out}/ (cameras.csv, fig11_cameras.png)", highlight=False)
 
 

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from rtls_eval.cli._app import app, out_console, progress
+from rtls_eval.cli._app import JsonOut, app, emit_json, out_console, progress
 from rtls_eval.fileio import staged_file, staged_folder
 from rtls_eval.io.p410 import parse_anchor_ids, read_rounds, read_truth_rounds
 from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
@@ -111,6 +111,7 @@ def lgv_locate(
         help="For one log: requester ids of AN0,AN1,AN2, e.g. 101,102,103.")] = None,
     d_th: Annotated[float, typer.Option(help="Distance threshold [m].")] = 0.5,
     vpeak_th: Annotated[float, typer.Option(help="vPeak threshold.")] = 5000.0,
+    json_out: JsonOut = False,
 ) -> None:
     """Locate targets from recorded rounds; writes x_m, y_m (vehicle frame) and the branch."""
     ids = parse_anchor_ids(anchor_ids) if anchor_ids is not None else None
@@ -120,6 +121,11 @@ def lgv_locate(
     with staged_file(out) as tmp:
         est.to_csv(tmp, index=False)
     n_ok = int(res.estimable.sum())
+    if json_out:
+        emit_json({"out": str(out), "rounds": len(est), "located": n_ok,
+                   "branches": res.branch_counts(),
+                   "skipped": {} if meta is None else dict(meta.skipped)})
+        return
     out_console.print(f"{len(est)} rounds, {n_ok} located ({n_ok / max(len(est), 1):.1%}); "
                       f"wrote {out}", highlight=False)
     if meta is not None and meta.skipped:

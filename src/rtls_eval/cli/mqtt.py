@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from rtls_eval.cli._app import app, checked, err_console, out_console
+from rtls_eval.cli._app import JsonOut, app, checked, emit_json, err_console, out_console
 from rtls_eval.exceptions import InputError
 from rtls_eval.io.cv import CV_TOPICS
 from rtls_eval.io.meta import ReadMeta
@@ -174,6 +174,7 @@ def convert(
     = None,
     strict: Annotated[bool, typer.Option("--strict", help="Fail on the first bad line.")]
     = False,
+    json_out: JsonOut = False,
 ) -> None:
     """Convert an MQTT capture to canonical positions (Parquet or CSV)."""
     if out.suffix.lower() not in POSITION_SUFFIXES:  # before reading a large capture
@@ -181,6 +182,10 @@ def convert(
     df, metas = convert_capture(capture, kind=kind, tags=tags, cameras=cameras,
                                 container=container, strict=strict)
     write_positions(df, out)
+    if json_out:
+        emit_json({"out": str(out), "positions": len(df),
+                   "reads": [m.to_dict() for m in metas]})
+        return
     for meta in metas:
         _print_meta(meta)
     out_console.print(f"wrote {len(df):,} positions to {out}", highlight=False)

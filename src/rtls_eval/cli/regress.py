@@ -10,7 +10,16 @@ from rich.markup import escape
 from rich.table import Table
 
 from rtls_eval import regress as rg
-from rtls_eval.cli._app import EXIT_USAGE, app, checked, err_console, out_console, progress
+from rtls_eval.cli._app import (
+    EXIT_USAGE,
+    JsonOut,
+    app,
+    checked,
+    emit_json,
+    err_console,
+    out_console,
+    progress,
+)
 from rtls_eval.data import BUNDLED_REFERENCES
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import atomic_write
@@ -23,16 +32,20 @@ def reproduce(
     = Path("reproduction.json"),
     seed: Annotated[int, typer.Option(help="Seed of the LGV simulation.")] = 0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+    json_out: JsonOut = False,
 ) -> None:
     """Recompute the papers' derivable numbers (for `rtls-eval regress` against the bundled
     references), and list the IEEE Access paper's internal inconsistencies."""
-    with progress(quiet) as say:
+    with progress(quiet or json_out) as say:
         say("reproducing the papers' numbers (LGV simulation)")
         doc = rg.reproduce(seed=seed)
     findings = rg.paper_consistency()
     doc["inconsistencies"] = [{"what": f.what, "printed": f.printed, "derived": f.derived,
                                "size": f.size, "unit": f.unit} for f in findings]
     atomic_write(out, dumps(doc))
+    if json_out:
+        emit_json(doc)
+        return
     t = Table(title="Inconsistencies within the IEEE Access paper", title_justify="left")
     for col in ("where", "printed", "derived", "size"):
         t.add_column(col, justify="left" if col == "where" else "right")
@@ -56,6 +69,10 @@ def regress(
         "--write-reference", help="Freeze RESULTS as a reference file instead.")] = None,
     show_all: Annotated[bool, typer.Option("--all", help="List every cell.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+    json_out: JsonOut = False,
+    junit: Annotated[Path | None, typer.Option(
+        "--junit", help="Also write JUnit XML (one testcase per cell) for CI systems.")]
+    = None,
 ) -> None:
     """Compare results with a reference table: exit 0 when every cell passes, 1 on a
     regression, 2 on a usage error or an unreadable input (the linters' convention)."""
@@ -64,7 +81,7 @@ def regress(
         raise typer.BadParameter("give --reference REF (or --write-reference REF)",
                                  param_hint="--reference")
     try:  # the linters' convention: unreadable input is exit 2, a regression exit 1
-        with progress(quiet) as say:
+        with progress(quiet or json_out) as say:
             doc = rg.load_results(results, progress=say)
         ref_doc = rg.load_reference(reference) if reference is not None else None
     except InputError as exc:
@@ -73,11 +90,21 @@ def regress(
     if write_reference is not None:
         ref = rg.write_reference(doc, tolerance=tol)
         atomic_write(write_reference, dumps(ref))
-        out_console.print(f"{len(ref['cells'])} cells frozen into {write_reference}",
-                          highlight=False)
+        if json_out:
+            emit_json({"reference": str(write_reference), "cells": len(ref["cells"])})
+        else:
+            out_console.print(f"{len(ref['cells'])} cells frozen into {write_reference}",
+                              highlight=False)
         return
     assert reference is not None and ref_doc is not None
     rep = rg.regress(doc, ref_doc, tolerance=tol)
+    if junit is not None:
+        atomic_write(junit, rep.junit_xml())
+    if json_out:
+        emit_json(rep.to_dict())
+        if not rep.passed:
+            raise typer.Exit(1)
+        return
     t = Table(title=escape(f"Regression against {Path(reference).name}: {rep.title}"),
               title_justify="left")
     for col in ("cell", "reference", "measured", "difference", "tolerance", "status"):

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from rtls_eval.cli._app import app, out_console
+from rtls_eval.cli._app import JsonOut, app, emit_json, out_console
 from rtls_eval.engine.ingest import ingest as do_ingest
 
 
@@ -15,9 +16,14 @@ from rtls_eval.engine.ingest import ingest as do_ingest
 def ingest(
     campaign: Annotated[Path, typer.Argument(help="Campaign manifest (TOML).")],
     store: Annotated[Path, typer.Option("--store", help="Store folder (created).")],
+    json_out: JsonOut = False,
 ) -> None:
     """Convert a campaign's sources into a Parquet store (incremental) for --engine dask."""
     rep = do_ingest(campaign, store)
+    if json_out:
+        d = dataclasses.asdict(rep)
+        emit_json({**d, "store": str(rep.store), "manifest": str(rep.manifest)})
+        return
     for name in sorted({*rep.added, *rep.unchanged}):
         new, old = rep.added.get(name, []), rep.unchanged.get(name, [])
         sk = rep.skipped.get(name, {})

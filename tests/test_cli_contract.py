@@ -1,0 +1,93 @@
+"""The CLI contract: every command that produces results has --json with a clean stdout,
+and the exit codes are the documented ones (0 ok, 1 failed, 2 usage, 130 interrupted)."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from conftest import SAMPLE
+from rtls_eval.cli import main
+
+
+def run(args, capsys):
+    code = 0
+    try:
+        main(args)
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fit")
+    try:
+        main(["fit", str(SAMPLE / "campaign.toml"), "--out", str(d / "r"), "-q",
+              "--no-figures", "--bootstrap", "0", "--no-compare"])
+    except SystemExit:
+        pass
+    return d / "r" / "results.json"
+
+
+def _json(args, capsys, want=0):
+    code, out, err = run([*args, "--json"], capsys)
+    assert code == want, err
+    return json.loads(out)  # stdout holds the JSON document and nothing else
+
+
+def test_every_result_command_prints_json(tmp_path, capsys, fitted):
+    man = str(SAMPLE / "campaign.toml")
+    doc = _json(["fit", man, "--out", str(tmp_path / "f"), "--no-figures", "--bootstrap",
+                 "0", "--no-compare"], capsys)
+    assert doc["schema"] == "rtls-eval/results/1"
+    doc = _json(["cameras", man, "-o", str(tmp_path / "cams")], capsys)
+    assert set(doc["fused_m"]) >= {"mean", "median"} and doc["points"]
+    doc = _json(["cameras", "calibrate", man, "-o", str(tmp_path / "cal.json")], capsys)
+    assert doc["points"] == 11
+    doc = _json(["regress", str(fitted), "-r", "sample-campaign"], capsys)
+    assert doc["passed"] and doc["counts"]["pass"] == len(doc["cells"])
+    doc = _json(["convert", str(SAMPLE / "uwb_mobile.jsonl.gz"), "-o",
+                 str(tmp_path / "p.parquet")], capsys)
+    assert doc["positions"] == 2017 and doc["reads"][0]["skipped"] == {"not_success": 18}
+    doc = _json(["ingest", man, "--store", str(tmp_path / "store")], capsys)
+    assert doc["rows"]["uwb_human"] == 19_900
+    assert run(["lgv", "simulate", "--rounds", "5", "-o", str(tmp_path / "r.csv")],
+               capsys)[0] == 0
+    doc = _json(["lgv", "locate", str(tmp_path / "r.csv"), "-o", str(tmp_path / "e.csv")],
+                capsys)
+    assert doc["rounds"] == 66 * 5 and 0 < doc["located"] <= doc["rounds"]
+    doc = _json(["lgv", "evaluate", str(tmp_path / "r.csv"), "-o", str(tmp_path / "lgv"),
+                 "--no-figures"], capsys)
+    assert doc["positions"] == 66
+
+
+def test_regress_exit_codes_json_and_junit(tmp_path, capsys, fitted):
+    ok = tmp_path / "ok.xml"
+    assert run(["regress", str(fitted), "-r", "sample-campaign", "--junit", str(ok)],
+               capsys)[0] == 0
+    suite = ET.parse(ok).getroot().find("testsuite")
+    assert suite is not None and int(suite.get("failures")) == 0
+    assert len(suite.findall("testcase")) == 166
+    bad = json.loads(fitted.read_text())
+    bad["configurations"][0]["n"] += 1
+    worse = tmp_path / "bad.json"
+    worse.write_text(json.dumps(bad))
+    doc = _json(["regress", str(worse), "-r", "sample-campaign", "--junit",
+                 str(tmp_path / "bad.xml")], capsys, want=1)
+    assert not doc["passed"] and doc["counts"]["FAIL"] == 1
+    failures = ET.parse(tmp_path / "bad.xml").getroot().iter("failure")
+    assert len(list(failures)) == 1
+    assert run(["regress", str(tmp_path / "missing.json"), "-r", "sample-campaign"],
+               capsys)[0] == 2  # unreadable input
+    assert run(["regress", str(fitted), "-r", "no-such-reference"], capsys)[0] == 2
+
+
+def test_help_keeps_units_and_completion_is_on(capsys):
+    code, out, _ = run(["simulate", "--help"], capsys)
+    assert code == 0 and "[s]" in out
+    code, out, _ = run(["--help"], capsys)
+    assert "--install-completion" in out
