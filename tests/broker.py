@@ -46,16 +46,19 @@ class Mosquitto:
     """
 
     def __init__(self, folder: Path, *, port: int | None = None,
-                 durable: bool = False) -> None:
+                 durable: bool = False, websockets: bool = False) -> None:
         self.binary = need("mosquitto")
         self.folder = folder
         self.port = port or free_port()
+        self.ws_port = free_port() if websockets else None
         self.proc: subprocess.Popen[bytes] | None = None
         folder.mkdir(parents=True, exist_ok=True)
         self.conf = folder / "mosquitto.conf"
         self.conf.write_text(
             f"listener {self.port} 127.0.0.1\n"
-            "allow_anonymous true\n"
+            + (f"listener {self.ws_port} 127.0.0.1\nprotocol websockets\n" if websockets
+               else "")
+            + "allow_anonymous true\n"
             "persistence true\n"
             f"persistence_location {folder}/\n"
             + ("autosave_interval 1\nautosave_on_changes true\n" if durable

@@ -408,3 +408,44 @@ def test_replay_of_a_file_that_is_no_capture_fails(broker, tmp_path):
     empty.write_text("")
     with pytest.raises(InputError, match="empty"):
         replay(empty, BrokerConfig.parse(broker.address), speed=None)
+
+
+def test_record_over_websockets(tmp_path):
+    """ws:// goes through paho's websocket transport to a websockets listener."""
+    b = Mosquitto(tmp_path / "broker", websockets=True)
+    b.start()
+    try:
+        out = tmp_path / "ws.jsonl"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "rtls_eval", "record", "--broker",
+             f"ws://127.0.0.1:{b.ws_port}", "-t", "tags", "-t", "ready/#", "-o", str(out),
+             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        wait_ready(b, [out])
+        c = make_client(BrokerConfig.parse(b.address))
+        c.connect("127.0.0.1", b.port)
+        c.loop_start()
+        for k in range(20):
+            c.publish("tags", orjson.dumps([{"tagId": "1", "timestamp": float(k)}]),
+                      qos=1).wait_for_publish(2)
+        c.disconnect()
+        c.loop_stop()
+        assert wait_lines(out, 21, 10) >= 21
+        code, text = stop(proc)
+        assert code == 0, text
+        assert "recorded" in text
+    finally:
+        b.stop()
+
+
+def test_broker_urls_are_parsed_with_urlsplit():
+    from rtls_eval.exceptions import InputError
+
+    c = BrokerConfig.parse("mqtts://operator@broker.example:8884")
+    assert (c.host, c.port, c.username, c.tls) == ("broker.example", 8884, "operator", True)
+    assert "operator@" in c.describe() and c.password is None or "pw" not in c.describe()
+    w = BrokerConfig.parse("wss://broker.example/ws")
+    assert (w.transport, w.port, w.ws_path, w.tls) == ("websockets", 443, "/ws", True)
+    assert BrokerConfig.parse("[::1]:1884").describe() == "mqtt://[::1]:1884"
+    for bad in ("http://h", "h:99999", "mqtt://u:secret@h", "mqtt://:1883"):
+        with pytest.raises(InputError):
+            BrokerConfig.parse(bad)

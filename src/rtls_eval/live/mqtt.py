@@ -28,10 +28,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import paho.mqtt.client as mqtt
 
-from rtls_eval.exceptions import InputError, RtlsEvalError
+from rtls_eval.exceptions import InputError, RtlsEvalError, quote
 from rtls_eval.fileio import guarded
 from rtls_eval.io.captures import (
     CaptureLog,
@@ -49,6 +50,10 @@ class BrokerError(RtlsEvalError):
     """The broker refused the connection (bad credentials, not authorised, TLS)."""
 
 
+#: Broker URL schemes and their default ports.
+SCHEMES: dict[str, int] = {"mqtt": 1883, "mqtts": 8883, "ws": 80, "wss": 443}
+
+
 @dataclass(frozen=True)
 class BrokerConfig:
     """Where and how to connect.
@@ -63,6 +68,10 @@ class BrokerConfig:
         TLS: CA bundle, client certificate and key (PEM). TLS is on when any is given.
     keepalive
         MQTT keep-alive [s].
+    transport, ws_path
+        "tcp", or "websockets" with the websocket path (``ws://``, ``wss://``).
+    secure
+        TLS asked for by the URL scheme (``mqtts://``, ``wss://``).
     """
 
     host: str = "127.0.0.1"
@@ -73,65 +82,75 @@ class BrokerConfig:
     certfile: str | None = None
     keyfile: str | None = None
     keepalive: int = 30
+    transport: str = "tcp"
+    ws_path: str = ""
+    secure: bool = False
 
     @property
     def tls(self) -> bool:
-        """True when the connection uses TLS."""
-        return any((self.cafile, self.certfile, self.keyfile))
+        """True when the connection uses TLS (an ``mqtts://``/``wss://`` URL, or files)."""
+        return self.secure or any((self.cafile, self.certfile, self.keyfile))
 
     @classmethod
     def parse(cls, broker: str, *, username: str | None = None,
               password: str | None = None, cafile: str | None = None,
               certfile: str | None = None, keyfile: str | None = None,
               keepalive: int = 30) -> BrokerConfig:
-        """Build a config from ``HOST[:PORT]`` (or ``mqtt://HOST:PORT``, ``mqtts://...``).
+        """Build a config from a broker URL or ``HOST[:PORT]``.
 
-        The password falls back to the environment variable :data:`PASSWORD_ENV`.
+        Schemes (:data:`SCHEMES`): ``mqtt://`` (1883), ``mqtts://`` (TLS, 8883),
+        ``ws://`` and ``wss://`` (MQTT over websockets, paho's transport; 80 / 443; the path
+        defaults to ``/mqtt``); ``tcp://`` and ``ssl://`` are aliases. A user may be given
+        in the URL (``mqtts://user@host:8883``); the password comes from ``password`` or
+        the environment variable :data:`PASSWORD_ENV` (a password in the URL is refused:
+        it would end up in shell histories and process lists).
 
         Raises
         ------
         InputError
-            An unparseable address or port.
+            An unknown scheme, no host, a port that is not 1-65535, or a password in the URL.
         """
-        s = broker.strip()
-        scheme = ""
-        if "://" in s:
-            scheme, s = s.split("://", 1)
-            if scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
-                raise InputError(f"unknown broker scheme {scheme!r}; use mqtt:// or mqtts://",
-                                 field="broker")
-        tls = scheme in ("mqtts", "ssl") or any((cafile, certfile, keyfile))
-        host, port = s, 8883 if tls else 1883
-        if s.startswith("["):  # [IPv6]:port
-            host, _, rest = s[1:].partition("]")
-            if rest.startswith(":"):
-                port = _port(rest[1:], broker)
-        elif s.count(":") == 1:
-            host, p = s.split(":")
-            port = _port(p, broker)
+        text = broker.strip()
+        u = urlsplit(text if "://" in text else f"mqtt://{text}")
+        scheme = {"tcp": "mqtt", "ssl": "mqtts"}.get(u.scheme, u.scheme)
+        if scheme not in SCHEMES:
+            raise InputError(f"unknown broker scheme {u.scheme!r}; use "
+                             f"{', '.join(s + '://' for s in SCHEMES)}", field="broker")
+        if u.password is not None:
+            raise InputError("a password in the broker URL is not accepted: give "
+                             f"--password or set {PASSWORD_ENV}", field="broker")
+        try:
+            port = u.port
+        except ValueError:
+            raise InputError(f"bad port in broker address {quote(broker)}; expected "
+                             "1-65535", field="broker") from None
+        if port is not None and not 0 < port < 65536:
+            raise InputError(f"bad port {port} in broker address; expected 1-65535",
+                             field="broker")
+        host = u.hostname
         if not host:
-            raise InputError(f"no host in broker address {broker!r}", field="broker")
+            raise InputError(f"no host in broker address {quote(broker)}", field="broker")
+        tls = scheme in ("mqtts", "wss")
+        if port is None:
+            port = SCHEMES[scheme] if scheme in ("ws", "wss") else (
+                8883 if tls or any((cafile, certfile, keyfile)) else 1883)
         if password is None:
             password = os.environ.get(PASSWORD_ENV)
-        if scheme in ("mqtts", "ssl") and not cafile:
+        if tls and not cafile:
             cafile = _system_cafile()
-        return cls(host, port, username, password, cafile, certfile, keyfile, keepalive)
+        transport = "websockets" if scheme in ("ws", "wss") else "tcp"
+        return cls(host, port, username if username is not None else u.username, password,
+                   cafile, certfile, keyfile, keepalive, transport=transport,
+                   ws_path=(u.path or "/mqtt") if transport == "websockets" else "",
+                   secure=tls)
 
     def describe(self) -> str:
         """``host:port`` with the user and TLS, never the password."""
         who = f"{self.username}@" if self.username else ""
-        return f"{'mqtts' if self.tls else 'mqtt'}://{who}{self.host}:{self.port}"
-
-
-def _port(p: str, broker: str) -> int:
-    try:
-        v = int(p)
-    except ValueError:
-        raise InputError(f"port {p!r} of broker {broker!r} is not a number",
-                         field="broker") from None
-    if not 0 < v < 65536:
-        raise InputError(f"port {v} out of range", field="broker")
-    return v
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        if self.transport == "websockets":
+            return f"{'wss' if self.tls else 'ws'}://{who}{host}:{self.port}{self.ws_path}"
+        return f"{'mqtts' if self.tls else 'mqtt'}://{who}{host}:{self.port}"
 
 
 def _system_cafile() -> str | None:
@@ -144,7 +163,10 @@ def make_client(cfg: BrokerConfig, client_id: str = "", *, clean_session: bool =
     from 0.5 s to 30 s)."""
 
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id,
-                    clean_session=clean_session, protocol=mqtt.MQTTv311)
+                    clean_session=clean_session, protocol=mqtt.MQTTv311,
+                    transport="websockets" if cfg.transport == "websockets" else "tcp")
+    if cfg.transport == "websockets":
+        c.ws_set_options(path=cfg.ws_path or "/mqtt")
     if cfg.username is not None:
         c.username_pw_set(cfg.username, cfg.password)
     if cfg.tls:
