@@ -442,10 +442,35 @@ def test_broker_urls_are_parsed_with_urlsplit():
 
     c = BrokerConfig.parse("mqtts://operator@broker.example:8884")
     assert (c.host, c.port, c.username, c.tls) == ("broker.example", 8884, "operator", True)
-    assert "operator@" in c.describe() and c.password is None or "pw" not in c.describe()
+    assert ("operator@" in c.describe() and c.password is None) or "pw" not in c.describe()
     w = BrokerConfig.parse("wss://broker.example/ws")
     assert (w.transport, w.port, w.ws_path, w.tls) == ("websockets", 443, "/ws", True)
     assert BrokerConfig.parse("[::1]:1884").describe() == "mqtt://[::1]:1884"
     for bad in ("http://h", "h:99999", "mqtt://u:secret@h", "mqtt://:1883"):
         with pytest.raises(InputError):
             BrokerConfig.parse(bad)
+
+
+def test_record_logs_json_lines_for_operations(broker, tmp_path):
+    """Under systemd or in a container (stderr not a terminal): one JSON object a line on
+    stderr, connection events and periodic counts, nothing on stdout but the summary."""
+    import json as _json
+    import os as _os
+
+    out = tmp_path / "c.jsonl"
+    env = {**_os.environ, "RTLS_EVAL_LOG_EVERY_S": "0.3"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rtls_eval", "record", "--broker", broker.address, "-t", "tags",
+         "-t", "ready/#", "-o", str(out), "--log-format", "json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    wait_ready(broker, [out])
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    so, se = proc.communicate(timeout=20)
+    assert proc.returncode == 0, se
+    events = [_json.loads(line) for line in se.decode().splitlines() if line.strip()]
+    kinds = [e.get("event") for e in events]
+    assert "connected" in kinds and "counts" in kinds
+    assert all({"time", "level", "logger", "message"} <= set(e) for e in events)
+    assert events[kinds.index("connected")]["broker"] == f"mqtt://{broker.address}"
+    assert b"recorded" in so

@@ -8,8 +8,11 @@ Exit codes: 0 success, 1 bad input or failed check, 2 usage error (typer).
 from __future__ import annotations
 
 import contextlib
+import enum
+import logging
 import sys
 from collections.abc import Callable, Iterator, Mapping
+from datetime import UTC, datetime
 from typing import Annotated, Any
 
 import pandas as pd
@@ -159,6 +162,63 @@ def print_tables(result: CampaignResult) -> None:
         if t6 is not None:
             out_console.print(rich_table(t6, "Table 6 — safety margins [m]", default=2,
                                          short=False))
+
+
+class LogLevel(enum.StrEnum):
+    """``--log-level`` of the run-time commands."""
+
+    debug = "debug"
+    info = "info"
+    warning = "warning"
+    error = "error"
+
+
+class LogFormat(enum.StrEnum):
+    """``--log-format``: one text line, or one JSON object, per event."""
+
+    text = "text"
+    json = "json"
+
+
+LogLevelOpt = Annotated[LogLevel | None, typer.Option(
+    "--log-level", help="Log connection events and a count line every minute on stderr at "
+                        "this level (default: info when stderr is not a terminal, e.g. "
+                        "under systemd or in a container; off under the live view).")]
+LogFormatOpt = Annotated[LogFormat, typer.Option(
+    "--log-format", help="text, or json (one object per line, for log collectors).")]
+
+#: Attributes every logging.LogRecord has (the rest are a message's extra fields).
+_RECORD_FIELDS = frozenset(vars(logging.makeLogRecord({}))) | {"message", "asctime"}
+
+
+class JsonLogFormatter(logging.Formatter):
+    """One JSON object per line: time (UTC, ISO 8601), level, logger, message, extras."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        doc: dict[str, Any] = {
+            "time": datetime.fromtimestamp(record.created, UTC).isoformat(
+                timespec="milliseconds"),
+            "level": record.levelname.lower(), "logger": record.name,
+            "message": record.getMessage()}
+        doc.update({k: v for k, v in vars(record).items() if k not in _RECORD_FIELDS})
+        return dumps(doc).decode().replace("\n", " ").strip()
+
+
+def setup_logging(level: LogLevel | None, fmt: LogFormat) -> bool:
+    """Send the ``rtls_eval`` loggers to stderr; returns whether logging is on (then the
+    live terminal view is off, so the two never interleave)."""
+    if level is None and err_console.is_terminal:
+        return False
+    lg = logging.getLogger("rtls_eval")
+    for h in list(lg.handlers):
+        lg.removeHandler(h)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonLogFormatter() if fmt is LogFormat.json else logging.Formatter(
+        "%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    lg.addHandler(handler)
+    lg.setLevel((level or LogLevel.info).value.upper())
+    lg.propagate = False
+    return True
 
 
 #: The ``--json`` option of every command that produces results.

@@ -11,7 +11,18 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from rtls_eval.cli._app import JsonOut, app, checked, emit_json, err_console, out_console
+from rtls_eval.cli._app import (
+    JsonOut,
+    LogFormat,
+    LogFormatOpt,
+    LogLevelOpt,
+    app,
+    checked,
+    emit_json,
+    err_console,
+    out_console,
+    setup_logging,
+)
 from rtls_eval.exceptions import InputError
 from rtls_eval.io.cv import CV_TOPICS
 from rtls_eval.io.meta import ReadMeta
@@ -99,6 +110,7 @@ def record(
     count: Annotated[int | None, typer.Option(min=1,
         help="Stop after N messages (a few in flight may follow).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live status.")] = False,
+    log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
     username: Username = None, password: Password = None, cafile: CaFile = None,
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
@@ -112,7 +124,7 @@ def record(
 
     old = signal.signal(signal.SIGTERM, on_term)
     try:
-        if quiet or not err_console.is_terminal:
+        if setup_logging(log_level, log_format) or quiet or not err_console.is_terminal:
             stats = rec.run(duration=duration)
         else:
             from rich.live import Live  # only for a live terminal view
@@ -148,8 +160,10 @@ def replay(
     = None,
     username: Username = None, password: Password = None, cafile: CaFile = None,
     cert: CertFile = None, key: KeyFile = None,
+    log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
 ) -> None:
     """Republish a capture with its original timing (or as fast as possible)."""
+    setup_logging(log_level, log_format)
     cfg = _cfg(broker, username, password, cafile, cert, key)
     st = mqtt.replay(capture, cfg, speed=mqtt.parse_speed(speed), topic_prefix=topic_prefix,
                      topic=topic, qos=qos, retain=retain, container=container)
@@ -250,6 +264,7 @@ def monitor(
         help="Keep a broker session (and its backlog) across reconnects.")] = False,
     client_id: Annotated[str, typer.Option(help="Client id.")] = "",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
+    log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
     username: Username = None, password: Password = None, cafile: CaFile = None,
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
@@ -269,7 +284,7 @@ def monitor(
         f"{m.hazard['static'][level]:.2f} m, mobile {m.hazard['mobile'][level]:.2f} m; "
         f"alerts on {alerts_topic}", highlight=False)
     try:
-        if quiet or not err_console.is_terminal:
+        if setup_logging(log_level, log_format) or quiet or not err_console.is_terminal:
             stats = mon.run(duration=duration)
         else:
             from rich.live import Live  # only for a live terminal view

@@ -33,7 +33,7 @@ import orjson
 
 from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import check_topic_filter, topic_matches
-from rtls_eval.live.mqtt import BrokerConfig, ConnectionStats, Subscriber
+from rtls_eval.live.mqtt import LOG_EVERY_S, BrokerConfig, ConnectionStats, Subscriber, logger
 from rtls_eval.safety import (
     HAZARD,
     NOMINAL,
@@ -348,6 +348,7 @@ class Monitor(Subscriber):
         self.start()
         t_end = None if duration is None else time.monotonic() + duration
         next_status = time.monotonic() + self.status_interval
+        last_log = time.monotonic()
         try:
             while not self.done.is_set():
                 now = time.monotonic()
@@ -361,6 +362,17 @@ class Monitor(Subscriber):
                 if time.monotonic() >= next_status:
                     next_status += self.status_interval
                     st = self.publish_status()
+                    if time.monotonic() - last_log >= LOG_EVERY_S:
+                        last_log = time.monotonic()
+                        logger.info("monitored %d UWB and %d CV messages (%d malformed); "
+                                 "%d alert(s), %d active hazard(s)", self.stats.uwb_messages,
+                                 self.stats.cv_messages, self.stats.malformed,
+                                 self.stats.alerts, len(st.get("active_hazards", [])),
+                                 extra={"event": "counts",
+                                        "uwb_messages": self.stats.uwb_messages,
+                                        "cv_messages": self.stats.cv_messages,
+                                        "malformed": self.stats.malformed,
+                                        "alerts": self.stats.alerts})
                     if on_status is not None:
                         on_status(st)
         except KeyboardInterrupt:

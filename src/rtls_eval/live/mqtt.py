@@ -19,6 +19,7 @@ Credentials are never written to the capture or to any log line.
 
 from __future__ import annotations
 
+import logging
 import os
 import socket
 import ssl
@@ -49,6 +50,13 @@ PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
 class BrokerError(RtlsEvalError):
     """The broker refused the connection (bad credentials, not authorised, TLS)."""
 
+
+#: The logger of the run-time commands (record, replay, monitor): connection events at INFO
+#: and WARNING, a count line every :data:`LOG_EVERY_S`.
+logger = logging.getLogger("rtls_eval.live")
+#: Seconds between the count lines of a running recorder, replay or monitor (environment
+#: variable ``RTLS_EVAL_LOG_EVERY_S`` to change it).
+LOG_EVERY_S = float(os.environ.get("RTLS_EVAL_LOG_EVERY_S", "60"))
 
 #: Broker URL schemes and their default ports.
 SCHEMES: dict[str, int] = {"mqtt": 1883, "mqtts": 8883, "ws": 80, "wss": 443}
@@ -274,6 +282,11 @@ class Subscriber:
         self.stats.connects += 1
         self.stats.connected = True
         self.stats.last_error = None
+        logger.info("connected to %s (%s)", self.cfg.describe(),
+                 "first connection" if self.stats.connects == 1 else
+                 f"reconnect {self.stats.connects - 1}",
+                 extra={"event": "connected", "broker": self.cfg.describe(),
+                        "connects": self.stats.connects})
         self.stats.session_present = bool(getattr(flags, "session_present", False))
         client.subscribe(self.subscriptions)
 
@@ -281,11 +294,16 @@ class Subscriber:
         # paho retries without saying why: find out once per failure streak
         if self.stats.connected or not (self.stats.last_error or "").startswith("cannot"):
             self.stats.last_error = f"cannot connect: {probe(self.cfg)}"
+            logger.warning("%s: %s; retrying", self.cfg.describe(), self.stats.last_error,
+                        extra={"event": "connect_failed", "broker": self.cfg.describe()})
 
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, rc: Any,
                        properties: Any = None) -> None:
         if self.stats.connected:
             self.stats.disconnects += 1
+            logger.warning("disconnected from %s: %s", self.cfg.describe(), rc,
+                        extra={"event": "disconnected", "broker": self.cfg.describe(),
+                               "reason": str(rc)})
         self.stats.connected = False
         if rc.is_failure and not (self.stats.last_error or "").startswith("broker refused"):
             self.stats.last_error = f"connection lost: {rc}"  # a refusal's reason is kept
@@ -365,6 +383,8 @@ class Recorder(Subscriber):
         self._lock = threading.Lock()
         self._fd = -1
         self._last_sync = time.monotonic()
+        self._last_log = time.monotonic()
+        self._logged = 0
         super().__init__(cfg, self.client_id, [(t, qos) for t in self.topics],
                          clean_session=clean_session, thread_name="rtls-eval-record")
 
@@ -399,8 +419,17 @@ class Recorder(Subscriber):
         self._start_network()
 
     def tick(self) -> None:
-        """Periodic work of the controlling thread: ``fsync`` every ``fsync_interval``."""
+        """Periodic work of the controlling thread: ``fsync`` every ``fsync_interval``, a
+        count line in the log every :data:`LOG_EVERY_S`."""
         now = time.monotonic()
+        if now - self._last_log >= LOG_EVERY_S:
+            s = self.stats
+            rate = (s.messages - self._logged) / (now - self._last_log)
+            logger.info("recorded %d messages (%.0f msg/s over the last minute) to %s; "
+                     "reconnects %d", s.messages, rate, self.out, s.reconnects,
+                     extra={"event": "counts", "messages": s.messages, "rate_per_s": rate,
+                            "reconnects": s.reconnects, "connected": s.connected})
+            self._last_log, self._logged = now, s.messages
         if self.fsync_interval > 0 and now - self._last_sync >= self.fsync_interval:
             # Not under the lock: the network thread keeps writing while the disk syncs
             # (the descriptor is only closed by stop(), in this same thread).
@@ -566,6 +595,9 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         if not connected.wait(connect_timeout) or refused:
             why = refused[0] if refused else f"no connection within {connect_timeout:g} s"
             raise BrokerError(f"{cfg.describe()}: {why}")
+        logger.info("connected to %s; replaying %s", cfg.describe(), path,
+                 extra={"event": "connected", "broker": cfg.describe()})
+        last_log = time.monotonic()
         for m in guarded(iter_messages(path, container=container, log=log), path):
             if n == 0 and m.payload is None and m.topic is None:
                 raise InputError("not a capture: the first payload is not JSON (a capture "
@@ -591,6 +623,10 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
             n += 1
             if on_progress is not None and n % 1000 == 0:
                 on_progress(n)
+            if n % 1000 == 0 and time.monotonic() - last_log >= LOG_EVERY_S:
+                last_log = time.monotonic()
+                logger.info("replayed %d messages, %d acknowledged", n, acked[0],
+                         extra={"event": "counts", "messages": n, "acknowledged": acked[0]})
         # Wait until every publish is acknowledged (paho resends after reconnects).
         seen, t_seen = acked[0], time.monotonic()
         while acked[0] < n:
