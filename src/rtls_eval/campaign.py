@@ -537,3 +537,62 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
         length_unit=c.unit(t.get("length_unit", "m"), LENGTH_UNITS, f"{key}.length_unit"),
         offset_s=c.num(t.get("offset_s", 0.0), f"{key}.offset_s"),
     )
+
+
+def manifest_schema() -> dict[str, Any]:
+    """JSON Schema of a campaign manifest (TOML, as parsed), built from the keys this
+    loader accepts, so the two cannot drift. The loader checks more than the schema can
+    (files exist, names are known, units): the schema is for editors and CI."""
+    formats = sorted(READERS)
+    units = {"time_unit": {"enum": sorted(TIME_UNITS)},
+             "length_unit": {"enum": sorted(LENGTH_UNITS)}}
+
+    def obj(keys: set[str] | frozenset[str], required: tuple[str, ...] = (),
+            props: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        p = {k: (props or {}).get(k, {}) for k in sorted(keys)}
+        for k, v in units.items():
+            if k in p and not p[k]:
+                p[k] = v
+        return {"type": "object", "properties": p, "required": list(required),
+                "additionalProperties": False}
+
+    window = obj(_WINDOW_KEYS, ("t_start_s", "t_end_s"),
+                 {"t_start_s": {"type": "number"}, "t_end_s": {"type": "number"}})
+    common = {"name": {"type": "string", "minLength": 1}, "label": {"type": "string"},
+              "source": {"type": "string"}, "window": window,
+              "min_error_m": {"type": "number", "exclusiveMinimum": 0},
+              "max_gap_s": {"type": "number", "exclusiveMinimum": 0}}
+    source = {"type": "object", "required": ["system", "format", "path"],
+              "properties": {"system": {"type": "string"}, "format": {"enum": formats},
+                             "path": {"type": "string"}, "offset_s": {"type": "number"},
+                             "ids": {"type": "array", "items": {"type": "string"}},
+                             **units},
+              "propertyNames": {"enum": sorted(_SOURCE_KEYS | _all_reader_options())}}
+    route = {"oneOf": [{"type": "string"}, obj(_ROUTE_KEYS)]}
+    reference = {"oneOf": [{"type": "string"}, obj(_REFERENCE_KEYS, ("path",))]}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": "https://rtls-eval.example/schemas/campaign-1.json",
+        "title": "rtls-eval campaign manifest (campaign.toml)",
+        "type": "object",
+        "required": ["ground_truth", "sources"],
+        "additionalProperties": False,
+        "properties": {
+            "campaign": obj(_CAMPAIGN_KEYS, (), {"name": {"type": "string"},
+                                                 "site_extent_m": {"type": "number"}}),
+            "ground_truth": obj(_GT_KEYS, ("points",), {"points": {"type": "string"}}),
+            "sources": {"type": "object", "minProperties": 1,
+                        "additionalProperties": source},
+            "static": {"type": "array", "items": obj(_STATIC_KEYS, ("name", "source",
+                                                                    "windows"), common)},
+            "mobile": {"type": "array", "items": obj(
+                _MOBILE_KEYS, ("name", "source"),
+                {**common, "route": route, "reference": reference})},
+            "delta": {"type": "array", "items": obj(_DELTA_KEYS, ("name", "a", "b"), common)},
+            "safety": obj(_SAFETY_KEYS, (), {k: {"type": "string"} for k in _SAFETY_KEYS}),
+            "cameras": obj(_CAMERAS_KEYS, (), {
+                "declared": {"type": "array", "items": {"type": "string"}},
+                "regions": {"type": "array", "items": {"type": "object"}},
+                "thresholds": obj(_THRESHOLD_KEYS), "frame_s": {"type": "number"}}),
+        },
+    }

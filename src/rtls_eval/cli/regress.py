@@ -1,4 +1,5 @@
-"""``rtls-eval reproduce`` and ``rtls-eval regress``: the papers' numbers and CI checks."""
+"""``rtls-eval reproduce``, ``regress`` and ``schema``: the papers' numbers, CI checks and
+the contracts' JSON Schemas."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from rtls_eval.cli._app import (
 from rtls_eval.data import BUNDLED_REFERENCES
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import atomic_write
+from rtls_eval.output.schemas import SchemaName, json_schema
 from rtls_eval.output.writers import dumps
 
 
@@ -130,3 +132,11 @@ def regress(
         err_console.print(f"[red]regression:[/] {len(rep.failed)} cell(s) outside tolerance",
                           highlight=False)
         raise typer.Exit(1)
+
+
+@app.command()
+def schema(
+    name: Annotated[SchemaName, typer.Argument(help="results, models or campaign.")],
+) -> None:
+    """Print the JSON Schema of results.json, models.json or a campaign manifest."""
+    emit_json(json_schema(name))

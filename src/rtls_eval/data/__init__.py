@@ -5,7 +5,8 @@ finds them:
 
 - ``sample/`` — the bundled sample campaign (``rtls-eval fit`` with no manifest);
 - ``reference/<name>.json`` — the papers' published numbers and a frozen run of the sample,
-  the references of ``rtls-eval regress`` (see :data:`BUNDLED_REFERENCES`).
+  the references of ``rtls-eval regress`` (see :data:`BUNDLED_REFERENCES`);
+- ``schemas/`` — the JSON Schemas of results.json and models.json.
 """
 
 from __future__ import annotations
@@ -30,6 +31,15 @@ def _dir(name: str) -> Path:
         raise InputError(f"bundled data folder {name!r} not found in the installed package",
                          path=str(root))
     return path
+
+
+def data_file(relative: str) -> Path:
+    """A file of the package data (``schemas/results.schema.json``, ...)."""
+    p = _dir(relative.split("/", 1)[0]) / relative.split("/", 1)[1]
+    if not p.is_file():
+        raise InputError(f"bundled file {relative!r} not found in the installed package",
+                         path=str(p))
+    return p
 
 
 def sample_dir() -> Path:
