@@ -81,6 +81,8 @@ class Region:
         ``{camera = "cam1", ellipse = {centre = [x, y], semi_axes = [a, b], angle_deg = 0}}``.
         """
         allowed = {"camera", "polygon", "ellipse"}
+        if not isinstance(t, Mapping):
+            raise InputError("a region is a table {camera = ..., polygon = [...]}", field=key)
         unknown = sorted(set(t) - allowed)
         if unknown:
             raise InputError(f"unknown key {unknown[0]!r}; allowed: {', '.join(sorted(allowed))}",
@@ -91,7 +93,10 @@ class Region:
         if ("polygon" in t) == ("ellipse" in t):
             raise InputError("a region needs exactly one of polygon or ellipse", field=key)
         if "polygon" in t:
-            poly = np.asarray(t["polygon"], dtype="float64")
+            try:
+                poly = np.asarray(t["polygon"], dtype="float64")
+            except (TypeError, ValueError):
+                poly = np.empty((0, 0))
             if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
                 raise InputError("polygon must be a list of at least 3 [x, y] vertices",
                                  field=f"{key}.polygon")

@@ -465,7 +465,10 @@ def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
                         for i, r in enumerate(regs))
     except InputError as exc:
         raise c.err(exc.detail, exc.field or "cameras.regions") from None
-    declared = tuple(str(x) for x in t.get("declared", sorted({r.camera for r in regions})))
+    raw_declared = t.get("declared", sorted({r.camera for r in regions}))
+    if not isinstance(raw_declared, list):
+        raise c.err("expected a list of camera names", "cameras.declared")
+    declared = tuple(str(x) for x in raw_declared)
     for r in regions:
         if declared and r.camera not in declared:
             raise c.err(f"region of camera {r.camera!r}, which is not declared "
