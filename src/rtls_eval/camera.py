@@ -37,7 +37,7 @@ import orjson
 import pandas as pd
 
 from rtls_eval.align import take_rows
-from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import read_bytes
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 
@@ -85,7 +85,8 @@ class Region:
             raise InputError("a region is a table {camera = ..., polygon = [...]}", field=key)
         unknown = sorted(set(t) - allowed)
         if unknown:
-            raise InputError(f"unknown key {unknown[0]!r}; allowed: {', '.join(sorted(allowed))}",
+            raise InputError(f"unknown key {quote(unknown[0])}; allowed: "
+                             f"{', '.join(sorted(allowed))}",
                              field=f"{key}.{unknown[0]}")
         if "camera" not in t:
             raise InputError("a region needs a camera", field=f"{key}.camera")
@@ -168,7 +169,7 @@ class Thresholds:
 
     def __post_init__(self) -> None:
         if self.rule not in ("pseudocode", "prose"):
-            raise InputError(f"unknown Algorithm 1 rule {self.rule!r}; allowed: pseudocode, "
+            raise InputError(f"unknown Algorithm 1 rule {quote(self.rule)}; allowed: pseudocode, "
                              "prose", field="rule")
 
 
@@ -322,11 +323,11 @@ def calibrate(
     if cameras is not None:
         unknown = [c for c in cams if c not in set(cameras)]
         if unknown:
-            raise InputError(f"detections from camera {unknown[0]!r}, which is not declared "
+            raise InputError(f"detections from camera {quote(unknown[0])}, which is not declared "
                              f"(declared: {', '.join(cameras)})", field="camera")
     stats = per_camera_stats(errors)
     for cam in sorted({r.camera for r in regions} - set(cams)):
-        warnings.warn(f"confidence region of camera {cam!r}, which has no samples",
+        warnings.warn(f"confidence region of camera {quote(cam)}, which has no samples",
                       InputWarning, stacklevel=2)
     xy = points[["x_m", "y_m"]].to_numpy()
     if regions:
@@ -394,7 +395,7 @@ def fuse(
     if declared:
         unknown = sorted(set(cam_names) - declared)
         if unknown:
-            raise InputError(f"detections from camera {unknown[0]!r}, which the calibration "
+            raise InputError(f"detections from camera {quote(unknown[0])}, which the calibration "
                              f"does not declare ({', '.join(sorted(declared))})",
                              field="camera")
     xy = detections[["x_m", "y_m"]].to_numpy()

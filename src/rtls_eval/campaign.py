@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from rtls_eval.camera import Region, Thresholds
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
@@ -191,24 +191,25 @@ class _Ctx:
         unknown = sorted(set(table) - allowed)
         if unknown:
             raise self.err(
-                f"unknown key {unknown[0]!r} in [{key}]; allowed: {', '.join(sorted(allowed))}",
+                f"unknown key {quote(unknown[0])} in [{key}]; allowed: "
+                f"{', '.join(sorted(allowed))}",
                 f"{key}.{unknown[0]}",
             )
         return table
 
     def need(self, table: Mapping[str, Any], name: str, key: str) -> Any:
         if name not in table:
-            raise self.err(f"missing required key {name!r} in [{key}]", f"{key}.{name}")
+            raise self.err(f"missing required key {quote(name)} in [{key}]", f"{key}.{name}")
         return table[name]
 
     def str_(self, v: Any, key: str) -> str:
         if not isinstance(v, str) or not v:
-            raise self.err(f"expected a non-empty string, got {v!r}", key)
+            raise self.err(f"expected a non-empty string, got {quote(v)}", key)
         return v
 
     def num(self, v: Any, key: str) -> float:
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.err(f"expected a number, got {v!r}", key)
+            raise self.err(f"expected a number, got {quote(v)}", key)
         return float(v)
 
     def file(self, v: Any, key: str) -> Path:
@@ -219,7 +220,7 @@ class _Ctx:
 
     def unit(self, v: Any, allowed: Mapping[str, float], key: str) -> str:
         if v not in allowed:
-            raise self.err(f"unknown unit {v!r}; allowed: {', '.join(allowed)}", key)
+            raise self.err(f"unknown unit {quote(v)}; allowed: {', '.join(allowed)}", key)
         return str(v)
 
     def columns(self, v: Any, key: str) -> dict[str, str] | None:
@@ -318,7 +319,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             cal_key, cal = "cameras", cams
             opts.pop("cameras", None)
         elif cams is not None and "cameras" not in spec.options:
-            raise c.err(f"format {fmt!r} does not filter cameras: 'cameras' must name a "
+            raise c.err(f"format {quote(fmt)} does not filter cameras: 'cameras' must name a "
                         "calibration file", f"{key}.cameras")
         for k in ("tags", "cameras", "topics"):
             if k in opts:
@@ -359,7 +360,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
     def src(v: Any, key: str) -> str:
         sname = c.str_(v, key)
         if sname not in sources:
-            raise c.err(f"unknown source {sname!r}; defined: {', '.join(sources)}", key)
+            raise c.err(f"unknown source {quote(sname)}; defined: {', '.join(sources)}", key)
         return sname
 
     def items(kind: str) -> list[Mapping[str, Any]]:
@@ -413,7 +414,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         for side in ("a", "b"):
             v = c.str_(c.need(t, side, key), f"{key}.{side}")
             if v not in names_so_far:
-                raise c.err(f"unknown configuration {v!r}; static/mobile configurations: "
+                raise c.err(f"unknown configuration {quote(v)}; static/mobile configurations: "
                             f"{', '.join(names_so_far)}", f"{key}.{side}")
             ab.append(v)
         delta.append(DeltaSpec(
@@ -431,7 +432,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
     safety = dict(c.keys(doc.get("safety", {}), _SAFETY_KEYS, "safety"))
     for k, v in safety.items():
         if c.str_(v, f"safety.{k}") not in seen:
-            raise c.err(f"unknown configuration {v!r}", f"safety.{k}")
+            raise c.err(f"unknown configuration {quote(v)}", f"safety.{k}")
     return Campaign(
         name=name, path=path, points_path=points_path,
         points_columns=c.columns(gt.get("columns"), "ground_truth.columns"),
@@ -446,7 +447,7 @@ def _unique(c: _Ctx, names: list[str]) -> set[str]:
     seen: set[str] = set()
     for nm in names:
         if nm in seen:
-            raise c.err(f"configuration name {nm!r} used twice; names must be unique "
+            raise c.err(f"configuration name {quote(nm)} used twice; names must be unique "
                         "(use 'label' for the table heading)", "name")
         seen.add(nm)
     return seen
@@ -471,7 +472,7 @@ def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
     declared = tuple(str(x) for x in raw_declared)
     for r in regions:
         if declared and r.camera not in declared:
-            raise c.err(f"region of camera {r.camera!r}, which is not declared "
+            raise c.err(f"region of camera {quote(r.camera)}, which is not declared "
                         f"({', '.join(declared)})", "cameras.regions")
     th = dict(c.keys(t.get("thresholds", {}), _THRESHOLD_KEYS, "cameras.thresholds"))
     try:
@@ -495,7 +496,7 @@ def _source_paths(c: _Ctx, v: Any, key: str, fmt: str) -> tuple[Path, ...]:
         matches = sorted(Path(p).resolve() for p in glob.glob(pattern, recursive=True)
                          if Path(p).is_file())
         if not matches:
-            raise c.err(f"no file matches {raw!r} (relative to {c.base})", key)
+            raise c.err(f"no file matches {quote(raw)} (relative to {c.base})", key)
         return tuple(matches)
     return (c.file(raw, key),)
 
@@ -532,7 +533,8 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
     t = c.keys(v, _REFERENCE_KEYS, key)
     fmt = t.get("format", "csv")
     if fmt not in ("csv", "parquet"):
-        raise c.err(f"unknown reference format {fmt!r}; allowed: csv, parquet", f"{key}.format")
+        raise c.err(f"unknown reference format {quote(fmt)}; allowed: csv, parquet",
+                    f"{key}.format")
     return ReferenceSpec(
         path=c.file(c.need(t, "path", key), f"{key}.path"),
         columns=c.columns(t.get("columns"), f"{key}.columns"),

@@ -61,7 +61,7 @@ def load_reference(path: str | Path) -> dict[str, Any]:
     except orjson.JSONDecodeError as exc:
         raise InputError(f"not JSON: {exc}", path=p) from None
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA or "cells" not in doc:
-        raise InputError(f"not a reference file (schema {SCHEMA!r} with cells)", path=p)
+        raise InputError(f"not a reference file (schema {quote(SCHEMA)} with cells)", path=p)
     if not doc["cells"]:
         raise InputError("the reference has no cells: nothing would be checked", path=p,
                          field="cells")
@@ -70,13 +70,13 @@ def load_reference(path: str | Path) -> dict[str, Any]:
             raise InputError(f"cell {i} lacks id or value", path=p, field=f"cells[{i}]")
         v = c["value"]
         if v is None or not isinstance(v, int | float | str | bool):
-            raise InputError(f"cell {c['id']!r}: the reference value {quote(v)} is neither a "
+            raise InputError(f"cell {quote(c['id'])}: the reference value {quote(v)} is neither a "
                              "number nor a text", path=p, field=f"cells[{i}].value")
         tol = c.get("tolerance")
         if c.get("path") is not None and (not isinstance(tol, dict) or not set(tol) & {
                 "abs", "rel", "printed", "sign"}):
-            raise InputError(f"cell {c['id']!r} has a path but no tolerance (abs, rel, printed "
-                             "or sign)", path=p, field=f"cells[{i}].tolerance")
+            raise InputError(f"cell {quote(c['id'])} has a path but no tolerance (abs, rel, "
+                             "printed or sign)", path=p, field=f"cells[{i}].tolerance")
     return doc
 
 
@@ -112,7 +112,7 @@ def parse_tolerance(text: str) -> dict[str, float]:
             raise ValueError
         return {kind: float(value)}
     except ValueError:
-        raise InputError(f"tolerance {text!r}: expected abs=X, rel=X or printed=X",
+        raise InputError(f"tolerance {quote(text)}: expected abs=X, rel=X or printed=X",
                          field="--tolerance") from None
 
 
@@ -189,7 +189,7 @@ class RegressionReport:
                            skipped=str(sum(c.status == "not compared" for c in self.cells)))
         for c in self.cells:
             case = ET.SubElement(suite, "testcase", classname=self.title or name, name=c.id)
-            detail = (f"reference {c.reference!r} {c.unit}, measured {c.measured!r}, "
+            detail = (f"reference {quote(c.reference)} {c.unit}, measured {quote(c.measured)}, "
                       f"tolerance {c.tolerance}" + (f"; {c.note}" if c.note else ""))
             if c.status in ("FAIL", "missing"):
                 ET.SubElement(case, "failure", message=c.status, type=c.status).text = detail

@@ -28,7 +28,7 @@ from rtls_eval.align import (
 )
 from rtls_eval.camera import Calibration, fuse
 from rtls_eval.campaign import Campaign, MobileSpec
-from rtls_eval.exceptions import AlignmentError, InputError, InputWarning
+from rtls_eval.exceptions import AlignmentError, InputError, InputWarning, quote
 from rtls_eval.io.groundtruth import (
     check_points_known,
     read_points,
@@ -172,12 +172,12 @@ def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
     """The GT route of a mobile configuration (file of passage times or constant speed)."""
     r = mo.route
     if r is None:
-        raise InputError(f"configuration {mo.name!r} has no route", field=f"{mo.name}.route")
+        raise InputError(f"configuration {quote(mo.name)} has no route", field=f"{mo.name}.route")
     if r.path is not None:
         return read_route(r.path, points, time_unit=r.time_unit, t_start_s=r.t_start_s,
                           t_end_s=r.t_end_s)
     if r.points is None or r.t_start_s is None or r.t_end_s is None:
-        raise InputError(f"configuration {mo.name!r}: a constant-speed route needs points, "
+        raise InputError(f"configuration {quote(mo.name)}: a constant-speed route needs points, "
                          "t_start_s and t_end_s", field=f"{mo.name}.route")
     check_points_known(list(r.points), points, path="manifest", field=f"{mo.name}.route.points")
     f = time_factor(r.time_unit)
@@ -219,12 +219,12 @@ def make_plan(camp: Campaign) -> Plan:
     deltas = []
     for de in camp.delta:
         if de.a == de.b:
-            raise InputError(f"delta {de.name!r} compares {de.a!r} with itself; a and b name "
-                             "the CV and the UWB configuration", path=camp.path,
+            raise InputError(f"delta {quote(de.name)} compares {quote(de.a)} with itself; a and "
+                             "b name the CV and the UWB configuration", path=camp.path,
                              field=f"{de.name}.b")
         ka, kb = kinds[de.a], kinds[de.b]
         if ka != kb:
-            raise InputError(f"delta {de.name!r} pairs a {ka} and a {kb} configuration; both "
+            raise InputError(f"delta {quote(de.name)} pairs a {ka} and a {kb} configuration; both "
                              "must be static or both mobile", path=camp.path,
                              field=f"{de.name}.b")
         deltas.append(DeltaPlan(name=de.name, label=de.label, a=de.a, b=de.b, scenario=ka,
@@ -285,14 +285,14 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     df, excl = select_samples(df, src.ids, cfg.window)
     if cfg.kind == "static":
         if cfg.windows is None:
-            raise InputError(f"static configuration {cfg.name!r} has no windows")
+            raise InputError(f"static configuration {quote(cfg.name)} has no windows")
         df, e = align_static(df, cfg.windows, cfg.points)
     elif cfg.route is not None:
         df, e = align_route(df, cfg.route, cfg.points)
     elif cfg.trajectory is not None:
         df, e = align_trajectory(df, cfg.trajectory, cfg.max_gap_s, cfg.points)
     else:
-        raise InputError(f"mobile configuration {cfg.name!r} has neither route nor reference")
+        raise InputError(f"mobile configuration {quote(cfg.name)} has neither route nor reference")
     return add_errors(df), add_counts(excl, e)
 
 
@@ -309,8 +309,9 @@ def pick_id(df: pd.DataFrame, want: str | None, delta: str, side: str) -> pd.Dat
         return df[df["id"] == want]
     if df["id"].nunique() > 1 and bool(df["t_s"].duplicated().any()):
         ids = ", ".join(map(str, df["id"].unique()[:10]))
-        raise InputError(f"configuration {delta!r} has several ids at the same time; the delta "
-                         f"needs one person: set {side}_id in the [[delta]] table (ids: {ids})",
+        raise InputError(f"configuration {quote(delta)} has several ids at the same time; "
+                         f"the delta needs one person: set {side}_id in the [[delta]] table "
+                         f"(ids: {ids})",
                          field=f"delta.{side}_id")
     return df
 
@@ -328,7 +329,7 @@ def no_sample_error(name: str, excluded: Mapping[str, int], *,
     why = ", ".join(f"{k}={v}" for k, v in excluded.items())
     src = f" of {source}" if source else ""
     if not excluded or not any(excluded.values()):
-        return AlignmentError(f"configuration {name!r} has no usable sample: the source{src} "
+        return AlignmentError(f"configuration {quote(name)} has no usable sample: the source{src} "
                               "holds no position")
     top = max(excluded, key=lambda k: excluded[k])
     if top == "other_id":
@@ -341,7 +342,7 @@ def no_sample_error(name: str, excluded: Mapping[str, int], *,
     else:
         hint = (f"the reader could use no record{src} ({top}); is the format or the "
                 "column mapping right?")
-    return AlignmentError(f"configuration {name!r} has no usable sample ({why}); {hint}")
+    return AlignmentError(f"configuration {quote(name)} has no usable sample ({why}); {hint}")
 
 
 def warn_extent(name: str, stats: SummaryStats, extent_m: float, n_beyond: int = 0) -> None:
@@ -350,13 +351,13 @@ def warn_extent(name: str, stats: SummaryStats, extent_m: float, n_beyond: int =
     """
     if stats.median > extent_m:
         warnings.warn(
-            f"configuration {name!r}: median error {stats.median:.3g} m exceeds the site's "
+            f"configuration {quote(name)}: median error {stats.median:.3g} m exceeds the site's "
             f"extent ({extent_m:.3g} m); is a length_unit wrong (mm data declared as m?)",
             InputWarning, stacklevel=3,
         )
     elif n_beyond:
         warnings.warn(
-            f"configuration {name!r}: {n_beyond} error(s) exceed the site's extent "
+            f"configuration {quote(name)}: {n_beyond} error(s) exceed the site's extent "
             f"({extent_m:.3g} m; the largest {stats.max:.3g} m): impossible positions; the "
             "mean, std and RMSE are dominated by them (the median and percentiles are not)",
             InputWarning, stacklevel=3,

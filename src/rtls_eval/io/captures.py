@@ -207,7 +207,7 @@ def check_container(container: str | None, path: str | Path) -> str:
     if container is None or container == "auto":
         return detect_container(path)
     if container not in CONTAINERS:
-        raise InputError(f"unknown capture container {container!r}; allowed: auto, "
+        raise InputError(f"unknown capture container {quote(container)}; allowed: auto, "
                          f"{', '.join(CONTAINERS)}", path=path, field="container")
     return container
 
@@ -279,7 +279,7 @@ def _parse_jsonl(line: bytes, i: int, log: CaptureLog) -> Message | None:
         return None
     t_rx = env.get("t_rx")
     if t_rx is not None and not isinstance(t_rx, int | float):
-        log.bad("malformed_line", i, f"t_rx {t_rx!r} is not a number", field="t_rx")
+        log.bad("malformed_line", i, f"t_rx {quote(t_rx)} is not a number", field="t_rx")
         return None
     payload = env["payload"]
     raw: bytes | None = None

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.align import Route, xy_of
-from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.io.tabular import numeric, read_table, resolve_columns, row_label, times_to_seconds
 from rtls_eval.schema import length_factor, require_columns, time_factor
 
@@ -61,7 +61,7 @@ def read_points(
     dup = out["point"].duplicated(keep="first").to_numpy()
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
-        raise InputError(f"point {out['point'].iloc[i]!r} defined twice", path=path,
+        raise InputError(f"point {quote(out['point'].iloc[i])} defined twice", path=path,
                          line=row_label(path, i), field=cmap["point"])
     if out.empty:
         raise InputError("no ground-truth points", path=path)
@@ -76,7 +76,7 @@ def check_points_known(
     for i, name in enumerate(names):
         if name not in known:
             raise InputError(
-                f"point {name!r} is not in the ground-truth points file "
+                f"point {quote(name)} is not in the ground-truth points file "
                 f"(known: {', '.join(sorted(known))})",
                 path=path,
                 line=row_label(path, i),
@@ -234,7 +234,7 @@ def read_trajectory(
     if same.size:
         a, b = out.index[order[same[0]]], out.index[order[same[0] + 1]]
         raise InputError(
-            f"two reference positions at one time t={ts[same[0]]!r} s (lines "
+            f"two reference positions at one time t={quote(ts[same[0]])} s (lines "
             f"{row_label(path, int(a))} and {row_label(path, int(b))}); a trajectory must be a "
             "function of time",
             path=path, line=row_label(path, int(b)), field=cmap["t_s"],

@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.json as pj
 
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.io.captures import (
     Block,
     CaptureLog,
@@ -165,7 +165,7 @@ def _slow_block(msgs: Iterator[Message], flat: pa.Schema, slow: SlowFn, log: Cap
         counts[key] = counts.get(key, 0) + 1
         if topics is not None and m.topic is not None and not any(
                 topic_matches(p, m.topic) for p in topics):
-            log.bad("other_topic", m.line or None, f"topic {m.topic!r} is not read",
+            log.bad("other_topic", m.line or None, f"topic {quote(m.topic)} is not read",
                     field="topic")
             continue
         for rec in slow(m, log):

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.tabular import numeric, read_table
@@ -93,7 +93,7 @@ def read_range_info(path: str | Path) -> tuple[pd.DataFrame, dict[str, int]]:
         v = pd.to_numeric(df[col], errors="coerce")
         bad = np.flatnonzero(v.isna().to_numpy())
         if bad.size:
-            raise InputError(f"non-numeric value {df[col].iloc[bad[0]]!r}", path=p,
+            raise InputError(f"non-numeric value {quote(df[col].iloc[bad[0]])}", path=p,
                              line=lines[bad[0]], field=col)
         out[col] = v.to_numpy()
     res = pd.DataFrame({
@@ -243,10 +243,10 @@ def parse_anchor_ids(text: str) -> tuple[int, int, int]:
     try:
         ids = tuple(int(x) for x in text.split(","))
     except ValueError:
-        raise InputError(f"--anchor-ids takes three integers, got {text!r}",
+        raise InputError(f"--anchor-ids takes three integers, got {quote(text)}",
                          field="--anchor-ids") from None
     if len(ids) != 3:
-        raise InputError(f"--anchor-ids takes three ids, got {text!r}", field="--anchor-ids")
+        raise InputError(f"--anchor-ids takes three ids, got {quote(text)}", field="--anchor-ids")
     return ids[0], ids[1], ids[2]
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import pandas as pd
 
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io.meta import ReadMeta
 
@@ -73,7 +73,7 @@ def get_reader(name: str, *, path: str | None = None, key: str = "format") -> Re
         return READERS[name]
     except KeyError:
         raise InputError(
-            f"unknown format {name!r}; allowed: {', '.join(sorted(READERS))}",
+            f"unknown format {quote(name)}; allowed: {', '.join(sorted(READERS))}",
             path=path,
             field=key,
         ) from None

@@ -21,7 +21,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import read_bytes
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
@@ -43,7 +43,7 @@ def load_log(store: Path) -> dict[str, Any]:
         return {"schema": STORE_SCHEMA, "sources": {}}
     doc: dict[str, Any] = orjson.loads(read_bytes(p))
     if doc.get("schema") != STORE_SCHEMA:
-        raise InputError(f"not an rtls-eval store (schema {doc.get('schema')!r})", path=p,
+        raise InputError(f"not an rtls-eval store (schema {quote(doc.get('schema'))})", path=p,
                          field="schema")
     return doc
 

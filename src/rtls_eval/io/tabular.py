@@ -124,7 +124,7 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
         if isinstance(s.dtype, pd.DatetimeTZDtype):
             s = s.dt.tz_convert("UTC").dt.tz_localize(None)
         else:
-            warnings.warn(f"{path}: column {column!r} holds date-times without a time zone; "
+            warnings.warn(f"{path}: column {quote(column)} holds date-times without a time zone; "
                           "read as UTC", InputWarning, stacklevel=3)
         ns = s.to_numpy(dtype="datetime64[ns]")
         nat = np.isnat(ns)
@@ -192,7 +192,7 @@ def resolve_columns(
         unknown = [k for k in columns if k not in mappable]
         if unknown:
             raise InputError(
-                f"column map names unknown canonical column {unknown[0]!r}; "
+                f"column map names unknown canonical column {quote(unknown[0])}; "
                 f"allowed: {', '.join(mappable)}",
                 path=path,
                 field=f"columns.{unknown[0]}",
@@ -213,7 +213,7 @@ def resolve_columns(
     for canon, col in cmap.items():
         if col not in raw.columns:
             raise InputError(
-                f"column {col!r} (mapped to {canon}) is not in the file; file columns: "
+                f"column {quote(col)} (mapped to {canon}) is not in the file; file columns: "
                 f"{', '.join(map(str, raw.columns))}",
                 path=path, field=col,
             )

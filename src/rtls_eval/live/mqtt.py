@@ -122,7 +122,7 @@ class BrokerConfig:
         u = urlsplit(text if "://" in text else f"mqtt://{text}")
         scheme = {"tcp": "mqtt", "ssl": "mqtts"}.get(u.scheme, u.scheme)
         if scheme not in SCHEMES:
-            raise InputError(f"unknown broker scheme {u.scheme!r}; use "
+            raise InputError(f"unknown broker scheme {quote(u.scheme)}; use "
                              f"{', '.join(s + '://' for s in SCHEMES)}", field="broker")
         if u.password is not None:
             raise InputError("a password in the broker URL is not accepted: give "
@@ -231,7 +231,7 @@ def probe(cfg: BrokerConfig, timeout: float = 2.0) -> str:
     try:
         infos = socket.getaddrinfo(cfg.host, cfg.port, type=socket.SOCK_STREAM)
     except OSError as exc:
-        return f"cannot resolve host {cfg.host!r} ({exc.strerror or exc})"
+        return f"cannot resolve host {quote(cfg.host)} ({exc.strerror or exc})"
     last = "no address"
     for family, kind, proto, _, addr in infos:
         try:
@@ -523,7 +523,7 @@ def parse_speed(text: str) -> float | None:
     try:
         sp = float(text)
     except ValueError:
-        raise InputError(f"speed {text!r} is neither a number nor 'max'",
+        raise InputError(f"speed {quote(text)} is neither a number nor 'max'",
                          field="--speed") from None
     if not sp > 0:
         raise InputError("speed must be > 0", field="--speed")
