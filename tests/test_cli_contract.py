@@ -91,3 +91,37 @@ def test_help_keeps_units_and_completion_is_on(capsys):
     assert code == 0 and "[s]" in out
     code, out, _ = run(["--help"], capsys)
     assert "--install-completion" in out
+
+
+COMMANDS = [["fit"], ["report"], ["simulate"], ["record", "-t", "a", "-o", "c.jsonl"],
+            ["replay", "c.jsonl"], ["convert", "c.jsonl", "-o", "p.csv"],
+            ["monitor", "--margins", "r.json"], ["ingest", "m.toml", "--store", "s"],
+            ["cameras", "m.toml"], ["cameras", "calibrate", "m.toml"],
+            ["lgv", "simulate"], ["lgv", "evaluate"], ["lgv", "locate", "r.csv"],
+            ["reproduce"], ["regress", "r.json", "-r", "sample-campaign"],
+            ["schema", "results"]]
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c[:2]))
+def test_every_command_exits_2_on_a_usage_error(cmd, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run([*cmd, "--no-such-option"], capsys)
+    assert code == 2 and "No such option" in err and out == ""
+
+
+MISSING = [["fit", "missing.toml", "-q"], ["report", "missing.toml", "-q"],
+           ["replay", "missing.jsonl", "--broker", "127.0.0.1:1"],
+           ["convert", "missing.jsonl", "-o", "p.csv"],
+           ["monitor", "--margins", "missing.json", "--duration", "1", "-q"],
+           ["ingest", "missing.toml", "--store", "s"], ["cameras", "missing.toml"],
+           ["cameras", "calibrate", "missing.toml"], ["lgv", "evaluate", "missing.csv"],
+           ["lgv", "locate", "missing.csv"]]
+
+
+@pytest.mark.parametrize("cmd", MISSING, ids=lambda c: " ".join(c[:2]))
+def test_every_command_exits_1_naming_a_missing_input(cmd, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(cmd, capsys)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 1 and len(lines) == 1 and "missing" in lines[0], err
+    assert not (tmp_path / "p.csv").exists() and not (tmp_path / "s").exists()

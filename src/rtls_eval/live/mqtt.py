@@ -39,6 +39,7 @@ from rtls_eval.io.captures import (
     CaptureLog,
     Message,
     capture_line,
+    check_container,
     check_topic_filter,
     iter_messages,
 )
@@ -568,6 +569,7 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
     """
 
     log = CaptureLog(path, keep_raw=True)  # binary payloads are published as recorded
+    container = check_container(container, path)  # a missing or unknown file: before connecting
     client = make_client(cfg, client_id, clean_session=not client_id)
     connected = threading.Event()
     refused: list[str] = []
