@@ -32,6 +32,8 @@ def describe(exc: BaseException) -> str:
     """A short description of a file fault."""
     if isinstance(exc, EOFError):
         return "the file ends early (a truncated gzip or capture?)"
+    if isinstance(exc, FileNotFoundError):
+        return "file not found"
     if isinstance(exc, UnicodeDecodeError):
         return f"not text in the expected encoding ({exc.reason} at byte {exc.start})"
     if isinstance(exc, OSError):
@@ -48,7 +50,9 @@ def reading(path: str | Path) -> Iterator[None]:
         if isinstance(exc, InputError):
             raise
         where = getattr(exc, "filename", None) or path
-        raise InputError(f"cannot read: {describe(exc)}", path=where) from None
+        what = describe(exc)
+        raise InputError(what if what == "file not found" else f"cannot read: {what}",
+                         path=where) from None
 
 
 def _check_parent(target: Path) -> Path:

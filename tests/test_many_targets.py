@@ -1,0 +1,101 @@
+"""Several targets (issue 16): several tags against one reference are refused unless chosen
+(``ids``) or pooled on purpose (``pool_ids``); per-id statistics are reported."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import rtls_eval
+from conftest import run_cli
+from rtls_eval.exceptions import InputError
+
+T0 = 1_700_000_000.0
+OFFSETS = {"tag0": 0.10, "tag1": 0.20, "tag2": 0.30}  # metres along y: the exact errors
+
+MANIFEST = '''\
+[campaign]
+name = "trolley"
+
+[ground_truth]
+points = "points.csv"
+
+[sources.uwb]
+system = "uwb"
+format = "csv"
+path = "tags.csv"
+columns = {{ t_s = "t", id = "tag", x_m = "x", y_m = "y" }}
+
+[[mobile]]
+name = "trolley"
+source = "uwb"
+reference = {{ path = "mocap.csv", columns = {{ t_s = "t", x_m = "x", y_m = "y" }} }}
+{extra}
+'''
+
+
+def trolley(tmp_path, extra="", sequential=False):
+    t = T0 + np.arange(0, 60.0, 0.1).round(1)
+    pd.DataFrame({"point": ["A", "B"], "x_m": [0.0, 60.0], "y_m": [0.0, 0.0]}).to_csv(
+        tmp_path / "points.csv", index=False)
+    pd.DataFrame({"t": t, "x": t - T0, "y": 0.0}).to_csv(tmp_path / "mocap.csv", index=False)
+    rows = []
+    for k, (tag, off) in enumerate(OFFSETS.items()):
+        tt = t[1:-1] if not sequential else t[1 + 19 * 10 * k: 19 * 10 * (k + 1)]
+        rows.append(pd.DataFrame({"t": tt, "tag": tag, "x": tt - T0, "y": off}))
+    pd.concat(rows).sort_values("t", kind="stable").to_csv(tmp_path / "tags.csv",
+                                                          index=False)
+    (tmp_path / "campaign.toml").write_text(MANIFEST.format(extra=extra))
+    return tmp_path / "campaign.toml"
+
+
+def test_several_tags_against_one_reference_are_refused(tmp_path):
+    with pytest.raises(InputError) as exc:
+        rtls_eval.evaluate(trolley(tmp_path), bootstrap=0, compare=False)
+    msg = str(exc.value)
+    assert "'tag0', 'tag1', 'tag2'" in msg and "at the same time" in msg
+    assert "ids = [" in msg and "pool_ids = true" in msg and "trolley" in msg
+
+
+def test_a_configuration_selects_its_ids(tmp_path):
+    res = rtls_eval.evaluate(trolley(tmp_path, 'ids = ["tag1"]'), bootstrap=0, compare=False)
+    c = res["trolley"]
+    assert c.n == 598 and c.excluded["other_id"] == 2 * 598
+    np.testing.assert_allclose(c.values_m, OFFSETS["tag1"], rtol=0, atol=1e-12)
+    assert list(c.ids) == ["tag1"]
+
+
+def test_pooling_on_purpose_is_recorded_with_per_id_rows(tmp_path):
+    res = rtls_eval.evaluate(trolley(tmp_path, "pool_ids = true"), bootstrap=0,
+                             compare=False)
+    c = res["trolley"]
+    assert c.n == 3 * 598
+    assert c.stats.mean == pytest.approx(np.mean(list(OFFSETS.values())), abs=1e-12)
+    doc = c.to_dict()
+    assert doc["pool_ids"] is True
+    for tag, off in OFFSETS.items():
+        assert doc["ids"][tag]["n"] == 598
+        assert doc["ids"][tag]["mean"] == pytest.approx(off, abs=1e-12)
+
+
+def test_ids_one_after_another_are_one_target(tmp_path):
+    """A tag swapped mid-walk (or a camera track that restarts) is the same person: the
+    ids do not overlap in time, so they are evaluated together, and listed."""
+    res = rtls_eval.evaluate(trolley(tmp_path, sequential=True), bootstrap=0, compare=False)
+    doc = res["trolley"].to_dict()
+    assert set(doc["ids"]) == set(OFFSETS) and doc["pool_ids"] is False
+
+
+def test_the_cli_names_the_ways_out(tmp_path, capsys):
+    m = trolley(tmp_path)
+    assert run_cli(["fit", str(m), "--out", str(tmp_path / "o"), "-q", "--no-figures"]) == 1
+    err = capsys.readouterr().err
+    assert "pool_ids = true" in err and len(err.strip().splitlines()) == 1
+    m.write_text(m.read_text().replace('source = "uwb"', 'source = "uwb"\npool_ids = true'))
+    assert run_cli(["fit", str(m), "--out", str(tmp_path / "o"), "-q", "--no-figures",
+                    "--bootstrap", "0"]) == 0
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert doc["configurations"][0]["pool_ids"] is True
