@@ -61,7 +61,7 @@ def test_several_tags_against_one_reference_are_refused(tmp_path):
 
 
 def test_a_configuration_selects_its_ids(tmp_path):
-    res = rtls_eval.evaluate(trolley(tmp_path, 'ids = ["tag1"]'), bootstrap=0, compare=False)
+    res = rtls_eval.evaluate(trolley(tmp_path, 'ids = ["tag1"]'), models=False)
     c = res["trolley"]
     assert c.n == 598 and c.excluded["other_id"] == 2 * 598
     np.testing.assert_allclose(c.values_m, OFFSETS["tag1"], rtol=0, atol=1e-12)

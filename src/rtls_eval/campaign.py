@@ -33,7 +33,7 @@ _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 *COMMON_OPTIONS} - {"source_name"}
-_CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m"}
+_CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s"}
 _DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
@@ -122,6 +122,8 @@ class StaticSpec:
     time_unit: str = "s"
     window: tuple[float, float] | None = None
     min_error_m: float | None = None
+    ids: tuple[str, ...] | None = None
+    pool_ids: bool = False
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,8 @@ class MobileSpec:
     window: tuple[float, float] | None = None
     max_gap_s: float = DEFAULT_MAX_GAP_S
     min_error_m: float | None = None
+    ids: tuple[str, ...] | None = None
+    pool_ids: bool = False
 
 
 @dataclass(frozen=True)
@@ -248,6 +252,23 @@ class _Ctx:
             raise self.err(f"min_error_m must be positive, got {f}", key)
         return f
 
+    def ids(self, v: Any, key: str) -> tuple[str, ...] | None:
+        """An ids list (``ids = ["27196", "27197"]``; one id alone is accepted)."""
+        if v is None:
+            return None
+        if isinstance(v, str | int) and not isinstance(v, bool):
+            v = [v]
+        if not isinstance(v, list) or not v or not all(
+                isinstance(i, str | int) and not isinstance(i, bool) for i in v):
+            raise self.err(f"expected a non-empty list of ids, got {quote(v)}", key)
+        return tuple(str(i) for i in v)
+
+    def flag(self, v: Any, key: str) -> bool:
+        """A true/false value."""
+        if not isinstance(v, bool):
+            raise self.err(f"expected true or false, got {quote(v)}", key)
+        return v
+
     def gap(self, v: Any, key: str) -> float:
         g = self.num(v, key)
         if not g > 0:
@@ -339,11 +360,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         for k, allowed in (("time_unit", TIME_UNITS), ("length_unit", LENGTH_UNITS)):
             if k in s:
                 opts[k] = c.unit(s[k], allowed, f"{key}.{k}")
-        ids = s.get("ids")
-        if ids is not None:
-            if isinstance(ids, str | int):
-                ids = [ids]
-            ids = tuple(str(i) for i in ids)
+        ids = c.ids(s.get("ids"), f"{key}.ids")
         paths = _source_paths(c, c.need(s, "path", key), f"{key}.path", fmt)
         sources[sname] = SourceSpec(
             name=sname,
@@ -383,6 +400,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
             window=c.window(t.get("window"), f"{key}.window"),
             min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
+            ids=c.ids(t.get("ids"), f"{key}.ids"),
+            pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
         ))
 
     mobile: list[MobileSpec] = []
@@ -401,6 +420,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             route=route, reference=ref, window=c.window(t.get("window"), f"{key}.window"),
             max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
             min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
+            ids=c.ids(t.get("ids"), f"{key}.ids"),
+            pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
         ))
 
     names_so_far = [st.name for st in static] + [mo.name for mo in mobile]
@@ -566,7 +587,10 @@ def manifest_schema() -> dict[str, Any]:
     common = {"name": {"type": "string", "minLength": 1}, "label": {"type": "string"},
               "source": {"type": "string"}, "window": window,
               "min_error_m": {"type": "number", "exclusiveMinimum": 0},
-              "max_gap_s": {"type": "number", "exclusiveMinimum": 0}}
+              "max_gap_s": {"type": "number", "exclusiveMinimum": 0},
+              "ids": {"type": ["array", "string", "integer"],
+                      "items": {"type": ["string", "integer"]}},
+              "pool_ids": {"type": "boolean"}}
     source = {"type": "object", "required": ["system", "format", "path"],
               "properties": {"system": {"type": "string"}, "format": {"enum": formats},
                              "path": {"type": "string"}, "offset_s": {"type": "number"},

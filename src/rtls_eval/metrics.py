@@ -114,13 +114,15 @@ class SummaryStats:
         return {k: (v if isinstance(v, int) else _f(v)) for k, v in asdict(self).items()}
 
 
-def summarize_by_point(df: pd.DataFrame, value: str = "error_m") -> dict[str, SummaryStats]:
-    """Location-specific statistics (ISO/IEC 18305): one :class:`SummaryStats` per point."""
+def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "point"
+                       ) -> dict[str, SummaryStats]:
+    """Location-specific statistics (ISO/IEC 18305): one :class:`SummaryStats` per point
+    (or per value of another column ``by``, e.g. ``id``)."""
     out: dict[str, SummaryStats] = {}
-    if "point" not in df.columns or df.empty:
+    if by not in df.columns or df.empty:
         return out
     has_vec = "dx_m" in df.columns
-    codes, names = pd.factorize(df["point"], sort=False)
+    codes, names = pd.factorize(df[by], sort=False)
     v = df[value].to_numpy()
     dx = df["dx_m"].to_numpy() if has_vec else None
     dy = df["dy_m"].to_numpy() if has_vec else None

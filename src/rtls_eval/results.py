@@ -85,6 +85,11 @@ class ErrorData(Protocol):
         """Location-specific statistics per GT point [m]."""
         ...
 
+    def id_summaries(self) -> dict[str, SummaryStats]:
+        """Statistics per tag / track id [m] ({} when the engine keeps none: see
+        :attr:`note`)."""
+        ...
+
     def point_means(self) -> dict[str, tuple[int, float, float, float]]:
         """Per GT point: (count, mean time [s], mean x [m], mean y [m]) of the measured
         positions (the static CV–UWB delta)."""
@@ -165,6 +170,9 @@ class ConfigurationResult:
         model comparison on ``models_n`` values, and Table 5's levels [%].
     notes
         Why something is missing (an interval, the per-sample file).
+    ids, pool_ids
+        Statistics per tag / track id [m], and whether ids seen at the same time were
+        pooled on purpose (``pool_ids = true``).
     """
 
     name: str
@@ -184,6 +192,8 @@ class ConfigurationResult:
     models_n: int = 0
     levels: tuple[float, ...] = DEFAULT_LEVELS
     notes: tuple[str, ...] = ()
+    ids: Mapping[str, SummaryStats] = field(default_factory=dict)
+    pool_ids: bool = False
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -240,6 +250,9 @@ class ConfigurationResult:
             d["bias_m"] = [s.bias_x, s.bias_y]
             d["cov_m2"] = [[s.cov_xx, s.cov_xy], [s.cov_xy, s.cov_yy]]
         d["scenario"] = self.scenario
+        if self.kind != "delta":
+            d["ids"] = {i: {"n": v.n, **v.stats_dict()} for i, v in self.ids.items()}
+            d["pool_ids"] = self.pool_ids
         if self.gamma is not None:
             g = self.gamma.to_dict()
             g["scale_m"] = g.pop("scale")

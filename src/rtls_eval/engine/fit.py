@@ -73,7 +73,8 @@ def table5_levels(extra: tuple[float, ...] | list[float] | None = None) -> tuple
 
 def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
            excluded: Mapping[str, int], *, scenario: str, extent_m: float | None,
-           context: Mapping[str, object] | None = None) -> ConfigurationResult:
+           context: Mapping[str, object] | None = None, pool_ids: bool = False
+           ) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
 
     Raises
@@ -92,7 +93,9 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
     return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=errors.n,
                                excluded=dict(excluded), stats=stats,
                                points=errors.point_summaries(), errors=errors,
-                               scenario=scenario, min_error_m=errors.min_error_m, notes=notes)
+                               scenario=scenario, min_error_m=errors.min_error_m, notes=notes,
+                               ids=errors.id_summaries() if kind != "delta" else {},
+                               pool_ids=pool_ids)
 
 
 def config_rng(seed: int, name: str) -> np.random.Generator:

@@ -108,6 +108,11 @@ class SampleErrors:
         assert self.frame is not None
         return summarize_by_point(self.frame, self.value)
 
+    def id_summaries(self) -> dict[str, SummaryStats]:
+        """Per tag / track id statistics [m] (ids in order of first sight)."""
+        assert self.frame is not None
+        return summarize_by_point(self.frame, self.value, by="id")
+
     def point_means(self) -> dict[str, tuple[int, float, float, float]]:
         """Per point (count, mean t [s], mean x [m], mean y [m])."""
         assert self.frame is not None

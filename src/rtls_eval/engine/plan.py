@@ -88,6 +88,9 @@ class ConfigurationPlan:
         Static windows (``point, t_start_s, t_end_s``), static only.
     route, trajectory, max_gap_s
         Mobile ground truth: a route, or a reference trajectory with its largest gap [s].
+    ids, pool_ids
+        The ids of the source this configuration evaluates (None: all), and whether ids
+        seen at the same time may be pooled against the one ground truth.
     """
 
     name: str
@@ -102,6 +105,8 @@ class ConfigurationPlan:
     route: Route | None = field(default=None, repr=False)
     trajectory: pd.DataFrame | None = field(default=None, repr=False)
     max_gap_s: float = 0.0
+    ids: tuple[str, ...] | None = None
+    pool_ids: bool = False
 
 
 @dataclass(frozen=True)
@@ -203,7 +208,8 @@ def make_plan(camp: Campaign) -> Plan:
         cfgs.append(ConfigurationPlan(
             name=st.name, label=st.label, kind="static", system=camp.sources[st.source].system,
             source=st.source, points=points, window=st.window, min_error_m=st.min_error_m,
-            windows=read_windows(st.windows, points, time_unit=st.time_unit)))
+            windows=read_windows(st.windows, points, time_unit=st.time_unit),
+            ids=st.ids, pool_ids=st.pool_ids))
     for mo in camp.mobile:
         traj = None
         if mo.reference is not None:
@@ -214,7 +220,7 @@ def make_plan(camp: Campaign) -> Plan:
             name=mo.name, label=mo.label, kind="mobile", system=camp.sources[mo.source].system,
             source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
             route=route_of(mo, points) if mo.route is not None else None, trajectory=traj,
-            max_gap_s=mo.max_gap_s))
+            max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids))
     kinds = {c.name: c.kind for c in cfgs}
     deltas = []
     for de in camp.delta:
@@ -283,6 +289,11 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     """Select, align and compute the errors of one configuration's samples (a whole source
     or one chunk of it); returns the errors frame and the counts of samples not used."""
     df, excl = select_samples(df, src.ids, cfg.window)
+    if cfg.ids is not None:
+        df, e = filter_ids(df, cfg.ids)
+        excl = add_counts(excl, e)
+    if not cfg.pool_ids:
+        check_one_target(df, cfg)
     if cfg.kind == "static":
         if cfg.windows is None:
             raise InputError(f"static configuration {quote(cfg.name)} has no windows")
@@ -294,6 +305,45 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     else:
         raise InputError(f"mobile configuration {quote(cfg.name)} has neither route nor reference")
     return add_errors(df), add_counts(excl, e)
+
+
+#: Two ids whose samples overlap in time for longer than this are two targets [s] (ids one
+#: after another, a tag swapped or a camera track restarted, are one).
+SIMULTANEOUS_S = 1.0
+
+
+def simultaneous_ids(df: pd.DataFrame) -> list[str]:
+    """The ids of ``df`` whose time spans overlap another id's by more than
+    :data:`SIMULTANEOUS_S` (empty when at most one target is seen at a time)."""
+    if "id" not in df.columns or len(df) == 0:
+        return []
+    g = df.groupby("id", observed=True)["t_s"].agg(["min", "max"]).sort_values("min")
+    if len(g) < 2:
+        return []
+    lo, hi = g["min"].to_numpy(), g["max"].to_numpy()
+    ends = np.maximum.accumulate(hi)
+    if not bool(np.any(ends[:-1] - lo[1:] > SIMULTANEOUS_S)):
+        return []
+    return [str(i) for i in g.index]
+
+
+def check_one_target(df: pd.DataFrame, cfg: ConfigurationPlan) -> None:
+    """Refuse several ids at the same time against one ground truth (a silent pooling).
+
+    Raises
+    ------
+    InputError
+        Listing the ids and the two ways out (``ids`` to choose, ``pool_ids`` to pool).
+    """
+    ids = simultaneous_ids(df)
+    if ids:
+        shown = ", ".join(repr(i) for i in ids[:10]) + (", ..." if len(ids) > 10 else "")
+        table = "[[static]]" if cfg.kind == "static" else "[[mobile]]"
+        raise InputError(
+            f"configuration {quote(cfg.name)} sees several ids at the same time ({shown}) "
+            f"but its ground truth is one target: choose one with ids = [{ids[0]!r}] in its "
+            f"{table} table, or pool them on purpose with pool_ids = true",
+            field=f"{cfg.name}.ids")
 
 
 def pick_id(df: pd.DataFrame, want: str | None, delta: str, side: str) -> pd.DataFrame:

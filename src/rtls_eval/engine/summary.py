@@ -88,6 +88,11 @@ class SummaryErrors:
         """Per GT point statistics [m], in GT point order."""
         return {p: summary_stats(*self.s.points[p]) for p in self._points}
 
+    def id_summaries(self) -> dict[str, SummaryStats]:
+        """Not kept by summaries: {} (the configuration's notes say the engine keeps
+        no per-sample rows)."""
+        return {}
+
     def point_means(self) -> dict[str, tuple[int, float, float, float]]:
         """Per point (count, mean t [s], mean x [m], mean y [m]) from exact sums."""
         out = {}
