@@ -99,3 +99,47 @@ def test_the_cli_names_the_ways_out(tmp_path, capsys):
                     "--bootstrap", "0"]) == 0
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     assert doc["configurations"][0]["pool_ids"] is True
+
+
+def _bodies(tmp_path, match=""):
+    """Three tags, each against its own motion-capture body (bodies 0.5 m apart)."""
+    m = trolley(tmp_path, match)
+    t = T0 + np.arange(0, 60.0, 0.1).round(1)
+    rows = [pd.DataFrame({"t": t, "body": f"body{k}", "x": t - T0, "y": 0.5 * k})
+            for k in range(3)]
+    pd.concat(rows).to_csv(tmp_path / "mocap.csv", index=False)
+    tags = pd.read_csv(tmp_path / "tags.csv")
+    k = tags["tag"].str[-1].astype(int)
+    tags["y"] = tags["y"] + 0.5 * k  # tag k = body k + its offset
+    tags.to_csv(tmp_path / "tags.csv", index=False)
+    m.write_text(m.read_text().replace('columns = { t_s = "t", x_m = "x", y_m = "y" } }',
+                                       'columns = { t_s = "t", id = "body", x_m = "x", '
+                                       'y_m = "y" } }'))
+    return m
+
+
+def test_each_tag_against_its_own_reference_body(tmp_path):
+    m = _bodies(tmp_path, 'match = { tag0 = "body0", tag1 = "body1", tag2 = "body2" }')
+    c = rtls_eval.evaluate(m, models=False)["trolley"]
+    assert c.n == 3 * 598 and not c.pool_ids
+    for tag, off in OFFSETS.items():
+        assert c.ids[tag].n == 598
+        assert c.ids[tag].mean == pytest.approx(off, abs=1e-12)
+        assert c.ids[tag].max == pytest.approx(off, abs=1e-12)
+
+
+def test_per_id_references_refuse_unknown_ids(tmp_path):
+    m = _bodies(tmp_path)  # no match: tag0 has no body "tag0"
+    with pytest.raises(InputError, match="source id 'tag0' has no reference body 'tag0'"):
+        rtls_eval.evaluate(m, models=False)
+    m.write_text(m.read_text().replace('source = "uwb"', 'source = "uwb"\n'
+                                       'match = { tag0 = "body9" }'))
+    with pytest.raises(InputError, match="'body9' the reference does not hold"):
+        rtls_eval.evaluate(m, models=False)
+
+
+def test_two_bodies_at_one_time_need_an_id_column(tmp_path):
+    m = _bodies(tmp_path, 'ids = ["tag0"]')
+    m.write_text(m.read_text().replace('id = "body", ', ''))
+    with pytest.raises(InputError, match="several bodies in one file need an id column"):
+        rtls_eval.evaluate(m, models=False)

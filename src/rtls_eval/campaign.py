@@ -35,7 +35,7 @@ _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calib
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
-_MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s"}
+_MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match"}
 _DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s"}
@@ -140,6 +140,7 @@ class MobileSpec:
     min_error_m: float | None = None
     ids: tuple[str, ...] | None = None
     pool_ids: bool = False
+    match: Mapping[str, str] | None = None
 
 
 @dataclass(frozen=True)
@@ -262,6 +263,14 @@ class _Ctx:
                 isinstance(i, str | int) and not isinstance(i, bool) for i in v):
             raise self.err(f"expected a non-empty list of ids, got {quote(v)}", key)
         return tuple(str(i) for i in v)
+
+    def match(self, v: Any, key: str) -> Mapping[str, str] | None:
+        """Source id -> reference id (``match = { tag0 = "body0" }``)."""
+        if v is None:
+            return None
+        if not isinstance(v, Mapping) or not v:
+            raise self.err("expected a table of source id = reference id", key)
+        return {str(k): str(x) for k, x in v.items()}
 
     def flag(self, v: Any, key: str) -> bool:
         """A true/false value."""
@@ -422,6 +431,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
             ids=c.ids(t.get("ids"), f"{key}.ids"),
             pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
+            match=c.match(t.get("match"), f"{key}.match"),
         ))
 
     names_so_far = [st.name for st in static] + [mo.name for mo in mobile]
@@ -616,7 +626,8 @@ def manifest_schema() -> dict[str, Any]:
                                                                     "windows"), common)},
             "mobile": {"type": "array", "items": obj(
                 _MOBILE_KEYS, ("name", "source"),
-                {**common, "route": route, "reference": reference})},
+                {**common, "route": route, "reference": reference,
+                 "match": {"type": "object", "additionalProperties": {"type": "string"}}})},
             "delta": {"type": "array", "items": obj(_DELTA_KEYS, ("name", "a", "b"), common)},
             "safety": obj(_SAFETY_KEYS, (), {k: {"type": "string"} for k in _SAFETY_KEYS}),
             "cameras": obj(_CAMERAS_KEYS, (), {

@@ -91,6 +91,9 @@ class ConfigurationPlan:
     ids, pool_ids
         The ids of the source this configuration evaluates (None: all), and whether ids
         seen at the same time may be pooled against the one ground truth.
+    match
+        Source id -> reference body, for a reference with an ``id`` column (default: the
+        same names).
     """
 
     name: str
@@ -107,6 +110,7 @@ class ConfigurationPlan:
     max_gap_s: float = 0.0
     ids: tuple[str, ...] | None = None
     pool_ids: bool = False
+    match: Mapping[str, str] | None = None
 
 
 @dataclass(frozen=True)
@@ -220,7 +224,21 @@ def make_plan(camp: Campaign) -> Plan:
             name=mo.name, label=mo.label, kind="mobile", system=camp.sources[mo.source].system,
             source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
             route=route_of(mo, points) if mo.route is not None else None, trajectory=traj,
-            max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids))
+            max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids, match=mo.match))
+        per_id = traj is not None and "id" in traj.columns
+        if mo.match is not None and not per_id:
+            raise InputError(f"configuration {quote(mo.name)}: match needs a reference with "
+                             "an id column (columns = { id = ... })", path=camp.path,
+                             field=f"{mo.name}.match")
+        if per_id and mo.match is not None:
+            assert traj is not None
+            bodies = set(map(str, traj["id"].cat.categories))
+            missing = sorted(set(mo.match.values()) - bodies)
+            if missing:
+                raise InputError(f"configuration {quote(mo.name)}: match names reference "
+                                 f"id(s) {', '.join(map(repr, missing))} the reference does "
+                                 f"not hold (it holds {', '.join(map(repr, sorted(bodies)))})",
+                                 path=camp.path, field=f"{mo.name}.match")
     kinds = {c.name: c.kind for c in cfgs}
     deltas = []
     for de in camp.delta:
@@ -292,8 +310,14 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     if cfg.ids is not None:
         df, e = filter_ids(df, cfg.ids)
         excl = add_counts(excl, e)
-    if not cfg.pool_ids:
+    per_id = cfg.trajectory is not None and "id" in cfg.trajectory.columns
+    if not cfg.pool_ids and not per_id:
         check_one_target(df, cfg)
+    if per_id:
+        assert cfg.trajectory is not None
+        df, e = align_per_id(df, cfg.trajectory, cfg.match, cfg.max_gap_s, cfg.points,
+                             cfg.name)
+        return add_errors(df), add_counts(excl, e)
     if cfg.kind == "static":
         if cfg.windows is None:
             raise InputError(f"static configuration {quote(cfg.name)} has no windows")
@@ -305,6 +329,38 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     else:
         raise InputError(f"mobile configuration {quote(cfg.name)} has neither route nor reference")
     return add_errors(df), add_counts(excl, e)
+
+
+def align_per_id(df: pd.DataFrame, traj: pd.DataFrame, match: Mapping[str, str] | None,
+                 max_gap_s: float, points: pd.DataFrame, name: str
+                 ) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Each source id against its own reference body (``match``, or the same name).
+
+    Raises
+    ------
+    InputError
+        A source id with no body to compare with (the ids on both sides are named).
+    """
+    bodies = {str(b): g for b, g in traj.groupby("id", observed=True)}
+    parts: list[pd.DataFrame] = []
+    excl: dict[str, int] = {}
+    ids = [str(i) for i in pd.unique(df["id"])] if len(df) else []
+    for i in ids:
+        body = (match or {}).get(i, i)
+        if body not in bodies:
+            raise InputError(
+                f"configuration {quote(name)}: source id {i!r} has no reference body "
+                f"{body!r} (bodies: {', '.join(map(repr, sorted(bodies)))}); map it with "
+                f"match = {{ {i} = \"...\" }} or choose ids = [...]", field=f"{name}.match")
+        sel = df[np.asarray(df["id"] == i)]
+        a, e = align_trajectory(sel.reset_index(drop=True),
+                                bodies[body].reset_index(drop=True), max_gap_s, points)
+        parts.append(a)
+        excl = add_counts(excl, e)
+    if not parts:
+        return align_trajectory(df, next(iter(bodies.values())), max_gap_s, points)
+    out = pd.concat(parts, ignore_index=True).sort_values("t_s", kind="stable")
+    return as_categories(out.reset_index(drop=True)), excl
 
 
 #: Two ids whose samples overlap in time for longer than this are two targets [s] (ids one

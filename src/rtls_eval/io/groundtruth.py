@@ -17,7 +17,14 @@ import pandas as pd
 
 from rtls_eval.align import Route, xy_of
 from rtls_eval.exceptions import InputError, InputWarning, quote
-from rtls_eval.io.tabular import numeric, read_table, resolve_columns, row_label, times_to_seconds
+from rtls_eval.io.tabular import (
+    labels,
+    numeric,
+    read_table,
+    resolve_columns,
+    row_label,
+    times_to_seconds,
+)
 from rtls_eval.schema import length_factor, require_columns, time_factor
 
 
@@ -200,19 +207,42 @@ def read_trajectory(
 ) -> pd.DataFrame:
     """Read a reference trajectory (time-stamped positions of a reference system).
 
+    With an ``id`` column (mapped in ``columns``), the file holds several bodies (a
+    motion-capture export of several rigid bodies, or people): each id is a trajectory of
+    its own, a function of time.
+
     Returns
     -------
     pandas.DataFrame
-        ``t_s``, ``x_m``, ``y_m``, ``z_m`` sorted by time [s, m].
+        ``t_s``, ``x_m``, ``y_m``, ``z_m`` (and ``id``) sorted by (id and) time [s, m].
 
     Raises
     ------
     InputError
-        Missing columns, non-numeric values, two positions at one time (naming both lines).
+        Missing columns, non-numeric values, two positions of one body at one time
+        (naming both lines).
     """
     raw = read_table(path)
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "x_m", "y_m"),
-                           mappable=("t_s", "x_m", "y_m", "z_m"))
+                           mappable=("t_s", "x_m", "y_m", "z_m", "id"))
+    if "id" in cmap:
+        parts = []
+        ids = labels(raw[cmap["id"]])
+        for body in ids.categories:
+            sel = raw[np.asarray(ids == body)]
+            one = read_trajectory_frame(sel, cmap, path, time_unit, length_unit, offset_s,
+                                        body=str(body))
+            parts.append(one.assign(id=str(body)))
+        out = pd.concat(parts, ignore_index=True)
+        out["id"] = out["id"].astype("category")
+        return out
+    return read_trajectory_frame(raw, cmap, path, time_unit, length_unit, offset_s)
+
+
+def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str | Path,
+                          time_unit: str, length_unit: str, offset_s: float,
+                          body: str | None = None) -> pd.DataFrame:
+    """One body's trajectory from its rows of a raw table (see :func:`read_trajectory`)."""
     lf = length_factor(length_unit, path=str(path))
     t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path) + offset_s
     out = pd.DataFrame({"t_s": t})
@@ -233,12 +263,17 @@ def read_trajectory(
     same = np.flatnonzero(np.diff(ts) == 0)
     if same.size:
         a, b = out.index[order[same[0]]], out.index[order[same[0] + 1]]
+        who = f" of body {body!r}" if body is not None else ""
+        hint = ("" if body is not None else "; several bodies in one file need an id column "
+                "(columns = { id = ... })")
         raise InputError(
-            f"two reference positions at one time t={quote(ts[same[0]])} s (lines "
+            f"two reference positions{who} at one time t={float(ts[same[0]]):.6f} s (lines "
             f"{row_label(path, int(a))} and {row_label(path, int(b))}); a trajectory must be a "
-            "function of time",
+            f"function of time{hint}",
             path=path, line=row_label(path, int(b)), field=cmap["t_s"],
         )
     if len(ts) < 2:
-        raise InputError("a reference trajectory needs at least two positions", path=path)
+        who = f" (body {body!r})" if body is not None else ""
+        raise InputError(f"a reference trajectory needs at least two positions{who}",
+                         path=path)
     return out.iloc[order].reset_index(drop=True)
