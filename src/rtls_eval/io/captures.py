@@ -277,6 +277,10 @@ def _parse_jsonl(line: bytes, i: int, log: CaptureLog) -> Message | None:
     if not isinstance(env, dict) or "payload" not in env:
         log.bad("malformed_line", i, "a capture line needs a 'payload'", field="payload")
         return None
+    topic = env.get("topic")
+    if topic is not None and not isinstance(topic, str):
+        log.bad("malformed_line", i, f"topic {quote(topic)} is not a text", field="topic")
+        return None
     t_rx = env.get("t_rx")
     if t_rx is not None and not isinstance(t_rx, int | float):
         log.bad("malformed_line", i, f"t_rx {quote(t_rx)} is not a number", field="t_rx")
@@ -408,6 +412,8 @@ def _iter_json_document(path: str | Path, log: CaptureLog, data: bytes | None
 def topic_matches(pattern: str, topic: str) -> bool:
     """MQTT topic-filter match, paho's own (``+`` one level, ``#`` the rest; a wildcard
     first level does not match ``$SYS/...`` topics)."""
+    if not isinstance(topic, str) or not isinstance(pattern, str):
+        return False
     return bool(topic_matches_sub(pattern, topic))
 
 
