@@ -25,7 +25,7 @@ from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
 
 _TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety",
-             "cameras"}
+             "cameras", "detection"}
 _CAMERAS_KEYS = {"declared", "regions", "thresholds", "frame_s"}
 _THRESHOLD_KEYS = {"avg_ratio", "sd_ratio", "var_ratio", "numel_ratio", "rule"}
 _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
@@ -37,6 +37,9 @@ _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "po
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match"}
 _DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
+_DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
+#: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
+DEFAULT_GATE_M = 0.5
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s"}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
@@ -158,6 +161,20 @@ class DeltaSpec:
 
 
 @dataclass(frozen=True)
+class DetectionSpec:
+    """A detection configuration: unlabelled detections against people per frame."""
+
+    name: str
+    label: str
+    source: str
+    truth: ReferenceSpec
+    gate_m: float = DEFAULT_GATE_M
+    window: tuple[float, float] | None = None
+    min_error_m: float | None = None
+    ids: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
 class Campaign:
     """A parsed campaign manifest."""
 
@@ -174,12 +191,14 @@ class Campaign:
     safety: Mapping[str, str] = field(default_factory=dict)
     cameras: CamerasSpec | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    detection: tuple[DetectionSpec, ...] = ()
 
     @property
     def configuration_names(self) -> tuple[str, ...]:
-        """Names of all configurations in manifest order (static, mobile, delta)."""
+        """Names of all configurations in manifest order (static, mobile, detection,
+        delta)."""
         return (*(c.name for c in self.static), *(c.name for c in self.mobile),
-                *(c.name for c in self.delta))
+                *(c.name for c in self.detection), *(c.name for c in self.delta))
 
 
 class _Ctx:
@@ -456,9 +475,30 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
         ))
 
-    seen = _unique(c, [*names_so_far, *(d.name for d in delta)])
+    detection: list[DetectionSpec] = []
+    for i, t in enumerate(items("detection")):
+        key = f"detection[{i}]"
+        c.keys(t, _DETECTION_KEYS, key)
+        nm = c.str_(c.need(t, "name", key), f"{key}.name")
+        truth = _reference(c, c.need(t, "truth", key), f"{key}.truth")
+        if not truth.columns or "id" not in truth.columns:
+            raise c.err("the truth needs an id column (columns = { id = ... }): people are "
+                        "told apart by it", f"{key}.truth.columns")
+        gate = c.num(t.get("gate_m", DEFAULT_GATE_M), f"{key}.gate_m")
+        if not gate > 0:
+            raise c.err(f"gate_m must be a positive length [m], got {quote(gate)}",
+                        f"{key}.gate_m")
+        detection.append(DetectionSpec(
+            name=nm, label=str(t.get("label", nm)),
+            source=src(c.need(t, "source", key), f"{key}.source"), truth=truth,
+            gate_m=gate, window=c.window(t.get("window"), f"{key}.window"),
+            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
+            ids=c.ids(t.get("ids"), f"{key}.ids")))
+
+    seen = _unique(c, [*names_so_far, *(d.name for d in detection), *(d.name for d in delta)])
     if not seen:
-        raise c.err("no configuration: add [[static]], [[mobile]] or [[delta]] tables",
+        raise c.err("no configuration: add [[static]], [[mobile]], [[detection]] or "
+                    "[[delta]] tables",
                     "manifest")
     safety = dict(c.keys(doc.get("safety", {}), _SAFETY_KEYS, "safety"))
     for k, v in safety.items():
@@ -471,6 +511,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         mobile=tuple(mobile), delta=tuple(delta),
         site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
         safety=safety, cameras=_cameras(c, doc.get("cameras")), raw=doc,
+        detection=tuple(detection),
     )
 
 
@@ -629,6 +670,10 @@ def manifest_schema() -> dict[str, Any]:
                 {**common, "route": route, "reference": reference,
                  "match": {"type": "object", "additionalProperties": {"type": "string"}}})},
             "delta": {"type": "array", "items": obj(_DELTA_KEYS, ("name", "a", "b"), common)},
+            "detection": {"type": "array", "items": obj(
+                _DETECTION_KEYS, ("name", "source", "truth"),
+                {**common, "truth": reference,
+                 "gate_m": {"type": "number", "exclusiveMinimum": 0}})},
             "safety": obj(_SAFETY_KEYS, (), {k: {"type": "string"} for k in _SAFETY_KEYS}),
             "cameras": obj(_CAMERAS_KEYS, (), {
                 "declared": {"type": "array", "items": {"type": "string"}},

@@ -25,6 +25,7 @@ import pandas as pd
 from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration
 from rtls_eval.campaign import Campaign
+from rtls_eval.detection import DetectionCounts
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.metrics import PERCENTILES, SummaryStats
 from rtls_eval.models.bootstrap import BootstrapCI
@@ -148,7 +149,7 @@ class ConfigurationResult:
     name, label
         Unique name and table heading.
     kind
-        "static", "mobile" or "delta".
+        "static", "mobile", "detection" or "delta".
     system
         System evaluated ("uwb", "cv", ...; "cv-uwb" for a delta).
     n
@@ -173,6 +174,8 @@ class ConfigurationResult:
     ids, pool_ids
         Statistics per tag / track id [m], and whether ids seen at the same time were
         pooled on purpose (``pool_ids = true``).
+    detection
+        The CLEAR-MOD counts of a detection configuration (kind "detection"), else None.
     """
 
     name: str
@@ -194,6 +197,7 @@ class ConfigurationResult:
     notes: tuple[str, ...] = ()
     ids: Mapping[str, SummaryStats] = field(default_factory=dict)
     pool_ids: bool = False
+    detection: DetectionCounts | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -271,6 +275,8 @@ class ConfigurationResult:
                 "n_used": self.models_n,
                 "ranking": [m.to_dict() for m in self.models],
             }
+        if self.detection is not None:
+            d["detection"] = self.detection.to_dict()
         if self.notes:
             d["notes"] = list(self.notes)
         return d

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import orjson
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
 
+from rtls_eval.association import match
 from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import read_bytes
 
@@ -223,40 +223,6 @@ def radius(margins: SafetyMargins, label: str, state: str, level: float) -> floa
             return float(v)
     raise InputError(f"level {level:g} not in the margins (have "
                      f"{', '.join(f'{float(k):g}' for k in by_level)})", field="level")
-
-
-def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
-    """Optimal assignment of CV persons to UWB tags by distance, gated per person.
-
-    Parameters
-    ----------
-    cv_xy, uwb_xy
-        (n, 2) and (m, 2) positions [m].
-    gates
-        (n,) association thresholds [m]: a pair farther apart is no match.
-
-    Returns
-    -------
-    (numpy.ndarray, numpy.ndarray)
-        For each CV person the matched tag's index (-1: none) and the distance to its
-        nearest tag [m] (inf without tags).
-    """
-
-    cv_xy = np.asarray(cv_xy, dtype=float).reshape(-1, 2)
-    uwb_xy = np.asarray(uwb_xy, dtype=float).reshape(-1, 2)
-    n, m = len(cv_xy), len(uwb_xy)
-    out = np.full(n, -1, dtype=np.int64)
-    if n == 0 or m == 0:
-        return out, np.full(n, np.inf)
-    d = np.hypot(cv_xy[:, None, 0] - uwb_xy[None, :, 0], cv_xy[:, None, 1] - uwb_xy[None, :, 1])
-    nearest = d.min(axis=1)
-    g = np.asarray(gates, dtype=float).reshape(-1, 1)
-    big = 1e6
-    cost = np.where(d <= g, d, big)
-    rows, cols = linear_sum_assignment(cost)
-    ok = cost[rows, cols] < big
-    out[rows[ok]] = cols[ok]
-    return out, nearest
 
 
 #: Shortest time span over which a track's speed is estimated [s]; over a shorter span the

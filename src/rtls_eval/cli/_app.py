@@ -162,6 +162,19 @@ def print_tables(result: CampaignResult) -> None:
         if t6 is not None:
             out_console.print(rich_table(t6, "Table 6 — safety margins [m]", default=2,
                                          short=False))
+    dets = [c for c in result.configurations if c.detection is not None]
+    if dets:
+        t = Table(title="Detection (CLEAR-MOD): matched to people per frame",
+                  title_justify="left")
+        t.add_column("")
+        for c in dets:
+            t.add_column(escape(c.label), justify="right")
+        rows = (("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
+                ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
+                ("MODP", "modp", 3), ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
+        for label, key, dec in rows:
+            t.add_row(label, *[fmt_cell(getattr(c.detection, key), dec) for c in dets])
+        out_console.print(t)
 
 
 class LogLevel(enum.StrEnum):

@@ -267,6 +267,11 @@ class DaskEngine:
                              f"{', '.join(bad)} are not: run rtls-eval ingest CAMPAIGN --store "
                              "DIR and fit DIR/campaign.toml", path=camp.path,
                              field=f"sources.{bad[0]}.format")
+        kinds = sorted({c.name for c in plan.configurations if c.kind == "detection"})
+        if kinds:
+            raise InputError(f"the Dask engine does not evaluate detection configurations "
+                             f"({', '.join(kinds)}) yet: use the memory engine",
+                             path=camp.path, field="detection")
         limit = self.series_limit if keep_series else 0
         parts = {n: [str(p) for p in source_parts(s.path)] for n, s in camp.sources.items()}
         tasks = {c.name: _Task(c, plan.sources[c.source], self.width_m, limit)

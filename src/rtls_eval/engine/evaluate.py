@@ -181,7 +181,8 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
         results[cfg.name] = finish(cfg.name, cfg.label, cfg.kind, cfg.system,
                                    red.errors[cfg.name], red.excluded[cfg.name],
                                    scenario=cfg.kind, extent_m=plan.extent_m, context=context,
-                                   pool_ids=cfg.pool_ids)
+                                   pool_ids=cfg.pool_ids,
+                                   detection=red.detection.get(cfg.name))
     for de in plan.deltas:
         results[de.name] = finish(de.name, de.label, "delta", "cv-uwb", red.errors[de.name],
                                   red.excluded[de.name], scenario=de.scenario, extent_m=None)

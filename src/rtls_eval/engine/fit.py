@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError
 from rtls_eval.models.bootstrap import (
@@ -73,8 +74,8 @@ def table5_levels(extra: tuple[float, ...] | list[float] | None = None) -> tuple
 
 def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
            excluded: Mapping[str, int], *, scenario: str, extent_m: float | None,
-           context: Mapping[str, object] | None = None, pool_ids: bool = False
-           ) -> ConfigurationResult:
+           context: Mapping[str, object] | None = None, pool_ids: bool = False,
+           detection: DetectionCounts | None = None) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
 
     Raises
@@ -95,7 +96,7 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
                                points=errors.point_summaries(), errors=errors,
                                scenario=scenario, min_error_m=errors.min_error_m, notes=notes,
                                ids=errors.id_summaries() if kind != "delta" else {},
-                               pool_ids=pool_ids)
+                               pool_ids=pool_ids, detection=detection)
 
 
 def config_rng(seed: int, name: str) -> np.random.Generator:

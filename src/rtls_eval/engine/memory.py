@@ -23,6 +23,7 @@ from rtls_eval.engine.plan import (
     SourcePlan,
     add_counts,
     align_configuration,
+    align_detection,
     as_categories,
     pick_id,
     prepare_source,
@@ -192,6 +193,8 @@ class Reduction:
         What the engine could not keep and why (go into the result's warnings).
     ids_seen
         Per source, the ids it holds (for the hint when an ids filter matches nothing).
+    detection
+        Per detection configuration, its :class:`rtls_eval.detection.DetectionCounts`.
     """
 
     errors: dict[str, Any]
@@ -199,6 +202,7 @@ class Reduction:
     sources: dict[str, ReadMeta]
     notes: tuple[str, ...] = ()
     ids_seen: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    detection: dict[str, Any] = field(default_factory=dict)
 
 
 def read_source(camp: Campaign, name: str, *, fuse: bool = True,
@@ -273,10 +277,15 @@ class MemoryEngine:
 
         errors: dict[str, Any] = {}
         excluded: dict[str, dict[str, int]] = {}
+        detection: dict[str, Any] = {}
         for cfg in plan.configurations:
             progress(f"aligning {cfg.name}")
             df, meta = source(cfg.source)
-            aligned, excl = align_configuration(df, cfg, plan.sources[cfg.source])
+            if cfg.kind == "detection":
+                aligned, excl, detection[cfg.name] = align_detection(
+                    df, cfg, plan.sources[cfg.source])
+            else:
+                aligned, excl = align_configuration(df, cfg, plan.sources[cfg.source])
             errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
                                             name=f"errors of {cfg.name!r}")
             excluded[cfg.name] = add_counts(meta.skipped, excl)
@@ -289,7 +298,7 @@ class MemoryEngine:
         seen = {k: tuple(str(i) for i in pd.unique(v[0]["id"]))[:20]
                 for k, v in cache.items() if "id" in v[0].columns}
         return Reduction(errors, excluded, {k: v[1] for k, v in cache.items()},
-                         ids_seen=seen)
+                         ids_seen=seen, detection=detection)
 
     @staticmethod
     def _delta(de: DeltaPlan, errors: dict[str, Any]

@@ -25,9 +25,11 @@ from rtls_eval.align import (
     align_trajectory,
     apply_window,
     filter_ids,
+    nearest_point,
 )
 from rtls_eval.camera import Calibration, fuse
 from rtls_eval.campaign import Campaign, MobileSpec
+from rtls_eval.detection import DetectionCounts, evaluate_detections
 from rtls_eval.exceptions import AlignmentError, InputError, InputWarning, quote
 from rtls_eval.io.groundtruth import (
     check_points_known,
@@ -94,6 +96,9 @@ class ConfigurationPlan:
     match
         Source id -> reference body, for a reference with an ``id`` column (default: the
         same names).
+    gate_m
+        Detection configurations (kind "detection", ``trajectory`` = the people per frame):
+        the association gate [m].
     """
 
     name: str
@@ -111,6 +116,7 @@ class ConfigurationPlan:
     ids: tuple[str, ...] | None = None
     pool_ids: bool = False
     match: Mapping[str, str] | None = None
+    gate_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -239,6 +245,18 @@ def make_plan(camp: Campaign) -> Plan:
                                  f"id(s) {', '.join(map(repr, missing))} the reference does "
                                  f"not hold (it holds {', '.join(map(repr, sorted(bodies)))})",
                                  path=camp.path, field=f"{mo.name}.match")
+    for dt in camp.detection:
+        r = dt.truth
+        truth = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
+                                length_unit=r.length_unit, offset_s=r.offset_s,
+                                min_positions=1)
+        if dt.window is not None:
+            truth = truth[(truth["t_s"] >= dt.window[0]) & (truth["t_s"] < dt.window[1])]
+        cfgs.append(ConfigurationPlan(
+            name=dt.name, label=dt.label, kind="detection",
+            system=camp.sources[dt.source].system, source=dt.source, points=points,
+            window=dt.window, min_error_m=dt.min_error_m, trajectory=truth, ids=dt.ids,
+            pool_ids=True, gate_m=dt.gate_m))
     kinds = {c.name: c.kind for c in cfgs}
     deltas = []
     for de in camp.delta:
@@ -329,6 +347,27 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     else:
         raise InputError(f"mobile configuration {quote(cfg.name)} has neither route nor reference")
     return add_errors(df), add_counts(excl, e)
+
+
+def align_detection(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
+                    ) -> tuple[pd.DataFrame, dict[str, int], DetectionCounts]:
+    """A detection configuration: detections matched to the people of each frame
+    (:func:`rtls_eval.detection.evaluate_detections`); unmatched detections are counted as
+    ``false_positive`` in the exclusions."""
+    df, excl = select_samples(df, src.ids, cfg.window)
+    if cfg.ids is not None:
+        df, e = filter_ids(df, cfg.ids)
+        excl = add_counts(excl, e)
+    assert cfg.trajectory is not None
+    matched, counts = evaluate_detections(df, cfg.trajectory, cfg.gate_m)
+    if counts.fp:
+        excl = add_counts(excl, {"false_positive": counts.fp})
+    if len(cfg.points):
+        matched["point"] = nearest_point(matched["x_gt_m"].to_numpy(),
+                                         matched["y_gt_m"].to_numpy(), cfg.points)
+    else:
+        matched["point"] = pd.Categorical([""] * len(matched))
+    return add_errors(as_categories(matched)), excl, counts
 
 
 def align_per_id(df: pd.DataFrame, traj: pd.DataFrame, match: Mapping[str, str] | None,

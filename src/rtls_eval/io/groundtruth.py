@@ -204,6 +204,7 @@ def read_trajectory(
     time_unit: str = "s",
     length_unit: str = "m",
     offset_s: float = 0.0,
+    min_positions: int = 2,
 ) -> pd.DataFrame:
     """Read a reference trajectory (time-stamped positions of a reference system).
 
@@ -231,17 +232,18 @@ def read_trajectory(
         for body in ids.categories:
             sel = raw[np.asarray(ids == body)]
             one = read_trajectory_frame(sel, cmap, path, time_unit, length_unit, offset_s,
-                                        body=str(body))
+                                        body=str(body), min_positions=min_positions)
             parts.append(one.assign(id=str(body)))
         out = pd.concat(parts, ignore_index=True)
         out["id"] = out["id"].astype("category")
         return out
-    return read_trajectory_frame(raw, cmap, path, time_unit, length_unit, offset_s)
+    return read_trajectory_frame(raw, cmap, path, time_unit, length_unit, offset_s,
+                                 min_positions=min_positions)
 
 
 def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str | Path,
                           time_unit: str, length_unit: str, offset_s: float,
-                          body: str | None = None) -> pd.DataFrame:
+                          body: str | None = None, min_positions: int = 2) -> pd.DataFrame:
     """One body's trajectory from its rows of a raw table (see :func:`read_trajectory`)."""
     lf = length_factor(length_unit, path=str(path))
     t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path) + offset_s
@@ -272,8 +274,8 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
             f"function of time{hint}",
             path=path, line=row_label(path, int(b)), field=cmap["t_s"],
         )
-    if len(ts) < 2:
+    if len(ts) < min_positions:
         who = f" (body {body!r})" if body is not None else ""
-        raise InputError(f"a reference trajectory needs at least two positions{who}",
-                         path=path)
+        raise InputError(f"a reference trajectory needs at least {min_positions} "
+                         f"position(s){who}", path=path)
     return out.iloc[order].reset_index(drop=True)

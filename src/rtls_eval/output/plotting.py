@@ -36,7 +36,8 @@ def _ax(ax: Any, size: tuple[float, float] = (6.5, 4.5)) -> Any:
 
 
 def _title(c: ConfigurationResult) -> str:
-    kind = {"static": "static", "mobile": "mobile", "delta": "CV vs UWB"}.get(c.kind, c.kind)
+    kind = {"static": "static", "mobile": "mobile", "detection": "detection",
+            "delta": "CV vs UWB"}.get(c.kind, c.kind)
     return f"{c.label} ({kind})"
 
 

@@ -18,6 +18,7 @@ from rtls_eval.results import CampaignResult, ConfigurationResult
 SCENARIOS: dict[str, str] = {
     "static": "Static Scenario",
     "mobile": "Mobile Scenario",
+    "detection": "Detection (CLEAR-MOD)",
     "delta": "Run-time Safety (CV vs. UWB)",
 }
 

@@ -1,0 +1,182 @@
+"""Multi-person detection evaluation (CLEAR-MOD), as for multi-camera people detectors.
+
+A detector reports unlabelled positions per frame; the ground truth has several people per
+frame. Per frame, detections are assigned to people by the gated optimal assignment of
+:mod:`rtls_eval.association` (gate ``gate_m``); then
+
+- TP: matched pairs (their distances are the errors everything downstream models);
+- FP: detections left unmatched; FN: people left unmatched; N_gt: people;
+- precision = TP / (TP + FP), recall = TP / N_gt;
+- MODA = 1 - (FN + FP) / N_gt; MODP = sum(1 - d / gate_m) / TP.
+
+Frames are identified by their time rounded to :data:`FRAME_RESOLUTION_S`. A frame only in
+the detections counts all its detections as FP, a frame only in the truth all its people as
+FN; the counts of such frames are reported separately.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.association import match
+from rtls_eval.exceptions import InputError
+
+#: Frames of the detections and of the truth with times equal to this are one frame [s].
+FRAME_RESOLUTION_S = 1e-3
+
+
+@dataclass(frozen=True)
+class DetectionCounts:
+    """CLEAR-MOD counts of a detection configuration.
+
+    Attributes
+    ----------
+    tp, fp, fn, n_gt, n_det
+        Matched pairs, unmatched detections, missed people, people, detections.
+    precision, recall, moda, modp
+        As in the module notes (NaN when undefined: no detection, no person, no match).
+    gate_m
+        The association gate [m].
+    frames, frames_truth_only, frames_detections_only
+        Frames evaluated; of them, frames with people but no detection, and detections
+        but no person.
+    """
+
+    tp: int
+    fp: int
+    fn: int
+    n_gt: int
+    n_det: int
+    precision: float
+    recall: float
+    moda: float
+    modp: float
+    gate_m: float
+    frames: int
+    frames_truth_only: int
+    frames_detections_only: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (NaN as None)."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+    def __add__(self, o: DetectionCounts) -> DetectionCounts:
+        """Merge the counts of two disjoint sets of frames (same gate)."""
+        if o.gate_m != self.gate_m:
+            raise ValueError("cannot merge counts of different gates")
+        sum_modp = self.modp * self.tp if self.tp else 0.0
+        sum_modp += o.modp * o.tp if o.tp else 0.0
+        return counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
+                      self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
+                      self.frames_truth_only + o.frames_truth_only,
+                      self.frames_detections_only + o.frames_detections_only)
+
+
+def counts(tp: int, fp: int, fn: int, n_gt: int, n_det: int, sum_overlap: float,
+           gate_m: float, frames: int, truth_only: int, det_only: int) -> DetectionCounts:
+    """:class:`DetectionCounts` from the sums (``sum_overlap`` = sum of 1 - d / gate_m)."""
+    nan = math.nan
+    return DetectionCounts(
+        tp=tp, fp=fp, fn=fn, n_gt=n_gt, n_det=n_det,
+        precision=tp / (tp + fp) if tp + fp else nan, recall=tp / n_gt if n_gt else nan,
+        moda=1.0 - (fn + fp) / n_gt if n_gt else nan,
+        modp=sum_overlap / tp if tp else nan, gate_m=gate_m, frames=frames,
+        frames_truth_only=truth_only, frames_detections_only=det_only)
+
+
+def frame_keys(t: np.ndarray) -> np.ndarray:
+    """Integer frame keys of times ``t`` [s] (rounded to :data:`FRAME_RESOLUTION_S`)."""
+    return np.rint(np.asarray(t, dtype="float64") / FRAME_RESOLUTION_S).astype(np.int64)
+
+
+def check_truth(truth: pd.DataFrame, *, path: str | None = None) -> None:
+    """Refuse a truth with one person twice in a frame.
+
+    Raises
+    ------
+    InputError
+        Naming the frame time and the id.
+    """
+    key = pd.DataFrame({"f": frame_keys(truth["t_s"].to_numpy()),
+                        "id": truth["id"].astype(str).to_numpy()})
+    dup = key.duplicated()
+    if bool(dup.any()):
+        i = int(np.flatnonzero(dup.to_numpy())[0])
+        raise InputError(f"person {key['id'].iloc[i]!r} appears twice in the frame at "
+                         f"t = {float(truth['t_s'].iloc[i]):.3f} s; a truth frame lists each "
+                         "person once", path=path, field="id")
+
+
+def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
+                        ) -> tuple[pd.DataFrame, DetectionCounts]:
+    """Match detections to ground-truth people frame by frame (see the module notes).
+
+    Parameters
+    ----------
+    det
+        Detections: ``t_s``, ``x_m``, ``y_m`` (other columns are kept on the matched rows).
+    truth
+        People: ``t_s``, ``id``, ``x_m``, ``y_m``.
+    gate_m
+        Largest distance of a match [m] (> 0).
+
+    Returns
+    -------
+    (DataFrame, DetectionCounts)
+        The matched detections with ``id_gt``, ``x_gt_m``, ``y_gt_m`` (in time order), and
+        the counts.
+
+    Raises
+    ------
+    InputError
+        A gate that is not positive, or a person twice in one truth frame.
+    """
+    if not gate_m > 0 or not math.isfinite(gate_m):
+        raise InputError(f"gate_m must be a positive length [m], got {gate_m!r}",
+                         field="gate_m")
+    check_truth(truth)
+    fd = frame_keys(det["t_s"].to_numpy())
+    ft = frame_keys(truth["t_s"].to_numpy())
+    od = np.argsort(fd, kind="stable")
+    ot = np.argsort(ft, kind="stable")
+    fd_s, ft_s = fd[od], ft[ot]
+    dxy = det[["x_m", "y_m"]].to_numpy(dtype="float64")[od]
+    txy = truth[["x_m", "y_m"]].to_numpy(dtype="float64")[ot]
+    frames = np.union1d(fd_s, ft_s)
+    d_lo = np.searchsorted(fd_s, frames, "left")
+    d_hi = np.searchsorted(fd_s, frames, "right")
+    t_lo = np.searchsorted(ft_s, frames, "left")
+    t_hi = np.searchsorted(ft_s, frames, "right")
+    pairs_d: list[np.ndarray] = []
+    pairs_t: list[np.ndarray] = []
+    for a, b, c, e in zip(d_lo.tolist(), d_hi.tolist(), t_lo.tolist(), t_hi.tolist(),
+                          strict=True):
+        if a == b or c == e:
+            continue  # only misses or only false positives: no assignment to make
+        idx, _ = match(dxy[a:b], txy[c:e], gate_m)
+        ok = np.flatnonzero(idx >= 0)
+        pairs_d.append(a + ok)
+        pairs_t.append(c + idx[ok])
+    md = np.concatenate(pairs_d) if pairs_d else np.empty(0, np.int64)
+    mt = np.concatenate(pairs_t) if pairs_t else np.empty(0, np.int64)
+    dist = np.hypot(dxy[md, 0] - txy[mt, 0], dxy[md, 1] - txy[mt, 1])
+    tp = int(md.size)
+    n_det, n_gt = len(det), len(truth)
+    c = counts(tp, n_det - tp, n_gt - tp, n_gt, n_det, float(np.sum(1.0 - dist / gate_m)),
+               float(gate_m), int(frames.size),
+               int(np.count_nonzero((d_lo == d_hi) & (t_lo < t_hi))),
+               int(np.count_nonzero((t_lo == t_hi) & (d_lo < d_hi))))
+    rows = od[md]
+    out = det.iloc[rows].reset_index(drop=True)
+    ids = truth["id"].astype(str).to_numpy()[ot][mt]
+    out["id_gt"] = pd.Categorical(ids)
+    out["x_gt_m"] = txy[mt, 0]
+    out["y_gt_m"] = txy[mt, 1]
+    order = np.argsort(out["t_s"].to_numpy(), kind="stable")
+    return out.iloc[order].reset_index(drop=True), c

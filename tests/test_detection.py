@@ -1,0 +1,138 @@
+"""CLEAR-MOD detection evaluation on a hand-built scene with known assignments."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+import rtls_eval
+from conftest import run_cli
+from rtls_eval.detection import evaluate_detections
+from rtls_eval.exceptions import InputError
+
+GATE = 0.5
+#: Frames: people (id, x, y) and detections (x, y). Expected per frame in comments.
+TRUTH = [
+    (1.0, "A", 0.0, 0.0), (1.0, "B", 2.0, 0.0),           # both found
+    (2.0, "A", 0.0, 0.0), (2.0, "B", 2.0, 0.0),           # A found, B missed (FN)
+    (3.0, "A", 0.0, 0.0),                                  # A found, one false positive
+    (4.0, "A", 0.0, 0.0), (4.0, "B", 0.5, 0.0),           # near-tie at the gate
+    (5.0, "A", 0.0, 0.0), (5.0, "B", 2.0, 0.0),           # frame with only misses
+]
+DETS = [
+    (1.0, 0.1, 0.0), (1.0, 2.0, 0.2),
+    (2.0, 0.0, 0.3),
+    (3.0, 0.0, 0.1), (3.0, 5.0, 5.0),
+    # frame 4: one detection at x = 0.25 is 0.25 from A and from B (a tie); a second at
+    # x = 1.0 is 0.5 from B (exactly the gate: a match) and 1.0 from A (beyond it): only
+    # (x=0.25, A) with (x=1.0, B) matches both, and the assignment finds it.
+    (4.0, 0.25, 0.0), (4.0, 1.0, 0.0),
+    (6.0, 9.0, 9.0),                                       # frame with only a false positive
+]
+
+
+def frames():
+    truth = pd.DataFrame(TRUTH, columns=["t_s", "id", "x_m", "y_m"])
+    det = pd.DataFrame(DETS, columns=["t_s", "x_m", "y_m"])
+    return det, truth
+
+
+def test_counts_moda_modp_and_matched_errors_are_exact():
+    det, truth = frames()
+    matched, c = evaluate_detections(det, truth, GATE)
+    d = sorted(np.hypot(matched["x_m"] - matched["x_gt_m"], matched["y_m"] - matched["y_gt_m"]))
+    want = sorted([0.1, 0.2, 0.3, 0.1, 0.25, 0.5])
+    np.testing.assert_allclose(d, want, atol=1e-12)
+    assert (c.tp, c.fp, c.fn, c.n_gt, c.n_det) == (6, 2, 3, 9, 8)
+    assert c.precision == pytest.approx(6 / 8) and c.recall == pytest.approx(6 / 9)
+    assert c.moda == pytest.approx(1 - (3 + 2) / 9)
+    assert c.modp == pytest.approx(sum(1 - x / GATE for x in want) / 6)
+    assert (c.frames, c.frames_truth_only, c.frames_detections_only) == (6, 1, 1)
+    f4 = matched[matched["t_s"] == 4.0].sort_values("x_m")
+    assert list(f4["id_gt"]) == ["A", "B"]
+
+
+def test_assignment_equals_scipy_on_random_frames():
+    rng = np.random.default_rng(5)
+    truth = pd.DataFrame({"t_s": np.repeat(np.arange(50.0), 8), "id": list("abcdefgh") * 50,
+                          "x_m": rng.uniform(0, 5, 400), "y_m": rng.uniform(0, 5, 400)})
+    det = pd.DataFrame({"t_s": np.repeat(np.arange(50.0), 7), "x_m": rng.uniform(0, 5, 350),
+                        "y_m": rng.uniform(0, 5, 350)})
+    _, c = evaluate_detections(det, truth, 1.0)
+    tp = 0
+    for f in range(50):
+        a = det[det.t_s == f][["x_m", "y_m"]].to_numpy()
+        b = truth[truth.t_s == f][["x_m", "y_m"]].to_numpy()
+        dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+        r, k = linear_sum_assignment(np.where(dist <= 1.0, dist, 1e9))
+        tp += int((dist[r, k] <= 1.0).sum())
+    assert c.tp == tp and c.fp == 350 - tp and c.fn == 400 - tp
+
+
+def test_bad_input(tmp_path):
+    det, truth = frames()
+    with pytest.raises(InputError, match="gate_m must be a positive"):
+        evaluate_detections(det, truth, 0.0)
+    twice = pd.concat([truth, truth.iloc[[0]]], ignore_index=True)
+    with pytest.raises(InputError, match="person 'A' appears twice in the frame at t = 1.000"):
+        evaluate_detections(det, twice, GATE)
+
+
+def test_a_crowded_frame_stays_fast():
+    rng = np.random.default_rng(1)
+    n = 3000
+    truth = pd.DataFrame({"t_s": 1.0, "id": [f"p{i}" for i in range(n)],
+                          "x_m": rng.uniform(0, 100, n), "y_m": rng.uniform(0, 100, n)})
+    det = truth[["t_s", "x_m", "y_m"]] + [0.0, 0.05, 0.0]
+    _, c = evaluate_detections(det, truth, 0.5)
+    assert c.tp >= n - 5  # near neighbours may swap; the count is what matters
+
+
+MANIFEST = '''\
+[ground_truth]
+points = "points.csv"
+
+[sources.det]
+system = "cv"
+format = "csv"
+path = "detections.csv"
+columns = { t_s = "t", x_m = "x", y_m = "y" }
+
+[[detection]]
+name = "CV detector"
+source = "det"
+truth = { path = "people.csv", columns = { t_s = "t", id = "person", x_m = "x", y_m = "y" } }
+gate_m = 0.5
+'''
+
+
+def test_a_detection_configuration_end_to_end(tmp_path, capsys):
+    det, truth = frames()
+    pd.DataFrame({"point": ["P"], "x_m": [0.0], "y_m": [0.0]}).to_csv(tmp_path / "points.csv",
+                                                                      index=False)
+    det.rename(columns={"t_s": "t", "x_m": "x", "y_m": "y"}).to_csv(
+        tmp_path / "detections.csv", index=False)
+    truth.rename(columns={"t_s": "t", "id": "person", "x_m": "x", "y_m": "y"}).to_csv(
+        tmp_path / "people.csv", index=False)
+    (tmp_path / "campaign.toml").write_text(MANIFEST)
+    res = rtls_eval.evaluate(tmp_path / "campaign.toml", bootstrap=0, compare=False)
+    c = res["CV detector"]
+    assert c.kind == "detection" and c.n == 6 and c.excluded == {"false_positive": 2}
+    assert c.detection is not None and c.detection.tp == 6
+    assert c.stats.mean == pytest.approx(np.mean([0.1, 0.2, 0.3, 0.1, 0.25, 0.5]))
+    assert run_cli(["fit", str(tmp_path / "campaign.toml"), "--out", str(tmp_path / "o"),
+                    "--no-figures", "--bootstrap", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "CLEAR-MOD" in out and "MODA" in out
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    dd = doc["configurations"][0]["detection"]
+    assert dd["fn"] == 3 and math.isclose(dd["moda"], 1 - 5 / 9)
+    m = tmp_path / "campaign.toml"
+    m.write_text(MANIFEST.replace("gate_m = 0.5", "gate_m = -1"))
+    assert run_cli(["fit", str(m), "--out", str(tmp_path / "o2"), "-q"]) == 1
+    assert "gate_m must be a positive" in capsys.readouterr().err
