@@ -79,7 +79,7 @@ def test_bad_input(tmp_path):
     with pytest.raises(InputError, match="gate_m must be a positive"):
         evaluate_detections(det, truth, 0.0)
     twice = pd.concat([truth, truth.iloc[[0]]], ignore_index=True)
-    with pytest.raises(InputError, match="person 'A' appears twice in the frame at t = 1.000"):
+    with pytest.raises(InputError, match=r"person 'A' appears twice in the frame at t = 1\.000"):
         evaluate_detections(det, twice, GATE)
 
 
