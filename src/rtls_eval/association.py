@@ -14,7 +14,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 #: Cost of a pair beyond its gate: larger than any sum of real distances [m].
-_BEYOND_GATE = 1e9
+BEYOND_GATE = 1e9
 
 
 def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
@@ -45,8 +45,8 @@ def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
     d = np.hypot(cv_xy[:, None, 0] - uwb_xy[None, :, 0], cv_xy[:, None, 1] - uwb_xy[None, :, 1])
     nearest = d.min(axis=1)
     g = np.asarray(gates, dtype=float).reshape(-1, 1)
-    cost = np.where(d <= g, d, _BEYOND_GATE)
+    cost = np.where(d <= g, d, BEYOND_GATE)
     rows, cols = linear_sum_assignment(cost)
-    ok = cost[rows, cols] < _BEYOND_GATE
+    ok = cost[rows, cols] < BEYOND_GATE
     out[rows[ok]] = cols[ok]
     return out, nearest

@@ -22,8 +22,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import linear_sum_assignment
 
-from rtls_eval.association import match
+from rtls_eval.association import BEYOND_GATE
 from rtls_eval.exceptions import InputError
 
 #: Frames of the detections and of the truth with times equal to this are one frame [s].
@@ -113,6 +114,71 @@ def check_truth(truth: pd.DataFrame, *, path: str | None = None) -> None:
                          "person once", path=path, field="id")
 
 
+#: Candidate pairs generated at once (memory bound of the vectorised gating).
+PAIRS_PER_BLOCK = 2_000_000
+
+
+def _assign(dxy: np.ndarray, txy: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarray,
+            t_lo: np.ndarray, t_hi: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Matched (detection, person) row pairs of every frame: the gated optimal assignment.
+
+    The pairs within the gate are found for many frames at once (vectorised); a pair whose
+    detection and person have no other candidate is in every optimal assignment and is
+    taken as it is; only the frames with competing candidates go to the assignment solver,
+    on their competing pairs only, gated as :func:`rtls_eval.association.match` gates.
+    """
+    nd, ng = d_hi - d_lo, t_hi - t_lo
+    work = np.flatnonzero((nd > 0) & (ng > 0))
+    out_d: list[np.ndarray] = []
+    out_t: list[np.ndarray] = []
+    cost = np.cumsum(nd[work] * ng[work])
+    start = 0
+    while start < work.size:
+        stop = int(np.searchsorted(cost, (cost[start - 1] if start else 0) + PAIRS_PER_BLOCK,
+                                   "right"))
+        stop = max(stop, start + 1)
+        fr = work[start:stop]
+        # every detection row of these frames, with its frame's people
+        ndf = nd[fr]
+        di = np.repeat(d_lo[fr], ndf) + (np.arange(ndf.sum()) - np.repeat(np.cumsum(ndf) - ndf,
+                                                                         ndf))
+        per = np.repeat(ng[fr], nd[fr])              # people per detection row
+        first = np.repeat(t_lo[fr], nd[fr])          # first person row per detection row
+        pd_ = np.repeat(di, per)
+        offs = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
+        pt = np.repeat(first, per) + offs
+        dist = np.hypot(dxy[pd_, 0] - txy[pt, 0], dxy[pd_, 1] - txy[pt, 1])
+        ok = dist <= gate
+        pd_, pt = pd_[ok], pt[ok]
+        deg_d = np.bincount(pd_, minlength=len(dxy))
+        deg_t = np.bincount(pt, minlength=len(txy))
+        lone = (deg_d[pd_] == 1) & (deg_t[pt] == 1)
+        out_d.append(pd_[lone])
+        out_t.append(pt[lone])
+        if not bool(lone.all()):
+            rest_d, rest_t = pd_[~lone], pt[~lone]
+            key = np.searchsorted(d_hi, rest_d, "right")  # frame of each contested pair
+            order = np.argsort(key, kind="stable")
+            key, rest_d, rest_t = key[order], rest_d[order], rest_t[order]
+            cuts = np.flatnonzero(np.diff(key)) + 1
+            rest_c = dist[ok][~lone][order]
+            for rd, rt, rc in zip(np.split(rest_d, cuts), np.split(rest_t, cuts),
+                                  np.split(rest_c, cuts), strict=True):
+                # the contested pairs of one frame as a small dense gated cost matrix
+                ud, iu = np.unique(rd, return_inverse=True)
+                ut, it = np.unique(rt, return_inverse=True)
+                c = np.full((ud.size, ut.size), BEYOND_GATE)
+                c[iu, it] = rc
+                r, k = linear_sum_assignment(c)
+                good = c[r, k] < BEYOND_GATE
+                out_d.append(ud[r[good]])
+                out_t.append(ut[k[good]])
+        start = stop
+    if not out_d:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    return np.concatenate(out_d), np.concatenate(out_t)
+
+
 def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                         ) -> tuple[pd.DataFrame, DetectionCounts]:
     """Match detections to ground-truth people frame by frame (see the module notes).
@@ -153,18 +219,7 @@ def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
     d_hi = np.searchsorted(fd_s, frames, "right")
     t_lo = np.searchsorted(ft_s, frames, "left")
     t_hi = np.searchsorted(ft_s, frames, "right")
-    pairs_d: list[np.ndarray] = []
-    pairs_t: list[np.ndarray] = []
-    for a, b, c, e in zip(d_lo.tolist(), d_hi.tolist(), t_lo.tolist(), t_hi.tolist(),
-                          strict=True):
-        if a == b or c == e:
-            continue  # only misses or only false positives: no assignment to make
-        idx, _ = match(dxy[a:b], txy[c:e], gate_m)
-        ok = np.flatnonzero(idx >= 0)
-        pairs_d.append(a + ok)
-        pairs_t.append(c + idx[ok])
-    md = np.concatenate(pairs_d) if pairs_d else np.empty(0, np.int64)
-    mt = np.concatenate(pairs_t) if pairs_t else np.empty(0, np.int64)
+    md, mt = _assign(dxy, txy, d_lo, d_hi, t_lo, t_hi, gate_m)
     dist = np.hypot(dxy[md, 0] - txy[mt, 0], dxy[md, 1] - txy[mt, 1])
     tp = int(md.size)
     n_det, n_gt = len(det), len(truth)
