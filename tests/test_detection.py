@@ -63,15 +63,33 @@ def test_assignment_equals_scipy_on_random_frames():
                           "x_m": rng.uniform(0, 5, 400), "y_m": rng.uniform(0, 5, 400)})
     det = pd.DataFrame({"t_s": np.repeat(np.arange(50.0), 7), "x_m": rng.uniform(0, 5, 350),
                         "y_m": rng.uniform(0, 5, 350)})
-    _, c = evaluate_detections(det, truth, 1.0)
-    tp = 0
+    matched, c = evaluate_detections(det, truth, 1.0)
+    tp, total = 0, 0.0
     for f in range(50):
         a = det[det.t_s == f][["x_m", "y_m"]].to_numpy()
         b = truth[truth.t_s == f][["x_m", "y_m"]].to_numpy()
         dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
         r, k = linear_sum_assignment(np.where(dist <= 1.0, dist, 1e9))
-        tp += int((dist[r, k] <= 1.0).sum())
+        good = dist[r, k] <= 1.0
+        tp += int(good.sum())
+        total += float(dist[r, k][good].sum())
     assert c.tp == tp and c.fp == 350 - tp and c.fn == 400 - tp
+    d = np.hypot(matched["x_m"] - matched["x_gt_m"], matched["y_m"] - matched["y_gt_m"])
+    assert float(d.sum()) == pytest.approx(total, rel=1e-12)  # the same optimum
+    assert not matched.duplicated(["t_s", "id_gt"]).any()  # a person matched once
+
+
+def test_a_star_takes_its_nearest_candidate():
+    """One detection between two people with no other candidate: it matches the nearer."""
+    truth = pd.DataFrame({"t_s": [1.0, 1.0], "id": ["A", "B"], "x_m": [0.0, 0.6],
+                          "y_m": [0.0, 0.0]})
+    det = pd.DataFrame({"t_s": [1.0], "x_m": [0.35], "y_m": [0.0]})
+    matched, c = evaluate_detections(det, truth, 0.5)
+    assert (c.tp, c.fp, c.fn) == (1, 0, 1) and list(matched["id_gt"]) == ["B"]
+    person = pd.DataFrame({"t_s": [1.0], "id": ["A"], "x_m": [0.0], "y_m": [0.0]})
+    two = pd.DataFrame({"t_s": [1.0, 1.0], "x_m": [0.3, -0.1], "y_m": [0.0, 0.0]})
+    matched, c = evaluate_detections(two, person, 0.5)
+    assert (c.tp, c.fp) == (1, 1) and matched["x_m"].tolist() == [-0.1]
 
 
 def test_bad_input(tmp_path):

@@ -122,10 +122,11 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarray
             t_lo: np.ndarray, t_hi: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
     """Matched (detection, person) row pairs of every frame: the gated optimal assignment.
 
-    The pairs within the gate are found for many frames at once (vectorised); a pair whose
+    The pairs within the gate are found for many frames at once (vectorised). A pair whose
     detection and person have no other candidate is in every optimal assignment and is
-    taken as it is; only the frames with competing candidates go to the assignment solver,
-    on their competing pairs only, gated as :func:`rtls_eval.association.match` gates.
+    taken as it is; so is the nearest pair of a star (a detection whose candidates have no
+    other candidate, or the reverse). Only what is left, chains of competing candidates,
+    goes to the assignment solver, gated as :func:`rtls_eval.association.match` gates.
     """
     nd, ng = d_hi - d_lo, t_hi - t_lo
     work = np.flatnonzero((nd > 0) & (ng > 0))
@@ -155,13 +156,28 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarray
         lone = (deg_d[pd_] == 1) & (deg_t[pt] == 1)
         out_d.append(pd_[lone])
         out_t.append(pt[lone])
-        if not bool(lone.all()):
-            rest_d, rest_t = pd_[~lone], pt[~lone]
+        dist = dist[ok]
+        # stars: one detection whose every candidate person has no other candidate (or the
+        # reverse) matches its nearest candidate, in every optimal assignment
+        star = np.zeros(pd_.size, dtype=bool)
+        for centre, leaf, deg_c, deg_l in ((pd_, pt, deg_d, deg_t), (pt, pd_, deg_t, deg_d)):
+            cand = ~lone & ~star & (deg_c[centre] > 1) & (deg_l[leaf] == 1)
+            full = np.bincount(centre[cand], minlength=deg_c.size) == deg_c
+            sel = np.flatnonzero(cand & full[centre])
+            if sel.size:
+                sel = sel[np.lexsort((dist[sel], centre[sel]))]
+                first = sel[np.unique(centre[sel], return_index=True)[1]]
+                out_d.append(pd_[first])
+                out_t.append(pt[first])
+                star[sel] = True
+        rest = ~lone & ~star
+        if bool(rest.any()):
+            rest_d, rest_t = pd_[rest], pt[rest]
             key = np.searchsorted(d_hi, rest_d, "right")  # frame of each contested pair
             order = np.argsort(key, kind="stable")
             key, rest_d, rest_t = key[order], rest_d[order], rest_t[order]
             cuts = np.flatnonzero(np.diff(key)) + 1
-            rest_c = dist[ok][~lone][order]
+            rest_c = dist[rest][order]
             for rd, rt, rc in zip(np.split(rest_d, cuts), np.split(rest_t, cuts),
                                   np.split(rest_c, cuts), strict=True):
                 # the contested pairs of one frame as a small dense gated cost matrix
