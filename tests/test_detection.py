@@ -154,3 +154,27 @@ def test_a_detection_configuration_end_to_end(tmp_path, capsys):
     m.write_text(MANIFEST.replace("gate_m = 0.5", "gate_m = -1"))
     assert run_cli(["fit", str(m), "--out", str(tmp_path / "o2"), "-q"]) == 1
     assert "gate_m must be a positive" in capsys.readouterr().err
+
+
+def test_identity_switches_when_tracks_carry_ids():
+    t = np.repeat([1.0, 2.0, 3.0, 4.0], 2)
+    truth = pd.DataFrame({"t_s": t, "id": ["A", "B"] * 4, "x_m": [0.0, 5.0] * 4,
+                          "y_m": 0.0})
+    # A is tracked as 7, 7, 9 (switch), 9; B as 8, 8, 8, 7 (switch to A's old id)
+    det = pd.DataFrame({"t_s": t, "id": ["7", "8", "7", "8", "9", "8", "9", "7"],
+                        "x_m": [0.1, 5.1] * 4, "y_m": 0.0})
+    _, c = evaluate_detections(det, truth, 0.5)
+    assert c.tp == 8 and c.id_switches == 2
+    _, c = evaluate_detections(det.drop(columns="id"), truth, 0.5)
+    assert c.id_switches is None
+
+
+def test_detections_with_nan_are_counted_not_matched(tmp_path):
+    from rtls_eval.io import read_positions
+
+    p = tmp_path / "d.csv"
+    p.write_text("t,x,y\n1,0.1,0\n1,nan,0\n2,,1\n")
+    with pytest.warns(Warning, match="without a usable time or position"):
+        det, meta = read_positions("csv", str(p), system="cv",
+                                   columns={"t_s": "t", "x_m": "x", "y_m": "y"})
+    assert meta.skipped == {"nan_position": 2} and len(det) == 1

@@ -7,7 +7,8 @@ frame. Per frame, detections are assigned to people by the gated optimal assignm
 - TP: matched pairs (their distances are the errors everything downstream models);
 - FP: detections left unmatched; FN: people left unmatched; N_gt: people;
 - precision = TP / (TP + FP), recall = TP / N_gt;
-- MODA = 1 - (FN + FP) / N_gt; MODP = sum(1 - d / gate_m) / TP.
+- MODA = 1 - (FN + FP) / N_gt; MODP = sum(1 - d / gate_m) / TP;
+- identity switches (CLEAR-MOT IDSW) when the detections carry track ids.
 
 Frames are identified by their time rounded to :data:`FRAME_RESOLUTION_S`. A frame only in
 the detections counts all its detections as FP, a frame only in the truth all its people as
@@ -16,6 +17,7 @@ FN; the counts of such frames are reported separately.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -46,6 +48,9 @@ class DetectionCounts:
     frames, frames_truth_only, frames_detections_only
         Frames evaluated; of them, frames with people but no detection, and detections
         but no person.
+    id_switches
+        When the detections carry track ids: how often a person's matched track id changes
+        from one matched frame to the next (CLEAR-MOT IDSW); None without track ids.
     """
 
     tp: int
@@ -61,6 +66,7 @@ class DetectionCounts:
     frames: int
     frames_truth_only: int
     frames_detections_only: int
+    id_switches: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (NaN as None)."""
@@ -73,14 +79,17 @@ class DetectionCounts:
             raise ValueError("cannot merge counts of different gates")
         sum_modp = self.modp * self.tp if self.tp else 0.0
         sum_modp += o.modp * o.tp if o.tp else 0.0
+        sw = (None if self.id_switches is None or o.id_switches is None
+              else self.id_switches + o.id_switches)
         return counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
                       self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
                       self.frames_truth_only + o.frames_truth_only,
-                      self.frames_detections_only + o.frames_detections_only)
+                      self.frames_detections_only + o.frames_detections_only, sw)
 
 
 def counts(tp: int, fp: int, fn: int, n_gt: int, n_det: int, sum_overlap: float,
-           gate_m: float, frames: int, truth_only: int, det_only: int) -> DetectionCounts:
+           gate_m: float, frames: int, truth_only: int, det_only: int,
+           id_switches: int | None = None) -> DetectionCounts:
     """:class:`DetectionCounts` from the sums (``sum_overlap`` = sum of 1 - d / gate_m)."""
     nan = math.nan
     return DetectionCounts(
@@ -88,7 +97,8 @@ def counts(tp: int, fp: int, fn: int, n_gt: int, n_det: int, sum_overlap: float,
         precision=tp / (tp + fp) if tp + fp else nan, recall=tp / n_gt if n_gt else nan,
         moda=1.0 - (fn + fp) / n_gt if n_gt else nan,
         modp=sum_overlap / tp if tp else nan, gate_m=gate_m, frames=frames,
-        frames_truth_only=truth_only, frames_detections_only=det_only)
+        frames_truth_only=truth_only, frames_detections_only=det_only,
+        id_switches=id_switches)
 
 
 def frame_keys(t: np.ndarray) -> np.ndarray:
@@ -195,6 +205,20 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarray
     return np.concatenate(out_d), np.concatenate(out_t)
 
 
+def id_switches(det: pd.DataFrame, rows: np.ndarray, gt_ids: np.ndarray,
+                frame: np.ndarray) -> int | None:
+    """CLEAR-MOT identity switches of matched pairs (detection ``rows``, their people
+    ``gt_ids`` and frame keys): per person in time order, the changes of the matched track
+    id. None when the detections carry no track ids (one label for all)."""
+    if "id" not in det.columns or det["id"].nunique() < 2:
+        return None
+    track = det["id"].astype(str).to_numpy()[rows]
+    order = np.lexsort((frame, gt_ids))
+    g, tr = gt_ids[order], track[order]
+    same_person = g[1:] == g[:-1]
+    return int(np.count_nonzero(same_person & (tr[1:] != tr[:-1])))
+
+
 def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                         ) -> tuple[pd.DataFrame, DetectionCounts]:
     """Match detections to ground-truth people frame by frame (see the module notes).
@@ -244,8 +268,9 @@ def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                int(np.count_nonzero((d_lo == d_hi) & (t_lo < t_hi))),
                int(np.count_nonzero((t_lo == t_hi) & (d_lo < d_hi))))
     rows = od[md]
-    out = det.iloc[rows].reset_index(drop=True)
     ids = truth["id"].astype(str).to_numpy()[ot][mt]
+    c = dataclasses.replace(c, id_switches=id_switches(det, rows, ids, fd[rows]))
+    out = det.iloc[rows].reset_index(drop=True)
     out["id_gt"] = pd.Categorical(ids)
     out["x_gt_m"] = txy[mt, 0]
     out["y_gt_m"] = txy[mt, 1]
