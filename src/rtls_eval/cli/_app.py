@@ -171,7 +171,8 @@ def print_tables(result: CampaignResult) -> None:
             t.add_column(escape(c.label), justify="right")
         rows = (("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
                 ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
-                ("MODP", "modp", 3), ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
+                ("MODP", "modp", 3), ("ID switches", "id_switches", 0),
+                ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
         for label, key, dec in rows:
             t.add_row(label, *[fmt_cell(getattr(c.detection, key), dec) for c in dets])
         out_console.print(t)
