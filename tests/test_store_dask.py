@@ -184,3 +184,28 @@ def test_ten_million_samples_equal_the_in_memory_engine(client, tmp_path):
                            bootstrap=200).to_dict()
     worst = assert_same(mem, dk)
     assert worst["pct_m"] < 1e-6 and math.isfinite(worst["ks"])
+
+
+def test_several_targets_through_the_dask_engine(client, tmp_path):
+    """The plan's per-configuration ids, pooling rule and per-id references run where the
+    partitions are: the Dask engine gives the in-memory counts and statistics."""
+    from test_many_targets import OFFSETS, _bodies, trolley
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    m = trolley(tmp_path / "a", "pool_ids = true")
+    rep = ingest(m, tmp_path / "store")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mem = evaluate(m, models=False)["trolley"]
+        dk = evaluate(rep.manifest, engine="dask", client=client, models=False)["trolley"]
+    assert dk.n == mem.n == 3 * 598
+    assert dk.stats.mean == pytest.approx(mem.stats.mean, rel=1e-12)
+    assert dk.pool_ids and dk.ids == {}  # per-id rows need the samples (the note says so)
+    b = _bodies(tmp_path / "b", 'match = { tag0 = "body0", tag1 = "body1", tag2 = "body2" }')
+    rep = ingest(b, tmp_path / "store_b")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dk = evaluate(rep.manifest, engine="dask", client=client, models=False)["trolley"]
+    assert dk.n == 3 * 598
+    assert dk.stats.max == pytest.approx(max(OFFSETS.values()), abs=1e-6)
