@@ -61,8 +61,9 @@ SAMPLE_PER_PART = 2000
 #: Largest configuration whose error series comes to the client [samples].
 SERIES_LIMIT = 50_000_000
 #: What this engine never keeps (a note of every configuration it reduces).
-NOT_KEPT = ("Dask engine: no per-sample errors file (the samples stay on the workers); "
-            "order statistics and figures from the 1 µm histograms and a sample of positions")
+NOT_KEPT = ("Dask engine: no per-sample errors file and no per-id statistics (the samples "
+            "stay on the workers); order statistics and figures from the 1 µm histograms and "
+            "a sample of positions")
 
 
 #: How long a connection to a Dask scheduler may take [s].
