@@ -29,7 +29,8 @@ def test_fit_sample_prints_table3_and_writes_outputs(tmp_path, capsys):
     doc = json.loads((tmp_path / "r" / "results.json").read_text())
     names = [c["name"] for c in doc["configurations"]]
     assert names == ["CV static", "UWB (tripod)", "UWB (human)", "CV mobile", "UWB mobile",
-                     "static case", "mobile case"]
+                     "UWB tagged person", "CV detector", "static case", "mobile case"]
+    assert "CLEAR-MOD" in out and "MODA" in out  # the two-person scene's detection table
     for c in doc["configurations"]:
         assert set(c) >= {"name", "kind", "system", "n", "excluded", "stats_m", "points"}
         assert set(c["stats_m"]) == {"mean", "std", "median", "max", "rmse", "p50", "p75",
@@ -37,7 +38,7 @@ def test_fit_sample_prints_table3_and_writes_outputs(tmp_path, capsys):
         err = pd.read_parquet(tmp_path / "r" / c["errors_file"])
         assert len(err) == c["n"]
     t3 = pd.read_csv(tmp_path / "r" / "tables" / "table3.csv", index_col=0)
-    assert t3.shape == (4, 7)
+    assert t3.shape == (4, 9)
     assert (tmp_path / "r" / "tables" / "table3.md").read_text().count("|") > 40
 
 

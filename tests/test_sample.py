@@ -29,7 +29,9 @@ def test_bundled_sample_is_what_the_generator_makes(tmp_path):
 
 def test_mean_and_median_within_10pct_of_table4_models(sample_result):
     models = paper_models()
-    for c in sample_result.configurations:
+    paper = [c for c in sample_result.configurations if c.name in PAPER_TABLE4_CM]
+    assert len(paper) == 7  # the paper's configurations; the two-person scene is extra
+    for c in paper:
         a, b = PAPER_TABLE4_CM[c.name]
         m = models[c.name]
         assert c.stats.mean == pytest.approx(a * b / 100, rel=0.10), c.name
@@ -71,6 +73,8 @@ def test_table2_layout_is_self_consistent():
 
 def test_fitted_models_cover_the_generating_table4_values(sample_result):
     for c in sample_result.configurations:
+        if c.name not in PAPER_TABLE4_CM:
+            continue  # the two-person scene
         a, b = PAPER_TABLE4_CM[c.name]
         assert c.ci is not None, c.name
         assert c.ci.shape[0] <= a <= c.ci.shape[1], (c.name, c.ci.shape, a)
@@ -88,3 +92,22 @@ def test_table6_follows_the_rule_on_the_sample(sample_result):
     assert s.nominal["static"][99.9] == hum.stats.p999
     assert s.hazard["mobile"][90.0] == pytest.approx(
         sample_result["UWB mobile"].stats.p90 + mc.stats.max, rel=1e-15)
+
+
+def test_the_two_person_scene(sample_result):
+    """A tagged person against its own body of a two-person reference, and a detector
+    against both people (CLEAR-MOD): the per-id row and the detection counts appear."""
+    tag = sample_result["UWB tagged person"]
+    assert list(tag.ids) == ["27198"] and not tag.pool_ids
+    mean = float(paper_models()["UWB mobile"].mean_m)
+    assert tag.stats.mean == pytest.approx(mean, rel=0.15)
+    det = sample_result["CV detector"]
+    c = det.detection
+    assert c is not None and c.n_gt == 1000 and c.frames == 500
+    assert c.tp + c.fn == c.n_gt and c.tp + c.fp == c.n_det and det.n == c.tp
+    assert 0.9 < c.recall < 1.0 and 0.95 < c.precision < 1.0 and c.id_switches >= 1
+    assert det.excluded["false_positive"] == c.fp
+    # Table 6 stays on the paper's four configurations (the manifest's [safety] table)
+    assert sample_result.safety.sources == {"static": "UWB (human)", "mobile": "UWB mobile",
+                                            "static_delta": "static case",
+                                            "mobile_delta": "mobile case"}

@@ -97,7 +97,7 @@ def assert_same(mem: dict, dk: dict) -> dict[str, float]:
 
 def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
     rep = ingest(SAMPLE / "campaign.toml", tmp_path / "store")
-    assert rep.parts == 5 and rep.rows["uwb_human"] == 19_900
+    assert rep.parts == 7 and rep.rows["uwb_human"] == 19_900
     man = rep.manifest
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -110,6 +110,13 @@ def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
         "skipped"]
     worst = assert_same(mem, dk)
     assert worst["pct_m"] < 1e-6  # 1 µm bins
+    # the detection configuration: the same CLEAR-MOD counts from the partitions
+    md = next(c for c in mem["configurations"] if c["kind"] == "detection")["detection"]
+    kd = next(c for c in dk["configurations"] if c["kind"] == "detection")["detection"]
+    assert {k: kd[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames", "id_switches")} \
+        == {k: md[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames", "id_switches")}
+    assert kd["moda"] == pytest.approx(md["moda"], rel=1e-12)
+    assert kd["modp"] == pytest.approx(md["modp"], rel=1e-12)
 
 
 def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
@@ -134,9 +141,9 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
     (d / "captures" / "tripod-2.jsonl.gz").write_bytes(gzip.compress(b"".join(lines[half:])))
     rep = ingest(man, store)
     assert list(rep.added) == ["uwb_tripod"] and len(rep.unchanged["uwb_tripod"]) == 1
-    assert sum(len(v) for v in rep.unchanged.values()) == 5  # nothing else re-read
+    assert sum(len(v) for v in rep.unchanged.values()) == 7  # nothing else re-read
     parts_after = sorted(p.name for p in (store / "data").rglob("*.parquet"))
-    assert set(parts_before) < set(parts_after) and len(parts_after) == 6
+    assert set(parts_before) < set(parts_after) and len(parts_after) == 8
     out_m, out_d = tmp_path / "mem", tmp_path / "dask"
     assert run_cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out_m), "--quiet",
                     "--no-compare", "--no-figures"]) == 0
@@ -160,7 +167,8 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
     assert {p.name for p in (out_d / "errors").iterdir()} == {f"{slug('static case')}.parquet"}
     # the same figures, drawn from the histograms and a sample of positions
     assert {p.name for p in (out_d / "figures").iterdir()} == {
-        f"{k}_{kind}.png" for k in ("cdf", "ccdf") for kind in ("static", "mobile", "delta")
+        f"{k}_{kind}.png" for k in ("cdf", "ccdf")
+        for kind in ("static", "mobile", "detection", "delta")
     } | {"scatter_static.png", "scatter_mobile.png", "model_checks.png", "percentiles.png"}
     # the Dask engine refuses a manifest that does not read a store
     assert run_cli(["fit", str(man), "--engine", "dask", "--out", str(tmp_path / "x"),

@@ -274,6 +274,39 @@ def mobile_session(
     return uwb, cv
 
 
+def pair_scene(models: Mapping[str, ErrorModel], t0: float, s: SimulationSettings,
+               rng: np.random.Generator, duration_s: float = 20.0
+               ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Two people walking side by side (1.2 m apart, 0.8 m/s along y at x = 7.0 and 8.2);
+    only A carries a UWB tag. Returns the people per CV frame (``t, person, x, y``), A's
+    UWB samples, and the CV detections of both (5 % missed, a false positive about every
+    2 s, tracks 41 and 42 with one identity switch halfway)."""
+    frame = 1.0 / s.cv_rate_hz
+    tf = t0 + np.arange(int(duration_s / frame)) * frame
+    y = 4.0 + 0.8 * (tf - t0)
+    people = pd.concat([pd.DataFrame({"t": tf, "person": p, "x": x, "y": y})
+                        for p, x in (("A", 7.0), ("B", 8.2))], ignore_index=True)
+    people = people.sort_values(["t", "person"], kind="stable").reset_index(drop=True)
+    tu = t0 + np.arange(int(duration_s * s.uwb_rate_hz)) / s.uwb_rate_hz
+    ru = assign_by_rank(models["UWB mobile"].sample(tu.size, rng),
+                        ar1(tu.size, s.uwb_rate_hz, s.phi_s, rng))
+    th = rng.uniform(0, 2 * np.pi, tu.size)
+    uwb = pd.DataFrame({"t_s": tu, "x_m": 7.0 + ru * np.cos(th),
+                        "y_m": 4.0 + 0.8 * (tu - t0) + ru * np.sin(th)})
+    rc = models["CV mobile"].sample(len(people), rng)
+    thc = rng.uniform(0, 2 * np.pi, len(people))
+    seen = rng.random(len(people)) >= 0.05
+    half = people["t"].to_numpy() >= t0 + duration_s / 2
+    track = np.where(people["person"] == "A", np.where(half, "43", "41"), "42")
+    det = pd.DataFrame({"t_s": people["t"], "x_m": people["x"] + rc * np.cos(thc),
+                        "y_m": people["y"] + rc * np.sin(thc), "track": track})[seen]
+    fp_t = tf[rng.random(tf.size) < frame / 2.0]
+    fps = pd.DataFrame({"t_s": fp_t, "x_m": rng.uniform(5.0, 10.0, fp_t.size),
+                        "y_m": rng.uniform(3.5, 15.0, fp_t.size), "track": "90"})
+    det = pd.concat([det, fps], ignore_index=True).sort_values("t_s", kind="stable")
+    return people, uwb, det.reset_index(drop=True)
+
+
 _CAMERA_BY_POINT = {"GT1": "cam2", "GT2": "cam2", "GT3": "cam1", "GT4": "cam1",
                     "GT5": "cam1", "GT6": "cam1"}
 
@@ -374,6 +407,25 @@ y_m = "y"
 camera = "camera"
 quality = "confidence"
 
+[sources.uwb_pair]
+system = "uwb"
+format = "{fmt}"
+path = "uwb_pair.{ext}"
+columns = {{ t_s = "timestamp", id = "tag", x_m = "x", y_m = "y", z_m = "z" }}
+length_unit = "mm"
+
+[sources.cv_pair]
+system = "cv"
+format = "{fmt}"
+path = "cv_pair.{ext}"
+[sources.cv_pair.columns]
+t_s = "t"
+id = "track"
+x_m = "x"
+y_m = "y"
+camera = "camera"
+quality = "confidence"
+
 """
 
 #: The sources of the manifest when the positions are MQTT captures (the default).
@@ -406,6 +458,16 @@ tags = ["27196"]
 system = "cv"
 format = "cv-mqtt"
 path = "cv_mobile.jsonl.gz"
+
+[sources.uwb_pair]
+system = "uwb"
+format = "pozyx-mqtt"
+path = "uwb_pair.jsonl.gz"
+
+[sources.cv_pair]
+system = "cv"
+format = "cv-mqtt"
+path = "cv_pair.jsonl.gz"
 
 """
 
@@ -451,6 +513,24 @@ label = "UWB"
 source = "uwb_walk"
 route = "route.csv"
 
+# Two people walk side by side, only A carries a tag: the tag against A's trajectory
+# (a reference with an id column), and a CV detector against both people (CLEAR-MOD).
+[[mobile]]
+name = "UWB tagged person"
+label = "UWB (A)"
+source = "uwb_pair"
+match = {{ 27198 = "A" }}
+[mobile.reference]
+path = "people.csv"
+columns = {{ t_s = "t", id = "person", x_m = "x", y_m = "y" }}
+
+[[detection]]
+name = "CV detector"
+label = "CV (2 people)"
+source = "cv_pair"
+truth = {{ path = "people.csv", columns = {{ t_s = "t", id = "person", x_m = "x", y_m = "y" }} }}
+gate_m = 1.0                   # the people walk 1.2 m apart; CV errors reach ~1 m
+
 [[delta]]
 name = "static case"
 a = "CV static"
@@ -461,6 +541,13 @@ name = "mobile case"
 a = "CV mobile"
 b = "UWB mobile"
 max_gap_s = 0.5
+
+# Table 6 from the paper's four configurations (not the two-person scene).
+[safety]
+static = "UWB (human)"
+mobile = "UWB mobile"
+static_delta = "static case"
+mobile_delta = "mobile case"
 """
 
 
@@ -595,6 +682,26 @@ def _simulate(
     write_cv(cv, cp, "cv_static", extra)
     write_uwb(wu, "uwb_mobile", "27196", 1250)
     write_cv(wc, None, "cv_mobile")
+    # The two-person scene: its own random streams, so the rest of the sample is unchanged.
+    t_pair = float(route["t_s"].iloc[-1]) + 120.0
+    people, pu, pc = pair_scene(m, t_pair, s, np.random.default_rng([s.seed, 21]))
+    people.round(4).to_csv(out / "people.csv", index=False)
+    pair_rng = np.random.default_rng([s.seed, 22])
+    o = pd.DataFrame({"timestamp": pu["t_s"].round(3), "tag": "27198",
+                      "x": np.rint(pu["x_m"] * 1000).astype("int64"),
+                      "y": np.rint(pu["y_m"] * 1000).astype("int64"),
+                      "z": 1250 + pair_rng.integers(-40, 41, len(pu))})
+    oc = pd.DataFrame({"t": pc["t_s"].round(3), "camera": "cam1", "track": pc["track"],
+                       "x": pc["x_m"].round(4), "y": pc["y_m"].round(4),
+                       "confidence": np.clip(pair_rng.normal(0.9, 0.04, len(pc)), 0.5,
+                                             0.99).round(3)})
+    if fmt == "mqtt":
+        pmq = np.random.default_rng([s.seed, 23])
+        write_capture(out / f"uwb_pair.{ext}", pozyx_messages(o, pmq))
+        write_capture(out / f"cv_pair.{ext}", cv_messages(oc, pmq))
+    else:
+        _write(o, out / f"uwb_pair.{ext}")
+        _write(oc, out / f"cv_pair.{ext}")
     (out / "generating_models.json").write_bytes(orjson.dumps(
         {"models": [mm.to_dict() for mm in m.values()],
          "settings": s.__dict__}, option=orjson.OPT_INDENT_2))

@@ -26,6 +26,7 @@ sample of positions). Memory per worker is one partition and its summary.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import operator
 from collections.abc import Sequence
@@ -38,6 +39,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from rtls_eval.align import OK, resample_positions
+from rtls_eval.detection import counts as detection_counts
+from rtls_eval.detection import frame_keys
 from rtls_eval.engine.memory import Reduction, SampleErrors
 from rtls_eval.engine.plan import (
     ConfigurationPlan,
@@ -45,6 +48,7 @@ from rtls_eval.engine.plan import (
     Plan,
     SourcePlan,
     align_configuration,
+    align_detection,
     as_categories,
     pick_id,
     prepare_source,
@@ -124,6 +128,64 @@ def _config_part(df: pd.DataFrame, task: _Task) -> ErrorSummary:
     out = replace(out, sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
     return _with_series(out, df["t_s"].to_numpy(), df["error_m"].to_numpy(),
                         task.series_limit)
+
+
+def _detection_part(df: pd.DataFrame, task: _Task) -> tuple[ErrorSummary, Any, np.ndarray]:
+    """A detection configuration on one partition: its frames against the truth's same
+    frames (the truth's frames without any detection are counted on the client)."""
+    df = as_categories(df.reset_index(drop=True))
+    df, left, _ = prepare_source(df, task.src)
+    truth = task.cfg.trajectory
+    assert truth is not None
+    frames = np.unique(frame_keys(df["t_s"].to_numpy()))
+    mine = truth[np.isin(frame_keys(truth["t_s"].to_numpy()), frames)]
+    aligned, excl, counts = align_detection(df, dataclasses.replace(task.cfg,
+                                                                    trajectory=mine),
+                                            task.src)
+    for k, v in left.items():
+        excl[k] = excl.get(k, 0) + v
+    out = summarize(aligned["error_m"].to_numpy(), aligned["point"].array,
+                    dx=aligned["dx_m"].to_numpy(), dy=aligned["dy_m"].to_numpy(),
+                    px=aligned["x_m"].to_numpy(), py=aligned["y_m"].to_numpy(),
+                    t=aligned["t_s"].to_numpy(), width=task.width_m,
+                    floor=task.cfg.min_error_m, excluded=excl)
+    out = _with_series(out, aligned["t_s"].to_numpy(), aligned["error_m"].to_numpy(),
+                       task.series_limit)
+    return out, counts, frames
+
+
+def _merge_detection(a: tuple[ErrorSummary, Any, np.ndarray],
+                     b: tuple[ErrorSummary, Any, np.ndarray]
+                     ) -> tuple[ErrorSummary, Any, np.ndarray]:
+    return a[0] + b[0], a[1] + b[1], np.concatenate([a[2], b[2]])
+
+
+def _detection_total(cfg: ConfigurationPlan, parts: Any, path: Any) -> Any:
+    """The counts of a detection configuration from its partitions' counts: the truth's
+    frames without a detection are misses, counted once here.
+
+    Raises
+    ------
+    InputError
+        One frame's detections in two partitions (several input files of one day holding
+        the same frames): its people would be matched twice.
+    """
+    _, c, frames = parts
+    if np.unique(frames).size != frames.size:
+        raise InputError(f"detection configuration {quote(cfg.name)}: the detections of one "
+                         "frame are in several Parquet parts; the Dask engine needs each "
+                         "frame in one part (ingest one file per time span)", path=path,
+                         field=cfg.name)
+    truth = cfg.trajectory
+    assert truth is not None
+    keys = frame_keys(truth["t_s"].to_numpy())
+    alone = ~np.isin(keys, frames)
+    extra_fn = int(alone.sum())
+    return detection_counts(c.tp, c.fp, c.fn + extra_fn, c.n_gt + extra_fn, c.n_det,
+                            (c.modp * c.tp) if c.tp else 0.0, c.gate_m,
+                            c.frames + int(np.unique(keys[alone]).size),
+                            c.frames_truth_only + int(np.unique(keys[alone]).size),
+                            c.frames_detections_only, c.id_switches)
 
 
 def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int) -> ErrorSummary:
@@ -268,11 +330,6 @@ class DaskEngine:
                              f"{', '.join(bad)} are not: run rtls-eval ingest CAMPAIGN --store "
                              "DIR and fit DIR/campaign.toml", path=camp.path,
                              field=f"sources.{bad[0]}.format")
-        kinds = sorted({c.name for c in plan.configurations if c.kind == "detection"})
-        if kinds:
-            raise InputError(f"the Dask engine does not evaluate detection configurations "
-                             f"({', '.join(kinds)}) yet: use the memory engine",
-                             path=camp.path, field="detection")
         limit = self.series_limit if keep_series else 0
         parts = {n: [str(p) for p in source_parts(s.path)] for n, s in camp.sources.items()}
         tasks = {c.name: _Task(c, plan.sources[c.source], self.width_m, limit)
@@ -291,8 +348,10 @@ class DaskEngine:
                 return dict(zip(keys, client.gather(futures), strict=True))
 
             summaries: dict[str, Any] = compute({
-                n: _tree([delayed(_config_part)(p, t) for p in partitions(t.cfg.source)],
-                         operator.add) for n, t in tasks.items()})
+                n: _tree([delayed(_detection_part if t.cfg.kind == "detection"
+                                  else _config_part)(p, t) for p in partitions(t.cfg.source)],
+                         _merge_detection if t.cfg.kind == "detection" else operator.add)
+                for n, t in tasks.items()})
             graphs: dict[str, Any] = {}
             for de in plan.deltas:
                 ta, tb = tasks[de.a], tasks[de.b]
@@ -322,8 +381,12 @@ class DaskEngine:
         errors: dict[str, Any] = {}
         excluded: dict[str, dict[str, int]] = {}
         notes: list[str] = []
+        detection: dict[str, Any] = {}
         for c in plan.configurations:
             s = summaries[c.name]
+            if c.kind == "detection":
+                detection[c.name] = _detection_total(c, s, camp.path)
+                s = s[0]
             errors[c.name] = SummaryErrors(s, c.min_error_m, order, note=self._note(s),
                                            name=f"errors of {c.name!r}")
             excluded[c.name] = {**metas[c.source].skipped, **s.excluded}
@@ -339,7 +402,7 @@ class DaskEngine:
                 errors[de.name] = SummaryErrors(s, de.min_error_m, order, note=self._note(s),
                                                 name=f"errors of {de.name!r}")
             excluded[de.name] = excl
-        return Reduction(errors, excluded, metas, tuple(notes))
+        return Reduction(errors, excluded, metas, tuple(notes), detection=detection)
 
     def _note(self, s: ErrorSummary) -> str:
         if s.series is None and s.series_limit:

@@ -193,8 +193,16 @@ def _write_manifest(camp: Campaign, root: Path) -> None:
         elif isinstance(r, dict) and "path" in r:
             r["path"] = copied(r["path"])
         ref = t.get("reference")
-        if isinstance(ref, dict) and "path" in ref:
+        if isinstance(ref, str):
+            t["reference"] = copied(ref)
+        elif isinstance(ref, dict) and "path" in ref:
             ref["path"] = copied(ref["path"])
+    for t in _tables(doc.get("detection")):
+        tr = t.get("truth")
+        if isinstance(tr, str):
+            t["truth"] = copied(tr)
+        elif isinstance(tr, dict) and "path" in tr:
+            tr["path"] = copied(tr["path"])
     new_sources = {}
     for name, s in doc["sources"].items():
         ns: dict[str, Any] = {"system": s["system"], "format": "store",
