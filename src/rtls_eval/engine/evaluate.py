@@ -176,11 +176,11 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
     results: dict[str, ConfigurationResult] = {}
     for cfg in plan.configurations:
         src = plan.campaign.sources[cfg.source]
-        context = {"source": src.path.name, "ids": src.ids,
-                   "ids_seen": red.ids_seen.get(cfg.source, ())}
         results[cfg.name] = finish(cfg.name, cfg.label, cfg.kind, cfg.system,
                                    red.errors[cfg.name], red.excluded[cfg.name],
-                                   scenario=cfg.kind, extent_m=plan.extent_m, context=context,
+                                   scenario=cfg.kind, extent_m=plan.extent_m,
+                                   source=src.path.name, ids=cfg.ids or src.ids,
+                                   ids_seen=red.ids_seen.get(cfg.source, ()),
                                    pool_ids=cfg.pool_ids,
                                    detection=red.detection.get(cfg.name))
     for de in plan.deltas:

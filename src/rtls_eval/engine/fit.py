@@ -74,18 +74,19 @@ def table5_levels(extra: tuple[float, ...] | list[float] | None = None) -> tuple
 
 def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
            excluded: Mapping[str, int], *, scenario: str, extent_m: float | None,
-           context: Mapping[str, object] | None = None, pool_ids: bool = False,
+           source: str | None = None, ids: tuple[str, ...] | None = None,
+           ids_seen: tuple[str, ...] = (), pool_ids: bool = False,
            detection: DetectionCounts | None = None) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
 
     Raises
     ------
     AlignmentError
-        No usable sample (the exclusions say why; ``context``: ``source``, ``ids``,
-        ``ids_seen`` for the hint).
+        No usable sample (the exclusions say why; ``source``, ``ids`` and ``ids_seen``
+        make the hint).
     """
     if errors.n == 0:
-        raise no_sample_error(name, excluded, **dict(context or {}))  # type: ignore[arg-type]
+        raise no_sample_error(name, excluded, source=source, ids=ids, ids_seen=ids_seen)
     stats = errors.summary()
     if extent_m is not None:
         warn_extent(name, stats, extent_m,
