@@ -133,6 +133,14 @@ def example(tmp_path: Path) -> tuple[Path, dict[str, pd.DataFrame]]:
     return tmp_path / "campaign.toml", frames
 
 
+def run_captured(args: list[str], capsys: pytest.CaptureFixture[str]
+                 ) -> tuple[int, str, str]:
+    """Run ``rtls-eval ARGS`` in-process; return (exit code, stdout, stderr)."""
+    code = run_cli(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 def run_cli(args: list[str]) -> int:
     """Run ``rtls-eval ARGS`` in-process; return the exit code."""
     from rtls_eval.cli import main

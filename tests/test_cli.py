@@ -9,17 +9,7 @@ import sys
 import pandas as pd
 import pytest
 
-from rtls_eval.cli import main
-
-
-def run(args, capsys):
-    code = 0
-    try:
-        main(args)
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
+from conftest import run_captured as run
 
 
 def test_fit_sample_prints_table3_and_writes_outputs(tmp_path, capsys):

@@ -9,17 +9,8 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from conftest import SAMPLE
+from conftest import run_captured as run
 from rtls_eval.cli import main
-
-
-def run(args, capsys):
-    code = 0
-    try:
-        main(args)
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")

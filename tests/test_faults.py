@@ -11,19 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from conftest import run_captured as run
 from rtls_eval.cli import main
 
 F = ["--no-figures", "--no-compare", "--bootstrap", "0", "-q"]
-
-
-def run(args, capsys):
-    code = 0
-    try:
-        main(args)
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")

@@ -74,23 +74,9 @@ def atomic_write(path: str | Path, data: bytes | str) -> Path:
     OutputError
         ``path`` is a folder, its folder cannot be made or written, or the write fails.
     """
-    p = Path(path)
-    if p.is_dir():
-        raise OutputError("is a folder, not a file", path=p)
-    parent = _check_parent(p)
-    raw = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".partial", dir=parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-        os.replace(tmp, p)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError):
-            raise OutputError(f"cannot write: {describe(exc)}", path=p) from None
-        raise
-    return p
+    with staged_file(path) as tmp:
+        tmp.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
+    return Path(path)
 
 
 @contextlib.contextmanager

@@ -47,6 +47,7 @@ from rtls_eval.engine.plan import (
     DeltaPlan,
     Plan,
     SourcePlan,
+    add_counts,
     align_configuration,
     align_detection,
     as_categories,
@@ -113,13 +114,12 @@ def _align_part(df: pd.DataFrame, task: _Task) -> tuple[pd.DataFrame, dict[str, 
     df = as_categories(df.reset_index(drop=True))
     df, left, _ = prepare_source(df, task.src)
     aligned, excl = align_configuration(df, task.cfg, task.src)
-    for k, v in left.items():
-        excl[k] = excl.get(k, 0) + v
-    return aligned, excl
+    return aligned, add_counts(excl, left)
 
 
-def _config_part(df: pd.DataFrame, task: _Task) -> ErrorSummary:
-    df, excl = _align_part(df, task)
+def _summary(df: pd.DataFrame, excl: dict[str, int], task: _Task) -> ErrorSummary:
+    """The summary of one partition's errors frame, a sample of its positions and (up to
+    the limit) its series."""
     k = np.linspace(0, len(df) - 1, min(len(df), SAMPLE_PER_PART)).astype(np.int64)
     out = summarize(df["error_m"].to_numpy(), df["point"].array, dx=df["dx_m"].to_numpy(),
                     dy=df["dy_m"].to_numpy(), px=df["x_m"].to_numpy(), py=df["y_m"].to_numpy(),
@@ -128,6 +128,10 @@ def _config_part(df: pd.DataFrame, task: _Task) -> ErrorSummary:
     out = replace(out, sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
     return _with_series(out, df["t_s"].to_numpy(), df["error_m"].to_numpy(),
                         task.series_limit)
+
+
+def _config_part(df: pd.DataFrame, task: _Task) -> ErrorSummary:
+    return _summary(*_align_part(df, task), task)
 
 
 def _detection_part(df: pd.DataFrame, task: _Task) -> tuple[ErrorSummary, Any, np.ndarray]:
@@ -142,16 +146,7 @@ def _detection_part(df: pd.DataFrame, task: _Task) -> tuple[ErrorSummary, Any, n
     aligned, excl, counts = align_detection(df, dataclasses.replace(task.cfg,
                                                                     trajectory=mine),
                                             task.src)
-    for k, v in left.items():
-        excl[k] = excl.get(k, 0) + v
-    out = summarize(aligned["error_m"].to_numpy(), aligned["point"].array,
-                    dx=aligned["dx_m"].to_numpy(), dy=aligned["dy_m"].to_numpy(),
-                    px=aligned["x_m"].to_numpy(), py=aligned["y_m"].to_numpy(),
-                    t=aligned["t_s"].to_numpy(), width=task.width_m,
-                    floor=task.cfg.min_error_m, excluded=excl)
-    out = _with_series(out, aligned["t_s"].to_numpy(), aligned["error_m"].to_numpy(),
-                       task.series_limit)
-    return out, counts, frames
+    return _summary(aligned, add_counts(excl, left), task), counts, frames
 
 
 def _merge_detection(a: tuple[ErrorSummary, Any, np.ndarray],

@@ -1,12 +1,5 @@
-"""A Parquet campaign store: positions partitioned by source and day (``rtls-eval ingest``).
-
-Layout of a store folder::
-
-    store.json                 what was ingested: per source, per input file (size,
-                               modification time, rows, skipped counts, Parquet parts)
-    campaign.toml              the campaign's manifest with its sources pointing here
-    data/source=<name>/day=<YYYY-MM-DD>/<file>-<hash>.parquet
-    gt/                        copies of the ground-truth files the manifest names
+"""The Parquet campaign store's writer: ``rtls-eval ingest`` (the layout and the reader are
+in :mod:`rtls_eval.io.store`).
 
 The Parquet files hold canonical positions (the readers' output: units converted, tag
 filters applied, unreadable records counted in ``store.json``). Clock offsets and camera
@@ -14,9 +7,6 @@ fusion stay in the manifest and are applied when the store is read, so they can 
 without a new ingest. Ingest is incremental: an input file already ingested with the same
 size and modification time is not read again; new files (a source ``path`` may be a glob
 such as ``captures/uwb-*.jsonl.gz``) are appended as new Parquet parts.
-
-Sources of ``format = "store"`` read such a folder; the in-memory engine and the Dask engine
-(:mod:`rtls_eval.engine.dask`) both use them; the reader is :mod:`rtls_eval.io.store`.
 """
 
 from __future__ import annotations
@@ -182,27 +172,20 @@ def _write_manifest(camp: Campaign, root: Path) -> None:
             shutil.copyfile(src, dst)
         return dst.relative_to(root).as_posix()
 
-    doc["ground_truth"]["points"] = copied(doc["ground_truth"]["points"])
-    for t in _tables(doc.get("static")):
-        if "windows" in t:
-            t["windows"] = copied(t["windows"])
-    for t in _tables(doc.get("mobile")):
-        r = t.get("route")
-        if isinstance(r, str):
-            t["route"] = copied(r)
-        elif isinstance(r, dict) and "path" in r:
-            r["path"] = copied(r["path"])
-        ref = t.get("reference")
-        if isinstance(ref, str):
-            t["reference"] = copied(ref)
-        elif isinstance(ref, dict) and "path" in ref:
-            ref["path"] = copied(ref["path"])
-    for t in _tables(doc.get("detection")):
-        tr = t.get("truth")
-        if isinstance(tr, str):
-            t["truth"] = copied(tr)
-        elif isinstance(tr, dict) and "path" in tr:
-            tr["path"] = copied(tr["path"])
+    def copy_key(t: dict[str, Any], key: str) -> None:
+        """A ground-truth file named by ``t[key]``: a path, or a table with a path."""
+        v = t.get(key)
+        if isinstance(v, str):
+            t[key] = copied(v)
+        elif isinstance(v, dict) and "path" in v:
+            v["path"] = copied(v["path"])
+
+    copy_key(doc["ground_truth"], "points")
+    for kind, keys in (("static", ("windows",)), ("mobile", ("route", "reference")),
+                       ("detection", ("truth",))):
+        for t in _tables(doc.get(kind)):
+            for key in keys:
+                copy_key(t, key)
     new_sources = {}
     for name, s in doc["sources"].items():
         ns: dict[str, Any] = {"system": s["system"], "format": "store",

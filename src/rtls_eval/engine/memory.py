@@ -20,13 +20,13 @@ from rtls_eval.campaign import Campaign
 from rtls_eval.engine.plan import (
     DeltaPlan,
     Plan,
-    SourcePlan,
     add_counts,
     align_configuration,
     align_detection,
     as_categories,
     pick_id,
     prepare_source,
+    source_plan,
 )
 from rtls_eval.io import ReadMeta, read_positions
 from rtls_eval.metrics import (
@@ -41,7 +41,7 @@ from rtls_eval.models.gamma import (
     gof_statistics,
     sample_skewness,
 )
-from rtls_eval.schema import CV_FRAME_PERIOD_S, Progress, no_progress
+from rtls_eval.schema import Progress, no_progress
 
 _POSITION_COLUMNS = ["t_s", "x_m", "y_m"]
 
@@ -216,12 +216,7 @@ def read_source(camp: Campaign, name: str, *, fuse: bool = True,
     reads = [read_positions(spec.format, str(p), system=spec.system, source_name=name,
                             **dict(spec.options)) for p in (spec.paths or (spec.path,))]
     df, meta = reads[0] if len(reads) == 1 else _concat_reads(reads)
-    if plan is not None:
-        src = plan.sources[name]
-    else:
-        frame_s = camp.cameras.frame_s if camp.cameras is not None else CV_FRAME_PERIOD_S
-        src = SourcePlan(name=name, system=spec.system, ids=spec.ids, offset_s=spec.offset_s,
-                         calibration=spec.cameras, frame_s=frame_s)
+    src = plan.sources[name] if plan is not None else source_plan(camp, name)
     if not fuse:
         src = replace(src, calibration=None)
     n_in = len(df)

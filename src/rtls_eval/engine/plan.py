@@ -199,6 +199,14 @@ def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
     return Route.constant_speed(r.points, points, r.t_start_s * f, r.t_end_s * f)
 
 
+def source_plan(camp: Campaign, name: str) -> SourcePlan:
+    """How to prepare the source ``name`` of a campaign (its ids, offset, calibration)."""
+    s = camp.sources[name]
+    frame_s = camp.cameras.frame_s if camp.cameras is not None else CV_FRAME_PERIOD_S
+    return SourcePlan(name=name, system=s.system, ids=s.ids, offset_s=s.offset_s,
+                      calibration=s.cameras, frame_s=frame_s)
+
+
 def make_plan(camp: Campaign) -> Plan:
     """Read a campaign's ground truth and resolve what to compute.
 
@@ -209,10 +217,7 @@ def make_plan(camp: Campaign) -> Plan:
     """
     points = read_points(camp.points_path, columns=camp.points_columns,
                          length_unit=camp.points_length_unit)
-    frame_s = camp.cameras.frame_s if camp.cameras is not None else CV_FRAME_PERIOD_S
-    sources = {n: SourcePlan(name=n, system=s.system, ids=s.ids, offset_s=s.offset_s,
-                             calibration=s.cameras, frame_s=frame_s)
-               for n, s in camp.sources.items()}
+    sources = {n: source_plan(camp, n) for n in camp.sources}
     cfgs: list[ConfigurationPlan] = []
     for st in camp.static:
         cfgs.append(ConfigurationPlan(
