@@ -34,6 +34,7 @@ def main() -> None:
     _, c = evaluate_detections(det, truth, 0.5)
     ours = time.perf_counter() - t0
     # the reference: lsa alone on the same gated cost matrices, built beforehand
+    t0 = time.perf_counter()
     mats = []
     dv, tv = det[["x_m", "y_m"]].to_numpy(), truth[["x_m", "y_m"]].to_numpy()
     dk = np.searchsorted(det["t_s"].to_numpy(), np.arange(f + 1) * 0.04 - 1e-9)
@@ -42,14 +43,18 @@ def main() -> None:
         b_ = tv[k * p:(k + 1) * p]
         d = np.hypot(a_[:, None, 0] - b_[None, :, 0], a_[:, None, 1] - b_[None, :, 1])
         mats.append(np.where(d <= 0.5, d, 1e9))
+    naive = time.perf_counter() - t0
     t0 = time.perf_counter()
     for m in mats:
         linear_sum_assignment(m)
     bare = time.perf_counter() - t0
+    naive += bare
     print(f"{f:,} frames x {p} people ({len(det):,} detections): evaluate_detections "
           f"{ours:.2f} s ({ours / f * 1e6:.1f} us/frame), linear_sum_assignment alone "
           f"{bare:.2f} s ({bare / f * 1e6:.1f} us/frame): {ours / bare:.2f}x "
-          f"(target <= 1.5x); MODA {c.moda:.3f}, MODP {c.modp:.3f}")
+          f"(target <= 1.5x); the per-frame loop a user would write (gated matrices + "
+          f"linear_sum_assignment) {naive:.2f} s: {ours / naive:.2f}x; MODA {c.moda:.3f}, "
+          f"MODP {c.modp:.3f}")
 
 
 if __name__ == "__main__":

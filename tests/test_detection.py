@@ -12,7 +12,7 @@ from scipy.optimize import linear_sum_assignment
 
 import rtls_eval
 from conftest import run_cli
-from rtls_eval.detection import evaluate_detections
+from rtls_eval.detection import evaluate_detections, evaluate_frames
 from rtls_eval.exceptions import InputError
 
 GATE = 0.5
@@ -178,3 +178,34 @@ def test_detections_with_nan_are_counted_not_matched(tmp_path):
         det, meta = read_positions("csv", str(p), system="cv",
                                    columns={"t_s": "t", "x_m": "x", "y_m": "y"})
     assert meta.skipped == {"nan_position": 2} and len(det) == 1
+
+
+def test_two_by_two_components_equal_scipy_and_the_per_frame_series():
+    """Pairs of people close together (contested 2 x 2 components, three or four pairs
+    within the gate), solved in closed form, against linear_sum_assignment per frame."""
+    rng = np.random.default_rng(11)
+    n = 400
+    t = np.repeat(np.arange(n) * 0.1, 2)
+    gx = np.repeat(rng.uniform(0, 50, n), 2) + np.tile([0.0, 0.4], n)
+    gy = np.repeat(rng.uniform(0, 50, n), 2)
+    truth = pd.DataFrame({"t_s": t, "id": np.tile(["a", "b"], n), "x_m": gx, "y_m": gy})
+    det = pd.DataFrame({"t_s": t, "x_m": gx + rng.normal(0, 0.25, 2 * n),
+                        "y_m": gy + rng.normal(0, 0.25, 2 * n)})
+    matched, c, per = evaluate_frames(det, truth, 0.5)
+    tp, total, tp_frame = 0, 0.0, []
+    for k in range(n):
+        a = det.iloc[2 * k:2 * k + 2][["x_m", "y_m"]].to_numpy()
+        b = truth.iloc[2 * k:2 * k + 2][["x_m", "y_m"]].to_numpy()
+        dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+        r, q = linear_sum_assignment(np.where(dist <= 0.5, dist, 1e9))
+        good = dist[r, q] <= 0.5
+        tp_frame.append(int(good.sum()))
+        total += float(dist[r, q][good].sum())
+    tp = sum(tp_frame)
+    assert c.tp == tp and c.fp == 2 * n - tp
+    d = np.hypot(matched["x_m"] - matched["x_gt_m"], matched["y_m"] - matched["y_gt_m"])
+    assert float(d.sum()) == pytest.approx(total, rel=1e-12)
+    np.testing.assert_allclose(per["t_s"], np.arange(n) * 0.1, atol=1e-9)
+    assert per["tp"].tolist() == tp_frame
+    assert (per["n_gt"] == 2).all() and (per["fp"] == 2 - per["tp"]).all()
+    assert (per["fn"] == per["fp"]).all()

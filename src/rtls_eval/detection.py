@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from rtls_eval.association import BEYOND_GATE
 from rtls_eval.exceptions import InputError
@@ -106,102 +108,169 @@ def frame_keys(t: np.ndarray) -> np.ndarray:
     return np.rint(np.asarray(t, dtype="float64") / FRAME_RESOLUTION_S).astype(np.int64)
 
 
-def check_truth(truth: pd.DataFrame, *, path: str | None = None) -> None:
-    """Refuse a truth with one person twice in a frame.
+def check_truth(truth: pd.DataFrame, frame: np.ndarray, codes: np.ndarray, *,
+                path: str | None = None) -> None:
+    """Refuse a truth with one person twice in a frame (``frame``: frame numbers,
+    ``codes``: person codes of the rows).
 
     Raises
     ------
     InputError
         Naming the frame time and the id.
     """
-    key = pd.DataFrame({"f": frame_keys(truth["t_s"].to_numpy()),
-                        "id": truth["id"].astype(str).to_numpy()})
-    dup = key.duplicated()
-    if bool(dup.any()):
-        i = int(np.flatnonzero(dup.to_numpy())[0])
-        raise InputError(f"person {key['id'].iloc[i]!r} appears twice in the frame at "
+    key = frame.astype(np.int64) * (int(codes.max(initial=0)) + 1) + codes
+    order = np.argsort(key, kind="stable")
+    dup = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if dup.size:
+        i = int(order[dup[0] + 1])
+        raise InputError(f"person {str(truth['id'].iloc[i])!r} appears twice in the frame at "
                          f"t = {float(truth['t_s'].iloc[i]):.3f} s; a truth frame lists each "
                          "person once", path=path, field="id")
 
 
-#: Candidate pairs generated at once (memory bound of the vectorised gating).
-PAIRS_PER_BLOCK = 2_000_000
+def candidate_pairs(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray,
+                    t_frame: np.ndarray, gate: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (detection, person) pair of one frame within ``gate`` [m] of each other.
+
+    A sweep along x: people are sorted by (frame, x) as one float key (frames far apart),
+    and each detection searches the people within ``gate`` of its own key, so the work is
+    the pairs within a strip of width 2 ``gate``, not every pair of a frame.
+
+    Parameters
+    ----------
+    dxy, txy
+        (n, 2) detection and (m, 2) person positions [m].
+    d_frame, t_frame
+        Their frame numbers (0, 1, ...: integers).
+    gate
+        Largest distance of a pair [m].
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        Detection rows, person rows and their distances [m].
+    """
+    if not len(dxy) or not len(txy):
+        return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0)
+    x0 = min(float(dxy[:, 0].min()), float(txy[:, 0].min()))
+    width = max(float(dxy[:, 0].max()), float(txy[:, 0].max())) - x0 + 4.0 * gate + 1.0
+    kt = t_frame * width + (txy[:, 0] - x0)
+    kd = d_frame * width + (dxy[:, 0] - x0)
+    slack = 4.0 * float(np.spacing(max(float(kt.max()), float(kd.max()), 1.0)))
+    order = np.argsort(kt, kind="stable")
+    kt = kt[order]
+    lo = np.searchsorted(kt, kd - gate - slack, "left")
+    n = np.searchsorted(kt, kd + gate + slack, "right") - lo
+    pd_ = np.repeat(np.arange(len(dxy)), n)
+    pt = order[np.repeat(lo, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+    dist = np.hypot(dxy[pd_, 0] - txy[pt, 0], dxy[pd_, 1] - txy[pt, 1])
+    ok = (dist <= gate) & (d_frame[pd_] == t_frame[pt])
+    return pd_[ok], pt[ok], dist[ok]
 
 
-def _assign(dxy: np.ndarray, txy: np.ndarray, d_lo: np.ndarray, d_hi: np.ndarray,
-            t_lo: np.ndarray, t_hi: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+def _ranks(values: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """Dense ranks (0, 1, ...) of sorted ``values`` within groups starting at ``first``
+    (per element: the index of its group's first element)."""
+    new = np.r_[True, values[1:] != values[:-1]]
+    counter = np.cumsum(new) - 1
+    return counter - counter[first]
+
+
+def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.ndarray,
+            gate: float) -> tuple[np.ndarray, np.ndarray]:
     """Matched (detection, person) row pairs of every frame: the gated optimal assignment.
 
-    The pairs within the gate are found for many frames at once (vectorised). A pair whose
-    detection and person have no other candidate is in every optimal assignment and is
-    taken as it is; so is the nearest pair of a star (a detection whose candidates have no
-    other candidate, or the reverse). Only what is left, chains of competing candidates,
-    goes to the assignment solver, gated as :func:`rtls_eval.association.match` gates.
+    The pairs within the gate (:func:`candidate_pairs`) split into connected components
+    (scipy.sparse.csgraph); the optimal assignment of a frame is the union of its
+    components' optimal assignments, each solved as cheaply as its shape allows:
+
+    - one pair: in every optimal assignment;
+    - a star (one detection, several people, or the reverse): its nearest pair;
+    - two detections and two people: the better of the two perfect assignments (more
+      pairs, then the smaller total distance), in closed form for all such components;
+    - anything larger: scipy.optimize.linear_sum_assignment on the component, gated as
+      :func:`rtls_eval.association.match` gates.
     """
-    nd, ng = d_hi - d_lo, t_hi - t_lo
-    work = np.flatnonzero((nd > 0) & (ng > 0))
+    pd_, pt, dist = candidate_pairs(dxy, txy, d_frame, t_frame, gate)
+    if not pd_.size:
+        return pd_, pt
+    nd = len(dxy)
+    graph = coo_matrix((np.ones(pd_.size, np.int8), (pd_, nd + pt)),
+                       shape=(nd + len(txy),) * 2)
+    _, label = connected_components(graph, directed=False)
+    comp = label[pd_]
+    n_edge = np.bincount(comp)
+    used = np.zeros(label.size, dtype=bool)  # a mask, not np.unique: linear time
+    used[pd_] = True
+    used[nd + pt] = True
+    n_det = np.bincount(label[:nd][used[:nd]], minlength=n_edge.size)
+    n_per = np.bincount(label[nd:][used[nd:]], minlength=n_edge.size)
     out_d: list[np.ndarray] = []
     out_t: list[np.ndarray] = []
-    cost = np.cumsum(nd[work] * ng[work])
-    start = 0
-    while start < work.size:
-        stop = int(np.searchsorted(cost, (cost[start - 1] if start else 0) + PAIRS_PER_BLOCK,
-                                   "right"))
-        stop = max(stop, start + 1)
-        fr = work[start:stop]
-        # every detection row of these frames, with its frame's people
-        ndf = nd[fr]
-        di = np.repeat(d_lo[fr], ndf) + (np.arange(ndf.sum()) - np.repeat(np.cumsum(ndf) - ndf,
-                                                                         ndf))
-        per = np.repeat(ng[fr], nd[fr])              # people per detection row
-        first = np.repeat(t_lo[fr], nd[fr])          # first person row per detection row
-        pd_ = np.repeat(di, per)
-        offs = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
-        pt = np.repeat(first, per) + offs
-        dist = np.hypot(dxy[pd_, 0] - txy[pt, 0], dxy[pd_, 1] - txy[pt, 1])
-        ok = dist <= gate
-        pd_, pt = pd_[ok], pt[ok]
-        deg_d = np.bincount(pd_, minlength=len(dxy))
-        deg_t = np.bincount(pt, minlength=len(txy))
-        lone = (deg_d[pd_] == 1) & (deg_t[pt] == 1)
-        out_d.append(pd_[lone])
-        out_t.append(pt[lone])
-        dist = dist[ok]
-        # stars: one detection whose every candidate person has no other candidate (or the
-        # reverse) matches its nearest candidate, in every optimal assignment
-        star = np.zeros(pd_.size, dtype=bool)
-        for centre, leaf, deg_c, deg_l in ((pd_, pt, deg_d, deg_t), (pt, pd_, deg_t, deg_d)):
-            cand = ~lone & ~star & (deg_c[centre] > 1) & (deg_l[leaf] == 1)
-            full = np.bincount(centre[cand], minlength=deg_c.size) == deg_c
-            sel = np.flatnonzero(cand & full[centre])
-            if sel.size:
-                sel = sel[np.lexsort((dist[sel], centre[sel]))]
-                first = sel[np.unique(centre[sel], return_index=True)[1]]
-                out_d.append(pd_[first])
-                out_t.append(pt[first])
-                star[sel] = True
-        rest = ~lone & ~star
-        if bool(rest.any()):
-            rest_d, rest_t = pd_[rest], pt[rest]
-            key = np.searchsorted(d_hi, rest_d, "right")  # frame of each contested pair
-            order = np.argsort(key, kind="stable")
-            key, rest_d, rest_t = key[order], rest_d[order], rest_t[order]
-            cuts = np.flatnonzero(np.diff(key)) + 1
-            rest_c = dist[rest][order]
-            for rd, rt, rc in zip(np.split(rest_d, cuts), np.split(rest_t, cuts),
-                                  np.split(rest_c, cuts), strict=True):
-                # the contested pairs of one frame as a small dense gated cost matrix
-                ud, iu = np.unique(rd, return_inverse=True)
-                ut, it = np.unique(rt, return_inverse=True)
-                c = np.full((ud.size, ut.size), BEYOND_GATE)
-                c[iu, it] = rc
-                r, k = linear_sum_assignment(c)
-                good = c[r, k] < BEYOND_GATE
-                out_d.append(ud[r[good]])
-                out_t.append(ut[k[good]])
-        start = stop
-    if not out_d:
-        return np.empty(0, np.int64), np.empty(0, np.int64)
+    # one pair, and stars: the nearest pair of a component with one detection or one person
+    star = ((n_det == 1) | (n_per == 1))[comp]
+    sel = np.flatnonzero(star)
+    if sel.size:
+        sel = sel[np.lexsort((dist[sel], comp[sel]))]
+        first = sel[np.unique(comp[sel], return_index=True)[1]]
+        out_d.append(pd_[first])
+        out_t.append(pt[first])
+    # two by two: cost[c, i, j] of the i-th detection and j-th person of component c
+    square = ((n_det == 2) & (n_per == 2))[comp]
+    sel = np.flatnonzero(square)
+    if sel.size:
+        sel = sel[np.lexsort((pt[sel], pd_[sel], comp[sel]))]
+        c_, uc = np.unique(comp[sel], return_inverse=True)
+        first_d = pd_[sel][np.unique(uc, return_index=True)[1]]
+        i = (pd_[sel] != first_d[uc]).astype(np.int64)
+        lo_t = np.full(c_.size, np.iinfo(np.int64).max)
+        np.minimum.at(lo_t, uc, pt[sel])
+        j = (pt[sel] != lo_t[uc]).astype(np.int64)
+        cost = np.full((c_.size, 2, 2), np.inf)
+        cost[uc, i, j] = dist[sel]
+        det_of = np.zeros((c_.size, 2), np.int64)
+        per_of = np.zeros((c_.size, 2), np.int64)
+        det_of[uc, i] = pd_[sel]
+        per_of[uc, j] = pt[sel]
+        fin = np.isfinite(cost)
+        pairs_a = fin[:, 0, 0].astype(int) + fin[:, 1, 1]
+        pairs_b = fin[:, 0, 1].astype(int) + fin[:, 1, 0]
+        sum_a = np.where(fin[:, 0, 0], cost[:, 0, 0], 0.0) + np.where(fin[:, 1, 1],
+                                                                     cost[:, 1, 1], 0.0)
+        sum_b = np.where(fin[:, 0, 1], cost[:, 0, 1], 0.0) + np.where(fin[:, 1, 0],
+                                                                     cost[:, 1, 0], 0.0)
+        take_b = (pairs_b > pairs_a) | ((pairs_b == pairs_a) & (sum_b < sum_a))
+        for k in (0, 1):
+            kk = np.where(take_b, 1 - k, k)
+            ok = fin[np.arange(c_.size), k, kk]
+            out_d.append(det_of[ok, k])
+            out_t.append(per_of[np.flatnonzero(ok), kk[ok]])
+    rest = np.flatnonzero(~star & ~square)
+    if rest.size:
+        # local row and column numbers of each contested pair within its component, for all
+        # components at once; then one small dense gated cost matrix per component
+        rest = rest[np.lexsort((pd_[rest], comp[rest]))]
+        cr = comp[rest]
+        start = np.flatnonzero(np.r_[True, cr[1:] != cr[:-1]])
+        size = np.diff(np.r_[start, cr.size])
+        first = np.repeat(start, size)
+        i = _ranks(pd_[rest], first)
+        by_t = np.lexsort((pt[rest], cr))
+        j = np.empty(rest.size, np.int64)
+        j[by_t] = _ranks(pt[rest][by_t], first)
+        rows, cols, cost = pd_[rest], pt[rest], dist[rest]
+        for lo, hi in zip(start.tolist(), (start + size).tolist(), strict=True):
+            ii, jj = i[lo:hi], j[lo:hi]
+            c = np.full((int(ii.max()) + 1, int(jj.max()) + 1), BEYOND_GATE)
+            c[ii, jj] = cost[lo:hi]
+            r, k = linear_sum_assignment(c)
+            good = c[r, k] < BEYOND_GATE
+            hit = np.full(c.shape, -1, np.int64)
+            hit[ii, jj] = np.arange(lo, hi)
+            e = hit[r[good], k[good]]
+            out_d.append(rows[e])
+            out_t.append(cols[e])
     return np.concatenate(out_d), np.concatenate(out_t)
 
 
@@ -243,36 +312,55 @@ def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
     InputError
         A gate that is not positive, or a person twice in one truth frame.
     """
+    matched, c, _ = evaluate_frames(det, truth, gate_m)
+    return matched, c
+
+
+def evaluate_frames(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
+                    ) -> tuple[pd.DataFrame, DetectionCounts, pd.DataFrame]:
+    """:func:`evaluate_detections` with the per-frame series of the counts.
+
+    Returns
+    -------
+    (DataFrame, DetectionCounts, DataFrame)
+        As :func:`evaluate_detections`, and one row per evaluated frame (in time order):
+        ``t_s`` (the frame time, [s]), ``n_gt``, ``n_det``, ``tp``, ``fp``, ``fn``.
+    """
     if not gate_m > 0 or not math.isfinite(gate_m):
         raise InputError(f"gate_m must be a positive length [m], got {gate_m!r}",
                          field="gate_m")
-    check_truth(truth)
     fd = frame_keys(det["t_s"].to_numpy())
     ft = frame_keys(truth["t_s"].to_numpy())
-    od = np.argsort(fd, kind="stable")
-    ot = np.argsort(ft, kind="stable")
-    fd_s, ft_s = fd[od], ft[ot]
-    dxy = det[["x_m", "y_m"]].to_numpy(dtype="float64")[od]
-    txy = truth[["x_m", "y_m"]].to_numpy(dtype="float64")[ot]
-    frames = np.union1d(fd_s, ft_s)
-    d_lo = np.searchsorted(fd_s, frames, "left")
-    d_hi = np.searchsorted(fd_s, frames, "right")
-    t_lo = np.searchsorted(ft_s, frames, "left")
-    t_hi = np.searchsorted(ft_s, frames, "right")
-    md, mt = _assign(dxy, txy, d_lo, d_hi, t_lo, t_hi, gate_m)
+    frames, inv = np.unique(np.concatenate([fd, ft]), return_inverse=True)
+    d_frame, t_frame = inv[:fd.size], inv[fd.size:]
+    codes, uniques = pd.factorize(truth["id"])  # hashes the column as it is typed
+    codes = np.asarray(codes, dtype=np.int64)
+    names = [str(u) for u in uniques]
+    check_truth(truth, t_frame, codes)
+    dxy = det[["x_m", "y_m"]].to_numpy(dtype="float64")
+    txy = truth[["x_m", "y_m"]].to_numpy(dtype="float64")
+    md, mt = _assign(dxy, txy, d_frame, t_frame, gate_m)
+    order = np.lexsort((mt, d_frame[md]))  # time order, then person
+    md, mt = md[order], mt[order]
     dist = np.hypot(dxy[md, 0] - txy[mt, 0], dxy[md, 1] - txy[mt, 1])
+    n_f = frames.size
+    per = pd.DataFrame({"t_s": frames * FRAME_RESOLUTION_S,
+                        "n_gt": np.bincount(t_frame, minlength=n_f),
+                        "n_det": np.bincount(d_frame, minlength=n_f),
+                        "tp": np.bincount(d_frame[md], minlength=n_f)})
+    per["fp"] = per["n_det"] - per["tp"]
+    per["fn"] = per["n_gt"] - per["tp"]
     tp = int(md.size)
     n_det, n_gt = len(det), len(truth)
     c = counts(tp, n_det - tp, n_gt - tp, n_gt, n_det, float(np.sum(1.0 - dist / gate_m)),
-               float(gate_m), int(frames.size),
-               int(np.count_nonzero((d_lo == d_hi) & (t_lo < t_hi))),
-               int(np.count_nonzero((t_lo == t_hi) & (d_lo < d_hi))))
-    rows = od[md]
-    ids = truth["id"].astype(str).to_numpy()[ot][mt]
-    c = dataclasses.replace(c, id_switches=id_switches(det, rows, ids, fd[rows]))
-    out = det.iloc[rows].reset_index(drop=True)
-    out["id_gt"] = pd.Categorical(ids)
+               float(gate_m), int(n_f),
+               int(np.count_nonzero((per["n_det"] == 0) & (per["n_gt"] > 0))),
+               int(np.count_nonzero((per["n_gt"] == 0) & (per["n_det"] > 0))))
+    ids = np.asarray(names, dtype=object)[codes[mt]] if names else np.empty(0, object)
+    c = dataclasses.replace(c, id_switches=id_switches(det, md, ids, d_frame[md]))
+    out = det.iloc[md].reset_index(drop=True)
+    out["id_gt"] = pd.Categorical.from_codes(codes[mt], categories=pd.Index(names,
+                                                                           dtype=object))
     out["x_gt_m"] = txy[mt, 0]
     out["y_gt_m"] = txy[mt, 1]
-    order = np.argsort(out["t_s"].to_numpy(), kind="stable")
-    return out.iloc[order].reset_index(drop=True), c
+    return out, c, per
