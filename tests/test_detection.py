@@ -150,6 +150,11 @@ def test_a_detection_configuration_end_to_end(tmp_path, capsys):
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     dd = doc["configurations"][0]["detection"]
     assert dd["fn"] == 3 and math.isclose(dd["moda"], 1 - 5 / 9)
+    per = pd.read_csv(tmp_path / "o" / doc["configurations"][0]["detection_frames_file"])
+    assert per.columns.tolist() == ["t_s", "n_gt", "n_det", "tp", "fp", "fn"]
+    assert per["t_s"].tolist() == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert per[["tp", "fp", "fn"]].to_numpy().tolist() == [
+        [2, 0, 0], [1, 0, 1], [1, 1, 0], [2, 0, 0], [0, 0, 2], [0, 1, 0]]
     m = tmp_path / "campaign.toml"
     m.write_text(MANIFEST.replace("gate_m = 0.5", "gate_m = -1"))
     assert run_cli(["fit", str(m), "--out", str(tmp_path / "o2"), "-q"]) == 1

@@ -12,6 +12,7 @@ import math
 import shutil
 import warnings
 
+import pandas as pd
 import pytest
 
 from conftest import SAMPLE, run_cli
@@ -101,9 +102,10 @@ def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
     man = rep.manifest
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        mem = evaluate(SAMPLE / "campaign.toml", compare=False).to_dict()
+        mem_result = evaluate(SAMPLE / "campaign.toml", compare=False)
+        dk_result = evaluate(man, engine="dask", client=client, compare=False)
+        mem, dk = mem_result.to_dict(), dk_result.to_dict()
         via_store = evaluate(man, compare=False).to_dict()
-        dk = evaluate(man, engine="dask", client=client, compare=False).to_dict()
     # the store itself changes nothing for the in-memory engine
     assert via_store["configurations"] == mem["configurations"]
     assert via_store["sources"]["uwb_human"]["skipped"] == mem["sources"]["uwb_human"][
@@ -117,6 +119,11 @@ def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
         == {k: md[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames", "id_switches")}
     assert kd["moda"] == pytest.approx(md["moda"], rel=1e-12)
     assert kd["modp"] == pytest.approx(md["modp"], rel=1e-12)
+    # and the same per-frame series (misses of frames without detections included)
+    name = next(c["name"] for c in mem["configurations"] if c["kind"] == "detection")
+    pm, pk = (r[name].detection.per_frame for r in (mem_result, dk_result))
+    pd.testing.assert_frame_equal(pk, pm, check_dtype=False)
+    assert int(pm["fn"].sum()) == md["fn"] and int(pm["fp"].sum()) == md["fp"]
 
 
 def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):

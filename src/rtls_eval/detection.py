@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -53,6 +53,9 @@ class DetectionCounts:
     id_switches
         When the detections carry track ids: how often a person's matched track id changes
         from one matched frame to the next (CLEAR-MOT IDSW); None without track ids.
+    per_frame
+        The counts of each evaluated frame in time order (:data:`FRAME_COLUMNS`), or None;
+        not part of :meth:`to_dict` (the writers save it as a file).
     """
 
     tp: int
@@ -69,11 +72,17 @@ class DetectionCounts:
     frames_truth_only: int
     frames_detections_only: int
     id_switches: int | None = None
+    per_frame: pd.DataFrame | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready (NaN as None)."""
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in asdict(self).items()}
+        """JSON-ready (NaN as None; without :attr:`per_frame`)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name == "per_frame":
+                continue
+            v = getattr(self, f.name)
+            out[f.name] = None if isinstance(v, float) and not math.isfinite(v) else v
+        return out
 
     def __add__(self, o: DetectionCounts) -> DetectionCounts:
         """Merge the counts of two disjoint sets of frames (same gate)."""
@@ -83,15 +92,28 @@ class DetectionCounts:
         sum_modp += o.modp * o.tp if o.tp else 0.0
         sw = (None if self.id_switches is None or o.id_switches is None
               else self.id_switches + o.id_switches)
+        per = (None if self.per_frame is None or o.per_frame is None
+               else merge_frames(self.per_frame, o.per_frame))
         return counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
                       self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
                       self.frames_truth_only + o.frames_truth_only,
-                      self.frames_detections_only + o.frames_detections_only, sw)
+                      self.frames_detections_only + o.frames_detections_only, sw, per)
+
+
+#: Columns of :attr:`DetectionCounts.per_frame`: the frame time [s] and its counts.
+FRAME_COLUMNS: tuple[str, ...] = ("t_s", "n_gt", "n_det", "tp", "fp", "fn")
+
+
+def merge_frames(*parts: pd.DataFrame) -> pd.DataFrame:
+    """Per-frame counts of disjoint sets of frames as one series in time order."""
+    out = pd.concat(parts, ignore_index=True)
+    return out.sort_values("t_s", kind="stable").reset_index(drop=True)
 
 
 def counts(tp: int, fp: int, fn: int, n_gt: int, n_det: int, sum_overlap: float,
            gate_m: float, frames: int, truth_only: int, det_only: int,
-           id_switches: int | None = None) -> DetectionCounts:
+           id_switches: int | None = None, per_frame: pd.DataFrame | None = None
+           ) -> DetectionCounts:
     """:class:`DetectionCounts` from the sums (``sum_overlap`` = sum of 1 - d / gate_m)."""
     nan = math.nan
     return DetectionCounts(
@@ -100,7 +122,7 @@ def counts(tp: int, fp: int, fn: int, n_gt: int, n_det: int, sum_overlap: float,
         moda=1.0 - (fn + fp) / n_gt if n_gt else nan,
         modp=sum_overlap / tp if tp else nan, gate_m=gate_m, frames=frames,
         frames_truth_only=truth_only, frames_detections_only=det_only,
-        id_switches=id_switches)
+        id_switches=id_switches, per_frame=per_frame)
 
 
 def frame_keys(t: np.ndarray) -> np.ndarray:
@@ -357,7 +379,8 @@ def evaluate_frames(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                int(np.count_nonzero((per["n_det"] == 0) & (per["n_gt"] > 0))),
                int(np.count_nonzero((per["n_gt"] == 0) & (per["n_det"] > 0))))
     ids = np.asarray(names, dtype=object)[codes[mt]] if names else np.empty(0, object)
-    c = dataclasses.replace(c, id_switches=id_switches(det, md, ids, d_frame[md]))
+    c = dataclasses.replace(c, id_switches=id_switches(det, md, ids, d_frame[md]),
+                            per_frame=per)
     out = det.iloc[md].reset_index(drop=True)
     out["id_gt"] = pd.Categorical.from_codes(codes[mt], categories=pd.Index(names,
                                                                            dtype=object))

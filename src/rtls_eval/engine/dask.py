@@ -39,8 +39,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from rtls_eval.align import OK, resample_positions
+from rtls_eval.detection import FRAME_RESOLUTION_S, frame_keys, merge_frames
 from rtls_eval.detection import counts as detection_counts
-from rtls_eval.detection import frame_keys
 from rtls_eval.engine.memory import Reduction, SampleErrors
 from rtls_eval.engine.plan import (
     ConfigurationPlan,
@@ -176,11 +176,14 @@ def _detection_total(cfg: ConfigurationPlan, parts: Any, path: Any) -> Any:
     keys = frame_keys(truth["t_s"].to_numpy())
     alone = ~np.isin(keys, frames)
     extra_fn = int(alone.sum())
+    k, n = np.unique(keys[alone], return_counts=True)
+    missed = pd.DataFrame({"t_s": k * FRAME_RESOLUTION_S, "n_gt": n, "n_det": 0, "tp": 0,
+                           "fp": 0, "fn": n})
+    per = None if c.per_frame is None else merge_frames(c.per_frame, missed)
     return detection_counts(c.tp, c.fp, c.fn + extra_fn, c.n_gt + extra_fn, c.n_det,
                             (c.modp * c.tp) if c.tp else 0.0, c.gate_m,
-                            c.frames + int(np.unique(keys[alone]).size),
-                            c.frames_truth_only + int(np.unique(keys[alone]).size),
-                            c.frames_detections_only, c.id_switches)
+                            c.frames + int(k.size), c.frames_truth_only + int(k.size),
+                            c.frames_detections_only, c.id_switches, per)
 
 
 def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int) -> ErrorSummary:

@@ -8,6 +8,7 @@ Layout of an output folder (``rtls-eval fit CAMPAIGN --out DIR``)::
     DIR/tables/models_<configuration>.csv  model comparison (ranked by AIC)
     DIR/models.json                  exportable error models (ErrorModel.from_json)
     DIR/errors/<configuration>.parquet  per-sample errors (or deltas)
+    DIR/detection/<configuration>.csv   per-frame counts of a detection configuration
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def file_names(names: list[str]) -> dict[str, str]:
 
 #: What an output folder of ``rtls-eval fit`` holds (a folder holding more is not replaced).
 OUTPUT_ENTRIES: tuple[str, ...] = ("results.json", "models.json", "tables", "errors",
-                                   "figures")
+                                   "detection", "figures")
 
 
 def dumps(doc: Any) -> bytes:
@@ -77,6 +78,8 @@ def results_document(result: CampaignResult) -> dict[str, Any]:
     for entry, cfg in zip(doc["configurations"], result.configurations, strict=True):
         if _has_samples(cfg):
             entry["errors_file"] = f"errors/{names[cfg.name]}.parquet"
+        if cfg.detection is not None and cfg.detection.per_frame is not None:
+            entry["detection_frames_file"] = f"detection/{names[cfg.name]}.csv"
     return doc
 
 
@@ -151,6 +154,11 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
             comparison_table(list(cfg.models), unit_scale=100.0).assign(
                 n_used=cfg.models_n, length_unit="cm").to_csv(p, index=False)
             written[f"models:{cfg.name}"] = p
+        if cfg.detection is not None and cfg.detection.per_frame is not None:
+            (out / "detection").mkdir(exist_ok=True)
+            p = out / "detection" / f"{names[cfg.name]}.csv"
+            cfg.detection.per_frame.to_csv(p, index=False, float_format="%.6f")
+            written[f"detection:{cfg.name}"] = p
         if not _has_samples(cfg):
             continue
         p = out / "errors" / f"{names[cfg.name]}.parquet"
