@@ -134,7 +134,7 @@ def test_per_id_references_refuse_unknown_ids(tmp_path):
         rtls_eval.evaluate(m, models=False)
     m.write_text(m.read_text().replace('source = "uwb"', 'source = "uwb"\n'
                                        'match = { tag0 = "body9" }'))
-    with pytest.raises(InputError, match="'body9' the reference does not hold"):
+    with pytest.raises(InputError, match="'body9' the reference file does not hold"):
         rtls_eval.evaluate(m, models=False)
 
 
@@ -142,4 +142,76 @@ def test_two_bodies_at_one_time_need_an_id_column(tmp_path):
     m = _bodies(tmp_path, 'ids = ["tag0"]')
     m.write_text(m.read_text().replace('id = "body", ', ''))
     with pytest.raises(InputError, match="several bodies in one file need an id column"):
+        rtls_eval.evaluate(m, models=False)
+
+
+STATIC = '''\
+[ground_truth]
+points = "points.csv"
+
+[sources.uwb]
+system = "uwb"
+format = "csv"
+path = "tags.csv"
+columns = { t_s = "t", id = "tag", x_m = "x", y_m = "y" }
+
+[[static]]
+name = "two people standing"
+source = "uwb"
+windows = "windows.csv"
+'''
+
+
+def _standing(tmp_path, windows, extra=""):
+    """tag0 stands on P1 then P2 while tag1 stands on P3 (overlapping windows of two
+    people); each tag is off its point by a known distance."""
+    pd.DataFrame({"point": ["P1", "P2", "P3"], "x_m": [0.0, 5.0, 10.0],
+                  "y_m": [0.0, 0.0, 0.0]}).to_csv(tmp_path / "points.csv", index=False)
+    t = np.arange(0.0, 20.0, 0.5)
+    tag0 = pd.DataFrame({"t": t, "tag": "tag0", "x": np.where(t < 10, 0.0, 5.0), "y": 0.1})
+    tag1 = pd.DataFrame({"t": t, "tag": "tag1", "x": 10.0, "y": 0.3})
+    pd.concat([tag0, tag1]).sort_values("t", kind="stable").to_csv(tmp_path / "tags.csv",
+                                                                  index=False)
+    pd.DataFrame(windows, columns=["id", "point", "t_start_s", "t_end_s"]).to_csv(
+        tmp_path / "windows.csv", index=False)
+    (tmp_path / "campaign.toml").write_text(STATIC + extra)
+    return tmp_path / "campaign.toml"
+
+
+def test_per_id_static_windows_overlap_across_people(tmp_path):
+    m = _standing(tmp_path, [("tag0", "P1", 0, 10), ("tag0", "P2", 10, 20),
+                             ("tag1", "P3", 0, 20)])
+    c = rtls_eval.evaluate(m, models=False)["two people standing"]
+    assert c.n == 80 and c.excluded == {}
+    assert c.ids["tag0"].n == 40 and c.ids["tag0"].mean == pytest.approx(0.1, abs=1e-12)
+    assert c.ids["tag1"].n == 40 and c.ids["tag1"].mean == pytest.approx(0.3, abs=1e-12)
+    assert {p: s.n for p, s in c.points.items() if s.n} == {"P1": 20, "P2": 20, "P3": 40}
+    assert c.points["P3"].mean == pytest.approx(0.3, abs=1e-12)
+
+
+def test_per_id_static_windows_match_and_refusals(tmp_path):
+    w = [("alice", "P1", 0, 10), ("alice", "P2", 10, 20), ("bob", "P3", 0, 20)]
+    m = _standing(tmp_path, w, 'match = { tag0 = "alice", tag1 = "bob" }\n')
+    c = rtls_eval.evaluate(m, models=False)["two people standing"]
+    assert c.ids["tag1"].mean == pytest.approx(0.3, abs=1e-12)
+    m = _standing(tmp_path, w)  # no match: tag0 has no windows "tag0"
+    with pytest.raises(InputError, match="source id 'tag0' has no windows 'tag0'"):
+        rtls_eval.evaluate(m, models=False)
+    m = _standing(tmp_path, w, 'match = { tag0 = "carol" }\n')
+    with pytest.raises(InputError, match="'carol' the windows file does not hold"):
+        rtls_eval.evaluate(m, models=False)
+    # one person's own windows still may not overlap (both lines named)
+    m = _standing(tmp_path, [("tag0", "P1", 0, 10), ("tag0", "P2", 5, 20),
+                             ("tag1", "P3", 0, 20)])
+    with pytest.raises(InputError, match=r"windows of id 'tag0' overlap: line 2 \(P1\) and "
+                                         r"line 3 \(P2\)"):
+        rtls_eval.evaluate(m, models=False)
+    # windows without ids and two people at once: the pooling refusal
+    m = _standing(tmp_path, [("x", "P1", 0, 10)])
+    pd.read_csv(tmp_path / "windows.csv").drop(columns="id").to_csv(tmp_path / "windows.csv",
+                                                                   index=False)
+    with pytest.raises(InputError, match="sees several ids at the same time"):
+        rtls_eval.evaluate(m, models=False)
+    m.write_text(STATIC + 'match = { tag0 = "x" }\n')
+    with pytest.raises(InputError, match="match needs a windows file with an id column"):
         rtls_eval.evaluate(m, models=False)

@@ -34,7 +34,7 @@ _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
-_STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit"}
+_STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match"}
 _DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
 _DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
@@ -127,6 +127,7 @@ class StaticSpec:
     min_error_m: float | None = None
     ids: tuple[str, ...] | None = None
     pool_ids: bool = False
+    match: Mapping[str, str] | None = None
 
 
 @dataclass(frozen=True)
@@ -430,6 +431,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
             ids=c.ids(t.get("ids"), f"{key}.ids"),
             pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
+            match=c.match(t.get("match"), f"{key}.match"),
         ))
 
     mobile: list[MobileSpec] = []
@@ -663,8 +665,10 @@ def manifest_schema() -> dict[str, Any]:
             "ground_truth": obj(_GT_KEYS, ("points",), {"points": {"type": "string"}}),
             "sources": {"type": "object", "minProperties": 1,
                         "additionalProperties": source},
-            "static": {"type": "array", "items": obj(_STATIC_KEYS, ("name", "source",
-                                                                    "windows"), common)},
+            "static": {"type": "array", "items": obj(
+                _STATIC_KEYS, ("name", "source", "windows"),
+                {**common, "match": {"type": "object",
+                                     "additionalProperties": {"type": "string"}}})},
             "mobile": {"type": "array", "items": obj(
                 _MOBILE_KEYS, ("name", "source"),
                 {**common, "route": route, "reference": reference,

@@ -199,6 +199,32 @@ def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
     return Route.constant_speed(r.points, points, r.t_start_s * f, r.t_end_s * f)
 
 
+def check_match(name: str, match: Mapping[str, str] | None, truth: pd.DataFrame | None,
+                path: Path, what: str) -> None:
+    """Check a configuration's ``match`` (source id -> ground-truth id) against its ground
+    truth (``what``: "reference" or "windows").
+
+    Raises
+    ------
+    InputError
+        A match without an id column in the ground truth, or naming an id it lacks.
+    """
+    if match is None:
+        return
+    if truth is None or "id" not in truth.columns:
+        how = ("a reference with an id column (columns = { id = ... })" if what == "reference"
+               else "a windows file with an id column")
+        raise InputError(f"configuration {quote(name)}: match needs {how}", path=path,
+                         field=f"{name}.match")
+    held = set(map(str, truth["id"].cat.categories))
+    missing = sorted(set(match.values()) - held)
+    if missing:
+        raise InputError(f"configuration {quote(name)}: match names {what} id(s) "
+                         f"{', '.join(map(repr, missing))} the {what} file does not hold (it "
+                         f"holds {', '.join(map(repr, sorted(held)))})", path=path,
+                         field=f"{name}.match")
+
+
 def source_plan(camp: Campaign, name: str) -> SourcePlan:
     """How to prepare the source ``name`` of a campaign (its ids, offset, calibration)."""
     s = camp.sources[name]
@@ -220,11 +246,12 @@ def make_plan(camp: Campaign) -> Plan:
     sources = {n: source_plan(camp, n) for n in camp.sources}
     cfgs: list[ConfigurationPlan] = []
     for st in camp.static:
+        windows = read_windows(st.windows, points, time_unit=st.time_unit)
+        check_match(st.name, st.match, windows, camp.path, "windows")
         cfgs.append(ConfigurationPlan(
             name=st.name, label=st.label, kind="static", system=camp.sources[st.source].system,
             source=st.source, points=points, window=st.window, min_error_m=st.min_error_m,
-            windows=read_windows(st.windows, points, time_unit=st.time_unit),
-            ids=st.ids, pool_ids=st.pool_ids))
+            windows=windows, ids=st.ids, pool_ids=st.pool_ids, match=st.match))
     for mo in camp.mobile:
         traj = None
         if mo.reference is not None:
@@ -236,20 +263,7 @@ def make_plan(camp: Campaign) -> Plan:
             source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
             route=route_of(mo, points) if mo.route is not None else None, trajectory=traj,
             max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids, match=mo.match))
-        per_id = traj is not None and "id" in traj.columns
-        if mo.match is not None and not per_id:
-            raise InputError(f"configuration {quote(mo.name)}: match needs a reference with "
-                             "an id column (columns = { id = ... })", path=camp.path,
-                             field=f"{mo.name}.match")
-        if per_id and mo.match is not None:
-            assert traj is not None
-            bodies = set(map(str, traj["id"].cat.categories))
-            missing = sorted(set(mo.match.values()) - bodies)
-            if missing:
-                raise InputError(f"configuration {quote(mo.name)}: match names reference "
-                                 f"id(s) {', '.join(map(repr, missing))} the reference does "
-                                 f"not hold (it holds {', '.join(map(repr, sorted(bodies)))})",
-                                 path=camp.path, field=f"{mo.name}.match")
+        check_match(mo.name, mo.match, traj, camp.path, "reference")
     for dt in camp.detection:
         r = dt.truth
         truth = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
@@ -333,13 +347,12 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     if cfg.ids is not None:
         df, e = filter_ids(df, cfg.ids)
         excl = add_counts(excl, e)
-    per_id = cfg.trajectory is not None and "id" in cfg.trajectory.columns
+    truth = cfg.windows if cfg.kind == "static" else cfg.trajectory
+    per_id = truth is not None and "id" in truth.columns
     if not cfg.pool_ids and not per_id:
         check_one_target(df, cfg)
     if per_id:
-        assert cfg.trajectory is not None
-        df, e = align_per_id(df, cfg.trajectory, cfg.match, cfg.max_gap_s, cfg.points,
-                             cfg.name)
+        df, e = align_per_id(df, cfg)
         return add_errors(df), add_counts(excl, e)
     if cfg.kind == "static":
         if cfg.windows is None:
@@ -375,34 +388,44 @@ def align_detection(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
     return add_errors(as_categories(matched)), excl, counts
 
 
-def align_per_id(df: pd.DataFrame, traj: pd.DataFrame, match: Mapping[str, str] | None,
-                 max_gap_s: float, points: pd.DataFrame, name: str
+def align_per_id(df: pd.DataFrame, cfg: ConfigurationPlan
                  ) -> tuple[pd.DataFrame, dict[str, int]]:
-    """Each source id against its own reference body (``match``, or the same name).
+    """Each source id against its own ground truth: the reference body (mobile) or the
+    windows (static) of the id ``cfg.match`` maps it to, or of the same name.
 
     Raises
     ------
     InputError
-        A source id with no body to compare with (the ids on both sides are named).
+        A source id with nothing to compare with (the ids on both sides are named).
     """
-    bodies = {str(b): g for b, g in traj.groupby("id", observed=True)}
+    static = cfg.kind == "static"
+    truth = cfg.windows if static else cfg.trajectory
+    assert truth is not None
+
+    def align(sel: pd.DataFrame, body: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, int]]:
+        body = body.reset_index(drop=True)
+        if static:
+            return align_static(sel, body, cfg.points)
+        return align_trajectory(sel, body, cfg.max_gap_s, cfg.points)
+
+    bodies = {str(b): g for b, g in truth.groupby("id", observed=True)}
+    what = "windows" if static else "reference body"
     parts: list[pd.DataFrame] = []
     excl: dict[str, int] = {}
     ids = [str(i) for i in pd.unique(df["id"])] if len(df) else []
     for i in ids:
-        body = (match or {}).get(i, i)
+        body = (cfg.match or {}).get(i, i)
         if body not in bodies:
             raise InputError(
-                f"configuration {quote(name)}: source id {i!r} has no reference body "
-                f"{body!r} (bodies: {', '.join(map(repr, sorted(bodies)))}); map it with "
-                f"match = {{ {i} = \"...\" }} or choose ids = [...]", field=f"{name}.match")
-        sel = df[np.asarray(df["id"] == i)]
-        a, e = align_trajectory(sel.reset_index(drop=True),
-                                bodies[body].reset_index(drop=True), max_gap_s, points)
+                f"configuration {quote(cfg.name)}: source id {i!r} has no {what} "
+                f"{body!r} (ids: {', '.join(map(repr, sorted(bodies)))}); map it with "
+                f"match = {{ {i} = \"...\" }} or choose ids = [...]",
+                field=f"{cfg.name}.match")
+        a, e = align(df[np.asarray(df["id"] == i)].reset_index(drop=True), bodies[body])
         parts.append(a)
         excl = add_counts(excl, e)
     if not parts:
-        return align_trajectory(df, next(iter(bodies.values())), max_gap_s, points)
+        return align(df, next(iter(bodies.values())))
     out = pd.concat(parts, ignore_index=True).sort_values("t_s", kind="stable")
     return as_categories(out.reset_index(drop=True)), excl
 

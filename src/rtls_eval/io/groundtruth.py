@@ -99,8 +99,9 @@ def read_windows(
     Parameters
     ----------
     path
-        CSV/Parquet with ``point, t_start_s, t_end_s``. A window is half-open,
-        ``t_start_s <= t < t_end_s``.
+        CSV/Parquet with ``point, t_start_s, t_end_s``, and optionally ``id``: who stood
+        there (several people on different points at once; each source id is then
+        compared with its own windows). A window is half-open, ``t_start_s <= t < t_end_s``.
     points
         Ground-truth points, to check names.
     time_unit
@@ -111,12 +112,13 @@ def read_windows(
     Returns
     -------
     pandas.DataFrame
-        ``point``, ``t_start_s``, ``t_end_s`` sorted by start.
+        ``point``, ``t_start_s``, ``t_end_s`` (and ``id``) sorted by start.
 
     Raises
     ------
     InputError
-        Unknown point, end not after start, overlapping windows (naming both lines).
+        Unknown point, end not after start, overlapping windows of one person (naming
+        both lines), an empty id.
     """
     raw = read_table(path)
     require_columns(raw, ("point", "t_start_s", "t_end_s"), path=str(path))
@@ -133,17 +135,32 @@ def read_windows(
     if bad.size:
         raise InputError("window ends before it starts (t_end_s <= t_start_s)", path=path,
                          line=row_label(path, int(bad[0])), field="t_end_s")
+    who = None
+    if "id" in raw.columns:
+        who = raw["id"].astype("string").str.strip().to_numpy(dtype=object, na_value="")
+        bad = np.flatnonzero(who == "")
+        if bad.size:
+            raise InputError("empty id (a window file with an id column names who stood on "
+                             "every window)", path=path, line=row_label(path, int(bad[0])),
+                             field="id")
     order = np.argsort(t0, kind="stable")
-    s0, s1 = t0[order], t1[order]
-    over = np.flatnonzero(s0[1:] < s1[:-1])
-    if over.size:
-        a, b = int(order[over[0]]), int(order[over[0] + 1])
-        raise InputError(
-            f"windows overlap: line {row_label(path, a)} ({names[a]}) and line "
-            f"{row_label(path, b)} ({names[b]})",
-            path=path, line=row_label(path, b), field="t_start_s",
-        )
-    return pd.DataFrame({"point": [names[i] for i in order], "t_start_s": s0, "t_end_s": s1})
+    groups = [order] if who is None else [order[who[order] == w] for w in pd.unique(who)]
+    for g in groups:
+        s0, s1 = t0[g], t1[g]
+        over = np.flatnonzero(s0[1:] < s1[:-1])
+        if over.size:
+            a, b = int(g[over[0]]), int(g[over[0] + 1])
+            whose = "" if who is None else f" of id {who[a]!r}"
+            raise InputError(
+                f"windows{whose} overlap: line {row_label(path, a)} ({names[a]}) and line "
+                f"{row_label(path, b)} ({names[b]})",
+                path=path, line=row_label(path, b), field="t_start_s",
+            )
+    out = pd.DataFrame({"point": [names[i] for i in order], "t_start_s": t0[order],
+                        "t_end_s": t1[order]})
+    if who is not None:
+        out["id"] = pd.Categorical(who[order])
+    return out
 
 
 def read_route(
