@@ -117,7 +117,8 @@ def test_fuse_and_baseline_counts(tmp_path):
                         "x_m": [0.1, 0.5, 0.4, 0.2], "y_m": 0.0})
     out, counts = fuse(det, cal)
     assert out["camera"].tolist() == ["c1", "c1"]
-    assert counts == {"frames": 3, "fused": 2, "best_camera_missing": 1, "no_candidate": 0}
+    assert counts == {"frames": 3, "persons": 3, "fused": 2, "best_camera_missing": 1,
+                      "no_candidate": 0}
     base = baseline_average(det)
     np.testing.assert_allclose(base["x_m"], [0.3, 0.4, 0.2])
     with pytest.raises(InputError, match="camera 'c7', which the calibration"):
@@ -130,6 +131,34 @@ def test_fuse_and_baseline_counts(tmp_path):
         (tmp_path / "bad.json").write_text("{}")
         Calibration.from_json(tmp_path / "bad.json")
     assert pts.shape == (1, 3)
+
+
+def test_fusion_of_several_people_applies_algorithm_1_per_person():
+    """Two people in one frame, seen by two cameras: each camera's detections are associated
+    with persons across cameras first, then each person keeps its own point's best camera."""
+    cal = Calibration(points=pd.DataFrame({"point": ["A", "B"], "x_m": [0.0, 4.0],
+                                           "y_m": [0.0, 0.0], "c_best": ["c1", "c2"],
+                                           "reason": ["s1", "s1"],
+                                           "candidates": ["c1;c2", "c1;c2"]}),
+                      stats=pd.DataFrame(columns=["camera", "point"]), cameras=("c1", "c2"))
+    det = pd.DataFrame({
+        "t_s": [0.0, 0.0, 0.001, 0.001, 0.04, 0.04, 0.041, 0.08],
+        "camera": ["c1", "c1", "c2", "c2", "c1", "c1", "c2", "c1"],
+        # frame 0: person near A (c1 0.1, c2 0.3) and near B (c1 3.8, c2 4.1)
+        # frame 1: both people by c1, only the one near A by c2: B's c2 missing
+        # frame 2: one person by c1 only (the one-person path)
+        "x_m": [0.1, 3.8, 4.1, 0.3, 0.2, 3.9, 0.25, 0.15], "y_m": 0.0})
+    out, counts = fuse(det, cal)
+    assert list(zip(out["t_s"], out["camera"], out["x_m"], strict=True)) == [
+        (0.0, "c1", 0.1), (0.001, "c2", 4.1), (0.04, "c1", 0.2), (0.08, "c1", 0.15)]
+    assert counts == {"frames": 3, "persons": 5, "fused": 4, "best_camera_missing": 1,
+                      "no_candidate": 0}
+    # a 0.1 m gate: in frame 0 no c2 detection is near a c1 one (4 persons); in frame 1
+    # c2's 0.25 joins c1's 0.2 (2 persons); frame 2 is one person
+    out, counts = fuse(det, cal, gate_m=0.1)
+    assert counts["persons"] == 4 + 2 + 1
+    with pytest.raises(InputError, match="fusion gate must be a positive"):
+        fuse(det, cal, gate_m=0.0)
 
 
 @pytest.fixture(scope="module")

@@ -37,6 +37,8 @@ def test_example_parses(example):
     ('route = "route.csv"                      #', 'rout = "route.csv" #',
      r"unknown key 'rout' in \[mobile\[0\]\]"),
     ('max_gap_s = 0.5', 'max_gap_s = -1', r"max_gap_s must be positive"),
+    ('length_unit = "mm"', 'length_unit = "mm"\nfusion_gate_m = 0',
+     r"field 'sources.uwb_tripod.fusion_gate_m': expected a positive number, got 0"),
     ('window = { t_start_s = 1734501537.125, t_end_s = 1734501676.875 }',
      'window = { t_start_s = 2, t_end_s = 1 }', r"t_end_s must be after t_start_s"),
 ])

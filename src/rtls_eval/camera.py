@@ -37,6 +37,7 @@ import orjson
 import pandas as pd
 
 from rtls_eval.align import take_rows
+from rtls_eval.association import match
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import read_bytes
 from rtls_eval.schema import CV_FRAME_PERIOD_S
@@ -362,33 +363,53 @@ def frames(df: pd.DataFrame, frame_s: float) -> np.ndarray:
     return np.rint(df["t_s"].to_numpy() / frame_s).astype("int64")
 
 
+#: Detections of different cameras farther apart than this are not one person [m].
+FUSION_GATE_M = 1.0
+
+
 def fuse(
-    detections: pd.DataFrame, calibration: Calibration, *, frame_s: float = CV_FRAME_PERIOD_S
+    detections: pd.DataFrame, calibration: Calibration, *, frame_s: float = CV_FRAME_PERIOD_S,
+    gate_m: float = FUSION_GATE_M,
 ) -> tuple[pd.DataFrame, dict[str, int]]:
-    """Fused CV stream: per frame, the detection of the best camera of the nearest point.
+    """Fused CV stream: per frame and person, the detection of the best camera of the
+    person's nearest calibrated point (Algorithm 1 per person).
+
+    A frame in which every camera reports at most one detection (inside its regions) is one
+    person, as in the paper. When a camera reports several, the frame holds several people:
+    each camera's detections are first associated with persons across cameras by the gated
+    optimal assignment of :func:`rtls_eval.association.match` (gate ``gate_m``; a detection
+    no person is near starts a person), then each person keeps the detection of the best
+    camera of the point nearest its mean position.
 
     Parameters
     ----------
     detections
-        Positions with a ``camera`` column (one person; several cameras per frame).
+        Positions with a ``camera`` column (several cameras per frame).
     calibration
         From :func:`calibrate` or :meth:`Calibration.from_json`.
     frame_s
         Camera frame period [s] (detections within half a period are simultaneous).
+    gate_m
+        Largest distance between two cameras' detections of one person [m].
 
     Returns
     -------
     (DataFrame, counts)
-        The selected detections (same columns), and ``{"frames": n, "fused": n,
-        "best_camera_missing": n, "no_candidate": n}``.
+        The selected detections (same columns, time order), and ``{"frames": n,
+        "persons": n, "fused": n, "best_camera_missing": n, "no_candidate": n}``
+        (``best_camera_missing`` counts persons, ``no_candidate`` frames).
 
     Raises
     ------
     InputError
-        Detections from a camera the calibration does not declare.
+        Detections from a camera the calibration does not declare; a gate that is not
+        positive.
     """
     if "camera" not in detections.columns:
         raise InputError("camera fusion needs a camera column", field="camera")
+    if not gate_m > 0 or not math.isfinite(gate_m):
+        raise InputError(f"the fusion gate must be a positive length [m], got {gate_m!r}",
+                         field="fusion_gate_m")
     cam_code, cam_names = pd.factorize(detections["camera"].astype("category"), sort=False)
     cam_names = [str(c) for c in cam_names]
     declared = set(calibration.cameras)
@@ -406,7 +427,12 @@ def fuse(
         inside[m] = in_regions(calibration.regions, c, xy[m])
     codes, uniq = pd.factorize(fr)
     n_fr = len(uniq)
-    w = inside.astype(float)
+    # a frame is several people when one camera reports several detections in it
+    n_cam = max(len(cam_names), 1)
+    per_cam = np.bincount(codes[inside] * n_cam + cam_code[inside],
+                          minlength=n_fr * n_cam).reshape(n_fr, n_cam)
+    crowded = per_cam.max(axis=1, initial=0) > 1
+    w = (inside & ~crowded[codes]).astype(float)
     cnt = np.bincount(codes, weights=w, minlength=n_fr)
     sx = np.bincount(codes, weights=xy[:, 0] * w, minlength=n_fr)
     sy = np.bincount(codes, weights=xy[:, 1] * w, minlength=n_fr)
@@ -414,35 +440,91 @@ def fuse(
     with np.errstate(invalid="ignore", divide="ignore"):
         cx = np.where(has, sx / cnt, np.nan)
         cy = np.where(has, sy / cnt, np.nan)
-    px = calibration.points["x_m"].to_numpy()
-    py = calibration.points["y_m"].to_numpy()
-    best_d = np.full(n_fr, np.inf)
-    cell = np.zeros(n_fr, dtype=np.intp)
-    for j in range(len(px)):  # loop over calibrated points (few)
-        d2 = (cx - px[j]) ** 2 + (cy - py[j]) ** 2
-        better = d2 < best_d
-        cell[better] = j
-        best_d[better] = d2[better]
     name_to_code = {c: k for k, c in enumerate(cam_names)}
     best_code = np.array([name_to_code.get(str(b), -1)
                           for b in calibration.points["c_best"]], dtype=np.intp)
+    cell = _nearest_cell(cx, cy, calibration.points)
     keep = inside & has[codes] & (cam_code == best_code[cell][codes])
-    # One detection per frame: the first of the best camera.
+    # One detection per frame of one person: the first of the best camera.
     keep_idx = np.flatnonzero(keep)
     kc = codes[keep_idx]
     if kc.size and bool(np.all(kc[1:] >= kc[:-1])):  # time-sorted input
         first = np.flatnonzero(np.diff(kc, prepend=-1) != 0)
     else:
         _, first = np.unique(kc, return_index=True)
-    sel = np.sort(keep_idx[first])
-
-    out = take_rows(detections, sel)
+    sel = keep_idx[first]
     fused_frames = np.zeros(n_fr, dtype=bool)
     fused_frames[codes[sel]] = True
-    counts = {"frames": int(n_fr), "fused": len(sel),
-              "best_camera_missing": int((has & ~fused_frames).sum()),
-              "no_candidate": int((~has).sum())}
+    persons = int(has.sum())
+    missing = int((has & ~fused_frames).sum())
+    if bool(crowded.any()):
+        more, n_persons, n_missing = _fuse_crowded(xy, cam_code, codes, inside, crowded,
+                                                   best_code, calibration.points, gate_m)
+        sel = np.concatenate([sel, more])
+        persons += n_persons
+        missing += n_missing
+    sel = np.sort(sel)
+    out = take_rows(detections, sel)
+    any_inside = np.bincount(codes[inside], minlength=n_fr) > 0
+    counts = {"frames": int(n_fr), "persons": persons, "fused": len(sel),
+              "best_camera_missing": missing, "no_candidate": int((~any_inside).sum())}
     return out, counts
+
+
+def _nearest_cell(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> np.ndarray:
+    """Index of the calibrated point nearest each position (0 for NaN positions)."""
+    px = points["x_m"].to_numpy()
+    py = points["y_m"].to_numpy()
+    best_d = np.full(np.shape(x), np.inf)
+    cell = np.zeros(np.shape(x), dtype=np.intp)
+    for j in range(len(px)):  # loop over calibrated points (few)
+        d2 = (x - px[j]) ** 2 + (y - py[j]) ** 2
+        better = d2 < best_d
+        cell[better] = j
+        best_d[better] = d2[better]
+    return cell
+
+
+def _fuse_crowded(xy: np.ndarray, cam_code: np.ndarray, codes: np.ndarray,
+                  inside: np.ndarray, crowded: np.ndarray, best_code: np.ndarray,
+                  points: pd.DataFrame, gate_m: float) -> tuple[np.ndarray, int, int]:
+    """Frames of several people: persons by the gated assignment across cameras, then
+    Algorithm 1 per person. Returns the rows kept, the persons and those whose best camera
+    did not see them."""
+    rows = np.flatnonzero(inside & crowded[codes])
+    rows = rows[np.lexsort((rows, codes[rows]))]
+    cuts = np.flatnonzero(np.diff(codes[rows])) + 1
+    kept: list[int] = []
+    n_persons = n_missing = 0
+    for frame_rows in np.split(rows, cuts):  # a loop over crowded frames only
+        cams = cam_code[frame_rows]
+        # the camera with the most detections seeds the persons; the others join them
+        order = np.argsort(-np.bincount(cams), kind="stable")
+        members: list[list[int]] = []
+        for c in order:
+            mine = frame_rows[cams == c]
+            if not mine.size:
+                continue
+            if members:
+                centre = np.array([xy[m].mean(axis=0) for m in members])
+                who, _ = match(xy[mine], centre, gate_m)
+            else:
+                who = np.full(mine.size, -1)
+            for r, p in zip(mine.tolist(), who.tolist(), strict=True):
+                if p >= 0:
+                    members[p].append(r)
+                else:
+                    members.append([r])
+        centre = np.array([xy[m].mean(axis=0) for m in members])
+        cell = _nearest_cell(centre[:, 0], centre[:, 1], points)
+        for m, k in zip(members, cell.tolist(), strict=True):
+            best = [r for r in m if cam_code[r] == best_code[k]]
+            if best:
+                kept.append(min(best))
+            else:
+                n_missing += 1
+        n_persons += len(members)
+    return np.asarray(kept, dtype=np.int64), n_persons, n_missing
 
 
 def baseline_average(detections: pd.DataFrame, *,

@@ -12,13 +12,14 @@ key, the file and what is allowed.
 from __future__ import annotations
 
 import glob
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rtls_eval.camera import Region, Thresholds
+from rtls_eval.camera import FUSION_GATE_M, Region, Thresholds
 from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
@@ -32,6 +33,7 @@ _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
+                "fusion_gate_m",
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match"}
@@ -66,6 +68,9 @@ class SourceSpec:
         Tag/track ids to keep (None: all).
     cameras
         Camera calibration of the best-camera fusion, if any.
+    fusion_gate_m
+        Largest distance between two cameras' detections of one person [m] (fusion of
+        frames with several people).
     paths
         Every file of the source: ``path`` may be a glob (``captures/uwb-*.jsonl.gz``),
         whose matches are read in name order as one source; ``path`` is the first.
@@ -79,6 +84,7 @@ class SourceSpec:
     offset_s: float = 0.0
     ids: tuple[str, ...] | None = None
     cameras: Path | None = None
+    fusion_gate_m: float = FUSION_GATE_M
     paths: tuple[Path, ...] = ()
 
 
@@ -298,6 +304,12 @@ class _Ctx:
             raise self.err(f"expected true or false, got {quote(v)}", key)
         return v
 
+    def positive(self, v: Any, key: str) -> float:
+        g = self.num(v, key)
+        if not g > 0 or not math.isfinite(g):
+            raise self.err(f"expected a positive number, got {g}", key)
+        return g
+
     def gap(self, v: Any, key: str) -> float:
         g = self.num(v, key)
         if not g > 0:
@@ -401,6 +413,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             offset_s=c.num(s.get("offset_s", 0.0), f"{key}.offset_s"),
             ids=ids,
             cameras=c.file(cal, f"{key}.{cal_key}") if cal is not None else None,
+            fusion_gate_m=c.positive(s.get("fusion_gate_m", FUSION_GATE_M),
+                                     f"{key}.fusion_gate_m"),
         )
 
     def src(v: Any, key: str) -> str:

@@ -61,7 +61,8 @@ def evaluate_cameras(
     declared = (spec.declared or None) if spec is not None else None
     cal = calibrate(aligned, points, regions=regions, thresholds=th, cameras=declared)
     frame_s = spec.frame_s if spec is not None else CV_FRAME_PERIOD_S
-    fused_raw, counts = fuse(raw, cal, frame_s=frame_s)
+    fused_raw, counts = fuse(raw, cal, frame_s=frame_s,
+                             gate_m=camp.sources[chosen.source].fusion_gate_m)
     fused, _ = align_static(fused_raw, windows, points)
     base = baseline_average(raw, frame_s=frame_s)
     base, _ = align_static(base, windows, points)

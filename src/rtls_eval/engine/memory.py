@@ -224,9 +224,9 @@ def read_source(camp: Campaign, name: str, *, fuse: bool = True,
     if counts is not None:
         assert spec.cameras is not None
         notes = (*meta.notes, f"camera fusion ({spec.cameras.name}): {counts['frames']} "
-                 f"frames, {counts['fused']} fused, {counts['best_camera_missing']} without "
-                 f"a detection of the best camera, {counts['no_candidate']} without a "
-                 "candidate")
+                 f"frames, {counts['persons']} persons, {counts['fused']} fused, "
+                 f"{counts['best_camera_missing']} persons without a detection of the best "
+                 f"camera, {counts['no_candidate']} frames without a candidate")
         meta = replace(meta, rows=len(df), skipped=add_counts(meta.skipped, left),
                        notes=notes)
     assert len(df) + sum(left.values()) == n_in

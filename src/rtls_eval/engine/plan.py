@@ -27,7 +27,7 @@ from rtls_eval.align import (
     filter_ids,
     nearest_point,
 )
-from rtls_eval.camera import Calibration, fuse
+from rtls_eval.camera import FUSION_GATE_M, Calibration, fuse
 from rtls_eval.campaign import Campaign, MobileSpec
 from rtls_eval.detection import DetectionCounts, evaluate_detections
 from rtls_eval.exceptions import AlignmentError, InputError, InputWarning, quote
@@ -62,6 +62,8 @@ class SourcePlan:
         Camera calibration to fuse at read time, or None.
     frame_s
         CV frame period [s] (fusion groups detections by frame).
+    fusion_gate_m
+        Largest distance between two cameras' detections of one person [m].
     """
 
     name: str
@@ -70,6 +72,7 @@ class SourcePlan:
     offset_s: float = 0.0
     calibration: Path | None = None
     frame_s: float = CV_FRAME_PERIOD_S
+    fusion_gate_m: float = FUSION_GATE_M
 
 
 @dataclass(frozen=True)
@@ -230,7 +233,8 @@ def source_plan(camp: Campaign, name: str) -> SourcePlan:
     s = camp.sources[name]
     frame_s = camp.cameras.frame_s if camp.cameras is not None else CV_FRAME_PERIOD_S
     return SourcePlan(name=name, system=s.system, ids=s.ids, offset_s=s.offset_s,
-                      calibration=s.cameras, frame_s=frame_s)
+                      calibration=s.cameras, frame_s=frame_s,
+                      fusion_gate_m=s.fusion_gate_m)
 
 
 def make_plan(camp: Campaign) -> Plan:
@@ -317,7 +321,8 @@ def prepare_source(df: pd.DataFrame, src: SourcePlan
         df["t_s"] = df["t_s"] + src.offset_s
     if src.calibration is None or df.empty:
         return df, {}, None
-    fused, counts = fuse(df, Calibration.from_json(src.calibration), frame_s=src.frame_s)
+    fused, counts = fuse(df, Calibration.from_json(src.calibration), frame_s=src.frame_s,
+                         gate_m=src.fusion_gate_m)
     left = len(df) - len(fused)
     return fused, ({"other_camera": left} if left else {}), counts
 
