@@ -24,11 +24,10 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from rtls_eval.association import BEYOND_GATE
+from rtls_eval.association import match
 from rtls_eval.exceptions import InputError
 
 #: Frames of the detections and of the truth with times equal to this are one frame [s].
@@ -191,14 +190,6 @@ def candidate_pairs(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray,
     return pd_[ok], pt[ok], dist[ok]
 
 
-def _ranks(values: np.ndarray, first: np.ndarray) -> np.ndarray:
-    """Dense ranks (0, 1, ...) of sorted ``values`` within groups starting at ``first``
-    (per element: the index of its group's first element)."""
-    new = np.r_[True, values[1:] != values[:-1]]
-    counter = np.cumsum(new) - 1
-    return counter - counter[first]
-
-
 def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.ndarray,
             gate: float) -> tuple[np.ndarray, np.ndarray]:
     """Matched (detection, person) row pairs of every frame: the gated optimal assignment.
@@ -211,8 +202,9 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.n
     - a star (one detection, several people, or the reverse): its nearest pair;
     - two detections and two people: the better of the two perfect assignments (more
       pairs, then the smaller total distance), in closed form for all such components;
-    - anything larger: scipy.optimize.linear_sum_assignment on the component, gated as
-      :func:`rtls_eval.association.match` gates.
+    - anything larger: :func:`rtls_eval.association.match` (the gated
+      scipy.optimize.linear_sum_assignment every association of rtls_eval uses) on the
+      component.
     """
     pd_, pt, dist = candidate_pairs(dxy, txy, d_frame, t_frame, gate)
     if not pd_.size:
@@ -270,29 +262,15 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.n
             out_t.append(per_of[np.flatnonzero(ok), kk[ok]])
     rest = np.flatnonzero(~star & ~square)
     if rest.size:
-        # local row and column numbers of each contested pair within its component, for all
-        # components at once; then one small dense gated cost matrix per component
-        rest = rest[np.lexsort((pd_[rest], comp[rest]))]
-        cr = comp[rest]
-        start = np.flatnonzero(np.r_[True, cr[1:] != cr[:-1]])
-        size = np.diff(np.r_[start, cr.size])
-        first = np.repeat(start, size)
-        i = _ranks(pd_[rest], first)
-        by_t = np.lexsort((pt[rest], cr))
-        j = np.empty(rest.size, np.int64)
-        j[by_t] = _ranks(pt[rest][by_t], first)
-        rows, cols, cost = pd_[rest], pt[rest], dist[rest]
-        for lo, hi in zip(start.tolist(), (start + size).tolist(), strict=True):
-            ii, jj = i[lo:hi], j[lo:hi]
-            c = np.full((int(ii.max()) + 1, int(jj.max()) + 1), BEYOND_GATE)
-            c[ii, jj] = cost[lo:hi]
-            r, k = linear_sum_assignment(c)
-            good = c[r, k] < BEYOND_GATE
-            hit = np.full(c.shape, -1, np.int64)
-            hit[ii, jj] = np.arange(lo, hi)
-            e = hit[r[good], k[good]]
-            out_d.append(rows[e])
-            out_t.append(cols[e])
+        # each remaining component through the one association code of rtls_eval
+        rest = rest[np.argsort(comp[rest], kind="stable")]
+        cuts = np.flatnonzero(np.diff(comp[rest])) + 1
+        for part in np.split(rest, cuts):
+            ud_, ut_ = np.unique(pd_[part]), np.unique(pt[part])
+            who, _ = match(dxy[ud_], txy[ut_], gate)
+            hit = who >= 0
+            out_d.append(ud_[hit])
+            out_t.append(ut_[who[hit]])
     return np.concatenate(out_d), np.concatenate(out_t)
 
 
