@@ -12,7 +12,14 @@ import pytest
 
 import rtls_eval
 from conftest import REPO, SAMPLE
-from rtls_eval.output.plotting import cdf_plot, percentiles_plot, pp_plot, qq_plot, save_figures
+from rtls_eval.output.plotting import (
+    cdf_plot,
+    percentiles_plot,
+    pp_plot,
+    qq_plot,
+    save_figures,
+    spatial_scatter,
+)
 
 
 @pytest.fixture(scope="module")
@@ -44,6 +51,23 @@ def test_figures_have_units_legends_and_models(result, tmp_path):
     assert {"cdf_static.png", "ccdf_mobile.png", "scatter_static.png", "scatter_mobile.png",
             "model_checks.png", "percentiles.png", "cdf_delta.svg"} <= names
     assert all(p.stat().st_size > 5000 for p in files)
+
+
+def test_the_mobile_scatter_draws_each_reference_it_was_compared_with(result):
+    import matplotlib.pyplot as plt
+
+    mobile = [c for c in result.configurations if c.kind == "mobile"]
+    ax = spatial_scatter(result, mobile)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    tagged = result["UWB tagged person"]  # its tag 27198 matched to body "A" of two
+    assert f"reference of {tagged.label}" in labels and "GT route" in labels
+    # the dashed line is the matched body's path, not the other person's
+    dashed = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+    assert len(dashed) == 1
+    x, _ = dashed[0].get_data()
+    pos = tagged.errors.positions
+    assert abs(np.median(x) - np.median(pos["x_m"])) < 0.2
+    plt.close("all")
 
 
 def test_fit_writes_figures(tmp_path):

@@ -81,7 +81,8 @@ def fit(
     roles = {k.split(":")[0] for k in written}
     what = ", ".join(v for k, v in (("results", "results.json"), ("models", "models.json"),
                                     ("table3", "tables/"), ("errors", "errors/"),
-                                    ("figure", "figures/")) if k in roles)
+                                    ("detection", "detection/"), ("figure", "figures/"))
+                    if k in roles)
     out_console.print(f"results written to {out}/ ({what})", highlight=False)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from rtls_eval.camera import fig11
 from rtls_eval.engine.plan import route_of
+from rtls_eval.io.groundtruth import read_trajectory
 from rtls_eval.results import CampaignResult, ConfigurationResult
 
 #: Colour of each system in scatter plots.
@@ -95,6 +96,9 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
         ax.scatter(d["x_m"], d["y_m"], s=2, alpha=0.25, color=col, rasterized=True)
         handles.append(Line2D([], [], ls="", marker="o", ms=5, color=col,
                               label=f"{_title(c)}, n = {c.n}"))
+        if route and _draw_reference(result, c, ax, col, max_points):
+            handles.append(Line2D([], [], color=col, lw=1.0, ls="--",
+                                  label=f"reference of {c.label}"))
     pts = result.points
     if route:
         for mo in result.campaign.mobile:
@@ -115,6 +119,28 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
     ax.grid(alpha=0.3)
     ax.legend(handles=handles, fontsize=7, loc="upper left")
     return ax
+
+
+def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, colour: str,
+                    max_points: int) -> bool:
+    """Draw the reference trajectory a mobile configuration was compared with (the bodies
+    its ids were matched to); False when it has none."""
+    spec = next((m for m in result.campaign.mobile if m.name == c.name), None)
+    if spec is None or spec.reference is None:
+        return False
+    r = spec.reference
+    traj = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
+                           length_unit=r.length_unit, offset_s=r.offset_s)
+    if "id" in traj.columns:
+        used = {(spec.match or {}).get(i, i) for i in c.ids}
+        groups = [g for b, g in traj.groupby("id", observed=True) if str(b) in used]
+    else:
+        groups = [traj]
+    for g in groups:
+        if len(g) > max_points:  # thinned for the picture only
+            g = g.iloc[np.linspace(0, len(g) - 1, max_points).astype(int)]
+        ax.plot(g["x_m"], g["y_m"], "--", color=colour, lw=1.0, alpha=0.9)
+    return bool(groups)
 
 
 def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any:
@@ -217,7 +243,7 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
         elif kind == "mobile":  # all systems over the route (paper Fig. 15)
             fig, ax = plt.subplots(figsize=(5.5, 7.5))
             spatial_scatter(result, cfgs, ax)
-            ax.set_title("Mobile positions and the GT route", fontsize=10)
+            ax.set_title("Mobile positions, the GT route and the references", fontsize=10)
             save(fig, "scatter_mobile")
     fitted = [c for c in result.configurations if c.gamma is not None]
     if fitted:
