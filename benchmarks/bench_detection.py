@@ -7,6 +7,7 @@ Run: ``.venv/bin/python benchmarks/bench_detection.py [--frames 100000] [--peopl
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -20,6 +21,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--people", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
     rng = np.random.default_rng(0)
     f, p = a.frames, a.people
@@ -30,9 +32,11 @@ def main() -> None:
     keep = rng.random(f * p) > 0.1  # 10% missed, detections jittered by 0.1 m
     det = pd.DataFrame({"t_s": t[keep], "x_m": gx[keep] + rng.normal(0, 0.1, keep.sum()),
                         "y_m": gy[keep] + rng.normal(0, 0.1, keep.sum())})
-    t0 = time.perf_counter()
-    _, c = evaluate_detections(det, truth, 0.5)
-    ours = time.perf_counter() - t0
+    ours = math.inf
+    for _ in range(a.repeat):  # best of a few runs, for both sides
+        t0 = time.perf_counter()
+        _, c = evaluate_detections(det, truth, 0.5)
+        ours = min(ours, time.perf_counter() - t0)
     # the reference: lsa alone on the same gated cost matrices, built beforehand
     t0 = time.perf_counter()
     mats = []
@@ -44,10 +48,12 @@ def main() -> None:
         d = np.hypot(a_[:, None, 0] - b_[None, :, 0], a_[:, None, 1] - b_[None, :, 1])
         mats.append(np.where(d <= 0.5, d, 1e9))
     naive = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for m in mats:
-        linear_sum_assignment(m)
-    bare = time.perf_counter() - t0
+    bare = math.inf
+    for _ in range(a.repeat):
+        t0 = time.perf_counter()
+        for m in mats:
+            linear_sum_assignment(m)
+        bare = min(bare, time.perf_counter() - t0)
     naive += bare
     print(f"{f:,} frames x {p} people ({len(det):,} detections): evaluate_detections "
           f"{ours:.2f} s ({ours / f * 1e6:.1f} us/frame), linear_sum_assignment alone "

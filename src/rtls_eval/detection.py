@@ -149,6 +149,14 @@ def check_truth(truth: pd.DataFrame, frame: np.ndarray, codes: np.ndarray, *,
                          "person once", path=path, field="id")
 
 
+def _distinct(keys: np.ndarray) -> np.ndarray:
+    """The distinct values of ``keys`` in order (one pass when they are sorted already, as
+    frames of a recording are)."""
+    if keys.size and bool(np.all(keys[1:] >= keys[:-1])):
+        return keys[np.r_[True, keys[1:] != keys[:-1]]]
+    return np.unique(keys)
+
+
 def candidate_pairs(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray,
                     t_frame: np.ndarray, gate: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -222,9 +230,13 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.n
     n_per = np.bincount(label[nd:][used[nd:]], minlength=n_edge.size)
     out_d: list[np.ndarray] = []
     out_t: list[np.ndarray] = []
-    # one pair, and stars: the nearest pair of a component with one detection or one person
+    # one pair: in every optimal assignment (most components; no sorting)
+    lone = (n_edge == 1)[comp]
+    out_d.append(pd_[lone])
+    out_t.append(pt[lone])
+    # stars: the nearest pair of a component with one detection or one person
     star = ((n_det == 1) | (n_per == 1))[comp]
-    sel = np.flatnonzero(star)
+    sel = np.flatnonzero(star & ~lone)
     if sel.size:
         sel = sel[np.lexsort((dist[sel], comp[sel]))]
         first = sel[np.unique(comp[sel], return_index=True)[1]]
@@ -331,8 +343,8 @@ def evaluate_frames(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                          field="gate_m")
     fd = frame_keys(det["t_s"].to_numpy())
     ft = frame_keys(truth["t_s"].to_numpy())
-    frames, inv = np.unique(np.concatenate([fd, ft]), return_inverse=True)
-    d_frame, t_frame = inv[:fd.size], inv[fd.size:]
+    frames = np.union1d(_distinct(fd), _distinct(ft))
+    d_frame, t_frame = np.searchsorted(frames, fd), np.searchsorted(frames, ft)
     codes, uniques = pd.factorize(truth["id"])  # hashes the column as it is typed
     codes = np.asarray(codes, dtype=np.int64)
     names = [str(u) for u in uniques]
