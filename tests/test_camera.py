@@ -159,6 +159,11 @@ def test_fusion_of_several_people_applies_algorithm_1_per_person():
     assert counts["persons"] == 4 + 2 + 1
     with pytest.raises(InputError, match="fusion gate must be a positive"):
         fuse(det, cal, gate_m=0.0)
+    # one camera reporting one person twice within a frame (0.2 m apart) is one person
+    twice = pd.DataFrame({"t_s": [0.0, 0.01], "camera": ["c1", "c1"], "x_m": [0.1, 0.3],
+                          "y_m": 0.0})
+    out, counts = fuse(twice, cal)
+    assert out["x_m"].tolist() == [0.1] and counts["persons"] == 1
 
 
 @pytest.fixture(scope="module")

@@ -95,6 +95,6 @@ def test_trajectory(tmp_path):
 def test_windows_with_non_numeric_time(points, tmp_path):
     p = tmp_path / "w.csv"
     pd.DataFrame({"point": ["A"], "t_start_s": ["noon"], "t_end_s": [5]}).to_csv(p, index=False)
-    with pytest.raises(InputError, match="non-numeric value 'noon'") as ei:
+    with pytest.raises(InputError, match="'noon' is neither a number nor an ISO 8601") as ei:
         read_windows(p, points)
     assert (ei.value.line, ei.value.field) == (2, "t_start_s")

@@ -374,8 +374,9 @@ def fuse(
     """Fused CV stream: per frame and person, the detection of the best camera of the
     person's nearest calibrated point (Algorithm 1 per person).
 
-    A frame in which every camera reports at most one detection (inside its regions) is one
-    person, as in the paper. When a camera reports several, the frame holds several people:
+    A frame in which no camera reports detections farther apart than ``gate_m`` (inside its
+    regions) is one person, as in the paper. When a camera does, the frame holds several
+    people:
     each camera's detections are first associated with persons across cameras by the gated
     optimal assignment of :func:`rtls_eval.association.match` (gate ``gate_m``; a detection
     no person is near starts a person), then each person keeps the detection of the best
@@ -427,11 +428,7 @@ def fuse(
         inside[m] = in_regions(calibration.regions, c, xy[m])
     codes, uniq = pd.factorize(fr)
     n_fr = len(uniq)
-    # a frame is several people when one camera reports several detections in it
-    n_cam = max(len(cam_names), 1)
-    per_cam = np.bincount(codes[inside] * n_cam + cam_code[inside],
-                          minlength=n_fr * n_cam).reshape(n_fr, n_cam)
-    crowded = per_cam.max(axis=1, initial=0) > 1
+    crowded = _crowded_frames(xy, cam_code, codes, inside, n_fr, len(cam_names), gate_m)
     w = (inside & ~crowded[codes]).astype(float)
     cnt = np.bincount(codes, weights=w, minlength=n_fr)
     sx = np.bincount(codes, weights=xy[:, 0] * w, minlength=n_fr)
@@ -471,6 +468,25 @@ def fuse(
     return out, counts
 
 
+def _crowded_frames(xy: np.ndarray, cam_code: np.ndarray, codes: np.ndarray,
+                    inside: np.ndarray, n_fr: int, n_cam: int, gate_m: float) -> np.ndarray:
+    """Frames holding several people: one camera reports detections farther apart than
+    ``gate_m`` in them (a camera's detections closer than that are one person seen twice,
+    e.g. two samples of one track within a frame period)."""
+    key = codes[inside].astype(np.int64) * max(n_cam, 1) + cam_code[inside]
+    several = np.bincount(key, minlength=n_fr * max(n_cam, 1)) > 1
+    rows = np.flatnonzero(inside)[several[key]]
+    crowded = np.zeros(n_fr, dtype=bool)
+    if not rows.size:
+        return crowded
+    g = pd.DataFrame({"k": key[several[key]], "x": xy[rows, 0], "y": xy[rows, 1]})
+    ext = g.groupby("k", sort=False).agg(x0=("x", "min"), x1=("x", "max"), y0=("y", "min"),
+                                         y1=("y", "max"))
+    spread = np.hypot(ext["x1"] - ext["x0"], ext["y1"] - ext["y0"]).to_numpy()
+    crowded[(ext.index.to_numpy()[spread > gate_m] // max(n_cam, 1))] = True
+    return crowded
+
+
 def _nearest_cell(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> np.ndarray:
     """Index of the calibrated point nearest each position (0 for NaN positions)."""
     px = points["x_m"].to_numpy()
@@ -505,6 +521,12 @@ def _fuse_crowded(xy: np.ndarray, cam_code: np.ndarray, codes: np.ndarray,
             mine = frame_rows[cams == c]
             if not mine.size:
                 continue
+            # one camera's detections within the gate of an earlier one: the same person
+            reps: list[int] = []
+            for r in mine.tolist():
+                if not any(math.dist(xy[r], xy[q]) <= gate_m for q in reps):
+                    reps.append(r)
+            mine = np.asarray(reps, dtype=np.int64)
             if members:
                 centre = np.array([xy[m].mean(axis=0) for m in members])
                 who, _ = match(xy[mine], centre, gate_m)

@@ -23,6 +23,7 @@ from rtls_eval.camera import FUSION_GATE_M, Region, Thresholds
 from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
+from rtls_eval.io.dialect import TABLE_OPTIONS, TableOptions
 from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
 
 _TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety",
@@ -43,7 +44,8 @@ _DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
 #: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
 DEFAULT_GATE_M = 0.5
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
-_REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s"}
+_REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s",
+                   *TABLE_OPTIONS}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
 
 #: Default largest reference/CV gap bridged by interpolation [s].
@@ -118,6 +120,8 @@ class ReferenceSpec:
     time_unit: str = "s"
     length_unit: str = "m"
     offset_s: float = 0.0
+    format: str = "csv"
+    options: TableOptions = field(default_factory=TableOptions)
 
 
 @dataclass(frozen=True)
@@ -304,6 +308,14 @@ class _Ctx:
             raise self.err(f"expected true or false, got {quote(v)}", key)
         return v
 
+    def table_options(self, v: Mapping[str, Any], key: str) -> TableOptions:
+        """The CSV dialect / date-time / duplicates options of a table, checked here so a
+        bad one names the manifest key."""
+        try:
+            return TableOptions.from_options(dict(v))
+        except InputError as exc:
+            raise self.err(exc.detail, f"{key}.{exc.field}") from None
+
     def positive(self, v: Any, key: str) -> float:
         g = self.num(v, key)
         if not g > 0 or not math.isfinite(g):
@@ -370,6 +382,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         c.keys(s, _SOURCE_KEYS | spec.options, key)
         opts: dict[str, Any] = {k: v for k, v in s.items()
                                 if k in spec.options or k in ("columns",)}
+        c.table_options({k: v for k, v in opts.items() if k in TABLE_OPTIONS}, key)
         # ``cameras``: a calibration file (a string) or, for readers that filter cameras,
         # a list of camera names; ``calibration`` names the file unambiguously.
         cal_key, cal = ("calibration", s["calibration"]) if "calibration" in s else ("", None)
@@ -620,16 +633,22 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
         return ReferenceSpec(path=c.file(v, key), columns=None)
     t = c.keys(v, _REFERENCE_KEYS, key)
     fmt = t.get("format", "csv")
-    if fmt not in ("csv", "parquet"):
-        raise c.err(f"unknown reference format {quote(fmt)}; allowed: csv, parquet",
-                    f"{key}.format")
+    if fmt not in REFERENCE_FORMATS:
+        raise c.err(f"unknown reference format {quote(fmt)}; allowed: "
+                    f"{', '.join(REFERENCE_FORMATS)}", f"{key}.format")
     return ReferenceSpec(
         path=c.file(c.need(t, "path", key), f"{key}.path"),
         columns=c.columns(t.get("columns"), f"{key}.columns"),
         time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
         length_unit=c.unit(t.get("length_unit", "m"), LENGTH_UNITS, f"{key}.length_unit"),
         offset_s=c.num(t.get("offset_s", 0.0), f"{key}.offset_s"),
+        format=fmt,
+        options=c.table_options({k: t[k] for k in TABLE_OPTIONS if k in t}, key),
     )
+
+
+#: Formats of a reference trajectory file.
+REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum")
 
 
 def manifest_schema() -> dict[str, Any]:

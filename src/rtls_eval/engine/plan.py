@@ -28,7 +28,7 @@ from rtls_eval.align import (
     nearest_point,
 )
 from rtls_eval.camera import FUSION_GATE_M, Calibration, fuse
-from rtls_eval.campaign import Campaign, MobileSpec
+from rtls_eval.campaign import Campaign, MobileSpec, ReferenceSpec
 from rtls_eval.detection import DetectionCounts, evaluate_detections
 from rtls_eval.exceptions import AlignmentError, InputError, InputWarning, quote
 from rtls_eval.io.groundtruth import (
@@ -202,6 +202,13 @@ def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
     return Route.constant_speed(r.points, points, r.t_start_s * f, r.t_end_s * f)
 
 
+def read_reference(r: ReferenceSpec, *, min_positions: int = 2) -> pd.DataFrame:
+    """The trajectory of a manifest ``reference`` (or detection ``truth``) table."""
+    return read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
+                           length_unit=r.length_unit, offset_s=r.offset_s,
+                           min_positions=min_positions, format=r.format, options=r.options)
+
+
 def check_match(name: str, match: Mapping[str, str] | None, truth: pd.DataFrame | None,
                 path: Path, what: str) -> None:
     """Check a configuration's ``match`` (source id -> ground-truth id) against its ground
@@ -259,9 +266,7 @@ def make_plan(camp: Campaign) -> Plan:
     for mo in camp.mobile:
         traj = None
         if mo.reference is not None:
-            r = mo.reference
-            traj = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
-                                   length_unit=r.length_unit, offset_s=r.offset_s)
+            traj = read_reference(mo.reference)
         cfgs.append(ConfigurationPlan(
             name=mo.name, label=mo.label, kind="mobile", system=camp.sources[mo.source].system,
             source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
@@ -269,10 +274,7 @@ def make_plan(camp: Campaign) -> Plan:
             max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids, match=mo.match))
         check_match(mo.name, mo.match, traj, camp.path, "reference")
     for dt in camp.detection:
-        r = dt.truth
-        truth = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
-                                length_unit=r.length_unit, offset_s=r.offset_s,
-                                min_positions=1)
+        truth = read_reference(dt.truth, min_positions=1)
         if dt.window is not None:
             truth = truth[(truth["t_s"] >= dt.window[0]) & (truth["t_s"] < dt.window[1])]
         cfgs.append(ConfigurationPlan(

@@ -17,6 +17,7 @@ import pandas as pd
 
 from rtls_eval.align import Route, xy_of
 from rtls_eval.exceptions import InputError, InputWarning, quote
+from rtls_eval.io.dialect import TableOptions
 from rtls_eval.io.tabular import (
     labels,
     numeric,
@@ -25,6 +26,7 @@ from rtls_eval.io.tabular import (
     row_label,
     times_to_seconds,
 )
+from rtls_eval.io.tum import read_tum_table
 from rtls_eval.schema import length_factor, require_columns, time_factor
 
 
@@ -222,12 +224,17 @@ def read_trajectory(
     length_unit: str = "m",
     offset_s: float = 0.0,
     min_positions: int = 2,
+    format: str = "csv",
+    options: TableOptions | None = None,
 ) -> pd.DataFrame:
     """Read a reference trajectory (time-stamped positions of a reference system).
 
     With an ``id`` column (mapped in ``columns``), the file holds several bodies (a
     motion-capture export of several rigid bodies, or people): each id is a trajectory of
-    its own, a function of time.
+    its own, a function of time. ``format`` is "csv" / "parquet" (by the suffix) or
+    "tum" (:mod:`rtls_eval.io.tum`); ``options`` the CSV dialect, date-times and what to do
+    with two positions of one body at one time (``duplicates``: "error" by default, or
+    "mean", "first", "last"; merged rows are counted in a warning).
 
     Returns
     -------
@@ -240,7 +247,8 @@ def read_trajectory(
         Missing columns, non-numeric values, two positions of one body at one time
         (naming both lines).
     """
-    raw = read_table(path)
+    opts = options or TableOptions()
+    raw = read_tum_table(path) if format == "tum" else read_table(path, opts)
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "x_m", "y_m"),
                            mappable=("t_s", "x_m", "y_m", "z_m", "id"))
     if "id" in cmap:
@@ -249,21 +257,24 @@ def read_trajectory(
         for body in ids.categories:
             sel = raw[np.asarray(ids == body)]
             one = read_trajectory_frame(sel, cmap, path, time_unit, length_unit, offset_s,
-                                        body=str(body), min_positions=min_positions)
+                                        body=str(body), min_positions=min_positions,
+                                        options=opts)
             parts.append(one.assign(id=str(body)))
         out = pd.concat(parts, ignore_index=True)
         out["id"] = out["id"].astype("category")
         return out
     return read_trajectory_frame(raw, cmap, path, time_unit, length_unit, offset_s,
-                                 min_positions=min_positions)
+                                 min_positions=min_positions, options=opts)
 
 
 def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str | Path,
                           time_unit: str, length_unit: str, offset_s: float,
-                          body: str | None = None, min_positions: int = 2) -> pd.DataFrame:
+                          body: str | None = None, min_positions: int = 2,
+                          options: TableOptions | None = None) -> pd.DataFrame:
     """One body's trajectory from its rows of a raw table (see :func:`read_trajectory`)."""
+    opts = options or TableOptions()
     lf = length_factor(length_unit, path=str(path))
-    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path) + offset_s
+    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts) + offset_s
     out = pd.DataFrame({"t_s": t})
     for c in ("x_m", "y_m", "z_m"):
         out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
@@ -280,7 +291,8 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
                       stacklevel=2)
     ts = out["t_s"].to_numpy()[order]
     same = np.flatnonzero(np.diff(ts) == 0)
-    if same.size:
+    policy = opts.duplicates or "error"
+    if same.size and policy in ("error", "keep"):
         a, b = out.index[order[same[0]]], out.index[order[same[0] + 1]]
         who = f" of body {body!r}" if body is not None else ""
         hint = ("" if body is not None else "; several bodies in one file need an id column "
@@ -288,9 +300,21 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         raise InputError(
             f"two reference positions{who} at one time t={float(ts[same[0]]):.6f} s (lines "
             f"{row_label(path, int(a))} and {row_label(path, int(b))}); a trajectory must be a "
-            f"function of time{hint}",
+            f"function of time{hint}; or merge them with duplicates = \"mean\", \"first\" "
+            "or \"last\"",
             path=path, line=row_label(path, int(b)), field=cmap["t_s"],
         )
+    if same.size:
+        out = out.iloc[order].reset_index(drop=True)
+        if policy == "mean":
+            out = out.groupby("t_s", sort=True, as_index=False).mean()
+        else:
+            out = out.drop_duplicates("t_s", keep=policy).reset_index(drop=True)
+        who = f" (body {body!r})" if body is not None else ""
+        warnings.warn(f"{path}: {same.size} reference row(s){who} at the time of an earlier "
+                      f"row merged (duplicates = {policy!r})", InputWarning, stacklevel=2)
+        order = np.arange(len(out))
+        ts = out["t_s"].to_numpy()
     if len(ts) < min_positions:
         who = f" (body {body!r})" if body is not None else ""
         raise InputError(f"a reference trajectory needs at least {min_positions} "

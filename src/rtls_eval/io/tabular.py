@@ -14,6 +14,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -22,6 +23,13 @@ import pyarrow.parquet as pq
 
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import DAMAGED, describe
+from rtls_eval.io.dialect import (
+    TABLE_OPTIONS,
+    TableOptions,
+    parse_datetimes,
+    physical_line,
+    read_csv_table,
+)
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
 from rtls_eval.schema import length_factor, time_factor
@@ -32,10 +40,24 @@ MAPPABLE: tuple[str, ...] = ("t_s", "id", "x_m", "y_m", "z_m", "camera", "qualit
 REQUIRED: tuple[str, ...] = ("t_s", "x_m", "y_m")
 
 
-def read_table(path: str | Path) -> pd.DataFrame:
+#: How CSV files with a preamble or comment lines were read (skiprows, comment, encoding),
+#: by path: error messages name the file's own line numbers.
+_LAYOUTS: dict[str, tuple[int, str | None, str]] = {}
+#: The file line of each data row, by path, for formats without a header (TUM).
+_LINES: dict[str, np.ndarray] = {}
+
+
+def register_lines(path: str | Path, lines: np.ndarray) -> None:
+    """Record the file line of each data row of ``path`` (for :func:`row_label`)."""
+    _LINES[str(path)] = np.asarray(lines, dtype=np.int64)
+
+
+def read_table(path: str | Path, options: TableOptions | None = None) -> pd.DataFrame:
     """Read a CSV or Parquet file into a raw frame (no conversion).
 
-    The format is chosen by the suffix: ``.parquet``/``.pq`` for Parquet, anything else CSV.
+    The format is chosen by the suffix: ``.parquet``/``.pq`` for Parquet, anything else CSV
+    in the dialect of ``options`` (delimiter sniffed unless given; see
+    :mod:`rtls_eval.io.dialect`). ``raw.attrs["dialect"]`` says how a CSV was read.
 
     Raises
     ------
@@ -45,10 +67,19 @@ def read_table(path: str | Path) -> pd.DataFrame:
     p = Path(path)
     if not p.is_file():
         raise InputError("file not found", path=p)
+    opts = options or TableOptions()
     try:
         if p.suffix.lower() in (".parquet", ".pq"):
             return _read_parquet_table(p)
-        return pd.read_csv(p, skipinitialspace=True, comment=None)
+        raw, _ = read_csv_table(p, opts)
+        if opts.skiprows or opts.comment:
+            _LAYOUTS[str(path)] = (opts.skiprows, opts.comment, opts.encoding)
+        else:
+            _LAYOUTS.pop(str(path), None)
+        return raw
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not {opts.encoding} text ({describe(exc)}); set encoding = ...",
+                         path=p, field="encoding") from None
     except pd.errors.EmptyDataError:
         raise InputError("file is empty (no header line)", path=p) from None
     except pd.errors.ParserError as exc:
@@ -76,8 +107,15 @@ def is_parquet(path: str | Path) -> bool:
 
 
 def row_label(path: str | Path, index: int) -> int:
-    """Return the line (CSV: header is line 1) or row (Parquet) number of raw row ``index``."""
-    return index if is_parquet(path) else index + 2
+    """Return the line (CSV: header is line 1, or the file's own line after a preamble and
+    comment lines) or row (Parquet) number of raw row ``index``."""
+    if is_parquet(path):
+        return index
+    lines = _LINES.get(str(path))
+    if lines is not None and 0 <= index < lines.size:
+        return int(lines[index])
+    layout = _LAYOUTS.get(str(path))
+    return index + 2 if layout is None else physical_line(path, index, layout)
 
 
 def numeric(raw: pd.DataFrame, column: str, *, path: str | Path, field: str) -> np.ndarray:
@@ -109,14 +147,30 @@ def numeric(raw: pd.DataFrame, column: str, *, path: str | Path, field: str) -> 
     return conv.to_numpy(dtype="float64")
 
 
-def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | Path) -> np.ndarray:
+def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | Path,
+                     options: TableOptions | None = None) -> np.ndarray:
     """Convert a time column to float64 seconds, exactly for integer nanoseconds epochs.
 
-    A date-time column (Parquet timestamps) becomes UNIX seconds: UTC when it carries a
-    time zone, and read as UTC when it is naive (an InputWarning says so).
+    A date-time column (Parquet timestamps, or strings: ISO 8601 or ``time_format``)
+    becomes UNIX seconds: UTC when it carries a time zone or offset, in ``timezone`` when
+    it is naive, and read as UTC when it is naive and no timezone is given (an InputWarning
+    says so).
     """
     factor = time_factor(unit, path=str(path))
+    opts = options or TableOptions()
     s = raw[column]
+    if s.dtype.kind not in "fiubM" and not isinstance(s.dtype, pd.DatetimeTZDtype) and (
+            opts.time_format is not None or not _all_numeric(s)):
+        if unit != "s":
+            raise InputError("a date-time column carries its own unit: remove time_unit",
+                             path=path, field=column)
+        out, naive = parse_datetimes(s, opts, path=path, field=column,
+                                     line=lambda i: row_label(path, i))
+        if naive:
+            warnings.warn(f"{path}: column {quote(column)} holds date-times without a time "
+                          "zone; read as UTC (set timezone = ... for local times)",
+                          InputWarning, stacklevel=3)
+        return out
     if s.dtype.kind == "M" or isinstance(s.dtype, pd.DatetimeTZDtype):
         if unit != "s":
             raise InputError("a date-time column carries its own unit: remove time_unit",
@@ -139,6 +193,13 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
         whole, frac = np.divmod(v, per)
         return whole.astype("float64") + frac.astype("float64") / per
     return numeric(raw, column, path=path, field=column) * factor
+
+
+def _all_numeric(s: pd.Series) -> bool:
+    """Whether every non-empty cell of a text column is a number."""
+    conv = pd.to_numeric(s, errors="coerce")
+    bad = conv.isna() & s.notna() & (s.astype(str).str.strip() != "")
+    return not bool(bad.any())
 
 
 def labels(s: pd.Series) -> pd.Categorical:
@@ -274,19 +335,23 @@ def to_positions(
     length_unit: str = "m",
     system: str = "unknown",
     source_name: str | None = None,
+    options: TableOptions | None = None,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Turn a raw table into a canonical positions frame.
 
     Rows with NaN time or NaN x/y are not returned; they are counted in
     ``meta.skipped`` (``nan_time``, ``nan_position``), and so are rows repeating an earlier
     row exactly (``duplicate``: id, time and position). Rows out of time order are sorted
-    (warning, note); duplicate timestamps of one id with different positions are kept and
-    noted.
+    (warning, note). Several positions of one id (and camera) at one time follow
+    ``options.duplicates``: ``"keep"`` (the default for positions: a detector reports many
+    positions per frame; noted), ``"error"``, or ``"mean"`` / ``"first"`` / ``"last"``
+    (one row each; the others counted as ``duplicate_time``).
     """
+    opts = options or TableOptions()
     lf = length_factor(length_unit, path=str(path))
     cmap = resolve_columns(raw, columns, path=path)
     n = len(raw)
-    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path)
+    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts)
     data: dict[str, object] = {"t_s": t}
     data["system"] = constant_labels(system, n)
     if "id" in cmap:
@@ -303,7 +368,8 @@ def to_positions(
     if "quality" in cmap:
         data["quality"] = numeric(raw, cmap["quality"], path=path, field=cmap["quality"])
     if "t_rx_s" in cmap:
-        data["t_rx_s"] = times_to_seconds(raw, cmap["t_rx_s"], time_unit, path=path)
+        data["t_rx_s"] = times_to_seconds(raw, cmap["t_rx_s"], time_unit, path=path,
+                                          options=opts)
     df = pd.DataFrame(data, copy=False)  # no block consolidation: one array per column
     skipped: dict[str, int] = {}
     nan_t = np.isnan(t)
@@ -334,16 +400,49 @@ def to_positions(
         warnings.warn(msg, InputWarning, stacklevel=2)
         notes.append(msg)
         df = df[~dup].reset_index(drop=True)
+    policy = opts.duplicates or "keep"
     n_dup = duplicate_times(df)
-    if n_dup:
+    if n_dup and policy == "keep":
         notes.append(f"{n_dup} duplicate timestamp(s) within one id kept (different "
                      "positions)")
+    elif n_dup and policy == "error":
+        raise InputError(f"{n_dup} row(s) repeat the time of an earlier row of the same id "
+                         "with another position; choose duplicates = \"mean\", \"first\" "
+                         "or \"last\" (or \"keep\")", path=path, field="duplicates")
+    elif n_dup:
+        df = merge_duplicate_times(df, policy)
+        skipped["duplicate_time"] = n_dup
+        notes.append(f"{n_dup} row(s) at the time of an earlier row of the same id merged "
+                     f"(duplicates = {policy!r}; counted as duplicate_time)")
+    dialect = raw.attrs.get("dialect")
+    if dialect:
+        notes.append("read as " + ", ".join(f"{k} {v!r}" for k, v in dialect.items()))
     meta = ReadMeta(format=fmt, path=str(path), lines_read=n, rows=len(df), skipped=skipped,
-                    notes=tuple(notes))
+                    notes=tuple(notes), details={"dialect": dialect} if dialect else {})
     return df, meta
 
 
-@register_reader("csv", description="CSV positions with a column map and units")
+def merge_duplicate_times(df: pd.DataFrame, policy: str) -> pd.DataFrame:
+    """One row per (id, camera, time) of a time-sorted frame: the mean position
+    (``"mean"``), or the first or last row (``"first"``, ``"last"``)."""
+    keys = [c for c in ("id", "camera", "t_s") if c in df.columns]
+    if policy in ("first", "last"):
+        return df[~df.duplicated(keys, keep=policy)].reset_index(drop=True)
+    dup = df.duplicated(keys, keep=False).to_numpy()
+    if not dup.any():
+        return df
+    coords = [c for c in ("x_m", "y_m", "z_m", "quality") if c in df.columns]
+    means = df[dup].groupby(keys, observed=True, sort=False)[coords].mean()
+    first = df[dup & ~df.duplicated(keys, keep="first").to_numpy()]
+    idx = pd.MultiIndex.from_frame(first[keys])
+    first = first.copy()
+    first[coords] = means.reindex(idx).to_numpy()
+    out = pd.concat([df[~dup], first]).sort_values("t_s", kind="stable")
+    return out.reset_index(drop=True)
+
+
+@register_reader("csv", options=TABLE_OPTIONS,
+                 description="CSV positions with a column map and units")
 def read_csv(
     path: str | Path,
     *,
@@ -352,6 +451,7 @@ def read_csv(
     length_unit: str = "m",
     system: str = "unknown",
     source_name: str | None = None,
+    **dialect: Any,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read positions from a CSV file.
 
@@ -371,16 +471,22 @@ def read_csv(
         Value of the ``system`` column ("uwb", "cv", ...).
     source_name
         ``id`` of every row when the file has no id column (default: the file's stem).
+    **dialect
+        :class:`rtls_eval.io.dialect.TableOptions` fields: ``delimiter`` (default sniffed),
+        ``comment``, ``decimal``, ``skiprows``, ``encoding``, ``time_format``,
+        ``timezone``, ``duplicates``.
 
     Returns
     -------
     (pandas.DataFrame, ReadMeta)
-        Canonical positions [s, m] sorted by time, and what was read and skipped.
+        Canonical positions [s, m] sorted by time, and what was read and skipped (the
+        dialect used in ``meta.details["dialect"]`` and the notes).
     """
-    return _read(path, "csv", columns, time_unit, length_unit, system, source_name)
+    return _read(path, "csv", columns, time_unit, length_unit, system, source_name, dialect)
 
 
-@register_reader("parquet", description="Parquet positions with a column map and units")
+@register_reader("parquet", options=TABLE_OPTIONS,
+                 description="Parquet positions with a column map and units")
 def read_parquet(
     path: str | Path,
     *,
@@ -389,14 +495,18 @@ def read_parquet(
     length_unit: str = "m",
     system: str = "unknown",
     source_name: str | None = None,
+    **dialect: Any,
 ) -> tuple[pd.DataFrame, ReadMeta]:
-    """Read positions from a Parquet file; the parameters are those of :func:`read_csv`."""
-    return _read(path, "parquet", columns, time_unit, length_unit, system, source_name)
+    """Read positions from a Parquet file; the parameters are those of :func:`read_csv`
+    (of the dialect, ``time_format``, ``timezone`` and ``duplicates`` apply)."""
+    return _read(path, "parquet", columns, time_unit, length_unit, system, source_name,
+                 dialect)
 
 
 def _read(path: str | Path, fmt: str, columns: Mapping[str, str] | None, time_unit: str,
-          length_unit: str, system: str, source_name: str | None
+          length_unit: str, system: str, source_name: str | None, dialect: dict[str, Any]
           ) -> tuple[pd.DataFrame, ReadMeta]:
-    return to_positions(read_table(path), path=path, fmt=fmt, columns=columns,
+    opts = TableOptions.from_options(dialect, path=path)
+    return to_positions(read_table(path, opts), path=path, fmt=fmt, columns=columns,
                         time_unit=time_unit, length_unit=length_unit, system=system,
-                        source_name=source_name)
+                        source_name=source_name, options=opts)

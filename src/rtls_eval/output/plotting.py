@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 
 from rtls_eval.camera import fig11
-from rtls_eval.engine.plan import route_of
-from rtls_eval.io.groundtruth import read_trajectory
+from rtls_eval.engine.plan import read_reference, route_of
 from rtls_eval.results import CampaignResult, ConfigurationResult
 
 #: Colour of each system in scatter plots.
@@ -128,9 +127,7 @@ def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, col
     spec = next((m for m in result.campaign.mobile if m.name == c.name), None)
     if spec is None or spec.reference is None:
         return False
-    r = spec.reference
-    traj = read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
-                           length_unit=r.length_unit, offset_s=r.offset_s)
+    traj = read_reference(spec.reference)
     if "id" in traj.columns:
         used = {(spec.match or {}).get(i, i) for i in c.ids}
         groups = [g for b, g in traj.groupby("id", observed=True) if str(b) in used]

@@ -1,0 +1,350 @@
+"""How a user's table is written: CSV dialects, date-time strings, time zones, duplicates.
+
+Exports from Excel, European locales, motion-capture and RTLS tools differ in delimiter
+(``,`` ``;`` tab, aligned whitespace), decimal mark, comment lines, preamble lines and
+encoding (UTF-8 with or without BOM), and write time as numbers or as date-time strings.
+:class:`TableOptions` names all of it once; readers of positions and references accept its
+fields as manifest keys (:data:`TABLE_OPTIONS`).
+
+Inside the library time is float seconds since the UNIX epoch, UTC: date-time strings are
+parsed (ISO 8601, or ``time_format`` in strftime notation), naive ones are placed in
+``timezone`` (an IANA name, via zoneinfo), and strings with different UTC offsets in one
+column are refused with the line.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+import zoneinfo
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rtls_eval.exceptions import InputError, quote
+
+#: Manifest keys of :class:`TableOptions` (sources in csv/parquet/tum, references).
+TABLE_OPTIONS: frozenset[str] = frozenset({
+    "delimiter", "comment", "decimal", "skiprows", "encoding", "time_format", "timezone",
+    "duplicates"})
+
+#: Delimiters the sniffer chooses between ("whitespace": runs of spaces or tabs).
+DELIMITERS: tuple[str, ...] = (",", ";", "\t", "whitespace")
+
+#: What to do with several rows of one target at one time.
+DUPLICATE_POLICIES: tuple[str, ...] = ("error", "mean", "first", "last", "keep")
+
+#: Bytes read to sniff a delimiter.
+SNIFF_BYTES = 64 * 1024
+
+
+@dataclass(frozen=True)
+class TableOptions:
+    """How a table file is written (every field optional).
+
+    Attributes
+    ----------
+    delimiter
+        ``","``, ``";"``, ``"\\t"`` (or ``"tab"``), ``"whitespace"``; None: sniffed.
+    comment
+        A character starting comment lines (and the rest of a line), e.g. ``"#"``.
+    decimal
+        Decimal mark of numbers (``"."`` or ``","``).
+    skiprows
+        Lines before the header (a preamble).
+    encoding
+        Text encoding; the default reads UTF-8 with or without a BOM.
+    time_format
+        strftime format of date-time strings (default: ISO 8601).
+    timezone
+        IANA time-zone name for naive date-times (``"Europe/Copenhagen"``); None: UTC
+        (with a warning).
+    duplicates
+        Several rows of one target at one time: ``"error"``, ``"mean"``, ``"first"``,
+        ``"last"`` or ``"keep"``; None: the reader's default.
+    """
+
+    delimiter: str | None = None
+    comment: str | None = None
+    decimal: str = "."
+    skiprows: int = 0
+    encoding: str = "utf-8-sig"
+    time_format: str | None = None
+    timezone: str | None = None
+    duplicates: str | None = None
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any] | None, *, path: str | Path | None = None
+                     ) -> TableOptions:
+        """Check and collect the :data:`TABLE_OPTIONS` of a manifest table.
+
+        Raises
+        ------
+        InputError
+            An option of the wrong type or value (naming it).
+        """
+        o = dict(options or {})
+        unknown = sorted(set(o) - TABLE_OPTIONS)
+        if unknown:
+            raise InputError(f"unknown table option {quote(unknown[0])}; allowed: "
+                             f"{', '.join(sorted(TABLE_OPTIONS))}", path=path, field=unknown[0])
+        for k in ("delimiter", "comment", "decimal", "encoding", "time_format", "timezone",
+                  "duplicates"):
+            if k in o and not isinstance(o[k], str):
+                raise InputError(f"{k} must be a string, got {quote(o[k])}", path=path, field=k)
+        d = o.get("delimiter")
+        if d is not None:
+            d = {"tab": "\t", "\\t": "\t", "space": "whitespace"}.get(d, d)
+            if d not in DELIMITERS and len(d) != 1:
+                raise InputError(f"delimiter must be one character or 'whitespace', got "
+                                 f"{quote(o['delimiter'])}", path=path, field="delimiter")
+        c = o.get("comment")
+        if c is not None and len(c) != 1:
+            raise InputError(f"comment must be one character, got {quote(c)}", path=path,
+                             field="comment")
+        dec = o.get("decimal", ".")
+        if dec not in (".", ","):
+            raise InputError(f"decimal must be '.' or ',', got {quote(dec)}", path=path,
+                             field="decimal")
+        if dec == "," and d == ",":
+            raise InputError("decimal ',' needs another delimiter", path=path, field="decimal")
+        sk = o.get("skiprows", 0)
+        if isinstance(sk, bool) or not isinstance(sk, int) or sk < 0:
+            raise InputError(f"skiprows must be a whole number >= 0, got {quote(sk)}", path=path,
+                             field="skiprows")
+        enc = o.get("encoding", "utf-8-sig")
+        try:
+            enc = "utf-8-sig" if io.TextIOWrapper(io.BytesIO(), encoding=enc).encoding.lower(
+            ).replace("_", "-") in ("utf-8", "utf8") else enc
+        except LookupError:
+            raise InputError(f"unknown encoding {quote(enc)}", path=path,
+                             field="encoding") from None
+        tz = o.get("timezone")
+        if tz is not None:
+            zone(tz, path=path)
+        dup = o.get("duplicates")
+        if dup is not None and dup not in DUPLICATE_POLICIES:
+            raise InputError(f"duplicates must be one of {', '.join(DUPLICATE_POLICIES)}, got "
+                             f"{quote(dup)}", path=path, field="duplicates")
+        return cls(delimiter=d, comment=c, decimal=dec, skiprows=sk, encoding=enc,
+                   time_format=o.get("time_format"), timezone=tz, duplicates=dup)
+
+
+def zone(name: str, *, path: str | Path | None = None) -> zoneinfo.ZoneInfo:
+    """The IANA time zone ``name``.
+
+    Raises
+    ------
+    InputError
+        An unknown name.
+    """
+    try:
+        return zoneinfo.ZoneInfo(name)
+    except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+        raise InputError(f"unknown timezone {quote(name)} (an IANA name such as "
+                         "'Europe/Copenhagen' or 'UTC')", path=path, field="timezone") from None
+
+
+def sniff_delimiter(path: Path, options: TableOptions) -> str:
+    """The delimiter of a CSV file: ``,`` ``;`` tab, or whitespace (aligned columns).
+
+    Looks at the first lines after the preamble (comment lines left out): a delimiter that
+    splits every line into the same number (> 1) of fields wins, in the order of
+    :data:`DELIMITERS`; a decimal comma rules out the comma.
+    """
+    with open(path, "rb") as f:
+        head = f.read(SNIFF_BYTES)
+    text = head.decode(options.encoding, errors="replace")
+    lines = text.splitlines()[options.skiprows:]
+    if len(head) == SNIFF_BYTES and lines:
+        lines = lines[:-1]  # the last line may be cut
+    if options.comment:
+        lines = [ln for ln in lines if not ln.lstrip().startswith(options.comment)]
+    lines = [ln for ln in lines if ln.strip()][:50]
+    if not lines:
+        return ","
+    for d in DELIMITERS:
+        if d == "," and options.decimal == ",":
+            continue
+        if d == "whitespace":
+            counts = {len(ln.split()) for ln in lines}
+        else:
+            try:
+                counts = {len(r) for r in csv.reader(lines, delimiter=d)}
+            except csv.Error:
+                continue
+        if len(counts) == 1 and counts.pop() > 1:
+            return d
+    # ragged lines: the delimiter most common on the header line
+    header = lines[0]
+    best = max((",", ";", "\t"), key=header.count)
+    return best if header.count(best) else ","
+
+
+def read_csv_table(path: Path, options: TableOptions) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Read a CSV file as written (no conversion) with its dialect.
+
+    Returns
+    -------
+    (DataFrame, dict)
+        The raw table (an unnamed leading index column dropped) and the dialect used
+        (``delimiter``, ``sniffed``, ...) for the read metadata.
+    """
+    sniffed = options.delimiter is None
+    d = sniff_delimiter(path, options) if sniffed else options.delimiter
+    assert d is not None
+    sep = r"\s+" if d == "whitespace" else d
+    raw = pd.read_csv(path, sep=sep, comment=options.comment, decimal=options.decimal,
+                      skiprows=options.skiprows, encoding=options.encoding,
+                      skipinitialspace=d != "whitespace")
+    dropped = []
+    if not isinstance(raw.index, pd.RangeIndex):  # rows one field longer than the header
+        raw = raw.reset_index(drop=True)
+        dropped.append("(index)")
+    if len(raw.columns) and str(raw.columns[0]).startswith("Unnamed: 0"):
+        dropped.append(str(raw.columns[0]))
+        raw = raw.drop(columns=raw.columns[0])
+    raw.columns = [str(c).strip() for c in raw.columns]
+    dialect: dict[str, Any] = {"delimiter": "tab" if d == "\t" else d, "sniffed": sniffed}
+    if options.decimal != ".":
+        dialect["decimal"] = options.decimal
+    if options.comment:
+        dialect["comment"] = options.comment
+    if options.skiprows:
+        dialect["skiprows"] = options.skiprows
+    if dropped:
+        dialect["index_column_ignored"] = True
+    raw.attrs["dialect"] = dialect
+    raw.attrs["layout"] = (options.skiprows, options.comment, options.encoding)
+    return raw, dialect
+
+
+def physical_line(path: str | Path, index: int, layout: tuple[int, str | None, str]) -> int:
+    """1-based file line of data row ``index`` of a CSV read with ``layout`` (skiprows,
+    comment, encoding): the header is the first line after the preamble that is neither
+    blank nor a comment; data rows are the following such lines. Scans the file, so it is
+    for error messages only."""
+    skip, comment, encoding = layout
+    seen_header = False
+    k = -1
+    with open(path, encoding=encoding, errors="replace") as f:
+        for n, line in enumerate(f, start=1):
+            if n <= skip:
+                continue
+            s = line.strip()
+            if not s or (comment and s.startswith(comment)):
+                continue
+            if not seen_header:
+                seen_header = True
+                continue
+            k += 1
+            if k == index:
+                return n
+    return index + 2 + skip
+
+
+#: A UTC offset at the end of a date-time string (``Z``, ``+02:00``, ``-0500``).
+_OFFSET = re.compile(r"(Z|[+-]\d{2}:?\d{2})\s*$")
+
+
+def parse_datetimes(s: pd.Series, options: TableOptions, *, path: str | Path, field: str,
+                    line: Any) -> tuple[np.ndarray, bool]:
+    """Date-time strings as float UNIX seconds (UTC); empty cells NaN.
+
+    ``line(i)`` gives the file line of row ``i`` for messages.
+
+    Returns
+    -------
+    (numpy.ndarray, bool)
+        The seconds, and whether they were naive with no ``timezone`` (read as UTC: the
+        caller warns).
+
+    Raises
+    ------
+    InputError
+        A string that is not a date-time of the format (its line), several UTC offsets in
+        one column (the first line that differs), a local time that does not exist or is
+        ambiguous in ``timezone`` (its line).
+    """
+    text = s.astype("string").str.strip()
+    empty = text.isna() | (text == "")
+    fmt = options.time_format or "ISO8601"
+    try:
+        parsed = pd.to_datetime(text.where(~empty), format=fmt, errors="coerce")
+    except ValueError as exc:
+        if "Mixed timezones" not in str(exc) and "mixed time" not in str(exc).lower():
+            raise InputError(f"cannot read date-times: {exc}", path=path, field=field) from None
+        offsets = text[~empty].str.extract(_OFFSET, expand=False).fillna("none")
+        first = offsets.iloc[0]
+        i = int(np.flatnonzero((offsets != first).to_numpy())[0])
+        row = int(offsets.index[i])
+        raise InputError(f"date-times with different UTC offsets in one column ({first} and "
+                         f"{offsets.iloc[i]}); give every time in one offset, or naive local "
+                         "times with timezone = ...", path=path, line=line(row),
+                         field=field) from None
+    bad = parsed.isna() & ~empty
+    if bool(bad.any()):
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        what = (f"is not a date-time in time_format {quote(options.time_format)}"
+                if options.time_format else "is neither a number nor an ISO 8601 date-time "
+                "(set time_format = ... for other forms)")
+        raise InputError(f"{quote(text.iloc[i])} {what} ({int(bad.sum())} such row(s))",
+                         path=path, line=line(i), field=field)
+    if parsed.dt.tz is None:
+        if options.timezone is None:
+            return _seconds(parsed), bool((~empty).any())
+        parsed = _localize(parsed, zone(options.timezone, path=path), path=path, field=field,
+                           line=line)
+    return _seconds(parsed.dt.tz_convert("UTC").dt.tz_localize(None)), False
+
+
+def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, field: str,
+              line: Any) -> pd.Series:
+    """Naive local times in ``tz``: ambiguous ones (the repeated hour when clocks go back)
+    are inferred from the order of the rows; times that do not exist (the skipped hour)
+    are refused."""
+    try:
+        return parsed.dt.tz_localize(tz, ambiguous="raise", nonexistent="raise")
+    except Exception as exc:  # pandas raises its own (pytz-named) errors here
+        kind = type(exc).__name__
+        if "NonExistent" in kind:
+            i = _first_failing(parsed, tz, "nonexistent")
+            raise InputError(f"local time {parsed.iloc[i]} does not exist in {tz.key} (clocks "
+                             "went forward)", path=path, line=line(i), field=field) from None
+        if "Ambiguous" not in kind:
+            raise
+    try:
+        return parsed.dt.tz_localize(tz, ambiguous="infer", nonexistent="raise")
+    except Exception:
+        i = _first_failing(parsed, tz, "ambiguous")
+        raise InputError(f"local time {parsed.iloc[i]} is ambiguous in {tz.key} (clocks went "
+                         "back) and the order of the rows does not tell which; give UTC "
+                         "offsets", path=path, line=line(i), field=field) from None
+
+
+def _first_failing(parsed: pd.Series, tz: zoneinfo.ZoneInfo, what: str) -> int:
+    """Row of the first time that is ``what`` ("nonexistent" or "ambiguous") in ``tz``."""
+    if what == "nonexistent":  # ambiguous times resolved either way: only gaps are NaT
+        probe = parsed.dt.tz_localize(tz, ambiguous=np.zeros(len(parsed), bool),
+                                      nonexistent="NaT")
+    else:
+        probe = parsed.dt.tz_localize(tz, ambiguous="NaT", nonexistent="NaT")
+    bad = probe.isna() & parsed.notna()
+    hits = np.flatnonzero(bad.to_numpy())
+    return int(hits[0]) if hits.size else 0
+
+
+def _seconds(naive_utc: pd.Series) -> np.ndarray:
+    """Naive UTC date-times as float UNIX seconds (NaT as NaN), exact to the nanosecond
+    in the integer part."""
+    ns = naive_utc.to_numpy(dtype="datetime64[ns]")
+    nat = np.isnat(ns)
+    v = ns.astype("int64")
+    whole, frac = np.divmod(v, 1_000_000_000)
+    out = whole.astype("float64") + frac.astype("float64") / 1e9
+    out[nat] = np.nan
+    return out
