@@ -307,35 +307,25 @@ def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, fie
     """Naive local times in ``tz``: ambiguous ones (the repeated hour when clocks go back)
     are inferred from the order of the rows; times that do not exist (the skipped hour)
     are refused."""
-    try:
-        return parsed.dt.tz_localize(tz, ambiguous="raise", nonexistent="raise")
-    except Exception as exc:  # pandas raises its own (pytz-named) errors here
-        kind = type(exc).__name__
-        if "NonExistent" in kind:
-            i = _first_failing(parsed, tz, "nonexistent")
-            raise InputError(f"local time {parsed.iloc[i]} does not exist in {tz.key} (clocks "
-                             "went forward)", path=path, line=line(i), field=field) from None
-        if "Ambiguous" not in kind:
-            raise
-    try:
-        return parsed.dt.tz_localize(tz, ambiguous="infer", nonexistent="raise")
-    except Exception:
-        i = _first_failing(parsed, tz, "ambiguous")
-        raise InputError(f"local time {parsed.iloc[i]} is ambiguous in {tz.key} (clocks went "
-                         "back) and the order of the rows does not tell which; give UTC "
-                         "offsets", path=path, line=line(i), field=field) from None
-
-
-def _first_failing(parsed: pd.Series, tz: zoneinfo.ZoneInfo, what: str) -> int:
-    """Row of the first time that is ``what`` ("nonexistent" or "ambiguous") in ``tz``."""
-    if what == "nonexistent":  # ambiguous times resolved either way: only gaps are NaT
-        probe = parsed.dt.tz_localize(tz, ambiguous=np.zeros(len(parsed), bool),
-                                      nonexistent="NaT")
-    else:
-        probe = parsed.dt.tz_localize(tz, ambiguous="NaT", nonexistent="NaT")
-    bad = probe.isna() & parsed.notna()
-    hits = np.flatnonzero(bad.to_numpy())
-    return int(hits[0]) if hits.size else 0
+    valid = parsed.notna().to_numpy()
+    gap = parsed.dt.tz_localize(tz, ambiguous=np.zeros(len(parsed), bool), nonexistent="NaT")
+    missing = np.flatnonzero(gap.isna().to_numpy() & valid)
+    if missing.size:
+        i = int(missing[0])
+        raise InputError(f"local time {parsed.iloc[i]} does not exist in {tz.key} (clocks "
+                         f"went forward; {missing.size} such row(s))", path=path, line=line(i),
+                         field=field)
+    for how in ("raise", "infer"):
+        try:
+            return parsed.dt.tz_localize(tz, ambiguous=how, nonexistent="raise")
+        except ValueError:
+            continue
+    probe = parsed.dt.tz_localize(tz, ambiguous="NaT", nonexistent="raise")
+    hits = np.flatnonzero(probe.isna().to_numpy() & valid)
+    i = int(hits[0]) if hits.size else 0
+    raise InputError(f"local time {parsed.iloc[i]} is ambiguous in {tz.key} (clocks went "
+                     "back) and the order of the rows does not tell which; give UTC offsets",
+                     path=path, line=line(i), field=field)
 
 
 def _seconds(naive_utc: pd.Series) -> np.ndarray:
