@@ -188,3 +188,52 @@ def test_tum_round_trip_and_errors(tmp_path):
         warnings.simplefilter("error")
         with pytest.raises(InputWarning, match="first on line 4"):
             read_tum(nan)
+
+
+def test_a_reference_only_campaign_needs_no_points_file(tmp_path):
+    """A UWB walk against a TUM motion-capture reference with repeated timestamps, in a
+    semicolon export with local date-times: no [ground_truth] at all."""
+    z = ZoneInfo("Europe/Copenhagen")
+    t0 = dt.datetime(2022, 8, 15, 9, 42, 0, tzinfo=z).timestamp()
+    tr = t0 + np.arange(0, 30, 1 / 120)
+    tr = np.round(tr, 3)  # 1 ms clock: 120 Hz repeats some stamps
+    xyz = np.c_[tr - t0, np.zeros_like(tr), np.ones_like(tr)]
+    (tmp_path / "mocap.tum").write_text(tum_lines(tr, xyz))
+    ts = t0 + np.arange(1, 29, 0.1)
+    local = [dt.datetime.fromtimestamp(v, z).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] for v in ts]
+    rows = [f"{i};{s};tag7;{(v - t0) * 1000:.3f};{50.0:.3f}" for i, (s, v) in
+            enumerate(zip(local, ts, strict=True))]
+    (tmp_path / "uwb.csv").write_text(";time;id;x;y\n" + "\n".join(rows) + "\n")
+    (tmp_path / "campaign.toml").write_text('''
+[sources.uwb]
+system = "uwb"
+format = "csv"
+path = "uwb.csv"
+columns = { t_s = "time", id = "id", x_m = "x", y_m = "y" }
+length_unit = "mm"
+timezone = "Europe/Copenhagen"
+
+[[mobile]]
+name = "UWB vs mocap"
+source = "uwb"
+reference = { path = "mocap.tum", format = "tum", duplicates = "mean" }
+''')
+    import rtls_eval
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InputWarning)
+        res = rtls_eval.evaluate(tmp_path / "campaign.toml", models=False)
+    c = res["UWB vs mocap"]
+    assert c.n == len(ts) and c.stats.mean == pytest.approx(0.05, abs=1e-6)
+    assert c.stats.max == pytest.approx(0.05, abs=1e-6)
+    (tmp_path / "c2.toml").write_text((tmp_path / "campaign.toml").read_text().replace(
+        'reference = { path = "mocap.tum", format = "tum", duplicates = "mean" }',
+        'route = { points = ["A", "B"], t_start_s = 0, t_end_s = 1 }'))
+    from rtls_eval.campaign import load_campaign
+
+    with pytest.raises(InputError, match=r"\(a route\) needs the GT points"):
+        load_campaign(tmp_path / "c2.toml")
+    (tmp_path / "c3.toml").write_text((tmp_path / "campaign.toml").read_text().replace(
+        'duplicates = "mean"', 'duplicates = "avg"'))
+    with pytest.raises(InputError, match=r"field 'mobile\[0\]\.reference\.duplicates'"):
+        load_campaign(tmp_path / "c3.toml")

@@ -191,7 +191,7 @@ class Campaign:
 
     name: str
     path: Path
-    points_path: Path
+    points_path: Path | None
     points_columns: Mapping[str, str] | None
     points_length_unit: str
     sources: Mapping[str, SourceSpec]
@@ -366,8 +366,9 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
     camp = c.keys(doc.get("campaign", {}), _CAMPAIGN_KEYS, "campaign")
     name = c.str_(camp.get("name", path.stem), "campaign.name")
     extent = camp.get("site_extent_m")
-    gt = c.keys(c.need(doc, "ground_truth", "manifest"), _GT_KEYS, "ground_truth")
-    points_path = c.file(c.need(gt, "points", "ground_truth"), "ground_truth.points")
+    gt = c.keys(doc.get("ground_truth", {}), _GT_KEYS, "ground_truth")
+    points_path = (c.file(c.need(gt, "points", "ground_truth"), "ground_truth.points")
+                   if "ground_truth" in doc else None)
     gt_lu = c.unit(gt.get("length_unit", "m"), LENGTH_UNITS, "ground_truth.length_unit")
 
     sources: dict[str, SourceSpec] = {}
@@ -529,6 +530,14 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         raise c.err("no configuration: add [[static]], [[mobile]], [[detection]] or "
                     "[[delta]] tables",
                     "manifest")
+    if points_path is None:
+        needs = ([f"[[static]] {quote(st.name)}" for st in static]
+                 + [f"[[mobile]] {quote(mo.name)} (a route)" for mo in mobile
+                    if mo.route is not None])
+        if needs:
+            raise c.err(f"{needs[0]} needs the GT points: add [ground_truth] points = "
+                        "\"points.csv\" (only configurations with a reference or truth of "
+                        "their own can do without)", "ground_truth")
     safety = dict(c.keys(doc.get("safety", {}), _SAFETY_KEYS, "safety"))
     for k, v in safety.items():
         if c.str_(v, f"safety.{k}") not in seen:
@@ -690,7 +699,7 @@ def manifest_schema() -> dict[str, Any]:
         "$id": "https://rtls-eval.example/schemas/campaign-1.json",
         "title": "rtls-eval campaign manifest (campaign.toml)",
         "type": "object",
-        "required": ["ground_truth", "sources"],
+        "required": ["sources"],
         "additionalProperties": False,
         "properties": {
             "campaign": obj(_CAMPAIGN_KEYS, (), {"name": {"type": "string"},

@@ -10,8 +10,9 @@ from rtls_eval.align import align_static, apply_window
 from rtls_eval.camera import Thresholds, baseline_average, calibrate, fuse
 from rtls_eval.campaign import Campaign, load_campaign
 from rtls_eval.engine.memory import read_source
+from rtls_eval.engine.plan import campaign_points
 from rtls_eval.exceptions import InputError
-from rtls_eval.io.groundtruth import read_points, read_windows
+from rtls_eval.io.groundtruth import read_windows
 from rtls_eval.metrics import SummaryStats, add_errors, summarize_by_point
 from rtls_eval.results import CameraEvaluation
 from rtls_eval.schema import CV_FRAME_PERIOD_S
@@ -36,8 +37,7 @@ def evaluate_cameras(
         No static configuration with per-camera detections; undeclared cameras.
     """
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
-    points = read_points(camp.points_path, columns=camp.points_columns,
-                         length_unit=camp.points_length_unit)
+    points = campaign_points(camp)
     spec = camp.cameras
     cands = [st for st in camp.static if configuration in (None, st.name)]
     chosen = None

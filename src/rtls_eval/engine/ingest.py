@@ -180,7 +180,8 @@ def _write_manifest(camp: Campaign, root: Path) -> None:
         elif isinstance(v, dict) and "path" in v:
             v["path"] = copied(v["path"])
 
-    copy_key(doc["ground_truth"], "points")
+    if "ground_truth" in doc:
+        copy_key(doc["ground_truth"], "points")
     for kind, keys in (("static", ("windows",)), ("mobile", ("route", "reference")),
                        ("detection", ("truth",))):
         for t in _tables(doc.get(kind)):

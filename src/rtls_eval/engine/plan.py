@@ -202,6 +202,16 @@ def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
     return Route.constant_speed(r.points, points, r.t_start_s * f, r.t_end_s * f)
 
 
+def campaign_points(camp: Campaign) -> pd.DataFrame:
+    """The GT points of a campaign (``point, x_m, y_m``; none when it has no
+    ``[ground_truth]``: every configuration then has a reference of its own)."""
+    if camp.points_path is None:
+        return pd.DataFrame({"point": pd.Series([], dtype=object), "x_m": np.empty(0),
+                             "y_m": np.empty(0)})
+    return read_points(camp.points_path, columns=camp.points_columns,
+                       length_unit=camp.points_length_unit)
+
+
 def read_reference(r: ReferenceSpec, *, min_positions: int = 2) -> pd.DataFrame:
     """The trajectory of a manifest ``reference`` (or detection ``truth``) table."""
     return read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
@@ -252,8 +262,7 @@ def make_plan(camp: Campaign) -> Plan:
     InputError
         Bad ground-truth files, or a delta that pairs a static and a mobile configuration.
     """
-    points = read_points(camp.points_path, columns=camp.points_columns,
-                         length_unit=camp.points_length_unit)
+    points = campaign_points(camp)
     sources = {n: source_plan(camp, n) for n in camp.sources}
     cfgs: list[ConfigurationPlan] = []
     for st in camp.static:
