@@ -172,7 +172,7 @@ def test_tum_round_trip_and_errors(tmp_path):
     raw = read_tum_table(p)
     np.testing.assert_allclose(raw[["x_m", "y_m", "z_m"]], xyz, atol=5e-7)
     np.testing.assert_allclose(raw[["qx", "qy", "qz", "qw"]], q, atol=5e-7)
-    np.testing.assert_allclose(raw["t_s"], t, atol=5e-9)
+    np.testing.assert_allclose(raw["t_s"], t, atol=5e-7)
     df, meta = read_tum(p, system="mocap", source_name="body")
     assert meta.rows == 50 and (df["id"] == "body").all()
     tr = read_trajectory(p, format="tum")
@@ -237,3 +237,35 @@ reference = { path = "mocap.tum", format = "tum", duplicates = "mean" }
         'duplicates = "mean"', 'duplicates = "avg"'))
     with pytest.raises(InputError, match=r"field 'mobile\[0\]\.reference\.duplicates'"):
         load_campaign(tmp_path / "c3.toml")
+
+
+def test_tum_export_reproduces_the_rmse_by_nearest_time_association(tmp_path):
+    """The exported pairs, associated by nearest time as evo does (here in numpy; with evo
+    itself when it is installed), give the configuration's RMSE."""
+    import shutil
+    import subprocess
+
+    import rtls_eval
+    from conftest import run_cli
+
+    res = rtls_eval.evaluate(rtls_eval.sample_manifest(), models=False)
+    assert run_cli(["fit", "--out", str(tmp_path / "r"), "--no-models", "--no-figures",
+                    "-q"]) == 0
+    assert run_cli(["export", str(tmp_path / "r" / "results.json"), "--tum",
+                    str(tmp_path / "tum")]) == 0
+    est = read_tum_table(tmp_path / "tum" / "UWB_mobile.estimate.tum")
+    ref = read_tum_table(tmp_path / "tum" / "UWB_mobile.reference.tum")
+    k = np.clip(np.searchsorted(ref["t_s"], est["t_s"]), 0, len(ref) - 1)
+    k0 = np.clip(k - 1, 0, len(ref) - 1)
+    k = np.where(np.abs(ref["t_s"].to_numpy()[k0] - est["t_s"]) <
+                 np.abs(ref["t_s"].to_numpy()[k] - est["t_s"]), k0, k)
+    d = np.hypot(est["x_m"] - ref["x_m"].to_numpy()[k], est["y_m"] - ref["y_m"].to_numpy()[k])
+    ours = res["UWB mobile"].stats.rmse
+    assert float(np.sqrt(np.mean(d ** 2))) == pytest.approx(ours, abs=2e-6)
+    if shutil.which("evo_ape") is None:
+        return  # evo is optional: the numpy association above is the check
+    out = subprocess.run(["evo_ape", "tum", str(tmp_path / "tum" / "UWB_mobile.reference.tum"),
+                          str(tmp_path / "tum" / "UWB_mobile.estimate.tum")],
+                         capture_output=True, text=True, check=True).stdout
+    rmse = float(next(ln.split()[-1] for ln in out.splitlines() if "rmse" in ln))
+    assert rmse == pytest.approx(ours, abs=2e-6)

@@ -21,6 +21,7 @@ from rtls_eval.data import sample_manifest
 from rtls_eval.engine import BootstrapMethod, EngineName, evaluate
 from rtls_eval.engine.fit import table5_levels
 from rtls_eval.fileio import atomic_write
+from rtls_eval.output.export import export_tum, mobile_frames, mobile_frames_from_results
 from rtls_eval.output.writers import dumps, results_document, write_run
 
 Campaign = Annotated[Path | None, typer.Argument(
@@ -84,6 +85,26 @@ def fit(
                                     ("detection", "detection/"), ("figure", "figures/"))
                     if k in roles)
     out_console.print(f"results written to {out}/ ({what})", highlight=False)
+
+
+@app.command()
+def export(
+    results: Annotated[Path, typer.Argument(
+        help="results.json of a fit (with its errors/ files), or a campaign manifest "
+             "(evaluated first, without models).")],
+    tum: Annotated[Path, typer.Option("--tum", help="Folder for the TUM files.")],
+    quiet: Quiet = False,
+) -> None:
+    """Export each mobile configuration's aligned estimate and reference as TUM files
+    (for evo_traj / evo_ape)."""
+    if results.suffix.lower() == ".json":
+        frames = mobile_frames_from_results(results)
+    else:
+        with progress(quiet) as say:
+            frames = mobile_frames(evaluate(results, models=False, progress=say))
+    written = export_tum(frames, tum)
+    out_console.print(f"{len(written)} TUM files written to {tum}/ ("
+                      f"{len(frames)} mobile configuration(s))", highlight=False)
 
 
 @app.command()

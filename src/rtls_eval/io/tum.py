@@ -98,11 +98,11 @@ def read_tum(
 def tum_lines(t_s: np.ndarray, xyz_m: np.ndarray, quaternion: np.ndarray | None = None
               ) -> str:
     """TUM text of poses: times [s], positions (n, 3) [m] and optional quaternions (n, 4)
-    (identity when absent); 9 decimals for time, 6 for metres."""
+    (identity when absent); microseconds and micrometres (6 decimals)."""
     t = np.asarray(t_s, dtype="float64")
     xyz = np.asarray(xyz_m, dtype="float64").reshape(-1, 3)
     q = (np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1)) if quaternion is None
          else np.asarray(quaternion, dtype="float64").reshape(-1, 4))
-    body = "\n".join(f"{a:.9f} {x:.6f} {y:.6f} {z:.6f} {qx:.6f} {qy:.6f} {qz:.6f} {qw:.6f}"
+    body = "\n".join(f"{a:.6f} {x:.6f} {y:.6f} {z:.6f} {qx:.6f} {qy:.6f} {qz:.6f} {qw:.6f}"
                      for a, (x, y, z), (qx, qy, qz, qw) in zip(t, xyz, q, strict=True))
     return "# timestamp tx ty tz qx qy qz qw\n" + body + ("\n" if t.size else "")
