@@ -28,6 +28,7 @@ from rtls_eval.lgv.geometry import (
     circle_line_soa,
     find_nearer_soa,
 )
+from rtls_eval.multilateration import multilaterate
 
 #: Branch codes of :attr:`LocateResult.branch` (index -> description, with the listing line).
 BRANCHES: tuple[str, ...] = (
@@ -294,9 +295,11 @@ def locate_nlls(
 ) -> np.ndarray:
     """Robust nonlinear least squares over the available ranges (beyond the paper).
 
-    Gauss-Newton with iteratively reweighted residuals ``|u - s_i| - r_i``: a Huber weight
-    (threshold ``huber_m`` [m]) times a vPeak weight ``clip(vPeak / vpeak_th, 0.1, 1)^2``,
-    started from :func:`locate`'s estimate (vPeak variant when ``vpeak`` is given).
+    The robust multilateration of :func:`rtls_eval.multilateration.multilaterate` on the
+    residuals ``|u - s_i| - r_i``: Huber (threshold ``huber_m`` [m]) times a vPeak weight
+    ``clip(vPeak / vpeak_th, 0.1, 1)^2``, steps of at most 0.5 m, started from
+    :func:`locate`'s estimate (vPeak variant when ``vpeak`` is given), which has chosen
+    between the mirror solutions, so two ranges suffice.
 
     Returns
     -------
@@ -306,51 +309,13 @@ def locate_nlls(
     """
     r, v = _check(ranges, vpeak)
     g = geometry or LGVGeometry()
-    s = g.anchors
     start = locate(r, vpeak=v, geometry=g, d_th=d_th, vpeak_th=vpeak_th).xy
     avail = ~np.isnan(r)
     wv = np.ones_like(r) if v is None else np.clip(np.nan_to_num(v) / vpeak_th, 0.1, 1.0) ** 2
-    wv = np.where(avail, wv, 0.0)
-    rr = np.where(avail, r, 0.0)
-    u = start.copy()
-    ok = ~np.isnan(u[:, 0]) & (avail.sum(axis=1) >= 2)
-    u[~ok] = 0.0
-
-    def cost(p: np.ndarray) -> np.ndarray:
-        ex = p[:, None, 0] - s[None, :, 0]
-        ey = p[:, None, 1] - s[None, :, 1]
-        a = np.abs(np.sqrt(ex * ex + ey * ey) - rr)
-        rho = np.where(a <= huber_m, 0.5 * a * a, huber_m * (a - 0.5 * huber_m))
-        return np.asarray((wv * rho).sum(axis=1))
-
-    c_best = cost(u)
-    best = u.copy()
-    for _ in range(iterations):  # iterations over all rounds at once
-        dx = u[:, None, 0] - s[None, :, 0]
-        dy = u[:, None, 1] - s[None, :, 1]
-        dist = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-9)
-        res = dist - rr
-        a = np.abs(res)
-        w = wv * np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, 1e-12))
-        jx, jy = dx / dist, dy / dist
-        hxx = (w * jx * jx).sum(1) + 1e-9
-        hxy = (w * jx * jy).sum(1)
-        hyy = (w * jy * jy).sum(1) + 1e-9
-        gx = (w * jx * res).sum(1)
-        gy = (w * jy * res).sum(1)
-        det = hxx * hyy - hxy * hxy
-        step_x = (hyy * gx - hxy * gy) / det
-        step_y = (hxx * gy - hxy * gx) / det
-        step = np.column_stack([step_x, step_y])
-        norm = np.hypot(step_x, step_y)
-        step *= np.minimum(1.0, 0.5 / np.maximum(norm, 1e-12))[:, None]  # at most 0.5 m
-        u = u - np.nan_to_num(step)
-        c = cost(u)
-        better = c < c_best  # keep the best point seen: the robust cost never increases
-        best[better] = u[better]
-        c_best = np.where(better, c, c_best)
-    best[~ok] = np.nan
-    return best
+    fixes = multilaterate(r, g.anchors, dims=2, weights=np.where(avail, wv, 0.0),
+                          huber_m=huber_m, max_iter=iterations, start=start, step_cap_m=0.5,
+                          min_ranges=2)
+    return fixes.position_m
 
 
 def locate_rounds(rounds: pd.DataFrame, *, vpeak: bool = True, d_th: float = 0.5,

@@ -1,0 +1,296 @@
+"""Positions from ranges to anchors: robust multilateration, vectorised over fixes.
+
+Anchor-based UWB systems log ranges (tag-to-anchor distances), not positions. Each fix is
+a set of ranges ``r_i`` to anchors ``a_i`` (2D or 3D, heights known); its position ``p``
+minimises the robust cost
+
+    sum_i w_i * huber(|p - a_i| - r_i; huber_m),   huber(e; c) = e^2/2 if |e| <= c
+                                                                  else c|e| - c^2/2
+
+by iteratively reweighted Gauss-Newton (IRLS: Huber weights ``min(1, c/|e|)`` times the
+optional per-range quality weights ``w_i``), started from the linearised least-squares
+solution (differences of squared ranges) and stopped when the step is below ``tol_m`` or
+after ``max_iter`` iterations (``converged`` says which). With weights 1 this is the
+minimum ``scipy.optimize.least_squares(loss="huber", f_scale=huber_m)`` finds.
+
+A 2D solve takes the tag height as known (``tag_z_m``, default 0) and estimates x, y; a 3D
+solve estimates x, y, z. A fix is *not estimable* (NaN, with its reason) when it has fewer
+ranges than unknowns + 1, or its anchors do not span the unknowns (collinear anchors in 2D,
+coplanar in 3D): such fixes have two or more exact solutions and a position would be a
+guess. GDOP per fix is ``sqrt(trace((H^T H)^-1))`` with H the unit line-of-sight vectors at
+the solution (in the solved dimensions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from rtls_eval.exceptions import InputError
+
+#: Reasons a fix is not estimated.
+NOT_ESTIMABLE = ("too_few_ranges", "degenerate_geometry")
+
+#: Largest condition number of the linearised system of an estimable fix.
+MAX_CONDITION = 1e8
+
+
+@dataclass(frozen=True)
+class Fixes:
+    """Multilateration results of n fixes.
+
+    Attributes
+    ----------
+    position_m
+        (n, 2) or (n, 3) positions [m]; NaN rows for fixes not estimated.
+    gdop
+        (n,) geometric dilution of precision (dimensionless; inf when degenerate).
+    iterations
+        (n,) Gauss-Newton iterations used.
+    converged
+        (n,) the last step was below ``tol_m`` (False also for fixes not estimated).
+    reason
+        (n,) "" for estimated fixes, else one of :data:`NOT_ESTIMABLE`.
+    n_ranges
+        (n,) ranges used.
+    """
+
+    position_m: np.ndarray
+    gdop: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    reason: np.ndarray
+    n_ranges: np.ndarray
+
+    @property
+    def estimable(self) -> np.ndarray:
+        """(n,) whether each fix has a position."""
+        return self.reason == ""
+
+
+def _check(ranges: Any, anchors: Any, weights: Any) -> tuple[np.ndarray, np.ndarray,
+                                                            np.ndarray]:
+    r = np.asarray(ranges, dtype="float64")
+    if r.ndim == 1:
+        r = r[None, :]
+    a = np.asarray(anchors, dtype="float64")
+    if a.ndim != 2 or a.shape[1] not in (2, 3):
+        raise InputError(f"anchors must be (k, 2) or (k, 3) positions [m], got shape {a.shape}",
+                         field="anchors")
+    if a.shape[1] == 2:
+        a = np.c_[a, np.zeros(len(a))]
+    if r.shape[1] != len(a):
+        raise InputError(f"{r.shape[1]} range columns for {len(a)} anchors", field="ranges")
+    if bool(np.any(r < 0)):
+        raise InputError("negative range", field="range_m")
+    w = np.ones_like(r) if weights is None else np.asarray(weights, dtype="float64")
+    if w.shape != r.shape:
+        raise InputError(f"weights of shape {w.shape} for ranges of shape {r.shape}",
+                         field="quality")
+    if bool(np.any(w < 0)):
+        raise InputError("negative range weight", field="quality")
+    return r, a, w
+
+
+def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 0.0,
+                  weights: Any = None, huber_m: float = 0.15, max_iter: int = 100,
+                  tol_m: float = 1e-9, start: Any = None, step_cap_m: float | None = None,
+                  min_ranges: int | None = None) -> Fixes:
+    """Positions of n fixes from their ranges (see the module notes).
+
+    Parameters
+    ----------
+    ranges
+        (n, k) ranges [m] to the k anchors; NaN where an anchor has no range in a fix.
+    anchors
+        (k, 2) or (k, 3) anchor positions [m] (z 0 when 2D).
+    dims
+        2 (x, y with the tag height ``tag_z_m`` known) or 3 (x, y, z).
+    tag_z_m
+        Tag height of a 2D solve [m].
+    weights
+        (n, k) per-range quality weights (>= 0), or None.
+    huber_m
+        Huber threshold [m] (inf: ordinary least squares).
+    max_iter, tol_m
+        Iteration cap and the step [m] below which a fix has converged.
+    start
+        (n, dims) start positions [m] instead of the linearised solution (NaN rows: not
+        estimated).
+    step_cap_m
+        Largest Gauss-Newton step [m] (None: no cap). A step that raises the robust cost
+        is halved until it does not, so the cost never increases.
+    min_ranges
+        Fewest ranges of an estimated fix (default ``dims + 1``). Fewer are only
+        meaningful with a ``start`` that has chosen between the mirror solutions (the LGV
+        localizers' geometry does).
+
+    Returns
+    -------
+    Fixes
+
+    Raises
+    ------
+    InputError
+        Shapes that do not fit, negative ranges or weights, dims not 2 or 3.
+    """
+    if dims not in (2, 3):
+        raise InputError(f"dims must be 2 or 3, got {dims!r}", field="dims")
+    r, a, w = _check(ranges, anchors, weights)
+    n, k = r.shape
+    avail = ~np.isnan(r) & (w > 0)
+    n_r = avail.sum(axis=1)
+    reason = np.full(n, "", dtype=object)
+    reason[n_r < (dims + 1 if min_ranges is None else min_ranges)] = "too_few_ranges"
+    rr = np.where(avail, r, 0.0)
+    ww = np.where(avail, w, 0.0)
+    zoff = np.zeros(k) if dims == 3 else (tag_z_m - a[:, 2])  # known vertical offsets
+    if start is None:
+        p, cond = _linear_start(rr, avail, a, dims, zoff)
+        reason[(reason == "") & ~(cond < MAX_CONDITION)] = "degenerate_geometry"
+    else:
+        p = np.asarray(start, dtype="float64").reshape(n, dims).copy()
+        reason[(reason == "") & np.isnan(p).any(axis=1)] = "degenerate_geometry"
+    ok = reason == ""
+    p[~ok] = 0.0
+    iters = np.zeros(n, dtype=np.int64)
+    conv = np.zeros(n, dtype=bool)
+    active = ok.copy()
+    best = p.copy()
+    c_best = _cost(p, rr, ww, a, dims, zoff, huber_m)
+    eye = np.eye(dims) * 1e-12
+    for _ in range(max_iter):
+        if not active.any():
+            break
+        idx = np.flatnonzero(active)
+        q = p[idx]
+        _, res, u = _residuals(q, rr[idx], a, dims, zoff)
+        abs_res = np.abs(res)
+        inlier = abs_res <= huber_m
+        hw = np.where(inlier, 1.0, huber_m / np.maximum(abs_res, 1e-300))
+        wt = ww[idx] * hw
+        g = np.einsum("nk,nki,nk->ni", wt, u, res)  # the gradient of the robust cost
+        # Newton-type step (curvature of the inliers only, the Huber cost's own second
+        # derivative: fast near the solution); the IRLS step where the inliers do not span
+        h_irls = np.einsum("nk,nki,nkj->nij", wt, u, u) + eye
+        h_newton = np.einsum("nk,nki,nkj->nij", ww[idx] * inlier, u, u)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            span = ((inlier & (ww[idx] > 0)).sum(axis=1) >= dims) & (
+                np.linalg.cond(h_newton) < 1e6)
+        h_newton += eye
+        h = np.where(span[:, None, None], h_newton, h_irls)
+        step = np.nan_to_num(np.linalg.solve(h, g[..., None])[..., 0])
+        if step_cap_m is not None:
+            norm = np.linalg.norm(step, axis=1)
+            step *= np.minimum(1.0, step_cap_m / np.maximum(norm, 1e-300))[:, None]
+        # backtracking: halve a step that raises the robust cost (IRLS on a nonlinear model
+        # may overshoot), so the cost never increases
+        c_old = c_best[idx]
+        trial = q - step
+        c = _cost(trial, rr[idx], ww[idx], a, dims, zoff, huber_m)
+        for _half in range(30):
+            worse = c > c_old
+            if not worse.any():
+                break
+            step[worse] *= 0.5
+            trial[worse] = q[worse] - step[worse]
+            c[worse] = _cost(trial[worse], rr[idx[worse]], ww[idx[worse]], a, dims, zoff,
+                             huber_m)
+        keep = c <= c_old
+        step[~keep] = 0.0
+        q = np.where(keep[:, None], trial, q)
+        p[idx] = q
+        best[idx] = q
+        c_best[idx] = np.where(keep, c, c_old)
+        iters[idx] += 1
+        norm = np.linalg.norm(step, axis=1)
+        done = norm < tol_m
+        conv[idx[done]] = True
+        active[idx[done]] = False
+    slow = np.flatnonzero(ok & ~conv)
+    for i in slow.tolist():  # the few fixes still moving at the cap: scipy's trust region
+        best[i], conv[i] = _polish(best[i], rr[i], ww[i], a, dims, zoff, huber_m, tol_m)
+    out = best
+    gdop = np.full(n, np.inf)
+    if ok.any():
+        idx = np.flatnonzero(ok)
+        _, _, u = _residuals(out[idx], rr[idx], a, dims, zoff)
+        m = avail[idx].astype(float)
+        hh = np.einsum("nk,nki,nkj->nij", m, u, u)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            det_ok = np.linalg.cond(hh) < MAX_CONDITION
+            inv = np.linalg.pinv(hh)
+            gdop[idx] = np.where(det_ok, np.sqrt(np.trace(inv, axis1=1, axis2=2)), np.inf)
+    out[~ok] = np.nan
+    conv[~ok] = False
+    return Fixes(position_m=out, gdop=gdop, iterations=iters, converged=conv,
+                 reason=reason.astype(str), n_ranges=n_r)
+
+
+def _polish(p: np.ndarray, rr: np.ndarray, ww: np.ndarray, a: np.ndarray, dims: int,
+            zoff: np.ndarray, huber_m: float, tol_m: float) -> tuple[np.ndarray, bool]:
+    """One fix minimised by scipy.optimize.least_squares (trust region, the same robust
+    cost) from ``p``: for fixes whose IRLS zig-zags at a kink of the Huber cost."""
+    use = ww > 0
+    sw = np.sqrt(ww[use])
+
+    def f(q: np.ndarray) -> np.ndarray:
+        _, res, _ = _residuals(q[None, :], rr[None, use], a[use], dims, zoff[use])
+        return np.asarray(sw * res[0])
+
+    robust = bool(np.isfinite(huber_m))
+    sol = least_squares(f, p, loss="huber" if robust else "linear",
+                        f_scale=huber_m if robust else 1.0, xtol=min(tol_m, 1e-12),
+                        ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    return sol.x, bool(sol.status > 0)
+
+
+def _residuals(p: np.ndarray, rr: np.ndarray, a: np.ndarray, dims: int, zoff: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted ranges, residuals (predicted - measured) and the Jacobian rows (unit
+    vectors in the solved dimensions) of positions ``p`` (n, dims)."""
+    diff = p[:, None, :dims] - a[None, :, :dims]  # (n, k, dims)
+    if dims == 2:
+        dist = np.sqrt((diff ** 2).sum(axis=2) + zoff[None, :] ** 2)
+    else:
+        dist = np.sqrt((diff ** 2).sum(axis=2))
+    dist = np.maximum(dist, 1e-12)
+    return dist, dist - rr, diff / dist[..., None]
+
+
+def _cost(p: np.ndarray, rr: np.ndarray, ww: np.ndarray, a: np.ndarray, dims: int,
+          zoff: np.ndarray, huber_m: float) -> np.ndarray:
+    """The robust cost of each fix at ``p``."""
+    _, res, _ = _residuals(p, rr, a, dims, zoff)
+    e = np.abs(res)
+    rho = np.where(e <= huber_m, 0.5 * e * e, huber_m * (e - 0.5 * huber_m))
+    return np.asarray((ww * rho).sum(axis=1))
+
+
+def _linear_start(rr: np.ndarray, avail: np.ndarray, a: np.ndarray, dims: int,
+                  zoff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linearised least squares: with s_i = r_i^2 - zoff_i^2 - |a_i|^2 (2D) the equations
+    -2 a_i . p + |p|^2 = s_i differ from their mean by a linear system in p. Returns the
+    start positions and each system's condition number (inf: not estimable)."""
+    n = rr.shape[0]
+    m = avail.astype(float)
+    cnt = np.maximum(m.sum(axis=1), 1.0)
+    ad = a[:, :dims]
+    s = rr ** 2 - (zoff ** 2)[None, :] - (ad ** 2).sum(axis=1)[None, :]
+    s_mean = (m * s).sum(axis=1) / cnt
+    a_mean = (m[..., None] * ad[None, :, :]).sum(axis=1) / cnt[:, None]  # (n, dims)
+    rows = -2.0 * (ad[None, :, :] - a_mean[:, None, :]) * m[..., None]  # (n, k, dims)
+    rhs = (s - s_mean[:, None]) * m
+    ata = np.einsum("nki,nkj->nij", rows, rows)
+    atb = np.einsum("nki,nk->ni", rows, rhs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cond = np.linalg.cond(ata)
+    cond = np.where(np.isfinite(cond), cond, np.inf)
+    good = cond < MAX_CONDITION
+    p = np.full((n, dims), np.nan)
+    if good.any():
+        p[good] = np.linalg.solve(ata[good], atb[good][..., None])[..., 0]
+    return p, cond
