@@ -384,6 +384,10 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         opts: dict[str, Any] = {k: v for k, v in s.items()
                                 if k in spec.options or k in ("columns",)}
         c.table_options({k: v for k, v in opts.items() if k in TABLE_OPTIONS}, key)
+        if "anchors" in opts:  # a file beside the manifest (range logs)
+            opts["anchors"] = str(c.file(opts["anchors"], f"{key}.anchors"))
+        if "window_s" in opts:
+            opts["window_s"] = c.positive(opts["window_s"], f"{key}.window_s")
         # ``cameras``: a calibration file (a string) or, for readers that filter cameras,
         # a list of camera names; ``calibration`` names the file unambiguously.
         cal_key, cal = ("calibration", s["calibration"]) if "calibration" in s else ("", None)

@@ -12,7 +12,16 @@ import traceback
 
 from rich.markup import escape
 
-from rtls_eval.cli import cameras, evaluate, lgv, mqtt, regress, simulate, store  # noqa: F401
+from rtls_eval.cli import (  # noqa: F401
+    cameras,
+    evaluate,
+    lgv,
+    locate,
+    mqtt,
+    regress,
+    simulate,
+    store,
+)
 from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console
 from rtls_eval.exceptions import RtlsEvalError
 from rtls_eval.fileio import describe

@@ -1,0 +1,64 @@
+"""``rtls-eval locate``: positions from a UWB range log by multilateration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rtls_eval.cli._app import JsonOut, app, emit_json, out_console
+from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import staged_file
+from rtls_eval.io.ranges import DEFAULT_WINDOW_S, RANGE_COLUMNS, read_ranges
+
+
+def _columns(items: list[str] | None) -> dict[str, str] | None:
+    """``canonical=file`` pairs of --column."""
+    if not items:
+        return None
+    out: dict[str, str] = {}
+    for it in items:
+        canon, sep, col = it.partition("=")
+        if not sep or canon.strip() not in RANGE_COLUMNS or not col.strip():
+            raise typer.BadParameter(f"expected CANONICAL=COLUMN with CANONICAL one of "
+                                     f"{', '.join(RANGE_COLUMNS)}, got {it!r}")
+        out[canon.strip()] = col.strip()
+    return out
+
+
+@app.command()
+def locate(
+    ranges: Annotated[Path, typer.Argument(help="Range log (CSV/Parquet: t, tag, anchor, "
+                                                "range[, quality]).")],
+    anchors: Annotated[Path, typer.Option("--anchors", help="anchor,x_m,y_m[,z_m] file.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Positions CSV to write.")],
+    column: Annotated[list[str] | None, typer.Option(
+        "--column", help="Column map CANONICAL=FILE_COLUMN (repeatable; canonical: t_s, id, "
+                         "anchor, range_m, quality).")] = None,
+    window_s: Annotated[float, typer.Option(min=1e-9, help="One fix's round-robin [s].")]
+    = DEFAULT_WINDOW_S,
+    dims: Annotated[int, typer.Option(min=2, max=3, help="2 (tag height known) or 3.")] = 2,
+    tag_z_m: Annotated[float, typer.Option(help="Tag height of a 2D solve [m].")] = 0.0,
+    huber_m: Annotated[float, typer.Option(min=1e-9, help="Huber threshold [m].")] = 0.15,
+    time_unit: Annotated[str, typer.Option(help="s, ms, us or ns.")] = "s",
+    length_unit: Annotated[str, typer.Option(help="m, cm or mm (ranges).")] = "m",
+    json_out: JsonOut = False,
+) -> None:
+    """Multilaterate a range log into positions (t_s, id, x_m, y_m, z_m, quality = GDOP)."""
+    if out.suffix.lower() != ".csv":
+        raise InputError("the positions file must be a .csv", path=out)
+    df, meta = read_ranges(ranges, anchors=anchors, columns=_columns(column),
+                           window_s=window_s, dims=dims, tag_z_m=tag_z_m, huber_m=huber_m,
+                           time_unit=time_unit, length_unit=length_unit)
+    with staged_file(out) as tmp:
+        df.drop(columns="system").to_csv(tmp, index=False, float_format="%.6f")
+    if json_out:
+        emit_json(meta.to_dict())
+        return
+    skipped = ", ".join(f"{k}={v}" for k, v in meta.skipped.items())
+    out_console.print(f"{meta.rows:,} positions from {meta.lines_read:,} ranges written to "
+                      f"{out}" + (f" (ranges not returned as rows: {skipped})" if skipped
+                                  else ""), highlight=False)
+    for n in meta.notes:
+        out_console.print(f"  {n}", highlight=False)
