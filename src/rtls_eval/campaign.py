@@ -34,11 +34,11 @@ _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
-                "fusion_gate_m",
+                "fusion_gate_m", "offset_bracket_s", "offset_measure",
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
-_STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match"}
-_MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match"}
+_STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match", "align", "axes"}
+_MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match", "align", "axes"}
 _DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
 _DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
 #: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
@@ -47,6 +47,9 @@ _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s",
                    *TABLE_OPTIONS}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
+
+#: Frame registrations of a configuration (``align = ...``).
+ALIGN_KINDS: tuple[str, ...] = ("none", "se2", "sim2")
 
 #: Default largest reference/CV gap bridged by interpolation [s].
 DEFAULT_MAX_GAP_S = 1.0
@@ -73,6 +76,10 @@ class SourceSpec:
     fusion_gate_m
         Largest distance between two cameras' detections of one person [m] (fusion of
         frames with several people).
+    estimate_offset, offset_bracket_s, offset_measure
+        ``offset_s = "estimate"``: estimate the clock offset against the source's first
+        mobile configuration's ground truth, within the bracket [s], minimising the RMS
+        (default) or the median error (:mod:`rtls_eval.engine.registration`).
     paths
         Every file of the source: ``path`` may be a glob (``captures/uwb-*.jsonl.gz``),
         whose matches are read in name order as one source; ``path`` is the first.
@@ -88,6 +95,9 @@ class SourceSpec:
     cameras: Path | None = None
     fusion_gate_m: float = FUSION_GATE_M
     paths: tuple[Path, ...] = ()
+    estimate_offset: bool = False
+    offset_bracket_s: tuple[float, float] = (-2.0, 2.0)
+    offset_measure: str = "rms"
 
 
 @dataclass(frozen=True)
@@ -138,6 +148,8 @@ class StaticSpec:
     ids: tuple[str, ...] | None = None
     pool_ids: bool = False
     match: Mapping[str, str] | None = None
+    align: str = "none"
+    axes: str = "xy"
 
 
 @dataclass(frozen=True)
@@ -155,6 +167,8 @@ class MobileSpec:
     ids: tuple[str, ...] | None = None
     pool_ids: bool = False
     match: Mapping[str, str] | None = None
+    align: str = "none"
+    axes: str = "xy"
 
 
 @dataclass(frozen=True)
@@ -316,6 +330,20 @@ class _Ctx:
         except InputError as exc:
             raise self.err(exc.detail, f"{key}.{exc.field}") from None
 
+    def bracket(self, v: Any, key: str) -> tuple[float, float]:
+        if not isinstance(v, list) or len(v) != 2:
+            raise self.err("expected [low, high] in seconds", key)
+        lo, hi = self.num(v[0], key), self.num(v[1], key)
+        if not hi > lo:
+            raise self.err(f"expected low < high, got [{lo:g}, {hi:g}]", key)
+        return lo, hi
+
+    def choice(self, v: Any, allowed: tuple[str, ...], key: str) -> str:
+        if v not in allowed:
+            raise self.err(f"expected one of {', '.join(map(repr, allowed))}, got {quote(v)}",
+                           key)
+        return str(v)
+
     def positive(self, v: Any, key: str) -> float:
         g = self.num(v, key)
         if not g > 0 or not math.isfinite(g):
@@ -428,7 +456,13 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             path=paths[0],
             paths=paths,
             options=opts,
-            offset_s=c.num(s.get("offset_s", 0.0), f"{key}.offset_s"),
+            offset_s=(0.0 if s.get("offset_s") == "estimate"
+                      else c.num(s.get("offset_s", 0.0), f"{key}.offset_s")),
+            estimate_offset=s.get("offset_s") == "estimate",
+            offset_bracket_s=c.bracket(s.get("offset_bracket_s", [-2.0, 2.0]),
+                                       f"{key}.offset_bracket_s"),
+            offset_measure=c.choice(s.get("offset_measure", "rms"), ("rms", "median"),
+                                    f"{key}.offset_measure"),
             ids=ids,
             cameras=c.file(cal, f"{key}.{cal_key}") if cal is not None else None,
             fusion_gate_m=c.positive(s.get("fusion_gate_m", FUSION_GATE_M),
@@ -464,6 +498,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             ids=c.ids(t.get("ids"), f"{key}.ids"),
             pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
             match=c.match(t.get("match"), f"{key}.match"),
+            align=c.choice(t.get("align", "none"), ALIGN_KINDS, f"{key}.align"),
+            axes=c.choice(t.get("axes", "xy"), ("xy", "yx"), f"{key}.axes"),
         ))
 
     mobile: list[MobileSpec] = []
@@ -485,6 +521,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             ids=c.ids(t.get("ids"), f"{key}.ids"),
             pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
             match=c.match(t.get("match"), f"{key}.match"),
+            align=c.choice(t.get("align", "none"), ALIGN_KINDS, f"{key}.align"),
+            axes=c.choice(t.get("axes", "xy"), ("xy", "yx"), f"{key}.axes"),
         ))
 
     names_so_far = [st.name for st in static] + [mo.name for mo in mobile]
@@ -689,10 +727,13 @@ def manifest_schema() -> dict[str, Any]:
               "max_gap_s": {"type": "number", "exclusiveMinimum": 0},
               "ids": {"type": ["array", "string", "integer"],
                       "items": {"type": ["string", "integer"]}},
-              "pool_ids": {"type": "boolean"}}
+              "pool_ids": {"type": "boolean"},
+              "align": {"enum": list(ALIGN_KINDS)}, "axes": {"enum": ["xy", "yx"]}}
     source = {"type": "object", "required": ["system", "format", "path"],
               "properties": {"system": {"type": "string"}, "format": {"enum": formats},
-                             "path": {"type": "string"}, "offset_s": {"type": "number"},
+                             "path": {"type": "string"},
+                             "offset_s": {"oneOf": [{"type": "number"},
+                                                    {"const": "estimate"}]},
                              "ids": {"type": "array", "items": {"type": "string"}},
                              **units},
               "propertyNames": {"enum": sorted(_SOURCE_KEYS | _all_reader_options())}}

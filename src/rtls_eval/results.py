@@ -302,6 +302,9 @@ class CampaignResult:
         Table 6, or None when a source configuration is missing.
     engine
         The engine that ran ("memory", "dask").
+    registration
+        What was estimated and applied before evaluating: ``{"offsets": {source: ...},
+        "frames": {configuration: ...}}`` (see :mod:`rtls_eval.engine.registration`).
     """
 
     campaign: Campaign
@@ -311,6 +314,7 @@ class CampaignResult:
     warnings: tuple[str, ...] = ()
     safety: SafetyMargins | None = None
     engine: str = "memory"
+    registration: Mapping[str, Any] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> ConfigurationResult:
         for c in self.configurations:
@@ -329,6 +333,7 @@ class CampaignResult:
             "sources": {k: v.to_dict() for k, v in self.sources.items()},
             "warnings": list(self.warnings),
             "safety_margins": None if self.safety is None else self.safety.to_dict(),
+            **({"registration": dict(self.registration)} if self.registration else {}),
         }
 
 

@@ -176,6 +176,26 @@ def print_tables(result: CampaignResult) -> None:
         for label, key, dec in rows:
             t.add_row(label, *[fmt_cell(getattr(c.detection, key), dec) for c in dets])
         out_console.print(t)
+    print_registration(result.registration)
+
+
+def print_registration(reg: Mapping[str, Any]) -> None:
+    """What was estimated before evaluating (clock offsets, frame transforms)."""
+    for source, o in reg.get("offsets", {}).items():
+        lo, hi = o["ci95_s"]
+        out_console.print(
+            f"clock offset of {escape(source)} (against {escape(o['configuration'])}): "
+            f"{o['offset_s']:+.4f} s (95% {lo:+.4f} … {hi:+.4f} s; searched "
+            f"{o['bracket_s'][0]:g} … {o['bracket_s'][1]:g} s); {o['measure']} error "
+            f"{100 * o['error_before_m']:.2f} cm at 0 → {100 * o['error_after_m']:.2f} cm, "
+            "applied", highlight=False)
+    for cfg, f in reg.get("frames", {}).items():
+        tx, ty = f["translation_m"]
+        out_console.print(
+            f"frame of {escape(cfg)} ({f['kind']}, axes {f['axes']}): rotation "
+            f"{f['rotation_deg']:+.3f}°, translation ({tx:+.3f}, {ty:+.3f}) m, scale "
+            f"{f['scale']:.5f}; RMS residual {100 * f['rms_residual_m']:.2f} cm over "
+            f"{f['n']} pairs, applied", highlight=False)
 
 
 class LogLevel(enum.StrEnum):

@@ -7,11 +7,15 @@ depends on the engine; the plan (:mod:`rtls_eval.engine.plan`) and the finish an
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import warnings
 from pathlib import Path
 from typing import Any, Protocol
 
+import pandas as pd
+
+from rtls_eval.align import filter_ids
 from rtls_eval.campaign import Campaign, load_campaign
 from rtls_eval.engine.fit import (
     BootstrapMethod,
@@ -22,9 +26,17 @@ from rtls_eval.engine.fit import (
     table5_levels,
 )
 from rtls_eval.engine.fit import bootstrap_method as parse_bootstrap_method
-from rtls_eval.engine.memory import MemoryEngine, Reduction
-from rtls_eval.engine.plan import Plan, make_plan
-from rtls_eval.exceptions import InputError, InputWarning
+from rtls_eval.engine.memory import MemoryEngine, Reduction, read_source
+from rtls_eval.engine.plan import (
+    ConfigurationPlan,
+    Plan,
+    align_configuration,
+    check_one_target,
+    make_plan,
+    select_samples,
+)
+from rtls_eval.engine.registration import estimate_frame, estimate_offset
+from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
 from rtls_eval.schema import Progress, no_progress
 
@@ -152,6 +164,7 @@ def evaluate(
         warnings.simplefilter("always", InputWarning)
         say("reading ground truth")
         plan = make_plan(camp)
+        plan, registration = register(plan, progress=say)
         red = eng.reduce(plan, keep_series=models and bootstrap > 0, progress=say)
         configs = _finish_all(plan, red)
     collected = [str(w.message) for w in caught]
@@ -169,7 +182,89 @@ def evaluate(
         notes.extend(n for n in c.notes if n not in notes)
     return CampaignResult(campaign=camp, points=plan.points, configurations=configs,
                           sources=red.sources, warnings=tuple(notes), safety=safety,
-                          engine=eng.name)
+                          engine=eng.name, registration=registration)
+
+
+def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dict[str, Any]]:
+    """Estimate what the manifest asks to estimate before evaluating: clock offsets of
+    sources (``offset_s = "estimate"``) and frame transforms of configurations
+    (``align = "se2" | "sim2"``); see :mod:`rtls_eval.engine.registration`.
+
+    Returns
+    -------
+    (Plan, dict)
+        The plan with the offsets and transforms applied, and what was estimated (for
+        results.json; empty when nothing was asked).
+
+    Raises
+    ------
+    InputError
+        A source to estimate with no mobile configuration of one target against a
+        reference or route, a reference that does not move, no overlap in the bracket.
+    """
+    camp = plan.campaign
+    offsets: dict[str, Any] = {}
+    frames: dict[str, Any] = {}
+    sources = dict(plan.sources)
+    for name, spec in camp.sources.items():
+        if not spec.estimate_offset:
+            continue
+        cfg = next((c for c in plan.configurations if c.source == name and c.kind == "mobile"
+                    and (c.trajectory is not None or c.route is not None)), None)
+        if cfg is None:
+            raise InputError(f"source {quote(name)}: offset_s = \"estimate\" needs a "
+                             "[[mobile]] configuration of this source with a reference or a "
+                             "route", path=camp.path, field=f"sources.{name}.offset_s")
+        progress(f"estimating the clock offset of {name}")
+        df, _ = read_source(camp, name, plan=plan)
+        df, _ = select_samples(df, spec.ids, cfg.window)
+        if cfg.ids is not None:
+            df, _ = filter_ids(df, cfg.ids)
+        if cfg.trajectory is not None and "id" in cfg.trajectory.columns:
+            raise InputError(f"source {quote(name)}: the clock offset is estimated against a "
+                             "reference of one body; choose a configuration without an id "
+                             "column or give offset_s as a number", path=camp.path,
+                             field=f"sources.{name}.offset_s")
+        check_one_target(df, cfg)
+        if cfg.frame is not None:
+            x, y = cfg.frame.apply(df["x_m"].to_numpy(), df["y_m"].to_numpy())
+            df = df.assign(x_m=x, y_m=y)
+        ref = (cfg.trajectory if cfg.trajectory is not None else pd.DataFrame(
+            {"t_s": cfg.route.t_s, "x_m": cfg.route.xy_m[:, 0], "y_m": cfg.route.xy_m[:, 1]})
+            if cfg.route is not None else None)
+        assert ref is not None
+        est = estimate_offset(df, ref, source=name, configuration=cfg.name,
+                              bracket_s=spec.offset_bracket_s, measure=spec.offset_measure,
+                              max_gap_s=cfg.max_gap_s or 1.0)
+        offsets[name] = est.to_dict()
+        sources[name] = dataclasses.replace(sources[name],
+                                            offset_s=sources[name].offset_s + est.offset_s)
+    plan = dataclasses.replace(plan, sources=sources)
+    configs = []
+    for cfg in plan.configurations:
+        if cfg.align != "none" and cfg.kind in ("static", "mobile"):
+            progress(f"registering the frame of {cfg.name}")
+            df, _ = read_source(camp, cfg.source, plan=plan)
+            aligned, _ = align_configuration(df, cfg, plan.sources[cfg.source])
+            raw = _unswapped(aligned, cfg)  # estimated from the system's own axes
+            tr = estimate_frame(raw, cfg.align, cfg.axes)
+            frames[cfg.name] = tr.to_dict()
+            cfg = dataclasses.replace(cfg, frame=tr)
+        configs.append(cfg)
+    plan = dataclasses.replace(plan, configurations=tuple(configs))
+    out: dict[str, Any] = {}
+    if offsets:
+        out["offsets"] = offsets
+    if frames:
+        out["frames"] = frames
+    return plan, out
+
+
+def _unswapped(aligned: pd.DataFrame, cfg: ConfigurationPlan) -> pd.DataFrame:
+    """The aligned samples in the system's own axes (undo the axes-only transform)."""
+    if cfg.frame is None or cfg.frame.axes == "xy":
+        return aligned
+    return aligned.assign(x_m=aligned["y_m"], y_m=aligned["x_m"])
 
 
 def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:

@@ -10,6 +10,7 @@ and fixes the site extent. An engine then reduces the plan (:mod:`rtls_eval.engi
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from rtls_eval.align import (
 from rtls_eval.camera import FUSION_GATE_M, Calibration, fuse
 from rtls_eval.campaign import Campaign, MobileSpec, ReferenceSpec
 from rtls_eval.detection import DetectionCounts, evaluate_detections
+from rtls_eval.engine.registration import FrameTransform
 from rtls_eval.exceptions import AlignmentError, InputError, InputWarning, quote
 from rtls_eval.io.groundtruth import (
     check_points_known,
@@ -102,6 +104,12 @@ class ConfigurationPlan:
     gate_m
         Detection configurations (kind "detection", ``trajectory`` = the people per frame):
         the association gate [m].
+    align, axes
+        Frame registration asked for (``"none"``, ``"se2"``, ``"sim2"``) and the system's
+        axis order.
+    frame
+        The transform applied to the source's positions before alignment (estimated by
+        :func:`rtls_eval.engine.evaluate.register`), or None.
     """
 
     name: str
@@ -120,6 +128,9 @@ class ConfigurationPlan:
     pool_ids: bool = False
     match: Mapping[str, str] | None = None
     gate_m: float = 0.0
+    align: str = "none"
+    axes: str = "xy"
+    frame: FrameTransform | None = None
 
 
 @dataclass(frozen=True)
@@ -202,6 +213,14 @@ def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
     return Route.constant_speed(r.points, points, r.t_start_s * f, r.t_end_s * f)
 
 
+def axes_only(axes: str) -> FrameTransform | None:
+    """The identity transform with the axes swapped (``axes = "yx"``), or None."""
+    if axes == "xy":
+        return None
+    return FrameTransform(kind="none", rotation_deg=0.0, translation_m=(0.0, 0.0), scale=1.0,
+                          rms_residual_m=math.nan, axes=axes)
+
+
 def campaign_points(camp: Campaign) -> pd.DataFrame:
     """The GT points of a campaign (``point, x_m, y_m``; none when it has no
     ``[ground_truth]``: every configuration then has a reference of its own)."""
@@ -271,7 +290,8 @@ def make_plan(camp: Campaign) -> Plan:
         cfgs.append(ConfigurationPlan(
             name=st.name, label=st.label, kind="static", system=camp.sources[st.source].system,
             source=st.source, points=points, window=st.window, min_error_m=st.min_error_m,
-            windows=windows, ids=st.ids, pool_ids=st.pool_ids, match=st.match))
+            windows=windows, ids=st.ids, pool_ids=st.pool_ids, match=st.match,
+            align=st.align, axes=st.axes, frame=axes_only(st.axes)))
     for mo in camp.mobile:
         traj = None
         if mo.reference is not None:
@@ -280,7 +300,8 @@ def make_plan(camp: Campaign) -> Plan:
             name=mo.name, label=mo.label, kind="mobile", system=camp.sources[mo.source].system,
             source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
             route=route_of(mo, points) if mo.route is not None else None, trajectory=traj,
-            max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids, match=mo.match))
+            max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids, match=mo.match,
+            align=mo.align, axes=mo.axes, frame=axes_only(mo.axes)))
         check_match(mo.name, mo.match, traj, camp.path, "reference")
     for dt in camp.detection:
         truth = read_reference(dt.truth, min_positions=1)
@@ -363,6 +384,10 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     if cfg.ids is not None:
         df, e = filter_ids(df, cfg.ids)
         excl = add_counts(excl, e)
+    if cfg.frame is not None:  # into the ground truth's frame (reported in results.json)
+        x, y = cfg.frame.apply(df["x_m"].to_numpy(dtype="float64"),
+                               df["y_m"].to_numpy(dtype="float64"))
+        df = df.assign(x_m=x, y_m=y)
     truth = cfg.windows if cfg.kind == "static" else cfg.trajectory
     per_id = truth is not None and "id" in truth.columns
     if not cfg.pool_ids and not per_id:

@@ -1,0 +1,129 @@
+"""Time and frame registration (issue 17): a known clock offset and a known frame
+transform are recovered from simulated walks, and what cannot be estimated is refused."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial.transform import Rotation
+
+import rtls_eval
+from conftest import run_cli
+from rtls_eval.engine.registration import umeyama
+from rtls_eval.exceptions import InputError
+
+T0 = 1_700_000_000.0
+
+
+def path(t):
+    """A walk on an ellipse at ~1 m/s (the reference)."""
+    w = 2 * math.pi / 60.0
+    return np.c_[10 + 8 * np.cos(w * (t - T0)), 8 + 5 * np.sin(w * (t - T0))]
+
+
+MANIFEST = """
+[sources.uwb]
+system = "uwb"
+format = "csv"
+path = "uwb.csv"
+columns = {{ t_s = "t", x_m = "x", y_m = "y" }}
+{source}
+
+[[mobile]]
+name = "walk"
+source = "uwb"
+reference = {{ path = "ref.csv", columns = {{ t_s = "t", x_m = "x", y_m = "y" }} }}
+{config}
+"""
+
+
+def campaign(tmp_path, *, offset=0.0, source="", config="", frame=None, still=False,
+             noise=0.05):
+    rng = np.random.default_rng(11)
+    tr = np.arange(T0 - 5, T0 + 125, 0.01)
+    ref = path(tr) if not still else np.tile([[3.0, 4.0]], (tr.size, 1))
+    pd.DataFrame({"t": tr, "x": ref[:, 0], "y": ref[:, 1]}).to_csv(tmp_path / "ref.csv",
+                                                                    index=False)
+    t_true = np.arange(T0, T0 + 120, 0.1)
+    p = (path(t_true) if not still else np.tile([[3.0, 4.0]], (t_true.size, 1)))
+    p = p + rng.normal(0, noise, p.shape)
+    if frame is not None:
+        p = frame(p)
+    pd.DataFrame({"t": t_true - offset, "x": p[:, 0], "y": p[:, 1]}).to_csv(
+        tmp_path / "uwb.csv", index=False)
+    m = tmp_path / "campaign.toml"
+    m.write_text(MANIFEST.format(source=source, config=config))
+    return m
+
+
+@pytest.mark.parametrize("offset", [0.2, -0.2])
+def test_a_known_clock_offset_is_recovered_within_5_ms(tmp_path, offset):
+    m = campaign(tmp_path, offset=offset, source='offset_s = "estimate"')
+    res = rtls_eval.evaluate(m, models=False)
+    est = res.registration["offsets"]["uwb"]
+    assert est["offset_s"] == pytest.approx(offset, abs=0.005)
+    lo, hi = est["ci95_s"]
+    assert lo <= est["offset_s"] <= hi and hi - lo < 0.05
+    assert est["error_after_m"] < 0.5 * est["error_before_m"]  # 20 cm of motion removed
+    assert res["walk"].stats.rmse == pytest.approx(est["error_after_m"], rel=1e-6)
+    # and it is printed and written, not applied silently
+    assert run_cli(["fit", str(m), "--out", str(tmp_path / "o"), "--no-models",
+                    "--no-figures", "-q"]) == 0
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert doc["registration"]["offsets"]["uwb"]["offset_s"] == pytest.approx(offset,
+                                                                            abs=0.005)
+
+
+def test_offsets_that_cannot_be_estimated_are_refused(tmp_path):
+    m = campaign(tmp_path, still=True, source='offset_s = "estimate"')
+    with pytest.raises(InputError, match=r"reference moves 0\.00 m .*needs motion"):
+        rtls_eval.evaluate(m, models=False)
+    m = campaign(tmp_path, offset=500.0, source='offset_s = "estimate"\n'
+                                               'offset_bracket_s = [-1.0, 1.0]')
+    with pytest.raises(InputError, match=r"do not overlap its reference at any offset in "
+                                         r"\[-1, 1\] s"):
+        rtls_eval.evaluate(m, models=False)
+    m = campaign(tmp_path, source='offset_s = "estimate"\noffset_bracket_s = [1.0, -1.0]')
+    with pytest.raises(InputError, match=r"offset_bracket_s.*low < high"):
+        rtls_eval.evaluate(m, models=False)
+
+
+def test_umeyama_equals_scipy_align_vectors_rotation():
+    rng = np.random.default_rng(5)
+    src = rng.normal(size=(40, 3))
+    rot_true = Rotation.from_euler("xyz", [10, -20, 35], degrees=True)
+    dst = 1.3 * rot_true.apply(src) + [1.0, -2.0, 0.5] + rng.normal(0, 0.01, (40, 3))
+    rot, _, c = umeyama(src, dst, scale=True)
+    ref, _ = Rotation.align_vectors(dst - dst.mean(0), src - src.mean(0))
+    np.testing.assert_allclose(rot, ref.as_matrix(), atol=1e-9)
+    assert c == pytest.approx(1.3, rel=0.01)
+
+
+@pytest.mark.parametrize(("kind", "scale", "axes"), [("se2", 1.0, "xy"), ("sim2", 1.05, "xy"),
+                                                     ("se2", 1.0, "yx")])
+def test_a_system_in_another_frame_is_registered(tmp_path, kind, scale, axes):
+    """The system reports in a frame rotated by 23.5°, shifted by (4, -7) m (and scaled, or
+    with its axes swapped): the transform back is recovered to 1 mm / 0.01°."""
+    ang = math.radians(-23.5)
+    c, s = math.cos(ang), math.sin(ang)
+
+    def to_system(p):
+        q = (p - [4.0, -7.0]) / scale  # the inverse of x_gt = scale R x + t
+        q = np.c_[c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]]
+        return q[:, ::-1] if axes == "yx" else q
+
+    m = campaign(tmp_path, config=f'align = "{kind}"\naxes = "{axes}"', frame=to_system,
+                 noise=0.0)
+    res = rtls_eval.evaluate(m, models=False)
+    f = res.registration["frames"]["walk"]
+    assert f["rotation_deg"] == pytest.approx(23.5, abs=0.01)
+    assert f["translation_m"] == pytest.approx([4.0, -7.0], abs=1e-3)
+    assert f["scale"] == pytest.approx(scale, abs=1e-5)
+    assert f["rms_residual_m"] < 1e-3 and res["walk"].stats.max < 1e-3
+    if kind == "se2" and axes == "xy":  # without registration the errors are metres
+        m.write_text(m.read_text().replace('align = "se2"', 'align = "none"'))
+        assert rtls_eval.evaluate(m, models=False)["walk"].stats.mean > 1.0
