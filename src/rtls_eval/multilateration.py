@@ -34,6 +34,10 @@ from rtls_eval.exceptions import InputError
 #: Reasons a fix is not estimated.
 NOT_ESTIMABLE = ("too_few_ranges", "degenerate_geometry")
 
+#: Iterations with Newton steps before IRLS steps only (a Newton step may cycle between
+#: two inlier sets at a kink of the cost; an IRLS step cannot).
+NEWTON_ITERATIONS = 30
+
 #: Largest condition number of the linearised system of an estimable fix.
 MAX_CONDITION = 1e8
 
@@ -97,7 +101,7 @@ def _check(ranges: Any, anchors: Any, weights: Any) -> tuple[np.ndarray, np.ndar
 
 def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 0.0,
                   weights: Any = None, huber_m: float = 0.15, max_iter: int = 100,
-                  tol_m: float = 1e-9, start: Any = None, step_cap_m: float | None = None,
+                  tol_m: float = 1e-7, start: Any = None, step_cap_m: float | None = None,
                   min_ranges: int | None = None) -> Fixes:
     """Positions of n fixes from their ranges (see the module notes).
 
@@ -158,58 +162,63 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
     p[~ok] = 0.0
     iters = np.zeros(n, dtype=np.int64)
     conv = np.zeros(n, dtype=bool)
-    active = ok.copy()
     best = p.copy()
     c_best = _cost(p, rr, ww, a, dims, zoff, huber_m)
     eye = np.eye(dims) * 1e-12
-    for _ in range(max_iter):
-        if not active.any():
+    # the active fixes, compacted: their rows of every array (gathered once, shrunk as
+    # fixes converge)
+    idx = np.flatnonzero(ok)
+    q, r_a, w_a, c_a = p[idx], rr[idx], ww[idx], c_best[idx]
+    for it in range(max_iter):
+        if not idx.size:
             break
-        idx = np.flatnonzero(active)
-        q = p[idx]
-        _, res, u = _residuals(q, rr[idx], a, dims, zoff)
+        dist, res, u = _residuals(q, r_a, a, dims, zoff)
         abs_res = np.abs(res)
         inlier = abs_res <= huber_m
         hw = np.where(inlier, 1.0, huber_m / np.maximum(abs_res, 1e-300))
-        wt = ww[idx] * hw
-        g = np.einsum("nk,nki,nk->ni", wt, u, res)  # the gradient of the robust cost
-        # Newton-type step (curvature of the inliers only, the Huber cost's own second
-        # derivative: fast near the solution); the IRLS step where the inliers do not span
-        h_irls = np.einsum("nk,nki,nkj->nij", wt, u, u) + eye
-        h_newton = np.einsum("nk,nki,nkj->nij", ww[idx] * inlier, u, u)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            span = ((inlier & (ww[idx] > 0)).sum(axis=1) >= dims) & (
-                np.linalg.cond(h_newton) < 1e6)
-        h_newton += eye
-        h = np.where(span[:, None, None], h_newton, h_irls)
-        step = np.nan_to_num(np.linalg.solve(h, g[..., None])[..., 0])
+        wt = w_a * hw
+        g = ((wt * res)[..., None] * u).sum(axis=1)  # the gradient of the robust cost
+        # Newton step on the exact Hessian of the Huber cost: the inliers' u u^T plus every
+        # range's curvature psi(e) (I - u u^T) / d (psi = e inside the threshold, +-c
+        # outside), i.e. sum_k (inl w - psi) u u^T + (sum_k psi) I; where it is not
+        # positive definite, the IRLS (majorise-minimise) step
+        psi = w_a * np.where(inlier, res, huber_m * np.sign(res)) / dist
+        h_newton = _weighted_outer(w_a * inlier - psi, u) + psi.sum(axis=1)[
+            :, None, None] * np.eye(dims)[None]
+        lo, hi = _eig_bounds(h_newton)
+        pd_ok = (lo > 1e-9 * np.maximum(hi, 1e-300)) & (it < NEWTON_ITERATIONS)
+        h = np.where(pd_ok[:, None, None], h_newton + eye, _weighted_outer(wt, u) + eye)
+        step = np.nan_to_num(_solve(h, g))
         if step_cap_m is not None:
             norm = np.linalg.norm(step, axis=1)
             step *= np.minimum(1.0, step_cap_m / np.maximum(norm, 1e-300))[:, None]
-        # backtracking: halve a step that raises the robust cost (IRLS on a nonlinear model
-        # may overshoot), so the cost never increases
-        c_old = c_best[idx]
+        # backtracking: halve a step that raises the robust cost, so it never increases
         trial = q - step
-        c = _cost(trial, rr[idx], ww[idx], a, dims, zoff, huber_m)
+        c = _cost(trial, r_a, w_a, a, dims, zoff, huber_m)
         for _half in range(30):
-            worse = c > c_old
+            worse = c > c_a
             if not worse.any():
                 break
             step[worse] *= 0.5
             trial[worse] = q[worse] - step[worse]
-            c[worse] = _cost(trial[worse], rr[idx[worse]], ww[idx[worse]], a, dims, zoff,
-                             huber_m)
-        keep = c <= c_old
+            c[worse] = _cost(trial[worse], r_a[worse], w_a[worse], a, dims, zoff, huber_m)
+        keep = c <= c_a
         step[~keep] = 0.0
         q = np.where(keep[:, None], trial, q)
-        p[idx] = q
-        best[idx] = q
-        c_best[idx] = np.where(keep, c, c_old)
+        c_new = np.where(keep, c, c_a)
         iters[idx] += 1
         norm = np.linalg.norm(step, axis=1)
-        done = norm < tol_m
-        conv[idx[done]] = True
-        active[idx[done]] = False
+        # converged: the step is below tol_m, or the cost no longer changes (a Newton step
+        # cycling at a kink of the Huber cost moves the point by less than it matters)
+        stalled = np.abs(c_a - c_new) <= 1e-13 * np.maximum(c_a, 1e-12)
+        done = (norm < tol_m) | (stalled & (norm < 1e3 * tol_m))
+        c_a = c_new
+        if done.any() or it == max_iter - 1:
+            best[idx] = q
+            c_best[idx] = c_a
+            conv[idx[done]] = True
+            left = ~done
+            idx, q, r_a, w_a, c_a = idx[left], q[left], r_a[left], w_a[left], c_a[left]
     slow = np.flatnonzero(ok & ~conv)
     for i in slow.tolist():  # the few fixes still moving at the cap: scipy's trust region
         best[i], conv[i] = _polish(best[i], rr[i], ww[i], a, dims, zoff, huber_m, tol_m)
@@ -220,14 +229,58 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
         _, _, u = _residuals(out[idx], rr[idx], a, dims, zoff)
         m = avail[idx].astype(float)
         hh = np.einsum("nk,nki,nkj->nij", m, u, u)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            det_ok = np.linalg.cond(hh) < MAX_CONDITION
-            inv = np.linalg.pinv(hh)
-            gdop[idx] = np.where(det_ok, np.sqrt(np.trace(inv, axis1=1, axis2=2)), np.inf)
+        det_ok = _cond(hh) < MAX_CONDITION
+        if det_ok.any():
+            inv = np.linalg.inv(hh[det_ok])
+            gdop[idx[det_ok]] = np.sqrt(np.trace(inv, axis1=1, axis2=2))
     out[~ok] = np.nan
     conv[~ok] = False
     return Fixes(position_m=out, gdop=gdop, iterations=iters, converged=conv,
                  reason=reason.astype(str), n_ranges=n_r)
+
+
+def _weighted_outer(w: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """sum_k w[n, k] u[n, k] u[n, k]^T as (n, d, d) (2D written out: the common case)."""
+    if u.shape[2] != 2:
+        return np.einsum("nk,nki,nkj->nij", w, u, u)
+    ux, uy = u[..., 0], u[..., 1]
+    wx = w * ux
+    hxx = (wx * ux).sum(axis=1)
+    hxy = (wx * uy).sum(axis=1)
+    hyy = (w * uy * uy).sum(axis=1)
+    return np.stack([np.stack([hxx, hxy], axis=1), np.stack([hxy, hyy], axis=1)], axis=1)
+
+
+def _eig_bounds(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest eigenvalues of stacked symmetric matrices."""
+    if h.shape[1] == 2:
+        a, b, c = h[:, 0, 0], h[:, 0, 1], h[:, 1, 1]
+        mid, rad = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+        return mid - rad, mid + rad
+    w = np.linalg.eigvalsh(h)
+    return w[:, 0], w[:, -1]
+
+
+def _solve(h: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """h^-1 g for stacked (n, d, d) and (n, d) (2D by Cramer's rule)."""
+    if h.shape[1] == 2:
+        a, b, c = h[:, 0, 0], h[:, 0, 1], h[:, 1, 1]
+        det = a * c - b * b
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.stack([(c * g[:, 0] - b * g[:, 1]) / det,
+                             (a * g[:, 1] - b * g[:, 0]) / det], axis=1)
+    return np.asarray(np.linalg.solve(h, g[..., None])[..., 0])
+
+
+def _cond(h: np.ndarray) -> np.ndarray:
+    """Condition numbers of stacked symmetric positive semi-definite matrices (eigenvalues,
+    cheaper than the SVD of numpy.linalg.cond; inf when singular)."""
+    if not len(h):
+        return np.empty(0)
+    lo, hi = _eig_bounds(h)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(lo > 0, hi / lo, np.inf)
+    return np.where(np.isfinite(c), c, np.inf)
 
 
 def _polish(p: np.ndarray, rr: np.ndarray, ww: np.ndarray, a: np.ndarray, dims: int,
@@ -241,10 +294,14 @@ def _polish(p: np.ndarray, rr: np.ndarray, ww: np.ndarray, a: np.ndarray, dims: 
         _, res, _ = _residuals(q[None, :], rr[None, use], a[use], dims, zoff[use])
         return np.asarray(sw * res[0])
 
+    def _jacobian(q: np.ndarray) -> np.ndarray:
+        _, _, u = _residuals(q[None, :], rr[None, use], a[use], dims, zoff[use])
+        return np.asarray(sw[:, None] * u[0])
+
     robust = bool(np.isfinite(huber_m))
-    sol = least_squares(f, p, loss="huber" if robust else "linear",
-                        f_scale=huber_m if robust else 1.0, xtol=min(tol_m, 1e-12),
-                        ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    sol = least_squares(f, p, jac=lambda q: _jacobian(q), loss="huber" if robust else
+                        "linear", f_scale=huber_m if robust else 1.0, method="lm" if not robust
+                        else "trf", xtol=1e-12, ftol=1e-14, gtol=1e-14, max_nfev=500)
     return sol.x, bool(sol.status > 0)
 
 
@@ -286,9 +343,7 @@ def _linear_start(rr: np.ndarray, avail: np.ndarray, a: np.ndarray, dims: int,
     rhs = (s - s_mean[:, None]) * m
     ata = np.einsum("nki,nkj->nij", rows, rows)
     atb = np.einsum("nki,nk->ni", rows, rhs)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cond = np.linalg.cond(ata)
-    cond = np.where(np.isfinite(cond), cond, np.inf)
+    cond = _cond(ata)
     good = cond < MAX_CONDITION
     p = np.full((n, dims), np.nan)
     if good.any():

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from rtls_eval.exceptions import InputError, quote
 
@@ -270,11 +272,17 @@ def parse_datetimes(s: pd.Series, options: TableOptions, *, path: str | Path, fi
         one column (the first line that differs), a local time that does not exist or is
         ambiguous in ``timezone`` (its line).
     """
-    text = s.astype("string").str.strip()
-    empty = text.isna() | (text == "")
+    text = s if isinstance(s.dtype, pd.StringDtype) else s.astype("string")
+    empty = text.isna()
     fmt = options.time_format or "ISO8601"
+    fast = _arrow_iso(text) if options.time_format is None else None
     try:
-        parsed = pd.to_datetime(text.where(~empty), format=fmt, errors="coerce")
+        parsed = fast if fast is not None else pd.to_datetime(text, format=fmt, errors="coerce")
+        bad = parsed.isna() & ~empty
+        if bool(bad.any()):  # blanks and padded cells: parse them stripped
+            text = text.str.strip()
+            empty = text.isna() | (text == "")
+            parsed = pd.to_datetime(text.where(~empty), format=fmt, errors="coerce")
     except ValueError as exc:
         if "Mixed timezones" not in str(exc) and "mixed time" not in str(exc).lower():
             raise InputError(f"cannot read date-times: {exc}", path=path, field=field) from None
@@ -299,7 +307,20 @@ def parse_datetimes(s: pd.Series, options: TableOptions, *, path: str | Path, fi
             return _seconds(parsed), bool((~empty).any())
         parsed = _localize(parsed, zone(options.timezone, path=path), path=path, field=field,
                            line=line)
-    return _seconds(parsed.dt.tz_convert("UTC").dt.tz_localize(None)), False
+    return _seconds(parsed), False
+
+
+def _arrow_iso(text: pd.Series) -> pd.Series | None:
+    """Naive ISO 8601 strings parsed by Arrow's C++ parser (an order of magnitude faster
+    than pandas' on millions of rows), or None when any cell is not of that form (offsets,
+    one-digit hours, other text): then pandas parses them and names what fails."""
+    if not hasattr(text.array, "__arrow_array__"):
+        return None
+    try:
+        ts = pc.cast(pa.array(text.array), pa.timestamp("ns"))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, TypeError, ValueError):
+        return None
+    return pd.Series(ts.to_numpy(zero_copy_only=False), index=text.index)
 
 
 def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, field: str,
@@ -307,6 +328,10 @@ def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, fie
     """Naive local times in ``tz``: ambiguous ones (the repeated hour when clocks go back)
     are inferred from the order of the rows; times that do not exist (the skipped hour)
     are refused."""
+    try:  # the usual case: no time near a DST change
+        return parsed.dt.tz_localize(tz, ambiguous="raise", nonexistent="raise")
+    except ValueError:
+        pass
     valid = parsed.notna().to_numpy()
     gap = parsed.dt.tz_localize(tz, ambiguous=np.zeros(len(parsed), bool), nonexistent="NaT")
     missing = np.flatnonzero(gap.isna().to_numpy() & valid)
@@ -315,11 +340,10 @@ def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, fie
         raise InputError(f"local time {parsed.iloc[i]} does not exist in {tz.key} (clocks "
                          f"went forward; {missing.size} such row(s))", path=path, line=line(i),
                          field=field)
-    for how in ("raise", "infer"):
-        try:
-            return parsed.dt.tz_localize(tz, ambiguous=how, nonexistent="raise")
-        except ValueError:
-            continue
+    try:
+        return parsed.dt.tz_localize(tz, ambiguous="infer", nonexistent="raise")
+    except ValueError:
+        pass
     probe = parsed.dt.tz_localize(tz, ambiguous="NaT", nonexistent="raise")
     hits = np.flatnonzero(probe.isna().to_numpy() & valid)
     i = int(hits[0]) if hits.size else 0
@@ -328,13 +352,20 @@ def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, fie
                      path=path, line=line(i), field=field)
 
 
-def _seconds(naive_utc: pd.Series) -> np.ndarray:
-    """Naive UTC date-times as float UNIX seconds (NaT as NaN), exact to the nanosecond
-    in the integer part."""
-    ns = naive_utc.to_numpy(dtype="datetime64[ns]")
-    nat = np.isnat(ns)
-    v = ns.astype("int64")
-    whole, frac = np.divmod(v, 1_000_000_000)
-    out = whole.astype("float64") + frac.astype("float64") / 1e9
+#: Ticks per second of pandas' date-time units.
+_TICKS = {"s": 1, "ms": 1_000, "us": 1_000_000, "ns": 1_000_000_000}
+
+
+def _seconds(parsed: pd.Series) -> np.ndarray:
+    """Date-times (naive: UTC; or zone-aware) as float UNIX seconds (NaT as NaN), exact to
+    the tick in the integer part. Reads the UTC epoch ticks pandas stores, without
+    converting."""
+    unit = getattr(parsed.dtype, "unit", None) or np.datetime_data(parsed.dtype)[0]
+    per = _TICKS[unit]
+    ticks = np.asarray(parsed.array.asi8 if hasattr(parsed.array, "asi8")
+                       else parsed.to_numpy().astype("int64"))
+    nat = parsed.isna().to_numpy()
+    whole, frac = np.divmod(ticks, per)
+    out = whole.astype("float64") + frac.astype("float64") / per
     out[nat] = np.nan
     return out

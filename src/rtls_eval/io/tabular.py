@@ -195,11 +195,18 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
     return numeric(raw, column, path=path, field=column) * factor
 
 
+#: Cells of a text time column looked at to tell numbers from date-times.
+SNIFF_CELLS = 64
+
+
 def _all_numeric(s: pd.Series) -> bool:
-    """Whether every non-empty cell of a text column is a number."""
-    conv = pd.to_numeric(s, errors="coerce")
-    bad = conv.isna() & s.notna() & (s.astype(str).str.strip() != "")
-    return not bool(bad.any())
+    """Whether a text time column holds numbers (its first non-empty cells parse as
+    numbers): then :func:`numeric` reads it and names any cell that is not one."""
+    head = s.dropna().head(SNIFF_CELLS * 4).astype(str).str.strip()
+    head = head[head != ""].head(SNIFF_CELLS)
+    if head.empty:
+        return True
+    return bool(pd.to_numeric(head, errors="coerce").notna().any())
 
 
 def labels(s: pd.Series) -> pd.Categorical:
