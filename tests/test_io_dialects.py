@@ -269,3 +269,34 @@ def test_tum_export_reproduces_the_rmse_by_nearest_time_association(tmp_path):
                          capture_output=True, text=True, check=True).stdout
     rmse = float(next(ln.split()[-1] for ln in out.splitlines() if "rmse" in ln))
     assert rmse == pytest.approx(ours, abs=2e-6)
+
+
+DATA = __import__("pathlib").Path(__file__).parent / "data"
+
+
+def test_hand_written_excerpts():
+    """Excerpts as the tools write them (tests/data): a TUM ground-truth file with its
+    comment header, a German Excel export (BOM, semicolons, decimal commas, an unnamed index
+    column, local date-times in mm), a range log with a comment line."""
+    tr = read_trajectory(DATA / "tum_mocap_excerpt.tum", format="tum")
+    assert tr["t_s"].tolist() == pytest.approx([1305031098.6659, 1305031098.6758,
+                                                1305031098.6858, 1305031098.6958])
+    assert tr["x_m"].iloc[0] == 1.3563 and tr["y_m"].iloc[3] == 0.6325
+    df, meta = read_csv(DATA / "semicolon_export_excerpt.csv", decimal=",",
+                        columns={"t_s": "Zeit", "id": "Tag", "x_m": "X [mm]", "y_m": "Y [mm]"},
+                        length_unit="mm", timezone="Europe/Berlin")
+    assert df["x_m"].tolist() == pytest.approx([1.5235, 1.530, 1.5365])
+    assert df["t_s"].iloc[0] == pytest.approx(utc("2019-05-16 10:24:06.577", "Europe/Berlin"),
+                                              abs=1e-6)
+    assert meta.details["dialect"] == {"delimiter": ";", "sniffed": True, "decimal": ",",
+                                       "index_column_ignored": True}
+    from rtls_eval.io.ranges import read_ranges
+
+    pos, meta = read_ranges(DATA / "ranges_excerpt.csv", anchors=DATA / "anchors_excerpt.csv",
+                            columns={"t_s": "t", "id": "tag", "anchor": "anchor",
+                                     "range_m": "range", "quality": "q"}, comment="#")
+    # the first fix: 4 equal ranges of 5 m to the corners of an 8 x 6 m rectangle: (4, 3);
+    # the second has 2 ranges: not estimable
+    assert len(pos) == 1 and pos["x_m"].iloc[0] == pytest.approx(4.0, abs=1e-9)
+    assert pos["y_m"].iloc[0] == pytest.approx(3.0, abs=1e-9)
+    assert meta.skipped == {"not_estimable": 2, "combined_into_fix": 3}
