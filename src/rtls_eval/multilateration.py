@@ -169,10 +169,10 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
     # fixes converge)
     idx = np.flatnonzero(ok)
     q, r_a, w_a, c_a = p[idx], rr[idx], ww[idx], c_best[idx]
+    dist, res, u = _residuals(q, r_a, a, dims, zoff)
     for it in range(max_iter):
         if not idx.size:
             break
-        dist, res, u = _residuals(q, r_a, a, dims, zoff)
         abs_res = np.abs(res)
         inlier = abs_res <= huber_m
         hw = np.where(inlier, 1.0, huber_m / np.maximum(abs_res, 1e-300))
@@ -194,17 +194,24 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
             step *= np.minimum(1.0, step_cap_m / np.maximum(norm, 1e-300))[:, None]
         # backtracking: halve a step that raises the robust cost, so it never increases
         trial = q - step
-        c = _cost(trial, r_a, w_a, a, dims, zoff, huber_m)
+        d_t, res_t, u_t = _residuals(trial, r_a, a, dims, zoff)
+        c = _huber(res_t, w_a, huber_m)
         for _half in range(30):
-            worse = c > c_a
-            if not worse.any():
+            worse = np.flatnonzero(c > c_a)
+            if not worse.size:
                 break
             step[worse] *= 0.5
             trial[worse] = q[worse] - step[worse]
-            c[worse] = _cost(trial[worse], r_a[worse], w_a[worse], a, dims, zoff, huber_m)
+            d_t[worse], res_t[worse], u_t[worse] = _residuals(trial[worse], r_a[worse], a,
+                                                              dims, zoff)
+            c[worse] = _huber(res_t[worse], w_a[worse], huber_m)
         keep = c <= c_a
         step[~keep] = 0.0
         q = np.where(keep[:, None], trial, q)
+        # the residuals of the accepted points serve the next iteration
+        dist = np.where(keep[:, None], d_t, dist)
+        res = np.where(keep[:, None], res_t, res)
+        u = np.where(keep[:, None, None], u_t, u)
         c_new = np.where(keep, c, c_a)
         iters[idx] += 1
         norm = np.linalg.norm(step, axis=1)
@@ -219,6 +226,7 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
             conv[idx[done]] = True
             left = ~done
             idx, q, r_a, w_a, c_a = idx[left], q[left], r_a[left], w_a[left], c_a[left]
+            dist, res, u = dist[left], res[left], u[left]
     slow = np.flatnonzero(ok & ~conv)
     for i in slow.tolist():  # the few fixes still moving at the cap: scipy's trust region
         best[i], conv[i] = _polish(best[i], rr[i], ww[i], a, dims, zoff, huber_m, tol_m)
@@ -322,6 +330,11 @@ def _cost(p: np.ndarray, rr: np.ndarray, ww: np.ndarray, a: np.ndarray, dims: in
           zoff: np.ndarray, huber_m: float) -> np.ndarray:
     """The robust cost of each fix at ``p``."""
     _, res, _ = _residuals(p, rr, a, dims, zoff)
+    return _huber(res, ww, huber_m)
+
+
+def _huber(res: np.ndarray, ww: np.ndarray, huber_m: float) -> np.ndarray:
+    """sum_k w_k huber(res_k) per fix."""
     e = np.abs(res)
     rho = np.where(e <= huber_m, 0.5 * e * e, huber_m * (e - 0.5 * huber_m))
     return np.asarray((ww * rho).sum(axis=1))
