@@ -23,6 +23,7 @@ the solution (in the solved dimensions).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,9 @@ from rtls_eval.exceptions import InputError
 
 #: Reasons a fix is not estimated.
 NOT_ESTIMABLE = ("too_few_ranges", "degenerate_geometry")
+
+#: Fixes solved at once (larger problems are solved in blocks of this many).
+BLOCK_FIXES = 32_768
 
 #: Iterations with Newton steps before IRLS steps only (a Newton step may cycle between
 #: two inlier sets at a kink of the cost; an IRLS step cannot).
@@ -145,6 +149,16 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
         raise InputError(f"dims must be 2 or 3, got {dims!r}", field="dims")
     r, a, w = _check(ranges, anchors, weights)
     n, k = r.shape
+    if n > BLOCK_FIXES:  # blocks that stay in cache; the fixes are independent
+        st = None if start is None else np.asarray(start, dtype="float64").reshape(n, dims)
+        parts = [multilaterate(r[i:i + BLOCK_FIXES], a, dims=dims, tag_z_m=tag_z_m,
+                               weights=w[i:i + BLOCK_FIXES], huber_m=huber_m,
+                               max_iter=max_iter, tol_m=tol_m,
+                               start=None if st is None else st[i:i + BLOCK_FIXES],
+                               step_cap_m=step_cap_m, min_ranges=min_ranges)
+                 for i in range(0, n, BLOCK_FIXES)]
+        return Fixes(*(np.concatenate([getattr(f, fld.name) for f in parts])
+                       for fld in dataclasses.fields(Fixes)))
     avail = ~np.isnan(r) & (w > 0)
     n_r = avail.sum(axis=1)
     reason = np.full(n, "", dtype=object)
