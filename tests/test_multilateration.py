@@ -117,3 +117,19 @@ def test_weights_equal_scipy_weighted_least_squares():
     ref = least_squares(lambda q: np.sqrt(w) * (np.linalg.norm(np.r_[q, 0.0] - a, axis=1) - r),
                         p[:2] + 0.5, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
     np.testing.assert_allclose(fx.position_m[0], ref, atol=1e-6)
+
+
+def test_blocks_give_the_same_fixes(monkeypatch):
+    import rtls_eval.multilateration as m
+
+    rng = np.random.default_rng(9)
+    a = np.array([[0.0, 0.0], [20.0, 0.0], [20.0, 20.0], [0.0, 20.0]])
+    p = rng.uniform(2, 18, (500, 2))
+    r = np.linalg.norm(p[:, None, :] - a[None], axis=2) + rng.normal(0, 0.05, (500, 4))
+    r[::7, 1] = np.nan
+    whole = multilaterate(r, a)
+    monkeypatch.setattr(m, "BLOCK_FIXES", 64)
+    parts = multilaterate(r, a)
+    np.testing.assert_array_equal(whole.position_m, parts.position_m)
+    np.testing.assert_array_equal(whole.gdop, parts.gdop)
+    assert (whole.reason == parts.reason).all()
