@@ -127,3 +127,45 @@ def test_a_system_in_another_frame_is_registered(tmp_path, kind, scale, axes):
     if kind == "se2" and axes == "xy":  # without registration the errors are metres
         m.write_text(m.read_text().replace('align = "se2"', 'align = "none"'))
         assert rtls_eval.evaluate(m, models=False)["walk"].stats.mean > 1.0
+
+
+def test_a_delta_registers_one_system_to_the_other(tmp_path):
+    """A camera reporting in its own frame (rotated 40°, shifted) against UWB in the site
+    frame: with align on the delta, the CV-UWB difference is the systems' disagreement,
+    not the frame."""
+    ang = math.radians(40.0)
+    c, s = math.cos(ang), math.sin(ang)
+
+    def cam_frame(p):
+        q = p - [2.0, 3.0]
+        return np.c_[c * q[:, 0] + s * q[:, 1], -s * q[:, 0] + c * q[:, 1]]
+
+    m = campaign(tmp_path, noise=0.02)
+    cam = pd.read_csv(tmp_path / "uwb.csv")
+    rng = np.random.default_rng(2)
+    xy = cam_frame(path(cam["t"].to_numpy()) + rng.normal(0, 0.02, (len(cam), 2)))
+    pd.DataFrame({"t": cam["t"], "x": xy[:, 0], "y": xy[:, 1]}).to_csv(
+        tmp_path / "cv.csv", index=False)
+    m.write_text(m.read_text() + '''
+[sources.cv]
+system = "cv"
+format = "csv"
+path = "cv.csv"
+columns = { t_s = "t", x_m = "x", y_m = "y" }
+
+[[mobile]]
+name = "camera"
+source = "cv"
+reference = { path = "ref.csv", columns = { t_s = "t", x_m = "x", y_m = "y" } }
+
+[[delta]]
+name = "cv-uwb"
+a = "camera"
+b = "walk"
+align = "se2"
+''')
+    res = rtls_eval.evaluate(m, models=False)
+    f = res.registration["frames"]["cv-uwb"]
+    assert f["rotation_deg"] == pytest.approx(40.0, abs=0.01)
+    assert f["translation_m"] == pytest.approx([2.0, 3.0], abs=0.005)
+    assert res["cv-uwb"].stats.mean < 0.06 and res["camera"].stats.mean > 1.0

@@ -39,7 +39,7 @@ _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calib
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match", "align", "axes"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match", "align", "axes"}
-_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m"}
+_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m", "align"}
 _DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
 #: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
 DEFAULT_GATE_M = 0.5
@@ -183,6 +183,7 @@ class DeltaSpec:
     a_id: str | None = None
     b_id: str | None = None
     min_error_m: float | None = None
+    align: str = "none"
 
 
 @dataclass(frozen=True)
@@ -545,6 +546,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             a_id=None if t.get("a_id") is None else str(t["a_id"]),
             b_id=None if t.get("b_id") is None else str(t["b_id"]),
             min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
+            align=c.choice(t.get("align", "none"), ALIGN_KINDS, f"{key}.align"),
         ))
 
     detection: list[DetectionSpec] = []

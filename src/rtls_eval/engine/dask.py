@@ -192,10 +192,11 @@ def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int) -> E
     return replace(s, series=(t, e) if e.size <= limit else None, series_limit=limit)
 
 
-def _position_sums_part(df: pd.DataFrame, task: _Task, want: str | None, delta: str,
+def _position_sums_part(df: pd.DataFrame, task: _Task, want: str | None, delta: DeltaPlan,
                         side: str) -> dict[str, np.ndarray]:
     aligned, _ = _align_part(df, task)  # exclusions belong to the configuration
-    return point_position_sums(pick_id(aligned, want, delta, side))
+    one = pick_id(aligned, want, delta.name, side)
+    return point_position_sums(delta.a_side(one) if side == "a" else one)
 
 
 def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], ta: _Task, tb: _Task,
@@ -212,7 +213,7 @@ def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], ta: _Task, tb
     a_raw = pd.concat([pq.read_table(p, filters=flt).to_pandas() for p in a_parts],
                       ignore_index=True).sort_values("t_s", kind="stable")
     a, _ = _align_part(a_raw, ta)
-    a = pick_id(a, de.a_id, de.name, "a")
+    a = de.a_side(pick_id(a, de.a_id, de.name, "a"))
     b = pick_id(b, de.b_id, de.name, "b")
     t = b["t_s"].to_numpy()
     if len(a):
@@ -356,7 +357,7 @@ class DaskEngine:
                 if de.scenario == "static":
                     for side, t, want in (("a", ta, de.a_id), ("b", tb, de.b_id)):
                         graphs[f"{de.name}\0{side}"] = _tree(
-                            [delayed(_position_sums_part)(p, t, want, de.name, side)
+                            [delayed(_position_sums_part)(p, t, want, de, side)
                              for p in partitions(t.cfg.source)], merge_position_sums)
                 else:
                     a_tot = summaries[de.a].total

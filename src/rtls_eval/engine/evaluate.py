@@ -13,9 +13,10 @@ import warnings
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 import pandas as pd
 
-from rtls_eval.align import filter_ids
+from rtls_eval.align import OK, filter_ids, resample_positions
 from rtls_eval.campaign import Campaign, load_campaign
 from rtls_eval.engine.fit import (
     BootstrapMethod,
@@ -29,14 +30,17 @@ from rtls_eval.engine.fit import bootstrap_method as parse_bootstrap_method
 from rtls_eval.engine.memory import MemoryEngine, Reduction, read_source
 from rtls_eval.engine.plan import (
     ConfigurationPlan,
+    DeltaPlan,
     Plan,
     align_configuration,
     check_one_target,
     make_plan,
+    pick_id,
     select_samples,
 )
-from rtls_eval.engine.registration import estimate_frame, estimate_offset
+from rtls_eval.engine.registration import FrameTransform, estimate_frame, estimate_offset
 from rtls_eval.exceptions import InputError, InputWarning, quote
+from rtls_eval.metrics import point_position_sums
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
 from rtls_eval.schema import Progress, no_progress
 
@@ -252,12 +256,48 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
             cfg = dataclasses.replace(cfg, frame=tr)
         configs.append(cfg)
     plan = dataclasses.replace(plan, configurations=tuple(configs))
+    deltas = []
+    for de in plan.deltas:
+        if de.align != "none":
+            progress(f"registering the frame of {de.a} to {de.b}")
+            tr = _delta_frame(plan, de)
+            frames[de.name] = tr.to_dict()
+            de = dataclasses.replace(de, frame=tr)
+        deltas.append(de)
+    plan = dataclasses.replace(plan, deltas=tuple(deltas))
     out: dict[str, Any] = {}
     if offsets:
         out["offsets"] = offsets
     if frames:
         out["frames"] = frames
     return plan, out
+
+
+def _delta_frame(plan: Plan, de: DeltaPlan) -> FrameTransform:
+    """The transform of a delta's ``a`` into ``b``'s frame: from a resampled at b's times
+    (mobile) or from the per-point mean positions (static)."""
+    sides = []
+    for name, want, side in ((de.a, de.a_id, "a"), (de.b, de.b_id, "b")):
+        cfg = next(c for c in plan.configurations if c.name == name)
+        df, _ = read_source(plan.campaign, cfg.source, plan=plan)
+        aligned, _ = align_configuration(df, cfg, plan.sources[cfg.source])
+        sides.append(pick_id(aligned, want, de.name, side))
+    a, b = sides
+    if de.scenario == "static":  # the per-point mean positions ([n, t, x, y] sums)
+        sa, sb = point_position_sums(a), point_position_sums(b)
+        common = [p for p in sb if p in sa]
+        ma = np.array([sa[p][2:4] / sa[p][0] for p in common]).reshape(-1, 2)
+        mb = np.array([sb[p][2:4] / sb[p][0] for p in common]).reshape(-1, 2)
+        pairs = pd.DataFrame({"x_m": ma[:, 0], "y_m": ma[:, 1], "x_gt_m": mb[:, 0],
+                              "y_gt_m": mb[:, 1]})
+    else:
+        t = b["t_s"].to_numpy()
+        xy, code = resample_positions(a, t, de.max_gap_s)
+        ok = code == OK
+        pairs = pd.DataFrame({"x_m": xy[ok, 0], "y_m": xy[ok, 1],
+                              "x_gt_m": b["x_m"].to_numpy()[ok],
+                              "y_gt_m": b["y_m"].to_numpy()[ok]})
+    return estimate_frame(pairs, de.align)
 
 
 def _unswapped(aligned: pd.DataFrame, cfg: ConfigurationPlan) -> pd.DataFrame:

@@ -298,7 +298,7 @@ class MemoryEngine:
     @staticmethod
     def _delta(de: DeltaPlan, errors: dict[str, Any]
                ) -> tuple[pd.DataFrame, dict[str, int]]:
-        a = pick_id(errors[de.a].frame, de.a_id, de.name, "a")
+        a = de.a_side(pick_id(errors[de.a].frame, de.a_id, de.name, "a"))
         b = pick_id(errors[de.b].frame, de.b_id, de.name, "b")
         if de.scenario == "static":
             return static_delta_from_sums(point_position_sums(a), point_position_sums(b))

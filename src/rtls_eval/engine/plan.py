@@ -155,6 +155,16 @@ class DeltaPlan:
     a_id: str | None = None
     b_id: str | None = None
     min_error_m: float | None = None
+    align: str = "none"
+    frame: FrameTransform | None = None
+
+    def a_side(self, a: pd.DataFrame) -> pd.DataFrame:
+        """The samples of a in b's frame (``align`` on the delta; unchanged without)."""
+        if self.frame is None or a.empty:
+            return a
+        x, y = self.frame.apply(a["x_m"].to_numpy(dtype="float64"),
+                                a["y_m"].to_numpy(dtype="float64"))
+        return a.assign(x_m=x, y_m=y)
 
 
 @dataclass(frozen=True)
@@ -326,7 +336,7 @@ def make_plan(camp: Campaign) -> Plan:
                              field=f"{de.name}.b")
         deltas.append(DeltaPlan(name=de.name, label=de.label, a=de.a, b=de.b, scenario=ka,
                                 max_gap_s=de.max_gap_s, a_id=de.a_id, b_id=de.b_id,
-                                min_error_m=de.min_error_m))
+                                min_error_m=de.min_error_m, align=de.align))
     return Plan(campaign=camp, points=points, extent_m=site_extent(camp, points),
                 sources=sources, configurations=tuple(cfgs), deltas=tuple(deltas))
 
