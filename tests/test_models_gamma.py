@@ -153,3 +153,28 @@ def test_min_error_floor_is_explicit_and_counted():
     assert f.shape == pytest.approx(ref[0], rel=1e-9)
     with pytest.raises(FitError, match="min_error must be positive"):
         fit_gamma(x, min_error=0.0)
+
+
+def test_anderson_darling_is_finite_with_gross_outliers_and_equals_scipy_logcdf_logsf():
+    """Errors of 1.7-3.9 m beside a 10 cm bulk make F round to 1: A^2 from log sf stays
+    finite, equal to the statistic built from scipy.stats.gamma.logcdf / logsf."""
+    from scipy import stats
+
+    from rtls_eval.models.gamma import gamma_log_cdf_sf
+
+    rng = np.random.default_rng(0)
+    x = np.sort(np.r_[rng.gamma(2.4, 0.044, 14000), [1.7, 2.5, 3.9]])
+    f = fit_gamma(x)
+    n, i = x.size, np.arange(1, x.size + 1)
+    lc = stats.gamma.logcdf(x, f.shape, scale=f.scale)
+    ls = stats.gamma.logsf(x, f.shape, scale=f.scale)
+    assert np.isfinite(f.ad)
+    assert f.ad == pytest.approx(-n - np.sum((2 * i - 1) * (lc + ls[::-1])) / n, rel=1e-9)
+    # beyond the underflow of the upper incomplete gamma function (z > ~745): the
+    # asymptotic series, continuous with the exact value where both exist
+    z = np.array([700.0, 2000.0])
+    _, hi = gamma_log_cdf_sf(2.4, 1.0, z, np.ones(2))
+    assert hi[0] == pytest.approx(stats.gamma.logsf(700.0, 2.4), rel=1e-8)
+    assert np.isfinite(hi[1]) and hi[1] < hi[0]
+    d = f.to_dict()
+    assert d["ad"] is not None and "missing" not in d

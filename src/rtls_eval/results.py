@@ -263,6 +263,9 @@ class ConfigurationResult:
             g["se_scale_m"] = g.pop("se_scale")
             g["mean_m"] = g.pop("mean")
             g["var_m2"] = g.pop("var")
+            if "missing" in g:  # the same names as the fields
+                ren = {"scale": "scale_m", "se_scale": "se_scale_m", "mean": "mean_m"}
+                g["missing"] = {ren.get(k, k): v for k, v in g["missing"].items()}
             if self.ci is not None:
                 g["ci"] = self.ci.to_dict()
             d["gamma"] = g

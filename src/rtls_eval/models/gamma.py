@@ -308,14 +308,39 @@ class GammaFit:
         return rng.gamma(self.shape, self.scale, size=n)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (non-finite values as None)."""
+        """JSON-ready dict (non-finite values as None, and ``missing`` says why each None
+        is one)."""
         d = asdict(self)
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in d.items()}
+        out = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+               for k, v in d.items()}
+        why = {k: missing_reason(k, d[k], self.n) for k, v in out.items()
+               if v is None and k in MISSING_REASONS}
+        if why:
+            out["missing"] = why
+        return out
 
     def to_series(self) -> pd.Series:
         """The fields as a pandas Series."""
         return pd.Series(asdict(self))
+
+
+#: Why a statistic of a fit is not a number, by field.
+MISSING_REASONS: dict[str, str] = {
+    "gof_mse": "the engine kept no values (fitted from sufficient statistics)",
+    "ks": "the engine kept no values (fitted from sufficient statistics)",
+    "cvm": "the engine kept no values (fitted from sufficient statistics)",
+    "ad": "the engine kept no values (fitted from sufficient statistics)",
+    "skewness_sample": "the engine kept no values, or all values are equal",
+    "se_shape": "the observed information is singular",
+    "se_scale": "the observed information is singular",
+}
+
+
+def missing_reason(field: str, value: Any, n: int) -> str:
+    """Why ``field`` of a fit is not finite (for results.json)."""
+    if isinstance(value, float) and math.isinf(value):
+        return "infinite: the model gives a probability of 0 or 1 to an observed value"
+    return MISSING_REASONS.get(field, "not computed")
 
 
 def fit_from_stats(st: GammaSuffStats) -> GammaFit:
@@ -425,11 +450,37 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float) -> dict[str, floa
     i = np.arange(1, n + 1, dtype="float64")
     ks = float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
     cvm = float(1.0 / (12 * n) + np.sum(((2 * i - 1) / (2 * n) - f) ** 2))
+    lf, l1f = gamma_log_cdf_sf(shape, scale, xs, f)
+    ad = float(-n - np.sum((2 * i - 1) * (lf + l1f[::-1])) / n)
+    return {"gof_mse": gof, "ks": ks, "cvm": cvm, "ad": ad}
+
+
+def gamma_log_cdf_sf(shape: float, scale: float, x: np.ndarray, f: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """log F and log(1 - F) of Gamma(shape, scale) at ``x`` (``f`` = F(x)), finite where
+    F rounds to 0 or 1: the upper tail from the regularised upper incomplete gamma
+    function (not 1 - F, which is 0 beyond ~1e-16), and beyond its underflow from the
+    leading term of its asymptotic series; the lower tail from the series' first term.
+    Only the few values in the tails are recomputed (one log pass otherwise)."""
     with np.errstate(divide="ignore"):
         lf = np.log(f)
-        l1f = np.log1p(-f)[::-1]  # log1p on the contiguous array, then reversed
-    ad = float(-n - np.sum((2 * i - 1) * (lf + l1f)) / n)
-    return {"gof_mse": gof, "ks": ks, "cvm": cvm, "ad": ad}
+        l1f = np.log1p(-f)
+    z = x / scale
+    tail = np.flatnonzero(f > 0.9)
+    if tail.size:
+        sf = special.gammaincc(shape, z[tail])
+        with np.errstate(divide="ignore"):
+            l1f[tail] = np.log(sf)
+        far = tail[sf == 0]
+        if far.size:  # log Gamma(a, z) / Gamma(a) ~ (a - 1) log z - z - log Gamma(a)
+            zf = z[far]
+            l1f[far] = (shape - 1) * np.log(zf) - zf - special.gammaln(shape) + np.log1p(
+                (shape - 1) / zf)
+    low = np.flatnonzero(~np.isfinite(lf) & (z > 0))
+    if low.size:  # P(a, z) ~ z^a e^-z / Gamma(a + 1) for small z
+        zl = z[low]
+        lf[low] = shape * np.log(zl) - zl - special.gammaln(shape + 1)
+    return lf, l1f
 
 
 def ecdf_at_sorted(xs: np.ndarray) -> np.ndarray:
