@@ -176,6 +176,8 @@ class ConfigurationResult:
         pooled on purpose (``pool_ids = true``).
     detection
         The CLEAR-MOD counts of a detection configuration (kind "detection"), else None.
+    fit_error
+        Why the configuration has no model (its errors cannot be modelled), or None.
     """
 
     name: str
@@ -198,6 +200,7 @@ class ConfigurationResult:
     ids: Mapping[str, SummaryStats] = field(default_factory=dict)
     pool_ids: bool = False
     detection: DetectionCounts | None = None
+    fit_error: str | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -257,6 +260,8 @@ class ConfigurationResult:
         if self.kind != "delta":
             d["ids"] = {i: {"n": v.n, **v.stats_dict()} for i, v in self.ids.items()}
             d["pool_ids"] = self.pool_ids
+        if self.fit_error is not None:
+            d["fit_error"] = self.fit_error
         if self.gamma is not None:
             g = self.gamma.to_dict()
             g["scale_m"] = g.pop("scale")

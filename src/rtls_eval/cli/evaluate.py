@@ -8,10 +8,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from rtls_eval.cli._app import (
+    EXIT_FAILED,
     app,
     checked,
+    err_console,
     out_console,
     print_tables,
     print_warnings,
@@ -71,6 +74,8 @@ def fit(
         written = write_run(result, out, figures=figures, svg=svg)
     if json_out:
         sys.stdout.buffer.write(dumps(results_document(result)))
+        if any(c.fit_error is not None for c in result.configurations):
+            raise typer.Exit(EXIT_FAILED)
         return
     print_warnings([str(w.message) for w in caught])
     print_tables(result)
@@ -85,6 +90,14 @@ def fit(
                                     ("detection", "detection/"), ("figure", "figures/"))
                     if k in roles)
     out_console.print(f"results written to {out}/ ({what})", highlight=False)
+    failed = [c for c in result.configurations if c.fit_error is not None]
+    if failed:
+        for c in failed:
+            err_console.print(f"[red]no model[/] for {escape(c.name)}: {escape(c.fit_error or '')}",
+                              highlight=False)
+        err_console.print(f"error: {len(failed)} configuration(s) without a model: "
+                          + ", ".join(escape(c.name) for c in failed), highlight=False)
+        raise typer.Exit(EXIT_FAILED)
 
 
 @app.command()

@@ -39,7 +39,7 @@ from rtls_eval.engine.plan import (
     select_samples,
 )
 from rtls_eval.engine.registration import FrameTransform, estimate_frame, estimate_offset
-from rtls_eval.exceptions import InputError, InputWarning, quote
+from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
 from rtls_eval.metrics import point_position_sums
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
 from rtls_eval.schema import Progress, no_progress
@@ -154,8 +154,9 @@ def evaluate(
         Bad files, manifest or options.
     AlignmentError
         A configuration has no usable sample.
-    FitError
-        A configuration's errors cannot be modelled (e.g. exact zeros without min_error_m).
+
+    A configuration whose errors cannot be modelled (e.g. exact zeros without
+    ``min_error_m``) has no model and says why in ``fit_error``; the others are fitted.
     """
     meth = parse_bootstrap_method(bootstrap_method)
     lv = table5_levels(levels)
@@ -176,10 +177,10 @@ def evaluate(
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     safety = None
     if models:
-        configs = tuple(
-            fit_configuration(c, levels=lv, bootstrap=bootstrap, method=meth,
-                              compare=compare, rng=config_rng(seed, c.name), progress=say)
-            for c in configs)
+        configs = tuple(_fit_or_record(c, levels=lv, bootstrap=bootstrap, method=meth,
+                                       compare=compare, rng=config_rng(seed, c.name),
+                                       progress=say)
+                        for c in configs)
         safety = safety_from(configs, camp.safety)
     notes = [*collected, *red.notes]
     for c in configs:  # what a configuration lacks, once, in the campaign's warnings too
@@ -187,6 +188,17 @@ def evaluate(
     return CampaignResult(campaign=camp, points=plan.points, configurations=configs,
                           sources=red.sources, warnings=tuple(notes), safety=safety,
                           engine=eng.name, registration=registration)
+
+
+def _fit_or_record(c: ConfigurationResult, **kw: Any) -> ConfigurationResult:
+    """The fitted configuration, or, when its errors cannot be modelled, the configuration
+    without a model and with the reason (``fit_error``): one failed fit does not lose the
+    others, Table 3 or the files."""
+    try:
+        return fit_configuration(c, **kw)
+    except FitError as exc:
+        msg = str(exc)
+        return dataclasses.replace(c, fit_error=msg, notes=(*c.notes, f"no model: {msg}"))
 
 
 def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dict[str, Any]]:
