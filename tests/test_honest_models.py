@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 import rtls_eval
 from conftest import run_cli
@@ -64,3 +65,25 @@ def test_one_failed_fit_keeps_the_others_table3_and_the_files(tmp_path, capsys):
     assert "gamma" in by["good"] and "zero" in by["exact"]["fit_error"]
     assert (tmp_path / "o" / "tables" / "table3.csv").is_file()
     assert "exact" in (tmp_path / "o" / "tables" / "table3.csv").read_text()
+
+
+def test_percentile_levels_the_data_cannot_support_are_flagged(tmp_path):
+    """n = 600 iid errors and no interval (n_eff = n): 99.9% has 0.6 expected samples
+    beyond it, 90% has 60; the first is flagged in results.json and under Table 5."""
+    m = campaign(tmp_path)
+    m.write_text(m.read_text().replace(
+        '[[mobile]]\nname = "exact"\nsource = "exact"\n'
+        'reference = { path = "ref.csv", columns = { t_s = "t", x_m = "x", y_m = "y" } }\n',
+        ""))
+    res = rtls_eval.evaluate(m, bootstrap=0, compare=False)
+    c = res["good"]
+    assert c.n == 600 and c.n_effective == 600
+    assert c.tail_count(99.9) == pytest.approx(0.6) and not c.level_reliable(99.9)
+    assert c.tail_count(90) == pytest.approx(60.0) and c.level_reliable(90)
+    d = c.to_dict()["percentiles"]
+    assert d["99.9"]["reliable"] is False and d["90"]["reliable"] is True
+    assert run_cli(["fit", str(m), "--out", str(tmp_path / "o"), "--bootstrap", "0",
+                    "--no-compare", "--no-figures", "-q"]) == 0
+    md = (tmp_path / "o" / "tables" / "table5.md").read_text()
+    assert "† good: 99.9% not supported by the data (n_eff = 600; n_eff (1 - p) = 0.6 < 10)" \
+        in md

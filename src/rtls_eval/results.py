@@ -140,6 +140,10 @@ class ErrorData(Protocol):
         ...
 
 
+#: Fewest effective samples beyond a percentile for it to be estimated from the data.
+MIN_TAIL_COUNT = 10.0
+
+
 @dataclass(frozen=True)
 class ConfigurationResult:
     """Evaluation of one configuration (a column of the paper's Table 3).
@@ -240,6 +244,25 @@ class ConfigurationResult:
         return {lv: (self.experimental_percentile(lv), float(self.gamma.ppf(lv / 100.0)))
                 for lv in self.levels}
 
+    @property
+    def n_effective(self) -> float:
+        """Effective sample size: the interval's ``n_eff`` (autocorrelation and blocks
+        counted) when there is one, else n."""
+        if self.ci is not None and math.isfinite(self.ci.n_eff) and self.ci.n_eff > 0:
+            return float(min(self.ci.n_eff, self.n))
+        return float(self.n)
+
+    def tail_count(self, level: float) -> float:
+        """Expected effective samples beyond a percentile level [%]:
+        ``n_eff * min(p, 1 - p)``."""
+        p = level / 100.0
+        return self.n_effective * min(p, 1.0 - p)
+
+    def level_reliable(self, level: float) -> bool:
+        """Whether the data can support a percentile level: at least
+        :data:`MIN_TAIL_COUNT` effective samples beyond it."""
+        return self.tail_count(level) >= MIN_TAIL_COUNT
+
     def to_dict(self) -> dict[str, Any]:
         """The configuration's entry of results.json."""
         s = self.stats
@@ -275,9 +298,12 @@ class ConfigurationResult:
                 g["ci"] = self.ci.to_dict()
             d["gamma"] = g
             d["percentiles"] = {
-                f"{lv:g}": {"experimental_m": e, "estimated_m": m, "deviation_m": m - e}
+                f"{lv:g}": {"experimental_m": e, "estimated_m": m, "deviation_m": m - e,
+                            "n_tail": self.tail_count(lv),
+                            "reliable": self.level_reliable(lv)}
                 for lv, (e, m) in self.percentile_pairs().items()
             }
+            d["n_effective"] = self.n_effective
         if self.models:
             d["model_comparison"] = {
                 "n_used": self.models_n,

@@ -24,7 +24,15 @@ from typer.core import TyperGroup
 
 from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
-from rtls_eval.output.tables import fmt_cell, table3, table4, table5, table6
+from rtls_eval.output.tables import (
+    fmt_cell,
+    table3,
+    table4,
+    table5,
+    table5_notes,
+    table6,
+    table6_notes,
+)
 from rtls_eval.output.writers import dumps
 from rtls_eval.results import CampaignResult
 
@@ -158,10 +166,14 @@ def print_tables(result: CampaignResult) -> None:
         t5 = table5(result)
         t5.index = [f"{a} {b}" for a, b in t5.index]
         out_console.print(rich_table(t5, "Table 5 — experimental vs model percentiles [cm]"))
+        for n in table5_notes(result):
+            out_console.print(f"  † {escape(n)}", highlight=False)
         t6 = table6(result)
         if t6 is not None:
             out_console.print(rich_table(t6, "Table 6 — safety margins [m]", default=2,
                                          short=False))
+            for n in table6_notes(result):
+                out_console.print(f"  † {escape(n)}", highlight=False)
     dets = [c for c in result.configurations if c.detection is not None]
     if dets:
         t = Table(title="Detection (CLEAR-MOD): matched to people per frame",

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from rtls_eval.results import CampaignResult, ConfigurationResult
+from rtls_eval.results import MIN_TAIL_COUNT, CampaignResult, ConfigurationResult
 
 #: Table heading of each configuration kind.
 SCENARIOS: dict[str, str] = {
@@ -186,6 +186,37 @@ def table5(result: CampaignResult) -> pd.DataFrame:
             data.append([f(e, m) * 100 for e, m in pairs])
     return pd.DataFrame(data, index=pd.MultiIndex.from_tuples(idx, names=["level", ""]),
                         columns=columns_of(cfgs))
+
+
+def table5_notes(result: CampaignResult) -> list[str]:
+    """The Table 5 cells the data cannot support: a percentile level with fewer than
+    ``MIN_TAIL_COUNT`` effective samples beyond it (n_eff (1 - p)); their experimental value
+    is an extrapolation of a handful of samples, and the model's is untested there."""
+    out = []
+    for c in _fitted(result):
+        weak = [lv for lv in c.levels if not c.level_reliable(lv)]
+        if weak:
+            out.append(f"{c.label}: {', '.join(f'{lv:g}%' for lv in weak)} not supported by "
+                       f"the data (n_eff = {c.n_effective:.0f}; n_eff (1 - p) = "
+                       + ", ".join(f"{c.tail_count(lv):.2g}" for lv in weak)
+                       + f" < {MIN_TAIL_COUNT:g})")
+    return out
+
+
+def table6_notes(result: CampaignResult) -> list[str]:
+    """Table 6 rows whose source percentile the data cannot support (see
+    :func:`table5_notes`)."""
+    s = result.safety
+    if s is None:
+        return []
+    out = []
+    names = {c.name: c for c in result.configurations}
+    for role, name in sorted(s.sources.items()):
+        c = names.get(name)
+        if c is not None and c.gamma is not None and not c.level_reliable(99.9):
+            out.append(f"{role} ({c.label}): its 99.9% rests on n_eff (1 - p) = "
+                       f"{c.tail_count(99.9):.2g} < {MIN_TAIL_COUNT:g} effective samples")
+    return out
 
 
 def table6(result: CampaignResult) -> pd.DataFrame | None:

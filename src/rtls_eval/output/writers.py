@@ -30,7 +30,9 @@ from rtls_eval.output.tables import (
     table3,
     table4,
     table5,
+    table5_notes,
     table6,
+    table6_notes,
     to_csv,
     to_markdown_any,
 )
@@ -143,10 +145,13 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
         t6 = table6(result)
         if t6 is not None:
             tables.append(("table6", t6, 2, "Table 6"))
+    notes = {"table5": table5_notes(result), "table6": table6_notes(result)}
     for key, df, dec, title in tables:
         (out / "tables" / f"{key}.csv").write_text(to_csv(flat_index(df), decimals=6))
-        (out / "tables" / f"{key}.md").write_text(
-            to_markdown_any(df, decimals=dec, title=f"{title} — {name}"))
+        md = to_markdown_any(df, decimals=dec, title=f"{title} — {name}")
+        if notes.get(key):
+            md += "\n" + "".join(f"- † {n}\n" for n in notes[key])
+        (out / "tables" / f"{key}.md").write_text(md)
         written[key] = out / "tables" / f"{key}.csv"
     for cfg in result.configurations:
         if cfg.models:
