@@ -163,3 +163,25 @@ def test_time_series_edge_cases_are_named():
         bootstrap_gamma(x[:8])
     with pytest.raises(FitError, match="no spread"):
         bootstrap_gamma(np.full(100, 0.3))
+
+
+def test_tau_int_is_robust_to_a_handful_of_outliers():
+    """An AR(1) series with tau ~ 39 samples: ten gross errors (0.07 %) collapse the raw
+    autocorrelation time, not the normal-scores one."""
+    from rtls_eval.models.bootstrap import integrated_autocorrelation_time
+
+    rng = np.random.default_rng(4)
+    n, phi = 15_000, 0.95
+    z = np.empty(n)
+    z[0] = rng.normal()
+    e = rng.normal(0, np.sqrt(1 - phi**2), n)
+    for i in range(1, n):
+        z[i] = phi * z[i - 1] + e[i]
+    x = np.exp(0.3 * z) * 0.1  # positive errors with a copula latent of tau (1+phi)/(1-phi)
+    clean_raw = integrated_autocorrelation_time(x, scores=False)
+    clean = integrated_autocorrelation_time(x)
+    y = x.copy()
+    y[rng.choice(n, 10, replace=False)] = rng.uniform(1.5, 3.9, 10)
+    assert clean == pytest.approx((1 + phi) / (1 - phi), rel=0.25)
+    assert integrated_autocorrelation_time(y) == pytest.approx(clean, rel=0.05)
+    assert integrated_autocorrelation_time(y, scores=False) < 0.5 * clean_raw

@@ -126,17 +126,32 @@ def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
     return sp_fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
 
 
+def normal_scores(x: np.ndarray) -> np.ndarray:
+    """``Phi^-1(rank / (n + 1))`` of each value (ties: their mean rank): the series' Gaussian
+    copula scores, bounded whatever the outliers."""
+    r = sp_stats.rankdata(x)
+    return np.asarray(special.ndtri(r / (x.size + 1.0)))
+
+
 def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
-                                    max_segment: int = 2**18) -> float:
+                                    max_segment: int = 2**18, *,
+                                    scores: bool = True) -> float:
     """Integrated autocorrelation time with Sokal's automatic window [samples].
 
     ``tau = 1 + 2 sum_{k=1}^{M} rho_k`` with the smallest window ``M >= c tau(M)``;
     computed with an FFT. Series longer than ``2 * max_segment`` are cut into consecutive
     segments whose autocovariances are averaged (lags up to ``max_segment``).
+
+    With ``scores`` (the default) the autocorrelation is that of the values' normal scores
+    (:func:`normal_scores`, a rank transform): a handful of gross errors, whose squares
+    dominate the raw autocovariance, cannot collapse tau (and with it n_eff and the
+    interval method); for a Gaussian copula series it is the latent's tau.
     """
     n = x.size
     if n < 4:
         return 1.0
+    if scores:
+        x = normal_scores(x)
     d = x - x.mean()
     # Long series: average the autocovariance of consecutive segments (lags < segment).
     seg = n if n <= 2 * max_segment else max_segment
