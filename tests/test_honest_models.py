@@ -87,3 +87,85 @@ def test_percentile_levels_the_data_cannot_support_are_flagged(tmp_path):
     md = (tmp_path / "o" / "tables" / "table5.md").read_text()
     assert "† good: 99.9% not supported by the data (n_eff = 600; n_eff (1 - p) = 0.6 < 10)" \
         in md
+
+
+def lattice_errors(n=20000, seed=1, alpha=2.8, beta=0.044, step=0.025):
+    """2D errors of a system on a 2.5 cm grid: Gamma magnitudes, uniform directions, both
+    coordinates quantised (x - x_gt on a lattice: many floats for one true distance)."""
+    rng = np.random.default_rng(seed)
+    r, th = rng.gamma(alpha, beta, n), rng.uniform(0, 2 * np.pi, n)
+    gx = rng.uniform(0, 20, n)
+    gy = rng.uniform(0, 20, n)
+    x = np.round((gx + r * np.cos(th)) / step) * step
+    y = np.round((gy + r * np.sin(th)) / step) * step
+    qx, qy = np.round(gx / step) * step, np.round(gy / step) * step
+    return np.hypot(x - qx, y - qy)
+
+
+def test_left_censored_mle_equals_scipy_and_recovers_the_generating_model():
+    from scipy import stats
+
+    from rtls_eval.models.gamma import fit_gamma, fit_gamma_censored
+
+    e = lattice_errors()
+    c = 0.0125
+    fit = fit_gamma_censored(e, c, resolution=0.025)
+    low = e < c
+    ref = stats.gamma.fit(stats.CensoredData(uncensored=e[~low], left=np.full(low.sum(), c)),
+                          floc=0)
+    assert fit.n_censored == int(low.sum()) > 0
+    # the same maximum (a flat one: scipy's optimiser stops 1e-6 below ours)
+    assert fit.shape == pytest.approx(ref[0], rel=1e-4)
+    assert fit.scale == pytest.approx(ref[2], rel=1e-4)
+    obs = e[~low]
+
+    def loglik(a, b):
+        return float(stats.gamma.logpdf(obs, a, scale=b).sum()
+                     + low.sum() * stats.gamma.logcdf(c, a, scale=b))
+
+    assert fit.loglik == pytest.approx(loglik(fit.shape, fit.scale), rel=1e-12)
+    assert fit.loglik >= loglik(ref[0], ref[2]) - 1e-9
+    # the generating model within 3 standard errors; the floors are biased beyond that
+    assert abs(fit.shape - 2.8) < 3 * fit.se_shape and abs(fit.scale - 0.044) < 3 * fit.se_scale
+    for floor in (0.001, 0.025):
+        f = fit_gamma(e, min_error=floor)
+        assert abs(f.shape - 2.8) > 3 * fit.se_shape
+
+
+def test_quantised_gof_does_not_depend_on_float_noise():
+    """The GOF of lattice errors equals the GOF of the same values with the float noise
+    removed (exact ties), once ties are grouped within the declared resolution."""
+    from rtls_eval.models.gamma import fit_gamma, gof_statistics
+
+    e = np.sort(lattice_errors(n=5000, seed=2))
+    e = e[e > 0]
+    clean = np.sort(np.round(e, 9))  # the true distances, exactly tied
+    assert np.unique(e).size > np.unique(clean).size  # float noise splits the ties
+    f = fit_gamma(clean)
+    with_res = gof_statistics(e, f.shape, f.scale, resolution=0.025)
+    exact = gof_statistics(clean, f.shape, f.scale)
+    assert with_res["gof_mse"] == pytest.approx(exact["gof_mse"], rel=1e-6)
+    assert with_res["ks"] == pytest.approx(exact["ks"], rel=1e-6)
+
+
+def test_zeros_censor_in_a_campaign(tmp_path):
+    m = campaign(tmp_path)
+    t = np.arange(0.0, 60.0, 0.1)
+    e = lattice_errors(n=t.size, seed=5)
+    pd.DataFrame({"t": t, "x": t + e, "y": 0.0}).to_csv(tmp_path / "exact.csv", index=False)
+    m.write_text(m.read_text().replace('name = "exact"\nsource = "exact"\n',
+                                       'name = "exact"\nsource = "exact"\nresolution_m = 0.025\n'
+                                       'zeros = "censor"\n'))
+    res = rtls_eval.evaluate(m, bootstrap=0, compare=False)
+    g = res["exact"].gamma
+    assert g is not None and g.censored_below == pytest.approx(0.0125)
+    assert g.n_censored == int((e < 0.0125).sum()) > 0
+    d = res["exact"].to_dict()["gamma"]
+    assert d["censored_below"] == pytest.approx(0.0125) and d["resolution"] == 0.025
+    m.write_text(m.read_text().replace('zeros = "censor"\n', 'zeros = "censor"\n'
+                                       'min_error_m = 0.01\n'))
+    from rtls_eval.campaign import load_campaign
+    from rtls_eval.exceptions import InputError
+
+    with pytest.raises(InputError, match="choose one: min_error_m"):
+        load_campaign(m)

@@ -36,10 +36,12 @@ _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 "fusion_gate_m", "offset_bracket_s", "offset_measure",
                 *COMMON_OPTIONS} - {"source_name"}
-_CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids"}
+_CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids",
+                  "resolution_m", "zeros"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match", "align", "axes"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match", "align", "axes"}
-_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m", "align"}
+_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m", "align",
+               "resolution_m", "zeros"}
 _DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
 #: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
 DEFAULT_GATE_M = 0.5
@@ -201,6 +203,25 @@ class DetectionSpec:
 
 
 @dataclass(frozen=True)
+class FitOptions:
+    """How a configuration's errors are modelled beyond the defaults.
+
+    Attributes
+    ----------
+    resolution_m
+        Declared quantisation of the errors [m]: values within a thousandth of it are one
+        value in the GOF statistics; with ``zeros = "censor"`` the censoring threshold is
+        half of it.
+    zeros
+        "floor" (the default: ``min_error_m`` raises small values to a floor, as the paper)
+        or "censor" (values below ``resolution_m / 2`` enter a left-censored likelihood).
+    """
+
+    resolution_m: float | None = None
+    zeros: str = "floor"
+
+
+@dataclass(frozen=True)
 class Campaign:
     """A parsed campaign manifest."""
 
@@ -218,6 +239,7 @@ class Campaign:
     cameras: CamerasSpec | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
     detection: tuple[DetectionSpec, ...] = ()
+    fit_options: Mapping[str, FitOptions] = field(default_factory=dict)
 
     @property
     def configuration_names(self) -> tuple[str, ...]:
@@ -344,6 +366,18 @@ class _Ctx:
             raise self.err(f"expected one of {', '.join(map(repr, allowed))}, got {quote(v)}",
                            key)
         return str(v)
+
+    def fit_options(self, t: Mapping[str, Any], key: str) -> FitOptions:
+        res = t.get("resolution_m")
+        res_m = None if res is None else self.positive(res, f"{key}.resolution_m")
+        zeros = self.choice(t.get("zeros", "floor"), ("floor", "censor"), f"{key}.zeros")
+        if zeros == "censor" and res_m is None:
+            raise self.err("zeros = \"censor\" needs resolution_m (values below half of it "
+                           "are censored)", f"{key}.zeros")
+        if zeros == "censor" and t.get("min_error_m") is not None:
+            raise self.err("choose one: min_error_m (a floor) or zeros = \"censor\"",
+                           f"{key}.zeros")
+        return FitOptions(resolution_m=res_m, zeros=zeros)
 
     def positive(self, v: Any, key: str) -> float:
         g = self.num(v, key)
@@ -484,11 +518,13 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             raise c.err(f"expected [[{kind}]] tables", kind)
         return v
 
+    fit_options: dict[str, FitOptions] = {}
     static: list[StaticSpec] = []
     for i, t in enumerate(items("static")):
         key = f"static[{i}]"
         c.keys(t, _STATIC_KEYS, key)
         nm = c.str_(c.need(t, "name", key), f"{key}.name")
+        fit_options[nm] = c.fit_options(t, key)
         static.append(StaticSpec(
             name=nm, label=str(t.get("label", nm)), source=src(c.need(t, "source", key),
                                                                   f"{key}.source"),
@@ -513,6 +549,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         if (route is None) == (ref is None):
             raise c.err("a mobile configuration needs exactly one of 'route' or 'reference'",
                         key)
+        fit_options[nm] = c.fit_options(t, key)
         mobile.append(MobileSpec(
             name=nm, label=str(t.get("label", nm)),
             source=src(c.need(t, "source", key), f"{key}.source"),
@@ -540,6 +577,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
                 raise c.err(f"unknown configuration {quote(v)}; static/mobile configurations: "
                             f"{', '.join(names_so_far)}", f"{key}.{side}")
             ab.append(v)
+        fit_options[nm] = c.fit_options(t, key)
         delta.append(DeltaSpec(
             name=nm, label=str(t.get("label", nm)), a=ab[0], b=ab[1],
             max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
@@ -562,6 +600,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         if not gate > 0:
             raise c.err(f"gate_m must be a positive length [m], got {quote(gate)}",
                         f"{key}.gate_m")
+        fit_options[nm] = c.fit_options(t, key)
         detection.append(DetectionSpec(
             name=nm, label=str(t.get("label", nm)),
             source=src(c.need(t, "source", key), f"{key}.source"), truth=truth,
@@ -594,6 +633,7 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
         site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
         safety=safety, cameras=_cameras(c, doc.get("cameras")), raw=doc,
         detection=tuple(detection),
+        fit_options={k: v for k, v in fit_options.items() if v != FitOptions()},
     )
 
 
@@ -726,6 +766,8 @@ def manifest_schema() -> dict[str, Any]:
     common = {"name": {"type": "string", "minLength": 1}, "label": {"type": "string"},
               "source": {"type": "string"}, "window": window,
               "min_error_m": {"type": "number", "exclusiveMinimum": 0},
+              "resolution_m": {"type": "number", "exclusiveMinimum": 0},
+              "zeros": {"enum": ["floor", "censor"]},
               "max_gap_s": {"type": "number", "exclusiveMinimum": 0},
               "ids": {"type": ["array", "string", "integer"],
                       "items": {"type": ["string", "integer"]}},

@@ -113,9 +113,10 @@ class ErrorData(Protocol):
         positive)."""
         ...
 
-    def gof(self, shape: float, scale: float) -> dict[str, float]:
+    def gof(self, shape: float, scale: float, *, resolution: float | None = None
+            ) -> dict[str, float]:
         """``gof_mse``, ``ks``, ``cvm``, ``ad`` of the floored values against
-        Gamma(shape, scale [m])."""
+        Gamma(shape, scale [m]) (values within a thousandth of ``resolution`` [m] tie)."""
         ...
 
     def skewness(self) -> float:

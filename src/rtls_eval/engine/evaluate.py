@@ -179,7 +179,7 @@ def evaluate(
     if models:
         configs = tuple(_fit_or_record(c, levels=lv, bootstrap=bootstrap, method=meth,
                                        compare=compare, rng=config_rng(seed, c.name),
-                                       progress=say)
+                                       progress=say, options=camp.fit_options.get(c.name))
                         for c in configs)
         safety = safety_from(configs, camp.safety)
     notes = [*collected, *red.notes]

@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from rtls_eval.campaign import FitOptions
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError
@@ -25,7 +26,7 @@ from rtls_eval.models.bootstrap import (
     jackknife_blocks,
 )
 from rtls_eval.models.compare import ModelFit, compare_models
-from rtls_eval.models.gamma import fit_from_stats
+from rtls_eval.models.gamma import fit_from_stats, fit_gamma_censored
 from rtls_eval.results import DEFAULT_LEVELS, ConfigurationResult, ErrorData
 from rtls_eval.safety import SafetyMargins, safety_margins
 from rtls_eval.schema import Progress, no_progress
@@ -116,8 +117,13 @@ def fit_configuration(
     compare: bool = True,
     rng: np.random.Generator | None = None,
     progress: Progress = no_progress,
+    options: FitOptions | None = None,
 ) -> ConfigurationResult:
     """Add the Gamma fit, 95% intervals and model comparison to a configuration.
+
+    ``options`` (the manifest's ``resolution_m`` and ``zeros``): the declared resolution
+    groups ties in the GOF statistics; ``zeros = "censor"`` fits the left-censored MLE of
+    :func:`rtls_eval.models.gamma.fit_gamma_censored` (needs the per-sample values).
 
     Intervals: a static configuration (or static delta) uses its GT points as independent
     blocks (delete-one-point jackknife-t); a walk the calibrated time-batch jackknife-t of
@@ -133,14 +139,28 @@ def fit_configuration(
     gen = rng if rng is not None else np.random.default_rng(0)
     e = cfg.errors
     progress(f"fitting {cfg.name}")
-    try:
-        g = fit_from_stats(e.gamma_stats())
-    except FitError as exc:
-        hint = " (set min_error_m in its manifest table)" if "min_error" in str(exc) else ""
-        raise FitError(f"configuration {cfg.name!r}: {exc}{hint}") from None
-    gof = e.gof(g.shape, g.scale)
-    g = replace(g, gof_mse=gof["gof_mse"], ks=gof["ks"], cvm=gof["cvm"], ad=gof["ad"],
-                skewness_sample=e.skewness(), n_floored=e.n_floored, min_error=e.min_error_m)
+    opts = options or FitOptions()
+    if opts.zeros == "censor":
+        assert opts.resolution_m is not None
+        values = cfg.values_m
+        if values is None:
+            raise FitError(f"configuration {cfg.name!r}: zeros = \"censor\" needs the "
+                           "per-sample values, which this engine does not keep")
+        try:
+            g = fit_gamma_censored(values, opts.resolution_m / 2, resolution=opts.resolution_m)
+        except FitError as exc:
+            raise FitError(f"configuration {cfg.name!r}: {exc}") from None
+    else:
+        try:
+            g = fit_from_stats(e.gamma_stats())
+        except FitError as exc:
+            hint = (" (set min_error_m, or resolution_m with zeros = \"censor\", in its "
+                    "manifest table)" if "min_error" in str(exc) else "")
+            raise FitError(f"configuration {cfg.name!r}: {exc}{hint}") from None
+        gof = e.gof(g.shape, g.scale, resolution=opts.resolution_m)
+        g = replace(g, gof_mse=gof["gof_mse"], ks=gof["ks"], cvm=gof["cvm"], ad=gof["ad"],
+                    skewness_sample=e.skewness(), n_floored=e.n_floored,
+                    min_error=e.min_error_m, resolution=opts.resolution_m)
     notes = list(cfg.notes)
     ci = None
     if bootstrap > 0:

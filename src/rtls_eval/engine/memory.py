@@ -136,9 +136,11 @@ class SampleErrors:
         """Sufficient statistics of the floored values (FitError naming bad values)."""
         return GammaSuffStats.from_array(self._floored_sorted, name=self.name)
 
-    def gof(self, shape: float, scale: float) -> dict[str, float]:
-        """The GOF statistics of the floored values (exact ECDF)."""
-        return gof_statistics(self._floored_sorted, shape, scale)
+    def gof(self, shape: float, scale: float, *, resolution: float | None = None
+            ) -> dict[str, float]:
+        """The GOF statistics of the floored values (exact ECDF; ties within the declared
+        resolution)."""
+        return gof_statistics(self._floored_sorted, shape, scale, resolution=resolution)
 
     def skewness(self) -> float:
         """Sample skewness of the floored values."""

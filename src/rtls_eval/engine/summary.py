@@ -122,8 +122,10 @@ class SummaryErrors:
                            "Gamma model needs positive values: set min_error")
         return GammaSuffStats(m.n, m.g1, m.glog)
 
-    def gof(self, shape: float, scale: float) -> dict[str, float]:
-        """GOF statistics from the floored histogram (values at bin centres)."""
+    def gof(self, shape: float, scale: float, *, resolution: float | None = None
+            ) -> dict[str, float]:
+        """GOF statistics from the floored histogram (values at bin centres; a bin groups
+        ties, so ``resolution`` is not needed)."""
         return gof_from_histogram(self._hist_floored, shape, scale)
 
     def skewness(self) -> float:

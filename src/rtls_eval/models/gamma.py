@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import special, stats
+from scipy import optimize, special, stats
 
 from rtls_eval.exceptions import FitError
 
@@ -264,6 +264,13 @@ class GammaFit:
         The floor used, or None.
     iterations
         Newton iterations used.
+    censored_below, n_censored
+        A left-censored fit (``zeros = "censor"``): values below ``censored_below`` [unit]
+        enter the likelihood as ``F(censored_below)`` (below the resolution, their value
+        is unknown), and how many did; None and 0 otherwise.
+    resolution
+        The declared quantisation of the values [unit] (ties within a thousandth of it
+        are one value in the GOF statistics), or None.
     """
 
     shape: float
@@ -283,6 +290,9 @@ class GammaFit:
     n_floored: int = 0
     min_error: float | None = None
     iterations: int = 0
+    censored_below: float | None = None
+    n_censored: int = 0
+    resolution: float | None = None
 
     @property
     def dist(self) -> Any:
@@ -371,6 +381,78 @@ def fit_from_stats(st: GammaSuffStats) -> GammaFit:
                     cvm=nan, ad=nan, se_shape=se_a, se_scale=se_b, iterations=it)
 
 
+def fit_gamma_censored(x: Any, censored_below: float, *,
+                       resolution: float | None = None) -> GammaFit:
+    """Left-censored Gamma MLE (location 0): values below ``censored_below`` [unit] are
+    known only to lie below it (``zeros = "censor"``: a quantised output's zeros and
+    sub-resolution values), the others are observed.
+
+    The log-likelihood ``sum_obs log f(x) + n_c log F(c)`` depends on the observed values
+    through their count, sum and sum of logs only; it is maximised over (log alpha,
+    log beta) by scipy.optimize.minimize (L-BFGS-B) from the moment estimates, with
+    standard errors from the numerical Hessian. The GOF statistics compare the model with
+    all values, the censored ones at ``censored_below`` (one tie).
+
+    Raises
+    ------
+    FitError
+        Fewer than 2 observed values, no spread, a threshold that is not positive.
+    """
+    a = np.asarray(x, dtype="float64").ravel()
+    c = float(censored_below)
+    if not c > 0 or not math.isfinite(c):
+        raise FitError(f"the censoring threshold must be positive, got {censored_below!r}")
+    if a.size and (not np.all(np.isfinite(a)) or float(np.min(a)) < 0):
+        raise FitError("values must be finite and non-negative")
+    obs = a[a >= c]
+    n_c = int(a.size - obs.size)
+    if obs.size < 2 or float(np.ptp(obs)) == 0:
+        raise FitError(f"a censored fit needs at least 2 distinct values at or above "
+                       f"{c:g}; got {obs.size}")
+    s1, sl, n_o = float(obs.sum()), float(np.log(obs).sum()), int(obs.size)
+
+    def nll(p: np.ndarray) -> float:
+        al, be = math.exp(p[0]), math.exp(p[1])
+        ll = (-n_o * (float(special.gammaln(al)) + al * math.log(be)) + (al - 1) * sl
+              - s1 / be)
+        if n_c:
+            fc = float(special.gammainc(al, c / be))
+            ll += n_c * (math.log(fc) if fc > 0 else -745.0)
+        return -ll
+
+    m, v = float(a.mean()), float(a.var())
+    a0 = max(m * m / v, 0.05) if v > 0 else 1.0
+    res = optimize.minimize(nll, np.log([a0, m / a0]), method="L-BFGS-B",
+                            options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 500})
+    al, be = (float(v) for v in np.exp(res.x))
+    h = _numeric_hessian(nll, res.x)
+    try:
+        cov = np.linalg.inv(h)  # in (log a, log b): delta method to (a, b)
+        se_a, se_b = al * math.sqrt(max(cov[0, 0], 0.0)), be * math.sqrt(max(cov[1, 1], 0.0))
+    except np.linalg.LinAlgError:
+        se_a = se_b = math.nan
+    xs = np.sort(np.where(a < c, c, a))
+    g = gof_statistics(xs, al, be, resolution=resolution)
+    return GammaFit(shape=al, scale=be, n=int(a.size), loglik=-float(res.fun), mean=al * be,
+                    var=al * be * be, skewness_sample=sample_skewness(a),
+                    skewness_model=2.0 / math.sqrt(al), se_shape=se_a, se_scale=se_b,
+                    iterations=int(res.nit), censored_below=c, n_censored=n_c,
+                    resolution=resolution, gof_mse=g["gof_mse"], ks=g["ks"], cvm=g["cvm"],
+                    ad=g["ad"])
+
+
+def _numeric_hessian(f: Any, p: np.ndarray, h: float = 1e-4) -> np.ndarray:
+    """Central-difference Hessian of ``f`` at ``p``."""
+    k = p.size
+    out = np.empty((k, k))
+    for i in range(k):
+        for j in range(k):
+            e_i, e_j = np.eye(k)[i] * h, np.eye(k)[j] * h
+            out[i, j] = (f(p + e_i + e_j) - f(p + e_i - e_j) - f(p - e_i + e_j)
+                         + f(p - e_i - e_j)) / (4 * h * h)
+    return out
+
+
 def fit_gamma(x: Any, *, min_error: float | None = None, full: bool = True,
               name: str = "values") -> GammaFit:
     """Fit a Gamma model with location 0 by maximum likelihood.
@@ -434,8 +516,13 @@ def sample_skewness(x: np.ndarray) -> float:
     return float(np.mean(d * d * d)) / m2**1.5
 
 
-def gof_statistics(xs: np.ndarray, shape: float, scale: float) -> dict[str, float]:
+def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
+                   resolution: float | None = None) -> dict[str, float]:
     """GOF statistics of sorted values ``xs`` against Gamma(shape, scale).
+
+    Ties are values within :func:`tie_tolerance` of each other: with a declared
+    ``resolution``, float noise (``x - x_gt`` on a lattice gives many floats for one true
+    distance) never decides the result.
 
     Returns
     -------
@@ -445,7 +532,7 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float) -> dict[str, floa
     """
     n = xs.size
     f = gamma_cdf(shape, scale, xs)
-    ecdf = ecdf_at_sorted(xs)
+    ecdf = ecdf_at_sorted(xs, tol=tie_tolerance(xs, resolution))
     gof = float(np.mean((ecdf - f) ** 2))
     i = np.arange(1, n + 1, dtype="float64")
     ks = float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
@@ -483,14 +570,25 @@ def gamma_log_cdf_sf(shape: float, scale: float, x: np.ndarray, f: np.ndarray
     return lf, l1f
 
 
-def ecdf_at_sorted(xs: np.ndarray) -> np.ndarray:
+#: Values closer than this fraction of the declared resolution are one value.
+TIE_FRACTION = 1e-3
+
+
+def tie_tolerance(xs: np.ndarray, resolution: float | None) -> float:
+    """Largest gap between two sorted values that are one value: a thousandth of the
+    declared resolution (a quantised output's float noise), else 0 (exact ties, as the
+    paper's values)."""
+    return TIE_FRACTION * float(resolution) if resolution else 0.0
+
+
+def ecdf_at_sorted(xs: np.ndarray, *, tol: float = 0.0) -> np.ndarray:
     """Right-continuous empirical CDF at each value of the sorted array ``xs``.
 
-    ``F_n(x_(i)) = i / n``; tied values all get the ECDF value after the tie (the
-    count of values <= x divided by n). O(n).
+    ``F_n(x_(i)) = i / n``; tied values (consecutive gaps of at most ``tol``) all get the
+    ECDF value after the tie (the count of values <= x divided by n). O(n).
     """
     n = xs.size
-    new = xs[1:] != xs[:-1]
+    new = (xs[1:] - xs[:-1]) > tol if tol > 0 else xs[1:] != xs[:-1]
     if bool(new.all()):
         return np.arange(1, n + 1, dtype="float64") / n
     ends = np.append(np.flatnonzero(new), n - 1)  # last index of each run of equal values

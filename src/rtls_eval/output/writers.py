@@ -192,7 +192,10 @@ def models_document(result: CampaignResult) -> dict[str, Any]:
             g.shape, g.scale, name=c.name, n=g.n,
             provenance={"campaign": result.campaign.name, "configuration": c.name,
                         "kind": c.kind, "system": c.system,
-                        "fit": "Gamma MLE, location 0, on sufficient statistics",
+                        "fit": ("left-censored Gamma MLE, location 0 (values below "
+                                f"{g.censored_below:g} m censored: {g.n_censored})"
+                                if g.censored_below is not None else
+                                "Gamma MLE, location 0, on sufficient statistics"),
                         "gof_mse": g.gof_mse, "ks": g.ks, "loglik": g.loglik,
                         "min_error_m": g.min_error, "rtls_eval_version": __version__})
         models.append(m.to_dict())
