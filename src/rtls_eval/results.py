@@ -306,8 +306,13 @@ class ConfigurationResult:
             }
             d["n_effective"] = self.n_effective
         if self.models:
+            eff = math.isfinite(self.models[0].n_eff)
             d["model_comparison"] = {
                 "n_used": self.models_n,
+                "subsample": self.models_n < self.n,
+                "criterion": ("aic_eff: AIC with the log-likelihood scaled to n_eff / n "
+                              f"(n_eff = {self.models[0].n_eff:.0f} of {self.models_n})"
+                              if eff else "aic (iid samples assumed)"),
                 "ranking": [m.to_dict() for m in self.models],
             }
         if self.detection is not None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import logging
+import math
 import sys
 from collections.abc import Callable, Iterator, Mapping
 from datetime import UTC, datetime
@@ -174,6 +175,28 @@ def print_tables(result: CampaignResult) -> None:
                                          short=False))
             for n in table6_notes(result):
                 out_console.print(f"  † {escape(n)}", highlight=False)
+    ranked = [c for c in result.configurations if c.models]
+    if ranked:
+        t = Table(title="Model comparison: rank (Δ of the criterion; aic_eff = AIC with the "
+                        "log-likelihood scaled to n_eff)", title_justify="left")
+        t.add_column("")
+        for c in ranked:
+            t.add_column(escape(c.label), justify="left")
+        depth = max(len(c.models) for c in ranked)
+        for k in range(depth):
+            cells = []
+            for c in ranked:
+                if k >= len(c.models):
+                    cells.append("")
+                    continue
+                m = c.models[k]
+                crit = [x.aic_eff for x in c.models] if math.isfinite(m.aic_eff) else [
+                    x.aic for x in c.models]
+                cells.append(f"{m.family} ({crit[k] - min(crit):+.1f})")
+            t.add_row(f"{k + 1}", *cells)
+        t.add_row("criterion", *["aic_eff" if math.isfinite(c.models[0].aic_eff) else "aic"
+                                  for c in ranked])
+        out_console.print(t)
     dets = [c for c in result.configurations if c.detection is not None]
     if dets:
         t = Table(title="Detection (CLEAR-MOD): matched to people per frame",

@@ -173,7 +173,13 @@ def fit_configuration(
         progress(f"comparing models for {cfg.name}")
         sub = e.compare_sample(COMPARE_MAX_N)
         n_used = int(sub.size)
-        fits = tuple(compare_models(sub))
+        n_eff = None
+        if ci is not None and math.isfinite(ci.n_eff) and ci.n_eff > 0:
+            n_eff = n_used * min(ci.n_eff, cfg.n) / cfg.n  # the subsample's share
+        fits = tuple(compare_models(sub, n_eff=n_eff))
+        if n_used < cfg.n:
+            notes.append(f"model comparison of {cfg.name!r} on an even subsample of "
+                         f"{n_used:,} of {cfg.n:,} values (Table 4's Gamma uses all)")
     return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels),
                    notes=tuple(notes))
 

@@ -9,12 +9,16 @@ Families fitted by maximum likelihood (location 0 for all):
 - ``gauss+gamma`` — the literature's two-component model (a Gaussian for LOS plus a Gamma
   for NLOS, e.g. Otim et al. 2019), fitted by EM.
 
-They are ranked by AIC; the table also gives log-likelihood, BIC, the paper's GOF and the
+They are ranked by AIC, or, when the samples are autocorrelated (a walk) or clustered (GT
+points), by AIC with the log-likelihood scaled to the effective sample size (``aic_eff``):
+an iid AIC difference of hundreds on 10^4 correlated samples can be a few units of real
+evidence. The table also gives log-likelihood, BIC, the paper's GOF and the
 Kolmogorov-Smirnov statistic.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -66,12 +70,25 @@ class ModelFit(Distribution):
     ks: float
     n: int = 0
     iterations: int = 0
+    n_eff: float = math.nan
+
+    @property
+    def aic_eff(self) -> float:
+        """AIC with the log-likelihood scaled to the effective sample size,
+        ``2k - 2 loglik n_eff / n``: on autocorrelated samples the iid log-likelihood
+        counts each piece of information n / n_eff times (NaN without n_eff)."""
+        if not (self.n_eff > 0) or not self.n:
+            return math.nan
+        return 2 * self.k - 2 * self.loglik * self.n_eff / self.n
 
     def to_dict(self) -> dict[str, Any]:
         """The ranking entry of results.json."""
-        return {"family": self.family, "params": self.params, "k": self.k,
-                "loglik": self.loglik, "aic": self.aic, "bic": self.bic,
-                "gof_mse": self.gof_mse, "ks": self.ks}
+        d = {"family": self.family, "params": self.params, "k": self.k,
+             "loglik": self.loglik, "aic": self.aic, "bic": self.bic,
+             "gof_mse": self.gof_mse, "ks": self.ks}
+        if math.isfinite(self.aic_eff):
+            d["aic_eff"] = self.aic_eff
+        return d
 
 
 def _finish(fam: str, params: dict[str, float], loglik: float, xs: np.ndarray,
@@ -184,8 +201,11 @@ FITTERS: dict[str, Callable[[np.ndarray], ModelFit]] = {
 }
 
 
-def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS)) -> list[ModelFit]:
-    """Fit each family to the positive values ``x``; return the fits ranked by AIC.
+def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
+                   n_eff: float | None = None) -> list[ModelFit]:
+    """Fit each family to the positive values ``x``; return the fits ranked by AIC, or,
+    given the values' effective sample size ``n_eff`` (autocorrelated or clustered
+    samples), by :attr:`ModelFit.aic_eff`.
 
     A family that cannot be fitted is left out of the list (never silently: its failure is
     raised if it is the only one asked for).
@@ -202,6 +222,10 @@ def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS)) -> list[M
             errors.append(f"{f}: {exc}")
     if not out:
         raise FitError("no model could be fitted: " + "; ".join(errors))
+    if n_eff is not None and n_eff > 0:
+        ne = float(min(n_eff, xs.size))
+        return sorted((dataclasses.replace(m, n_eff=ne) for m in out),
+                      key=lambda m: m.aic_eff)
     return sorted(out, key=lambda m: m.aic)
 
 
@@ -212,13 +236,19 @@ def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.Dat
     suffix is then dropped from their names and the caller states the unit).
     """
     best = min(m.aic for m in fits)
+    eff = [m.aic_eff for m in fits if math.isfinite(m.aic_eff)]
+    best_eff = min(eff) if eff else math.nan
     rows = []
     for rank, m in enumerate(fits, start=1):
         p = scaled(m.family, m.params, unit_scale)
-        rows.append({"rank": rank, "family": m.family, "k": m.k, "loglik": m.loglik,
-                     "aic": m.aic, "bic": m.bic, "delta_aic": m.aic - best,
-                     "gof_mse": m.gof_mse, "ks": m.ks,
-                     "params": "; ".join(f"{k}={v:.6g}" for k, v in p.items())})
+        row = {"rank": rank, "family": m.family, "k": m.k, "loglik": m.loglik,
+               "aic": m.aic, "bic": m.bic, "delta_aic": m.aic - best}
+        if eff:
+            row.update({"n_eff": m.n_eff, "aic_eff": m.aic_eff,
+                        "delta_aic_eff": m.aic_eff - best_eff})
+        row.update({"gof_mse": m.gof_mse, "ks": m.ks,
+                    "params": "; ".join(f"{k}={v:.6g}" for k, v in p.items())})
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
