@@ -81,3 +81,23 @@ def test_em_recovers_a_los_nlos_mixture():
 def test_bad_input_is_raised():
     with pytest.raises(FitError, match="zero"):
         compare_models(np.array([0.0, 0.1, 0.2]))
+
+
+def test_ranking_with_the_effective_sample_size():
+    """With n_eff = n / 100 (a walk whose samples are 100 times redundant), the criterion is
+    2k - 2 loglik / 100: the iid AIC differences shrink a hundredfold (plus the k term)."""
+    import math
+
+    rng = np.random.default_rng(8)
+    x = rng.gamma(2.4, 0.05, 20_000)
+    iid = {m.family: m for m in compare_models(x)}
+    eff = compare_models(x, n_eff=200.0)
+    assert [m.aic_eff for m in eff] == sorted(m.aic_eff for m in eff)
+    for m in eff:
+        assert m.n_eff == 200.0
+        assert m.aic_eff == pytest.approx(2 * m.k - 2 * m.loglik / 100, rel=1e-12)
+        assert m.loglik == pytest.approx(iid[m.family].loglik, rel=1e-12)
+    w = iid["weibull"].aic - iid["gamma"].aic
+    we = {m.family: m for m in eff}
+    assert we["weibull"].aic_eff - we["gamma"].aic_eff == pytest.approx(w / 100, abs=1e-9)
+    assert all(math.isnan(m.aic_eff) for m in iid.values())
