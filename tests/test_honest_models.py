@@ -169,3 +169,71 @@ def test_zeros_censor_in_a_campaign(tmp_path):
 
     with pytest.raises(InputError, match="choose one: min_error_m"):
         load_campaign(m)
+
+
+STATIC = """
+[ground_truth]
+points = "points.csv"
+
+[sources.uwb]
+system = "uwb"
+format = "csv"
+path = "uwb.csv"
+columns = { t_s = "t", x_m = "x", y_m = "y" }
+
+[[static]]
+name = "poses"
+source = "uwb"
+windows = "windows.csv"
+"""
+
+
+def poses(tmp_path, bias_m):
+    """30 poses of 20 s at 10 Hz; pose k reports its point + a constant bias + 2.8 cm
+    noise per axis."""
+    rng = np.random.default_rng(6)
+    k = len(bias_m)
+    pts = pd.DataFrame({"point": [f"P{i}" for i in range(k)], "x_m": np.arange(k) * 2.0,
+                        "y_m": 0.0})
+    pts.to_csv(tmp_path / "points.csv", index=False)
+    rows, win = [], []
+    for i, b in enumerate(bias_m):
+        t = 100.0 + 30 * i + np.arange(0, 20, 0.1)
+        ang = rng.uniform(0, 2 * np.pi)
+        x = pts["x_m"][i] + b * np.cos(ang) + rng.normal(0, 0.028, t.size)
+        y = b * np.sin(ang) + rng.normal(0, 0.028, t.size)
+        rows.append(pd.DataFrame({"t": t, "x": x, "y": y}))
+        win.append((f"P{i}", t[0], t[-1] + 0.05))
+    pd.concat(rows).to_csv(tmp_path / "uwb.csv", index=False)
+    pd.DataFrame(win, columns=["point", "t_start_s", "t_end_s"]).to_csv(
+        tmp_path / "windows.csv", index=False)
+    (tmp_path / "campaign.toml").write_text(STATIC)
+    return tmp_path / "campaign.toml"
+
+
+def test_heterogeneous_static_pool_is_flagged_with_per_point_fits(tmp_path):
+    m = poses(tmp_path, np.linspace(0.049, 0.315, 30))
+    c = rtls_eval.evaluate(m, bootstrap=0, compare=False)["poses"]
+    h = c.heterogeneity
+    # between: the means spread uniformly over 26.6 cm, var = 0.266^2 / 12; within: the
+    # noise, var ~ 0.028^2 (a magnitude's spread when the bias dominates)
+    assert h is not None and len(h.points) == 30
+    assert h.ratio == pytest.approx((0.266 ** 2 / 12) / 0.028 ** 2, rel=0.15)
+    frame = c.errors.frame
+    means = frame.groupby("point", observed=True)["error_m"].mean()
+    between = np.average((means - frame["error_m"].mean()) ** 2,
+                         weights=frame.groupby("point", observed=True).size())
+    assert h.between_var_m2 == pytest.approx(between, rel=1e-9)
+    assert h.between_var_m2 + h.within_var_m2 == pytest.approx(frame["error_m"].var(ddof=0),
+                                                               rel=1e-9)
+    assert any("between-point bias" in n for n in c.notes)
+    g = h.points["P29"]
+    assert g.shape * g.scale == pytest.approx(means["P29"], rel=1e-9)  # the MLE's mean
+    assert "heterogeneity" in c.to_dict()
+
+
+def test_a_homogeneous_pool_is_not_flagged(tmp_path):
+    m = poses(tmp_path, np.zeros(30))
+    c = rtls_eval.evaluate(m, bootstrap=0, compare=False)["poses"]
+    assert c.heterogeneity is not None and c.heterogeneity.ratio < 0.2
+    assert not any("between-point bias" in n for n in c.notes)

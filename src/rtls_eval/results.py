@@ -141,6 +141,34 @@ class ErrorData(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class Heterogeneity:
+    """How different a static configuration's GT points are.
+
+    Attributes
+    ----------
+    between_var_m2, within_var_m2
+        n-weighted variance of the per-point mean errors, and mean of the per-point
+        variances [m^2] (they add up to the pooled variance).
+    ratio
+        between / within: above 1 the pooled model is dominated by between-point bias.
+    points
+        A Gamma fit per GT point (when the engine keeps the samples).
+    """
+
+    between_var_m2: float
+    within_var_m2: float
+    ratio: float
+    points: Mapping[str, GammaFit] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"between_var_m2": self.between_var_m2, "within_var_m2": self.within_var_m2,
+                "ratio": self.ratio if math.isfinite(self.ratio) else None,
+                "points": {p: {"shape": g.shape, "scale_m": g.scale, "n": g.n}
+                           for p, g in self.points.items()}}
+
+
 #: Fewest effective samples beyond a percentile for it to be estimated from the data.
 MIN_TAIL_COUNT = 10.0
 
@@ -183,6 +211,8 @@ class ConfigurationResult:
         The CLEAR-MOD counts of a detection configuration (kind "detection"), else None.
     fit_error
         Why the configuration has no model (its errors cannot be modelled), or None.
+    heterogeneity
+        Static configurations: between- and within-point variance and per-point fits.
     """
 
     name: str
@@ -206,6 +236,7 @@ class ConfigurationResult:
     pool_ids: bool = False
     detection: DetectionCounts | None = None
     fit_error: str | None = None
+    heterogeneity: Heterogeneity | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -315,6 +346,8 @@ class ConfigurationResult:
                               if eff else "aic (iid samples assumed)"),
                 "ranking": [m.to_dict() for m in self.models],
             }
+        if self.heterogeneity is not None:
+            d["heterogeneity"] = self.heterogeneity.to_dict()
         if self.detection is not None:
             d["detection"] = self.detection.to_dict()
         if self.notes:

@@ -26,8 +26,8 @@ from rtls_eval.models.bootstrap import (
     jackknife_blocks,
 )
 from rtls_eval.models.compare import ModelFit, compare_models
-from rtls_eval.models.gamma import fit_from_stats, fit_gamma_censored
-from rtls_eval.results import DEFAULT_LEVELS, ConfigurationResult, ErrorData
+from rtls_eval.models.gamma import GammaFit, fit_from_stats, fit_gamma, fit_gamma_censored
+from rtls_eval.results import DEFAULT_LEVELS, ConfigurationResult, ErrorData, Heterogeneity
 from rtls_eval.safety import SafetyMargins, safety_margins
 from rtls_eval.schema import Progress, no_progress
 
@@ -180,8 +180,52 @@ def fit_configuration(
         if n_used < cfg.n:
             notes.append(f"model comparison of {cfg.name!r} on an even subsample of "
                          f"{n_used:,} of {cfg.n:,} values (Table 4's Gamma uses all)")
+    het = heterogeneity(cfg) if cfg.scenario == "static" and cfg.kind != "delta" else None
+    if het is not None and het.ratio > HETEROGENEITY_RATIO:
+        notes.append(
+            f"{cfg.name!r}: the variance between its GT points' mean errors is "
+            f"{het.ratio:.1f} times the variance within them: the pooled model describes "
+            "between-point bias more than noise (see the per-point fits)")
     return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels),
-                   notes=tuple(notes))
+                   notes=tuple(notes), heterogeneity=het)
+
+
+#: Between / within variance ratio above which a static pool is flagged as heterogeneous.
+HETEROGENEITY_RATIO = 1.0
+
+
+def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
+    """Between-point and within-point variance of a static configuration's errors, and a
+    Gamma fit per GT point (from the per-sample values when the engine keeps them).
+
+    The between-point variance is the n-weighted variance of the per-point means, the
+    within-point variance the n-weighted mean of the per-point variances (their sum is the
+    pooled variance, ddof 0).
+    """
+    pts = {p: s for p, s in cfg.points.items() if s.n > 0}
+    if len(pts) < 2:
+        return None
+    n = np.array([s.n for s in pts.values()], dtype="float64")
+    mu = np.array([s.mean for s in pts.values()])
+    # per-point variances with ddof 0 (SummaryStats.std has ddof 1), so the two add up
+    var = np.array([s.std ** 2 * (s.n - 1) / s.n if s.n > 1 else 0.0 for s in pts.values()])
+    grand = float(np.sum(n * mu) / n.sum())
+    between = float(np.sum(n * (mu - grand) ** 2) / n.sum())
+    within = float(np.sum(n * var) / n.sum())
+    fits: dict[str, GammaFit] = {}
+    frame = cfg.errors.frame
+    if frame is not None and "point" in frame.columns:
+        col = "error_m"
+        for p, grp in frame.groupby("point", observed=True):
+            v = grp[col].to_numpy(dtype="float64")
+            if cfg.min_error_m:
+                v = np.maximum(v, cfg.min_error_m)
+            try:
+                fits[str(p)] = fit_gamma(v, full=False)
+            except FitError:
+                continue
+    return Heterogeneity(between_var_m2=between, within_var_m2=within,
+                         ratio=between / within if within > 0 else math.inf, points=fits)
 
 
 def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,
