@@ -237,3 +237,29 @@ def test_a_homogeneous_pool_is_not_flagged(tmp_path):
     c = rtls_eval.evaluate(m, bootstrap=0, compare=False)["poses"]
     assert c.heterogeneity is not None and c.heterogeneity.ratio < 0.2
     assert not any("between-point bias" in n for n in c.notes)
+
+
+def test_gross_failures_are_flagged_and_counted(tmp_path):
+    """0.1 % gross multilateration failures of 1.5-3.9 m: the Gamma's tail is flagged and the
+    Gamma-plus-outliers model counts them; a clean walk has no flag."""
+    from rtls_eval.models.tail import fit_tail_model
+
+    rng = np.random.default_rng(12)
+    bulk = rng.gamma(2.4, 0.04, 20_000)
+    bad = rng.uniform(1.5, 3.9, 20)
+    tm = fit_tail_model(np.r_[bulk, bad])
+    assert tm.outlier_fraction == pytest.approx(20 / 20_020, rel=0.3)
+    assert tm.shape == pytest.approx(2.4, rel=0.05) and tm.scale_m == pytest.approx(0.04,
+                                                                                   rel=0.05)
+    m = campaign(tmp_path)
+    res = rtls_eval.evaluate(m, bootstrap=0, compare=False)
+    assert res["good"].tail is not None and res["good"].tail["flags"] == []
+    good = pd.read_csv(tmp_path / "good.csv")
+    k = rng.choice(len(good), 3, replace=False)
+    good.loc[k, "y"] = rng.uniform(1.5, 3.9, 3)
+    good.to_csv(tmp_path / "good.csv", index=False)
+    t = rtls_eval.evaluate(m, bootstrap=0, compare=False)["good"].tail
+    assert t is not None and t["skewness_ratio"] > 2
+    assert any(f.startswith("heavy tail") for f in t["flags"])
+    assert any(f.startswith("gross failures") for f in t["flags"])
+    assert t["gamma_plus_outliers"]["outlier_fraction"] == pytest.approx(3 / 600, rel=0.5)

@@ -213,6 +213,8 @@ class ConfigurationResult:
         Why the configuration has no model (its errors cannot be modelled), or None.
     heterogeneity
         Static configurations: between- and within-point variance and per-point fits.
+    tail
+        The heavy-tail checks of the fit (:func:`rtls_eval.engine.fit.tail_check`).
     """
 
     name: str
@@ -237,6 +239,7 @@ class ConfigurationResult:
     detection: DetectionCounts | None = None
     fit_error: str | None = None
     heterogeneity: Heterogeneity | None = None
+    tail: Mapping[str, Any] | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -348,6 +351,9 @@ class ConfigurationResult:
             }
         if self.heterogeneity is not None:
             d["heterogeneity"] = self.heterogeneity.to_dict()
+        if self.tail is not None:
+            d["tail"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                         for k, v in self.tail.items()}
         if self.detection is not None:
             d["detection"] = self.detection.to_dict()
         if self.notes:

@@ -12,8 +12,10 @@ import math
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from rtls_eval.campaign import FitOptions
 from rtls_eval.detection import DetectionCounts
@@ -27,6 +29,7 @@ from rtls_eval.models.bootstrap import (
 )
 from rtls_eval.models.compare import ModelFit, compare_models
 from rtls_eval.models.gamma import GammaFit, fit_from_stats, fit_gamma, fit_gamma_censored
+from rtls_eval.models.tail import fit_tail_model
 from rtls_eval.results import DEFAULT_LEVELS, ConfigurationResult, ErrorData, Heterogeneity
 from rtls_eval.safety import SafetyMargins, safety_margins
 from rtls_eval.schema import Progress, no_progress
@@ -180,6 +183,9 @@ def fit_configuration(
         if n_used < cfg.n:
             notes.append(f"model comparison of {cfg.name!r} on an even subsample of "
                          f"{n_used:,} of {cfg.n:,} values (Table 4's Gamma uses all)")
+    tail = tail_check(cfg, g, ci)
+    for flag in tail.get("flags", []):
+        notes.append(f"{cfg.name!r}: {flag}")
     het = heterogeneity(cfg) if cfg.scenario == "static" and cfg.kind != "delta" else None
     if het is not None and het.ratio > HETEROGENEITY_RATIO:
         notes.append(
@@ -187,7 +193,62 @@ def fit_configuration(
             f"{het.ratio:.1f} times the variance within them: the pooled model describes "
             "between-point bias more than noise (see the per-point fits)")
     return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels),
-                   notes=tuple(notes), heterogeneity=het)
+                   notes=tuple(notes), heterogeneity=het, tail=tail)
+
+
+#: Likelihood ratio (mixture vs Gamma) above which gross failures are flagged (chi^2 with
+#: one degree of freedom at 0.1 %).
+GROSS_LR = 10.83
+
+#: Sample skewness above this multiple of the model's flags a heavy tail.
+SKEWNESS_RATIO = 2.0
+
+
+def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
+               ) -> dict[str, Any]:
+    """Heavy-tail checks of a fitted configuration: the sample skewness against the model's,
+    the model's 99.9 % against the experimental one and its 95 % interval, and (when the
+    engine keeps the samples) the Gamma-plus-outliers model of :mod:`rtls_eval.models.tail`
+    with its outlier fraction. ``flags`` lists what the user should know."""
+    out: dict[str, Any] = {}
+    flags: list[str] = []
+    ratio = g.skewness_sample / g.skewness_model if g.skewness_model else math.nan
+    out["skewness_ratio"] = ratio
+    if math.isfinite(ratio) and ratio > SKEWNESS_RATIO:
+        flags.append(f"heavy tail: the sample skewness {g.skewness_sample:.2f} is "
+                     f"{ratio:.1f} times the Gamma model's {g.skewness_model:.2f}")
+    exp999 = cfg.experimental_percentile(99.9)
+    mod999 = float(g.ppf(0.999))
+    out["q999_experimental_m"], out["q999_gamma_m"] = exp999, mod999
+    if ci is not None:
+        lo, hi = ci.q999
+        outside = not (lo <= exp999 <= hi)
+        out["q999_outside_ci"] = outside
+        if outside:
+            flags.append(f"the Gamma 99.9% ({100 * mod999:.1f} cm) misses the experimental "
+                         f"one ({100 * exp999:.1f} cm) beyond its 95% interval "
+                         f"({100 * lo:.1f}-{100 * hi:.1f} cm)")
+    values = cfg.values_m
+    if values is not None and values.size >= 10:
+        try:
+            v = np.maximum(values, cfg.min_error_m) if cfg.min_error_m else values
+            v = v[v > 0]
+            tm = fit_tail_model(v)
+            beyond = int(np.count_nonzero(v > float(g.ppf(1.0 - 0.01 / v.size))))
+            lr = 2.0 * (tm.loglik - float(np.sum(stats.gamma.logpdf(v, g.shape,
+                                                                     scale=g.scale))))
+            out["gamma_plus_outliers"] = {**tm.to_dict(), "likelihood_ratio": lr,
+                                          "beyond_gamma": beyond}
+            # gross failures: values the Gamma gives a 1 % chance of seeing one of, and a
+            # mixture that the likelihood ratio prefers at the 0.1 % level
+            if beyond >= 1 and lr > GROSS_LR:
+                flags.append(f"gross failures: a Gamma bulk plus {100 * tm.outlier_fraction:.2f}"
+                             f"% outliers (up to {tm.x_max_m:.2f} m) fits; its 99.9% is "
+                             f"{100 * tm.q999_m:.1f} cm (Tables 5 and 6 use the Gamma)")
+        except FitError:
+            pass
+    out["flags"] = flags
+    return out
 
 
 #: Between / within variance ratio above which a static pool is flagged as heterogeneous.
