@@ -152,3 +152,32 @@ def test_notebooks_execute(name, tmp_path, monkeypatch):
     outs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outs)
+
+
+def test_report_escapes_manifest_text_and_shows_comparison_and_points(tmp_path):
+    """A manifest label with markup is text in the report, in the tables as everywhere; the
+    report carries the model comparison, per-point statistics and the Table 5 flags."""
+    import shutil as sh
+
+    from rtls_eval.output.report import build_report
+
+    d = tmp_path / "camp"
+    sh.copytree(SAMPLE, d)
+    m = d / "campaign.toml"
+    m.write_text(m.read_text().replace('label = "CV"', 'label = "CV <i>x</i><script>1</script>"',
+                                       1))
+    res = rtls_eval.evaluate(m, bootstrap=50)
+    page = build_report(res, figures=False)
+    assert "<i>x</i>" not in page and "<script>1</script>" not in page
+    assert "CV &lt;i&gt;x&lt;/i&gt;&lt;script&gt;1&lt;/script&gt;" in page
+    assert "Model comparison" in page and "Per-point statistics" in page
+    assert "not supported by the data" in page
+    browser = _chromium()
+    if browser is None:
+        return
+    f = tmp_path / "r.html"
+    f.write_text(page, encoding="utf-8")
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                          f"--user-data-dir={tmp_path / 'p'}", "--dump-dom", f.as_uri()],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    assert "<i>x</i>" not in dom and "&lt;i&gt;x&lt;/i&gt;" in dom

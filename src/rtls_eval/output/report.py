@@ -16,6 +16,7 @@ from pathlib import Path
 import pandas as pd
 
 from rtls_eval._version import __version__
+from rtls_eval.models.compare import comparison_table
 from rtls_eval.output.plotting import save_figures
 from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
@@ -24,7 +25,9 @@ from rtls_eval.output.tables import (
     table3,
     table4,
     table5,
+    table5_notes,
     table6,
+    table6_notes,
 )
 from rtls_eval.results import CampaignResult
 
@@ -42,14 +45,66 @@ figure { margin: 0 0 1.2em; } figcaption { color: #555; font-size: .85em; }
 
 
 def _table_html(df: pd.DataFrame, decimals: int | dict[str, int] = 0) -> str:
+    """A table as HTML; every label (manifest names and labels) escaped here, so only the
+    ``<br>`` this function puts between heading levels is markup."""
     df = flat_index(df)
     out = df.astype(object).copy()
     for r in df.index:
         d = decimals if isinstance(decimals, int) else decimals.get(str(r), 2)
-        out.loc[r] = [fmt_cell(v, d) for v in df.loc[r]]
+        out.loc[r] = [html.escape(fmt_cell(v, d)) for v in df.loc[r]]
     if isinstance(out.columns, pd.MultiIndex):
-        out.columns = [f"{a}<br>{b}" if b else a for a, b in out.columns]
+        out.columns = [f"{html.escape(str(a))}<br>{html.escape(str(b))}" if b
+                       else html.escape(str(a)) for a, b in out.columns]
+    else:
+        out.columns = [html.escape(str(c)) for c in out.columns]
+    out.index = [html.escape(str(i)) for i in out.index]
     return out.to_html(escape=False, border=0)
+
+
+def _notes_html(notes: list[str]) -> str:
+    return ("<ul class='muted'>" + "".join(f"<li>† {html.escape(n)}</li>" for n in notes)
+            + "</ul>") if notes else ""
+
+
+def _comparison_html(result: CampaignResult) -> str:
+    """Each configuration's model comparison (criterion, Δ, the parameters)."""
+    parts = []
+    for c in result.configurations:
+        if not c.models:
+            continue
+        t = comparison_table(list(c.models), unit_scale=100.0)
+        keep = [k for k in ("rank", "family", "k", "loglik", "delta_aic", "n_eff",
+                            "delta_aic_eff", "gof_mse", "ks", "params") if k in t.columns]
+        def cell(v: object) -> str:
+            text = fmt_cell(v, 2) if isinstance(v, float) else str(v)
+            return f"<td>{html.escape(text)}</td>"
+
+        rows = "".join("<tr>" + "".join(cell(v) for v in r) + "</tr>"
+                       for r in t[keep].itertuples(index=False))
+        crit = ("AIC with the log-likelihood scaled to n_eff" if "delta_aic_eff" in keep
+                else "AIC (iid samples assumed)")
+        parts.append(f"<h3>{html.escape(c.label)}</h3><p class='muted'>ranked by {crit}; "
+                     f"{c.models_n} of {c.n} values; lengths in cm</p><table><tr>"
+                     + "".join(f"<th>{k}</th>" for k in keep) + "</tr>" + rows + "</table>")
+    return ("<h2>Model comparison</h2>" + "".join(parts)) if parts else ""
+
+
+def _points_html(result: CampaignResult) -> str:
+    """Per-point statistics, bias and RMSE of every configuration with GT points."""
+    rows = []
+    for c in result.configurations:
+        for p, st in c.points.items():
+            if not st.n:
+                continue
+            rows.append("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in (
+                c.label, p, st.n, fmt_cell(100 * st.mean, 1), fmt_cell(100 * st.std, 1),
+                fmt_cell(100 * st.rmse, 1), fmt_cell(100 * st.bias_x, 1),
+                fmt_cell(100 * st.bias_y, 1))) + "</tr>")
+    if not rows:
+        return ""
+    return ("<h2>Per-point statistics [cm]</h2><table><tr><th>configuration</th><th>point"
+            "</th><th>n</th><th>mean</th><th>SD</th><th>RMSE</th><th>bias x</th>"
+            "<th>bias y</th></tr>" + "".join(rows) + "</table>")
 
 
 def _versions() -> dict[str, str]:
@@ -76,7 +131,7 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
         parts.append("<h2>Table 4 — Gamma error models</h2>"
                      + _table_html(table4(result), TABLE4_DECIMALS))
         parts.append("<h2>Table 5 — experimental vs model percentiles [cm]</h2>"
-                     + _table_html(table5(result)))
+                     + _table_html(table5(result)) + _notes_html(table5_notes(result)))
         t6 = table6(result)
         if t6 is not None:
             src = result.safety.sources if result.safety else {}
@@ -85,7 +140,10 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                          + "<p class='muted'>Nominal = UWB error percentile (50%: median); "
                            "hazard = nominal + the scenario's maximum CV–UWB difference. "
                            "From: " + html.escape(", ".join(f"{k}: {v}" for k, v in
-                                                            src.items())) + "</p>")
+                                                            src.items())) + "</p>"
+                         + _notes_html(table6_notes(result)))
+        parts.append(_comparison_html(result))
+    parts.append(_points_html(result))
     if figures:
 
         parts.append("<h2>Figures</h2>")
