@@ -181,3 +181,51 @@ def test_report_escapes_manifest_text_and_shows_comparison_and_points(tmp_path):
                           f"--user-data-dir={tmp_path / 'p'}", "--dump-dom", f.as_uri()],
                          capture_output=True, text=True, timeout=120, check=True).stdout
     assert "<i>x</i>" not in dom and "&lt;i&gt;x&lt;/i&gt;" in dom
+
+
+def test_figures_hold_up_with_ten_configurations_and_outliers(tmp_path):
+    """Ten walks, one with gross errors: ten distinct colours, a CDF axis that shows the bulk
+    (the outliers counted at its edge), a CCDF that stops at 1/n, an error-time panel each."""
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from rtls_eval.output.plotting import error_time_plot
+
+    t = np.arange(0.0, 100.0, 0.1)
+    pd.DataFrame({"t": t, "x": t, "y": 0.0}).to_csv(tmp_path / "ref.csv", index=False)
+    rng = np.random.default_rng(1)
+    e = rng.gamma(2.4, 0.04, t.size)
+    e[[100, 400, 700]] = [2.5, 3.0, 3.9]  # gross failures in window 0..9
+    pd.DataFrame({"t": t, "x": t, "y": e}).to_csv(tmp_path / "uwb.csv", index=False)
+    text = ('[sources.uwb]\nsystem = "uwb"\nformat = "csv"\npath = "uwb.csv"\n'
+            'columns = { t_s = "t", x_m = "x", y_m = "y" }\n')
+    for k in range(10):
+        text += (f'\n[[mobile]]\nname = "walk {k}"\nsource = "uwb"\n'
+                 f'window = {{ t_start_s = {10 * k}, t_end_s = {10 * k + 10} }}\n'
+                 'reference = { path = "ref.csv", columns = { t_s = "t", x_m = "x", '
+                 'y_m = "y" } }\n')
+    text = text.replace('window = { t_start_s = 0, t_end_s = 10 }',
+                        'window = { t_start_s = 0, t_end_s = 100 }')
+    (tmp_path / "c.toml").write_text(text)
+    res = rtls_eval.evaluate(tmp_path / "c.toml", bootstrap=0, compare=False)
+    cfgs = list(res.configurations)
+    ax = cdf_plot(cfgs)
+    steps = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-"]
+    assert len({tuple(np.round(np.asarray(ln.get_color(), float).ravel(), 3))
+                if not isinstance(ln.get_color(), str) else ln.get_color()
+                for ln in steps}) == 10
+    assert ax.get_xlim()[1] < 100 * 2.5  # the bulk, not the 3.9 m failure
+    assert any("beyond" in t.get_text() for t in ax.texts)
+    plt.close("all")
+    ax = cdf_plot(cfgs, ccdf=True)
+    n_max = max(c.n for c in cfgs)
+    assert ax.get_ylim()[0] == pytest.approx(0.5 / n_max)
+    lines = ax.get_lines()  # step, model, step, model, ...: each stops at its own 1/n
+    for c, step, model in zip(cfgs, lines[0::2], lines[1::2], strict=True):
+        assert np.nanmin(np.asarray(step.get_ydata(), float)) == pytest.approx(1 / c.n)
+        assert np.nanmin(np.asarray(model.get_ydata(), float)) >= 0.5 / c.n
+    plt.close("all")
+    axes = error_time_plot(cfgs)
+    assert len(axes) == 10 and axes[0].get_lines()[0].get_ydata().max() == pytest.approx(
+        390.0, rel=1e-6)
+    plt.close("all")

@@ -35,6 +35,24 @@ def _ax(ax: Any, size: tuple[float, float] = (6.5, 4.5)) -> Any:
     return ax
 
 
+def colours(n: int) -> list[Any]:
+    """n distinct colours: the usual cycle up to six, then evenly spaced on a qualitative
+    20-colour map, then on a continuous one (no colour repeats)."""
+    if n <= len(CYCLE):
+        return list(CYCLE[:n])
+    plt = _plt()
+    if n <= 20:
+        cmap = plt.get_cmap("tab20")
+        return [cmap(i) for i in range(n)]
+    cmap = plt.get_cmap("turbo")
+    return [cmap(v) for v in np.linspace(0.05, 0.95, n)]
+
+
+#: Beyond this multiple of the 99 % the CDF axis stops; the points beyond are marked (a
+#: Gamma's largest of 10^6 values lies within 3 times its 99 %).
+ROBUST_LIMIT = 4.0
+
+
 def _title(c: ConfigurationResult) -> str:
     kind = {"static": "static", "mobile": "mobile", "detection": "detection",
             "delta": "CV vs UWB"}.get(c.kind, c.kind)
@@ -46,30 +64,49 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     """Empirical CDF (or CCDF) of each configuration's errors with its Gamma model dashed
     (paper Figs. 13, 14, 16)."""
     ax = _ax(ax)
+    cols = colours(len(configs))
+    n_max = max((c.n for c in configs), default=1)
+    robust = 0.0  # the CDF axis: the bulk, with gross errors marked at the edge
+    beyond: list[tuple[Any, int]] = []
     for i, c in enumerate(configs):
-        col = CYCLE[i % len(CYCLE)]
+        col = cols[i]
         n = c.n
         k = np.arange(n)
         if n > 4000:  # draw the ECDF at 4000 ranks (the extremes included)
             k = np.unique(np.concatenate([np.linspace(0, n - 1, 4000).astype(int),
                                           np.arange(max(0, n - 50), n)]))
         x = c.order_stats(k) * 100
-        f = (k + 1) / n
-        ax.step(x, 1 - f if ccdf else f, where="post", color=col, lw=1.6,
-                label=f"{_title(c)}, n = {c.n}")
+        # CCDF as P(error >= x_(k)) = (n - k) / n: the largest error sits at 1/n, not at 0
+        y = (n - k) / n if ccdf else (k + 1) / n
+        ax.step(x, y, where="post", color=col, lw=1.6, label=f"{_title(c)}, n = {c.n}")
+        p99 = float(c.order_stats(np.array([int(0.99 * (n - 1))]))[0]) * 100
+        lim = ROBUST_LIMIT * p99
+        robust = max(robust, min(float(x[-1]), lim) if lim > 0 else float(x[-1]))
+        if x[-1] > lim > 0:
+            beyond.append((col, int(np.count_nonzero(c.order_stats(
+                np.arange(max(0, n - 1000), n)) * 100 > lim))))
         if model and c.gamma is not None:
             grid = np.linspace(max(x[0] * 0.5, 1e-3) if logx else 0, x[-1] * 1.05, 400)
             fm = c.gamma.cdf(grid / 100)
-            ax.plot(grid, 1 - fm if ccdf else fm, "--", color=col, lw=1.2,
+            ym = 1 - fm if ccdf else fm
+            if ccdf:  # the model below 1/n says nothing the data can check
+                ym = np.where(ym >= 0.5 / n, ym, np.nan)
+            ax.plot(grid, ym, "--", color=col, lw=1.2,
                     label=f"Gamma α = {c.gamma.shape:.2f}, β = {c.gamma.scale * 100:.2f} cm")
     if logx:
         ax.set_xscale("log")
     if ccdf:
         ax.set_yscale("log")
-        ax.set_ylabel("P(error > x)")
+        ax.set_ylim(0.5 / max(n_max, 1), 1.5)  # each curve stops at its own 1/n
+        ax.set_ylabel("P(error ≥ x)")
     else:
         ax.set_ylabel("P(error ≤ x)")
         ax.set_ylim(0, 1.01)
+        if beyond and not logx:
+            ax.set_xlim(0, robust * 1.05)
+            for j, (col, cnt) in enumerate(beyond):
+                ax.annotate(f"▶ {cnt} beyond", xy=(robust * 1.04, 0.05 + 0.06 * j),
+                            color=col, fontsize=7, ha="right")
     delta = all(c.kind == "delta" for c in configs)
     ax.set_xlabel("CV–UWB difference Δ [cm]" if delta else "error x [cm]")
     ax.grid(alpha=0.3, which="both")
@@ -85,13 +122,13 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
 
     ax = _ax(ax, (6.5, 7.5))
     handles = []
+    palette = colours(len(configs))
     for i, c in enumerate(configs):
         d = c.errors.positions
         if len(d) > max_points:  # thin for the picture only (every value was used)
             d = d.iloc[np.linspace(0, len(d) - 1, max_points).astype(int)]
         unique_systems = len({x.system for x in configs}) == len(configs)
-        col = (SYSTEM_COLOURS.get(c.system, CYCLE[i % len(CYCLE)]) if unique_systems
-               else CYCLE[i % len(CYCLE)])
+        col = (SYSTEM_COLOURS.get(c.system, palette[i]) if unique_systems else palette[i])
         ax.scatter(d["x_m"], d["y_m"], s=2, alpha=0.25, color=col, rasterized=True)
         handles.append(Line2D([], [], ls="", marker="o", ms=5, color=col,
                               label=f"{_title(c)}, n = {c.n}"))
@@ -147,6 +184,8 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     n = c.n
     idx = np.unique(np.linspace(0, n - 1, min(n_max, n)).astype(int))
     x = c.order_stats(idx)
+    if c.min_error_m:  # the values fitted: raised to the floor
+        x = np.maximum(x, c.min_error_m)
     mq = c.gamma.ppf((idx + 0.5) / n) * 100
     ax.plot(mq, x * 100, ".", ms=3, label="data")
     lim = [0, max(mq.max(), x[-1] * 100) * 1.05]
@@ -198,13 +237,41 @@ def percentiles_plot(result: CampaignResult, ax: Any = None) -> Any:
     return ax
 
 
+def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
+                    max_points: int = 20_000) -> Any:
+    """Error against time of walks, one panel each (the first diagnostic of a walk: drift,
+    dropouts, bursts of NLOS); thinned to ``max_points`` for the picture."""
+    plt = _plt()
+    if axes is None:
+        _, axes = plt.subplots(len(configs), 1, figsize=(8, 1.9 * len(configs) + 0.6),
+                               squeeze=False, sharex=False)
+        axes = axes[:, 0]
+    cols = colours(len(configs))
+    for ax, c, col in zip(axes, configs, cols, strict=True):
+        d = c.errors.frame
+        if d is None or "t_s" not in d.columns:
+            ax.set_axis_off()
+            continue
+        col_name = "delta_m" if c.kind == "delta" else "error_m"
+        t, e = d["t_s"].to_numpy(), d[col_name].to_numpy() * 100
+        if t.size > max_points:
+            k = np.linspace(0, t.size - 1, max_points).astype(int)
+            t, e = t[k], e[k]
+        ax.plot(t - t[0], e, ".", ms=1.5, color=col, rasterized=True)
+        ax.set_ylabel("error [cm]")
+        ax.set_title(_title(c), fontsize=9, loc="left")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time since the first sample [s]")
+    return axes
+
+
 def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False
                  ) -> list[Path]:
     """Write the study's figures (PNG, and SVG with ``svg``) into ``out_dir``.
 
     Files: ``cdf_<kind>.png`` per configuration kind, ``ccdf_<kind>.png``, ``scatter_<kind>``
-    for static and mobile, ``model_checks.png`` (QQ and PP of each configuration) and
-    ``percentiles.png``.
+    for static and mobile, ``error_time_mobile.png`` (error against time of each walk),
+    ``model_checks.png`` (QQ and PP of each configuration) and ``percentiles.png``.
     """
     plt = _plt()
     out = Path(out_dir)
@@ -242,6 +309,10 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
             spatial_scatter(result, cfgs, ax)
             ax.set_title("Mobile positions, the GT route and the references", fontsize=10)
             save(fig, "scatter_mobile")
+            walks = [c for c in cfgs if c.errors.frame is not None]
+            if walks:
+                axes = error_time_plot(walks)
+                save(axes[0].figure, "error_time_mobile")
     fitted = [c for c in result.configurations if c.gamma is not None]
     if fitted:
         fig, axes = plt.subplots(2, len(fitted), figsize=(3.2 * len(fitted), 6.4),
