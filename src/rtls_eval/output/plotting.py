@@ -104,13 +104,18 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
         ax.set_ylim(0, 1.01)
         if beyond and not logx:
             ax.set_xlim(0, robust * 1.05)
-            for j, (col, cnt) in enumerate(beyond):
-                ax.annotate(f"▶ {cnt} beyond", xy=(robust * 1.04, 0.05 + 0.06 * j),
-                            color=col, fontsize=7, ha="right")
+            for j, (col, cnt) in enumerate(beyond):  # above the bulk's plateau
+                ax.annotate(f"{cnt} beyond ▶", xy=(robust * 1.04, 0.93 - 0.055 * j),
+                            color=col, fontsize=7, ha="right", va="top",
+                            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                                  "alpha": 0.8})
     delta = all(c.kind == "delta" for c in configs)
     ax.set_xlabel("CV–UWB difference Δ [cm]" if delta else "error x [cm]")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="lower right" if not ccdf else "lower left")
+    if len(configs) > 6:  # many curves: the legend beside the axes, not over them
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    else:
+        ax.legend(fontsize=7, loc="lower right" if not ccdf else "lower left")
     return ax
 
 
