@@ -116,3 +116,22 @@ def test_every_command_exits_1_naming_a_missing_input(cmd, capsys, tmp_path, mon
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert code == 1 and len(lines) == 1 and "missing" in lines[0], err
     assert not (tmp_path / "p.csv").exists() and not (tmp_path / "s").exists()
+
+
+def test_import_and_version_stay_light():
+    """``import rtls_eval`` loads neither matplotlib, dask, scipy nor pandas (names load on
+    first use), and ``rtls-eval --version`` answers before the commands load."""
+    import subprocess
+    import sys
+
+    code = ("import sys, rtls_eval; heavy = [m for m in ('matplotlib', 'dask', 'scipy', "
+            "'pandas', 'pyarrow') if m in sys.modules]; print(','.join(heavy)); "
+            "rtls_eval.fit_gamma; print('scipy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["True"]  # nothing heavy on import; fit_gamma loads scipy on use
+    code = ("import sys; from rtls_eval.cli import main; main(['--version']); "
+            "print('typer' in sys.modules, 'numpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0].startswith("rtls-eval ") and out[1] == "False False"

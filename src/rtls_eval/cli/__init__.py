@@ -10,29 +10,37 @@ from __future__ import annotations
 import sys
 import traceback
 
-from rich.markup import escape
-
-from rtls_eval.cli import (  # noqa: F401
-    cameras,
-    evaluate,
-    lgv,
-    locate,
-    mqtt,
-    regress,
-    simulate,
-    store,
-)
-from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console
-from rtls_eval.exceptions import RtlsEvalError
-from rtls_eval.fileio import describe
+from rtls_eval._version import __version__
 
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs the app, turning rtls_eval errors into exit 1.
 
     Usage errors are handled by typer (exit 2); an :class:`RtlsEvalError` prints one line
-    (the traceback too with ``--debug``) and exits 1.
+    (the traceback too with ``--debug``) and exits 1. ``--version`` answers before the
+    commands (and the scientific stack they import) are loaded.
     """
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args == ["--version"]:
+        sys.stdout.write(f"rtls-eval {__version__}\n")
+        return
+    # the commands import the library (numpy, scipy, pandas): only when one runs
+    from rich.markup import escape
+
+    from rtls_eval.cli import (  # noqa: F401
+        cameras,
+        evaluate,
+        lgv,
+        locate,
+        mqtt,
+        regress,
+        simulate,
+        store,
+    )
+    from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console
+    from rtls_eval.exceptions import RtlsEvalError
+    from rtls_eval.fileio import describe
+
     try:
         app(args=argv, prog_name="rtls-eval")
     except (RtlsEvalError, OSError) as exc:
@@ -45,4 +53,4 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(EXIT_FAILED)
 
 
-__all__ = ["app", "main"]
+__all__ = ["main"]
