@@ -245,8 +245,9 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
                 flags.append(f"gross failures: a Gamma bulk plus {100 * tm.outlier_fraction:.2f}"
                              f"% outliers (up to {tm.x_max_m:.2f} m) fits; its 99.9% is "
                              f"{100 * tm.q999_m:.1f} cm (Tables 5 and 6 use the Gamma)")
-        except FitError:
-            pass
+        except (FitError, ValueError, RuntimeError, FloatingPointError) as exc:
+            out["gamma_plus_outliers"] = None
+            flags.append(f"no Gamma-plus-outliers model: {exc}")
     out["flags"] = flags
     return out
 

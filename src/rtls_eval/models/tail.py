@@ -68,7 +68,11 @@ class TailModel:
     def ppf(self, q: float) -> float:
         """Mixture quantile [m] (Brent on the CDF)."""
         hi = max(self.x_max_m, float(special.gammaincinv(self.shape, q) * self.scale_m))
-        return float(optimize.brentq(lambda v: float(self.cdf(v)) - q, 0.0, hi))
+        lo = float(special.gammaincinv(self.shape, min(q, 1e-12)) * self.scale_m) or 1e-300
+        # on log x: the bracket may span from micrometres to an impossible 1e27 m
+        lv = optimize.brentq(lambda v: float(self.cdf(math.exp(v))) - q, math.log(lo),
+                             math.log(hi), xtol=1e-12, rtol=1e-12, maxiter=500)
+        return float(math.exp(lv))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
