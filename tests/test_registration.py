@@ -169,3 +169,43 @@ align = "se2"
     assert f["rotation_deg"] == pytest.approx(40.0, abs=0.01)
     assert f["translation_m"] == pytest.approx([2.0, 3.0], abs=0.005)
     assert res["cv-uwb"].stats.mean < 0.06 and res["camera"].stats.mean > 1.0
+
+
+def test_a_clock_offset_against_the_other_system_of_a_delta(tmp_path):
+    """The camera's clock runs 0.15 s behind the UWB's: estimated against the UWB positions
+    (offset_against the delta), not against the ground truth."""
+    m = campaign(tmp_path, noise=0.03)
+    rng = np.random.default_rng(3)
+    t_true = np.arange(T0, T0 + 120, 0.04)
+    xy = path(t_true) + rng.normal(0, 0.03, (t_true.size, 2))
+    pd.DataFrame({"t": t_true - 0.15, "x": xy[:, 0], "y": xy[:, 1]}).to_csv(
+        tmp_path / "cv.csv", index=False)
+    m.write_text(m.read_text() + '''
+[sources.cv]
+system = "cv"
+format = "csv"
+path = "cv.csv"
+columns = { t_s = "t", x_m = "x", y_m = "y" }
+offset_s = "estimate"
+offset_against = "cv-uwb"
+
+[[mobile]]
+name = "camera"
+source = "cv"
+reference = { path = "ref.csv", columns = { t_s = "t", x_m = "x", y_m = "y" } }
+
+[[delta]]
+name = "cv-uwb"
+a = "camera"
+b = "walk"
+''')
+    res = rtls_eval.evaluate(m, models=False)
+    est = res.registration["offsets"]["cv"]
+    assert est["configuration"] == "cv-uwb"
+    # against a noisy 10 Hz reference (the other system), not the truth: within 10 ms and
+    # inside its own 95% interval
+    lo, hi = est["ci95_s"]
+    assert est["offset_s"] == pytest.approx(0.15, abs=0.010) and lo <= 0.15 <= hi
+    m.write_text(m.read_text().replace('offset_against = "cv-uwb"', 'offset_against = "nope"'))
+    with pytest.raises(InputError, match="offset_against names 'nope'"):
+        rtls_eval.evaluate(m, models=False)

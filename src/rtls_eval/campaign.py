@@ -34,7 +34,7 @@ _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
-                "fusion_gate_m", "offset_bracket_s", "offset_measure",
+                "fusion_gate_m", "offset_bracket_s", "offset_measure", "offset_against",
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids",
                   "resolution_m", "zeros"}
@@ -78,10 +78,11 @@ class SourceSpec:
     fusion_gate_m
         Largest distance between two cameras' detections of one person [m] (fusion of
         frames with several people).
-    estimate_offset, offset_bracket_s, offset_measure
+    estimate_offset, offset_bracket_s, offset_measure, offset_against
         ``offset_s = "estimate"``: estimate the clock offset against the source's first
-        mobile configuration's ground truth, within the bracket [s], minimising the RMS
-        (default) or the median error (:mod:`rtls_eval.engine.registration`).
+        mobile configuration's ground truth (or, with ``offset_against = "<delta>"``,
+        against the other system of that mobile delta), within the bracket [s], minimising
+        the RMS (default) or the median error (:mod:`rtls_eval.engine.registration`).
     paths
         Every file of the source: ``path`` may be a glob (``captures/uwb-*.jsonl.gz``),
         whose matches are read in name order as one source; ``path`` is the first.
@@ -100,6 +101,7 @@ class SourceSpec:
     estimate_offset: bool = False
     offset_bracket_s: tuple[float, float] = (-2.0, 2.0)
     offset_measure: str = "rms"
+    offset_against: str | None = None
 
 
 @dataclass(frozen=True)
@@ -498,6 +500,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
                                        f"{key}.offset_bracket_s"),
             offset_measure=c.choice(s.get("offset_measure", "rms"), ("rms", "median"),
                                     f"{key}.offset_measure"),
+            offset_against=(None if s.get("offset_against") is None
+                            else c.str_(s["offset_against"], f"{key}.offset_against")),
             ids=ids,
             cameras=c.file(cal, f"{key}.{cal_key}") if cal is not None else None,
             fusion_gate_m=c.positive(s.get("fusion_gate_m", FUSION_GATE_M),

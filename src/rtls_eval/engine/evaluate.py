@@ -225,12 +225,20 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
     for name, spec in camp.sources.items():
         if not spec.estimate_offset:
             continue
-        cfg = next((c for c in plan.configurations if c.source == name and c.kind == "mobile"
-                    and (c.trajectory is not None or c.route is not None)), None)
-        if cfg is None:
-            raise InputError(f"source {quote(name)}: offset_s = \"estimate\" needs a "
-                             "[[mobile]] configuration of this source with a reference or a "
-                             "route", path=camp.path, field=f"sources.{name}.offset_s")
+        ref: pd.DataFrame | None = None
+        if spec.offset_against is not None:  # the other system of a mobile delta
+            cfg, ref, against = _delta_reference(plan, name, camp.sources,
+                                                 spec.offset_against)
+        else:
+            found = next((c for c in plan.configurations if c.source == name
+                          and c.kind == "mobile"
+                          and (c.trajectory is not None or c.route is not None)), None)
+            if found is None:
+                raise InputError(f"source {quote(name)}: offset_s = \"estimate\" needs a "
+                                 "[[mobile]] configuration of this source with a reference "
+                                 "or a route (or offset_against = \"<mobile delta>\")",
+                                 path=camp.path, field=f"sources.{name}.offset_s")
+            cfg, against = found, found.name
         progress(f"estimating the clock offset of {name}")
         df, _ = read_source(camp, name, plan=plan)
         df, _ = select_samples(df, spec.ids, cfg.window)
@@ -245,11 +253,12 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
         if cfg.frame is not None:
             x, y = cfg.frame.apply(df["x_m"].to_numpy(), df["y_m"].to_numpy())
             df = df.assign(x_m=x, y_m=y)
-        ref = (cfg.trajectory if cfg.trajectory is not None else pd.DataFrame(
-            {"t_s": cfg.route.t_s, "x_m": cfg.route.xy_m[:, 0], "y_m": cfg.route.xy_m[:, 1]})
-            if cfg.route is not None else None)
+        if ref is None:
+            ref = (cfg.trajectory if cfg.trajectory is not None else pd.DataFrame(
+                {"t_s": cfg.route.t_s, "x_m": cfg.route.xy_m[:, 0],
+                 "y_m": cfg.route.xy_m[:, 1]}) if cfg.route is not None else None)
         assert ref is not None
-        est = estimate_offset(df, ref, source=name, configuration=cfg.name,
+        est = estimate_offset(df, ref, source=name, configuration=against,
                               bracket_s=spec.offset_bracket_s, measure=spec.offset_measure,
                               max_gap_s=cfg.max_gap_s or 1.0)
         offsets[name] = est.to_dict()
@@ -283,6 +292,40 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
     if frames:
         out["frames"] = frames
     return plan, out
+
+
+def _delta_reference(plan: Plan, name: str, specs: Any, delta: str
+                     ) -> tuple[ConfigurationPlan, pd.DataFrame, str]:
+    """``offset_against = delta``: the source's configuration in that mobile delta, and
+    the other system's aligned positions (``t_s, x_m, y_m``) as the reference (the clock
+    of one system relative to the other's, what the CV-UWB difference depends on).
+
+    Raises
+    ------
+    InputError
+        No such mobile delta with this source, or the other system's offset is itself to
+        be estimated.
+    """
+    by_name = {c.name: c for c in plan.configurations}
+    for de in plan.deltas:
+        if de.scenario != "mobile" or de.name != delta:
+            continue
+        for mine, other, other_id in ((de.a, de.b, de.b_id), (de.b, de.a, de.a_id)):
+            if by_name[mine].source != name:
+                continue
+            oc = by_name[other]
+            if specs[oc.source].estimate_offset:
+                raise InputError(f"sources {quote(name)} and {quote(oc.source)}: both clock "
+                                 "offsets are to be estimated against each other; give one "
+                                 "of them as a number", field=f"sources.{name}.offset_s")
+            df, _ = read_source(plan.campaign, oc.source, plan=plan)
+            aligned, _ = align_configuration(df, oc, plan.sources[oc.source])
+            ref = pick_id(aligned, other_id, de.name, "a" if other == de.a else "b")
+            ref = ref.sort_values("t_s", kind="stable").drop_duplicates("t_s")
+            return by_name[mine], ref[["t_s", "x_m", "y_m"]].reset_index(drop=True), de.name
+    raise InputError(f"source {quote(name)}: offset_against names {quote(delta)}, which is "
+                     "not a mobile [[delta]] with a configuration of this source",
+                     path=plan.campaign.path, field=f"sources.{name}.offset_against")
 
 
 def _delta_frame(plan: Plan, de: DeltaPlan) -> FrameTransform:
