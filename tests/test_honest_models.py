@@ -263,3 +263,16 @@ def test_gross_failures_are_flagged_and_counted(tmp_path):
     assert any(f.startswith("heavy tail") for f in t["flags"])
     assert any(f.startswith("gross failures") for f in t["flags"])
     assert t["gamma_plus_outliers"]["outlier_fraction"] == pytest.approx(3 / 600, rel=0.5)
+
+
+def test_a_crowded_scatter_labels_a_subset(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from rtls_eval.output.plotting import MAX_POINT_LABELS, spatial_scatter
+
+    m = poses(tmp_path, np.full(90, 0.05))
+    res = rtls_eval.evaluate(m, models=False)
+    ax = spatial_scatter(res, [res["poses"]])
+    assert 0 < len(ax.texts) <= MAX_POINT_LABELS
+    assert any("1 in 3 labelled" in t.get_text() for t in ax.get_legend().get_texts())
+    plt.close("all")

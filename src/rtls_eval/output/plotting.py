@@ -48,6 +48,9 @@ def colours(n: int) -> list[Any]:
     return [cmap(v) for v in np.linspace(0.05, 0.95, n)]
 
 
+#: GT points labelled in a scatter at most (the rest are in the per-point tables).
+MAX_POINT_LABELS = 30
+
 #: Beyond this multiple of the 99 % the CDF axis stops; the points beyond are marked (a
 #: Gamma's largest of 10^6 values lies within 3 times its 99 %).
 ROBUST_LIMIT = 4.0
@@ -148,12 +151,15 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
                 ax.plot(r.xy_m[:, 0], r.xy_m[:, 1], "-", color="k", lw=0.8, alpha=0.7)
                 handles.append(Line2D([], [], color="k", lw=0.8, label="GT route"))
                 break
-    ax.plot(pts["x_m"], pts["y_m"], "o", mfc="none", mec="k", ms=7)
+    many = len(pts) > MAX_POINT_LABELS
+    ax.plot(pts["x_m"], pts["y_m"], "o", mfc="none", mec="k", ms=4 if many else 7)
+    step = -(-len(pts) // MAX_POINT_LABELS) if many else 1
     handles.append(Line2D([], [], ls="", marker="o", mfc="none", mec="k", ms=7,
-                          label="GT points"))
-    for _, p in pts.iterrows():
+                          label="GT points" + (f" (1 in {step} labelled; all in the "
+                                               "per-point table)" if many else "")))
+    for _, p in pts.iloc[::step].iterrows():  # readable: at most MAX_POINT_LABELS labels
         ax.annotate(p["point"], (p["x_m"], p["y_m"]), xytext=(6, -3),
-                    textcoords="offset points", fontsize=8)
+                    textcoords="offset points", fontsize=8 if not many else 6)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
