@@ -123,9 +123,10 @@ def test_cli_report(tmp_path):
 
     with pytest.raises(SystemExit) as ei:
         main(["report", str(SAMPLE / "campaign.toml"), "-o", str(tmp_path / "r.html"),
-              "--bootstrap", "50", "-q"])
+              "--bootstrap", "50", "--levels", "95", "-q"])
     assert ei.value.code == 0
-    assert (tmp_path / "r.html").stat().st_size > 100_000
+    page = (tmp_path / "r.html").read_text()
+    assert len(page) > 100_000 and "95%" in page  # every level of the run, 95 % included
 
 
 @pytest.mark.parametrize("name", ["01-campaign-walkthrough.ipynb", "02-lgv-localizers.ipynb"])

@@ -126,6 +126,9 @@ def report(
     out: Annotated[Path, typer.Option("--out", "-o", help="HTML file to write.")]
     = Path("report.html"),
     bootstrap: Annotated[int, typer.Option(min=0, help="Bootstrap resamples.")] = 1000,
+    levels: Annotated[list[float] | None, typer.Option(
+        "--levels", callback=checked(lambda v: table5_levels(tuple(v))),
+        help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
     quiet: Quiet = False,
 ) -> None:
     """Write one self-contained HTML report: Tables 3-6, figures, exclusions, manifest."""
@@ -134,7 +137,8 @@ def report(
     manifest = campaign if campaign is not None else sample_manifest()
     with progress(quiet) as say, warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = evaluate(manifest, bootstrap=bootstrap, progress=say)
+        result = evaluate(manifest, bootstrap=bootstrap, levels=tuple(levels or ()),
+                          progress=say)
         say("drawing the report")
         text = build_report(result)
     atomic_write(out, text)
