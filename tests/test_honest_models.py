@@ -276,3 +276,23 @@ def test_a_crowded_scatter_labels_a_subset(tmp_path):
     assert 0 < len(ax.texts) <= MAX_POINT_LABELS
     assert any("1 in 3 labelled" in t.get_text() for t in ax.get_legend().get_texts())
     plt.close("all")
+
+
+def test_model_best_puts_the_top_ranked_family_in_table5(tmp_path):
+    """Errors from a Weibull of shape 4 (a light tail): the comparison ranks the Weibull
+    first, and with model = "best" Table 5's estimated column is its quantiles (Table 4
+    stays the Gamma)."""
+    m = campaign(tmp_path)
+    t = np.arange(0.0, 60.0, 0.1)
+    rng = np.random.default_rng(9)
+    e = 0.1 * rng.weibull(4.0, t.size)
+    pd.DataFrame({"t": t, "x": t + e, "y": 0.0}).to_csv(tmp_path / "exact.csv", index=False)
+    m.write_text(m.read_text().replace('name = "exact"\nsource = "exact"\n',
+                                       'name = "exact"\nsource = "exact"\nmodel = "best"\n'))
+    c = rtls_eval.evaluate(m, bootstrap=0)["exact"]
+    assert c.models[0].family == "weibull" and c.table5_model is not None
+    pairs = c.percentile_pairs()
+    assert pairs[99.9][1] == pytest.approx(float(c.models[0].ppf(0.999)), rel=1e-12)
+    assert c.gamma is not None and pairs[99.9][1] != pytest.approx(float(c.gamma.ppf(0.999)))
+    assert c.to_dict()["table5_model"] == "weibull"
+    assert any("Table 5's estimated column uses weibull" in n for n in c.notes)

@@ -37,11 +37,11 @@ _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calib
                 "fusion_gate_m", "offset_bracket_s", "offset_measure", "offset_against",
                 *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids",
-                  "resolution_m", "zeros"}
+                  "resolution_m", "zeros", "model"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match", "align", "axes"}
 _MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match", "align", "axes"}
 _DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m", "align",
-               "resolution_m", "zeros"}
+               "resolution_m", "zeros", "model"}
 _DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
 #: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
 DEFAULT_GATE_M = 0.5
@@ -217,10 +217,14 @@ class FitOptions:
     zeros
         "floor" (the default: ``min_error_m`` raises small values to a floor, as the paper)
         or "censor" (values below ``resolution_m / 2`` enter a left-censored likelihood).
+    model
+        The model of Table 5's "Estimated" column: "gamma" (the default, as the paper) or
+        "best" (the family the model comparison ranks first).
     """
 
     resolution_m: float | None = None
     zeros: str = "floor"
+    model: str = "gamma"
 
 
 @dataclass(frozen=True)
@@ -379,7 +383,8 @@ class _Ctx:
         if zeros == "censor" and t.get("min_error_m") is not None:
             raise self.err("choose one: min_error_m (a floor) or zeros = \"censor\"",
                            f"{key}.zeros")
-        return FitOptions(resolution_m=res_m, zeros=zeros)
+        model = self.choice(t.get("model", "gamma"), ("gamma", "best"), f"{key}.model")
+        return FitOptions(resolution_m=res_m, zeros=zeros, model=model)
 
     def positive(self, v: Any, key: str) -> float:
         g = self.num(v, key)
@@ -772,6 +777,7 @@ def manifest_schema() -> dict[str, Any]:
               "min_error_m": {"type": "number", "exclusiveMinimum": 0},
               "resolution_m": {"type": "number", "exclusiveMinimum": 0},
               "zeros": {"enum": ["floor", "censor"]},
+              "model": {"enum": ["gamma", "best"]},
               "max_gap_s": {"type": "number", "exclusiveMinimum": 0},
               "ids": {"type": ["array", "string", "integer"],
                       "items": {"type": ["string", "integer"]}},

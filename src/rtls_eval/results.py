@@ -215,6 +215,9 @@ class ConfigurationResult:
         Static configurations: between- and within-point variance and per-point fits.
     tail
         The heavy-tail checks of the fit (:func:`rtls_eval.engine.fit.tail_check`).
+    table5_model
+        The model of Table 5's estimated column when it is not the Gamma (``model =
+        "best"``), else None.
     """
 
     name: str
@@ -240,6 +243,7 @@ class ConfigurationResult:
     fit_error: str | None = None
     heterogeneity: Heterogeneity | None = None
     tail: Mapping[str, Any] | None = None
+    table5_model: ModelFit | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -273,10 +277,12 @@ class ConfigurationResult:
         return float(self.errors.percentile([level])[0])
 
     def percentile_pairs(self) -> dict[float, tuple[float, float]]:
-        """Table 5: level [%] -> (experimental [m], estimated by the Gamma model [m])."""
+        """Table 5: level [%] -> (experimental [m], estimated by the Gamma model [m], or by
+        ``table5_model`` when the manifest chose ``model = "best"``)."""
         if self.gamma is None:
             return {}
-        return {lv: (self.experimental_percentile(lv), float(self.gamma.ppf(lv / 100.0)))
+        model: Any = self.table5_model if self.table5_model is not None else self.gamma
+        return {lv: (self.experimental_percentile(lv), float(model.ppf(lv / 100.0)))
                 for lv in self.levels}
 
     @property
@@ -332,6 +338,8 @@ class ConfigurationResult:
             if self.ci is not None:
                 g["ci"] = self.ci.to_dict()
             d["gamma"] = g
+            d["table5_model"] = (self.table5_model.family if self.table5_model is not None
+                                 else "gamma")
             d["percentiles"] = {
                 f"{lv:g}": {"experimental_m": e, "estimated_m": m, "deviation_m": m - e,
                             "n_tail": self.tail_count(lv),

@@ -192,8 +192,17 @@ def fit_configuration(
             f"{cfg.name!r}: the variance between its GT points' mean errors is "
             f"{het.ratio:.1f} times the variance within them: the pooled model describes "
             "between-point bias more than noise (see the per-point fits)")
+    best = None
+    if opts.model == "best":
+        if fits and fits[0].family != "gamma":
+            best = fits[0]
+            notes.append(f"{cfg.name!r}: Table 5's estimated column uses {best.family} (ranked "
+                         "first; model = \"best\"), Table 4 stays the Gamma")
+        elif not fits:
+            notes.append(f"{cfg.name!r}: model = \"best\" needs the model comparison; Table 5 "
+                         "uses the Gamma")
     return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels),
-                   notes=tuple(notes), heterogeneity=het, tail=tail)
+                   notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best)
 
 
 #: Likelihood ratio (mixture vs Gamma) above which gross failures are flagged (chi^2 with
