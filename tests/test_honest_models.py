@@ -58,6 +58,7 @@ def test_one_failed_fit_keeps_the_others_table3_and_the_files(tmp_path, capsys):
     assert run_cli(["fit", str(m), "--out", str(tmp_path / "o"), "--bootstrap", "0",
                     "--no-compare", "--no-figures", "-q"]) == 1
     cap = capsys.readouterr()
+    assert "note: no model: configuration 'exact'" in cap.out  # printed under the tables
     last = cap.err.strip().splitlines()[-1]
     assert last.startswith("error: 1 configuration(s) without a model: exact")
     doc = json.loads((tmp_path / "o" / "results.json").read_text())

@@ -77,8 +77,12 @@ def fit(
         if any(c.fit_error is not None for c in result.configurations):
             raise typer.Exit(EXIT_FAILED)
         return
-    print_warnings([str(w.message) for w in caught])
+    shown = [str(w.message) for w in caught]
+    print_warnings(shown)
     print_tables(result)
+    for n in result.warnings:  # what the models cannot support, flags, missing intervals
+        if n not in shown:
+            out_console.print(f"  note: {escape(n)}", highlight=False)
     for c in result.configurations:
         if c.excluded:
             out_console.print(f"  {c.name}: {c.n} samples used; not used: "
