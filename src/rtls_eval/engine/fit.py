@@ -30,7 +30,13 @@ from rtls_eval.models.bootstrap import (
 from rtls_eval.models.compare import ModelFit, compare_models
 from rtls_eval.models.gamma import GammaFit, fit_from_stats, fit_gamma, fit_gamma_censored
 from rtls_eval.models.tail import fit_tail_model
-from rtls_eval.results import DEFAULT_LEVELS, ConfigurationResult, ErrorData, Heterogeneity
+from rtls_eval.results import (
+    DEFAULT_LEVELS,
+    MIN_TAIL_COUNT,
+    ConfigurationResult,
+    ErrorData,
+    Heterogeneity,
+)
 from rtls_eval.safety import SafetyMargins, safety_margins
 from rtls_eval.schema import Progress, no_progress
 
@@ -233,7 +239,9 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
         lo, hi = ci.q999
         outside = not (lo <= exp999 <= hi)
         out["q999_outside_ci"] = outside
-        if outside:
+        n_eff = min(ci.n_eff, cfg.n) if math.isfinite(ci.n_eff) else cfg.n
+        # only where the data support the experimental 99.9 % (else its † note says so)
+        if outside and n_eff * 0.001 >= MIN_TAIL_COUNT:
             flags.append(f"the Gamma 99.9% ({100 * mod999:.1f} cm) misses the experimental "
                          f"one ({100 * exp999:.1f} cm) beyond its 95% interval "
                          f"({100 * lo:.1f}-{100 * hi:.1f} cm)")
