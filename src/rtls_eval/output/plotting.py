@@ -289,8 +289,9 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
 
-    def save(fig: Any, name: str) -> None:
-        fig.tight_layout()
+    def save(fig: Any, name: str, *, fixed: bool = False) -> None:
+        if not fixed:  # laid out in the one draw of savefig
+            fig.set_layout_engine("constrained")
         for ext in ("png", "svg") if svg else ("png",):
             p = out / f"{name}.{ext}"
             fig.savefig(p, dpi=110)
@@ -331,7 +332,11 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
         for j, c in enumerate(fitted):
             qq_plot(c, axes[0, j])
             pp_plot(c, axes[1, j])
-        save(fig, "model_checks")
+        # a grid of like panels: fixed margins (a layout engine measures every tick label
+        # of every panel, most of the figure's cost)
+        fig.subplots_adjust(left=0.9 / fig.get_figwidth(), right=0.99, bottom=0.09, top=0.95,
+                            wspace=0.32, hspace=0.38)
+        save(fig, "model_checks", fixed=True)
         fig, ax = plt.subplots(figsize=(8, 4.5))
         percentiles_plot(result, ax)
         ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
