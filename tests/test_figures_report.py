@@ -230,3 +230,27 @@ def test_figures_hold_up_with_ten_configurations_and_outliers(tmp_path):
     assert len(axes) == 10 and axes[0].get_lines()[0].get_ydata().max() == pytest.approx(
         390.0, rel=1e-6)
     plt.close("all")
+
+
+def test_report_of_an_output_folder_renders_it_as_written(tmp_path):
+    """rtls-eval report DIR renders a finished run (tables, notes, comparisons, figures,
+    exclusions) without evaluating again; manifest labels stay text."""
+    import shutil as sh
+
+    from conftest import run_cli
+
+    d = tmp_path / "camp"
+    sh.copytree(SAMPLE, d)
+    m = d / "campaign.toml"
+    m.write_text(m.read_text().replace('label = "CV"', 'label = "CV <b>x</b>"', 1))
+    out = tmp_path / "run"
+    assert run_cli(["fit", str(m), "--out", str(out), "--bootstrap", "50", "-q"]) == 0
+    (d / "uwb_mobile.jsonl.gz").unlink()  # nothing is read again
+    assert run_cli(["report", str(out), "-o", str(tmp_path / "r.html")]) == 0
+    page = (tmp_path / "r.html").read_text()
+    for t in ("Table 3", "Table 4", "Table 5", "Table 6", "Model comparison", "Figures",
+              "What was used and what was excluded", "not supported by the data"):
+        assert t in page
+    assert "<b>x</b>" not in page and "CV &lt;b&gt;x&lt;/b&gt;" in page
+    assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))
+    assert run_cli(["report", str(tmp_path), "-o", str(tmp_path / "r2.html")]) == 1

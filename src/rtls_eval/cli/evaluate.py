@@ -28,7 +28,8 @@ from rtls_eval.output.export import export_tum, mobile_frames, mobile_frames_fro
 from rtls_eval.output.writers import dumps, results_document, write_run
 
 Campaign = Annotated[Path | None, typer.Argument(
-    help="Campaign manifest (TOML). Default: the bundled sample campaign.")]
+    help="Campaign manifest (TOML; for report also the output folder of a fit). Default: "
+         "the bundled sample campaign.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 
 
@@ -135,9 +136,18 @@ def report(
         help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
     quiet: Quiet = False,
 ) -> None:
-    """Write one self-contained HTML report: Tables 3-6, figures, exclusions, manifest."""
-    from rtls_eval.output.report import build_report  # matplotlib
+    """Write one self-contained HTML report: Tables 3-6, figures, exclusions, manifest.
 
+    CAMPAIGN may also be the output folder of a finished ``rtls-eval fit``: it is rendered
+    as written, without evaluating again."""
+    from rtls_eval.output.report import build_report, build_report_from_dir  # matplotlib
+
+    if campaign is not None and campaign.is_dir():
+        text = build_report_from_dir(campaign)
+        atomic_write(out, text)
+        out_console.print(f"report of {campaign}/ written to {out} "
+                          f"({len(text) / 1e6:.1f} MB)", highlight=False)
+        return
     manifest = campaign if campaign is not None else sample_manifest()
     with progress(quiet) as say, warnings.catch_warnings():
         warnings.simplefilter("ignore")

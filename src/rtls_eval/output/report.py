@@ -13,9 +13,11 @@ import tempfile
 from importlib.metadata import version
 from pathlib import Path
 
+import orjson
 import pandas as pd
 
 from rtls_eval._version import __version__
+from rtls_eval.exceptions import InputError
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.output.plotting import save_figures
 from rtls_eval.output.tables import (
@@ -179,4 +181,98 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
     parts.append("<h2>Versions</h2><table>" + "".join(
         f"<tr><td>{k}</td><td style='text-align:left'>{html.escape(v)}</td></tr>"
         for k, v in _versions().items()) + "</table></body></html>")
+    return "\n".join(parts)
+
+
+#: The tables of an output folder, in report order, with their headings.
+_DIR_TABLES: tuple[tuple[str, str], ...] = (
+    ("table3", "Table 3 — accuracy statistics [cm]"),
+    ("table4", "Table 4 — Gamma error models"),
+    ("table5", "Table 5 — experimental vs model percentiles [cm]"),
+    ("table6", "Table 6 — operational safety margins [m]"),
+)
+
+
+def _csv_html(path: Path) -> str:
+    """A written table (CSV) as an HTML table, every cell escaped."""
+    df = pd.read_csv(path, keep_default_na=False, dtype=str)
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in df.columns)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in row) + "</tr>"
+                   for row in df.itertuples(index=False))
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _md_notes(path: Path) -> list[str]:
+    """The † notes under a written Markdown table."""
+    if not path.is_file():
+        return []
+    return [ln[4:].strip() for ln in path.read_text(encoding="utf-8").splitlines()
+            if ln.startswith("- † ")]
+
+
+def build_report_from_dir(out_dir: str | Path) -> str:
+    """The report of a finished run, from its output folder (``rtls-eval fit --out DIR``):
+    its tables, notes, model comparisons and figures as written, and what results.json
+    says of exclusions, sources and warnings. Nothing is evaluated again.
+
+    Raises
+    ------
+    InputError
+        The folder holds no results.json.
+    """
+    d = Path(out_dir)
+    if not (d / "results.json").is_file():
+        raise InputError("not an output folder of rtls-eval fit (no results.json)", path=d)
+    doc = orjson.loads((d / "results.json").read_bytes())
+    name = html.escape(str(doc.get("campaign", "")))
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+             f"<title>rtls-eval report — {name}</title><style>{_CSS}</style></head><body>",
+             f"<h1>Accuracy report — {name}</h1>",
+             f"<p class='muted'>rendered from {html.escape(d.name)}/ (results of rtls-eval "
+             f"{html.escape(str(doc.get('rtls_eval_version', '?')))}, manifest "
+             f"{html.escape(str(doc.get('manifest', '?')))}); "
+             f"{sum(c['n'] for c in doc['configurations'])} samples in "
+             f"{len(doc['configurations'])} configurations.</p>"]
+    for key, title in _DIR_TABLES:
+        csv = d / "tables" / f"{key}.csv"
+        if csv.is_file():
+            parts.append(f"<h2>{title}</h2>" + _csv_html(csv)
+                         + _notes_html(_md_notes(d / "tables" / f"{key}.md")))
+    models = sorted((d / "tables").glob("models_*.csv"))
+    if models:
+        parts.append("<h2>Model comparison</h2>")
+        criteria = {}
+        for c in doc["configurations"]:
+            mc = c.get("model_comparison")
+            if mc:
+                criteria[c["name"]] = mc.get("criterion", "")
+        for p in models:
+            parts.append(f"<h3>{html.escape(p.stem[len('models_'):])}</h3>" + _csv_html(p))
+        if criteria:
+            parts.append("<ul class='muted'>" + "".join(
+                f"<li>{html.escape(k)}: ranked by {html.escape(v)}</li>"
+                for k, v in criteria.items()) + "</ul>")
+    figs = sorted((d / "figures").glob("*.png")) if (d / "figures").is_dir() else []
+    if figs:
+        parts.append("<h2>Figures</h2>")
+        for p in figs:
+            data = base64.b64encode(p.read_bytes()).decode()
+            parts.append(f"<figure><img alt='{html.escape(p.stem)}' "
+                         f"src='data:image/png;base64,{data}'><figcaption>"
+                         f"{html.escape(p.stem.replace('_', ' '))}</figcaption></figure>")
+    rows = []
+    for c in doc["configurations"]:
+        excl = ", ".join(f"{k}: {v}" for k, v in c.get("excluded", {}).items()) or "none"
+        rows.append(f"<tr><td>{html.escape(c['name'])}</td><td>{html.escape(c['kind'])}</td>"
+                    f"<td>{c['n']}</td><td style='text-align:left'>{html.escape(excl)}</td>"
+                    "</tr>")
+    parts.append("<h2>What was used and what was excluded</h2><table><tr><th>configuration"
+                 "</th><th>kind</th><th>samples used</th><th>not used, by reason</th></tr>"
+                 + "".join(rows) + "</table>")
+    warn = list(doc.get("warnings", []))
+    if warn:
+        parts.append("<h2>Warnings and notes</h2><ul>" + "".join(
+            f"<li class='warn'>{html.escape(str(w))}</li>" for w in warn) + "</ul>")
+    parts.append("<p class='muted'>The manifest is not part of an output folder; render "
+                 "the campaign (rtls-eval report CAMPAIGN) to include it.</p></body></html>")
     return "\n".join(parts)
