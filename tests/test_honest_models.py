@@ -297,3 +297,17 @@ def test_model_best_puts_the_top_ranked_family_in_table5(tmp_path):
     assert c.gamma is not None and pairs[99.9][1] != pytest.approx(float(c.gamma.ppf(0.999)))
     assert c.to_dict()["table5_model"] == "weibull"
     assert any("Table 5's estimated column uses weibull" in n for n in c.notes)
+
+
+def test_n_200_walk_flags_99_9_and_keeps_90(tmp_path):
+    """The issue's n = 200: with no interval n_eff = 200, so 99.9% (0.2 expected samples
+    beyond) is flagged and 90% (20) is not; with the block interval n_eff can only be
+    smaller."""
+    m = campaign(tmp_path)
+    m.write_text(m.read_text().replace(
+        'name = "good"\nsource = "good"\n',
+        'name = "good"\nsource = "good"\nwindow = { t_start_s = 0.0, t_end_s = 19.95 }\n'))
+    c = rtls_eval.evaluate(m, bootstrap=0, compare=False)["good"]
+    assert c.n == 200 and not c.level_reliable(99.9) and c.level_reliable(90)
+    c = rtls_eval.evaluate(m, bootstrap=200, compare=False)["good"]
+    assert c.n_effective <= 200 and not c.level_reliable(99.9)

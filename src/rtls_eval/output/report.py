@@ -12,6 +12,7 @@ import platform
 import tempfile
 from importlib.metadata import version
 from pathlib import Path
+from typing import Any
 
 import orjson
 import pandas as pd
@@ -91,6 +92,27 @@ def _comparison_html(result: CampaignResult) -> str:
     return ("<h2>Model comparison</h2>" + "".join(parts)) if parts else ""
 
 
+def _bias_html(configs: list[dict[str, Any]]) -> str:
+    """RMSE, bias and covariance of each configuration (results.json entries) [cm, cm^2]."""
+    rows = []
+    for c in configs:
+        b, cov = c.get("bias_m"), c.get("cov_m2")
+        if not b or not cov or None in b or None in cov[0] or None in cov[1]:
+            continue  # a delta, or an engine that keeps no positions
+        cells = (c["label"], c["n"], fmt_cell(100 * c["stats_m"]["rmse"], 1),
+                 fmt_cell(100 * b[0], 1), fmt_cell(100 * b[1], 1),
+                 fmt_cell(1e4 * cov[0][0], 1), fmt_cell(1e4 * cov[0][1], 1),
+                 fmt_cell(1e4 * cov[1][1], 1))
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in cells)
+                    + "</tr>")
+    if not rows:
+        return ""
+    return ("<h2>RMSE, bias and covariance (ISO/IEC 18305)</h2><table><tr><th>configuration"
+            "</th><th>n</th><th>RMSE [cm]</th><th>bias x [cm]</th><th>bias y [cm]</th>"
+            "<th>cov xx [cm²]</th><th>cov xy [cm²]</th><th>cov yy [cm²]</th></tr>"
+            + "".join(rows) + "</table>")
+
+
 def _points_html(result: CampaignResult) -> str:
     """Per-point statistics, bias and RMSE of every configuration with GT points."""
     rows = []
@@ -145,6 +167,7 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                                                             src.items())) + "</p>"
                          + _notes_html(table6_notes(result)))
         parts.append(_comparison_html(result))
+    parts.append(_bias_html(result.to_dict()["configurations"]))
     parts.append(_points_html(result))
     if figures:
 
@@ -238,6 +261,7 @@ def build_report_from_dir(out_dir: str | Path) -> str:
         if csv.is_file():
             parts.append(f"<h2>{title}</h2>" + _csv_html(csv)
                          + _notes_html(_md_notes(d / "tables" / f"{key}.md")))
+    parts.append(_bias_html(doc["configurations"]))
     models = sorted((d / "tables").glob("models_*.csv"))
     if models:
         parts.append("<h2>Model comparison</h2>")
