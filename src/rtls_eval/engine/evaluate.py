@@ -265,14 +265,14 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
         sources[name] = dataclasses.replace(sources[name],
                                             offset_s=sources[name].offset_s + est.offset_s)
     plan = dataclasses.replace(plan, sources=sources)
+    reads: dict[str, pd.DataFrame] = {}  # each source read once for the frames
     configs = []
     for cfg in plan.configurations:
         if cfg.align != "none" and cfg.kind in ("static", "mobile"):
             progress(f"registering the frame of {cfg.name}")
-            df, _ = read_source(camp, cfg.source, plan=plan)
-            aligned, _ = align_configuration(df, cfg, plan.sources[cfg.source])
-            raw = _unswapped(aligned, cfg)  # estimated from the system's own axes
-            tr = estimate_frame(raw, cfg.align, cfg.axes)
+            # estimated from the system's own axes (estimate_frame applies ``axes``)
+            own = _aligned(plan, reads, dataclasses.replace(cfg, frame=None))
+            tr = estimate_frame(own, cfg.align, cfg.axes)
             frames[cfg.name] = tr.to_dict()
             cfg = dataclasses.replace(cfg, frame=tr)
         configs.append(cfg)
@@ -281,7 +281,7 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
     for de in plan.deltas:
         if de.align != "none":
             progress(f"registering the frame of {de.a} to {de.b}")
-            tr = _delta_frame(plan, de)
+            tr = _delta_frame(plan, de, reads)
             frames[de.name] = tr.to_dict()
             de = dataclasses.replace(de, frame=tr)
         deltas.append(de)
@@ -318,9 +318,8 @@ def _delta_reference(plan: Plan, name: str, specs: Any, delta: str
                 raise InputError(f"sources {quote(name)} and {quote(oc.source)}: both clock "
                                  "offsets are to be estimated against each other; give one "
                                  "of them as a number", field=f"sources.{name}.offset_s")
-            df, _ = read_source(plan.campaign, oc.source, plan=plan)
-            aligned, _ = align_configuration(df, oc, plan.sources[oc.source])
-            ref = pick_id(aligned, other_id, de.name, "a" if other == de.a else "b")
+            ref = pick_id(_aligned(plan, {}, oc), other_id, de.name,
+                          "a" if other == de.a else "b")
             ref = ref.sort_values("t_s", kind="stable").drop_duplicates("t_s")
             return by_name[mine], ref[["t_s", "x_m", "y_m"]].reset_index(drop=True), de.name
     raise InputError(f"source {quote(name)}: offset_against names {quote(delta)}, which is "
@@ -328,16 +327,21 @@ def _delta_reference(plan: Plan, name: str, specs: Any, delta: str
                      path=plan.campaign.path, field=f"sources.{name}.offset_against")
 
 
-def _delta_frame(plan: Plan, de: DeltaPlan) -> FrameTransform:
+def _aligned(plan: Plan, reads: dict[str, pd.DataFrame], cfg: ConfigurationPlan
+             ) -> pd.DataFrame:
+    """A configuration's aligned samples, its source read once per ``reads``."""
+    if cfg.source not in reads:
+        reads[cfg.source] = read_source(plan.campaign, cfg.source, plan=plan)[0]
+    return align_configuration(reads[cfg.source], cfg, plan.sources[cfg.source])[0]
+
+
+def _delta_frame(plan: Plan, de: DeltaPlan, reads: dict[str, pd.DataFrame]
+                 ) -> FrameTransform:
     """The transform of a delta's ``a`` into ``b``'s frame: from a resampled at b's times
     (mobile) or from the per-point mean positions (static)."""
-    sides = []
-    for name, want, side in ((de.a, de.a_id, "a"), (de.b, de.b_id, "b")):
-        cfg = next(c for c in plan.configurations if c.name == name)
-        df, _ = read_source(plan.campaign, cfg.source, plan=plan)
-        aligned, _ = align_configuration(df, cfg, plan.sources[cfg.source])
-        sides.append(pick_id(aligned, want, de.name, side))
-    a, b = sides
+    by_name = {c.name: c for c in plan.configurations}
+    a = pick_id(_aligned(plan, reads, by_name[de.a]), de.a_id, de.name, "a")
+    b = pick_id(_aligned(plan, reads, by_name[de.b]), de.b_id, de.name, "b")
     if de.scenario == "static":  # the per-point mean positions ([n, t, x, y] sums)
         sa, sb = point_position_sums(a), point_position_sums(b)
         common = [p for p in sb if p in sa]
@@ -353,13 +357,6 @@ def _delta_frame(plan: Plan, de: DeltaPlan) -> FrameTransform:
                               "x_gt_m": b["x_m"].to_numpy()[ok],
                               "y_gt_m": b["y_m"].to_numpy()[ok]})
     return estimate_frame(pairs, de.align)
-
-
-def _unswapped(aligned: pd.DataFrame, cfg: ConfigurationPlan) -> pd.DataFrame:
-    """The aligned samples in the system's own axes (undo the axes-only transform)."""
-    if cfg.frame is None or cfg.frame.axes == "xy":
-        return aligned
-    return aligned.assign(x_m=aligned["y_m"], y_m=aligned["x_m"])
 
 
 def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:

@@ -14,8 +14,8 @@ column are refused with the line.
 
 from __future__ import annotations
 
+import codecs
 import csv
-import io
 import re
 import zoneinfo
 from dataclasses import dataclass
@@ -119,9 +119,8 @@ class TableOptions:
             raise InputError(f"skiprows must be a whole number >= 0, got {quote(sk)}", path=path,
                              field="skiprows")
         enc = o.get("encoding", "utf-8-sig")
-        try:
-            enc = "utf-8-sig" if io.TextIOWrapper(io.BytesIO(), encoding=enc).encoding.lower(
-            ).replace("_", "-") in ("utf-8", "utf8") else enc
+        try:  # any spelling of UTF-8 reads with or without a BOM
+            enc = "utf-8-sig" if codecs.lookup(enc).name == "utf-8" else enc
         except LookupError:
             raise InputError(f"unknown encoding {quote(enc)}", path=path,
                              field="encoding") from None
@@ -304,10 +303,10 @@ def parse_datetimes(s: pd.Series, options: TableOptions, *, path: str | Path, fi
                          path=path, line=line(i), field=field)
     if parsed.dt.tz is None:
         if options.timezone is None:
-            return _seconds(parsed), bool((~empty).any())
+            return datetime_seconds(parsed), bool((~empty).any())
         parsed = _localize(parsed, zone(options.timezone, path=path), path=path, field=field,
                            line=line)
-    return _seconds(parsed), False
+    return datetime_seconds(parsed), False
 
 
 def _arrow_iso(text: pd.Series) -> pd.Series | None:
@@ -356,7 +355,7 @@ def _localize(parsed: pd.Series, tz: zoneinfo.ZoneInfo, *, path: str | Path, fie
 _TICKS = {"s": 1, "ms": 1_000, "us": 1_000_000, "ns": 1_000_000_000}
 
 
-def _seconds(parsed: pd.Series) -> np.ndarray:
+def datetime_seconds(parsed: pd.Series) -> np.ndarray:
     """Date-times (naive: UTC; or zone-aware) as float UNIX seconds (NaT as NaN), exact to
     the tick in the integer part. Reads the UTC epoch ticks pandas stores, without
     converting."""

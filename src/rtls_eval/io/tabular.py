@@ -26,6 +26,7 @@ from rtls_eval.fileio import DAMAGED, describe
 from rtls_eval.io.dialect import (
     TABLE_OPTIONS,
     TableOptions,
+    datetime_seconds,
     parse_datetimes,
     physical_line,
     read_csv_table,
@@ -175,18 +176,10 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
         if unit != "s":
             raise InputError("a date-time column carries its own unit: remove time_unit",
                              path=path, field=column)
-        if isinstance(s.dtype, pd.DatetimeTZDtype):
-            s = s.dt.tz_convert("UTC").dt.tz_localize(None)
-        else:
+        if not isinstance(s.dtype, pd.DatetimeTZDtype):
             warnings.warn(f"{path}: column {quote(column)} holds date-times without a time zone; "
                           "read as UTC", InputWarning, stacklevel=3)
-        ns = s.to_numpy(dtype="datetime64[ns]")
-        nat = np.isnat(ns)
-        v = ns.astype("int64")
-        whole, frac = np.divmod(v, 1_000_000_000)
-        out = whole.astype("float64") + frac.astype("float64") / 1e9
-        out[nat] = np.nan
-        return out
+        return datetime_seconds(s)
     if s.dtype.kind in "iu" and factor < 1.0:
         per = round(1.0 / factor)
         v = s.to_numpy(dtype="int64")

@@ -92,6 +92,32 @@ def _comparison_html(result: CampaignResult) -> str:
     return ("<h2>Model comparison</h2>" + "".join(parts)) if parts else ""
 
 
+def _figures_html(paths: list[Path]) -> str:
+    """PNG figures embedded as base64 (nothing when there are none)."""
+    if not paths:
+        return ""
+    parts = ["<h2>Figures</h2>"]
+    for p in paths:
+        data = base64.b64encode(Path(p).read_bytes()).decode()
+        parts.append(f"<figure><img alt='{html.escape(p.stem)}' "
+                     f"src='data:image/png;base64,{data}'><figcaption>"
+                     f"{html.escape(p.stem.replace('_', ' '))}</figcaption></figure>")
+    return "".join(parts)
+
+
+def _used_html(configs: list[dict[str, Any]]) -> str:
+    """Samples used and excluded by reason, per configuration (results.json entries)."""
+    rows = []
+    for c in configs:
+        excl = ", ".join(f"{k}: {v}" for k, v in c.get("excluded", {}).items()) or "none"
+        rows.append(f"<tr><td>{html.escape(c['name'])}</td><td>{html.escape(c['kind'])}</td>"
+                    f"<td>{c['n']}</td><td style='text-align:left'>{html.escape(excl)}</td>"
+                    "</tr>")
+    return ("<h2>What was used and what was excluded</h2><table><tr><th>configuration"
+            "</th><th>kind</th><th>samples used</th><th>not used, by reason</th></tr>"
+            + "".join(rows) + "</table>")
+
+
 def _bias_html(configs: list[dict[str, Any]]) -> str:
     """RMSE, bias and covariance of each configuration (results.json entries) [cm, cm^2]."""
     rows = []
@@ -167,25 +193,13 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                                                             src.items())) + "</p>"
                          + _notes_html(table6_notes(result)))
         parts.append(_comparison_html(result))
-    parts.append(_bias_html(result.to_dict()["configurations"]))
+    entries = result.to_dict()["configurations"]
+    parts.append(_bias_html(entries))
     parts.append(_points_html(result))
     if figures:
-
-        parts.append("<h2>Figures</h2>")
         with tempfile.TemporaryDirectory() as d:
-            for p in save_figures(result, d):
-                data = base64.b64encode(Path(p).read_bytes()).decode()
-                parts.append(f"<figure><img alt='{html.escape(p.stem)}' "
-                             f"src='data:image/png;base64,{data}'><figcaption>"
-                             f"{html.escape(p.stem.replace('_', ' '))}</figcaption></figure>")
-    rows = []
-    for c in result.configurations:
-        excl = ", ".join(f"{k}: {v}" for k, v in c.excluded.items()) or "none"
-        rows.append(f"<tr><td>{html.escape(c.name)}</td><td>{c.kind}</td><td>{c.n}</td>"
-                    f"<td style='text-align:left'>{html.escape(excl)}</td></tr>")
-    parts.append("<h2>What was used and what was excluded</h2><table><tr><th>configuration"
-                 "</th><th>kind</th><th>samples used</th><th>not used, by reason</th></tr>"
-                 + "".join(rows) + "</table>")
+            parts.append(_figures_html(save_figures(result, d)))
+    parts.append(_used_html(entries))
     srows = []
     for k, m in result.sources.items():
         notes = "; ".join(m.notes) or ""
@@ -276,23 +290,8 @@ def build_report_from_dir(out_dir: str | Path) -> str:
             parts.append("<ul class='muted'>" + "".join(
                 f"<li>{html.escape(k)}: ranked by {html.escape(v)}</li>"
                 for k, v in criteria.items()) + "</ul>")
-    figs = sorted((d / "figures").glob("*.png")) if (d / "figures").is_dir() else []
-    if figs:
-        parts.append("<h2>Figures</h2>")
-        for p in figs:
-            data = base64.b64encode(p.read_bytes()).decode()
-            parts.append(f"<figure><img alt='{html.escape(p.stem)}' "
-                         f"src='data:image/png;base64,{data}'><figcaption>"
-                         f"{html.escape(p.stem.replace('_', ' '))}</figcaption></figure>")
-    rows = []
-    for c in doc["configurations"]:
-        excl = ", ".join(f"{k}: {v}" for k, v in c.get("excluded", {}).items()) or "none"
-        rows.append(f"<tr><td>{html.escape(c['name'])}</td><td>{html.escape(c['kind'])}</td>"
-                    f"<td>{c['n']}</td><td style='text-align:left'>{html.escape(excl)}</td>"
-                    "</tr>")
-    parts.append("<h2>What was used and what was excluded</h2><table><tr><th>configuration"
-                 "</th><th>kind</th><th>samples used</th><th>not used, by reason</th></tr>"
-                 + "".join(rows) + "</table>")
+    parts.append(_figures_html(sorted((d / "figures").glob("*.png"))))
+    parts.append(_used_html(doc["configurations"]))
     warn = list(doc.get("warnings", []))
     if warn:
         parts.append("<h2>Warnings and notes</h2><ul>" + "".join(
