@@ -135,3 +135,30 @@ def test_import_and_version_stay_light():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.splitlines()
     assert out[0].startswith("rtls-eval ") and out[1] == "False False"
+
+
+HELP = [[], ["fit"], ["report"], ["export"], ["cameras"], ["cameras", "calibrate"], ["lgv"],
+        ["lgv", "evaluate"], ["lgv", "locate"], ["record"], ["replay"], ["convert"],
+        ["monitor"], ["reproduce"], ["regress"], ["schema"], ["locate"], ["simulate"],
+        ["ingest"]]
+
+
+def test_help_of_every_command_loads_no_scientific_stack():
+    """``--help`` of the root and of every command is built from typer and the command
+    modules alone: numpy, pandas, scipy, matplotlib, pyarrow, dask and paho stay unloaded
+    (each command imports the library when it runs), and the text is the command's own."""
+    import subprocess
+    import sys
+
+    code = (f"import sys\nfrom rtls_eval.cli import main\nHELP = {HELP!r}\n"
+            "for cmd in HELP:\n"
+            "    try:\n        main([*cmd, '--help'])\n    except SystemExit as e:\n"
+            "        assert e.code in (0, None), (cmd, e.code)\n"
+            "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'numpy', 'pandas', "
+            "'scipy', 'matplotlib', 'pyarrow', 'dask', 'paho'})\n"
+            "print('HEAVY', ','.join(heavy) or '-')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert res.stdout.splitlines()[-1] == "HEAVY -"
+    for cmd in HELP[1:]:
+        assert f"rtls-eval {' '.join(cmd)} [OPTIONS]" in " ".join(res.stdout.split())

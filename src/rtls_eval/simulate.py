@@ -20,7 +20,6 @@ mobile-delta model where the triangle inequality allows.
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ import orjson
 import pandas as pd
 from scipy import signal
 
+from rtls_eval.choices import SampleFormat
 from rtls_eval.engine import evaluate_cameras
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_entries
@@ -549,14 +549,6 @@ mobile = "UWB mobile"
 static_delta = "static case"
 mobile_delta = "mobile case"
 """
-
-
-class SampleFormat(enum.StrEnum):
-    """How :func:`simulate_campaign` stores positions."""
-
-    mqtt = "mqtt"        # Pozyx and CV MQTT captures (the bundled sample)
-    csv = "csv"
-    parquet = "parquet"
 
 
 def simulate_campaign(

@@ -3,6 +3,9 @@
 Each command module of :mod:`rtls_eval.cli` registers its commands on :data:`app` (the
 pattern of spaCy's CLI); :func:`rtls_eval.cli.main` imports them all and runs the app.
 Exit codes: 0 success, 1 bad input or failed check, 2 usage error (typer).
+
+This module and the command modules import only typer and rich at the top, so that
+``--help`` answers in a tenth of a second; the library is imported when a command runs.
 """
 
 from __future__ import annotations
@@ -14,9 +17,8 @@ import math
 import sys
 from collections.abc import Callable, Iterator, Mapping
 from datetime import UTC, datetime
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import pandas as pd
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -25,17 +27,11 @@ from typer.core import TyperGroup
 
 from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
-from rtls_eval.output.tables import (
-    fmt_cell,
-    table3,
-    table4,
-    table5,
-    table5_notes,
-    table6,
-    table6_notes,
-)
-from rtls_eval.output.writers import dumps
-from rtls_eval.results import CampaignResult
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from rtls_eval.results import CampaignResult
 
 
 class _Root(TyperGroup):
@@ -141,6 +137,8 @@ _SHORT = {"Static Scenario": "Static", "Mobile Scenario": "Mobile",
 def rich_table(df: pd.DataFrame, title: str, decimals: Mapping[str, int] | None = None,
                default: int = 0, short: bool = True) -> Table:
     """A rich table of a (scenario, label) columned frame; ``decimals`` per row label."""
+    from rtls_eval.output.tables import fmt_cell
+
     t = Table(title=escape(title), title_justify="left", show_lines=False)
     t.add_column("", no_wrap=True)
     for c in df.columns:
@@ -158,6 +156,16 @@ def rich_table(df: pd.DataFrame, title: str, decimals: Mapping[str, int] | None 
 
 def print_tables(result: CampaignResult) -> None:
     """Tables 3-6 of a result on stdout."""
+    from rtls_eval.output.tables import (
+        fmt_cell,
+        table3,
+        table4,
+        table5,
+        table5_notes,
+        table6,
+        table6_notes,
+    )
+
     name = result.campaign.name
     out_console.print(rich_table(table3(result), f"Table 3 — {name} [cm]"))
     if any(c.gamma is not None for c in result.configurations):
@@ -264,6 +272,8 @@ class JsonLogFormatter(logging.Formatter):
     """One JSON object per line: time (UTC, ISO 8601), level, logger, message, extras."""
 
     def format(self, record: logging.LogRecord) -> str:
+        from rtls_eval.output.writers import dumps
+
         doc: dict[str, Any] = {
             "time": datetime.fromtimestamp(record.created, UTC).isoformat(
                 timespec="milliseconds"),
@@ -297,6 +307,8 @@ JsonOut = Annotated[bool, typer.Option(
 
 def emit_json(doc: Any) -> None:
     """Write ``doc`` as JSON to stdout (the only thing a ``--json`` command prints there)."""
+    from rtls_eval.output.writers import dumps
+
     sys.stdout.buffer.write(dumps(doc))
     sys.stdout.flush()
 

@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import pandas as pd
 import typer
 from rich.markup import escape
 from rich.table import Table
 from typer.core import TyperGroup
 
 from rtls_eval.cli._app import JsonOut, app, emit_json, out_console, progress
-from rtls_eval.engine import evaluate_cameras
 from rtls_eval.fileio import atomic_write, staged_folder
-from rtls_eval.results import CameraEvaluation
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from rtls_eval.results import CameraEvaluation
 
 
 class _ShowByDefault(TyperGroup):
@@ -48,6 +50,8 @@ def calibrate(
     json_out: JsonOut = False,
 ) -> None:
     """Store the calibration that ``cameras = "cameras.json"`` in a source applies."""
+    from rtls_eval.engine import evaluate_cameras  # the library: when a command runs
+
     ev = evaluate_cameras(campaign, configuration=configuration)
     atomic_write(out, ev.calibration.to_json())
     if json_out:
@@ -67,12 +71,13 @@ def show(
 ) -> None:
     """Print per point each camera's accuracy and the selected camera, and the fused CV
     against the averaging baseline; write DIR/cameras.csv and DIR/fig11_cameras.png."""
+    from rtls_eval.camera import fig11
+    from rtls_eval.engine import evaluate_cameras
+
     with progress(json_out) as say:
         say("per-camera accuracy and selection")
         ev = evaluate_cameras(campaign, configuration=configuration)
     tab = ev.table()
-    from rtls_eval.camera import fig11  # matplotlib: only when drawn
-
     with staged_folder(out, owned=("cameras.csv", "fig11_cameras.png")) as tmp:
         tab.to_csv(tmp / "cameras.csv")
         ax = fig11(ev)
@@ -100,6 +105,8 @@ def show(
 
 
 def _per_camera(ev: CameraEvaluation, tab: pd.DataFrame) -> Table:
+    import pandas as pd
+
     cams = sorted(ev.calibration.stats["camera"].unique())
     t = Table(title=escape(f"Per-camera accuracy — {ev.configuration}: d_avg ± SD [cm] (n)"),
               title_justify="left")

@@ -1,4 +1,8 @@
-"""``rtls-eval fit`` and ``rtls-eval report``: evaluate a campaign, write and render it."""
+"""``rtls-eval fit`` and ``rtls-eval report``: evaluate a campaign, write and render it.
+
+The library (numpy, scipy, pandas, matplotlib) is imported inside each command, so that
+``--help`` is built from this module alone.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
+from rtls_eval.choices import BootstrapMethod, EngineName
 from rtls_eval.cli._app import (
     EXIT_FAILED,
     app,
@@ -21,16 +26,19 @@ from rtls_eval.cli._app import (
     progress,
 )
 from rtls_eval.data import sample_manifest
-from rtls_eval.engine import BootstrapMethod, EngineName, evaluate
-from rtls_eval.engine.fit import table5_levels
 from rtls_eval.fileio import atomic_write
-from rtls_eval.output.export import export_tum, mobile_frames, mobile_frames_from_results
-from rtls_eval.output.writers import dumps, results_document, write_run
 
 Campaign = Annotated[Path | None, typer.Argument(
     help="Campaign manifest (TOML; for report also the output folder of a fit). Default: "
          "the bundled sample campaign.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
+
+
+def _levels(values: list[float]) -> tuple[float, ...]:
+    """``--levels`` checked by the library's own rule."""
+    from rtls_eval.engine.fit import table5_levels  # the scientific stack: when used
+
+    return table5_levels(tuple(values))
 
 
 @app.command()
@@ -41,7 +49,7 @@ def fit(
     = False,
     quiet: Quiet = False,
     levels: Annotated[list[float] | None, typer.Option(
-        "--levels", callback=checked(lambda v: table5_levels(tuple(v))),
+        "--levels", callback=checked(_levels),
         help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
     bootstrap: Annotated[int, typer.Option(
         min=0, help="Simulated series (block intervals of walks) or resamples (iid) of the "
@@ -64,6 +72,9 @@ def fit(
         min=1, help="Workers of the local Dask cluster (default 2).")] = None,
 ) -> None:
     """Evaluate a campaign: align, compute errors, fit models, print Tables 3-6, write DIR/."""
+    from rtls_eval.engine import evaluate
+    from rtls_eval.output.writers import dumps, results_document, write_run
+
     manifest = campaign if campaign is not None else sample_manifest()
     with progress(quiet or json_out) as say, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -115,6 +126,9 @@ def export(
 ) -> None:
     """Export each mobile configuration's aligned estimate and reference as TUM files
     (for evo_traj / evo_ape)."""
+    from rtls_eval.engine import evaluate
+    from rtls_eval.output.export import export_tum, mobile_frames, mobile_frames_from_results
+
     if results.suffix.lower() == ".json":
         frames = mobile_frames_from_results(results)
     else:
@@ -132,7 +146,7 @@ def report(
     = Path("report.html"),
     bootstrap: Annotated[int, typer.Option(min=0, help="Bootstrap resamples.")] = 1000,
     levels: Annotated[list[float] | None, typer.Option(
-        "--levels", callback=checked(lambda v: table5_levels(tuple(v))),
+        "--levels", callback=checked(_levels),
         help="Extra Table 5 levels [%] (repeatable); 90 and 99.9 always.")] = None,
     quiet: Quiet = False,
 ) -> None:
@@ -140,7 +154,8 @@ def report(
 
     CAMPAIGN may also be the output folder of a finished ``rtls-eval fit``: it is rendered
     as written, without evaluating again."""
-    from rtls_eval.output.report import build_report, build_report_from_dir  # matplotlib
+    from rtls_eval.engine import evaluate
+    from rtls_eval.output.report import build_report, build_report_from_dir
 
     if campaign is not None and campaign.is_dir():
         text = build_report_from_dir(campaign)

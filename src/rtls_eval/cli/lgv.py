@@ -11,11 +11,6 @@ from rich.table import Table
 
 from rtls_eval.cli._app import JsonOut, app, emit_json, out_console, progress
 from rtls_eval.fileio import staged_file, staged_folder
-from rtls_eval.io.p410 import parse_anchor_ids, read_rounds, read_truth_rounds
-from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
-from rtls_eval.lgv.localizers import locate_rounds
-from rtls_eval.lgv.simulate import simulate_rounds
-from rtls_eval.output.writers import dumps
 
 #: What ``rtls-eval lgv evaluate`` writes in its folder.
 LGV_OUTPUTS = ("positions.csv", "errors.csv", "counts.json", "figures")
@@ -33,6 +28,9 @@ def lgv_simulate(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
     """Simulate ranging rounds at the 66 evaluation positions (LOS/NLOS, vPeak, dropouts)."""
+    from rtls_eval.lgv.evaluate import default_positions  # the library: when a command runs
+    from rtls_eval.lgv.simulate import simulate_rounds
+
     df = simulate_rounds(default_positions(), rounds, rng=seed)
     with staged_file(out) as tmp:
         df.to_csv(tmp, index=False)
@@ -56,6 +54,11 @@ def lgv_evaluate(
 ) -> None:
     """The paper's experiment: d_avg per position for both algorithms (and NLLS), counts,
     Figs. 4, 7, 8 and the CRB map."""
+    from rtls_eval.io.p410 import read_truth_rounds
+    from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
+    from rtls_eval.lgv.simulate import simulate_rounds
+    from rtls_eval.output.writers import dumps
+
     with progress(quiet or json_out) as say:
         if rounds_csv is None:
             say("simulating rounds")
@@ -114,6 +117,9 @@ def lgv_locate(
     json_out: JsonOut = False,
 ) -> None:
     """Locate targets from recorded rounds; writes x_m, y_m (vehicle frame) and the branch."""
+    from rtls_eval.io.p410 import parse_anchor_ids, read_rounds
+    from rtls_eval.lgv.localizers import locate_rounds
+
     ids = parse_anchor_ids(anchor_ids) if anchor_ids is not None else None
     df, meta = read_rounds(source, anchor_ids=ids)
     table = str(source[0]) if meta is None else None  # a rounds table: errors name its lines

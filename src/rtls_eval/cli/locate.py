@@ -7,14 +7,16 @@ from typing import Annotated
 
 import typer
 
+from rtls_eval.choices import DEFAULT_WINDOW_S
 from rtls_eval.cli._app import JsonOut, app, emit_json, out_console
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_file
-from rtls_eval.io.ranges import DEFAULT_WINDOW_S, RANGE_COLUMNS, read_ranges
 
 
 def _columns(items: list[str] | None) -> dict[str, str] | None:
     """``canonical=file`` pairs of --column."""
+    from rtls_eval.io.ranges import RANGE_COLUMNS  # the library: when a command runs
+
     if not items:
         return None
     out: dict[str, str] = {}
@@ -46,6 +48,8 @@ def locate(
     json_out: JsonOut = False,
 ) -> None:
     """Multilaterate a range log into positions (t_s, id, x_m, y_m, z_m, quality = GDOP)."""
+    from rtls_eval.io.ranges import read_ranges
+
     if out.suffix.lower() != ".csv":
         raise InputError("the positions file must be a .csv", path=out)
     df, meta = read_ranges(ranges, anchors=anchors, columns=_columns(column),

@@ -1,16 +1,21 @@
-"""``rtls-eval record | replay | convert | monitor``: the MQTT commands."""
+"""``rtls-eval record | replay | convert | monitor``: the MQTT commands.
+
+paho-mqtt and the library are imported inside each command, so that ``--help`` is built
+from this module alone.
+"""
 
 from __future__ import annotations
 
 import signal
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
+from rtls_eval.choices import PASSWORD_ENV, CaptureKind
 from rtls_eval.cli._app import (
     JsonOut,
     LogFormat,
@@ -24,19 +29,10 @@ from rtls_eval.cli._app import (
     setup_logging,
 )
 from rtls_eval.exceptions import InputError
-from rtls_eval.io.cv import CV_TOPICS
-from rtls_eval.io.meta import ReadMeta
-from rtls_eval.io.pozyx import POZYX_TOPICS
-from rtls_eval.live import mqtt
-from rtls_eval.live.monitor import Monitor, SafetyEngine
-from rtls_eval.live.mqtt import PASSWORD_ENV, BrokerConfig, Recorder, RecordStats
-from rtls_eval.output.convert import (
-    POSITION_SUFFIXES,
-    CaptureKind,
-    convert_capture,
-    write_positions,
-)
-from rtls_eval.safety import MonitorSettings, margins_from_results
+
+if TYPE_CHECKING:
+    from rtls_eval.io.meta import ReadMeta
+    from rtls_eval.live.mqtt import BrokerConfig, Recorder, RecordStats
 
 Broker = Annotated[str, typer.Option("--broker", "-b",
                                      help="Broker HOST[:PORT] (mqtts://HOST for TLS).")]
@@ -51,6 +47,8 @@ KeyFile = Annotated[Path | None, typer.Option("--key", help="TLS: client key.")]
 
 def _cfg(broker: str, username: str | None, password: str | None, cafile: Path | None,
          cert: Path | None, key: Path | None) -> BrokerConfig:
+    from rtls_eval.live.mqtt import BrokerConfig  # paho-mqtt: when a command runs
+
     for name, p in (("--cafile", cafile), ("--cert", cert), ("--key", key)):
         if p is not None and not p.is_file():
             raise InputError("file not found", path=p, field=name)
@@ -58,6 +56,13 @@ def _cfg(broker: str, username: str | None, password: str | None, cafile: Path |
                               cafile=None if cafile is None else str(cafile),
                               certfile=None if cert is None else str(cert),
                               keyfile=None if key is None else str(key))
+
+
+def _speed(value: str) -> float | None:
+    """``--speed`` checked by the replay's own parser."""
+    from rtls_eval.live import mqtt
+
+    return mqtt.parse_speed(value)
 
 
 class _StatusView:
@@ -115,6 +120,8 @@ def record(
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
     """Record MQTT messages to a capture (Ctrl-C stops cleanly)."""
+    from rtls_eval.live.mqtt import Recorder
+
     cfg = _cfg(broker, username, password, cafile, cert, key)
     rec = Recorder(cfg, topic, out, qos=qos, client_id=client_id, clean_session=clean_session,
                    fsync_interval=fsync_interval, max_count=count)
@@ -147,7 +154,7 @@ def record(
 def replay(
     capture: Annotated[Path, typer.Argument(help="Capture (any container).")],
     broker: Broker = "127.0.0.1:1883",
-    speed: Annotated[str, typer.Option(callback=checked(mqtt.parse_speed),
+    speed: Annotated[str, typer.Option(callback=checked(_speed),
         help="Time scale of the original timing, or 'max'.")] = "1.0",
     topic_prefix: Annotated[str, typer.Option(help="Prefix added to every topic.")] = "",
     topic: Annotated[str | None, typer.Option(
@@ -163,6 +170,8 @@ def replay(
     log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
 ) -> None:
     """Republish a capture with its original timing (or as fast as possible)."""
+    from rtls_eval.live import mqtt
+
     setup_logging(log_level, log_format)
     cfg = _cfg(broker, username, password, cafile, cert, key)
     st = mqtt.replay(capture, cfg, speed=mqtt.parse_speed(speed), topic_prefix=topic_prefix,
@@ -191,6 +200,8 @@ def convert(
     json_out: JsonOut = False,
 ) -> None:
     """Convert an MQTT capture to canonical positions (Parquet or CSV)."""
+    from rtls_eval.output.convert import POSITION_SUFFIXES, convert_capture, write_positions
+
     if out.suffix.lower() not in POSITION_SUFFIXES:  # before reading a large capture
         raise InputError("output must end in .parquet or .csv", path=out, field="--out")
     df, metas = convert_capture(capture, kind=kind, tags=tags, cameras=cameras,
@@ -269,6 +280,11 @@ def monitor(
     cert: CertFile = None, key: KeyFile = None,
 ) -> None:
     """Run-time safety monitor: CV persons without a UWB tag raise hazard alerts."""
+    from rtls_eval.io.cv import CV_TOPICS
+    from rtls_eval.io.pozyx import POZYX_TOPICS
+    from rtls_eval.live.monitor import Monitor, SafetyEngine
+    from rtls_eval.safety import MonitorSettings, margins_from_results
+
     cfg = _cfg(broker, username, password, cafile, cert, key)
     m = margins_from_results(margins)
     engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),

@@ -4,13 +4,13 @@ the contracts' JSON Schemas."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
-from rtls_eval import regress as rg
+from rtls_eval.choices import SchemaName
 from rtls_eval.cli._app import (
     EXIT_USAGE,
     JsonOut,
@@ -24,8 +24,13 @@ from rtls_eval.cli._app import (
 from rtls_eval.data import BUNDLED_REFERENCES
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import atomic_write
-from rtls_eval.output.schemas import SchemaName, json_schema
-from rtls_eval.output.writers import dumps
+
+
+def _tolerance(value: str) -> Any:
+    """``--tolerance`` checked by the library's own parser."""
+    from rtls_eval import regress as rg  # the library: when a command runs
+
+    return rg.parse_tolerance(value)
 
 
 @app.command()
@@ -38,6 +43,9 @@ def reproduce(
 ) -> None:
     """Recompute the papers' derivable numbers (for `rtls-eval regress` against the bundled
     references), and list the IEEE Access paper's internal inconsistencies."""
+    from rtls_eval import regress as rg
+    from rtls_eval.output.writers import dumps
+
     with progress(quiet or json_out) as say:
         say("reproducing the papers' numbers (LGV simulation)")
         doc = rg.reproduce(seed=seed)
@@ -65,7 +73,7 @@ def regress(
     reference: Annotated[str | None, typer.Option(
         "--reference", "-r", help="Reference file, or a bundled one: "
                                   + ", ".join(BUNDLED_REFERENCES) + ".")] = None,
-    tolerance: Annotated[str | None, typer.Option(callback=checked(rg.parse_tolerance),
+    tolerance: Annotated[str | None, typer.Option(callback=checked(_tolerance),
         help="Override every cell's tolerance: abs=X, rel=X or printed=X.")] = None,
     write_reference: Annotated[Path | None, typer.Option(
         "--write-reference", help="Freeze RESULTS as a reference file instead.")] = None,
@@ -78,6 +86,9 @@ def regress(
 ) -> None:
     """Compare results with a reference table: exit 0 when every cell passes, 1 on a
     regression, 2 on a usage error or an unreadable input (the linters' convention)."""
+    from rtls_eval import regress as rg
+    from rtls_eval.output.writers import dumps
+
     tol = rg.parse_tolerance(tolerance) if tolerance else None
     if write_reference is None and reference is None:
         raise typer.BadParameter("give --reference REF (or --write-reference REF)",
@@ -139,4 +150,6 @@ def schema(
     name: Annotated[SchemaName, typer.Argument(help="results, models or campaign.")],
 ) -> None:
     """Print the JSON Schema of results.json, models.json or a campaign manifest."""
+    from rtls_eval.output.schemas import json_schema
+
     emit_json(json_schema(name))

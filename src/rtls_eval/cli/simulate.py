@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
+from rtls_eval.choices import SampleFormat
 from rtls_eval.cli._app import app, out_console, progress
-from rtls_eval.simulate import SampleFormat, SimulationSettings, simulate_campaign
 
 
 @app.command()
@@ -21,6 +21,8 @@ def simulate(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
 ) -> None:
     """Write a simulated campaign like the paper's lab (the bundled sample by default)."""
+    from rtls_eval.simulate import SimulationSettings, simulate_campaign  # when it runs
+
     with progress(quiet) as say:
         say("simulating the campaign")
         manifest = simulate_campaign(out, settings=SimulationSettings(seed=seed,

@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from rtls_eval.cli._app import JsonOut, app, emit_json, out_console
-from rtls_eval.engine.ingest import ingest as do_ingest
 
 
 @app.command()
@@ -19,6 +18,8 @@ def ingest(
     json_out: JsonOut = False,
 ) -> None:
     """Convert a campaign's sources into a Parquet store (incremental) for --engine dask."""
+    from rtls_eval.engine.ingest import ingest as do_ingest  # the library: when it runs
+
     rep = do_ingest(campaign, store)
     if json_out:
         d = dataclasses.asdict(rep)

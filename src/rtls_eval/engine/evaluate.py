@@ -8,7 +8,6 @@ depends on the engine; the plan (:mod:`rtls_eval.engine.plan`) and the finish an
 from __future__ import annotations
 
 import dataclasses
-import enum
 import warnings
 from pathlib import Path
 from typing import Any, Protocol
@@ -18,6 +17,7 @@ import pandas as pd
 
 from rtls_eval.align import OK, filter_ids, resample_positions
 from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.choices import EngineName
 from rtls_eval.engine.fit import (
     BootstrapMethod,
     config_rng,
@@ -43,13 +43,6 @@ from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
 from rtls_eval.metrics import point_position_sums
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
 from rtls_eval.schema import Progress, no_progress
-
-
-class EngineName(enum.StrEnum):
-    """The engines :func:`evaluate` can run."""
-
-    memory = "memory"
-    dask = "dask"
 
 
 class Engine(Protocol):

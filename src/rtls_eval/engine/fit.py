@@ -7,7 +7,6 @@ whichever engine reduced the samples.
 
 from __future__ import annotations
 
-import enum
 import math
 import zlib
 from collections.abc import Callable, Mapping
@@ -18,6 +17,7 @@ import numpy as np
 from scipy import stats
 
 from rtls_eval.campaign import FitOptions
+from rtls_eval.choices import BootstrapMethod
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError
@@ -42,13 +42,6 @@ from rtls_eval.schema import Progress, no_progress
 
 #: Largest sample used for the model-comparison table (evenly spaced values).
 COMPARE_MAX_N = 50_000
-
-
-class BootstrapMethod(enum.StrEnum):
-    """How the 95% intervals are made (see :mod:`rtls_eval.models.bootstrap`)."""
-
-    block = "block"
-    iid = "iid"
 
 
 def bootstrap_method(value: str | BootstrapMethod) -> BootstrapMethod:

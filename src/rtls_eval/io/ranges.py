@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from rtls_eval.choices import DEFAULT_WINDOW_S
 from rtls_eval.exceptions import InputError, quote
 from rtls_eval.io.dialect import TABLE_OPTIONS, TableOptions
 from rtls_eval.io.meta import ReadMeta
@@ -49,8 +50,6 @@ from rtls_eval.schema import length_factor
 #: Canonical columns a range log may map.
 RANGE_COLUMNS: tuple[str, ...] = ("t_s", "id", "anchor", "range_m", "quality")
 
-#: Default grouping window of one fix [s].
-DEFAULT_WINDOW_S = 0.4
 
 
 def read_anchors(path: str | Path) -> pd.DataFrame:

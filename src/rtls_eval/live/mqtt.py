@@ -33,6 +33,7 @@ from urllib.parse import urlsplit
 
 import paho.mqtt.client as mqtt
 
+from rtls_eval.choices import PASSWORD_ENV
 from rtls_eval.exceptions import InputError, RtlsEvalError, quote
 from rtls_eval.fileio import guarded
 from rtls_eval.io.captures import (
@@ -43,9 +44,6 @@ from rtls_eval.io.captures import (
     check_topic_filter,
     iter_messages,
 )
-
-#: Environment variable read for the broker password when none is given.
-PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
 
 
 class BrokerError(RtlsEvalError):

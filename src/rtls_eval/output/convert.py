@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Sequence
 from itertools import islice
 from pathlib import Path
 
 import pandas as pd
 
+from rtls_eval.choices import CaptureKind
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import reading, staged_file
 from rtls_eval.io.captures import (
@@ -63,14 +63,6 @@ def _not_pozyx(meta: ReadMeta) -> int:
     """Records of a Pozyx read that were other messages (another topic or shape)."""
     sk = meta.skipped
     return sk.get("other_topic", 0) + sk.get("wrong_shape", 0)
-
-
-class CaptureKind(enum.StrEnum):
-    """What :func:`convert_capture` reads of a capture."""
-
-    auto = "auto"
-    pozyx = "pozyx"
-    cv = "cv"
 
 
 #: File suffixes :func:`write_positions` writes.

@@ -4,21 +4,13 @@ is built from the loader's own keys (:func:`rtls_eval.campaign.manifest_schema`)
 
 from __future__ import annotations
 
-import enum
 from typing import Any
 
 import orjson
 
 from rtls_eval.campaign import manifest_schema
+from rtls_eval.choices import SchemaName
 from rtls_eval.data import data_file
-
-
-class SchemaName(enum.StrEnum):
-    """The documents with a schema."""
-
-    results = "results"
-    models = "models"
-    campaign = "campaign"
 
 
 def json_schema(name: str | SchemaName) -> dict[str, Any]:
