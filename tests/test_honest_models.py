@@ -266,6 +266,32 @@ def test_gross_failures_are_flagged_and_counted(tmp_path):
     assert t["gamma_plus_outliers"]["outlier_fraction"] == pytest.approx(3 / 600, rel=0.5)
 
 
+def test_the_tail_model_of_many_values_fits_a_stratified_sample():
+    """Beyond TAIL_MAX_N values EM runs on a weighted stratified sample: every gross failure
+    stays in it, the fit is that of all values within its sampling error, and the reported
+    log-likelihood is the full data's (at most the full EM's maximum, and close to it)."""
+    from scipy import stats
+
+    from rtls_eval.models.tail import TAIL_MAX_N, _gamma_logpdf, fit_tail_model
+
+    rng = np.random.default_rng(5)
+    x = np.r_[rng.gamma(2.4, 0.04, 3 * TAIL_MAX_N), rng.uniform(1.5, 3.9, 300)]
+    rng.shuffle(x)
+    assert np.allclose(_gamma_logpdf(np.log(x[:1000]), x[:1000], 2.4, 0.04),
+                       stats.gamma.logpdf(x[:1000], 2.4, scale=0.04), rtol=1e-13)
+    full = fit_tail_model(x, max_n=x.size)
+    sub = fit_tail_model(x)
+    assert full.n_fitted == x.size and sub.n_fitted < 0.6 * x.size
+    assert sub.shape == pytest.approx(full.shape, rel=0.02)
+    assert sub.scale_m == pytest.approx(full.scale_m, rel=0.02)
+    assert sub.outlier_fraction == pytest.approx(full.outlier_fraction, rel=0.05)
+    assert sub.q999_m == pytest.approx(full.q999_m, rel=0.02)
+    assert full.loglik - 50 < sub.loglik <= full.loglik + 1e-6 * abs(full.loglik)
+    small = x[:5000]
+    a, b = fit_tail_model(small), fit_tail_model(small, max_n=100)
+    assert a.n_fitted == 5000 and b.n_fitted <= 100 + 2
+
+
 def test_a_crowded_scatter_labels_a_subset(tmp_path):
     import matplotlib.pyplot as plt
 

@@ -247,6 +247,9 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
             beyond = int(np.count_nonzero(v > float(g.ppf(1.0 - 0.01 / v.size))))
             lr = 2.0 * (tm.loglik - float(np.sum(stats.gamma.logpdf(v, g.shape,
                                                                      scale=g.scale))))
+            # the mixture nests the Gamma (w -> 0), so its maximum is at least the Gamma's:
+            # a fit on a sample (n_fitted < n) or stopped at the cap is a lower bound
+            lr = max(lr, 0.0)
             out["gamma_plus_outliers"] = {**tm.to_dict(), "likelihood_ratio": lr,
                                           "beyond_gamma": beyond}
             # gross failures: values the Gamma gives a 1 % chance of seeing one of, and a

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle
@@ -48,6 +48,9 @@ class TailModel:
         The mixture's 99.9 % quantile [m].
     iterations
         EM iterations.
+    n_fitted
+        Values EM ran on: all of them up to :data:`TAIL_MAX_N`, else the size of the
+        weighted stratified sample (``loglik`` is always that of all values).
     """
 
     shape: float
@@ -57,6 +60,7 @@ class TailModel:
     loglik: float
     q999_m: float
     iterations: int
+    n_fitted: int
 
     def cdf(self, x: Any) -> np.ndarray:
         """Mixture CDF at ``x`` [m]."""
@@ -78,11 +82,58 @@ class TailModel:
         """JSON-ready."""
         return {"shape": self.shape, "scale_m": self.scale_m,
                 "outlier_fraction": self.outlier_fraction, "x_max_m": self.x_max_m,
-                "loglik": self.loglik, "q999_m": self.q999_m, "iterations": self.iterations}
+                "loglik": self.loglik, "q999_m": self.q999_m, "iterations": self.iterations,
+                "n_fitted": self.n_fitted}
 
 
-def fit_tail_model(x: Any) -> TailModel:
+#: Values the EM iterates on at most; beyond, a stratified systematic sample (see
+#: :func:`fit_tail_model`).
+TAIL_MAX_N = 200_000
+
+#: Bulk quantile (of the starting Gamma) above which every value enters the EM sample.
+TAIL_STRATUM_Q = 0.999
+
+
+def _gamma_logpdf(la: np.ndarray, a: np.ndarray, shape: float, scale: float) -> np.ndarray:
+    """Gamma log density from ``la = log(a)`` (the closed form; scipy's ``gamma.logpdf``
+    validates and broadcasts on every call, a cost EM pays hundreds of times)."""
+    out = la * (shape - 1.0)
+    out -= a * (1.0 / scale)
+    out -= math.lgamma(shape) + shape * math.log(scale)
+    return out
+
+
+def _em_sample(a: np.ndarray, shape: float, scale: float, max_n: int
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The values EM iterates on and their weights (None: all of ``a``, weight 1).
+
+    Beyond ``max_n`` values: two strata split at the starting Gamma's
+    :data:`TAIL_STRATUM_Q` quantile, each thinned to every k-th value in sample order
+    (the tail stratum usually kept whole) and weighted by its thinning, so the weighted
+    log-likelihood is the full one's estimate and no gross failure is dropped.
+    """
+    if a.size <= max_n:
+        return a, None
+    cut = float(special.gammaincinv(shape, TAIL_STRATUM_Q) * scale)
+    upper = a > cut
+    parts, weights = [], []
+    for stratum in (a[~upper], a[upper]):
+        if stratum.size == 0:
+            continue
+        step = max(1, math.ceil(stratum.size / (max_n // 2)))
+        kept = stratum[::step]
+        parts.append(kept)
+        weights.append(np.full(kept.size, stratum.size / kept.size))
+    return np.concatenate(parts), np.concatenate(weights)
+
+
+def fit_tail_model(x: Any, *, max_n: int = TAIL_MAX_N) -> TailModel:
     """EM fit of :class:`TailModel` to positive errors ``x`` [m].
+
+    Up to ``max_n`` values EM runs on all of them. Beyond, it runs on a weighted stratified
+    sample (:func:`_em_sample`: every value above the starting Gamma's 99.9 % and a
+    systematic sample of the bulk), and the returned ``loglik`` is the full data's at the
+    fitted parameters, so likelihood ratios against the Gamma stay those of all values.
 
     Raises
     ------
@@ -92,30 +143,41 @@ def fit_tail_model(x: Any) -> TailModel:
     a = np.asarray(x, dtype="float64").ravel()
     if a.size < 10 or not np.all(np.isfinite(a)) or float(a.min()) <= 0:
         raise FitError("a tail model needs at least 10 positive, finite values")
-    la = np.log(a)
+    la_full = np.log(a)
     xmax = float(a.max())
     w = 0.01
-    s = math.log(a.mean()) - la.mean()
+    s = math.log(a.mean()) - float(la_full.mean())
     alpha, _ = gamma_shape_mle(max(s, 1e-12))
     beta = float(a.mean()) / alpha
+    v, wt = _em_sample(a, alpha, beta, max_n)
+    la = la_full if wt is None else np.log(v)
+    total = float(v.size) if wt is None else float(wt.sum())
+    log_u = -math.log(xmax)
     ll_old = -math.inf
+    ll = -math.inf
     iterations = 0
     for _ in range(EM_ITERATIONS):
         iterations += 1
-        lg = stats.gamma.logpdf(a, alpha, scale=beta) + math.log1p(-w)
-        lu = math.log(w) - math.log(xmax) if w > 0 else -math.inf
-        top = np.logaddexp(lg, lu)
-        ll = float(top.sum())
+        lg = _gamma_logpdf(la, v, alpha, beta)
+        lg += math.log1p(-w)
+        top = np.logaddexp(lg, math.log(w) + log_u)
+        ll = float(top.sum() if wt is None else top @ wt)
         r = np.exp(lg - top)  # responsibility of the bulk
-        w = float(np.clip(1.0 - r.mean(), 1e-12, 0.5))
+        if wt is not None:
+            r *= wt
         rs = float(r.sum())
-        mean_w = float((r * a).sum() / rs)
-        s = math.log(mean_w) - float((r * la).sum() / rs)
+        w = float(np.clip(1.0 - rs / total, 1e-12, 0.5))
+        mean_w = float(r @ v) / rs
+        s = math.log(mean_w) - float(r @ la) / rs
         alpha, _ = gamma_shape_mle(max(s, 1e-12))
         beta = mean_w / alpha
         if abs(ll - ll_old) <= EM_TOL * abs(ll):
             break
         ll_old = ll
+    if wt is not None:  # the full data's log-likelihood at the fitted parameters
+        lg = _gamma_logpdf(la_full, a, alpha, beta)
+        lg += math.log1p(-w)
+        ll = float(np.logaddexp(lg, math.log(w) + log_u).sum())
     model = TailModel(shape=alpha, scale_m=beta, outlier_fraction=w, x_max_m=xmax,
-                      loglik=ll, q999_m=math.nan, iterations=iterations)
+                      loglik=ll, q999_m=math.nan, iterations=iterations, n_fitted=v.size)
     return dataclasses.replace(model, q999_m=model.ppf(0.999))
