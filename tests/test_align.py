@@ -53,6 +53,25 @@ def test_interp_at_exact_reference_times(max_gap):
     assert (code == OK).all() == expected_ok
 
 
+def test_interp_at_of_sorted_queries_equals_the_general_path():
+    """Time-sorted queries take np.interp and a search of the few gaps; the codes are those
+    of the per-sample search (gaps at both ends, queries on reference times, the last
+    reference time after a gap) and the values agree to rounding."""
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        m = int(rng.integers(2, 40))
+        tr = np.cumsum(rng.choice([0.1, 0.1, 0.5, 2.0], m))
+        v = rng.normal(size=(m, 2))
+        t = np.sort(np.r_[rng.uniform(tr[0] - 1, tr[-1] + 1, int(rng.integers(1, 80))),
+                          rng.choice(tr, 5), tr[-1]])
+        fast, code = interp_at(tr, v, t, 0.3)
+        slow, code_slow = interp_at(tr, v, t[::-1], 0.3)  # unsorted: the general path
+        assert np.array_equal(code, code_slow[::-1])
+        ok = code == OK
+        np.testing.assert_allclose(fast[ok], slow[::-1][ok], rtol=0, atol=1e-12)
+        assert np.isnan(fast[~ok]).all()
+
+
 def test_sorted_fast_paths_equal_general_paths():
     from rtls_eval.align import Route, align_route, window_index
 

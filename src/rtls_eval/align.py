@@ -302,6 +302,8 @@ def interp_at(
     values = np.asarray(values, dtype="float64")
     t = np.asarray(t, dtype="float64")
     m = t_ref.size
+    if m >= 2 and t.size and bool(np.all(t[1:] >= t[:-1])):
+        return _interp_sorted(t_ref, values, t, max_gap_s)
     j = np.searchsorted(t_ref, t, side="right")  # t_ref[j-1] <= t < t_ref[j]
     exact_last = t == t_ref[-1]
     j = np.where(exact_last, m - 1, j)
@@ -315,6 +317,34 @@ def interp_at(
     code = np.zeros(t.size, dtype=np.int8)
     code[outside] = OUTSIDE
     code[gap] = GAP
+    out[code != OK] = np.nan
+    return out, code
+
+
+def _interp_sorted(t_ref: np.ndarray, values: np.ndarray, t: np.ndarray, max_gap_s: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`interp_at` for time-sorted queries (as readers return them): ``np.interp``
+    per column (a C loop that walks both sorted arrays) and the few reference gaps located
+    by searching their ends, instead of a binary search and gathers per sample. Same
+    bracketing: a query in ``[t_ref[k], t_ref[k + 1])`` of a gap interval k is GAP, and so
+    is ``t == t_ref[-1]`` when the last interval is a gap."""
+    m = t_ref.size
+    out = np.empty((t.size, values.shape[1]))
+    for c in range(values.shape[1]):
+        out[:, c] = np.interp(t, t_ref, values[:, c])
+    code = np.zeros(t.size, dtype=np.int8)
+    lo = int(np.searchsorted(t, t_ref[0], side="left"))
+    hi = int(np.searchsorted(t, t_ref[-1], side="right"))
+    code[:lo] = OUTSIDE
+    code[hi:] = OUTSIDE
+    gaps = np.flatnonzero(np.diff(t_ref) > max_gap_s)
+    if gaps.size:
+        a = np.searchsorted(t, t_ref[gaps], side="left")
+        b = np.searchsorted(t, t_ref[gaps + 1], side="left")
+        if gaps[-1] == m - 2:  # the last reference time belongs to the last interval
+            b[-1] = hi
+        for i0, i1 in zip(a, b, strict=True):
+            code[i0:i1] = GAP
     out[code != OK] = np.nan
     return out, code
 

@@ -274,26 +274,37 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
     """One body's trajectory from its rows of a raw table (see :func:`read_trajectory`)."""
     opts = options or TableOptions()
     lf = length_factor(length_unit, path=str(path))
-    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts) + offset_s
-    out = pd.DataFrame({"t_s": t})
+    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts)
+    if offset_s:
+        t = t + offset_s
+    cols: dict[str, np.ndarray] = {"t_s": t}
     for c in ("x_m", "y_m", "z_m"):
-        out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
-    bad = np.flatnonzero(np.isnan(t) | np.isnan(out["x_m"].to_numpy())
-                         | np.isnan(out["y_m"].to_numpy()))
+        if c in cmap:
+            v = numeric(raw, cmap[c], path=path, field=cmap[c])
+            cols[c] = v * lf if lf != 1.0 else v
+        else:
+            cols[c] = np.full(len(t), np.nan)
+    out = pd.DataFrame(cols, copy=False)  # one array per column, no consolidation copy
+    bad = np.flatnonzero(np.isnan(t) | np.isnan(cols["x_m"]) | np.isnan(cols["y_m"]))
     if bad.size:
         warnings.warn(f"{path}: {bad.size} reference row(s) without time or position skipped "
                       f"(first on line {row_label(path, int(bad[0]))}); they count as gaps",
                       InputWarning, stacklevel=2)
         out = out.iloc[np.setdiff1d(np.arange(len(out)), bad)]
-    order = np.argsort(out["t_s"].to_numpy(), kind="stable")
-    if np.any(np.diff(order) < 0):
+    ts = out["t_s"].to_numpy()
+    if ts.size < 2 or bool(np.all(ts[1:] >= ts[:-1])):  # as exported: no sort, no copy
+        order = None
+    else:
+        order = np.argsort(ts, kind="stable")
         warnings.warn(f"{path}: reference timestamps not monotonic; sorted", InputWarning,
                       stacklevel=2)
-    ts = out["t_s"].to_numpy()[order]
+        ts = ts[order]
     same = np.flatnonzero(np.diff(ts) == 0)
     policy = opts.duplicates or "error"
     if same.size and policy in ("error", "keep"):
-        a, b = out.index[order[same[0]]], out.index[order[same[0] + 1]]
+        rows = (same[0], same[0] + 1) if order is None else (order[same[0]],
+                                                              order[same[0] + 1])
+        a, b = out.index[rows[0]], out.index[rows[1]]
         who = f" of body {body!r}" if body is not None else ""
         hint = ("" if body is not None else "; several bodies in one file need an id column "
                 "(columns = { id = ... })")
@@ -305,7 +316,7 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
             path=path, line=row_label(path, int(b)), field=cmap["t_s"],
         )
     if same.size:
-        out = out.iloc[order].reset_index(drop=True)
+        out = (out if order is None else out.iloc[order]).reset_index(drop=True)
         if policy == "mean":
             out = out.groupby("t_s", sort=True, as_index=False).mean()
         else:
@@ -313,10 +324,10 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         who = f" (body {body!r})" if body is not None else ""
         warnings.warn(f"{path}: {same.size} reference row(s){who} at the time of an earlier "
                       f"row merged (duplicates = {policy!r})", InputWarning, stacklevel=2)
-        order = np.arange(len(out))
+        order = None
         ts = out["t_s"].to_numpy()
     if len(ts) < min_positions:
         who = f" (body {body!r})" if body is not None else ""
         raise InputError(f"a reference trajectory needs at least {min_positions} "
                          f"position(s){who}", path=path)
-    return out.iloc[order].reset_index(drop=True)
+    return (out if order is None else out.iloc[order]).reset_index(drop=True)
