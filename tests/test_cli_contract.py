@@ -162,3 +162,25 @@ def test_help_of_every_command_loads_no_scientific_stack():
     assert res.stdout.splitlines()[-1] == "HEAVY -"
     for cmd in HELP[1:]:
         assert f"rtls-eval {' '.join(cmd)} [OPTIONS]" in " ".join(res.stdout.split())
+
+
+def test_the_cli_chooses_arrows_allocator_unless_the_user_did():
+    """The CLI's process uses ARROW_POOL (fewer fresh pages than Arrow's default on large
+    tables); an ARROW_DEFAULT_MEMORY_POOL of the user's is kept."""
+    import os
+    import subprocess
+    import sys
+
+    from rtls_eval.cli import ARROW_POOL
+
+    code = ("from rtls_eval.cli import main\ntry:\n    main(['schema', 'results'])\n"
+            "except SystemExit:\n    pass\n"
+            "import pyarrow as pa\nprint()\nprint(pa.default_memory_pool().backend_name)")
+    env = {k: v for k, v in os.environ.items() if k != "ARROW_DEFAULT_MEMORY_POOL"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env).stdout.splitlines()
+    assert out[-1] == ARROW_POOL
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**env, "ARROW_DEFAULT_MEMORY_POOL": "mimalloc"}
+                         ).stdout.splitlines()
+    assert out[-1] == "mimalloc"

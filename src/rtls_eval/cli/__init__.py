@@ -7,10 +7,18 @@ modules below register themselves on it when imported.
 
 from __future__ import annotations
 
+import os
 import sys
 import traceback
 
 from rtls_eval._version import __version__
+
+#: Arrow's allocator for the CLI's process (and the Dask workers it starts), unless the
+#: user's ``ARROW_DEFAULT_MEMORY_POOL`` says otherwise. Arrow's default, mimalloc, maps
+#: fresh pages for each large table; on the 10^7-sample benchmark jemalloc (in pyarrow's
+#: Linux wheels) or the system allocator cut the kernel time of ``fit`` from 5.8 to 2.8 s
+#: and the peak memory by 0.35 GB (benchmarks/README.md).
+ARROW_POOL = "jemalloc" if sys.platform == "linux" else "system"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -24,7 +32,9 @@ def main(argv: list[str] | None = None) -> None:
     if args == ["--version"]:
         sys.stdout.write(f"rtls-eval {__version__}\n")
         return
-    # the commands import the library (numpy, scipy, pandas): only when one runs
+    # set before pyarrow loads (it reads the variable once); the commands import the
+    # library (numpy, scipy, pandas, pyarrow) only when one runs
+    os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", ARROW_POOL)
     from rich.markup import escape
 
     from rtls_eval.cli import (  # noqa: F401
