@@ -21,11 +21,24 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
 from _timing import best_of
 from rtls_eval.align import Route, align_route
 from rtls_eval.simulate import SimulationSettings, simulate_campaign
 from rtls_eval.site import derive_layout
+
+
+def io_floor(files: list[Path], errors_dir: Path) -> tuple[float, float, float]:
+    """The I/O floor of a fit (issue 19): reading the Parquet sources (best of 3) plus
+    writing the per-sample errors files the fit produced, same rows, columns and lz4
+    compression (best of 3). Returns (read, write, total) [s]."""
+    t_read = best_of(lambda: [pq.read_table(f) for f in files], repeat=3)
+    tables = [pq.read_table(f) for f in sorted(errors_dir.glob("*.parquet"))]
+    with tempfile.TemporaryDirectory() as w:
+        t_write = best_of(lambda: [pq.write_table(tb, f"{w}/{k}.parquet", compression="lz4")
+                                   for k, tb in enumerate(tables)], repeat=3)
+    return t_read, t_write, t_read + t_write
 
 
 def bench_fit(n_uwb: int) -> None:
@@ -37,11 +50,11 @@ def bench_fit(n_uwb: int) -> None:
                                      fmt="parquet")
         t_sim = time.perf_counter() - t
         files = sorted(Path(d).glob("*.parquet"))
-        n_rows = {f.name: len(pd.read_parquet(f)) for f in files}
+        n_rows = {f.name: pq.ParquetFile(f).metadata.num_rows for f in files}
         uwb = sum(v for k, v in n_rows.items() if k.startswith("uwb"))
-        t_read = best_of(lambda: [pd.read_parquet(f) for f in files], repeat=3)
         print(f"fit end-to-end: {uwb:,} UWB samples ({sum(n_rows.values()):,} rows in all), "
-              f"simulated in {t_sim:.1f} s; reading the Parquet files alone: {t_read:.2f} s")
+              f"simulated in {t_sim:.1f} s")
+        floor = None
         for label, extra in (("Table 3 only (--no-models --no-figures)",
                               ["--no-models", "--no-figures"]),
                              ("Table 3 and figures (--no-models)", ["--no-models"]),
@@ -65,8 +78,13 @@ def bench_fit(n_uwb: int) -> None:
                         if line.startswith(("WALL", "RSS")))
             wall = float(vals["WALL"])
             rss_gb = int(vals["RSS"]) * 1024 / 1e9
-            print(f"  {label}: wall {wall:.2f} s (target < 15 s), peak RSS {rss_gb:.2f} GB "
-                  f"(target < 3 GB); {wall / t_read:.1f}x the read floor")
+            if floor is None:  # the errors files are the same in every mode
+                t_read, t_write, floor = io_floor(files, Path(d) / "out" / "errors")
+                print(f"  I/O floor: reading the Parquet sources {t_read:.2f} s + writing the "
+                      f"errors files (lz4) {t_write:.2f} s = {floor:.2f} s")
+            target = "2x" if "Table 3 only" in label else "3x"
+            print(f"  {label}: wall {wall:.2f} s, {wall / floor:.1f}x the I/O floor (target "
+                  f"<= {target}); peak RSS {rss_gb:.2f} GB (target <= 1 GB)")
 
 
 def bench_align(n: int) -> None:

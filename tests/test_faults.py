@@ -86,6 +86,36 @@ def test_a_failed_write_leaves_the_previous_complete_folder(camp, tmp_path, caps
     assert [p.name for p in tmp_path.iterdir()] == ["camp", "o"]  # no partial sibling
 
 
+def test_an_errors_file_failing_while_the_figures_are_drawn_fails_the_run(
+        camp, tmp_path, capsys, monkeypatch):
+    """With figures, the errors files are written by a thread while the figures are drawn:
+    a failed write still fails the run with one line, and the previous folder stays."""
+    out = tmp_path / "o"
+    assert run(["fit", str(camp / "campaign.toml"), "--out", str(out), "--no-models",
+                "-q"], capsys)[0] == 0
+    before = _snapshot(out)
+    import threading
+
+    import pandas as pd
+
+    real = pd.DataFrame.to_parquet
+    threads = set()
+
+    def failing(self, path, *a, **k):
+        threads.add(threading.current_thread().name)
+        if "errors" in str(path):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, path, *a, **k)
+
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", failing)
+    code, _, err = run(["fit", str(camp / "campaign.toml"), "--out", str(out), "--no-models",
+                        "-q"], capsys)
+    assert code == 1 and "No space left on device" in one_line_error(err)
+    assert threads and threading.current_thread().name not in threads  # written aside
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["camp", "o"]
+
+
 def test_output_folder_problems_are_one_line_errors(camp, tmp_path, capsys):
     f = tmp_path / "afile"
     f.write_text("x")

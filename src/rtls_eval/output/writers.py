@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import re
 import zlib
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import orjson
+import pandas as pd
 
 from rtls_eval._version import __version__
 from rtls_eval.fileio import staged_folder
@@ -112,18 +115,35 @@ def write_run(result: CampaignResult, out_dir: str | Path, *, figures: bool = Tr
     """
     out = Path(out_dir)
     with staged_folder(out, owned=OUTPUT_ENTRIES) as tmp:
-        written = write_results(result, tmp)
-        if figures:
+        if not figures:
+            written = write_results(result, tmp)
+        else:
             from rtls_eval.output.plotting import save_figures  # matplotlib: only when drawn
 
-            for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg)):
-                written[f"figure:{i}"] = p
+            # the errors files (Arrow encodes and compresses without the GIL) are written
+            # by a thread while the figures are drawn; both finish before the swap
+            with ThreadPoolExecutor(max_workers=1) as pool:
+                pending: list[Future[None]] = []
+                written = write_results(result, tmp, defer=lambda job: pending.append(
+                    pool.submit(job)))
+                for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg)):
+                    written[f"figure:{i}"] = p
+                for f in pending:
+                    f.result()  # a failed write fails the run (the folder is not swapped)
     return {k: out / p.relative_to(tmp) for k, p in written.items()}
 
 
-def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
+def write_results(result: CampaignResult, out_dir: str | Path, *,
+                  defer: Callable[[Callable[[], None]], None] | None = None
+                  ) -> dict[str, Path]:
     """Write results.json, the tables, models.json and per-sample errors into ``out_dir``
     (as they are: :func:`write_run` makes the folder atomic).
+
+    Parameters
+    ----------
+    defer
+        Runs each per-sample errors file's write (default: at once); :func:`write_run`
+        passes a thread pool's submit, and waits for them.
 
     Returns
     -------
@@ -170,7 +190,14 @@ def write_results(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
         frame = cfg.errors.frame
         assert frame is not None
         cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
-        frame[cols].to_parquet(p, index=False, compression="lz4")
+
+        def job(frame: pd.DataFrame = frame, cols: list[str] = cols, p: Path = p) -> None:
+            frame[cols].to_parquet(p, index=False, compression="lz4")
+
+        if defer is None:
+            job()
+        else:
+            defer(job)
         written[f"errors:{cfg.name}"] = p
     models = models_document(result)
     if models["models"]:
