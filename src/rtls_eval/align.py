@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
+from rtls_eval.schema import with_columns
 
 #: Reason codes of :func:`interp_at`.
 OK, OUTSIDE, GAP = 0, 1, 2
@@ -138,9 +139,9 @@ def align_static(
     names = list(points["point"])
     wcode = pd.Index(names).get_indexer(windows["point"])  # window -> point index
     code = wcode[kin]
-    out["point"] = pd.Categorical.from_codes(code, categories=names)
-    out["x_gt_m"] = points["x_m"].to_numpy(dtype="float64")[code]
-    out["y_gt_m"] = points["y_m"].to_numpy(dtype="float64")[code]
+    out = with_columns(out, point=pd.Categorical.from_codes(code, categories=names),
+                       x_gt_m=points["x_m"].to_numpy(dtype="float64")[code],
+                       y_gt_m=points["y_m"].to_numpy(dtype="float64")[code])
     n_out = int((~inside).sum())
     return out, ({"outside_static_windows": n_out} if n_out else {})
 
@@ -248,8 +249,7 @@ def align_route(
     ti = t[sel]
     # One complex interpolation gives x (real) and y (imaginary) in a single pass.
     z = np.interp(ti, route.t_s, route.xy_m[:, 0] + 1j * route.xy_m[:, 1])
-    out["x_gt_m"] = z.real
-    out["y_gt_m"] = z.imag
+    out = with_columns(out, x_gt_m=z.real.copy(), y_gt_m=z.imag.copy())
     # Location-specific statistics: the nearer (in time) end of the segment being walked.
     mid = 0.5 * (route.t_s[1:] + route.t_s[:-1])
     names = list(dict.fromkeys(route.points))
@@ -259,8 +259,8 @@ def align_route(
         codes = np.repeat(vcode, np.diff(edges, prepend=0, append=ti.size))
     else:
         codes = vcode[np.searchsorted(mid, ti, side="right")]
-    out["point"] = pd.Categorical.from_codes(codes, dtype=pd.CategoricalDtype(names),
-                                             validate=False)
+    out = with_columns(out, point=pd.Categorical.from_codes(
+        codes, dtype=pd.CategoricalDtype(names), validate=False))
     n_out = len(t) - len(ti)
     return out, ({"outside_route": n_out} if n_out else {})
 
@@ -361,12 +361,12 @@ def align_trajectory(
                          pos["t_s"].to_numpy(), max_gap_s)
     ok = code == OK
     out = _take(pos, ok)
-    out["x_gt_m"] = xy[ok, 0]
-    out["y_gt_m"] = xy[ok, 1]
+    gx, gy = xy[ok, 0], xy[ok, 1]
     if points is not None and len(points):
-        out["point"] = nearest_point(xy[ok, 0], xy[ok, 1], points)
+        point = nearest_point(gx, gy, points)
     else:
-        out["point"] = pd.Categorical.from_codes(np.zeros(len(out), np.int8), categories=[""])
+        point = pd.Categorical.from_codes(np.zeros(len(out), np.int8), categories=[""])
+    out = with_columns(out, x_gt_m=gx, y_gt_m=gy, point=point)
     excluded = {}
     for reason, c in (("outside_reference", OUTSIDE), ("reference_gap", GAP)):
         n = int((code == c).sum())

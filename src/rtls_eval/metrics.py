@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.align import OK, resample_positions
+from rtls_eval.schema import with_columns
 
 #: Percentile levels reported by :class:`SummaryStats` [%] and their JSON keys.
 PERCENTILES: Mapping[str, float] = {
@@ -25,10 +26,9 @@ PERCENTILES: Mapping[str, float] = {
 
 def add_errors(df: pd.DataFrame) -> pd.DataFrame:
     """Add ``dx_m``, ``dy_m`` and the 2D Euclidean error ``error_m`` [m] (Eq. 1-2)."""
-    df["dx_m"] = df["x_m"].to_numpy() - df["x_gt_m"].to_numpy()
-    df["dy_m"] = df["y_m"].to_numpy() - df["y_gt_m"].to_numpy()
-    df["error_m"] = np.hypot(df["dx_m"].to_numpy(), df["dy_m"].to_numpy())
-    return df
+    dx = df["x_m"].to_numpy() - df["x_gt_m"].to_numpy()
+    dy = df["y_m"].to_numpy() - df["y_gt_m"].to_numpy()
+    return with_columns(df, dx_m=dx, dy_m=dy, error_m=np.hypot(dx, dy))
 
 
 def _f(v: float) -> float | None:

@@ -29,6 +29,18 @@ CV_FRAME_PERIOD_S: float = 0.04
 Progress = Callable[..., None]
 
 
+def with_columns(df: pd.DataFrame, **columns: object) -> pd.DataFrame:
+    """``df`` with ``columns`` added (or replaced), copying no column.
+
+    Assigning an array to a column copies it (pandas' copy-on-write); at 10^7 rows each
+    such copy is a pass over freshly mapped memory, so the pipeline builds its frames with
+    this instead.
+    """
+    cols: dict[str, object] = {c: df[c] for c in df.columns if c not in columns}
+    cols.update(columns)
+    return pd.DataFrame(cols, index=df.index, copy=False)
+
+
 def no_progress(*_args: object) -> None:
     """The silent :data:`Progress`."""
 

@@ -264,18 +264,26 @@ class MemoryEngine:
         """
 
         camp = plan.campaign
-        cache: dict[str, tuple[pd.DataFrame, ReadMeta]] = {}
+        cache: dict[str, pd.DataFrame] = {}
+        metas: dict[str, ReadMeta] = {}
+        seen: dict[str, tuple[str, ...]] = {}
+        # a source's positions are dropped after the last configuration that uses it, so
+        # the peak holds the aligned errors, not every source beside them
+        last_use = {cfg.source: k for k, cfg in enumerate(plan.configurations)}
 
         def source(name: str) -> tuple[pd.DataFrame, ReadMeta]:
             if name not in cache:
                 progress(f"reading {camp.sources[name].path.name}")
-                cache[name] = read_source(camp, name, plan=plan)
-            return cache[name]
+                df, metas[name] = read_source(camp, name, plan=plan)
+                if "id" in df.columns:
+                    seen[name] = tuple(str(i) for i in pd.unique(df["id"]))[:20]
+                cache[name] = df
+            return cache[name], metas[name]
 
         errors: dict[str, Any] = {}
         excluded: dict[str, dict[str, int]] = {}
         detection: dict[str, Any] = {}
-        for cfg in plan.configurations:
+        for k, cfg in enumerate(plan.configurations):
             progress(f"aligning {cfg.name}")
             df, meta = source(cfg.source)
             if cfg.kind == "detection":
@@ -283,6 +291,9 @@ class MemoryEngine:
                     df, cfg, plan.sources[cfg.source])
             else:
                 aligned, excl = align_configuration(df, cfg, plan.sources[cfg.source])
+            del df
+            if last_use[cfg.source] == k:
+                del cache[cfg.source]
             errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
                                             name=f"errors of {cfg.name!r}")
             excluded[cfg.name] = add_counts(meta.skipped, excl)
@@ -292,10 +303,7 @@ class MemoryEngine:
             errors[de.name] = SampleErrors(df, "delta_m", de.min_error_m,
                                            name=f"errors of {de.name!r}")
             excluded[de.name] = excl
-        seen = {k: tuple(str(i) for i in pd.unique(v[0]["id"]))[:20]
-                for k, v in cache.items() if "id" in v[0].columns}
-        return Reduction(errors, excluded, {k: v[1] for k, v in cache.items()},
-                         ids_seen=seen, detection=detection)
+        return Reduction(errors, excluded, metas, ids_seen=seen, detection=detection)
 
     @staticmethod
     def _delta(de: DeltaPlan, errors: dict[str, Any]
