@@ -44,6 +44,19 @@ def main() -> None:
 
     t_row = best_of(row, 3)
     print(f"full Table 4 + 5 row, 10^7 values: {t_row:.2f} s (target < 3 s)")
+    from scipy import special as sp
+
+    def gof_floor() -> None:  # sort, one CDF pass and the two log passes of AD
+        xs = np.sort(x)
+        f = sp.gammainc(2.2, xs / 0.088)
+        np.log(f)
+        np.log1p(-f)
+
+    t_gf = best_of(gof_floor, 3)
+    t_full = best_of(lambda: fit_gamma(x), 3)
+    print(f"full fit_gamma (MLE, GOF, KS, CvM, AD, skewness), 10^7 values: {t_full:.2f} s = "
+          f"{t_full / t_gf:.2f}x the one-thread floor of a sort, one CDF pass and two log "
+          f"passes ({t_gf:.2f} s; target <= 1.2x, <= 1.0x with two threads)")
     y = x[:10**6]
     t_b = best_of(lambda: bootstrap_gamma(y, blocks=np.arange(y.size) * 11 // y.size), 3)
     print(f"GT-point jackknife-t, 10^6 values in 11 points: {t_b:.2f} s")

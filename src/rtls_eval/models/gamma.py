@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -531,15 +531,48 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
         taking the ECDF value after the tie), ``ks``, ``cvm`` and ``ad``.
     """
     n = xs.size
-    f = gamma_cdf(shape, scale, xs)
     ecdf = ecdf_at_sorted(xs, tol=tie_tolerance(xs, resolution))
-    gof = float(np.mean((ecdf - f) ** 2))
-    i = np.arange(1, n + 1, dtype="float64")
-    ks = float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
-    cvm = float(1.0 / (12 * n) + np.sum(((2 * i - 1) / (2 * n) - f) ** 2))
-    lf, l1f = gamma_log_cdf_sf(shape, scale, xs, f)
-    ad = float(-n - np.sum((2 * i - 1) * (lf + l1f[::-1])) / n)
-    return {"gof_mse": gof, "ks": ks, "cvm": cvm, "ad": ad}
+    starts = list(range(0, n, GOF_BLOCK))
+    workers = min(os.cpu_count() or 1, 4) if n >= 500_000 else 1
+    if workers > 1:  # the ufuncs release the GIL; each thread sums its blocks
+        with ThreadPoolExecutor(workers) as ex:
+            parts = list(ex.map(lambda k: _gof_sums(xs, ecdf, shape, scale, starts[k::workers]),
+                                range(workers)))
+    else:
+        parts = [_gof_sums(xs, ecdf, shape, scale, starts)]
+    sq, ks, cv, ad_sum = (sum(p[0] for p in parts), max(p[1] for p in parts),
+                          sum(p[2] for p in parts), sum(p[3] for p in parts))
+    return {"gof_mse": sq / n, "ks": ks, "cvm": 1.0 / (12 * n) + cv, "ad": -n - ad_sum / n}
+
+
+#: Values per block of :func:`gof_statistics` (large enough that two threads seldom wait
+#: for each other at the GIL between the ufunc calls; the temporaries are 8 MB).
+GOF_BLOCK = 1 << 20
+
+
+def _gof_sums(xs: np.ndarray, ecdf: np.ndarray, shape: float, scale: float,
+              starts: Sequence[int]) -> tuple[float, float, float, float]:
+    """Over the blocks starting at ``starts`` (1-based ranks i, 0-based index j):
+    sum (ECDF - F)^2, max of i/n - F and F - (i-1)/n, sum ((2i-1)/(2n) - F)^2, and the
+    Anderson-Darling sum of (2i-1) log F(x_i) + (2(n-j)-1) log(1 - F(x_j)) (the second
+    term is ``(2i-1) log(1 - F(x_(n+1-i)))`` with the sum re-indexed, so each block needs
+    only its own values)."""
+    n = xs.size
+    sq = cv = ad = 0.0
+    ks = -math.inf
+    for s in starts:
+        e = min(s + GOF_BLOCK, n)
+        x = xs[s:e]
+        f = special.gammainc(shape, x / scale)
+        i = np.arange(s + 1, e + 1, dtype="float64")
+        d = ecdf[s:e] - f
+        sq += float(d @ d)
+        ks = max(ks, float(np.max(i / n - f)), float(np.max(f - (i - 1) / n)))
+        c = (2 * i - 1) / (2 * n) - f
+        cv += float(c @ c)
+        lf, l1f = gamma_log_cdf_sf(shape, scale, x, f)
+        ad += float((2 * i - 1) @ lf) + float((2 * (n - i) + 1) @ l1f)
+    return sq, ks, cv, ad
 
 
 def gamma_log_cdf_sf(shape: float, scale: float, x: np.ndarray, f: np.ndarray
