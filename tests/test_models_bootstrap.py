@@ -185,3 +185,14 @@ def test_tau_int_is_robust_to_a_handful_of_outliers():
     assert clean == pytest.approx((1 + phi) / (1 - phi), rel=0.25)
     assert integrated_autocorrelation_time(y) == pytest.approx(clean, rel=0.05)
     assert integrated_autocorrelation_time(y, scores=False) < 0.5 * clean_raw
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_average_ranks_equal_scipy_rankdata(seed):
+    """The argsort ranks equal scipy's rankdata ("average") bit for bit: continuous
+    values, millimetre-quantised ones full of ties, one value, all equal, empty."""
+    rng = np.random.default_rng(seed)
+    for x in (rng.gamma(2.0, 0.05, 1000), np.round(rng.gamma(2.0, 0.05, 5000), 3),
+              rng.integers(0, 4, 777).astype(float), np.array([0.3]), np.full(9, 2.0),
+              np.empty(0)):
+        assert np.array_equal(bs.average_ranks(x), stats.rankdata(x))

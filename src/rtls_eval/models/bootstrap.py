@@ -126,10 +126,33 @@ def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
     return sp_fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
 
 
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """1-based ranks of ``x``, tied values sharing their mean rank: exactly
+    ``scipy.stats.rankdata(x)`` (method "average"), from one unstable argsort (ties make
+    the order within them irrelevant) instead of a stable one, about twice as fast on the
+    millions of ties of a millimetre-quantised UWB series."""
+    a = np.asarray(x, dtype="float64").ravel()
+    n = a.size
+    order = np.argsort(a)
+    s = a[order]
+    r = np.empty(n)
+    new = np.empty(n, dtype=bool)
+    if n:
+        new[0] = True
+        np.not_equal(s[1:], s[:-1], out=new[1:])
+    if bool(new.all()):
+        r[order] = np.arange(1, n + 1, dtype="float64")
+        return r
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], n)
+    r[order] = np.repeat((starts + ends + 1) / 2.0, ends - starts)
+    return r
+
+
 def normal_scores(x: np.ndarray) -> np.ndarray:
     """``Phi^-1(rank / (n + 1))`` of each value (ties: their mean rank): the series' Gaussian
     copula scores, bounded whatever the outliers."""
-    r = sp_stats.rankdata(x)
+    r = average_ranks(x)
     return np.asarray(special.ndtri(r / (x.size + 1.0)))
 
 
@@ -439,7 +462,7 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
     """Jackknife-t statistics ``(theta* - theta) / se*`` (m, 4) of ``m`` series simulated
     from the Gaussian copula fitted to ``a``, and the latent AR coefficients."""
     n = a.size
-    z = special.ndtri(sp_stats.rankdata(a) / (n + 1))  # normal scores of the ranks
+    z = special.ndtri(average_ranks(a) / (n + 1))  # normal scores of the ranks
     coef, var_ratio = fit_ar(z)
     shape, scale = math.exp(full[0]), math.exp(full[1])
     # the fitted marginal's log quantile function on a normal-score grid (interpolated)
