@@ -183,6 +183,29 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
 
 
 @pytest.mark.slow
+def test_series_of_sources_over_the_limit_stay_on_the_workers(client, tmp_path):
+    """A source with more rows than series_limit ships no series from its partitions; a
+    configuration that selects few enough of it gets its series in a second pass, so the
+    results still equal the in-memory engine's, and one over the limit says why it has
+    none."""
+    from rtls_eval.engine.dask import DaskEngine
+
+    rep = ingest(SAMPLE / "campaign.toml", tmp_path / "store")
+    assert rep.rows["uwb_tripod"] > 17_000
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mem = evaluate(SAMPLE / "campaign.toml", compare=False)
+        dk = evaluate(rep.manifest, engine=DaskEngine(client=client, series_limit=17_000),
+                      compare=False)
+        tight = evaluate(rep.manifest, engine=DaskEngine(client=client, series_limit=10_000),
+                         compare=False)
+    assert mem["UWB (tripod)"].n <= 17_000
+    assert dk["UWB (tripod)"].errors.series() is not None  # from the second pass
+    assert_same(mem.to_dict(), dk.to_dict())
+    assert tight["UWB (tripod)"].errors.series() is None
+    assert any("series_limit = 10,000" in n for n in tight.warnings)
+
+
 def test_ten_million_samples_equal_the_in_memory_engine(client, tmp_path):
     from rtls_eval.simulate import SimulationSettings, simulate_campaign
 

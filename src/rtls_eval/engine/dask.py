@@ -105,9 +105,20 @@ class _Task:
     src: SourcePlan
     width_m: float
     series_limit: int
+    #: False when the source holds more than ``series_limit`` rows: no partition ships its
+    #: series (the merge would drop them anyway); True also for the rare configuration
+    #: that selects few enough of a larger source, in a second pass
+    ship_series: bool = True
 
 
 # ---------------------------------------------------------------- partition work (workers)
+
+
+def _read_part(path: str) -> pd.DataFrame:
+    """One file of a store as a frame. pyarrow directly: dask.dataframe's reader costs
+    about six times as much per file here (0.31 against 0.05 s for 10^6 rows), and the
+    partition columns it adds (source, day) are not used."""
+    return pq.read_table(path).to_pandas()
 
 
 def _align_part(df: pd.DataFrame, task: _Task) -> tuple[pd.DataFrame, dict[str, int]]:
@@ -127,7 +138,7 @@ def _summary(df: pd.DataFrame, excl: dict[str, int], task: _Task) -> ErrorSummar
                     excluded=excl)
     out = replace(out, sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))
     return _with_series(out, df["t_s"].to_numpy(), df["error_m"].to_numpy(),
-                        task.series_limit)
+                        task.series_limit, ship=task.ship_series)
 
 
 def _config_part(df: pd.DataFrame, task: _Task) -> ErrorSummary:
@@ -186,10 +197,12 @@ def _detection_total(cfg: ConfigurationPlan, parts: Any, path: Any) -> Any:
                             c.frames_detections_only, c.id_switches, per)
 
 
-def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int) -> ErrorSummary:
+def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int, *,
+                 ship: bool = True) -> ErrorSummary:
     if not limit:
         return s
-    return replace(s, series=(t, e) if e.size <= limit else None, series_limit=limit)
+    keep = ship and e.size <= limit
+    return replace(s, series=(t, e) if keep else None, series_limit=limit)
 
 
 def _position_sums_part(df: pd.DataFrame, task: _Task, want: str | None, delta: DeltaPlan,
@@ -277,7 +290,7 @@ class DaskEngine:
     def __init__(self, *, scheduler: str | None = None, workers: int = 2, client: Any = None,
                  width_m: float = DEFAULT_WIDTH_M, series_limit: int = SERIES_LIMIT) -> None:
         try:
-            import dask.dataframe  # noqa: F401
+            import dask  # noqa: F401
             import distributed  # noqa: F401
         except ImportError as exc:
             raise RtlsEvalError(f"the Dask engine needs dask and distributed ({exc}): "
@@ -319,7 +332,6 @@ class DaskEngine:
         InputError
             A source is not a store (``format = "store"``).
         """
-        import dask.dataframe as dd  # dask: an optional extra
         from dask import delayed  # dask: an optional extra
 
         camp = plan.campaign
@@ -331,11 +343,14 @@ class DaskEngine:
                              field=f"sources.{bad[0]}.format")
         limit = self.series_limit if keep_series else 0
         parts = {n: [str(p) for p in source_parts(s.path)] for n, s in camp.sources.items()}
-        tasks = {c.name: _Task(c, plan.sources[c.source], self.width_m, limit)
+        rows = {n: sum(pq.ParquetFile(p).metadata.num_rows for p in ps)
+                for n, ps in parts.items()}
+        tasks = {c.name: _Task(c, plan.sources[c.source], self.width_m, limit,
+                               ship_series=rows[c.source] <= limit)
                  for c in plan.configurations}
 
         def partitions(source: str) -> list[Any]:
-            return list(dd.read_parquet(parts[source], split_row_groups=False).to_delayed())
+            return [delayed(_read_part)(p) for p in parts[source]]
 
         client, own = self._connect()
         try:
@@ -346,11 +361,22 @@ class DaskEngine:
                 futures = client.compute([graphs[k] for k in keys])
                 return dict(zip(keys, client.gather(futures), strict=True))
 
-            summaries: dict[str, Any] = compute({
-                n: _tree([delayed(_detection_part if t.cfg.kind == "detection"
-                                  else _config_part)(p, t) for p in partitions(t.cfg.source)],
-                         _merge_detection if t.cfg.kind == "detection" else operator.add)
-                for n, t in tasks.items()})
+            def configurations(todo: dict[str, _Task]) -> dict[str, Any]:
+                return compute({
+                    n: _tree([delayed(_detection_part if t.cfg.kind == "detection"
+                                      else _config_part)(p, t)
+                              for p in partitions(t.cfg.source)],
+                             _merge_detection if t.cfg.kind == "detection" else operator.add)
+                    for n, t in todo.items()})
+
+            summaries = configurations(tasks)
+            # a configuration with few enough samples of a source too large to ship series
+            # for: its series in a second pass (as if it had been shipped at once)
+            again = {n: replace(t, ship_series=True) for n, t in tasks.items()
+                     if not t.ship_series and t.cfg.kind != "detection"
+                     and summaries[n].total.n <= limit}
+            if again:
+                summaries.update(configurations(again))
             graphs: dict[str, Any] = {}
             for de in plan.deltas:
                 ta, tb = tasks[de.a], tasks[de.b]
