@@ -20,7 +20,6 @@ Run: ``.venv/bin/python benchmarks/bench_evo.py [--sizes 100000 1000000 10000000
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import resource
 import shutil
@@ -64,8 +63,21 @@ def write_trajectories(d: Path, n: int, seed: int = 0) -> float:
     return float(np.sqrt(np.mean(dx * dx + dy * dy)))
 
 
+#: Runs argv[1:] and reports its peak RSS on the last stderr line. A child's ru_maxrss
+#: starts from its parent's resident set at the fork, so the command is forked from this
+#: small shim, not from the benchmark process (which held the trajectories).
+SHIM = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    os.execvp(sys.argv[1], sys.argv[1:])
+_, status, usage = os.wait4(pid, 0)
+sys.stderr.write(f"\\nSHIM {os.waitstatus_to_exitcode(status)} {usage.ru_maxrss}\\n")
+"""
+
+
 def run(cmd: list[str], limit_gb: float | None = None) -> tuple[float, float, int, str]:
-    """Wall time [s], peak RSS [GB], exit code and stdout of ``cmd`` in its own process."""
+    """Wall time [s], peak RSS [GB], exit code and output of ``cmd`` in its own process."""
 
     def limit() -> None:
         if limit_gb is not None:
@@ -73,13 +85,12 @@ def run(cmd: list[str], limit_gb: float | None = None) -> tuple[float, float, in
             resource.setrlimit(resource.RLIMIT_AS, (b, b))
 
     t = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         preexec_fn=limit)
-    out = p.stdout.read() if p.stdout else ""
-    _, status, usage = os.wait4(p.pid, 0)
+    p = subprocess.run([sys.executable, "-c", SHIM, *cmd], capture_output=True, text=True,
+                       preexec_fn=limit)
     wall = time.perf_counter() - t
-    p.returncode = os.waitstatus_to_exitcode(status)
-    return wall, usage.ru_maxrss * 1024 / 1e9, p.returncode, out
+    last = p.stderr.strip().splitlines()[-1].split()
+    code, maxrss_kb = int(last[1]), int(last[2])
+    return wall, maxrss_kb * 1024 / 1e9, code, p.stdout + p.stderr
 
 
 def main() -> None:

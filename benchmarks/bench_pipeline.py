@@ -62,7 +62,7 @@ def bench_fit(n_uwb: int) -> None:
                               "series, model comparison, figures)", [])):
             args = ["fit", str(manifest), "--out", d + "/out", "-q", *extra]
             code = (
-                "import resource, sys, time\n"
+                "import sys, time\n"
                 "t = time.perf_counter()\n"
                 "from rtls_eval.cli import main\n"
                 "try:\n"
@@ -70,14 +70,16 @@ def bench_fit(n_uwb: int) -> None:
                 "except SystemExit:\n"
                 "    pass\n"
                 "print('WALL', time.perf_counter() - t)\n"
-                "print('RSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+                "print('RSS', [int(ln.split()[1]) for ln in open('/proc/self/status')\n"
+                "              if ln.startswith('VmHWM:')][0])\n"
             )
             r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                check=True)
             vals = dict(line.split() for line in r.stdout.splitlines()
                         if line.startswith(("WALL", "RSS")))
             wall = float(vals["WALL"])
-            rss_gb = int(vals["RSS"]) * 1024 / 1e9
+            rss_gb = int(vals["RSS"]) * 1024 / 1e9  # VmHWM: not ru_maxrss, which a forked
+            # child inherits from this (large) benchmark process
             if floor is None:  # the errors files are the same in every mode
                 t_read, t_write, floor = io_floor(files, Path(d) / "out" / "errors")
                 print(f"  I/O floor: reading the Parquet sources {t_read:.2f} s + writing the "
