@@ -20,6 +20,7 @@ from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.io.dialect import TableOptions
 from rtls_eval.io.tabular import (
     labels,
+    missing_column,
     numeric,
     read_table,
     resolve_columns,
@@ -283,7 +284,7 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
             v = numeric(raw, cmap[c], path=path, field=cmap[c])
             cols[c] = v * lf if lf != 1.0 else v
         else:
-            cols[c] = np.full(len(t), np.nan)
+            cols[c] = missing_column(len(t))
     out = pd.DataFrame(cols, copy=False)  # one array per column, no consolidation copy
     bad = np.flatnonzero(np.isnan(t) | np.isnan(cols["x_m"]) | np.isnan(cols["y_m"]))
     if bad.size:
@@ -299,7 +300,7 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         warnings.warn(f"{path}: reference timestamps not monotonic; sorted", InputWarning,
                       stacklevel=2)
         ts = ts[order]
-    same = np.flatnonzero(np.diff(ts) == 0)
+    same = np.flatnonzero(ts[1:] == ts[:-1])
     policy = opts.duplicates or "error"
     if same.size and policy in ("error", "keep"):
         rows = (same[0], same[0] + 1) if order is None else (order[same[0]],

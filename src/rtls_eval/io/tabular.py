@@ -185,7 +185,8 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
         v = s.to_numpy(dtype="int64")
         whole, frac = np.divmod(v, per)
         return whole.astype("float64") + frac.astype("float64") / per
-    return numeric(raw, column, path=path, field=column) * factor
+    v = numeric(raw, column, path=path, field=column)
+    return v * factor if factor != 1.0 else v
 
 
 #: Cells of a text time column looked at to tell numbers from date-times.
@@ -286,8 +287,9 @@ def sort_by_time(
 ) -> pd.DataFrame:
     """Sort ``df`` by time (stable) if it is not, with an :class:`InputWarning` and a note."""
     t = df["t_s"].to_numpy()
-    if t.size > 1 and bool(np.any(np.diff(t) < 0)):
-        n_back = int(np.count_nonzero(np.diff(t) < 0))
+    back = t[1:] < t[:-1]  # a boolean pass, no float temporary
+    if t.size > 1 and bool(back.any()):
+        n_back = int(np.count_nonzero(back))
         msg = f"{path}: timestamps not monotonic ({n_back} step(s) back in time); sorted"
         warnings.warn(msg, InputWarning, stacklevel=3)
         notes.append(msg)
@@ -325,6 +327,12 @@ def duplicate_times(df: pd.DataFrame) -> int:
     return int(df.iloc[rows].duplicated(["id", "t_s"]).sum())
 
 
+def missing_column(n: int) -> np.ndarray:
+    """A column of ``n`` NaN that takes no memory (a read-only broadcast view; selections
+    of it are real arrays): the z of 2D systems."""
+    return np.broadcast_to(np.nan, n)
+
+
 def to_positions(
     raw: pd.DataFrame,
     *,
@@ -360,9 +368,10 @@ def to_positions(
         data["id"] = constant_labels(source_name or Path(path).stem, n)
     for c in ("x_m", "y_m", "z_m"):
         if c in cmap:
-            data[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf
+            v = numeric(raw, cmap[c], path=path, field=cmap[c])
+            data[c] = v * lf if lf != 1.0 else v
         else:
-            data[c] = np.full(n, np.nan)
+            data[c] = missing_column(n)
     if "camera" in cmap:
         data["camera"] = labels(raw[cmap["camera"]])
     if "quality" in cmap:
