@@ -121,22 +121,44 @@ def export(
     results: Annotated[Path, typer.Argument(
         help="results.json of a fit (with its errors/ files), or a campaign manifest "
              "(evaluated first, without models).")],
-    tum: Annotated[Path, typer.Option("--tum", help="Folder for the TUM files.")],
+    tum: Annotated[Path | None, typer.Option(
+        "--tum", help="Folder for the TUM files of each mobile configuration.")] = None,
+    csv: Annotated[Path | None, typer.Option(
+        "--csv", help="Folder for one per-sample errors CSV per configuration.")] = None,
     quiet: Quiet = False,
 ) -> None:
     """Export each mobile configuration's aligned estimate and reference as TUM files
-    (for evo_traj / evo_ape)."""
+    (for evo_traj / evo_ape), and/or every configuration's per-sample errors as CSV with
+    all keys (for Excel and notebooks)."""
     from rtls_eval.engine import evaluate
-    from rtls_eval.output.export import export_tum, mobile_frames, mobile_frames_from_results
+    from rtls_eval.output.export import (
+        error_frames,
+        error_frames_from_results,
+        export_errors_csv,
+        export_tum,
+        mobile_frames,
+        mobile_frames_from_results,
+    )
 
-    if results.suffix.lower() == ".json":
-        frames = mobile_frames_from_results(results)
-    else:
+    if tum is None and csv is None:
+        raise typer.BadParameter("give --tum DIR and/or --csv DIR", param_hint="--tum/--csv")
+    result = None
+    if results.suffix.lower() != ".json":
         with progress(quiet) as say:
-            frames = mobile_frames(evaluate(results, models=False, progress=say))
-    written = export_tum(frames, tum)
-    out_console.print(f"{len(written)} TUM files written to {tum}/ ("
-                      f"{len(frames)} mobile configuration(s))", highlight=False)
+            result = evaluate(results, models=False, progress=say)
+    if tum is not None:
+        frames = mobile_frames_from_results(results) if result is None else mobile_frames(
+            result)
+        written = export_tum(frames, tum)
+        out_console.print(f"{len(written)} TUM files written to {tum}/ ("
+                          f"{len(frames)} mobile configuration(s))", highlight=False)
+    if csv is not None:
+        errors = error_frames_from_results(results) if result is None else error_frames(
+            result)
+        files = export_errors_csv(errors, csv)
+        rows = sum(len(f) for _, f in errors.values())
+        out_console.print(f"{len(files)} errors CSV file(s) ({rows:,} samples) written to "
+                          f"{csv}/", highlight=False)
 
 
 @app.command()

@@ -1,12 +1,16 @@
 """Exports for peer tools: each mobile configuration's aligned estimate and its reference
-as TUM trajectories, so ``evo_traj`` / ``evo_ape`` can plot and score them.
+as TUM trajectories, so ``evo_traj`` / ``evo_ape`` can plot and score them; and every
+configuration's per-sample errors as CSV with all their keys, for Excel and notebooks.
 
 For every mobile configuration whose per-sample rows are kept, and every id in it::
 
     DIR/<configuration>[.<id>].estimate.tum    the system's positions at its own times
     DIR/<configuration>[.<id>].reference.tum   the ground truth interpolated at those times
 
-Both files hold the same timestamps, so evo's nearest-time association pairs them exactly
+The CSV export writes ``DIR/<configuration>.errors.csv`` per configuration that kept its
+samples, with :data:`ERRORS_CSV_COLUMNS` (those the configuration has).
+
+Both TUM files hold the same timestamps, so evo's nearest-time association pairs them exactly
 as rtls_eval did, and ``evo_ape tum reference.tum estimate.tum`` reproduces the
 configuration's RMSE (in 3D: z is written as 0 when a side has no height, so the APE is the
 2D error rtls_eval reports). Orientation is the identity quaternion.
@@ -89,3 +93,62 @@ def export_tum(frames: Mapping[str, pd.DataFrame], out_dir: str | Path) -> list[
                 (tmp / f"{base}.{kind}.tum").write_text(tum_lines(t, xyz))
                 written.append(f"{base}.{kind}.tum")
     return [out / w for w in written]
+
+
+#: Columns of an errors CSV, in order (a configuration writes those it has; a delta has
+#: ``delta_m`` and no GT columns).
+ERRORS_CSV_COLUMNS: tuple[str, ...] = (
+    "configuration", "kind", "t_s", "id", "camera", "point", "x_m", "y_m", "x_gt_m",
+    "y_gt_m", "dx_m", "dy_m", "error_m", "delta_m")
+
+
+def error_frames(result: CampaignResult) -> dict[str, tuple[str, pd.DataFrame]]:
+    """(kind, per-sample rows) of every configuration and delta that kept them."""
+    return {c.name: (c.kind, c.errors.frame) for c in result.configurations
+            if c.errors.frame is not None and len(c.errors.frame.columns)}
+
+
+def error_frames_from_results(path: str | Path) -> dict[str, tuple[str, pd.DataFrame]]:
+    """The same from a results.json and its ``errors/`` files.
+
+    Raises
+    ------
+    InputError
+        A results.json without per-sample files (e.g. from the Dask engine).
+    """
+    p = Path(path)
+    doc = orjson.loads(p.read_bytes())
+    out = {c["name"]: (str(c.get("kind", "")), pd.read_parquet(p.parent / c["errors_file"]))
+           for c in doc.get("configurations", []) if c.get("errors_file")}
+    if not out:
+        raise InputError("no configuration with per-sample errors files to export", path=p)
+    return out
+
+
+def export_errors_csv(frames: Mapping[str, tuple[str, pd.DataFrame]], out_dir: str | Path
+                      ) -> list[Path]:
+    """Write one errors CSV per configuration into ``out_dir`` (as one unit): its name and
+    kind on every row, the keys (time [s], id, camera, GT point), the measured and GT
+    positions [m], the error vector dx, dy [m] and the error (or CV–UWB difference) [m].
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out = Path(out_dir)
+    names = file_names(list(frames))
+    files = {name: f"{names[name]}.errors.csv" for name in frames}
+    with staged_folder(out, owned=tuple(files.values())) as tmp:
+        for name, (kind, f) in frames.items():
+            cols: dict[str, object] = {"configuration": name, "kind": kind}
+            for c in ERRORS_CSV_COLUMNS[2:]:
+                if c in f.columns:
+                    cols[c] = f[c]
+                elif c in ("dx_m", "dy_m") and {"x_m", "x_gt_m"} <= set(f.columns):
+                    axis = c[1]
+                    cols[c] = (f[f"{axis}_m"].to_numpy(dtype="float64")
+                               - f[f"{axis}_gt_m"].to_numpy(dtype="float64"))
+            table = pd.DataFrame(cols, index=f.index)
+            table.to_csv(tmp / files[name], index=False)  # floats as repr: they round-trip
+    return [out / files[n] for n in frames]
