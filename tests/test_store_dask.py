@@ -192,6 +192,11 @@ def test_series_of_sources_over_the_limit_stay_on_the_workers(client, tmp_path):
 
     rep = ingest(SAMPLE / "campaign.toml", tmp_path / "store")
     assert rep.rows["uwb_tripod"] > 17_000
+    from rtls_eval.campaign import load_campaign
+    from rtls_eval.io.store import read_store, store_meta
+
+    for src in load_campaign(rep.manifest).sources.values():  # the client reads no data
+        assert store_meta(src.path) == read_store(src.path)[1]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mem = evaluate(SAMPLE / "campaign.toml", compare=False)

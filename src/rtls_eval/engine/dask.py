@@ -56,7 +56,7 @@ from rtls_eval.engine.plan import (
 )
 from rtls_eval.engine.summary import SummaryErrors
 from rtls_eval.exceptions import InputError, RtlsEvalError, quote
-from rtls_eval.io.store import read_store, source_parts
+from rtls_eval.io.store import source_parts, store_meta
 from rtls_eval.metrics import merge_position_sums, point_position_sums, static_delta_from_sums
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, ErrorSummary, summarize
 from rtls_eval.schema import Progress, no_progress
@@ -400,8 +400,7 @@ class DaskEngine:
                     client.close()
 
         progress("building the results")
-        metas = {n: read_store(s.path, system=s.system, source_name=n)[1]
-                 for n, s in camp.sources.items()}
+        metas = {n: store_meta(s.path) for n, s in camp.sources.items()}  # footers only
         order = [str(p) for p in plan.points["point"]]
         errors: dict[str, Any] = {}
         excluded: dict[str, dict[str, int]] = {}

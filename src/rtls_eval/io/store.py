@@ -99,7 +99,21 @@ def read_store(
     for c in ("system", "id", "camera"):
         if c in df.columns and not isinstance(df[c].dtype, pd.CategoricalDtype):
             df[c] = df[c].astype(str).astype("category")
-    lines = len(df)
+    return df, _meta(src, name, parts, len(df))
+
+
+def store_meta(path: str | Path) -> ReadMeta:
+    """What :func:`read_store` reports of a store source, from ``store.json`` and the
+    Parquet footers alone (no data read): the Dask engine's client never holds the
+    samples."""
+    src = Path(path)
+    parts = source_parts(src)
+    rows = sum(pq.ParquetFile(p).metadata.num_rows for p in parts)
+    return _meta(src, src.name.removeprefix("source="), parts, rows)
+
+
+def _meta(src: Path, name: str, parts: list[Path], rows: int) -> ReadMeta:
+    lines = rows
     skipped: dict[str, int] = {}
     log = load_log(_store_root(src))
     files = log["sources"].get(name, {}).get("files", {})
@@ -108,6 +122,6 @@ def read_store(
         for f in files.values():
             for k, v in f["skipped"].items():
                 skipped[k] = skipped.get(k, 0) + int(v)
-    return df, ReadMeta(format="store", path=str(src), lines_read=lines, rows=len(df),
-                        skipped=skipped, notes=(f"{len(parts)} Parquet part(s) from "
-                                                f"{len(files)} input file(s)",))
+    return ReadMeta(format="store", path=str(src), lines_read=lines, rows=rows,
+                    skipped=skipped, notes=(f"{len(parts)} Parquet part(s) from "
+                                            f"{len(files)} input file(s)",))
