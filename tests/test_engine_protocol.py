@@ -89,3 +89,25 @@ def test_a_new_engine_needs_no_change_downstream(both, tmp_path):
 def test_an_engine_object_takes_no_named_options():
     with pytest.raises(rtls_eval.InputError, match="configure the engine object"):
         rtls_eval.evaluate(SAMPLE / "campaign.toml", engine=SummariesOnly(), workers=2)
+
+
+def test_histograms_pickle_compactly_and_exactly():
+    """Partition summaries travel between Dask workers: a histogram pickles its bins as
+    offsets and its counts in the smallest unsigned type (about a third of the bytes) and
+    comes back as the same int64 arrays."""
+    import pickle
+
+    import numpy as np
+
+    from rtls_eval.models.summary import Histogram
+
+    rng = np.random.default_rng(0)
+    for v in (rng.gamma(2.5, 0.06, 200_000), np.empty(0), np.array([3.0]),
+              rng.gamma(2.5, 60.0, 1000), np.r_[np.zeros(70_000), 5.0]):
+        h = Histogram.of(v, 1e-6)
+        blob = pickle.dumps(h, protocol=5)
+        r = pickle.loads(blob)
+        assert r.width == h.width and r.bins.dtype == r.counts.dtype == np.int64
+        assert np.array_equal(r.bins, h.bins) and np.array_equal(r.counts, h.counts)
+        if h.bins.size > 1000:
+            assert len(blob) < 0.4 * (h.bins.nbytes + h.counts.nbytes)

@@ -124,6 +124,16 @@ class Histogram:
         """Values counted."""
         return int(self.counts.sum())
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        """Pickled compactly (partition summaries travel between Dask workers): the bins
+        as offsets from the first and the counts, each in the smallest unsigned integer
+        type that holds them; restored exactly as int64."""
+        if self.bins.size == 0:
+            return (_restore_histogram, (self.width, 0, self.bins, self.counts))
+        lo = int(self.bins[0])
+        return (_restore_histogram, (self.width, lo, _compact(self.bins - lo),
+                                     _compact(self.counts)))
+
     def centres(self) -> np.ndarray:
         """Bin centres [m]."""
         return (self.bins + 0.5) * self.width
@@ -141,6 +151,20 @@ class Histogram:
         hi = np.minimum(lo + 1, n - 1)
         xl, xh = self.order_statistic(lo), self.order_statistic(hi)
         return np.asarray(xl + (h - lo) * (xh - xl))
+
+
+def _compact(a: np.ndarray) -> np.ndarray:
+    """Non-negative integers in the smallest unsigned type that holds their maximum."""
+    top = int(a.max()) if a.size else 0
+    for t in (np.uint8, np.uint16, np.uint32):
+        if top <= np.iinfo(t).max:
+            return a.astype(t)
+    return a
+
+
+def _restore_histogram(width: float, lo: int, offsets: np.ndarray, counts: np.ndarray
+                       ) -> Histogram:
+    return Histogram(width, offsets.astype(np.int64) + lo, counts.astype(np.int64))
 
 
 @dataclass(frozen=True)
