@@ -508,12 +508,22 @@ def _replace(fit: GammaFit, **kw: Any) -> GammaFit:
 
 
 def sample_skewness(x: np.ndarray) -> float:
-    """Eq. 5 on the data: ``mean((x - mean)^3) / mean((x - mean)^2)^1.5`` (population g1)."""
-    d = x - x.mean()
-    m2 = float(np.mean(d * d))
+    """Eq. 5 on the data: ``mean((x - mean)^3) / mean((x - mean)^2)^1.5`` (population g1).
+
+    Summed over blocks of :data:`GOF_BLOCK` values, so no temporary is larger than a block
+    (three whole-array temporaries cost more than the arithmetic at 10^7 values).
+    """
+    n = x.size
+    mean = float(x.mean())
+    m2 = m3 = 0.0
+    for s in range(0, n, GOF_BLOCK):
+        d = x[s:s + GOF_BLOCK] - mean
+        dd = d * d
+        m2 += float(dd.sum())
+        m3 += float(dd @ d)
     if m2 == 0:
         return math.nan
-    return float(np.mean(d * d * d)) / m2**1.5
+    return (m3 / n) / (m2 / n) ** 1.5
 
 
 def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
