@@ -343,10 +343,9 @@ class DaskEngine:
                              field=f"sources.{bad[0]}.format")
         limit = self.series_limit if keep_series else 0
         parts = {n: [str(p) for p in source_parts(s.path)] for n, s in camp.sources.items()}
-        rows = {n: sum(pq.ParquetFile(p).metadata.num_rows for p in ps)
-                for n, ps in parts.items()}
+        metas = {n: store_meta(s.path) for n, s in camp.sources.items()}  # footers only
         tasks = {c.name: _Task(c, plan.sources[c.source], self.width_m, limit,
-                               ship_series=rows[c.source] <= limit)
+                               ship_series=metas[c.source].rows <= limit)
                  for c in plan.configurations}
 
         def partitions(source: str) -> list[Any]:
@@ -400,7 +399,6 @@ class DaskEngine:
                     client.close()
 
         progress("building the results")
-        metas = {n: store_meta(s.path) for n, s in camp.sources.items()}  # footers only
         order = [str(p) for p in plan.points["point"]]
         errors: dict[str, Any] = {}
         excluded: dict[str, dict[str, int]] = {}

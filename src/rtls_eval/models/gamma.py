@@ -636,22 +636,3 @@ def ecdf_at_sorted(xs: np.ndarray, *, tol: float = 0.0) -> np.ndarray:
         return np.arange(1, n + 1, dtype="float64") / n
     ends = np.append(np.flatnonzero(new), n - 1)  # last index of each run of equal values
     return np.repeat((ends + 1) / n, np.diff(ends, prepend=-1))
-
-
-def gamma_cdf(shape: float, scale: float, x: np.ndarray) -> np.ndarray:
-    """Gamma CDF at ``x``; large arrays are split over threads (the ufunc releases the GIL;
-    the regularised incomplete gamma function costs ~100 ns a value)."""
-    n = x.size
-    workers = min(os.cpu_count() or 1, 4)
-    if n < 500_000 or workers < 2:
-        return np.asarray(special.gammainc(shape, x / scale))
-    out = np.empty(n)
-    edges = np.linspace(0, n, workers + 1).astype(int)
-
-    def work(i: int) -> None:
-        sl = slice(edges[i], edges[i + 1])
-        special.gammainc(shape, x[sl] / scale, out=out[sl])
-
-    with ThreadPoolExecutor(workers) as ex:
-        list(ex.map(work, range(workers)))
-    return out

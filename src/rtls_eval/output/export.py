@@ -50,15 +50,10 @@ def mobile_frames_from_results(path: str | Path) -> dict[str, pd.DataFrame]:
     InputError
         A results.json without mobile per-sample files (e.g. from the Dask engine).
     """
-    p = Path(path)
-    doc = orjson.loads(p.read_bytes())
-    out: dict[str, pd.DataFrame] = {}
-    for c in doc.get("configurations", []):
-        if c.get("kind") == "mobile" and c.get("errors_file"):
-            out[c["name"]] = pd.read_parquet(p.parent / c["errors_file"])
+    out = {n: f for n, (_, f) in error_frames_from_results(path, kinds=("mobile",)).items()}
     if not out:
         raise InputError("no mobile configuration with per-sample errors files to export",
-                         path=p)
+                         path=path)
     return out
 
 
@@ -108,8 +103,10 @@ def error_frames(result: CampaignResult) -> dict[str, tuple[str, pd.DataFrame]]:
             if c.errors.frame is not None and len(c.errors.frame.columns)}
 
 
-def error_frames_from_results(path: str | Path) -> dict[str, tuple[str, pd.DataFrame]]:
-    """The same from a results.json and its ``errors/`` files.
+def error_frames_from_results(path: str | Path, *, kinds: tuple[str, ...] | None = None
+                              ) -> dict[str, tuple[str, pd.DataFrame]]:
+    """The same from a results.json and its ``errors/`` files (only those of ``kinds``,
+    when given: the others are not read).
 
     Raises
     ------
@@ -119,8 +116,9 @@ def error_frames_from_results(path: str | Path) -> dict[str, tuple[str, pd.DataF
     p = Path(path)
     doc = orjson.loads(p.read_bytes())
     out = {c["name"]: (str(c.get("kind", "")), pd.read_parquet(p.parent / c["errors_file"]))
-           for c in doc.get("configurations", []) if c.get("errors_file")}
-    if not out:
+           for c in doc.get("configurations", []) if c.get("errors_file")
+           and (kinds is None or c.get("kind") in kinds)}
+    if not out and kinds is None:
         raise InputError("no configuration with per-sample errors files to export", path=p)
     return out
 
