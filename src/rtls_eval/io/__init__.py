@@ -11,7 +11,17 @@ Readers are registered by the manifest's ``format`` key in :data:`READERS`
 from __future__ import annotations
 
 # Importing the reader modules registers their formats.
-from rtls_eval.io import cv, pozyx, ranges, store, tabular, tum  # noqa: F401
+from rtls_eval.io import (  # noqa: F401
+    cv,
+    dwm1001,
+    pozyx,
+    quuppa,
+    ranges,
+    sewio,
+    store,
+    tabular,
+    tum,
+)
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import (
     COMMON_OPTIONS,

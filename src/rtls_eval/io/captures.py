@@ -50,7 +50,9 @@ MAX_LINES_KEPT = 1000
 #: Reasons that are a filter or an expected event, not malformed input (``strict`` lets
 #: them pass).
 NOT_MALFORMED: frozenset[str] = frozenset({"other_topic", "other_tag", "other_camera",
-                                           "not_success", "duplicate"})
+                                           "not_success", "duplicate", "no_position",
+                                           "not_position", "other_coordinate_system",
+                                           "shell_output"})
 
 _FLOAT_TOKEN = re.compile(rb"^\d+(\.\d*)?$")
 _MISSING = object()

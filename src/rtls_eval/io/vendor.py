@@ -1,0 +1,183 @@
+"""Shared last step of the vendor position readers (Sewio, Quuppa, DWM1001): records to
+canonical positions.
+
+A vendor reader turns every message (or log line) into *records* of one flat pyarrow
+table with at least ``line``, ``t_rx``, ``tag``, ``reason``, ``ts``, ``x``, ``y``, ``z``:
+``reason`` is null for a usable position and otherwise names why the record is not one
+(``no_position``, ``missing_timestamp``, ...). :func:`records_to_positions` filters the
+tags, counts every reason with its first line, converts the units once and returns the
+frame and meta of :func:`rtls_eval.io.mqtt_records.finish`, so ``lines_read - rows`` is
+always the sum of ``skipped``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from rtls_eval.io.captures import CaptureLog
+from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.mqtt_records import categorical, column, finish, first_line
+
+_OFFSET = re.compile(r"(Z|[+-]\d\d:?\d\d)$")
+
+
+def iso_seconds(a: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """ISO 8601 date-times (``2016-10-18 14:16:56.365``, ``...T...Z``, ``...+01:00``) as
+    UNIX seconds; a time without a zone offset is UTC. Nulls and unparseable strings give
+    NaN (the caller counts them).
+
+    Parameters
+    ----------
+    a
+        Strings.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 seconds [s].
+    """
+    if isinstance(a, pa.ChunkedArray):
+        a = a.combine_chunks() if a.num_chunks else pa.array([], pa.string())
+    if len(a) == 0:
+        return np.empty(0)
+    try:
+        ns = pc.cast(a, pa.timestamp("ns")).cast(pa.int64())
+        return _ns_to_s(ns)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        pass
+    out = np.full(len(a), np.nan)  # mixed or broken strings: one at a time
+    for i, s in enumerate(a.to_pylist()):
+        if s is None:
+            continue
+        s = s.strip()
+        unit = pa.timestamp("ns", "UTC") if _OFFSET.search(s) else pa.timestamp("ns")
+        try:
+            v = pc.cast(pa.array([s]), unit).cast(pa.int64())
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+            continue
+        out[i] = _ns_to_s(v)[0]
+    return out
+
+
+def reasons_of(tb: pa.Table) -> np.ndarray:
+    """The ``reason`` column as an object array (None for a usable record)."""
+    cat = categorical(tb.column("reason"))
+    codes = np.asarray(cat.codes)
+    out = np.full(len(codes), None, dtype=object)
+    names = np.asarray(list(cat.categories), dtype=object)
+    out[codes >= 0] = names[codes[codes >= 0]]
+    return out
+
+
+def with_reasons(tb: pa.Table, reasons: np.ndarray) -> pa.Table:
+    """``tb`` with its ``reason`` column replaced by ``reasons`` (see :func:`reasons_of`)."""
+    return tb.set_column(tb.schema.get_field_index("reason"), "reason",
+                         pa.array(reasons, type=pa.string()))
+
+
+def _ns_to_s(ns: pa.Array) -> np.ndarray:
+    v = np.asarray(ns.to_numpy(zero_copy_only=False), dtype="float64")
+    return v / 1e9
+
+
+def records_to_positions(
+    tb: pa.Table, log: CaptureLog, *, path: str | Path, fmt: str, n_msgs: int,
+    topics: dict[str, int], tags: Sequence[str | int] | None, system: str,
+    length_factor: float, reasons: Mapping[str, str],
+    extra: Mapping[str, tuple[str, float]] | None = None,
+    details: dict[str, Any] | None = None,
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Positions of the usable records of ``tb`` (see the module notes).
+
+    Parameters
+    ----------
+    tb
+        Records (``line``, ``t_rx``, ``tag``, ``reason``, ``ts`` [s], ``x``, ``y``, ``z``
+        in the source unit, and the ``extra`` columns).
+    log
+        Where the reasons are counted (strict logs raise at the first malformed one).
+    tags
+        Tag ids to keep (None: all); the others are counted as ``other_tag``.
+    length_factor
+        Source length unit to metres.
+    reasons
+        Every reason the reader may write, with the one-line explanation for the log.
+    extra
+        Optional columns: record column -> (frame column, factor); all-NaN ones are left
+        out.
+    details
+        Reader figures for ``meta.details``.
+
+    Returns
+    -------
+    (pandas.DataFrame, ReadMeta)
+        As :func:`rtls_eval.io.mqtt_records.finish`; ``meta.details["tags"]`` has the
+        records per tag and how many of them were positions.
+    """
+    lines = column(tb, "line", "int64")
+    tag_cat = categorical(tb.column("tag"))
+    codes = np.asarray(tag_cat.codes)
+    reason = categorical(tb.column("reason"))
+    r_codes = np.asarray(reason.codes)
+    ts, x, y = column(tb, "ts"), column(tb, "x"), column(tb, "y")
+    wrong = (codes < 0) & (r_codes < 0)  # a record with a reason is counted by it
+    keep_tags = None if tags is None else {str(t) for t in tags}
+    if keep_tags is not None:
+        ok_cat = np.array([c in keep_tags for c in tag_cat.categories], dtype=bool)
+        other = ~wrong & ~ok_cat[np.maximum(codes, 0)]
+    else:
+        other = np.zeros(len(lines), dtype=bool)
+    live = ~wrong & ~other
+    masks: list[tuple[str, np.ndarray, str]] = [
+        ("wrong_shape", wrong, "record without a tag id"),
+        ("other_tag", other, "record of a tag not in 'tags'")]
+    flagged = np.zeros(len(lines), dtype=bool)
+    for k, name in enumerate(reason.categories):
+        m = live & (r_codes == k)
+        flagged |= m
+        masks.append((str(name), m, reasons.get(str(name), str(name))))
+    ok = live & ~flagged
+    no_pos = ok & (np.isnan(x) | np.isnan(y))
+    no_time = ok & ~no_pos & np.isnan(ts)
+    masks += [("missing_data", no_pos, "record without a numeric x/y position"),
+              ("missing_timestamp", no_time, "record without a usable timestamp")]
+    for name, m, what in masks:
+        k = int(m.sum())
+        if k:
+            log.bad(name, first_line(lines, m), what, n=k, field=name)
+    keep = ok & ~no_pos & ~no_time
+    idx = np.flatnonzero(keep)
+    n_cat = len(tag_cat.categories)
+    per_tag: dict[str, dict[str, int]] = {}
+    tot = np.bincount(codes[live & (codes >= 0)], minlength=n_cat)
+    good = np.bincount(codes[keep], minlength=n_cat)
+    for k, name in enumerate(tag_cat.categories):
+        if tot[k]:
+            per_tag[str(name)] = {"records": int(tot[k]), "positions": int(good[k])}
+    data: dict[str, Any] = {
+        "t_s": ts[idx],
+        "system": pd.Categorical.from_codes(np.zeros(idx.size, np.int8), categories=[system]),
+        "id": pd.Categorical.from_codes(codes[idx], categories=tag_cat.categories,
+                                        validate=False),
+        "x_m": x[idx] * length_factor,
+        "y_m": y[idx] * length_factor,
+        "z_m": column(tb, "z")[idx] * length_factor,
+    }
+    t_rx = column(tb, "t_rx")[idx]
+    if not np.all(np.isnan(t_rx)):
+        data["t_rx_s"] = t_rx
+    for src, (dst, factor) in (extra or {}).items():
+        v = column(tb, src)[idx]
+        if not np.all(np.isnan(v)):
+            data[dst] = v * factor
+    df = pd.DataFrame(data, copy=False)
+    return finish(df, log, path=path, fmt=fmt, n_rows=len(lines), n_msgs=n_msgs,
+                  topics=topics, details={"tags": per_tag, **(details or {})}, key="id")
