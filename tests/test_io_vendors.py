@@ -101,14 +101,19 @@ def test_sewio_fast_path_equals_the_message_path(tmp_path, monkeypatch):
     msgs, truth = sewio_messages(3000, np.random.default_rng(1))
     lines = tmp_path / "ws.jsonl"
     lines.write_bytes(b"\n".join(msgs) + b"\n")
-    slow, _ = read_sewio(lines)  # 'lines' container: message by message
+    with monkeypatch.context() as mp:  # the reference: message by message
+        mp.setattr(sewio, "_fast_fn", lambda *a: lambda *b: None)
+        slow, _ = read_sewio(lines)
     cap = as_capture(lines, tmp_path / "mqtt.jsonl", "rtls/sewio")
     no_slow_path(monkeypatch, sewio)
     fast, meta = read_sewio(cap, chunk_bytes=1 << 18)  # several blocks
+    bare, _ = read_sewio(lines, chunk_bytes=1 << 18)  # a websocket recording
     assert meta.rows == 3000 and meta.skipped == {}
     cols = ["t_s", "x_m", "y_m"]
     pd.testing.assert_frame_equal(fast[cols], slow[cols])
-    assert list(fast["id"]) == list(slow["id"])
+    pd.testing.assert_frame_equal(bare[cols], slow[cols])
+    assert list(fast["id"]) == list(slow["id"]) == list(bare["id"])
+    assert "t_rx_s" in fast and "t_rx_s" not in bare
     order = np.argsort(truth["t_s"].to_numpy(), kind="stable")
     np.testing.assert_allclose(fast["t_s"], truth["t_s"].to_numpy()[order], atol=1e-6,
                                rtol=0)
@@ -165,13 +170,17 @@ def test_quuppa_fast_path_equals_the_message_path(tmp_path, monkeypatch):
             msgs.append(tag)
     lines = tmp_path / "q.jsonl"
     lines.write_bytes(b"\n".join(orjson.dumps(m) for m in msgs) + b"\n")
-    slow, _ = read_quuppa(lines)
+    with monkeypatch.context() as mp:  # the reference: message by message
+        mp.setattr(quuppa, "_fast", lambda *a: None)
+        slow, _ = read_quuppa(lines)
     cap = as_capture(lines, tmp_path / "mqtt.jsonl", "quuppa/location")
-    monkeypatch.setattr(quuppa, "_slow", lambda *a: (_ for _ in ()).throw(AssertionError))
+    no_slow_path(monkeypatch, quuppa, "_slow")
     fast, meta = read_quuppa(cap, chunk_bytes=1 << 17)
+    bare, _ = read_quuppa(lines, chunk_bytes=1 << 17)
     assert meta.rows == 2000 and meta.skipped == {}
     cols = ["t_s", "x_m", "y_m", "z_m", "location_radius_m"]
     pd.testing.assert_frame_equal(fast[cols], slow[cols])
+    pd.testing.assert_frame_equal(bare[cols], slow[cols])
     np.testing.assert_array_equal(fast["t_s"], 1700000000.0 + 0.05 * np.arange(2000))
 
 

@@ -61,15 +61,29 @@ class _Lines:
         self.text, self.line, self.t_rx = text, line, t_rx
 
 
+def _split_lines(data: bytes, path: str | Path) -> pa.Array:
+    """The lines of ``data`` as one Arrow string array over the same buffer (no copy)."""
+    nl = np.flatnonzero(np.frombuffer(data, np.uint8) == 10)
+    ends = nl if data.endswith(b"\n") else np.r_[nl, len(data)]
+    # line k runs from the newline that ends line k-1 to the one that ends it: that
+    # leading newline is whitespace, which the caller's trim removes
+    offsets = np.r_[0, ends].astype(np.int64)
+    arr = pa.LargeStringArray.from_buffers(ends.size, pa.py_buffer(offsets),
+                                           pa.py_buffer(data))
+    try:
+        arr.validate(full=True)
+    except pa.ArrowInvalid:
+        raise InputError("not UTF-8 text (a DWM1001 log is the shell's ASCII output)",
+                         path=path) from None
+    return arr
+
+
 def _read_lines(path: str | Path, container: str | None, log: CaptureLog) -> tuple[_Lines, int]:
     with open_capture(path) as fh:
         data = fh.read()
     head = data.lstrip()[:1]
     if container is None and head != b"{":  # a text log
-        raw = data.split(b"\n")
-        if raw and raw[-1] == b"":
-            raw.pop()
-        arr = pc.utf8_trim_whitespace(pa.array(raw, pa.binary()).cast(pa.string()))
+        arr = pc.utf8_trim_whitespace(_split_lines(data, path))
         nonblank = np.asarray(pc.not_equal(arr, "").to_numpy(zero_copy_only=False), bool)
         idx = np.flatnonzero(nonblank)
         return _Lines(arr.filter(pa.array(nonblank)), idx.astype(np.int64) + 1,
@@ -103,6 +117,16 @@ def _read_lines(path: str | Path, container: str | None, log: CaptureLog) -> tup
 
 def _numbers(tok: pa.Array) -> np.ndarray:
     """Tokens as float64, NaN where a token is not a plain number."""
+    tok = pc.utf8_trim_whitespace(tok)
+    if tok.null_count == 0:
+        try:  # the common case: every token a number, one cast
+            v = np.asarray(pc.cast(tok, pa.float64()).to_numpy(zero_copy_only=False),
+                           dtype="float64")
+        except pa.ArrowInvalid:
+            pass
+        else:
+            if np.isfinite(v).all():
+                return v
     ok = pc.match_substring_regex(tok, _NUMBER).fill_null(False)
     clean = pc.if_else(ok, tok, pa.scalar(None, pa.string()))
     return np.asarray(pc.cast(clean, pa.float64()).to_numpy(zero_copy_only=False),
@@ -118,7 +142,7 @@ class _Parsed:
         self.lens = np.asarray(pc.list_value_length(parts).to_numpy(zero_copy_only=False),
                                np.int64)
         self.start = np.cumsum(self.lens) - self.lens
-        self.tok = pc.utf8_trim_whitespace(pc.list_flatten(parts))
+        self.tok = pc.list_flatten(parts)  # numbers are trimmed where they are read
         tok = self.tok
         n_tok = len(tok)
         f0 = self.keyword(self.start, self.lens > 0)
@@ -141,10 +165,9 @@ class _Parsed:
         self.t_prefix = t
         # POS: the last "POS" keyword of each line
         is_pos = np.asarray(pc.equal(tok, "POS").to_numpy(zero_copy_only=False), bool)
-        parent = np.repeat(np.arange(self.n), self.lens)
         pos_at = np.full(self.n, -1, np.int64)
         hits = np.flatnonzero(is_pos)
-        pos_at[parent[hits]] = hits
+        pos_at[np.searchsorted(self.start, hits, "right") - 1] = hits  # the last one wins
         self.pos_at = pos_at
         has_pos = self.record & (pos_at >= 0)
         self.pos_ok = has_pos & (pos_at + 4 < self.end)
@@ -171,7 +194,7 @@ class _Parsed:
         out = np.zeros(self.n, np.int8)
         if ok.any():
             tok = self.tok.take(pa.array(at[ok]))
-            code = pc.index_in(tok, value_set=pa.array(["DIST", "POS"]))
+            code = pc.index_in(pc.utf8_trim_whitespace(tok), value_set=pa.array(["DIST", "POS"]))
             out[ok] = np.asarray(code.fill_null(-1).to_numpy(zero_copy_only=False)) + 1
         return out
 
@@ -371,7 +394,7 @@ def read_dwm1001(
         "quality": quality[order]}
     if not np.all(np.isnan(rx)):
         data["t_rx_s"] = rx[order]
-    df = pd.DataFrame(data)
+    df = pd.DataFrame(data, copy=False)
     for r, c in log.counts.items():  # messages a capture could not turn into lines
         if r not in skipped:
             skipped[r] = c

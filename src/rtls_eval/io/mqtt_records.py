@@ -74,12 +74,17 @@ def read_records(
     container = check_container(container, path)
     tables: list[pa.Table] = []
     n_msgs = 0
-    if container == "jsonl" and fast is not None and envelope is not None:
-        po = pj.ParseOptions(explicit_schema=envelope, unexpected_field_behavior="ignore")
+    payload_type = None if envelope is None else envelope.field("payload").type
+    # a file of bare payloads (a websocket recording) parses as the payload's own struct
+    bare = container == "lines" and isinstance(payload_type, pa.StructType)
+    if (container == "jsonl" or bare) and fast is not None and envelope is not None:
+        schema = pa.schema(list(payload_type)) if bare else envelope  # type: ignore[arg-type]
+        po = pj.ParseOptions(explicit_schema=schema, unexpected_field_behavior="ignore")
         ro = pj.ReadOptions(block_size=4 << 20, use_threads=True)
         line = 1
         for blk in iter_blocks(path, chunk_bytes=chunk_bytes):
-            block = _fast_block(blk, line, po, ro, path, log, topics, topic_counts, fast)
+            block = _fast_block(blk, line, po, ro, path, log, topics, topic_counts, fast,
+                                bare)
             if block is not None:
                 tb, n_rows = block
                 line += n_rows
@@ -101,9 +106,10 @@ def read_records(
 
 
 def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: CaptureLog,
-                topics: Sequence[str] | None, topic_counts: dict[str, int], fast: FastFn
-                ) -> tuple[pa.Table, int] | None:
-    """Parse a block with pyarrow; None when it must be read message by message."""
+                topics: Sequence[str] | None, topic_counts: dict[str, int], fast: FastFn,
+                bare: bool = False) -> tuple[pa.Table, int] | None:
+    """Parse a block with pyarrow; None when it must be read message by message. A
+    ``bare`` block holds payloads without envelopes (no receive time, no topic)."""
 
 
     # pyarrow parses without the GIL: count the lines meanwhile.
@@ -117,6 +123,11 @@ def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: 
             return None
     if tb.num_rows != n_lines:
         return None  # blank lines: row numbers would not be line numbers
+    if bare:
+        n = tb.num_rows
+        tb = pa.table({"t_rx": pa.nulls(n, pa.float64()), "topic": pa.nulls(n, pa.string()),
+                       "payload": pa.StructArray.from_arrays(
+                           [c.combine_chunks() for c in tb.columns], fields=list(tb.schema))})
     # Count into scratch copies: they are merged only if the block is taken.
     scratch = CaptureLog(path, strict=log.strict)
     counts: dict[str, int] = {}

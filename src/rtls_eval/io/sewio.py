@@ -92,7 +92,8 @@ def _fast_fn(id_field: str) -> Any:
             m = np.asarray(pc.equal(fid, name).fill_null(False).to_numpy(
                 zero_copy_only=False), bool)
             p = parent[m]
-            if p.size != np.unique(p).size:
+            per_msg = np.bincount(p, minlength=n)
+            if per_msg.size and per_msg.max() > 1:
                 return None  # a datastream twice in one message
             try:
                 v = pc.cast(pc.utf8_trim_whitespace(cur.filter(pa.array(m))), _F)
@@ -102,7 +103,7 @@ def _fast_fn(id_field: str) -> Any:
             full[p] = np.asarray(v.to_numpy(zero_copy_only=False), dtype="float64")
             cols[dst] = full
             if dst in ("x", "y"):
-                present += np.bincount(p, minlength=n).astype(np.int8)
+                present += per_msg.astype(np.int8)
                 rows = np.full(n, -1, np.int64)
                 rows[p] = np.flatnonzero(m)
                 cols["at_" + dst] = at.take(pa.array(rows, mask=rows < 0))
@@ -261,7 +262,13 @@ def read_sewio(
         fast=_fast_fn(id_field), slow=_slow_fn(id_field),
         topics=None if topics is None else [str(t) for t in topics], topic_counts=counts,
         chunk_bytes=chunk_bytes)
-    t_x, t_y = iso_seconds(tb.column("at_x")), iso_seconds(tb.column("at_y"))
+    t_x = iso_seconds(tb.column("at_x"))
+    same = np.asarray(pc.equal(tb.column("at_x"), tb.column("at_y")).fill_null(True)
+                      .to_numpy(zero_copy_only=False), bool)
+    t_y = t_x.copy()  # the same text is the same time: parse only the others
+    if not same.all():
+        diff = np.flatnonzero(~same)
+        t_y[diff] = iso_seconds(tb.column("at_y").take(pa.array(diff)))
     xy = column(tb, "xy", "int8")
     reason = reasons_of(tb)
     given = reason != None  # noqa: E711 (object array of str | None)

@@ -154,7 +154,14 @@ def records_to_positions(
         if k:
             log.bad(name, first_line(lines, m), what, n=k, field=name)
     keep = ok & ~no_pos & ~no_time
-    idx = np.flatnonzero(keep)
+    every = bool(keep.all())
+    idx = None if every else np.flatnonzero(keep)
+
+    def sel(a: np.ndarray, factor: float = 1.0) -> np.ndarray:
+        # no copy when every record is kept in metres (the common case)
+        out = a if idx is None else a[idx]
+        return out if factor == 1.0 else out * factor
+
     n_cat = len(tag_cat.categories)
     per_tag: dict[str, dict[str, int]] = {}
     tot = np.bincount(codes[live & (codes >= 0)], minlength=n_cat)
@@ -162,22 +169,23 @@ def records_to_positions(
     for k, name in enumerate(tag_cat.categories):
         if tot[k]:
             per_tag[str(name)] = {"records": int(tot[k]), "positions": int(good[k])}
+    n_keep = len(lines) if idx is None else idx.size
     data: dict[str, Any] = {
-        "t_s": ts[idx],
-        "system": pd.Categorical.from_codes(np.zeros(idx.size, np.int8), categories=[system]),
-        "id": pd.Categorical.from_codes(codes[idx], categories=tag_cat.categories,
+        "t_s": sel(ts),
+        "system": pd.Categorical.from_codes(np.zeros(n_keep, np.int8), categories=[system]),
+        "id": pd.Categorical.from_codes(sel(codes), categories=tag_cat.categories,
                                         validate=False),
-        "x_m": x[idx] * length_factor,
-        "y_m": y[idx] * length_factor,
-        "z_m": column(tb, "z")[idx] * length_factor,
+        "x_m": sel(x, length_factor),
+        "y_m": sel(y, length_factor),
+        "z_m": sel(column(tb, "z"), length_factor),
     }
-    t_rx = column(tb, "t_rx")[idx]
+    t_rx = sel(column(tb, "t_rx"))
     if not np.all(np.isnan(t_rx)):
         data["t_rx_s"] = t_rx
     for src, (dst, factor) in (extra or {}).items():
-        v = column(tb, src)[idx]
+        v = sel(column(tb, src), factor)
         if not np.all(np.isnan(v)):
-            data[dst] = v * factor
+            data[dst] = v
     df = pd.DataFrame(data, copy=False)
     return finish(df, log, path=path, fmt=fmt, n_rows=len(lines), n_msgs=n_msgs,
                   topics=topics, details={"tags": per_tag, **(details or {})}, key="id")
