@@ -142,6 +142,8 @@ def align_static(
     out = with_columns(out, point=pd.Categorical.from_codes(code, categories=names),
                        x_gt_m=points["x_m"].to_numpy(dtype="float64")[code],
                        y_gt_m=points["y_m"].to_numpy(dtype="float64")[code])
+    if "z_m" in points.columns and np.isfinite(points["z_m"].to_numpy(dtype="float64")).any():
+        out = with_columns(out, z_gt_m=points["z_m"].to_numpy(dtype="float64")[code])
     n_out = int((~inside).sum())
     return out, ({"outside_static_windows": n_out} if n_out else {})
 
@@ -367,6 +369,10 @@ def align_trajectory(
     else:
         point = pd.Categorical.from_codes(np.zeros(len(out), np.int8), categories=[""])
     out = with_columns(out, x_gt_m=gx, y_gt_m=gy, point=point)
+    if "z_m" in traj.columns and np.isfinite(traj["z_m"].to_numpy(dtype="float64")).any():
+        z, _ = interp_at(traj["t_s"].to_numpy(), traj[["z_m"]].to_numpy(dtype="float64"),
+                         out["t_s"].to_numpy(), max_gap_s)
+        out = with_columns(out, z_gt_m=z[:, 0])
     excluded = {}
     for reason, c in (("outside_reference", OUTSIDE), ("reference_gap", GAP)):
         n = int((code == c).sum())

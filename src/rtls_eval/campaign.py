@@ -35,7 +35,7 @@ _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
 _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 "fusion_gate_m", "offset_bracket_s", "offset_measure", "offset_against",
-                *COMMON_OPTIONS} - {"source_name"}
+                "update_rate_hz", *COMMON_OPTIONS} - {"source_name"}
 _CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids",
                   "resolution_m", "zeros", "model"}
 _STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match", "align", "axes"}
@@ -86,6 +86,9 @@ class SourceSpec:
     paths
         Every file of the source: ``path`` may be a glob (``captures/uwb-*.jsonl.gz``),
         whose matches are read in name order as one source; ``path`` is the first.
+    update_rate_hz
+        The system's declared update rate per tag [Hz] (ISO/IEC 18305 availability), or
+        None to estimate it from the median update interval.
     """
 
     name: str
@@ -102,6 +105,7 @@ class SourceSpec:
     offset_bracket_s: tuple[float, float] = (-2.0, 2.0)
     offset_measure: str = "rms"
     offset_against: str | None = None
+    update_rate_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -511,6 +515,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
             cameras=c.file(cal, f"{key}.{cal_key}") if cal is not None else None,
             fusion_gate_m=c.positive(s.get("fusion_gate_m", FUSION_GATE_M),
                                      f"{key}.fusion_gate_m"),
+            update_rate_hz=(None if s.get("update_rate_hz") is None
+                            else c.positive(s["update_rate_hz"], f"{key}.update_rate_hz")),
         )
 
     def src(v: Any, key: str) -> str:

@@ -244,3 +244,204 @@ def mobile_delta(
         if n:
             excluded[reason] = n
     return out, excluded
+
+
+# --------------------------------------------------------------------------- ISO/IEC 18305
+
+#: Samples needed beside each other for an update interval to count (an id's samples in
+#: one static window, or along one walk).
+ISO_MIN_SAMPLES = 2
+
+
+def _percentiles(v: np.ndarray, levels: tuple[float, ...]) -> list[float | None]:
+    return [_f(float(q)) for q in np.percentile(v, levels)] if v.size else [None] * len(levels)
+
+
+def _error_block(v: np.ndarray, prefix: str) -> dict[str, Any]:
+    """n, mean, RMSE, <prefix>50, <prefix>95 and max of non-negative magnitudes [m]."""
+    p50, p95 = _percentiles(v, (50.0, 95.0))
+    return {"n": int(v.size), "mean_m": _f(float(v.mean())),
+            "rmse_m": _f(math.sqrt(float(np.dot(v, v)) / v.size)),
+            f"{prefix}50_m": p50, f"{prefix}95_m": p95, "max_m": _f(float(v.max()))}
+
+
+@dataclass(frozen=True)
+class Iso18305:
+    """The ISO/IEC 18305 metric set of one configuration (results.json ``iso18305``).
+
+    Attributes
+    ----------
+    horizontal
+        2D error [m]: n, mean, RMSE, CE50, CE95 (the 50 % / 95 % circular error: percentiles
+        of the horizontal error), max, bias (x, y) and covariance [m^2].
+    vertical
+        Height error ``z - z_gt`` [m] (n, bias, std, RMSE, VE50 / VE95 of its magnitude,
+        max) when both sides have a height; else None.
+    spatial
+        3D error [m] (n, mean, RMSE, SE50 / SE95, max) when both sides have a height.
+    latency
+        ``t_rx_s - t_s`` [s] (n, mean, p50, p95, max) when the source has receive times.
+    availability
+        Received over expected updates per id and overall, the update rate [Hz] (declared
+        on the source, or estimated from the median update interval) and the longest
+        outage [s] (the longest interval between two updates of one id within one static
+        window or one walk).
+    floor_level
+        Fraction of samples whose ``level`` equals the reference's ``level_gt`` when both
+        exist.
+    missing
+        Why a block is None.
+    """
+
+    horizontal: Mapping[str, Any]
+    vertical: Mapping[str, Any] | None
+    spatial: Mapping[str, Any] | None
+    latency: Mapping[str, Any] | None
+    availability: Mapping[str, Any] | None
+    floor_level: Mapping[str, Any] | None
+    missing: Mapping[str, str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (non-finite numbers as None)."""
+        out: dict[str, Any] = {k: (None if v is None else dict(v)) for k, v in (
+            ("horizontal", self.horizontal), ("vertical", self.vertical),
+            ("spatial", self.spatial), ("latency", self.latency),
+            ("availability", self.availability), ("floor_level", self.floor_level))}
+        if self.missing:
+            out["missing"] = dict(self.missing)
+        return out
+
+
+def iso18305(df: pd.DataFrame, stats: SummaryStats, *, update_rate_hz: float | None = None,
+             static: bool = False) -> Iso18305:
+    """The ISO/IEC 18305 metrics of an aligned errors frame (see :class:`Iso18305`).
+
+    Parameters
+    ----------
+    df
+        The configuration's per-sample rows (``t_s``, ``id``, ``error_m``, optional
+        ``point``, ``z_m`` and ``z_gt_m``, ``t_rx_s``, ``level`` and ``level_gt``).
+    stats
+        Its summary statistics (the horizontal block reuses them).
+    update_rate_hz
+        The system's declared update rate [Hz]; None estimates it per id from the median
+        update interval.
+    static
+        A static configuration: each run of one point is its own window (the time between
+        windows is not an outage).
+
+    Returns
+    -------
+    Iso18305
+    """
+    missing: dict[str, str] = {}
+    hor = {"n": stats.n, "mean_m": _f(stats.mean), "rmse_m": _f(stats.rmse),
+           "ce50_m": _f(stats.p50), "ce95_m": _f(stats.p95), "max_m": _f(stats.max),
+           "bias_m": [_f(stats.bias_x), _f(stats.bias_y)],
+           "cov_m2": [[_f(stats.cov_xx), _f(stats.cov_xy)], [_f(stats.cov_xy), _f(stats.cov_yy)]]}
+    vertical = spatial = latency = floor = None
+    if "z_m" in df.columns and "z_gt_m" in df.columns:
+        dz = df["z_m"].to_numpy(dtype="float64") - df["z_gt_m"].to_numpy(dtype="float64")
+        ok = np.isfinite(dz)
+        if ok.any():
+            d = dz[ok]
+            a = np.abs(d)
+            p50, p95 = _percentiles(a, (50.0, 95.0))
+            vertical = {"n": int(d.size), "bias_m": _f(float(d.mean())),
+                        "std_m": _f(float(d.std(ddof=1))) if d.size > 1 else None,
+                        "rmse_m": _f(math.sqrt(float(np.dot(d, d)) / d.size)),
+                        "ve50_m": p50, "ve95_m": p95, "max_m": _f(float(a.max()))}
+            e3 = np.hypot(df["error_m"].to_numpy(dtype="float64")[ok], d)
+            spatial = _error_block(e3, "se")
+            if not ok.all():
+                missing["vertical"] = f"{int((~ok).sum())} sample(s) without a height"
+        else:
+            missing["vertical"] = "no sample has a height on both sides"
+    else:
+        missing["vertical"] = ("no height in the " + ("ground truth" if "z_m" in df.columns
+                                                     else "positions"))
+    if "t_rx_s" in df.columns:
+        lat = df["t_rx_s"].to_numpy(dtype="float64") - df["t_s"].to_numpy(dtype="float64")
+        lat = lat[np.isfinite(lat)]
+        if lat.size:
+            p50, p95 = _percentiles(lat, (50.0, 95.0))
+            latency = {"n": int(lat.size), "mean_s": _f(float(lat.mean())), "p50_s": p50,
+                       "p95_s": p95, "max_s": _f(float(lat.max())),
+                       "note": "receive time minus measurement time: includes any offset "
+                               "between the two clocks"}
+        else:
+            missing["latency"] = "no sample has a receive time"
+    else:
+        missing["latency"] = "the source has no receive times (t_rx_s)"
+    availability = _availability(df, update_rate_hz, static)
+    if availability is None:
+        missing["availability"] = "fewer than two updates per id in every segment"
+    if "level" in df.columns and "level_gt" in df.columns:
+        lv, lg = df["level"].to_numpy(), df["level_gt"].to_numpy()
+        has = pd.notna(lg)
+        if has.any():
+            floor = {"n": int(has.sum()),
+                     "fraction_correct": float(np.mean(lv[has] == lg[has]))}
+        else:
+            missing["floor_level"] = "the reference has no level"
+    else:
+        missing["floor_level"] = "no level column in the positions and the reference"
+    return Iso18305(hor, vertical, spatial, latency, availability, floor, missing)
+
+
+def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
+                  ) -> dict[str, Any] | None:
+    """Received / expected updates (see :class:`Iso18305`)."""
+    if df.empty:
+        return None
+    ids = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))[0]
+    seg_key = [ids]
+    if static and "point" in df.columns:
+        pt = pd.factorize(df["point"])[0]
+        # a static configuration's windows: a new segment where the point changes
+        run = np.r_[0, np.cumsum(pt[1:] != pt[:-1])] if len(pt) else pt
+        seg_key.append(run)
+    t = df["t_s"].to_numpy(dtype="float64")
+    order = np.lexsort((t, *seg_key[::-1]))
+    ts = t[order]
+    keys = np.stack([k[order] for k in seg_key], axis=1)
+    new = np.r_[True, (keys[1:] != keys[:-1]).any(axis=1)]
+    seg = np.cumsum(new) - 1
+    dt = np.diff(ts)
+    same = ~new[1:]
+    gaps = dt[same]
+    if gaps.size == 0:
+        return None
+    id_of_seg = keys[new, 0]
+    n_seg = int(seg[-1]) + 1
+    span = np.zeros(n_seg)
+    np.add.at(span, seg[1:][same], gaps)
+    count = np.bincount(seg, minlength=n_seg)
+    per_id: dict[str, Any] = {}
+    names = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))[1]
+    seg_of_gap = seg[1:][same]
+    tot_rx = tot_exp = 0.0
+    for k, name in enumerate(names):
+        segs = np.flatnonzero(id_of_seg == k)
+        g = gaps[np.isin(seg_of_gap, segs)]
+        if g.size == 0:
+            continue
+        rate = float(update_rate_hz) if update_rate_hz else 1.0 / float(np.median(g))
+        sp = span[segs][count[segs] >= ISO_MIN_SAMPLES]
+        rx = int(count[segs][count[segs] >= ISO_MIN_SAMPLES].sum())
+        expected = float(np.sum(np.floor(sp * rate + 1e-9) + 1.0))
+        tot_rx += rx
+        tot_exp += expected
+        per_id[str(name)] = {"received": rx, "expected": expected,
+                             "availability": rx / expected, "rate_hz": rate,
+                             "longest_outage_s": float(g.max())}
+    if not per_id:
+        return None
+    return {"availability": tot_rx / tot_exp if tot_exp else None,
+            "rate_source": "declared" if update_rate_hz else "median update interval",
+            "rate_hz": (float(update_rate_hz) if update_rate_hz
+                        else float(np.median([v["rate_hz"] for v in per_id.values()]))),
+            "longest_outage_s": max(v["longest_outage_s"] for v in per_id.values()),
+            "per_id": per_id,
+            "note": "expected updates: rate x span of each id's samples in each static "
+                    "window or walk, plus one; outages at the ends of a span are not seen"}

@@ -27,7 +27,7 @@ from rtls_eval.camera import Calibration
 from rtls_eval.campaign import Campaign
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.io.meta import ReadMeta
-from rtls_eval.metrics import PERCENTILES, SummaryStats
+from rtls_eval.metrics import PERCENTILES, Iso18305, SummaryStats
 from rtls_eval.models.bootstrap import BootstrapCI
 from rtls_eval.models.compare import ModelFit
 from rtls_eval.models.gamma import GammaFit, GammaSuffStats
@@ -218,6 +218,9 @@ class ConfigurationResult:
     table5_model
         The model of Table 5's estimated column when it is not the Gamma (``model =
         "best"``), else None.
+    iso18305
+        The ISO/IEC 18305 metric set (static and mobile configurations of an engine that
+        keeps per-sample rows), else None (``notes`` says why).
     """
 
     name: str
@@ -244,6 +247,7 @@ class ConfigurationResult:
     heterogeneity: Heterogeneity | None = None
     tail: Mapping[str, Any] | None = None
     table5_model: ModelFit | None = None
+    iso18305: Iso18305 | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -364,6 +368,8 @@ class ConfigurationResult:
                          for k, v in self.tail.items()}
         if self.detection is not None:
             d["detection"] = self.detection.to_dict()
+        if self.iso18305 is not None:
+            d["iso18305"] = self.iso18305.to_dict()
         if self.notes:
             d["notes"] = list(self.notes)
         return d

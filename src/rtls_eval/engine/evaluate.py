@@ -362,7 +362,8 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
                                    source=src.path.name, ids=cfg.ids or src.ids,
                                    ids_seen=red.ids_seen.get(cfg.source, ()),
                                    pool_ids=cfg.pool_ids,
-                                   detection=red.detection.get(cfg.name))
+                                   detection=red.detection.get(cfg.name),
+                                   update_rate_hz=src.update_rate_hz)
     for de in plan.deltas:
         results[de.name] = finish(de.name, de.label, "delta", "cv-uwb", red.errors[de.name],
                                   red.excluded[de.name], scenario=de.scenario, extent_m=None)

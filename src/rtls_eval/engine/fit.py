@@ -21,6 +21,7 @@ from rtls_eval.choices import BootstrapMethod
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError
+from rtls_eval.metrics import iso18305
 from rtls_eval.models.bootstrap import (
     BootstrapCI,
     bootstrap_gamma,
@@ -79,7 +80,8 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
            excluded: Mapping[str, int], *, scenario: str, extent_m: float | None,
            source: str | None = None, ids: tuple[str, ...] | None = None,
            ids_seen: tuple[str, ...] = (), pool_ids: bool = False,
-           detection: DetectionCounts | None = None) -> ConfigurationResult:
+           detection: DetectionCounts | None = None,
+           update_rate_hz: float | None = None) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
 
     Raises
@@ -94,13 +96,21 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
     if extent_m is not None:
         warn_extent(name, stats, extent_m,
                     errors.count_above(extent_m) if stats.max > extent_m else 0)
-    notes = (errors.note,) if errors.note else ()
+    notes: tuple[str, ...] = (errors.note,) if errors.note else ()
+    iso = None
+    if kind in ("static", "mobile"):
+        if errors.frame is not None:
+            iso = iso18305(errors.frame, stats, update_rate_hz=update_rate_hz,
+                           static=kind == "static")
+        else:
+            notes += ("iso18305: not computed, the engine keeps no per-sample rows "
+                      "(heights, receive times and update intervals)",)
     return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=errors.n,
                                excluded=dict(excluded), stats=stats,
                                points=errors.point_summaries(), errors=errors,
                                scenario=scenario, min_error_m=errors.min_error_m, notes=notes,
                                ids=errors.id_summaries() if kind != "delta" else {},
-                               pool_ids=pool_ids, detection=detection)
+                               pool_ids=pool_ids, detection=detection, iso18305=iso)
 
 
 def config_rng(seed: int, name: str) -> np.random.Generator:

@@ -260,3 +260,49 @@ def to_markdown_any(df: pd.DataFrame, *, decimals: int | dict[str, int] = 0,
 TABLE4_DECIMALS: dict[str, int] = {"α": 2, "β [cm]": 2, "S": 2, "GOF": -1,
                                    "S model (2/√α)": 2, "α 95% low": 2, "α 95% high": 2,
                                    "β 95% low [cm]": 2, "β 95% high [cm]": 2, "n": 0}
+
+
+#: Rows of the ISO/IEC 18305 table: (label, block, key, factor to the shown unit).
+ISO18305_ROWS: tuple[tuple[str, str, str, float], ...] = (
+    ("n", "horizontal", "n", 1.0),
+    ("CE50 [cm]", "horizontal", "ce50_m", 100.0),
+    ("CE95 [cm]", "horizontal", "ce95_m", 100.0),
+    ("RMSE [cm]", "horizontal", "rmse_m", 100.0),
+    ("VE50 [cm]", "vertical", "ve50_m", 100.0),
+    ("VE95 [cm]", "vertical", "ve95_m", 100.0),
+    ("vertical bias [cm]", "vertical", "bias_m", 100.0),
+    ("SE95 (3D) [cm]", "spatial", "se95_m", 100.0),
+    ("latency mean [ms]", "latency", "mean_s", 1000.0),
+    ("latency p95 [ms]", "latency", "p95_s", 1000.0),
+    ("latency max [ms]", "latency", "max_s", 1000.0),
+    ("availability [%]", "availability", "availability", 100.0),
+    ("update rate [Hz]", "availability", "rate_hz", 1.0),
+    ("longest outage [s]", "availability", "longest_outage_s", 1.0),
+    ("floor level correct [%]", "floor_level", "fraction_correct", 100.0),
+)
+
+#: Display decimals of the ISO/IEC 18305 table's rows.
+ISO18305_DECIMALS: dict[str, int] = {
+    "n": 0, "update rate [Hz]": 1, "longest outage [s]": 2,
+    **{r: 1 for r, *_ in ISO18305_ROWS if "[cm]" in r or "[ms]" in r or "[%]" in r}}
+
+
+def iso18305_table(result: CampaignResult) -> pd.DataFrame | None:
+    """The ISO/IEC 18305 metrics of every static and mobile configuration that has them
+    (horizontal, vertical and 3D errors [cm], latency [ms], availability), or None. A
+    block the data cannot give is empty ("–"; results.json's ``missing`` says why)."""
+    cfgs = [c for c in ordered(result.configurations) if c.iso18305 is not None]
+    if not cfgs:
+        return None
+    cols = []
+    for c in cfgs:
+        iso = c.iso18305
+        assert iso is not None
+        col = []
+        for _, block, key, factor in ISO18305_ROWS:
+            b = getattr(iso, block)
+            v = None if b is None else b.get(key)
+            col.append(np.nan if v is None else float(v) * factor)
+        cols.append(col)
+    return pd.DataFrame(np.array(cols).T, index=[r for r, *_ in ISO18305_ROWS],
+                        columns=columns_of(cfgs))

@@ -6,6 +6,7 @@ Layout of an output folder (``rtls-eval fit CAMPAIGN --out DIR``)::
     DIR/tables/table3.csv, .md       paper Table 3 [cm]
     DIR/tables/table4 .. table6      Gamma parameters, percentile validation, safety margins
     DIR/tables/models_<configuration>.csv  model comparison (ranked by AIC)
+    DIR/tables/iso18305.csv, .md     ISO/IEC 18305 metrics (heights, latency, availability)
     DIR/models.json                  exportable error models (ErrorModel.from_json)
     DIR/errors/<configuration>.parquet  per-sample errors (or deltas)
     DIR/detection/<configuration>.csv   per-frame counts of a detection configuration
@@ -28,8 +29,10 @@ from rtls_eval.fileio import staged_folder
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.output.tables import (
+    ISO18305_DECIMALS,
     TABLE4_DECIMALS,
     flat_index,
+    iso18305_table,
     table3,
     table4,
     table5,
@@ -165,6 +168,9 @@ def write_results(result: CampaignResult, out_dir: str | Path, *,
         t6 = table6(result)
         if t6 is not None:
             tables.append(("table6", t6, 2, "Table 6"))
+    iso = iso18305_table(result)
+    if iso is not None:
+        tables.append(("iso18305", iso, ISO18305_DECIMALS, "ISO/IEC 18305 metrics"))
     notes = {"table5": table5_notes(result), "table6": table6_notes(result)}
     for key, df, dec, title in tables:
         (out / "tables" / f"{key}.csv").write_text(to_csv(flat_index(df), decimals=6))

@@ -1,0 +1,150 @@
+"""The ISO/IEC 18305 block (issue 22): a simulated 3D campaign with a known bias, a fixed
+120 ms latency and 5 % dropouts gives those numbers back, in results.json and the table."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import rtls_eval
+from conftest import run_cli
+
+RATE_HZ = 10.0
+N = 2000
+BIAS = np.array([0.10, -0.05, 0.20])
+LATENCY_S = 0.120
+
+
+def campaign(tmp_path, *, rate=True, t_rx=True, z_gt=True, seed=3):
+    """A tag walking a circle at 1.5 m height, 10 Hz for 200 s, 5 % of updates lost."""
+    rng = np.random.default_rng(seed)
+    t = 1_700_000_000.0 + np.arange(N) / RATE_HZ
+    ang = 2 * np.pi * (t - t[0]) / 100.0
+    truth = np.column_stack([10 + 5 * np.cos(ang), 8 + 5 * np.sin(ang),
+                             1.5 + 0.3 * np.sin(3 * ang)])
+    drop = rng.choice(np.arange(1, N - 1), size=N // 20, replace=False)  # ends kept
+    keep = np.setdiff1d(np.arange(N), drop)
+    est = truth + BIAS + rng.normal(0, 0.02, truth.shape)
+    pos = pd.DataFrame({"t_s": t, "id": "tag1", "x_m": est[:, 0], "y_m": est[:, 1],
+                        "z_m": est[:, 2]}).iloc[keep]
+    if t_rx:
+        pos = pos.assign(t_rx_s=pos["t_s"] + LATENCY_S)
+    pos.to_csv(tmp_path / "pos.csv", index=False, float_format="%.9f")
+    tr = np.arange(t[0] - 1, t[-1] + 1, 0.01)
+    a2 = 2 * np.pi * (tr - t[0]) / 100.0
+    ref = pd.DataFrame({"t_s": tr, "x_m": 10 + 5 * np.cos(a2), "y_m": 8 + 5 * np.sin(a2)})
+    if z_gt:
+        ref["z_m"] = 1.5 + 0.3 * np.sin(3 * a2)
+    ref.to_csv(tmp_path / "ref.csv", index=False, float_format="%.9f")
+    (tmp_path / "campaign.toml").write_text(f'''
+[sources.uwb]
+system = "uwb"
+format = "csv"
+path = "pos.csv"
+{"update_rate_hz = 10" if rate else ""}
+
+[[mobile]]
+name = "walk"
+source = "uwb"
+reference = "ref.csv"
+''')
+    return tmp_path / "campaign.toml", keep
+
+
+def test_known_bias_latency_and_dropouts_come_back(tmp_path):
+    manifest, keep = campaign(tmp_path)
+    res = rtls_eval.evaluate(manifest, models=False)
+    c = res["walk"]
+    iso = c.iso18305
+    assert iso is not None and c.n == keep.size
+    se = 0.02 / math.sqrt(c.n) * 4  # four standard errors of a mean of N(0, 2 cm)
+    np.testing.assert_allclose(iso.horizontal["bias_m"], BIAS[:2], atol=se)
+    assert iso.vertical["bias_m"] == pytest.approx(BIAS[2], abs=se)
+    assert iso.vertical["std_m"] == pytest.approx(0.02, rel=0.1)
+    for k in ("mean_s", "p50_s", "p95_s", "max_s"):
+        assert iso.latency[k] == pytest.approx(LATENCY_S, abs=1e-6)
+    av = iso.availability
+    assert av["rate_source"] == "declared" and av["rate_hz"] == RATE_HZ
+    assert av["availability"] == pytest.approx(keep.size / N, abs=1e-12)  # 0.95
+    runs = np.diff(keep)
+    assert av["longest_outage_s"] == pytest.approx(runs.max() / RATE_HZ, abs=1e-6)
+    # CE/VE/SE are percentiles of the errors themselves (numpy's, type 7)
+    d = c.data
+    dz = d["z_m"] - d["z_gt_m"]
+    assert iso.horizontal["ce95_m"] == pytest.approx(np.percentile(d["error_m"], 95))
+    assert iso.vertical["ve95_m"] == pytest.approx(np.percentile(np.abs(dz), 95))
+    e3 = np.sqrt(d["error_m"] ** 2 + dz ** 2)
+    assert iso.spatial["se50_m"] == pytest.approx(np.percentile(e3, 50))
+    assert iso.missing == {"floor_level": "no level column in the positions and the reference"}
+
+
+def test_estimated_rate_and_missing_blocks_say_why(tmp_path):
+    manifest, keep = campaign(tmp_path, rate=False, t_rx=False, z_gt=False)
+    iso = rtls_eval.evaluate(manifest, models=False)["walk"].iso18305
+    assert iso is not None
+    av = iso.availability
+    assert av["rate_source"] == "median update interval"
+    assert av["rate_hz"] == pytest.approx(RATE_HZ, rel=1e-6)
+    assert av["availability"] == pytest.approx(keep.size / N, abs=1e-9)
+    assert iso.vertical is None and iso.spatial is None and iso.latency is None
+    assert iso.missing["vertical"] == "no height in the ground truth"
+    assert iso.missing["latency"] == "the source has no receive times (t_rx_s)"
+
+
+def test_static_windows_are_separate_spans(tmp_path):
+    """Two 60 s static windows 100 s apart at 10 Hz, 3 updates lost: the time between the
+    windows is no outage, and each window's expected count is its own."""
+    t = np.r_[np.arange(0, 60, 0.1), np.arange(160, 220, 0.1)] + 1_700_000_000.0
+    keep = np.ones(t.size, bool)
+    keep[[100, 101, 900]] = False
+    pts = np.where(t < t[0] + 100, 0, 1)
+    xy = np.array([[2.0, 3.0], [7.0, 1.0]])[pts]
+    pd.DataFrame({"t_s": t[keep], "id": "T", "x_m": xy[keep, 0] + 0.05,
+                  "y_m": xy[keep, 1], "z_m": 1.2}).to_csv(tmp_path / "p.csv", index=False)
+    pd.DataFrame({"point": ["P1", "P2"], "x_m": [2.0, 7.0], "y_m": [3.0, 1.0],
+                  "z_m": [1.0, 1.0]}).to_csv(tmp_path / "gt.csv", index=False)
+    t0 = t[0]
+    pd.DataFrame({"point": ["P1", "P2"], "t_start_s": [t0 - 0.05, t0 + 159.95],
+                  "t_end_s": [t0 + 59.95, t0 + 219.95]}).to_csv(tmp_path / "w.csv",
+                                                                 index=False)
+    (tmp_path / "c.toml").write_text('''
+[ground_truth]
+points = "gt.csv"
+
+[sources.u]
+system = "uwb"
+format = "csv"
+path = "p.csv"
+update_rate_hz = 10
+
+[[static]]
+name = "s"
+source = "u"
+windows = "w.csv"
+''')
+    iso = rtls_eval.evaluate(tmp_path / "c.toml", models=False)["s"].iso18305
+    av = iso.availability
+    assert av["per_id"]["T"]["expected"] == 1200.0
+    assert av["availability"] == pytest.approx(1197 / 1200)
+    assert av["longest_outage_s"] == pytest.approx(0.3, abs=1e-6)
+    assert iso.vertical["bias_m"] == pytest.approx(0.2, abs=1e-9)
+
+
+def test_fit_writes_the_iso_table_and_the_results_block(tmp_path):
+    manifest, keep = campaign(tmp_path)
+    out = tmp_path / "out"
+    assert run_cli(["fit", str(manifest), "--out", str(out), "--no-models",
+                    "--no-figures"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    block = doc["configurations"][0]["iso18305"]
+    assert block["latency"]["p95_s"] == pytest.approx(LATENCY_S, abs=1e-6)
+    table = pd.read_csv(out / "tables" / "iso18305.csv", index_col=0)
+    assert table.loc["availability [%]"].iloc[0] == pytest.approx(100 * keep.size / N)
+    assert table.loc["latency mean [ms]"].iloc[0] == pytest.approx(120.0, abs=1e-3)
+    assert table.loc["vertical bias [cm]"].iloc[0] == pytest.approx(20.0, abs=0.2)
+    md = (out / "tables" / "iso18305.md").read_text()
+    assert "CE95 [cm]" in md and "120.0" in md
