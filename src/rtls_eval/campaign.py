@@ -48,6 +48,8 @@ DEFAULT_GATE_M = 0.5
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s",
                    *TABLE_OPTIONS}
+#: Keys of a ``format = "rosbag"`` reference (the topic to read and how to time it).
+_BAG_KEYS = {"topic", "stamp", "child_frame"}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
 
 #: Frame registrations of a configuration (``align = ...``).
@@ -140,6 +142,7 @@ class ReferenceSpec:
     offset_s: float = 0.0
     format: str = "csv"
     options: TableOptions = field(default_factory=TableOptions)
+    bag: Mapping[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -298,6 +301,12 @@ class _Ctx:
         p = (self.base / self.str_(v, key)).resolve()
         if not p.is_file():
             raise self.err(f"file not found: {p}", key)
+        return p
+
+    def file_or_dir(self, v: Any, key: str) -> Path:
+        p = (self.base / self.str_(v, key)).resolve()
+        if not p.exists():
+            raise self.err(f"file or folder not found: {p}", key)
         return p
 
     def unit(self, v: Any, allowed: Mapping[str, float], key: str) -> str:
@@ -700,6 +709,8 @@ def _source_paths(c: _Ctx, v: Any, key: str, fmt: str) -> tuple[Path, ...]:
         if not p.is_dir():
             raise c.err(f"store source folder not found: {p} (run rtls-eval ingest)", key)
         return (p,)
+    if fmt == "rosbag":  # a ROS 2 bag is a folder
+        return (c.file_or_dir(raw, key),)
     if any(ch in raw for ch in "*?["):
         pattern = raw if Path(raw).is_absolute() else str(c.base / raw)
         matches = sorted(Path(p).resolve() for p in glob.glob(pattern, recursive=True)
@@ -739,13 +750,20 @@ def _route(c: _Ctx, v: Any, key: str) -> RouteSpec:
 def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
     if isinstance(v, str):
         return ReferenceSpec(path=c.file(v, key), columns=None)
-    t = c.keys(v, _REFERENCE_KEYS, key)
+    t = c.keys(v, _REFERENCE_KEYS | _BAG_KEYS, key)
     fmt = t.get("format", "csv")
     if fmt not in REFERENCE_FORMATS:
         raise c.err(f"unknown reference format {quote(fmt)}; allowed: "
                     f"{', '.join(REFERENCE_FORMATS)}", f"{key}.format")
+    bag = {k: c.str_(t[k], f"{key}.{k}") for k in sorted(_BAG_KEYS) if k in t}
+    if fmt == "rosbag" and "topic" not in bag:
+        raise c.err("a rosbag reference needs 'topic'", f"{key}.topic")
+    if fmt != "rosbag" and bag:
+        raise c.err(f"{', '.join(bag)} apply to format = \"rosbag\"", key)
     return ReferenceSpec(
-        path=c.file(c.need(t, "path", key), f"{key}.path"),
+        path=(c.file_or_dir if fmt == "rosbag" else c.file)(c.need(t, "path", key),
+                                                              f"{key}.path"),
+        bag=bag,
         columns=c.columns(t.get("columns"), f"{key}.columns"),
         time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
         length_unit=c.unit(t.get("length_unit", "m"), LENGTH_UNITS, f"{key}.length_unit"),
@@ -756,7 +774,7 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
 
 
 #: Formats of a reference trajectory file.
-REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum")
+REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum", "rosbag")
 
 
 def manifest_schema() -> dict[str, Any]:

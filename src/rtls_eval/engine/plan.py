@@ -245,7 +245,8 @@ def read_reference(r: ReferenceSpec, *, min_positions: int = 2) -> pd.DataFrame:
     """The trajectory of a manifest ``reference`` (or detection ``truth``) table."""
     return read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
                            length_unit=r.length_unit, offset_s=r.offset_s,
-                           min_positions=min_positions, format=r.format, options=r.options)
+                           min_positions=min_positions, format=r.format, options=r.options,
+                           bag=r.bag)
 
 
 def check_match(name: str, match: Mapping[str, str] | None, truth: pd.DataFrame | None,

@@ -17,6 +17,7 @@ from rtls_eval.io import (  # noqa: F401
     pozyx,
     quuppa,
     ranges,
+    rosbag,
     sewio,
     store,
     tabular,

@@ -18,6 +18,7 @@ import pandas as pd
 from rtls_eval.align import Route, xy_of
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.io.dialect import TableOptions
+from rtls_eval.io.rosbag import read_bag_table
 from rtls_eval.io.tabular import (
     labels,
     missing_column,
@@ -227,15 +228,17 @@ def read_trajectory(
     min_positions: int = 2,
     format: str = "csv",
     options: TableOptions | None = None,
+    bag: Mapping[str, str] | None = None,
 ) -> pd.DataFrame:
     """Read a reference trajectory (time-stamped positions of a reference system).
 
     With an ``id`` column (mapped in ``columns``), the file holds several bodies (a
     motion-capture export of several rigid bodies, or people): each id is a trajectory of
     its own, a function of time. ``format`` is "csv" / "parquet" (by the suffix) or
-    "tum" (:mod:`rtls_eval.io.tum`); ``options`` the CSV dialect, date-times and what to do
-    with two positions of one body at one time (``duplicates``: "error" by default, or
-    "mean", "first", "last"; merged rows are counted in a warning).
+    "tum" (:mod:`rtls_eval.io.tum`) or "rosbag" (:mod:`rtls_eval.io.rosbag`, with ``bag``
+    its ``topic``, ``stamp`` and ``child_frame``); ``options`` the CSV dialect, date-times
+    and what to do with two positions of one body at one time (``duplicates``: "error" by
+    default, or "mean", "first", "last"; merged rows are counted in a warning).
 
     Returns
     -------
@@ -249,7 +252,10 @@ def read_trajectory(
         (naming both lines).
     """
     opts = options or TableOptions()
-    raw = read_tum_table(path) if format == "tum" else read_table(path, opts)
+    if format == "rosbag":
+        raw = read_bag_table(path, **dict(bag or {}))[0].drop(columns="t_rx_s")
+    else:
+        raw = read_tum_table(path) if format == "tum" else read_table(path, opts)
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "x_m", "y_m"),
                            mappable=("t_s", "x_m", "y_m", "z_m", "id"))
     if "id" in cmap:
