@@ -8,7 +8,7 @@ nav:
   - results.json: results-json.md
   - Reproduction of the papers: reproduction.md
   - MQTT captures: mqtt.md
-  - Vendor formats: vendors.md
+  - Vendor formats and ROS bags: vendors.md
   - Safety monitor: monitor.md
   - Dask engine: dask.md
   - API reference: api.md
