@@ -148,3 +148,38 @@ def test_fit_writes_the_iso_table_and_the_results_block(tmp_path):
     assert table.loc["vertical bias [cm]"].iloc[0] == pytest.approx(20.0, abs=0.2)
     md = (out / "tables" / "iso18305.md").read_text()
     assert "CE95 [cm]" in md and "120.0" in md
+
+
+def test_floor_level_detection_from_a_level_column(tmp_path):
+    """Points on two floors; the system reports the wrong floor for 30 of 600 samples."""
+    t = 1_700_000_000.0 + np.arange(600) * 0.1
+    pt = np.where(np.arange(600) < 300, 0, 1)
+    xy = np.array([[2.0, 3.0], [2.0, 3.0]])[pt]
+    level = np.where(pt == 0, "L0", "L1").astype(object)
+    wrong = np.r_[np.arange(10, 25), np.arange(400, 415)]
+    level[wrong] = np.where(pt[wrong] == 0, "L1", "L0")
+    pd.DataFrame({"t_s": t, "id": "T", "x_m": xy[:, 0] + 0.1, "y_m": xy[:, 1],
+                  "floor": level}).to_csv(tmp_path / "p.csv", index=False)
+    pd.DataFrame({"point": ["A0", "A1"], "x_m": [2.0, 2.0], "y_m": [3.0, 3.0],
+                  "level": ["L0", "L1"]}).to_csv(tmp_path / "gt.csv", index=False)
+    pd.DataFrame({"point": ["A0", "A1"], "t_start_s": [t[0] - 0.05, t[300] - 0.05],
+                  "t_end_s": [t[299] + 0.05, t[599] + 0.05]}).to_csv(tmp_path / "w.csv",
+                                                                    index=False)
+    (tmp_path / "c.toml").write_text('''
+[ground_truth]
+points = "gt.csv"
+
+[sources.u]
+system = "uwb"
+format = "csv"
+path = "p.csv"
+columns = { t_s = "t_s", id = "id", x_m = "x_m", y_m = "y_m", level = "floor" }
+
+[[static]]
+name = "s"
+source = "u"
+windows = "w.csv"
+''')
+    iso = rtls_eval.evaluate(tmp_path / "c.toml", models=False)["s"].iso18305
+    assert iso.floor_level == {"n": 600, "fraction_correct": 570 / 600}
+    assert "floor_level" not in iso.missing

@@ -144,6 +144,8 @@ def align_static(
                        y_gt_m=points["y_m"].to_numpy(dtype="float64")[code])
     if "z_m" in points.columns and np.isfinite(points["z_m"].to_numpy(dtype="float64")).any():
         out = with_columns(out, z_gt_m=points["z_m"].to_numpy(dtype="float64")[code])
+    if "level" in points.columns and "level" in out.columns:
+        out = with_columns(out, level_gt=points["level"].to_numpy(dtype=object)[code])
     n_out = int((~inside).sum())
     return out, ({"outside_static_windows": n_out} if n_out else {})
 

@@ -377,11 +377,12 @@ def iso18305(df: pd.DataFrame, stats: SummaryStats, *, update_rate_hz: float | N
     if availability is None:
         missing["availability"] = "fewer than two updates per id in every segment"
     if "level" in df.columns and "level_gt" in df.columns:
-        lv, lg = df["level"].to_numpy(), df["level_gt"].to_numpy()
-        has = pd.notna(lg)
+        lv = np.asarray(df["level"].astype(str).to_numpy(), dtype=object)
+        lg = df["level_gt"].to_numpy(dtype=object)
+        has = np.asarray(pd.notna(lg), bool) & np.asarray(pd.notna(df["level"]), bool)
         if has.any():
             floor = {"n": int(has.sum()),
-                     "fraction_correct": float(np.mean(lv[has] == lg[has]))}
+                     "fraction_correct": float(np.mean(lv[has] == lg[has].astype(str)))}
         else:
             missing["floor_level"] = "the reference has no level"
     else:

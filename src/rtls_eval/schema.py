@@ -15,7 +15,7 @@ from rtls_eval.exceptions import InputError
 #: Columns every positions frame has.
 POSITION_COLUMNS: tuple[str, ...] = ("t_s", "system", "id", "x_m", "y_m", "z_m")
 #: Optional columns of a positions frame.
-OPTIONAL_POSITION_COLUMNS: tuple[str, ...] = ("camera", "quality", "t_rx_s")
+OPTIONAL_POSITION_COLUMNS: tuple[str, ...] = ("camera", "quality", "t_rx_s", "level")
 #: Columns of a ground-truth points frame.
 POINT_COLUMNS: tuple[str, ...] = ("point", "x_m", "y_m", "z_m")
 #: Columns of an errors frame (added to the positions columns).

@@ -43,7 +43,8 @@ def read_points(
     Parameters
     ----------
     path
-        CSV/Parquet with columns ``point, x_m, y_m[, z_m]`` (or mapped by ``columns``).
+        CSV/Parquet with columns ``point, x_m, y_m[, z_m][, level]`` (or mapped by
+        ``columns``).
     length_unit
         Unit of the coordinates (m, cm, mm).
 
@@ -59,11 +60,13 @@ def read_points(
     """
     raw = read_table(path)
     cmap = resolve_columns(raw, columns, path=path, required=("point", "x_m", "y_m"),
-                           mappable=("point", "x_m", "y_m", "z_m"))
+                           mappable=("point", "x_m", "y_m", "z_m", "level"))
     lf = length_factor(length_unit, path=str(path))
     out = pd.DataFrame({"point": raw[cmap["point"]].astype(str).str.strip()})
     for c in ("x_m", "y_m", "z_m"):
         out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
+    if "level" in cmap:  # the floor of each point (ISO/IEC 18305 floor detection)
+        out["level"] = raw[cmap["level"]].astype(str).str.strip()
     for c in ("x_m", "y_m"):
         bad = np.flatnonzero(np.isnan(out[c].to_numpy()))
         if bad.size:

@@ -36,7 +36,8 @@ from rtls_eval.io.registry import register_reader
 from rtls_eval.schema import length_factor, time_factor
 
 #: Canonical position columns a column map may name.
-MAPPABLE: tuple[str, ...] = ("t_s", "id", "x_m", "y_m", "z_m", "camera", "quality", "t_rx_s")
+MAPPABLE: tuple[str, ...] = ("t_s", "id", "x_m", "y_m", "z_m", "camera", "quality", "t_rx_s",
+                             "level")
 #: Canonical columns that must be present.
 REQUIRED: tuple[str, ...] = ("t_s", "x_m", "y_m")
 
@@ -379,6 +380,8 @@ def to_positions(
     if "t_rx_s" in cmap:
         data["t_rx_s"] = times_to_seconds(raw, cmap["t_rx_s"], time_unit, path=path,
                                           options=opts)
+    if "level" in cmap:  # the floor (building level) the system reports, as text
+        data["level"] = labels(raw[cmap["level"]])
     df = pd.DataFrame(data, copy=False)  # no block consolidation: one array per column
     skipped: dict[str, int] = {}
     nan_t = np.isnan(t)
