@@ -816,7 +816,7 @@ def manifest_schema() -> dict[str, Any]:
                              **units},
               "propertyNames": {"enum": sorted(_SOURCE_KEYS | _all_reader_options())}}
     route = {"oneOf": [{"type": "string"}, obj(_ROUTE_KEYS)]}
-    reference = {"oneOf": [{"type": "string"}, obj(_REFERENCE_KEYS, ("path",))]}
+    reference = {"oneOf": [{"type": "string"}, obj(_REFERENCE_KEYS | _BAG_KEYS, ("path",))]}
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": "https://rtls-eval.example/schemas/campaign-1.json",
