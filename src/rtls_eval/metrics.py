@@ -395,7 +395,7 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     """Received / expected updates (see :class:`Iso18305`)."""
     if df.empty:
         return None
-    ids = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))[0]
+    ids, names = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))
     seg_key = [ids]
     if static and "point" in df.columns:
         pt = pd.factorize(df["point"])[0]
@@ -415,12 +415,10 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
         return None
     id_of_seg = keys[new, 0]
     n_seg = int(seg[-1]) + 1
-    span = np.zeros(n_seg)
-    np.add.at(span, seg[1:][same], gaps)
+    seg_of_gap = seg[1:][same]
+    span = np.bincount(seg_of_gap, weights=gaps, minlength=n_seg)
     count = np.bincount(seg, minlength=n_seg)
     per_id: dict[str, Any] = {}
-    names = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))[1]
-    seg_of_gap = seg[1:][same]
     tot_rx = tot_exp = 0.0
     for k, name in enumerate(names):
         segs = np.flatnonzero(id_of_seg == k)

@@ -40,7 +40,7 @@ from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io.captures import CaptureLog, iter_messages, open_capture
 from rtls_eval.io.meta import ReadMeta
-from rtls_eval.io.mqtt_records import fixed_schema
+from rtls_eval.io.mqtt_records import MESSAGE_REASONS, fixed_schema
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import constant_labels
 from rtls_eval.io.vendor import iso_seconds
@@ -149,7 +149,6 @@ class _Parsed:
         f1 = self.keyword(self.start + 1, self.lens > 1)
         is_kw0 = f0 > 0
         is_kw1 = (f1 > 0) & ~is_kw0
-        self.prefixed = is_kw1
         self.record = is_kw0 | is_kw1
         self.k0 = self.start + is_kw1  # index of the DIST/POS keyword
         self.end = self.start + self.lens
@@ -376,7 +375,9 @@ def read_dwm1001(
         fx = multilaterate(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims,
                            tag_z_m=tag_z_m, huber_m=huber_m)
         est = fx.estimable
-        count("not_estimable", np.isin(np.arange(len(lines)), keep[~est]),
+        lost = np.zeros(len(lines), dtype=bool)
+        lost[keep[~est]] = True
+        count("not_estimable", lost,
               "ranges that do not determine a position (too few, degenerate geometry)")
         sel = np.flatnonzero(est)
         xyz = fx.position_m[sel]
@@ -402,10 +403,7 @@ def read_dwm1001(
              if skipped else ())
     meta = ReadMeta(format="dwm1001", path=str(path),
                     lines_read=len(lines) + sum(v for k, v in skipped.items()
-                                                if k in ("payload_not_utf8",
-                                                         "wrong_shape_message",
-                                                         "malformed_line",
-                                                         "payload_not_json")),
+                                                if k in MESSAGE_REASONS),
                     rows=len(df), skipped=skipped, notes=notes,
                     details={"messages": n_msgs, **details})
     assert meta.lines_read - meta.rows == sum(skipped.values())

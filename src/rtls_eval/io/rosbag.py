@@ -39,9 +39,9 @@ import pandas as pd
 
 from rtls_eval.exceptions import InputError, quote
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.io.mqtt_records import fixed_schema
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import constant_labels
-from rtls_eval.schema import length_factor
 
 #: Ways to time a message.
 STAMPS: tuple[str, ...] = ("header", "receive")
@@ -216,13 +216,7 @@ def read_rosbag(
         Canonical positions [s, m] sorted by time with ``t_rx_s`` (the record time);
         ``meta.details`` has the message type, frame and stamp.
     """
-    if columns is not None:
-        raise InputError("rosbag messages have a fixed layout: remove 'columns'", path=path,
-                         field="columns")
-    if time_unit != "s":
-        raise InputError("ROS stamps are seconds: remove 'time_unit'", path=path,
-                         field="time_unit")
-    lf = length_factor(length_unit, path=str(path))
+    lf = fixed_schema(path, "rosbag", "message", "ROS", columns, time_unit, length_unit)
     df, info = read_bag_table(path, topic=topic, stamp=stamp, child_frame=child_frame)
     order = np.argsort(df["t_s"].to_numpy(), kind="stable")
     df = df.iloc[order].reset_index(drop=True)

@@ -12,7 +12,6 @@ always the sum of ``skipped``.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,16 +22,16 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rtls_eval.io.captures import CaptureLog
+from rtls_eval.io.dialect import datetime_seconds
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import categorical, column, finish, first_line
-
-_OFFSET = re.compile(r"(Z|[+-]\d\d:?\d\d)$")
 
 
 def iso_seconds(a: pa.Array | pa.ChunkedArray) -> np.ndarray:
     """ISO 8601 date-times (``2016-10-18 14:16:56.365``, ``...T...Z``, ``...+01:00``) as
-    UNIX seconds; a time without a zone offset is UTC. Nulls and unparseable strings give
-    NaN (the caller counts them).
+    UNIX seconds, converted as the tabular readers convert them
+    (:func:`rtls_eval.io.dialect.datetime_seconds`); a time without a zone offset is UTC.
+    Nulls and unparseable strings give NaN (the caller counts them).
 
     Parameters
     ----------
@@ -48,23 +47,12 @@ def iso_seconds(a: pa.Array | pa.ChunkedArray) -> np.ndarray:
         a = a.combine_chunks() if a.num_chunks else pa.array([], pa.string())
     if len(a) == 0:
         return np.empty(0)
-    try:
-        ns = pc.cast(a, pa.timestamp("ns")).cast(pa.int64())
-        return _ns_to_s(ns)
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-        pass
-    out = np.full(len(a), np.nan)  # mixed or broken strings: one at a time
-    for i, s in enumerate(a.to_pylist()):
-        if s is None:
-            continue
-        s = s.strip()
-        unit = pa.timestamp("ns", "UTC") if _OFFSET.search(s) else pa.timestamp("ns")
-        try:
-            v = pc.cast(pa.array([s]), unit).cast(pa.int64())
-        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-            continue
-        out[i] = _ns_to_s(v)[0]
-    return out
+    try:  # the common case: naive times, Arrow's C++ parser
+        parsed = pd.Series(pc.cast(a, pa.timestamp("ns")).to_numpy(zero_copy_only=False))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):  # offsets, mixed or broken
+        text = pd.Series(a.to_pandas(), dtype="string").str.strip()
+        parsed = pd.to_datetime(text, format="ISO8601", utc=True, errors="coerce")
+    return datetime_seconds(parsed)
 
 
 def reasons_of(tb: pa.Table) -> np.ndarray:
@@ -81,11 +69,6 @@ def with_reasons(tb: pa.Table, reasons: np.ndarray) -> pa.Table:
     """``tb`` with its ``reason`` column replaced by ``reasons`` (see :func:`reasons_of`)."""
     return tb.set_column(tb.schema.get_field_index("reason"), "reason",
                          pa.array(reasons, type=pa.string()))
-
-
-def _ns_to_s(ns: pa.Array) -> np.ndarray:
-    v = np.asarray(ns.to_numpy(zero_copy_only=False), dtype="float64")
-    return v / 1e9
 
 
 def records_to_positions(
