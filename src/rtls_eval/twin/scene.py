@@ -1,0 +1,233 @@
+"""Scenes of twins: simulated campaigns in any reader format, and MQTT captures.
+
+- :func:`recorded_tracks` is the ground truth a configuration was recorded on (per id);
+- :func:`simulate_campaign` simulates every twinned configuration of an evaluated campaign
+  on that ground truth and writes a campaign (``campaign.toml`` plus one file per source,
+  as Pozyx / CV MQTT captures, CSV or Parquet) that the readers evaluate like the original;
+- :func:`capture_lines` turns simulations into MQTT capture lines in time order (Pozyx
+  updates, including the failed ones of dropped slots, and CV frames), which
+  ``rtls-eval twin publish`` replays in real time.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pandas as pd
+import tomli_w
+
+from rtls_eval.exceptions import InputError
+from rtls_eval.fileio import staged_entries
+from rtls_eval.io import cv, pozyx
+from rtls_eval.io.captures import capture_line, write_capture
+from rtls_eval.results import CampaignResult, ConfigurationResult
+from rtls_eval.twin.document import TwinSet
+from rtls_eval.twin.model import TwinSimulation
+
+#: Formats :func:`simulate_campaign` writes, with the file suffix.
+SCENE_FORMATS: Mapping[str, str] = {"mqtt": "jsonl.gz", "csv": "csv", "parquet": "parquet"}
+
+#: Manifest keys that name files (made absolute in a simulated campaign's manifest).
+_FILE_KEYS = {"points", "windows", "route", "path", "calibration", "cameras", "truth"}
+
+#: Pozyx rates field of simulated updates (the update rate of the twin).
+_CONFIDENCE = 0.9
+
+
+def recorded_tracks(c: ConfigurationResult) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``(id, t_s, xy_m)`` of the aligned ground truth of each id of a configuration, in
+    time order (static: the GT point of each sample)."""
+    f = c.errors.frame
+    if f is None:
+        raise InputError(f"configuration {c.name!r} has no per-sample rows",
+                         field="configuration")
+    ids = f["id"].astype(str).to_numpy() if "id" in f else np.full(len(f), "twin")
+    out = []
+    for i in pd.unique(ids):  # loop over ids (few)
+        s = ids == i
+        t = f["t_s"].to_numpy()[s]
+        o = np.argsort(t, kind="stable")
+        xy = np.column_stack([f["x_gt_m"].to_numpy()[s][o], f["y_gt_m"].to_numpy()[s][o]])
+        ok = np.all(np.isfinite(xy), axis=1)
+        out.append((str(i), t[o][ok], xy[ok]))
+    return out
+
+
+def simulate_campaign(twins: TwinSet, result: CampaignResult, out_dir: str | Path, *,
+                      fmt: str = "mqtt", seed: int = 0,
+                      configurations: Sequence[str] | None = None) -> Path:
+    """Write a campaign of the twins' simulations of the recorded ground truth.
+
+    Parameters
+    ----------
+    twins
+        Twins of the campaign's configurations.
+    result
+        The evaluated original campaign (its ground truth and manifest).
+    out_dir
+        Folder to write (outputs are staged: a failure leaves no partial campaign).
+    fmt
+        "mqtt" (Pozyx / CV captures), "csv" or "parquet" (canonical columns).
+    seed
+        Seed of the simulation.
+    configurations
+        Configurations to simulate (default: every twinned static or mobile one).
+
+    Returns
+    -------
+    pathlib.Path
+        The manifest written. Layout files (GT points, windows, routes, references) stay
+        where the original manifest has them; the new manifest names them by absolute
+        path.
+    """
+    if fmt not in SCENE_FORMATS:
+        raise InputError(f"unknown format {fmt!r}; allowed: {', '.join(SCENE_FORMATS)}",
+                         field="format")
+    camp = result.campaign
+    names = list(configurations) if configurations is not None else [
+        c.name for c in result.configurations if c.name in twins.twins]
+    source = {s.name: s.source for s in camp.static} | {s.name: s.source for s in camp.mobile}
+    rng = np.random.default_rng(seed)
+    by_source: dict[str, list[TwinSimulation]] = {}
+    for name in names:  # loop over configurations
+        twin = twins[name]
+        if name not in source:
+            raise InputError(f"{name!r} is not a static or mobile configuration of the "
+                             "campaign", field="configuration")
+        c = next(c for c in result.configurations if c.name == name)
+        for tag, t, xy in recorded_tracks(c):  # loop over ids
+            by_source.setdefault(source[name], []).append(
+                twin.simulate(t, xy, rng, id=tag))
+    raw = camp.raw
+    base = camp.path.parent
+    ext = SCENE_FORMATS[fmt]
+    final = Path(out_dir)
+    with staged_entries(final, last="campaign.toml") as tmp:
+        sources: dict[str, Any] = {}
+        for src, sims in by_source.items():
+            system = camp.sources[src].system
+            fname = f"{src}.{ext}"
+            if fmt == "mqtt":
+                write_capture(tmp / fname, capture_lines(sims))
+                sources[src] = {"system": system,
+                                "format": "pozyx-mqtt" if system == "uwb" else "cv-mqtt",
+                                "path": fname}
+            else:
+                df = pd.concat([s.positions for s in sims], ignore_index=True)
+                df = df.sort_values("t_s", kind="stable").drop(columns=["system"])
+                if fmt == "csv":
+                    df.to_csv(tmp / fname, index=False)
+                else:
+                    df.to_parquet(tmp / fname, index=False)
+                cols = {c: c for c in df.columns}
+                sources[src] = {"system": system, "format": fmt, "path": fname,
+                                "columns": cols}
+            old = raw.get("sources", {}).get(src, {})
+            chosen = old.get("tags", old.get("ids"))
+            if chosen is not None:  # the same tag choice, under the format's key
+                sources[src]["tags" if fmt == "mqtt" else "ids"] = chosen
+        kept = set(names)
+        doc: dict[str, Any] = {
+            "campaign": {**raw.get("campaign", {}),
+                         "name": f"{camp.name} (twin simulation, seed {seed})"},
+            "ground_truth": _absolute(raw.get("ground_truth", {}), base),
+            "sources": sources}
+        if "cameras" in raw:
+            doc["cameras"] = _absolute(raw["cameras"], base)
+        for kind in ("static", "mobile"):
+            rows = [_absolute(s, base) for s in raw.get(kind, []) if s.get("name") in kept]
+            if rows:
+                doc[kind] = rows
+        deltas = [d for d in raw.get("delta", []) if d.get("a") in kept and d.get("b") in kept]
+        if deltas:
+            doc["delta"] = deltas
+            kept |= {d["name"] for d in deltas}
+        safety = raw.get("safety")
+        if isinstance(safety, Mapping) and all(v in kept for v in safety.values()
+                                               if isinstance(v, str)):
+            doc["safety"] = dict(safety)
+        for key in ("fit",):
+            if key in raw:
+                doc[key] = raw[key]
+        (tmp / "campaign.toml").write_text(
+            "# A twin simulation of the ground truth of " + repr(camp.name)
+            + " (rtls-eval twin)\n" + tomli_w.dumps(doc))
+    return final / "campaign.toml"
+
+
+def _absolute(table: Any, base: Path) -> Any:
+    """``table`` with its file names made absolute against ``base``."""
+    if isinstance(table, Mapping):
+        out = {}
+        for k, v in table.items():
+            if k in _FILE_KEYS and isinstance(v, str) and (base / v).is_file():
+                out[k] = str((base / v).resolve())
+            else:
+                out[k] = _absolute(v, base)
+        return out
+    if isinstance(table, list):
+        return [_absolute(v, base) for v in table]
+    return table
+
+
+def capture_lines(sims: Iterable[TwinSimulation]) -> Iterator[bytes]:
+    """MQTT capture lines (rtls-eval JSONL) of simulations, merged in time order: one
+    Pozyx update per UWB position (and a failed update per dropped slot), and one CV frame
+    per camera and frame time holding every simulated person it sees. Receive times equal
+    the positions' times."""
+    sims = list(sims)
+    cv_rows = [s.positions for s in sims if len(s.positions)
+               and str(s.positions["system"].iloc[0]) == "cv"]
+    streams = [_pozyx(s) for s in sims if not (len(s.positions)
+                                               and str(s.positions["system"].iloc[0]) == "cv")]
+    if cv_rows:
+        streams.append(_frames(pd.concat(cv_rows, ignore_index=True)))
+    for _, line in heapq.merge(*streams, key=lambda m: m[0]):
+        yield line
+
+
+def _frames(p: pd.DataFrame) -> Iterator[tuple[float, bytes]]:
+    t = np.round(p["t_s"].to_numpy(dtype="float64"), 6)
+    cams = p["camera"].astype(str).to_numpy()
+    order = np.lexsort((cams, t))
+    t, cams = t[order], cams[order]
+    ids = p["id"].astype(str).to_numpy()[order]
+    xs, ys = p["x_m"].to_numpy()[order], p["y_m"].to_numpy()[order]
+    new = np.flatnonzero(np.r_[True, (t[1:] != t[:-1]) | (cams[1:] != cams[:-1])])
+    for a, b in zip(new, np.r_[new[1:], len(t)], strict=True):  # one message per frame
+        frame = cv.encode_frame(float(t[a]), str(cams[a]),
+                                [(ids[k], float(xs[k]), float(ys[k]), _CONFIDENCE)
+                                 for k in range(a, b)])
+        yield float(t[a]), capture_line(float(t[a]), cv.topic_of(str(cams[a])), 1, False,
+                                        orjson.dumps(frame))[0]
+
+
+def _pozyx(sim: TwinSimulation) -> Iterator[tuple[float, bytes]]:
+    p = sim.positions
+    t = p["t_s"].to_numpy(dtype="float64")
+    n_ok, n_drop = len(t), sim.dropped_t_s.size
+    if n_ok + n_drop == 0:
+        return
+    tag = str(p["id"].iloc[0]) if n_ok else "twin"
+    z = p["z_m"].to_numpy(dtype="float64")
+    xyz = np.column_stack([p["x_m"].to_numpy(), p["y_m"].to_numpy(),
+                           np.where(np.isfinite(z), z, 0.0)])
+    mm = np.rint(xyz * 1000.0).astype(np.int64)
+    times = np.r_[t, sim.dropped_t_s]
+    row = np.r_[np.arange(n_ok), np.full(n_drop, -1)]
+    order = np.argsort(times, kind="stable")
+    dts = np.diff(times[order])
+    rate = float(1.0 / np.median(dts[dts > 0])) if (dts > 0).any() else 0.0
+    rates = {"update": round(rate, 3), "success": round(rate * n_ok / (n_ok + n_drop), 3)}
+    for k in order:  # one update per slot
+        tk = round(float(times[k]), 6)
+        j = row[k]
+        coords = (int(mm[j, 0]), int(mm[j, 1]), int(mm[j, 2])) if j >= 0 else None
+        upd = pozyx.encode_update(tag, round(float(times[k]), 3), coords, latency_ms=0.0,
+                                  rates=rates)
+        yield tk, capture_line(tk, pozyx.POZYX_TOPICS[0], 1, False, orjson.dumps([upd]))[0]
