@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
         regress,
         simulate,
         store,
+        twin,
     )
     from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console
     from rtls_eval.exceptions import RtlsEvalError

@@ -49,6 +49,7 @@ from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration, Region
 from rtls_eval.exceptions import FitError, InputError
 from rtls_eval.models.bootstrap import integrated_autocorrelation_time, normal_scores
+from rtls_eval.models.compare import FITTERS
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.availability import Availability
@@ -225,6 +226,16 @@ class TwinModel:
             raise InputError(f"configuration {configuration!r} has no fitted model "
                              f"({c.fit_error or 'fitted without models'})",
                              field="configuration")
+        if window is not None:  # the marginal of the window's samples only
+            t = frame["t_s"].to_numpy()
+            x = frame["error_m"].to_numpy(dtype="float64")[(t >= window[0]) & (t < window[1])]
+            if c.min_error_m:
+                x = np.maximum(x, c.min_error_m)
+            if x.size < MIN_SAMPLES:
+                raise InputError(f"configuration {configuration!r}: {x.size} samples in the "
+                                 f"window, a twin needs at least {MIN_SAMPLES}",
+                                 field="window")
+            marginal = ErrorModel.from_fit(FITTERS[marginal.family](x), name=c.name)
         regions: tuple[Region, ...] = ()
         if c.system == "cv":
             regions = _regions(result, c)
@@ -325,6 +336,11 @@ class TwinModel:
         target = np.asarray(marginal.ppf(mlev), dtype="float64")
         return _replace(draft, magnitude_levels=mlev, magnitude_generated_m=gen,
                         magnitude_target_m=target)
+
+    def with_marginal(self, marginal: ErrorModel) -> TwinModel:
+        """The same twin with another magnitude model (the map's targets recomputed)."""
+        target = np.asarray(marginal.ppf(self.magnitude_levels), dtype="float64")
+        return _replace(self, marginal=marginal, magnitude_target_m=target)
 
     # simulation ------------------------------------------------------------------------
     def raw_errors(self, grid: Grid, rng: np.random.Generator, reps: int = 1) -> np.ndarray:

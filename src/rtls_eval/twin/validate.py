@@ -33,6 +33,7 @@ import pandas as pd
 from scipy import stats as sps
 
 from rtls_eval.models.bootstrap import fit_ar, normal_scores
+from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.models.gamma import fit_gamma
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.model import SEGMENT_GAP_S, TwinModel
@@ -295,12 +296,35 @@ def round_trip(original: CampaignResult, simulated: CampaignResult,
     return out
 
 
+def gamma_parameter_draws(twin: TwinModel, n_eff: float, size: int,
+                          rng: np.random.Generator) -> list[tuple[float, float]]:
+    """Gamma (shape, scale [m]) draws from the asymptotic sampling distribution of the
+    twin's marginal fitted on ``n_eff`` effective samples (the inverse Fisher information
+    ``[[psi'(a), 1/b], [1/b, a/b^2]]^-1 / n_eff``); non-positive draws are redrawn."""
+    from scipy.special import polygamma
+
+    a, b = twin.marginal.params["shape"], twin.marginal.params["scale_m"]
+    info = np.array([[float(polygamma(1, a)), 1.0 / b], [1.0 / b, a / (b * b)]])
+    cov = np.linalg.inv(info) / max(n_eff, 2.0)
+    out: list[tuple[float, float]] = []
+    while len(out) < size:
+        d = rng.multivariate_normal([a, b], cov, size=size)
+        out += [(float(x), float(y)) for x, y in d if x > 0 and y > 0]
+    return out[:size]
+
+
 def out_of_sample(result: CampaignResult, configuration: str, *, split: float = 0.5,
                   n_simulations: int = 200, level: float = 0.95, seed: int = 0,
-                  statistics: Sequence[str] = TABLE3_STATS) -> list[Check]:
+                  statistics: Sequence[str] = TABLE3_STATS,
+                  parameter_uncertainty: bool = True) -> list[Check]:
     """Fit on the samples before ``split`` of the time span, simulate the rest's ground
     truth ``n_simulations`` times, and check that each recorded statistic of the rest is in
-    the central ``level`` band of the simulated ones."""
+    the central ``level`` band of the simulated ones.
+
+    With ``parameter_uncertainty`` (Gamma marginals), each simulation draws its Gamma
+    parameters from their sampling distribution on the fitted part's effective sample size
+    ``n / tau_int``: the band is then a predictive band, not only the simulation noise
+    around the fitted values."""
     c = next(x for x in result.configurations if x.name == configuration)
     f = c.errors.frame
     if f is None:
@@ -313,8 +337,14 @@ def out_of_sample(result: CampaignResult, configuration: str, *, split: float = 
     gxy = rest[["x_gt_m", "y_gt_m"]].to_numpy(dtype="float64")
     rng = np.random.default_rng(seed)
     sims = np.empty((n_simulations, len(statistics)))
+    draws: list[tuple[float, float]] = []
+    if parameter_uncertainty and twin.marginal.family == "gamma":
+        head = f[t < t_cut]
+        n_eff = len(head) / max(tau_int(head, c.kind), 1.0)
+        draws = gamma_parameter_draws(twin, n_eff, n_simulations, rng)
     for k in range(n_simulations):  # the band: many simulated second halves
-        s = twin.simulate(tt, gxy, rng)
+        tw = twin.with_marginal(ErrorModel.gamma(*draws[k])) if draws else twin
+        s = tw.simulate(tt, gxy, rng)
         err = np.hypot(s.positions["x_m"].to_numpy() - s.truth["x_gt_m"].to_numpy(),
                        s.positions["y_m"].to_numpy() - s.truth["y_gt_m"].to_numpy())
         sims[k] = [float(_stat(err, st)) for st in statistics]

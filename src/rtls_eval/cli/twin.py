@@ -1,0 +1,267 @@
+"""``rtls-eval twin fit | simulate | publish | check``: digital twins of the RTLS."""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from rtls_eval.cli._app import (
+    EXIT_FAILED,
+    JsonOut,
+    LogFormat,
+    LogFormatOpt,
+    LogLevelOpt,
+    app,
+    checked,
+    emit_json,
+    err_console,
+    out_console,
+    print_warnings,
+    progress,
+    setup_logging,
+)
+from rtls_eval.cli.mqtt import Broker, CaFile, CertFile, KeyFile, Password, Username, _cfg
+from rtls_eval.exceptions import InputError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from rtls_eval.results import CampaignResult
+    from rtls_eval.twin.document import TwinSet
+    from rtls_eval.twin.model import TwinSimulation
+
+twin_app = typer.Typer(no_args_is_help=True,
+                       help="Digital twins: fitted error processes that look like recordings.")
+app.add_typer(twin_app, name="twin")
+
+TwinFile = Annotated[Path, typer.Argument(help="Twin JSON (rtls-eval twin fit).")]
+Campaign = Annotated[Path, typer.Argument(help="Campaign manifest (campaign.toml).")]
+TrackOpt = Annotated[Path, typer.Option(
+    "--track", help="Ground truth CSV: t_s, x_m, y_m (optional id, tagged).")]
+Seed = Annotated[int, typer.Option(help="Random seed.")]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
+
+
+def _evaluated(campaign: Path, quiet: bool, bootstrap: int) -> CampaignResult:
+    from rtls_eval.engine import evaluate  # the library: when a command runs
+
+    with progress(quiet) as say:
+        say("evaluating the campaign")
+        return evaluate(campaign, bootstrap=bootstrap, progress=say)
+
+
+@twin_app.command("fit")
+def fit(
+    campaign: Campaign,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Twin JSON to write.")]
+    = Path("twin.json"),
+    seed: Seed = 0,
+    quiet: Quiet = False,
+    json_out: JsonOut = False,
+) -> None:
+    """Fit the twin of every static and mobile configuration of a campaign."""
+    from rtls_eval.twin.document import fit_twins
+
+    result = _evaluated(campaign, quiet, 0)
+    twins = fit_twins(result, seed=seed)
+    if not twins.twins:
+        raise InputError("no configuration could be twinned: " + "; ".join(
+            f"{k}: {v}" for k, v in twins.skipped.items()), path=campaign)
+    twins.save(out)
+    if json_out:
+        emit_json({"out": str(out), "twins": list(twins.twins), "skipped": dict(twins.skipped)})
+        return
+    out_console.print(_fit_table(twins))
+    for name, why in twins.skipped.items():
+        out_console.print(f"  no twin of {escape(name)}: {escape(why)}", highlight=False)
+    print_warnings([f"{n}: {w}" for n, t in twins.twins.items() for w in t.warnings])
+    out_console.print(f"wrote {out}", highlight=False)
+
+
+def _fit_table(twins: TwinSet) -> Table:
+    t = Table(title="Twins: rate, magnitude model, dependence, bias field, availability",
+              title_justify="left")
+    for col in ("configuration", "system", "Hz", "n", "magnitude [cm]", "VAR p",
+                "tau [slots]", "bias length [m]", "reported", "gap [slots]"):
+        t.add_column(col, justify="left" if col in ("configuration", "system",
+                                                     "magnitude [cm]") else "right")
+    for name, m in twins.twins.items():
+        p = m.marginal.params
+        model = (f"Gamma({p['shape']:.2f}, {p['scale_m'] * 100:.2f})"
+                 if m.marginal.family == "gamma" else m.marginal.family)
+        gap = m.availability.mean_gap_slots
+        t.add_row(escape(name), m.system, f"{m.rate_hz:.1f}", f"{m.n:,}", model,
+                  str(m.dependence.order), f"{m.integrated_time_slots():.1f}",
+                  "-" if math.isnan(m.bias.length_m) else f"{m.bias.length_m:.2f}",
+                  f"{m.availability.on_fraction:.1%}",
+                  "-" if not math.isfinite(gap) else f"{gap:.2f}")
+    return t
+
+
+def _simulations(twins: TwinSet, names: list[str], track: pd.DataFrame, seed: int
+                 ) -> tuple[list[TwinSimulation], list[str]]:
+    """Each configuration's simulation of each id of the track (UWB: tagged ids only)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    anchor = float(track["t_s"].min())
+    sims, notes = [], []
+    for name in names:  # loop over configurations
+        tw = twins[name]
+        for tid, grp in track.groupby("id", sort=False):  # loop over people
+            if tw.system == "uwb" and not bool(grp["tagged"].iloc[0]):
+                continue
+            s = tw.simulate(grp["t_s"].to_numpy(), grp[["x_m", "y_m"]].to_numpy(), rng,
+                            id=str(tid) or None, anchor_s=anchor)
+            sims.append(s)
+            if s.counts["extrapolated"]:
+                notes.append(f"{name}, id {tid or tw.ids[0]}: {s.counts['extrapolated']:,} of "
+                             f"{s.counts['reported']:,} positions are outside the bias "
+                             "field's support (flagged; bias clamped to the nearest "
+                             "support value)")
+    return sims, notes
+
+
+@twin_app.command("simulate")
+def simulate(
+    twin: TwinFile,
+    track: TrackOpt,
+    configuration: Annotated[str, typer.Option(help="Configuration whose twin to use.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="positions .csv or .parquet")]
+    = Path("positions.csv"),
+    seed: Seed = 0,
+    json_out: JsonOut = False,
+) -> None:
+    """Positions the system would report for a ground-truth track (canonical columns)."""
+    import pandas as pd
+
+    from rtls_eval.io.track import read_track
+    from rtls_eval.output.convert import POSITION_SUFFIXES, write_positions
+    from rtls_eval.twin.document import TwinSet
+
+    if out.suffix.lower() not in POSITION_SUFFIXES:
+        raise InputError("output must end in .parquet or .csv", path=out, field="--out")
+    twins = TwinSet.load(twin)
+    tw = twins[configuration]
+    tr = read_track(track)
+    sims, notes = _simulations(twins, [configuration], tr, seed)
+    if not sims:
+        raise InputError(f"no id of the track is tagged: a {tw.system} twin reports tagged "
+                         "people only", path=track, field="tagged")
+    df = pd.concat([s.positions for s in sims], ignore_index=True).sort_values(
+        "t_s", kind="stable").reset_index(drop=True)
+    write_positions(df, out)
+    counts = {k: sum(s.counts[k] for s in sims) for k in sims[0].counts}
+    if json_out:
+        emit_json({"out": str(out), "configuration": configuration, "counts": counts,
+                   "warnings": notes})
+        return
+    out_console.print(
+        f"{configuration}: {counts['slots']:,} update slots at {tw.rate_hz:.2f} Hz, "
+        f"{counts['reported']:,} reported, {counts['dropped']:,} dropped, "
+        f"{counts['blind']:,} in blind regions", highlight=False)
+    print_warnings(notes)
+    out_console.print(f"wrote {len(df):,} positions to {out}", highlight=False)
+
+
+@twin_app.command("publish")
+def publish(
+    twin: TwinFile,
+    track: TrackOpt,
+    configuration: Annotated[list[str], typer.Option(
+        "--configuration", help="Twin to publish (repeatable: a UWB and a CV one).")],
+    broker: Broker = "127.0.0.1:1883",
+    speed: Annotated[str, typer.Option(callback=checked(lambda v: _parse_speed(v)),
+        help="Time scale of the track's timing, or 'max'.")] = "1.0",
+    topic_prefix: Annotated[str, typer.Option(help="Prefix added to every topic.")] = "",
+    seed: Seed = 0,
+    username: Username = None, password: Password = None, cafile: CaFile = None,
+    cert: CertFile = None, key: KeyFile = None,
+    log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
+) -> None:
+    """Publish Pozyx / CV MQTT messages of a synthetic RTLS, in real time or as fast as
+    the broker acknowledges."""
+    from rtls_eval.io.track import read_track
+    from rtls_eval.live import mqtt
+    from rtls_eval.twin.document import TwinSet
+    from rtls_eval.twin.scene import capture_lines
+
+    setup_logging(log_level, log_format)
+    cfg = _cfg(broker, username, password, cafile, cert, key)
+    twins = TwinSet.load(twin)
+    for name in configuration:
+        twins[name]  # an unknown configuration: before simulating
+    tr = read_track(track)
+    sims, notes = _simulations(twins, configuration, tr, seed)
+    print_warnings(notes)
+    with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
+        cap = Path(tmp) / "twin.jsonl"
+        from rtls_eval.io.captures import write_capture
+
+        write_capture(cap, capture_lines(sims))
+        st = mqtt.replay(cap, cfg, speed=mqtt.parse_speed(speed), topic_prefix=topic_prefix)
+    out_console.print(f"published {st.messages:,} messages ({st.span_s:,.1f} s of track) in "
+                      f"{st.seconds:,.1f} s to {cfg.describe()}", highlight=False)
+
+
+def _parse_speed(v: str) -> float | None:
+    from rtls_eval.live.mqtt import parse_speed
+
+    return parse_speed(v)
+
+
+@twin_app.command("check")
+def check(
+    campaign: Campaign,
+    replicates: Annotated[int, typer.Option(min=1, help="Simulations per configuration.")]
+    = 20,
+    fmt: Annotated[str, typer.Option("--format", help="Simulated campaign: mqtt, csv or "
+                                                     "parquet.")] = "mqtt",
+    seed: Seed = 0,
+    quiet: Quiet = False,
+    json_out: JsonOut = False,
+) -> None:
+    """Validate the twins of a campaign: fit, simulate its ground truth as a campaign,
+    evaluate that, and check it against the recording (exit 1 if a check fails)."""
+    from rtls_eval.engine import evaluate
+    from rtls_eval.twin.document import fit_twins
+    from rtls_eval.twin.scene import simulate_campaign
+    from rtls_eval.twin.validate import round_trip
+
+    result = _evaluated(campaign, quiet, 1000)
+    twins = fit_twins(result, seed=seed)
+    with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
+        manifest = simulate_campaign(twins, result, Path(tmp) / "twin",
+                                     fmt=fmt, seed=seed)
+        with progress(quiet) as say:
+            say("evaluating the simulated campaign")
+            sim = evaluate(manifest, bootstrap=0)
+    checks = round_trip(result, sim, twins.twins, replicates=replicates,
+                        seed=seed)
+    failed = [c for c in checks if not c.passed]
+    if json_out:
+        emit_json({"checks": [c.to_dict() for c in checks], "failed": len(failed)})
+    else:
+        t = Table(title=f"Twin round trip ({replicates} simulations of the recorded ground "
+                        "truth per configuration)", title_justify="left")
+        for col in ("configuration", "checks", "passed", "failed"):
+            t.add_column(col)
+        for name in dict.fromkeys(c.configuration for c in checks):
+            mine = [c for c in checks if c.configuration == name]
+            bad = [c.check for c in mine if not c.passed]
+            t.add_row(escape(name), str(len(mine)), str(len(mine) - len(bad)),
+                      escape(", ".join(bad)) or "-")
+        out_console.print(t)
+        for c in failed:
+            err_console.print(f"  failed {escape(c.configuration)} {escape(c.check)}: "
+                              f"recorded {c.recorded:.4g}, simulated {c.simulated:.4g}, band "
+                              f"[{c.low:.4g}, {c.high:.4g}] ({escape(c.rule)})",
+                              highlight=False)
+    if failed:
+        raise typer.Exit(EXIT_FAILED)
