@@ -7,10 +7,20 @@ The latent of a twin is the pair of normal scores of the standardised residual c
 
 fitted by least squares on the slots whose ``p_max`` predecessors are all observed in the
 same segment (the same rows for every order, so the AICs compare), with the order chosen
-by AIC ``log det Sigma_p + 2 * 4 p / n``. A fit that is not stationary falls back to the
-highest stationary order. Simulated latents are scaled to unit marginal variance with the
-model's stationary covariance (a discrete Lyapunov equation), so the copula's marginals
-stay exact whatever the order.
+by AIC ``log det Sigma_p + 2 d^2 p / n``. A fit that is not stationary falls back to the
+highest stationary order.
+
+Least squares underestimates persistence in short series (for an AR(1) without a mean,
+by about ``2 phi / n``), and a twin simulated from such a fit would show the bias twice
+once its own series are estimated the same way. :meth:`VarModel.fit` therefore corrects
+the coefficients by the bootstrap-bias correction of Kilian (1998): it simulates the
+fitted model on the same grid (the same segments and missing slots), refits, and
+subtracts the mean estimation bias, shrunk when the corrected model would not be
+stationary.
+
+Simulated latents are scaled to unit marginal variance with the model's stationary
+covariance (a discrete Lyapunov equation), so the copula's marginals stay exact whatever
+the order.
 """
 
 from __future__ import annotations
@@ -27,6 +37,9 @@ MAX_ORDER = 12
 
 #: Fewer usable rows than this: no dependence fit (iid latent, with a warning).
 MIN_ROWS = 200
+
+#: Simulations of the bootstrap-bias correction of the coefficients.
+BIAS_REPLICATES = 20
 
 
 @dataclass(frozen=True)
@@ -71,7 +84,7 @@ class VarModel:
 
     @classmethod
     def fit(cls, z: np.ndarray, segment_starts: np.ndarray, *, max_order: int = MAX_ORDER,
-            min_rows: int = MIN_ROWS) -> VarModel:
+            min_rows: int = MIN_ROWS, bias_replicates: int = BIAS_REPLICATES) -> VarModel:
         """Fit to a latent on the update grid.
 
         Parameters
@@ -82,6 +95,8 @@ class VarModel:
             Indices of ``z`` where a new segment starts (lags never cross them; 0 first).
         max_order, min_rows
             Highest order; fewest usable rows for a fit.
+        bias_replicates
+            Simulations of the bias correction (0: none).
         """
         z = np.asarray(z, dtype="float64")
         n, d = z.shape
@@ -126,7 +141,34 @@ class VarModel:
                     best = (aic[p], p, coef, sigma)
         if best is None:
             return cls.iid(corr, "the latent has no variance: iid latent")
-        return cls(best[2], best[3], int(m), aic)
+        model = cls(best[2], best[3], int(m), aic)
+        if model.order and bias_replicates:
+            model = model._bias_corrected(ok_all, seg, rows, bias_replicates)
+        return model
+
+    def _bias_corrected(self, ok: np.ndarray, seg: np.ndarray, rows: np.ndarray,
+                        reps: int) -> VarModel:
+        """Kilian's bootstrap-bias correction on the fit's own grid (module notes)."""
+        rng = np.random.default_rng(12345)  # the correction is part of the fit: fixed
+        p, d = self.order, self.dim
+        n = ok.size
+        starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+        est = np.zeros_like(self.coefficients)
+        sd = np.sqrt(np.diag(self.stationary_cov()))
+        for _ in range(reps):  # simulate on the grid, refit with the same rows
+            z = np.empty((n, d))
+            for a, b in zip(starts, np.r_[starts[1:], n], strict=True):
+                z[a:b] = self.simulate(int(b - a), rng)[0] * sd
+            y = z[rows]
+            x = np.hstack([z[rows - j] for j in range(1, p + 1)])
+            a = np.linalg.lstsq(x, y, rcond=None)[0]
+            est += a.reshape(p, d, d).transpose(0, 2, 1)
+        bias = est / reps - self.coefficients
+        for delta in np.linspace(1.0, 0.0, 101):  # shrink until stationary
+            coef = self.coefficients - delta * bias
+            if _spectral_radius(coef) < 1.0:
+                return VarModel(coef, self.innovation_cov, self.rows, self.aic, self.note)
+        return self
 
     def stationary_cov(self) -> np.ndarray:
         """(d, d) stationary covariance of the latent."""

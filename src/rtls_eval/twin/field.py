@@ -130,7 +130,7 @@ class SpatialField:
                 dia = np.diag(a)[:, None]
                 resid = (a @ yc) / dia  # y_i - mu_(-i)
                 var_loo = 1.0 / dia
-                cv[round(length, 6)] = float(np.sum(-0.5 * np.log(2 * np.pi * var_loo)
+                cv[float(length)] = float(np.sum(-0.5 * np.log(2 * np.pi * var_loo)
                                                     - 0.5 * resid**2 / var_loo))
             length = max(cv, key=lambda key: cv[key])
         else:
