@@ -206,7 +206,8 @@ def publish(
 
         write_capture(cap, capture_lines(sims))
         st = mqtt.replay(cap, cfg, speed=mqtt.parse_speed(speed), topic_prefix=topic_prefix)
-    out_console.print(f"published {st.messages:,} messages ({st.span_s:,.1f} s of track) in "
+    span = float(tr["t_s"].max() - tr["t_s"].min())
+    out_console.print(f"published {st.messages:,} messages ({span:,.1f} s of track) in "
                       f"{st.seconds:,.1f} s to {cfg.describe()}", highlight=False)
 
 
