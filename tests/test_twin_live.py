@@ -126,4 +126,6 @@ def test_publish_drives_the_monitor(broker, results, tmp_path):
     assert "visitor" in {a["track"] for a in hz}
     # every slot of the tagged worker's 11.9 s at 50 Hz went through (failed updates too)
     assert st["uwb_messages"] == pytest.approx(11.9 * 50 + 1, abs=1)
-    assert st["cv_frames"] > 0 and st["malformed"] == 0
+    # the dropped slots are Pozyx failed updates (success: false), not malformed messages
+    assert st["cv_frames"] > 0 and st["malformed"] == 0 and st["failed_updates"] > 0
+    assert st["uwb_updates"] + st["failed_updates"] == st["uwb_messages"]

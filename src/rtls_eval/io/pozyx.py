@@ -304,14 +304,25 @@ def decode_positions(payload: bytes, length_factor: float = LENGTH_FACTOR
                      ) -> list[tuple[str, float, float, float]]:
     """(tag, t [s], x [m], y [m]) of the successful updates of one Pozyx message; [] when
     the payload is not JSON or has none (the monitor counts such messages)."""
+    return decode_updates(payload, length_factor)[0]
+
+
+def decode_updates(payload: bytes, length_factor: float = LENGTH_FACTOR
+                   ) -> tuple[list[tuple[str, float, float, float]], int]:
+    """(positions as :func:`decode_positions`, failed updates): a well-formed update with
+    ``success: false`` is a failed update of the tag, not a malformed message."""
     try:
         v = orjson.loads(payload)
     except orjson.JSONDecodeError:
-        return []
+        return [], 0
     ups = v if isinstance(v, list) else [v]
     out = []
+    failed = 0
     for u in ups:
-        if not isinstance(u, dict) or u.get("success") is False:
+        if not isinstance(u, dict):
+            continue
+        if u.get("success") is False:
+            failed += "tagId" in u
             continue
         try:
             c = u["data"]["coordinates"]
@@ -319,4 +330,4 @@ def decode_positions(payload: bytes, length_factor: float = LENGTH_FACTOR
                         float(c["y"]) * length_factor))
         except (KeyError, TypeError, ValueError):
             continue
-    return out
+    return out, failed

@@ -243,6 +243,7 @@ class MonitorStats(ConnectionStats):
     uwb_messages: int = 0
     cv_messages: int = 0
     malformed: int = 0
+    failed_updates: int = 0
     alerts: int = 0
     processing_s: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
 
@@ -305,8 +306,9 @@ class Monitor(Subscriber):
                 alerts += self.engine.expire()
             else:
                 self.stats.uwb_messages += 1
-                pos = pozyx.decode_positions(msg.payload, self.lf)
-                if not pos:
+                pos, failed = pozyx.decode_updates(msg.payload, self.lf)
+                self.stats.failed_updates += failed
+                if not pos and not failed:
                     self.stats.malformed += 1
                 for tag, t, x, y in pos:
                     self.engine.on_uwb(tag, t, x, y)
@@ -330,6 +332,7 @@ class Monitor(Subscriber):
                    "reconnects": self.stats.reconnects,
                    "uwb_messages": self.stats.uwb_messages,
                    "cv_messages": self.stats.cv_messages, "malformed": self.stats.malformed,
+                   "failed_updates": self.stats.failed_updates,
                    "alerts": self.stats.alerts,
                    "processing_p50_s": None if proc is None else float(np.median(proc)),
                    "processing_p99_s": None if proc is None else float(np.quantile(proc,
