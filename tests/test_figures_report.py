@@ -129,7 +129,8 @@ def test_cli_report(tmp_path):
     assert len(page) > 100_000 and "95%" in page  # every level of the run, 95 % included
 
 
-@pytest.mark.parametrize("name", ["01-campaign-walkthrough.ipynb", "02-lgv-localizers.ipynb"])
+@pytest.mark.parametrize("name", ["01-campaign-walkthrough.ipynb", "02-lgv-localizers.ipynb",
+                                  "03-digital-twin.ipynb"])
 def test_notebooks_execute(name, tmp_path, monkeypatch):
     import json
 
