@@ -10,6 +10,7 @@ nav:
   - MQTT captures: mqtt.md
   - Vendor formats and ROS bags: vendors.md
   - Safety monitor: monitor.md
+  - Digital twin: twin.md
   - Dask engine: dask.md
   - API reference: api.md
   - Changelog: changelog.md

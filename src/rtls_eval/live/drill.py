@@ -197,6 +197,38 @@ def _by_state(track: pd.DataFrame, static: TwinModel, mobile: TwinModel, who: st
     return out
 
 
+@dataclass(frozen=True)
+class DrillScene:
+    """The ground truth of a drill and what the twins reported.
+
+    Attributes
+    ----------
+    people
+        ``t_s, x_m, y_m, walking, id, tagged`` of everyone (:func:`people`).
+    uwb, cv
+        The simulations of the workers' tags and of everyone's CV detections.
+    """
+
+    people: pd.DataFrame
+    uwb: tuple[TwinSimulation, ...]
+    cv: tuple[TwinSimulation, ...]
+
+
+def drill_scene(uwb: tuple[TwinModel, TwinModel], cv: tuple[TwinModel, TwinModel],
+                settings: DrillSettings | None = None, *, seed: int = 0) -> DrillScene:
+    """Simulate a drill's people and sensors (see :func:`run_drill`)."""
+    s = settings or DrillSettings()
+    rng = np.random.default_rng(seed)
+    gt = people(s, rng)
+    sims_u: list[TwinSimulation] = []
+    sims_c: list[TwinSimulation] = []
+    for who, tr in gt.groupby("id", sort=False):  # loop over people
+        if bool(tr["tagged"].iloc[0]):
+            sims_u += _by_state(tr, uwb[0], uwb[1], str(who), rng, 0.0)
+        sims_c += _by_state(tr, cv[0], cv[1], str(who), rng, 0.0)
+    return DrillScene(gt, tuple(sims_u), tuple(sims_c))
+
+
 def run_drill(uwb: tuple[TwinModel, TwinModel], cv: tuple[TwinModel, TwinModel],
               margins: SafetyMargins, settings: DrillSettings | None = None, *,
               monitor: MonitorSettings | None = None, confirm_frames: int = 3,
@@ -217,23 +249,15 @@ def run_drill(uwb: tuple[TwinModel, TwinModel], cv: tuple[TwinModel, TwinModel],
         Seed of the scene and the sensors.
     """
     s = settings or DrillSettings()
-    rng = np.random.default_rng(seed)
-    gt = people(s, rng)
-    sims_u: list[TwinSimulation] = []
-    sims_c: list[TwinSimulation] = []
-    for who, tr in gt.groupby("id", sort=False):  # loop over people
-        if bool(tr["tagged"].iloc[0]):
-            sims_u += _by_state(tr, uwb[0], uwb[1], str(who), rng, 0.0)
-        sims_c += _by_state(tr, cv[0], cv[1], str(who), rng, 0.0)
-    u = pd.concat([x.positions for x in sims_u], ignore_index=True) if sims_u else None
-    c = pd.concat([x.positions for x in sims_c], ignore_index=True)
+    scene = drill_scene(uwb, cv, s, seed=seed)
     engine = SafetyEngine(margins, monitor or MonitorSettings(),
                           confirm_frames=confirm_frames, clock=lambda: 0.0)
-    events = _events(u, c)
+    u = pd.concat([x.positions for x in scene.uwb], ignore_index=True) if scene.uwb else None
+    c = pd.concat([x.positions for x in scene.cv], ignore_index=True)
     alerts: list[dict[str, Any]] = []
     next_expire = 0.0
     n_u = n_c = 0
-    for kind, t, payload in events:  # the stream, in time order
+    for kind, t, payload in _events(u, c):  # the stream, in time order
         if kind == 0:
             tag, x, y = payload
             engine.on_uwb(tag, t, x, y)
@@ -246,7 +270,8 @@ def run_drill(uwb: tuple[TwinModel, TwinModel], cv: tuple[TwinModel, TwinModel],
             alerts += engine.expire()
             next_expire = t + 1.0
     alerts += engine.expire()
-    return _score(gt, c, alerts, s, margins, engine, {"uwb_updates": n_u, "cv_frames": n_c})
+    return score_drill(scene, alerts, s, margins, engine.settings.level,
+                       {"uwb_updates": n_u, "cv_frames": n_c})
 
 
 def _events(u: pd.DataFrame | None, c: pd.DataFrame) -> list[tuple[int, float, Any]]:
@@ -270,9 +295,13 @@ def _events(u: pd.DataFrame | None, c: pd.DataFrame) -> list[tuple[int, float, A
     return ev
 
 
-def _score(gt: pd.DataFrame, c: pd.DataFrame, alerts: list[dict[str, Any]],
-           s: DrillSettings, margins: SafetyMargins, engine: SafetyEngine,
-           messages: Mapping[str, int]) -> DrillResult:
+def score_drill(scene: DrillScene, alerts: list[dict[str, Any]], s: DrillSettings,
+                margins: SafetyMargins, level: float, messages: Mapping[str, int]
+                ) -> DrillResult:
+    """Score a drill's alerts (from :func:`run_drill`, or from ``rtls-eval monitor`` fed
+    the scene through a broker: the alerts carry the same fields)."""
+    gt = scene.people
+    c = pd.concat([x.positions for x in scene.cv], ignore_index=True)
     hazards = [a for a in alerts if a["type"] == "hazard" and not a["update"]]
     tagged = set(gt.loc[gt["tagged"], "id"])
     false = [a for a in hazards if a["track"] in tagged]
@@ -295,5 +324,5 @@ def _score(gt: pd.DataFrame, c: pd.DataFrame, alerts: list[dict[str, Any]],
         missed_fraction=len(missed) / len(detected) if detected else math.nan,
         time_to_alert_s=float(np.median(ok)) if ok else math.nan, messages=dict(messages),
         alerts=tuple(alerts), settings=s,
-        margins={"thresholds_m": dict(margins.thresholds), "level": engine.settings.level,
+        margins={"thresholds_m": dict(margins.thresholds), "level": level,
                  "sources": dict(margins.sources)})
