@@ -6,13 +6,15 @@
 2. ``simulate``: one hour of a 50 Hz tag on a walk (180,000 update slots) by the UWB mobile
    twin, against ``ErrorModel.perturb`` (iid errors) of as many positions.
 3. ``drill``: three tagged workers and untagged visitors (20 per hour) for an hour of
-   simulated time; the monitor's ``SafetyEngine`` in process, and then the same messages
-   replayed through a mosquitto broker (``rtls-eval twin publish`` does the same) at full
-   speed into a real ``rtls-eval monitor`` process (needs mosquitto). Printed: false
-   hazards per hour and missed-hazard fraction at the campaign's Table 6 margins for both
-   runs, their wall times and simulated-time / wall-time ratios.
+   simulated time through the monitor's ``SafetyEngine`` in process: false hazards per
+   hour and missed-hazard fraction at the campaign's Table 6 margins, wall time and
+   simulated-time / wall-time ratio.
+4. ``broker``: a shorter drill (``--broker-hours``, 6 minutes) in process, and its
+   messages replayed through a mosquitto broker (``rtls-eval twin publish`` does the same)
+   at full speed into a real ``rtls-eval monitor`` process (needs mosquitto): the ratio of
+   the monitor's false hazards to the in-process run's, and the message rate.
 
-    .venv/bin/python benchmarks/bench_twin.py [--hours 1.0] [--no-broker]
+    .venv/bin/python benchmarks/bench_twin.py [--hours 1.0] [--broker-hours 0.1] [--no-broker]
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -88,15 +89,16 @@ def through_broker(scene, results: Path, folder: Path) -> tuple[list[dict], floa
         write_capture(cap, capture_lines([*scene.uwb, *scene.cv]))
         n_lines = sum(1 for _ in cap.open("rb"))
         t0 = time.perf_counter()
-        th = threading.Thread(target=replay, args=(cap, BrokerConfig.parse(
-            f"127.0.0.1:{port}")), kwargs={"speed": None})
-        th.start()
-        th.join()
-        while True:  # until the monitor has taken every message
-            time.sleep(0.5)
+        replay(cap, BrokerConfig.parse(f"127.0.0.1:{port}"), speed=None, ack_timeout=120)
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end:  # until the monitor has taken every message
+            time.sleep(0.2)
             st = status[-1]
             if st["uwb_messages"] + st["cv_messages"] >= n_lines:
                 break
+        else:
+            raise RuntimeError(f"the monitor took {st['uwb_messages'] + st['cv_messages']} "
+                               f"of {n_lines} messages within 120 s")
         wall = time.perf_counter() - t0
         time.sleep(1.0)
     finally:
@@ -110,8 +112,11 @@ def through_broker(scene, results: Path, folder: Path) -> tuple[list[dict], floa
 
 
 def main() -> None:
+    sys.stdout.reconfigure(line_buffering=True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--broker-hours", type=float, default=0.1,
+                    help="simulated time of the run through the broker [h]")
     ap.add_argument("--no-broker", action="store_true")
     a = ap.parse_args()
 
@@ -163,17 +168,23 @@ def main() -> None:
                  "--bootstrap", "0", "--no-compare", "--no-figures"])
         except SystemExit:
             pass
-        scene = drill_scene(uwb, cv, s, seed=1)
+        sb = DrillSettings(duration_s=a.broker_hours * 3600.0)
+        ref = run_drill(uwb, cv, result.safety, sb, seed=2)
+        scene = drill_scene(uwb, cv, sb, seed=2)
         alerts, wall, st = through_broker(scene, folder / "fit" / "results.json", folder)
-    m = score_drill(scene, alerts, s, result.safety, 99.9,
+    m = score_drill(scene, alerts, sb, result.safety, 99.9,
                     {"uwb_updates": st["uwb_updates"], "cv_frames": st["cv_frames"]})
-    print(f"drill through mosquitto into rtls-eval monitor: {st['uwb_messages']:,} UWB and "
+    print(f"drill of {sb.duration_s / 3600:g} h in process (the reference): false hazards "
+          f"{ref.false_hazards} (static {ref.false_by_state['static']}, mobile "
+          f"{ref.false_by_state['mobile']}); missed {ref.missed} of {ref.detected}")
+    print(f"the same drill through mosquitto into rtls-eval monitor: {st['uwb_messages']:,} "
+          f"UWB and "
           f"{st['cv_messages']:,} CV messages in {wall:.1f} s ({s.duration_s / wall:.0f}x "
           f"real time); malformed {st['malformed']}, failed updates {st['failed_updates']:,}")
     print(f"  false hazards {m.false_hazards_per_hour:.0f} per hour (static "
           f"{m.false_by_state['static']}, mobile {m.false_by_state['mobile']}); missed "
           f"{m.missed} of {m.detected} ({m.missed_fraction:.1%}); ratio of false hazards "
-          f"monitor / in process {m.false_hazards / max(d.false_hazards, 1):.3f}")
+          f"monitor / in process {m.false_hazards / max(ref.false_hazards, 1):.3f}")
 
 
 if __name__ == "__main__":

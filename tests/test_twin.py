@@ -83,6 +83,23 @@ def test_var_bias_correction_removes_the_short_series_bias():
     assert abs(np.mean(corrected) - phi) < 0.4 * abs(np.mean(raw) - phi)
 
 
+def test_var_modes_equal_the_step_by_step_recursion():
+    a1 = np.array([[0.6, 0.2, 0.0], [-0.1, 0.5, 0.1], [0.0, 0.1, 0.9]])
+    a2 = np.array([[-0.3, 0.0, 0.0], [0.1, 0.2, 0.0], [0.0, 0.0, 0.05]])
+    m = VarModel(np.stack([a1, a2]), 0.5 * np.eye(3))
+    rng = np.random.default_rng(12)
+    e, state = rng.standard_normal((3, 4000, 3)), rng.standard_normal((3, 6))
+    fast = m.recursion(e, state)
+    slow = m.recursion(e, state, modes=False)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-10)
+    # and the recursion itself, written out for one replicate
+    z = np.zeros((4000 + 2, 3))
+    z[1], z[0] = state[0, :3], state[0, 3:]
+    for t in range(2, 4002):
+        z[t] = a1 @ z[t - 1] + a2 @ z[t - 2] + e[0, t - 2]
+    np.testing.assert_allclose(slow[0], z[2:], atol=1e-10)
+
+
 def test_var_integrated_time_of_an_ar1_is_the_closed_form():
     phi = 0.9
     m = VarModel(np.array([[[phi]]]), np.array([[1 - phi**2]]))

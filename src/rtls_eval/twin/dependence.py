@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import linalg
+from scipy import linalg, signal
 
 #: Highest order tried.
 MAX_ORDER = 12
@@ -155,10 +155,10 @@ class VarModel:
         starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
         est = np.zeros_like(self.coefficients)
         sd = np.sqrt(np.diag(self.stationary_cov()))
-        for _ in range(reps):  # simulate on the grid, refit with the same rows
-            z = np.empty((n, d))
-            for a, b in zip(starts, np.r_[starts[1:], n], strict=True):
-                z[a:b] = self.simulate(int(b - a), rng)[0] * sd
+        zz = np.empty((reps, n, d))
+        for a, b in zip(starts, np.r_[starts[1:], n], strict=True):  # simulate on the grid
+            zz[:, a:b] = self.simulate(int(b - a), rng, reps) * sd
+        for z in zz:  # refit each with the same rows
             y = z[rows]
             x = np.hstack([z[rows - j] for j in range(1, p + 1)])
             a = np.linalg.lstsq(x, y, rcond=None)[0]
@@ -194,16 +194,44 @@ class VarModel:
                 comp, linalg.block_diag(self.innovation_cov, np.zeros(((p - 1) * d,) * 2))))
             state = rng.standard_normal((reps, p * d)) @ np.linalg.cholesky(
                 g + 1e-12 * np.eye(p * d)).T  # stationary start: no burn-in
-            out = np.empty((reps, n, d))
-            a = np.hstack(list(self.coefficients)).T  # (p d, d): z_t = state @ a + e_t
-            for t in range(n):  # the recursion; vectorised over replicates
-                zt = state @ a + e[:, t]
-                out[:, t] = zt
-                if p > 1:
-                    state[:, d:] = state[:, :-d]
-                state[:, :d] = zt
+            out = self.recursion(e, state)
         sd = np.sqrt(np.diag(self.stationary_cov()))
         return out / sd
+
+    def recursion(self, e: np.ndarray, state: np.ndarray, *, modes: bool = True
+                  ) -> np.ndarray:
+        """(reps, n, d) series ``z_t = sum A_i z_{t-i} + e_t`` from the innovations ``e``
+        (reps, n, d) and the initial state ``[z_{-1}, ..., z_{-p}]`` (reps, p d).
+
+        With ``modes`` the companion matrix is diagonalised and each eigenmode is a
+        first-order filter (:func:`scipy.signal.lfilter`, complex coefficients), vectorised
+        over time; an ill-conditioned eigenbasis falls back to the step-by-step recursion
+        (``modes=False``), which it equals to rounding."""
+        p, d = self.order, self.dim
+        reps, n, _ = e.shape
+        comp = _companion(self.coefficients)
+        if modes:
+            lam, vec = np.linalg.eig(comp)
+            if np.linalg.cond(vec) < 1e6:
+                vinv = np.linalg.inv(vec)
+                f = e @ vinv[:, :d].T  # (reps, n, p d): each mode's input
+                y0 = state @ vinv.T  # (reps, p d): the modes before the first slot
+                y = np.empty_like(f)
+                for k in range(p * d):  # a first-order filter per mode
+                    zi = (lam[k] * y0[:, k])[:, None]
+                    y[..., k] = signal.lfilter([1.0], [1.0, -lam[k]], f[..., k], axis=-1,
+                                               zi=zi)[0]
+                return np.asarray((y @ vec[:d].T).real)
+        out = np.empty((reps, n, d))
+        a = np.hstack(list(self.coefficients)).T  # (p d, d): z_t = state @ a + e_t
+        state = state.copy()
+        for t in range(n):  # the recursion; vectorised over replicates
+            zt = state @ a + e[:, t]
+            out[:, t] = zt
+            if p > 1:
+                state[:, d:] = state[:, :-d]
+            state[:, :d] = zt
+        return out
 
     def integrated_time(self, lags: int = 2000) -> np.ndarray:
         """(d,) integrated autocorrelation time of each component [slots] from the model's
