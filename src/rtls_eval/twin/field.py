@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 #: Length-scale candidates of the cross-validation, in median support spacings.
 LENGTH_FACTORS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -138,8 +139,9 @@ class SpatialField:
         return cls(xy, v, var, s2, float(length), max(spacing, MIN_SUPPORT_RADIUS_M), cv,
                    unit)
 
-    def at(self, xy_m: np.ndarray) -> FieldQuery:
-        """The field at (N, 2) locations [m] (clamped outside the support)."""
+    def at(self, xy_m: np.ndarray, *, sd: bool = True) -> FieldQuery:
+        """The field at (N, 2) locations [m] (clamped outside the support); ``sd=False``
+        skips the posterior standard deviation (NaN)."""
         q = np.asarray(xy_m, dtype="float64").reshape(-1, 2)
         dist, nearest = cKDTree(self.support_m).query(q)
         out = dist > self.support_radius_m
@@ -149,7 +151,7 @@ class SpatialField:
         qq = q.copy()
         qq[out] = self.support_m[nearest[out]]  # clamped to the nearest support value
         value = self._interp(qq)
-        return FieldQuery(value, self._sd(qq), out)
+        return FieldQuery(value, self._sd(qq) if sd else np.full(len(q), np.nan), out)
 
     # internals ------------------------------------------------------------------------
     def _interp(self, q: np.ndarray) -> np.ndarray:
@@ -161,11 +163,13 @@ class SpatialField:
         return np.asarray(cache(q))
 
     def _sd(self, q: np.ndarray) -> np.ndarray:
-        kern = _kernel(self.support_m, self.support_m, self.length_m)
-        a = kern + np.diag(self.variance / self.signal_variance)
+        ainv = self.__dict__.get("_ainv")
+        if ainv is None:
+            kern = _kernel(self.support_m, self.support_m, self.length_m)
+            ainv = np.linalg.inv(kern + np.diag(self.variance / self.signal_variance))
+            object.__setattr__(self, "_ainv", ainv)
         kq = _kernel(q, self.support_m, self.length_m)
-        sol = np.linalg.solve(a, kq.T)
-        var = self.signal_variance * (1.0 - np.einsum("ij,ji->i", kq, sol))
+        var = self.signal_variance * (1.0 - np.einsum("ij,ij->i", kq @ ainv, kq))
         return np.sqrt(np.clip(var, 0.0, None))
 
     def to_dict(self) -> dict[str, Any]:
@@ -194,8 +198,7 @@ class SpatialField:
 
 
 def _kernel(a: np.ndarray, b: np.ndarray, length: float) -> np.ndarray:
-    d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=-1)
-    return np.exp(-d2 / (length * length))
+    return np.exp(-cdist(a, b, "sqeuclidean") / (length * length))
 
 
 def _interpolator(xy: np.ndarray, v: np.ndarray, var: np.ndarray, s2: float, length: float

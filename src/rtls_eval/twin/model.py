@@ -274,20 +274,20 @@ class TwinModel:
         bias = SpatialField.fit(support, means, var)
         if len(support) < 2:
             warn.append("one support location: the bias field is a constant")
-        b = bias.at(xy_gt).value
+        b = bias.at(xy_gt, sd=False).value
         r = d - b
         rms = np.sqrt(np.bincount(groups, weights=(r * r).sum(axis=1)) /
                       np.maximum(np.bincount(groups), 1))[np.unique(groups)]
         neff = np.maximum(n_g[:, 1], 1.0)
         log_scale = SpatialField.fit(support, np.log(np.maximum(rms, 1e-6)),
                                      1.0 / (2.0 * neff), unit="log m")
-        scale = np.exp(log_scale.at(xy_gt).value[:, 0])
+        scale = np.exp(log_scale.at(xy_gt, sd=False).value[:, 0])
         u = r / scale[:, None]
         # the magnitude: normal scores of |e|, their level field and the within-point part
         score = normal_scores(np.hypot(d[:, 0], d[:, 1]))
         _, lv_mean, lv_var, _ = _group_means(groups, xy_gt, score[:, None])
         level = SpatialField.fit(support, lv_mean, lv_var, unit="normal score")
-        within = score - level.at(xy_gt).value[:, 0]
+        within = score - level.at(xy_gt, sd=False).value[:, 0]
         within_sd = float(np.std(within)) or 1.0
         levels = special.ndtr(_Z_LEVELS)
         quant = np.column_stack([np.quantile(u[:, j], levels) for j in range(2)])
@@ -354,11 +354,11 @@ class TwinModel:
         q, lev = self.residual_quantiles, self.residual_levels
         w = np.stack([np.interp(special.ndtr(z[..., 1 + j]), lev, q[:, j]) for j in range(2)],
                      axis=-1)
-        mu = self.magnitude_level.at(grid.xy_m).value[:, 0]
+        mu = self.magnitude_level.at(grid.xy_m, sd=False).value[:, 0]
         pm = np.clip(special.ndtr(mu[None] + self.within_sd * z[..., 0]), 1e-12, 1 - 1e-12)
         mag = np.asarray(self.marginal.ppf(pm.ravel()), dtype="float64").reshape(pm.shape)
-        bias = self.bias.at(grid.xy_m).value
-        scale = np.exp(self.log_scale.at(grid.xy_m).value[:, 0])
+        bias = self.bias.at(grid.xy_m, sd=False).value
+        scale = np.exp(self.log_scale.at(grid.xy_m, sd=False).value[:, 0])
         v = bias[None] + w * scale[None, :, None]
         norm = np.hypot(v[..., 0], v[..., 1])
         with np.errstate(invalid="ignore", divide="ignore"):
