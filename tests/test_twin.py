@@ -351,3 +351,35 @@ def test_cli_bad_track_names_the_line(tmp_path, capsys):
     code, _, text = run_captured(["twin", "simulate", str(out), "--configuration", "nope",
                                   "--track", str(tr), "-o", str(tmp_path / "p.csv")], capsys)
     assert code == 1 and "no twin of 'nope'" in text
+
+
+def test_simulate_a_new_layout(twins, tmp_path):
+    """A manifest read as a layout (its source files do not exist yet): the twins simulate
+    its windows and route, and the written campaign evaluates."""
+    import shutil
+
+    lay = tmp_path / "layout"
+    lay.mkdir()
+    for f in ("gt_points.csv", "route.csv", "static_windows_human.csv"):
+        shutil.copy(SAMPLE / f, lay / f)
+    (lay / "campaign.toml").write_text(
+        '[campaign]\nname = "new hall"\n[ground_truth]\npoints = "gt_points.csv"\n'
+        '[sources.tag]\nsystem = "uwb"\nformat = "pozyx-mqtt"\npath = "tag.jsonl.gz"\n'
+        'tags = ["27196"]\n'
+        '[[static]]\nname = "standing"\nsource = "tag"\nwindows = "static_windows_human.csv"\n'
+        '[[mobile]]\nname = "walking"\nsource = "tag"\nroute = "route.csv"\n')
+    with pytest.raises(InputError, match="file not found"):
+        rtls_eval.load_campaign(lay / "campaign.toml")  # as a campaign: no data yet
+    m = simulate_campaign(twins, lay / "campaign.toml", tmp_path / "sim", seed=4,
+                          twin_of={"standing": "UWB (human)", "walking": "UWB mobile"})
+    res = {c.name: c for c in rtls_eval.evaluate(m, bootstrap=0).configurations}
+    assert set(res) == {"standing", "walking"}
+    w = pd.read_csv(lay / "static_windows_human.csv")
+    slots = ((w["t_end_s"] - w["t_start_s"]) * 50).sum()
+    on = twins["UWB (human)"].availability.on_fraction
+    assert res["standing"].n == pytest.approx(slots * on, rel=0.02)
+    # the same ground truth as the recording: the twin's own Gamma comes back
+    for name, tw in (("standing", "UWB (human)"), ("walking", "UWB mobile")):
+        g = res[name].gamma
+        mean = twins[tw].marginal.mean_m
+        assert g.shape * g.scale == pytest.approx(mean, rel=0.15)

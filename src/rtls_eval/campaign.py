@@ -266,6 +266,7 @@ class _Ctx:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.base = path.parent
+        self.layout = False
 
     def err(self, msg: str, key: str) -> InputError:
         return InputError(msg, path=self.path, field=key)
@@ -412,18 +413,22 @@ class _Ctx:
         return g
 
 
-def load_campaign(path: str | Path) -> Campaign:
+def load_campaign(path: str | Path, *, layout: bool = False) -> Campaign:
     """Parse and check a campaign manifest.
 
     Parameters
     ----------
     path
         TOML manifest.
+    layout
+        Read the manifest as the layout of a campaign still to be recorded or simulated
+        (:func:`rtls_eval.twin.scene.simulate_campaign`): the sources' data files need not
+        exist yet; every other file (GT points, windows, routes, references) must.
 
     Returns
     -------
     Campaign
-        With absolute paths; every referenced file exists.
+        With absolute paths; every referenced file exists (``layout``: but the sources').
 
     Raises
     ------
@@ -439,12 +444,14 @@ def load_campaign(path: str | Path) -> Campaign:
             doc = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML: {exc}", path=p) from None
-    return parse_campaign(doc, p)
+    return parse_campaign(doc, p, layout=layout)
 
 
-def parse_campaign(doc: Mapping[str, Any], path: Path) -> Campaign:
-    """Check a manifest already parsed into ``doc``; paths are relative to ``path``'s folder."""
+def parse_campaign(doc: Mapping[str, Any], path: Path, *, layout: bool = False) -> Campaign:
+    """Check a manifest already parsed into ``doc``; paths are relative to ``path``'s folder
+    (``layout``: see :func:`load_campaign`)."""
     c = _Ctx(path)
+    c.layout = layout
     c.keys(doc, _TOP_KEYS, "manifest")
     camp = c.keys(doc.get("campaign", {}), _CAMPAIGN_KEYS, "campaign")
     name = c.str_(camp.get("name", path.stem), "campaign.name")
@@ -702,8 +709,11 @@ def _cameras(c: _Ctx, v: Any) -> CamerasSpec | None:
 
 
 def _source_paths(c: _Ctx, v: Any, key: str, fmt: str) -> tuple[Path, ...]:
-    """The file(s) of a source: one file, the matches of a glob, or a store folder."""
+    """The file(s) of a source: one file, the matches of a glob, or a store folder (a
+    layout's: the path, whether or not it exists)."""
     raw = c.str_(v, key)
+    if c.layout:
+        return ((c.base / raw).resolve(),)
     if fmt == "store":
         p = (c.base / raw).resolve()
         if not p.is_dir():

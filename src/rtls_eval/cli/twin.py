@@ -45,6 +45,9 @@ Campaign = Annotated[Path, typer.Argument(help="Campaign manifest (campaign.toml
 TrackOpt = Annotated[Path, typer.Option(
     "--track", help="Ground truth CSV: t_s, x_m, y_m (optional id, tagged).")]
 Seed = Annotated[int, typer.Option(help="Random seed.")]
+MaxGap = Annotated[float, typer.Option(
+    "--max-gap-s", min=0.0, help="Track rows farther apart are a hole, not simulated [s]; "
+                                 "inf: the rows are waypoints, interpolate between all.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 
 
@@ -104,8 +107,8 @@ def _fit_table(twins: TwinSet) -> Table:
     return t
 
 
-def _simulations(twins: TwinSet, names: list[str], track: pd.DataFrame, seed: int
-                 ) -> tuple[list[TwinSimulation], list[str]]:
+def _simulations(twins: TwinSet, names: list[str], track: pd.DataFrame, seed: int,
+                 max_gap_s: float) -> tuple[list[TwinSimulation], list[str]]:
     """Each configuration's simulation of each id of the track (UWB: tagged ids only)."""
     import numpy as np
 
@@ -118,7 +121,7 @@ def _simulations(twins: TwinSet, names: list[str], track: pd.DataFrame, seed: in
             if tw.system == "uwb" and not bool(grp["tagged"].iloc[0]):
                 continue
             s = tw.simulate(grp["t_s"].to_numpy(), grp[["x_m", "y_m"]].to_numpy(), rng,
-                            id=str(tid) or None, anchor_s=anchor)
+                            id=str(tid) or None, anchor_s=anchor, max_gap_s=max_gap_s)
             sims.append(s)
             if s.counts["extrapolated"]:
                 notes.append(f"{name}, id {tid or tw.ids[0]}: {s.counts['extrapolated']:,} of "
@@ -136,6 +139,7 @@ def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="positions .csv or .parquet")]
     = Path("positions.csv"),
     seed: Seed = 0,
+    max_gap_s: MaxGap = 5.0,
     json_out: JsonOut = False,
 ) -> None:
     """Positions the system would report for a ground-truth track (canonical columns)."""
@@ -150,7 +154,7 @@ def simulate(
     twins = TwinSet.load(twin)
     tw = twins[configuration]
     tr = read_track(track)
-    sims, notes = _simulations(twins, [configuration], tr, seed)
+    sims, notes = _simulations(twins, [configuration], tr, seed, max_gap_s)
     if not sims:
         raise InputError(f"no id of the track is tagged: a {tw.system} twin reports tagged "
                          "people only", path=track, field="tagged")
@@ -181,6 +185,7 @@ def publish(
         help="Time scale of the track's timing, or 'max'.")] = "1.0",
     topic_prefix: Annotated[str, typer.Option(help="Prefix added to every topic.")] = "",
     seed: Seed = 0,
+    max_gap_s: MaxGap = 5.0,
     username: Username = None, password: Password = None, cafile: CaFile = None,
     cert: CertFile = None, key: KeyFile = None,
     log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
@@ -198,7 +203,7 @@ def publish(
     for name in configuration:
         twins[name]  # an unknown configuration: before simulating
     tr = read_track(track)
-    sims, notes = _simulations(twins, configuration, tr, seed)
+    sims, notes = _simulations(twins, configuration, tr, seed, max_gap_s)
     print_warnings(notes)
     with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
         cap = Path(tmp) / "twin.jsonl"

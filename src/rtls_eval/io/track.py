@@ -2,9 +2,10 @@
 
 Optional columns: ``id`` (a person or tag; one track per id) and ``tagged`` (true/false or
 1/0: whether the person carries a UWB tag, for scenes of tagged and untagged people).
-Times are seconds (UNIX epoch or any origin), positions metres in the site frame. Every
-row is used: a missing or non-numeric value, or a time that goes back within an id, is an
-error naming the line.
+Times are seconds (UNIX epoch or any origin), positions metres in the site frame; a twin
+interpolates linearly between rows (rows farther apart than ``--max-gap-s``, 5 s by
+default, are a hole in the track). Every row is used: a missing or non-numeric value, or a
+time that goes back within an id, is an error naming the line.
 """
 
 from __future__ import annotations

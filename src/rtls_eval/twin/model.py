@@ -379,11 +379,12 @@ class TwinModel:
             k = np.where(m > 0, new / m, 0.0)
         return np.asarray(e * k[..., None])
 
-    def grid(self, t_s: np.ndarray, xy_m: np.ndarray, *, anchor_s: float | None = None
-             ) -> Grid:
+    def grid(self, t_s: np.ndarray, xy_m: np.ndarray, *, anchor_s: float | None = None,
+             max_gap_s: float = SEGMENT_GAP_S) -> Grid:
         """The update grid of a ground-truth track: slots every ``1 / rate_hz`` from
         ``anchor_s`` (default: the first time) within the track's segments (split at
-        gaps longer than :data:`SEGMENT_GAP_S`), positions interpolated [s, m]."""
+        gaps longer than ``max_gap_s``: a sampled track's holes; ``inf`` for a track given
+        by its vertices), positions interpolated [s, m]."""
         t = np.asarray(t_s, dtype="float64")
         xy = np.asarray(xy_m, dtype="float64").reshape(-1, 2)
         if t.ndim != 1 or len(t) != len(xy) or len(t) == 0:
@@ -394,7 +395,7 @@ class TwinModel:
             raise InputError("track times must not decrease", field="t_s")
         dt = 1.0 / self.rate_hz
         t0 = t[0] if anchor_s is None else anchor_s
-        cut = np.flatnonzero(np.diff(t) > SEGMENT_GAP_S) + 1
+        cut = np.flatnonzero(np.diff(t) > max_gap_s) + 1
         ts, xs, starts = [], [], []
         n = 0
         for a, b in zip(np.r_[0, cut], np.r_[cut, len(t)], strict=True):  # track segments
@@ -414,7 +415,8 @@ class TwinModel:
         return Grid(np.concatenate(ts), np.concatenate(xs), np.asarray(starts, np.int64))
 
     def simulate(self, t_s: np.ndarray, xy_m: np.ndarray, rng: np.random.Generator, *,
-                 id: str | None = None, anchor_s: float | None = None) -> TwinSimulation:
+                 id: str | None = None, anchor_s: float | None = None,
+                 max_gap_s: float = SEGMENT_GAP_S) -> TwinSimulation:
         """Positions the system would report for a ground-truth track.
 
         Parameters
@@ -430,8 +432,11 @@ class TwinModel:
         anchor_s
             Time of one update slot [s] (default: the track's first time); tracks of one
             scene share it so that camera frames coincide.
+        max_gap_s
+            Rows farther apart than this [s] are a hole in the track, not simulated
+            (``inf``: rows are vertices, interpolate between all).
         """
-        g = self.grid(t_s, xy_m, anchor_s=anchor_s)
+        g = self.grid(t_s, xy_m, anchor_s=anchor_s, max_gap_s=max_gap_s)
         n = len(g.t_s)
         e = self.map_magnitudes(self.raw_errors(g, rng)[0])
         blind = self.availability.blind(g.xy_m)

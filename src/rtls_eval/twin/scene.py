@@ -1,9 +1,12 @@
 """Scenes of twins: simulated campaigns in any reader format, and MQTT captures.
 
 - :func:`recorded_tracks` is the ground truth a configuration was recorded on (per id);
-- :func:`simulate_campaign` simulates every twinned configuration of an evaluated campaign
-  on that ground truth and writes a campaign (``campaign.toml`` plus one file per source,
-  as Pozyx / CV MQTT captures, CSV or Parquet) that the readers evaluate like the original;
+  :func:`layout_tracks` the ground truth a campaign's layout prescribes (static windows at
+  GT points, routes, reference trajectories);
+- :func:`simulate_campaign` simulates every twinned configuration on the recorded ground
+  truth of an evaluated campaign, or on the layout of another manifest, and writes a
+  campaign (``campaign.toml`` plus one file per source, as Pozyx / CV MQTT captures, CSV or
+  Parquet) that the readers evaluate like a recorded one;
 - :func:`capture_lines` turns simulations into MQTT capture lines in time order (Pozyx
   updates, including the failed ones of dropped slots, and CV frames), which
   ``rtls-eval twin publish`` replays in real time.
@@ -21,13 +24,15 @@ import orjson
 import pandas as pd
 import tomli_w
 
+from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.engine.plan import ConfigurationPlan, make_plan
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_entries
 from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.document import TwinSet
-from rtls_eval.twin.model import TwinSimulation
+from rtls_eval.twin.model import SEGMENT_GAP_S, TwinSimulation
 
 #: Formats :func:`simulate_campaign` writes, with the file suffix.
 SCENE_FORMATS: Mapping[str, str] = {"mqtt": "jsonl.gz", "csv": "csv", "parquet": "parquet"}
@@ -58,17 +63,59 @@ def recorded_tracks(c: ConfigurationResult) -> list[tuple[str, np.ndarray, np.nd
     return out
 
 
-def simulate_campaign(twins: TwinSet, result: CampaignResult, out_dir: str | Path, *,
-                      fmt: str = "mqtt", seed: int = 0,
-                      configurations: Sequence[str] | None = None) -> Path:
-    """Write a campaign of the twins' simulations of the recorded ground truth.
+#: A track: (id or None for the twin's own, t_s, xy_m, largest gap between rows [s]).
+Track = tuple[str | None, np.ndarray, np.ndarray, float]
+
+
+def layout_tracks(cfg: ConfigurationPlan) -> list[Track]:
+    """The ground truth a configuration's layout prescribes: the GT point of each static
+    window from its start to its end (one track per window), a route's vertices at their
+    passage times, or a reference trajectory per body (id: the source id its ``match``
+    maps to the body, else the body's; None: the twin's own)."""
+    if cfg.kind == "static":
+        w = cfg.windows
+        if w is None or len(w) == 0:
+            raise InputError(f"static configuration {cfg.name!r} has no windows",
+                             field="windows")
+        w = w.sort_values("t_start_s", kind="stable")
+        xy = cfg.points.set_index("point").loc[w["point"].astype(str), ["x_m", "y_m"]]
+        xy = xy.to_numpy(dtype="float64")
+        return [(None, np.array([a, b], dtype="float64"), np.repeat(xy[k:k + 1], 2, axis=0),
+                 np.inf) for k, (a, b) in enumerate(zip(w["t_start_s"], w["t_end_s"],
+                                                        strict=True))]
+    if cfg.route is not None:
+        return [(None, np.asarray(cfg.route.t_s, dtype="float64"), cfg.route.xy_m, np.inf)]
+    tr = cfg.trajectory
+    if tr is None:
+        raise InputError(f"mobile configuration {cfg.name!r} has no ground truth",
+                         field="route")
+    body_of = {v: k for k, v in (cfg.match or {}).items()}
+    out: list[Track] = []
+    ids = tr["id"].astype(str).to_numpy() if "id" in tr else np.full(len(tr), "")
+    for body in pd.unique(ids):  # loop over bodies (few)
+        s = ids == body
+        o = np.argsort(tr["t_s"].to_numpy()[s], kind="stable")
+        out.append((body_of.get(str(body), str(body)) or None,
+                    tr["t_s"].to_numpy(dtype="float64")[s][o],
+                    tr[["x_m", "y_m"]].to_numpy(dtype="float64")[s][o], SEGMENT_GAP_S))
+    return out
+
+
+def simulate_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | Path,
+                      out_dir: str | Path, *, fmt: str = "mqtt", seed: int = 0,
+                      configurations: Sequence[str] | None = None,
+                      twin_of: Mapping[str, str] | None = None) -> Path:
+    """Write a campaign of the twins' simulations of a ground truth.
 
     Parameters
     ----------
     twins
-        Twins of the campaign's configurations.
-    result
-        The evaluated original campaign (its ground truth and manifest).
+        The twins.
+    layout
+        An evaluated campaign (its *recorded* ground truth: the round trip), or a campaign
+        manifest / :class:`~rtls_eval.campaign.Campaign` read as a layout (its windows,
+        routes and references; its sources' files need not exist,
+        :func:`rtls_eval.campaign.load_campaign` with ``layout=True``).
     out_dir
         Folder to write (outputs are staged: a failure leaves no partial campaign).
     fmt
@@ -76,7 +123,9 @@ def simulate_campaign(twins: TwinSet, result: CampaignResult, out_dir: str | Pat
     seed
         Seed of the simulation.
     configurations
-        Configurations to simulate (default: every twinned static or mobile one).
+        Configurations to simulate (default: every static or mobile one with a twin).
+    twin_of
+        Configuration -> name of the twin that simulates it (default: the same name).
 
     Returns
     -------
@@ -88,21 +137,30 @@ def simulate_campaign(twins: TwinSet, result: CampaignResult, out_dir: str | Pat
     if fmt not in SCENE_FORMATS:
         raise InputError(f"unknown format {fmt!r}; allowed: {', '.join(SCENE_FORMATS)}",
                          field="format")
-    camp = result.campaign
-    names = list(configurations) if configurations is not None else [
-        c.name for c in result.configurations if c.name in twins.twins]
-    source = {s.name: s.source for s in camp.static} | {s.name: s.source for s in camp.mobile}
+    which = dict(twin_of or {})
     rng = np.random.default_rng(seed)
     by_source: dict[str, list[TwinSimulation]] = {}
+    gts: dict[str, list[Track]]
+    if isinstance(layout, CampaignResult):
+        camp = layout.campaign
+        gts = {c.name: [(i, t, xy, SEGMENT_GAP_S) for i, t, xy in recorded_tracks(c)]
+               for c in layout.configurations
+               if c.kind in ("static", "mobile") and c.errors.frame is not None}
+    else:
+        camp = layout if isinstance(layout, Campaign) else load_campaign(layout, layout=True)
+        gts = {c.name: layout_tracks(c) for c in make_plan(camp).configurations
+               if c.kind in ("static", "mobile")}
+    names = list(configurations) if configurations is not None else [
+        n for n in gts if which.get(n, n) in twins.twins]
+    source = {s.name: s.source for s in camp.static} | {s.name: s.source for s in camp.mobile}
     for name in names:  # loop over configurations
-        twin = twins[name]
-        if name not in source:
+        if name not in gts:
             raise InputError(f"{name!r} is not a static or mobile configuration of the "
                              "campaign", field="configuration")
-        c = next(c for c in result.configurations if c.name == name)
-        for tag, t, xy in recorded_tracks(c):  # loop over ids
+        twin = twins[which.get(name, name)]
+        for tag, t, xy, gap in gts[name]:  # loop over ids (and static windows)
             by_source.setdefault(source[name], []).append(
-                twin.simulate(t, xy, rng, id=tag))
+                twin.simulate(t, xy, rng, id=tag, max_gap_s=gap))
     raw = camp.raw
     base = camp.path.parent
     ext = SCENE_FORMATS[fmt]
