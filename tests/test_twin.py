@@ -305,6 +305,14 @@ def test_twin_json_round_trip_and_schema_errors(twins, tmp_path):
     assert "dependence" in str(ei.value) and "bad.json" in str(ei.value)
     with pytest.raises(InputError, match=r"no twin of 'static case'.*a delta"):
         twins["static case"]
+    # one twin alone, to and from JSON
+    one = TwinModel.from_json(twins["UWB mobile"].to_json())
+    pd.testing.assert_frame_equal(
+        one.simulate(t, xy, np.random.default_rng(9)).positions,
+        twins["UWB mobile"].simulate(t, xy, np.random.default_rng(9)).positions)
+    assert TwinModel.from_json(p, "CV static").name == "CV static"
+    with pytest.raises(InputError, match="several twins"):
+        TwinModel.from_json(p)
 
 
 def test_deltas_and_detectors_are_skipped_with_the_reason(twins):

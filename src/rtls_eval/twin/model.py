@@ -39,9 +39,11 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 import pandas as pd
 from scipy import special
 
@@ -488,6 +490,35 @@ class TwinModel:
                               "generated_m": self.magnitude_generated_m.tolist(),
                               "target_m": self.magnitude_target_m.tolist()},
             "warnings": list(self.warnings), "provenance": dict(self.provenance)}
+
+    def to_json(self) -> bytes:
+        """A twin JSON document (``rtls-eval/twin/1``) holding this twin alone."""
+        from rtls_eval.twin.document import TwinSet  # the document module imports this one
+
+        return TwinSet({self.name: self}, campaign=str(self.provenance.get("campaign", "")
+                                                       )).to_json()
+
+    @classmethod
+    def from_json(cls, src: str | Path | bytes, name: str | None = None) -> TwinModel:
+        """The twin of a twin JSON document (a path or the JSON bytes); ``name`` picks a
+        configuration when the document holds several.
+
+        Raises
+        ------
+        InputError
+            Not a twin JSON, another schema version, several twins and no ``name``, or
+            no twin of that name.
+        """
+        from rtls_eval.twin.document import TwinSet
+
+        ts = (TwinSet.from_dict(orjson.loads(src)) if isinstance(src, bytes)
+              else TwinSet.load(src))
+        if name is None:
+            if len(ts.twins) != 1:
+                raise InputError(f"several twins ({', '.join(ts.twins)}): pass name=",
+                                 field="name")
+            return next(iter(ts.twins.values()))
+        return ts[name]
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TwinModel:
