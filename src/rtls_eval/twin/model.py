@@ -50,6 +50,7 @@ from scipy import special
 from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration, Region
 from rtls_eval.exceptions import FitError, InputError
+from rtls_eval.fileio import atomic_write, read_bytes
 from rtls_eval.models.bootstrap import integrated_autocorrelation_time, normal_scores
 from rtls_eval.models.compare import FITTERS
 from rtls_eval.models.error_model import ErrorModel
@@ -493,8 +494,6 @@ class TwinModel:
 
     def to_json(self) -> bytes:
         """A twin JSON document (``rtls-eval/twin/1``) holding this twin alone."""
-        from rtls_eval.twin.document import TwinSet  # the document module imports this one
-
         return TwinSet({self.name: self}, campaign=str(self.provenance.get("campaign", "")
                                                        )).to_json()
 
@@ -509,8 +508,6 @@ class TwinModel:
             Not a twin JSON, another schema version, several twins and no ``name``, or
             no twin of that name.
         """
-        from rtls_eval.twin.document import TwinSet
-
         ts = (TwinSet.from_dict(orjson.loads(src)) if isinstance(src, bytes)
               else TwinSet.load(src))
         if name is None:
@@ -555,6 +552,92 @@ class TwinModel:
                              field=str(exc.args[0])) from None
         except (TypeError, ValueError) as exc:
             raise InputError(f"twin entry is malformed: {exc}") from None
+
+
+# documents ------------------------------------------------------------------------------
+
+#: Units of a twin document's numbers (one place).
+UNITS: Mapping[str, str] = {
+    "length": "m", "time": "s", "rate": "Hz", "bias_field": "m",
+    "log_scale_field": "log m", "dependence": "update slots"}
+
+
+@dataclass(frozen=True)
+class TwinSet:
+    """The twins of a campaign.
+
+    Attributes
+    ----------
+    twins
+        Twin by configuration name.
+    skipped
+        Configurations without a twin, with the reason.
+    campaign
+        Campaign name.
+    """
+
+    twins: Mapping[str, TwinModel]
+    skipped: Mapping[str, str] = field(default_factory=dict)
+    campaign: str = ""
+
+    def __getitem__(self, name: str) -> TwinModel:
+        try:
+            return self.twins[name]
+        except KeyError:
+            why = self.skipped.get(name)
+            raise InputError(f"no twin of {name!r}" + (f" ({why})" if why else "") +
+                             f"; twins: {', '.join(self.twins) or 'none'}",
+                             field="configuration") from None
+
+    def to_json(self) -> bytes:
+        """The document (indented, stable)."""
+        return orjson.dumps({"schema": TWIN_SCHEMA, "rtls_eval": __version__,
+                             "units": dict(UNITS), "campaign": self.campaign,
+                             "twins": [t.to_dict() for t in self.twins.values()],
+                             "skipped": dict(self.skipped)},
+                            option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the document atomically."""
+        return atomic_write(path, self.to_json())
+
+    @classmethod
+    def load(cls, path: str | Path) -> TwinSet:
+        """Read a document.
+
+        Raises
+        ------
+        InputError
+            Not JSON, another schema (version), or a malformed twin (naming the file).
+        """
+        raw = read_bytes(path)
+        try:
+            doc = orjson.loads(raw)
+        except orjson.JSONDecodeError as exc:
+            raise InputError(f"not JSON ({exc})", path=path) from None
+        return cls.from_dict(doc, path=path)
+
+    @classmethod
+    def from_dict(cls, doc: Any, *, path: str | Path | None = None) -> TwinSet:
+        """From a parsed document (see :meth:`load`)."""
+        schema = doc.get("schema") if isinstance(doc, Mapping) else None
+        if schema != TWIN_SCHEMA:
+            raise InputError(f"schema {schema!r} is not {TWIN_SCHEMA!r}: a twin JSON of "
+                             "another version (refit it with `rtls-eval twin fit`)"
+                             if isinstance(schema, str) and schema.startswith("rtls-eval/twin/")
+                             else f"not a twin JSON (schema {schema!r}, expected "
+                                  f"{TWIN_SCHEMA!r})", path=path, field="schema")
+        twins: dict[str, TwinModel] = {}
+        for i, t in enumerate(doc.get("twins", [])):
+            try:
+                m = TwinModel.from_dict(t)
+            except InputError as exc:
+                raise InputError(exc.detail, path=path,
+                                 field=f"twins[{i}]" + (f".{exc.field}" if exc.field
+                                                        else "")) from None
+            twins[m.name] = m
+        return cls(twins, dict(doc.get("skipped", {})), str(doc.get("campaign", "")))
+
 
 
 # helpers --------------------------------------------------------------------------------
