@@ -391,3 +391,15 @@ def test_simulate_a_new_layout(twins, tmp_path):
         g = res[name].gamma
         mean = twins[tw].marginal.mean_m
         assert g.shape * g.scale == pytest.approx(mean, rel=0.15)
+
+
+def test_cli_check_runs_the_round_trip(capsys):
+    import json
+
+    code, out, err = run_captured(["twin", "check", str(SAMPLE / "campaign.toml"),
+                                   "--replicates", "10", "--seed", "1", "-q", "--json"],
+                                  capsys)
+    doc = json.loads(out)
+    assert code == 0, err
+    assert doc["failed"] == 0 and len(doc["checks"]) == 92
+    assert {c["configuration"] for c in doc["checks"]} >= {"UWB (human)", "CV mobile"}
