@@ -9,12 +9,12 @@
    simulated time through the monitor's ``SafetyEngine`` in process: false hazards per
    hour and missed-hazard fraction at the campaign's Table 6 margins, wall time and
    simulated-time / wall-time ratio.
-4. ``broker``: a shorter drill (``--broker-hours``, 6 minutes) in process, and its
+4. ``broker``: a drill (``--broker-hours``, an hour) in process, and its
    messages replayed through a mosquitto broker (``rtls-eval twin publish`` does the same)
    at full speed into a real ``rtls-eval monitor`` process (needs mosquitto): the ratio of
    the monitor's false hazards to the in-process run's, and the message rate.
 
-    .venv/bin/python benchmarks/bench_twin.py [--hours 1.0] [--broker-hours 0.1] [--no-broker]
+    .venv/bin/python benchmarks/bench_twin.py [--hours 1.0] [--broker-hours 1.0] [--no-broker]
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def main() -> None:
     sys.stdout.reconfigure(line_buffering=True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--broker-hours", type=float, default=0.1,
+    ap.add_argument("--broker-hours", type=float, default=1.0,
                     help="simulated time of the run through the broker [h]")
     ap.add_argument("--no-broker", action="store_true")
     a = ap.parse_args()

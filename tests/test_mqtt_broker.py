@@ -397,6 +397,45 @@ def test_replay_publishes_binary_payloads_as_recorded(broker, tmp_path):
     assert got == blobs
 
 
+def test_replay_keeps_a_bounded_backlog_and_loses_nothing(broker, tmp_path, monkeypatch):
+    """At full speed the replay waits whenever more than max_pending messages are
+    unacknowledged (an unbounded burst of several 10^5 once stalled the broker's
+    acknowledgements); every message arrives, in order."""
+    import rtls_eval.live.mqtt as lm
+
+    n = 20_000
+    lines = [capture_line(1_700_000_000.0 + k * 1e-3, "burst", 1, False,
+                          orjson.dumps({"k": k}))[0] for k in range(n)]
+    cap = write_capture(tmp_path / "burst.jsonl", lines)
+    got: list[int] = []
+    c = make_client(BrokerConfig.parse(broker.address))
+    c.on_message = lambda cl, u, msg: got.append(orjson.loads(msg.payload)["k"])
+    c.connect("127.0.0.1", broker.port)
+    c.subscribe("burst", qos=1)
+    c.loop_start()
+    waits: list[int] = []
+    real_wait = lm._wait_acks
+
+    def spy(acked, target, *a):
+        waits.append(target)
+        return real_wait(acked, target, *a)
+
+    monkeypatch.setattr(lm, "_wait_acks", spy)
+    try:
+        time.sleep(0.5)
+        st = replay(cap, BrokerConfig.parse(broker.address), speed=None, max_pending=500)
+        t_end = time.monotonic() + 30
+        while len(got) < n and time.monotonic() < t_end:
+            time.sleep(0.05)
+    finally:
+        c.disconnect()
+        c.loop_stop()
+    assert st.messages == n and got == list(range(n))
+    # it waited along the way (not only at the end), each time for the backlog to halve
+    assert len(waits) > 10 and waits[-1] == n and waits[:-1] == sorted(waits[:-1])
+    assert all(w <= n - 250 for w in waits[:-1])
+
+
 def test_replay_of_a_file_that_is_no_capture_fails(broker, tmp_path):
     from rtls_eval.exceptions import InputError
 

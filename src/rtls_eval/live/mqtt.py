@@ -529,11 +529,31 @@ def parse_speed(text: str) -> float | None:
     return sp
 
 
+#: Most messages a replay leaves unacknowledged before it waits (paho keeps them all in
+#: memory, and an unbounded burst of several 10^5 stalled the broker's acknowledgements).
+MAX_PENDING = 2000
+
+
+def _wait_acks(acked: list[int], target: int, ack_timeout: float, cfg: BrokerConfig,
+               n: int) -> None:
+    """Wait until ``acked[0] >= target``; BrokerError when no acknowledgement arrives for
+    ``ack_timeout`` seconds."""
+    seen, t_seen = acked[0], time.monotonic()
+    while acked[0] < target:
+        time.sleep(0.001)
+        if acked[0] != seen:
+            seen, t_seen = acked[0], time.monotonic()
+        elif time.monotonic() - t_seen > ack_timeout:
+            raise BrokerError(f"{cfg.describe()}: {n - acked[0]} of {n} message(s) not "
+                              f"acknowledged within {ack_timeout:g} s")
+
+
 def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
            topic_prefix: str = "", topic: str | None = None, qos: int | None = None,
            retain: bool = False, client_id: str = "", container: str | None = None,
            on_progress: Callable[[int], None] | None = None,
-           connect_timeout: float = 10.0, ack_timeout: float = 60.0) -> ReplayStats:
+           connect_timeout: float = 10.0, ack_timeout: float = 60.0,
+           max_pending: int = MAX_PENDING) -> ReplayStats:
     """Republish a capture with its original timing.
 
     Parameters
@@ -555,6 +575,8 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
     client_id
         Client id; with one, the session is persistent (unacknowledged messages survive a
         reconnect either way: paho resends them).
+    max_pending
+        Unacknowledged messages (QoS > 0) after which publishing waits for the broker.
 
     Returns
     -------
@@ -621,6 +643,8 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
             client.publish(topic_prefix + tp, m.payload_bytes(), qos=q,
                                        retain=retain and m.retain)
             n += 1
+            if n - acked[0] > max_pending:  # back-pressure: a bounded backlog in paho
+                _wait_acks(acked, n - max_pending // 2, ack_timeout, cfg, n)
             if on_progress is not None and n % 1000 == 0:
                 on_progress(n)
             if n % 1000 == 0 and time.monotonic() - last_log >= LOG_EVERY_S:
@@ -628,14 +652,7 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
                 logger.info("replayed %d messages, %d acknowledged", n, acked[0],
                          extra={"event": "counts", "messages": n, "acknowledged": acked[0]})
         # Wait until every publish is acknowledged (paho resends after reconnects).
-        seen, t_seen = acked[0], time.monotonic()
-        while acked[0] < n:
-            time.sleep(0.01)
-            if acked[0] != seen:
-                seen, t_seen = acked[0], time.monotonic()
-            elif time.monotonic() - t_seen > ack_timeout:
-                raise BrokerError(f"{cfg.describe()}: {n - acked[0]} of {n} message(s) not "
-                                  f"acknowledged within {ack_timeout:g} s")
+        _wait_acks(acked, n, ack_timeout, cfg, n)
     finally:
         client.disconnect()
         client.loop_stop()
