@@ -31,6 +31,7 @@ import pandas as pd
 from rtls_eval.live.monitor import SafetyEngine
 from rtls_eval.safety import MonitorSettings, SafetyMargins
 from rtls_eval.twin.model import TwinModel, TwinSimulation
+from rtls_eval.twin.scene import cv_frames
 
 
 @dataclass(frozen=True)
@@ -281,16 +282,7 @@ def _events(u: pd.DataFrame | None, c: pd.DataFrame) -> list[tuple[int, float, A
     if u is not None:
         ev += [(0, float(t), (str(i), float(x), float(y))) for t, i, x, y in
                zip(u["t_s"], u["id"], u["x_m"], u["y_m"], strict=True)]
-    t = np.round(c["t_s"].to_numpy(dtype="float64"), 6)
-    cams = c["camera"].astype(str).to_numpy()
-    order = np.lexsort((cams, t))
-    t, cams = t[order], cams[order]
-    ids = c["id"].astype(str).to_numpy()[order]
-    xs, ys = c["x_m"].to_numpy()[order], c["y_m"].to_numpy()[order]
-    new = np.flatnonzero(np.r_[True, (t[1:] != t[:-1]) | (cams[1:] != cams[:-1])])
-    for a, b in zip(new, np.r_[new[1:], len(t)], strict=True):  # one event per frame
-        ev.append((1, float(t[a]), (str(cams[a]), [(str(ids[k]), float(xs[k]), float(ys[k]))
-                                                   for k in range(a, b)])))
+    ev += [(1, t, (cam, dets)) for t, cam, dets in cv_frames(c)]
     ev.sort(key=lambda e: (e[1], e[0]))
     return ev
 

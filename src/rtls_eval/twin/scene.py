@@ -249,7 +249,9 @@ def capture_lines(sims: Iterable[TwinSimulation]) -> Iterator[bytes]:
         yield line
 
 
-def _frames(p: pd.DataFrame) -> Iterator[tuple[float, bytes]]:
+def cv_frames(p: pd.DataFrame) -> Iterator[tuple[float, str, list[tuple[str, float, float]]]]:
+    """``(t [s], camera, [(id, x [m], y [m])])`` of each camera frame of CV positions (the
+    rows at one time and camera), in time order."""
     t = np.round(p["t_s"].to_numpy(dtype="float64"), 6)
     cams = p["camera"].astype(str).to_numpy()
     order = np.lexsort((cams, t))
@@ -257,12 +259,15 @@ def _frames(p: pd.DataFrame) -> Iterator[tuple[float, bytes]]:
     ids = p["id"].astype(str).to_numpy()[order]
     xs, ys = p["x_m"].to_numpy()[order], p["y_m"].to_numpy()[order]
     new = np.flatnonzero(np.r_[True, (t[1:] != t[:-1]) | (cams[1:] != cams[:-1])])
-    for a, b in zip(new, np.r_[new[1:], len(t)], strict=True):  # one message per frame
-        frame = cv.encode_frame(float(t[a]), str(cams[a]),
-                                [(ids[k], float(xs[k]), float(ys[k]), _CONFIDENCE)
-                                 for k in range(a, b)])
-        yield float(t[a]), capture_line(float(t[a]), cv.topic_of(str(cams[a])), 1, False,
-                                        orjson.dumps(frame))[0]
+    for a, b in zip(new, np.r_[new[1:], len(t)], strict=True):  # one per frame
+        yield float(t[a]), str(cams[a]), [(str(ids[k]), float(xs[k]), float(ys[k]))
+                                          for k in range(a, b)]
+
+
+def _frames(p: pd.DataFrame) -> Iterator[tuple[float, bytes]]:
+    for t, cam, dets in cv_frames(p):  # one message per frame
+        frame = cv.encode_frame(t, cam, [(i, x, y, _CONFIDENCE) for i, x, y in dets])
+        yield t, capture_line(t, cv.topic_of(cam), 1, False, orjson.dumps(frame))[0]
 
 
 def _pozyx(sim: TwinSimulation) -> Iterator[tuple[float, bytes]]:
