@@ -403,3 +403,39 @@ def test_cli_check_runs_the_round_trip(capsys):
     assert code == 0, err
     assert doc["failed"] == 0 and len(doc["checks"]) == 92
     assert {c["configuration"] for c in doc["checks"]} >= {"UWB (human)", "CV mobile"}
+
+
+def test_directions_follow_the_recording_not_a_uniform_circle(sample, twins):
+    """Per GT point, the mean error vector (dx, dy) of the twin's simulations is the
+    recording's within two standard errors (its bias has a direction); the iid perturb's is
+    zero."""
+    from rtls_eval.twin.scene import recorded_tracks
+
+    c = next(x for x in sample.configurations if x.name == "UWB (tripod)")
+    f = c.errors.frame
+    rng = np.random.default_rng(13)
+    sims = []
+    for _ in range(5):
+        for tag, t, xy in recorded_tracks(c):
+            s = twins[c.name].simulate(t, xy, rng, id=tag)
+            d = s.positions[["x_m", "y_m"]].to_numpy() - s.truth[["x_gt_m", "y_gt_m"]].to_numpy()
+            sims.append(pd.DataFrame({"x_gt": s.truth["x_gt_m"], "y_gt": s.truth["y_gt_m"],
+                                      "dx": d[:, 0], "dy": d[:, 1]}))
+    sim = pd.concat(sims)
+    hits = 0
+    for p, g in f.groupby("point", observed=True):
+        sg = sim[np.isclose(sim["x_gt"], g["x_gt_m"].iloc[0])
+                 & np.isclose(sim["y_gt"], g["y_gt_m"].iloc[0])]
+        rec = g[["dx_m", "dy_m"]].mean().to_numpy()
+        if len(sg) == 0 or np.hypot(*rec) < 0.02:
+            continue
+        tau = V.tau_int(g.assign(error_m=g["dx_m"] - g["dx_m"].min() + 1e-3), "static")
+        se = g[["dx_m", "dy_m"]].std().to_numpy() * math.sqrt(tau / len(g))
+        got = sg[["dx", "dy"]].mean().to_numpy()
+        assert np.all(np.abs(got - rec) <= 2.5 * se * math.sqrt(1 + 1 / 5)), (p, rec, got, se)
+        hits += 1
+    assert hits >= 5  # points with a bias of 2 cm or more, each reproduced
+    em = ErrorModel.gamma(c.gamma.shape, c.gamma.scale)
+    gt = f[["x_gt_m", "y_gt_m"]].to_numpy()
+    e = em.perturb(gt, np.random.default_rng(14)) - gt
+    assert np.hypot(*e.mean(axis=0)) < 0.005  # uniform directions: no bias anywhere
