@@ -41,7 +41,8 @@ twin_app = typer.Typer(no_args_is_help=True,
 app.add_typer(twin_app, name="twin")
 
 TwinFile = Annotated[Path, typer.Argument(help="Twin JSON (rtls-eval twin fit).")]
-Campaign = Annotated[Path, typer.Argument(help="Campaign manifest (campaign.toml).")]
+Campaign = Annotated[Path | None, typer.Argument(
+    help="Campaign manifest (campaign.toml); default: the bundled sample.")]
 TrackOpt = Annotated[Path, typer.Option(
     "--track", help="Ground truth CSV: t_s, x_m, y_m (optional id, tagged).")]
 Seed = Annotated[int, typer.Option(help="Random seed.")]
@@ -51,17 +52,19 @@ MaxGap = Annotated[float, typer.Option(
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 
 
-def _evaluated(campaign: Path, quiet: bool, bootstrap: int) -> CampaignResult:
+def _evaluated(campaign: Path | None, quiet: bool, bootstrap: int) -> CampaignResult:
+    from rtls_eval.data import sample_manifest
     from rtls_eval.engine import evaluate  # the library: when a command runs
 
     with progress(quiet) as say:
         say("evaluating the campaign")
-        return evaluate(campaign, bootstrap=bootstrap, progress=say)
+        return evaluate(campaign if campaign is not None else sample_manifest(),
+                        bootstrap=bootstrap, progress=say)
 
 
 @twin_app.command("fit")
 def fit(
-    campaign: Campaign,
+    campaign: Campaign = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Twin JSON to write.")]
     = Path("twin.json"),
     seed: Seed = 0,
@@ -75,7 +78,7 @@ def fit(
     twins = fit_twins(result, seed=seed)
     if not twins.twins:
         raise InputError("no configuration could be twinned: " + "; ".join(
-            f"{k}: {v}" for k, v in twins.skipped.items()), path=campaign)
+            f"{k}: {v}" for k, v in twins.skipped.items()), path=result.campaign.path)
     twins.save(out)
     if json_out:
         emit_json({"out": str(out), "twins": list(twins.twins), "skipped": dict(twins.skipped)})
@@ -224,7 +227,7 @@ def _parse_speed(v: str) -> float | None:
 
 @twin_app.command("check")
 def check(
-    campaign: Campaign,
+    campaign: Campaign = None,
     replicates: Annotated[int, typer.Option(min=1, help="Simulations per configuration.")]
     = 20,
     fmt: Annotated[str, typer.Option("--format", help="Simulated campaign: mqtt, csv or "
