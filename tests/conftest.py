@@ -8,6 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from broker import Mosquitto
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "src" / "rtls_eval" / "data" / "sample"
 
@@ -150,3 +152,23 @@ def run_cli(args: list[str]) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     return 0
+
+
+# The broker fixtures of the MQTT, monitor and twin tests.
+
+@pytest.fixture()
+def broker(tmp_path):
+    """A real mosquitto broker on a free loopback port (tests/broker.py)."""
+    b = Mosquitto(tmp_path / "broker")
+    b.start()
+    yield b
+    b.stop()
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    """results.json of the fitted sample campaign: the margins the monitor uses."""
+    out = tmp_path_factory.mktemp("fit")
+    assert run_cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out), "--quiet",
+                    "--bootstrap", "0", "--no-compare", "--no-figures"]) == 0
+    return out / "results.json"

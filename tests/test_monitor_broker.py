@@ -14,28 +14,10 @@ import orjson
 import pytest
 
 from broker import Mosquitto
-from conftest import SAMPLE, run_cli
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.live.mqtt import BrokerConfig, make_client, replay
 
 ALERTS = "test/alerts"
-
-
-@pytest.fixture(scope="module")
-def results(tmp_path_factory) -> Path:
-    """results.json of the fitted sample campaign: the margins the monitor uses."""
-    out = tmp_path_factory.mktemp("fit")
-    assert run_cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out), "--quiet",
-                    "--bootstrap", "0", "--no-compare", "--no-figures"]) == 0
-    return out / "results.json"
-
-
-@pytest.fixture()
-def broker(tmp_path):
-    b = Mosquitto(tmp_path / "broker")
-    b.start()
-    yield b
-    b.stop()
 
 
 class Alerts:

@@ -29,14 +29,6 @@ READY = "ready/ping"
 
 
 @pytest.fixture()
-def broker(tmp_path):
-    b = Mosquitto(tmp_path / "broker")
-    b.start()
-    yield b
-    b.stop()
-
-
-@pytest.fixture()
 def durable_broker(tmp_path):
     """A broker that saves every change: what survives its SIGKILL is what was sent."""
     b = Mosquitto(tmp_path / "broker", durable=True)

@@ -12,7 +12,6 @@ import pandas as pd
 import pytest
 
 import rtls_eval
-from broker import Mosquitto
 from conftest import SAMPLE, run_cli
 from rtls_eval.live.drill import DrillSettings, people, run_drill
 from rtls_eval.twin.document import fit_twins
@@ -81,22 +80,6 @@ def test_drill_at_the_campaign_margins(fitted):
     assert 0 <= d.missed <= d.detected <= d.visitors
     doc = d.to_dict()
     assert doc["alerts"] == len(d.alerts) and "settings" in doc
-
-
-@pytest.fixture()
-def broker(tmp_path):
-    b = Mosquitto(tmp_path / "broker")
-    b.start()
-    yield b
-    b.stop()
-
-
-@pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fit")
-    assert run_cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out), "--quiet",
-                    "--bootstrap", "0", "--no-compare", "--no-figures"]) == 0
-    return out / "results.json"
 
 
 def test_publish_drives_the_monitor(broker, results, tmp_path):

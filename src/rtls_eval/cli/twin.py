@@ -26,7 +26,16 @@ from rtls_eval.cli._app import (
     progress,
     setup_logging,
 )
-from rtls_eval.cli.mqtt import Broker, CaFile, CertFile, KeyFile, Password, Username, _cfg
+from rtls_eval.cli.mqtt import (
+    Broker,
+    CaFile,
+    CertFile,
+    KeyFile,
+    Password,
+    Username,
+    _cfg,
+    _speed,
+)
 from rtls_eval.exceptions import InputError
 
 if TYPE_CHECKING:
@@ -184,7 +193,7 @@ def publish(
     configuration: Annotated[list[str], typer.Option(
         "--configuration", help="Twin to publish (repeatable: a UWB and a CV one).")],
     broker: Broker = "127.0.0.1:1883",
-    speed: Annotated[str, typer.Option(callback=checked(lambda v: _parse_speed(v)),
+    speed: Annotated[str, typer.Option(callback=checked(_speed),
         help="Time scale of the track's timing, or 'max'.")] = "1.0",
     topic_prefix: Annotated[str, typer.Option(help="Prefix added to every topic.")] = "",
     seed: Seed = 0,
@@ -195,6 +204,7 @@ def publish(
 ) -> None:
     """Publish Pozyx / CV MQTT messages of a synthetic RTLS, in real time or as fast as
     the broker acknowledges."""
+    from rtls_eval.io.captures import write_capture
     from rtls_eval.io.track import read_track
     from rtls_eval.live import mqtt
     from rtls_eval.twin.document import TwinSet
@@ -210,19 +220,11 @@ def publish(
     print_warnings(notes)
     with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
         cap = Path(tmp) / "twin.jsonl"
-        from rtls_eval.io.captures import write_capture
-
         write_capture(cap, capture_lines(sims))
         st = mqtt.replay(cap, cfg, speed=mqtt.parse_speed(speed), topic_prefix=topic_prefix)
     span = float(tr["t_s"].max() - tr["t_s"].min())
     out_console.print(f"published {st.messages:,} messages ({span:,.1f} s of track) in "
                       f"{st.seconds:,.1f} s to {cfg.describe()}", highlight=False)
-
-
-def _parse_speed(v: str) -> float | None:
-    from rtls_eval.live.mqtt import parse_speed
-
-    return parse_speed(v)
 
 
 @twin_app.command("check")

@@ -75,13 +75,7 @@ class Availability:
 
     def blind(self, xy_m: np.ndarray) -> np.ndarray:
         """(N,) True where no region covers the location (all False without regions)."""
-        xy = np.asarray(xy_m, dtype="float64").reshape(-1, 2)
-        if not self.regions:
-            return np.zeros(len(xy), dtype=bool)
-        seen = np.zeros(len(xy), dtype=bool)
-        for r in self.regions:
-            seen |= r.contains(xy)
-        return ~seen
+        return blind_mask(self.regions, xy_m)
 
     def camera_at(self, xy_m: np.ndarray, default: str) -> np.ndarray:
         """(N,) the first camera whose region covers each location, else ``default``."""
@@ -132,6 +126,15 @@ class Availability:
                    int(d.get("gaps", 0)),
                    tuple(Region.from_table(r, key="blind_regions")
                          for r in d.get("blind_regions", [])))
+
+
+def blind_mask(regions: Sequence[Region], xy_m: np.ndarray) -> np.ndarray:
+    """(N,) True where no region covers the location [m] (all False without regions)."""
+    xy = np.asarray(xy_m, dtype="float64").reshape(-1, 2)
+    seen = np.zeros(len(xy), dtype=bool) if regions else np.ones(len(xy), dtype=bool)
+    for r in regions:
+        seen |= r.contains(xy)
+    return ~seen
 
 
 def gap_lengths(present: np.ndarray, segment_starts: np.ndarray) -> np.ndarray:

@@ -175,10 +175,19 @@ class VarModel:
         p, d = self.order, self.dim
         if p == 0:
             return self.innovation_cov
-        comp = _companion(self.coefficients)
-        q = np.zeros((p * d, p * d))
-        q[:d, :d] = self.innovation_cov
-        return np.asarray(linalg.solve_discrete_lyapunov(comp, q))[:d, :d]
+        return self._state_cov()[:d, :d]
+
+    def _state_cov(self) -> np.ndarray:
+        """(p d, p d) stationary covariance of the companion state ``[z_t, ..., z_{t-p+1}]``
+        (a discrete Lyapunov equation; solved once per model)."""
+        g = self.__dict__.get("_g")
+        if g is None:
+            p, d = self.order, self.dim
+            q = np.zeros((p * d, p * d))
+            q[:d, :d] = self.innovation_cov
+            g = np.asarray(linalg.solve_discrete_lyapunov(_companion(self.coefficients), q))
+            object.__setattr__(self, "_g", g)
+        return np.asarray(g)
 
     def simulate(self, n: int, rng: np.random.Generator, reps: int = 1) -> np.ndarray:
         """(reps, n, d) latent series with unit marginal variances, started in the
@@ -189,11 +198,8 @@ class VarModel:
         if p == 0:
             out = e
         else:
-            comp = _companion(self.coefficients)
-            g = np.asarray(linalg.solve_discrete_lyapunov(
-                comp, linalg.block_diag(self.innovation_cov, np.zeros(((p - 1) * d,) * 2))))
             state = rng.standard_normal((reps, p * d)) @ np.linalg.cholesky(
-                g + 1e-12 * np.eye(p * d)).T  # stationary start: no burn-in
+                self._state_cov() + 1e-12 * np.eye(p * d)).T  # stationary start: no burn-in
             out = self.recursion(e, state)
         sd = np.sqrt(np.diag(self.stationary_cov()))
         return out / sd
@@ -240,8 +246,7 @@ class VarModel:
         if p == 0:
             return np.ones(d)
         comp = _companion(self.coefficients)
-        g = np.asarray(linalg.solve_discrete_lyapunov(
-            comp, linalg.block_diag(self.innovation_cov, np.zeros(((p - 1) * d,) * 2))))
+        g = self._state_cov()
         g0 = np.diag(g[:d, :d])
         total = np.zeros(d)
         m = np.eye(p * d)

@@ -38,7 +38,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +55,7 @@ from rtls_eval.models.bootstrap import integrated_autocorrelation_time, normal_s
 from rtls_eval.models.compare import FITTERS
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.results import CampaignResult, ConfigurationResult
-from rtls_eval.twin.availability import Availability
+from rtls_eval.twin.availability import Availability, blind_mask
 from rtls_eval.twin.dependence import VarModel
 from rtls_eval.twin.field import SpatialField
 
@@ -304,8 +304,7 @@ class TwinModel:
             warn.append(dep.note)
         present = np.zeros(len(grid.t_s), dtype=bool)
         present[slot[own]] = True
-        avail0 = Availability(0.0, 1.0, regions=tuple(regions))
-        blind = avail0.blind(grid.xy_m)
+        blind = blind_mask(regions, grid.xy_m)
         avail = Availability.fit(present[~blind], _starts_after_removal(grid.starts, blind),
                                  regions)
         if blind.any():
@@ -337,13 +336,13 @@ class TwinModel:
         mlev = special.ndtr(mz)
         gen = np.quantile(g, mlev)
         target = np.asarray(marginal.ppf(mlev), dtype="float64")
-        return _replace(draft, magnitude_levels=mlev, magnitude_generated_m=gen,
+        return replace(draft, magnitude_levels=mlev, magnitude_generated_m=gen,
                         magnitude_target_m=target)
 
     def with_marginal(self, marginal: ErrorModel) -> TwinModel:
         """The same twin with another magnitude model (the map's targets recomputed)."""
         target = np.asarray(marginal.ppf(self.magnitude_levels), dtype="float64")
-        return _replace(self, marginal=marginal, magnitude_target_m=target)
+        return replace(self, marginal=marginal, magnitude_target_m=target)
 
     # simulation ------------------------------------------------------------------------
     def raw_errors(self, grid: Grid, rng: np.random.Generator, reps: int = 1) -> np.ndarray:
@@ -448,7 +447,7 @@ class TwinModel:
         for a, b in itertools.pairwise(edges):  # loop over segments
             on[a:b] = self.availability.simulate(int(b - a), rng)
         keep = on & ~blind
-        q = self.bias.at(g.xy_m)
+        q = self.bias.at(g.xy_m[keep])  # the field's uncertainty where reported
         xy = g.xy_m + e
         pos: dict[str, Any] = {
             "t_s": g.t_s[keep], "system": self.system,
@@ -458,10 +457,9 @@ class TwinModel:
         if self.system == "cv":
             pos["camera"] = self.availability.camera_at(g.xy_m[keep], self.camera)
         truth = pd.DataFrame({"x_gt_m": g.xy_m[keep, 0], "y_gt_m": g.xy_m[keep, 1],
-                              "extrapolated": q.extrapolated[keep],
-                              "bias_sd_m": q.sd[keep]})
+                              "extrapolated": q.extrapolated, "bias_sd_m": q.sd})
         counts = {"slots": n, "reported": int(keep.sum()), "dropped": int((~on & ~blind).sum()),
-                  "blind": int(blind.sum()), "extrapolated": int(q.extrapolated[keep].sum())}
+                  "blind": int(blind.sum()), "extrapolated": int(q.extrapolated.sum())}
         return TwinSimulation(pd.DataFrame(pos), truth, counts, g.t_s[~on & ~blind])
 
     # summaries -------------------------------------------------------------------------
@@ -641,12 +639,6 @@ class TwinSet:
 
 
 # helpers --------------------------------------------------------------------------------
-
-def _replace(m: TwinModel, **kw: Any) -> TwinModel:
-    from dataclasses import replace
-
-    return replace(m, **kw)
-
 
 def _configuration(result: CampaignResult, name: str) -> ConfigurationResult:
     for c in result.configurations:

@@ -209,9 +209,8 @@ def simulate_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | 
         if isinstance(safety, Mapping) and all(v in kept for v in safety.values()
                                                if isinstance(v, str)):
             doc["safety"] = dict(safety)
-        for key in ("fit",):
-            if key in raw:
-                doc[key] = raw[key]
+        if "fit" in raw:
+            doc["fit"] = raw["fit"]
         (tmp / "campaign.toml").write_text(
             "# A twin simulation of the ground truth of " + repr(camp.name)
             + " (rtls-eval twin)\n" + tomli_w.dumps(doc))

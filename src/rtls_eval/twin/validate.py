@@ -31,12 +31,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy import stats as sps
+from scipy.spatial import cKDTree
 
 from rtls_eval.models.bootstrap import fit_ar, normal_scores
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.models.gamma import fit_gamma
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.model import SEGMENT_GAP_S, TwinModel
+from rtls_eval.twin.scene import recorded_tracks
 
 #: Table 3 statistics checked.
 TABLE3_STATS: tuple[str, ...] = ("mean", "std", "median", "p90", "p95", "rmse")
@@ -257,8 +259,6 @@ def error_frame(original: ConfigurationResult, twin: TwinModel, rng: np.random.G
                 ) -> pd.DataFrame:
     """``t_s, id, point, error_m`` of one simulation of the twin on the configuration's
     recorded ground truth (points: the recording's GT point of the nearest ground truth)."""
-    from rtls_eval.twin.scene import recorded_tracks
-
     f = original.errors.frame
     assert f is not None
     pts = f["point"].astype(str).to_numpy() if "point" in f else None
@@ -270,8 +270,6 @@ def error_frame(original: ConfigurationResult, twin: TwinModel, rng: np.random.G
         e = np.hypot(*(s.positions[["x_m", "y_m"]].to_numpy() - txy).T)
         d = {"t_s": s.positions["t_s"].to_numpy(), "id": tag, "error_m": e}
         if pts is not None:
-            from scipy.spatial import cKDTree
-
             d["point"] = pts[cKDTree(gxy).query(txy)[1]]
         rows.append(pd.DataFrame(d))
     return pd.concat(rows, ignore_index=True)
