@@ -184,3 +184,25 @@ def test_the_cli_chooses_arrows_allocator_unless_the_user_did():
                          check=True, env={**env, "ARROW_DEFAULT_MEMORY_POOL": "mimalloc"}
                          ).stdout.splitlines()
     assert out[-1] == "mimalloc"
+
+
+def test_the_cli_turns_numpys_hugepage_advice_off_unless_the_user_did():
+    """The CLI's process starts numpy without its transparent-hugepage advice (direct
+    compaction stalls, benchmarks/README.md); a NUMPY_MADVISE_HUGEPAGE of the user's is
+    kept. numpy's setter returns the setting it replaces."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from rtls_eval.cli import main\ntry:\n    main(['schema', 'results'])\n"
+            "except SystemExit:\n    pass\n"
+            "import numpy as np\nprint()\n"
+            "print(np._core.multiarray._set_madvise_hugepage(True))")
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env=env).stdout.splitlines()
+    assert out[-1] == "False"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**env, "NUMPY_MADVISE_HUGEPAGE": "1"}
+                         ).stdout.splitlines()
+    assert out[-1] == "True"

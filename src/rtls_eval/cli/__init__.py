@@ -20,6 +20,14 @@ from rtls_eval._version import __version__
 #: and the peak memory by 0.35 GB (benchmarks/README.md).
 ARROW_POOL = "jemalloc" if sys.platform == "linux" else "system"
 
+#: numpy's transparent-hugepage advice for the CLI's process (and its Dask workers), unless
+#: the user's ``NUMPY_MADVISE_HUGEPAGE`` says otherwise. With the kernel's common
+#: ``defrag = madvise`` setting, each advised allocation may stall in direct memory
+#: compaction: on the 2-core benchmark machine a fresh 0.8 GB array took 3.5-6.8 s with the
+#: advice and 0.27-0.29 s without, and the kernel time of the 10^7-sample ``fit --no-models
+#: --no-figures`` fell from 10.1 to 2.3 s (benchmarks/README.md).
+NUMPY_HUGEPAGE = "0"
+
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs the app, turning rtls_eval errors into exit 1.
@@ -32,9 +40,10 @@ def main(argv: list[str] | None = None) -> None:
     if args == ["--version"]:
         sys.stdout.write(f"rtls-eval {__version__}\n")
         return
-    # set before pyarrow loads (it reads the variable once); the commands import the
+    # set before pyarrow and numpy load (each reads its variable once); the commands import the
     # library (numpy, scipy, pandas, pyarrow) only when one runs
     os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", ARROW_POOL)
+    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", NUMPY_HUGEPAGE)
     from rich.markup import escape
 
     from rtls_eval.cli import (  # noqa: F401
