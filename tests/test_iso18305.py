@@ -183,3 +183,61 @@ windows = "w.csv"
     iso = rtls_eval.evaluate(tmp_path / "c.toml", models=False)["s"].iso18305
     assert iso.floor_level == {"n": 600, "fraction_correct": 570 / 600}
     assert "floor_level" not in iso.missing
+
+
+def _availability_by_groupby(df, rate, static):
+    """The availability block computed independently with pandas' groupby: segments of
+    (id, run of a point), each sorted by time."""
+    d = df.reset_index(drop=True).copy()
+    d["seg_run"] = 0
+    if static and "point" in d.columns:
+        p = d["point"].astype(object)
+        d["seg_run"] = (p != p.shift()).cumsum()
+    d = d[d["id"].notna()]
+    out = {}
+    for name, rows in d.groupby("id", sort=False, observed=True):
+        gaps, spans, counts = [], [], []
+        for _, seg in rows.groupby("seg_run"):
+            ts = np.sort(seg["t_s"].to_numpy())
+            gaps.append(np.diff(ts))
+            spans.append(ts[-1] - ts[0])
+            counts.append(ts.size)
+        g = np.concatenate(gaps)
+        if g.size == 0:
+            continue
+        r = rate or 1.0 / np.median(g)
+        big = np.array(counts) >= 2
+        out[str(name)] = (int(np.array(counts)[big].sum()),
+                          float(np.sum(np.floor(np.array(spans)[big] * r + 1e-9) + 1)), r,
+                          float(g.max()))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_availability_equals_a_groupby_implementation(seed):
+    """Sorted or shuffled times, several ids (one missing), categorical or plain points."""
+    from rtls_eval.metrics import _availability
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 400))
+    t = np.round(np.cumsum(rng.exponential(0.1, n)), int(rng.integers(1, 4)))
+    if seed % 3 == 0:
+        rng.shuffle(t)
+    ids = rng.choice(["a", "b", "c", None][: int(rng.integers(1, 5))], n)
+    pts = np.repeat(rng.choice(["P1", "P2", "P3"], n // 7 + 1), 7)[:n]
+    df = pd.DataFrame({"t_s": t, "id": pd.Categorical(ids) if seed % 2 else ids,
+                       "point": pd.Categorical(pts) if seed % 4 < 2 else pts})
+    static = seed % 5 != 0
+    rate = 10.0 if seed % 7 == 0 else None
+    got = _availability(df, rate, static)
+    want = _availability_by_groupby(df, rate, static)
+    if not want:
+        assert got is None
+        return
+    assert list(got["per_id"]) == sorted(want, key=list(pd.unique(df["id"].dropna())).index)
+    for name, (rx, expected, r, outage) in want.items():
+        block = got["per_id"][name]
+        assert block["received"] == rx
+        assert block["expected"] == expected
+        assert block["rate_hz"] == pytest.approx(r, rel=1e-12)
+        assert block["longest_outage_s"] == pytest.approx(outage, rel=1e-12)

@@ -392,43 +392,66 @@ def iso18305(df: pd.DataFrame, stats: SummaryStats, *, update_rate_hz: float | N
 
 def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
                   ) -> dict[str, Any] | None:
-    """Received / expected updates (see :class:`Iso18305`)."""
+    """Received / expected updates (see :class:`Iso18305`).
+
+    A segment is one id's samples (in a static configuration, one id's samples in one run
+    of a point). The rows are sorted by (id, run, time) only if they are not already: a
+    time-ordered recording of one tag, or of several, needs no lexicographic sort.
+    """
     if df.empty:
         return None
     ids, names = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))
-    seg_key = [ids]
+    key = ids.astype(np.int64, copy=False)
+    n_run = 1
     if static and "point" in df.columns:
-        pt = pd.factorize(df["point"])[0]
+        point = df["point"]
+        pt = (point.cat.codes.to_numpy() if isinstance(point.dtype, pd.CategoricalDtype)
+              else pd.factorize(point)[0])
         # a static configuration's windows: a new segment where the point changes
-        run = np.r_[0, np.cumsum(pt[1:] != pt[:-1])] if len(pt) else pt
-        seg_key.append(run)
+        run = np.zeros(pt.size, dtype=np.int64)
+        np.cumsum(pt[1:] != pt[:-1], out=run[1:])
+        n_run = int(run[-1]) + 1
+        key = key * n_run + run
+        del run, pt
     t = df["t_s"].to_numpy(dtype="float64")
-    order = np.lexsort((t, *seg_key[::-1]))
-    ts = t[order]
-    keys = np.stack([k[order] for k in seg_key], axis=1)
-    new = np.r_[True, (keys[1:] != keys[:-1]).any(axis=1)]
-    seg = np.cumsum(new) - 1
-    dt = np.diff(ts)
-    same = ~new[1:]
-    gaps = dt[same]
+    step = np.diff(key)
+    if bool(np.all((step > 0) | ((step == 0) & (t[1:] >= t[:-1])))):
+        ks, ts = key, t  # already in (id, run, time) order
+    else:
+        t_sorted = bool(np.all(t[1:] >= t[:-1]))
+        order = (np.argsort(key, kind="stable") if t_sorted else np.lexsort((t, key)))
+        ks, ts = key[order], t[order]
+        del order
+    del step
+    n = ks.size
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    ends = np.r_[starts[1:], n]  # one past each segment's last row
+    count = ends - starts
+    span = ts[ends - 1] - ts[starts]
+    # the gaps between consecutive samples of one segment, segment after segment: the
+    # gaps before segment s are starts[s] - s
+    same = np.ones(max(n - 1, 0), dtype=bool)
+    same[starts[1:] - 1] = False
+    gaps = np.diff(ts)[same]
+    del same
     if gaps.size == 0:
         return None
-    id_of_seg = keys[new, 0]
-    n_seg = int(seg[-1]) + 1
-    seg_of_gap = seg[1:][same]
-    span = np.bincount(seg_of_gap, weights=gaps, minlength=n_seg)
-    count = np.bincount(seg, minlength=n_seg)
+    id_of_seg = ks[starts] // n_run  # non-decreasing
+    gap_start = starts - np.arange(starts.size)
+    gap_end = np.r_[gap_start[1:], gaps.size]
     per_id: dict[str, Any] = {}
     tot_rx = tot_exp = 0.0
     for k, name in enumerate(names):
-        segs = np.flatnonzero(id_of_seg == k)
-        g = gaps[np.isin(seg_of_gap, segs)]
+        s0, s1 = np.searchsorted(id_of_seg, [k, k + 1])
+        if s1 <= s0:
+            continue
+        g = gaps[gap_start[s0]:gap_end[s1 - 1]]
         if g.size == 0:
             continue
         rate = float(update_rate_hz) if update_rate_hz else 1.0 / float(np.median(g))
-        sp = span[segs][count[segs] >= ISO_MIN_SAMPLES]
-        rx = int(count[segs][count[segs] >= ISO_MIN_SAMPLES].sum())
-        expected = float(np.sum(np.floor(sp * rate + 1e-9) + 1.0))
+        enough = count[s0:s1] >= ISO_MIN_SAMPLES
+        rx = int(count[s0:s1][enough].sum())
+        expected = float(np.sum(np.floor(span[s0:s1][enough] * rate + 1e-9) + 1.0))
         tot_rx += rx
         tot_exp += expected
         per_id[str(name)] = {"received": rx, "expected": expected,
