@@ -72,8 +72,8 @@ def test_a_failed_write_leaves_the_previous_complete_folder(camp, tmp_path, caps
 
     real = w.write_results
 
-    def failing(result, d):
-        real(result, d)  # everything written, then the disk fills / Ctrl-C
+    def failing(result, d, **kw):
+        real(result, d, **kw)  # everything written, then the disk fills / Ctrl-C
         raise fault
 
     monkeypatch.setattr(w, "write_results", failing)
@@ -269,3 +269,74 @@ def test_an_impossible_position_is_flagged(camp, tmp_path, capsys):
     assert "1 error(s) exceed the site's extent" in err and "UWB mobile" in err
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     assert any("impossible positions" in w for w in doc["warnings"])
+
+
+def test_errors_files_are_written_while_the_evaluation_runs(camp, tmp_path):
+    """The CLI hands each configuration's frame to RunWriter as the engine makes it: the
+    writes start before the evaluation returns, the files equal the result's frames, and
+    the folder holds nothing else of theirs."""
+    import pandas as pd
+
+    import rtls_eval
+    from rtls_eval.output.writers import ERROR_FILE_COLUMNS, RunWriter
+
+    out = tmp_path / "o"
+    handed = {}
+    with RunWriter(out) as run_:
+        def hook(name, frame):
+            handed[name] = frame
+            run_.errors(name, frame)
+
+        result = rtls_eval.evaluate(camp / "campaign.toml", models=False, on_errors=hook)
+        assert handed  # during the evaluation, before finish
+        written = run_.finish(result, figures=False)
+        assert not out.exists()  # swapped in when the block ends
+    names = [c.name for c in result.configurations if c.errors.frame is not None]
+    assert sorted(handed) == sorted(names)
+    for c in result.configurations:
+        if c.errors.frame is None:
+            continue
+        assert handed[c.name] is c.errors.frame
+        got = pd.read_parquet(written[f"errors:{c.name}"])
+        cols = [k for k in ERROR_FILE_COLUMNS if k in c.errors.frame.columns]
+        pd.testing.assert_frame_equal(got, c.errors.frame[cols].reset_index(drop=True),
+                                      check_categorical=False)
+    assert sorted(p.name for p in (out / "errors").iterdir()) == sorted(
+        p.name for k, p in written.items() if k.startswith("errors:"))
+
+
+def test_a_handed_frame_the_result_does_not_hold_is_not_written(camp, tmp_path):
+    import numpy as np
+    import pandas as pd
+
+    import rtls_eval
+    from rtls_eval.output.writers import RunWriter
+
+    result = rtls_eval.evaluate(camp / "campaign.toml", models=False)
+    c = result.configurations[0]
+    stale = c.errors.frame.assign(error_m=-1.0)
+    with RunWriter(tmp_path / "o") as run_:
+        run_.errors(c.name, stale)
+        run_.errors("no such configuration", stale)
+        written = run_.finish(result, figures=False)
+    got = pd.read_parquet(written[f"errors:{c.name}"])
+    assert np.array_equal(got["error_m"].to_numpy(), c.errors.frame["error_m"].to_numpy())
+    assert not [p for p in (tmp_path / "o" / "errors").iterdir() if p.suffix == ".part"]
+
+
+@pytest.mark.parametrize("how", ["fault", "no finish"])
+def test_a_run_that_fails_after_handing_errors_leaves_the_previous_folder(camp, tmp_path,
+                                                                          capsys, how):
+    import rtls_eval
+    from rtls_eval.output.writers import RunWriter
+
+    out = tmp_path / "o"
+    assert _fit(camp, out, capsys)[0] == 0
+    before = _snapshot(out)
+    with pytest.raises(RuntimeError, match="fault" if how == "fault" else "before finish"):
+        with RunWriter(out) as run_:
+            rtls_eval.evaluate(camp / "campaign.toml", models=False, on_errors=run_.errors)
+            if how == "fault":
+                raise RuntimeError("fault after the errors files were handed")
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["camp", "o"]

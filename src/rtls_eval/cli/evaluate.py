@@ -73,17 +73,18 @@ def fit(
 ) -> None:
     """Evaluate a campaign: align, compute errors, fit models, print Tables 3-6, write DIR/."""
     from rtls_eval.engine import evaluate
-    from rtls_eval.output.writers import dumps, results_document, write_run
+    from rtls_eval.output.writers import RunWriter, dumps, results_document
 
     manifest = campaign if campaign is not None else sample_manifest()
-    with progress(quiet or json_out) as say, warnings.catch_warnings(record=True) as caught:
+    with progress(quiet or json_out) as say, warnings.catch_warnings(record=True) as caught, \
+            RunWriter(out) as run:  # the errors files are written while the rest runs
         warnings.simplefilter("always")
         result = evaluate(manifest, engine=engine, models=models, levels=tuple(levels or ()),
                           bootstrap=bootstrap, bootstrap_method=bootstrap_method,
                           compare=compare, seed=seed, progress=say, scheduler=scheduler,
-                          workers=workers)
+                          workers=workers, on_errors=run.errors)
         say("writing results" + (" and drawing figures" if figures else ""))
-        written = write_run(result, out, figures=figures, svg=svg)
+        written = run.finish(result, figures=figures, svg=svg)
     if json_out:
         sys.stdout.buffer.write(dumps(results_document(result)))
         if any(c.fit_error is not None for c in result.configurations):

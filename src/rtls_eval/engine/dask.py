@@ -59,7 +59,7 @@ from rtls_eval.exceptions import InputError, RtlsEvalError, quote
 from rtls_eval.io.store import source_parts, store_meta
 from rtls_eval.metrics import merge_position_sums, point_position_sums, static_delta_from_sums
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, ErrorSummary, summarize
-from rtls_eval.schema import Progress, no_progress
+from rtls_eval.schema import ErrorsHook, Progress, no_progress
 
 #: Positions kept per partition for the scatter figures (every sample is in the statistics).
 SAMPLE_PER_PART = 2000
@@ -324,8 +324,12 @@ class DaskEngine:
         return Client(cluster), cluster
 
     def reduce(self, plan: Plan, *, keep_series: bool = True,
-               progress: Progress = no_progress) -> Reduction:
+               progress: Progress = no_progress, on_errors: ErrorsHook | None = None
+               ) -> Reduction:
         """Align and summarise every configuration and delta of a store campaign.
+
+        ``on_errors`` is accepted for the engine interface and never called: this engine
+        keeps no per-sample rows.
 
         Raises
         ------

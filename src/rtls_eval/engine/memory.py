@@ -41,7 +41,7 @@ from rtls_eval.models.gamma import (
     gof_statistics,
     sample_skewness,
 )
-from rtls_eval.schema import Progress, no_progress
+from rtls_eval.schema import ErrorsHook, Progress, no_progress
 
 _POSITION_COLUMNS = ["t_s", "x_m", "y_m"]
 
@@ -256,11 +256,14 @@ class MemoryEngine:
     name = "memory"
 
     def reduce(self, plan: Plan, *, keep_series: bool = True,
-               progress: Progress = no_progress) -> Reduction:
+               progress: Progress = no_progress, on_errors: ErrorsHook | None = None
+               ) -> Reduction:
         """Read, align and keep the errors of every configuration and delta.
 
         ``keep_series`` is accepted for the engine interface; this engine always keeps
-        the samples.
+        the samples. ``on_errors`` is called with each configuration's and delta's name and
+        per-sample frame as soon as it exists (the frame its result holds), so that its
+        errors file can be written while the rest is evaluated.
         """
 
         camp = plan.campaign
@@ -297,12 +300,16 @@ class MemoryEngine:
             errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
                                             name=f"errors of {cfg.name!r}")
             excluded[cfg.name] = add_counts(meta.skipped, excl)
+            if on_errors is not None:
+                on_errors(cfg.name, aligned)
         for de in plan.deltas:
             progress(f"computing delta {de.name}")
             df, excl = self._delta(de, errors)
             errors[de.name] = SampleErrors(df, "delta_m", de.min_error_m,
                                            name=f"errors of {de.name!r}")
             excluded[de.name] = excl
+            if on_errors is not None:
+                on_errors(de.name, df)
         return Reduction(errors, excluded, metas, ids_seen=seen, detection=detection)
 
     @staticmethod

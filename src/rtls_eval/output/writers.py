@@ -14,10 +14,13 @@ Layout of an output folder (``rtls-eval fit CAMPAIGN --out DIR``)::
 
 from __future__ import annotations
 
+import os
 import re
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import ExitStack
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -116,28 +119,119 @@ def write_run(result: CampaignResult, out_dir: str | Path, *, figures: bool = Tr
     OutputError
         ``out_dir`` is a file, holds files rtls-eval did not write, or cannot be written.
     """
-    out = Path(out_dir)
-    with staged_folder(out, owned=OUTPUT_ENTRIES) as tmp:
-        if not figures:
-            written = write_results(result, tmp)
-        else:
+    with RunWriter(out_dir) as run:
+        return run.finish(result, figures=figures, svg=svg)
+
+
+class RunWriter:
+    """A run's output folder, written as one unit, that takes the per-sample errors files
+    while the evaluation still runs.
+
+    ::
+
+        with RunWriter(out) as run:
+            result = evaluate(manifest, on_errors=run.errors)
+            written = run.finish(result)
+
+    The folder is staged beside ``out`` (checked when the block is entered, before any
+    work) and swapped in when the block ends after :meth:`finish`; an exception in the
+    block, a failed write, or a block left without :meth:`finish` leaves the previous
+    folder as it was. The errors files handed to :meth:`errors` are written by one thread
+    (Arrow encodes and compresses without the GIL) while the evaluation goes on, in the
+    order they were handed over; the figures are drawn while the rest are written.
+
+    Parameters
+    ----------
+    out_dir
+        The output folder.
+
+    Raises
+    ------
+    OutputError
+        On entering: ``out_dir`` is a file, holds files rtls-eval did not write, or cannot
+        be written.
+    """
+
+    def __init__(self, out_dir: str | Path) -> None:
+        self.out = Path(out_dir)
+        self._stack = ExitStack()
+        self._handed: dict[str, tuple[pd.DataFrame, Path, Future[None]]] = {}
+        self._stale: list[tuple[Path, Future[None]]] = []
+        self._count = 0
+        self._finished = False
+
+    def __enter__(self) -> RunWriter:
+        with ExitStack() as stack:
+            self._tmp = stack.enter_context(staged_folder(self.out, owned=OUTPUT_ENTRIES))
+            self._pool = stack.enter_context(ThreadPoolExecutor(max_workers=1))
+            self._stack = stack.pop_all()
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool | None:
+        if exc_type is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            return self._stack.__exit__(exc_type, exc, tb)
+        if not self._finished:
+            err = RuntimeError(f"{self.out}: the run's folder was closed before finish(); "
+                               "nothing was replaced")
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._stack.__exit__(RuntimeError, err, None)
+            raise err
+        return self._stack.__exit__(None, None, None)
+
+    def errors(self, name: str, frame: pd.DataFrame) -> None:
+        """Start writing configuration ``name``'s per-sample errors ``frame`` (the frame
+        its result will hold; it must not change afterwards)."""
+        if self._finished:
+            raise RuntimeError("errors() after finish()")
+        (self._tmp / "errors").mkdir(exist_ok=True)
+        part = self._tmp / "errors" / f".{self._count}.parquet.part"
+        self._count += 1
+        if name in self._handed:  # handed again: the later frame is the one
+            self._stale.append(self._handed[name][1:])
+        self._handed[name] = (frame, part,
+                              self._pool.submit(write_errors_file, frame, part))
+
+    def finish(self, result: CampaignResult, *, figures: bool = True, svg: bool = False
+               ) -> dict[str, Path]:
+        """Write everything else of ``result`` (and draw its figures), wait for the errors
+        files, and return what was written, by role, at its final path (valid once the
+        block ends).
+
+        A frame handed to :meth:`errors` that is not the one ``result`` holds (or whose
+        configuration ``result`` lacks) is not used: the result's own frame is written.
+        """
+        tmp = self._tmp
+        pending: list[Future[None]] = []
+        handed = {n: (f, p) for n, (f, p, _) in self._handed.items()}
+        written = write_results(result, tmp, defer=lambda job: pending.append(
+            self._pool.submit(job)), handed=handed)
+        if figures:
             from rtls_eval.output.plotting import save_figures  # matplotlib: only when drawn
 
-            # the errors files (Arrow encodes and compresses without the GIL) are written
-            # by a thread while the figures are drawn; both finish before the swap
-            with ThreadPoolExecutor(max_workers=1) as pool:
-                pending: list[Future[None]] = []
-                written = write_results(result, tmp, defer=lambda job: pending.append(
-                    pool.submit(job)))
-                for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg)):
-                    written[f"figure:{i}"] = p
-                for f in pending:
-                    f.result()  # a failed write fails the run (the folder is not swapped)
-    return {k: out / p.relative_to(tmp) for k, p in written.items()}
+            for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg)):
+                written[f"figure:{i}"] = p
+        early = [(p, f) for _, p, f in self._handed.values()] + self._stale
+        for _, fut in early:
+            fut.result()  # a failed write fails the run (the folder is not swapped)
+        for fut in pending:
+            fut.result()
+        for part, _ in early:
+            part.unlink(missing_ok=True)  # handed frames the result did not use
+        self._finished = True
+        return {k: self.out / p.relative_to(tmp) for k, p in written.items()}
+
+
+def write_errors_file(frame: pd.DataFrame, path: Path) -> None:
+    """A configuration's per-sample errors file: the :data:`ERROR_FILE_COLUMNS` it has,
+    Parquet with lz4."""
+    cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
+    frame[cols].to_parquet(path, index=False, compression="lz4")
 
 
 def write_results(result: CampaignResult, out_dir: str | Path, *,
-                  defer: Callable[[Callable[[], None]], None] | None = None
+                  defer: Callable[[Callable[[], None]], None] | None = None,
+                  handed: Mapping[str, tuple[pd.DataFrame, Path]] | None = None
                   ) -> dict[str, Path]:
     """Write results.json, the tables, models.json and per-sample errors into ``out_dir``
     (as they are: :func:`write_run` makes the folder atomic).
@@ -145,14 +239,20 @@ def write_results(result: CampaignResult, out_dir: str | Path, *,
     Parameters
     ----------
     defer
-        Runs each per-sample errors file's write (default: at once); :func:`write_run`
+        Runs each per-sample errors file's write (default: at once); :class:`RunWriter`
         passes a thread pool's submit, and waits for them.
+    handed
+        Per configuration, a frame whose errors file ``defer``'s executor is already
+        writing, first in first out, and that file: when the result holds that very frame,
+        the file is moved into place instead of written again (:class:`RunWriter`).
 
     Returns
     -------
     dict
         What was written, by role.
     """
+    if handed and defer is None:
+        raise ValueError("handed errors files need the executor that writes them (defer)")
     out = Path(out_dir)
     names = file_names([c.name for c in result.configurations])
     (out / "tables").mkdir(parents=True, exist_ok=True)
@@ -195,11 +295,10 @@ def write_results(result: CampaignResult, out_dir: str | Path, *,
         p = out / "errors" / f"{names[cfg.name]}.parquet"
         frame = cfg.errors.frame
         assert frame is not None
-        cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
-
-        def job(frame: pd.DataFrame = frame, cols: list[str] = cols, p: Path = p) -> None:
-            frame[cols].to_parquet(p, index=False, compression="lz4")
-
+        early = (handed or {}).get(cfg.name)
+        job: Callable[[], None] = (
+            partial(os.replace, early[1], p) if early is not None and early[0] is frame
+            else partial(write_errors_file, frame, p))
         if defer is None:
             job()
         else:
