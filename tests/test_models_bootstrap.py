@@ -196,3 +196,11 @@ def test_average_ranks_equal_scipy_rankdata(seed):
               rng.integers(0, 4, 777).astype(float), np.array([0.3]), np.full(9, 2.0),
               np.empty(0)):
         assert np.array_equal(bs.average_ranks(x), stats.rankdata(x))
+        # with a caller's order (the engine's argsort, any order within ties), and of a
+        # floored copy sorted by the raw values' order (the floor keeps the order)
+        order = np.argsort(x, kind="stable")[::-1][np.argsort(np.sort(x)[::-1],
+                                                               kind="stable")]
+        assert np.array_equal(np.sort(x), x[order])
+        assert np.array_equal(bs.average_ranks(x, order), stats.rankdata(x))
+        floored = np.maximum(x, np.median(x)) if x.size else x
+        assert np.array_equal(bs.average_ranks(floored, order), stats.rankdata(floored))

@@ -136,6 +136,11 @@ class ErrorData(Protocol):
         """The floored values in time order, or None when not kept (see :attr:`note`)."""
         ...
 
+    def series_order(self) -> np.ndarray | None:
+        """Indices that sort :meth:`series` ascending, when the engine has them at no cost
+        (the ranks of the integrated autocorrelation time then need no sort), else None."""
+        ...
+
     def compare_sample(self, max_n: int) -> np.ndarray:
         """At most ``max_n`` evenly spaced floored values for the model comparison."""
         ...

@@ -42,7 +42,7 @@ from rtls_eval.engine.registration import FrameTransform, estimate_frame, estima
 from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
 from rtls_eval.metrics import point_position_sums
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
-from rtls_eval.schema import Progress, no_progress
+from rtls_eval.schema import ErrorsHook, Progress, no_progress
 
 
 class Engine(Protocol):
@@ -53,7 +53,12 @@ class Engine(Protocol):
 
     def reduce(self, plan: Plan, *, keep_series: bool = True,
                progress: Progress = no_progress) -> Reduction:
-        """Align every configuration and delta of ``plan`` and reduce their magnitudes."""
+        """Align every configuration and delta of ``plan`` and reduce their magnitudes.
+
+        An engine that keeps per-sample rows may also take ``on_errors`` (an
+        :data:`~rtls_eval.schema.ErrorsHook`) and call it with each configuration's frame
+        as soon as it exists; :func:`evaluate` passes it only when it is given one.
+        """
         ...
 
 
@@ -107,6 +112,7 @@ def evaluate(
     compare: bool = True,
     seed: int = 0,
     progress: Progress | None = None,
+    on_errors: ErrorsHook | None = None,
     **engine_options: Any,
 ) -> CampaignResult:
     """Evaluate every configuration of a campaign.
@@ -134,6 +140,11 @@ def evaluate(
         Seed of the intervals' random draws.
     progress
         Called with a short message before each step (for progress displays).
+    on_errors
+        Called with each configuration's (and delta's) name and per-sample errors frame as
+        soon as the engine has it (engines that keep per-sample rows); the frame is the one
+        the result holds. :class:`rtls_eval.output.writers.RunWriter` writes the errors
+        files this way while the rest is evaluated.
     **engine_options
         Passed to the engine (:func:`get_engine`).
 
@@ -163,7 +174,8 @@ def evaluate(
         say("reading ground truth")
         plan = make_plan(camp)
         plan, registration = register(plan, progress=say)
-        red = eng.reduce(plan, keep_series=models and bootstrap > 0, progress=say)
+        hook = {} if on_errors is None else {"on_errors": on_errors}
+        red = eng.reduce(plan, keep_series=models and bootstrap > 0, progress=say, **hook)
         configs = _finish_all(plan, red)
     collected = [str(w.message) for w in caught]
     for w in caught:

@@ -255,8 +255,11 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
             v = v[v > 0]
             tm = fit_tail_model(v)
             beyond = int(np.count_nonzero(v > float(g.ppf(1.0 - 0.01 / v.size))))
-            lr = 2.0 * (tm.loglik - float(np.sum(stats.gamma.logpdf(v, g.shape,
-                                                                     scale=g.scale))))
+            # the Gamma's log-likelihood of the same values: its own (from the sufficient
+            # statistics of the floored values) unless it was fitted otherwise
+            ll_gamma = (g.loglik if g.censored_below is None and v.size == g.n
+                        else float(np.sum(stats.gamma.logpdf(v, g.shape, scale=g.scale))))
+            lr = 2.0 * (tm.loglik - ll_gamma)
             # the mixture nests the Gamma (w -> 0), so its maximum is at least the Gamma's:
             # a fit on a sample (n_fitted < n) or stopped at the cap is a lower bound
             lr = max(lr, 0.0)
@@ -321,7 +324,7 @@ def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,
     progress(msg, 0, n)
     try:
         if method is BootstrapMethod.block and cfg.scenario == "static":
-            tau = (integrated_autocorrelation_time(series)
+            tau = (integrated_autocorrelation_time(series, order=e.series_order())
                    if series is not None and series.size > 1 else math.nan)
             return jackknife_blocks(e.point_sums(), e.n, e.variance, kind="point",
                                     tau=tau), ""

@@ -84,8 +84,12 @@ class SampleErrors:
         return f[_POSITION_COLUMNS]
 
     @functools.cached_property
+    def _order(self) -> np.ndarray:  # sorts the values (and the floored values) ascending
+        return np.argsort(self._v)
+
+    @functools.cached_property
     def _sorted(self) -> np.ndarray:
-        return np.sort(self._v)
+        return self._v[self._order]
 
     @functools.cached_property
     def _floored(self) -> np.ndarray:  # sample (time) order
@@ -172,6 +176,10 @@ class SampleErrors:
     def series(self) -> np.ndarray:
         """The floored values in sample (time) order."""
         return self._floored
+
+    def series_order(self) -> np.ndarray:
+        """Indices that sort :meth:`series` ascending (the floor keeps the order)."""
+        return self._order
 
     def compare_sample(self, max_n: int) -> np.ndarray:
         """Every ``ceil(n / max_n)``-th floored value in sample order."""

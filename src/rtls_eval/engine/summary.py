@@ -152,6 +152,10 @@ class SummaryErrors:
         v = e[np.argsort(t, kind="stable")]
         return np.maximum(v, self.min_error_m) if self.min_error_m else v
 
+    def series_order(self) -> np.ndarray | None:
+        """None: the series is sorted only where it is needed."""
+        return None
+
     def compare_sample(self, max_n: int) -> np.ndarray:
         """Evenly spaced order statistics of the floored histogram."""
         step = max(1, math.ceil(self.n / max_n))

@@ -126,14 +126,19 @@ def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
     return sp_fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
 
 
-def average_ranks(x: np.ndarray) -> np.ndarray:
+def average_ranks(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """1-based ranks of ``x``, tied values sharing their mean rank: exactly
     ``scipy.stats.rankdata(x)`` (method "average"), from one unstable argsort (ties make
     the order within them irrelevant) instead of a stable one, about twice as fast on the
-    millions of ties of a millimetre-quantised UWB series."""
+    millions of ties of a millimetre-quantised UWB series.
+
+    ``order``: indices that sort ``x`` ascending, when the caller has them (any order
+    within ties); they are not checked.
+    """
     a = np.asarray(x, dtype="float64").ravel()
     n = a.size
-    order = np.argsort(a)
+    if order is None:
+        order = np.argsort(a)
     s = a[order]
     r = np.empty(n)
     new = np.empty(n, dtype=bool)
@@ -149,16 +154,17 @@ def average_ranks(x: np.ndarray) -> np.ndarray:
     return r
 
 
-def normal_scores(x: np.ndarray) -> np.ndarray:
+def normal_scores(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """``Phi^-1(rank / (n + 1))`` of each value (ties: their mean rank): the series' Gaussian
-    copula scores, bounded whatever the outliers."""
-    r = average_ranks(x)
+    copula scores, bounded whatever the outliers. ``order``: as in :func:`average_ranks`."""
+    r = average_ranks(x, order)
     return np.asarray(special.ndtri(r / (x.size + 1.0)))
 
 
 def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
                                     max_segment: int = 2**18, *,
-                                    scores: bool = True) -> float:
+                                    scores: bool = True,
+                                    order: np.ndarray | None = None) -> float:
     """Integrated autocorrelation time with Sokal's automatic window [samples].
 
     ``tau = 1 + 2 sum_{k=1}^{M} rho_k`` with the smallest window ``M >= c tau(M)``;
