@@ -174,13 +174,14 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     With ``scores`` (the default) the autocorrelation is that of the values' normal scores
     (:func:`normal_scores`, a rank transform): a handful of gross errors, whose squares
     dominate the raw autocovariance, cannot collapse tau (and with it n_eff and the
-    interval method); for a Gaussian copula series it is the latent's tau.
+    interval method); for a Gaussian copula series it is the latent's tau. ``order``:
+    indices that sort ``x`` ascending, when the caller has them (spares the ranks' sort).
     """
     n = x.size
     if n < 4:
         return 1.0
     if scores:
-        x = normal_scores(x)
+        x = normal_scores(x, order)
     d = x - x.mean()
     # Long series: average the autocovariance of consecutive segments (lags < segment).
     seg = n if n <= 2 * max_segment else max_segment
