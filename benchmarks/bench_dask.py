@@ -13,6 +13,13 @@ summary. For the ratio, the first 10^7 samples are fitted by both engines.
 
 from __future__ import annotations
 
+import os
+
+# as the CLI starts its process and the workers it spawns (rtls_eval.cli): before numpy
+# and pyarrow load here and in the LocalCluster's worker processes
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
+
 import argparse
 import tempfile
 import time

@@ -216,3 +216,34 @@ def test_cli_cameras(tmp_path, capsys):
                 str(tmp_path / "cal.json")]) == 0
     assert (tmp_path / "cal.json").read_bytes() == (SAMPLE / "cameras.json").read_bytes()
     assert run(["cameras"]) == 2
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_points_in_polygon_matches_matplotlib_and_counts_edges_inside(seed):
+    """Away from the edges the even-odd answer is matplotlib's Path.contains_points (the
+    reference implementation); points on an edge or a vertex (within eps) are inside."""
+    from matplotlib.path import Path as MplPath
+
+    from rtls_eval.camera import points_in_polygon
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(3, 9))
+    centre = rng.uniform(3, 7, 2)
+    ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+    poly = centre + rng.uniform(1, 3, (k, 1)) * np.column_stack([np.cos(ang), np.sin(ang)])
+    pts = rng.uniform(-1, 11, (5000, 2))
+    got = points_in_polygon(pts, poly)
+    want = MplPath(poly).contains_points(pts)
+    # matplotlib's boundary convention differs; compare where no edge is within 1 um
+    a, b = poly, np.roll(poly, -1, axis=0)
+    d = b - a
+    tpar = np.clip(np.einsum("nkj,kj->nk", pts[:, None, :] - a, d) / (d * d).sum(1), 0, 1)
+    dist = np.hypot(*(pts[:, None, :] - (a + tpar[..., None] * d)).transpose(2, 0, 1)).min(1)
+    far = dist > 1e-6
+    assert far.sum() > 4900 and np.array_equal(got[far], want[far])
+    assert got.sum() > 20  # the test sees inside points
+    t = rng.uniform(0, 1, (200, 1))
+    i = rng.integers(0, k, 200)
+    on = a[i] + t * d[i]
+    assert points_in_polygon(np.vstack([on, poly]), poly).all()
+    assert not points_in_polygon(np.array([[np.nan, 5.0], [-50.0, -50.0]]), poly).any()

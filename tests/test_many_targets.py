@@ -215,3 +215,27 @@ def test_per_id_static_windows_match_and_refusals(tmp_path):
     m.write_text(STATIC + 'match = { tag0 = "x" }\n')
     with pytest.raises(InputError, match="match needs a windows file with an id column"):
         rtls_eval.evaluate(m, models=False)
+
+
+@pytest.mark.parametrize("ids", [["t1"], ["t1", "t2"], ["t1", None]])
+@pytest.mark.parametrize("categorical", [False, True])
+def test_id_summaries_equal_the_grouped_statistics(ids, categorical):
+    """One tag's statistics are the pooled ones (not recomputed); several tags, or a
+    missing id, are grouped: both equal summarize_by_point by id, field for field."""
+    import numpy as np
+    import pandas as pd
+
+    from rtls_eval.engine.memory import SampleErrors
+    from rtls_eval.metrics import summarize_by_point
+
+    rng = np.random.default_rng(len(ids))
+    n = 3000
+    col = np.array(ids, dtype=object)[rng.integers(0, len(ids), n)]
+    dx, dy = rng.normal(0, 0.1, n), rng.normal(0.02, 0.1, n)
+    frame = pd.DataFrame({"t_s": np.arange(n) / 10.0,
+                          "id": pd.Categorical(col) if categorical else col,
+                          "dx_m": dx, "dy_m": dy, "error_m": np.hypot(dx, dy)})
+    got = SampleErrors(frame).id_summaries()
+    want = summarize_by_point(frame, "error_m", by="id")
+    assert got == want
+    assert len(got) == len([i for i in ids if i is not None])

@@ -125,24 +125,35 @@ class Region:
 
 def points_in_polygon(xy: np.ndarray, poly: np.ndarray, eps: float = 1e-9) -> np.ndarray:
     """(N,) mask of points inside a polygon (even-odd rule; points within ``eps`` [m] of an
-    edge count as inside), vectorised over points, looping over the few edges."""
+    edge count as inside), vectorised over points, looping over the few edges.
+
+    Each edge computes its crossing only for the points in its band of y, and its distance
+    only for the points in its bounding box widened by ``2 eps`` (the only ones that can be
+    within ``eps``): the same answer as testing every point, at a fraction of the cost.
+    """
     x, y = xy[:, 0], xy[:, 1]
     inside = np.zeros(len(xy), dtype=bool)
     on_edge = np.zeros(len(xy), dtype=bool)
     k = len(poly)
+    pad = 2.0 * eps
     for i in range(k):
         x1, y1 = poly[i]
         x2, y2 = poly[(i + 1) % k]
-        crosses = (y1 > y) != (y2 > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xint = (x2 - x1) * (y - y1) / (y2 - y1) + x1
-        inside ^= crosses & (x < xint)
-        dx, dy = x2 - x1, y2 - y1
-        seg2 = dx * dx + dy * dy
-        tpar = np.clip(((x - x1) * dx + (y - y1) * dy) / seg2, 0.0, 1.0) if seg2 > 0 else 0.0
-        ex = x - (x1 + tpar * dx)
-        ey = y - (y1 + tpar * dy)
-        on_edge |= ex * ex + ey * ey <= eps * eps
+        band = np.flatnonzero((y1 > y) != (y2 > y))  # the edge crosses these points' row
+        if band.size:
+            xint = (x2 - x1) * (y[band] - y1) / (y2 - y1) + x1  # y2 != y1 in the band
+            inside[band] ^= x[band] < xint
+        near = np.flatnonzero((x >= min(x1, x2) - pad) & (x <= max(x1, x2) + pad)
+                              & (y >= min(y1, y2) - pad) & (y <= max(y1, y2) + pad))
+        if near.size:
+            xn, yn = x[near], y[near]
+            dx, dy = x2 - x1, y2 - y1
+            seg2 = dx * dx + dy * dy
+            tpar = (np.clip(((xn - x1) * dx + (yn - y1) * dy) / seg2, 0.0, 1.0) if seg2 > 0
+                    else 0.0)
+            ex = xn - (x1 + tpar * dx)
+            ey = yn - (y1 + tpar * dy)
+            on_edge[near] |= ex * ex + ey * ey <= eps * eps
     return inside | on_edge
 
 

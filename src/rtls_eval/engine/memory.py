@@ -102,6 +102,10 @@ class SampleErrors:
 
     def summary(self) -> SummaryStats:
         """Statistics of the magnitudes [m] (error vectors too, when the frame has them)."""
+        return self._summary
+
+    @functools.cached_property
+    def _summary(self) -> SummaryStats:
         f = self.frame
         assert f is not None
         if "dx_m" in f.columns:
@@ -115,8 +119,16 @@ class SampleErrors:
 
     def id_summaries(self) -> dict[str, SummaryStats]:
         """Per tag / track id statistics [m] (ids in order of first sight)."""
-        assert self.frame is not None
-        return summarize_by_point(self.frame, self.value, by="id")
+        f = self.frame
+        assert f is not None
+        if "id" in f.columns and len(f):
+            ids = f["id"]
+            first = ids.iloc[0]
+            one = (len(ids.cat.categories) == 1 and not ids.isna().any()
+                   if isinstance(ids.dtype, pd.CategoricalDtype) else bool((ids == first).all()))
+            if one and pd.notna(first):  # one tag: its statistics are the pooled ones
+                return {str(first): self.summary()}
+        return summarize_by_point(f, self.value, by="id")
 
     def point_means(self) -> dict[str, tuple[int, float, float, float]]:
         """Per point (count, mean t [s], mean x [m], mean y [m])."""
