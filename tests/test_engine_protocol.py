@@ -39,11 +39,12 @@ class SummariesOnly:
         order = [str(p) for p in plan.points["point"]]
         for name, e in red.errors.items():
             f = e.frame
-            if "dx_m" not in f.columns:  # a delta: keep it as samples (as Dask's static delta)
-                errors[name] = e
+            if "x_gt_m" not in f.columns:  # a delta: keep it as samples (as Dask's static
+                errors[name] = e                # delta)
                 continue
-            s = summarize(f["error_m"].to_numpy(), f["point"].array, dx=f["dx_m"].to_numpy(),
-                          dy=f["dy_m"].to_numpy(), px=f["x_m"].to_numpy(),
+            s = summarize(f["error_m"].to_numpy(), f["point"].array,
+                          dx=f["x_m"].to_numpy() - f["x_gt_m"].to_numpy(),
+                          dy=f["y_m"].to_numpy() - f["y_gt_m"].to_numpy(), px=f["x_m"].to_numpy(),
                           py=f["y_m"].to_numpy(), t=f["t_s"].to_numpy(), width=WIDTH,
                           floor=e.min_error_m)
             errors[name] = SummaryErrors(s, e.min_error_m, order, note="summaries only",

@@ -239,3 +239,22 @@ def test_id_summaries_equal_the_grouped_statistics(ids, categorical):
     want = summarize_by_point(frame, "error_m", by="id")
     assert got == want
     assert len(got) == len([i for i in ids if i is not None])
+
+
+def test_errors_frames_keep_the_magnitude_and_derive_the_vector(tmp_path):
+    """An errors frame holds error_m, not the vector columns; error_vectors gives
+    x - x_gt, y - y_gt, whose hypot is error_m and whose mean is the reported bias."""
+    from conftest import SAMPLE
+    from rtls_eval.metrics import error_vectors
+
+    res = rtls_eval.evaluate(SAMPLE / "campaign.toml", models=False)
+    c = next(x for x in res.configurations if x.name == "UWB (tripod)")
+    f = c.errors.frame
+    assert "dx_m" not in f.columns and "dy_m" not in f.columns
+    dx, dy = error_vectors(f)
+    assert np.array_equal(dx, f["x_m"].to_numpy() - f["x_gt_m"].to_numpy())
+    assert np.array_equal(np.hypot(dx, dy), f["error_m"].to_numpy())
+    assert c.stats.bias_x == float(np.mean(dx)) and c.stats.bias_y == float(np.mean(dy))
+    assert error_vectors(f.assign(dx_m=1.0, dy_m=2.0))[0][0] == 1.0  # an export's columns
+    delta = next(x for x in res.configurations if x.kind == "delta")
+    assert error_vectors(delta.errors.frame) is None

@@ -423,6 +423,7 @@ def test_directions_follow_the_recording_not_a_uniform_circle(sample, twins):
                                       "dx": d[:, 0], "dy": d[:, 1]}))
     sim = pd.concat(sims)
     hits = 0
+    f = f.assign(dx_m=f["x_m"] - f["x_gt_m"], dy_m=f["y_m"] - f["y_gt_m"])
     for p, g in f.groupby("point", observed=True):
         sg = sim[np.isclose(sim["x_gt"], g["x_gt_m"].iloc[0])
                  & np.isclose(sim["y_gt"], g["y_gt_m"].iloc[0])]

@@ -25,10 +25,31 @@ PERCENTILES: Mapping[str, float] = {
 
 
 def add_errors(df: pd.DataFrame) -> pd.DataFrame:
-    """Add ``dx_m``, ``dy_m`` and the 2D Euclidean error ``error_m`` [m] (Eq. 1-2)."""
-    dx = df["x_m"].to_numpy() - df["x_gt_m"].to_numpy()
-    dy = df["y_m"].to_numpy() - df["y_gt_m"].to_numpy()
-    return with_columns(df, dx_m=dx, dy_m=dy, error_m=np.hypot(dx, dy))
+    """Add the 2D Euclidean error ``error_m`` [m] (Eq. 1-2).
+
+    The error vector is not kept: it is the difference of two columns the frame has, and
+    at 10^7 samples its two columns were a fifth of the errors frames' memory.
+    :func:`error_vectors` gives it where it is needed.
+    """
+    dx, dy = _difference(df)
+    return with_columns(df, error_m=np.hypot(dx, dy))
+
+
+def _difference(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    return (df["x_m"].to_numpy() - df["x_gt_m"].to_numpy(),
+            df["y_m"].to_numpy() - df["y_gt_m"].to_numpy())
+
+
+def error_vectors(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray] | None:
+    """The error vector ``(dx, dy)`` [m] of each row of an errors frame: the position minus
+    the ground truth (the frame's own ``dx_m`` and ``dy_m`` columns where it has them, as a
+    per-sample CSV export does). None for a frame without both (a CV-UWB delta)."""
+    cols = set(df.columns)
+    if {"dx_m", "dy_m"} <= cols:
+        return df["dx_m"].to_numpy(), df["dy_m"].to_numpy()
+    if {"x_m", "y_m", "x_gt_m", "y_gt_m"} <= cols:
+        return _difference(df)
+    return None
 
 
 def _f(v: float) -> float | None:
@@ -121,11 +142,10 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "poin
     out: dict[str, SummaryStats] = {}
     if by not in df.columns or df.empty:
         return out
-    has_vec = "dx_m" in df.columns
+    vec = error_vectors(df)
     codes, names = pd.factorize(df[by], sort=False)
     v = df[value].to_numpy()
-    dx = df["dx_m"].to_numpy() if has_vec else None
-    dy = df["dy_m"].to_numpy() if has_vec else None
+    dx, dy = (None, None) if vec is None else vec
     change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
     if change.size + 1 == len(names):
         # Each point is one contiguous run (static samples in time order): slice, no copy.

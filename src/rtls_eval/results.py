@@ -61,9 +61,10 @@ class ErrorData(Protocol):
         0 when order statistics are exact; otherwise the width [m] within which they are
         known (the Dask engine's histogram bin).
     frame
-        Per-sample rows (positions, ``point``, ``x_gt_m``, ``y_gt_m``, ``dx_m``, ``dy_m``,
-        ``error_m``; for a delta ``t_s, point, delta_m``), or None when the engine keeps
-        no per-sample rows (:attr:`note` says so).
+        Per-sample rows (positions, ``point``, ``x_gt_m``, ``y_gt_m``, ``error_m``; the
+        error vector is :func:`rtls_eval.metrics.error_vectors`; for a delta ``t_s, point,
+        delta_m``), or None when the engine keeps no per-sample rows (:attr:`note` says
+        so).
     positions
         Measured positions ``t_s, x_m, y_m`` to draw (every sample, or an even sample).
     note

@@ -13,7 +13,7 @@ from rtls_eval.engine.memory import read_source
 from rtls_eval.engine.plan import campaign_points
 from rtls_eval.exceptions import InputError
 from rtls_eval.io.groundtruth import read_windows
-from rtls_eval.metrics import SummaryStats, add_errors, summarize_by_point
+from rtls_eval.metrics import SummaryStats, add_errors, error_vectors, summarize_by_point
 from rtls_eval.results import CameraEvaluation
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 
@@ -68,8 +68,9 @@ def evaluate_cameras(
     base, _ = align_static(base, windows, points)
 
     def stats_of(df: pd.DataFrame) -> SummaryStats:
-        return SummaryStats.from_values(df["error_m"].to_numpy(), df["dx_m"].to_numpy(),
-                                        df["dy_m"].to_numpy())
+        vec = error_vectors(df)
+        assert vec is not None
+        return SummaryStats.from_values(df["error_m"].to_numpy(), *vec)
 
     fused, base = add_errors(fused), add_errors(base)
     return CameraEvaluation(configuration=chosen.name, calibration=cal, errors=aligned,

@@ -57,7 +57,12 @@ from rtls_eval.engine.plan import (
 from rtls_eval.engine.summary import SummaryErrors
 from rtls_eval.exceptions import InputError, RtlsEvalError, quote
 from rtls_eval.io.store import source_parts, store_meta
-from rtls_eval.metrics import merge_position_sums, point_position_sums, static_delta_from_sums
+from rtls_eval.metrics import (
+    error_vectors,
+    merge_position_sums,
+    point_position_sums,
+    static_delta_from_sums,
+)
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, ErrorSummary, summarize
 from rtls_eval.schema import ErrorsHook, Progress, no_progress
 
@@ -132,8 +137,10 @@ def _summary(df: pd.DataFrame, excl: dict[str, int], task: _Task) -> ErrorSummar
     """The summary of one partition's errors frame, a sample of its positions and (up to
     the limit) its series."""
     k = np.linspace(0, len(df) - 1, min(len(df), SAMPLE_PER_PART)).astype(np.int64)
-    out = summarize(df["error_m"].to_numpy(), df["point"].array, dx=df["dx_m"].to_numpy(),
-                    dy=df["dy_m"].to_numpy(), px=df["x_m"].to_numpy(), py=df["y_m"].to_numpy(),
+    vec = error_vectors(df)
+    assert vec is not None
+    out = summarize(df["error_m"].to_numpy(), df["point"].array, dx=vec[0], dy=vec[1],
+                    px=df["x_m"].to_numpy(), py=df["y_m"].to_numpy(),
                     t=df["t_s"].to_numpy(), width=task.width_m, floor=task.cfg.min_error_m,
                     excluded=excl)
     out = replace(out, sample=df[["t_s", "x_m", "y_m"]].iloc[k].reset_index(drop=True))

@@ -31,6 +31,7 @@ from rtls_eval.engine.plan import (
 from rtls_eval.io import ReadMeta, read_positions
 from rtls_eval.metrics import (
     SummaryStats,
+    error_vectors,
     mobile_delta,
     point_position_sums,
     static_delta_from_sums,
@@ -108,8 +109,9 @@ class SampleErrors:
     def _summary(self) -> SummaryStats:
         f = self.frame
         assert f is not None
-        if "dx_m" in f.columns:
-            return SummaryStats.from_values(self._v, f["dx_m"].to_numpy(), f["dy_m"].to_numpy())
+        vec = error_vectors(f)
+        if vec is not None:
+            return SummaryStats.from_values(self._v, *vec)
         return SummaryStats.from_values(self._v)
 
     def point_summaries(self) -> dict[str, SummaryStats]:

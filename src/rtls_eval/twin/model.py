@@ -51,6 +51,7 @@ from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration, Region
 from rtls_eval.exceptions import FitError, InputError
 from rtls_eval.fileio import atomic_write, read_bytes
+from rtls_eval.metrics import error_vectors
 from rtls_eval.models.bootstrap import integrated_autocorrelation_time, normal_scores
 from rtls_eval.models.compare import FITTERS
 from rtls_eval.models.error_model import ErrorModel
@@ -256,8 +257,8 @@ class TwinModel:
                   system: str, kind: str, regions: Sequence[Region] = (),
                   window: tuple[float, float] | None = None, seed: int = 0,
                   provenance: Mapping[str, Any] | None = None) -> TwinModel:
-        """Fit from per-sample error rows (``t_s, id, point, x_gt_m, y_gt_m, dx_m,
-        dy_m``; see :meth:`fit`)."""
+        """Fit from per-sample error rows (``t_s, id, point, x_m, y_m, x_gt_m, y_gt_m``, as
+        an errors frame or an errors file holds them; see :meth:`fit`)."""
         f = frame
         if window is not None:
             t = f["t_s"].to_numpy()
@@ -666,9 +667,11 @@ def _regions(result: CampaignResult, c: ConfigurationResult) -> tuple[Region, ..
 
 def _rows(f: pd.DataFrame, kind: str) -> dict[str, np.ndarray]:
     """Sorted per-sample arrays with a segment key (id and, static, point)."""
-    need = [c for c in ("t_s", "x_gt_m", "y_gt_m", "dx_m", "dy_m") if c not in f]
+    need = [c for c in ("t_s", "x_m", "y_m", "x_gt_m", "y_gt_m") if c not in f]
     if need:
         raise InputError(f"error rows lack {', '.join(need)}", field=need[0])
+    vec = error_vectors(f)
+    assert vec is not None
     idc = (pd.Categorical(f["id"].astype(str)).codes.astype(np.int64) if "id" in f
            else np.zeros(len(f), np.int64))
     if "point" in f:
@@ -683,8 +686,8 @@ def _rows(f: pd.DataFrame, kind: str) -> dict[str, np.ndarray]:
     out = {"t": t[order], "key": key[order], "group": pc[order],
            "x_gt": f["x_gt_m"].to_numpy(dtype="float64")[order],
            "y_gt": f["y_gt_m"].to_numpy(dtype="float64")[order],
-           "dx": f["dx_m"].to_numpy(dtype="float64")[order],
-           "dy": f["dy_m"].to_numpy(dtype="float64")[order]}
+           "dx": np.asarray(vec[0], dtype="float64")[order],
+           "dy": np.asarray(vec[1], dtype="float64")[order]}
     ok = np.isfinite(out["dx"]) & np.isfinite(out["dy"]) & np.isfinite(out["x_gt"])
     return {k: v[ok] for k, v in out.items()}
 
