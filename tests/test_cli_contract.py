@@ -207,26 +207,3 @@ def test_the_cli_turns_numpys_hugepage_advice_off_unless_the_user_did():
                          ).stdout.splitlines()
     assert out[-1] == "True"
 
-
-def test_the_cli_returns_arrows_freed_pages_at_once_unless_the_user_chose():
-    """The CLI's process configures pyarrow's jemalloc (JE_ARROW_MALLOC_CONF, read when
-    pyarrow loads) to give freed pages back at once; a configuration of the user's is
-    kept."""
-    import os
-    import subprocess
-    import sys
-
-    from rtls_eval.cli import ARROW_JEMALLOC_CONF
-
-    code = ("from rtls_eval.cli import main\ntry:\n    main(['schema', 'results'])\n"
-            "except SystemExit:\n    pass\n"
-            "import os\nprint()\nprint(os.environ['JE_ARROW_MALLOC_CONF'])")
-    env = {k: v for k, v in os.environ.items() if k != "JE_ARROW_MALLOC_CONF"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, env=env).stdout.splitlines()
-    assert out[-1] == ARROW_JEMALLOC_CONF == "dirty_decay_ms:0,muzzy_decay_ms:0"
-    mine = "dirty_decay_ms:5000"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, env={**env, "JE_ARROW_MALLOC_CONF": mine}
-                         ).stdout.splitlines()
-    assert out[-1] == mine

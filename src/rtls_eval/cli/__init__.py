@@ -28,13 +28,6 @@ ARROW_POOL = "jemalloc" if sys.platform == "linux" else "system"
 #: --no-figures`` fell from 10.1 to 2.3 s (benchmarks/README.md).
 NUMPY_HUGEPAGE = "0"
 
-#: The configuration of the jemalloc that pyarrow bundles, for the CLI's process (and its
-#: Dask workers), unless the user's ``JE_ARROW_MALLOC_CONF`` says otherwise: freed pages
-#: go back at once instead of after Arrow's one-second decay, during which a 10^7-sample
-#: fit held each source's Arrow tables beside the frames made from them (peak RSS of the
-#: Table 3 path 1.38-1.46 GB -> 1.18-1.25 GB; benchmarks/README.md).
-ARROW_JEMALLOC_CONF = "dirty_decay_ms:0,muzzy_decay_ms:0"
-
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs the app, turning rtls_eval errors into exit 1.
@@ -51,7 +44,6 @@ def main(argv: list[str] | None = None) -> None:
     # library (numpy, scipy, pandas, pyarrow) only when one runs
     os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", ARROW_POOL)
     os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", NUMPY_HUGEPAGE)
-    os.environ.setdefault("JE_ARROW_MALLOC_CONF", ARROW_JEMALLOC_CONF)
     from rich.markup import escape
 
     from rtls_eval.cli import (  # noqa: F401

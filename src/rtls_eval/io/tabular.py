@@ -370,7 +370,10 @@ def to_positions(
     for c in ("x_m", "y_m", "z_m"):
         if c in cmap:
             v = numeric(raw, cmap[c], path=path, field=cmap[c])
-            data[c] = v * lf if lf != 1.0 else v
+            if lf != 1.0:  # in place when the conversion made a new array (integer mm)
+                v = (np.multiply(v, lf, out=v) if v.flags.owndata and v.flags.writeable
+                     else v * lf)
+            data[c] = v
         else:
             data[c] = missing_column(n)
     if "camera" in cmap:
