@@ -84,12 +84,13 @@ class SampleErrors:
             return pd.DataFrame({c: np.empty(0) for c in _POSITION_COLUMNS})
         return f[_POSITION_COLUMNS]
 
-    @functools.cached_property
-    def _order(self) -> np.ndarray:  # sorts the values (and the floored values) ascending
-        return np.argsort(self._v)
+    #: The argsort that made :attr:`_sorted`, kept until :meth:`series_order` takes it
+    #: (8 bytes a sample: not held for the result's lifetime).
+    _order: np.ndarray | None = None
 
     @functools.cached_property
     def _sorted(self) -> np.ndarray:
+        self._order = np.argsort(self._v)
         return self._v[self._order]
 
     @functools.cached_property
@@ -192,8 +193,10 @@ class SampleErrors:
         return self._floored
 
     def series_order(self) -> np.ndarray:
-        """Indices that sort :meth:`series` ascending (the floor keeps the order)."""
-        return self._order
+        """Indices that sort :meth:`series` ascending (the floor keeps the order): the
+        argsort behind the sorted values, handed over once (later calls sort again)."""
+        order, self._order = self._order, None
+        return order if order is not None else np.argsort(self._v)
 
     def compare_sample(self, max_n: int) -> np.ndarray:
         """Every ``ceil(n / max_n)``-th floored value in sample order."""

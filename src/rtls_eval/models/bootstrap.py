@@ -158,7 +158,8 @@ def normal_scores(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """``Phi^-1(rank / (n + 1))`` of each value (ties: their mean rank): the series' Gaussian
     copula scores, bounded whatever the outliers. ``order``: as in :func:`average_ranks`."""
     r = average_ranks(x, order)
-    return np.asarray(special.ndtri(r / (x.size + 1.0)))
+    r /= x.size + 1.0  # in place: a 10^7-sample series' temporaries are 80 MB each
+    return np.asarray(special.ndtri(r, out=r))
 
 
 def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
@@ -181,8 +182,10 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     if n < 4:
         return 1.0
     if scores:
-        x = normal_scores(x, order)
-    d = x - x.mean()
+        d = normal_scores(x, order)  # a new array: centred in place
+        d -= d.mean()
+    else:
+        d = x - x.mean()
     # Long series: average the autocovariance of consecutive segments (lags < segment).
     seg = n if n <= 2 * max_segment else max_segment
     k = n // seg
