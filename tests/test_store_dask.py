@@ -252,3 +252,43 @@ def test_several_targets_through_the_dask_engine(client, tmp_path):
         dk = evaluate(rep.manifest, engine="dask", client=client, models=False)["trolley"]
     assert dk.n == 3 * 598
     assert dk.stats.max == pytest.approx(max(OFFSETS.values()), abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_k_way_merge_equals_the_pairwise_sum(seed):
+    """ErrorSummary.merge(*parts) is parts[0] + parts[1] + ... exactly: the same histogram
+    bins and counts (dense and sparse ranges, empty parts, points seen by some parts only),
+    moments, exclusions, sample and series."""
+    import functools
+    import operator
+
+    import numpy as np
+
+    from rtls_eval.models.summary import ErrorSummary, Histogram, summarize
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for k in range(int(rng.integers(2, 12))):
+        n = int(rng.integers(0, 3000)) if k else 2000
+        e = rng.gamma(2.0, 0.05, n)
+        if seed % 2:  # a far outlier: the sparse (unique) path of the merge
+            e[: min(n, 1)] = 5e3
+        pts = rng.choice(["P1", "P2", "P3"][: int(rng.integers(1, 4))], n)
+        dx, dy = rng.normal(0, 0.05, n), rng.normal(0, 0.05, n)
+        s = summarize(e, pd.Categorical(pts), dx=dx, dy=dy,
+                      px=dx, py=dy, t=np.sort(rng.uniform(0, 100, n)), width=1e-6,
+                      floor=0.001, excluded={"x": k})
+        parts.append(s)
+    got = ErrorSummary.merge(*parts)
+    want = functools.reduce(operator.add, parts)
+    assert got.total == want.total and got.excluded == want.excluded
+    assert np.array_equal(got.hist.bins, want.hist.bins)
+    assert np.array_equal(got.hist.counts, want.hist.counts)
+    assert list(got.points) == list(want.points)
+    for p in want.points:
+        assert got.points[p][0] == want.points[p][0]
+        assert np.array_equal(got.points[p][1].bins, want.points[p][1].bins)
+        assert np.array_equal(got.points[p][1].counts, want.points[p][1].counts)
+    assert got.hist.n == sum(len(s.hist.bins) and s.hist.n for s in parts)
+    with pytest.raises(ValueError, match="widths"):
+        Histogram.merge([parts[0].hist, Histogram.of(np.array([0.1]), 1e-3)])

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -167,10 +166,13 @@ def _detection_part(df: pd.DataFrame, task: _Task) -> tuple[ErrorSummary, Any, n
     return _summary(aligned, add_counts(excl, left), task), counts, frames
 
 
-def _merge_detection(a: tuple[ErrorSummary, Any, np.ndarray],
-                     b: tuple[ErrorSummary, Any, np.ndarray]
+def _merge_detection(*parts: tuple[ErrorSummary, Any, np.ndarray]
                      ) -> tuple[ErrorSummary, Any, np.ndarray]:
-    return a[0] + b[0], a[1] + b[1], np.concatenate([a[2], b[2]])
+    counts = parts[0][1]
+    for p in parts[1:]:
+        counts = counts + p[1]
+    return (ErrorSummary.merge(*(p[0] for p in parts)), counts,
+            np.concatenate([p[2] for p in parts]))
 
 
 def _detection_total(cfg: ConfigurationPlan, parts: Any, path: Any) -> Any:
@@ -254,14 +256,22 @@ def _mobile_delta_part(b_df: pd.DataFrame, a_parts: Sequence[str], ta: _Task, tb
     return _with_series(out, t[ok], d, series_limit)
 
 
-def _tree(items: list[Any], op: Any) -> Any:
+#: Partition results merged by one task: a tree of fan-in 8 merges 124 partitions in 19
+#: tasks instead of 123 pairwise ones, and a k-way histogram merge costs about what a
+#: pairwise one did (benchmarks/README.md).
+MERGE_FAN_IN = 8
+
+
+def _tree(items: list[Any], op: Any, fan_in: int = MERGE_FAN_IN) -> Any:
+    """A tree of ``op(*group)`` tasks over ``items``, groups of up to ``fan_in`` in order
+    (``op`` takes any number of arguments and is associative)."""
     from dask import delayed  # dask: an optional extra
 
     if not items:
         return delayed(lambda: None)()
     while len(items) > 1:
-        items = [delayed(op)(items[i], items[i + 1]) if i + 1 < len(items)
-                 else items[i] for i in range(0, len(items), 2)]
+        items = [delayed(op)(*items[i:i + fan_in]) if i + 1 < len(items) else items[i]
+                 for i in range(0, len(items), fan_in)]
     return items[0]
 
 
@@ -376,7 +386,8 @@ class DaskEngine:
                     n: _tree([delayed(_detection_part if t.cfg.kind == "detection"
                                       else _config_part)(p, t)
                               for p in partitions(t.cfg.source)],
-                             _merge_detection if t.cfg.kind == "detection" else operator.add)
+                             _merge_detection if t.cfg.kind == "detection"
+                             else ErrorSummary.merge)
                     for n, t in todo.items()})
 
             summaries = configurations(tasks)
@@ -401,7 +412,7 @@ class DaskEngine:
                         [delayed(_mobile_delta_part)(p, parts[ta.cfg.source], ta, tb, de,
                                                      (a_tot.tmin, a_tot.tmax), self.width_m,
                                                      limit)
-                         for p in partitions(tb.cfg.source)], operator.add)
+                         for p in partitions(tb.cfg.source)], ErrorSummary.merge)
             summaries.update(compute(graphs) if graphs else {})
         finally:
             if own is not None:

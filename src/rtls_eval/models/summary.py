@@ -22,7 +22,8 @@ errors, skewness) and the approximate ones, from the histogram, with a bound:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -119,6 +120,38 @@ class Histogram:
         nz = np.flatnonzero(dense)
         return Histogram(self.width, nz + lo, dense[nz])
 
+    @classmethod
+    def merge(cls, hs: Sequence[Histogram]) -> Histogram:
+        """The sum of several histograms of one width in one pass (what ``h1 + h2 + ...``
+        gives, with one dense buffer instead of one per pair: a merge of partition
+        summaries costs about what one pairwise merge did).
+
+        Raises
+        ------
+        ValueError
+            Histograms of different widths, or none.
+        """
+        if not hs:
+            raise ValueError("no histogram to merge")
+        if len({h.width for h in hs}) > 1:
+            raise ValueError("histograms of different widths")
+        full = [h for h in hs if h.bins.size]
+        if len(full) <= 1:
+            return full[0] if full else hs[0]
+        lo = min(int(h.bins[0]) for h in full)
+        hi = max(int(h.bins[-1]) for h in full)
+        size = sum(h.bins.size for h in full)
+        if hi - lo > 16 * size + 1_000_000:
+            b = np.concatenate([h.bins for h in full])
+            c = np.concatenate([h.counts for h in full])
+            u, inv = np.unique(b, return_inverse=True)
+            return cls(full[0].width, u, np.bincount(inv, weights=c).astype(np.int64))
+        dense = np.zeros(hi - lo + 1, dtype=np.int64)
+        for h in full:
+            dense[h.bins - lo] += h.counts  # bins are unique within a histogram
+        nz = np.flatnonzero(dense)
+        return cls(full[0].width, nz + lo, dense[nz])
+
     @property
     def n(self) -> int:
         """Values counted."""
@@ -208,6 +241,38 @@ class ErrorSummary:
                           np.concatenate([self.series[1], o.series[1]]))
         return ErrorSummary(self.total + o.total, self.hist + o.hist, pts, ex, sample,
                             series, limit)
+
+
+    @staticmethod
+    def merge(*parts: ErrorSummary) -> ErrorSummary:
+        """The sum of several summaries: ``parts[0] + parts[1] + ...`` left to right (the
+        same moments, counts, sample and series), with each histogram merged once
+        (:meth:`Histogram.merge`) instead of once per pair.
+
+        Raises
+        ------
+        ValueError
+            No summary, or histograms of different widths.
+        """
+        if not parts:
+            raise ValueError("no summary to merge")
+        if len(parts) == 1:
+            return parts[0]
+        hists: dict[str, list[Histogram]] = {}
+        for p in parts:
+            for k, (_, h) in p.points.items():
+                hists.setdefault(k, []).append(h)
+        none = Histogram(parts[0].hist.width, np.empty(0, np.int64), np.empty(0, np.int64))
+
+        def bare(p: ErrorSummary) -> ErrorSummary:  # the rest, added pairwise at no cost
+            return replace(p, hist=none, points={k: (m, none) for k, (m, _) in p.points.items()})
+
+        acc = bare(parts[0])
+        for p in parts[1:]:
+            acc = acc + bare(p)
+        return replace(acc, hist=Histogram.merge([p.hist for p in parts]),
+                       points={k: (m, Histogram.merge(hists[k]))
+                               for k, (m, _) in acc.points.items()})
 
 
 def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
