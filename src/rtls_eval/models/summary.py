@@ -312,12 +312,22 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
     pts: dict[str, tuple[Moments, Histogram]] = {}
     if point is not None and len(point):  # labels, or a pandas Categorical (fast)
         codes, names = _factorize(point)
-        order = np.argsort(codes, kind="stable")
-        bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+        change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
+        runs = change.size + 1 == len(names) and not bool((codes < 0).any())
+        if runs:  # each point one run (static samples in time order): slices, no copies
+            starts = np.r_[0, change]
+            ends = np.r_[change, codes.size]
+            spans: list[Any] = [slice(0, 0)] * len(names)
+            for a, b in zip(starts, ends, strict=True):
+                spans[int(codes[a])] = slice(int(a), int(b))
+        else:
+            order = np.argsort(codes, kind="stable")
+            bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+            spans = [order[bounds[k]:bounds[k + 1]] for k in range(len(names))]
         for k, name in enumerate(names):
-            idx = order[bounds[k]:bounds[k + 1]]
+            idx = spans[k]
 
-            def sel(a: np.ndarray | None, i: np.ndarray = idx) -> np.ndarray | None:
+            def sel(a: np.ndarray | None, i: Any = idx) -> np.ndarray | None:
                 return None if a is None else a[i]
 
             pts[str(name)] = (moments(e[idx], sel(dx), sel(dy), sel(px), sel(py), floor,
