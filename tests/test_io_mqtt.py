@@ -298,3 +298,29 @@ def test_manifest_sources_with_filters(tmp_path):
                                 'path = "uwb_static_tripod.jsonl.gz"\ncolumns = { t_s = "t" }'))
     with pytest.raises(InputError, match="fixed message schema"):
         read_source(load_campaign(man), "uwb_tripod")
+
+
+@pytest.mark.parametrize("where", ["first", "middle", "blanks"])
+@pytest.mark.parametrize("fmt", ["pozyx-mqtt", "cv-mqtt"])
+def test_a_bare_null_line_is_a_malformed_message_not_a_crash(tmp_path, where, fmt):
+    """pyarrow's JSON reader kills the process on a line that is a bare ``null`` at the
+    start of what it parses (apache/arrow#47409): such blocks are read message by message,
+    the null counted with its line. In a subprocess, so that a crash fails this test
+    alone."""
+    import subprocess
+    import sys
+
+    good = [capture_line(t, tp, 1, False, pl)[0] for t, tp, pl in stream(60)]
+    null = {"first": b"null\n", "middle": b"null\n", "blanks": b" \tnull\n"}[where]
+    at = 0 if where == "first" else 30
+    p = _write(tmp_path / "c.jsonl", [*good[:at], null, *good[at:]])
+    code = ("import sys\nfrom rtls_eval.io import read_positions\n"
+            f"df, meta = read_positions({fmt!r}, sys.argv[1], system='uwb')\n"
+            "print(len(df), meta.details['problems']['malformed_line']['lines'] "
+            "if 'malformed_line' in meta.details.get('problems', {}) else meta.skipped)")
+    r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    if fmt == "pozyx-mqtt" and where != "first":  # a first line decides the container
+        ref, _ = read_pozyx(_write(tmp_path / "r.jsonl", good))
+        assert r.stdout.split()[0] == str(len(ref))  # every real update read
+        assert r.stdout.strip().endswith(f"[{at + 1}]")  # the null, by its line

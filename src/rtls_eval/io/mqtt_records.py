@@ -9,6 +9,7 @@ with orjson, so one bad line costs one line and not its block.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -32,6 +33,12 @@ from rtls_eval.io.captures import (
 )
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.schema import length_factor
+
+#: A line that is a bare JSON ``null`` (after blanks). pyarrow's JSON reader crashes the
+#: process on one that starts the text it parses (or one of the chunks it splits it into)
+#: (apache/arrow#47409, pyarrow 26): blocks holding one are read message by message.
+_NULL_LINE = re.compile(rb"\n[ \t\r]*null")
+_NULL_FIRST = re.compile(rb"[ \t\r]*null")
 
 #: Flattens one parsed pyarrow block into a record table, or None when the block holds
 #: anything the fast path does not handle.
@@ -112,6 +119,8 @@ def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: 
     ``bare`` block holds payloads without envelopes (no receive time, no topic)."""
 
 
+    if _NULL_FIRST.match(blk.view) or _NULL_LINE.search(blk.view):
+        return None  # a bare null line: message by message (see _NULL_LINE)
     # pyarrow parses without the GIL: count the lines meanwhile.
     with ThreadPoolExecutor(1) as pool:
         fut = pool.submit(pj.read_json, pa.BufferReader(pa.py_buffer(blk.view)),
