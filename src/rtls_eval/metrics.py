@@ -146,27 +146,26 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "poin
     codes, names = pd.factorize(df[by], sort=False)
     v = df[value].to_numpy()
     dx, dy = (None, None) if vec is None else vec
-    change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
-    if change.size + 1 == len(names):
-        # Each point is one contiguous run (static samples in time order): slice, no copy.
-        starts = np.concatenate([[0], change])
-        ends = np.concatenate([change, [codes.size]])
-        order = None
-        spans = {int(codes[a]): slice(int(a), int(b)) for a, b in zip(starts, ends,
-                                                                      strict=True)}
-    else:
-        order = np.argsort(codes, kind="stable")
-        bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
-        v = v[order]
-        dx = None if dx is None else dx[order]
-        dy = None if dy is None else dy[order]
-        spans = {k: slice(int(bounds[k]), int(bounds[k + 1])) for k in range(len(names))}
-    for k, name in enumerate(names):  # loop over points, vectorised within
-        s = spans[k]
+    for name, s in zip(names, group_spans(codes, len(names)), strict=True):
         out[str(name)] = SummaryStats.from_values(
             v[s], None if dx is None else dx[s], None if dy is None else dy[s]
         )
     return out
+
+
+def group_spans(codes: np.ndarray, n_groups: int) -> list[Any]:
+    """The rows of each group ``0 .. n_groups - 1`` of ``codes`` (each group present; -1:
+    none), in row order: slices when every group is one run (static samples in time order:
+    no copies), else index arrays from one stable argsort."""
+    change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
+    if change.size + 1 == n_groups:  # as many runs as groups: one run each, no -1 run
+        spans: list[Any] = [slice(0, 0)] * n_groups
+        for a, b in zip(np.r_[0, change], np.r_[change, codes.size], strict=True):
+            spans[int(codes[a])] = slice(int(a), int(b))
+        return spans
+    order = np.argsort(codes, kind="stable")
+    bounds = np.searchsorted(codes[order], np.arange(n_groups + 1))
+    return [order[bounds[k]:bounds[k + 1]] for k in range(n_groups)]
 
 
 def point_position_sums(df: pd.DataFrame) -> dict[str, np.ndarray]:

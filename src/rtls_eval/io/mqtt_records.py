@@ -37,6 +37,8 @@ from rtls_eval.schema import length_factor
 #: A line that is a bare JSON ``null`` (after blanks). pyarrow's JSON reader crashes the
 #: process on one that starts the text it parses (or one of the chunks it splits it into)
 #: (apache/arrow#47409, pyarrow 26): blocks holding one are read message by message.
+#: Two patterns: an alternation with ``\A`` loses the engine's fast scan for the newline
+#: (4 s against 0.14 s over a 365 MB capture).
 _NULL_LINE = re.compile(rb"\n[ \t\r]*null")
 _NULL_FIRST = re.compile(rb"[ \t\r]*null")
 

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 from scipy import special
 
-from rtls_eval.metrics import PERCENTILES, SummaryStats
+from rtls_eval.metrics import PERCENTILES, SummaryStats, group_spans
 
 #: Positions an :class:`ErrorSummary` keeps for figures (evenly thinned when merged).
 MAX_SAMPLE = 20_000
@@ -312,21 +312,7 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
     pts: dict[str, tuple[Moments, Histogram]] = {}
     if point is not None and len(point):  # labels, or a pandas Categorical (fast)
         codes, names = _factorize(point)
-        change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
-        runs = change.size + 1 == len(names) and not bool((codes < 0).any())
-        if runs:  # each point one run (static samples in time order): slices, no copies
-            starts = np.r_[0, change]
-            ends = np.r_[change, codes.size]
-            spans: list[Any] = [slice(0, 0)] * len(names)
-            for a, b in zip(starts, ends, strict=True):
-                spans[int(codes[a])] = slice(int(a), int(b))
-        else:
-            order = np.argsort(codes, kind="stable")
-            bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
-            spans = [order[bounds[k]:bounds[k + 1]] for k in range(len(names))]
-        for k, name in enumerate(names):
-            idx = spans[k]
-
+        for name, idx in zip(names, group_spans(codes, len(names)), strict=True):
             def sel(a: np.ndarray | None, i: Any = idx) -> np.ndarray | None:
                 return None if a is None else a[i]
 

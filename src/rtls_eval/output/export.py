@@ -28,6 +28,7 @@ import pandas as pd
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_folder
 from rtls_eval.io.tum import tum_lines
+from rtls_eval.metrics import error_vectors
 from rtls_eval.output.writers import file_names, slug
 from rtls_eval.results import CampaignResult
 
@@ -140,13 +141,12 @@ def export_errors_csv(frames: Mapping[str, tuple[str, pd.DataFrame]], out_dir: s
     with staged_folder(out, owned=tuple(files.values())) as tmp:
         for name, (kind, f) in frames.items():
             cols: dict[str, object] = {"configuration": name, "kind": kind}
+            vec = error_vectors(f)
             for c in ERRORS_CSV_COLUMNS[2:]:
                 if c in f.columns:
                     cols[c] = f[c]
-                elif c in ("dx_m", "dy_m") and {"x_m", "x_gt_m"} <= set(f.columns):
-                    axis = c[1]
-                    cols[c] = (f[f"{axis}_m"].to_numpy(dtype="float64")
-                               - f[f"{axis}_gt_m"].to_numpy(dtype="float64"))
+                elif c in ("dx_m", "dy_m") and vec is not None:
+                    cols[c] = vec[0] if c == "dx_m" else vec[1]
             table = pd.DataFrame(cols, index=f.index)
             table.to_csv(tmp / files[name], index=False)  # floats as repr: they round-trip
     return [out / files[n] for n in frames]
