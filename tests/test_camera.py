@@ -247,3 +247,86 @@ def test_points_in_polygon_matches_matplotlib_and_counts_edges_inside(seed):
     on = a[i] + t * d[i]
     assert points_in_polygon(np.vstack([on, poly]), poly).all()
     assert not points_in_polygon(np.array([[np.nan, 5.0], [-50.0, -50.0]]), poly).any()
+
+
+def _reference_mask(pts, poly, eps=1e-9):
+    """Every point against every edge: the even-odd crossing count (half-open in y) or a
+    distance of at most ``eps`` [m] to an edge."""
+    x, y = pts[:, 0], pts[:, 1]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    crossings = np.zeros(len(pts), dtype=int)
+    for (x1, y1), (x2, y2) in zip(a, b, strict=True):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            spans = (np.minimum(y1, y2) <= y) & (y < np.maximum(y1, y2))
+            xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+        crossings += spans & (x < xint)
+    d = b - a
+    rel = pts[:, None, :] - a
+    tpar = np.clip(np.einsum("nkj,kj->nk", rel, d) / (d * d).sum(1), 0, 1)
+    dist = np.hypot(*(rel - tpar[..., None] * d).transpose(2, 0, 1)).min(1)
+    return (crossings % 2 == 1) | (dist <= eps)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_points_in_polygon_rectangles_and_polygons_against_every_edge(seed):
+    """The bounding-box and rectangle shortcuts give the answer of testing every point
+    against every edge: rectangles in any vertex order and general polygons, with points
+    exactly on edges and vertices, just inside and outside ``eps`` of them, and NaN."""
+    from rtls_eval.camera import _is_rectangle, points_in_polygon
+
+    rng = np.random.default_rng(seed)
+    if seed % 2 == 0:
+        x0, y0 = rng.integers(0, 5, 2) * 0.5
+        w, h = rng.integers(1, 6, 2) * 0.5
+        poly = np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h]])
+        poly = np.roll(poly[::-1] if seed % 4 == 0 else poly, seed % 3, axis=0)
+        assert _is_rectangle(poly)
+    else:
+        k = int(rng.integers(3, 9))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        poly = (rng.uniform(3, 7, 2)
+                + rng.uniform(1, 3, (k, 1)) * np.column_stack([np.cos(ang), np.sin(ang)]))
+        assert not _is_rectangle(poly)
+    grid = rng.integers(-2, 24, (3000, 2)) * 0.5  # on a rectangle's edges and corners
+    # offsets of 0.5 or 1.5 eps: clearly within or beyond eps (no rounding tie)
+    jitter = grid + rng.choice([-1.5e-9, -5e-10, 0.0, 5e-10, 1.5e-9], (3000, 2))
+    t = rng.uniform(0, 1, (300, 1))
+    i = rng.integers(0, len(poly), 300)
+    on = poly[i] + t * (np.roll(poly, -1, axis=0)[i] - poly[i])
+    pts = np.vstack([rng.uniform(-1, 11, (3000, 2)), jitter, on, poly])
+    got = points_in_polygon(pts, poly)
+    assert np.array_equal(got, _reference_mask(pts, poly))
+    assert got[-len(poly) - len(on):].all() and got.sum() > 100 and (~got).sum() > 1000
+    assert not points_in_polygon(np.array([[np.nan, 5.0], [5.0, np.nan]]), poly).any()
+    assert not _is_rectangle(np.array([[0, 0], [1, 0], [1, 1], [0.5, 1.0]]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_frame_codes_and_nearest_cell_match_their_references(seed):
+    """The fusion's frame codes are pandas.factorize's (sorted and unsorted frames), and
+    the nearest calibrated point is a strict "nearer" scan over the points in order
+    (first of equal distances; a NaN position or point never nearer; 0 if none is)."""
+    from rtls_eval.camera import _frame_codes, _nearest_cell
+
+    rng = np.random.default_rng(seed)
+    fr = rng.integers(0, 300, 5000)
+    for f in (np.sort(fr), fr, fr[:1], fr[:0]):
+        codes, n = _frame_codes(f)
+        want, uniq = pd.factorize(f)
+        assert np.array_equal(codes, want) and n == len(uniq)
+    p = int(rng.integers(1, 15))
+    points = pd.DataFrame({"x_m": rng.integers(0, 5, p) * 1.0,
+                           "y_m": rng.integers(0, 5, p) * 0.5})
+    if seed % 2:
+        points.loc[0, "x_m"] = np.nan
+    x = rng.integers(0, 10, 70_000) * 0.5  # many equal distances; more than one block
+    y = rng.integers(0, 10, 70_000) * 0.25
+    x[rng.random(x.size) < 0.1] = np.nan
+    best = np.full(x.size, np.inf)
+    want = np.zeros(x.size, dtype=np.intp)
+    for j, (px, py) in enumerate(zip(points["x_m"], points["y_m"], strict=True)):
+        d2 = (x - px) ** 2 + (y - py) ** 2
+        nearer = d2 < best
+        want[nearer] = j
+        best[nearer] = d2[nearer]
+    assert np.array_equal(_nearest_cell(x, y, points), want)

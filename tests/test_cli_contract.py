@@ -137,6 +137,28 @@ def test_import_and_version_stay_light():
     assert out[0].startswith("rtls-eval ") and out[1] == "False False"
 
 
+def test_a_fit_without_models_loads_neither_scipy_stats_nor_signal(tmp_path):
+    """``fit --no-models --no-figures`` (Table 3) never imports scipy.stats, scipy.signal
+    or matplotlib (0.6 s of imports it does not use); the check sees what a run with
+    figures loads, so it can tell them apart."""
+    import subprocess
+    import sys
+
+    def loaded(*flags: str) -> list[str]:
+        code = ("import sys\nfrom rtls_eval.cli import main\n"
+                f"try:\n    main(['fit', {str(SAMPLE / 'campaign.toml')!r}, '--out', "
+                f"{str(tmp_path / 'r')!r}, '-q', *{list(flags)!r}])\n"
+                "except SystemExit as e:\n    assert e.code in (0, None), e.code\n"
+                "print('LOADED', ','.join(m for m in ('scipy.stats', 'scipy.signal', "
+                "'matplotlib') if m in sys.modules) or '-')\n")
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             check=True)
+        return res.stdout.splitlines()[-1].split()[1].split(",")
+
+    assert loaded("--no-models", "--no-figures") == ["-"]
+    assert "matplotlib" in loaded("--no-models")
+
+
 HELP = [[], ["fit"], ["report"], ["export"], ["cameras"], ["cameras", "calibrate"], ["lgv"],
         ["lgv", "evaluate"], ["lgv", "locate"], ["record"], ["replay"], ["convert"],
         ["monitor"], ["reproduce"], ["regress"], ["schema"], ["locate"], ["simulate"],

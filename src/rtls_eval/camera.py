@@ -127,13 +127,56 @@ def points_in_polygon(xy: np.ndarray, poly: np.ndarray, eps: float = 1e-9) -> np
     """(N,) mask of points inside a polygon (even-odd rule; points within ``eps`` [m] of an
     edge count as inside), vectorised over points, looping over the few edges.
 
-    Each edge computes its crossing only for the points in its band of y, and its distance
-    only for the points in its bounding box widened by ``2 eps`` (the only ones that can be
-    within ``eps``): the same answer as testing every point, at a fraction of the cost.
+    Only the points in the polygon's bounding box widened by ``2 eps`` are examined (no
+    other point can be inside or within ``eps``). Each edge computes its crossing only for
+    the points in its band of y, and its distance only for the points in its own widened
+    bounding box. An axis-aligned rectangle (the usual camera region) is one comparison per
+    bound, and only the points of the widened box outside it are measured against its
+    edges: the same answer as testing every point, at a fraction of the cost.
     """
     x, y = xy[:, 0], xy[:, 1]
-    inside = np.zeros(len(xy), dtype=bool)
-    on_edge = np.zeros(len(xy), dtype=bool)
+    pad = 2.0 * eps
+    poly = np.asarray(poly, dtype="float64")
+    lo, hi = poly.min(axis=0) - pad, poly.max(axis=0) + pad
+    box = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+    out = np.zeros(len(xy), dtype=bool)
+    rows = np.flatnonzero(box)
+    if not rows.size:
+        return out
+    bx, by = x[rows], y[rows]
+    if _is_rectangle(poly):
+        x0, y0 = poly.min(axis=0)
+        x1, y1 = poly.max(axis=0)
+        # the even-odd rule on a rectangle: its two vertical edges flip points with
+        # y0 <= y < y1 at x < x0 and at x < x1
+        inside = (bx >= x0) & (bx < x1) & (by >= y0) & (by < y1)
+        # the rest of the widened box is the shell within 2 eps of the border
+        shell = np.flatnonzero(~inside)
+        if shell.size:
+            inside[shell] |= _polygon_mask(bx[shell], by[shell], poly, eps)[1]
+    else:
+        inside, on_edge = _polygon_mask(bx, by, poly, eps)
+        inside |= on_edge
+    out[rows] = inside
+    return out
+
+
+def _is_rectangle(poly: np.ndarray) -> bool:
+    """Whether the polygon (k, 2) is an axis-aligned rectangle: four distinct vertices,
+    edges alternately parallel to the axes."""
+    if poly.shape != (4, 2):
+        return False
+    d = np.roll(poly, -1, axis=0) - poly
+    flat = (d[:, 0] == 0) != (d[:, 1] == 0)  # each edge along exactly one axis
+    alternate = (d[0, 0] == 0) != (d[1, 0] == 0)
+    return bool(flat.all() and alternate)
+
+
+def _polygon_mask(x: np.ndarray, y: np.ndarray, poly: np.ndarray, eps: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Even-odd inside mask and within-``eps``-of-an-edge mask of the points ``x, y``."""
+    inside = np.zeros(x.size, dtype=bool)
+    on_edge = np.zeros(x.size, dtype=bool)
     k = len(poly)
     pad = 2.0 * eps
     for i in range(k):
@@ -154,7 +197,7 @@ def points_in_polygon(xy: np.ndarray, poly: np.ndarray, eps: float = 1e-9) -> np
             ex = xn - (x1 + tpar * dx)
             ey = yn - (y1 + tpar * dy)
             on_edge[near] |= ex * ex + ey * ey <= eps * eps
-    return inside | on_edge
+    return inside, on_edge
 
 
 def in_regions(regions: Sequence[Region], camera: str, xy: np.ndarray) -> np.ndarray:
@@ -437,8 +480,7 @@ def fuse(
     for k, c in enumerate(cam_names):  # loop over cameras (few)
         m = cam_code == k
         inside[m] = in_regions(calibration.regions, c, xy[m])
-    codes, uniq = pd.factorize(fr)
-    n_fr = len(uniq)
+    codes, n_fr = _frame_codes(fr)
     crowded = _crowded_frames(xy, cam_code, codes, inside, n_fr, len(cam_names), gate_m)
     w = (inside & ~crowded[codes]).astype(float)
     cnt = np.bincount(codes, weights=w, minlength=n_fr)
@@ -479,6 +521,19 @@ def fuse(
     return out, counts
 
 
+def _frame_codes(fr: np.ndarray) -> tuple[np.ndarray, int]:
+    """Code of each detection's frame in order of first appearance (as
+    :func:`pandas.factorize`), and the number of frames; time-sorted input (the usual
+    case) takes one pass instead of a hash table."""
+    if fr.size and bool(np.all(fr[1:] >= fr[:-1])):
+        codes = np.empty(fr.size, dtype=np.intp)
+        codes[0] = 0
+        np.cumsum(fr[1:] != fr[:-1], out=codes[1:])
+        return codes, int(codes[-1]) + 1
+    codes, uniq = pd.factorize(fr)
+    return codes, len(uniq)
+
+
 def _crowded_frames(xy: np.ndarray, cam_code: np.ndarray, codes: np.ndarray,
                     inside: np.ndarray, n_fr: int, n_cam: int, gate_m: float) -> np.ndarray:
     """Frames holding several people: one camera reports detections farther apart than
@@ -500,16 +555,27 @@ def _crowded_frames(xy: np.ndarray, cam_code: np.ndarray, codes: np.ndarray,
 
 def _nearest_cell(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> np.ndarray:
     """Index of the calibrated point nearest each position (0 for NaN positions)."""
-    px = points["x_m"].to_numpy()
-    py = points["y_m"].to_numpy()
-    best_d = np.full(np.shape(x), np.inf)
+    px = points["x_m"].to_numpy(dtype="float64")
+    py = points["y_m"].to_numpy(dtype="float64")
+    x = np.asarray(x, dtype="float64")
+    y = np.asarray(y, dtype="float64")
     cell = np.zeros(np.shape(x), dtype=np.intp)
-    for j in range(len(px)):  # loop over calibrated points (few)
-        d2 = (x - px[j]) ** 2 + (y - py[j]) ** 2
-        better = d2 < best_d
-        cell[better] = j
-        best_d[better] = d2[better]
+    if not px.size:
+        return cell
+    # blocks of positions x all points: argmin takes the first of equal distances, as a
+    # strict "nearer" update over the points in order would
+    step = max(1, _CELL_BLOCK // px.size)
+    for s in range(0, x.size, step):
+        bx, by = x[s:s + step, None] - px, y[s:s + step, None] - py
+        d2 = bx * bx
+        d2 += by * by
+        np.copyto(d2, np.inf, where=np.isnan(d2))  # NaN is never nearer: 0 if all are
+        cell[s:s + step] = np.argmin(d2, axis=1)
     return cell
+
+
+#: Distances computed at once by :func:`_nearest_cell` (positions x points).
+_CELL_BLOCK = 1 << 16
 
 
 def _fuse_crowded(xy: np.ndarray, cam_code: np.ndarray, codes: np.ndarray,

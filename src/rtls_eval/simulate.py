@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 import orjson
 import pandas as pd
-from scipy import signal
 
 from rtls_eval.choices import SampleFormat
 from rtls_eval.engine import evaluate_cameras
@@ -107,6 +106,8 @@ def ar1(n: int, rate_hz: float, tau_s: float, rng: np.random.Generator) -> np.nd
     phi = float(np.exp(-1.0 / (rate_hz * tau_s)))
     e = rng.standard_normal(n) * np.sqrt(1.0 - phi * phi)
     e[0] = rng.standard_normal()
+    from scipy import signal  # imported where used (scipy.signal takes 0.1 s)
+
     return np.asarray(signal.lfilter([1.0], [1.0, -phi], e))
 
 

@@ -14,7 +14,6 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from rtls_eval.campaign import FitOptions
 from rtls_eval.choices import BootstrapMethod
@@ -258,7 +257,7 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
             # the Gamma's log-likelihood of the same values: its own (from the sufficient
             # statistics of the floored values) unless it was fitted otherwise
             ll_gamma = (g.loglik if g.censored_below is None and v.size == g.n
-                        else float(np.sum(stats.gamma.logpdf(v, g.shape, scale=g.scale))))
+                        else _gamma_loglik(v, g.shape, g.scale))
             lr = 2.0 * (tm.loglik - ll_gamma)
             # the mixture nests the Gamma (w -> 0), so its maximum is at least the Gamma's:
             # a fit on a sample (n_fitted < n) or stopped at the cap is a lower bound
@@ -280,6 +279,15 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
 
 #: Between / within variance ratio above which a static pool is flagged as heterogeneous.
 HETEROGENEITY_RATIO = 1.0
+
+
+def _gamma_loglik(v: np.ndarray, shape: float, scale: float) -> float:
+    """Gamma log-likelihood of the values ``v`` [m] by scipy (a fit that is not the
+    values' own: censored, or of other values); scipy.stats is imported here, where it is
+    used, so that a run without models does not pay its 0.5 s import."""
+    from scipy import stats
+
+    return float(np.sum(stats.gamma.logpdf(v, shape, scale=scale)))
 
 
 def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:

@@ -306,10 +306,9 @@ def duplicate_rows(df: pd.DataFrame) -> np.ndarray:
     out = np.zeros(t.size, dtype=bool)
     if t.size < 2:
         return out
-    same = np.flatnonzero(t[1:] == t[:-1])
-    if same.size == 0:
+    rows = _equal_time_rows(t)
+    if rows.size == 0:
         return out
-    rows = np.unique(np.concatenate([same, same + 1]))
     cols = [c for c in ("id", "camera", "t_s", "x_m", "y_m", "z_m") if c in df.columns]
     out[rows] = df.iloc[rows].duplicated(cols).to_numpy()
     return out
@@ -321,11 +320,20 @@ def duplicate_times(df: pd.DataFrame) -> int:
     t = df["t_s"].to_numpy()
     if t.size < 2:
         return 0
-    same = np.flatnonzero(t[1:] == t[:-1])
-    if same.size == 0:
+    rows = _equal_time_rows(t)
+    if rows.size == 0:
         return 0
-    rows = np.unique(np.concatenate([same, same + 1]))
     return int(df.iloc[rows].duplicated(["id", "t_s"]).sum())
+
+
+def _equal_time_rows(t: np.ndarray) -> np.ndarray:
+    """Ascending indices of the rows whose time equals a neighbour's, in time-sorted
+    ``t`` (one mask: no sort or hash of the indices)."""
+    same = t[1:] == t[:-1]
+    mask = np.zeros(t.size, dtype=bool)
+    mask[:-1] = same
+    mask[1:] |= same
+    return np.flatnonzero(mask)
 
 
 def missing_column(n: int) -> np.ndarray:

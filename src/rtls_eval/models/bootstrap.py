@@ -38,8 +38,6 @@ from typing import Any
 import numpy as np
 from scipy import fft as sp_fft
 from scipy import special
-from scipy import stats as sp_stats
-from scipy.signal import lfilter
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle_vec
@@ -341,7 +339,7 @@ def _make_ci(full: np.ndarray, se: np.ndarray, lo: np.ndarray, hi: np.ndarray, *
 
 def _student_t(k: int, level: float) -> np.ndarray:
     """The jackknife-t pivot's upper quantile for the 4 quantities: Student t, k - 1 dof."""
-    return np.full(4, float(sp_stats.t.ppf(0.5 + level / 2, k - 1)))
+    return np.full(4, float(special.stdtrit(k - 1, 0.5 + level / 2)))
 
 
 def jackknife_blocks(stats: np.ndarray, n: int, var: float, *, kind: str = "point",
@@ -471,6 +469,8 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Jackknife-t statistics ``(theta* - theta) / se*`` (m, 4) of ``m`` series simulated
     from the Gaussian copula fitted to ``a``, and the latent AR coefficients."""
+    from scipy import signal  # imported where used (scipy.signal takes 0.1 s)
+
     n = a.size
     z = special.ndtri(average_ranks(a) / (n + 1))  # normal scores of the ranks
     coef, var_ratio = fit_ar(z)
@@ -488,7 +488,7 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
     while done < m:
         b = min(step, m - done)
         e = gen.standard_normal((b, n + burn))
-        lat = lfilter([1.0], np.r_[1.0, -coef], e, axis=1)[:, burn:] if coef.size else e
+        lat = signal.lfilter([1.0], np.r_[1.0, -coef], e, axis=1)[:, burn:] if coef.size else e
         lx = np.interp(lat / sd, grid, logq)
         st = _batch_sums(np.exp(lx), lx, k)
         f, s, _ = _jackknife(st)

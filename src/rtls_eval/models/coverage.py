@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal, special
+from scipy import special
 
 from rtls_eval.models.bootstrap import bootstrap_gamma
 
@@ -38,6 +38,8 @@ def draw(shape: float, scale: float, n_points: int, n_per_point: int, *,
         return rng.gamma(shape, scale, n)
     e = rng.standard_normal((n_points, n_per_point))
     e[:, 1:] *= np.sqrt(1 - phi * phi)  # z_0 ~ N(0, 1): stationary, unit variance
+    from scipy import signal  # imported where used (scipy.signal takes 0.1 s)
+
     z = signal.lfilter([1.0], [1.0, -phi], e, axis=1)
     return np.asarray(special.gammaincinv(shape, special.ndtr(z.ravel())) * scale)
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, special, stats
+from scipy import optimize, special
 
 from rtls_eval.exceptions import FitError
 
@@ -297,6 +297,8 @@ class GammaFit:
     @property
     def dist(self) -> Any:
         """The frozen :data:`scipy.stats.gamma` distribution."""
+        from scipy import stats  # imported where used: 0.5 s that a Table 3 run need not pay
+
         return stats.gamma(self.shape, scale=self.scale)
 
     def ppf(self, q: Any) -> np.ndarray:
@@ -311,6 +313,8 @@ class GammaFit:
 
     def pdf(self, x: Any) -> np.ndarray:
         """Density at ``x`` [1/unit]."""
+        from scipy import stats
+
         return np.asarray(stats.gamma.pdf(x, self.shape, scale=self.scale))
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
