@@ -337,3 +337,30 @@ def test_n_200_walk_flags_99_9_and_keeps_90(tmp_path):
     assert c.n == 200 and not c.level_reliable(99.9) and c.level_reliable(90)
     c = rtls_eval.evaluate(m, bootstrap=200, compare=False)["good"]
     assert c.n_effective <= 200 and not c.level_reliable(99.9)
+
+
+@pytest.mark.parametrize("layout", ["runs", "interleaved", "unused-and-nan", "text"])
+def test_values_by_point_are_the_groupby_groups(layout):
+    """The per-point values behind the heterogeneity fits are pandas' groupby groups of
+    ``error_m`` (same points, same order, same values in row order), for points in runs,
+    interleaved, with unused categories and NaN points, and as plain text."""
+    from rtls_eval.engine.fit import _values_by_point
+
+    rng = np.random.default_rng(len(layout))
+    n = 5000
+    names = ["P3", "P1", "P2", "P0"]
+    if layout == "runs":
+        point = np.repeat(["P2", "P0", "P3"], [1000, 2500, 1500])
+    else:
+        point = rng.choice(names, n).astype(object)
+    if layout == "unused-and-nan":
+        point[rng.random(n) < 0.1] = None
+    col = (pd.Series(point, dtype=object) if layout == "text"
+           else pd.Categorical(point, categories=[*names, "P9"]))
+    frame = pd.DataFrame({"point": col, "error_m": rng.gamma(2.0, 0.1, n),
+                          "x_m": rng.normal(size=n)})
+    got = _values_by_point(frame)
+    want = [(p, g.to_numpy()) for p, g in frame.groupby("point", observed=True)["error_m"]]
+    assert [p for p, _ in got] == [p for p, _ in want] and len(got) >= 3
+    for (_, a), (_, b) in zip(got, want, strict=True):
+        assert np.array_equal(a, b)

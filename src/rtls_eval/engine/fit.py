@@ -14,13 +14,14 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from rtls_eval.campaign import FitOptions
 from rtls_eval.choices import BootstrapMethod
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError
-from rtls_eval.metrics import iso18305
+from rtls_eval.metrics import group_spans, iso18305
 from rtls_eval.models.bootstrap import (
     BootstrapCI,
     bootstrap_gamma,
@@ -311,9 +312,7 @@ def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
     fits: dict[str, GammaFit] = {}
     frame = cfg.errors.frame
     if frame is not None and "point" in frame.columns:
-        col = "error_m"
-        for p, grp in frame.groupby("point", observed=True):
-            v = grp[col].to_numpy(dtype="float64")
+        for p, v in _values_by_point(frame):
             if cfg.min_error_m:
                 v = np.maximum(v, cfg.min_error_m)
             try:
@@ -322,6 +321,23 @@ def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
                 continue
     return Heterogeneity(between_var_m2=between, within_var_m2=within,
                          ratio=between / within if within > 0 else math.inf, points=fits)
+
+
+def _values_by_point(frame: pd.DataFrame) -> list[tuple[Any, np.ndarray]]:
+    """Each observed GT point's ``error_m`` values [m], in row order, points in the order
+    of ``frame.groupby("point", observed=True)`` (slices of one column: no copies of the
+    frame's other columns)."""
+    point = frame["point"]
+    if not isinstance(point.dtype, pd.CategoricalDtype):
+        return [(p, g.to_numpy(dtype="float64"))
+                for p, g in frame.groupby("point", observed=True)["error_m"]]
+    codes = point.cat.codes.to_numpy()
+    seen = np.flatnonzero(np.bincount(codes[codes >= 0], minlength=len(point.cat.categories)))
+    remap = np.full(len(point.cat.categories) + 1, -1, dtype=np.intp)  # [-1] -> -1
+    remap[seen] = np.arange(seen.size)
+    values = frame["error_m"].to_numpy(dtype="float64")
+    spans = group_spans(remap[codes], seen.size)
+    return [(point.cat.categories[c], values[s]) for c, s in zip(seen, spans, strict=True)]
 
 
 def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,

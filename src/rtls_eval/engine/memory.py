@@ -177,7 +177,9 @@ class SampleErrors:
         if isinstance(pt.dtype, pd.CategoricalDtype):
             bl = pt.cat.codes.to_numpy()
             used = np.flatnonzero(np.bincount(bl))
-            codes = np.searchsorted(used, bl)
+            remap = np.zeros(used[-1] + 1 if used.size else 0, dtype=np.intp)
+            remap[used] = np.arange(used.size)  # the rank of each used code
+            codes = remap[bl]
         else:
             codes = np.unique(pt.astype(str).to_numpy(), return_inverse=True)[1].ravel()
         a = self._floored
