@@ -92,6 +92,24 @@ def test_an_engine_object_takes_no_named_options():
         rtls_eval.evaluate(SAMPLE / "campaign.toml", engine=SummariesOnly(), workers=2)
 
 
+@pytest.mark.parametrize("factor", [0, 1, 10**9])
+def test_histogram_counts_are_numpys_unique_counts_by_either_path(factor, monkeypatch):
+    """Both ways of counting (a dense bincount over a narrow bin range, a sort of a wide
+    one; ``factor`` forces each) give numpy's ``unique(..., return_counts=True)`` of the
+    bin indices, int64, for values far apart, ties, one value, none and negative bins."""
+    from rtls_eval.models import summary
+
+    monkeypatch.setattr(summary, "DENSE_RANGE_FACTOR", factor)
+    rng = np.random.default_rng(factor % 7)
+    for v in (rng.gamma(2.5, 0.06, 50_000), np.round(rng.gamma(2.5, 0.06, 50_000), 3),
+              np.r_[rng.gamma(2, 0.05, 9000), 40.0, 1e3], np.array([0.25]), np.empty(0),
+              rng.normal(0.0, 0.1, 5000)):
+        h = summary.Histogram.of(v, 1e-6)
+        u, c = np.unique(np.floor(v / 1e-6).astype(np.int64), return_counts=True)
+        assert h.bins.dtype == h.counts.dtype == np.int64
+        assert np.array_equal(h.bins, u) and np.array_equal(h.counts, c)
+
+
 def test_histograms_pickle_compactly_and_exactly():
     """Partition summaries travel between Dask workers: a histogram pickles its bins as
     offsets and its counts in the smallest unsigned type (about a third of the bytes) and

@@ -79,6 +79,17 @@ class Moments:
                        max(self.tmax, o.tmax), self.has_vec or o.has_vec)
 
 
+#: :meth:`Histogram.of_bins` counts with a dense buffer when the bin range is narrower than
+#: this many bins per value (measured: at 1 um, a 10^6-value partition's range of 1.1 M
+#: bins took 19 ms dense and 14 ms sorted; one GT point's 9 x 10^4 values 3.6 and 1.3 ms).
+DENSE_RANGE_FACTOR = 1
+
+
+def bin_index(v: np.ndarray, width: float) -> np.ndarray:
+    """Bin indices ``floor(v / width)`` (int64) of the values ``v`` [m]."""
+    return np.floor(np.asarray(v, dtype=float) / width).astype(np.int64)
+
+
 @dataclass(frozen=True)
 class Histogram:
     """Sparse histogram: sorted bin indices ``floor(e / width)`` and their counts."""
@@ -89,18 +100,24 @@ class Histogram:
 
     @classmethod
     def of(cls, v: np.ndarray, width: float) -> Histogram:
-        """Histogram of the values ``v`` [m] (a bincount over the values' bin range, or a
-        sort when that range is much wider than the sample)."""
-        b = np.floor(np.asarray(v, dtype=float) / width).astype(np.int64)
+        """Histogram of the values ``v`` [m] in bins of ``width`` [m]."""
+        return cls.of_bins(bin_index(v, width), width)
+
+    @classmethod
+    def of_bins(cls, b: np.ndarray, width: float) -> Histogram:
+        """Histogram of the bin indices ``b`` (:func:`bin_index`): a bincount over their
+        range when it is narrow, else a sort and its runs (a dense buffer as wide as a
+        1 um histogram's range costs more to zero and scan than sorting the values)."""
         if b.size == 0:
             return cls(width, np.empty(0, np.int64), np.empty(0, np.int64))
         lo, hi = int(b.min()), int(b.max())
-        if hi - lo > 16 * b.size + 1_000_000:
-            u, c = np.unique(b, return_counts=True)
-            return cls(width, u, c.astype(np.int64))
-        dense = np.bincount(b - lo)
-        nz = np.flatnonzero(dense)
-        return cls(width, nz + lo, dense[nz].astype(np.int64))
+        if hi - lo < DENSE_RANGE_FACTOR * b.size:
+            dense = np.bincount(b - lo)
+            nz = np.flatnonzero(dense)
+            return cls(width, nz + lo, dense[nz].astype(np.int64))
+        s = np.sort(b)
+        starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
+        return cls(width, s[starts], np.diff(np.r_[starts, s.size]).astype(np.int64))
 
     def __add__(self, o: Histogram) -> Histogram:
         if self.width != o.width:
@@ -277,15 +294,19 @@ class ErrorSummary:
 
 def moments(e: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
             gx: np.ndarray | None = None, gy: np.ndarray | None = None,
-            floor: float | None = None, t: np.ndarray | None = None) -> Moments:
+            floor: float | None = None, t: np.ndarray | None = None, *,
+            floored: np.ndarray | None = None, logs: np.ndarray | None = None) -> Moments:
     """Exact sums of magnitudes ``e`` [m] (floored at ``floor`` for the Gamma sums only,
-    as :func:`rtls_eval.models.gamma.fit_gamma`), vectors and GT positions."""
+    as :func:`rtls_eval.models.gamma.fit_gamma`), vectors and GT positions.
+
+    ``floored`` and ``logs``, when given, are ``maximum(e, floor)`` and its logarithm,
+    computed once for a whole partition and sliced per point (the same values)."""
     e = np.asarray(e, dtype=float)
     if e.size == 0:
         return Moments()
-    ef = np.maximum(e, floor) if floor else e
+    ef = floored if floored is not None else (np.maximum(e, floor) if floor else e)
     with np.errstate(divide="ignore"):
-        glog = float(np.log(ef).sum())
+        glog = float((logs if logs is not None else np.log(ef)).sum())
     kw: dict[str, Any] = {}
     if dx is not None and dy is not None:
         kw = {"dx": float(dx.sum()), "dy": float(dy.sum()), "dxx": float(dx @ dx),
@@ -310,6 +331,12 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
     ``point`` labels, error vectors (dx, dy), measured positions (px, py) [m] and times
     ``t`` [s] (per-point means: the static delta)."""
     pts: dict[str, tuple[Moments, Histogram]] = {}
+    e = np.asarray(e, dtype=float)
+    # the floored values, their logs and the bin indices once; each point takes its rows
+    ef = np.maximum(e, floor) if floor else e
+    with np.errstate(divide="ignore"):
+        logs = np.log(ef)
+    bins = bin_index(e, width)
     if point is not None and len(point):  # labels, or a pandas Categorical (fast)
         codes, names = _factorize(point)
         for name, idx in zip(names, group_spans(codes, len(names)), strict=True):
@@ -317,9 +344,10 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
                 return None if a is None else a[i]
 
             pts[str(name)] = (moments(e[idx], sel(dx), sel(dy), sel(px), sel(py), floor,
-                                      sel(t)), Histogram.of(e[idx], width))
-    return ErrorSummary(moments(e, dx, dy, px, py, floor, t), Histogram.of(e, width), pts,
-                        dict(excluded or {}))
+                                      sel(t), floored=ef[idx], logs=logs[idx]),
+                              Histogram.of_bins(bins[idx], width))
+    return ErrorSummary(moments(e, dx, dy, px, py, floor, t, floored=ef, logs=logs),
+                        Histogram.of_bins(bins, width), pts, dict(excluded or {}))
 
 
 def _factorize(point: Any) -> tuple[np.ndarray, list[Any]]:
