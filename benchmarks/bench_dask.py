@@ -84,9 +84,10 @@ def main() -> None:
     ap.add_argument("--samples", type=float, default=1e8)
     ap.add_argument("--keep", type=Path, default=None, help="keep the data in this folder")
     args = ap.parse_args()
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from rtls_eval.engine import evaluate
+    from rtls_eval.engine.dask import local_cluster
     from rtls_eval.engine.ingest import ingest
 
     n = int(args.samples)
@@ -101,8 +102,7 @@ def main() -> None:
         t_ing = time.perf_counter() - t
         rep_small = ingest(small, d / "store-small")
         print(f"ingest {n:,}: {t_ing:.0f} s, {rep_big.parts} Parquet parts")
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None)
+        cluster = local_cluster(2)  # as `rtls-eval fit --engine dask` starts it
         client = Client(cluster)
         try:
             with warnings.catch_warnings():

@@ -31,8 +31,9 @@ EXACT_GAMMA = ("shape", "scale_m", "loglik", "se_shape", "se_scale_m", "mean_m",
 @pytest.fixture(scope="module")
 def client():
     distributed = pytest.importorskip("distributed")
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)
+    from rtls_eval.engine.dask import local_cluster
+
+    cluster = local_cluster(2)  # the engine's own cluster, as `fit --engine dask` starts it
     c = distributed.Client(cluster)
     yield c
     c.close()
@@ -292,3 +293,27 @@ def test_a_k_way_merge_equals_the_pairwise_sum(seed):
     assert got.hist.n == sum(len(s.hist.bins) and s.hist.n for s in parts)
     with pytest.raises(ValueError, match="widths"):
         Histogram.merge([parts[0].hist, Histogram.of(np.array([0.1]), 1e-3)])
+
+
+def test_the_engines_workers_keep_large_columns_on_the_heap(client, monkeypatch):
+    """The engine's LocalCluster starts its workers with glibc's mmap threshold raised
+    (distributed's own trim setting kept), and a MALLOC_MMAP_THRESHOLD_ of the user's
+    environment wins."""
+    import distributed
+
+    from rtls_eval.engine.dask import WORKER_MMAP_THRESHOLD, local_cluster
+
+    def env() -> tuple[str | None, str | None]:
+        import os
+
+        return os.environ.get("MALLOC_MMAP_THRESHOLD_"), os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+    got = set(client.run(env).values())
+    assert got == {(str(WORKER_MMAP_THRESHOLD), "65536")}
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "1048576")
+    cluster = local_cluster(1)
+    try:
+        with distributed.Client(cluster) as c:
+            assert set(c.run(env).values()) == {("1048576", "65536")}
+    finally:
+        cluster.close()

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -77,6 +78,15 @@ NOT_KEPT = ("Dask engine: no per-sample errors file and no per-id statistics (th
 
 #: How long a connection to a Dask scheduler may take [s].
 CONNECT_TIMEOUT_S = 10.0
+
+#: glibc's mmap threshold [bytes] in the workers of :func:`local_cluster`. distributed's
+#: nanny starts each worker with ``MALLOC_TRIM_THRESHOLD_=65536``, which also fixes glibc's
+#: mmap threshold at its 128 KiB default: every column of a partition is then a fresh
+#: mapping whose pages the kernel faults in again for each partition. Columns below this
+#: size come from the heap and are reused (the trim setting stays dask's). On the 2-core
+#: benchmark machine the 10^8-sample fit on 2 workers took 28.8-32.2 s without and
+#: 17.0-17.3 s with it, workers' peak 0.89-0.99 GB (benchmarks/README.md).
+WORKER_MMAP_THRESHOLD = 64 * 1024 * 1024
 #: Schemes of Dask scheduler addresses.
 SCHEDULER_SCHEMES = ("tcp", "tls", "ucx", "inproc", "ws", "wss")
 
@@ -278,6 +288,29 @@ def _tree(items: list[Any], op: Any, fan_in: int = MERGE_FAN_IN) -> Any:
 # ---------------------------------------------------------------- the engine (client)
 
 
+def local_cluster(workers: int) -> Any:
+    """The engine's ``distributed.LocalCluster``: ``workers`` single-threaded worker
+    processes on 127.0.0.1 (HTTP endpoints on a free loopback port), no dashboard, each
+    started with glibc's mmap threshold at
+    :data:`WORKER_MMAP_THRESHOLD` (unless ``MALLOC_MMAP_THRESHOLD_`` is in this process's
+    environment or in dask's ``distributed.nanny.pre-spawn-environ``: the user's is kept).
+    """
+    import dask
+    from distributed import LocalCluster
+
+    key = "distributed.nanny.pre-spawn-environ"
+    env = dict(dask.config.get(key, default={}) or {})
+    if "MALLOC_MMAP_THRESHOLD_" not in env and "MALLOC_MMAP_THRESHOLD_" not in os.environ:
+        env["MALLOC_MMAP_THRESHOLD_"] = WORKER_MMAP_THRESHOLD
+    with dask.config.set({key: env}):
+        # no dashboard; the scheduler's HTTP endpoints (health, metrics) on a free
+        # loopback port, not on 8787, which another cluster may hold
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address=None,
+                            scheduler_kwargs={"dashboard": False,
+                                              "dashboard_address": "127.0.0.1:0"})
+
+
 class DaskEngine:
     """Reduce a plan on a Dask cluster (see the module notes).
 
@@ -319,7 +352,7 @@ class DaskEngine:
         self.width_m, self.series_limit = width_m, series_limit
 
     def _connect(self) -> tuple[Any, Any]:
-        from distributed import Client, LocalCluster  # distributed: an optional extra
+        from distributed import Client  # distributed: an optional extra
 
         if self.client is not None:
             return self.client, None
@@ -336,8 +369,7 @@ class DaskEngine:
             finally:
                 quiet.setLevel(level)
             return c, c
-        cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None)
+        cluster = local_cluster(self.workers)
         return Client(cluster), cluster
 
     def reduce(self, plan: Plan, *, keep_series: bool = True,
