@@ -204,3 +204,25 @@ def test_average_ranks_equal_scipy_rankdata(seed):
         assert np.array_equal(bs.average_ranks(x, order), stats.rankdata(x))
         floored = np.maximum(x, np.median(x)) if x.size else x
         assert np.array_equal(bs.average_ranks(floored, order), stats.rankdata(floored))
+
+
+@pytest.mark.parametrize("k", [1, 7, 8, 9, 20])
+def test_segment_autocovariances_are_summed_as_one_transform_would(k):
+    """The segments' autocovariances, transformed a few at a time, add up bit for bit to
+    the sum over one transform of all segments (numpy's sum along the first axis), so the
+    integrated autocorrelation time of a long series is what that sum gives."""
+    from rtls_eval.models import bootstrap
+
+    rng = np.random.default_rng(k)
+    rows = rng.normal(size=(k, 512)) * 10.0 ** rng.uniform(-3, 3, (k, 1))
+    want = bootstrap._autocov(rows, 512).sum(axis=0)
+    assert np.array_equal(bootstrap._autocov_sum(rows, 512), want)
+    # a series of 2k + 1 segments of 256 (longer than two segments: segmented)
+    x = np.cumsum(rng.normal(size=(2 * k + 1) * 256 + 100)) * 0.01 + 5.0
+    d = x - x.mean()
+    m = d.size // 256
+    acf = bootstrap._autocov(d[: m * 256].reshape(m, 256), 256).sum(axis=0)
+    taus = 2.0 * np.cumsum(acf / acf[0]) - 1.0
+    ok = np.flatnonzero(np.arange(256) >= 5.0 * taus)
+    tau = max(float(taus[ok[0]]) if ok.size else float(taus[-1]), 1.0)
+    assert integrated_autocorrelation_time(x, max_segment=256, scores=False) == tau > 1.0

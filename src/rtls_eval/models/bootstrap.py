@@ -124,6 +124,25 @@ def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
     return sp_fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
 
 
+#: Segments whose transforms :func:`_autocov_sum` computes at once (a few MB each).
+_ACF_CHUNK_ROWS = 8
+
+
+def _autocov_sum(rows: np.ndarray, lags: int) -> np.ndarray:
+    """``_autocov(rows, lags).sum(axis=0)``, the same sum row after row, with the
+    transforms of :data:`_ACF_CHUNK_ROWS` rows at a time: a 10^7-sample series' padded
+    spectra and their products would be about 0.5 GB at once."""
+    acc: np.ndarray | None = None
+    for s in range(0, rows.shape[0], _ACF_CHUNK_ROWS):
+        for r in _autocov(rows[s:s + _ACF_CHUNK_ROWS], lags):
+            if acc is None:
+                acc = r.copy()
+            else:
+                acc += r
+    assert acc is not None
+    return acc
+
+
 def average_ranks(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     """1-based ranks of ``x``, tied values sharing their mean rank: exactly
     ``scipy.stats.rankdata(x)`` (method "average"), from one unstable argsort (ties make
@@ -187,7 +206,7 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     # Long series: average the autocovariance of consecutive segments (lags < segment).
     seg = n if n <= 2 * max_segment else max_segment
     k = n // seg
-    acf = _autocov(d[: k * seg].reshape(k, seg), seg).sum(axis=0)
+    acf = _autocov_sum(d[: k * seg].reshape(k, seg), seg)
     if acf[0] <= 0:
         return 1.0
     rho = acf / acf[0]
