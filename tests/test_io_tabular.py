@@ -136,3 +136,29 @@ def test_parquet_date_times_become_unix_seconds(tmp_path):
                                atol=1e-6)
     with pytest.raises(InputError, match="carries its own unit"):
         read_parquet(aware, time_unit="ms")
+
+
+@pytest.mark.parametrize("categorical", [True, False])
+def test_repeated_rows_and_times_are_pandas_duplicated(categorical):
+    """On time-sorted frames, the exact repeats and the repeated (id, time) pairs are
+    pandas' ``duplicated`` over the whole frame (categorical ids with unused and missing
+    values, and plain ones), though only rows sharing a time (and an id) are examined."""
+    from rtls_eval.io.tabular import duplicate_rows, duplicate_times
+
+    rng = np.random.default_rng(int(categorical))
+    seen = 0
+    for _ in range(150):
+        n = int(rng.integers(2, 300))
+        ids = rng.choice(["a", "b", "c", None], n)
+        df = pd.DataFrame({
+            "t_s": np.sort(rng.integers(0, max(1, n // 3), n) * 0.04),
+            "id": (pd.Categorical(ids, categories=["zz", "a", "b", "c"]) if categorical
+                   else pd.Series(ids, dtype=object)),
+            "camera": pd.Categorical(rng.choice(["c1", "c2"], n)),
+            "x_m": rng.integers(0, 3, n) * 1.0, "y_m": rng.integers(0, 2, n) * 1.0,
+            "z_m": np.nan})
+        want = df.duplicated(["id", "camera", "t_s", "x_m", "y_m", "z_m"]).to_numpy()
+        assert np.array_equal(duplicate_rows(df), want)
+        assert duplicate_times(df) == int(df.duplicated(["id", "t_s"]).sum())
+        seen += int(want.sum())
+    assert seen > 50

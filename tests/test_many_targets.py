@@ -258,3 +258,22 @@ def test_errors_frames_keep_the_magnitude_and_derive_the_vector(tmp_path):
     assert error_vectors(f.assign(dx_m=1.0, dy_m=2.0))[0][0] == 1.0  # an export's columns
     delta = next(x for x in res.configurations if x.kind == "delta")
     assert error_vectors(delta.errors.frame) is None
+
+
+def test_a_repeated_time_is_found_as_pandas_finds_it():
+    """The delta's several-ids check finds a shared time as ``Series.duplicated`` does:
+    time-sorted samples by their neighbours, unsorted ones and NaN by the hash."""
+    import numpy as np
+    import pandas as pd
+
+    from rtls_eval.engine.plan import _repeats_a_time
+
+    rng = np.random.default_rng(0)
+    cases = [np.empty(0), np.array([1.0]), np.arange(10.0), np.r_[0.0, 1.0, 1.0, 2.0],
+             np.array([3.0, 1.0, 2.0, 1.0]), np.array([3.0, 1.0, 2.0]),
+             np.array([0.0, np.nan, np.nan]), np.array([0.0, np.nan, 1.0])]
+    cases += [np.sort(rng.integers(0, 50, 40) * 0.02) for _ in range(20)]
+    cases += [rng.integers(0, 500, 40) * 0.02 for _ in range(20)]
+    got = [_repeats_a_time(t) for t in cases]
+    assert got == [bool(pd.Series(t).duplicated().any()) for t in cases]
+    assert any(got) and not all(got)

@@ -252,7 +252,9 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
     if values is not None and values.size >= 10:
         try:
             v = np.maximum(values, cfg.min_error_m) if cfg.min_error_m else values
-            v = v[v > 0]
+            pos = v > 0
+            if not pos.all():  # a copy only when there is a zero to drop
+                v = v[pos]
             tm = fit_tail_model(v)
             beyond = int(np.count_nonzero(v > float(g.ppf(1.0 - 0.01 / v.size))))
             # the Gamma's log-likelihood of the same values: its own (from the sufficient

@@ -532,13 +532,23 @@ def pick_id(df: pd.DataFrame, want: str | None, delta: str, side: str) -> pd.Dat
     """
     if want is not None:
         return df[df["id"] == want]
-    if df["id"].nunique() > 1 and bool(df["t_s"].duplicated().any()):
+    if df["id"].nunique() > 1 and _repeats_a_time(df["t_s"].to_numpy()):
         ids = ", ".join(map(str, df["id"].unique()[:10]))
         raise InputError(f"configuration {quote(delta)} has several ids at the same time; "
                          f"the delta needs one person: set {side}_id in the [[delta]] table "
                          f"(ids: {ids})",
                          field=f"delta.{side}_id")
     return df
+
+
+def _repeats_a_time(t: np.ndarray) -> bool:
+    """Whether two samples share a time: neighbours of time-sorted samples (the usual
+    case, one pass), else a hash of the times."""
+    if t.size < 2:
+        return False
+    if bool(np.all(t[1:] >= t[:-1])):
+        return bool(np.any(t[1:] == t[:-1]))
+    return bool(pd.Series(t).duplicated().any())
 
 
 #: Exclusion reasons that are about time (windows, routes, references, offsets).

@@ -309,6 +309,11 @@ def duplicate_rows(df: pd.DataFrame) -> np.ndarray:
     rows = _equal_time_rows(t)
     if rows.size == 0:
         return out
+    key = _id_time_key(df, rows)
+    if key is not None:  # an exact repeat shares its id and time: only those rows
+        rows = rows[pd.Series(key).duplicated(keep=False).to_numpy()]
+        if rows.size == 0:
+            return out
     cols = [c for c in ("id", "camera", "t_s", "x_m", "y_m", "z_m") if c in df.columns]
     out[rows] = df.iloc[rows].duplicated(cols).to_numpy()
     return out
@@ -323,7 +328,25 @@ def duplicate_times(df: pd.DataFrame) -> int:
     rows = _equal_time_rows(t)
     if rows.size == 0:
         return 0
+    key = _id_time_key(df, rows)
+    if key is not None:
+        return int(pd.Series(key).duplicated().sum())
     return int(df.iloc[rows].duplicated(["id", "t_s"]).sum())
+
+
+def _id_time_key(df: pd.DataFrame, rows: np.ndarray) -> np.ndarray | None:
+    """One int64 per row of ``rows`` (the ascending rows of equal-time runs of a
+    time-sorted frame), equal exactly for rows of the same id and time: the run of the time
+    and the id's category code (a missing id is one value, as pandas' ``duplicated`` counts
+    it). None when the ids are not categorical."""
+    ids = df["id"]
+    if not isinstance(ids.dtype, pd.CategoricalDtype):
+        return None
+    t = df["t_s"].to_numpy()[rows]
+    run = np.zeros(rows.size, dtype=np.int64)
+    np.cumsum(t[1:] != t[:-1], out=run[1:])  # different runs have different times
+    codes = ids.cat.codes.to_numpy()[rows].astype(np.int64) + 1
+    return run * (len(ids.cat.categories) + 1) + codes
 
 
 def _equal_time_rows(t: np.ndarray) -> np.ndarray:
