@@ -492,6 +492,9 @@ def simultaneous_ids(df: pd.DataFrame) -> list[str]:
     :data:`SIMULTANEOUS_S` (empty when at most one target is seen at a time)."""
     if "id" not in df.columns or len(df) == 0:
         return []
+    ids = df["id"]
+    if isinstance(ids.dtype, pd.CategoricalDtype) and len(ids.cat.categories) < 2:
+        return []  # one tag (or none): nothing to group
     g = df.groupby("id", observed=True)["t_s"].agg(["min", "max"]).sort_values("min")
     if len(g) < 2:
         return []
