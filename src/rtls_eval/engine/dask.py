@@ -290,10 +290,11 @@ def _tree(items: list[Any], op: Any, fan_in: int = MERGE_FAN_IN) -> Any:
 
 def local_cluster(workers: int) -> Any:
     """The engine's ``distributed.LocalCluster``: ``workers`` single-threaded worker
-    processes on 127.0.0.1 (HTTP endpoints on a free loopback port), no dashboard, each
-    started with glibc's mmap threshold at
-    :data:`WORKER_MMAP_THRESHOLD` (unless ``MALLOC_MMAP_THRESHOLD_`` is in this process's
-    environment or in dask's ``distributed.nanny.pre-spawn-environ``: the user's is kept).
+    processes on 127.0.0.1 (HTTP endpoints on a free loopback port, no dashboard), each
+    started with glibc's mmap threshold at :data:`WORKER_MMAP_THRESHOLD` bytes.
+
+    A ``MALLOC_MMAP_THRESHOLD_`` in this process's environment or in dask's
+    ``distributed.nanny.pre-spawn-environ`` is the user's and is kept.
     """
     import dask
     from distributed import LocalCluster
