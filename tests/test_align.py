@@ -111,3 +111,40 @@ def test_sorted_fast_paths_equal_general_paths():
     c, _ = align_route(pd.DataFrame({"t_s": [19.9, 20.1, 69.9, 70.1], "x_m": 0.0, "y_m": 0.0}),
                        route, pts)
     assert c["point"].astype(str).tolist() == ["A", "B", "C", "B"]
+
+
+@pytest.mark.parametrize("order", ["sorted", "ties", "shuffled", "all-inside"])
+def test_static_alignment_matches_a_sample_by_sample_reference(order):
+    """Each sample inside a window [t0, t1) gets that window's point, its GT x, y, z and
+    level, in sample order, and the rest are counted: the same whether the samples are
+    time-sorted (windows as runs of rows), have equal times, or are shuffled."""
+    rng = np.random.default_rng(len(order))
+    pts = pd.DataFrame({"point": ["P1", "P2", "P3"], "x_m": [1.0, 2.0, 3.5],
+                        "y_m": [0.5, 1.5, 2.5], "z_m": [np.nan, 1.2, 0.4],
+                        "level": ["A", "B", "A"]})
+    n = 2000
+    t = rng.uniform(0, 100, n)
+    t = {"sorted": np.sort(t), "ties": np.sort(np.round(t)), "shuffled": t,
+         "all-inside": np.sort(t)}[order]
+    edges = ([-1.0, 50.0, 50.0, 101.0] if order == "all-inside"
+             else [5.0, 20.0, 20.0, 35.0, 50.0, 80.0, 90.0, 95.0])
+    w = pd.DataFrame({"point": ["P2", "P1", "P3", "P2"][:len(edges) // 2],
+                      "t_start_s": edges[0::2], "t_end_s": edges[1::2]})
+    pos = pd.DataFrame({"t_s": t, "id": pd.Categorical(rng.choice(["a", "b"], n)),
+                        "x_m": rng.normal(size=n), "y_m": rng.normal(size=n),
+                        "z_m": rng.normal(size=n), "level": rng.choice(["A", "B"], n)})
+    out, excl = align_static(pos, w, pts)
+    rows, names = [], []
+    for i, ti in enumerate(t):  # the reference: one sample at a time
+        hit = [k for k in range(len(w)) if w.t_start_s[k] <= ti < w.t_end_s[k]]
+        if hit:
+            rows.append(i)
+            names.append(w.point[hit[0]])
+    want = pts.set_index("point").loc[names]
+    assert excl == ({"outside_static_windows": n - len(rows)} if len(rows) < n else {})
+    assert np.array_equal(out["t_s"].to_numpy(), t[rows])
+    assert np.array_equal(out["x_m"].to_numpy(), pos["x_m"].to_numpy()[rows])
+    assert list(out["point"]) == names and len(names) > 500
+    for col, ref in (("x_gt_m", "x_m"), ("y_gt_m", "y_m"), ("z_gt_m", "z_m")):
+        assert np.array_equal(out[col].to_numpy(), want[ref].to_numpy(), equal_nan=True)
+    assert list(out["level_gt"]) == list(want["level"])

@@ -134,19 +134,34 @@ def align_static(
     t = pos["t_s"].to_numpy()
     t0 = windows["t_start_s"].to_numpy()
     t1 = windows["t_end_s"].to_numpy()
-    kin, inside = window_index(t, t0, t1)
-    out = _take(pos, inside, runs=_runs(t, t0, t1))
     names = list(points["point"])
     wcode = pd.Index(names).get_indexer(windows["point"])  # window -> point index
-    code = wcode[kin]
+    edges = _window_edges(t, t0, t1)
+    if edges is not None:  # time-sorted: each window is one run of rows
+        i0, i1 = edges
+        runs = [slice(int(a), int(b)) for a, b in zip(i0, i1, strict=True) if b > a]
+        n_in = int(np.sum(i1 - i0))
+        out = (pos.reset_index(drop=True) if n_in == t.size
+               else _take(pos, None, runs=runs))
+
+        def per_sample(values: np.ndarray) -> np.ndarray:
+            return np.repeat(values[wcode], i1 - i0)  # each window's value over its run
+    else:
+        kin, inside = window_index(t, t0, t1)
+        n_in = int(kin.size)
+        out = _take(pos, inside)
+
+        def per_sample(values: np.ndarray) -> np.ndarray:
+            return values[wcode[kin]]
+    code = per_sample(np.arange(len(names)))
     out = with_columns(out, point=pd.Categorical.from_codes(code, categories=names),
-                       x_gt_m=points["x_m"].to_numpy(dtype="float64")[code],
-                       y_gt_m=points["y_m"].to_numpy(dtype="float64")[code])
+                       x_gt_m=per_sample(points["x_m"].to_numpy(dtype="float64")),
+                       y_gt_m=per_sample(points["y_m"].to_numpy(dtype="float64")))
     if "z_m" in points.columns and np.isfinite(points["z_m"].to_numpy(dtype="float64")).any():
-        out = with_columns(out, z_gt_m=points["z_m"].to_numpy(dtype="float64")[code])
+        out = with_columns(out, z_gt_m=per_sample(points["z_m"].to_numpy(dtype="float64")))
     if "level" in points.columns and "level" in out.columns:
-        out = with_columns(out, level_gt=points["level"].to_numpy(dtype=object)[code])
-    n_out = int((~inside).sum())
+        out = with_columns(out, level_gt=per_sample(points["level"].to_numpy(dtype=object)))
+    n_out = t.size - n_in
     return out, ({"outside_static_windows": n_out} if n_out else {})
 
 
@@ -177,13 +192,13 @@ def window_index(
     return kk[inside], inside
 
 
-def _runs(t: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> list[slice] | None:
-    """For sorted ``t``: the index ranges of the windows [t0, t1) (None if unsorted)."""
+def _window_edges(t: np.ndarray, t0: np.ndarray, t1: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """For time-sorted ``t``: the first and one-past-last row of each window [t0, t1)
+    (sorted, non-overlapping windows); None if ``t`` is not sorted."""
     if not (t.size and bool(np.all(t[1:] >= t[:-1]))):
         return None
-    i0 = np.searchsorted(t, t0, side="left")
-    i1 = np.searchsorted(t, t1, side="left")
-    return [slice(int(a), int(b)) for a, b in zip(i0, i1, strict=True) if b > a]
+    return np.searchsorted(t, t0, side="left"), np.searchsorted(t, t1, side="left")
 
 
 def take_rows(df: pd.DataFrame, index: np.ndarray) -> pd.DataFrame:
@@ -199,17 +214,20 @@ def take_rows(df: pd.DataFrame, index: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame(cols, copy=False)
 
 
-def _take(df: pd.DataFrame, mask: np.ndarray, runs: list[slice] | None = None
+def _take(df: pd.DataFrame, mask: np.ndarray | None, runs: list[slice] | None = None
           ) -> pd.DataFrame:
-    """Rows of ``df`` where ``mask``, as a new frame, column by column with numpy (much
-    faster than a DataFrame take on frames of unconsolidated columns). ``runs``, the
-    contiguous ranges where ``mask`` is true, lets it copy ranges instead of masking."""
-    if mask.all():
-        return df.reset_index(drop=True)
+    """Rows of ``df`` where ``mask``, or in the ascending, disjoint ranges ``runs`` (then
+    ``mask`` is not used), as a new frame, column by column with numpy (much faster than a
+    DataFrame take on frames of unconsolidated columns; ranges are copied, not masked)."""
+    if runs is None:
+        assert mask is not None
+        if mask.all():
+            return df.reset_index(drop=True)
 
     def pick(a: np.ndarray) -> np.ndarray:
         if runs is not None:
             return np.concatenate([a[r] for r in runs]) if runs else a[:0]
+        assert mask is not None
         return a[mask]
 
     cols: dict[str, object] = {}
