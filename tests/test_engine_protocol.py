@@ -130,3 +130,18 @@ def test_histograms_pickle_compactly_and_exactly():
         assert np.array_equal(r.bins, h.bins) and np.array_equal(r.counts, h.counts)
         if h.bins.size > 1000:
             assert len(blob) < 0.4 * (h.bins.nbytes + h.counts.nbytes)
+
+
+def test_group_codes_of_categories_present_keep_missing_labels_out():
+    """Group codes number the categories present in category order; a missing label stays
+    -1 even when the last category is present (it is no point's row), and plain labels
+    are pandas' factorize."""
+    import pandas as pd
+
+    from rtls_eval.metrics import group_codes
+
+    cat = pd.Categorical(["P3", None, "P1", "P3", None], categories=["P1", "P2", "P3"])
+    codes, names = group_codes(pd.Series(cat))
+    assert names == ["P1", "P3"] and codes.tolist() == [1, -1, 0, 1, -1]
+    codes, names = group_codes(np.array(["b", "a", "b"], dtype=object))
+    assert names == ["b", "a"] and codes.tolist() == [0, 1, 0]

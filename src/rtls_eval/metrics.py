@@ -153,6 +153,24 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "poin
     return out
 
 
+def group_codes(labels: Any) -> tuple[np.ndarray, list[Any]]:
+    """Group codes ``0 .. k - 1`` of ``labels`` (-1: missing) and the k group names: for a
+    categorical (or a Series of one), the categories present, in category order, from the
+    codes as they are (no string work); otherwise :func:`pandas.factorize` (order of first
+    appearance)."""
+    if isinstance(labels, pd.Series):
+        labels = labels.array
+    if isinstance(labels, pd.Categorical):
+        codes = np.asarray(labels.codes)
+        used = np.flatnonzero(np.bincount(codes[codes >= 0],
+                                          minlength=len(labels.categories)))
+        remap = np.full(len(labels.categories) + 1, -1, dtype=np.int64)  # [-1]: missing
+        remap[used] = np.arange(used.size)
+        return remap[codes], [labels.categories[k] for k in used]
+    codes, names = pd.factorize(labels, sort=False)
+    return np.asarray(codes), list(names)
+
+
 def group_spans(codes: np.ndarray, n_groups: int) -> list[Any]:
     """The rows of each group ``0 .. n_groups - 1`` of ``codes`` (each group present; -1:
     none), in row order: slices when every group is one run (static samples in time order:

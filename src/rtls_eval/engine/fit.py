@@ -21,7 +21,7 @@ from rtls_eval.choices import BootstrapMethod
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError
-from rtls_eval.metrics import group_spans, iso18305
+from rtls_eval.metrics import group_codes, group_spans, iso18305
 from rtls_eval.models.bootstrap import (
     BootstrapCI,
     bootstrap_gamma,
@@ -333,13 +333,9 @@ def _values_by_point(frame: pd.DataFrame) -> list[tuple[Any, np.ndarray]]:
     if not isinstance(point.dtype, pd.CategoricalDtype):
         return [(p, g.to_numpy(dtype="float64"))
                 for p, g in frame.groupby("point", observed=True)["error_m"]]
-    codes = point.cat.codes.to_numpy()
-    seen = np.flatnonzero(np.bincount(codes[codes >= 0], minlength=len(point.cat.categories)))
-    remap = np.full(len(point.cat.categories) + 1, -1, dtype=np.intp)  # [-1] -> -1
-    remap[seen] = np.arange(seen.size)
+    codes, names = group_codes(point)  # the categories present, in category order
     values = frame["error_m"].to_numpy(dtype="float64")
-    spans = group_spans(remap[codes], seen.size)
-    return [(point.cat.categories[c], values[s]) for c, s in zip(seen, spans, strict=True)]
+    return [(p, values[s]) for p, s in zip(names, group_spans(codes, len(names)), strict=True)]
 
 
 def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,

@@ -32,6 +32,7 @@ from rtls_eval.io import ReadMeta, read_positions
 from rtls_eval.metrics import (
     SummaryStats,
     error_vectors,
+    group_codes,
     mobile_delta,
     point_position_sums,
     static_delta_from_sums,
@@ -175,11 +176,7 @@ class SampleErrors:
         assert self.frame is not None
         pt = self.frame["point"]
         if isinstance(pt.dtype, pd.CategoricalDtype):
-            bl = pt.cat.codes.to_numpy()
-            used = np.flatnonzero(np.bincount(bl))
-            remap = np.zeros(used[-1] + 1 if used.size else 0, dtype=np.intp)
-            remap[used] = np.arange(used.size)  # the rank of each used code
-            codes = remap[bl]
+            codes = group_codes(pt)[0]  # the points present, in category order
         else:
             codes = np.unique(pt.astype(str).to_numpy(), return_inverse=True)[1].ravel()
         a = self._floored

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 from scipy import special
 
-from rtls_eval.metrics import PERCENTILES, SummaryStats, group_spans
+from rtls_eval.metrics import PERCENTILES, SummaryStats, group_codes, group_spans
 
 #: Positions an :class:`ErrorSummary` keeps for figures (evenly thinned when merged).
 MAX_SAMPLE = 20_000
@@ -120,22 +120,7 @@ class Histogram:
         return cls(width, s[starts], np.diff(np.r_[starts, s.size]).astype(np.int64))
 
     def __add__(self, o: Histogram) -> Histogram:
-        if self.width != o.width:
-            raise ValueError("histograms of different widths")
-        if not self.bins.size or not o.bins.size:
-            return self if o.bins.size == 0 else o
-        lo = int(min(self.bins[0], o.bins[0]))
-        hi = int(max(self.bins[-1], o.bins[-1]))
-        if hi - lo > 16 * (self.bins.size + o.bins.size) + 1_000_000:
-            b = np.concatenate([self.bins, o.bins])
-            c = np.concatenate([self.counts, o.counts])
-            u, inv = np.unique(b, return_inverse=True)
-            return Histogram(self.width, u, np.bincount(inv, weights=c).astype(np.int64))
-        dense = np.zeros(hi - lo + 1, dtype=np.int64)
-        dense[self.bins - lo] += self.counts  # bins are unique within a histogram
-        dense[o.bins - lo] += o.counts
-        nz = np.flatnonzero(dense)
-        return Histogram(self.width, nz + lo, dense[nz])
+        return Histogram.merge([self, o])
 
     @classmethod
     def merge(cls, hs: Sequence[Histogram]) -> Histogram:
@@ -338,7 +323,7 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
         logs = np.log(ef)
     bins = bin_index(e, width)
     if point is not None and len(point):  # labels, or a pandas Categorical (fast)
-        codes, names = _factorize(point)
+        codes, names = group_codes(point)
         for name, idx in zip(names, group_spans(codes, len(names)), strict=True):
             def sel(a: np.ndarray | None, i: Any = idx) -> np.ndarray | None:
                 return None if a is None else a[i]
@@ -348,21 +333,6 @@ def summarize(e: np.ndarray, point: np.ndarray | None, *, dx: np.ndarray | None 
                               Histogram.of_bins(bins[idx], width))
     return ErrorSummary(moments(e, dx, dy, px, py, floor, t, floored=ef, logs=logs),
                         Histogram.of_bins(bins, width), pts, dict(excluded or {}))
-
-
-def _factorize(point: Any) -> tuple[np.ndarray, list[Any]]:
-
-    if isinstance(point, pd.Series):
-        point = point.array
-    if isinstance(point, pd.Categorical):  # codes as they are: no string work
-        codes = np.asarray(point.codes)
-        used = np.flatnonzero(np.bincount(codes[codes >= 0],
-                                          minlength=len(point.categories)))
-        remap = np.full(len(point.categories), -1, dtype=np.int64)
-        remap[used] = np.arange(used.size)
-        return remap[codes], [point.categories[k] for k in used]
-    codes, names = pd.factorize(point, sort=False)
-    return np.asarray(codes), list(names)
 
 
 def summary_stats(m: Moments, h: Histogram) -> SummaryStats:
