@@ -49,8 +49,35 @@ def test_figures_have_units_legends_and_models(result, tmp_path):
     files = save_figures(result, tmp_path, svg=True)
     names = {p.name for p in files}
     assert {"cdf_static.png", "ccdf_mobile.png", "scatter_static.png", "scatter_mobile.png",
-            "model_checks.png", "percentiles.png", "cdf_delta.svg"} <= names
+            "model_checks_static.png", "model_checks_delta.png", "percentiles.png",
+            "cdf_delta.svg"} <= names
+    # QQ over PP, one column for each fitted configuration of the kind
+    fitted = [c for c in result.configurations if c.gamma is not None]
+    assert {f"model_checks_{c.kind}.png" for c in fitted} == {
+        n for n in names if n.startswith("model_checks_") and n.endswith(".png")}
     assert all(p.stat().st_size > 5000 for p in files)
+
+
+@pytest.mark.parametrize("n", [1, 5999, 6000, 6001, 10**5, 4_850_275, 10**8])
+def test_ecdf_ranks_draw_every_step_a_pixel_can_show(n):
+    """The ranks an ECDF / CCDF figure draws: all of them for small n; beyond, no gap wider
+    than n / 3999 ranks (the CDF's linear axis) and no step in the count of larger values
+    over 2 % unless the ranks are consecutive (the CCDF's log axis). Evenly spaced ranks
+    alone left a gap of 1,213 ranks before the last 50 at 4.85 x 10^6 values."""
+    from rtls_eval.output.plotting import ecdf_ranks
+
+    k = ecdf_ranks(n)
+    assert k[0] == 0 and k[-1] == n - 1 and np.all(np.diff(k) > 0)
+    if n <= 6000:
+        assert len(k) == n
+        return
+    assert len(k) <= 6000
+    gap = np.diff(k)
+    assert gap.max() <= (n - 1) / 3999 + 1
+    larger = n - k  # values at or above each drawn rank
+    ratio = larger[:-1] / larger[1:]
+    assert np.all((gap == 1) | (ratio <= 1.02))
+    assert np.array_equal(k[-100:], np.arange(n - 100, n))  # the tail: every value
 
 
 def test_the_mobile_scatter_draws_each_reference_it_was_compared_with(result):

@@ -175,9 +175,9 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
     assert {p.name for p in (out_d / "errors").iterdir()} == {f"{slug('static case')}.parquet"}
     # the same figures, drawn from the histograms and a sample of positions
     assert {p.name for p in (out_d / "figures").iterdir()} == {
-        f"{k}_{kind}.png" for k in ("cdf", "ccdf")
+        f"{k}_{kind}.png" for k in ("cdf", "ccdf", "model_checks")
         for kind in ("static", "mobile", "detection", "delta")
-    } | {"scatter_static.png", "scatter_mobile.png", "model_checks.png", "percentiles.png"}
+    } | {"scatter_static.png", "scatter_mobile.png", "percentiles.png"}
     # the Dask engine refuses a manifest that does not read a store
     assert run_cli(["fit", str(man), "--engine", "dask", "--out", str(tmp_path / "x"),
                     "--quiet"]) == 1

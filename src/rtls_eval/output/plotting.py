@@ -7,7 +7,9 @@ does.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import gc
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -51,9 +53,36 @@ def colours(n: int) -> list[Any]:
 #: GT points labelled in a scatter at most (the rest are in the per-point tables).
 MAX_POINT_LABELS = 30
 
+#: Height of the panel titles, in axes fraction. Fixed, it spares matplotlib's search of
+#: every x tick label for one above the axes (a quarter of a panel's drawing); none is.
+TITLE_Y = 1.0
+
 #: Beyond this multiple of the 99 % the CDF axis stops; the points beyond are marked (a
 #: Gamma's largest of 10^6 values lies within 3 times its 99 %).
 ROBUST_LIMIT = 4.0
+
+
+#: Ranks of the ECDF drawn at most: evenly spaced (a step of the CDF's linear axis) ...
+ECDF_LINEAR_RANKS = 4000
+#: ... and geometrically spaced towards the largest value (a step of the CCDF's log axis).
+ECDF_TAIL_RANKS = 2000
+
+
+def ecdf_ranks(n: int) -> np.ndarray:
+    """The 0-based ranks of ``n`` sorted values that an ECDF or CCDF figure draws.
+
+    All of them up to ``ECDF_LINEAR_RANKS + ECDF_TAIL_RANKS``; beyond, evenly spaced ranks
+    (consecutive ones at most n / 3999 apart: a tenth of a pixel of a linear probability
+    axis) joined with ranks whose count of larger values, n - k, is geometrically spaced
+    (consecutive ones at most 2 % apart up to 10^9 values, under a pixel of a log axis; the
+    last hundred or so values are all drawn). Evenly spaced ranks alone drew the CCDF's tail as a false
+    plateau: at 5 x 10^6 values the last step spanned 1,200 values, from 2.5e-4 to 1e-5.
+    """
+    if n <= ECDF_LINEAR_RANKS + ECDF_TAIL_RANKS:
+        return np.arange(n)
+    linear = np.linspace(0, n - 1, ECDF_LINEAR_RANKS).astype(np.int64)
+    larger = np.rint(np.geomspace(1, n, ECDF_TAIL_RANKS)).astype(np.int64)
+    return np.unique(np.concatenate([linear, n - larger]))
 
 
 def _title(c: ConfigurationResult) -> str:
@@ -74,10 +103,7 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     for i, c in enumerate(configs):
         col = cols[i]
         n = c.n
-        k = np.arange(n)
-        if n > 4000:  # draw the ECDF at 4000 ranks (the extremes included)
-            k = np.unique(np.concatenate([np.linspace(0, n - 1, 4000).astype(int),
-                                          np.arange(max(0, n - 50), n)]))
+        k = ecdf_ranks(n)
         x = c.order_stats(k) * 100
         # CCDF as P(error >= x_(k)) = (n - k) / n: the largest error sits at 1/n, not at 0
         y = (n - k) / n if ccdf else (k + 1) / n
@@ -118,7 +144,8 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     if len(configs) > 6:  # many curves: the legend beside the axes, not over them
         ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     else:
-        ax.legend(fontsize=7, loc="lower right" if not ccdf else "lower left")
+        # where no curve goes: a CDF rises from the lower left, a CCDF falls from the upper left
+        ax.legend(fontsize=7, loc="upper right" if ccdf else "lower right")
     return ax
 
 
@@ -203,7 +230,7 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     ax.plot(lim, lim, "k--", lw=1, label="y = x")
     ax.set_xlabel("Gamma model quantile [cm]")
     ax.set_ylabel("empirical quantile [cm]")
-    ax.set_title(f"QQ: {_title(c)}", fontsize=9)
+    ax.set_title(f"QQ: {_title(c)}", fontsize=9, y=TITLE_Y)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     return ax
@@ -221,7 +248,7 @@ def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="y = x")
     ax.set_xlabel("Gamma model CDF")
     ax.set_ylabel("empirical CDF")
-    ax.set_title(f"PP: {_title(c)}", fontsize=9)
+    ax.set_title(f"PP: {_title(c)}", fontsize=9, y=TITLE_Y)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     return ax
@@ -270,10 +297,30 @@ def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
             t, e = t[k], e[k]
         ax.plot(t - t[0], e, ".", ms=1.5, color=col, rasterized=True)
         ax.set_ylabel("error [cm]")
-        ax.set_title(_title(c), fontsize=9, loc="left")
+        ax.set_title(_title(c), fontsize=9, loc="left", y=TITLE_Y)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time since the first sample [s]")
     return axes
+
+
+@contextlib.contextmanager
+def _old_objects_frozen() -> Iterator[None]:
+    """Keep the objects that exist now out of the garbage collector's full passes while
+    figures are drawn.
+
+    matplotlib allocates tens of thousands of objects per figure, so full collections run
+    often, and each one walks every object the process holds (the result, pandas, the
+    modules): a tenth of the drawing time. The objects are unfrozen afterwards; nothing is
+    done when the caller has frozen objects of its own.
+    """
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False
@@ -282,10 +329,14 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
 
     Files: ``cdf_<kind>.png`` per configuration kind, ``ccdf_<kind>.png``, ``scatter_<kind>``
     for static and mobile, ``error_time_mobile.png`` (error against time of each walk),
-    ``model_checks.png`` (QQ and PP of each configuration) and ``percentiles.png``.
+    ``model_checks_<kind>.png`` (QQ over PP of each fitted configuration of a kind) and ``percentiles.png``.
     """
+    with _old_objects_frozen():
+        return _save_figures(result, Path(out_dir), svg=svg)
+
+
+def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]:
     plt = _plt()
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
 
@@ -307,39 +358,43 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
             cdf_plot(cfgs, ax, ccdf=cc)
             what = "CV–UWB differences" if kind == "delta" else f"{kind} errors"
             ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {what} with Gamma models",
-                         fontsize=10)
+                         fontsize=10, y=TITLE_Y)
             save(fig, f"{'ccdf' if cc else 'cdf'}_{kind}")
         if kind == "static":  # one panel per configuration (paper Figs. 9, 10, 12)
             fig, axes = plt.subplots(1, len(cfgs), figsize=(4.2 * len(cfgs), 7.5),
                                      squeeze=False)
             for ax, c in zip(axes[0], cfgs, strict=True):
                 spatial_scatter(result, [c], ax)
-                ax.set_title(_title(c), fontsize=10)
+                ax.set_title(_title(c), fontsize=10, y=TITLE_Y)
             save(fig, "scatter_static")
         elif kind == "mobile":  # all systems over the route (paper Fig. 15)
             fig, ax = plt.subplots(figsize=(5.5, 7.5))
             spatial_scatter(result, cfgs, ax)
-            ax.set_title("Mobile positions, the GT route and the references", fontsize=10)
+            ax.set_title("Mobile positions, the GT route and the references", fontsize=10, y=TITLE_Y)
             save(fig, "scatter_mobile")
             walks = [c for c in cfgs if c.errors.frame is not None]
             if walks:
                 axes = error_time_plot(walks)
                 save(axes[0].figure, "error_time_mobile")
     fitted = [c for c in result.configurations if c.gamma is not None]
-    if fitted:
-        fig, axes = plt.subplots(2, len(fitted), figsize=(3.2 * len(fitted), 6.4),
+    for kind, cfgs in by_kind.items():  # QQ over PP, one column per configuration
+        checked = [c for c in cfgs if c.gamma is not None]
+        if not checked:
+            continue
+        fig, axes = plt.subplots(2, len(checked), figsize=(3.2 * len(checked), 6.4),
                                  squeeze=False)
-        for j, c in enumerate(fitted):
+        for j, c in enumerate(checked):
             qq_plot(c, axes[0, j])
             pp_plot(c, axes[1, j])
         # a grid of like panels: fixed margins (a layout engine measures every tick label
         # of every panel, most of the figure's cost)
         fig.subplots_adjust(left=0.9 / fig.get_figwidth(), right=0.99, bottom=0.09, top=0.95,
                             wspace=0.32, hspace=0.38)
-        save(fig, "model_checks", fixed=True)
+        save(fig, f"model_checks_{kind}", fixed=True)
+    if fitted:
         fig, ax = plt.subplots(figsize=(8, 4.5))
         percentiles_plot(result, ax)
-        ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
+        ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10, y=TITLE_Y)
         save(fig, "percentiles")
     return written
 
