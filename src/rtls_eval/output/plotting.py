@@ -75,8 +75,9 @@ def ecdf_ranks(n: int) -> np.ndarray:
     (consecutive ones at most n / 3999 apart: a tenth of a pixel of a linear probability
     axis) joined with ranks whose count of larger values, n - k, is geometrically spaced
     (consecutive ones at most 2 % apart up to 10^9 values, under a pixel of a log axis; the
-    last hundred or so values are all drawn). Evenly spaced ranks alone drew the CCDF's tail as a false
-    plateau: at 5 x 10^6 values the last step spanned 1,200 values, from 2.5e-4 to 1e-5.
+    last hundred or so values are all drawn). Evenly spaced ranks alone drew the CCDF's
+    tail as a false plateau: at 4.85 x 10^6 values the last step spanned 1,213 values,
+    from 2.5e-4 to 1e-5.
     """
     if n <= ECDF_LINEAR_RANKS + ECDF_TAIL_RANKS:
         return np.arange(n)
@@ -329,7 +330,8 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
 
     Files: ``cdf_<kind>.png`` per configuration kind, ``ccdf_<kind>.png``, ``scatter_<kind>``
     for static and mobile, ``error_time_mobile.png`` (error against time of each walk),
-    ``model_checks_<kind>.png`` (QQ over PP of each fitted configuration of a kind) and ``percentiles.png``.
+    ``model_checks_<kind>.png`` (QQ over PP of each fitted configuration of a kind) and
+    ``percentiles.png``.
     """
     with _old_objects_frozen():
         return _save_figures(result, Path(out_dir), svg=svg)
@@ -370,7 +372,8 @@ def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]
         elif kind == "mobile":  # all systems over the route (paper Fig. 15)
             fig, ax = plt.subplots(figsize=(5.5, 7.5))
             spatial_scatter(result, cfgs, ax)
-            ax.set_title("Mobile positions, the GT route and the references", fontsize=10, y=TITLE_Y)
+            ax.set_title("Mobile positions, the GT route and the references", fontsize=10,
+                         y=TITLE_Y)
             save(fig, "scatter_mobile")
             walks = [c for c in cfgs if c.errors.frame is not None]
             if walks:
