@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,14 @@ MAX_POINT_LABELS = 30
 #: Height of the panel titles, in axes fraction. Fixed, it spares matplotlib's search of
 #: every x tick label for one above the axes (a quarter of a panel's drawing); none is.
 TITLE_Y = 1.0
+
+#: zlib level of the PNG files: 3 encodes a quarter faster than the default 6, and the
+#: files are at most a tenth larger.
+PNG_COMPRESSION = 3
+
+#: Beyond this many decades a CCDF's minor grid is at 2 and 5 of each decade, not at 2-9
+#: (eight lines a decade over seven decades are a blur, and a tenth of the figure's time).
+MINOR_125_DECADES = 4.0
 
 #: Beyond this multiple of the 99 % the CDF axis stops; the points beyond are marked (a
 #: Gamma's largest of 10^6 values lies within 3 times its 99 %).
@@ -128,6 +137,10 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
     if ccdf:
         ax.set_yscale("log")
         ax.set_ylim(0.5 / max(n_max, 1), 1.5)  # each curve stops at its own 1/n
+        if math.log10(3 * max(n_max, 1)) > MINOR_125_DECADES:  # a readable minor grid
+            from matplotlib.ticker import LogLocator
+
+            ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
         ax.set_ylabel("P(error ≥ x)")
     else:
         ax.set_ylabel("P(error ≤ x)")
@@ -347,7 +360,8 @@ def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]
             fig.set_layout_engine("constrained")
         for ext in ("png", "svg") if svg else ("png",):
             p = out / f"{name}.{ext}"
-            fig.savefig(p, dpi=110)
+            fig.savefig(p, dpi=110, **({"pil_kwargs": {"compress_level": PNG_COMPRESSION}}
+                                       if ext == "png" else {}))
             written.append(p)
         plt.close(fig)
 
