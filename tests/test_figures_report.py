@@ -46,7 +46,11 @@ def test_figures_have_units_legends_and_models(result, tmp_path):
     assert pp_plot(c).get_legend() is not None
     assert "[cm]" in percentiles_plot(result).get_ylabel()
     plt.close("all")
+    import gc
+
+    frozen = gc.get_freeze_count()
     files = save_figures(result, tmp_path, svg=True)
+    assert gc.get_freeze_count() == frozen  # the caller's objects are collectable again
     names = {p.name for p in files}
     assert {"cdf_static.png", "ccdf_mobile.png", "scatter_static.png", "scatter_mobile.png",
             "model_checks_static.png", "model_checks_delta.png", "percentiles.png",
@@ -78,6 +82,38 @@ def test_ecdf_ranks_draw_every_step_a_pixel_can_show(n):
     ratio = larger[:-1] / larger[1:]
     assert np.all((gap == 1) | (ratio <= 1.02))
     assert np.array_equal(k[-100:], np.arange(n - 100, n))  # the tail: every value
+
+
+@pytest.mark.parametrize("y_range", [(0.0, 20.0), (-12_345.0, -12_000.0), (0.001, 0.004)])
+def test_a_row_of_panels_gets_room_for_its_y_labels(y_range):
+    """The static scatter's margins are set once from the y tick labels (no layout engine):
+    in the drawn figure no tick label or y label reaches the panel on its left or leaves
+    the figure, whatever the labels' width."""
+    import matplotlib.pyplot as plt
+
+    from rtls_eval.output.plotting import _row_margins
+
+    fig, axes = plt.subplots(1, 3, figsize=(12.6, 7.5))
+    for ax in axes:
+        ax.plot([0, 10], y_range, "o")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title("panel", fontsize=10)
+    _row_margins(fig, list(axes))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    fig_box = fig.bbox
+    for k, ax in enumerate(axes):
+        boxes = [t.get_window_extent(renderer) for t in ax.get_yticklabels() if t.get_text()]
+        boxes.append(ax.yaxis.label.get_window_extent(renderer))
+        left = min(b.x0 for b in boxes)
+        assert left >= fig_box.x0
+        if k:  # clear of the panel on the left
+            assert left > axes[k - 1].get_window_extent(renderer).x1
+        assert max(b.x1 for b in boxes) <= ax.get_window_extent(renderer).x0
+        assert ax.title.get_window_extent(renderer).y1 <= fig_box.y1
+        assert ax.xaxis.label.get_window_extent(renderer).y0 >= fig_box.y0
+    plt.close(fig)
 
 
 def test_the_mobile_scatter_draws_each_reference_it_was_compared_with(result):

@@ -51,6 +51,11 @@ def colours(n: int) -> list[Any]:
     return [cmap(v) for v in np.linspace(0.05, 0.95, n)]
 
 
+#: A position's dot in the scatters: diameter and edge width [pt] (matplotlib's scatter
+#: with an area of 2 pt^2 and its default edge of the face's colour).
+SCATTER_MARKER_PT = math.sqrt(2.0)
+SCATTER_EDGE_PT = 1.5
+
 #: GT points labelled in a scatter at most (the rest are in the per-point tables).
 MAX_POINT_LABELS = 30
 
@@ -178,7 +183,9 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
             d = d.iloc[np.linspace(0, len(d) - 1, max_points).astype(int)]
         unique_systems = len({x.system for x in configs}) == len(configs)
         col = (SYSTEM_COLOURS.get(c.system, palette[i]) if unique_systems else palette[i])
-        ax.scatter(d["x_m"], d["y_m"], s=2, alpha=0.25, color=col, rasterized=True)
+        # one marker line, not a scatter collection: the same dots, drawn faster
+        ax.plot(d["x_m"].to_numpy(), d["y_m"].to_numpy(), "o", ms=SCATTER_MARKER_PT,
+                mew=SCATTER_EDGE_PT, alpha=0.25, color=col, rasterized=True)
         handles.append(Line2D([], [], ls="", marker="o", ms=5, color=col,
                               label=f"{_title(c)}, n = {c.n}"))
         if route and _draw_reference(result, c, ax, col, max_points):
@@ -317,6 +324,42 @@ def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
     return axes
 
 
+def _y_label_room_in(ax: Any) -> float:
+    """Room left of ``ax`` for its y tick labels and y label [in], from the labels its
+    locator and formatter give now (no tick artists are made, no layout pass is run)."""
+    import matplotlib as mpl
+    from matplotlib.font_manager import FontProperties
+
+    fig = ax.figure
+    renderer = fig.canvas.get_renderer()
+    lo, hi = sorted(ax.get_ylim())
+    ticks = [t for t in ax.yaxis.get_major_locator()() if lo <= t <= hi]
+    labels = ax.yaxis.get_major_formatter().format_ticks(ticks)
+    prop = FontProperties(size=mpl.rcParams["ytick.labelsize"])
+    widest = max((renderer.get_text_width_height_descent(t, prop, ismath=False)[0]
+                  for t in labels), default=0.0) / fig.dpi
+    label = ax.yaxis.label
+    _, height, _ = renderer.get_text_width_height_descent(
+        label.get_text() or "x", label.get_fontproperties(), ismath=False)
+    points = (mpl.rcParams["ytick.major.size"] + mpl.rcParams["ytick.major.pad"]
+              + mpl.rcParams["axes.labelpad"])
+    return widest + height / fig.dpi + points / 72 + 0.08
+
+
+def _row_margins(fig: Any, axes: list[Any], *, right_in: float = 0.1,
+                 bottom_in: float = 0.6, top_in: float = 0.35) -> None:
+    """Margins of a row of panels with x and y labels and a title, set once from their y
+    tick labels' widths: a layout engine would measure every artist of every panel in
+    a draw of its own (a third of the static scatter's time)."""
+    width, height = fig.get_size_inches()
+    rooms = [_y_label_room_in(ax) for ax in axes]
+    gap = max(rooms[1:], default=0.0) + 0.15
+    panel = (width - rooms[0] - right_in - gap * (len(axes) - 1)) / len(axes)
+    fig.subplots_adjust(left=rooms[0] / width, right=1 - right_in / width,
+                        bottom=bottom_in / height, top=1 - top_in / height,
+                        wspace=gap / panel)
+
+
 @contextlib.contextmanager
 def _old_objects_frozen() -> Iterator[None]:
     """Keep the objects that exist now out of the garbage collector's full passes while
@@ -382,7 +425,8 @@ def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]
             for ax, c in zip(axes[0], cfgs, strict=True):
                 spatial_scatter(result, [c], ax)
                 ax.set_title(_title(c), fontsize=10, y=TITLE_Y)
-            save(fig, "scatter_static")
+            _row_margins(fig, list(axes[0]))
+            save(fig, "scatter_static", fixed=True)
         elif kind == "mobile":  # all systems over the route (paper Fig. 15)
             fig, ax = plt.subplots(figsize=(5.5, 7.5))
             spatial_scatter(result, cfgs, ax)
