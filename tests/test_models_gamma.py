@@ -155,6 +155,29 @@ def test_min_error_floor_is_explicit_and_counted():
         fit_gamma(x, min_error=0.0)
 
 
+@pytest.mark.parametrize("shape", [0.3, 1.0, 2.2, 9.0, 50.0])
+def test_log_cdf_and_sf_equal_scipy_across_the_whole_range(shape):
+    """log F and log(1 - F) against scipy.stats.gamma.logcdf / logsf from 1e-12 to
+    1 - 1e-12, on both sides of where log(1 - F) switches from log1p(-F) to the upper
+    incomplete gamma function."""
+    from scipy import special, stats
+
+    from rtls_eval.models.gamma import SF_DIRECT_ABOVE, gamma_log_cdf_sf
+
+    p = np.r_[np.geomspace(1e-12, 0.5, 2001), 1 - np.geomspace(0.5, 1e-12, 2001)]
+    # jittered: at x = ppf(p) F(x) is a double and log1p(-F) exact, wherever p is
+    jitter = np.random.default_rng(0).uniform(-1e-6, 1e-6, p.size)
+    x = stats.gamma.ppf(p, shape, scale=0.3) * (1 + jitter)
+    f = special.gammainc(shape, x / 0.3)
+    assert (f > SF_DIRECT_ABOVE).any() and ((f > 0.9) & (f <= SF_DIRECT_ABOVE)).any()
+    lf, l1f = gamma_log_cdf_sf(shape, 0.3, x, f)
+    # log F near F = 1 is -(1 - F): the rounding of F leaves it an absolute 1e-16 off
+    np.testing.assert_allclose(lf, stats.gamma.logcdf(x, shape, scale=0.3), rtol=1e-13,
+                               atol=1e-15)
+    np.testing.assert_allclose(l1f, stats.gamma.logsf(x, shape, scale=0.3), rtol=1e-13,
+                               atol=1e-15)
+
+
 def test_anderson_darling_is_finite_with_gross_outliers_and_equals_scipy_logcdf_logsf():
     """Errors of 1.7-3.9 m beside a 10 cm bulk make F round to 1: A^2 from log sf stays
     finite, equal to the statistic built from scipy.stats.gamma.logcdf / logsf."""
