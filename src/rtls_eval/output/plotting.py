@@ -331,7 +331,8 @@ def _y_label_room_in(ax: Any) -> float:
     from matplotlib.font_manager import FontProperties
 
     fig = ax.figure
-    renderer = fig.canvas.get_renderer()
+    canvas = fig.canvas  # Agg and its kin measure text; any other has the figure's
+    renderer = canvas.get_renderer() if hasattr(canvas, "get_renderer") else fig._get_renderer()
     lo, hi = sorted(ax.get_ylim())
     ticks = [t for t in ax.yaxis.get_major_locator()() if lo <= t <= hi]
     labels = ax.yaxis.get_major_formatter().format_ticks(ticks)
