@@ -137,6 +137,24 @@ def test_import_and_version_stay_light():
     assert out[0].startswith("rtls-eval ") and out[1] == "False False"
 
 
+def test_the_engine_imports_no_optimiser_nor_sparse_graphs():
+    """The evaluation engine loads scipy.optimize (0.25-0.5 s) and scipy.sparse (0.15 s)
+    only where they are used: an assignment of several people, a censored or a compared
+    fit, a clock offset, a multilateration; the detection evaluation's components."""
+    import subprocess
+    import sys
+
+    code = ("import sys, rtls_eval.engine, rtls_eval.multilateration, rtls_eval.safety\n"
+            "print(','.join(m for m in ('scipy.optimize', 'scipy.sparse', 'scipy.stats', "
+            "'scipy.signal') if m in sys.modules) or '-')\n"
+            "from rtls_eval.association import match\n"
+            "match([[0.0, 0.0], [1.0, 0.0]], [[0.1, 0.0], [1.1, 0.0]], 0.5)\n"
+            "print('scipy.optimize' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["-", "True"]
+
+
 def test_a_fit_without_models_loads_neither_scipy_stats_nor_signal(tmp_path):
     """``fit --no-models --no-figures`` (Table 3) never imports scipy.stats, scipy.signal
     or matplotlib (0.6 s of imports it does not use); the check sees what a run with

@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 #: Cost of a pair beyond its gate: larger than any sum of real distances [m].
 BEYOND_GATE = 1e9
@@ -46,6 +45,10 @@ def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
     nearest = d.min(axis=1)
     g = np.asarray(gates, dtype=float).reshape(-1, 1)
     cost = np.where(d <= g, d, BEYOND_GATE)
+    # imported where used: scipy.optimize takes 0.25-0.5 s, and a fit whose frames hold
+    # one person each never assigns
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment(cost)
     ok = cost[rows, cols] < BEYOND_GATE
     out[rows[ok]] = cols[ok]

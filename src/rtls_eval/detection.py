@@ -24,8 +24,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from rtls_eval.association import match
 from rtls_eval.exceptions import InputError
@@ -218,6 +216,11 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.n
     if not pd_.size:
         return pd_, pt
     nd = len(dxy)
+    # imported where used: scipy.sparse.csgraph takes 0.15 s, a campaign without a
+    # detection configuration never needs it
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     graph = coo_matrix((np.ones(pd_.size, np.int8), (pd_, nd + pt)),
                        shape=(nd + len(txy),) * 2)
     _, label = connected_components(graph, directed=False)

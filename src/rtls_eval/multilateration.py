@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from rtls_eval.exceptions import InputError
 
@@ -319,6 +318,8 @@ def _polish(p: np.ndarray, rr: np.ndarray, ww: np.ndarray, a: np.ndarray, dims: 
     def _jacobian(q: np.ndarray) -> np.ndarray:
         _, _, u = _residuals(q[None, :], rr[None, use], a[use], dims, zoff[use])
         return np.asarray(sw[:, None] * u[0])
+
+    from scipy.optimize import least_squares  # imported where used (0.25-0.5 s)
 
     robust = bool(np.isfinite(huber_m))
     sol = least_squares(f, p, jac=lambda q: _jacobian(q), loss="huber" if robust else

@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import minimize_scalar
 
 from rtls_eval.align import OK, interp_at
 from rtls_eval.exceptions import InputError, quote
@@ -250,6 +249,7 @@ def estimate_offset(positions: pd.DataFrame, reference: pd.DataFrame, *, source:
                          "clock offset needs motion to be estimated; give offset_s as a "
                          "number", field=f"sources.{source}.offset_s")
     step = (hi - lo) / (OFFSET_GRID - 1)
+    from scipy.optimize import minimize_scalar  # imported where used (0.25-0.5 s)
 
     def refine(sel: np.ndarray | None, start: float) -> float:
         a, b = max(lo, start - 2 * step), min(hi, start + 2 * step)

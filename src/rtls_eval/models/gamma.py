@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, special
+from scipy import special
 
 from rtls_eval.exceptions import FitError
 
@@ -426,6 +426,8 @@ def fit_gamma_censored(x: Any, censored_below: float, *,
 
     m, v = float(a.mean()), float(a.var())
     a0 = max(m * m / v, 0.05) if v > 0 else 1.0
+    from scipy import optimize  # imported where used (0.25-0.5 s)
+
     res = optimize.minimize(nll, np.log([a0, m / a0]), method="L-BFGS-B",
                             options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 500})
     al, be = (float(v) for v in np.exp(res.x))
