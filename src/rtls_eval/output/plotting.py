@@ -71,6 +71,9 @@ PNG_COMPRESSION = 3
 #: (eight lines a decade over seven decades are a blur, and a tenth of the figure's time).
 MINOR_125_DECADES = 4.0
 
+#: Ticks of the PP plots' probability axes.
+PROBABILITY_TICKS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
 #: Beyond this multiple of the 99 % the CDF axis stops; the points beyond are marked (a
 #: Gamma's largest of 10^6 values lies within 3 times its 99 %).
 ROBUST_LIMIT = 4.0
@@ -267,6 +270,8 @@ def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     ax.plot(c.gamma.cdf(c.order_stats(idx)), (idx + 1) / n, ".", ms=3,
             label=f"data (GOF {c.gamma.gof_mse:.1e})")
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="y = x")
+    ax.set_xticks(PROBABILITY_TICKS)  # fixed: no locator search, no ticks beyond [0, 1]
+    ax.set_yticks(PROBABILITY_TICKS)
     ax.set_xlabel("Gamma model CDF")
     ax.set_ylabel("empirical CDF")
     ax.set_title(f"PP: {_title(c)}", fontsize=9, y=TITLE_Y)
