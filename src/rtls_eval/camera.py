@@ -40,6 +40,7 @@ from rtls_eval.align import take_rows
 from rtls_eval.association import match
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import read_bytes
+from rtls_eval.metrics import run_codes
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 
 
@@ -526,9 +527,7 @@ def _frame_codes(fr: np.ndarray) -> tuple[np.ndarray, int]:
     :func:`pandas.factorize`), and the number of frames; time-sorted input (the usual
     case) takes one pass instead of a hash table."""
     if fr.size and bool(np.all(fr[1:] >= fr[:-1])):
-        codes = np.empty(fr.size, dtype=np.intp)
-        codes[0] = 0
-        np.cumsum(fr[1:] != fr[:-1], out=codes[1:])
+        codes = run_codes(fr)
         return codes, int(codes[-1]) + 1
     codes, uniq = pd.factorize(fr)
     return codes, len(uniq)

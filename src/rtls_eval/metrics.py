@@ -171,6 +171,14 @@ def group_codes(labels: Any) -> tuple[np.ndarray, list[Any]]:
     return np.asarray(codes), list(names)
 
 
+def run_codes(values: np.ndarray) -> np.ndarray:
+    """0-based run of each element of ``values``: a new run wherever an element differs
+    from the one before (for sorted values, the code of each distinct value)."""
+    run = np.zeros(values.size, dtype=np.int64)
+    np.cumsum(values[1:] != values[:-1], out=run[1:])
+    return run
+
+
 def group_spans(codes: np.ndarray, n_groups: int) -> list[Any]:
     """The rows of each group ``0 .. n_groups - 1`` of ``codes`` (each group present; -1:
     none), in row order: slices when every group is one run (static samples in time order:
@@ -444,9 +452,7 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
         point = df["point"]
         pt = (point.cat.codes.to_numpy() if isinstance(point.dtype, pd.CategoricalDtype)
               else pd.factorize(point)[0])
-        # a static configuration's windows: a new segment where the point changes
-        run = np.zeros(pt.size, dtype=np.int64)
-        np.cumsum(pt[1:] != pt[:-1], out=run[1:])
+        run = run_codes(pt)  # a static configuration's windows: a new one where the point changes
         n_run = int(run[-1]) + 1
         key = key * n_run + run
         del run, pt

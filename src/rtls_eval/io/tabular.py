@@ -33,6 +33,7 @@ from rtls_eval.io.dialect import (
 )
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
+from rtls_eval.metrics import run_codes
 from rtls_eval.schema import length_factor, time_factor
 
 #: Canonical position columns a column map may name.
@@ -342,9 +343,7 @@ def _id_time_key(df: pd.DataFrame, rows: np.ndarray) -> np.ndarray | None:
     ids = df["id"]
     if not isinstance(ids.dtype, pd.CategoricalDtype):
         return None
-    t = df["t_s"].to_numpy()[rows]
-    run = np.zeros(rows.size, dtype=np.int64)
-    np.cumsum(t[1:] != t[:-1], out=run[1:])  # different runs have different times
+    run = run_codes(df["t_s"].to_numpy()[rows])  # different runs have different times
     codes = ids.cat.codes.to_numpy()[rows].astype(np.int64) + 1
     return run * (len(ids.cat.categories) + 1) + codes
 

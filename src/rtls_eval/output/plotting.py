@@ -59,8 +59,9 @@ SCATTER_EDGE_PT = 1.5
 #: GT points labelled in a scatter at most (the rest are in the per-point tables).
 MAX_POINT_LABELS = 30
 
-#: Height of the panel titles, in axes fraction. Fixed, it spares matplotlib's search of
-#: every x tick label for one above the axes (a quarter of a panel's drawing); none is.
+#: Height of the titles of :func:`save_figures`' panels, in axes fraction
+#: (``axes.titley``). Fixed, it spares matplotlib's search of every x tick label for one
+#: above the axes (a quarter of a panel's drawing); none is.
 TITLE_Y = 1.0
 
 #: zlib level of the PNG files: 3 encodes a quarter faster than the default 6, and the
@@ -254,7 +255,7 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     ax.plot(lim, lim, "k--", lw=1, label="y = x")
     ax.set_xlabel("Gamma model quantile [cm]")
     ax.set_ylabel("empirical quantile [cm]")
-    ax.set_title(f"QQ: {_title(c)}", fontsize=9, y=TITLE_Y)
+    ax.set_title(f"QQ: {_title(c)}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     return ax
@@ -274,7 +275,7 @@ def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     ax.set_yticks(PROBABILITY_TICKS)
     ax.set_xlabel("Gamma model CDF")
     ax.set_ylabel("empirical CDF")
-    ax.set_title(f"PP: {_title(c)}", fontsize=9, y=TITLE_Y)
+    ax.set_title(f"PP: {_title(c)}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     return ax
@@ -323,7 +324,7 @@ def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
             t, e = t[k], e[k]
         ax.plot(t - t[0], e, ".", ms=1.5, color=col, rasterized=True)
         ax.set_ylabel("error [cm]")
-        ax.set_title(_title(c), fontsize=9, loc="left", y=TITLE_Y)
+        ax.set_title(_title(c), fontsize=9, loc="left")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time since the first sample [s]")
     return axes
@@ -395,7 +396,9 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     ``model_checks_<kind>.png`` (QQ over PP of each fitted configuration of a kind) and
     ``percentiles.png``.
     """
-    with _old_objects_frozen():
+    import matplotlib as mpl
+
+    with _old_objects_frozen(), mpl.rc_context({"axes.titley": TITLE_Y}):
         return _save_figures(result, Path(out_dir), svg=svg)
 
 
@@ -423,21 +426,20 @@ def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]
             cdf_plot(cfgs, ax, ccdf=cc)
             what = "CV–UWB differences" if kind == "delta" else f"{kind} errors"
             ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {what} with Gamma models",
-                         fontsize=10, y=TITLE_Y)
+                         fontsize=10)
             save(fig, f"{'ccdf' if cc else 'cdf'}_{kind}")
         if kind == "static":  # one panel per configuration (paper Figs. 9, 10, 12)
             fig, axes = plt.subplots(1, len(cfgs), figsize=(4.2 * len(cfgs), 7.5),
                                      squeeze=False)
             for ax, c in zip(axes[0], cfgs, strict=True):
                 spatial_scatter(result, [c], ax)
-                ax.set_title(_title(c), fontsize=10, y=TITLE_Y)
+                ax.set_title(_title(c), fontsize=10)
             _row_margins(fig, list(axes[0]))
             save(fig, "scatter_static", fixed=True)
         elif kind == "mobile":  # all systems over the route (paper Fig. 15)
             fig, ax = plt.subplots(figsize=(5.5, 7.5))
             spatial_scatter(result, cfgs, ax)
-            ax.set_title("Mobile positions, the GT route and the references", fontsize=10,
-                         y=TITLE_Y)
+            ax.set_title("Mobile positions, the GT route and the references", fontsize=10)
             save(fig, "scatter_mobile")
             walks = [c for c in cfgs if c.errors.frame is not None]
             if walks:
@@ -461,7 +463,7 @@ def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]
     if fitted:
         fig, ax = plt.subplots(figsize=(8, 4.5))
         percentiles_plot(result, ax)
-        ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10, y=TITLE_Y)
+        ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
         save(fig, "percentiles")
     return written
 
