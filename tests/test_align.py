@@ -134,6 +134,11 @@ def test_static_alignment_matches_a_sample_by_sample_reference(order):
                         "x_m": rng.normal(size=n), "y_m": rng.normal(size=n),
                         "z_m": rng.normal(size=n), "level": rng.choice(["A", "B"], n)})
     out, excl = align_static(pos, w, pts)
+    handed = pos.copy()  # consumed: the same rows, and the source's columns are gone
+    out2, excl2 = align_static(handed, w, pts, consume=True)
+    assert excl2 == excl
+    pd.testing.assert_frame_equal(out2, out)
+    assert list(handed.columns) == ([] if excl else list(pos.columns))
     rows, names = [], []
     for i, ti in enumerate(t):  # the reference: one sample at a time
         hit = [k for k in range(len(w)) if w.t_start_s[k] <= ti < w.t_end_s[k]]

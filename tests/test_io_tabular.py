@@ -162,3 +162,24 @@ def test_repeated_rows_and_times_are_pandas_duplicated(categorical):
         assert duplicate_times(df) == int(df.duplicated(["id", "t_s"]).sum())
         seen += int(want.sum())
     assert seen > 50
+
+
+def test_a_consumed_raw_table_gives_the_same_positions_and_loses_its_coordinates(tmp_path):
+    """to_positions(consume=True) (what the readers pass for their own raw table) removes
+    each raw coordinate column once converted; the positions are the same as without."""
+    from rtls_eval.io.tabular import to_positions
+
+    raw = pd.DataFrame({"ts": [0.0, 0.1, 0.2], "tag": ["a", "a", "b"],
+                        "x": np.array([1000, 2500, -3], dtype=np.int64),
+                        "y": np.array([7, 8, 9], dtype=np.int64),
+                        "z": np.array([1, 2, 3], dtype=np.int64), "extra": [1, 2, 3]})
+    cols = {"t_s": "ts", "id": "tag", "x_m": "x", "y_m": "y", "z_m": "z"}
+    kw = {"path": tmp_path / "p.parquet", "fmt": "parquet", "columns": cols,
+          "length_unit": "mm", "system": "uwb"}
+    want, meta = to_positions(raw.copy(), **kw)
+    handed = raw.copy()
+    got, meta2 = to_positions(handed, consume=True, **kw)
+    pd.testing.assert_frame_equal(got, want)
+    assert meta2 == meta
+    assert list(handed.columns) == ["ts", "tag", "extra"]
+    np.testing.assert_array_equal(got["x_m"], [1.0, 2.5, -0.003])

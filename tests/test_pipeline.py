@@ -219,3 +219,19 @@ def test_engine_and_options_are_checked_by_the_library(example):
         rtls_eval.evaluate(example[0], levels=(100.0,))
     with pytest.raises(InputError, match="takes no option workers"):
         rtls_eval.evaluate(example[0], workers=3)
+
+
+def test_errors_are_the_euclidean_norm_of_each_row_across_blocks():
+    """add_errors computes the differences block by block (ERROR_BLOCK_ROWS rows): the
+    same numbers as np.hypot of the whole difference columns, bit for bit, for lengths
+    around a block's edge."""
+    from rtls_eval.metrics import ERROR_BLOCK_ROWS, add_errors
+
+    rng = np.random.default_rng(7)
+    for n in (0, 1, ERROR_BLOCK_ROWS - 1, ERROR_BLOCK_ROWS, 2 * ERROR_BLOCK_ROWS + 3):
+        df = pd.DataFrame({c: rng.normal(scale=5.0, size=n)
+                           for c in ("x_m", "y_m", "x_gt_m", "y_gt_m")})
+        out = add_errors(df)
+        want = np.hypot(df["x_m"] - df["x_gt_m"], df["y_m"] - df["y_gt_m"]).to_numpy()
+        assert np.array_equal(out["error_m"].to_numpy(), want)
+        assert list(out.columns) == [*df.columns, "error_m"]

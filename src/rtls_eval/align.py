@@ -111,7 +111,7 @@ def filter_ids(
 
 
 def align_static(
-    pos: pd.DataFrame, windows: pd.DataFrame, points: pd.DataFrame
+    pos: pd.DataFrame, windows: pd.DataFrame, points: pd.DataFrame, *, consume: bool = False
 ) -> tuple[pd.DataFrame, dict[str, int]]:
     """Give each sample the GT point of the static window it falls in.
 
@@ -124,6 +124,10 @@ def align_static(
         :func:`rtls_eval.io.groundtruth.read_windows`); windows are half-open.
     points
         Ground-truth points.
+    consume
+        The caller hands ``pos`` over: its columns are removed as the rows inside the
+        windows are copied out, so that the whole source and its copy never coexist
+        (``pos`` is left without columns when a copy is made).
 
     Returns
     -------
@@ -132,6 +136,7 @@ def align_static(
         ``{"outside_static_windows": n}``.
     """
     t = pos["t_s"].to_numpy()
+    n_all = t.size
     t0 = windows["t_start_s"].to_numpy()
     t1 = windows["t_end_s"].to_numpy()
     names = list(points["point"])
@@ -139,17 +144,19 @@ def align_static(
     edges = _window_edges(t, t0, t1)
     if edges is not None:  # time-sorted: each window is one run of rows
         i0, i1 = edges
+        del t  # (a consumed t_s column is freed once copied)
         runs = [slice(int(a), int(b)) for a, b in zip(i0, i1, strict=True) if b > a]
         n_in = int(np.sum(i1 - i0))
-        out = (pos.reset_index(drop=True) if n_in == t.size
-               else _take(pos, None, runs=runs))
+        out = (pos.reset_index(drop=True) if n_in == n_all
+               else _take(pos, None, runs=runs, consume=consume))
 
         def per_sample(values: np.ndarray) -> np.ndarray:
             return np.repeat(values[wcode], i1 - i0)  # each window's value over its run
     else:
         kin, inside = window_index(t, t0, t1)
+        del t
         n_in = int(kin.size)
-        out = _take(pos, inside)
+        out = _take(pos, inside, consume=consume)
 
         def per_sample(values: np.ndarray) -> np.ndarray:
             return values[wcode[kin]]
@@ -161,7 +168,7 @@ def align_static(
         out = with_columns(out, z_gt_m=per_sample(points["z_m"].to_numpy(dtype="float64")))
     if "level" in points.columns and "level" in out.columns:
         out = with_columns(out, level_gt=per_sample(points["level"].to_numpy(dtype=object)))
-    n_out = t.size - n_in
+    n_out = n_all - n_in
     return out, ({"outside_static_windows": n_out} if n_out else {})
 
 
@@ -214,11 +221,14 @@ def take_rows(df: pd.DataFrame, index: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame(cols, copy=False)
 
 
-def _take(df: pd.DataFrame, mask: np.ndarray | None, runs: list[slice] | None = None
-          ) -> pd.DataFrame:
+def _take(df: pd.DataFrame, mask: np.ndarray | None, runs: list[slice] | None = None,
+          *, consume: bool = False) -> pd.DataFrame:
     """Rows of ``df`` where ``mask``, or in the ascending, disjoint ranges ``runs`` (then
     ``mask`` is not used), as a new frame, column by column with numpy (much faster than a
-    DataFrame take on frames of unconsolidated columns; ranges are copied, not masked)."""
+    DataFrame take on frames of unconsolidated columns; ranges are copied, not masked).
+
+    ``consume``: each column is removed from ``df`` once copied (when the caller holds no
+    other reference to it, its memory is freed before the next column is copied)."""
     if runs is None:
         assert mask is not None
         if mask.all():
@@ -231,13 +241,15 @@ def _take(df: pd.DataFrame, mask: np.ndarray | None, runs: list[slice] | None = 
         return a[mask]
 
     cols: dict[str, object] = {}
-    for c in df.columns:
+    for c in list(df.columns):
         s = df[c]
         if isinstance(s.dtype, pd.CategoricalDtype):
             cols[c] = pd.Categorical.from_codes(pick(s.cat.codes.to_numpy()), dtype=s.dtype,
                                                 validate=False)
         else:
             cols[c] = pick(s.to_numpy())
+        if consume:
+            del s, df[c]
     return pd.DataFrame(cols, copy=False)
 
 

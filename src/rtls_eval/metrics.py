@@ -31,8 +31,17 @@ def add_errors(df: pd.DataFrame) -> pd.DataFrame:
     at 10^7 samples its two columns were a fifth of the errors frames' memory.
     :func:`error_vectors` gives it where it is needed.
     """
-    dx, dy = _difference(df)
-    return with_columns(df, error_m=np.hypot(dx, dy))
+    x, xg = df["x_m"].to_numpy(), df["x_gt_m"].to_numpy()
+    y, yg = df["y_m"].to_numpy(), df["y_gt_m"].to_numpy()
+    err = np.empty(len(df))
+    for a in range(0, err.size, ERROR_BLOCK_ROWS):  # blocks: the differences stay small
+        b = a + ERROR_BLOCK_ROWS
+        np.hypot(x[a:b] - xg[a:b], y[a:b] - yg[a:b], out=err[a:b])
+    return with_columns(df, error_m=err)
+
+
+#: Rows per block of :func:`add_errors`' differences (2 x 2 MB of temporaries).
+ERROR_BLOCK_ROWS = 1 << 18
 
 
 def _difference(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -313,14 +313,16 @@ class MemoryEngine:
         for k, cfg in enumerate(plan.configurations):
             progress(f"aligning {cfg.name}")
             df, meta = source(cfg.source)
+            last = last_use[cfg.source] == k
+            if last:  # handed over: nothing else holds the source's columns
+                del cache[cfg.source]
             if cfg.kind == "detection":
                 aligned, excl, detection[cfg.name] = align_detection(
                     df, cfg, plan.sources[cfg.source])
             else:
-                aligned, excl = align_configuration(df, cfg, plan.sources[cfg.source])
+                aligned, excl = align_configuration(df, cfg, plan.sources[cfg.source],
+                                                    consume=last)
             del df
-            if last_use[cfg.source] == k:
-                del cache[cfg.source]
             errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
                                             name=f"errors of {cfg.name!r}")
             excluded[cfg.name] = add_counts(meta.skipped, excl)

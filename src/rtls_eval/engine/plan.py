@@ -387,10 +387,17 @@ def add_counts(a: Mapping[str, int], b: Mapping[str, int]) -> dict[str, int]:
     return out
 
 
-def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
-                        ) -> tuple[pd.DataFrame, dict[str, int]]:
+def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan, *,
+                        consume: bool = False) -> tuple[pd.DataFrame, dict[str, int]]:
     """Select, align and compute the errors of one configuration's samples (a whole source
-    or one chunk of it); returns the errors frame and the counts of samples not used."""
+    or one chunk of it); returns the errors frame and the counts of samples not used.
+
+    ``consume``: the caller hands ``df`` over (its last use): a static alignment that
+    copies the rows inside the windows removes the source's columns as it goes (see
+    :func:`rtls_eval.align.align_static`), so the peak holds one column of both, not two
+    frames.
+    """
+    given = df
     df, excl = select_samples(df, src.ids, cfg.window)
     if cfg.ids is not None:
         df, e = filter_ids(df, cfg.ids)
@@ -409,7 +416,7 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     if cfg.kind == "static":
         if cfg.windows is None:
             raise InputError(f"static configuration {quote(cfg.name)} has no windows")
-        df, e = align_static(df, cfg.windows, cfg.points)
+        df, e = align_static(df, cfg.windows, cfg.points, consume=consume and df is given)
     elif cfg.route is not None:
         df, e = align_route(df, cfg.route, cfg.points)
     elif cfg.trajectory is not None:

@@ -375,8 +375,13 @@ def to_positions(
     system: str = "unknown",
     source_name: str | None = None,
     options: TableOptions | None = None,
+    consume: bool = False,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Turn a raw table into a canonical positions frame.
+
+    ``consume``: the caller hands ``raw`` over; a raw coordinate column is removed once it
+    is converted (integer millimetres become new float arrays: the raw column and its
+    conversion then coexist one at a time, not all three).
 
     Rows with NaN time or NaN x/y are not returned; they are counted in
     ``meta.skipped`` (``nan_time``, ``nan_position``), and so are rows repeating an earlier
@@ -397,6 +402,7 @@ def to_positions(
         data["id"] = labels(raw[cmap["id"]])
     else:
         data["id"] = constant_labels(source_name or Path(path).stem, n)
+    mapped = list(cmap.values())
     for c in ("x_m", "y_m", "z_m"):
         if c in cmap:
             v = numeric(raw, cmap[c], path=path, field=cmap[c])
@@ -404,6 +410,8 @@ def to_positions(
                 v = (np.multiply(v, lf, out=v) if v.flags.owndata and v.flags.writeable
                      else v * lf)
             data[c] = v
+            if consume and mapped.count(cmap[c]) == 1:
+                del raw[cmap[c]]
         else:
             data[c] = missing_column(n)
     if "camera" in cmap:
@@ -554,4 +562,4 @@ def _read(path: str | Path, fmt: str, columns: Mapping[str, str] | None, time_un
     opts = TableOptions.from_options(dialect, path=path)
     return to_positions(read_table(path, opts), path=path, fmt=fmt, columns=columns,
                         time_unit=time_unit, length_unit=length_unit, system=system,
-                        source_name=source_name, options=opts)
+                        source_name=source_name, options=opts, consume=True)
