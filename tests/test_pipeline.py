@@ -235,3 +235,21 @@ def test_errors_are_the_euclidean_norm_of_each_row_across_blocks():
         want = np.hypot(df["x_m"] - df["x_gt_m"], df["y_m"] - df["y_gt_m"]).to_numpy()
         assert np.array_equal(out["error_m"].to_numpy(), want)
         assert list(out.columns) == [*df.columns, "error_m"]
+
+
+def test_percentiles_of_sorted_values_are_numpys_bit_for_bit():
+    """metrics.sorted_percentiles (the summaries' percentiles, from a sort) against
+    np.percentile's default method: ties, tiny and large n, the ends, any level."""
+    from rtls_eval.metrics import PERCENTILES, sorted_percentiles
+
+    rng = np.random.default_rng(3)
+    for trial in range(400):
+        n = int(rng.integers(1, 60)) if trial % 4 else int(rng.integers(1, 50_000))
+        v = rng.gamma(2.0, 0.1, n)
+        if trial % 3 == 0:
+            v = np.round(v, 2)  # ties
+        levels = np.r_[list(PERCENTILES.values()), 0.0, 100.0, rng.uniform(0, 100, 4)]
+        assert np.array_equal(sorted_percentiles(np.sort(v), levels),
+                              np.percentile(v, levels))
+    assert np.isnan(sorted_percentiles(np.sort(np.array([1.0, np.nan])), [50.0])).all()
+    assert np.isnan(sorted_percentiles(np.empty(0), [50.0])).all()

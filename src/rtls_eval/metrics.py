@@ -24,6 +24,42 @@ PERCENTILES: Mapping[str, float] = {
 }
 
 
+_LEVELS = np.array(list(PERCENTILES.values()))
+
+
+def sorted_percentiles(values: np.ndarray, levels: Any) -> np.ndarray:
+    """Percentiles at ``levels`` [%] of ascending ``values``: ``np.percentile``'s default
+    (linear) method, bit for bit, without its copy and partition (a sort is cheaper than
+    the partition of six levels, and per-point slices are sorted anyway).
+
+    Parameters
+    ----------
+    values
+        Sorted 1-D float array (NaNs last, as ``np.sort`` puts them; any NaN gives NaN).
+    levels
+        Percentile levels in [0, 100].
+    """
+    q = np.true_divide(np.asarray(levels, dtype="float64"), 100)
+    n = values.size
+    if n == 0:
+        return np.full(q.shape, np.nan)
+    if np.isnan(values[-1]):
+        return np.full(q.shape, np.nan)
+    virtual = (n - 1) * q  # numpy's "linear" virtual index, its operations in its order
+    lo = np.floor(virtual)
+    hi = lo + 1
+    top = virtual >= n - 1
+    lo[top] = -1
+    hi[top] = -1
+    lo_i, hi_i = lo.astype(np.intp), hi.astype(np.intp)
+    a, b = values[lo_i], values[hi_i]
+    gamma = np.asarray(virtual - lo_i, dtype=virtual.dtype)
+    diff = b - a
+    out = np.add(a, diff * gamma)
+    np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5)
+    return out
+
+
 def add_errors(df: pd.DataFrame) -> pd.DataFrame:
     """Add the 2D Euclidean error ``error_m`` [m] (Eq. 1-2).
 
@@ -111,7 +147,7 @@ class SummaryStats:
         if n == 0:
             nan = math.nan
             return cls(0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
-        q = np.percentile(err, list(PERCENTILES.values()))
+        q = sorted_percentiles(np.sort(err), _LEVELS)
         mean = float(err.mean())
         ssq = float(np.dot(err, err))
         std = math.sqrt(max(ssq - n * mean * mean, 0.0) / (n - 1)) if n > 1 else math.nan
@@ -144,14 +180,16 @@ class SummaryStats:
         return {k: (v if isinstance(v, int) else _f(v)) for k, v in asdict(self).items()}
 
 
-def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "point"
+def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "point", *,
+                       vectors: tuple[np.ndarray, np.ndarray] | None = None
                        ) -> dict[str, SummaryStats]:
     """Location-specific statistics (ISO/IEC 18305): one :class:`SummaryStats` per point
-    (or per value of another column ``by``, e.g. ``id``)."""
+    (or per value of another column ``by``, e.g. ``id``). ``vectors``: the frame's
+    :func:`error_vectors`, when the caller has them already."""
     out: dict[str, SummaryStats] = {}
     if by not in df.columns or df.empty:
         return out
-    vec = error_vectors(df)
+    vec = vectors if vectors is not None else error_vectors(df)
     codes, names = pd.factorize(df[by], sort=False)
     v = df[value].to_numpy()
     dx, dy = (None, None) if vec is None else vec
@@ -455,28 +493,40 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     if df.empty:
         return None
     ids, names = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))
-    key = ids.astype(np.int64, copy=False)
-    n_run = 1
+    pt = None
     if static and "point" in df.columns:
         point = df["point"]
         pt = (point.cat.codes.to_numpy() if isinstance(point.dtype, pd.CategoricalDtype)
               else pd.factorize(point)[0])
-        run = run_codes(pt)  # a static configuration's windows: a new one where the point changes
-        n_run = int(run[-1]) + 1
-        key = key * n_run + run
-        del run, pt
     t = df["t_s"].to_numpy(dtype="float64")
-    step = np.diff(key)
-    if bool(np.all((step > 0) | ((step == 0) & (t[1:] >= t[:-1])))):
-        ks, ts = key, t  # already in (id, run, time) order
+    t_sorted = bool(np.all(t[1:] >= t[:-1]))
+    if t_sorted and len(names) == 1 and not (ids < 0).any():
+        # one id in time order (a recording of one tag): the segments are the runs of
+        # the point (a static configuration's windows), without the (id, run) key
+        ts = t
+        starts = (np.r_[0, np.flatnonzero(pt[1:] != pt[:-1]) + 1] if pt is not None
+                  else np.zeros(1, dtype=np.int64))
+        id_of_seg = np.zeros(starts.size, dtype=np.int64)
     else:
-        t_sorted = bool(np.all(t[1:] >= t[:-1]))
-        order = (np.argsort(key, kind="stable") if t_sorted else np.lexsort((t, key)))
-        ks, ts = key[order], t[order]
-        del order
-    del step
-    n = ks.size
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        key = ids.astype(np.int64, copy=False)
+        n_run = 1
+        if pt is not None:
+            run = run_codes(pt)  # static windows: a new run where the point changes
+            n_run = int(run[-1]) + 1
+            key = key * n_run + run
+            del run
+        step = np.diff(key)
+        if bool(np.all((step > 0) | ((step == 0) & (t[1:] >= t[:-1])))):
+            ks, ts = key, t  # already in (id, run, time) order
+        else:
+            order = (np.argsort(key, kind="stable") if t_sorted else np.lexsort((t, key)))
+            ks, ts = key[order], t[order]
+            del order
+        del step
+        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        id_of_seg = ks[starts] // n_run  # non-decreasing
+    del pt
+    n = ts.size
     ends = np.r_[starts[1:], n]  # one past each segment's last row
     count = ends - starts
     span = ts[ends - 1] - ts[starts]
@@ -488,7 +538,6 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     del same
     if gaps.size == 0:
         return None
-    id_of_seg = ks[starts] // n_run  # non-decreasing
     gap_start = starts - np.arange(starts.size)
     gap_end = np.r_[gap_start[1:], gaps.size]
     per_id: dict[str, Any] = {}

@@ -105,21 +105,22 @@ class SampleErrors:
 
     def summary(self) -> SummaryStats:
         """Statistics of the magnitudes [m] (error vectors too, when the frame has them)."""
-        return self._summary
+        return self._summaries[0]
 
     @functools.cached_property
-    def _summary(self) -> SummaryStats:
+    def _summaries(self) -> tuple[SummaryStats, dict[str, SummaryStats]]:
+        """The pooled and the per-point statistics, from one computation of the error
+        vectors (two columns of the frame's length)."""
         f = self.frame
         assert f is not None
         vec = error_vectors(f)
-        if vec is not None:
-            return SummaryStats.from_values(self._v, *vec)
-        return SummaryStats.from_values(self._v)
+        pooled = (SummaryStats.from_values(self._v, *vec) if vec is not None
+                  else SummaryStats.from_values(self._v))
+        return pooled, summarize_by_point(f, self.value, vectors=vec)
 
     def point_summaries(self) -> dict[str, SummaryStats]:
         """Per GT point statistics [m] (points in order of first sight)."""
-        assert self.frame is not None
-        return summarize_by_point(self.frame, self.value)
+        return dict(self._summaries[1])
 
     def id_summaries(self) -> dict[str, SummaryStats]:
         """Per tag / track id statistics [m] (ids in order of first sight)."""
