@@ -253,3 +253,49 @@ def test_percentiles_of_sorted_values_are_numpys_bit_for_bit():
                               np.percentile(v, levels))
     assert np.isnan(sorted_percentiles(np.sort(np.array([1.0, np.nan])), [50.0])).all()
     assert np.isnan(sorted_percentiles(np.empty(0), [50.0])).all()
+
+
+@pytest.mark.parametrize("layout", ["runs", "interleaved", "one point", "negative zeros"])
+def test_point_sums_and_per_point_statistics_match_a_bincount_and_factorize_reference(layout):
+    """point_position_sums and summarize_by_point take one run per point from the codes
+    (first_sight_runs) when the points are in windows: the same numbers, bit for bit, as
+    bincount sums and factorize groups, in the same order of first sight."""
+    from rtls_eval.metrics import (
+        SummaryStats,
+        first_sight_runs,
+        point_position_sums,
+        summarize_by_point,
+    )
+
+    rng = np.random.default_rng(len(layout))
+    n = 5000
+    names = ["P3", "P1", "P2", "P0"]
+    lengths = rng.multinomial(n, [0.1, 0.4, 0.3, 0.2])
+    pts = np.repeat(names, lengths) if layout != "one point" else np.repeat("P1", n)
+    if layout == "interleaved":
+        pts = rng.permutation(pts)
+    df = pd.DataFrame({"t_s": np.cumsum(rng.exponential(0.02, n)),
+                       "x_m": rng.normal(3.0, 1.0, n), "y_m": rng.normal(-2.0, 1.0, n),
+                       "point": pd.Categorical(pts, categories=sorted(names))})
+    if layout == "negative zeros":
+        df.loc[df["point"] == "P1", "x_m"] = -0.0
+    df["x_gt_m"], df["y_gt_m"] = 3.0, -2.0
+    df["error_m"] = np.hypot(df["x_m"] - 3.0, df["y_m"] + 2.0)
+    assert (first_sight_runs(df["point"]) is None) == (layout == "interleaved")
+    codes, uniq = pd.factorize(df["point"], sort=False)
+    want = {str(p): np.r_[np.bincount(codes)[q],
+                          [np.bincount(codes, df[c].to_numpy(), minlength=len(uniq))[q]
+                           for c in ("t_s", "x_m", "y_m")]]
+            for q, p in enumerate(uniq)}
+    got = point_position_sums(df)
+    assert list(got) == list(want)
+    for p in want:
+        assert np.array_equal(got[p], want[p]) and np.array_equal(np.signbit(got[p]),
+                                                                  np.signbit(want[p]))
+    stats = summarize_by_point(df)
+    assert list(stats) == [str(p) for p in uniq]
+    for q, p in enumerate(uniq):
+        rows = codes == q
+        assert stats[str(p)] == SummaryStats.from_values(
+            df["error_m"].to_numpy()[rows], df["x_m"].to_numpy()[rows] - 3.0,
+            df["y_m"].to_numpy()[rows] + 2.0)

@@ -190,10 +190,15 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "poin
     if by not in df.columns or df.empty:
         return out
     vec = vectors if vectors is not None else error_vectors(df)
-    codes, names = pd.factorize(df[by], sort=False)
+    runs = first_sight_runs(df[by])
+    if runs is not None:
+        names, spans = runs
+    else:
+        codes, names = pd.factorize(df[by], sort=False)
+        spans = group_spans(codes, len(names))
     v = df[value].to_numpy()
     dx, dy = (None, None) if vec is None else vec
-    for name, s in zip(names, group_spans(codes, len(names)), strict=True):
+    for name, s in zip(names, spans, strict=True):
         out[str(name)] = SummaryStats.from_values(
             v[s], None if dx is None else dx[s], None if dy is None else dy[s]
         )
@@ -226,6 +231,27 @@ def run_codes(values: np.ndarray) -> np.ndarray:
     return run
 
 
+def first_sight_runs(labels: pd.Series) -> tuple[list[Any], list[slice]] | None:
+    """For a categorical whose every present category is one run of rows (static samples
+    in time order: each GT point's window), without missing values: the categories in
+    order of first sight and the slice of each, from the codes alone (what
+    :func:`pandas.factorize` and :func:`group_spans` give, without hashing every row);
+    None otherwise."""
+    if not isinstance(labels.dtype, pd.CategoricalDtype) or labels.empty:
+        return None
+    codes = labels.cat.codes.to_numpy()
+    starts = np.r_[0, np.flatnonzero(codes[1:] != codes[:-1]) + 1]
+    if starts.size > len(labels.cat.categories):  # a category comes back, or -1 runs
+        return None
+    first = codes[starts]
+    if first.min() < 0 or np.unique(first).size != first.size:
+        return None
+    ends = np.r_[starts[1:], codes.size]
+    cats = labels.cat.categories
+    return ([cats[int(c)] for c in first],
+            [slice(int(a), int(b)) for a, b in zip(starts, ends, strict=True)])
+
+
 def group_spans(codes: np.ndarray, n_groups: int) -> list[Any]:
     """The rows of each group ``0 .. n_groups - 1`` of ``codes`` (each group present; -1:
     none), in row order: slices when every group is one run (static samples in time order:
@@ -250,6 +276,12 @@ def point_position_sums(df: pd.DataFrame) -> dict[str, np.ndarray]:
     """
     if df.empty:
         return {}
+    runs = first_sight_runs(df["point"])
+    if runs is not None:  # one run per point: sequential sums of slices (bincount's order)
+        values = [df[c].to_numpy(dtype="float64") for c in ("t_s", "x_m", "y_m")]
+        return {str(p): np.array([float(s.stop - s.start),
+                                  *(float(np.cumsum(v[s])[-1]) + 0.0 for v in values)])
+                for p, s in zip(*runs, strict=True)}
     codes, names = pd.factorize(df["point"], sort=False)
     k = len(names)
     cols = [np.bincount(codes, minlength=k).astype("float64")]
