@@ -183,3 +183,32 @@ def test_a_consumed_raw_table_gives_the_same_positions_and_loses_its_coordinates
     assert meta2 == meta
     assert list(handed.columns) == ["ts", "tag", "extra"]
     np.testing.assert_array_equal(got["x_m"], [1.0, 2.5, -0.003])
+
+
+def test_parquet_reads_only_the_mapped_columns(tmp_path, monkeypatch):
+    """A Parquet export with columns the map does not name: only the mapped ones are read
+    from the file (pyarrow is asked for them), and the positions are the same; a mapped
+    column the file lacks is still named with the file's columns."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    n = 50
+    rng = np.random.default_rng(0)
+    p = tmp_path / "export.parquet"
+    pq.write_table(pa.table({"ts": np.arange(n) * 0.02, "tag": ["7"] * n,
+                             "x": rng.integers(0, 9000, n), "y": rng.integers(0, 9000, n),
+                             "image": [b"\0" * 1000] * n, "note": ["n"] * n}), p)
+    asked = []
+    real = pq.read_table
+    monkeypatch.setattr(pq, "read_table",
+                        lambda *a, **k: asked.append(k.get("columns")) or real(*a, **k))
+    cols = {"t_s": "ts", "id": "tag", "x_m": "x", "y_m": "y"}
+    df, meta = read_parquet(p, columns=cols, length_unit="mm", system="uwb")
+    assert asked == [["ts", "tag", "x", "y"]]
+    assert meta.rows == n and list(df["id"].astype(str).unique()) == ["7"]
+    lean = tmp_path / "lean.parquet"  # the same export without the other columns
+    pq.write_table(real(p).select(["ts", "tag", "x", "y"]), lean)
+    pd.testing.assert_frame_equal(df, read_parquet(lean, columns=cols, length_unit="mm",
+                                                   system="uwb")[0])
+    with pytest.raises(InputError, match=r"'depth'.*file columns: ts, tag, x, y, image"):
+        read_parquet(p, columns={**cols, "z_m": "depth"})

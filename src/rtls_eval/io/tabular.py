@@ -12,7 +12,7 @@ Line numbers in error messages are 1-based file lines with the header on line 1 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -55,12 +55,15 @@ def register_lines(path: str | Path, lines: np.ndarray) -> None:
     _LINES[str(path)] = np.asarray(lines, dtype=np.int64)
 
 
-def read_table(path: str | Path, options: TableOptions | None = None) -> pd.DataFrame:
+def read_table(path: str | Path, options: TableOptions | None = None, *,
+               select: Callable[[list[str]], list[str]] | None = None) -> pd.DataFrame:
     """Read a CSV or Parquet file into a raw frame (no conversion).
 
     The format is chosen by the suffix: ``.parquet``/``.pq`` for Parquet, anything else CSV
     in the dialect of ``options`` (delimiter sniffed unless given; see
     :mod:`rtls_eval.io.dialect`). ``raw.attrs["dialect"]`` says how a CSV was read.
+    ``select``: given a Parquet file's column names, the ones to read (the others are
+    not read at all); CSV files are read whole.
 
     Raises
     ------
@@ -73,7 +76,7 @@ def read_table(path: str | Path, options: TableOptions | None = None) -> pd.Data
     opts = options or TableOptions()
     try:
         if p.suffix.lower() in (".parquet", ".pq"):
-            return _read_parquet_table(p)
+            return _read_parquet_table(p, select)
         raw, _ = read_csv_table(p, opts)
         if opts.skiprows or opts.comment:
             _LAYOUTS[str(path)] = (opts.skiprows, opts.comment, opts.encoding)
@@ -93,14 +96,17 @@ def read_table(path: str | Path, options: TableOptions | None = None) -> pd.Data
         raise InputError(f"cannot read: {describe(exc)}", path=p) from None
 
 
-def _read_parquet_table(p: Path) -> pd.DataFrame:
+def _read_parquet_table(p: Path, select: Callable[[list[str]], list[str]] | None = None
+                        ) -> pd.DataFrame:
     """Parquet -> DataFrame with string columns dictionary-encoded (categoricals): ids and
-    cameras repeat, and factorising millions of strings afterwards is the slow part."""
+    cameras repeat, and factorising millions of strings afterwards is the slow part.
+    ``select``: see :func:`read_table`."""
 
     schema = pq.read_schema(p)
-    strings = [f.name for f in schema if pa.types.is_string(f.type)
-               or pa.types.is_large_string(f.type)]
-    table = pq.read_table(p, read_dictionary=strings or None)
+    names = None if select is None else select(list(schema.names))
+    strings = [f.name for f in schema if (pa.types.is_string(f.type)
+               or pa.types.is_large_string(f.type)) and (names is None or f.name in names)]
+    table = pq.read_table(p, columns=names, read_dictionary=strings or None)
     return table.to_pandas(split_blocks=True, self_destruct=True)
 
 
@@ -560,6 +566,11 @@ def _read(path: str | Path, fmt: str, columns: Mapping[str, str] | None, time_un
           length_unit: str, system: str, source_name: str | None, dialect: dict[str, Any]
           ) -> tuple[pd.DataFrame, ReadMeta]:
     opts = TableOptions.from_options(dialect, path=path)
-    return to_positions(read_table(path, opts), path=path, fmt=fmt, columns=columns,
-                        time_unit=time_unit, length_unit=length_unit, system=system,
-                        source_name=source_name, options=opts, consume=True)
+
+    def mapped(names: list[str]) -> list[str]:  # only the columns the map resolves to
+        cmap = resolve_columns(pd.DataFrame(columns=names), columns, path=path)
+        return [n for n in names if n in cmap.values()]
+
+    return to_positions(read_table(path, opts, select=mapped), path=path, fmt=fmt,
+                        columns=columns, time_unit=time_unit, length_unit=length_unit,
+                        system=system, source_name=source_name, options=opts, consume=True)
