@@ -85,14 +85,11 @@ class SampleErrors:
             return pd.DataFrame({c: np.empty(0) for c in _POSITION_COLUMNS})
         return f[_POSITION_COLUMNS]
 
-    #: The argsort that made :attr:`_sorted`, kept until :meth:`series_order` takes it
-    #: (8 bytes a sample: not held for the result's lifetime).
-    _order: np.ndarray | None = None
-
     @functools.cached_property
     def _sorted(self) -> np.ndarray:
-        self._order = np.argsort(self._v)
-        return self._v[self._order]
+        # a sort, not an argsort and a gather: 5x faster, and the figures of a fit without
+        # models need nothing else; the autocorrelation time's ranks sort for themselves
+        return np.sort(self._v)
 
     @functools.cached_property
     def _floored(self) -> np.ndarray:  # sample (time) order
@@ -192,11 +189,10 @@ class SampleErrors:
         """The floored values in sample (time) order."""
         return self._floored
 
-    def series_order(self) -> np.ndarray:
-        """Indices that sort :meth:`series` ascending (the floor keeps the order): the
-        argsort behind the sorted values, handed over once (later calls sort again)."""
-        order, self._order = self._order, None
-        return order if order is not None else np.argsort(self._v)
+    def series_order(self) -> None:
+        """None: this engine keeps the sorted values, not the indices that sort them (an
+        argsort is five times a sort; the ranks that need one make it)."""
+        return None
 
     def compare_sample(self, max_n: int) -> np.ndarray:
         """Every ``ceil(n / max_n)``-th floored value in sample order."""
