@@ -299,3 +299,24 @@ def test_point_sums_and_per_point_statistics_match_a_bincount_and_factorize_refe
         assert stats[str(p)] == SummaryStats.from_values(
             df["error_m"].to_numpy()[rows], df["x_m"].to_numpy()[rows] - 3.0,
             df["y_m"].to_numpy()[rows] + 2.0)
+
+
+def test_a_source_shared_by_two_static_configurations_serves_both(example):
+    """The memory engine hands a source over only at its last use: a static configuration
+    before it (here one on the same source and windows) finds every column, and the
+    shared source's results equal those of the source alone."""
+    manifest, _ = example
+    text = manifest.read_text()
+    manifest.write_text(text + '''
+[[static]]
+name = "UWB (tripod) again"
+source = "uwb_tripod"
+windows = "static_windows_tripod.csv"
+''')
+    res = rtls_eval.evaluate(manifest, models=False)
+    a, b = res["UWB (tripod)"], res["UWB (tripod) again"]
+    assert a.n == b.n > 100 and a.stats == b.stats and a.points == b.points
+    np.testing.assert_array_equal(a.errors.frame["error_m"], b.errors.frame["error_m"])
+    manifest.write_text(text)
+    alone = rtls_eval.evaluate(manifest, models=False)["UWB (tripod)"]
+    assert alone.stats == a.stats and alone.excluded == a.excluded

@@ -41,9 +41,7 @@ def sorted_percentiles(values: np.ndarray, levels: Any) -> np.ndarray:
     """
     q = np.true_divide(np.asarray(levels, dtype="float64"), 100)
     n = values.size
-    if n == 0:
-        return np.full(q.shape, np.nan)
-    if np.isnan(values[-1]):
+    if n == 0 or np.isnan(values[-1]):
         return np.full(q.shape, np.nan)
     virtual = (n - 1) * q  # numpy's "linear" virtual index, its operations in its order
     lo = np.floor(virtual)

@@ -395,7 +395,7 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     ``consume``: the caller hands ``df`` over (its last use): a static alignment that
     copies the rows inside the windows removes the source's columns as it goes (see
     :func:`rtls_eval.align.align_static`), so the peak holds one column of both, not two
-    frames.
+    frames. Without it, ``df`` keeps its columns.
     """
     given = df
     df, excl = select_samples(df, src.ids, cfg.window)
@@ -416,7 +416,8 @@ def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePla
     if cfg.kind == "static":
         if cfg.windows is None:
             raise InputError(f"static configuration {quote(cfg.name)} has no windows")
-        df, e = align_static(df, cfg.windows, cfg.points, consume=consume and df is given)
+        # a frame made here (ids, window, frame registration) is ours to consume too
+        df, e = align_static(df, cfg.windows, cfg.points, consume=consume or df is not given)
     elif cfg.route is not None:
         df, e = align_route(df, cfg.route, cfg.points)
     elif cfg.trajectory is not None:
