@@ -96,18 +96,18 @@ def test_an_errors_file_failing_while_the_figures_are_drawn_fails_the_run(
     before = _snapshot(out)
     import threading
 
-    import pandas as pd
+    import pyarrow.parquet as pq
 
-    real = pd.DataFrame.to_parquet
+    real = pq.write_table
     threads = set()
 
-    def failing(self, path, *a, **k):
+    def failing(table, path, *a, **k):
         threads.add(threading.current_thread().name)
         if "errors" in str(path):
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real(self, path, *a, **k)
+        return real(table, path, *a, **k)
 
-    monkeypatch.setattr(pd.DataFrame, "to_parquet", failing)
+    monkeypatch.setattr(pq, "write_table", failing)
     code, _, err = run(["fit", str(camp / "campaign.toml"), "--out", str(out), "--no-models",
                         "-q"], capsys)
     assert code == 1 and "No space left on device" in one_line_error(err)

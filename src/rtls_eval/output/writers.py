@@ -225,8 +225,13 @@ class RunWriter:
 def write_errors_file(frame: pd.DataFrame, path: Path) -> None:
     """A configuration's per-sample errors file: the :data:`ERROR_FILE_COLUMNS` it has,
     Parquet with lz4."""
+    import pyarrow as pa  # with pandas already: no import cost
+    import pyarrow.parquet as pq
+
     cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
-    frame[cols].to_parquet(path, index=False, compression="lz4")
+    # one conversion thread: the writer runs beside the evaluation, on the core it leaves
+    table = pa.Table.from_pandas(frame, columns=cols, preserve_index=False, nthreads=1)
+    pq.write_table(table, path, compression="lz4")
 
 
 def write_results(result: CampaignResult, out_dir: str | Path, *,
