@@ -157,11 +157,12 @@ def average_ranks(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     if order is None:
         order = np.argsort(a)
     s = a[order]
-    r = np.empty(n)
     new = np.empty(n, dtype=bool)
     if n:
         new[0] = True
         np.not_equal(s[1:], s[:-1], out=new[1:])
+    del s  # the sorted copy is not needed for the ranks themselves
+    r = np.empty(n)
     if bool(new.all()):
         r[order] = np.arange(1, n + 1, dtype="float64")
         return r
