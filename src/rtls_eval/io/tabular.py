@@ -385,10 +385,6 @@ def to_positions(
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Turn a raw table into a canonical positions frame.
 
-    ``consume``: the caller hands ``raw`` over; a raw coordinate column is removed once it
-    is converted (integer millimetres become new float arrays: the raw column and its
-    conversion then coexist one at a time, not all three).
-
     Rows with NaN time or NaN x/y are not returned; they are counted in
     ``meta.skipped`` (``nan_time``, ``nan_position``), and so are rows repeating an earlier
     row exactly (``duplicate``: id, time and position). Rows out of time order are sorted
@@ -396,6 +392,10 @@ def to_positions(
     ``options.duplicates``: ``"keep"`` (the default for positions: a detector reports many
     positions per frame; noted), ``"error"``, or ``"mean"`` / ``"first"`` / ``"last"``
     (one row each; the others counted as ``duplicate_time``).
+
+    ``consume``: the caller hands ``raw`` over; a raw coordinate column is removed once it
+    is converted (integer millimetres become new float arrays: the raw column and its
+    conversion then coexist one at a time, not all three).
     """
     opts = options or TableOptions()
     lf = length_factor(length_unit, path=str(path))
