@@ -140,13 +140,15 @@ def test_import_and_version_stay_light():
 def test_the_engine_imports_no_optimiser_nor_sparse_graphs():
     """The evaluation engine loads scipy.optimize (0.25-0.5 s) and scipy.sparse (0.15 s)
     only where they are used: an assignment of several people, a censored or a compared
-    fit, a clock offset, a multilateration; the detection evaluation's components."""
+    fit, a clock offset, a multilateration; the detection evaluation's components. Nor
+    scipy.special and scipy.fft (0.17 s, with numpy's testing and f2py modules they pull
+    in): the models reach them through ``scipy.special`` / ``scipy.fft`` when they run."""
     import subprocess
     import sys
 
     code = ("import sys, rtls_eval.engine, rtls_eval.multilateration, rtls_eval.safety\n"
             "print(','.join(m for m in ('scipy.optimize', 'scipy.sparse', 'scipy.stats', "
-            "'scipy.signal') if m in sys.modules) or '-')\n"
+            "'scipy.signal', 'scipy.special', 'scipy.fft') if m in sys.modules) or '-')\n"
             "from rtls_eval.association import match\n"
             "match([[0.0, 0.0], [1.0, 0.0]], [[0.1, 0.0], [1.1, 0.0]], 0.5)\n"
             "print('scipy.optimize' in sys.modules)\n")

@@ -36,8 +36,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy import fft as sp_fft
-from scipy import special
+import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle_vec
@@ -119,9 +118,9 @@ class BootstrapCI:
 def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
     """Sums ``sum_t d_t d_{t+k}`` for k < ``lags`` along the last axis of centred ``d``
     (an FFT, zero-padded so that nothing wraps around)."""
-    size = sp_fft.next_fast_len(2 * d.shape[-1], real=True)
-    f = sp_fft.rfft(d, n=size, axis=-1, workers=-1)
-    return sp_fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
+    size = scipy.fft.next_fast_len(2 * d.shape[-1], real=True)
+    f = scipy.fft.rfft(d, n=size, axis=-1, workers=-1)
+    return scipy.fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
 
 
 #: Segments whose transforms :func:`_autocov_sum` computes at once (a few MB each).
@@ -177,7 +176,7 @@ def normal_scores(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
     copula scores, bounded whatever the outliers. ``order``: as in :func:`average_ranks`."""
     r = average_ranks(x, order)
     r /= x.size + 1.0  # in place: a 10^7-sample series' temporaries are 80 MB each
-    return np.asarray(special.ndtri(r, out=r))
+    return np.asarray(scipy.special.ndtri(r, out=r))
 
 
 def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
@@ -319,8 +318,8 @@ def _log_params(n: np.ndarray, sx: np.ndarray, sl: np.ndarray) -> np.ndarray:
     shape = gamma_shape_mle_vec(np.where(good, s, 1.0))
     scale = mean / shape
     out = np.stack([np.log(shape), np.log(scale),
-                    np.log(special.gammaincinv(shape, 0.9) * scale),
-                    np.log(special.gammaincinv(shape, 0.999) * scale)], axis=-1)
+                    np.log(scipy.special.gammaincinv(shape, 0.9) * scale),
+                    np.log(scipy.special.gammaincinv(shape, 0.999) * scale)], axis=-1)
     out[~good] = np.nan
     return out
 
@@ -359,7 +358,7 @@ def _make_ci(full: np.ndarray, se: np.ndarray, lo: np.ndarray, hi: np.ndarray, *
 
 def _student_t(k: int, level: float) -> np.ndarray:
     """The jackknife-t pivot's upper quantile for the 4 quantities: Student t, k - 1 dof."""
-    return np.full(4, float(special.stdtrit(k - 1, 0.5 + level / 2)))
+    return np.full(4, float(scipy.special.stdtrit(k - 1, 0.5 + level / 2)))
 
 
 def jackknife_blocks(stats: np.ndarray, n: int, var: float, *, kind: str = "point",
@@ -492,12 +491,12 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
     from scipy import signal  # imported where used (scipy.signal takes 0.1 s)
 
     n = a.size
-    z = special.ndtri(average_ranks(a) / (n + 1))  # normal scores of the ranks
+    z = scipy.special.ndtri(average_ranks(a) / (n + 1))  # normal scores of the ranks
     coef, var_ratio = fit_ar(z)
     shape, scale = math.exp(full[0]), math.exp(full[1])
     # the fitted marginal's log quantile function on a normal-score grid (interpolated)
     grid = np.linspace(-9.0, 9.0, 8193)
-    logq = np.log(special.gammaincinv(shape, special.ndtr(grid))) + math.log(scale)
+    logq = np.log(scipy.special.gammaincinv(shape, scipy.special.ndtr(grid))) + math.log(scale)
     roots = np.abs(np.roots(np.r_[1.0, -coef])) if coef.size else np.zeros(1)
     rmax = min(float(roots.max()) if roots.size else 0.0, 1.0 - 1e-6)
     burn = int(min(10**5, math.ceil(math.log(1e-8) / math.log(rmax)))) if rmax > 0 else 0

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import special
+import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
 
 from rtls_eval.exceptions import FitError
 
@@ -136,7 +136,7 @@ def log_minus_digamma(a: Any) -> Any:
     big = a >= 20.0
     out = np.empty_like(a)
     small = ~big
-    out[small] = np.log(a[small]) - special.digamma(a[small])
+    out[small] = np.log(a[small]) - scipy.special.digamma(a[small])
     ab = a[big]
     inv2 = 1.0 / (ab * ab)
     series = np.zeros_like(ab)
@@ -154,16 +154,12 @@ def _lmd(a: float) -> float:
         for c in reversed(_ASYM):
             series = (series + c) * inv2
         return 0.5 / a + series
-    return math.log(a) - float(_digamma(a))
-
-
-_digamma = special.digamma
-_zeta = special.zeta
+    return math.log(a) - float(scipy.special.digamma(a))
 
 
 def _trigamma(a: float) -> float:
     """psi'(a) = zeta(2, a) (Hurwitz zeta; cheaper than ``polygamma``)."""
-    return float(_zeta(2.0, a))
+    return float(scipy.special.zeta(2.0, a))
 
 
 def gamma_shape_mle(s: float) -> tuple[float, int]:
@@ -203,7 +199,7 @@ def gamma_shape_mle_vec(s: np.ndarray, iterations: int = 8) -> np.ndarray:
     a = (3.0 - s + np.sqrt((s - 3.0) ** 2 + 24.0 * s)) / (12.0 * s)
     for _ in range(iterations):
         g = log_minus_digamma(a) - s
-        a = a * np.exp(-g / (1.0 - a * special.zeta(2.0, a)))
+        a = a * np.exp(-g / (1.0 - a * scipy.special.zeta(2.0, a)))
     return a
 
 
@@ -303,12 +299,12 @@ class GammaFit:
 
     def ppf(self, q: Any) -> np.ndarray:
         """Quantiles at probabilities ``q`` [unit]."""
-        return np.asarray(special.gammaincinv(self.shape, np.asarray(q, dtype="float64"))
+        return np.asarray(scipy.special.gammaincinv(self.shape, np.asarray(q, dtype="float64"))
                           * self.scale)
 
     def cdf(self, x: Any) -> np.ndarray:
         """CDF at ``x`` [unit]."""
-        return np.asarray(special.gammainc(self.shape, np.asarray(x, dtype="float64")
+        return np.asarray(scipy.special.gammainc(self.shape, np.asarray(x, dtype="float64")
                                            / self.scale))
 
     def pdf(self, x: Any) -> np.ndarray:
@@ -372,7 +368,7 @@ def fit_from_stats(st: GammaSuffStats) -> GammaFit:
     a, it = gamma_shape_mle(st.s)
     b = st.mean / a
     n = st.n
-    loglik = (-n * (float(special.gammaln(a)) + a * math.log(b))
+    loglik = (-n * (float(scipy.special.gammaln(a)) + a * math.log(b))
               + (a - 1.0) * st.sum_log_x - st.sum_x / b)
     # Observed Fisher information at the MLE: n [[psi1(a), 1/b], [1/b, a/b^2]].
     psi1 = _trigamma(a)
@@ -417,10 +413,10 @@ def fit_gamma_censored(x: Any, censored_below: float, *,
 
     def nll(p: np.ndarray) -> float:
         al, be = math.exp(p[0]), math.exp(p[1])
-        ll = (-n_o * (float(special.gammaln(al)) + al * math.log(be)) + (al - 1) * sl
+        ll = (-n_o * (float(scipy.special.gammaln(al)) + al * math.log(be)) + (al - 1) * sl
               - s1 / be)
         if n_c:
-            fc = float(special.gammainc(al, c / be))
+            fc = float(scipy.special.gammainc(al, c / be))
             ll += n_c * (math.log(fc) if fc > 0 else -745.0)
         return -ll
 
@@ -579,7 +575,7 @@ def _gof_sums(xs: np.ndarray, ecdf: np.ndarray, shape: float, scale: float,
     for s in starts:
         e = min(s + GOF_BLOCK, n)
         x = xs[s:e]
-        f = special.gammainc(shape, x / scale)
+        f = scipy.special.gammainc(shape, x / scale)
         i = np.arange(s + 1, e + 1, dtype="float64")
         d = ecdf[s:e] - f
         sq += float(d @ d)
@@ -611,18 +607,18 @@ def gamma_log_cdf_sf(shape: float, scale: float, x: np.ndarray, f: np.ndarray
     tail = np.flatnonzero(f > SF_DIRECT_ABOVE)
     if tail.size:
         z = x[tail] / scale
-        sf = special.gammaincc(shape, z)
+        sf = scipy.special.gammaincc(shape, z)
         with np.errstate(divide="ignore"):
             l1f[tail] = np.log(sf)
         far = sf == 0
         if far.any():  # log Gamma(a, z) / Gamma(a) ~ (a - 1) log z - z - log Gamma(a)
             zf = z[far]
-            l1f[tail[far]] = (shape - 1) * np.log(zf) - zf - special.gammaln(shape) + np.log1p(
-                (shape - 1) / zf)
+            l1f[tail[far]] = ((shape - 1) * np.log(zf) - zf - scipy.special.gammaln(shape)
+                              + np.log1p((shape - 1) / zf))
     low = np.flatnonzero(~np.isfinite(lf) & (x > 0))
     if low.size:  # P(a, z) ~ z^a e^-z / Gamma(a + 1) for small z
         zl = x[low] / scale
-        lf[low] = shape * np.log(zl) - zl - special.gammaln(shape + 1)
+        lf[low] = shape * np.log(zl) - zl - scipy.special.gammaln(shape + 1)
     return lf, l1f
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import special
+import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle
@@ -65,14 +65,14 @@ class TailModel:
     def cdf(self, x: Any) -> np.ndarray:
         """Mixture CDF at ``x`` [m]."""
         x = np.asarray(x, dtype="float64")
-        g = special.gammainc(self.shape, x / self.scale_m)
+        g = scipy.special.gammainc(self.shape, x / self.scale_m)
         return np.asarray((1 - self.outlier_fraction) * g + self.outlier_fraction
                           * np.clip(x / self.x_max_m, 0.0, 1.0))
 
     def ppf(self, q: float) -> float:
         """Mixture quantile [m] (Brent on the CDF)."""
-        hi = max(self.x_max_m, float(special.gammaincinv(self.shape, q) * self.scale_m))
-        lo = float(special.gammaincinv(self.shape, min(q, 1e-12)) * self.scale_m) or 1e-300
+        hi = max(self.x_max_m, float(scipy.special.gammaincinv(self.shape, q) * self.scale_m))
+        lo = float(scipy.special.gammaincinv(self.shape, min(q, 1e-12)) * self.scale_m) or 1e-300
         # on log x: the bracket may span from micrometres to an impossible 1e27 m
         from scipy import optimize  # imported where used (0.25-0.5 s)
 
@@ -116,7 +116,7 @@ def _em_sample(a: np.ndarray, shape: float, scale: float, max_n: int
     """
     if a.size <= max_n:
         return a, None
-    cut = float(special.gammaincinv(shape, TAIL_STRATUM_Q) * scale)
+    cut = float(scipy.special.gammaincinv(shape, TAIL_STRATUM_Q) * scale)
     upper = a > cut
     parts, weights = [], []
     for stratum in (a[~upper], a[upper]):
