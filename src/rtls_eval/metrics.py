@@ -229,6 +229,12 @@ def run_codes(values: np.ndarray) -> np.ndarray:
     return run
 
 
+def run_starts(values: np.ndarray) -> np.ndarray:
+    """Index of the first element of each run of ``values`` (a run: equal neighbours)."""
+    return np.flatnonzero(np.r_[True, values[1:] != values[:-1]]) if values.size else (
+        np.zeros(0, dtype=np.intp))
+
+
 def first_sight_runs(labels: pd.Series) -> tuple[list[Any], list[slice]] | None:
     """For a categorical whose every present category is one run of rows (static samples
     in time order: each GT point's window), without missing values: the categories in
@@ -238,7 +244,7 @@ def first_sight_runs(labels: pd.Series) -> tuple[list[Any], list[slice]] | None:
     if not isinstance(labels.dtype, pd.CategoricalDtype) or labels.empty:
         return None
     codes = labels.cat.codes.to_numpy()
-    starts = np.r_[0, np.flatnonzero(codes[1:] != codes[:-1]) + 1]
+    starts = run_starts(codes)
     if starts.size > len(labels.cat.categories):  # a category comes back, or -1 runs
         return None
     first = codes[starts]
@@ -254,10 +260,10 @@ def group_spans(codes: np.ndarray, n_groups: int) -> list[Any]:
     """The rows of each group ``0 .. n_groups - 1`` of ``codes`` (each group present; -1:
     none), in row order: slices when every group is one run (static samples in time order:
     no copies), else index arrays from one stable argsort."""
-    change = np.flatnonzero(codes[1:] != codes[:-1]) + 1
-    if change.size + 1 == n_groups:  # as many runs as groups: one run each, no -1 run
+    starts = run_starts(codes)
+    if starts.size == n_groups:  # as many runs as groups: one run each, no -1 run
         spans: list[Any] = [slice(0, 0)] * n_groups
-        for a, b in zip(np.r_[0, change], np.r_[change, codes.size], strict=True):
+        for a, b in zip(starts, np.r_[starts[1:], codes.size], strict=True):
             spans[int(codes[a])] = slice(int(a), int(b))
         return spans
     order = np.argsort(codes, kind="stable")
@@ -534,8 +540,7 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
         # one id in time order (a recording of one tag): the segments are the runs of
         # the point (a static configuration's windows), without the (id, run) key
         ts = t
-        starts = (np.r_[0, np.flatnonzero(pt[1:] != pt[:-1]) + 1] if pt is not None
-                  else np.zeros(1, dtype=np.int64))
+        starts = run_starts(pt) if pt is not None else np.zeros(1, dtype=np.intp)
         id_of_seg = np.zeros(starts.size, dtype=np.int64)
     else:
         key = ids.astype(np.int64, copy=False)
@@ -553,7 +558,7 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
             ks, ts = key[order], t[order]
             del order
         del step
-        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        starts = run_starts(ks)
         id_of_seg = ks[starts] // n_run  # non-decreasing
     del pt
     n = ts.size

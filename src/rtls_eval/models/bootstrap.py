@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
+import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle_vec
@@ -488,7 +488,6 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Jackknife-t statistics ``(theta* - theta) / se*`` (m, 4) of ``m`` series simulated
     from the Gaussian copula fitted to ``a``, and the latent AR coefficients."""
-    from scipy import signal  # imported where used (scipy.signal takes 0.1 s)
 
     n = a.size
     z = scipy.special.ndtri(average_ranks(a) / (n + 1))  # normal scores of the ranks
@@ -507,7 +506,8 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
     while done < m:
         b = min(step, m - done)
         e = gen.standard_normal((b, n + burn))
-        lat = signal.lfilter([1.0], np.r_[1.0, -coef], e, axis=1)[:, burn:] if coef.size else e
+        lat = (scipy.signal.lfilter([1.0], np.r_[1.0, -coef], e, axis=1)[:, burn:]
+               if coef.size else e)
         lx = np.interp(lat / sd, grid, logq)
         st = _batch_sums(np.exp(lx), lx, k)
         f, s, _ = _jackknife(st)

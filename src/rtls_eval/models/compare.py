@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
+import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.families import Distribution, check_params, family, scaled
@@ -139,9 +139,7 @@ def fit_weibull(xs: np.ndarray) -> ModelFit:
     lo, hi = 1e-3, 1.0
     while eq(hi) < 0 and hi < 1e4:
         hi *= 2
-    from scipy import optimize  # imported where used (0.25-0.5 s)
-
-    k = optimize.brentq(eq, lo, hi, xtol=1e-14, rtol=1e-13)
+    k = scipy.optimize.brentq(eq, lo, hi, xtol=1e-14, rtol=1e-13)
     lam = math.exp(lx.max()) * float(np.mean(np.exp(k * z))) ** (1 / k)
     n = xs.size
     ll = n * (math.log(k) - k * math.log(lam)) + (k - 1) * float(lx.sum()) - n

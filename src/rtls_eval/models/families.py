@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
+import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import InputError
 

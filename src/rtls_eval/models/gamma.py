@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
+import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
 
@@ -293,9 +293,7 @@ class GammaFit:
     @property
     def dist(self) -> Any:
         """The frozen :data:`scipy.stats.gamma` distribution."""
-        from scipy import stats  # imported where used: 0.5 s that a Table 3 run need not pay
-
-        return stats.gamma(self.shape, scale=self.scale)
+        return scipy.stats.gamma(self.shape, scale=self.scale)
 
     def ppf(self, q: Any) -> np.ndarray:
         """Quantiles at probabilities ``q`` [unit]."""
@@ -309,9 +307,8 @@ class GammaFit:
 
     def pdf(self, x: Any) -> np.ndarray:
         """Density at ``x`` [1/unit]."""
-        from scipy import stats
 
-        return np.asarray(stats.gamma.pdf(x, self.shape, scale=self.scale))
+        return np.asarray(scipy.stats.gamma.pdf(x, self.shape, scale=self.scale))
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` draws from the model with the generator ``rng`` [unit]."""
@@ -422,9 +419,7 @@ def fit_gamma_censored(x: Any, censored_below: float, *,
 
     m, v = float(a.mean()), float(a.var())
     a0 = max(m * m / v, 0.05) if v > 0 else 1.0
-    from scipy import optimize  # imported where used (0.25-0.5 s)
-
-    res = optimize.minimize(nll, np.log([a0, m / a0]), method="L-BFGS-B",
+    res = scipy.optimize.minimize(nll, np.log([a0, m / a0]), method="L-BFGS-B",
                             options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 500})
     al, be = (float(v) for v in np.exp(res.x))
     h = _numeric_hessian(nll, res.x)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy  # scipy.special on first use: 0.17 s a Table 3 run need not pay
+import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.gamma import gamma_shape_mle
@@ -74,10 +74,8 @@ class TailModel:
         hi = max(self.x_max_m, float(scipy.special.gammaincinv(self.shape, q) * self.scale_m))
         lo = float(scipy.special.gammaincinv(self.shape, min(q, 1e-12)) * self.scale_m) or 1e-300
         # on log x: the bracket may span from micrometres to an impossible 1e27 m
-        from scipy import optimize  # imported where used (0.25-0.5 s)
-
-        lv = optimize.brentq(lambda v: float(self.cdf(math.exp(v))) - q, math.log(lo),
-                             math.log(hi), xtol=1e-12, rtol=1e-12, maxiter=500)
+        lv = scipy.optimize.brentq(lambda v: float(self.cdf(math.exp(v))) - q, math.log(lo),
+                                   math.log(hi), xtol=1e-12, rtol=1e-12, maxiter=500)
         return float(math.exp(lv))
 
     def to_dict(self) -> dict[str, Any]:

@@ -26,6 +26,8 @@ from typing import Any
 
 import orjson
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from rtls_eval._version import __version__
 from rtls_eval.fileio import staged_folder
@@ -225,9 +227,6 @@ class RunWriter:
 def write_errors_file(frame: pd.DataFrame, path: Path) -> None:
     """A configuration's per-sample errors file: the :data:`ERROR_FILE_COLUMNS` it has,
     Parquet with lz4."""
-    import pyarrow as pa  # with pandas already: no import cost
-    import pyarrow.parquet as pq
-
     cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
     # one conversion thread: the writer runs beside the evaluation, on the core it leaves
     table = pa.Table.from_pandas(frame, columns=cols, preserve_index=False, nthreads=1)
