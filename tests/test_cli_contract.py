@@ -4,6 +4,7 @@ and the exit codes are the documented ones (0 ok, 1 failed, 2 usage, 130 interru
 from __future__ import annotations
 
 import json
+import sys
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -226,6 +227,54 @@ def test_the_cli_chooses_arrows_allocator_unless_the_user_did():
                          check=True, env={**env, "ARROW_DEFAULT_MEMORY_POOL": "mimalloc"}
                          ).stdout.splitlines()
     assert out[-1] == "mimalloc"
+
+
+ARENAS = """
+import ctypes, sys, tempfile, threading
+import numpy as np
+from rtls_eval.cli import main
+try:
+    main(["schema", "results"])
+except SystemExit:
+    pass
+def work():
+    blocks = [np.ones(20_000) for _ in range(50)]  # 160 kB each, from this thread
+threads = [threading.Thread(target=work) for _ in range(2)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+libc = ctypes.CDLL(None)
+libc.fopen.restype = ctypes.c_void_p
+libc.fopen.argtypes = (ctypes.c_char_p, ctypes.c_char_p)
+libc.malloc_info.argtypes = (ctypes.c_int, ctypes.c_void_p)
+libc.fclose.argtypes = (ctypes.c_void_p,)
+path = tempfile.mktemp()
+fp = libc.fopen(path.encode(), b"w")
+libc.malloc_info(0, fp)
+libc.fclose(fp)
+print()
+print(open(path).read().count("<heap nr="))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+def test_the_cli_keeps_one_malloc_arena_unless_the_user_did():
+    """The CLI's threads share glibc's one arena (the GOF threads' own arenas kept 0.22 GB
+    at the full fit's peak, benchmarks/README.md); a MALLOC_ARENA_MAX of the user's is
+    kept (here 4: the threads get arenas of their own)."""
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+
+    def heaps(**extra: str) -> int:
+        res = subprocess.run([sys.executable, "-c", ARENAS], capture_output=True, text=True,
+                             check=True, env={**env, **extra})
+        return int(res.stdout.splitlines()[-1])
+
+    assert heaps() == 1
+    assert heaps(MALLOC_ARENA_MAX="4") > 1
 
 
 def test_the_cli_turns_numpys_hugepage_advice_off_unless_the_user_did():

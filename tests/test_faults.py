@@ -86,10 +86,13 @@ def test_a_failed_write_leaves_the_previous_complete_folder(camp, tmp_path, caps
     assert [p.name for p in tmp_path.iterdir()] == ["camp", "o"]  # no partial sibling
 
 
+@pytest.mark.parametrize("row_group", [None, 50])
 def test_an_errors_file_failing_while_the_figures_are_drawn_fails_the_run(
-        camp, tmp_path, capsys, monkeypatch):
+        camp, tmp_path, capsys, monkeypatch, row_group):
     """With figures, the errors files are written by a thread while the figures are drawn:
-    a failed write still fails the run with one line, and the previous folder stays."""
+    a failed write still fails the run with one line, and the previous folder stays. With
+    row groups of 50 rows, the write fails in a file's second row group: a file half
+    written."""
     out = tmp_path / "o"
     assert run(["fit", str(camp / "campaign.toml"), "--out", str(out), "--no-models",
                 "-q"], capsys)[0] == 0
@@ -98,16 +101,23 @@ def test_an_errors_file_failing_while_the_figures_are_drawn_fails_the_run(
 
     import pyarrow.parquet as pq
 
-    real = pq.write_table
+    from rtls_eval.output import writers
+
+    if row_group is not None:
+        monkeypatch.setattr(writers, "ERRORS_ROW_GROUP_ROWS", row_group)
+    real = pq.ParquetWriter.write_table
     threads = set()
+    groups: dict[str, int] = {}
 
-    def failing(table, path, *a, **k):
+    def failing(self, table, *a, **k):
         threads.add(threading.current_thread().name)
-        if "errors" in str(path):
+        where = str(self.where)
+        groups[where] = groups.get(where, 0) + 1
+        if "errors" in where and groups[where] == (1 if row_group is None else 2):
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real(table, path, *a, **k)
+        return real(self, table, *a, **k)
 
-    monkeypatch.setattr(pq, "write_table", failing)
+    monkeypatch.setattr(pq.ParquetWriter, "write_table", failing)
     code, _, err = run(["fit", str(camp / "campaign.toml"), "--out", str(out), "--no-models",
                         "-q"], capsys)
     assert code == 1 and "No space left on device" in one_line_error(err)
@@ -303,6 +313,39 @@ def test_errors_files_are_written_while_the_evaluation_runs(camp, tmp_path):
                                       check_categorical=False)
     assert sorted(p.name for p in (out / "errors").iterdir()) == sorted(
         p.name for k, p in written.items() if k.startswith("errors:"))
+
+
+@pytest.mark.parametrize("n", [0, 1, (1 << 20) + 3])
+def test_an_errors_file_written_by_row_groups_is_the_file_of_one_write(tmp_path, n):
+    """The errors writer converts a row group at a time (to hold a row group's copy, not
+    a frame's): the file is byte for byte that of one ``write_table`` of the whole frame."""
+    import numpy as np
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from rtls_eval.output.writers import (
+        ERROR_FILE_COLUMNS,
+        ERRORS_ROW_GROUP_ROWS,
+        write_errors_file,
+    )
+
+    rng = np.random.default_rng(5)
+    points = pd.Categorical.from_codes(rng.integers(0, 3, n), categories=["P1", "P2", "P3"])
+    frame = pd.DataFrame({"t_s": np.arange(n) * 0.02, "system": "uwb", "id": "7",
+                          "x_m": rng.normal(size=n), "y_m": rng.normal(size=n),
+                          "z_m": 1.0, "point": points, "x_gt_m": np.asarray(points.codes, float),
+                          "y_gt_m": 2.0, "error_m": rng.gamma(2.0, size=n)})
+    frame = frame.astype({"system": "category", "id": "category"})
+    write_errors_file(frame, tmp_path / "rows.parquet")
+    cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
+    pq.write_table(pa.Table.from_pandas(frame[cols], preserve_index=False),
+                   tmp_path / "one.parquet", compression="lz4",
+                   row_group_size=ERRORS_ROW_GROUP_ROWS)
+    assert (tmp_path / "rows.parquet").read_bytes() == (tmp_path / "one.parquet").read_bytes()
+    f = pq.ParquetFile(tmp_path / "rows.parquet")
+    assert f.metadata.num_rows == n and f.schema_arrow.names == cols
+    assert f.metadata.num_row_groups == max(1, -(-n // ERRORS_ROW_GROUP_ROWS))
 
 
 def test_a_handed_frame_the_result_does_not_hold_is_not_written(camp, tmp_path):

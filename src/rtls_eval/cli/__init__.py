@@ -28,6 +28,33 @@ ARROW_POOL = "jemalloc" if sys.platform == "linux" else "system"
 #: --no-figures`` fell from 10.1 to 2.3 s (benchmarks/README.md).
 NUMPY_HUGEPAGE = "0"
 
+#: glibc's malloc arenas for the CLI's process, unless the user's ``MALLOC_ARENA_MAX`` says
+#: otherwise. The threads a fit starts (the errors writer, the two threads of the GOF pass)
+#: would each get an arena of their own, which keeps the blocks freed in it: on the
+#: 10^7-sample benchmark 0.22 GB of the full fit's peak (1.40 -> 1.18 GB), and no slower
+#: with one (benchmarks/README.md).
+MALLOC_ARENAS = 1
+
+#: ``mallopt``'s parameter for the most arenas (glibc's malloc.h).
+M_ARENA_MAX = -8
+
+
+def limit_malloc_arenas() -> bool:
+    """Limit glibc's malloc to :data:`MALLOC_ARENAS` arenas for the rest of the process
+    (threads started later share them); True when done. Nothing on another C library or
+    system, or when the user set ``MALLOC_ARENA_MAX`` (glibc read it at start)."""
+    if "MALLOC_ARENA_MAX" in os.environ or not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    return mallopt(M_ARENA_MAX, MALLOC_ARENAS) == 1
+
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs the app, turning rtls_eval errors into exit 1.
@@ -44,6 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     # library (numpy, scipy, pandas, pyarrow) only when one runs
     os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", ARROW_POOL)
     os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", NUMPY_HUGEPAGE)
+    limit_malloc_arenas()
     from rich.markup import escape
 
     from rtls_eval.cli import (  # noqa: F401
