@@ -494,7 +494,8 @@ def fuse(
     name_to_code = {c: k for k, c in enumerate(cam_names)}
     best_code = np.array([name_to_code.get(str(b), -1)
                           for b in calibration.points["c_best"]], dtype=np.intp)
-    cell = _nearest_cell(cx, cy, calibration.points)
+    cell = np.zeros(n_fr, dtype=np.intp)  # frames without a position: never kept
+    cell[has] = _nearest_cell(cx[has], cy[has], calibration.points)
     keep = inside & has[codes] & (cam_code == best_code[cell][codes])
     # One detection per frame of one person: the first of the best camera.
     keep_idx = np.flatnonzero(keep)
@@ -516,7 +517,8 @@ def fuse(
         missing += n_missing
     sel = np.sort(sel)
     out = take_rows(detections, sel)
-    any_inside = np.bincount(codes[inside], minlength=n_fr) > 0
+    # a frame with a detection inside its camera's regions is crowded or has a position
+    any_inside = has | crowded
     counts = {"frames": int(n_fr), "persons": persons, "fused": len(sel),
               "best_camera_missing": missing, "no_candidate": int((~any_inside).sum())}
     return out, counts
@@ -564,12 +566,20 @@ def _nearest_cell(x: np.ndarray, y: np.ndarray, points: pd.DataFrame) -> np.ndar
     # blocks of positions x all points: argmin takes the first of equal distances, as a
     # strict "nearer" update over the points in order would
     step = max(1, _CELL_BLOCK // px.size)
+    d2 = np.empty((min(step, x.size), px.size))  # reused: no fresh pages per block
+    dy = np.empty_like(d2)
+    nan = np.empty(d2.shape, dtype=bool)
     for s in range(0, x.size, step):
-        bx, by = x[s:s + step, None] - px, y[s:s + step, None] - py
-        d2 = bx * bx
-        d2 += by * by
-        np.copyto(d2, np.inf, where=np.isnan(d2))  # NaN is never nearer: 0 if all are
-        cell[s:s + step] = np.argmin(d2, axis=1)
+        m = min(step, x.size - s)
+        bx, by, bn = d2[:m], dy[:m], nan[:m]
+        np.subtract(x[s:s + m, None], px, out=bx)
+        np.multiply(bx, bx, out=bx)
+        np.subtract(y[s:s + m, None], py, out=by)
+        np.multiply(by, by, out=by)
+        np.add(bx, by, out=bx)
+        np.isnan(bx, out=bn)
+        np.copyto(bx, np.inf, where=bn)  # NaN is never nearer: 0 if all are
+        cell[s:s + m] = np.argmin(bx, axis=1)
     return cell
 
 
