@@ -241,3 +241,24 @@ def test_availability_equals_a_groupby_implementation(seed):
         assert block["expected"] == expected
         assert block["rate_hz"] == pytest.approx(r, rel=1e-12)
         assert block["longest_outage_s"] == pytest.approx(outage, rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_first_sight_codes_are_pandas_factorize(seed):
+    """The availability's id codes: pandas.factorize's (order of first sight, -1 for a
+    missing id), from a categorical's codes; other labels go through factorize itself."""
+    from rtls_eval.metrics import FIRST_SIGHT_MAX_CATEGORIES, first_sight_codes
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(1, FIRST_SIGHT_MAX_CATEGORIES + 3))  # a few past the scan's limit
+    cats = [f"tag{j}" for j in rng.permutation(k)]
+    values = rng.choice(cats[: max(1, k - 1)], size=int(rng.integers(0, 300)))  # one unused
+    if seed % 2 and values.size:
+        values = values.astype(object)
+        values[rng.random(values.size) < 0.2] = None  # missing ids
+    for labels in (pd.Series(pd.Categorical(values, categories=cats)),
+                   pd.Series(values, dtype=object)):
+        want_codes, want_names = pd.factorize(labels, sort=False)
+        codes, names = first_sight_codes(labels)
+        assert np.array_equal(codes, want_codes) and codes.dtype == want_codes.dtype
+        assert [str(n) for n in names] == [str(n) for n in want_names]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -299,6 +300,36 @@ def test_point_sums_and_per_point_statistics_match_a_bincount_and_factorize_refe
         assert stats[str(p)] == SummaryStats.from_values(
             df["error_m"].to_numpy()[rows], df["x_m"].to_numpy()[rows] - 3.0,
             df["y_m"].to_numpy()[rows] + 2.0)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 5000])
+def test_summary_statistics_centring_in_place_change_no_bit(n):
+    """SummaryStats.from_values with overwrite_vectors (the pooled statistics centre the
+    scratch error vectors in place) gives the same statistics, bit for bit, as with new
+    temporaries, and both agree with numpy's (max, mean, covariance with ddof=1); a NaN
+    error is the maximum, as np.max says."""
+    import dataclasses
+
+    from rtls_eval.metrics import SummaryStats
+
+    rng = np.random.default_rng(n)
+    dx, dy = rng.normal(0.1, 0.3, n), rng.normal(-0.2, 0.2, n)
+    err = np.hypot(dx, dy)
+    dx0, dy0 = dx.copy(), dy.copy()
+    keep = SummaryStats.from_values(err, dx, dy)
+    sx, sy = dx.copy(), dy.copy()
+    mine = SummaryStats.from_values(err, sx, sy, overwrite_vectors=True)
+    bits = {k: np.float64(v).tobytes() for k, v in dataclasses.asdict(keep).items()}
+    assert {k: np.float64(v).tobytes() for k, v in dataclasses.asdict(mine).items()} == bits
+    assert np.array_equal(dx, dx0) and np.array_equal(dy, dy0)  # without: untouched
+    assert keep.max == err.max() and keep.mean == pytest.approx(err.mean(), rel=1e-15)
+    if n > 1:
+        assert np.allclose([[keep.cov_xx, keep.cov_xy], [keep.cov_xy, keep.cov_yy]],
+                           np.cov(dx, dy, ddof=1), rtol=1e-12, atol=0)
+        assert not np.array_equal(sx, dx)  # with: centred in place
+    nan = err.copy()
+    nan[n // 2] = np.nan
+    assert math.isnan(SummaryStats.from_values(nan).max) and math.isnan(np.max(nan))
 
 
 def test_a_source_shared_by_two_static_configurations_serves_both(example):

@@ -137,15 +137,24 @@ class SummaryStats:
 
     @classmethod
     def from_values(
-        cls, err: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None
+        cls, err: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
+        *, overwrite_vectors: bool = False,
     ) -> SummaryStats:
-        """Compute the statistics of error magnitudes ``err`` and error vectors (dx, dy)."""
+        """Compute the statistics of error magnitudes ``err`` and error vectors (dx, dy).
+
+        ``overwrite_vectors``: dx and dy are the caller's scratch arrays; the covariance
+        centres them in place (as numpy's ``overwrite_input``: the same values, two fewer
+        temporaries of the input's length), leaving them undefined.
+        """
         err = np.asarray(err, dtype="float64")
         n = int(err.size)
         if n == 0:
             nan = math.nan
             return cls(0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
-        q = sorted_percentiles(np.sort(err), _LEVELS)
+        ordered = np.sort(err)
+        q = sorted_percentiles(ordered, _LEVELS)
+        top = float(ordered[-1])  # err.max(): NaN sorts last, and max propagates it
+        del ordered
         mean = float(err.mean())
         ssq = float(np.dot(err, err))
         std = math.sqrt(max(ssq - n * mean * mean, 0.0) / (n - 1)) if n > 1 else math.nan
@@ -157,13 +166,17 @@ class SummaryStats:
             extra["bias_x"] = float(np.mean(dx))
             extra["bias_y"] = float(np.mean(dy))
             if n > 1:
-                ux = dx - extra["bias_x"]
-                uy = dy - extra["bias_y"]
+                if overwrite_vectors:
+                    ux = np.subtract(dx, extra["bias_x"], out=dx)
+                    uy = np.subtract(dy, extra["bias_y"], out=dy)
+                else:
+                    ux = dx - extra["bias_x"]
+                    uy = dy - extra["bias_y"]
                 extra.update(cov_xx=float(np.dot(ux, ux)) / (n - 1),
                              cov_xy=float(np.dot(ux, uy)) / (n - 1),
                              cov_yy=float(np.dot(uy, uy)) / (n - 1))
         return cls(
-            n=n, mean=mean, std=std, median=float(q[0]), max=float(err.max()),
+            n=n, mean=mean, std=std, median=float(q[0]), max=top,
             rmse=math.sqrt(ssq / n),
             **dict(zip(PERCENTILES, map(float, q), strict=True)), **extra,
         )
@@ -219,6 +232,31 @@ def group_codes(labels: Any) -> tuple[np.ndarray, list[Any]]:
         return remap[codes], [labels.categories[k] for k in used]
     codes, names = pd.factorize(labels, sort=False)
     return np.asarray(codes), list(names)
+
+
+#: Most categories for which :func:`first_sight_codes` scans the codes once per category.
+FIRST_SIGHT_MAX_CATEGORIES = 8
+
+
+def first_sight_codes(labels: Any) -> tuple[np.ndarray, list[Any]]:
+    """What :func:`pandas.factorize` gives (codes in order of first sight, -1 for missing,
+    and the names), for a categorical of a few categories (the tags of a recording) from
+    its codes: a scan per category instead of hashing every row."""
+    arr = labels.array if isinstance(labels, pd.Series) else labels
+    if not isinstance(arr, pd.Categorical) or len(arr.categories) > FIRST_SIGHT_MAX_CATEGORIES:
+        codes, names = pd.factorize(labels, sort=False)
+        return np.asarray(codes), list(names)
+    codes = np.asarray(arr.codes)
+    first = []
+    for k in range(len(arr.categories)):
+        hit = codes == k
+        at = int(hit.argmax())
+        if hit[at]:
+            first.append((at, k))
+    order = [k for _, k in sorted(first)]
+    remap = np.full(len(arr.categories) + 1, -1, dtype=np.intp)  # [-1]: missing
+    remap[order] = np.arange(len(order))
+    return remap[codes], [arr.categories[k] for k in order]
 
 
 def run_codes(values: np.ndarray) -> np.ndarray:
@@ -528,7 +566,8 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     """
     if df.empty:
         return None
-    ids, names = pd.factorize(df["id"] if "id" in df.columns else pd.Series([""] * len(df)))
+    ids, names = first_sight_codes(df["id"] if "id" in df.columns
+                                   else pd.Series([""] * len(df)))
     pt = None
     if static and "point" in df.columns:
         point = df["point"]
@@ -584,7 +623,9 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
         g = gaps[gap_start[s0]:gap_end[s1 - 1]]
         if g.size == 0:
             continue
-        rate = float(update_rate_hz) if update_rate_hz else 1.0 / float(np.median(g))
+        # g is this id's part of our gaps: the median may partition it in place
+        rate = (float(update_rate_hz) if update_rate_hz
+                else 1.0 / float(np.median(g, overwrite_input=True)))
         enough = count[s0:s1] >= ISO_MIN_SAMPLES
         rx = int(count[s0:s1][enough].sum())
         expected = float(np.sum(np.floor(span[s0:s1][enough] * rate + 1e-9) + 1.0))

@@ -111,9 +111,13 @@ class SampleErrors:
         f = self.frame
         assert f is not None
         vec = error_vectors(f)
-        pooled = (SummaryStats.from_values(self._v, *vec) if vec is not None
-                  else SummaryStats.from_values(self._v))
-        return pooled, summarize_by_point(f, self.value, vectors=vec)
+        by_point = summarize_by_point(f, self.value, vectors=vec)
+        if vec is None:
+            return SummaryStats.from_values(self._v), by_point
+        # vectors computed from the positions are scratch (a frame's own dx_m, dy_m are
+        # not): the pooled statistics, last, may centre them in place
+        own = not {"dx_m", "dy_m"} <= set(f.columns)
+        return SummaryStats.from_values(self._v, *vec, overwrite_vectors=own), by_point
 
     def point_summaries(self) -> dict[str, SummaryStats]:
         """Per GT point statistics [m] (points in order of first sight)."""
