@@ -212,3 +212,66 @@ def test_parquet_reads_only_the_mapped_columns(tmp_path, monkeypatch):
                                                    system="uwb")[0])
     with pytest.raises(InputError, match=r"'depth'.*file columns: ts, tag, x, y, image"):
         read_parquet(p, columns={**cols, "z_m": "depth"})
+
+
+def _row_group_cases():
+    """(name, table, row groups read one at a time?) for the Parquet row-group reader."""
+    import pyarrow as pa
+
+    n = 50
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=n)
+    x[[3, 31]] = np.nan
+    text = pa.array([None if k % 9 == 4 else f"t{k // 20}" for k in range(n)])
+    base = {"t": np.arange(n) * 0.02, "x": pa.array(x, from_pandas=True),
+            "mm": rng.integers(-9000, 9000, n), "q": rng.integers(0, 255, n).astype(np.uint8),
+            "f32": rng.normal(size=n).astype(np.float32), "tag": text}
+    frame = pd.DataFrame({"t": base["t"], "mm": base["mm"], "tag": text.to_pylist()})
+    nullable = frame.astype({"mm": "Int64"})
+    attributed = frame.copy()
+    attributed.attrs["site"] = "lab"
+    yield "numbers and text", pa.table(base), True
+    yield "from pandas, default index", pa.Table.from_pandas(frame), True
+    yield "from pandas, no index", pa.Table.from_pandas(frame, preserve_index=False), True
+    with_null = pa.array([None, *base["mm"][1:].tolist()], pa.int64())
+    yield "an integer null", pa.table({**base, "mm": with_null}), False
+    yield "booleans", pa.table({**base, "ok": rng.random(n) < 0.5}), False
+    yield "timestamps", pa.table({**base, "ts": pa.array(
+        (np.arange(n) * 10**9).astype("datetime64[ns]"))}), False
+    yield "an index from 5", pa.Table.from_pandas(frame.set_axis(range(5, 5 + n))), False
+    yield "nullable Int64", pa.Table.from_pandas(nullable, preserve_index=False), False
+    yield "attributes", pa.Table.from_pandas(attributed, preserve_index=False), False
+
+
+@pytest.mark.parametrize("case", list(_row_group_cases()), ids=lambda c: c[0])
+@pytest.mark.parametrize("select", [None, ["t", "tag"]])
+def test_a_parquet_file_read_by_row_groups_gives_to_pandas_frame(tmp_path, monkeypatch,
+                                                                 case, select):
+    """Parquet sources of several row groups are read a group at a time into numpy
+    columns (Arrow then holds one group, not the table beside its conversion): the frame
+    equals pyarrow's to_pandas of the whole table (values, dtypes, categories in pyarrow's
+    order of the groups' dictionaries, NaN for float nulls). Files that to_pandas would
+    turn into something else (integer nulls, booleans, times, an index or attributes
+    pandas restores) are read whole as before."""
+    import pyarrow.parquet as pq
+
+    from rtls_eval.io import tabular
+
+    _, table, by_groups = case
+    p = tmp_path / "f.parquet"
+    pq.write_table(table, p, row_group_size=7)  # 8 groups; the text's dictionaries differ
+    calls = []
+    real = tabular._read_row_groups
+    monkeypatch.setattr(tabular, "_read_row_groups",
+                        lambda *a: calls.append(1) or real(*a))
+    names = None if select is None else [c for c in select if c in table.column_names]
+    got = tabular._read_parquet_table(p, None if select is None else lambda cols: names)
+    strings = [f.name for f in table.schema if str(f.type) in ("string", "large_string")
+               and (names is None or f.name in names)]
+    want = pq.read_table(p, columns=names, read_dictionary=strings or None).to_pandas(
+        split_blocks=True)
+    pd.testing.assert_frame_equal(got, want, check_exact=True)
+    assert list(got.attrs.items()) == list(want.attrs.items())
+    # a column that keeps a file whole counts only when it is read
+    assert bool(calls) == (by_groups or (select is not None and case[0] in (
+        "an integer null", "booleans", "timestamps", "nullable Int64")))
