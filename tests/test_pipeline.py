@@ -305,9 +305,9 @@ def test_point_sums_and_per_point_statistics_match_a_bincount_and_factorize_refe
 @pytest.mark.parametrize("n", [1, 2, 7, 5000])
 def test_summary_statistics_centring_in_place_change_no_bit(n):
     """SummaryStats.from_values with overwrite_vectors (the pooled statistics centre the
-    scratch error vectors in place) gives the same statistics, bit for bit, as with new
-    temporaries, and both agree with numpy's (max, mean, covariance with ddof=1); a NaN
-    error is the maximum, as np.max says."""
+    scratch error vectors in place), and the vectors added later (with_vectors), give the
+    same statistics, bit for bit, as with new temporaries, and agree with numpy's (max,
+    mean, covariance with ddof=1); a NaN error is the maximum, as np.max says."""
     import dataclasses
 
     from rtls_eval.metrics import SummaryStats
@@ -327,6 +327,8 @@ def test_summary_statistics_centring_in_place_change_no_bit(n):
         assert np.allclose([[keep.cov_xx, keep.cov_xy], [keep.cov_xy, keep.cov_yy]],
                            np.cov(dx, dy, ddof=1), rtol=1e-12, atol=0)
         assert not np.array_equal(sx, dx)  # with: centred in place
+    later = SummaryStats.from_values(err).with_vectors(dx.copy(), dy.copy(), overwrite=True)
+    assert {k: np.float64(v).tobytes() for k, v in dataclasses.asdict(later).items()} == bits
     nan = err.copy()
     nan[n // 2] = np.nan
     assert math.isnan(SummaryStats.from_values(nan).max) and math.isnan(np.max(nan))

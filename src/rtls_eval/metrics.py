@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -140,12 +140,8 @@ class SummaryStats:
         cls, err: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
         *, overwrite_vectors: bool = False,
     ) -> SummaryStats:
-        """Compute the statistics of error magnitudes ``err`` and error vectors (dx, dy).
-
-        ``overwrite_vectors``: dx and dy are the caller's scratch arrays; the covariance
-        centres them in place (as numpy's ``overwrite_input``: the same values, two fewer
-        temporaries of the input's length), leaving them undefined.
-        """
+        """Compute the statistics of error magnitudes ``err`` and error vectors (dx, dy)
+        (:meth:`with_vectors`; ``overwrite_vectors`` is its ``overwrite``)."""
         err = np.asarray(err, dtype="float64")
         n = int(err.size)
         if n == 0:
@@ -161,25 +157,40 @@ class SummaryStats:
         if n > 1 and std < 0.1 * abs(mean):  # one pass would lose > 1e-14: use two
 
             std = float(err.std(ddof=1))
-        extra: dict[str, float] = {}
-        if dx is not None and dy is not None:
-            extra["bias_x"] = float(np.mean(dx))
-            extra["bias_y"] = float(np.mean(dy))
-            if n > 1:
-                if overwrite_vectors:
-                    ux = np.subtract(dx, extra["bias_x"], out=dx)
-                    uy = np.subtract(dy, extra["bias_y"], out=dy)
-                else:
-                    ux = dx - extra["bias_x"]
-                    uy = dy - extra["bias_y"]
-                extra.update(cov_xx=float(np.dot(ux, ux)) / (n - 1),
-                             cov_xy=float(np.dot(ux, uy)) / (n - 1),
-                             cov_yy=float(np.dot(uy, uy)) / (n - 1))
-        return cls(
+        stats = cls(
             n=n, mean=mean, std=std, median=float(q[0]), max=top,
             rmse=math.sqrt(ssq / n),
-            **dict(zip(PERCENTILES, map(float, q), strict=True)), **extra,
+            **dict(zip(PERCENTILES, map(float, q), strict=True)),
         )
+        if dx is None or dy is None:
+            return stats
+        return stats.with_vectors(dx, dy, overwrite=overwrite_vectors)
+
+    def with_vectors(self, dx: np.ndarray, dy: np.ndarray, *, overwrite: bool = False
+                     ) -> SummaryStats:
+        """These statistics with those of the error vectors (dx, dy) [m] of the same
+        samples: the bias (mean vector) and the covariance (ddof=1).
+
+        ``overwrite``: dx and dy are the caller's scratch arrays; the covariance centres
+        them in place (as numpy's ``overwrite_input``: the same values, two fewer
+        temporaries of the input's length), leaving them undefined.
+        """
+        n = self.n
+        if n == 0:
+            return self
+        bias_x, bias_y = float(np.mean(dx)), float(np.mean(dy))
+        if n < 2:
+            return replace(self, bias_x=bias_x, bias_y=bias_y)
+        if overwrite:
+            ux = np.subtract(dx, bias_x, out=dx)
+            uy = np.subtract(dy, bias_y, out=dy)
+        else:
+            ux = dx - bias_x
+            uy = dy - bias_y
+        return replace(self, bias_x=bias_x, bias_y=bias_y,
+                       cov_xx=float(np.dot(ux, ux)) / (n - 1),
+                       cov_xy=float(np.dot(ux, uy)) / (n - 1),
+                       cov_yy=float(np.dot(uy, uy)) / (n - 1))
 
     def stats_dict(self) -> dict[str, float | None]:
         """The ``stats_m`` block of results.json (mean, std, median, max, rmse, p50..p999)."""
@@ -578,11 +589,13 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     if t_sorted and len(names) == 1 and not (ids < 0).any():
         # one id in time order (a recording of one tag): the segments are the runs of
         # the point (a static configuration's windows), without the (id, run) key
+        del ids  # one code for every row: not needed
         ts = t
         starts = run_starts(pt) if pt is not None else np.zeros(1, dtype=np.intp)
         id_of_seg = np.zeros(starts.size, dtype=np.int64)
     else:
         key = ids.astype(np.int64, copy=False)
+        del ids
         n_run = 1
         if pt is not None:
             run = run_codes(pt)  # static windows: a new run where the point changes
@@ -605,11 +618,13 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     count = ends - starts
     span = ts[ends - 1] - ts[starts]
     # the gaps between consecutive samples of one segment, segment after segment: the
-    # gaps before segment s are starts[s] - s
-    same = np.ones(max(n - 1, 0), dtype=bool)
-    same[starts[1:] - 1] = False
-    gaps = np.diff(ts)[same]
-    del same
+    # gaps before segment s are starts[s] - s. The differences are compacted in place
+    # (a segment's moves left past the gaps between segments): no second array of them.
+    gaps = np.diff(ts)
+    for seg in range(1, starts.size):
+        a, b = int(starts[seg]), int(ends[seg]) - 1  # this segment's gaps: gaps[a:b]
+        gaps[a - seg:b - seg] = gaps[a:b]
+    gaps = gaps[:max(n - starts.size, 0)]
     if gaps.size == 0:
         return None
     gap_start = starts - np.arange(starts.size)

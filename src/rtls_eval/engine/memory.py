@@ -110,14 +110,16 @@ class SampleErrors:
         vectors (two columns of the frame's length)."""
         f = self.frame
         assert f is not None
+        # the magnitudes first: their sorted copy is gone before the vectors are made
+        pooled = SummaryStats.from_values(self._v)
         vec = error_vectors(f)
         by_point = summarize_by_point(f, self.value, vectors=vec)
         if vec is None:
-            return SummaryStats.from_values(self._v), by_point
+            return pooled, by_point
         # vectors computed from the positions are scratch (a frame's own dx_m, dy_m are
         # not): the pooled statistics, last, may centre them in place
         own = not {"dx_m", "dy_m"} <= set(f.columns)
-        return SummaryStats.from_values(self._v, *vec, overwrite_vectors=own), by_point
+        return pooled.with_vectors(*vec, overwrite=own), by_point
 
     def point_summaries(self) -> dict[str, SummaryStats]:
         """Per GT point statistics [m] (points in order of first sight)."""
