@@ -243,6 +243,31 @@ def test_availability_equals_a_groupby_implementation(seed):
         assert block["longest_outage_s"] == pytest.approx(outage, rel=1e-12)
 
 
+@pytest.mark.parametrize("shuffled", [False, True])
+@pytest.mark.parametrize("static", [False, True])
+def test_availability_of_one_categorical_tag_in_or_out_of_time_order(shuffled, static):
+    """One tag as a categorical (its codes are not needed) in time order or not, against
+    the groupby implementation."""
+    from rtls_eval.metrics import _availability
+
+    rng = np.random.default_rng(11)
+    n = 300
+    t = np.round(np.cumsum(rng.exponential(0.1, n)), 2)
+    if shuffled:
+        rng.shuffle(t)
+    pts = np.repeat(["P1", "P2", "P3"], n // 3)
+    df = pd.DataFrame({"t_s": t, "id": pd.Categorical(["7"] * n, categories=["3", "7"]),
+                       "point": pd.Categorical(pts)})
+    got = _availability(df, None, static)
+    want = _availability_by_groupby(df, None, static)
+    assert list(got["per_id"]) == ["7"] == list(want)
+    rx, expected, r, outage = want["7"]
+    block = got["per_id"]["7"]
+    assert (block["received"], block["expected"]) == (rx, expected)
+    assert block["rate_hz"] == pytest.approx(r, rel=1e-12)
+    assert block["longest_outage_s"] == pytest.approx(outage, rel=1e-12)
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_first_sight_codes_are_pandas_factorize(seed):
     """The availability's id codes: pandas.factorize's (order of first sight, -1 for a

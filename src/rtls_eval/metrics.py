@@ -577,8 +577,15 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     """
     if df.empty:
         return None
-    ids, names = first_sight_codes(df["id"] if "id" in df.columns
-                                   else pd.Series([""] * len(df)))
+    labels = df["id"] if "id" in df.columns else pd.Series([""] * len(df))
+    codes = (labels.cat.codes.to_numpy() if isinstance(labels.dtype, pd.CategoricalDtype)
+             else None)
+    ids: np.ndarray | None  # None: one tag, code 0 on every row
+    if codes is not None and codes.min() == codes.max() >= 0:  # one tag, none missing
+        ids, names = None, [labels.cat.categories[int(codes[0])]]
+    else:
+        ids, names = first_sight_codes(labels)
+    del codes
     pt = None
     if static and "point" in df.columns:
         point = df["point"]
@@ -586,15 +593,16 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
               else pd.factorize(point)[0])
     t = df["t_s"].to_numpy(dtype="float64")
     t_sorted = bool(np.all(t[1:] >= t[:-1]))
-    if t_sorted and len(names) == 1 and not (ids < 0).any():
+    if t_sorted and len(names) == 1 and (ids is None or not (ids < 0).any()):
         # one id in time order (a recording of one tag): the segments are the runs of
         # the point (a static configuration's windows), without the (id, run) key
-        del ids  # one code for every row: not needed
+        del ids
         ts = t
         starts = run_starts(pt) if pt is not None else np.zeros(1, dtype=np.intp)
         id_of_seg = np.zeros(starts.size, dtype=np.int64)
     else:
-        key = ids.astype(np.int64, copy=False)
+        key = (np.zeros(t.size, dtype=np.int64) if ids is None
+               else ids.astype(np.int64, copy=False))
         del ids
         n_run = 1
         if pt is not None:
