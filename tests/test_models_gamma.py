@@ -201,3 +201,37 @@ def test_anderson_darling_is_finite_with_gross_outliers_and_equals_scipy_logcdf_
     assert np.isfinite(hi[1]) and hi[1] < hi[0]
     d = f.to_dict()
     assert d["ad"] is not None and "missing" not in d
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_an_ecdf_block_is_that_slice_of_the_whole_ecdf(seed):
+    """The GOF pass takes the ECDF a block at a time: every block, at every edge, equals
+    the slice of ecdf_at_sorted exactly (ties inside a block, across an edge, longer than
+    a block, to the end; exact ties and ties within a tolerance)."""
+    from rtls_eval.models.gamma import ecdf_block
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3000))
+    levels = int(rng.integers(1, 40))  # few levels: long runs of ties
+    xs = np.sort(rng.integers(0, levels, n) * 0.01 + (rng.random(n) * 1e-9 if seed % 2
+                                                      else 0.0))
+    if seed % 4 == 3:
+        xs = np.sort(rng.gamma(2.0, 0.1, n))  # no ties
+    tol = 1e-8 if seed % 2 else 0.0
+    want = ecdf_at_sorted(xs, tol=tol)
+    for block in (1, 2, 7, 64, 1000, n, n + 5):
+        got = np.concatenate([ecdf_block(xs, s, s + block, tol=tol)
+                              for s in range(0, n, block)])
+        assert got.tobytes() == want.tobytes()
+    assert ecdf_block(xs, n, n + 3, tol=tol).size == 0
+
+
+def test_an_ecdf_block_follows_a_tie_far_past_its_end():
+    """A tie of 30,000 values (past the 4,096 values looked at first) across blocks."""
+    from rtls_eval.models.gamma import ecdf_block
+
+    xs = np.r_[np.linspace(0.0, 1.0, 500), np.full(30_000, 1.5), np.linspace(2.0, 3.0, 500)]
+    want = ecdf_at_sorted(xs)
+    for block in (1000, 4097, 1 << 20):
+        got = np.concatenate([ecdf_block(xs, s, s + block) for s in range(0, xs.size, block)])
+        assert got.tobytes() == want.tobytes()

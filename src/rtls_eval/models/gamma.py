@@ -538,15 +538,15 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
         taking the ECDF value after the tie), ``ks``, ``cvm`` and ``ad``.
     """
     n = xs.size
-    ecdf = ecdf_at_sorted(xs, tol=tie_tolerance(xs, resolution))
+    tol = tie_tolerance(xs, resolution)
     starts = list(range(0, n, GOF_BLOCK))
     workers = min(os.cpu_count() or 1, 4) if n >= 500_000 else 1
     if workers > 1:  # the ufuncs release the GIL; each thread sums its blocks
         with ThreadPoolExecutor(workers) as ex:
-            parts = list(ex.map(lambda k: _gof_sums(xs, ecdf, shape, scale, starts[k::workers]),
+            parts = list(ex.map(lambda k: _gof_sums(xs, tol, shape, scale, starts[k::workers]),
                                 range(workers)))
     else:
-        parts = [_gof_sums(xs, ecdf, shape, scale, starts)]
+        parts = [_gof_sums(xs, tol, shape, scale, starts)]
     sq, ks, cv, ad_sum = (sum(p[0] for p in parts), max(p[1] for p in parts),
                           sum(p[2] for p in parts), sum(p[3] for p in parts))
     return {"gof_mse": sq / n, "ks": ks, "cvm": 1.0 / (12 * n) + cv, "ad": -n - ad_sum / n}
@@ -557,7 +557,7 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
 GOF_BLOCK = 1 << 20
 
 
-def _gof_sums(xs: np.ndarray, ecdf: np.ndarray, shape: float, scale: float,
+def _gof_sums(xs: np.ndarray, tol: float, shape: float, scale: float,
               starts: Sequence[int]) -> tuple[float, float, float, float]:
     """Over the blocks starting at ``starts`` (1-based ranks i, 0-based index j):
     sum (ECDF - F)^2, max of i/n - F and F - (i-1)/n, sum ((2i-1)/(2n) - F)^2, and the
@@ -572,7 +572,7 @@ def _gof_sums(xs: np.ndarray, ecdf: np.ndarray, shape: float, scale: float,
         x = xs[s:e]
         f = scipy.special.gammainc(shape, x / scale)
         i = np.arange(s + 1, e + 1, dtype="float64")
-        d = ecdf[s:e] - f
+        d = ecdf_block(xs, s, e, tol=tol) - f
         sq += float(d @ d)
         ks = max(ks, float(np.max(i / n - f)), float(np.max(f - (i - 1) / n)))
         c = (2 * i - 1) / (2 * n) - f
@@ -626,6 +626,39 @@ def tie_tolerance(xs: np.ndarray, resolution: float | None) -> float:
     declared resolution (a quantised output's float noise), else 0 (exact ties, as the
     paper's values)."""
     return TIE_FRACTION * float(resolution) if resolution else 0.0
+
+
+def ecdf_block(xs: np.ndarray, start: int, stop: int, *, tol: float = 0.0) -> np.ndarray:
+    """``ecdf_at_sorted(xs, tol=tol)[start:stop]``, from the block and the values after it
+    as far as its last tie reaches (the GOF pass holds a block of the ECDF, not all of it).
+    """
+    n = xs.size
+    stop = min(stop, n)
+    if stop <= start:
+        return np.empty(0)
+    # the block and one value more: a tie is seen at its last gap
+    x = xs[start:min(stop + 1, n)]
+    new = (x[1:] - x[:-1]) > tol if tol > 0 else x[1:] != x[:-1]
+    m = stop - start
+    if m < 2 or bool(new[:m - 1].all()):  # no tie inside the block
+        ends = np.arange(start, stop, dtype=np.int64)
+    else:
+        ends = start + np.append(np.flatnonzero(new[:m - 1]), m - 1)
+        ends = np.repeat(ends, np.diff(ends, prepend=start - 1))
+    last = stop - 1  # where the tie of the block's last value ends
+    look = 1 << 12
+    while last < n - 1:
+        x = xs[last:min(last + look + 1, n)]
+        new = (x[1:] - x[:-1]) > tol if tol > 0 else x[1:] != x[:-1]
+        hit = np.flatnonzero(new)
+        if hit.size:
+            last += int(hit[0])
+            break
+        last += x.size - 1
+        look *= 2
+    if last != stop - 1:  # the block's last run goes on past the block
+        ends[ends == stop - 1] = last
+    return (ends + 1) / n
 
 
 def ecdf_at_sorted(xs: np.ndarray, *, tol: float = 0.0) -> np.ndarray:
