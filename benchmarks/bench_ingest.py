@@ -2,7 +2,8 @@
 
 Prints messages/s of :func:`rtls_eval.io.pozyx.read_pozyx` and its ratio to
 ``pandas.read_json(lines=True)`` on the same file, in the same run (targets: >= 500,000
-messages/s and >= 10x), and the reader's peak memory next to the file and output sizes
+messages/s and >= 10x), its ratio to the floor of pyarrow's JSON reader parsing the same
+file with the same schema, and the reader's peak memory next to the file and output sizes
 (measured in a fresh process, so that the peak is the reader's own).
 
     .venv/bin/python benchmarks/bench_ingest.py [--messages 1000000]
@@ -61,6 +62,21 @@ print(before, hwm(), int(df.memory_usage(deep=True).sum()), len(df))
 """
 
 
+def json_floor(path: Path) -> None:
+    """The floor of the fast path: pyarrow's JSON reader on the whole capture with the
+    reader's envelope schema and options (what :func:`read_pozyx` adds is the records,
+    the checks and the frame)."""
+    import pyarrow as pa
+    import pyarrow.json as pj
+
+    from rtls_eval.io.pozyx import ENVELOPE
+
+    po = pj.ParseOptions(explicit_schema=ENVELOPE, unexpected_field_behavior="ignore")
+    ro = pj.ReadOptions(block_size=4 << 20, use_threads=True)
+    pj.read_json(pa.BufferReader(pa.py_buffer(path.read_bytes())), parse_options=po,
+                 read_options=ro)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--messages", type=int, default=1_000_000)
@@ -77,6 +93,7 @@ def main() -> None:
         df, meta = read_pozyx(path)
         assert len(df) == args.messages and not meta.skipped
         t_fast = best_of(lambda: read_pozyx(path), args.repeat)
+        t_floor = best_of(lambda: json_floor(path), args.repeat)
         out = subprocess.run([sys.executable, "-c", PEAK, str(path)], capture_output=True,
                              text=True, check=True).stdout.split()
         before, after, frame, rows = map(int, out)
@@ -91,6 +108,10 @@ def main() -> None:
     print(f"pandas.read_json(lines):    {t_pd:6.2f} s  {args.messages / t_pd:12,.0f} "
           f"messages/s (envelope only, payload left as Python objects)")
     print(f"ratio pandas / read_pozyx:  {t_pd / t_fast:6.1f}x (target >= 10x)")
+    print(f"pyarrow read_json (floor):  {t_floor:6.2f} s  {args.messages / t_floor:12,.0f} "
+          f"messages/s (the same file and schema, one call, no records or checks)")
+    print(f"ratio read_pozyx / floor:   {t_fast / t_floor:6.2f}x (issue 19: >= 1 M/s, where "
+          f"the floor was 1.1-1.8 M/s)")
     print(f"memory: file {size / 1e6:,.0f} MB, output frame {frame / 1e6:,.0f} MB "
           f"({rows:,} rows), reader peak RSS {after / 1e6:,.0f} MB (interpreter and imports "
           f"{before / 1e6:,.0f} MB)")
