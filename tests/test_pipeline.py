@@ -305,9 +305,10 @@ def test_point_sums_and_per_point_statistics_match_a_bincount_and_factorize_refe
 @pytest.mark.parametrize("n", [1, 2, 7, 5000])
 def test_summary_statistics_centring_in_place_change_no_bit(n):
     """SummaryStats.from_values with overwrite_vectors (the pooled statistics centre the
-    scratch error vectors in place), and the vectors added later (with_vectors), give the
-    same statistics, bit for bit, as with new temporaries, and agree with numpy's (max,
-    mean, covariance with ddof=1); a NaN error is the maximum, as np.max says."""
+    scratch error vectors in place), and the vectors added later (with_vectors, centred in
+    place or in scratch arrays), give the same statistics, bit for bit, as with new
+    temporaries, and agree with numpy's (max, mean, covariance with ddof=1); a NaN error
+    is the maximum, as np.max says."""
     import dataclasses
 
     from rtls_eval.metrics import SummaryStats
@@ -329,6 +330,10 @@ def test_summary_statistics_centring_in_place_change_no_bit(n):
         assert not np.array_equal(sx, dx)  # with: centred in place
     later = SummaryStats.from_values(err).with_vectors(dx.copy(), dy.copy(), overwrite=True)
     assert {k: np.float64(v).tobytes() for k, v in dataclasses.asdict(later).items()} == bits
+    scratch = (np.full(n + 3, np.nan), np.full(n + 3, np.nan))  # longer than the vectors
+    lent = SummaryStats.from_values(err).with_vectors(dx, dy, scratch=scratch)
+    assert {k: np.float64(v).tobytes() for k, v in dataclasses.asdict(lent).items()} == bits
+    assert np.array_equal(dx, dx0) and np.array_equal(dy, dy0)
     nan = err.copy()
     nan[n // 2] = np.nan
     assert math.isnan(SummaryStats.from_values(nan).max) and math.isnan(np.max(nan))

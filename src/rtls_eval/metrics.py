@@ -166,14 +166,16 @@ class SummaryStats:
             return stats
         return stats.with_vectors(dx, dy, overwrite=overwrite_vectors)
 
-    def with_vectors(self, dx: np.ndarray, dy: np.ndarray, *, overwrite: bool = False
-                     ) -> SummaryStats:
+    def with_vectors(self, dx: np.ndarray, dy: np.ndarray, *, overwrite: bool = False,
+                     scratch: tuple[np.ndarray, np.ndarray] | None = None) -> SummaryStats:
         """These statistics with those of the error vectors (dx, dy) [m] of the same
         samples: the bias (mean vector) and the covariance (ddof=1).
 
         ``overwrite``: dx and dy are the caller's scratch arrays; the covariance centres
         them in place (as numpy's ``overwrite_input``: the same values, two fewer
-        temporaries of the input's length), leaving them undefined.
+        temporaries of the input's length), leaving them undefined. ``scratch``: two
+        arrays of at least the vectors' length to centre them in instead (reused from
+        call to call: no fresh pages). Either way the same values.
         """
         n = self.n
         if n == 0:
@@ -184,6 +186,9 @@ class SummaryStats:
         if overwrite:
             ux = np.subtract(dx, bias_x, out=dx)
             uy = np.subtract(dy, bias_y, out=dy)
+        elif scratch is not None:
+            ux = np.subtract(dx, bias_x, out=scratch[0][:n])
+            uy = np.subtract(dy, bias_y, out=scratch[1][:n])
         else:
             ux = dx - bias_x
             uy = dy - bias_y
@@ -219,11 +224,17 @@ def summarize_by_point(df: pd.DataFrame, value: str = "error_m", by: str = "poin
         codes, names = pd.factorize(df[by], sort=False)
         spans = group_spans(codes, len(names))
     v = df[value].to_numpy()
-    dx, dy = (None, None) if vec is None else vec
+    if vec is None:
+        for name, s in zip(names, spans, strict=True):
+            out[str(name)] = SummaryStats.from_values(v[s])
+        return out
+    dx, dy = vec
+    longest = max((s.stop - s.start if isinstance(s, slice) else len(s) for s in spans),
+                  default=0)
+    scratch = (np.empty(longest), np.empty(longest))  # the groups' centred vectors, reused
     for name, s in zip(names, spans, strict=True):
-        out[str(name)] = SummaryStats.from_values(
-            v[s], None if dx is None else dx[s], None if dy is None else dy[s]
-        )
+        out[str(name)] = SummaryStats.from_values(v[s]).with_vectors(dx[s], dy[s],
+                                                                     scratch=scratch)
     return out
 
 
