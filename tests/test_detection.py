@@ -214,3 +214,44 @@ def test_two_by_two_components_equal_scipy_and_the_per_frame_series():
     assert per["tp"].tolist() == tp_frame
     assert (per["n_gt"] == 2).all() and (per["fp"] == 2 - per["tp"]).all()
     assert (per["fn"] == per["fp"]).all()
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_component_labels_are_scipys_connected_components(seed):
+    """The candidate graph's components: scipy.sparse.csgraph's labels exactly (numbered
+    by their smallest node; isolated nodes, repeated edges, loops, long chains)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from rtls_eval.detection import component_labels
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 300))
+    e = int(rng.integers(0, 2 * n))
+    u, v = rng.integers(0, n, e), rng.integers(0, n, e)
+    if seed % 5 == 0:  # a chain through the nodes in a random order: many passes' worth
+        walk = rng.permutation(n)
+        u, v = walk[:-1], walk[1:]
+    graph = coo_matrix((np.ones(u.size, np.int8), (u, v)), shape=(n, n))
+    want = connected_components(graph, directed=False)[1]
+    got = component_labels(u, v, n)
+    assert np.array_equal(got, want) and got.dtype == want.dtype
+
+
+def test_a_detection_evaluation_of_pairs_and_stars_does_not_import_scipy_sparse():
+    """The detection configuration of the sample (one and two people per frame) needs no
+    scipy.sparse: its import was 0.25-0.35 s of a Table 3 fit."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import pandas as pd\n"
+            "from rtls_eval.detection import evaluate_detections\n"
+            f"truth = pd.DataFrame({TRUTH!r}, columns=['t_s', 'id', 'x_m', 'y_m'])\n"
+            f"det = pd.DataFrame({DETS!r}, columns=['t_s', 'x_m', 'y_m'])\n"
+            f"_, c = evaluate_detections(det, truth, {GATE!r})\n"
+            "print(c.tp, c.fp, c.fn)\n"
+            "print(sorted(m for m in sys.modules if m.startswith('scipy.sparse')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out == ["6 2 3", "[]"]

@@ -216,14 +216,7 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.n
     if not pd_.size:
         return pd_, pt
     nd = len(dxy)
-    # imported where used: scipy.sparse.csgraph takes 0.15 s, a campaign without a
-    # detection configuration never needs it
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    graph = coo_matrix((np.ones(pd_.size, np.int8), (pd_, nd + pt)),
-                       shape=(nd + len(txy),) * 2)
-    _, label = connected_components(graph, directed=False)
+    label = component_labels(pd_, nd + pt, nd + len(txy))
     comp = label[pd_]
     n_edge = np.bincount(comp)
     used = np.zeros(label.size, dtype=bool)  # a mask, not np.unique: linear time
@@ -287,6 +280,33 @@ def _assign(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray, t_frame: np.n
             out_d.append(ud_[hit])
             out_t.append(ut_[who[hit]])
     return np.concatenate(out_d), np.concatenate(out_t)
+
+
+def component_labels(u: np.ndarray, v: np.ndarray, n_nodes: int) -> np.ndarray:
+    """Connected component of each of ``n_nodes`` nodes of the undirected graph with edges
+    (u[k], v[k]): the labels of ``scipy.sparse.csgraph.connected_components`` (components
+    numbered in order of their smallest node; tested against it), by vectorised hooking
+    to the smaller root and pointer jumping, without importing scipy.sparse (0.25-0.35 s
+    of a detection evaluation). Each pass over the edges that are still between two
+    trees joins each such tree to another: a few passes for the per-frame graphs of
+    detections and people."""
+    parent = np.arange(n_nodes, dtype=np.int64)
+    u = np.asarray(u, dtype=np.int64)
+    v = np.asarray(v, dtype=np.int64)
+    while u.size:
+        pu, pv = parent[u], parent[v]
+        apart = pu != pv
+        if not apart.any():
+            break
+        lo, hi = np.minimum(pu[apart], pv[apart]), np.maximum(pu[apart], pv[apart])
+        np.minimum.at(parent, hi, lo)  # hook each root to a smaller one it touches
+        while True:  # jump: every node to its root
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+        u, v = u[apart], v[apart]  # joined edges stay joined
+    return np.unique(parent, return_inverse=True)[1].astype(np.int32)
 
 
 def id_switches(det: pd.DataFrame, rows: np.ndarray, gt_ids: np.ndarray,
