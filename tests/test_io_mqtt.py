@@ -324,3 +324,20 @@ def test_a_bare_null_line_is_a_malformed_message_not_a_crash(tmp_path, where, fm
         ref, _ = read_pozyx(_write(tmp_path / "r.jsonl", good))
         assert r.stdout.split()[0] == str(len(ref))  # every real update read
         assert r.stdout.strip().endswith(f"[{at + 1}]")  # the null, by its line
+
+
+@pytest.mark.parametrize("block, found", [
+    (b"null\n{}", True), (b"  null\n", True), (b"{}\nnull\n", True), (b"{}\n \t\rnull", True),
+    (b'{"x":1}\r\nnull\r\n', True), (b"\xff\xfe{}\nnull", True),  # not UTF-8 around it
+    (b'{"a":null}\n{}', False), (b"{}\n{}\n", False), (b"", False), (b"{}\n\n  nul", False),
+    (b"\xff\n\xfe", False)])
+def test_a_bare_null_line_is_found_in_a_block(block, found):
+    """The check before pyarrow parses a block (a bare null line crashes it): Arrow's RE2
+    over the block in place, as Python's re would find it."""
+    import re
+
+    from rtls_eval.io.mqtt_records import has_null_line
+
+    assert has_null_line(memoryview(bytearray(block))) is found
+    assert found == bool(re.match(rb"[ \t\r]*null", block) or re.search(rb"\n[ \t\r]*null",
+                                                                          block))

@@ -37,10 +37,20 @@ from rtls_eval.schema import length_factor
 #: A line that is a bare JSON ``null`` (after blanks). pyarrow's JSON reader crashes the
 #: process on one that starts the text it parses (or one of the chunks it splits it into)
 #: (apache/arrow#47409, pyarrow 26): blocks holding one are read message by message.
-#: Two patterns: an alternation with ``\A`` loses the engine's fast scan for the newline
-#: (4 s against 0.14 s over a 365 MB capture).
-_NULL_LINE = re.compile(rb"\n[ \t\r]*null")
+#: Two patterns: the first line, and the others, searched by Arrow's RE2 over the block
+#: (0.03 s over a 365 MB capture, against 0.14 s for Python's ``re``).
+_NULL_LINE = r"\n[ \t\r]*null"
 _NULL_FIRST = re.compile(rb"[ \t\r]*null")
+
+
+def has_null_line(view: memoryview) -> bool:
+    """Whether a block of lines holds a line that is a bare ``null`` (see
+    :data:`_NULL_LINE`); the block is searched in place, not copied."""
+    if _NULL_FIRST.match(view):
+        return True
+    text = pa.Array.from_buffers(pa.large_binary(), 1, [
+        None, pa.py_buffer(np.array([0, len(view)], dtype=np.int64)), pa.py_buffer(view)])
+    return bool(pc.match_substring_regex(text, _NULL_LINE)[0].as_py())
 
 #: Flattens one parsed pyarrow block into a record table, or None when the block holds
 #: anything the fast path does not handle.
@@ -121,7 +131,7 @@ def _fast_block(blk: Block, line: int, po: Any, ro: Any, path: str | Path, log: 
     ``bare`` block holds payloads without envelopes (no receive time, no topic)."""
 
 
-    if _NULL_FIRST.match(blk.view) or _NULL_LINE.search(blk.view):
+    if has_null_line(blk.view):
         return None  # a bare null line: message by message (see _NULL_LINE)
     # pyarrow parses without the GIL: count the lines meanwhile.
     with ThreadPoolExecutor(1) as pool:
