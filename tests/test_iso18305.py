@@ -213,10 +213,16 @@ def _availability_by_groupby(df, rate, static):
     return out
 
 
+@pytest.mark.parametrize("compact", [None, 0])
 @pytest.mark.parametrize("seed", range(40))
-def test_availability_equals_a_groupby_implementation(seed):
-    """Sorted or shuffled times, several ids (one missing), categorical or plain points."""
+def test_availability_equals_a_groupby_implementation(seed, compact, monkeypatch):
+    """Sorted or shuffled times, several ids (one missing), categorical or plain points;
+    the gaps compacted in place segment by segment, or (compact=0) by a mask."""
+    from rtls_eval import metrics
     from rtls_eval.metrics import _availability
+
+    if compact is not None:
+        monkeypatch.setattr(metrics, "COMPACT_MAX_SEGMENTS", compact)
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 400))

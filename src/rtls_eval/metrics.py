@@ -256,6 +256,9 @@ def group_codes(labels: Any) -> tuple[np.ndarray, list[Any]]:
     return np.asarray(codes), list(names)
 
 
+#: Most segments whose gaps the ISO 18305 availability compacts in place, one by one.
+COMPACT_MAX_SEGMENTS = 256
+
 #: Most categories for which :func:`first_sight_codes` scans the codes once per category.
 FIRST_SIGHT_MAX_CATEGORIES = 8
 
@@ -637,13 +640,20 @@ def _availability(df: pd.DataFrame, update_rate_hz: float | None, static: bool
     count = ends - starts
     span = ts[ends - 1] - ts[starts]
     # the gaps between consecutive samples of one segment, segment after segment: the
-    # gaps before segment s are starts[s] - s. The differences are compacted in place
-    # (a segment's moves left past the gaps between segments): no second array of them.
+    # gaps before segment s are starts[s] - s. A few segments (a static configuration's
+    # windows) are compacted in place, each moved left past the gaps between segments:
+    # no second array of the differences; many (tracks) by a mask.
     gaps = np.diff(ts)
-    for seg in range(1, starts.size):
-        a, b = int(starts[seg]), int(ends[seg]) - 1  # this segment's gaps: gaps[a:b]
-        gaps[a - seg:b - seg] = gaps[a:b]
-    gaps = gaps[:max(n - starts.size, 0)]
+    if starts.size <= COMPACT_MAX_SEGMENTS:
+        for seg in range(1, starts.size):
+            a, b = int(starts[seg]), int(ends[seg]) - 1  # this segment's gaps: gaps[a:b]
+            gaps[a - seg:b - seg] = gaps[a:b]
+        gaps = gaps[:max(n - starts.size, 0)]
+    else:
+        same = np.ones(gaps.size, dtype=bool)
+        same[starts[1:] - 1] = False
+        gaps = gaps[same]
+        del same
     if gaps.size == 0:
         return None
     gap_start = starts - np.arange(starts.size)

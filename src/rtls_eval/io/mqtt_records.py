@@ -52,6 +52,7 @@ def has_null_line(view: memoryview) -> bool:
         None, pa.py_buffer(np.array([0, len(view)], dtype=np.int64)), pa.py_buffer(view)])
     return bool(pc.match_substring_regex(text, _NULL_LINE)[0].as_py())
 
+
 #: Flattens one parsed pyarrow block into a record table, or None when the block holds
 #: anything the fast path does not handle.
 FastFn = Callable[[pa.Table, int, CaptureLog], pa.Table | None]
