@@ -628,6 +628,12 @@ def tie_tolerance(xs: np.ndarray, resolution: float | None) -> float:
     return TIE_FRACTION * float(resolution) if resolution else 0.0
 
 
+def _new_values(xs: np.ndarray, tol: float) -> np.ndarray:
+    """Where each next sorted value starts a new value (not a tie): its gap to the one
+    before is above ``tol``, or, with ``tol`` 0, it differs."""
+    return (xs[1:] - xs[:-1]) > tol if tol > 0 else xs[1:] != xs[:-1]
+
+
 def ecdf_block(xs: np.ndarray, start: int, stop: int, *, tol: float = 0.0) -> np.ndarray:
     """``ecdf_at_sorted(xs, tol=tol)[start:stop]``, from the block and the values after it
     as far as its last tie reaches (the GOF pass holds a block of the ECDF, not all of it).
@@ -638,7 +644,7 @@ def ecdf_block(xs: np.ndarray, start: int, stop: int, *, tol: float = 0.0) -> np
         return np.empty(0)
     # the block and one value more: a tie is seen at its last gap
     x = xs[start:min(stop + 1, n)]
-    new = (x[1:] - x[:-1]) > tol if tol > 0 else x[1:] != x[:-1]
+    new = _new_values(x, tol)
     m = stop - start
     if m < 2 or bool(new[:m - 1].all()):  # no tie inside the block
         ends = np.arange(start, stop, dtype=np.int64)
@@ -649,7 +655,7 @@ def ecdf_block(xs: np.ndarray, start: int, stop: int, *, tol: float = 0.0) -> np
     look = 1 << 12
     while last < n - 1:
         x = xs[last:min(last + look + 1, n)]
-        new = (x[1:] - x[:-1]) > tol if tol > 0 else x[1:] != x[:-1]
+        new = _new_values(x, tol)
         hit = np.flatnonzero(new)
         if hit.size:
             last += int(hit[0])
@@ -668,7 +674,7 @@ def ecdf_at_sorted(xs: np.ndarray, *, tol: float = 0.0) -> np.ndarray:
     ECDF value after the tie (the count of values <= x divided by n). O(n).
     """
     n = xs.size
-    new = (xs[1:] - xs[:-1]) > tol if tol > 0 else xs[1:] != xs[:-1]
+    new = _new_values(xs, tol)
     if bool(new.all()):
         return np.arange(1, n + 1, dtype="float64") / n
     ends = np.append(np.flatnonzero(new), n - 1)  # last index of each run of equal values
