@@ -188,25 +188,53 @@ def test_tau_int_is_robust_to_a_handful_of_outliers():
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_average_ranks_equal_scipy_rankdata(seed):
-    """The argsort ranks equal scipy's rankdata ("average") bit for bit: continuous
-    values, millimetre-quantised ones full of ties, one value, all equal, empty."""
+@pytest.mark.parametrize("distinct", [0.0, bs.HASHED_RANKS_MAX_DISTINCT, 1.0])
+@pytest.mark.parametrize("chunk", [7, bs._RANK_CHUNK])
+def test_average_ranks_equal_scipy_rankdata(seed, distinct, chunk, monkeypatch):
+    """The ranks equal scipy's rankdata ("average") bit for bit, and the normal scores
+    ndtri of them over n + 1, by either way of placing them (an argsort, or a hash table
+    of the distinct values: the share of distinct values that picks the hash table is set
+    to 0, the default and 1), a chunk at a time: continuous values, millimetre-quantised
+    ones full of ties, both signs of zero, one value, all equal, empty; with the caller's
+    sorted copy or without."""
+    monkeypatch.setattr(bs, "HASHED_RANKS_MAX_DISTINCT", distinct)
+    monkeypatch.setattr(bs, "_RANK_CHUNK", chunk)
     rng = np.random.default_rng(seed)
+    signed_zeros = np.where(rng.random(300) < 0.5, -0.0, 0.0)
+    signed_zeros[rng.choice(300, 40, replace=False)] = rng.integers(1, 5, 40)
     for x in (rng.gamma(2.0, 0.05, 1000), np.round(rng.gamma(2.0, 0.05, 5000), 3),
-              rng.integers(0, 4, 777).astype(float), np.array([0.3]), np.full(9, 2.0),
-              np.empty(0)):
-        assert np.array_equal(bs.average_ranks(x), stats.rankdata(x))
-        # with a caller's order (the engine's argsort, any order within ties), and of a
-        # floored copy sorted by the raw values' order (the floor keeps the order)
-        order = np.argsort(x, kind="stable")[::-1][np.argsort(np.sort(x)[::-1],
-                                                               kind="stable")]
-        assert np.array_equal(np.sort(x), x[order])
-        assert np.array_equal(bs.average_ranks(x, order), stats.rankdata(x))
-        floored = np.maximum(x, np.median(x)) if x.size else x
-        assert np.array_equal(bs.average_ranks(floored, order), stats.rankdata(floored))
+              rng.integers(0, 4, 777).astype(float), signed_zeros, np.array([0.3]),
+              np.full(9, 2.0), np.empty(0)):
+        ranks = stats.rankdata(x)
+        scores = special.ndtri(ranks / (x.size + 1))
+        for sorted_x in (None, np.sort(x)):
+            assert np.array_equal(bs.average_ranks(x, sorted_x), ranks)
+            assert np.array_equal(bs.normal_scores(x, sorted_x), scores, equal_nan=True)
 
 
-@pytest.mark.parametrize("k", [1, 7, 8, 9, 20])
+def test_ranks_take_the_hash_table_only_with_few_distinct_finite_values(monkeypatch):
+    """The hash table places the ranks when at most HASHED_RANKS_MAX_DISTINCT of the values
+    are distinct and none is NaN; otherwise the argsort does (observed by counting argsort
+    calls); both give scipy's ranks (of the values that are not NaN: NaNs rank last)."""
+    real = np.argsort
+    rng = np.random.default_rng(3)
+    few = np.round(rng.gamma(2.0, 0.05, 4000), 2)  # ~60 distinct values
+    many = rng.gamma(2.0, 0.05, 4000)
+    with_inf, with_nan = few.copy(), few.copy()
+    with_inf[7] = np.inf
+    with_nan[[7, 9]] = np.nan
+    for x, argsorts in ((few, 0), (many, 1), (with_inf, 0), (with_nan, 1)):
+        ok = ~np.isnan(x)
+        expected = stats.rankdata(x[ok])
+        calls: list[int] = []
+        with monkeypatch.context() as m:
+            m.setattr(np, "argsort", lambda *a, c=calls, **k: c.append(1) or real(*a, **k))
+            got = bs.average_ranks(x)
+        assert np.array_equal(got[ok], expected)
+        assert len(calls) == argsorts
+
+
+@pytest.mark.parametrize("k", [1, 3, 4, 5, 9, 20])
 def test_segment_autocovariances_are_summed_as_one_transform_would(k):
     """The segments' autocovariances, transformed a few at a time, add up bit for bit to
     the sum over one transform of all segments (numpy's sum along the first axis), so the

@@ -137,9 +137,9 @@ class ErrorData(Protocol):
         """The floored values in time order, or None when not kept (see :attr:`note`)."""
         ...
 
-    def series_order(self) -> np.ndarray | None:
-        """Indices that sort :meth:`series` ascending, when the engine has them at no cost
-        (the ranks of the integrated autocorrelation time then need no sort), else None."""
+    def series_sorted(self) -> np.ndarray | None:
+        """:meth:`series` sorted ascending, when the engine has it at no cost (the ranks of
+        the integrated autocorrelation time then need no sort), else None."""
         ...
 
     def compare_sample(self, max_n: int) -> np.ndarray:

@@ -346,7 +346,7 @@ def _interval(cfg: ConfigurationResult, method: BootstrapMethod, n: int,
     progress(msg, 0, n)
     try:
         if method is BootstrapMethod.block and cfg.scenario == "static":
-            tau = (integrated_autocorrelation_time(series, order=e.series_order())
+            tau = (integrated_autocorrelation_time(series, sorted_x=e.series_sorted())
                    if series is not None and series.size > 1 else math.nan)
             return jackknife_blocks(e.point_sums(), e.n, e.variance, kind="point",
                                     tau=tau), ""

@@ -195,10 +195,9 @@ class SampleErrors:
         """The floored values in sample (time) order."""
         return self._floored
 
-    def series_order(self) -> None:
-        """None: this engine keeps the sorted values, not the indices that sort them (an
-        argsort is five times a sort; the ranks that need one make it)."""
-        return None
+    def series_sorted(self) -> np.ndarray:
+        """The floored values sorted ascending (the ones the percentiles and the GOF use)."""
+        return self._floored_sorted
 
     def compare_sample(self, max_n: int) -> np.ndarray:
         """Every ``ceil(n / max_n)``-th floored value in sample order."""

@@ -152,7 +152,7 @@ class SummaryErrors:
         v = e[np.argsort(t, kind="stable")]
         return np.maximum(v, self.min_error_m) if self.min_error_m else v
 
-    def series_order(self) -> np.ndarray | None:
+    def series_sorted(self) -> np.ndarray | None:
         """None: the series is sorted only where it is needed."""
         return None
 

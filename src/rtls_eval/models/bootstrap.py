@@ -32,10 +32,12 @@ data the group sums are iid, so the bootstrap distribution is the iid one to wit
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
@@ -123,8 +125,10 @@ def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
     return scipy.fft.irfft(f * np.conj(f), n=size, axis=-1, workers=-1)[..., :lags]
 
 
-#: Segments whose transforms :func:`_autocov_sum` computes at once (a few MB each).
-_ACF_CHUNK_ROWS = 8
+#: Segments whose transforms :func:`_autocov_sum` computes at once: 17 MB per segment of
+#: 2^18 values (its padded spectrum, the spectrum's conjugate and product, and the inverse
+#: transform); four are as fast as eight, with half the memory (69 against 137 MB).
+_ACF_CHUNK_ROWS = 4
 
 
 def _autocov_sum(rows: np.ndarray, lags: int) -> np.ndarray:
@@ -142,47 +146,80 @@ def _autocov_sum(rows: np.ndarray, lags: int) -> np.ndarray:
     return acc
 
 
-def average_ranks(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
-    """1-based ranks of ``x``, tied values sharing their mean rank: exactly
-    ``scipy.stats.rankdata(x)`` (method "average"), from one unstable argsort (ties make
-    the order within them irrelevant) instead of a stable one, about twice as fast on the
-    millions of ties of a millimetre-quantised UWB series.
+#: Largest share of distinct values for which :func:`average_ranks` finds each value's rank
+#: in a hash table of the distinct values; above it, from an argsort. A millimetre-quantised
+#: UWB series has about one distinct value in six (0.26 against 0.49 s at 4.85 x 10^6).
+HASHED_RANKS_MAX_DISTINCT = 0.25
 
-    ``order``: indices that sort ``x`` ascending, when the caller has them (any order
-    within ties); they are not checked.
+#: Values placed at once by :func:`average_ranks` (8 MB temporaries).
+_RANK_CHUNK = 1 << 20
+
+
+def average_ranks(x: np.ndarray, sorted_x: np.ndarray | None = None) -> np.ndarray:
+    """1-based ranks of ``x``, tied values sharing their mean rank: exactly
+    ``scipy.stats.rankdata(x)`` (method "average").
+
+    ``sorted_x``: ``x`` sorted ascending, when the caller has it (it is not checked).
+    """
+    return _rank_map(x, sorted_x, None)
+
+
+def normal_scores(x: np.ndarray, sorted_x: np.ndarray | None = None) -> np.ndarray:
+    """``Phi^-1(rank / (n + 1))`` of each value (ties: their mean rank): the series' Gaussian
+    copula scores, bounded whatever the outliers. ``sorted_x``: as in
+    :func:`average_ranks`."""
+    n1 = np.asarray(x).size + 1.0
+
+    def score(r: np.ndarray) -> np.ndarray:
+        r /= n1
+        return np.asarray(scipy.special.ndtri(r, out=r))
+
+    return _rank_map(x, sorted_x, score)
+
+
+def _rank_map(x: np.ndarray, sorted_x: np.ndarray | None,
+              f: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
+    """``f`` (in place; None: the identity) of the average ranks of ``x``, computed once per
+    distinct value and placed at each of its samples.
+
+    The tie runs come from the sorted values. With few distinct values (at most
+    :data:`HASHED_RANKS_MAX_DISTINCT` of them, no NaN) each sample finds its value in a
+    hash table of the distinct ones; otherwise an argsort (unstable: the order within ties
+    does not matter) places the runs. Elementwise ``f`` gives the same bits either way.
     """
     a = np.asarray(x, dtype="float64").ravel()
     n = a.size
-    if order is None:
-        order = np.argsort(a)
-    s = a[order]
+    s = np.sort(a) if sorted_x is None else np.asarray(sorted_x, dtype="float64").ravel()
     new = np.empty(n, dtype=bool)
     if n:
         new[0] = True
         np.not_equal(s[1:], s[:-1], out=new[1:])
-    del s  # the sorted copy is not needed for the ranks themselves
-    r = np.empty(n)
-    if bool(new.all()):
-        r[order] = np.arange(1, n + 1, dtype="float64")
-        return r
     starts = np.flatnonzero(new)
     ends = np.append(starts[1:], n)
-    r[order] = np.repeat((starts + ends + 1) / 2.0, ends - starts)
-    return r
-
-
-def normal_scores(x: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
-    """``Phi^-1(rank / (n + 1))`` of each value (ties: their mean rank): the series' Gaussian
-    copula scores, bounded whatever the outliers. ``order``: as in :func:`average_ranks`."""
-    r = average_ranks(x, order)
-    r /= x.size + 1.0  # in place: a 10^7-sample series' temporaries are 80 MB each
-    return np.asarray(scipy.special.ndtri(r, out=r))
+    values = (starts + ends + 1) / 2.0  # the mean rank of each run
+    if f is not None:
+        values = f(values)
+    out = np.empty(n)
+    if n and starts.size <= HASHED_RANKS_MAX_DISTINCT * n and not np.isnan(s[-1]):
+        index = pd.Index(s[starts])  # distinct (NaNs, sorted last, are each a run)
+        for c in range(0, n, _RANK_CHUNK):
+            np.take(values, index.get_indexer(a[c:c + _RANK_CHUNK]), out=out[c:c + _RANK_CHUNK])
+        return out
+    order = np.argsort(a)
+    if starts.size == n:  # no ties
+        out[order] = values
+        return out
+    run = np.empty(0, dtype=np.intp)
+    for c in range(0, n, _RANK_CHUNK):  # the run of each sorted position, a chunk at a time
+        run = np.cumsum(new[c:c + _RANK_CHUNK], dtype=np.intp) + (run[-1] if run.size else -1)
+        out[order[c:c + _RANK_CHUNK]] = values[run]
+    return out
 
 
 def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
                                     max_segment: int = 2**18, *,
                                     scores: bool = True,
-                                    order: np.ndarray | None = None) -> float:
+                                    sorted_x: np.ndarray | None = None) -> float:
     """Integrated autocorrelation time with Sokal's automatic window [samples].
 
     ``tau = 1 + 2 sum_{k=1}^{M} rho_k`` with the smallest window ``M >= c tau(M)``;
@@ -192,14 +229,14 @@ def integrated_autocorrelation_time(x: np.ndarray, c: float = 5.0,
     With ``scores`` (the default) the autocorrelation is that of the values' normal scores
     (:func:`normal_scores`, a rank transform): a handful of gross errors, whose squares
     dominate the raw autocovariance, cannot collapse tau (and with it n_eff and the
-    interval method); for a Gaussian copula series it is the latent's tau. ``order``:
-    indices that sort ``x`` ascending, when the caller has them (spares the ranks' sort).
+    interval method); for a Gaussian copula series it is the latent's tau. ``sorted_x``:
+    ``x`` sorted ascending, when the caller has it (spares the ranks' sort).
     """
     n = x.size
     if n < 4:
         return 1.0
     if scores:
-        d = normal_scores(x, order)  # a new array: centred in place
+        d = normal_scores(x, sorted_x)  # a new array: centred in place
         d -= d.mean()
     else:
         d = x - x.mean()
@@ -490,7 +527,7 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
     from the Gaussian copula fitted to ``a``, and the latent AR coefficients."""
 
     n = a.size
-    z = scipy.special.ndtri(average_ranks(a) / (n + 1))  # normal scores of the ranks
+    z = normal_scores(a)
     coef, var_ratio = fit_ar(z)
     shape, scale = math.exp(full[0]), math.exp(full[1])
     # the fitted marginal's log quantile function on a normal-score grid (interpolated)
