@@ -145,3 +145,28 @@ def test_group_codes_of_categories_present_keep_missing_labels_out():
     assert names == ["P1", "P3"] and codes.tolist() == [1, -1, 0, 1, -1]
     codes, names = group_codes(np.array(["b", "a", "b"], dtype=object))
     assert names == ["b", "a"] and codes.tolist() == [0, 1, 0]
+
+
+def test_sample_errors_sort_once_when_the_models_follow(monkeypatch):
+    """With ``keep_sorted`` (the models follow) the statistics and the models share one
+    sort of the values; without, the statistics sort a copy of their own and the models
+    sort again. The statistics, the Gamma's sufficient statistics and the GOF are the same
+    either way."""
+    import pandas as pd
+
+    rng = np.random.default_rng(5)
+    n = 5000
+    frame = pd.DataFrame({"t_s": np.arange(n) * 0.02, "x_m": rng.normal(size=n),
+                          "y_m": rng.normal(size=n), "point": ["GT1", "GT2"] * (n // 2),
+                          "x_gt_m": 0.0, "y_gt_m": 0.0})
+    frame["error_m"] = np.hypot(frame["x_m"], frame["y_m"])
+    real = np.sort
+    got = {}
+    for keep in (False, True):
+        sorts: list[int] = []
+        with monkeypatch.context() as m:
+            m.setattr(np, "sort", lambda *a, c=sorts, **k: c.append(np.size(a[0])) or real(*a, **k))
+            e = SampleErrors(frame, "error_m", None, keep_sorted=keep)
+            got[keep] = (e.summary(), e.gamma_stats(), e.gof(2.0, 0.5))
+        assert sorts.count(n) == (1 if keep else 2)
+    assert got[True] == got[False]

@@ -138,16 +138,19 @@ class SummaryStats:
     @classmethod
     def from_values(
         cls, err: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None,
-        *, overwrite_vectors: bool = False,
+        *, overwrite_vectors: bool = False, sorted_err: np.ndarray | None = None,
     ) -> SummaryStats:
         """Compute the statistics of error magnitudes ``err`` and error vectors (dx, dy)
-        (:meth:`with_vectors`; ``overwrite_vectors`` is its ``overwrite``)."""
+        (:meth:`with_vectors`; ``overwrite_vectors`` is its ``overwrite``).
+
+        ``sorted_err``: ``np.sort(err)``, when the caller keeps it (not checked); else the
+        percentiles sort a copy of their own, dropped before the vectors' statistics."""
         err = np.asarray(err, dtype="float64")
         n = int(err.size)
         if n == 0:
             nan = math.nan
             return cls(0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
-        ordered = np.sort(err)
+        ordered = np.sort(err) if sorted_err is None else sorted_err
         q = sorted_percentiles(ordered, _LEVELS)
         top = float(ordered[-1])  # err.max(): NaN sorts last, and max propagates it
         del ordered

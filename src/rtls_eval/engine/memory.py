@@ -61,17 +61,23 @@ class SampleErrors:
         Floor of the Gamma answers [m], or None.
     name
         What the values are, for error messages.
+    keep_sorted
+        The models follow: the statistics keep their sorted copy of the values for them
+        (one sort, not two). Without, the statistics drop theirs (less memory when nothing
+        else needs it).
     """
 
     resolution_m = 0.0
     note = ""
 
     def __init__(self, frame: pd.DataFrame, value: str = "error_m",
-                 min_error_m: float | None = None, *, name: str = "values") -> None:
+                 min_error_m: float | None = None, *, name: str = "values",
+                 keep_sorted: bool = False) -> None:
         self.frame: pd.DataFrame | None = frame
         self.value = value
         self.min_error_m = min_error_m
         self.name = name
+        self.keep_sorted = keep_sorted
         self._v = frame[value].to_numpy(dtype="float64")
         self.n = int(self._v.size)
         floor = min_error_m
@@ -111,7 +117,8 @@ class SampleErrors:
         f = self.frame
         assert f is not None
         # the magnitudes first: their sorted copy is gone before the vectors are made
-        pooled = SummaryStats.from_values(self._v)
+        pooled = SummaryStats.from_values(self._v,
+                                          sorted_err=self._sorted if self.keep_sorted else None)
         vec = error_vectors(f)
         by_point = summarize_by_point(f, self.value, vectors=vec)
         if vec is None:
@@ -286,10 +293,11 @@ class MemoryEngine:
                ) -> Reduction:
         """Read, align and keep the errors of every configuration and delta.
 
-        ``keep_series`` is accepted for the engine interface; this engine always keeps
-        the samples. ``on_errors`` is called with each configuration's and delta's name and
-        per-sample frame as soon as it exists (the frame its result holds), so that its
-        errors file can be written while the rest is evaluated.
+        This engine always keeps the samples; with ``keep_series`` (the models follow)
+        each configuration's statistics keep their sorted values for them (see
+        :class:`SampleErrors`). ``on_errors`` is called with each configuration's and
+        delta's name and per-sample frame as soon as it exists (the frame its result
+        holds), so that its errors file can be written while the rest is evaluated.
         """
 
         camp = plan.campaign
@@ -326,6 +334,7 @@ class MemoryEngine:
                                                     consume=last)
             del df
             errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
+                                            keep_sorted=keep_series,
                                             name=f"errors of {cfg.name!r}")
             excluded[cfg.name] = add_counts(meta.skipped, excl)
             if on_errors is not None:
@@ -334,6 +343,7 @@ class MemoryEngine:
             progress(f"computing delta {de.name}")
             df, excl = self._delta(de, errors)
             errors[de.name] = SampleErrors(df, "delta_m", de.min_error_m,
+                                           keep_sorted=keep_series,
                                            name=f"errors of {de.name!r}")
             excluded[de.name] = excl
             if on_errors is not None:
