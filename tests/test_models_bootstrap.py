@@ -254,3 +254,36 @@ def test_segment_autocovariances_are_summed_as_one_transform_would(k):
     ok = np.flatnonzero(np.arange(256) >= 5.0 * taus)
     tau = max(float(taus[ok[0]]) if ok.size else float(taus[-1]), 1.0)
     assert integrated_autocorrelation_time(x, max_segment=256, scores=False) == tau > 1.0
+
+
+@pytest.mark.parametrize("chunk", [1000, bs._INTERP_CHUNK])
+def test_interp_grid_is_numpys_interp_bit_for_bit(chunk, monkeypatch):
+    """interp_grid equals np.interp exactly: on the calibration's grid of log Gamma
+    quantiles (infinite at the top end, where numpy's NaN rule applies) for small and large
+    shapes, at random values beyond both ends, at the grid points and their neighbours, at
+    both ends exactly, in 2-D; on an uneven increasing grid (the guessed intervals are off
+    and bisected); and by np.interp itself for fewer values than grid points or a NaN."""
+    monkeypatch.setattr(bs, "_INTERP_CHUNK", chunk)
+    rng = np.random.default_rng(11)
+    grid = np.linspace(-9.0, 9.0, 8193)
+    probe = np.concatenate([rng.standard_normal(30_000) * 4.0, grid,
+                            np.nextafter(grid, np.inf), np.nextafter(grid, -np.inf),
+                            [-9.0, 9.0, -np.inf, np.inf, 1e300, -1e300]])
+    for shape in (0.3, 2.0, 40.0):
+        logq = np.log(special.gammaincinv(shape, special.ndtr(grid))) + math.log(0.07)
+        assert np.isinf(logq[-1])
+        with np.errstate(invalid="ignore"):
+            want = np.interp(probe, grid, logq)
+        assert np.array_equal(bs.interp_grid(probe, grid, logq), want, equal_nan=True)
+        two_d = probe[: 2 * 10_000].reshape(2, 10_000)
+        assert np.array_equal(bs.interp_grid(two_d, grid, logq), np.interp(two_d, grid, logq),
+                              equal_nan=True)
+    uneven = np.cumsum(rng.exponential(1.0, 500))
+    fp = np.sin(uneven)
+    x = rng.uniform(uneven[0] - 5, uneven[-1] + 5, 20_000)
+    assert np.array_equal(bs.interp_grid(x, uneven, fp), np.interp(x, uneven, fp))
+    few, with_nan = x[:100], x.copy()
+    with_nan[3] = np.nan
+    assert np.array_equal(bs.interp_grid(few, uneven, fp), np.interp(few, uneven, fp))
+    assert np.array_equal(bs.interp_grid(with_nan, uneven, fp), np.interp(with_nan, uneven, fp),
+                          equal_nan=True)

@@ -520,6 +520,63 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
                     tau=tau, interval="calibrated jackknife-t", ar_order=int(coef.size))
 
 
+#: Values interpolated at once by :func:`interp_grid` (its temporaries: 0.5 MB each).
+_INTERP_CHUNK = 1 << 16
+
+
+def interp_grid(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """``np.interp(x, xp, fp)`` bit for bit, for an evenly spaced grid ``xp`` (a
+    ``linspace``), about five times faster: each value's interval comes from its distance
+    to ``xp[0]`` (checked against the grid, and found by bisection where the guess is off)
+    instead of a bisection of the whole grid.
+
+    The interpolation is numpy's: its slopes ``(fp[j+1] - fp[j]) / (xp[j+1] - xp[j])``, the
+    grid's values at its points and at the ends (``fp[0]`` below, ``fp[-1]`` from
+    ``xp[-1]`` on), and its way around a NaN (the other end of the interval, then
+    ``fp[j]`` of a flat one, as where ``fp`` is infinite). Fewer values than grid points,
+    or a NaN among them: ``np.interp`` itself (which then does not precompute its slopes).
+    """
+    v_all = np.asarray(x, dtype="float64")
+    m = xp.size
+    if v_all.size < m or m < 3 or bool(np.isnan(v_all).any()):
+        return np.interp(v_all, xp, fp)
+    flat = v_all.ravel()
+    out = np.empty(flat.size)
+    with np.errstate(invalid="ignore"):  # inf - inf of infinite grid values: handled below
+        slopes = (fp[1:] - fp[:-1]) / (xp[1:] - xp[:-1])
+        per_step = (m - 1) / (xp[-1] - xp[0])
+        for c in range(0, flat.size, _INTERP_CHUNK):
+            v = flat[c:c + _INTERP_CHUNK]
+            t = v - xp[0]
+            t *= per_step
+            np.clip(t, 0, m - 2, out=t)
+            j = t.astype(np.intp)
+            lo, hi = xp[j], xp[j + 1]
+            inside = (v >= xp[0]) & (v < xp[-1])
+            off = inside & ((v < lo) | (v >= hi))
+            if off.any():  # xp[j] <= v < xp[j + 1], as numpy's search finds it
+                j[off] = np.searchsorted(xp, v[off], side="right") - 1
+                lo = xp[j]
+            r = out[c:c + _INTERP_CHUNK]
+            np.subtract(v, lo, out=r)
+            r *= slopes[j]
+            r += fp[j]
+            at = v == lo
+            if at.any():
+                r[at] = fp[j[at]]
+            nan = np.isnan(r)
+            if nan.any():
+                jn = j[nan]
+                other = slopes[jn] * (v[nan] - xp[jn + 1]) + fp[jn + 1]
+                flat_nan = np.isnan(other) & (fp[jn] == fp[jn + 1])
+                other[flat_nan] = fp[jn[flat_nan]]
+                r[nan] = other
+            if not inside.all():
+                r[v < xp[0]] = fp[0]
+                r[v >= xp[-1]] = fp[-1]
+    return out.reshape(v_all.shape)
+
+
 def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
                      gen: np.random.Generator, progress: Progress | None, label: str
                      ) -> tuple[np.ndarray, np.ndarray]:
@@ -545,7 +602,7 @@ def _simulate_pivots(a: np.ndarray, full: np.ndarray, k: int, m: int,
         e = gen.standard_normal((b, n + burn))
         lat = (scipy.signal.lfilter([1.0], np.r_[1.0, -coef], e, axis=1)[:, burn:]
                if coef.size else e)
-        lx = np.interp(lat / sd, grid, logq)
+        lx = interp_grid(lat / sd, grid, logq)
         st = _batch_sums(np.exp(lx), lx, k)
         f, s, _ = _jackknife(st)
         out[done:done + b] = (f - full) / s
