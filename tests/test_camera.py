@@ -330,3 +330,23 @@ def test_frame_codes_and_nearest_cell_match_their_references(seed):
         want[nearer] = j
         best[nearer] = d2[nearer]
     assert np.array_equal(_nearest_cell(x, y, points), want)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_camera_codes_are_pandas_factorize_of_the_cameras(seed):
+    """The fusion's camera codes and names are pandas.factorize's (first appearance;
+    -1 for a missing camera), from text or categorical columns with unused categories,
+    in the categorical's smallest integer type."""
+    from rtls_eval.camera import _camera_codes
+
+    rng = np.random.default_rng(seed)
+    names = np.array(["cam3", "cam1", "cam2", "cam10"])
+    cams = pd.Series(names[rng.integers(0, 4, 3000)], dtype=object)
+    cams[rng.random(cams.size) < 0.05] = None
+    for s in (cams, cams.astype("category"),
+              cams.astype(pd.CategoricalDtype(["cam0", *sorted(names), "cam9"])),
+              cams[:1], cams[:0]):
+        codes, got = _camera_codes(s)
+        want, uniq = pd.factorize(s.astype("category"), sort=False)
+        assert np.array_equal(codes, want) and got == [str(u) for u in uniq]
+        assert codes.dtype == np.int8

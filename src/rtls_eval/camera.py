@@ -415,7 +415,8 @@ def calibrate(
 
 def frames(df: pd.DataFrame, frame_s: float) -> np.ndarray:
     """Frame index of each detection: time rounded to the camera frame period."""
-    return np.rint(df["t_s"].to_numpy() / frame_s).astype("int64")
+    q = df["t_s"].to_numpy(dtype="float64") / frame_s
+    return np.rint(q, out=q).astype("int64")
 
 
 #: Detections of different cameras farther apart than this are not one person [m].
@@ -466,8 +467,7 @@ def fuse(
     if not gate_m > 0 or not math.isfinite(gate_m):
         raise InputError(f"the fusion gate must be a positive length [m], got {gate_m!r}",
                          field="fusion_gate_m")
-    cam_code, cam_names = pd.factorize(detections["camera"].astype("category"), sort=False)
-    cam_names = [str(c) for c in cam_names]
+    cam_code, cam_names = _camera_codes(detections["camera"])
     declared = set(calibration.cameras)
     if declared:
         unknown = sorted(set(cam_names) - declared)
@@ -475,28 +475,35 @@ def fuse(
             raise InputError(f"detections from camera {quote(unknown[0])}, which the calibration "
                              f"does not declare ({', '.join(sorted(declared))})",
                              field="camera")
+    # the intermediates are dropped as soon as they are used: at 3.5 x 10^6 detections
+    # each is 28 MB, and the selected rows' copy comes last
+    codes, n_fr = _frame_codes(frames(detections, frame_s))
     xy = detections[["x_m", "y_m"]].to_numpy()
-    fr = frames(detections, frame_s)
     inside = np.ones(len(xy), dtype=bool)
     for k, c in enumerate(cam_names):  # loop over cameras (few)
         m = cam_code == k
         inside[m] = in_regions(calibration.regions, c, xy[m])
-    codes, n_fr = _frame_codes(fr)
+    del m
     crowded = _crowded_frames(xy, cam_code, codes, inside, n_fr, len(cam_names), gate_m)
     w = (inside & ~crowded[codes]).astype(float)
     cnt = np.bincount(codes, weights=w, minlength=n_fr)
     sx = np.bincount(codes, weights=xy[:, 0] * w, minlength=n_fr)
     sy = np.bincount(codes, weights=xy[:, 1] * w, minlength=n_fr)
+    del w
     has = cnt > 0
     with np.errstate(invalid="ignore", divide="ignore"):
         cx = np.where(has, sx / cnt, np.nan)
         cy = np.where(has, sy / cnt, np.nan)
+    del cnt, sx, sy
     name_to_code = {c: k for k, c in enumerate(cam_names)}
     best_code = np.array([name_to_code.get(str(b), -1)
                           for b in calibration.points["c_best"]], dtype=np.intp)
     cell = np.zeros(n_fr, dtype=np.intp)  # frames without a position: never kept
     cell[has] = _nearest_cell(cx[has], cy[has], calibration.points)
-    keep = inside & has[codes] & (cam_code == best_code[cell][codes])
+    del cx, cy
+    keep = inside & has[codes]
+    keep &= cam_code == best_code[cell][codes]
+    del cell
     # One detection per frame of one person: the first of the best camera.
     keep_idx = np.flatnonzero(keep)
     kc = codes[keep_idx]
@@ -505,6 +512,7 @@ def fuse(
     else:
         _, first = np.unique(kc, return_index=True)
     sel = keep_idx[first]
+    del keep, keep_idx, kc, first
     fused_frames = np.zeros(n_fr, dtype=bool)
     fused_frames[codes[sel]] = True
     persons = int(has.sum())
@@ -515,13 +523,24 @@ def fuse(
         sel = np.concatenate([sel, more])
         persons += n_persons
         missing += n_missing
-    sel = np.sort(sel)
-    out = take_rows(detections, sel)
+    del xy, cam_code, codes, inside
     # a frame with a detection inside its camera's regions is crowded or has a position
-    any_inside = has | crowded
     counts = {"frames": int(n_fr), "persons": persons, "fused": len(sel),
-              "best_camera_missing": missing, "no_candidate": int((~any_inside).sum())}
-    return out, counts
+              "best_camera_missing": missing, "no_candidate": int((~(has | crowded)).sum())}
+    return take_rows(detections, np.sort(sel)), counts
+
+
+def _camera_codes(camera: pd.Series) -> tuple[np.ndarray, list[str]]:
+    """Code of each detection's camera, cameras in order of first appearance (as
+    ``pandas.factorize``; -1 for a missing one), as the smallest integers that hold them
+    (a categorical's own codes: no 8-byte code per detection)."""
+    cat = camera.astype("category")
+    own = cat.cat.codes.to_numpy()  # category order
+    seen = pd.unique(own)
+    seen = seen[seen >= 0]
+    lut = np.full(len(cat.cat.categories) + 1, -1, dtype=own.dtype)  # lut[-1]: missing
+    lut[seen] = np.arange(seen.size, dtype=own.dtype)
+    return lut[own], [str(cat.cat.categories[k]) for k in seen]
 
 
 def _frame_codes(fr: np.ndarray) -> tuple[np.ndarray, int]:
