@@ -121,6 +121,9 @@ def test_fuse_and_baseline_counts(tmp_path):
                       "no_candidate": 0}
     base = baseline_average(det)
     np.testing.assert_allclose(base["x_m"], [0.3, 0.4, 0.2])
+    none, zero = fuse(det.iloc[:0], cal)  # no detection at all: nothing fused, no error
+    assert none.empty and list(none.columns) == list(det.columns)
+    assert zero == dict.fromkeys(counts, 0)
     with pytest.raises(InputError, match="camera 'c7', which the calibration"):
         fuse(det.assign(camera="c7"), cal)
     p = tmp_path / "cal.json"

@@ -483,7 +483,6 @@ def fuse(
     for k, c in enumerate(cam_names):  # loop over cameras (few)
         m = cam_code == k
         inside[m] = in_regions(calibration.regions, c, xy[m])
-    del m
     crowded = _crowded_frames(xy, cam_code, codes, inside, n_fr, len(cam_names), gate_m)
     w = (inside & ~crowded[codes]).astype(float)
     cnt = np.bincount(codes, weights=w, minlength=n_fr)
