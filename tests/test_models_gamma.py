@@ -235,3 +235,24 @@ def test_an_ecdf_block_follows_a_tie_far_past_its_end():
     for block in (1000, 4097, 1 << 20):
         got = np.concatenate([ecdf_block(xs, s, s + block) for s in range(0, xs.size, block)])
         assert got.tobytes() == want.tobytes()
+
+
+def test_gof_statistics_are_the_same_bits_on_any_number_of_cores(monkeypatch):
+    """Above 500,000 values the GOF pass shares its blocks among up to four threads; the
+    blocks' sums are added in block order, so the statistics are the same bits on one
+    core as on two, three or four (results.json does not depend on the machine), and they
+    agree with scipy's KS and CvM statistics."""
+    from rtls_eval.models import gamma
+
+    monkeypatch.setattr(gamma, "GOF_BLOCK", 40_000)  # 13 blocks
+    rng = np.random.default_rng(8)
+    xs = np.sort(rng.gamma(2.3, 0.07, 500_003))
+    shape, scale = 2.28, 0.071
+    got = {}
+    for cores in (1, 2, 3, 4):
+        monkeypatch.setattr(gamma.os, "cpu_count", lambda c=cores: c)
+        got[cores] = gamma.gof_statistics(xs, shape, scale)
+    assert got[2] == got[1] and got[3] == got[1] and got[4] == got[1]
+    d = stats.gamma(shape, scale=scale)
+    assert got[1]["ks"] == pytest.approx(stats.kstest(xs, d.cdf).statistic, rel=1e-12)
+    assert got[1]["cvm"] == pytest.approx(stats.cramervonmises(xs, d.cdf).statistic, rel=1e-9)

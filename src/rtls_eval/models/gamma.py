@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -539,16 +539,25 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
     """
     n = xs.size
     tol = tie_tolerance(xs, resolution)
-    starts = list(range(0, n, GOF_BLOCK))
+    starts = range(0, n, GOF_BLOCK)
     workers = min(os.cpu_count() or 1, 4) if n >= 500_000 else 1
-    if workers > 1:  # the ufuncs release the GIL; each thread sums its blocks
+
+    def block(s: int) -> tuple[float, float, float, float]:
+        return _gof_block(xs, tol, shape, scale, s)
+
+    if workers > 1:  # the ufuncs release the GIL: the threads take the blocks in turn
         with ThreadPoolExecutor(workers) as ex:
-            parts = list(ex.map(lambda k: _gof_sums(xs, tol, shape, scale, starts[k::workers]),
-                                range(workers)))
+            blocks = list(ex.map(block, starts))
     else:
-        parts = [_gof_sums(xs, tol, shape, scale, starts)]
-    sq, ks, cv, ad_sum = (sum(p[0] for p in parts), max(p[1] for p in parts),
-                          sum(p[2] for p in parts), sum(p[3] for p in parts))
+        blocks = [block(s) for s in starts]
+    # the blocks' sums added in block order: the same bits whatever the number of threads
+    sq = cv = ad_sum = 0.0
+    ks = -math.inf
+    for b_sq, b_ks, b_cv, b_ad in blocks:
+        sq += b_sq
+        ks = max(ks, b_ks)
+        cv += b_cv
+        ad_sum += b_ad
     return {"gof_mse": sq / n, "ks": ks, "cvm": 1.0 / (12 * n) + cv, "ad": -n - ad_sum / n}
 
 
@@ -557,28 +566,25 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
 GOF_BLOCK = 1 << 20
 
 
-def _gof_sums(xs: np.ndarray, tol: float, shape: float, scale: float,
-              starts: Sequence[int]) -> tuple[float, float, float, float]:
-    """Over the blocks starting at ``starts`` (1-based ranks i, 0-based index j):
-    sum (ECDF - F)^2, max of i/n - F and F - (i-1)/n, sum ((2i-1)/(2n) - F)^2, and the
-    Anderson-Darling sum of (2i-1) log F(x_i) + (2(n-j)-1) log(1 - F(x_j)) (the second
-    term is ``(2i-1) log(1 - F(x_(n+1-i)))`` with the sum re-indexed, so each block needs
-    only its own values)."""
+def _gof_block(xs: np.ndarray, tol: float, shape: float, scale: float,
+               s: int) -> tuple[float, float, float, float]:
+    """Over the block of :data:`GOF_BLOCK` values starting at ``s`` (1-based ranks i,
+    0-based index j): sum (ECDF - F)^2, max of i/n - F and F - (i-1)/n, sum ((2i-1)/(2n) -
+    F)^2, and the Anderson-Darling sum of (2i-1) log F(x_i) + (2(n-j)-1) log(1 - F(x_j))
+    (the second term is ``(2i-1) log(1 - F(x_(n+1-i)))`` with the sum re-indexed, so each
+    block needs only its own values)."""
     n = xs.size
-    sq = cv = ad = 0.0
-    ks = -math.inf
-    for s in starts:
-        e = min(s + GOF_BLOCK, n)
-        x = xs[s:e]
-        f = scipy.special.gammainc(shape, x / scale)
-        i = np.arange(s + 1, e + 1, dtype="float64")
-        d = ecdf_block(xs, s, e, tol=tol) - f
-        sq += float(d @ d)
-        ks = max(ks, float(np.max(i / n - f)), float(np.max(f - (i - 1) / n)))
-        c = (2 * i - 1) / (2 * n) - f
-        cv += float(c @ c)
-        lf, l1f = gamma_log_cdf_sf(shape, scale, x, f)
-        ad += float((2 * i - 1) @ lf) + float((2 * (n - i) + 1) @ l1f)
+    e = min(s + GOF_BLOCK, n)
+    x = xs[s:e]
+    f = scipy.special.gammainc(shape, x / scale)
+    i = np.arange(s + 1, e + 1, dtype="float64")
+    d = ecdf_block(xs, s, e, tol=tol) - f
+    sq = float(d @ d)
+    ks = max(float(np.max(i / n - f)), float(np.max(f - (i - 1) / n)))
+    c = (2 * i - 1) / (2 * n) - f
+    cv = float(c @ c)
+    lf, l1f = gamma_log_cdf_sf(shape, scale, x, f)
+    ad = float((2 * i - 1) @ lf) + float((2 * (n - i) + 1) @ l1f)
     return sq, ks, cv, ad
 
 
