@@ -259,19 +259,21 @@ def test_segment_autocovariances_are_summed_as_one_transform_would(k):
 @pytest.mark.parametrize("chunk", [1000, bs._INTERP_CHUNK])
 def test_interp_grid_is_numpys_interp_bit_for_bit(chunk, monkeypatch):
     """interp_grid equals np.interp exactly: on the calibration's grid of log Gamma
-    quantiles (infinite at the top end, where numpy's NaN rule applies) for small and large
-    shapes, at random values beyond both ends, at the grid points and their neighbours, at
-    both ends exactly, in 2-D; on an uneven increasing grid (the guessed intervals are off
-    and bisected); and by np.interp itself for fewer values than grid points or a NaN."""
+    quantiles (infinite at the top end, and for a tiny shape at the bottom too, where
+    numpy's NaN rule applies) for small and large shapes, at random values beyond both
+    ends, at the grid points and their neighbours, at both ends exactly, in 2-D; on an
+    uneven increasing grid (the guessed intervals are off and bisected); and by np.interp
+    itself for fewer values than grid points or a NaN."""
     monkeypatch.setattr(bs, "_INTERP_CHUNK", chunk)
     rng = np.random.default_rng(11)
     grid = np.linspace(-9.0, 9.0, 8193)
     probe = np.concatenate([rng.standard_normal(30_000) * 4.0, grid,
                             np.nextafter(grid, np.inf), np.nextafter(grid, -np.inf),
                             [-9.0, 9.0, -np.inf, np.inf, 1e300, -1e300]])
-    for shape in (0.3, 2.0, 40.0):
-        logq = np.log(special.gammaincinv(shape, special.ndtr(grid))) + math.log(0.07)
-        assert np.isinf(logq[-1])
+    for shape in (0.02, 0.3, 2.0, 40.0):  # 0.02: -inf at the bottom end too
+        with np.errstate(divide="ignore"):
+            logq = np.log(special.gammaincinv(shape, special.ndtr(grid))) + math.log(0.07)
+        assert np.isinf(logq[-1]) and (shape > 0.02 or np.isinf(logq[0]))
         with np.errstate(invalid="ignore"):
             want = np.interp(probe, grid, logq)
         assert np.array_equal(bs.interp_grid(probe, grid, logq), want, equal_nan=True)
