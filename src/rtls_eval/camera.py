@@ -40,7 +40,7 @@ from rtls_eval.align import take_rows
 from rtls_eval.association import match
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import read_bytes
-from rtls_eval.metrics import run_codes
+from rtls_eval.metrics import first_sight_codes, run_codes
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 
 
@@ -531,15 +531,10 @@ def fuse(
 
 def _camera_codes(camera: pd.Series) -> tuple[np.ndarray, list[str]]:
     """Code of each detection's camera, cameras in order of first appearance (as
-    ``pandas.factorize``; -1 for a missing one), as the smallest integers that hold them
-    (a categorical's own codes: no 8-byte code per detection)."""
-    cat = camera.astype("category")
-    own = cat.cat.codes.to_numpy()  # category order
-    seen = pd.unique(own)
-    seen = seen[seen >= 0]
-    lut = np.full(len(cat.cat.categories) + 1, -1, dtype=own.dtype)  # lut[-1]: missing
-    lut[seen] = np.arange(seen.size, dtype=own.dtype)
-    return lut[own], [str(cat.cat.categories[k]) for k in seen]
+    ``pandas.factorize``; -1 for a missing one), in the categorical's own small integers
+    (:func:`rtls_eval.metrics.first_sight_codes`: no 8-byte code per detection)."""
+    codes, names = first_sight_codes(camera.astype("category"), compact=True)
+    return codes, [str(c) for c in names]
 
 
 def _frame_codes(fr: np.ndarray) -> tuple[np.ndarray, int]:

@@ -266,23 +266,26 @@ COMPACT_MAX_SEGMENTS = 256
 FIRST_SIGHT_MAX_CATEGORIES = 8
 
 
-def first_sight_codes(labels: Any) -> tuple[np.ndarray, list[Any]]:
+def first_sight_codes(labels: Any, *, compact: bool = False) -> tuple[np.ndarray, list[Any]]:
     """What :func:`pandas.factorize` gives (codes in order of first sight, -1 for missing,
-    and the names), for a categorical of a few categories (the tags of a recording) from
-    its codes: a scan per category instead of hashing every row."""
+    and the names), for a categorical of a few categories (the tags of a recording, the
+    cameras of a detection stream) from its codes: a scan per category instead of hashing
+    every row. ``compact``: those codes in the categorical's own integer type (int8 for up
+    to 127 categories) instead of factorize's intp."""
     arr = labels.array if isinstance(labels, pd.Series) else labels
     if not isinstance(arr, pd.Categorical) or len(arr.categories) > FIRST_SIGHT_MAX_CATEGORIES:
         codes, names = pd.factorize(labels, sort=False)
         return np.asarray(codes), list(names)
     codes = np.asarray(arr.codes)
     first = []
-    for k in range(len(arr.categories)):
+    for k in range(len(arr.categories) if codes.size else 0):
         hit = codes == k
         at = int(hit.argmax())
         if hit[at]:
             first.append((at, k))
     order = [k for _, k in sorted(first)]
-    remap = np.full(len(arr.categories) + 1, -1, dtype=np.intp)  # [-1]: missing
+    remap = np.full(len(arr.categories) + 1, -1,  # [-1]: missing
+                    dtype=codes.dtype if compact else np.intp)
     remap[order] = np.arange(len(order))
     return remap[codes], [arr.categories[k] for k in order]
 
