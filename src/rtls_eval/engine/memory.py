@@ -116,7 +116,8 @@ class SampleErrors:
         vectors (two columns of the frame's length)."""
         f = self.frame
         assert f is not None
-        # the magnitudes first: their sorted copy is gone before the vectors are made
+        # the magnitudes first: their sorted copy (unless the models keep it) is gone
+        # before the vectors are made
         pooled = SummaryStats.from_values(self._v,
                                           sorted_err=self._sorted if self.keep_sorted else None)
         vec = error_vectors(f)
