@@ -237,6 +237,7 @@ def test_report_escapes_manifest_text_and_shows_comparison_and_points(tmp_path):
     assert "CV &lt;i&gt;x&lt;/i&gt;&lt;script&gt;1&lt;/script&gt;" in page
     assert "Model comparison" in page and "Per-point statistics" in page
     assert "not supported by the data" in page and "RMSE, bias and covariance" in page
+    assert "<li>gauss+gamma left out: degenerate: the Gaussian carries" in page
     browser = _chromium()
     if browser is None:
         return
@@ -314,7 +315,8 @@ def test_report_of_an_output_folder_renders_it_as_written(tmp_path):
     page = (tmp_path / "r.html").read_text()
     for t in ("Table 3", "Table 4", "Table 5", "Table 6", "Model comparison", "Figures",
               "What was used and what was excluded", "not supported by the data",
-              "RMSE, bias and covariance"):
+              "RMSE, bias and covariance",
+              "<li>static case: gauss+gamma left out: degenerate: the Gaussian carries"):
         assert t in page
     assert "<b>x</b>" not in page and "CV &lt;b&gt;x&lt;/b&gt;" in page
     assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))

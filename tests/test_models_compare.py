@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+import scipy.optimize
 from scipy import stats
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.compare import (
+    MIXTURE_MAX_STEPS,
     compare_models,
     comparison_table,
     fit_gauss_gamma,
     fit_lognormal,
     fit_rayleigh,
     fit_weibull,
+    rank_models,
 )
 
 
@@ -76,6 +81,68 @@ def test_em_recovers_a_los_nlos_mixture():
     assert p["sigma_m"] == pytest.approx(0.02, rel=0.1)
     assert p["shape"] == pytest.approx(3.0, rel=0.15)
     assert fit_gauss_gamma(xs).loglik > compare_models(xs, ("gamma",))[0].loglik
+
+
+def _mixture_loglik(xs, w, mu, sd, a, b):
+    """The Gauss+Gamma log-likelihood from scipy.stats' densities."""
+    return float(np.logaddexp(math.log(w) + stats.norm.logpdf(xs, mu, sd),
+                              math.log1p(-w) + stats.gamma.logpdf(xs, a, scale=b)).sum())
+
+
+def _best_nearby(xs, p):
+    """scipy's Nelder-Mead on scipy.stats' log-likelihood, started at the fit ``p``
+    (logit weight, mean, log sd, log shape, log scale): the best log-likelihood near it."""
+    def neg(t):
+        w = 1 / (1 + math.exp(-t[0]))
+        return -_mixture_loglik(xs, w, t[1], math.exp(t[2]), math.exp(t[3]), math.exp(t[4]))
+
+    w = p["weight_gauss"]
+    t0 = [math.log(w / (1 - w)), p["mu_m"], math.log(p["sigma_m"]), math.log(p["shape"]),
+          math.log(p["scale_m"])]
+    res = scipy.optimize.minimize(neg, t0, method="Nelder-Mead",
+                                  options={"xatol": 1e-9, "fatol": 1e-9, "maxiter": 4000})
+    return -float(res.fun)
+
+
+@pytest.mark.parametrize("weight", [0.6, 0.01])
+def test_em_converges_to_a_maximum(weight):
+    """EM (SQUAREM) ends at a maximum of the likelihood: scipy's optimiser, started there,
+    gains less than 1e-3. The small-weight mixture is the slow case: EM's old fixed 300
+    iterations stopped decimetres of sigma away from it (as on the benchmark's CV and UWB
+    samples)."""
+    rng = np.random.default_rng(11)
+    n = 10_000
+    k = int(n * weight)
+    xs = np.sort(np.concatenate([rng.normal(0.12, 0.03, k), rng.gamma(2.4, 0.05, n - k)]))
+    m = fit_gauss_gamma(xs)
+    p = m.params
+    assert m.iterations < MIXTURE_MAX_STEPS
+    assert m.loglik == pytest.approx(_mixture_loglik(xs, *p.values()), rel=1e-12)
+    assert _best_nearby(xs, p) - m.loglik < 1e-3
+    assert m.aic == pytest.approx(2 * 5 - 2 * m.loglik)
+    with pytest.raises(FitError, match="did not converge in 6 steps"):
+        fit_gauss_gamma(xs, max_steps=5)
+
+
+def test_a_degenerate_mixture_is_left_out_and_says_why():
+    """The mixture's likelihood grows without bound on a Gaussian that shrinks onto a few
+    values (a tied cluster; one value of a small sample): no fit to rank, and the
+    comparison says why."""
+    rng = np.random.default_rng(3)
+    tied = np.sort(np.concatenate([rng.gamma(2.4, 0.05, 3000), np.full(60, 0.1)]))
+    with pytest.raises(FitError, match=r"degenerate: the Gaussian collapsed onto 6\d\.\d of "
+                                       r"the 3060 values \(its sd at the floor"):
+        fit_gauss_gamma(tied)
+    small = np.sort(rng.gamma(4.0, 0.035, 11))
+    c = rank_models(small)
+    assert [f.family for f in c.fits if f.family == "gauss+gamma"] == []
+    assert set(c.left_out) == {"gauss+gamma"}
+    assert c.left_out["gauss+gamma"].startswith("degenerate: the Gaussian carries")
+    assert [f.family for f in compare_models(small)] == [f.family for f in c.fits]
+    assert len(c.fits) == 4
+    # Where it is a component, it is ranked, and nothing is left out.
+    ok = rank_models(np.sort(rng.gamma(2.2, 0.088, 5000)))
+    assert ok.left_out == {} and len(ok.fits) == 5
 
 
 def test_bad_input_is_raised():

@@ -28,8 +28,20 @@ def _validator(name):
     return jsonschema.Draft202012Validator(schema)
 
 
+def _left_out(doc):
+    return next(c["model_comparison"]["left_out"] for c in doc["configurations"]
+                if "left_out" in c.get("model_comparison", {}))
+
+
 def test_the_sample_outputs_pass(outputs):
     results, models = outputs
+    # The static delta's 11 values leave the mixture degenerate: left out, with why.
+    static = next(c for c in results["configurations"] if c["name"] == "static case")
+    why = static["model_comparison"]["left_out"]["gauss+gamma"]
+    assert why.startswith("degenerate: the Gaussian carries")
+    assert "gauss+gamma" not in {m["family"] for m in static["model_comparison"]["ranking"]}
+    assert f"model comparison of 'static case': gauss+gamma left out: {why}" in (
+        results["warnings"])
     _validator("results").validate(results)
     _validator("models").validate(models)
 
@@ -44,6 +56,8 @@ def test_the_sample_outputs_pass(outputs):
     lambda d: d["safety_margins"].update(unit="cm"),
     lambda d: d["safety_margins"]["hazard"]["static"].update({"99.9": -0.5}),
     lambda d: d.update(schema="rtls-eval/results/2"),
+    lambda d: _left_out(d).update(cauchy="not fitted"),
+    lambda d: _left_out(d).update({"gauss+gamma": ""}),
 ])
 def test_broken_results_fail(outputs, breakage):
     doc = copy.deepcopy(outputs[0])

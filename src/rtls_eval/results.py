@@ -205,9 +205,10 @@ class ConfigurationResult:
         "static" or "mobile" (a delta's scenario is the kind of its two configurations).
     min_error_m
         Floor of the Gamma fit [m], or None.
-    gamma, ci, models, models_n, levels
+    gamma, ci, models, models_n, models_left_out, levels
         Filled by the fit: the Gamma model, its 95% intervals (None: see ``notes``), the
-        model comparison on ``models_n`` values, and Table 5's levels [%].
+        model comparison on ``models_n`` values and the families it left out (name ->
+        why), and Table 5's levels [%].
     notes
         Why something is missing (an interval, the per-sample file).
     ids, pool_ids
@@ -244,6 +245,7 @@ class ConfigurationResult:
     ci: BootstrapCI | None = None
     models: tuple[ModelFit, ...] = ()
     models_n: int = 0
+    models_left_out: Mapping[str, str] = field(default_factory=dict)
     levels: tuple[float, ...] = DEFAULT_LEVELS
     notes: tuple[str, ...] = ()
     ids: Mapping[str, SummaryStats] = field(default_factory=dict)
@@ -367,6 +369,8 @@ class ConfigurationResult:
                               if eff else "aic (iid samples assumed)"),
                 "ranking": [m.to_dict() for m in self.models],
             }
+            if self.models_left_out:
+                d["model_comparison"]["left_out"] = dict(self.models_left_out)
         if self.heterogeneity is not None:
             d["heterogeneity"] = self.heterogeneity.to_dict()
         if self.tail is not None:

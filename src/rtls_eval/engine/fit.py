@@ -28,7 +28,7 @@ from rtls_eval.models.bootstrap import (
     integrated_autocorrelation_time,
     jackknife_blocks,
 )
-from rtls_eval.models.compare import ModelFit, compare_models
+from rtls_eval.models.compare import ModelFit, rank_models
 from rtls_eval.models.gamma import GammaFit, fit_from_stats, fit_gamma, fit_gamma_censored
 from rtls_eval.models.tail import fit_tail_model
 from rtls_eval.results import (
@@ -180,6 +180,7 @@ def fit_configuration(
         if why:
             notes.append(f"no 95% interval for {cfg.name!r}: {why}")
     fits: tuple[ModelFit, ...] = ()
+    left_out: dict[str, str] = {}
     n_used = 0
     if compare:
         progress(f"comparing models for {cfg.name}")
@@ -188,10 +189,13 @@ def fit_configuration(
         n_eff = None
         if ci is not None and math.isfinite(ci.n_eff) and ci.n_eff > 0:
             n_eff = n_used * min(ci.n_eff, cfg.n) / cfg.n  # the subsample's share
-        fits = tuple(compare_models(sub, n_eff=n_eff))
+        comparison = rank_models(sub, n_eff=n_eff)
+        fits, left_out = comparison.fits, comparison.left_out
         if n_used < cfg.n:
             notes.append(f"model comparison of {cfg.name!r} on an even subsample of "
                          f"{n_used:,} of {cfg.n:,} values (Table 4's Gamma uses all)")
+        for fam, why in left_out.items():
+            notes.append(f"model comparison of {cfg.name!r}: {fam} left out: {why}")
     tail = tail_check(cfg, g, ci)
     for flag in tail.get("flags", []):
         notes.append(f"{cfg.name!r}: {flag}")
@@ -210,7 +214,8 @@ def fit_configuration(
         elif not fits:
             notes.append(f"{cfg.name!r}: model = \"best\" needs the model comparison; Table 5 "
                          "uses the Gamma")
-    return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used, levels=tuple(levels),
+    return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used,
+                   models_left_out=left_out, levels=tuple(levels),
                    notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best)
 
 

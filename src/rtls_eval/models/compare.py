@@ -7,7 +7,9 @@ Families fitted by maximum likelihood (location 0 for all):
 - ``weibull`` — shape by Newton/Brent on its profile-likelihood equation;
 - ``lognormal`` — closed form on log x;
 - ``gauss+gamma`` — the literature's two-component model (a Gaussian for LOS plus a Gamma
-  for NLOS, e.g. Otim et al. 2019), fitted by EM.
+  for NLOS, e.g. Otim et al. 2019), fitted by EM (SQUAREM-accelerated) to convergence; left
+  out of the ranking, with the reason, when EM does not converge or ends degenerate (a
+  Gaussian on a few values, where the likelihood grows without bound).
 
 They are ranked by AIC, or, when the samples are autocorrelated (a walk) or clustered (GT
 points), by AIC with the log-likelihood scaled to the effective sample size (``aic_eff``):
@@ -152,44 +154,203 @@ def fit_gamma_model(xs: np.ndarray) -> ModelFit:
     return _finish("gamma", {"shape": g.shape, "scale_m": g.scale}, g.loglik, xs)
 
 
-def fit_gauss_gamma(xs: np.ndarray, *, max_iter: int = 300, tol: float = 1e-9) -> ModelFit:
-    """Two-component mixture: weight*Normal(mu, sigma) + (1-weight)*Gamma(shape, scale), EM.
+#: Gauss+Gamma EM (:func:`fit_gauss_gamma`): EM steps at most (each SQUAREM cycle takes
+#: three).
+MIXTURE_MAX_STEPS = 3000
+#: Converged: one EM step changes no working parameter (logit weight, mean / the sample's
+#: sd, log sd, log shape, log scale) by more than this ...
+MIXTURE_TOL = 1e-8
+#: ... or two cycles in turn raise the log-likelihood by at most this (a flat ridge, on
+#: which the parameters drift while the likelihood, what the ranking uses, no longer
+#: changes: on the benchmark's CV sample it was then 2e-4 below its maximum).
+MIXTURE_LL_TOL = 1e-6
+#: The Gaussian's sd is kept at or above this share of the sample's sd.
+MIXTURE_SIGMA_FLOOR = 1e-3
+#: The values the Gaussian must carry (n times its weight) to be a component.
+MIXTURE_MIN_COUNT = 2.0
 
-    Starts with the Gaussian on the lower half of the sample and the Gamma on all of it;
-    stops when the log-likelihood changes by less than ``tol`` (relative).
+
+class _Mixture:
+    """The EM map of the Gauss+Gamma mixture on sorted positive values, in working
+    parameters ``t = (logit w, mu / s0, log sd, log shape, log scale)`` (``s0`` the
+    sample's sd), where SQUAREM's extrapolations stay valid parameters."""
+
+    def __init__(self, xs: np.ndarray) -> None:
+        self.xs = xs
+        self.lx = np.log(xs)
+        self.s0 = float(xs.std()) or 1.0
+        self.sd_floor = MIXTURE_SIGMA_FLOOR * self.s0
+        self._work = np.empty((4, xs.size))  # the step's buffers, reused
+        self._first = np.empty(xs.size, dtype=bool)
+
+    def params(self, t: np.ndarray) -> tuple[float, float, float, float, float]:
+        """(weight, mu, sd, shape, scale) of working parameters ``t``.
+
+        Raises
+        ------
+        FitError
+            A parameter beyond floating point (an extrapolation too far).
+        """
+        try:
+            w = 1.0 / (1.0 + math.exp(-t[0])) if t[0] > -700 else 0.0
+            return (w, float(t[1]) * self.s0, max(math.exp(t[2]), self.sd_floor),
+                    math.exp(t[3]), math.exp(t[4]))
+        except OverflowError:
+            raise FitError("gauss+gamma: a parameter overflowed") from None
+
+    def working(self, w: float, mu: float, sd: float, a: float, b: float) -> np.ndarray:
+        """The working parameters of (weight, mu, sd, shape, scale)."""
+        return np.array([math.log(w) - math.log1p(-w), mu / self.s0, math.log(sd),
+                         math.log(a), math.log(b)])
+
+    def step(self, t: np.ndarray, *, loglik: bool = True) -> tuple[np.ndarray, float]:
+        """One EM step from ``t``: the new working parameters and the log-likelihood at
+        ``t`` (NaN with ``loglik=False``, which saves its logarithms).
+
+        The mixture's log density is ``max(l1, l2) + log1p(exp(-|l1 - l2|))`` of the two
+        weighted log densities, and the responsibilities ``1 / (1 + e)`` and ``e / (1 +
+        e)`` of ``e = exp(-|l1 - l2|)``: one ``exp`` pass (numpy's ``logaddexp`` costs four
+        times as much), exact on both sides of ``l1 = l2``.
+        """
+        w, mu, sd, a, b = self.params(t)
+        if not 0.0 < w < 1.0:
+            raise FitError("gauss+gamma: the weight left (0, 1)")
+        xs, lx = self.xs, self.lx
+        l1, l2, r, q = self._work
+        np.subtract(xs, mu, out=l1)
+        l1 /= sd
+        np.square(l1, out=l1)
+        l1 *= -0.5
+        l1 += math.log(w) - math.log(sd) - _LOG_SQRT_2PI
+        np.multiply(lx, a - 1.0, out=l2)
+        l2 -= np.divide(xs, b, out=r)
+        l2 += math.log1p(-w) - math.lgamma(a) - a * math.log(b)
+        first = np.greater(l1, l2, out=self._first)  # where the Gaussian's term is larger
+        ll = math.nan
+        if loglik:
+            ll = float(np.maximum(l1, l2, out=r).sum())
+        e = np.subtract(l1, l2, out=l1)
+        np.abs(e, out=e)
+        np.negative(e, out=e)
+        np.exp(e, out=e)
+        if loglik:
+            ll += float(np.log1p(e, out=r).sum())
+        s = np.add(e, 1.0, out=l2)
+        np.reciprocal(s, out=s)
+        e *= s  # e / (1 + e)
+        np.copyto(r, e)
+        np.copyto(r, s, where=first)  # the Gaussian's responsibilities
+        np.copyto(q, s)
+        np.copyto(q, e, where=first)  # the Gamma's
+        sr, sq = float(r.sum()), float(q.sum())
+        if not (sr > 0.0 and sq > 0.0):
+            raise FitError("gauss+gamma: a component lost all values")
+        mu = float(r @ xs) / sr
+        d = np.subtract(xs, mu, out=l1)
+        np.square(d, out=d)
+        sd = max(math.sqrt(float(r @ d) / sr), self.sd_floor)
+        mean_q = float(q @ xs) / sq
+        lq = math.log(mean_q) - float(q @ lx) / sq
+        if not lq > 0.0:
+            raise FitError("gauss+gamma: the Gamma component's values are all equal")
+        a, _ = gamma_shape_mle(lq)
+        w = min(max(sr / (sr + sq), 1e-300), 1.0 - 1e-16)
+        return self.working(w, mu, sd, a, mean_q / a), ll
+
+
+def fit_gauss_gamma(xs: np.ndarray, *, max_steps: int = MIXTURE_MAX_STEPS,
+                    tol: float = MIXTURE_TOL) -> ModelFit:
+    """Two-component mixture ``w Normal(mu, sigma) + (1 - w) Gamma(shape, scale)`` by EM,
+    accelerated with SQUAREM (Varadhan and Roland 2008, scheme S3, its step bound grown and
+    shrunk by 4; an extrapolation that lowers the likelihood is replaced by the plain EM
+    step, so the likelihood never falls).
+
+    EM starts with the Gaussian on the lower half of the sample (weight 1/2) and the Gamma
+    of all of it, and ends at the local maximum it reaches from there. It has converged when
+    one EM step changes no working parameter by more than ``tol`` (see :class:`_Mixture`),
+    or when two cycles in turn raise the log-likelihood by at most
+    :data:`MIXTURE_LL_TOL`.
+
+    Parameters
+    ----------
+    xs
+        Positive values, sorted ascending [m].
+    max_steps
+        EM steps at most (each SQUAREM cycle takes three).
+    tol
+        Largest working-parameter change of a converged EM step.
+
+    Returns
+    -------
+    ModelFit
+        Family ``gauss+gamma`` with ``weight_gauss``, ``mu_m``, ``sigma_m``, ``shape``,
+        ``scale_m``; ``iterations`` counts the EM steps.
+
+    Raises
+    ------
+    FitError
+        Not converged in ``max_steps`` steps; or degenerate: the Gaussian carries fewer
+        than :data:`MIXTURE_MIN_COUNT` values, or shrank onto a few values (its sd at the
+        floor, :data:`MIXTURE_SIGMA_FLOOR` times the sample's, where the likelihood grows
+        without bound). The mixture is then no two-component model to rank.
     """
     n = xs.size
-    lx = np.log(xs)
+    em = _Mixture(xs)
     half = xs[: max(2, n // 2)]
-    w, mu, sd = 0.5, float(half.mean()), float(half.std()) or float(xs.std())
     g = fit_gamma(xs, full=False)
-    a, b = g.shape, g.scale
-    ll_old = -np.inf
-    it = 0
-    while it < max_iter:  # EM iterations, each vectorised over the sample
-        it += 1
-        lp1 = math.log(w) - 0.5 * ((xs - mu) / sd) ** 2 - math.log(sd) - _LOG_SQRT_2PI
-        lp2 = (math.log1p(-w) - scipy.special.gammaln(a) - a * math.log(b) + (a - 1) * lx - xs / b)
-        m = np.maximum(lp1, lp2)
-        tot = m + np.log(np.exp(lp1 - m) + np.exp(lp2 - m))
-        ll = float(tot.sum())
-        r = np.exp(lp1 - tot)
-        sr = float(r.sum())
-        if abs(ll - ll_old) <= tol * abs(ll) or sr < 1e-9 or sr > n - 1e-9:
+    sd0 = max(float(half.std()) or float(xs.std()), em.sd_floor)
+    t = em.working(0.5, float(half.mean()), sd0, g.shape, g.scale)
+    steps = 0
+    converged = False
+    ll = -math.inf
+    change = math.inf
+    flat = 0
+    step_max = 1.0  # SQUAREM's step bound, grown or shrunk by 4
+    while steps < max_steps:
+        t1, _ = em.step(t, loglik=False)
+        t2, ll_1 = em.step(t1)  # the log-likelihood at t1
+        steps += 2
+        r = t1 - t
+        change = float(np.max(np.abs(r)))
+        flat = flat + 1 if ll_1 - ll <= max(MIXTURE_LL_TOL, 1e-13 * abs(ll_1)) else 0
+        ll = ll_1
+        if change <= tol or flat >= 2:
+            t, converged = t1, True
             break
-        ll_old = ll
-        w = min(max(sr / n, 1e-9), 1 - 1e-9)
-        mu = float(np.dot(r, xs) / sr)
-        sd = max(math.sqrt(float(np.dot(r, (xs - mu) ** 2)) / sr), 1e-12)
-        q = 1.0 - r
-        sq = n - sr
-        mean_q = float(np.dot(q, xs)) / sq
-        s = math.log(mean_q) - float(np.dot(q, lx)) / sq
-        if s > 0:
-            a, _ = gamma_shape_mle(s)
-            b = mean_q / a
+        v = t2 - t1 - r
+        vv = float(v @ v)
+        alpha = min(math.sqrt(float(r @ r) / vv), step_max) if vv > 0.0 else 1.0
+        alpha = max(alpha, 1.0)
+        tp = t + 2.0 * alpha * r + alpha * alpha * v
+        try:
+            t_new, ll_p = em.step(tp)  # the log-likelihood at the extrapolation
+            ok = math.isfinite(ll_p) and ll_p >= ll
+        except FitError:
+            ok = False
+        steps += 1
+        if ok:
+            t = t_new
+            if alpha == step_max:
+                step_max *= 4.0
+        else:
+            t = t2
+            if alpha == step_max:
+                step_max = max(1.0, step_max / 4.0)
+        if n * em.params(t)[0] < 1e-3:
+            break  # the Gaussian vanished: degenerate, below
+    w, mu, sd, a, b = em.params(t)
+    if n * w < MIXTURE_MIN_COUNT or sd <= em.sd_floor * (1.0 + 1e-9):
+        what = (f"the Gaussian carries {n * w:.3g} of the {n} values"
+                if n * w < MIXTURE_MIN_COUNT else
+                f"the Gaussian collapsed onto {n * w:.3g} of the {n} values (its sd at the "
+                f"floor, {MIXTURE_SIGMA_FLOOR:g} of the sample's), where the likelihood has "
+                "no maximum")
+        raise FitError(f"degenerate: {what}; the mixture is no two-component model")
+    if not converged:
+        raise FitError(f"EM did not converge in {steps} steps (a working parameter still "
+                       f"changed by {change:.2g} in one step, tolerance {tol:g})")
     params = {"weight_gauss": w, "mu_m": mu, "sigma_m": sd, "shape": a, "scale_m": b}
-    return _finish("gauss+gamma", params, ll, xs, iterations=it)
+    return _finish("gauss+gamma", params, ll, xs, iterations=steps)
 
 
 FITTERS: dict[str, Callable[[np.ndarray], ModelFit]] = {
@@ -201,32 +362,61 @@ FITTERS: dict[str, Callable[[np.ndarray], ModelFit]] = {
 }
 
 
-def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
-                   n_eff: float | None = None) -> list[ModelFit]:
-    """Fit each family to the positive values ``x``; return the fits ranked by AIC, or,
-    given the values' effective sample size ``n_eff`` (autocorrelated or clustered
-    samples), by :attr:`ModelFit.aic_eff`.
+@dataclass(frozen=True)
+class ModelComparison:
+    """The families fitted to one sample, ranked, and those left out.
 
-    A family that cannot be fitted is left out of the list (never silently: its failure is
-    raised if it is the only one asked for).
+    Attributes
+    ----------
+    fits
+        The fits, best first (by AIC, or by ``aic_eff`` given the effective sample size).
+    left_out
+        Family name -> why it has no fit (it could not be fitted, did not converge, or its
+        maximum is degenerate), in the order asked for.
+    """
+
+    fits: tuple[ModelFit, ...]
+    left_out: dict[str, str]
+
+
+def rank_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
+                n_eff: float | None = None) -> ModelComparison:
+    """Fit each family to the positive values ``x`` and rank the fits by AIC, or, given the
+    values' effective sample size ``n_eff`` (autocorrelated or clustered samples), by
+    :attr:`ModelFit.aic_eff`; say why each family without a fit is left out.
+
+    Raises
+    ------
+    FitError
+        The values cannot be modelled (fewer than two, not positive and finite), or no
+        family could be fitted (with each one's reason).
     """
     xs = np.sort(np.asarray(x, dtype="float64").ravel())
     if xs.size < 2 or not np.all(np.isfinite(xs)) or xs[0] <= 0:
         fit_gamma(xs)  # raises the specific FitError
     out = []
-    errors = []
+    left_out = {}
     for f in families:
         try:
             out.append(FITTERS[f](xs))
         except (FitError, ValueError, RuntimeError) as exc:
-            errors.append(f"{f}: {exc}")
+            left_out[f] = str(exc)
     if not out:
-        raise FitError("no model could be fitted: " + "; ".join(errors))
+        raise FitError("no model could be fitted: " + "; ".join(
+            f"{f}: {why}" for f, why in left_out.items()))
     if n_eff is not None and n_eff > 0:
         ne = float(min(n_eff, xs.size))
-        return sorted((dataclasses.replace(m, n_eff=ne) for m in out),
-                      key=lambda m: m.aic_eff)
-    return sorted(out, key=lambda m: m.aic)
+        fits = sorted((dataclasses.replace(m, n_eff=ne) for m in out), key=lambda m: m.aic_eff)
+    else:
+        fits = sorted(out, key=lambda m: m.aic)
+    return ModelComparison(tuple(fits), left_out)
+
+
+def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
+                   n_eff: float | None = None) -> list[ModelFit]:
+    """The ranked fits of :func:`rank_models` (a family that cannot be fitted is left out;
+    :func:`rank_models` says why)."""
+    return list(rank_models(x, families, n_eff=n_eff).fits)
 
 
 def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.DataFrame:
@@ -252,4 +442,5 @@ def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.Dat
     return pd.DataFrame(rows)
 
 
-__all__ = ["FITTERS", "ModelFit", "compare_models", "comparison_table"]
+__all__ = ["FITTERS", "ModelComparison", "ModelFit", "compare_models", "comparison_table",
+           "rank_models"]

@@ -10,6 +10,7 @@ import base64
 import html
 import platform
 import tempfile
+from collections.abc import Mapping
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,13 @@ def _notes_html(notes: list[str]) -> str:
             + "</ul>") if notes else ""
 
 
+def _left_out_html(left_out: Mapping[str, str]) -> str:
+    """The families a model comparison has no fit for, and why."""
+    return ("<ul class='muted'>" + "".join(
+        f"<li>{html.escape(f)} left out: {html.escape(why)}</li>"
+        for f, why in left_out.items()) + "</ul>") if left_out else ""
+
+
 def _comparison_html(result: CampaignResult) -> str:
     """Each configuration's model comparison (criterion, Δ, the parameters)."""
     parts = []
@@ -88,7 +96,8 @@ def _comparison_html(result: CampaignResult) -> str:
                 else "AIC (iid samples assumed)")
         parts.append(f"<h3>{html.escape(c.label)}</h3><p class='muted'>ranked by {crit}; "
                      f"{c.models_n} of {c.n} values; lengths in cm</p><table><tr>"
-                     + "".join(f"<th>{k}</th>" for k in keep) + "</tr>" + rows + "</table>")
+                     + "".join(f"<th>{k}</th>" for k in keep) + "</tr>" + rows + "</table>"
+                     + _left_out_html(c.models_left_out))
     return ("<h2>Model comparison</h2>" + "".join(parts)) if parts else ""
 
 
@@ -280,16 +289,20 @@ def build_report_from_dir(out_dir: str | Path) -> str:
     if models:
         parts.append("<h2>Model comparison</h2>")
         criteria = {}
+        left_out: dict[str, str] = {}
         for c in doc["configurations"]:
             mc = c.get("model_comparison")
             if mc:
                 criteria[c["name"]] = mc.get("criterion", "")
+                left_out.update({f"{c['name']}: {f}": why
+                                 for f, why in mc.get("left_out", {}).items()})
         for p in models:
             parts.append(f"<h3>{html.escape(p.stem[len('models_'):])}</h3>" + _csv_html(p))
         if criteria:
             parts.append("<ul class='muted'>" + "".join(
                 f"<li>{html.escape(k)}: ranked by {html.escape(v)}</li>"
                 for k, v in criteria.items()) + "</ul>")
+        parts.append(_left_out_html(left_out))
     parts.append(_figures_html(sorted((d / "figures").glob("*.png"))))
     parts.append(_used_html(doc["configurations"]))
     warn = list(doc.get("warnings", []))
