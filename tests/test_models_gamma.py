@@ -256,3 +256,39 @@ def test_gof_statistics_are_the_same_bits_on_any_number_of_cores(monkeypatch):
     d = stats.gamma(shape, scale=scale)
     assert got[1]["ks"] == pytest.approx(stats.kstest(xs, d.cdf).statistic, rel=1e-12)
     assert got[1]["cvm"] == pytest.approx(stats.cramervonmises(xs, d.cdf).statistic, rel=1e-9)
+
+
+def test_gof_of_quantised_values_takes_the_cdf_once_per_value(monkeypatch):
+    """Millimetre-quantised errors (a UWB series has one distinct value in six): each
+    block's F, log F and log(1 - F) are computed once per distinct value and repeated,
+    the same bits as per sample, in both tails (F rounding to 1, log F from its series)
+    and with a declared resolution."""
+    import scipy.special
+
+    from rtls_eval.models import gamma
+
+    monkeypatch.setattr(gamma, "GOF_BLOCK", 30_000)
+    rng = np.random.default_rng(12)
+    xs = np.sort(np.concatenate([np.round(rng.gamma(2.4, 0.05, 200_000), 3),
+                                 [1e-150, 1e-150, 1e-9, 5.0, 5.0, 50.0, 50.0]]))
+    xs = np.maximum(xs, 1e-150)  # F underflows at 1e-150, 1 - F at 50 m
+    shape, scale = 2.4, 0.05
+    evaluated = []
+    real = scipy.special.gammainc
+
+    def counting(a, z):
+        evaluated.append(np.size(z))
+        return real(a, z)
+
+    monkeypatch.setattr(scipy.special, "gammainc", counting)
+    for resolution in (None, 0.001):
+        evaluated.clear()
+        got = gamma.gof_statistics(xs, shape, scale, resolution=resolution)
+        assert sum(evaluated) < xs.size / 5  # per distinct value of each block
+        monkeypatch.setattr(gamma, "GOF_DISTINCT_MAX", 0.0)  # per sample
+        evaluated.clear()
+        want = gamma.gof_statistics(xs, shape, scale, resolution=resolution)
+        assert sum(evaluated) == xs.size
+        monkeypatch.setattr(gamma, "GOF_DISTINCT_MAX", 0.5)
+        assert got == want
+        assert all(math.isfinite(v) for v in got.values())

@@ -566,6 +566,12 @@ def gof_statistics(xs: np.ndarray, shape: float, scale: float, *,
 GOF_BLOCK = 1 << 20
 
 
+#: A block whose distinct values are fewer than this share of its values (a millimetre-
+#: quantised UWB series has one in six) takes F, log F and log(1 - F) once per distinct
+#: value and repeats them: the same values, bit for bit, without their cost per sample.
+GOF_DISTINCT_MAX = 0.5
+
+
 def _gof_block(xs: np.ndarray, tol: float, shape: float, scale: float,
                s: int) -> tuple[float, float, float, float]:
     """Over the block of :data:`GOF_BLOCK` values starting at ``s`` (1-based ranks i,
@@ -576,14 +582,25 @@ def _gof_block(xs: np.ndarray, tol: float, shape: float, scale: float,
     n = xs.size
     e = min(s + GOF_BLOCK, n)
     x = xs[s:e]
-    f = scipy.special.gammainc(shape, x / scale)
+    runs = np.flatnonzero(x[1:] != x[:-1])
+    if runs.size < GOF_DISTINCT_MAX * x.size:  # quantised values: F once per value
+        first = np.concatenate(([0], runs + 1))
+        counts = np.diff(first, append=x.size)
+        u = x[first]
+        fu = scipy.special.gammainc(shape, u / scale)
+        lfu, l1fu = gamma_log_cdf_sf(shape, scale, u, fu)
+        f, lf, l1f = np.repeat(fu, counts), np.repeat(lfu, counts), np.repeat(l1fu, counts)
+        del fu, lfu, l1fu
+    else:
+        f = scipy.special.gammainc(shape, x / scale)
+        lf, l1f = gamma_log_cdf_sf(shape, scale, x, f)
+    del runs
     i = np.arange(s + 1, e + 1, dtype="float64")
     d = ecdf_block(xs, s, e, tol=tol) - f
     sq = float(d @ d)
     ks = max(float(np.max(i / n - f)), float(np.max(f - (i - 1) / n)))
     c = (2 * i - 1) / (2 * n) - f
     cv = float(c @ c)
-    lf, l1f = gamma_log_cdf_sf(shape, scale, x, f)
     ad = float((2 * i - 1) @ lf) + float((2 * (n - i) + 1) @ l1f)
     return sq, ks, cv, ad
 
