@@ -41,6 +41,35 @@ def io_floor(files: list[Path], errors_dir: Path) -> tuple[float, float, float]:
     return t_read, t_write, t_read + t_write
 
 
+def _rss(pid: int) -> tuple[int, list[int]]:
+    """Resident set [bytes] of process ``pid`` and its children's pids (0 and [] once it
+    has ended)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            rss = next((int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("VmRSS:")), 0)
+        kids: list[int] = []
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        return rss, kids
+    except (FileNotFoundError, ProcessLookupError):
+        return 0, []
+
+
+def tree_rss_peak(proc: subprocess.Popen[str]) -> int:
+    """The largest sum of the resident sets of ``proc`` and its descendants (the fit's
+    figure worker) [bytes], sampled every 10 ms until ``proc`` ends."""
+    peak = 0
+    while proc.poll() is None:
+        total, todo = 0, [proc.pid]
+        while todo:
+            rss, kids = _rss(todo.pop())
+            total += rss
+            todo += kids
+        peak = max(peak, total)
+        time.sleep(0.01)
+    return peak
+
+
 def bench_fit(n_uwb: int) -> None:
     # Two static UWB sessions (tripod, human) of 11 points at 50 Hz carry ~all UWB samples.
     dwell = n_uwb / (2 * 11 * 50.0)
@@ -73,9 +102,15 @@ def bench_fit(n_uwb: int) -> None:
                 "print('RSS', [int(ln.split()[1]) for ln in open('/proc/self/status')\n"
                 "              if ln.startswith('VmHWM:')][0])\n"
             )
-            r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                               check=True)
-            vals = dict(line.split() for line in r.stdout.splitlines()
+            with tempfile.TemporaryFile("w+") as log:  # not a pipe: nothing waits on it
+                proc = subprocess.Popen([sys.executable, "-c", code], stdout=log,
+                                        stderr=subprocess.STDOUT, text=True)
+                tree_peak = tree_rss_peak(proc)
+                log.seek(0)
+                stdout = log.read()
+            if proc.returncode:
+                raise RuntimeError(stdout)
+            vals = dict(line.split() for line in stdout.splitlines()
                         if line.startswith(("WALL", "RSS")))
             wall = float(vals["WALL"])
             rss_gb = int(vals["RSS"]) * 1024 / 1e9  # VmHWM: not ru_maxrss, which a forked
@@ -86,7 +121,8 @@ def bench_fit(n_uwb: int) -> None:
                       f"errors files (lz4) {t_write:.2f} s = {floor:.2f} s")
             target = "2x" if "Table 3 only" in label else "3x"
             print(f"  {label}: wall {wall:.2f} s, {wall / floor:.1f}x the I/O floor (target "
-                  f"<= {target}); peak RSS {rss_gb:.2f} GB (target <= 1 GB)")
+                  f"<= {target}); peak RSS {rss_gb:.2f} GB (target <= 1 GB); with the "
+                  f"figure worker, sampled every 10 ms: {tree_peak / 1e9:.2f} GB")
 
 
 def bench_align(n: int) -> None:

@@ -321,3 +321,59 @@ def test_report_of_an_output_folder_renders_it_as_written(tmp_path):
     assert "<b>x</b>" not in page and "CV &lt;b&gt;x&lt;/b&gt;" in page
     assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))
     assert run_cli(["report", str(tmp_path), "-o", str(tmp_path / "r2.html")]) == 1
+
+
+def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch):
+    """save_figures(processes=2): a second Python process draws some of the figures from
+    figure_data's copy of the result (kilobytes of what is drawn, not the samples); the
+    files are byte for byte those one process writes, in the same order. A worker that
+    fails fails the call with its message; where no process can start, one draws all."""
+    import pickle
+
+    from rtls_eval.exceptions import OutputError
+    from rtls_eval.output import plotting
+
+    one = save_figures(result, tmp_path / "one", svg=True)
+    started = []
+    real_start = plotting._FigureWorker.start
+
+    def start(*args):
+        started.append(args[3])
+        return real_start(*args)
+
+    monkeypatch.setattr(plotting._FigureWorker, "start", start)
+    two = save_figures(result, tmp_path / "two", svg=True, processes=2)
+    assert len(started) == 1 and 0 < len(started[0]) < len(one) / 4  # png and svg each
+    assert [p.name for p in two] == [p.name for p in one]
+    import re
+
+    def content(p):  # an SVG carries the time it was written and random path ids
+        b = p.read_bytes()
+        if p.suffix == ".svg":
+            b = re.sub(rb"<dc:date>[^<]*</dc:date>", b"", b)
+            b = re.sub(rb"\b(h|m|p|image)[0-9a-f]{10}\b", b"id", b)
+        return b
+
+    for a, b in zip(one, two, strict=True):
+        assert content(a) == content(b), a.name
+    # The copy holds what the figures draw; asked for anything else it says so.
+    drawn = plotting.figure_data(result)
+    assert len(pickle.dumps(drawn)) < len(pickle.dumps(result)) / 2  # 3.7 MB at 10^7
+    hum = drawn["UWB (human)"]
+    k = plotting.drawn_ranks(hum.n)
+    np.testing.assert_array_equal(hum.order_stats(k), result["UWB (human)"].order_stats(k))
+    with pytest.raises(KeyError, match="only the ranks they draw"):
+        hum.order_stats([int(k[0]) + 1 if k[1] != k[0] + 1 else int(k[-1]) + 1])
+    assert hum.percentile_pairs() == result["UWB (human)"].percentile_pairs()
+    # A failing worker fails the call, with its last line of error.
+    monkeypatch.setattr(plotting, "_worker_command", lambda: [
+        sys.executable, "-c", "import sys; sys.stderr.write('no figures here\\n'); sys.exit(3)"])
+    with pytest.raises(OutputError, match=r"figure worker failed \(exit code 3\): no figures "
+                                          "here"):
+        save_figures(result, tmp_path / "three", processes=2)
+    # No process to start: all drawn here.
+    monkeypatch.setattr(plotting, "_worker_command", lambda: [str(tmp_path / "no-python")])
+    started.clear()
+    four = save_figures(result, tmp_path / "four", processes=2)
+    assert len(started) == 1 and [p.name for p in four] == [p.name for p in one if
+                                                            p.suffix == ".png"]

@@ -8,17 +8,28 @@ does.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
 import gc
 import math
-from collections.abc import Iterator, Sequence
+import os
+import pickle
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+import pandas as pd
 
 from rtls_eval.camera import fig11
 from rtls_eval.engine.plan import read_reference, route_of
-from rtls_eval.results import CampaignResult, ConfigurationResult
+from rtls_eval.exceptions import OutputError
+from rtls_eval.metrics import PERCENTILES
+from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
 
 #: Colour of each system in scatter plots.
 SYSTEM_COLOURS = {"uwb": "tab:blue", "cv": "tab:orange", "cv-uwb": "tab:purple"}
@@ -79,6 +90,14 @@ PROBABILITY_TICKS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: Gamma's largest of 10^6 values lies within 3 times its 99 %).
 ROBUST_LIMIT = 4.0
 
+
+#: Rows of a configuration's positions (scatters) and of a walk's error series (error
+#: against time) drawn at most: an even sample beyond (every value was used for the
+#: numbers).
+MAX_DRAWN_POINTS = 20_000
+
+#: Points of a QQ or PP plot at most (evenly spaced ranks).
+QQ_POINTS = 2000
 
 #: Ranks of the ECDF drawn at most: evenly spaced (a step of the CDF's linear axis) ...
 ECDF_LINEAR_RANKS = 4000
@@ -173,7 +192,8 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
 
 
 def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResult],
-                    ax: Any = None, *, route: bool = True, max_points: int = 20000) -> Any:
+                    ax: Any = None, *, route: bool = True,
+                    max_points: int = MAX_DRAWN_POINTS) -> Any:
     """Raw positions around the GT points, one colour per system, GT labels and the walked
     route (paper Figs. 9, 10, 12, 15)."""
     from matplotlib.lines import Line2D  # matplotlib: only when drawing
@@ -240,7 +260,7 @@ def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, col
     return bool(groups)
 
 
-def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any:
+def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = QQ_POINTS) -> Any:
     """Empirical quantiles against the fitted Gamma model's quantiles."""
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
@@ -261,7 +281,7 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any
     return ax
 
 
-def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = 2000) -> Any:
+def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = QQ_POINTS) -> Any:
     """Empirical CDF against the model CDF at the sample points (the paper's GOF is the
     mean squared vertical distance of this plot from the diagonal)."""
     ax = _ax(ax, (4.5, 4.5))
@@ -303,7 +323,7 @@ def percentiles_plot(result: CampaignResult, ax: Any = None) -> Any:
 
 
 def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
-                    max_points: int = 20_000) -> Any:
+                    max_points: int = MAX_DRAWN_POINTS) -> Any:
     """Error against time of walks, one panel each (the first diagnostic of a walk: drift,
     dropouts, bursts of NLOS); thinned to ``max_points`` for the picture."""
     plt = _plt()
@@ -387,71 +407,152 @@ def _old_objects_frozen() -> Iterator[None]:
         gc.unfreeze()
 
 
-def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False
-                 ) -> list[Path]:
+#: Figures below which :func:`save_figures` draws everything itself (a second process
+#: takes a second or so to start: the cost of about three figures, here).
+WORKER_MIN_FIGURES = 6
+#: Figures the second process's start costs (its imports and first figure, here): it takes
+#: that many fewer than this one.
+WORKER_START_FIGURES = 4
+
+
+def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False,
+                 processes: int = 1) -> list[Path]:
     """Write the study's figures (PNG, and SVG with ``svg``) into ``out_dir``.
 
     Files: ``cdf_<kind>.png`` per configuration kind, ``ccdf_<kind>.png``, ``scatter_<kind>``
     for static and mobile, ``error_time_mobile.png`` (error against time of each walk),
     ``model_checks_<kind>.png`` (QQ over PP of each fitted configuration of a kind) and
     ``percentiles.png``.
+
+    Parameters
+    ----------
+    result
+        The evaluated campaign.
+    out_dir
+        Folder of the figures (made if missing).
+    svg
+        SVG files too.
+    processes
+        2: a second Python process (``python -m rtls_eval.output.figure_worker``) draws
+        some of the figures from :func:`figure_data`'s copy of the result while this one
+        draws the rest (matplotlib draws on one core). The files are byte for byte those
+        one process writes. 1 (or fewer than :data:`WORKER_MIN_FIGURES` figures): all here.
+
+    Returns
+    -------
+    list of Path
+        The files, in drawing order.
+
+    Raises
+    ------
+    OutputError
+        The second process failed (its last line of error says why).
     """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [name for name, _ in _figure_jobs(result)]
+    theirs = _worker_share(names) if processes > 1 else []
+    worker = _FigureWorker.start(result, out, svg, theirs) if theirs else None
+    if worker is None:  # none asked for, or none could start: all drawn here
+        theirs = []
+    try:
+        mine = draw_figures(result, out, svg=svg,
+                            names=[n for n in names if n not in set(theirs)])
+        drawn = {p: p for p in mine}
+        if worker is not None:
+            drawn.update({p: p for p in worker.wait()})
+    except BaseException:
+        if worker is not None:
+            worker.kill()
+        raise
+    order = {n: k for k, n in enumerate(names)}
+    return sorted(drawn, key=lambda p: (order[p.stem], p.suffix != ".png"))
+
+
+def draw_figures(result: CampaignResult, out: Path, *, svg: bool = False,
+                 names: Sequence[str] | None = None) -> list[Path]:
+    """Draw the figures of :func:`save_figures` named ``names`` (all: None) into ``out``,
+    in one process; returns the files written."""
     import matplotlib as mpl
 
-    with _old_objects_frozen(), mpl.rc_context({"axes.titley": TITLE_Y}):
-        return _save_figures(result, Path(out_dir), svg=svg)
-
-
-def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]:
     plt = _plt()
-    out.mkdir(parents=True, exist_ok=True)
+    wanted = None if names is None else set(names)
     written: list[Path] = []
+    with _old_objects_frozen(), mpl.rc_context({"axes.titley": TITLE_Y}):
+        for name, job in _figure_jobs(result):
+            if wanted is not None and name not in wanted:
+                continue
+            fig, fixed = job()
+            if not fixed:  # laid out in the one draw of savefig
+                fig.set_layout_engine("constrained")
+            for ext in ("png", "svg") if svg else ("png",):
+                p = out / f"{name}.{ext}"
+                fig.savefig(p, dpi=110, **({"pil_kwargs": {"compress_level": PNG_COMPRESSION}}
+                                           if ext == "png" else {}))
+                written.append(p)
+            plt.close(fig)
+    return written
 
-    def save(fig: Any, name: str, *, fixed: bool = False) -> None:
-        if not fixed:  # laid out in the one draw of savefig
-            fig.set_layout_engine("constrained")
-        for ext in ("png", "svg") if svg else ("png",):
-            p = out / f"{name}.{ext}"
-            fig.savefig(p, dpi=110, **({"pil_kwargs": {"compress_level": PNG_COMPRESSION}}
-                                       if ext == "png" else {}))
-            written.append(p)
-        plt.close(fig)
 
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the system has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0)) or 1
+    return os.cpu_count() or 1
+
+
+def _worker_share(names: list[str]) -> list[str]:
+    """The figures the second process draws: every other one from the last (the model
+    checks, among the costliest), fewer than half, as it starts later."""
+    if len(names) < WORKER_MIN_FIGURES:
+        return []
+    count = (len(names) - WORKER_START_FIGURES) // 2
+    return names[::-1][::2][:count]
+
+
+Job = Callable[[], tuple[Any, bool]]
+
+
+def _figure_jobs(result: CampaignResult) -> list[tuple[str, Job]]:
+    """The figures of :func:`save_figures`, by file name, in drawing order: each job draws
+    its figure and returns it with whether its layout is fixed (else constrained)."""
+    plt = _plt
+    jobs: list[tuple[str, Job]] = []
     by_kind: dict[str, list[ConfigurationResult]] = {}
     for c in result.configurations:
         by_kind.setdefault(c.kind, []).append(c)
-    for kind, cfgs in by_kind.items():
-        for cc in (False, True):
-            fig, ax = plt.subplots(figsize=(6.5, 4.5))
-            cdf_plot(cfgs, ax, ccdf=cc)
-            what = "CV–UWB differences" if kind == "delta" else f"{kind} errors"
-            ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {what} with Gamma models",
-                         fontsize=10)
-            save(fig, f"{'ccdf' if cc else 'cdf'}_{kind}")
-        if kind == "static":  # one panel per configuration (paper Figs. 9, 10, 12)
-            fig, axes = plt.subplots(1, len(cfgs), figsize=(4.2 * len(cfgs), 7.5),
-                                     squeeze=False)
-            for ax, c in zip(axes[0], cfgs, strict=True):
-                spatial_scatter(result, [c], ax)
-                ax.set_title(_title(c), fontsize=10)
-            _row_margins(fig, list(axes[0]))
-            save(fig, "scatter_static", fixed=True)
-        elif kind == "mobile":  # all systems over the route (paper Fig. 15)
-            fig, ax = plt.subplots(figsize=(5.5, 7.5))
-            spatial_scatter(result, cfgs, ax)
-            ax.set_title("Mobile positions, the GT route and the references", fontsize=10)
-            save(fig, "scatter_mobile")
-            walks = [c for c in cfgs if c.errors.frame is not None]
-            if walks:
-                axes = error_time_plot(walks)
-                save(axes[0].figure, "error_time_mobile")
-    fitted = [c for c in result.configurations if c.gamma is not None]
-    for kind, cfgs in by_kind.items():  # QQ over PP, one column per configuration
-        checked = [c for c in cfgs if c.gamma is not None]
-        if not checked:
-            continue
-        fig, axes = plt.subplots(2, len(checked), figsize=(3.2 * len(checked), 6.4),
-                                 squeeze=False)
+
+    def cdf(kind: str, cfgs: list[ConfigurationResult], cc: bool) -> tuple[Any, bool]:
+        fig, ax = plt().subplots(figsize=(6.5, 4.5))
+        cdf_plot(cfgs, ax, ccdf=cc)
+        what = "CV–UWB differences" if kind == "delta" else f"{kind} errors"
+        ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {what} with Gamma models", fontsize=10)
+        return fig, False
+
+    def scatter_static(cfgs: list[ConfigurationResult]) -> tuple[Any, bool]:
+        # one panel per configuration (paper Figs. 9, 10, 12)
+        fig, axes = plt().subplots(1, len(cfgs), figsize=(4.2 * len(cfgs), 7.5),
+                                   squeeze=False)
+        for ax, c in zip(axes[0], cfgs, strict=True):
+            spatial_scatter(result, [c], ax)
+            ax.set_title(_title(c), fontsize=10)
+        _row_margins(fig, list(axes[0]))
+        return fig, True
+
+    def scatter_mobile(cfgs: list[ConfigurationResult]) -> tuple[Any, bool]:
+        # all systems over the route (paper Fig. 15)
+        fig, ax = plt().subplots(figsize=(5.5, 7.5))
+        spatial_scatter(result, cfgs, ax)
+        ax.set_title("Mobile positions, the GT route and the references", fontsize=10)
+        return fig, False
+
+    def error_time(walks: list[ConfigurationResult]) -> tuple[Any, bool]:
+        return error_time_plot(walks)[0].figure, False
+
+    def model_checks(checked: list[ConfigurationResult]) -> tuple[Any, bool]:
+        # QQ over PP, one column per configuration
+        fig, axes = plt().subplots(2, len(checked), figsize=(3.2 * len(checked), 6.4),
+                                   squeeze=False)
         for j, c in enumerate(checked):
             qq_plot(c, axes[0, j])
             pp_plot(c, axes[1, j])
@@ -459,13 +560,175 @@ def _save_figures(result: CampaignResult, out: Path, *, svg: bool) -> list[Path]
         # of every panel, most of the figure's cost)
         fig.subplots_adjust(left=0.9 / fig.get_figwidth(), right=0.99, bottom=0.09, top=0.95,
                             wspace=0.32, hspace=0.38)
-        save(fig, f"model_checks_{kind}", fixed=True)
-    if fitted:
-        fig, ax = plt.subplots(figsize=(8, 4.5))
+        return fig, True
+
+    def percentiles() -> tuple[Any, bool]:
+        fig, ax = plt().subplots(figsize=(8, 4.5))
         percentiles_plot(result, ax)
         ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
-        save(fig, "percentiles")
-    return written
+        return fig, False
+
+    for kind, cfgs in by_kind.items():
+        for cc in (False, True):
+            jobs.append((f"{'ccdf' if cc else 'cdf'}_{kind}",
+                         functools.partial(cdf, kind, cfgs, cc)))
+        if kind == "static":
+            jobs.append(("scatter_static", functools.partial(scatter_static, cfgs)))
+        elif kind == "mobile":
+            jobs.append(("scatter_mobile", functools.partial(scatter_mobile, cfgs)))
+            walks = [c for c in cfgs if c.errors.frame is not None]
+            if walks:
+                jobs.append(("error_time_mobile", functools.partial(error_time, walks)))
+    for kind, cfgs in by_kind.items():
+        checked = [c for c in cfgs if c.gamma is not None]
+        if checked:
+            jobs.append((f"model_checks_{kind}", functools.partial(model_checks, checked)))
+    if any(c.gamma is not None for c in result.configurations):
+        jobs.append(("percentiles", percentiles))
+    return jobs
+
+
+@dataclass(frozen=True)
+class DrawnErrors:
+    """What the figures draw of a configuration's errors: the order statistics at the
+    ranks they draw, the percentiles of its levels, and an even sample of its positions
+    and of its walk series (as many rows as the figures draw). :func:`figure_data` makes
+    it; it answers the figures' questions and no other (a figure asking for a rank that
+    is not kept raises KeyError, so the copy can never draw something else)."""
+
+    n: int
+    min_error_m: float | None
+    n_floored: int
+    resolution_m: float
+    frame: pd.DataFrame | None
+    positions: pd.DataFrame
+    note: str
+    ranks: np.ndarray
+    values: np.ndarray
+    percentiles: Mapping[float, float]
+
+    def order_stats(self, ranks: Any) -> np.ndarray:
+        """Sorted magnitudes at 0-based ``ranks`` [m] (those the figures draw)."""
+        r = np.asarray(ranks, dtype=np.int64)
+        at = np.minimum(np.searchsorted(self.ranks, r), max(self.ranks.size - 1, 0))
+        if r.size and (self.ranks.size == 0 or np.any(self.ranks[at] != r)):
+            raise KeyError("the figures' copy of the errors keeps only the ranks they draw")
+        return self.values[at]
+
+    def percentile(self, levels: Any) -> np.ndarray:
+        """Percentiles at the configuration's levels [%] [m]."""
+        return np.array([self.percentiles[float(lv)] for lv in np.atleast_1d(levels)])
+
+
+def drawn_ranks(n: int) -> np.ndarray:
+    """The 0-based ranks of ``n`` sorted values that the figures draw: the ECDF's
+    (:func:`ecdf_ranks`), the 99 % (the CDF axis's limit), the largest thousand (the count
+    beyond it) and the QQ and PP plots' :data:`QQ_POINTS`."""
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    parts = [ecdf_ranks(n), np.array([int(0.99 * (n - 1))]), np.arange(max(0, n - 1000), n),
+             np.linspace(0, n - 1, min(QQ_POINTS, n)).astype(int)]
+    return np.unique(np.concatenate(parts).astype(np.int64))
+
+
+def _even_rows(d: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
+    """``columns`` of ``d`` at the rows the figures draw (all, or an even sample)."""
+    d = d[[c for c in columns if c in d.columns]]
+    if len(d) > MAX_DRAWN_POINTS:
+        d = d.iloc[np.linspace(0, len(d) - 1, MAX_DRAWN_POINTS).astype(int)]
+    return d
+
+
+def figure_data(result: CampaignResult) -> CampaignResult:
+    """A copy of ``result`` with what its figures draw and no more (each configuration's
+    errors as :class:`DrawnErrors`): megabytes where the result holds gigabytes, for the
+    process that draws some of the figures. Drawn from it, the figures are the same."""
+    configs = []
+    for c in result.configurations:
+        e = c.errors
+        ranks = drawn_ranks(c.n)
+        extra = [lv for lv in c.levels if float(lv) not in PERCENTILES.values()]
+        frame = None
+        if e.frame is not None:
+            col = "delta_m" if c.kind == "delta" else "error_m"
+            frame = _even_rows(e.frame, ["t_s", col])
+        drawn = DrawnErrors(
+            n=e.n, min_error_m=e.min_error_m, n_floored=e.n_floored,
+            resolution_m=e.resolution_m, frame=frame,
+            positions=_even_rows(e.positions, ["x_m", "y_m"]), note=e.note, ranks=ranks,
+            values=e.order_stats(ranks) if ranks.size else np.zeros(0),
+            percentiles=dict(zip((float(lv) for lv in extra),
+                                 (float(v) for v in e.percentile(extra)), strict=True))
+            if extra else {})
+        configs.append(dataclasses.replace(c, errors=cast(ErrorData, drawn)))
+    return dataclasses.replace(result, configurations=tuple(configs))
+
+
+def _worker_command() -> list[str]:
+    """The command line of :func:`save_figures`' second process."""
+    return [sys.executable, "-m", "rtls_eval.output.figure_worker"]
+
+
+class _FigureWorker:
+    """The second process of :func:`save_figures`: ``python -m
+    rtls_eval.output.figure_worker`` reads (the figures' data, the folder, svg, the names,
+    this process's matplotlib rcParams) as a pickle on its standard input and prints the
+    files it wrote, one per line."""
+
+    def __init__(self, proc: subprocess.Popen[bytes], feeder: threading.Thread) -> None:
+        self.proc = proc
+        self.feeder = feeder
+
+    @classmethod
+    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str]
+              ) -> _FigureWorker | None:
+        """Start the worker (None when no process can be started: the caller draws
+        everything)."""
+        import matplotlib as mpl
+
+        rc = {k: v for k, v in mpl.rcParams.items() if k != "backend"}  # this one's style
+        payload = pickle.dumps((figure_data(result), str(out), svg, list(names), rc),
+                               protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        except (OSError, ValueError):  # no interpreter to start (an embedded Python)
+            return None
+        assert proc.stdin is not None
+
+        def feed() -> None:  # while this process draws (the worker reads after its imports)
+            assert proc.stdin is not None
+            with contextlib.suppress(BrokenPipeError), proc.stdin:
+                proc.stdin.write(payload)
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        return cls(proc, feeder)
+
+    def wait(self) -> list[Path]:
+        """The files the worker wrote, once it has finished.
+
+        Raises
+        ------
+        OutputError
+            It failed.
+        """
+        out, err = self._finish()
+        if self.proc.returncode != 0:
+            lines = [ln for ln in err.decode(errors="replace").splitlines() if ln.strip()]
+            raise OutputError("the figure worker failed (exit code "
+                              f"{self.proc.returncode}): {lines[-1] if lines else 'no message'}")
+        return [Path(ln) for ln in out.decode().splitlines() if ln]
+
+    def kill(self) -> None:
+        """Stop the worker (this process failed)."""
+        self.proc.kill()
+        self._finish()
+
+    def _finish(self) -> tuple[bytes, bytes]:
+        self.feeder.join()  # it has closed the worker's input
+        self.proc.stdin = None
+        return self.proc.communicate()
 
 
 def camera_errors(ev: Any, ax: Any = None) -> Any:

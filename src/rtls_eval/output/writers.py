@@ -209,9 +209,11 @@ class RunWriter:
         written = write_results(result, tmp, defer=lambda job: pending.append(
             self._pool.submit(job)), handed=handed)
         if figures:
-            from rtls_eval.output.plotting import save_figures  # matplotlib: only when drawn
+            # matplotlib: only when drawn
+            from rtls_eval.output.plotting import save_figures, usable_cores
 
-            for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg)):
+            for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg,
+                                               processes=min(usable_cores(), 2))):
                 written[f"figure:{i}"] = p
         early = [(p, f) for _, p, f in self._handed.values()] + self._stale
         for _, fut in early:
