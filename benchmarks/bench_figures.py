@@ -8,6 +8,9 @@ reference, measured in the same process, is a bare figure: one axes, a 4000-step
 labels, a title, a legend, constrained layout, the same dpi: what any matplotlib figure costs
 here.
 
+Last, the same figures drawn as ``rtls-eval fit`` draws them, on two processes
+(``save_figures(processes=2)``), against one process, best of the runs.
+
 Run: ``.venv/bin/python benchmarks/bench_figures.py [--uwb-samples N]``
 """
 
@@ -73,10 +76,15 @@ def main() -> None:
         bare_figure(Path(d) / "warm.png")  # fonts and caches, as a study's first figure
         t_ref = best_of(lambda: bare_figure(Path(d) / "bare.png"), repeat=5)
         runs = []
+        walls = {1: [], 2: []}
         for k in range(a.runs):
             runs.append(figure_times(result, Path(d) / f"figures{k}"))
+            walls[1].append(sum(runs[-1].values()))
             print(f"  run {k + 1}: {sum(runs[-1].values()):.2f} s for {len(runs[-1])} "
                   f"figures, {sum(runs[-1].values()) / len(runs[-1]):.3f} s each")
+            t = time.perf_counter()  # the same figures, a second process drawing some
+            save_figures(result, Path(d) / f"two{k}", processes=2)
+            walls[2].append(time.perf_counter() - t)
     best = {name: min(r[name] for r in runs) for name in runs[0]}
     print(f"  reference (a bare one-axes figure): {t_ref:.3f} s")
     print(f"  {'figure':<26} {'best [s]':>8} {'/ bare':>7}  target <= {TARGET_S} s")
@@ -85,6 +93,10 @@ def main() -> None:
     met = sum(t <= TARGET_S for t in best.values())
     print(f"  {met} of {len(best)} figures within {TARGET_S} s; mean "
           f"{sum(best.values()) / len(best):.3f} s, largest {max(best.values()):.3f} s")
+    one, two = min(walls[1]), min(walls[2])
+    print(f"  all of them, best of {a.runs}: one process {one:.2f} s, two processes (as "
+          f"rtls-eval fit draws them) {two:.2f} s: {two / one:.2f}x, "
+          f"{two / len(best):.3f} s per figure")
 
 
 if __name__ == "__main__":
