@@ -133,13 +133,32 @@ def test_the_mobile_scatter_draws_each_reference_it_was_compared_with(result):
     plt.close("all")
 
 
-def test_fit_writes_figures(tmp_path):
+def test_fit_writes_figures(tmp_path, monkeypatch):
+    """rtls-eval fit draws on two processes where the second keeps the run within 1 GB
+    (or its own peak so far); a run that would go beyond draws on one."""
     from rtls_eval.cli import main
+    from rtls_eval.output import plotting, writers
 
-    with pytest.raises(SystemExit) as ei:
-        main(["fit", "--out", str(tmp_path / "r"), "-q", "--bootstrap", "50", "--no-compare"])
-    assert ei.value.code == 0
-    assert (tmp_path / "r" / "figures" / "cdf_static.png").is_file()
+    if plotting.usable_cores() < 2:
+        pytest.skip("one core: rtls-eval fit draws on one process")
+    asked = []
+    real = plotting.save_figures
+
+    def spy(*args, **kw):
+        asked.append(kw["processes"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(plotting, "save_figures", spy)
+    for k, (memory, worker_rss) in enumerate(((2**40, writers.FIGURE_WORKER_RSS),
+                                               (writers.FIGURE_WORKER_MEMORY, 2**40))):
+        monkeypatch.setattr(writers, "FIGURE_WORKER_MEMORY", memory)  # 1 TB: room ...
+        monkeypatch.setattr(writers, "FIGURE_WORKER_RSS", worker_rss)  # ... or none
+        with pytest.raises(SystemExit) as ei:
+            main(["fit", "--out", str(tmp_path / f"r{k}"), "-q", "--bootstrap", "50",
+                  "--no-compare"])
+        assert ei.value.code == 0
+        assert (tmp_path / f"r{k}" / "figures" / "cdf_static.png").is_file()
+    assert asked == [2, 1]
 
 
 def _chromium() -> str | None:

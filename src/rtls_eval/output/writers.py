@@ -212,8 +212,9 @@ class RunWriter:
             # matplotlib: only when drawn
             from rtls_eval.output.plotting import save_figures, usable_cores
 
+            procs = 2 if usable_cores() > 1 and figure_worker_fits() else 1
             for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg,
-                                               processes=min(usable_cores(), 2))):
+                                               processes=procs)):
                 written[f"figure:{i}"] = p
         early = [(p, f) for _, p, f in self._handed.values()] + self._stale
         for _, fut in early:
@@ -224,6 +225,30 @@ class RunWriter:
             part.unlink(missing_ok=True)  # handed frames the result did not use
         self._finished = True
         return {k: self.out / p.relative_to(tmp) for k, p in written.items()}
+
+
+#: Resident memory of the figures' second process [bytes] (measured: 0.14-0.16 GB with
+#: what it draws) ...
+FIGURE_WORKER_RSS = 250 * 2**20
+#: ... and the memory a run may reach with it [bytes] (issue 19's target), or its own peak
+#: so far where that is higher: a large run draws on one process rather than raise its peak.
+FIGURE_WORKER_MEMORY = 2**30
+
+
+def figure_worker_fits() -> bool:
+    """Whether this process's resident memory now plus :data:`FIGURE_WORKER_RSS` stays
+    within the larger of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where
+    the system does not say: ``/proc/self/status``)."""
+    try:
+        with open("/proc/self/status") as fh:
+            kb = {k: int(v.split()[0]) for k, _, v in (ln.partition(":") for ln in fh)
+                  if k in ("VmRSS", "VmHWM")}
+    except (OSError, ValueError):
+        return False
+    if len(kb) < 2:
+        return False
+    return kb["VmRSS"] * 1024 + FIGURE_WORKER_RSS <= max(kb["VmHWM"] * 1024,
+                                                        FIGURE_WORKER_MEMORY)
 
 
 #: Rows of an errors file's row group (pyarrow's default, 1024 x 1024); the writer converts
