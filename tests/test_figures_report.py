@@ -342,7 +342,7 @@ def test_report_of_an_output_folder_renders_it_as_written(tmp_path):
     assert run_cli(["report", str(tmp_path), "-o", str(tmp_path / "r2.html")]) == 1
 
 
-def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch):
+def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, capsys):
     """save_figures(processes=2): a second Python process draws some of the figures from
     figure_data's copy of the result (kilobytes of what is drawn, not the samples); the
     files are byte for byte those one process writes, in the same order. A worker that
@@ -390,9 +390,25 @@ def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch):
     with pytest.raises(OutputError, match=r"figure worker failed \(exit code 3\): no figures "
                                           "here"):
         save_figures(result, tmp_path / "three", processes=2)
-    # No process to start: all drawn here.
+    # What the worker says on standard error reaches this process's.
+    monkeypatch.setattr(plotting, "_worker_command", lambda: [
+        sys.executable, "-c", "import runpy, sys; "
+        "sys.stderr.write('UserWarning: a warning of the worker\\n'); "
+        "runpy.run_module('rtls_eval.output.figure_worker', run_name='__main__')"])
+    warned = save_figures(result, tmp_path / "warn", processes=2)
+    assert [p.name for p in warned] == [p.name for p in one if p.suffix == ".png"]
+    assert "a warning of the worker" in capsys.readouterr().err
+    # A worker that ends well without its files fails the call too.
+    monkeypatch.setattr(plotting, "_worker_command", lambda: [
+        sys.executable, "-c", "import sys; sys.stdin.buffer.read()"])
+    with pytest.raises(OutputError, match=r"the figure worker wrote 0 of its \d+ figure files"):
+        save_figures(result, tmp_path / "lost", processes=2)
+    # No process to start, or a result that cannot be pickled: all drawn here.
     monkeypatch.setattr(plotting, "_worker_command", lambda: [str(tmp_path / "no-python")])
     started.clear()
     four = save_figures(result, tmp_path / "four", processes=2)
     assert len(started) == 1 and [p.name for p in four] == [p.name for p in one if
                                                             p.suffix == ".png"]
+    monkeypatch.setattr(plotting, "figure_data", lambda r: (lambda: "not picklable"))
+    five = save_figures(result, tmp_path / "five", processes=2)
+    assert [p.name for p in five] == [p.name for p in four]

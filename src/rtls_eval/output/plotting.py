@@ -460,7 +460,13 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
                             names=[n for n in names if n not in set(theirs)])
         drawn = {p: p for p in mine}
         if worker is not None:
-            drawn.update({p: p for p in worker.wait()})
+            theirs_written = worker.wait()
+            want = {out / f"{n}.{ext}" for n in theirs for ext in
+                    (("png", "svg") if svg else ("png",))}
+            if set(theirs_written) != want:
+                raise OutputError(f"the figure worker wrote {len(set(theirs_written) & want)} "
+                                  f"of its {len(want)} figure files")
+            drawn.update({p: p for p in theirs_written})
     except BaseException:
         if worker is not None:
             worker.kill()
@@ -687,8 +693,11 @@ class _FigureWorker:
         import matplotlib as mpl
 
         rc = {k: v for k, v in mpl.rcParams.items() if k != "backend"}  # this one's style
-        payload = pickle.dumps((figure_data(result), str(out), svg, list(names), rc),
-                               protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            payload = pickle.dumps((figure_data(result), str(out), svg, list(names), rc),
+                                   protocol=pickle.HIGHEST_PROTOCOL)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            return None  # a result holding what cannot be pickled (an engine's own objects)
         try:
             proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -714,10 +723,13 @@ class _FigureWorker:
             It failed.
         """
         out, err = self._finish()
+        text = err.decode(errors="replace")
         if self.proc.returncode != 0:
-            lines = [ln for ln in err.decode(errors="replace").splitlines() if ln.strip()]
+            lines = [ln for ln in text.splitlines() if ln.strip()]
             raise OutputError("the figure worker failed (exit code "
                               f"{self.proc.returncode}): {lines[-1] if lines else 'no message'}")
+        if text.strip():  # its warnings, as this process would have shown them
+            sys.stderr.write(text)
         return [Path(ln) for ln in out.decode().splitlines() if ln]
 
     def kill(self) -> None:
