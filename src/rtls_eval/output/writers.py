@@ -228,7 +228,7 @@ class RunWriter:
 
 
 #: Resident memory of the figures' second process [bytes] (measured: 0.14-0.16 GB with
-#: what it draws) ...
+#: what it draws; 0.25 GB leaves room for this process's own growth while they draw) ...
 FIGURE_WORKER_RSS = 250 * 2**20
 #: ... and the memory a run may reach with it [bytes] (issue 19's target), or its own peak
 #: so far where that is higher: a large run draws on one process rather than raise its peak.
