@@ -75,6 +75,20 @@ def wait_lines(path: Path, n: int, timeout: float) -> int:
     return k
 
 
+def wait_quiet(path: Path, quiet: float, timeout: float) -> None:
+    """Wait until ``path`` has not grown for ``quiet`` seconds (a QoS 1 redelivery counts
+    as a line, so a line count alone can be reached before the last message arrives)."""
+    t_end = time.monotonic() + timeout
+    size, since = -1, time.monotonic()
+    while time.monotonic() < t_end:
+        now = path.stat().st_size if path.is_file() else 0
+        if now != size:
+            size, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return
+        time.sleep(0.1)
+
+
 def stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGINT) -> tuple[int, str]:
     proc.send_signal(sig)
     try:
@@ -185,6 +199,7 @@ def test_broker_sigkill_during_recording_loses_nothing(durable_broker, tmp_path)
             th.join(90)
         assert not errors, errors
         wait_lines(out, 2 * n + 1, 30)
+        wait_quiet(out, 2.0, 30)  # redeliveries are lines too: wait for the last message
     finally:
         code, log = stop(rec)
     assert code == 0, log
@@ -226,7 +241,7 @@ def test_recorder_sigkill_keeps_every_complete_line(durable_broker, tmp_path):
         th.join(60)
         assert not errors, errors
         wait_lines(out, n + 1, 30)
-        time.sleep(0.5)
+        wait_quiet(out, 2.0, 30)  # the file holds duplicates: wait for the last message
     finally:
         code, log = stop(rec)
     assert code == 0, log
