@@ -281,7 +281,9 @@ def test_20000_messages_per_second_for_30_s_without_loss(broker, tmp_path):
         pub.stdin.close()
         pub.wait(60)
         feed_s = time.monotonic() - t0
-        got = wait_lines(out, n + 1, 60)
+        # the broker queues without limit: a recorder slowed by its machine catches up (a
+        # slow phase of a 2-core CI machine left it 65,000 behind a minute after the feed)
+        got = wait_lines(out, n + 1, 240)
     finally:
         code, log = stop(rec)
     assert code == 0, log
