@@ -28,7 +28,6 @@ import pandas as pd
 from rtls_eval.camera import fig11
 from rtls_eval.engine.plan import read_reference, route_of
 from rtls_eval.exceptions import OutputError
-from rtls_eval.metrics import PERCENTILES
 from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
 
 #: Colour of each system in scatter plots.
@@ -123,6 +122,26 @@ def ecdf_ranks(n: int) -> np.ndarray:
     return np.unique(np.concatenate([linear, n - larger]))
 
 
+def _p99_rank(n: int) -> int:
+    """The rank of the 99 % of ``n`` sorted values (the CDF axis's limit)."""
+    return int(0.99 * (n - 1))
+
+
+def _top_ranks(n: int) -> np.ndarray:
+    """The ranks of the largest thousand values (counted beyond the CDF axis)."""
+    return np.arange(max(0, n - 1000), n)
+
+
+def _qq_ranks(n: int, n_max: int) -> np.ndarray:
+    """Evenly spaced ranks of a QQ or PP plot, at most ``n_max``."""
+    return np.unique(np.linspace(0, n - 1, min(n_max, n)).astype(int))
+
+
+def _even_sample(size: int, max_points: int) -> np.ndarray | None:
+    """Evenly spaced indices of ``max_points`` of ``size`` rows to draw, or None (all)."""
+    return np.linspace(0, size - 1, max_points).astype(int) if size > max_points else None
+
+
 def _title(c: ConfigurationResult) -> str:
     kind = {"static": "static", "mobile": "mobile", "detection": "detection",
             "delta": "CV vs UWB"}.get(c.kind, c.kind)
@@ -146,12 +165,12 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
         # CCDF as P(error >= x_(k)) = (n - k) / n: the largest error sits at 1/n, not at 0
         y = (n - k) / n if ccdf else (k + 1) / n
         ax.step(x, y, where="post", color=col, lw=1.6, label=f"{_title(c)}, n = {c.n}")
-        p99 = float(c.order_stats(np.array([int(0.99 * (n - 1))]))[0]) * 100
+        p99 = float(c.order_stats(np.array([_p99_rank(n)]))[0]) * 100
         lim = ROBUST_LIMIT * p99
         robust = max(robust, min(float(x[-1]), lim) if lim > 0 else float(x[-1]))
         if x[-1] > lim > 0:
-            beyond.append((col, int(np.count_nonzero(c.order_stats(
-                np.arange(max(0, n - 1000), n)) * 100 > lim))))
+            beyond.append((col, int(np.count_nonzero(c.order_stats(_top_ranks(n)) * 100
+                                                     > lim))))
         if model and c.gamma is not None:
             grid = np.linspace(max(x[0] * 0.5, 1e-3) if logx else 0, x[-1] * 1.05, 400)
             fm = c.gamma.cdf(grid / 100)
@@ -203,8 +222,9 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
     palette = colours(len(configs))
     for i, c in enumerate(configs):
         d = c.errors.positions
-        if len(d) > max_points:  # thin for the picture only (every value was used)
-            d = d.iloc[np.linspace(0, len(d) - 1, max_points).astype(int)]
+        rows = _even_sample(len(d), max_points)
+        if rows is not None:  # thin for the picture only (every value was used)
+            d = d.iloc[rows]
         unique_systems = len({x.system for x in configs}) == len(configs)
         col = (SYSTEM_COLOURS.get(c.system, palette[i]) if unique_systems else palette[i])
         # one marker line, not a scatter collection: the same dots, drawn faster
@@ -254,8 +274,9 @@ def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, col
     else:
         groups = [traj]
     for g in groups:
-        if len(g) > max_points:  # thinned for the picture only
-            g = g.iloc[np.linspace(0, len(g) - 1, max_points).astype(int)]
+        rows = _even_sample(len(g), max_points)
+        if rows is not None:  # thinned for the picture only
+            g = g.iloc[rows]
         ax.plot(g["x_m"], g["y_m"], "--", color=colour, lw=1.0, alpha=0.9)
     return bool(groups)
 
@@ -265,7 +286,7 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = QQ_POINTS) -
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
     n = c.n
-    idx = np.unique(np.linspace(0, n - 1, min(n_max, n)).astype(int))
+    idx = _qq_ranks(n, n_max)
     x = c.order_stats(idx)
     if c.min_error_m:  # the values fitted: raised to the floor
         x = np.maximum(x, c.min_error_m)
@@ -287,7 +308,7 @@ def pp_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = QQ_POINTS) -
     ax = _ax(ax, (4.5, 4.5))
     assert c.gamma is not None, "fit the configuration first"
     n = c.n
-    idx = np.unique(np.linspace(0, n - 1, min(n_max, n)).astype(int))
+    idx = _qq_ranks(n, n_max)
     ax.plot(c.gamma.cdf(c.order_stats(idx)), (idx + 1) / n, ".", ms=3,
             label=f"data (GOF {c.gamma.gof_mse:.1e})")
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="y = x")
@@ -339,8 +360,8 @@ def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
             continue
         col_name = "delta_m" if c.kind == "delta" else "error_m"
         t, e = d["t_s"].to_numpy(), d[col_name].to_numpy() * 100
-        if t.size > max_points:
-            k = np.linspace(0, t.size - 1, max_points).astype(int)
+        k = _even_sample(t.size, max_points)
+        if k is not None:
             t, e = t[k], e[k]
         ax.plot(t - t[0], e, ".", ms=1.5, color=col, rasterized=True)
         ax.set_ylabel("error [cm]")
@@ -456,8 +477,8 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     if worker is None:  # none asked for, or none could start: all drawn here
         theirs = []
     try:
-        mine = draw_figures(result, out, svg=svg,
-                            names=[n for n in names if n not in set(theirs)])
+        skip = set(theirs)
+        mine = draw_figures(result, out, svg=svg, names=[n for n in names if n not in skip])
         drawn = {p: p for p in mine}
         if worker is not None:
             theirs_written = worker.wait()
@@ -632,17 +653,15 @@ def drawn_ranks(n: int) -> np.ndarray:
     beyond it) and the QQ and PP plots' :data:`QQ_POINTS`."""
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    parts = [ecdf_ranks(n), np.array([int(0.99 * (n - 1))]), np.arange(max(0, n - 1000), n),
-             np.linspace(0, n - 1, min(QQ_POINTS, n)).astype(int)]
+    parts = [ecdf_ranks(n), np.array([_p99_rank(n)]), _top_ranks(n), _qq_ranks(n, QQ_POINTS)]
     return np.unique(np.concatenate(parts).astype(np.int64))
 
 
 def _even_rows(d: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
     """``columns`` of ``d`` at the rows the figures draw (all, or an even sample)."""
     d = d[[c for c in columns if c in d.columns]]
-    if len(d) > MAX_DRAWN_POINTS:
-        d = d.iloc[np.linspace(0, len(d) - 1, MAX_DRAWN_POINTS).astype(int)]
-    return d
+    rows = _even_sample(len(d), MAX_DRAWN_POINTS)
+    return d if rows is None else d.iloc[rows]
 
 
 def figure_data(result: CampaignResult) -> CampaignResult:
@@ -653,7 +672,6 @@ def figure_data(result: CampaignResult) -> CampaignResult:
     for c in result.configurations:
         e = c.errors
         ranks = drawn_ranks(c.n)
-        extra = [lv for lv in c.levels if float(lv) not in PERCENTILES.values()]
         frame = None
         if e.frame is not None:
             col = "delta_m" if c.kind == "delta" else "error_m"
@@ -663,9 +681,9 @@ def figure_data(result: CampaignResult) -> CampaignResult:
             resolution_m=e.resolution_m, frame=frame,
             positions=_even_rows(e.positions, ["x_m", "y_m"]), note=e.note, ranks=ranks,
             values=e.order_stats(ranks) if ranks.size else np.zeros(0),
-            percentiles=dict(zip((float(lv) for lv in extra),
-                                 (float(v) for v in e.percentile(extra)), strict=True))
-            if extra else {})
+            percentiles=dict(zip((float(lv) for lv in c.levels),
+                                 (float(v) for v in e.percentile(list(c.levels))), strict=True))
+            if c.levels else {})
         configs.append(dataclasses.replace(c, errors=cast(ErrorData, drawn)))
     return dataclasses.replace(result, configurations=tuple(configs))
 
