@@ -1,7 +1,8 @@
 """Sustained record rate of ``rtls-eval record`` on loopback, against ``mosquitto_sub``.
 
 A local mosquitto broker (its own config, a free port) is fed by the stock
-``mosquitto_pub -l`` (QoS 1) at increasing rates of one-update Pozyx messages for
+``mosquitto_pub -l`` (QoS 1, at most 60,000 messages per process: see
+``tests/broker.py``) at increasing rates of one-update Pozyx messages for
 ``--seconds`` each. For every rate, ``rtls-eval record`` and then, as the reference,
 ``mosquitto_sub -F '%U %t %p'`` (C, same QoS) subscribe; a rate is *sustained* when the
 subscriber has every message within 1 s of the end of the feed. Needs the mosquitto and
@@ -23,6 +24,11 @@ import time
 from pathlib import Path
 
 import orjson
+
+# the tests' feeder: the stock mosquitto_pub in processes short enough for its 16-bit
+# packet identifiers (one process given more can exit early with messages unsent)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from broker import feed_stock_publisher
 
 
 def free_port() -> int:
@@ -52,27 +58,14 @@ def lines_in(path: Path) -> int:
 
 
 def feed(port: int, rate: int, seconds: float, k0: int) -> float:
-    """Publish ``rate * seconds`` messages at ``rate``; return the feed's wall time."""
-    pub = subprocess.Popen(["mosquitto_pub", "-h", "127.0.0.1", "-p", str(port), "-q", "1",
-                            "-t", "tags", "-l"], stdin=subprocess.PIPE)
-    assert pub.stdin is not None
+    """Publish ``rate * seconds`` messages at ``rate``; return the feed's wall time (until
+    the broker acknowledged the last message)."""
     base = orjson.dumps([{"version": "1", "tagId": "900", "success": True, "timestamp": 0.0,
                           "data": {"coordinates": {"x": 1, "y": 2, "z": 3}}}])
     head, tail = base.split(b"0.0", 1)
-    n = int(rate * seconds)
-    t0 = time.monotonic()
-    sent = 0
-    while sent < n:
-        due = min(n, int((time.monotonic() - t0) * rate))
-        if due > sent:
-            pub.stdin.write(b"".join(head + str(1e9 + (k0 + k) * 1e-4).encode() + tail + b"\n"
-                                     for k in range(sent, due)))
-            pub.stdin.flush()
-            sent = due
-        time.sleep(0.005)
-    pub.stdin.close()
-    pub.wait(60)
-    return time.monotonic() - t0
+    lines = [head + str(1e9 + (k0 + k) * 1e-4).encode() + tail + b"\n"
+             for k in range(int(rate * seconds))]
+    return feed_stock_publisher(port, lines, rate)
 
 
 def run_one(port: int, rate: int, seconds: float, out: Path, which: str, k0: int

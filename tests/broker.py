@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
@@ -41,8 +42,10 @@ class Mosquitto:
 
     With ``durable``, ``autosave_on_changes`` and an interval of 1 save the in-memory
     database after every change (subscription, queued message), so that a SIGKILL loses
-    (almost) nothing: the fault tests kill it. It costs throughput, so the load test runs
-    without it (the database is then saved every 60 s and on shutdown).
+    (almost) nothing: the fault tests kill it (mosquitto acknowledges a message before it
+    saves it, so the kill may still take the last message or two acknowledged). It costs
+    throughput, so the load test runs without it (the database is then saved every 60 s and
+    on shutdown).
     """
 
     def __init__(self, folder: Path, *, port: int | None = None,
@@ -109,3 +112,68 @@ class Mosquitto:
                 self.proc.kill()
                 self.proc.wait(timeout=10)
         self.proc = None
+
+
+#: Most messages one stock ``mosquitto_pub -l`` process is given. Its packet identifiers are
+#: 16-bit, and at the end of its input it waits only for the acknowledgement of the last
+#: message's identifier: with more than 65,535 messages unacknowledged at that moment, an
+#: earlier message's acknowledgement under the same identifier ends it (exit status 0) with
+#: the rest never sent. With mosquitto 2.0.11, 150,000 lines given at once reached a
+#: subscriber as 18,932 messages; a 20,000 messages/s feed of 600,000 lost its last 65,533.
+STOCK_PUBLISHER_MAX = 60_000
+
+
+def feed_stock_publisher(port: int, lines: Sequence[bytes], rate: float, *,
+                         topic: str = "tags", timeout: float = 120.0) -> float:
+    """Publish ``lines`` (each ending in a newline) at QoS 1 through the stock
+    ``mosquitto_pub -l``, paced at ``rate`` [messages/s].
+
+    The lines are spread over successive publisher processes of at most
+    :data:`STOCK_PUBLISHER_MAX` messages each (all started, and so connected, beforehand),
+    so that every message's identifier is unique within its process.
+
+    Returns
+    -------
+    float
+        Wall time [s] from the first write until every process exited, that is, until the
+        broker acknowledged every message.
+
+    Raises
+    ------
+    AssertionError
+        A publisher exited with a failure or did not finish within ``timeout`` [s].
+    """
+    binary = need("mosquitto_pub")
+    n = len(lines)
+    bounds = [*range(0, n, STOCK_PUBLISHER_MAX), n]
+    procs = [subprocess.Popen([binary, "-h", "127.0.0.1", "-p", str(port), "-q", "1",
+                               "-t", topic, "-l"], stdin=subprocess.PIPE,
+                              stderr=subprocess.PIPE) for _ in bounds[:-1]]
+    try:
+        t0 = time.monotonic()
+        sent = 0
+        while sent < n:
+            due = min(n, int((time.monotonic() - t0) * rate))
+            while sent < due:
+                k = next(i for i in range(len(procs)) if bounds[i + 1] > sent)
+                upto = min(due, bounds[k + 1])
+                stdin = procs[k].stdin
+                assert stdin is not None
+                stdin.write(b"".join(lines[sent:upto]))
+                stdin.flush()
+                if upto == bounds[k + 1]:
+                    stdin.close()  # this process has all of its share
+                sent = upto
+            time.sleep(0.005)
+        t_end = t0 + timeout
+        for k, p in enumerate(procs):
+            p.wait(timeout=max(0.1, t_end - time.monotonic()))
+            err = p.stderr.read().decode(errors="replace") if p.stderr else ""
+            assert p.returncode == 0, (f"mosquitto_pub {k + 1} of {len(procs)} exited with "
+                                       f"{p.returncode}: {err}")
+        return time.monotonic() - t0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
