@@ -525,3 +525,15 @@ def test_record_logs_json_lines_for_operations(broker, tmp_path):
     assert all({"time", "level", "logger", "message"} <= set(e) for e in events)
     assert events[kinds.index("connected")]["broker"] == f"mqtt://{broker.address}"
     assert b"recorded" in so
+
+
+@pytest.mark.parametrize("max_pending", [0, 65_535])
+def test_replay_refuses_a_backlog_bound_that_would_reuse_packet_ids(tmp_path, max_pending):
+    """More than 65,535 unacknowledged messages (max_pending, and the one published before
+    the wait) would reuse a 16-bit packet identifier still waiting (paho files them by it):
+    refused before connecting."""
+    from rtls_eval.exceptions import InputError
+
+    cap = pozyx_capture(tmp_path / "p.jsonl", 3, tag="1")
+    with pytest.raises(InputError, match="max_pending must be 1 to 65,534"):
+        replay(cap, BrokerConfig.parse("127.0.0.1:1"), max_pending=max_pending)

@@ -533,6 +533,10 @@ def parse_speed(text: str) -> float | None:
 #: memory, and an unbounded burst of several 10^5 stalled the broker's acknowledgements).
 MAX_PENDING = 2000
 
+#: MQTT packet identifiers are 16-bit: at most this many messages can wait for their
+#: acknowledgements at once.
+MAX_PACKET_IDS = 65_535
+
 
 def _wait_acks(acked: list[int], target: int, ack_timeout: float, cfg: BrokerConfig,
                n: int) -> None:
@@ -576,7 +580,10 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         Client id; with one, the session is persistent (unacknowledged messages survive a
         reconnect either way: paho resends them).
     max_pending
-        Unacknowledged messages (QoS > 0) after which publishing waits for the broker.
+        Unacknowledged messages (QoS > 0) after which publishing waits for the broker
+        (1 to :data:`MAX_PACKET_IDS` - 1, as one more is published before it waits: paho
+        files unacknowledged messages by their packet identifier, and more would reuse one
+        still waiting).
 
     Returns
     -------
@@ -588,6 +595,9 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
         The broker cannot be reached within ``connect_timeout`` or refuses the connection.
     """
 
+    if not 1 <= max_pending < MAX_PACKET_IDS:  # the check follows a publish: one more
+        raise InputError(f"max_pending must be 1 to {MAX_PACKET_IDS - 1:,}, got "
+                         f"{max_pending}", field="max_pending")
     log = CaptureLog(path, keep_raw=True)  # binary payloads are published as recorded
     container = check_container(container, path)  # a missing or unknown file: before connecting
     client = make_client(cfg, client_id, clean_session=not client_id)
