@@ -129,8 +129,9 @@ def feed_stock_publisher(port: int, lines: Sequence[bytes], rate: float, *,
     ``mosquitto_pub -l``, paced at ``rate`` [messages/s].
 
     The lines are spread over successive publisher processes of at most
-    :data:`STOCK_PUBLISHER_MAX` messages each (all started, and so connected, beforehand),
-    so that every message's identifier is unique within its process.
+    :data:`STOCK_PUBLISHER_MAX` messages each (all started beforehand, so that each has
+    connected by its turn), so that every message's identifier is unique within its
+    process.
 
     Returns
     -------
@@ -167,7 +168,11 @@ def feed_stock_publisher(port: int, lines: Sequence[bytes], rate: float, *,
             time.sleep(0.005)
         t_end = t0 + timeout
         for k, p in enumerate(procs):
-            p.wait(timeout=max(0.1, t_end - time.monotonic()))
+            try:
+                p.wait(timeout=max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f"mosquitto_pub {k + 1} of {len(procs)} did not finish "
+                                     f"within {timeout:g} s of the feed's start") from None
             err = p.stderr.read().decode(errors="replace") if p.stderr else ""
             assert p.returncode == 0, (f"mosquitto_pub {k + 1} of {len(procs)} exited with "
                                        f"{p.returncode}: {err}")
