@@ -23,12 +23,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import orjson
-
 # the tests' feeder: the stock mosquitto_pub in processes short enough for its 16-bit
 # packet identifiers (one process given more can exit early with messages unsent)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from broker import feed_stock_publisher
+from broker import feed_stock_publisher, pozyx_feed_lines
 
 
 def free_port() -> int:
@@ -60,11 +58,7 @@ def lines_in(path: Path) -> int:
 def feed(port: int, rate: int, seconds: float, k0: int) -> float:
     """Publish ``rate * seconds`` messages at ``rate``; return the feed's wall time (until
     the broker acknowledged the last message)."""
-    base = orjson.dumps([{"version": "1", "tagId": "900", "success": True, "timestamp": 0.0,
-                          "data": {"coordinates": {"x": 1, "y": 2, "z": 3}}}])
-    head, tail = base.split(b"0.0", 1)
-    lines = [head + str(1e9 + (k0 + k) * 1e-4).encode() + tail + b"\n"
-             for k in range(int(rate * seconds))]
+    lines = pozyx_feed_lines(int(rate * seconds), k0)
     return feed_stock_publisher(port, lines, rate)
 
 

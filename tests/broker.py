@@ -15,6 +15,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import orjson
 import pytest
 
 
@@ -123,6 +124,16 @@ class Mosquitto:
 STOCK_PUBLISHER_MAX = 60_000
 
 
+def pozyx_feed_lines(n: int, k0: int = 0) -> list[bytes]:
+    """``n`` one-update Pozyx messages of tag 900 for ``mosquitto_pub -l``, one a line; the
+    k-th has timestamp 1e9 + (k0 + k) x 1e-4 s, so every message can be told apart.
+    Made beforehand, so that a feeder only paces the writes."""
+    base = orjson.dumps([{"version": "1", "tagId": "900", "success": True, "timestamp": 0.0,
+                          "data": {"coordinates": {"x": 1, "y": 2, "z": 3}}}])
+    head, tail = base.split(b"0.0", 1)
+    return [head + str(1e9 + (k0 + k) * 1e-4).encode() + tail + b"\n" for k in range(n)]
+
+
 def feed_stock_publisher(port: int, lines: Sequence[bytes], rate: float, *,
                          topic: str = "tags", timeout: float = 120.0) -> float:
     """Publish ``lines`` (each ending in a newline) at QoS 1 through the stock
@@ -156,7 +167,7 @@ def feed_stock_publisher(port: int, lines: Sequence[bytes], rate: float, *,
         while sent < n:
             due = min(n, int((time.monotonic() - t0) * rate))
             while sent < due:
-                k = next(i for i in range(len(procs)) if bounds[i + 1] > sent)
+                k = sent // STOCK_PUBLISHER_MAX  # the process whose share this is
                 upto = min(due, bounds[k + 1])
                 stdin = procs[k].stdin
                 assert stdin is not None

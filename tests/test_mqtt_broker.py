@@ -19,8 +19,9 @@ import numpy as np
 import orjson
 import pytest
 
-from broker import Mosquitto, feed_stock_publisher, need
+from broker import Mosquitto, feed_stock_publisher, need, pozyx_feed_lines
 from conftest import SAMPLE
+from rtls_eval.exceptions import InputError
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.io.pozyx import read_pozyx
 from rtls_eval.live.mqtt import BrokerConfig, make_client, replay
@@ -264,12 +265,7 @@ def test_20000_messages_per_second_for_30_s_without_loss(broker, tmp_path):
     n = int(rate * seconds)
     try:
         wait_ready(broker, [out])
-        base = orjson.dumps([{"version": "1", "tagId": "900", "success": True,
-                              "timestamp": 0.0, "data": {"coordinates": {"x": 1, "y": 2,
-                                                                         "z": 3}}}])
-        head, tail = base.split(b"0.0", 1)
-        # made beforehand, so that the feeder only paces the writes
-        lines = [head + str(1e9 + k * 1e-4).encode() + tail + b"\n" for k in range(n)]
+        lines = pozyx_feed_lines(n)
         # the stock client, in processes of at most 60,000 messages (its own limit:
         # broker.STOCK_PUBLISHER_MAX); returns once the broker acknowledged every message
         feed_s = feed_stock_publisher(broker.port, lines, rate)
@@ -532,8 +528,6 @@ def test_replay_refuses_a_backlog_bound_that_would_reuse_packet_ids(tmp_path, ma
     """More than 65,535 unacknowledged messages (max_pending, and the one published before
     the wait) would reuse a 16-bit packet identifier still waiting (paho files them by it):
     refused before connecting."""
-    from rtls_eval.exceptions import InputError
-
     cap = pozyx_capture(tmp_path / "p.jsonl", 3, tag="1")
     with pytest.raises(InputError, match="max_pending must be 1 to 65,534"):
         replay(cap, BrokerConfig.parse("127.0.0.1:1"), max_pending=max_pending)
