@@ -38,17 +38,18 @@ def _outcome(fn, path: Path) -> None:
             assert str(path) in str(exc) or exc.path is not None or exc.field is not None, exc
 
 
-def _in_file(data: bytes, suffix: str) -> Path:
-    d = Path(tempfile.mkdtemp(prefix="fuzz-"))
-    p = d / f"input{suffix}"
-    p.write_bytes(data)
-    return p
+def _on_bytes(fn, data: bytes, suffix: str) -> None:
+    """Run ``fn`` on ``data`` written to a file named ``input{suffix}``, removed afterwards."""
+    with tempfile.TemporaryDirectory(prefix="fuzz-") as d:
+        p = Path(d) / f"input{suffix}"
+        p.write_bytes(data)
+        _outcome(fn, p)
 
 
 @FUZZ
 @given(st.binary(max_size=400))
 def test_csv_reader_on_any_bytes(data):
-    _outcome(lambda p: read_positions("csv", str(p), system="uwb"), _in_file(data, ".csv"))
+    _on_bytes(lambda p: read_positions("csv", str(p), system="uwb"), data, ".csv")
 
 
 cells = st.one_of(st.integers(-10**6, 10**6).map(str), st.floats().map(repr),
@@ -60,8 +61,8 @@ cells = st.one_of(st.integers(-10**6, 10**6).map(str), st.floats().map(repr),
 @given(st.lists(st.lists(cells, min_size=1, max_size=5), max_size=8))
 def test_csv_reader_on_rows_under_a_header(rows):
     text = "t_s,id,x_m,y_m\n" + "\n".join(",".join(r) for r in rows) + "\n"
-    _outcome(lambda p: read_positions("csv", str(p), system="uwb"),
-             _in_file(text.encode(), ".csv"))
+    _on_bytes(lambda p: read_positions("csv", str(p), system="uwb"),
+              text.encode(), ".csv")
 
 
 @FUZZ
@@ -69,7 +70,7 @@ def test_csv_reader_on_rows_under_a_header(rows):
 def test_capture_readers_on_json_lines(values, fmt):
     lines = b"\n".join(orjson.dumps({"t_rx": 1.0, "topic": "tags", "payload": v})
                        if i % 2 else orjson.dumps(v) for i, v in enumerate(values))
-    _outcome(lambda p: read_positions(fmt, str(p), system="uwb"), _in_file(lines, ".jsonl"))
+    _on_bytes(lambda p: read_positions(fmt, str(p), system="uwb"), lines, ".jsonl")
 
 
 @FUZZ
@@ -79,8 +80,8 @@ def test_capture_readers_on_any_bytes(data, fmt, gz):
     import gzip
 
     raw = gzip.compress(data)[: max(1, len(data))] if gz else data  # gzip, maybe cut
-    _outcome(lambda p: read_positions(fmt, str(p), system="uwb"),
-             _in_file(raw, ".jsonl.gz" if gz else ".jsonl"))
+    _on_bytes(lambda p: read_positions(fmt, str(p), system="uwb"),
+              raw, ".jsonl.gz" if gz else ".jsonl")
 
 
 toml_values = st.recursive(
@@ -103,13 +104,13 @@ def test_manifest_loader_on_any_table(doc):
         text = tomli_w.dumps(doc)
     except (TypeError, ValueError):
         return  # not representable as TOML (e.g. mixed arrays in old TOML)
-    _outcome(load_campaign, _in_file(text.encode(), ".toml"))
+    _on_bytes(load_campaign, text.encode(), ".toml")
 
 
 @FUZZ
 @given(st.binary(max_size=200))
 def test_manifest_loader_on_any_bytes(data):
-    _outcome(load_campaign, _in_file(data, ".toml"))
+    _on_bytes(load_campaign, data, ".toml")
 
 
 def _paths(d, prefix=()):
@@ -148,14 +149,15 @@ def test_manifest_loader_on_mutations_of_the_sample(data):
         text = tomli_w.dumps(doc)
     except (TypeError, ValueError):
         return
-    d = Path(tempfile.mkdtemp(prefix="fuzz-camp-"))
-    for f in ("gt_points.csv", "route.csv", "static_windows_human.csv",
-              "static_windows_tripod.csv", "cameras.json"):
-        shutil.copy(SAMPLE / f, d / f)
-    for f in SAMPLE.glob("*.jsonl.gz"):
-        (d / f.name).write_bytes(b"")  # the loader checks existence, not content
-    (d / "campaign.toml").write_text(text)
-    _outcome(load_campaign, d / "campaign.toml")
+    with tempfile.TemporaryDirectory(prefix="fuzz-camp-") as folder:
+        d = Path(folder)
+        for f in ("gt_points.csv", "route.csv", "static_windows_human.csv",
+                  "static_windows_tripod.csv", "cameras.json"):
+            shutil.copy(SAMPLE / f, d / f)
+        for f in SAMPLE.glob("*.jsonl.gz"):
+            (d / f.name).write_bytes(b"")  # the loader checks existence, not content
+        (d / "campaign.toml").write_text(text)
+        _outcome(load_campaign, d / "campaign.toml")
 
 
 @FUZZ
@@ -171,5 +173,5 @@ def test_capture_readers_on_damaged_sample_lines(name, line, pos, junk):
     pos = min(pos, len(s))
     lines[line] = s[:pos] + junk + s[pos + len(junk):]
     fmt = "pozyx-mqtt" if name.startswith("uwb") else "cv-mqtt"
-    _outcome(lambda p: read_positions(fmt, str(p), system="uwb"),
-             _in_file(b"\n".join(lines) + b"\n", ".jsonl"))
+    _on_bytes(lambda p: read_positions(fmt, str(p), system="uwb"),
+              b"\n".join(lines) + b"\n", ".jsonl")
