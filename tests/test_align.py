@@ -153,3 +153,45 @@ def test_static_alignment_matches_a_sample_by_sample_reference(order):
     for col, ref in (("x_gt_m", "x_m"), ("y_gt_m", "y_m"), ("z_gt_m", "z_m")):
         assert np.array_equal(out[col].to_numpy(), want[ref].to_numpy(), equal_nan=True)
     assert list(out["level_gt"]) == list(want["level"])
+
+
+@pytest.mark.parametrize("order", ["sorted", "shuffled"])
+def test_a_missing_z_stays_a_view_through_the_selections(order):
+    """A 2D system's z (the reader's memory-free NaN column) is still a broadcast view after
+    the static alignment (runs of rows when sorted, a mask when not) and after
+    ``take_rows`` (the fusion's selection): no memory per row, the right length, all NaN.
+    An ordinary column is copied, with its values."""
+    from rtls_eval.align import take_rows
+    from rtls_eval.io.tabular import missing_column
+
+    rng = np.random.default_rng(7)
+    n = 500
+    t = np.sort(rng.uniform(0, 30, n)) if order == "sorted" else rng.uniform(0, 30, n)
+    pts = pd.DataFrame({"point": ["A", "B"], "x_m": [0.0, 1.0], "y_m": [0.0, 0.0]})
+    win = pd.DataFrame({"point": ["A", "B"], "t_start_s": [2.0, 15.0],
+                        "t_end_s": [10.0, 25.0]})
+    pos = pd.DataFrame({"t_s": t, "x_m": rng.normal(size=n), "y_m": rng.normal(size=n),
+                        "z_m": missing_column(n)}, copy=False)
+    out, excl = align_static(pos, win, pts)
+    inside = ((t >= 2) & (t < 10)) | ((t >= 15) & (t < 25))
+    assert len(out) == int(inside.sum()) and excl == {"outside_static_windows": n - len(out)}
+    z = out["z_m"].to_numpy()
+    assert z.strides == (0,) and z.size == len(out) and np.isnan(z).all()
+    # a real column is copied, with the values of the rows inside the windows
+    assert out["x_m"].to_numpy().strides == (8,)
+    assert np.array_equal(out["x_m"].to_numpy(), pos["x_m"].to_numpy()[inside])
+    rows = np.flatnonzero(inside)[::3]
+    taken = take_rows(pos, rows)
+    assert taken["z_m"].to_numpy().strides == (0,) and len(taken) == rows.size
+    assert np.isnan(taken["z_m"].to_numpy()).all()
+    assert np.array_equal(taken["y_m"].to_numpy(), pos["y_m"].to_numpy()[rows])
+
+
+@pytest.mark.parametrize("k", [1, 126, 127, 32766, 32767, 40_000])
+def test_point_codes_are_made_in_the_type_pandas_keeps(k):
+    """The static alignment makes the points' codes in the integer type a Categorical of
+    ``k`` categories keeps (no wider temporary per sample, no conversion)."""
+    from rtls_eval.align import _code_type
+
+    kept = pd.Categorical.from_codes(np.zeros(1, dtype=np.int64), categories=range(k))
+    assert kept.codes.dtype == np.dtype(_code_type(k))

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
-from rtls_eval.schema import with_columns
+from rtls_eval.schema import constant_view, with_columns
 
 #: Reason codes of :func:`interp_at`.
 OK, OUTSIDE, GAP = 0, 1, 2
@@ -160,7 +161,9 @@ def align_static(
 
         def per_sample(values: np.ndarray) -> np.ndarray:
             return values[wcode[kin]]
-    code = per_sample(np.arange(len(names)))
+    # the points' codes in the integer type the Categorical keeps (int8 for up to 126
+    # points): no 8-byte code per sample on the way
+    code = per_sample(np.arange(len(names), dtype=_code_type(len(names))))
     out = with_columns(out, point=pd.Categorical.from_codes(code, categories=names),
                        x_gt_m=per_sample(points["x_m"].to_numpy(dtype="float64")),
                        y_gt_m=per_sample(points["y_m"].to_numpy(dtype="float64")))
@@ -208,6 +211,14 @@ def _window_edges(t: np.ndarray, t0: np.ndarray, t1: np.ndarray
     return np.searchsorted(t, t0, side="left"), np.searchsorted(t, t1, side="left")
 
 
+def _code_type(n_categories: int) -> type[np.signedinteger[Any]]:
+    """The integer type pandas keeps the codes of ``n_categories`` categories in."""
+    for kind in (np.int8, np.int16, np.int32):
+        if n_categories < np.iinfo(kind).max:
+            return kind
+    return np.int64
+
+
 def take_rows(df: pd.DataFrame, index: np.ndarray) -> pd.DataFrame:
     """Rows ``index`` of ``df`` as a new frame, column by column with numpy."""
     cols: dict[str, object] = {}
@@ -217,7 +228,9 @@ def take_rows(df: pd.DataFrame, index: np.ndarray) -> pd.DataFrame:
             cols[c] = pd.Categorical.from_codes(s.cat.codes.to_numpy()[index], dtype=s.dtype,
                                                 validate=False)
         else:
-            cols[c] = s.to_numpy()[index]
+            a = s.to_numpy()
+            same = constant_view(a, len(index))
+            cols[c] = a[index] if same is None else same
     return pd.DataFrame(cols, copy=False)
 
 
@@ -233,8 +246,14 @@ def _take(df: pd.DataFrame, mask: np.ndarray | None, runs: list[slice] | None = 
         assert mask is not None
         if mask.all():
             return df.reset_index(drop=True)
+        n_out = int(np.count_nonzero(mask))
+    else:
+        n_out = sum(r.stop - r.start for r in runs)
 
     def pick(a: np.ndarray) -> np.ndarray:
+        same = constant_view(a, n_out)
+        if same is not None:  # a missing z stays a view that takes no memory
+            return same
         if runs is not None:
             return np.concatenate([a[r] for r in runs]) if runs else a[:0]
         assert mask is not None

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 
+import numpy as np
 import pandas as pd
 
 from rtls_eval.exceptions import InputError
@@ -44,6 +45,16 @@ def with_columns(df: pd.DataFrame, **columns: object) -> pd.DataFrame:
     cols: dict[str, object] = {c: df[c] for c in df.columns if c not in columns}
     cols.update(columns)
     return pd.DataFrame(cols, index=df.index, copy=False)
+
+
+def constant_view(a: np.ndarray, n: int) -> np.ndarray | None:
+    """For a column that is one value broadcast over its rows (a read-only view with
+    stride 0, as :func:`rtls_eval.io.tabular.missing_column` makes for a 2D system's z),
+    the same value broadcast over ``n`` rows: a selection of its rows that takes no memory.
+    None for any other array (its selections are copied)."""
+    if a.ndim == 1 and a.size and a.strides == (0,):
+        return np.broadcast_to(a[:1], (n,))
+    return None
 
 
 def no_progress(*_args: object) -> None:

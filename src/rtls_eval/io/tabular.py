@@ -451,8 +451,9 @@ def _equal_time_rows(t: np.ndarray) -> np.ndarray:
 
 
 def missing_column(n: int) -> np.ndarray:
-    """A column of ``n`` NaN that takes no memory (a read-only broadcast view; selections
-    of it are real arrays): the z of 2D systems."""
+    """A column of ``n`` NaN that takes no memory (a read-only broadcast view): the z of 2D
+    systems. The fusion's and the alignment's row selections keep it a view
+    (:func:`rtls_eval.schema.constant_view`); a pandas selection copies it."""
     return np.broadcast_to(np.nan, n)
 
 
