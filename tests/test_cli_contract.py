@@ -230,7 +230,7 @@ def test_the_cli_chooses_arrows_allocator_unless_the_user_did():
 
 
 ARENAS = """
-import ctypes, sys, tempfile, threading
+import ctypes, os, sys, tempfile, threading
 import numpy as np
 from rtls_eval.cli import main
 try:
@@ -249,12 +249,16 @@ libc.fopen.restype = ctypes.c_void_p
 libc.fopen.argtypes = (ctypes.c_char_p, ctypes.c_char_p)
 libc.malloc_info.argtypes = (ctypes.c_int, ctypes.c_void_p)
 libc.fclose.argtypes = (ctypes.c_void_p,)
-path = tempfile.mktemp()
+handle, path = tempfile.mkstemp(suffix=".xml")
+os.close(handle)
 fp = libc.fopen(path.encode(), b"w")
 libc.malloc_info(0, fp)
 libc.fclose(fp)
+with open(path) as fh:
+    text = fh.read()
+os.unlink(path)
 print()
-print(open(path).read().count("<heap nr="))
+print(text.count("<heap nr="))
 """
 
 
