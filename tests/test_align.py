@@ -6,7 +6,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rtls_eval.align import GAP, OK, OUTSIDE, align_static, interp_at, nearest_point
+from rtls_eval.align import (
+    GAP,
+    OK,
+    OUTSIDE,
+    _code_type,
+    align_static,
+    interp_at,
+    nearest_point,
+    take_rows,
+)
+from rtls_eval.io.tabular import missing_column
 
 
 def test_interp_at_matches_numpy_inside_and_flags_outside_and_gaps():
@@ -161,9 +171,6 @@ def test_a_missing_z_stays_a_view_through_the_selections(order):
     the static alignment (runs of rows when sorted, a mask when not) and after
     ``take_rows`` (the fusion's selection): no memory per row, the right length, all NaN.
     An ordinary column is copied, with its values."""
-    from rtls_eval.align import take_rows
-    from rtls_eval.io.tabular import missing_column
-
     rng = np.random.default_rng(7)
     n = 500
     t = np.sort(rng.uniform(0, 30, n)) if order == "sorted" else rng.uniform(0, 30, n)
@@ -191,7 +198,5 @@ def test_a_missing_z_stays_a_view_through_the_selections(order):
 def test_point_codes_are_made_in_the_type_pandas_keeps(k):
     """The static alignment makes the points' codes in the integer type a Categorical of
     ``k`` categories keeps (no wider temporary per sample, no conversion)."""
-    from rtls_eval.align import _code_type
-
     kept = pd.Categorical.from_codes(np.zeros(1, dtype=np.int64), categories=range(k))
     assert kept.codes.dtype == np.dtype(_code_type(k))
