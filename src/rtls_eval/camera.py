@@ -42,6 +42,7 @@ from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import read_bytes
 from rtls_eval.metrics import first_sight_codes, run_codes
 from rtls_eval.schema import CV_FRAME_PERIOD_S
+from rtls_eval.validate import usable_rows
 
 
 @dataclass(frozen=True)
@@ -454,7 +455,9 @@ def fuse(
     (DataFrame, counts)
         The selected detections (same columns, time order), and ``{"frames": n,
         "persons": n, "fused": n, "best_camera_missing": n, "no_candidate": n}``
-        (``best_camera_missing`` counts persons, ``no_candidate`` frames).
+        (``best_camera_missing`` counts persons, ``no_candidate`` frames;
+        ``unusable_position``, when there are any, the detections left out because their
+        position is NaN, infinite or out of range).
 
     Raises
     ------
@@ -479,10 +482,14 @@ def fuse(
     # each is 28 MB, and the selected rows' copy comes last
     codes, n_fr = _frame_codes(frames(detections, frame_s))
     xy = detections[["x_m", "y_m"]].to_numpy()
-    inside = np.ones(len(xy), dtype=bool)
+    # a detection whose position breaks the validation rule (a library caller's NaN, inf
+    # or 1e300; the readers drop them) is in no region: it joins no person and takes no
+    # other detection of its frame with it
+    inside = usable_rows(xy)
+    n_unusable = int(len(xy) - np.count_nonzero(inside))
     for k, c in enumerate(cam_names):  # loop over cameras (few)
         m = cam_code == k
-        inside[m] = in_regions(calibration.regions, c, xy[m])
+        inside[m] &= in_regions(calibration.regions, c, xy[m])
     crowded = _crowded_frames(xy, cam_code, codes, inside, n_fr, len(cam_names), gate_m)
     w = (inside & ~crowded[codes]).astype(float)
     cnt = np.bincount(codes, weights=w, minlength=n_fr)
@@ -526,6 +533,8 @@ def fuse(
     # a frame with a detection inside its camera's regions is crowded or has a position
     counts = {"frames": int(n_fr), "persons": persons, "fused": len(sel),
               "best_camera_missing": missing, "no_candidate": int((~(has | crowded)).sum())}
+    if n_unusable:
+        counts["unusable_position"] = n_unusable
     return take_rows(detections, np.sort(sel)), counts
 
 

@@ -27,6 +27,7 @@ import pandas as pd
 
 from rtls_eval.association import match
 from rtls_eval.exceptions import InputError
+from rtls_eval.validate import usable_rows
 
 #: Frames of the detections and of the truth with times equal to this are one frame [s].
 FRAME_RESOLUTION_S = 1e-3
@@ -176,10 +177,22 @@ def candidate_pairs(dxy: np.ndarray, txy: np.ndarray, d_frame: np.ndarray,
     Returns
     -------
     (numpy.ndarray, numpy.ndarray, numpy.ndarray)
-        Detection rows, person rows and their distances [m].
+        Detection rows, person rows and their distances [m]. A row whose position is not
+        usable (:func:`rtls_eval.validate.usable`: NaN, infinite or out of range) is in no
+        pair.
     """
     if not len(dxy) or not len(txy):
         return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0)
+    d_ok = usable_rows(dxy)
+    t_ok = usable_rows(txy)
+    if not (d_ok.all() and t_ok.all()):
+        # a position that breaks the validation rule (NaN, inf, 1e300: a library caller's
+        # input, the readers drop them) is near nothing: it pairs with no one, and the
+        # sweep key of the others does not depend on it
+        d_rows, t_rows = np.flatnonzero(d_ok), np.flatnonzero(t_ok)
+        pd_, pt, dist = candidate_pairs(dxy[d_rows], txy[t_rows], d_frame[d_rows],
+                                        t_frame[t_rows], gate)
+        return d_rows[pd_], t_rows[pt], dist
     x0 = min(float(dxy[:, 0].min()), float(txy[:, 0].min()))
     width = max(float(dxy[:, 0].max()), float(txy[:, 0].max())) - x0 + 4.0 * gate + 1.0
     kt = t_frame * width + (txy[:, 0] - x0)

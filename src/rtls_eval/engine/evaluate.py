@@ -250,9 +250,12 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
         if cfg.ids is not None:
             df, _ = filter_ids(df, cfg.ids)
         if cfg.trajectory is not None and "id" in cfg.trajectory.columns:
-            raise InputError(f"source {quote(name)}: the clock offset is estimated against a "
-                             "reference of one body; choose a configuration without an id "
-                             "column or give offset_s as a number", path=camp.path,
+            bodies = cfg.trajectory["id"].nunique()
+            raise InputError(f"source {quote(name)}: its reference holds {bodies} bodies (an "
+                             "id column mapped in its columns), and the clock offset can be "
+                             "estimated against a reference of one body only; estimate it "
+                             "on a configuration whose reference has one body, or give "
+                             "offset_s as a number", path=camp.path,
                              field=f"sources.{name}.offset_s")
         check_one_target(df, cfg)
         if cfg.frame is not None:
@@ -364,6 +367,15 @@ def _delta_frame(plan: Plan, de: DeltaPlan, reads: dict[str, pd.DataFrame]
     return estimate_frame(pairs, de.align)
 
 
+def _windows_in(windows: pd.DataFrame | None, window: tuple[float, float] | None
+                ) -> pd.DataFrame | None:
+    """The static ``windows`` that overlap the evaluation ``window`` (all without one)."""
+    if windows is None or window is None:
+        return windows
+    keep = (windows["t_end_s"] > window[0]) & (windows["t_start_s"] < window[1])
+    return windows[keep.to_numpy()]
+
+
 def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
     results: dict[str, ConfigurationResult] = {}
     for cfg in plan.configurations:
@@ -375,7 +387,8 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
                                    ids_seen=red.ids_seen.get(cfg.source, ()),
                                    pool_ids=cfg.pool_ids,
                                    detection=red.detection.get(cfg.name),
-                                   update_rate_hz=src.update_rate_hz)
+                                   update_rate_hz=src.update_rate_hz,
+                                   windows=_windows_in(cfg.windows, cfg.window))
     for de in plan.deltas:
         results[de.name] = finish(de.name, de.label, "delta", "cv-uwb", red.errors[de.name],
                                   red.excluded[de.name], scenario=de.scenario, extent_m=None)

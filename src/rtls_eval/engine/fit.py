@@ -8,6 +8,7 @@ whichever engine reduced the samples.
 from __future__ import annotations
 
 import math
+import warnings
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import replace
@@ -20,8 +21,8 @@ from rtls_eval.campaign import FitOptions
 from rtls_eval.choices import BootstrapMethod
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.plan import no_sample_error, warn_extent
-from rtls_eval.exceptions import FitError, InputError
-from rtls_eval.metrics import group_codes, group_spans, iso18305
+from rtls_eval.exceptions import FitError, InputError, InputWarning
+from rtls_eval.metrics import SummaryStats, group_codes, group_spans, iso18305
 from rtls_eval.models.bootstrap import (
     BootstrapCI,
     bootstrap_gamma,
@@ -81,8 +82,13 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
            source: str | None = None, ids: tuple[str, ...] | None = None,
            ids_seen: tuple[str, ...] = (), pool_ids: bool = False,
            detection: DetectionCounts | None = None,
-           update_rate_hz: float | None = None) -> ConfigurationResult:
+           update_rate_hz: float | None = None,
+           windows: pd.DataFrame | None = None) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
+
+    ``windows`` (a static configuration's ``point, t_start_s, t_end_s``): a GT point whose
+    windows hold no sample is not silently lost: an :class:`InputWarning` names the point
+    and its windows, and the point is in ``points`` with n 0.
 
     Raises
     ------
@@ -105,12 +111,35 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
         else:
             notes += ("iso18305: not computed, the engine keeps no per-sample rows "
                       "(heights, receive times and update intervals)",)
+    points = errors.point_summaries()
+    if windows is not None:
+        points = _with_empty_points(name, points, windows)
     return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=errors.n,
                                excluded=dict(excluded), stats=stats,
-                               points=errors.point_summaries(), errors=errors,
+                               points=points, errors=errors,
                                scenario=scenario, min_error_m=errors.min_error_m, notes=notes,
                                ids=errors.id_summaries() if kind != "delta" else {},
                                pool_ids=pool_ids, detection=detection, iso18305=iso)
+
+
+def _with_empty_points(name: str, points: dict[str, SummaryStats], windows: pd.DataFrame
+                       ) -> dict[str, SummaryStats]:
+    """``points`` with an n-0 entry (and a warning naming its windows) for every point of
+    the static ``windows`` that no sample fell in."""
+    empty = [p for p in dict.fromkeys(windows["point"].astype(str)) if p not in points]
+    if not empty:
+        return points
+    out = dict(points)
+    none = SummaryStats.from_values(np.empty(0))
+    for p in empty:
+        mine = windows[windows["point"].astype(str) == p]
+        spans = ", ".join(f"[{a:.3f}, {b:.3f}) s" for a, b in
+                          zip(mine["t_start_s"], mine["t_end_s"], strict=True))
+        warnings.warn(f"configuration {name!r}: no sample in the static window(s) of point "
+                      f"{p!r} ({spans}); the point is reported with n 0 (check the windows' "
+                      "times and the source's clock)", InputWarning, stacklevel=3)
+        out[p] = none
+    return out
 
 
 def config_rng(seed: int, name: str) -> np.random.Generator:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import base64
 import gzip
 import io
+import json
 import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -255,9 +256,30 @@ def iter_messages(path: str | Path, *, container: str | None = None,
                 yield msg
 
 
-def _loads(b: bytes, line: int, log: CaptureLog, what: str) -> Any:
+def loads(b: bytes | str) -> Any:
+    """JSON with orjson, or, where orjson refuses only a number (``Infinity``, ``NaN``,
+    ``1e999``: what some producers write for a lost position), with the standard library,
+    which reads them as floats, so the validation boundary counts that one value instead of
+    the line losing every other value it holds.
+
+    Raises
+    ------
+    orjson.JSONDecodeError
+        The text is no JSON either way.
+    """
     try:
         return orjson.loads(b)
+    except orjson.JSONDecodeError:
+        try:
+            return json.loads(b)
+        except (ValueError, RecursionError):
+            pass
+        raise
+
+
+def _loads(b: bytes, line: int, log: CaptureLog, what: str) -> Any:
+    try:
+        return loads(b)
     except orjson.JSONDecodeError as exc:
         if log.keep_raw:
             return None  # the bytes travel in Message.raw
@@ -272,7 +294,7 @@ def _loads(b: bytes, line: int, log: CaptureLog, what: str) -> Any:
 
 def _parse_jsonl(line: bytes, i: int, log: CaptureLog) -> Message | None:
     try:
-        env = orjson.loads(line)
+        env = loads(line)
     except orjson.JSONDecodeError:
         log.bad("malformed_line", i, "not a JSON object (torn or edited line)", field="line")
         return None

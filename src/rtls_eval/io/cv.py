@@ -18,6 +18,7 @@ The equivalent CSV has one row per detection with the header
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rtls_eval.io.captures import CaptureLog, Message
+from rtls_eval.io.captures import CaptureLog, Message, loads
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import (
     categorical,
@@ -41,6 +42,7 @@ from rtls_eval.io.mqtt_records import (
 )
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import read_table, to_positions
+from rtls_eval.validate import REASONS, nonfinite_faults, usable
 
 #: Topics CV detections are published on.
 CV_TOPICS: tuple[str, ...] = ("cv/+/detections",)
@@ -245,6 +247,10 @@ def read_cv_mqtt(
         if k:
             log.bad(reason, first_line(lines, mask), what, n=k, field=fld)
     keep = live & ~no_id & ~no_pos & ~no_time
+    for reason, mask in nonfinite_faults(ts, x, y, None, keep, length_factor=lf).items():
+        log.bad(reason, first_line(lines, mask), f"detection with {REASONS[reason]}",
+                n=int(mask.sum()), field=reason)
+        keep &= ~mask
     idx = np.flatnonzero(keep)
     t_rx = column(tb, "t_rx")[idx]
     cam_codes = cam.codes[idx]
@@ -317,14 +323,35 @@ def encode_frame(timestamp: float, camera: str,
 def decode_frame(payload: bytes, topic: str
                  ) -> tuple[str, float, list[tuple[str, float, float]]] | None:
     """(camera, t [s], [(id, x [m], y [m])]) of one detections message; None when malformed
-    (the camera comes from the topic when the message names none)."""
+    (the camera comes from the topic when the message names none). A detection without a
+    usable position is left out (:func:`decode_frame_counted` counts them)."""
+    return decode_frame_counted(payload, topic)[0]
+
+
+def decode_frame_counted(payload: bytes, topic: str
+                         ) -> tuple[tuple[str, float, list[tuple[str, float, float]]] | None,
+                                    int]:
+    """:func:`decode_frame` and the number of detections left out of the frame: those
+    without an id or a numeric x/y, and those whose position breaks the validation rule
+    (:func:`rtls_eval.validate.usable`: ``Infinity``, ``NaN``, ``1e300``). One bad
+    detection costs itself, not its frame (whose other people still count)."""
     try:
-        v = orjson.loads(payload)
+        v = loads(payload)
         cam = v.get("camera") or camera_of_topic(topic)
         if cam is None:
-            return None
-        dets = [(str(d["id"]), float(d["x"]), float(d["y"])) for d in v["detections"]]
-        return str(cam), float(v["timestamp"]), dets
-    except (orjson.JSONDecodeError, KeyError, TypeError, ValueError, IndexError,
-            AttributeError):
-        return None
+            return None, 0
+        t = float(v["timestamp"])
+        raw = v["detections"]
+        if not math.isfinite(t) or not isinstance(raw, list):
+            return None, 0
+    except (orjson.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
+        return None, 0
+    dets = []
+    for d in raw:
+        try:
+            det = (str(d["id"]), float(d["x"]), float(d["y"]))
+        except (KeyError, TypeError, ValueError):
+            continue
+        if usable(np.array(det[1:])).all():
+            dets.append(det)
+    return (str(cam), t, dets), len(raw) - len(dets)

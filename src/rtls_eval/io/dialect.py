@@ -32,7 +32,7 @@ from rtls_eval.exceptions import InputError, quote
 #: Manifest keys of :class:`TableOptions` (sources in csv/parquet/tum, references).
 TABLE_OPTIONS: frozenset[str] = frozenset({
     "delimiter", "comment", "decimal", "skiprows", "encoding", "time_format", "timezone",
-    "duplicates"})
+    "duplicates", "strict"})
 
 #: Delimiters the sniffer chooses between ("whitespace": runs of spaces or tabs).
 DELIMITERS: tuple[str, ...] = (",", ";", "\t", "whitespace")
@@ -68,6 +68,10 @@ class TableOptions:
     duplicates
         Several rows of one target at one time: ``"error"``, ``"mean"``, ``"first"``,
         ``"last"`` or ``"keep"``; None: the reader's default.
+    strict
+        A row without a usable time or position (NaN, infinite, beyond
+        :data:`rtls_eval.validate.MAX_COORDINATE_M`) is an error naming its line and field,
+        instead of being skipped and counted.
     """
 
     delimiter: str | None = None
@@ -78,6 +82,7 @@ class TableOptions:
     time_format: str | None = None
     timezone: str | None = None
     duplicates: str | None = None
+    strict: bool = False
 
     @classmethod
     def from_options(cls, options: dict[str, Any] | None, *, path: str | Path | None = None
@@ -131,8 +136,13 @@ class TableOptions:
         if dup is not None and dup not in DUPLICATE_POLICIES:
             raise InputError(f"duplicates must be one of {', '.join(DUPLICATE_POLICIES)}, got "
                              f"{quote(dup)}", path=path, field="duplicates")
+        strict = o.get("strict", False)
+        if not isinstance(strict, bool):
+            raise InputError(f"strict must be true or false, got {quote(strict)}", path=path,
+                             field="strict")
         return cls(delimiter=d, comment=c, decimal=dec, skiprows=sk, encoding=enc,
-                   time_format=o.get("time_format"), timezone=tz, duplicates=dup)
+                   time_format=o.get("time_format"), timezone=tz, duplicates=dup,
+                   strict=strict)
 
 
 def zone(name: str, *, path: str | Path | None = None) -> zoneinfo.ZoneInfo:

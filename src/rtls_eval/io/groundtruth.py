@@ -30,6 +30,8 @@ from rtls_eval.io.tabular import (
 )
 from rtls_eval.io.tum import read_tum_table
 from rtls_eval.schema import length_factor, require_columns, time_factor
+from rtls_eval.validate import MAX_COORDINATE_M, raise_first, row_faults, usable
+from rtls_eval.validate import describe as describe_faults
 
 
 def read_points(
@@ -67,11 +69,17 @@ def read_points(
         out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
     if "level" in cmap:  # the floor of each point (ISO/IEC 18305 floor detection)
         out["level"] = raw[cmap["level"]].astype(str).str.strip()
-    for c in ("x_m", "y_m"):
-        bad = np.flatnonzero(np.isnan(out[c].to_numpy()))
+    z = out["z_m"].to_numpy(dtype="float64")
+    for c in ("x_m", "y_m", "z_m"):  # a surveyed point is never skipped: an error
+        v = out[c].to_numpy(dtype="float64")
+        bad = np.flatnonzero(~usable(v) & ~(np.isnan(v) if c == "z_m" else False))
         if bad.size:
-            raise InputError("missing coordinate of a ground-truth point", path=path,
+            what = ("missing coordinate" if np.isnan(v[bad[0]]) else
+                    f"unusable coordinate {v[bad[0]]!r} (infinite, or beyond "
+                    f"{MAX_COORDINATE_M:g} m)")
+            raise InputError(f"{what} of a ground-truth point", path=path,
                              line=row_label(path, int(bad[0])), field=cmap[c])
+    del z
     dup = out["point"].duplicated(keep="first").to_numpy()
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
@@ -295,12 +303,26 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         else:
             cols[c] = missing_column(len(t))
     out = pd.DataFrame(cols, copy=False)  # one array per column, no consolidation copy
-    bad = np.flatnonzero(np.isnan(t) | np.isnan(cols["x_m"]) | np.isnan(cols["y_m"]))
-    if bad.size:
-        warnings.warn(f"{path}: {bad.size} reference row(s) without time or position skipped "
-                      f"(first on line {row_label(path, int(bad[0]))}); they count as gaps",
-                      InputWarning, stacklevel=2)
-        out = out.iloc[np.setdiff1d(np.arange(len(out)), bad)]
+    faults = row_faults(t, cols["x_m"], cols["y_m"], cols["z_m"])
+    if faults:  # the validation boundary's rule (rtls_eval.validate)
+        rows = raw.index.to_numpy()  # a body's rows keep their row numbers in the file
+
+        def line(i: int) -> int:
+            return row_label(path, int(rows[i]))
+
+        if opts.strict:
+            raise_first(faults, path=str(path), line_of=line, values=cols)
+        bad = np.zeros(len(t), dtype=bool)
+        for m in faults.values():
+            bad |= m
+
+        def where(i: int) -> str:
+            return f"on line {line(i)}"
+
+        warnings.warn(f"{path}: {int(bad.sum())} reference row(s) without a usable time or "
+                      f"position skipped ({describe_faults(faults, where)}); they count as "
+                      "gaps", InputWarning, stacklevel=2)
+        out = out[~bad]
     ts = out["t_s"].to_numpy()
     if ts.size < 2 or bool(np.all(ts[1:] >= ts[:-1])):  # as exported: no sort, no copy
         order = None

@@ -22,6 +22,7 @@ ISO/IEC 18305 (successful updates / all updates of the tag).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rtls_eval.io.captures import CaptureLog, Message
+from rtls_eval.io.captures import CaptureLog, Message, loads
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import (
     categorical,
@@ -44,6 +45,7 @@ from rtls_eval.io.mqtt_records import (
     read_records,
 )
 from rtls_eval.io.registry import register_reader
+from rtls_eval.validate import REASONS, nonfinite_faults, usable
 
 #: Pozyx coordinates are millimetres: the factor to metres.
 LENGTH_FACTOR = 1e-3
@@ -242,6 +244,11 @@ def read_pozyx(
             log.bad(reason, first_line(lines, mask), what, n=k,
                     field="tagId" if reason in ("wrong_shape", "other_tag") else reason)
     keep = live & success & ~missing & ~no_time
+    for reason, mask in nonfinite_faults(ts, x, y, column(tb, "z"), keep,
+                                                  length_factor=lf).items():
+        log.bad(reason, first_line(lines, mask), f"update with {REASONS[reason]}",
+                n=int(mask.sum()), field=reason)
+        keep &= ~mask
     every = bool(keep.all())
 
     def sel(a: np.ndarray) -> np.ndarray:
@@ -308,16 +315,19 @@ def decode_positions(payload: bytes, length_factor: float = LENGTH_FACTOR
 
 
 def decode_updates(payload: bytes, length_factor: float = LENGTH_FACTOR
-                   ) -> tuple[list[tuple[str, float, float, float]], int]:
-    """(positions as :func:`decode_positions`, failed updates): a well-formed update with
-    ``success: false`` is a failed update of the tag, not a malformed message."""
+                   ) -> tuple[list[tuple[str, float, float, float]], int, int]:
+    """(positions as :func:`decode_positions`, failed updates, unusable updates): a
+    well-formed update with ``success: false`` is a failed update of the tag, not a
+    malformed message; an update whose time or position breaks the validation rule
+    (``Infinity``, ``NaN``, ``1e300``: :mod:`rtls_eval.validate`) is counted as unusable
+    and left out."""
     try:
-        v = orjson.loads(payload)
+        v = loads(payload)
     except orjson.JSONDecodeError:
-        return [], 0
+        return [], 0, 0
     ups = v if isinstance(v, list) else [v]
     out = []
-    failed = 0
+    failed = unusable_updates = 0
     for u in ups:
         if not isinstance(u, dict):
             continue
@@ -326,8 +336,12 @@ def decode_updates(payload: bytes, length_factor: float = LENGTH_FACTOR
             continue
         try:
             c = u["data"]["coordinates"]
-            out.append((str(u["tagId"]), float(u["timestamp"]), float(c["x"]) * length_factor,
-                        float(c["y"]) * length_factor))
+            update = (str(u["tagId"]), float(u["timestamp"]), float(c["x"]) * length_factor,
+                      float(c["y"]) * length_factor)
         except (KeyError, TypeError, ValueError):
             continue
-    return out, failed
+        if math.isfinite(update[1]) and usable(np.array(update[2:])).all():
+            out.append(update)
+        else:
+            unusable_updates += 1
+    return out, failed, unusable_updates

@@ -6,15 +6,17 @@ reader modules, so every format is known once the package is imported.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import pandas as pd
 
-from rtls_eval.exceptions import InputError, quote
+from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io.meta import ReadMeta
+from rtls_eval.validate import check_positions
 
 ReaderFn = Callable[..., tuple[pd.DataFrame, ReadMeta]]
 
@@ -80,7 +82,19 @@ def get_reader(name: str, *, path: str | None = None, key: str = "format") -> Re
 
 
 def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, ReadMeta]:
-    """Read a positions file with the reader registered for ``fmt``."""
+    """Read a positions file with the reader registered for ``fmt``, through the validation
+    boundary (:func:`rtls_eval.validate.check_positions`): every row returned has a finite
+    time and usable coordinates; the others are counted in ``meta.skipped`` by reason
+    (``strict = true``: the first is an error)."""
     spec = get_reader(fmt, path=path)
     with reading(path):
-        return spec.func(path, **options)
+        frame, meta = spec.func(path, **options)
+    frame, counts, note = check_positions(frame, path=path,
+                                          strict=bool(options.get("strict", False)))
+    if note is None:
+        return frame, meta
+    warnings.warn(note, InputWarning, stacklevel=2)
+    skipped = dict(meta.skipped)
+    for reason, k in counts.items():
+        skipped[reason] = skipped.get(reason, 0) + k
+    return frame, replace(meta, rows=len(frame), skipped=skipped, notes=(*meta.notes, note))

@@ -35,6 +35,8 @@ from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
 from rtls_eval.metrics import run_codes
 from rtls_eval.schema import length_factor, time_factor
+from rtls_eval.validate import describe as describe_faults
+from rtls_eval.validate import raise_first, row_faults
 
 #: Canonical position columns a column map may name.
 MAPPABLE: tuple[str, ...] = ("t_s", "id", "x_m", "y_m", "z_m", "camera", "quality", "t_rx_s",
@@ -340,7 +342,11 @@ def resolve_columns(
 ) -> dict[str, str]:
     """Return the map canonical name -> file column, checking both sides.
 
-    Without a column map, canonical names are looked up in the file as they are.
+    Without a column map, canonical names are looked up in the file as they are (``t_s``,
+    ``id``, ``x_m``, ...). With one, a required column the map leaves out is still found
+    under its canonical name, but an optional one (``id``, ``z_m``, ``camera``, ...) is
+    read only when the map names it: a file column that happens to be named like one (an
+    ``id`` beside a one-body reference) changes nothing unless it is mapped.
     """
     if columns is None:
         cmap = {c: c for c in mappable if c in raw.columns}
@@ -354,7 +360,7 @@ def resolve_columns(
                 field=f"columns.{unknown[0]}",
             )
         cmap = dict(columns)
-        for c in mappable:
+        for c in required:
             if c not in cmap and c in raw.columns and c not in cmap.values():
                 cmap[c] = c
     missing = [c for c in required if c not in cmap]
@@ -518,24 +524,23 @@ def to_positions(
         data["level"] = labels(raw[cmap["level"]])
     df = pd.DataFrame(data, copy=False)  # no block consolidation: one array per column
     skipped: dict[str, int] = {}
-    nan_t = np.isnan(t)
-    nan_xy = ~nan_t & (np.isnan(df["x_m"].to_numpy()) | np.isnan(df["y_m"].to_numpy()))
-    for reason, mask in (("nan_time", nan_t), ("nan_position", nan_xy)):
-        k = int(mask.sum())
-        if k:
-            skipped[reason] = k
     notes: list[str] = []
-    if skipped:
-        keep = ~(nan_t | nan_xy)
-        first = int(np.flatnonzero(~keep)[0])
-        msg = (
-            f"{path}: {sum(skipped.values())} row(s) without a usable time or position skipped "
-            f"({', '.join(f'{k}={v}' for k, v in skipped.items())}; first on line "
-            f"{row_label(path, first)})"
-        )
+    faults = row_faults(t, df["x_m"].to_numpy(), df["y_m"].to_numpy(),
+                        df["z_m"].to_numpy())
+    if faults:  # the validation boundary's rule, here where the file lines are known
+        if opts.strict:
+            raise_first(faults, path=str(path), line_of=lambda i: row_label(path, i),
+                        values={"t_s": t, **{c: df[c].to_numpy() for c in
+                                             ("x_m", "y_m", "z_m")}})
+        bad = np.zeros(n, dtype=bool)
+        for reason, mask in faults.items():
+            skipped[reason] = int(mask.sum())
+            bad |= mask
+        msg = (f"{path}: {int(bad.sum())} row(s) without a usable time or position skipped "
+               f"({describe_faults(faults, lambda i: f'on line {row_label(path, i)}')})")
         warnings.warn(msg, InputWarning, stacklevel=2)
         notes.append(msg)
-        df = df[keep].reset_index(drop=True)
+        df = df[~bad].reset_index(drop=True)
     df = sort_by_time(df, path=path, notes=notes)
     dup = duplicate_rows(df)
     if dup.any():  # the same row twice would count twice in every statistic

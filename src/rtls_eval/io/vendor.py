@@ -25,6 +25,7 @@ from rtls_eval.io.captures import CaptureLog
 from rtls_eval.io.dialect import datetime_seconds
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import categorical, column, finish, first_line
+from rtls_eval.validate import REASONS, nonfinite_faults
 
 
 def iso_seconds(a: pa.Array | pa.ChunkedArray) -> np.ndarray:
@@ -137,6 +138,12 @@ def records_to_positions(
         if k:
             log.bad(name, first_line(lines, m), what, n=k, field=name)
     keep = ok & ~no_pos & ~no_time
+    masks = [(reason, m, f"record with {REASONS[reason]}")
+             for reason, m in nonfinite_faults(ts, x, y, column(tb, "z"), keep,
+                                                        length_factor=length_factor).items()]
+    for name, m, what in masks:
+        log.bad(name, first_line(lines, m), what, n=int(m.sum()), field=name)
+        keep &= ~m
     every = bool(keep.all())
     idx = None if every else np.flatnonzero(keep)
 

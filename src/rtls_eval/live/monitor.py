@@ -45,6 +45,7 @@ from rtls_eval.safety import (
     same_person,
     scenario_of,
 )
+from rtls_eval.validate import usable_rows
 
 
 @dataclass
@@ -101,7 +102,7 @@ class SafetyEngine:
         self.tracks: dict[str, _Track] = {}
         self.t_data = -np.inf
         self.counts = {"uwb_updates": 0, "cv_frames": 0, "detections": 0, "hazards": 0,
-                       "cleared": 0}
+                       "cleared": 0, "unusable_detections": 0}
 
     # inputs ----------------------------------------------------------------------------
     def on_uwb(self, tag: str, t: float, x: float, y: float) -> None:
@@ -115,10 +116,19 @@ class SafetyEngine:
     def on_cv_frame(self, camera: str, t: float,
                     detections: Sequence[tuple[str, float, float]],
                     t_rx: float | None = None) -> list[dict[str, Any]]:
-        """One camera frame at ``t`` [s] with (id, x, y) [m] detections; returns alerts."""
+        """One camera frame at ``t`` [s] with (id, x, y) [m] detections; returns alerts.
+
+        A detection whose position breaks the validation rule (NaN, infinite, out of
+        range: :func:`rtls_eval.validate.usable`) is left out and counted as
+        ``unusable_detections``; the frame's other detections are classified as usual."""
         st = self.settings
         self.t_data = max(self.t_data, t)
         self.counts["cv_frames"] += 1
+        if detections:
+            ok = usable_rows(np.array([d[1:3] for d in detections], dtype="float64"))
+            if not ok.all():
+                self.counts["unusable_detections"] += int(ok.size - ok.sum())
+                detections = [d for d, good in zip(detections, ok, strict=True) if good]
         self.counts["detections"] += len(detections)
         alerts: list[dict[str, Any]] = []
         if not detections:
@@ -244,6 +254,11 @@ class MonitorStats(ConnectionStats):
     cv_messages: int = 0
     malformed: int = 0
     failed_updates: int = 0
+    #: Detections left out of their frame (no id, no x/y, or a position that breaks the
+    #: validation rule: NaN, infinite, out of range); the frame's others still count.
+    unusable_detections: int = 0
+    #: Pozyx updates with a time or position that breaks the validation rule.
+    unusable_updates: int = 0
     alerts: int = 0
     processing_s: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
 
@@ -298,7 +313,8 @@ class Monitor(Subscriber):
         with self.lock:
             if any(self._match(p, topic) for p in self.cv_topics):
                 self.stats.cv_messages += 1
-                fr = cv.decode_frame(msg.payload, topic)
+                fr, dropped = cv.decode_frame_counted(msg.payload, topic)
+                self.stats.unusable_detections += dropped
                 if fr is None:
                     self.stats.malformed += 1
                     return
@@ -306,9 +322,10 @@ class Monitor(Subscriber):
                 alerts += self.engine.expire()
             else:
                 self.stats.uwb_messages += 1
-                pos, failed = pozyx.decode_updates(msg.payload, self.lf)
+                pos, failed, unusable = pozyx.decode_updates(msg.payload, self.lf)
                 self.stats.failed_updates += failed
-                if not pos and not failed:
+                self.stats.unusable_updates += unusable
+                if not pos and not failed and not unusable:
                     self.stats.malformed += 1
                 for tag, t, x, y in pos:
                     self.engine.on_uwb(tag, t, x, y)
@@ -333,6 +350,9 @@ class Monitor(Subscriber):
                    "uwb_messages": self.stats.uwb_messages,
                    "cv_messages": self.stats.cv_messages, "malformed": self.stats.malformed,
                    "failed_updates": self.stats.failed_updates,
+                   "unusable_detections": (self.stats.unusable_detections
+                                           + st.get("unusable_detections", 0)),
+                   "unusable_updates": self.stats.unusable_updates,
                    "alerts": self.stats.alerts,
                    "processing_p50_s": None if proc is None else float(np.median(proc)),
                    "processing_p99_s": None if proc is None else float(np.quantile(proc,
