@@ -266,19 +266,30 @@ def test_hints_fit_the_cause(camp, tmp_path, capsys):
     assert code == 1 and "uwb_mobile.csv" in one_line_error(err)
 
 
-def test_an_impossible_position_is_flagged(camp, tmp_path, capsys):
+@pytest.mark.parametrize("value,skipped", [("5e8", None), ("1e30", "out_of_range_position"),
+                                            ("inf", "infinite_position"),
+                                            ("-Infinity", "infinite_position")])
+def test_an_impossible_position_is_flagged(camp, tmp_path, capsys, value, skipped):
+    """A position 500 km away (5e8 mm) is a position, beyond the site's extent: flagged.
+    One beyond the validation bound (1e30 mm, whose square overflows) or infinite is no
+    position: dropped and counted with its line, the run going on with the rest."""
     f = camp / "uwb_mobile.csv"
     lines = f.read_text().splitlines()
     head = lines[0].split(",")
     row = lines[5].split(",")
-    row[head.index("x")] = "1e30"  # mm
+    row[head.index("x")] = value  # mm
     lines[5] = ",".join(row)
     f.write_text("\n".join(lines) + "\n")
     code, _, err = _fit(camp, tmp_path / "o", capsys)
     assert code == 0
-    assert "1 error(s) exceed the site's extent" in err and "UWB mobile" in err
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
-    assert any("impossible positions" in w for w in doc["warnings"])
+    if skipped is None:
+        assert "1 error(s) exceed the site's extent" in err and "UWB mobile" in err
+        assert any("impossible positions" in w for w in doc["warnings"])
+    else:
+        assert f"{skipped}=1 (first on line 6)" in err
+        assert doc["sources"]["uwb_walk"]["skipped"][skipped] == 1
+        assert not any("impossible positions" in w for w in doc["warnings"])
 
 
 def test_errors_files_are_written_while_the_evaluation_runs(camp, tmp_path):

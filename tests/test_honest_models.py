@@ -157,10 +157,12 @@ def test_zeros_censor_in_a_campaign(tmp_path):
     m.write_text(m.read_text().replace('name = "exact"\nsource = "exact"\n',
                                        'name = "exact"\nsource = "exact"\nresolution_m = 0.025\n'
                                        'zeros = "censor"\n'))
-    res = rtls_eval.evaluate(m, bootstrap=0, compare=False)
+    res = rtls_eval.evaluate(m)  # the comparison and the intervals on, as `fit` runs
     g = res["exact"].gamma
     assert g is not None and g.censored_below == pytest.approx(0.0125)
     assert g.n_censored == int((e < 0.0125).sum()) > 0
+    assert res["exact"].ci is not None and "censored" in res["exact"].ci.interval
+    assert res["exact"].models[0].n == e.size  # every family on the censored likelihood
     d = res["exact"].to_dict()["gamma"]
     assert d["censored_below"] == pytest.approx(0.0125) and d["resolution"] == 0.025
     m.write_text(m.read_text().replace('zeros = "censor"\n', 'zeros = "censor"\n'

@@ -145,33 +145,40 @@ def test_write_reference_and_tolerances(tmp_path):
     assert [c.status for c in rep.cells] == ["pass", "missing"]
 
 
+#: The paper's configurations (alpha, beta [m], GT points, samples) for the coverage test.
+COVERAGE_CONFIGURATIONS = {
+    "static": [(8.88, 0.0145, 11, 2496), (2.44, 0.0493, 11, 6509), (2.20, 0.0880, 11, 6774)],
+    "mobile": [(2.13, 0.1458, 1, 936), (2.46, 0.1034, 1, 2406)],
+}
+
+
 @pytest.mark.slow
-def test_parameter_recovery_coverage():
+@pytest.mark.parametrize("group", ["static", "mobile"])
+@pytest.mark.parametrize("correlated,method", [(False, "iid"), (True, "block")])
+def test_parameter_recovery_coverage(group, correlated, method):
     """Paper sample counts, 200 seeds: how often the 95% intervals cover the truth.
 
-    Pooled over the five configurations (1000 campaigns per check) so that the 93-97% band
-    is about +-2.5 binomial standard deviations wide: iid draws with the iid interval, and
-    correlated draws (AR(1) Gaussian copula per GT point, phi = 0.96 at 50 Hz) with the
+    Pooled over a group's configurations (600 static, 400 mobile campaigns per check), the
+    band is about +-2.5 binomial standard deviations wide: iid draws with the iid interval,
+    and correlated draws (AR(1) Gaussian copula per GT point, phi = 0.96 at 50 Hz) with the
     block interval the pipeline reports: the GT-point jackknife-t for the three static
     configurations, the calibrated time-batch jackknife-t for the two walks (only ~20-50
     effective samples each). Per-configuration figures over 1000 seeds are in
-    docs/reproduction.md.
+    docs/reproduction.md. (The four cells are separate tests, so that parallel workers
+    share them; the seeds are those of the single test they replace.)
     """
     from rtls_eval.models.coverage import coverage
 
-    static = [(8.88, 0.0145, 11, 2496), (2.44, 0.0493, 11, 6509), (2.20, 0.0880, 11, 6774)]
-    mobile = [(2.13, 0.1458, 1, 936), (2.46, 0.1034, 1, 2406)]
-    for correlated, method in ((False, "iid"), (True, "block")):
-        hits: dict[str, list[float]] = {"static": [0.0, 0.0], "mobile": [0.0, 0.0]}
-        for k, (a, b, pts, n) in enumerate(static + mobile):
-            c = coverage(a, b, pts, n, seeds=200, correlated=correlated, method=method,
-                         n_resamples=399, seed=k)
-            group = hits["static" if pts > 1 else "mobile"]
-            group[0] += c.shape * 200
-            group[1] += c.scale * 200
-        for j in range(2):  # alpha, beta
-            pooled = (hits["static"][j] + hits["mobile"][j]) / 1000
-            assert 0.93 <= pooled <= 0.97, (correlated, j, hits)
-            # each group alone (600 / 400 campaigns): no gross failure hidden by the other
-            assert hits["static"][j] / 600 >= 0.91 and hits["mobile"][j] / 400 >= 0.90, (
-                correlated, j, hits)
+    offset = 0 if group == "static" else len(COVERAGE_CONFIGURATIONS["static"])
+    hits = [0.0, 0.0]
+    runs = 0
+    for k, (a, b, pts, n) in enumerate(COVERAGE_CONFIGURATIONS[group], start=offset):
+        c = coverage(a, b, pts, n, seeds=200, correlated=correlated, method=method,
+                     n_resamples=399, seed=k)
+        hits[0] += c.shape * 200
+        hits[1] += c.scale * 200
+        runs += 200
+    sd = (0.95 * 0.05 / runs) ** 0.5
+    for j in range(2):  # alpha, beta
+        rate = hits[j] / runs
+        assert 0.95 - 2.5 * sd <= rate <= 0.95 + 2.5 * sd, (group, correlated, j, rate)

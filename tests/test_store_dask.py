@@ -317,3 +317,22 @@ def test_the_engines_workers_keep_large_columns_on_the_heap(client, monkeypatch)
             assert set(c.run(env).values()) == {("1048576", "65536")}
     finally:
         cluster.close()
+
+
+def test_censored_detector_on_the_dask_engine_says_why(client, tmp_path):
+    """zeros = "censor" on the Dask engine, which keeps no per-sample values: the model is
+    refused with that one named reason (not a wrong, floored model), and the detection
+    counts are still those of the memory engine."""
+    from test_small_values import grid_detector
+
+    m = grid_detector(tmp_path, frames=300)
+    rep = ingest(m, tmp_path / "store")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        dk = evaluate(rep.manifest, engine="dask", client=client)["grid detector"]
+        mem = evaluate(m, bootstrap=0, compare=False)["grid detector"]
+    assert dk.gamma is None and "does not keep" in (dk.fit_error or "")
+    assert mem.gamma is not None and mem.gamma.n_censored > 0
+    assert dk.detection is not None and mem.detection is not None
+    assert (dk.detection.tp, dk.detection.fp, dk.detection.fn) == (
+        mem.detection.tp, mem.detection.fp, mem.detection.fn)

@@ -31,6 +31,7 @@ from rtls_eval.metrics import PERCENTILES, Iso18305, SummaryStats
 from rtls_eval.models.bootstrap import BootstrapCI
 from rtls_eval.models.compare import ModelFit
 from rtls_eval.models.gamma import GammaFit, GammaSuffStats
+from rtls_eval.models.small_values import SmallValues
 from rtls_eval.safety import SafetyMargins
 
 #: Percentile levels of Table 5 [%] (more can be asked for).
@@ -256,6 +257,7 @@ class ConfigurationResult:
     tail: Mapping[str, Any] | None = None
     table5_model: ModelFit | None = None
     iso18305: Iso18305 | None = None
+    small_values: SmallValues | None = None
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -349,6 +351,8 @@ class ConfigurationResult:
                 g["missing"] = {ren.get(k, k): v for k, v in g["missing"].items()}
             if self.ci is not None:
                 g["ci"] = self.ci.to_dict()
+            if self.small_values is not None:
+                g["small_values"] = self.small_values.to_dict()
             d["gamma"] = g
             d["table5_model"] = (self.table5_model.family if self.table5_model is not None
                                  else "gamma")

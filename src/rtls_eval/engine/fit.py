@@ -26,11 +26,13 @@ from rtls_eval.metrics import SummaryStats, group_codes, group_spans, iso18305
 from rtls_eval.models.bootstrap import (
     BootstrapCI,
     bootstrap_gamma,
+    censored_jackknife,
     integrated_autocorrelation_time,
     jackknife_blocks,
 )
 from rtls_eval.models.compare import ModelFit, rank_models
 from rtls_eval.models.gamma import GammaFit, fit_from_stats, fit_gamma, fit_gamma_censored
+from rtls_eval.models.small_values import SmallValues
 from rtls_eval.models.tail import fit_tail_model
 from rtls_eval.results import (
     DEFAULT_LEVELS,
@@ -181,14 +183,15 @@ def fit_configuration(
     e = cfg.errors
     progress(f"fitting {cfg.name}")
     opts = options or FitOptions()
-    if opts.zeros == "censor":
-        assert opts.resolution_m is not None
-        values = cfg.values_m
+    policy = small_values_of(cfg, opts)
+    values = cfg.values_m
+    if policy.rule == "censor":
+        assert policy.threshold_m is not None
         if values is None:
             raise FitError(f"configuration {cfg.name!r}: zeros = \"censor\" needs the "
                            "per-sample values, which this engine does not keep")
         try:
-            g = fit_gamma_censored(values, opts.resolution_m / 2, resolution=opts.resolution_m)
+            g = fit_gamma_censored(values, policy.threshold_m, resolution=opts.resolution_m)
         except FitError as exc:
             raise FitError(f"configuration {cfg.name!r}: {exc}") from None
     else:
@@ -204,7 +207,14 @@ def fit_configuration(
                     min_error=e.min_error_m, resolution=opts.resolution_m)
     notes = list(cfg.notes)
     ci = None
-    if bootstrap > 0:
+    if bootstrap > 0 and policy.rule == "censor":
+        ci, why = _censored_interval(cfg, policy)
+        if why:
+            notes.append(f"no 95% interval for {cfg.name!r}: {why}")
+        elif meth is not BootstrapMethod.block:
+            notes.append(f"{cfg.name!r}: the {meth.value} bootstrap has no censored form; "
+                         "its interval is the censored likelihood's block jackknife-t")
+    elif bootstrap > 0:
         ci, why = _interval(cfg, meth, bootstrap, gen, progress)
         if why:
             notes.append(f"no 95% interval for {cfg.name!r}: {why}")
@@ -218,7 +228,12 @@ def fit_configuration(
         n_eff = None
         if ci is not None and math.isfinite(ci.n_eff) and ci.n_eff > 0:
             n_eff = n_used * min(ci.n_eff, cfg.n) / cfg.n  # the subsample's share
-        comparison = rank_models(sub, n_eff=n_eff)
+        # the same small-values policy as the Gamma fit: under censoring every family is
+        # fitted with the censored likelihood (the engines' sample is already floored)
+        seen = policy.apply(sub) if policy.rule == "censor" else None
+        comparison = (rank_models(seen.observed, n_eff=n_eff, n_censored=seen.n_censored,
+                                  threshold=seen.threshold_m) if seen is not None
+                      else rank_models(sub, n_eff=n_eff))
         fits, left_out = comparison.fits, comparison.left_out
         if n_used < cfg.n:
             notes.append(f"model comparison of {cfg.name!r} on an even subsample of "
@@ -228,7 +243,8 @@ def fit_configuration(
     tail = tail_check(cfg, g, ci)
     for flag in tail.get("flags", []):
         notes.append(f"{cfg.name!r}: {flag}")
-    het = heterogeneity(cfg) if cfg.scenario == "static" and cfg.kind != "delta" else None
+    het = (heterogeneity(cfg, policy) if cfg.scenario == "static" and cfg.kind != "delta"
+           else None)
     if het is not None and het.ratio > HETEROGENEITY_RATIO:
         notes.append(
             f"{cfg.name!r}: the variance between its GT points' mean errors is "
@@ -245,7 +261,33 @@ def fit_configuration(
                          "uses the Gamma")
     return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used,
                    models_left_out=left_out, levels=tuple(levels),
-                   notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best)
+                   notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best,
+                   small_values=policy)
+
+
+def small_values_of(cfg: ConfigurationResult, options: FitOptions) -> SmallValues:
+    """The small-values policy of a configuration: its ``min_error_m`` (the engines'
+    floor), ``zeros`` and ``resolution_m``, as one value every model step reads."""
+    return SmallValues.of(min_error_m=cfg.min_error_m, zeros=options.zeros,
+                          resolution_m=options.resolution_m)
+
+
+def _censored_interval(cfg: ConfigurationResult, policy: SmallValues
+                       ) -> tuple[BootstrapCI | None, str]:
+    """The censored likelihood's jackknife-t interval: GT points as blocks for a static
+    configuration, time batches otherwise."""
+    values = cfg.values_m
+    assert values is not None and policy.threshold_m is not None
+    blocks = None
+    frame = cfg.errors.frame
+    if cfg.scenario == "static" and frame is not None and "point" in frame.columns:
+        point = frame["point"]
+        blocks = (np.asarray(point.cat.codes) if isinstance(point.dtype, pd.CategoricalDtype)
+                  else pd.factorize(point)[0])
+    try:
+        return censored_jackknife(values, policy.threshold_m, blocks=blocks), ""
+    except FitError as exc:
+        return None, str(exc)
 
 
 #: Likelihood ratio (mixture vs Gamma) above which gross failures are flagged (chi^2 with
@@ -327,7 +369,8 @@ def _gamma_loglik(v: np.ndarray, shape: float, scale: float) -> float:
     return float(np.sum(stats.gamma.logpdf(v, shape, scale=scale)))
 
 
-def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
+def heterogeneity(cfg: ConfigurationResult, policy: SmallValues | None = None
+                  ) -> Heterogeneity | None:
     """Between-point and within-point variance of a static configuration's errors, and a
     Gamma fit per GT point (from the per-sample values when the engine keeps them).
 
@@ -348,11 +391,13 @@ def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
     fits: dict[str, GammaFit] = {}
     frame = cfg.errors.frame
     if frame is not None and "point" in frame.columns:
+        rule = policy or SmallValues.of(min_error_m=cfg.min_error_m)
         for p, v in _values_by_point(frame):
-            if cfg.min_error_m:
-                v = np.maximum(v, cfg.min_error_m)
-            try:
-                fits[str(p)] = fit_gamma(v, full=False)
+            try:  # each point under the configuration's small-values policy
+                if rule.threshold_m is not None:
+                    fits[str(p)] = fit_gamma_censored(v, rule.threshold_m)
+                else:
+                    fits[str(p)] = fit_gamma(rule.apply(v).observed, full=False)
             except FitError:
                 continue
     return Heterogeneity(between_var_m2=between, within_var_m2=within,

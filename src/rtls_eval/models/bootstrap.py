@@ -41,7 +41,7 @@ import pandas as pd
 import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
-from rtls_eval.models.gamma import gamma_shape_mle_vec
+from rtls_eval.models.gamma import censored_gamma_mle, gamma_shape_mle_vec
 from rtls_eval.schema import Progress
 
 #: Batches of a time series in the calibrated interval.
@@ -424,6 +424,94 @@ def jackknife_blocks(stats: np.ndarray, n: int, var: float, *, kind: str = "poin
     q = _student_t(k, level)
     return _make_ci(full, se, -q, q, n=n, var=var, var_mean=float(var_mean), method="block",
                     kind=kind, k=k, resamples=0, level=level, tau=tau, interval="jackknife-t")
+
+
+def censored_jackknife(x: Any, threshold: float, *, blocks: np.ndarray | None = None,
+                       block_kind: str = "point", level: float = 0.95,
+                       tau: float | None = None) -> BootstrapCI:
+    """Jackknife-t intervals of the left-censored Gamma MLE (the small-values policy
+    ``censor``): values below ``threshold`` [unit] are known only to lie below it.
+
+    The blocks are the given ones (GT points: independent) or, without, consecutive time
+    batches of the series (``n / (50 tau_int)`` of them, between 5 and 30, as the
+    uncalibrated batch interval of :func:`time_series_interval`). Each block keeps the
+    censored likelihood's sufficient statistics (observed count, sum, sum of logs, and the
+    censored count), so a delete-one-block refit needs no values; the interval is
+    ``exp(log theta +- t_{K-1} se)`` on the log scale of alpha, beta, q90 and q999.
+
+    Parameters
+    ----------
+    x
+        Non-negative values in time order [unit].
+    threshold
+        The censoring threshold [unit].
+    blocks
+        Block label of each value, or None (time batches).
+    block_kind
+        What a block is ("point").
+    level
+        Confidence level.
+    tau
+        The series' integrated autocorrelation time [samples]; estimated when None.
+
+    Raises
+    ------
+    FitError
+        Fewer than 2 blocks, too few values, or a block fit without spread.
+    """
+    a = np.asarray(x, dtype="float64").ravel()
+    if a.size < 4 or not np.all(np.isfinite(a)) or float(a.min()) < 0:
+        raise FitError("a censored interval needs at least 4 finite, non-negative values")
+    c = float(threshold)
+    tau = integrated_autocorrelation_time(a) if tau is None else tau
+    if blocks is None:
+        k = int(np.clip(a.size // (T_BATCH_TAUS * max(tau, 1.0)), TIME_BATCHES, 30))
+        if a.size < 2 * k:
+            raise FitError(f"a time-series interval needs at least {2 * k} values, got "
+                           f"{a.size}")
+        codes = (np.arange(a.size) * k) // a.size
+        kind = "time"
+    else:
+        codes = np.unique(np.asarray(blocks), return_inverse=True)[1].ravel()
+        k = int(codes.max()) + 1
+        kind = block_kind
+    if k < 2:
+        raise FitError("bootstrap needs at least 2 blocks")
+    obs = a >= c
+    with np.errstate(divide="ignore"):
+        la = np.where(obs, np.log(np.where(obs, a, 1.0)), 0.0)
+    st = np.stack([np.bincount(codes, obs.astype("float64"), minlength=k),
+                   np.bincount(codes, np.where(obs, a, 0.0), minlength=k),
+                   np.bincount(codes, la, minlength=k),
+                   np.bincount(codes, (~obs).astype("float64"), minlength=k)], axis=1)
+    tot = st.sum(axis=0)
+    mean, var = float(a.mean()), float(np.var(a, ddof=1))
+    a0 = max(mean * mean / var, 0.05) if var > 0 else 1.0
+
+    def log_params(sums: np.ndarray, start: tuple[float, float]) -> np.ndarray:
+        if sums[0] < 2:
+            return np.full(4, np.nan)
+        res, _ = censored_gamma_mle(float(sums[0]), float(sums[1]), float(sums[2]),
+                                    float(sums[3]), c, start=start)
+        shape, scale = (float(v) for v in np.exp(res.x))
+        return np.array([math.log(shape), math.log(scale),
+                         math.log(float(scipy.special.gammaincinv(shape, 0.9)) * scale),
+                         math.log(float(scipy.special.gammaincinv(shape, 0.999)) * scale)])
+
+    full = log_params(tot, (a0, mean / a0))
+    near = (math.exp(full[0]), math.exp(full[1]))  # each refit starts at the full fit
+    loo = np.array([log_params(tot - st[j], near) for j in range(k)])
+    se = np.sqrt((k - 1) / k * ((loo - loo.mean(axis=0)) ** 2).sum(axis=0))
+    counts = np.bincount(codes, minlength=k).astype("float64")
+    sums = np.bincount(codes, a, minlength=k)
+    m = (sums.sum() - sums) / (a.size - counts)
+    var_mean = float((k - 1) / k * ((m - m.mean()) ** 2).sum())
+    q = _student_t(k, level)
+    label = "jackknife-t (censored likelihood)"
+    if blocks is None and a.size / tau < CALIBRATE_MAX_NEFF:
+        label = "jackknife-t (censored likelihood, uncalibrated)"
+    return _make_ci(full, se, -q, q, n=a.size, var=var, var_mean=var_mean, method="block",
+                    kind=kind, k=k, resamples=0, level=level, tau=tau, interval=label)
 
 
 def _batch_sums(a: np.ndarray, la: np.ndarray, k: int) -> np.ndarray:

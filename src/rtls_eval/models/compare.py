@@ -32,7 +32,12 @@ import scipy  # its submodules (special, stats, optimize, ...) load on first use
 
 from rtls_eval.exceptions import FitError
 from rtls_eval.models.families import Distribution, check_params, family, scaled
-from rtls_eval.models.gamma import ecdf_at_sorted, fit_gamma, gamma_shape_mle
+from rtls_eval.models.gamma import (
+    ecdf_at_sorted,
+    fit_gamma,
+    fit_gamma_censored,
+    gamma_shape_mle,
+)
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -362,6 +367,81 @@ FITTERS: dict[str, Callable[[np.ndarray], ModelFit]] = {
 }
 
 
+def _censored_nll(fam: str, obs: np.ndarray, n_c: int, c: float
+                  ) -> tuple[Callable[[np.ndarray], float],
+                             Callable[[np.ndarray], dict[str, float]],
+                             Callable[[ModelFit], np.ndarray]]:
+    """The left-censored negative log-likelihood of family ``fam`` over its working
+    parameters (log scales, log shapes, the lognormal's mu), the parameters of a working
+    vector, and the working vector of a fit (the start)."""
+    lx = np.log(obs)
+    n_o = obs.size
+    slx = float(lx.sum())
+    lc = math.log(c)
+    if fam == "rayleigh":
+        sx2 = float(np.dot(obs, obs))
+
+        def nll(p: np.ndarray) -> float:
+            s2 = math.exp(2 * p[0])
+            ll = slx - n_o * math.log(s2) - sx2 / (2 * s2)
+            return -(ll + n_c * math.log(-math.expm1(-c * c / (2 * s2))))
+
+        return nll, lambda p: {"sigma_m": math.exp(p[0])}, \
+            lambda m: np.array([math.log(m.params["sigma_m"])])
+    if fam == "weibull":
+        def nll(p: np.ndarray) -> float:
+            k, lam = math.exp(p[0]), math.exp(p[1])
+            ll = (n_o * (math.log(k) - k * math.log(lam)) + (k - 1) * slx
+                  - float(np.sum(np.exp(k * (lx - p[1])))))
+            return -(ll + n_c * math.log(-math.expm1(-math.exp(k * (lc - p[1])))))
+
+        return nll, lambda p: {"shape": math.exp(p[0]), "scale_m": math.exp(p[1])}, \
+            lambda m: np.log([m.params["shape"], m.params["scale_m"]])
+    if fam == "lognormal":
+        slx2 = float(np.dot(lx, lx))
+
+        def nll(p: np.ndarray) -> float:
+            mu, sig = float(p[0]), math.exp(p[1])
+            ss = slx2 - 2 * mu * slx + n_o * mu * mu
+            ll = -slx - n_o * (math.log(sig) + _LOG_SQRT_2PI) - ss / (2 * sig * sig)
+            return -(ll + n_c * float(scipy.special.log_ndtr((lc - mu) / sig)))
+
+        return nll, lambda p: {"mu_log_m": float(p[0]), "sigma_log": math.exp(p[1])}, \
+            lambda m: np.array([m.params["mu_log_m"], math.log(m.params["sigma_log"])])
+    raise FitError(f"{fam}: no left-censored likelihood")
+
+
+def fit_censored(fam: str, obs: np.ndarray, n_censored: int, threshold: float) -> ModelFit:
+    """Family ``fam`` fitted by the left-censored likelihood ``sum_obs log f(x) + n_c log
+    F(c)``: the observed values ``obs`` (sorted, at or above ``threshold``) and
+    ``n_censored`` values known only to lie below ``threshold`` [m]. The GOF statistics
+    compare the model with all values, the censored ones at the threshold (as
+    :func:`rtls_eval.models.gamma.fit_gamma_censored`, which fits the Gamma).
+
+    Raises
+    ------
+    FitError
+        A family without a censored likelihood here (the Gauss+Gamma mixture, whose EM
+        would need one), or a fit that does not converge.
+    """
+    xs_all = np.concatenate([np.full(n_censored, threshold), obs])
+    if fam == "gamma":  # (the censored values as zeros: below the threshold)
+        g = fit_gamma_censored(np.concatenate([np.zeros(n_censored), obs]), threshold)
+        return _finish("gamma", {"shape": g.shape, "scale_m": g.scale}, g.loglik, xs_all)
+    if fam not in ("rayleigh", "weibull", "lognormal"):
+        raise FitError(f"no left-censored likelihood for {fam} (its EM is not written for "
+                       "censored values); the comparison under zeros = \"censor\" leaves it "
+                       "out")
+    nll, params, working = _censored_nll(fam, obs, n_censored, threshold)
+    start = working(FITTERS[fam](obs))
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        res = scipy.optimize.minimize(nll, start, method="L-BFGS-B",
+                                      options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 500})
+    if not (np.all(np.isfinite(res.x)) and math.isfinite(float(res.fun))):
+        raise FitError(f"{fam}: the censored fit did not converge ({res.message})")
+    return _finish(fam, params(res.x), -float(res.fun), xs_all)
+
+
 @dataclass(frozen=True)
 class ModelComparison:
     """The families fitted to one sample, ranked, and those left out.
@@ -380,10 +460,16 @@ class ModelComparison:
 
 
 def rank_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
-                n_eff: float | None = None) -> ModelComparison:
+                n_eff: float | None = None, n_censored: int = 0,
+                threshold: float | None = None) -> ModelComparison:
     """Fit each family to the positive values ``x`` and rank the fits by AIC, or, given the
     values' effective sample size ``n_eff`` (autocorrelated or clustered samples), by
     :attr:`ModelFit.aic_eff`; say why each family without a fit is left out.
+
+    ``n_censored`` values known only to lie below ``threshold`` [m] (the small-values
+    policy ``censor``, :mod:`rtls_eval.models.small_values`): every family is fitted with
+    the same left-censored likelihood (:func:`fit_censored`), so their AICs compare; ``x``
+    then holds the observed values only.
 
     Raises
     ------
@@ -398,7 +484,8 @@ def rank_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
     left_out = {}
     for f in families:
         try:
-            out.append(FITTERS[f](xs))
+            out.append(fit_censored(f, xs, n_censored, float(threshold)) if n_censored
+                       and threshold is not None else FITTERS[f](xs))
         except (FitError, ValueError, RuntimeError) as exc:
             left_out[f] = str(exc)
     if not out:
@@ -443,4 +530,4 @@ def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.Dat
 
 
 __all__ = ["FITTERS", "ModelComparison", "ModelFit", "compare_models", "comparison_table",
-           "rank_models"]
+           "fit_censored", "rank_models"]

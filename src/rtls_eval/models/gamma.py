@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -407,20 +407,9 @@ def fit_gamma_censored(x: Any, censored_below: float, *,
         raise FitError(f"a censored fit needs at least 2 distinct values at or above "
                        f"{c:g}; got {obs.size}")
     s1, sl, n_o = float(obs.sum()), float(np.log(obs).sum()), int(obs.size)
-
-    def nll(p: np.ndarray) -> float:
-        al, be = math.exp(p[0]), math.exp(p[1])
-        ll = (-n_o * (float(scipy.special.gammaln(al)) + al * math.log(be)) + (al - 1) * sl
-              - s1 / be)
-        if n_c:
-            fc = float(scipy.special.gammainc(al, c / be))
-            ll += n_c * (math.log(fc) if fc > 0 else -745.0)
-        return -ll
-
     m, v = float(a.mean()), float(a.var())
     a0 = max(m * m / v, 0.05) if v > 0 else 1.0
-    res = scipy.optimize.minimize(nll, np.log([a0, m / a0]), method="L-BFGS-B",
-                            options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 500})
+    res, nll = censored_gamma_mle(n_o, s1, sl, n_c, c, start=(a0, m / a0))
     al, be = (float(v) for v in np.exp(res.x))
     h = _numeric_hessian(nll, res.x)
     try:
@@ -436,6 +425,37 @@ def fit_gamma_censored(x: Any, censored_below: float, *,
                     iterations=int(res.nit), censored_below=c, n_censored=n_c,
                     resolution=resolution, gof_mse=g["gof_mse"], ks=g["ks"], cvm=g["cvm"],
                     ad=g["ad"])
+
+
+def censored_gamma_mle(n_obs: float, sum_x: float, sum_log_x: float, n_censored: float,
+                       threshold: float, *, start: tuple[float, float]
+                       ) -> tuple[Any, Callable[[np.ndarray], float]]:
+    """The left-censored Gamma MLE from its sufficient statistics: the observed values'
+    count, sum and sum of logs, and the count below ``threshold`` (mergeable across
+    blocks, so an interval refits it per block without the values).
+
+    Returns
+    -------
+    (scipy.optimize.OptimizeResult, callable)
+        The minimisation over (log alpha, log beta) from ``start`` = (alpha, beta), and the
+        negative log-likelihood it minimised.
+    """
+    n_o, s1, sl, n_c, c = (float(n_obs), float(sum_x), float(sum_log_x), float(n_censored),
+                           float(threshold))
+
+    def nll(p: np.ndarray) -> float:
+        al, be = math.exp(p[0]), math.exp(p[1])
+        ll = (-n_o * (float(scipy.special.gammaln(al)) + al * math.log(be)) + (al - 1) * sl
+              - s1 / be)
+        if n_c:
+            fc = float(scipy.special.gammainc(al, c / be))
+            ll += n_c * (math.log(fc) if fc > 0 else -745.0)
+        return -ll
+
+    res = scipy.optimize.minimize(nll, np.log(np.asarray(start, dtype="float64")),
+                                  method="L-BFGS-B",
+                                  options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 500})
+    return res, nll
 
 
 def _numeric_hessian(f: Any, p: np.ndarray, h: float = 1e-4) -> np.ndarray:
