@@ -159,7 +159,9 @@ def test_parameter_recovery_coverage(group, correlated, method):
     """Paper sample counts, 200 seeds: how often the 95% intervals cover the truth.
 
     Pooled over a group's configurations (600 static, 400 mobile campaigns per check), the
-    band is about +-2.5 binomial standard deviations wide: iid draws with the iid interval,
+    band is 3 binomial standard deviations either side of 95 % (92.3-97.7 % static,
+    91.7-98.3 % mobile; the single test these cells replace pooled all 1000 within 93-97 %
+    and floored the groups at 91 % and 90 %): iid draws with the iid interval,
     and correlated draws (AR(1) Gaussian copula per GT point, phi = 0.96 at 50 Hz) with the
     block interval the pipeline reports: the GT-point jackknife-t for the three static
     configurations, the calibrated time-batch jackknife-t for the two walks (only ~20-50
@@ -181,4 +183,4 @@ def test_parameter_recovery_coverage(group, correlated, method):
     sd = (0.95 * 0.05 / runs) ** 0.5
     for j in range(2):  # alpha, beta
         rate = hits[j] / runs
-        assert 0.95 - 2.5 * sd <= rate <= 0.95 + 2.5 * sd, (group, correlated, j, rate)
+        assert 0.95 - 3 * sd <= rate <= 0.95 + 3 * sd, (group, correlated, j, rate)

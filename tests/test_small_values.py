@@ -179,7 +179,7 @@ def test_policy_values(rule, kwargs, n_obs, n_c, n_fl):
 
 
 def test_refuse_names_the_options():
-    with pytest.raises(FitError, match="min_error_m.*zeros = \"censor\""):
+    with pytest.raises(FitError, match=r"min_error_m.*zeros = \"censor\""):
         SmallValues().apply(np.array([0.0, 0.1, 0.2]))
     with pytest.raises(FitError, match="finite"):
         SmallValues("floor", min_error_m=0.01).apply(np.array([np.inf, 0.1]))

@@ -1,0 +1,240 @@
+"""Features tested together: the real driver, with the model comparison and the intervals on,
+over configuration kinds x input hazards, and over small-values policies x comparison x
+intervals. No cell may lose a model, drop a point or give a wrong count silently.
+
+The hazard cells compare a run on a file with one bad row against a run on the same file
+with that row deleted: the validation boundary must make them the same campaign (every
+statistic, model, interval and count equal), and say what it dropped, with its line.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import rtls_eval
+from conftest import run_cli
+from rtls_eval.io.tabular import read_csv
+from rtls_eval.validate import MAX_COORDINATE_M
+
+#: file of each kind's configuration in the small simulated campaign, and its x column
+KIND_FILES = {"static": ("uwb_static_tripod.csv", "x"), "mobile": ("uwb_mobile.csv", "x"),
+              "detection": ("cv_pair.csv", "x")}
+#: a bad value in the source's unit, and the reason it is counted under (None: a row kept)
+HAZARDS = {"nan": ("", "nan_position"), "inf": ("inf", "infinite_position"),
+           "1e300": ("1e300", "out_of_range_position"),
+           "duplicate": (None, "duplicate")}
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    d = tmp_path_factory.mktemp("small") / "camp"
+    try:
+        run_cli(["simulate", "--out", str(d), "--format", "csv", "--dwell-s", "2", "-q"])
+    except SystemExit:
+        pass
+    m = d / "campaign.toml"
+    # two seconds per point: the CV tracks overlap, pooled on purpose
+    m.write_text(m.read_text().replace('name = "CV static"\n',
+                                       'name = "CV static"\npool_ids = true\n'))
+    return d
+
+
+def _copy(small, tmp_path, name):
+    d = tmp_path / name
+    shutil.copytree(small, d)
+    return d
+
+
+def _evaluate(folder):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = rtls_eval.evaluate(folder / "campaign.toml", bootstrap=200)
+    return res, [str(w.message) for w in caught]
+
+
+def _configurations(res):
+    doc = res.to_dict()
+    return {c["name"]: c for c in doc["configurations"]}, doc
+
+
+def _assert_every_model_or_reason(configs, notes):
+    for name, c in configs.items():
+        if "gamma" in c:
+            assert "ci" in c["gamma"] or any(f"no 95% interval for {name!r}" in n
+                                             for n in notes), name
+        else:
+            assert c.get("fit_error"), name  # one named reason
+
+
+@pytest.mark.parametrize("hazard", list(HAZARDS))
+@pytest.mark.parametrize("kind", list(KIND_FILES))
+def test_one_bad_row_is_the_campaign_without_it(small, tmp_path, kind, hazard):
+    file, column = KIND_FILES[kind]
+    value, reason = HAZARDS[hazard]
+    bad = _copy(small, tmp_path, "bad")
+    ref = _copy(small, tmp_path, "ref")
+    lines = (bad / file).read_text().splitlines()
+    head = lines[0].split(",")
+    row = len(lines) // 2  # a row in use (inside the windows, the route and the frames)
+    if value is None:  # the same row twice: counted once
+        lines.insert(row + 1, lines[row])
+    else:
+        cells = lines[row].split(",")
+        cells[head.index(column)] = value
+        gone = lines.pop(row)
+        (ref / file).write_text("\n".join(lines) + "\n")
+        lines.insert(row, ",".join(cells))
+        assert gone != lines[row]
+    (bad / file).write_text("\n".join(lines) + "\n")
+    got, got_warnings = _evaluate(bad)
+    want, _ = _evaluate(ref)
+    gc, gdoc = _configurations(got)
+    wc, wdoc = _configurations(want)
+    _assert_every_model_or_reason(gc, gdoc.get("warnings", []))
+    assert set(gc) == set(wc)
+    for name in wc:  # the same campaign: every number equal
+        g, w = dict(gc[name]), dict(wc[name])
+        for d in (g, w):
+            d.pop("errors_file", None)
+        # a configuration of the source counts the dropped row among its exclusions
+        excluded = dict(g.pop("excluded"))
+        assert excluded.pop(reason, 1) == 1, name
+        assert excluded == w.pop("excluded"), name
+        assert g == w, name
+    source = next(s for s, v in gdoc["sources"].items() if v["path"].endswith(file))
+    assert gdoc["sources"][source]["skipped"].get(reason) == 1
+    if value is not None:  # named with its line (the header is line 1)
+        assert any(f"{reason}=1 (first on line {row + 1})" in w for w in got_warnings), \
+            got_warnings
+
+
+def test_a_window_without_samples_keeps_its_point(small, tmp_path):
+    d = _copy(small, tmp_path, "win")
+    w = d / "static_windows_tripod.csv"
+    lines = w.read_text().splitlines()
+    point, t0, t1 = lines[3].split(",")
+    lines[3] = f"{point},{float(t0) - 1e6},{float(t1) - 1e6}"  # a wrong day: no sample
+    w.write_text("\n".join(lines) + "\n")
+    res, caught = _evaluate(d)
+    configs, doc = _configurations(res)
+    tripod = configs["UWB (tripod)"]
+    assert tripod["points"][point]["n"] == 0 and tripod["points"][point]["mean"] is None
+    assert len(tripod["points"]) == 11
+    assert any(f"point {point!r}" in m and "n 0" in m for m in caught)
+    _assert_every_model_or_reason(configs, doc.get("warnings", []))
+    assert "gamma" in tripod and "ci" in tripod["gamma"]
+
+
+@pytest.mark.parametrize("intervals", [True, False])
+@pytest.mark.parametrize("compare", [True, False])
+@pytest.mark.parametrize("policy", ["floor", "censor", "refuse"])
+def test_small_values_policies_with_their_neighbours(tmp_path, policy, compare, intervals):
+    """A grid detector with exact zeros under each policy, with and without the comparison
+    and the intervals: a model with its interval (and comparison), or, refusing the zeros,
+    one reason naming the options."""
+    from test_small_values import grid_detector
+
+    m = grid_detector(tmp_path, frames=400)
+    text = m.read_text()
+    if policy == "floor":
+        text = text.replace('zeros = "censor"\n', "min_error_m = 0.001\n")
+    elif policy == "refuse":
+        text = text.replace('zeros = "censor"\n', "")
+    m.write_text(text)
+    res = rtls_eval.evaluate(m, bootstrap=200 if intervals else 0, compare=compare)
+    c = res["grid detector"]
+    if policy == "refuse":
+        assert c.gamma is None and "min_error_m" in (c.fit_error or "") \
+            and "censor" in (c.fit_error or "")
+        return
+    assert c.gamma is not None
+    d = c.to_dict()["gamma"]
+    assert d["small_values"]["rule"] == policy
+    assert (c.ci is not None) == intervals
+    if intervals:
+        assert c.ci.shape[0] < c.gamma.shape < c.ci.shape[1]
+    assert bool(c.models) == compare
+    if compare:
+        gamma_fit = next(f for f in c.models if f.family == "gamma")
+        assert gamma_fit.loglik == pytest.approx(c.gamma.loglik, rel=1e-9)
+        assert gamma_fit.n == c.n
+
+
+FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                   st.sampled_from([1e300, -1e300, 1e154, MAX_COORDINATE_M,
+                                    math.nextafter(MAX_COORDINATE_M, math.inf), 0.0]))
+
+
+@settings(max_examples=120, deadline=None)
+@given(st.lists(st.tuples(FLOATS, FLOATS, FLOATS, FLOATS), min_size=1, max_size=12))
+def test_the_boundary_keeps_finite_rows_or_counts_them(tmp_path_factory, rows):
+    """Any float in any coordinate column (and the time): a row is either returned, with a
+    finite time and usable coordinates, or counted under one reason."""
+    path = tmp_path_factory.mktemp("prop") / "p.csv"
+    with path.open("w") as f:
+        f.write("t_s,x_m,y_m,z_m\n")
+        for i, (t, x, y, z) in enumerate(rows):
+            t = t if i % 3 else float(i)  # most rows with a plain time
+            f.write(",".join("" if math.isnan(v) else repr(v) for v in (t, x, y, z)) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        df, meta = rtls_eval.io.read_positions("csv", str(path))
+    assert len(df) + sum(meta.skipped.values()) == len(rows)
+    for c in ("x_m", "y_m"):
+        v = df[c].to_numpy()
+        assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= MAX_COORDINATE_M)
+    z = df["z_m"].to_numpy()
+    assert np.all(np.isnan(z) | (np.abs(z) <= MAX_COORDINATE_M))
+    assert np.all(np.isfinite(df["t_s"].to_numpy()))
+    # the reader alone (read_csv) already applies the rule: the boundary finds nothing new
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        direct, _ = read_csv(path)
+    assert len(direct) == len(df)
+
+
+def test_an_infinite_detection_in_a_capture_costs_only_itself(tmp_path):
+    """The issue's reproduction on the bundled capture: one detection's x written as
+    1e999 (what orjson refuses and the standard library reads as inf). The run equals the
+    run without that detection (not without its frame), and the skip names its line. (The
+    models with their neighbours are the matrix above; here the counts.)"""
+    import gzip
+    import json
+
+    from rtls_eval.data import sample_dir
+
+    bad = tmp_path / "bad"
+    ref = tmp_path / "ref"
+    shutil.copytree(sample_dir(), bad)
+    shutil.copytree(sample_dir(), ref)
+    lines = gzip.decompress((bad / "cv_pair.jsonl.gz").read_bytes()).decode().splitlines()
+    line = 9
+    msg = json.loads(lines[line])
+    first = msg["payload"]["detections"][0]
+    broken = lines[line].replace(f'"x":{first["x"]}', '"x":1e999', 1)
+    assert broken != lines[line]
+    msg["payload"]["detections"] = msg["payload"]["detections"][1:]
+    ref_lines = [*lines[:line], json.dumps(msg, separators=(",", ":")), *lines[line + 1:]]
+    lines[line] = broken
+    (bad / "cv_pair.jsonl.gz").write_bytes(gzip.compress(("\n".join(lines) + "\n").encode()))
+    (ref / "cv_pair.jsonl.gz").write_bytes(
+        gzip.compress(("\n".join(ref_lines) + "\n").encode()))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        got = rtls_eval.evaluate(bad / "campaign.toml", bootstrap=0, compare=False)
+        want = rtls_eval.evaluate(ref / "campaign.toml", bootstrap=0, compare=False)
+    g, w = got["CV detector"].detection, want["CV detector"].detection
+    assert g is not None and w is not None
+    assert (g.tp, g.fp, g.fn, g.n_det, g.frames) == (w.tp, w.fp, w.fn, w.n_det, w.frames)
+    assert g.moda == w.moda and g.modp == w.modp
+    skipped = got.to_dict()["sources"]["cv_pair"]
+    assert skipped["skipped"].get("infinite_position") == 1
+    assert "malformed_line" not in skipped["skipped"]
+    assert line + 1 in skipped["details"]["problems"]["infinite_position"]["lines"]
