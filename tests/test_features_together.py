@@ -95,21 +95,22 @@ def test_one_bad_row_is_the_campaign_without_it(small, tmp_path, kind, hazard):
     (bad / file).write_text("\n".join(lines) + "\n")
     got, got_warnings = _evaluate(bad)
     want, _ = _evaluate(ref)
-    gc, gdoc = _configurations(got)
-    wc, wdoc = _configurations(want)
-    _assert_every_model_or_reason(gc, gdoc.get("warnings", []))
-    assert set(gc) == set(wc)
-    for name in wc:  # the same campaign: every number equal
-        g, w = dict(gc[name]), dict(wc[name])
-        for d in (g, w):
-            d.pop("errors_file", None)
+    got_configs, got_doc = _configurations(got)
+    want_configs, _ = _configurations(want)
+    _assert_every_model_or_reason(got_configs, got_doc.get("warnings", []))
+    assert set(got_configs) == set(want_configs)
+    for name in want_configs:  # the same campaign: every number equal
+        mine, theirs = dict(got_configs[name]), dict(want_configs[name])
+        for entry in (mine, theirs):
+            entry.pop("errors_file", None)
         # a configuration of the source counts the dropped row among its exclusions
-        excluded = dict(g.pop("excluded"))
+        excluded = dict(mine.pop("excluded"))
         assert excluded.pop(reason, 1) == 1, name
-        assert excluded == w.pop("excluded"), name
-        assert g == w, name
-    source = next(s for s, v in gdoc["sources"].items() if v["path"].endswith(file))
-    assert gdoc["sources"][source]["skipped"].get(reason) == 1
+        assert excluded == theirs.pop("excluded"), name
+        assert mine == theirs, name
+    source = next(key for key, value in got_doc["sources"].items()
+                  if value["path"].endswith(file))
+    assert got_doc["sources"][source]["skipped"].get(reason) == 1
     if value is not None:  # named with its line (the header is line 1)
         assert any(f"{reason}=1 (first on line {row + 1})" in w for w in got_warnings), \
             got_warnings
