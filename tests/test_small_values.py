@@ -68,14 +68,12 @@ def test_censored_detector_keeps_its_model_interval_and_comparison(tmp_path):
     doc = json.loads((out / "results.json").read_text())
     (cfg,) = doc["configurations"]
     g = cfg["gamma"]
-    values = pd.read_csv(out / "errors" / "grid_detector.csv")["error_m"].to_numpy() \
-        if (out / "errors" / "grid_detector.csv").is_file() else None
     res = rtls_eval.evaluate(m)
     c = res["grid detector"]
     e = c.values_m
     assert e is not None and int((e == 0).sum()) > 10  # exact zeros, as the 14
-    if values is not None:
-        np.testing.assert_allclose(np.sort(values), np.sort(e))
+    written = pd.read_parquet(out / cfg["errors_file"])["error_m"].to_numpy()
+    np.testing.assert_allclose(np.sort(written), np.sort(e))
     ref = fit_gamma_censored(e, GRID_M / 2, resolution=GRID_M)
     assert g["shape"] == pytest.approx(ref.shape, rel=1e-9)
     assert g["n_censored"] == ref.n_censored == int((e < GRID_M / 2).sum())

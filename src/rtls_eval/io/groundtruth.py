@@ -69,7 +69,6 @@ def read_points(
         out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
     if "level" in cmap:  # the floor of each point (ISO/IEC 18305 floor detection)
         out["level"] = raw[cmap["level"]].astype(str).str.strip()
-    z = out["z_m"].to_numpy(dtype="float64")
     for c in ("x_m", "y_m", "z_m"):  # a surveyed point is never skipped: an error
         v = out[c].to_numpy(dtype="float64")
         bad = np.flatnonzero(~usable(v) & ~(np.isnan(v) if c == "z_m" else False))
@@ -79,7 +78,6 @@ def read_points(
                     f"{MAX_COORDINATE_M:g} m)")
             raise InputError(f"{what} of a ground-truth point", path=path,
                              line=row_label(path, int(bad[0])), field=cmap[c])
-    del z
     dup = out["point"].duplicated(keep="first").to_numpy()
     if dup.any():
         i = int(np.flatnonzero(dup)[0])

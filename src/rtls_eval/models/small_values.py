@@ -15,7 +15,6 @@ model comparison, the tail and per-point checks see the same values:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -172,17 +171,4 @@ class SmallValues:
         return "values used as they are (no zero allowed)"
 
 
-def finite_threshold(c: float) -> float:
-    """``c`` checked as a censoring threshold [m].
-
-    Raises
-    ------
-    FitError
-        Not positive and finite.
-    """
-    if not (c > 0 and math.isfinite(c)):
-        raise FitError(f"the censoring threshold must be positive, got {c!r}")
-    return float(c)
-
-
-__all__ = ["RULES", "ModelValues", "SmallValues", "finite_threshold"]
+__all__ = ["RULES", "ModelValues", "SmallValues"]
