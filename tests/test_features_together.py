@@ -239,3 +239,14 @@ def test_an_infinite_detection_in_a_capture_costs_only_itself(tmp_path):
     assert skipped["skipped"].get("infinite_position") == 1
     assert "malformed_line" not in skipped["skipped"]
     assert line + 1 in skipped["details"]["problems"]["infinite_position"]["lines"]
+
+
+def test_strict_names_the_line_and_the_field(tmp_path):
+    from rtls_eval.exceptions import InputError
+
+    path = tmp_path / "p.csv"
+    path.write_text("t_s,x_m,y_m\n1734500000.0,1,2\n1734500001.0,1,inf\n")
+    with pytest.raises(InputError) as info:
+        rtls_eval.io.read_positions("csv", str(path), strict=True)
+    assert info.value.line == 3 and info.value.field == "y_m"
+    assert "infinite_position" in str(info.value)

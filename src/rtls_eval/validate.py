@@ -140,9 +140,13 @@ def raise_first(faults: Mapping[str, np.ndarray], *, path: str, line_of: Callabl
     """
     first = min(int(np.argmax(m)) for m in faults.values())
     reason = next(k for k, m in faults.items() if m[first])
-    field = next((c for c, v in values.items()
-                  if not (usable(v[first : first + 1])[0]
-                          or (c in ("z_m",) and np.isnan(v[first])))), "t_s")
+    def broken(column: str, v: np.ndarray) -> bool:
+        x = float(v[first])
+        if column == "t_s":  # a time is any finite number (UNIX seconds pass 10^7)
+            return not np.isfinite(x)
+        return not (abs(x) <= MAX_COORDINATE_M or (column == "z_m" and np.isnan(x)))
+
+    field = next((c for c, v in values.items() if broken(c, v)), "t_s")
     value = values[field][first] if field in values else float("nan")
     raise InputError(f"{REASONS[reason]}: {value!r} ({reason})", path=path,
                      line=None if line_of is None else line_of(first), field=field)
