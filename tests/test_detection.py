@@ -158,7 +158,7 @@ def test_a_detection_configuration_end_to_end(tmp_path, capsys):
     m = tmp_path / "campaign.toml"
     m.write_text(MANIFEST.replace("gate_m = 0.5", "gate_m = -1"))
     assert run_cli(["fit", str(m), "--out", str(tmp_path / "o2"), "-q"]) == 1
-    assert "gate_m must be a positive" in capsys.readouterr().err
+    assert "gate_m must be positive" in capsys.readouterr().err
 
 
 def test_identity_switches_when_tracks_carry_ids():

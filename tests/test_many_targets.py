@@ -266,7 +266,7 @@ def test_a_repeated_time_is_found_as_pandas_finds_it():
     import numpy as np
     import pandas as pd
 
-    from rtls_eval.engine.plan import _repeats_a_time
+    from rtls_eval.engine.steps import _repeats_a_time
 
     rng = np.random.default_rng(0)
     cases = [np.empty(0), np.array([1.0]), np.arange(10.0), np.r_[0.0, 1.0, 1.0, 2.0],

@@ -430,7 +430,7 @@ def test_directions_follow_the_recording_not_a_uniform_circle(sample, twins):
         rec = g[["dx_m", "dy_m"]].mean().to_numpy()
         if len(sg) == 0 or np.hypot(*rec) < 0.02:
             continue
-        tau = V.tau_int(g.assign(error_m=g["dx_m"] - g["dx_m"].min() + 1e-3), "static")
+        tau = V.tau_int(g.assign(error_m=g["dx_m"] - g["dx_m"].min() + 1e-3), True)
         se = g[["dx_m", "dy_m"]].std().to_numpy() * math.sqrt(tau / len(g))
         got = sg[["dx", "dy"]].mean().to_numpy()
         assert np.all(np.abs(got - rec) <= 2.5 * se * math.sqrt(1 + 1 / 5)), (p, rec, got, se)

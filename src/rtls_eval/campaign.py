@@ -20,10 +20,27 @@ from pathlib import Path
 from typing import Any
 
 from rtls_eval.camera import FUSION_GATE_M, Region, Thresholds
+from rtls_eval.config import (
+    CONFIGURATION_TYPES,
+    ZEROS_RULES,
+    Configuration,
+    DeltaConfiguration,
+    DetectionConfiguration,
+    ManifestKey,
+    MobileConfiguration,
+    ReferenceSpec,
+    RouteSpec,
+    StaticConfiguration,
+    key_schemas,
+    manifest_fields,
+    manifest_keys,
+    required_keys,
+)
 from rtls_eval.exceptions import InputError, quote
 from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.io.dialect import TABLE_OPTIONS, TableOptions
+from rtls_eval.models.small_values import SmallValues
 from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
 
 _TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety",
@@ -36,27 +53,12 @@ _GT_KEYS = {"points", "columns", "length_unit"}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 "fusion_gate_m", "offset_bracket_s", "offset_measure", "offset_against",
                 "update_rate_hz", *COMMON_OPTIONS} - {"source_name"}
-_CONFIG_COMMON = {"name", "label", "source", "window", "min_error_m", "ids", "pool_ids",
-                  "resolution_m", "zeros", "model"}
-_STATIC_KEYS = _CONFIG_COMMON | {"windows", "time_unit", "match", "align", "axes"}
-_MOBILE_KEYS = _CONFIG_COMMON | {"route", "reference", "max_gap_s", "match", "align", "axes"}
-_DELTA_KEYS = {"name", "label", "a", "b", "max_gap_s", "a_id", "b_id", "min_error_m", "align",
-               "resolution_m", "zeros", "model"}
-_DETECTION_KEYS = _CONFIG_COMMON - {"pool_ids"} | {"truth", "gate_m"}
-#: Default association gate of a detection configuration [m] (the MOT / WILDTRACK usage).
-DEFAULT_GATE_M = 0.5
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s",
                    *TABLE_OPTIONS}
 #: Keys of a ``format = "rosbag"`` reference (the topic to read and how to time it).
 _BAG_KEYS = {"topic", "stamp", "child_frame"}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
-
-#: Frame registrations of a configuration (``align = ...``).
-ALIGN_KINDS: tuple[str, ...] = ("none", "se2", "sim2")
-
-#: Default largest reference/CV gap bridged by interpolation [s].
-DEFAULT_MAX_GAP_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -121,120 +123,6 @@ class CamerasSpec:
 
 
 @dataclass(frozen=True)
-class RouteSpec:
-    """A walked route: a file of passage times, or points with a start and end time."""
-
-    path: Path | None
-    points: tuple[str, ...] | None
-    t_start_s: float | None
-    t_end_s: float | None
-    time_unit: str = "s"
-
-
-@dataclass(frozen=True)
-class ReferenceSpec:
-    """A reference trajectory file (ISO/IEC 18305's second kind of ground truth)."""
-
-    path: Path
-    columns: Mapping[str, str] | None
-    time_unit: str = "s"
-    length_unit: str = "m"
-    offset_s: float = 0.0
-    format: str = "csv"
-    options: TableOptions = field(default_factory=TableOptions)
-    bag: Mapping[str, str] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class StaticSpec:
-    """A static configuration: samples inside windows are compared with the window's point."""
-
-    name: str
-    label: str
-    source: str
-    windows: Path
-    time_unit: str = "s"
-    window: tuple[float, float] | None = None
-    min_error_m: float | None = None
-    ids: tuple[str, ...] | None = None
-    pool_ids: bool = False
-    match: Mapping[str, str] | None = None
-    align: str = "none"
-    axes: str = "xy"
-
-
-@dataclass(frozen=True)
-class MobileSpec:
-    """A mobile configuration: GT from a route or a reference trajectory."""
-
-    name: str
-    label: str
-    source: str
-    route: RouteSpec | None = None
-    reference: ReferenceSpec | None = None
-    window: tuple[float, float] | None = None
-    max_gap_s: float = DEFAULT_MAX_GAP_S
-    min_error_m: float | None = None
-    ids: tuple[str, ...] | None = None
-    pool_ids: bool = False
-    match: Mapping[str, str] | None = None
-    align: str = "none"
-    axes: str = "xy"
-
-
-@dataclass(frozen=True)
-class DeltaSpec:
-    """A CV-UWB difference (paper Eq. 3) between configurations ``a`` (CV) and ``b`` (UWB)."""
-
-    name: str
-    label: str
-    a: str
-    b: str
-    max_gap_s: float = DEFAULT_MAX_GAP_S
-    a_id: str | None = None
-    b_id: str | None = None
-    min_error_m: float | None = None
-    align: str = "none"
-
-
-@dataclass(frozen=True)
-class DetectionSpec:
-    """A detection configuration: unlabelled detections against people per frame."""
-
-    name: str
-    label: str
-    source: str
-    truth: ReferenceSpec
-    gate_m: float = DEFAULT_GATE_M
-    window: tuple[float, float] | None = None
-    min_error_m: float | None = None
-    ids: tuple[str, ...] | None = None
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """How a configuration's errors are modelled beyond the defaults.
-
-    Attributes
-    ----------
-    resolution_m
-        Declared quantisation of the errors [m]: values within a thousandth of it are one
-        value in the GOF statistics; with ``zeros = "censor"`` the censoring threshold is
-        half of it.
-    zeros
-        "floor" (the default: ``min_error_m`` raises small values to a floor, as the paper)
-        or "censor" (values below ``resolution_m / 2`` enter a left-censored likelihood).
-    model
-        The model of Table 5's "Estimated" column: "gamma" (the default, as the paper) or
-        "best" (the family the model comparison ranks first).
-    """
-
-    resolution_m: float | None = None
-    zeros: str = "floor"
-    model: str = "gamma"
-
-
-@dataclass(frozen=True)
 class Campaign:
     """A parsed campaign manifest."""
 
@@ -244,22 +132,38 @@ class Campaign:
     points_columns: Mapping[str, str] | None
     points_length_unit: str
     sources: Mapping[str, SourceSpec]
-    static: tuple[StaticSpec, ...]
-    mobile: tuple[MobileSpec, ...]
-    delta: tuple[DeltaSpec, ...]
+    static: tuple[StaticConfiguration, ...]
+    mobile: tuple[MobileConfiguration, ...]
+    delta: tuple[DeltaConfiguration, ...]
     site_extent_m: float | None = None
     safety: Mapping[str, str] = field(default_factory=dict)
     cameras: CamerasSpec | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
-    detection: tuple[DetectionSpec, ...] = ()
-    fit_options: Mapping[str, FitOptions] = field(default_factory=dict)
+    detection: tuple[DetectionConfiguration, ...] = ()
+
+    @property
+    def configurations(self) -> tuple[Configuration, ...]:
+        """All configurations in manifest order (static, mobile, detection, delta)."""
+        return (*self.static, *self.mobile, *self.detection, *self.delta)
 
     @property
     def configuration_names(self) -> tuple[str, ...]:
         """Names of all configurations in manifest order (static, mobile, detection,
         delta)."""
-        return (*(c.name for c in self.static), *(c.name for c in self.mobile),
-                *(c.name for c in self.detection), *(c.name for c in self.delta))
+        return tuple(c.name for c in self.configurations)
+
+    def configuration(self, name: str) -> Configuration:
+        """The configuration called ``name``.
+
+        Raises
+        ------
+        KeyError
+            No configuration of that name.
+        """
+        for c in self.configurations:
+            if c.name == name:
+                return c
+        raise KeyError(name)
 
 
 class _Ctx:
@@ -267,6 +171,8 @@ class _Ctx:
         self.path = path
         self.base = path.parent
         self.layout = False
+        self.sources: Mapping[str, SourceSpec] = {}
+        self.configurations: tuple[str, ...] = ()
 
     def err(self, msg: str, key: str) -> InputError:
         return InputError(msg, path=self.path, field=key)
@@ -387,18 +293,56 @@ class _Ctx:
                            key)
         return str(v)
 
-    def fit_options(self, t: Mapping[str, Any], key: str) -> FitOptions:
+    def small_values(self, t: Mapping[str, Any], key: str) -> SmallValues:
+        """The small-values policy of a configuration table (``min_error_m``, ``zeros``,
+        ``resolution_m``)."""
         res = t.get("resolution_m")
         res_m = None if res is None else self.positive(res, f"{key}.resolution_m")
-        zeros = self.choice(t.get("zeros", "floor"), ("floor", "censor"), f"{key}.zeros")
+        zeros = self.choice(t.get("zeros", "floor"), ZEROS_RULES, f"{key}.zeros")
+        floor = self.floor(t.get("min_error_m"), f"{key}.min_error_m")
         if zeros == "censor" and res_m is None:
             raise self.err("zeros = \"censor\" needs resolution_m (values below half of it "
                            "are censored)", f"{key}.zeros")
-        if zeros == "censor" and t.get("min_error_m") is not None:
+        if zeros == "censor" and floor is not None:
             raise self.err("choose one: min_error_m (a floor) or zeros = \"censor\"",
                            f"{key}.zeros")
-        model = self.choice(t.get("model", "gamma"), ("gamma", "best"), f"{key}.model")
-        return FitOptions(resolution_m=res_m, zeros=zeros, model=model)
+        return SmallValues.of(min_error_m=floor, zeros=zeros, resolution_m=res_m)
+
+    def parse(self, how: ManifestKey, name: str, v: Any, key: str) -> Any:
+        """A configuration key's value, checked as its field declares (:mod:`rtls_eval.config`)."""
+        parse = how.parse
+        if parse == "str":
+            return self.str_(v, key)
+        if parse == "label" or parse == "id":
+            return str(v)
+        if parse == "choice":
+            return self.choice(v, tuple(how.schema["enum"]), key)
+        if parse == "positive":
+            g = self.num(v, key)
+            if not g > 0 or not math.isfinite(g):
+                raise self.err(f"{name} must be positive, got {g:g}", key)
+            return g
+        if parse == "source":
+            sname = self.str_(v, key)
+            if sname not in self.sources:
+                raise self.err(f"unknown source {quote(sname)}; defined: "
+                               f"{', '.join(self.sources)}", key)
+            return sname
+        if parse == "configuration":
+            other = self.str_(v, key)
+            if other not in self.configurations:
+                raise self.err(f"unknown configuration {quote(other)}; static/mobile "
+                               f"configurations: {', '.join(self.configurations)}", key)
+            return other
+        if parse == "time_unit":
+            return self.unit(v, TIME_UNITS, key)
+        if parse == "route":
+            return _route(self, v, key)
+        if parse == "reference":
+            return _reference(self, v, key)
+        method = {"window": self.window, "ids": self.ids, "flag": self.flag,
+                  "match": self.match, "file": self.file}[parse]
+        return method(v, key)
 
     def positive(self, v: Any, key: str) -> float:
         g = self.num(v, key)
@@ -535,12 +479,6 @@ def parse_campaign(doc: Mapping[str, Any], path: Path, *, layout: bool = False) 
                             else c.positive(s["update_rate_hz"], f"{key}.update_rate_hz")),
         )
 
-    def src(v: Any, key: str) -> str:
-        sname = c.str_(v, key)
-        if sname not in sources:
-            raise c.err(f"unknown source {quote(sname)}; defined: {', '.join(sources)}", key)
-        return sname
-
     def items(kind: str) -> list[Mapping[str, Any]]:
         v = doc.get(kind, [])
         if isinstance(v, Mapping):
@@ -549,96 +487,19 @@ def parse_campaign(doc: Mapping[str, Any], path: Path, *, layout: bool = False) 
             raise c.err(f"expected [[{kind}]] tables", kind)
         return v
 
-    fit_options: dict[str, FitOptions] = {}
-    static: list[StaticSpec] = []
-    for i, t in enumerate(items("static")):
-        key = f"static[{i}]"
-        c.keys(t, _STATIC_KEYS, key)
-        nm = c.str_(c.need(t, "name", key), f"{key}.name")
-        fit_options[nm] = c.fit_options(t, key)
-        static.append(StaticSpec(
-            name=nm, label=str(t.get("label", nm)), source=src(c.need(t, "source", key),
-                                                                  f"{key}.source"),
-            windows=c.file(c.need(t, "windows", key), f"{key}.windows"),
-            time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
-            window=c.window(t.get("window"), f"{key}.window"),
-            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
-            ids=c.ids(t.get("ids"), f"{key}.ids"),
-            pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
-            match=c.match(t.get("match"), f"{key}.match"),
-            align=c.choice(t.get("align", "none"), ALIGN_KINDS, f"{key}.align"),
-            axes=c.choice(t.get("axes", "xy"), ("xy", "yx"), f"{key}.axes"),
-        ))
-
-    mobile: list[MobileSpec] = []
-    for i, t in enumerate(items("mobile")):
-        key = f"mobile[{i}]"
-        c.keys(t, _MOBILE_KEYS, key)
-        nm = c.str_(c.need(t, "name", key), f"{key}.name")
-        route = _route(c, t["route"], f"{key}.route") if "route" in t else None
-        ref = _reference(c, t["reference"], f"{key}.reference") if "reference" in t else None
-        if (route is None) == (ref is None):
-            raise c.err("a mobile configuration needs exactly one of 'route' or 'reference'",
-                        key)
-        fit_options[nm] = c.fit_options(t, key)
-        mobile.append(MobileSpec(
-            name=nm, label=str(t.get("label", nm)),
-            source=src(c.need(t, "source", key), f"{key}.source"),
-            route=route, reference=ref, window=c.window(t.get("window"), f"{key}.window"),
-            max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
-            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
-            ids=c.ids(t.get("ids"), f"{key}.ids"),
-            pool_ids=c.flag(t.get("pool_ids", False), f"{key}.pool_ids"),
-            match=c.match(t.get("match"), f"{key}.match"),
-            align=c.choice(t.get("align", "none"), ALIGN_KINDS, f"{key}.align"),
-            axes=c.choice(t.get("axes", "xy"), ("xy", "yx"), f"{key}.axes"),
-        ))
-
-    names_so_far = [st.name for st in static] + [mo.name for mo in mobile]
-    _unique(c, names_so_far)
-    delta: list[DeltaSpec] = []
-    for i, t in enumerate(items("delta")):
-        key = f"delta[{i}]"
-        c.keys(t, _DELTA_KEYS, key)
-        nm = c.str_(c.need(t, "name", key), f"{key}.name")
-        ab = []
-        for side in ("a", "b"):
-            v = c.str_(c.need(t, side, key), f"{key}.{side}")
-            if v not in names_so_far:
-                raise c.err(f"unknown configuration {quote(v)}; static/mobile configurations: "
-                            f"{', '.join(names_so_far)}", f"{key}.{side}")
-            ab.append(v)
-        fit_options[nm] = c.fit_options(t, key)
-        delta.append(DeltaSpec(
-            name=nm, label=str(t.get("label", nm)), a=ab[0], b=ab[1],
-            max_gap_s=c.gap(t.get("max_gap_s", DEFAULT_MAX_GAP_S), f"{key}.max_gap_s"),
-            a_id=None if t.get("a_id") is None else str(t["a_id"]),
-            b_id=None if t.get("b_id") is None else str(t["b_id"]),
-            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
-            align=c.choice(t.get("align", "none"), ALIGN_KINDS, f"{key}.align"),
-        ))
-
-    detection: list[DetectionSpec] = []
-    for i, t in enumerate(items("detection")):
-        key = f"detection[{i}]"
-        c.keys(t, _DETECTION_KEYS, key)
-        nm = c.str_(c.need(t, "name", key), f"{key}.name")
-        truth = _reference(c, c.need(t, "truth", key), f"{key}.truth")
-        if not truth.columns or "id" not in truth.columns:
-            raise c.err("the truth needs an id column (columns = { id = ... }): people are "
-                        "told apart by it", f"{key}.truth.columns")
-        gate = c.num(t.get("gate_m", DEFAULT_GATE_M), f"{key}.gate_m")
-        if not gate > 0:
-            raise c.err(f"gate_m must be a positive length [m], got {quote(gate)}",
-                        f"{key}.gate_m")
-        fit_options[nm] = c.fit_options(t, key)
-        detection.append(DetectionSpec(
-            name=nm, label=str(t.get("label", nm)),
-            source=src(c.need(t, "source", key), f"{key}.source"), truth=truth,
-            gate_m=gate, window=c.window(t.get("window"), f"{key}.window"),
-            min_error_m=c.floor(t.get("min_error_m"), f"{key}.min_error_m"),
-            ids=c.ids(t.get("ids"), f"{key}.ids")))
-
+    c.sources = sources
+    built: dict[str, list[Any]] = {}
+    for kind, cls in CONFIGURATION_TYPES.items():
+        if issubclass(cls, DeltaConfiguration):  # a and b name static/mobile configurations
+            names_so_far = [x.name for k in ("static", "mobile") for x in built[k]]
+            _unique(c, names_so_far)
+            c.configurations = tuple(names_so_far)
+        built[kind] = [_configuration(c, cls, t, f"{kind}[{i}]")
+                       for i, t in enumerate(items(kind))]
+    static = built["static"]
+    mobile = built["mobile"]
+    detection = built["detection"]
+    delta = built["delta"]
     seen = _unique(c, [*names_so_far, *(d.name for d in detection), *(d.name for d in delta)])
     if not seen:
         raise c.err("no configuration: add [[static]], [[mobile]], [[detection]] or "
@@ -664,8 +525,30 @@ def parse_campaign(doc: Mapping[str, Any], path: Path, *, layout: bool = False) 
         site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
         safety=safety, cameras=_cameras(c, doc.get("cameras")), raw=doc,
         detection=tuple(detection),
-        fit_options={k: v for k, v in fit_options.items() if v != FitOptions()},
     )
+
+
+def _configuration(c: _Ctx, cls: type[Configuration], table: Any, key: str) -> Any:
+    """One configuration table, read field by field as :mod:`rtls_eval.config` declares."""
+    t = c.keys(table, set(manifest_keys(cls)), key)
+    values: dict[str, Any] = {}
+    for f, how in manifest_fields(cls):
+        if how.keys:  # a field read from several keys gets the table
+            values[f.name] = getattr(c, how.parse)(t, key)
+        elif f.name in t:
+            values[f.name] = c.parse(how, f.name, t[f.name], f"{key}.{f.name}")
+        elif how.required:
+            raise c.err(f"missing required key {quote(f.name)} in [{key}]", f"{key}.{f.name}")
+    values["label"] = values.get("label") or values["name"]
+    if issubclass(cls, MobileConfiguration) and (
+            values.get("route") is None) == (values.get("reference") is None):
+        raise c.err("a mobile configuration needs exactly one of 'route' or 'reference'", key)
+    if issubclass(cls, DetectionConfiguration):
+        truth = values["truth"]
+        if not truth.columns or "id" not in truth.columns:
+            raise c.err("the truth needs an id column (columns = { id = ... }): people are "
+                        "told apart by it", f"{key}.truth.columns")
+    return cls(**values)
 
 
 def _unique(c: _Ctx, names: list[str]) -> set[str]:
@@ -804,19 +687,6 @@ def manifest_schema() -> dict[str, Any]:
         return {"type": "object", "properties": p, "required": list(required),
                 "additionalProperties": False}
 
-    window = obj(_WINDOW_KEYS, ("t_start_s", "t_end_s"),
-                 {"t_start_s": {"type": "number"}, "t_end_s": {"type": "number"}})
-    common = {"name": {"type": "string", "minLength": 1}, "label": {"type": "string"},
-              "source": {"type": "string"}, "window": window,
-              "min_error_m": {"type": "number", "exclusiveMinimum": 0},
-              "resolution_m": {"type": "number", "exclusiveMinimum": 0},
-              "zeros": {"enum": ["floor", "censor"]},
-              "model": {"enum": ["gamma", "best"]},
-              "max_gap_s": {"type": "number", "exclusiveMinimum": 0},
-              "ids": {"type": ["array", "string", "integer"],
-                      "items": {"type": ["string", "integer"]}},
-              "pool_ids": {"type": "boolean"},
-              "align": {"enum": list(ALIGN_KINDS)}, "axes": {"enum": ["xy", "yx"]}}
     source = {"type": "object", "required": ["system", "format", "path"],
               "properties": {"system": {"type": "string"}, "format": {"enum": formats},
                              "path": {"type": "string"},
@@ -827,6 +697,17 @@ def manifest_schema() -> dict[str, Any]:
               "propertyNames": {"enum": sorted(_SOURCE_KEYS | _all_reader_options())}}
     route = {"oneOf": [{"type": "string"}, obj(_ROUTE_KEYS)]}
     reference = {"oneOf": [{"type": "string"}, obj(_REFERENCE_KEYS | _BAG_KEYS, ("path",))]}
+
+    def configuration(cls: type[Configuration]) -> dict[str, Any]:
+        """A configuration table's schema, from its fields (:mod:`rtls_eval.config`)."""
+        props = key_schemas(cls)
+        for k in ("route", "reference", "truth"):
+            if k in props:
+                props[k] = route if k == "route" else reference
+        if "time_unit" in props:
+            props["time_unit"] = {**units["time_unit"], **props["time_unit"]}
+        return {"type": "array", "items": obj(manifest_keys(cls), required_keys(cls), props)}
+
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": "https://rtls-eval.example/schemas/campaign-1.json",
@@ -840,19 +721,7 @@ def manifest_schema() -> dict[str, Any]:
             "ground_truth": obj(_GT_KEYS, ("points",), {"points": {"type": "string"}}),
             "sources": {"type": "object", "minProperties": 1,
                         "additionalProperties": source},
-            "static": {"type": "array", "items": obj(
-                _STATIC_KEYS, ("name", "source", "windows"),
-                {**common, "match": {"type": "object",
-                                     "additionalProperties": {"type": "string"}}})},
-            "mobile": {"type": "array", "items": obj(
-                _MOBILE_KEYS, ("name", "source"),
-                {**common, "route": route, "reference": reference,
-                 "match": {"type": "object", "additionalProperties": {"type": "string"}}})},
-            "delta": {"type": "array", "items": obj(_DELTA_KEYS, ("name", "a", "b"), common)},
-            "detection": {"type": "array", "items": obj(
-                _DETECTION_KEYS, ("name", "source", "truth"),
-                {**common, "truth": reference,
-                 "gate_m": {"type": "number", "exclusiveMinimum": 0}})},
+            **{kind: configuration(cls) for kind, cls in CONFIGURATION_TYPES.items()},
             "safety": obj(_SAFETY_KEYS, (), {k: {"type": "string"} for k in _SAFETY_KEYS}),
             "cameras": obj(_CAMERAS_KEYS, (), {
                 "declared": {"type": "array", "items": {"type": "string"}},

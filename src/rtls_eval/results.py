@@ -25,6 +25,7 @@ import pandas as pd
 from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration
 from rtls_eval.campaign import Campaign
+from rtls_eval.config import Configuration, SourceConfiguration
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.metrics import PERCENTILES, Iso18305, SummaryStats
@@ -186,10 +187,10 @@ class ConfigurationResult:
 
     Attributes
     ----------
-    name, label
-        Unique name and table heading.
-    kind
-        "static", "mobile", "detection" or "delta".
+    configuration
+        The typed configuration of the manifest (:mod:`rtls_eval.config`): its ``name``,
+        ``label``, ``kind`` ("static", "mobile", "detection" or "delta") and small-values
+        policy are the result's.
     system
         System evaluated ("uwb", "cv", ...; "cv-uwb" for a delta).
     n
@@ -204,8 +205,6 @@ class ConfigurationResult:
         The engine's :class:`ErrorData` of the magnitudes.
     scenario
         "static" or "mobile" (a delta's scenario is the kind of its two configurations).
-    min_error_m
-        Floor of the Gamma fit [m], or None.
     gamma, ci, models, models_n, models_left_out, levels
         Filled by the fit: the Gamma model, its 95% intervals (None: see ``notes``), the
         model comparison on ``models_n`` values and the families it left out (name ->
@@ -231,9 +230,7 @@ class ConfigurationResult:
         keeps per-sample rows), else None (``notes`` says why).
     """
 
-    name: str
-    label: str
-    kind: str
+    configuration: Configuration
     system: str
     n: int
     excluded: Mapping[str, int]
@@ -241,7 +238,6 @@ class ConfigurationResult:
     points: Mapping[str, SummaryStats]
     errors: ErrorData = field(repr=False)
     scenario: str = ""
-    min_error_m: float | None = None
     gamma: GammaFit | None = None
     ci: BootstrapCI | None = None
     models: tuple[ModelFit, ...] = ()
@@ -257,7 +253,37 @@ class ConfigurationResult:
     tail: Mapping[str, Any] | None = None
     table5_model: ModelFit | None = None
     iso18305: Iso18305 | None = None
-    small_values: SmallValues | None = None
+
+    @property
+    def name(self) -> str:
+        """The configuration's unique name."""
+        return self.configuration.name
+
+    @property
+    def label(self) -> str:
+        """The configuration's table heading."""
+        return self.configuration.label
+
+    @property
+    def kind(self) -> str:
+        """The manifest table: "static", "mobile", "detection" or "delta" (for output;
+        ask :attr:`configuration` what it is)."""
+        return self.configuration.kind
+
+    @property
+    def small_values(self) -> SmallValues:
+        """The small-values policy every model of this configuration reads."""
+        return self.configuration.small_values
+
+    @property
+    def min_error_m(self) -> float | None:
+        """Floor of the Gamma fit [m] (the floor rule), or None."""
+        return self.configuration.min_error_m
+
+    @property
+    def value_column(self) -> str:
+        """The column of the per-sample magnitudes [m] ("error_m", "delta_m")."""
+        return self.configuration.value_column
 
     @property
     def data(self) -> pd.DataFrame | None:
@@ -270,8 +296,7 @@ class ConfigurationResult:
         d = self.errors.frame
         if d is None:
             return None
-        col = "delta_m" if self.kind == "delta" else "error_m"
-        return d[col].to_numpy(dtype="float64")
+        return d[self.value_column].to_numpy(dtype="float64")
 
     @functools.cached_property
     def sorted_m(self) -> np.ndarray:
@@ -335,7 +360,7 @@ class ConfigurationResult:
             d["bias_m"] = [s.bias_x, s.bias_y]
             d["cov_m2"] = [[s.cov_xx, s.cov_xy], [s.cov_xy, s.cov_yy]]
         d["scenario"] = self.scenario
-        if self.kind != "delta":
+        if isinstance(self.configuration, SourceConfiguration):
             d["ids"] = {i: {"n": v.n, **v.stats_dict()} for i, v in self.ids.items()}
             d["pool_ids"] = self.pool_ids
         if self.fit_error is not None:
@@ -351,8 +376,7 @@ class ConfigurationResult:
                 g["missing"] = {ren.get(k, k): v for k, v in g["missing"].items()}
             if self.ci is not None:
                 g["ci"] = self.ci.to_dict()
-            if self.small_values is not None:
-                g["small_values"] = self.small_values.to_dict()
+            g["small_values"] = self.small_values.to_dict()
             d["gamma"] = g
             d["table5_model"] = (self.table5_model.family if self.table5_model is not None
                                  else "gamma")

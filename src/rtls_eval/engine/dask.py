@@ -3,9 +3,9 @@
 The same plan as the in-memory engine (:mod:`rtls_eval.engine.plan`), on a Parquet store
 (:mod:`rtls_eval.io.store`) read with ``dask.dataframe``, one partition per Parquet part:
 
-- every partition is prepared (:func:`~rtls_eval.engine.plan.prepare_source`: clock
+- every partition is prepared (:func:`~rtls_eval.engine.steps.prepare_source`: clock
   offset, camera fusion) and aligned where it is
-  (:func:`~rtls_eval.engine.plan.align_configuration`) — static windows and routes are
+  (:func:`~rtls_eval.engine.steps.align_configuration`) — static windows and routes are
   small and travel with the task; samples need no neighbours for either. A mobile CV–UWB
   delta interpolates ``a`` at the times of a partition of ``b`` from the rows of ``a`` in
   that partition's time span widened on both sides (read with a Parquet filter), and
@@ -41,12 +41,10 @@ import pyarrow.parquet as pq
 from rtls_eval.align import OK, resample_positions
 from rtls_eval.detection import FRAME_RESOLUTION_S, frame_keys, merge_frames
 from rtls_eval.detection import counts as detection_counts
-from rtls_eval.engine.memory import Reduction, SampleErrors
-from rtls_eval.engine.plan import (
-    ConfigurationPlan,
-    DeltaPlan,
-    Plan,
-    SourcePlan,
+from rtls_eval.engine.base import Reduction
+from rtls_eval.engine.plan import ConfigurationPlan, DeltaPlan, Plan, SourcePlan
+from rtls_eval.engine.sample_errors import SampleErrors
+from rtls_eval.engine.steps import (
     add_counts,
     align_configuration,
     align_detection,
@@ -416,18 +414,17 @@ class DaskEngine:
 
             def configurations(todo: dict[str, _Task]) -> dict[str, Any]:
                 return compute({
-                    n: _tree([delayed(_detection_part if t.cfg.kind == "detection"
-                                      else _config_part)(p, t)
+                    n: _tree([delayed(_config_part if t.cfg.one_target
+                                      else _detection_part)(p, t)
                               for p in partitions(t.cfg.source)],
-                             _merge_detection if t.cfg.kind == "detection"
-                             else ErrorSummary.merge)
+                             ErrorSummary.merge if t.cfg.one_target else _merge_detection)
                     for n, t in todo.items()})
 
             summaries = configurations(tasks)
             # a configuration with few enough samples of a source too large to ship series
             # for: its series in a second pass (as if it had been shipped at once)
             again = {n: replace(t, ship_series=True) for n, t in tasks.items()
-                     if not t.ship_series and t.cfg.kind != "detection"
+                     if not t.ship_series and t.cfg.one_target
                      and summaries[n].total.n <= limit}
             if again:
                 summaries.update(configurations(again))
@@ -461,7 +458,7 @@ class DaskEngine:
         detection: dict[str, Any] = {}
         for c in plan.configurations:
             s = summaries[c.name]
-            if c.kind == "detection":
+            if not c.one_target:  # a detection configuration: its counts too
                 detection[c.name] = _detection_total(c, s, camp.path)
                 s = s[0]
             errors[c.name] = SummaryErrors(s, c.min_error_m, order, note=self._note(s),

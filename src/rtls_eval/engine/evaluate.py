@@ -10,14 +10,16 @@ from __future__ import annotations
 import dataclasses
 import warnings
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from rtls_eval.align import OK, filter_ids, resample_positions
+from rtls_eval.align import OK, resample_positions
 from rtls_eval.campaign import Campaign, load_campaign
 from rtls_eval.choices import EngineName
+from rtls_eval.config import MobileConfiguration
+from rtls_eval.engine.base import Engine, Reduction
 from rtls_eval.engine.fit import (
     BootstrapMethod,
     config_rng,
@@ -27,39 +29,19 @@ from rtls_eval.engine.fit import (
     table5_levels,
 )
 from rtls_eval.engine.fit import bootstrap_method as parse_bootstrap_method
-from rtls_eval.engine.memory import MemoryEngine, Reduction, read_source
-from rtls_eval.engine.plan import (
-    ConfigurationPlan,
-    DeltaPlan,
-    Plan,
+from rtls_eval.engine.memory import MemoryEngine, read_source
+from rtls_eval.engine.plan import ConfigurationPlan, DeltaPlan, Plan, make_plan
+from rtls_eval.engine.registration import FrameTransform, estimate_frame, estimate_offset
+from rtls_eval.engine.steps import (
     align_configuration,
     check_one_target,
-    make_plan,
     pick_id,
-    select_samples,
+    target_positions,
 )
-from rtls_eval.engine.registration import FrameTransform, estimate_frame, estimate_offset
 from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
 from rtls_eval.metrics import point_position_sums
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
 from rtls_eval.schema import ErrorsHook, Progress, no_progress
-
-
-class Engine(Protocol):
-    """A reduction of a :class:`~rtls_eval.engine.plan.Plan` to per-configuration
-    :class:`rtls_eval.results.ErrorData` (see docs/architecture.md, "Adding an engine")."""
-
-    name: str
-
-    def reduce(self, plan: Plan, *, keep_series: bool = True,
-               progress: Progress = no_progress) -> Reduction:
-        """Align every configuration and delta of ``plan`` and reduce their magnitudes.
-
-        An engine that keeps per-sample rows may also take ``on_errors`` (an
-        :data:`~rtls_eval.schema.ErrorsHook`) and call it with each configuration's frame
-        as soon as it exists; :func:`evaluate` passes it only when it is given one.
-        """
-        ...
 
 
 def get_engine(name: str | EngineName | Engine, **options: Any) -> Engine:
@@ -184,7 +166,7 @@ def evaluate(
     if models:
         configs = tuple(_fit_or_record(c, levels=lv, bootstrap=bootstrap, method=meth,
                                        compare=compare, rng=config_rng(seed, c.name),
-                                       progress=say, options=camp.fit_options.get(c.name))
+                                       progress=say)
                         for c in configs)
         safety = safety_from(configs, camp.safety)
     notes = [*collected, *red.notes]
@@ -236,8 +218,7 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
                                                  spec.offset_against)
         else:
             found = next((c for c in plan.configurations if c.source == name
-                          and c.kind == "mobile"
-                          and (c.trajectory is not None or c.route is not None)), None)
+                          and isinstance(c.configuration, MobileConfiguration)), None)
             if found is None:
                 raise InputError(f"source {quote(name)}: offset_s = \"estimate\" needs a "
                                  "[[mobile]] configuration of this source with a reference "
@@ -246,9 +227,7 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
             cfg, against = found, found.name
         progress(f"estimating the clock offset of {name}")
         df, _ = read_source(camp, name, plan=plan)
-        df, _ = select_samples(df, spec.ids, cfg.window)
-        if cfg.ids is not None:
-            df, _ = filter_ids(df, cfg.ids)
+        df, _ = target_positions(df, cfg, plan.sources[name])
         if cfg.trajectory is not None and "id" in cfg.trajectory.columns:
             bodies = cfg.trajectory["id"].nunique()
             raise InputError(f"source {quote(name)}: its reference holds {bodies} bodies (an "
@@ -258,9 +237,6 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
                              "offset_s as a number", path=camp.path,
                              field=f"sources.{name}.offset_s")
         check_one_target(df, cfg)
-        if cfg.frame is not None:
-            x, y = cfg.frame.apply(df["x_m"].to_numpy(), df["y_m"].to_numpy())
-            df = df.assign(x_m=x, y_m=y)
         if ref is None:
             ref = (cfg.trajectory if cfg.trajectory is not None else pd.DataFrame(
                 {"t_s": cfg.route.t_s, "x_m": cfg.route.xy_m[:, 0],
@@ -276,7 +252,7 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
     reads: dict[str, pd.DataFrame] = {}  # each source read once for the frames
     configs = []
     for cfg in plan.configurations:
-        if cfg.align != "none" and cfg.kind in ("static", "mobile"):
+        if cfg.align != "none":  # static and mobile (a detection has no frame of its own)
             progress(f"registering the frame of {cfg.name}")
             # estimated from the system's own axes (estimate_frame applies ``axes``)
             own = _aligned(plan, reads, dataclasses.replace(cfg, frame=None))
@@ -380,9 +356,9 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
     results: dict[str, ConfigurationResult] = {}
     for cfg in plan.configurations:
         src = plan.campaign.sources[cfg.source]
-        results[cfg.name] = finish(cfg.name, cfg.label, cfg.kind, cfg.system,
+        results[cfg.name] = finish(cfg.configuration, cfg.system,
                                    red.errors[cfg.name], red.excluded[cfg.name],
-                                   scenario=cfg.kind, extent_m=plan.extent_m,
+                                   scenario=cfg.configuration.kind, extent_m=plan.extent_m,
                                    source=src.path.name, ids=cfg.ids or src.ids,
                                    ids_seen=red.ids_seen.get(cfg.source, ()),
                                    pool_ids=cfg.pool_ids,
@@ -390,6 +366,6 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
                                    update_rate_hz=src.update_rate_hz,
                                    windows=_windows_in(cfg.windows, cfg.window))
     for de in plan.deltas:
-        results[de.name] = finish(de.name, de.label, "delta", "cv-uwb", red.errors[de.name],
+        results[de.name] = finish(de.configuration, "cv-uwb", red.errors[de.name],
                                   red.excluded[de.name], scenario=de.scenario, extent_m=None)
     return tuple(results[n] for n in plan.order)

@@ -17,10 +17,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from rtls_eval.campaign import FitOptions
 from rtls_eval.choices import BootstrapMethod
+from rtls_eval.config import (
+    Configuration,
+    DeltaConfiguration,
+    SourceConfiguration,
+    TargetConfiguration,
+)
 from rtls_eval.detection import DetectionCounts
-from rtls_eval.engine.plan import no_sample_error, warn_extent
+from rtls_eval.engine.steps import no_sample_error, warn_extent
 from rtls_eval.exceptions import FitError, InputError, InputWarning
 from rtls_eval.metrics import SummaryStats, group_codes, group_spans, iso18305
 from rtls_eval.models.bootstrap import (
@@ -79,7 +84,7 @@ def table5_levels(extra: tuple[float, ...] | list[float] | None = None) -> tuple
     return lv
 
 
-def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
+def finish(configuration: Configuration, system: str, errors: ErrorData,
            excluded: Mapping[str, int], *, scenario: str, extent_m: float | None,
            source: str | None = None, ids: tuple[str, ...] | None = None,
            ids_seen: tuple[str, ...] = (), pool_ids: bool = False,
@@ -98,6 +103,7 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
         No usable sample (the exclusions say why; ``source``, ``ids`` and ``ids_seen``
         make the hint).
     """
+    name = configuration.name
     if errors.n == 0:
         raise no_sample_error(name, excluded, source=source, ids=ids, ids_seen=ids_seen)
     stats = errors.summary()
@@ -106,21 +112,22 @@ def finish(name: str, label: str, kind: str, system: str, errors: ErrorData,
                     errors.count_above(extent_m) if stats.max > extent_m else 0)
     notes: tuple[str, ...] = (errors.note,) if errors.note else ()
     iso = None
-    if kind in ("static", "mobile"):
+    if isinstance(configuration, TargetConfiguration):
         if errors.frame is not None:
             iso = iso18305(errors.frame, stats, update_rate_hz=update_rate_hz,
-                           static=kind == "static")
+                           static=configuration.stationary)
         else:
             notes += ("iso18305: not computed, the engine keeps no per-sample rows "
                       "(heights, receive times and update intervals)",)
     points = errors.point_summaries()
     if windows is not None:
         points = _with_empty_points(name, points, windows)
-    return ConfigurationResult(name=name, label=label, kind=kind, system=system, n=errors.n,
+    return ConfigurationResult(configuration=configuration, system=system, n=errors.n,
                                excluded=dict(excluded), stats=stats,
                                points=points, errors=errors,
-                               scenario=scenario, min_error_m=errors.min_error_m, notes=notes,
-                               ids=errors.id_summaries() if kind != "delta" else {},
+                               scenario=scenario, notes=notes,
+                               ids=(errors.id_summaries()
+                                    if isinstance(configuration, SourceConfiguration) else {}),
                                pool_ids=pool_ids, detection=detection, iso18305=iso)
 
 
@@ -160,13 +167,14 @@ def fit_configuration(
     compare: bool = True,
     rng: np.random.Generator | None = None,
     progress: Progress = no_progress,
-    options: FitOptions | None = None,
 ) -> ConfigurationResult:
     """Add the Gamma fit, 95% intervals and model comparison to a configuration.
 
-    ``options`` (the manifest's ``resolution_m`` and ``zeros``): the declared resolution
-    groups ties in the GOF statistics; ``zeros = "censor"`` fits the left-censored MLE of
-    :func:`rtls_eval.models.gamma.fit_gamma_censored` (needs the per-sample values).
+    Every model step reads the configuration's small-values policy
+    (``cfg.configuration.small_values``): the declared ``resolution_m`` groups ties in the
+    GOF statistics; ``zeros = "censor"`` fits the left-censored MLE of
+    :func:`rtls_eval.models.gamma.fit_gamma_censored` (needs the per-sample values), and
+    the intervals and the model comparison use the same censored likelihood.
 
     Intervals: a static configuration (or static delta) uses its GT points as independent
     blocks (delete-one-point jackknife-t); a walk the calibrated time-batch jackknife-t of
@@ -182,8 +190,7 @@ def fit_configuration(
     gen = rng if rng is not None else np.random.default_rng(0)
     e = cfg.errors
     progress(f"fitting {cfg.name}")
-    opts = options or FitOptions()
-    policy = small_values_of(cfg, opts)
+    policy = cfg.small_values
     values = cfg.values_m
     if policy.rule == "censor":
         assert policy.threshold_m is not None
@@ -191,7 +198,7 @@ def fit_configuration(
             raise FitError(f"configuration {cfg.name!r}: zeros = \"censor\" needs the "
                            "per-sample values, which this engine does not keep")
         try:
-            g = fit_gamma_censored(values, policy.threshold_m, resolution=opts.resolution_m)
+            g = fit_gamma_censored(values, policy.threshold_m, resolution=policy.resolution_m)
         except FitError as exc:
             raise FitError(f"configuration {cfg.name!r}: {exc}") from None
     else:
@@ -201,10 +208,10 @@ def fit_configuration(
             hint = (" (set min_error_m, or resolution_m with zeros = \"censor\", in its "
                     "manifest table)" if "min_error" in str(exc) else "")
             raise FitError(f"configuration {cfg.name!r}: {exc}{hint}") from None
-        gof = e.gof(g.shape, g.scale, resolution=opts.resolution_m)
+        gof = e.gof(g.shape, g.scale, resolution=policy.resolution_m)
         g = replace(g, gof_mse=gof["gof_mse"], ks=gof["ks"], cvm=gof["cvm"], ad=gof["ad"],
                     skewness_sample=e.skewness(), n_floored=e.n_floored,
-                    min_error=e.min_error_m, resolution=opts.resolution_m)
+                    min_error=e.min_error_m, resolution=policy.resolution_m)
     notes = list(cfg.notes)
     ci = None
     if bootstrap > 0 and policy.rule == "censor":
@@ -243,15 +250,14 @@ def fit_configuration(
     tail = tail_check(cfg, g, ci)
     for flag in tail.get("flags", []):
         notes.append(f"{cfg.name!r}: {flag}")
-    het = (heterogeneity(cfg, policy) if cfg.scenario == "static" and cfg.kind != "delta"
-           else None)
+    het = heterogeneity(cfg) if cfg.configuration.stationary else None
     if het is not None and het.ratio > HETEROGENEITY_RATIO:
         notes.append(
             f"{cfg.name!r}: the variance between its GT points' mean errors is "
             f"{het.ratio:.1f} times the variance within them: the pooled model describes "
             "between-point bias more than noise (see the per-point fits)")
     best = None
-    if opts.model == "best":
+    if cfg.configuration.model == "best":
         if fits and fits[0].family != "gamma":
             best = fits[0]
             notes.append(f"{cfg.name!r}: Table 5's estimated column uses {best.family} (ranked "
@@ -261,15 +267,7 @@ def fit_configuration(
                          "uses the Gamma")
     return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used,
                    models_left_out=left_out, levels=tuple(levels),
-                   notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best,
-                   small_values=policy)
-
-
-def small_values_of(cfg: ConfigurationResult, options: FitOptions) -> SmallValues:
-    """The small-values policy of a configuration: its ``min_error_m`` (the engines'
-    floor), ``zeros`` and ``resolution_m``, as one value every model step reads."""
-    return SmallValues.of(min_error_m=cfg.min_error_m, zeros=options.zeros,
-                          resolution_m=options.resolution_m)
+                   notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best)
 
 
 def _censored_interval(cfg: ConfigurationResult, policy: SmallValues
@@ -327,7 +325,9 @@ def tail_check(cfg: ConfigurationResult, g: GammaFit, ci: BootstrapCI | None
     values = cfg.values_m
     if values is not None and values.size >= 10:
         try:
-            v = np.maximum(values, cfg.min_error_m) if cfg.min_error_m else values
+            # the configuration's small-values policy: floored, or the censored ones left
+            # out (the mixture has no censored form; its bulk is the Gamma's above them)
+            v = cfg.small_values.apply(values).observed
             pos = v > 0
             if not pos.all():  # a copy only when there is a zero to drop
                 v = v[pos]
@@ -369,8 +369,7 @@ def _gamma_loglik(v: np.ndarray, shape: float, scale: float) -> float:
     return float(np.sum(stats.gamma.logpdf(v, shape, scale=scale)))
 
 
-def heterogeneity(cfg: ConfigurationResult, policy: SmallValues | None = None
-                  ) -> Heterogeneity | None:
+def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
     """Between-point and within-point variance of a static configuration's errors, and a
     Gamma fit per GT point (from the per-sample values when the engine keeps them).
 
@@ -391,7 +390,7 @@ def heterogeneity(cfg: ConfigurationResult, policy: SmallValues | None = None
     fits: dict[str, GammaFit] = {}
     frame = cfg.errors.frame
     if frame is not None and "point" in frame.columns:
-        rule = policy or SmallValues.of(min_error_m=cfg.min_error_m)
+        rule = cfg.small_values
         for p, v in _values_by_point(frame):
             try:  # each point under the configuration's small-values policy
                 if rule.threshold_m is not None:
@@ -459,14 +458,16 @@ def safety_from(
     mobile delta with the largest maximum. None if one of the four is missing.
     """
 
-    def uwb(kind: str) -> Callable[[ConfigurationResult], bool]:
-        return lambda c: c.kind == kind and c.system.lower() == "uwb"
+    def uwb(stationary: bool) -> Callable[[ConfigurationResult], bool]:
+        return lambda c: (isinstance(c.configuration, TargetConfiguration)
+                          and c.configuration.stationary is stationary
+                          and c.system.lower() == "uwb")
 
     def delta(sc: str) -> Callable[[ConfigurationResult], bool]:
-        return lambda c: c.kind == "delta" and c.scenario == sc
+        return lambda c: isinstance(c.configuration, DeltaConfiguration) and c.scenario == sc
 
-    us = _pick(configs, named.get("static"), uwb("static"), lambda c: c.stats.p999)
-    um = _pick(configs, named.get("mobile"), uwb("mobile"), lambda c: c.stats.p999)
+    us = _pick(configs, named.get("static"), uwb(True), lambda c: c.stats.p999)
+    um = _pick(configs, named.get("mobile"), uwb(False), lambda c: c.stats.p999)
     ds = _pick(configs, named.get("static_delta"), delta("static"), lambda c: c.stats.max)
     dm = _pick(configs, named.get("mobile_delta"), delta("mobile"), lambda c: c.stats.max)
     if us is None or um is None or ds is None or dm is None:

@@ -1,17 +1,15 @@
 """The evaluation plan, written once for every engine: manifest -> what to compute.
 
 :func:`make_plan` reads the ground truth (points, static windows, routes, reference
-trajectories), resolves the configurations, routes each CV–UWB delta (static or mobile),
-and fixes the site extent. An engine then reduces the plan (:mod:`rtls_eval.engine.memory`,
-:mod:`rtls_eval.engine.dask`); both apply the same per-chunk steps defined here:
-:func:`prepare_source` (clock offset, camera fusion) and :func:`align_configuration`
-(id filter, evaluation window, alignment, errors).
+trajectories), pairs each typed configuration (:mod:`rtls_eval.config`) with it, routes
+each CV–UWB delta (static or mobile), and fixes the site extent. This module holds the
+plan's data only; the steps every engine, the registration and the per-camera evaluation
+apply to it are :mod:`rtls_eval.engine.steps`.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,20 +17,20 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rtls_eval.align import (
-    Route,
-    align_route,
-    align_static,
-    align_trajectory,
-    apply_window,
-    filter_ids,
-    nearest_point,
+from rtls_eval.align import Route
+from rtls_eval.camera import FUSION_GATE_M
+from rtls_eval.campaign import Campaign
+from rtls_eval.config import (
+    DeltaConfiguration,
+    DetectionConfiguration,
+    MobileConfiguration,
+    ReferenceSpec,
+    SourceConfiguration,
+    StaticConfiguration,
+    TargetConfiguration,
 )
-from rtls_eval.camera import FUSION_GATE_M, Calibration, fuse
-from rtls_eval.campaign import Campaign, MobileSpec, ReferenceSpec
-from rtls_eval.detection import DetectionCounts, evaluate_detections
 from rtls_eval.engine.registration import FrameTransform
-from rtls_eval.exceptions import AlignmentError, InputError, InputWarning, quote
+from rtls_eval.exceptions import InputError, quote
 from rtls_eval.io.groundtruth import (
     check_points_known,
     read_points,
@@ -40,8 +38,6 @@ from rtls_eval.io.groundtruth import (
     read_trajectory,
     read_windows,
 )
-from rtls_eval.io.tabular import labels
-from rtls_eval.metrics import SummaryStats, add_errors
 from rtls_eval.schema import CV_FRAME_PERIOD_S, time_factor
 
 #: Smallest site extent assumed for the unit sanity check [m].
@@ -79,58 +75,118 @@ class SourcePlan:
 
 @dataclass(frozen=True)
 class ConfigurationPlan:
-    """One static or mobile configuration, its ground truth read.
+    """One static, mobile or detection configuration with its ground truth read.
 
     Attributes
     ----------
-    name, label, kind, system, source
-        As in the manifest; ``kind`` is "static" or "mobile".
-    window
-        Evaluation window ``(t0, t1)`` [s], or None.
-    min_error_m
-        Floor of the Gamma fit [m], or None.
+    configuration
+        The typed configuration of the manifest (:mod:`rtls_eval.config`); the plan's
+        ``name``, ``label``, ``source``, ``window``, ``ids``, ... are its fields.
+    system
+        The system of its source ("uwb", "cv", ...).
     points
         GT points.
     windows
         Static windows (``point, t_start_s, t_end_s``), static only.
-    route, trajectory, max_gap_s
-        Mobile ground truth: a route, or a reference trajectory with its largest gap [s].
-    ids, pool_ids
-        The ids of the source this configuration evaluates (None: all), and whether ids
-        seen at the same time may be pooled against the one ground truth.
-    match
-        Source id -> reference body, for a reference with an ``id`` column (default: the
-        same names).
-    gate_m
-        Detection configurations (kind "detection", ``trajectory`` = the people per frame):
-        the association gate [m].
-    align, axes
-        Frame registration asked for (``"none"``, ``"se2"``, ``"sim2"``) and the system's
-        axis order.
+    route, trajectory
+        Mobile ground truth: a route, or a reference trajectory; a detection
+        configuration's people per frame are its ``trajectory``.
     frame
         The transform applied to the source's positions before alignment (estimated by
         :func:`rtls_eval.engine.evaluate.register`), or None.
     """
 
-    name: str
-    label: str
-    kind: str
+    configuration: SourceConfiguration
     system: str
-    source: str
     points: pd.DataFrame = field(repr=False)
-    window: tuple[float, float] | None = None
-    min_error_m: float | None = None
     windows: pd.DataFrame | None = field(default=None, repr=False)
     route: Route | None = field(default=None, repr=False)
     trajectory: pd.DataFrame | None = field(default=None, repr=False)
-    max_gap_s: float = 0.0
-    ids: tuple[str, ...] | None = None
-    pool_ids: bool = False
-    match: Mapping[str, str] | None = None
-    gate_m: float = 0.0
-    align: str = "none"
-    axes: str = "xy"
     frame: FrameTransform | None = None
+
+    @property
+    def name(self) -> str:
+        """The configuration's name."""
+        return self.configuration.name
+
+    @property
+    def label(self) -> str:
+        """The configuration's table heading."""
+        return self.configuration.label
+
+    @property
+    def source(self) -> str:
+        """The source it reads."""
+        return self.configuration.source
+
+    @property
+    def window(self) -> tuple[float, float] | None:
+        """Evaluation window ``(t0, t1)`` [s], or None."""
+        return self.configuration.window
+
+    @property
+    def ids(self) -> tuple[str, ...] | None:
+        """The ids of the source this configuration evaluates (None: all)."""
+        return self.configuration.ids
+
+    @property
+    def min_error_m(self) -> float | None:
+        """The floor of the engines' sufficient statistics [m], or None."""
+        return self.configuration.min_error_m
+
+    @property
+    def stationary(self) -> bool:
+        """Whether the person stands on GT points during windows (static)."""
+        return self.configuration.stationary
+
+    @property
+    def one_target(self) -> bool:
+        """Whether one target is compared with its ground truth (static, mobile), as
+        opposed to unlabelled detections against the people of each frame."""
+        return isinstance(self.configuration, TargetConfiguration)
+
+    @property
+    def pool_ids(self) -> bool:
+        """Whether ids seen at the same time may be pooled against the one ground truth
+        (always for detections: they are matched per frame)."""
+        c = self.configuration
+        return c.pool_ids if isinstance(c, TargetConfiguration) else True
+
+    @property
+    def match(self) -> Mapping[str, str] | None:
+        """Source id -> ground-truth id, or None."""
+        c = self.configuration
+        return c.match if isinstance(c, TargetConfiguration) else None
+
+    @property
+    def align(self) -> str:
+        """The frame registration asked for ("none", "se2", "sim2")."""
+        c = self.configuration
+        return c.align if isinstance(c, TargetConfiguration) else "none"
+
+    @property
+    def axes(self) -> str:
+        """The system's axis order ("xy", "yx")."""
+        c = self.configuration
+        return c.axes if isinstance(c, TargetConfiguration) else "xy"
+
+    @property
+    def max_gap_s(self) -> float:
+        """Largest reference gap bridged by interpolation [s] (mobile; 0 otherwise)."""
+        c = self.configuration
+        return c.max_gap_s if isinstance(c, MobileConfiguration) else 0.0
+
+    @property
+    def gate_m(self) -> float:
+        """The association gate of a detection configuration [m] (0 otherwise)."""
+        c = self.configuration
+        return c.gate_m if isinstance(c, DetectionConfiguration) else 0.0
+
+    @property
+    def truth(self) -> pd.DataFrame | None:
+        """The ground truth as a table: the static windows, or the reference trajectory
+        (None for a route)."""
+        return self.windows if self.stationary else self.trajectory
 
 
 @dataclass(frozen=True)
@@ -139,24 +195,64 @@ class DeltaPlan:
 
     Attributes
     ----------
+    configuration
+        The typed ``[[delta]]`` configuration (``a``, ``b``, ``a_id``, ``b_id``,
+        ``max_gap_s``, ``align`` are its fields).
     scenario
         "static" (distance of per-point mean positions) or "mobile" (a interpolated at
         each sample of b, never across a gap of a longer than ``max_gap_s`` [s]).
-    a_id, b_id
-        The one id of a and b to use (None: the configuration's only person).
+    frame
+        The transform of a's positions into b's frame (``align``), or None.
     """
 
-    name: str
-    label: str
-    a: str
-    b: str
+    configuration: DeltaConfiguration
     scenario: str
-    max_gap_s: float = 0.0
-    a_id: str | None = None
-    b_id: str | None = None
-    min_error_m: float | None = None
-    align: str = "none"
     frame: FrameTransform | None = None
+
+    @property
+    def name(self) -> str:
+        """The delta's name."""
+        return self.configuration.name
+
+    @property
+    def label(self) -> str:
+        """The delta's table heading."""
+        return self.configuration.label
+
+    @property
+    def a(self) -> str:
+        """The CV configuration."""
+        return self.configuration.a
+
+    @property
+    def b(self) -> str:
+        """The UWB configuration."""
+        return self.configuration.b
+
+    @property
+    def a_id(self) -> str | None:
+        """The one id of a to use, or None."""
+        return self.configuration.a_id
+
+    @property
+    def b_id(self) -> str | None:
+        """The one id of b to use, or None."""
+        return self.configuration.b_id
+
+    @property
+    def max_gap_s(self) -> float:
+        """Largest gap of a bridged by interpolation [s]."""
+        return self.configuration.max_gap_s
+
+    @property
+    def min_error_m(self) -> float | None:
+        """The floor of the engines' sufficient statistics [m], or None."""
+        return self.configuration.min_error_m
+
+    @property
+    def align(self) -> str:
+        """Register a's frame onto b's ("none", "se2", "sim2")."""
+        return self.configuration.align
 
     def a_side(self, a: pd.DataFrame) -> pd.DataFrame:
         """The samples of a in b's frame (``align`` on the delta; unchanged without)."""
@@ -207,7 +303,7 @@ def site_extent(campaign: Campaign, points: pd.DataFrame) -> float:
     return max(span, MIN_SITE_EXTENT_M)
 
 
-def route_of(mo: MobileSpec, points: pd.DataFrame) -> Route:
+def route_of(mo: MobileConfiguration, points: pd.DataFrame) -> Route:
     """The GT route of a mobile configuration (file of passage times or constant speed)."""
     r = mo.route
     if r is None:
@@ -294,317 +390,52 @@ def make_plan(camp: Campaign) -> Plan:
     """
     points = campaign_points(camp)
     sources = {n: source_plan(camp, n) for n in camp.sources}
-    cfgs: list[ConfigurationPlan] = []
-    for st in camp.static:
-        windows = read_windows(st.windows, points, time_unit=st.time_unit)
-        check_match(st.name, st.match, windows, camp.path, "windows")
-        cfgs.append(ConfigurationPlan(
-            name=st.name, label=st.label, kind="static", system=camp.sources[st.source].system,
-            source=st.source, points=points, window=st.window, min_error_m=st.min_error_m,
-            windows=windows, ids=st.ids, pool_ids=st.pool_ids, match=st.match,
-            align=st.align, axes=st.axes, frame=axes_only(st.axes)))
-    for mo in camp.mobile:
-        traj = None
-        if mo.reference is not None:
-            traj = read_reference(mo.reference)
-        cfgs.append(ConfigurationPlan(
-            name=mo.name, label=mo.label, kind="mobile", system=camp.sources[mo.source].system,
-            source=mo.source, points=points, window=mo.window, min_error_m=mo.min_error_m,
-            route=route_of(mo, points) if mo.route is not None else None, trajectory=traj,
-            max_gap_s=mo.max_gap_s, ids=mo.ids, pool_ids=mo.pool_ids, match=mo.match,
-            align=mo.align, axes=mo.axes, frame=axes_only(mo.axes)))
-        check_match(mo.name, mo.match, traj, camp.path, "reference")
-    for dt in camp.detection:
-        truth = read_reference(dt.truth, min_positions=1)
-        if dt.window is not None:
-            truth = truth[(truth["t_s"] >= dt.window[0]) & (truth["t_s"] < dt.window[1])]
-        cfgs.append(ConfigurationPlan(
-            name=dt.name, label=dt.label, kind="detection",
-            system=camp.sources[dt.source].system, source=dt.source, points=points,
-            window=dt.window, min_error_m=dt.min_error_m, trajectory=truth, ids=dt.ids,
-            pool_ids=True, gate_m=dt.gate_m))
-    kinds = {c.name: c.kind for c in cfgs}
+    cfgs = [configuration_plan(camp, cfg, points)
+            for cfg in (*camp.static, *camp.mobile, *camp.detection)]
+    by_name = {c.name: c for c in cfgs}
     deltas = []
     for de in camp.delta:
         if de.a == de.b:
             raise InputError(f"delta {quote(de.name)} compares {quote(de.a)} with itself; a and "
                              "b name the CV and the UWB configuration", path=camp.path,
                              field=f"{de.name}.b")
-        ka, kb = kinds[de.a], kinds[de.b]
-        if ka != kb:
-            raise InputError(f"delta {quote(de.name)} pairs a {ka} and a {kb} configuration; both "
-                             "must be static or both mobile", path=camp.path,
-                             field=f"{de.name}.b")
-        deltas.append(DeltaPlan(name=de.name, label=de.label, a=de.a, b=de.b, scenario=ka,
-                                max_gap_s=de.max_gap_s, a_id=de.a_id, b_id=de.b_id,
-                                min_error_m=de.min_error_m, align=de.align))
+        a, b = by_name[de.a].configuration, by_name[de.b].configuration
+        if type(a) is not type(b):
+            raise InputError(f"delta {quote(de.name)} pairs a {a.kind} and a {b.kind} "
+                             "configuration; both must be static or both mobile",
+                             path=camp.path, field=f"{de.name}.b")
+        deltas.append(DeltaPlan(configuration=de, scenario=a.kind))
     return Plan(campaign=camp, points=points, extent_m=site_extent(camp, points),
                 sources=sources, configurations=tuple(cfgs), deltas=tuple(deltas))
 
 
-def as_categories(df: pd.DataFrame) -> pd.DataFrame:
-    """Label columns (system, id, camera) as pandas categories (codes, not strings)."""
-    for c in ("system", "id", "camera"):
-        if c in df.columns and not isinstance(df[c].dtype, pd.CategoricalDtype):
-            df[c] = labels(df[c].astype(str))
-    return df
-
-
-def prepare_source(df: pd.DataFrame, src: SourcePlan
-                   ) -> tuple[pd.DataFrame, dict[str, int], dict[str, int] | None]:
-    """A source's clock offset and camera fusion, on the whole source or one chunk.
-
-    Returns
-    -------
-    (DataFrame, dict, dict or None)
-        The prepared positions, the counts left out (``other_camera``), and the fusion's
-        frame counts (None without a calibration).
-    """
-    if src.offset_s:
-        df["t_s"] = df["t_s"] + src.offset_s
-    if src.calibration is None or df.empty:
-        return df, {}, None
-    fused, counts = fuse(df, Calibration.from_json(src.calibration), frame_s=src.frame_s,
-                         gate_m=src.fusion_gate_m)
-    left = len(df) - len(fused)
-    return fused, ({"other_camera": left} if left else {}), counts
-
-
-def select_samples(df: pd.DataFrame, ids: tuple[str, ...] | None,
-                   window: tuple[float, float] | None) -> tuple[pd.DataFrame, dict[str, int]]:
-    """A source's id filter and a configuration's evaluation window, with the counts of
-    the samples they leave out (``other_id``, ``outside_window``)."""
-    df, excl = filter_ids(df, ids)
-    df, e = apply_window(df, window)
-    return df, add_counts(excl, e)
-
-
-def add_counts(a: Mapping[str, int], b: Mapping[str, int]) -> dict[str, int]:
-    """Exclusion counts of a and b, added by reason."""
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = out.get(k, 0) + int(v)
-    return out
-
-
-def align_configuration(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan, *,
-                        consume: bool = False) -> tuple[pd.DataFrame, dict[str, int]]:
-    """Select, align and compute the errors of one configuration's samples (a whole source
-    or one chunk of it); returns the errors frame and the counts of samples not used.
-
-    ``consume``: the caller hands ``df`` over (its last use): a static alignment that
-    copies the rows inside the windows removes the source's columns as it goes (see
-    :func:`rtls_eval.align.align_static`), so the peak holds one column of both, not two
-    frames. Without it, ``df`` keeps its columns.
-    """
-    given = df
-    df, excl = select_samples(df, src.ids, cfg.window)
-    if cfg.ids is not None:
-        df, e = filter_ids(df, cfg.ids)
-        excl = add_counts(excl, e)
-    if cfg.frame is not None:  # into the ground truth's frame (reported in results.json)
-        x, y = cfg.frame.apply(df["x_m"].to_numpy(dtype="float64"),
-                               df["y_m"].to_numpy(dtype="float64"))
-        df = df.assign(x_m=x, y_m=y)
-    truth = cfg.windows if cfg.kind == "static" else cfg.trajectory
-    per_id = truth is not None and "id" in truth.columns
-    if not cfg.pool_ids and not per_id:
-        check_one_target(df, cfg)
-    if per_id:
-        df, e = align_per_id(df, cfg)
-        return add_errors(df), add_counts(excl, e)
-    if cfg.kind == "static":
-        if cfg.windows is None:
-            raise InputError(f"static configuration {quote(cfg.name)} has no windows")
-        # a frame made here (ids, window, frame registration) is ours to consume too
-        df, e = align_static(df, cfg.windows, cfg.points, consume=consume or df is not given)
-    elif cfg.route is not None:
-        df, e = align_route(df, cfg.route, cfg.points)
-    elif cfg.trajectory is not None:
-        df, e = align_trajectory(df, cfg.trajectory, cfg.max_gap_s, cfg.points)
-    else:
-        raise InputError(f"mobile configuration {quote(cfg.name)} has neither route nor reference")
-    return add_errors(df), add_counts(excl, e)
-
-
-def align_detection(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
-                    ) -> tuple[pd.DataFrame, dict[str, int], DetectionCounts]:
-    """A detection configuration: detections matched to the people of each frame
-    (:func:`rtls_eval.detection.evaluate_detections`); unmatched detections are counted as
-    ``false_positive`` in the exclusions."""
-    df, excl = select_samples(df, src.ids, cfg.window)
-    if cfg.ids is not None:
-        df, e = filter_ids(df, cfg.ids)
-        excl = add_counts(excl, e)
-    assert cfg.trajectory is not None
-    matched, counts = evaluate_detections(df, cfg.trajectory, cfg.gate_m)
-    if counts.fp:
-        excl = add_counts(excl, {"false_positive": counts.fp})
-    if len(cfg.points):
-        matched["point"] = nearest_point(matched["x_gt_m"].to_numpy(),
-                                         matched["y_gt_m"].to_numpy(), cfg.points)
-    else:
-        matched["point"] = pd.Categorical([""] * len(matched))
-    return add_errors(as_categories(matched)), excl, counts
-
-
-def align_per_id(df: pd.DataFrame, cfg: ConfigurationPlan
-                 ) -> tuple[pd.DataFrame, dict[str, int]]:
-    """Each source id against its own ground truth: the reference body (mobile) or the
-    windows (static) of the id ``cfg.match`` maps it to, or of the same name.
+def configuration_plan(camp: Campaign, cfg: SourceConfiguration, points: pd.DataFrame
+                       ) -> ConfigurationPlan:
+    """A configuration with its ground truth read (windows, route, reference, truth).
 
     Raises
     ------
     InputError
-        A source id with nothing to compare with (the ids on both sides are named).
+        Bad ground-truth files; a ``match`` naming ids the ground truth lacks.
     """
-    static = cfg.kind == "static"
-    truth = cfg.windows if static else cfg.trajectory
-    assert truth is not None
-
-    def align(sel: pd.DataFrame, body: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, int]]:
-        body = body.reset_index(drop=True)
-        if static:
-            return align_static(sel, body, cfg.points)
-        return align_trajectory(sel, body, cfg.max_gap_s, cfg.points)
-
-    bodies = {str(b): g for b, g in truth.groupby("id", observed=True)}
-    what = "windows" if static else "reference body"
-    parts: list[pd.DataFrame] = []
-    excl: dict[str, int] = {}
-    ids = [str(i) for i in pd.unique(df["id"])] if len(df) else []
-    for i in ids:
-        body = (cfg.match or {}).get(i, i)
-        if body not in bodies:
-            raise InputError(
-                f"configuration {quote(cfg.name)}: source id {i!r} has no {what} "
-                f"{body!r} (ids: {', '.join(map(repr, sorted(bodies)))}); map it with "
-                f"match = {{ {i} = \"...\" }} or choose ids = [...]",
-                field=f"{cfg.name}.match")
-        a, e = align(df[np.asarray(df["id"] == i)].reset_index(drop=True), bodies[body])
-        parts.append(a)
-        excl = add_counts(excl, e)
-    if not parts:
-        return align(df, next(iter(bodies.values())))
-    out = pd.concat(parts, ignore_index=True).sort_values("t_s", kind="stable")
-    return as_categories(out.reset_index(drop=True)), excl
-
-
-#: Two ids whose samples overlap in time for longer than this are two targets [s] (ids one
-#: after another, a tag swapped or a camera track restarted, are one).
-SIMULTANEOUS_S = 1.0
-
-
-def simultaneous_ids(df: pd.DataFrame) -> list[str]:
-    """The ids of ``df`` whose time spans overlap another id's by more than
-    :data:`SIMULTANEOUS_S` (empty when at most one target is seen at a time)."""
-    if "id" not in df.columns or len(df) == 0:
-        return []
-    ids = df["id"]
-    if isinstance(ids.dtype, pd.CategoricalDtype) and len(ids.cat.categories) < 2:
-        return []  # one tag (or none): nothing to group
-    g = df.groupby("id", observed=True)["t_s"].agg(["min", "max"]).sort_values("min")
-    if len(g) < 2:
-        return []
-    lo, hi = g["min"].to_numpy(), g["max"].to_numpy()
-    ends = np.maximum.accumulate(hi)
-    if not bool(np.any(ends[:-1] - lo[1:] > SIMULTANEOUS_S)):
-        return []
-    return [str(i) for i in g.index]
-
-
-def check_one_target(df: pd.DataFrame, cfg: ConfigurationPlan) -> None:
-    """Refuse several ids at the same time against one ground truth (a silent pooling).
-
-    Raises
-    ------
-    InputError
-        Listing the ids and the two ways out (``ids`` to choose, ``pool_ids`` to pool).
-    """
-    ids = simultaneous_ids(df)
-    if ids:
-        shown = ", ".join(repr(i) for i in ids[:10]) + (", ..." if len(ids) > 10 else "")
-        table = "[[static]]" if cfg.kind == "static" else "[[mobile]]"
-        raise InputError(
-            f"configuration {quote(cfg.name)} sees several ids at the same time ({shown}) "
-            f"but its ground truth is one target: choose one with ids = [{ids[0]!r}] in its "
-            f"{table} table, or pool them on purpose with pool_ids = true",
-            field=f"{cfg.name}.ids")
-
-
-def pick_id(df: pd.DataFrame, want: str | None, delta: str, side: str) -> pd.DataFrame:
-    """The samples of one person for a delta: ``want`` when given, else every sample when
-    one id is seen at a time.
-
-    Raises
-    ------
-    InputError
-        Several ids at the same time and no ``<side>_id`` to choose one.
-    """
-    if want is not None:
-        return df[df["id"] == want]
-    if df["id"].nunique() > 1 and _repeats_a_time(df["t_s"].to_numpy()):
-        ids = ", ".join(map(str, df["id"].unique()[:10]))
-        raise InputError(f"configuration {quote(delta)} has several ids at the same time; "
-                         f"the delta needs one person: set {side}_id in the [[delta]] table "
-                         f"(ids: {ids})",
-                         field=f"delta.{side}_id")
-    return df
-
-
-def _repeats_a_time(t: np.ndarray) -> bool:
-    """Whether two samples share a time: neighbours of time-sorted samples (the usual
-    case, one pass), else a hash of the times."""
-    if t.size < 2:
-        return False
-    if bool(np.all(t[1:] >= t[:-1])):
-        return bool(np.any(t[1:] == t[:-1]))
-    return bool(pd.Series(t).duplicated().any())
-
-
-#: Exclusion reasons that are about time (windows, routes, references, offsets).
-TIME_REASONS = frozenset({"outside_static_windows", "outside_route", "outside_reference",
-                          "reference_gap", "outside_window", "outside_a", "a_gap"})
-
-
-def no_sample_error(name: str, excluded: Mapping[str, int], *,
-                    source: str | None = None, ids: tuple[str, ...] | None = None,
-                    ids_seen: tuple[str, ...] = ()) -> AlignmentError:
-    """The error of a configuration without a usable sample: what the exclusions say, and
-    the hint that fits the largest of them (ids, unreadable records, or times)."""
-    why = ", ".join(f"{k}={v}" for k, v in excluded.items())
-    src = f" of {source}" if source else ""
-    if not excluded or not any(excluded.values()):
-        return AlignmentError(f"configuration {quote(name)} has no usable sample: the source{src} "
-                              "holds no position")
-    top = max(excluded, key=lambda k: excluded[k])
-    if top == "other_id":
-        seen = ", ".join(repr(i) for i in ids_seen[:8]) or "none"
-        hint = (f"no sample has the ids {list(ids or ())} (ids in the source: {seen}); fix "
-                "the source's ids (or tags) list")
-    elif top in TIME_REASONS:
-        hint = ("check its windows, route or reference times against the source's times "
-                "and the source's offset_s")
-    else:
-        hint = (f"the reader could use no record{src} ({top}); is the format or the "
-                "column mapping right?")
-    return AlignmentError(f"configuration {quote(name)} has no usable sample ({why}); {hint}")
-
-
-def warn_extent(name: str, stats: SummaryStats, extent_m: float, n_beyond: int = 0) -> None:
-    """Warn (InputWarning) when the median error exceeds the site (a unit is likely wrong),
-    or when some errors do (impossible positions that make the mean and RMSE meaningless).
-    """
-    if stats.median > extent_m:
-        warnings.warn(
-            f"configuration {quote(name)}: median error {stats.median:.3g} m exceeds the site's "
-            f"extent ({extent_m:.3g} m); is a length_unit wrong (mm data declared as m?)",
-            InputWarning, stacklevel=3,
-        )
-    elif n_beyond:
-        warnings.warn(
-            f"configuration {quote(name)}: {n_beyond} error(s) exceed the site's extent "
-            f"({extent_m:.3g} m; the largest {stats.max:.3g} m): impossible positions; the "
-            "mean, std and RMSE are dominated by them (the median and percentiles are not)",
-            InputWarning, stacklevel=3,
-        )
+    system = camp.sources[cfg.source].system
+    if isinstance(cfg, StaticConfiguration):
+        windows = read_windows(cfg.windows, points, time_unit=cfg.time_unit)
+        check_match(cfg.name, cfg.match, windows, camp.path, "windows")
+        return ConfigurationPlan(configuration=cfg, system=system, points=points,
+                                 windows=windows, frame=axes_only(cfg.axes))
+    if isinstance(cfg, MobileConfiguration):
+        traj = read_reference(cfg.reference) if cfg.reference is not None else None
+        plan = ConfigurationPlan(
+            configuration=cfg, system=system, points=points,
+            route=route_of(cfg, points) if cfg.route is not None else None,
+            trajectory=traj, frame=axes_only(cfg.axes))
+        check_match(cfg.name, cfg.match, traj, camp.path, "reference")
+        return plan
+    if isinstance(cfg, DetectionConfiguration):
+        truth = read_reference(cfg.truth, min_positions=1)
+        if cfg.window is not None:
+            truth = truth[(truth["t_s"] >= cfg.window[0]) & (truth["t_s"] < cfg.window[1])]
+        return ConfigurationPlan(configuration=cfg, system=system, points=points,
+                                 trajectory=truth)
+    raise TypeError(f"not a source configuration: {type(cfg).__name__}")

@@ -25,6 +25,7 @@ import numpy as np
 import orjson
 import pandas as pd
 
+from rtls_eval.config import MobileConfiguration
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_folder
 from rtls_eval.io.tum import tum_lines
@@ -38,7 +39,8 @@ def mobile_frames(result: CampaignResult) -> dict[str, pd.DataFrame]:
     out: dict[str, pd.DataFrame] = {}
     for c in result.configurations:
         f = c.errors.frame
-        if c.kind == "mobile" and f is not None and {"x_gt_m", "y_gt_m"} <= set(f.columns):
+        if (isinstance(c.configuration, MobileConfiguration) and f is not None
+                and {"x_gt_m", "y_gt_m"} <= set(f.columns)):
             out[c.name] = f
     return out
 

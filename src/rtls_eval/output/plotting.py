@@ -26,6 +26,12 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.camera import fig11
+from rtls_eval.config import (
+    Configuration,
+    DeltaConfiguration,
+    MobileConfiguration,
+    StaticConfiguration,
+)
 from rtls_eval.engine.plan import read_reference, route_of
 from rtls_eval.exceptions import OutputError
 from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
@@ -143,9 +149,7 @@ def _even_sample(size: int, max_points: int) -> np.ndarray | None:
 
 
 def _title(c: ConfigurationResult) -> str:
-    kind = {"static": "static", "mobile": "mobile", "detection": "detection",
-            "delta": "CV vs UWB"}.get(c.kind, c.kind)
-    return f"{c.label} ({kind})"
+    return f"{c.label} ({c.configuration.heading.lower()})"
 
 
 def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bool = False,
@@ -199,7 +203,7 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
                             color=col, fontsize=7, ha="right", va="top",
                             bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
                                   "alpha": 0.8})
-    delta = all(c.kind == "delta" for c in configs)
+    delta = all(isinstance(c.configuration, DeltaConfiguration) for c in configs)
     ax.set_xlabel("CV–UWB difference Δ [cm]" if delta else "error x [cm]")
     ax.grid(alpha=0.3, which="both")
     if len(configs) > 6:  # many curves: the legend beside the axes, not over them
@@ -264,8 +268,8 @@ def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, col
                     max_points: int) -> bool:
     """Draw the reference trajectory a mobile configuration was compared with (the bodies
     its ids were matched to); False when it has none."""
-    spec = next((m for m in result.campaign.mobile if m.name == c.name), None)
-    if spec is None or spec.reference is None:
+    spec = c.configuration
+    if not isinstance(spec, MobileConfiguration) or spec.reference is None:
         return False
     traj = read_reference(spec.reference)
     if "id" in traj.columns:
@@ -288,10 +292,20 @@ def qq_plot(c: ConfigurationResult, ax: Any = None, *, n_max: int = QQ_POINTS) -
     n = c.n
     idx = _qq_ranks(n, n_max)
     x = c.order_stats(idx)
-    if c.min_error_m:  # the values fitted: raised to the floor
-        x = np.maximum(x, c.min_error_m)
     mq = c.gamma.ppf((idx + 0.5) / n) * 100
-    ax.plot(mq, x * 100, ".", ms=3, label="data")
+    # the values the model was fitted to, under the configuration's small-values policy:
+    # raised to the floor, or the censored ones (the lowest ranks) not drawn
+    rule = c.small_values
+    label = "data"
+    if rule.floor_m:
+        x = np.maximum(x, rule.floor_m)
+    elif rule.threshold_m is not None:
+        seen = x >= rule.threshold_m
+        if not seen.all():
+            label = (f"data ({int(np.count_nonzero(~seen))} of {idx.size} drawn below "
+                     f"{100 * rule.threshold_m:g} cm censored)")
+            x, mq = x[seen], mq[seen]
+    ax.plot(mq, x * 100, ".", ms=3, label=label)
     lim = [0, max(mq.max(), x[-1] * 100) * 1.05]
     ax.plot(lim, lim, "k--", lw=1, label="y = x")
     ax.set_xlabel("Gamma model quantile [cm]")
@@ -358,8 +372,7 @@ def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
         if d is None or "t_s" not in d.columns:
             ax.set_axis_off()
             continue
-        col_name = "delta_m" if c.kind == "delta" else "error_m"
-        t, e = d["t_s"].to_numpy(), d[col_name].to_numpy() * 100
+        t, e = d["t_s"].to_numpy(), d[c.value_column].to_numpy() * 100
         k = _even_sample(t.size, max_points)
         if k is not None:
             t, e = t[k], e[k]
@@ -545,14 +558,16 @@ def _figure_jobs(result: CampaignResult) -> list[tuple[str, Job]]:
     its figure and returns it with whether its layout is fixed (else constrained)."""
     plt = _plt
     jobs: list[tuple[str, Job]] = []
-    by_kind: dict[str, list[ConfigurationResult]] = {}
+    by_type: dict[type[Configuration], list[ConfigurationResult]] = {}
     for c in result.configurations:
-        by_kind.setdefault(c.kind, []).append(c)
+        by_type.setdefault(type(c.configuration), []).append(c)
 
-    def cdf(kind: str, cfgs: list[ConfigurationResult], cc: bool) -> tuple[Any, bool]:
+    def cdf(kind: type[Configuration], cfgs: list[ConfigurationResult], cc: bool
+            ) -> tuple[Any, bool]:
         fig, ax = plt().subplots(figsize=(6.5, 4.5))
         cdf_plot(cfgs, ax, ccdf=cc)
-        what = "CV–UWB differences" if kind == "delta" else f"{kind} errors"
+        what = ("CV–UWB differences" if issubclass(kind, DeltaConfiguration)
+                else f"{kind.kind} errors")
         ax.set_title(f"{'CCDF' if cc else 'CDF'} of the {what} with Gamma models", fontsize=10)
         return fig, False
 
@@ -595,21 +610,22 @@ def _figure_jobs(result: CampaignResult) -> list[tuple[str, Job]]:
         ax.set_title("Experimental vs Gamma-model percentiles (Table 5)", fontsize=10)
         return fig, False
 
-    for kind, cfgs in by_kind.items():
+    for kind, cfgs in by_type.items():
         for cc in (False, True):
-            jobs.append((f"{'ccdf' if cc else 'cdf'}_{kind}",
+            jobs.append((f"{'ccdf' if cc else 'cdf'}_{kind.kind}",
                          functools.partial(cdf, kind, cfgs, cc)))
-        if kind == "static":
+        if issubclass(kind, StaticConfiguration):
             jobs.append(("scatter_static", functools.partial(scatter_static, cfgs)))
-        elif kind == "mobile":
+        elif issubclass(kind, MobileConfiguration):
             jobs.append(("scatter_mobile", functools.partial(scatter_mobile, cfgs)))
             walks = [c for c in cfgs if c.errors.frame is not None]
             if walks:
                 jobs.append(("error_time_mobile", functools.partial(error_time, walks)))
-    for kind, cfgs in by_kind.items():
+    for kind, cfgs in by_type.items():
         checked = [c for c in cfgs if c.gamma is not None]
         if checked:
-            jobs.append((f"model_checks_{kind}", functools.partial(model_checks, checked)))
+            jobs.append((f"model_checks_{kind.kind}",
+                         functools.partial(model_checks, checked)))
     if any(c.gamma is not None for c in result.configurations):
         jobs.append(("percentiles", percentiles))
     return jobs
@@ -674,8 +690,7 @@ def figure_data(result: CampaignResult) -> CampaignResult:
         ranks = drawn_ranks(c.n)
         frame = None
         if e.frame is not None:
-            col = "delta_m" if c.kind == "delta" else "error_m"
-            frame = _even_rows(e.frame, ["t_s", col])
+            frame = _even_rows(e.frame, ["t_s", c.value_column])
         drawn = DrawnErrors(
             n=e.n, min_error_m=e.min_error_m, n_floored=e.n_floored,
             resolution_m=e.resolution_m, frame=frame,

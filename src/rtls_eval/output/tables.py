@@ -34,7 +34,7 @@ TABLE3_ROWS: tuple[tuple[str, str], ...] = (
 def ordered(configs: Sequence[ConfigurationResult]) -> list[ConfigurationResult]:
     """Configurations in the paper's column order (static, mobile, delta; stable)."""
     rank = {k: i for i, k in enumerate(SCENARIOS)}
-    return sorted(configs, key=lambda c: rank.get(c.kind, 99))
+    return sorted(configs, key=lambda c: rank.get(c.kind, len(rank)))
 
 
 def columns_of(configs: Sequence[ConfigurationResult]) -> pd.MultiIndex:

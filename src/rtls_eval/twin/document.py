@@ -12,6 +12,7 @@ without one, the reason (a delta, a detector, too few samples)::
 
 from __future__ import annotations
 
+from rtls_eval.config import DeltaConfiguration, TargetConfiguration
 from rtls_eval.exceptions import RtlsEvalError
 from rtls_eval.results import CampaignResult
 from rtls_eval.twin.model import UNITS, TwinModel, TwinSet
@@ -24,9 +25,10 @@ def fit_twins(result: CampaignResult, *, seed: int = 0) -> TwinSet:
     twins: dict[str, TwinModel] = {}
     skipped: dict[str, str] = {}
     for c in result.configurations:
-        if c.kind not in ("static", "mobile"):
+        if not isinstance(c.configuration, TargetConfiguration):
             skipped[c.name] = (f"a {c.kind}: " + ("derived from two configurations' twins"
-                                                  if c.kind == "delta" else
+                                                  if isinstance(c.configuration,
+                                                                DeltaConfiguration) else
                                                   "a detector's misses and false tracks are "
                                                   "not part of a position-error twin"))
             continue

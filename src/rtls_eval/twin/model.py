@@ -49,11 +49,12 @@ from scipy import special
 
 from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration, Region
+from rtls_eval.config import TargetConfiguration, configuration_type
 from rtls_eval.exceptions import FitError, InputError
 from rtls_eval.fileio import atomic_write, read_bytes
 from rtls_eval.metrics import error_vectors
 from rtls_eval.models.bootstrap import integrated_autocorrelation_time, normal_scores
-from rtls_eval.models.compare import FITTERS
+from rtls_eval.models.compare import FITTERS, fit_censored
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.availability import Availability, blind_mask
@@ -212,7 +213,7 @@ class TwinModel:
             or too few samples.
         """
         c = _configuration(result, configuration)
-        if c.kind not in ("static", "mobile"):
+        if not isinstance(c.configuration, TargetConfiguration):
             raise InputError(f"configuration {configuration!r} is a {c.kind}: a twin models "
                              "a static or mobile configuration's position errors",
                              field="configuration")
@@ -233,13 +234,16 @@ class TwinModel:
         if window is not None:  # the marginal of the window's samples only
             t = frame["t_s"].to_numpy()
             x = frame["error_m"].to_numpy(dtype="float64")[(t >= window[0]) & (t < window[1])]
-            if c.min_error_m:
-                x = np.maximum(x, c.min_error_m)
             if x.size < MIN_SAMPLES:
                 raise InputError(f"configuration {configuration!r}: {x.size} samples in the "
                                  f"window, a twin needs at least {MIN_SAMPLES}",
                                  field="window")
-            marginal = ErrorModel.from_fit(FITTERS[marginal.family](x), name=c.name)
+            # the configuration's small-values policy, as its Table 4 fit
+            seen = c.small_values.apply(x)
+            fit = (fit_censored(marginal.family, np.sort(seen.observed), seen.n_censored,
+                                seen.threshold_m) if seen.threshold_m is not None
+                   else FITTERS[marginal.family](seen.observed))
+            marginal = ErrorModel.from_fit(fit, name=c.name)
         regions: tuple[Region, ...] = ()
         if c.system == "cv":
             regions = _regions(result, c)
@@ -267,7 +271,7 @@ class TwinModel:
             raise InputError(f"configuration {name!r}: {len(f)} samples, a twin needs at "
                              f"least {MIN_SAMPLES}", field="configuration")
         warn: list[str] = []
-        rows = _rows(f, kind)
+        rows = _rows(f, configuration_type(kind).stationary)
         dt = _update_period(rows)
         grid, slot = _grid(rows, dt)
         xy_gt = np.column_stack([rows["x_gt"], rows["y_gt"]])
@@ -665,7 +669,7 @@ def _regions(result: CampaignResult, c: ConfigurationResult) -> tuple[Region, ..
     return ()
 
 
-def _rows(f: pd.DataFrame, kind: str) -> dict[str, np.ndarray]:
+def _rows(f: pd.DataFrame, stationary: bool) -> dict[str, np.ndarray]:
     """Sorted per-sample arrays with a segment key (id and, static, point)."""
     need = [c for c in ("t_s", "x_m", "y_m", "x_gt_m", "y_gt_m") if c not in f]
     if need:
@@ -681,7 +685,7 @@ def _rows(f: pd.DataFrame, kind: str) -> dict[str, np.ndarray]:
     else:
         pc = np.zeros(len(f), np.int64)
     t = f["t_s"].to_numpy(dtype="float64")
-    key = idc * (pc.max() + 1) + pc if kind == "static" else idc
+    key = idc * (pc.max() + 1) + pc if stationary else idc
     order = np.lexsort((t, key))
     out = {"t": t[order], "key": key[order], "group": pc[order],
            "x_gt": f["x_gt_m"].to_numpy(dtype="float64")[order],

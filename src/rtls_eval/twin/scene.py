@@ -25,6 +25,7 @@ import pandas as pd
 import tomli_w
 
 from rtls_eval.campaign import Campaign, load_campaign
+from rtls_eval.config import TargetConfiguration
 from rtls_eval.engine.plan import ConfigurationPlan, make_plan
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_entries
@@ -72,7 +73,7 @@ def layout_tracks(cfg: ConfigurationPlan) -> list[Track]:
     window from its start to its end (one track per window), a route's vertices at their
     passage times, or a reference trajectory per body (id: the source id its ``match``
     maps to the body, else the body's; None: the twin's own)."""
-    if cfg.kind == "static":
+    if cfg.stationary:
         w = cfg.windows
         if w is None or len(w) == 0:
             raise InputError(f"static configuration {cfg.name!r} has no windows",
@@ -145,14 +146,16 @@ def simulate_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | 
         camp = layout.campaign
         gts = {c.name: [(i, t, xy, SEGMENT_GAP_S) for i, t, xy in recorded_tracks(c)]
                for c in layout.configurations
-               if c.kind in ("static", "mobile") and c.errors.frame is not None}
+               if isinstance(c.configuration, TargetConfiguration)
+               and c.errors.frame is not None}
     else:
         camp = layout if isinstance(layout, Campaign) else load_campaign(layout, layout=True)
         gts = {c.name: layout_tracks(c) for c in make_plan(camp).configurations
-               if c.kind in ("static", "mobile")}
+               if c.one_target}
     names = list(configurations) if configurations is not None else [
         n for n in gts if which.get(n, n) in twins.twins]
-    source = {s.name: s.source for s in camp.static} | {s.name: s.source for s in camp.mobile}
+    source = {s.name: s.source for s in camp.configurations
+              if isinstance(s, TargetConfiguration)}
     for name in names:  # loop over configurations
         if name not in gts:
             raise InputError(f"{name!r} is not a static or mobile configuration of the "
@@ -197,10 +200,10 @@ def simulate_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | 
             "sources": sources}
         if "cameras" in raw:
             doc["cameras"] = _absolute(raw["cameras"], base)
-        for kind in ("static", "mobile"):
-            rows = [_absolute(s, base) for s in raw.get(kind, []) if s.get("name") in kept]
+        for table in ("static", "mobile"):
+            rows = [_absolute(s, base) for s in raw.get(table, []) if s.get("name") in kept]
             if rows:
-                doc[kind] = rows
+                doc[table] = rows
         deltas = [d for d in raw.get("delta", []) if d.get("a") in kept and d.get("b") in kept]
         if deltas:
             doc["delta"] = deltas

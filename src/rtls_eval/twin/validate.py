@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from rtls_eval.models.bootstrap import fit_ar, normal_scores
 from rtls_eval.models.error_model import ErrorModel
-from rtls_eval.models.gamma import fit_gamma
+from rtls_eval.models.gamma import fit_gamma, fit_gamma_censored
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.model import SEGMENT_GAP_S, TwinModel
 from rtls_eval.twin.scene import recorded_tracks
@@ -97,14 +97,14 @@ def _stat(x: np.ndarray, name: str, axis: int = -1) -> np.ndarray:
     return np.asarray(np.percentile(x, q, axis=axis))
 
 
-def segments(frame: pd.DataFrame, kind: str) -> list[np.ndarray]:
+def segments(frame: pd.DataFrame, stationary: bool) -> list[np.ndarray]:
     """Row indices of each segment in time order: an id (and, static, a point), split at
     gaps longer than :data:`rtls_eval.twin.model.SEGMENT_GAP_S`."""
     t = frame["t_s"].to_numpy(dtype="float64")
     key = np.zeros(len(frame), np.int64)
     if "id" in frame:
         key = pd.Categorical(frame["id"].astype(str)).codes.astype(np.int64)
-    if kind == "static" and "point" in frame:
+    if stationary and "point" in frame:
         pc = pd.Categorical(frame["point"].astype(str)).codes.astype(np.int64)
         key = key * (pc.max() + 1) + pc
     order = np.lexsort((t, key))
@@ -124,28 +124,28 @@ def ar_integrated_time(x: np.ndarray, max_order: int = AR_ORDER) -> float:
     return float(1.0 / (var_ratio * (1.0 - coef.sum()) ** 2))
 
 
-def tau_int(frame: pd.DataFrame, kind: str) -> float:
+def tau_int(frame: pd.DataFrame, stationary: bool) -> float:
     """Integrated autocorrelation time of the error magnitudes [samples]
     (:func:`ar_integrated_time`): the mean over segments of at least 50 samples, weighted
     by their length."""
     e = frame["error_m"].to_numpy(dtype="float64")
     taus, ns = [], []
-    for s in segments(frame, kind):  # loop over segments
+    for s in segments(frame, stationary):  # loop over segments
         if len(s) >= 50:
             taus.append(ar_integrated_time(e[s]))
             ns.append(len(s))
     return float(np.average(taus, weights=ns)) if taus else math.nan
 
 
-def table3_intervals(frame: pd.DataFrame, kind: str, *, n_resamples: int = 400,
+def table3_intervals(frame: pd.DataFrame, stationary: bool, *, n_resamples: int = 400,
                      level: float = 0.95, rng: np.random.Generator | int = 0
                      ) -> dict[str, tuple[float, float]]:
     """Moving-block bootstrap intervals of :data:`TABLE3_STATS` [m] (see the module
     notes)."""
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     e = frame["error_m"].to_numpy(dtype="float64")
-    segs = segments(frame, kind)
-    block = max(1, math.ceil(3.0 * tau_int(frame, kind)))
+    segs = segments(frame, stationary)
+    block = max(1, math.ceil(3.0 * tau_int(frame, stationary)))
     parts = []
     for s in segs:  # loop over segments: blocks drawn within each
         n = len(s)
@@ -163,18 +163,18 @@ def table3_intervals(frame: pd.DataFrame, kind: str, *, n_resamples: int = 400,
     return out
 
 
-def gap_lengths(frame: pd.DataFrame, kind: str, rate_hz: float) -> np.ndarray:
+def gap_lengths(frame: pd.DataFrame, stationary: bool, rate_hz: float) -> np.ndarray:
     """Missing update slots between consecutive samples of each segment (gaps of at least
     one slot) [count]."""
     t = frame["t_s"].to_numpy(dtype="float64")
     out = []
-    for s in segments(frame, kind):  # loop over segments
+    for s in segments(frame, stationary):  # loop over segments
         k = np.rint(np.diff(t[s]) * rate_hz).astype(np.int64) - 1
         out.append(k[k >= 1])
     return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
-def point_means(frame: pd.DataFrame, kind: str) -> dict[str, tuple[float, float]]:
+def point_means(frame: pd.DataFrame, stationary: bool) -> dict[str, tuple[float, float]]:
     """Per point: the mean error magnitude and its standard error ``sd sqrt(tau / n)`` [m]
     (the segments of each point pooled)."""
     if "point" not in frame:
@@ -188,7 +188,7 @@ def point_means(frame: pd.DataFrame, kind: str) -> dict[str, tuple[float, float]
         if n < 10:
             continue
         sub = frame[s]
-        tau = tau_int(sub, kind)
+        tau = tau_int(sub, stationary)
         tau = 1.0 if math.isnan(tau) else tau
         out[str(p)] = (float(e[s].mean()), float(e[s].std(ddof=1) * math.sqrt(tau / n)))
     return out
@@ -206,11 +206,11 @@ def compare(original: ConfigurationResult, simulated: pd.DataFrame | Sequence[pd
     if f is None:
         raise ValueError(f"{original.name}: no per-sample rows to validate against")
     frames = [simulated] if isinstance(simulated, pd.DataFrame) else list(simulated)
-    kind, name = original.kind, original.name
+    stationary, name = original.configuration.stationary, original.name
     r = len(frames)
     errs = [s["error_m"].to_numpy(dtype="float64") for s in frames]
     out: list[Check] = []
-    iv = table3_intervals(f, kind, rng=rng)
+    iv = table3_intervals(f, stationary, rng=rng)
     rec = f["error_m"].to_numpy(dtype="float64")
     mean_of = f"mean of {r} simulations" if r > 1 else "one simulation"
     for st in TABLE3_STATS:
@@ -220,21 +220,22 @@ def compare(original: ConfigurationResult, simulated: pd.DataFrame | Sequence[pd
                          lo <= v <= hi, f"{mean_of} inside the recording's 95 % "
                                         "block-bootstrap interval"))
     if original.ci is not None and original.gamma is not None:
-        floor = original.min_error_m
-        fits = [fit_gamma(np.maximum(e, floor) if floor else e) for e in errs]
+        rule = original.small_values  # the simulations under the recording's policy
+        fits = [fit_gamma_censored(e, rule.threshold_m) if rule.threshold_m is not None
+                else fit_gamma(rule.apply(e).observed) for e in errs]
         for key, rv in (("shape", original.gamma.shape), ("scale", original.gamma.scale)):
             sv = float(np.mean([getattr(g, key) for g in fits]))
             lo, hi = getattr(original.ci, key)
             out.append(Check(name, f"table4.{key}", rv, sv, lo, hi, lo <= sv <= hi,
                              f"{mean_of} inside the recording's Table 4 95 % interval"))
-    tr = tau_int(f, kind)
-    ts = float(np.mean([tau_int(s, kind) for s in frames]))
+    tr = tau_int(f, stationary)
+    ts = float(np.mean([tau_int(s, stationary) for s in frames]))
     out.append(Check(name, "tau_int", tr, ts, tr * (1 - TAU_TOLERANCE),
                      tr * (1 + TAU_TOLERANCE), abs(ts - tr) <= TAU_TOLERANCE * tr,
                      f"{mean_of} within 20 % of the recording's"))
-    if kind == "static":
-        pr = point_means(f, kind)
-        ps = [point_means(s, kind) for s in frames]
+    if stationary:
+        pr = point_means(f, stationary)
+        ps = [point_means(s, stationary) for s in frames]
         for p, (mr, ser) in pr.items():
             got = [x[p] for x in ps if p in x]
             if not got:
@@ -245,8 +246,8 @@ def compare(original: ConfigurationResult, simulated: pd.DataFrame | Sequence[pd
             out.append(Check(name, f"point {p}", mr, ms, mr - tol, mr + tol,
                              abs(ms - mr) <= tol,
                              f"{mean_of} within two standard errors of the difference"))
-    gr = gap_lengths(f, kind, rate_hz)
-    gs = np.concatenate([gap_lengths(s, kind, rate_hz) for s in frames])
+    gr = gap_lengths(f, stationary, rate_hz)
+    gs = np.concatenate([gap_lengths(s, stationary, rate_hz) for s in frames])
     if gr.size >= 5 and gs.size >= 5:
         pv = float(sps.ks_2samp(gr, gs).pvalue)
         out.append(Check(name, "gaps", float(gr.mean()), float(gs.mean()), pv, GAP_ALPHA,
@@ -338,7 +339,7 @@ def out_of_sample(result: CampaignResult, configuration: str, *, split: float = 
     draws: list[tuple[float, float]] = []
     if parameter_uncertainty and twin.marginal.family == "gamma":
         head = f[t < t_cut]
-        n_eff = len(head) / max(tau_int(head, c.kind), 1.0)
+        n_eff = len(head) / max(tau_int(head, c.configuration.stationary), 1.0)
         draws = gamma_parameter_draws(twin, n_eff, n_simulations, rng)
     for k in range(n_simulations):  # the band: many simulated second halves
         tw = twin.with_marginal(ErrorModel.gamma(*draws[k])) if draws else twin
