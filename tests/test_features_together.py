@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 import rtls_eval
 from conftest import run_cli
 from rtls_eval.io.tabular import read_csv
+from rtls_eval.output.results_json import campaign_document, configuration_entry
 from rtls_eval.validate import MAX_COORDINATE_M
 
 #: file of each kind's configuration in the small simulated campaign, and its x column
@@ -60,7 +61,7 @@ def _evaluate(folder):
 
 
 def _configurations(res):
-    doc = res.to_dict()
+    doc = campaign_document(res)
     return {c["name"]: c for c in doc["configurations"]}, doc
 
 
@@ -156,7 +157,7 @@ def test_small_values_policies_with_their_neighbours(tmp_path, policy, compare, 
             and "censor" in (c.fit_error or "")
         return
     assert c.gamma is not None
-    d = c.to_dict()["gamma"]
+    d = configuration_entry(c)["gamma"]
     assert d["small_values"]["rule"] == policy
     assert (c.ci is not None) == intervals
     if intervals:
@@ -235,7 +236,7 @@ def test_an_infinite_detection_in_a_capture_costs_only_itself(tmp_path):
     assert g is not None and w is not None
     assert (g.tp, g.fp, g.fn, g.n_det, g.frames) == (w.tp, w.fp, w.fn, w.n_det, w.frames)
     assert g.moda == w.moda and g.modp == w.modp
-    skipped = got.to_dict()["sources"]["cv_pair"]
+    skipped = campaign_document(got)["sources"]["cv_pair"]
     assert skipped["skipped"].get("infinite_position") == 1
     assert "malformed_line" not in skipped["skipped"]
     assert line + 1 in skipped["details"]["problems"]["infinite_position"]["lines"]

@@ -11,6 +11,7 @@ import pytest
 
 import rtls_eval
 from conftest import run_cli
+from rtls_eval.output.results_json import configuration_entry
 
 MANIFEST = """
 [sources.good]
@@ -81,7 +82,7 @@ def test_percentile_levels_the_data_cannot_support_are_flagged(tmp_path):
     assert c.n == 600 and c.n_effective == 600
     assert c.tail_count(99.9) == pytest.approx(0.6) and not c.level_reliable(99.9)
     assert c.tail_count(90) == pytest.approx(60.0) and c.level_reliable(90)
-    d = c.to_dict()["percentiles"]
+    d = configuration_entry(c)["percentiles"]
     assert d["99.9"]["reliable"] is False and d["90"]["reliable"] is True
     assert run_cli(["fit", str(m), "--out", str(tmp_path / "o"), "--bootstrap", "0",
                     "--no-compare", "--no-figures", "-q"]) == 0
@@ -163,7 +164,7 @@ def test_zeros_censor_in_a_campaign(tmp_path):
     assert g.n_censored == int((e < 0.0125).sum()) > 0
     assert res["exact"].ci is not None and "censored" in res["exact"].ci.interval
     assert res["exact"].models[0].n == e.size  # every family on the censored likelihood
-    d = res["exact"].to_dict()["gamma"]
+    d = configuration_entry(res["exact"])["gamma"]
     assert d["censored_below"] == pytest.approx(0.0125) and d["resolution"] == 0.025
     m.write_text(m.read_text().replace('zeros = "censor"\n', 'zeros = "censor"\n'
                                        'min_error_m = 0.01\n'))
@@ -232,7 +233,7 @@ def test_heterogeneous_static_pool_is_flagged_with_per_point_fits(tmp_path):
     assert any("between-point bias" in n for n in c.notes)
     g = h.points["P29"]
     assert g.shape * g.scale == pytest.approx(means["P29"], rel=1e-9)  # the MLE's mean
-    assert "heterogeneity" in c.to_dict()
+    assert "heterogeneity" in configuration_entry(c)
 
 
 def test_a_homogeneous_pool_is_not_flagged(tmp_path):
@@ -323,7 +324,7 @@ def test_model_best_puts_the_top_ranked_family_in_table5(tmp_path):
     pairs = c.percentile_pairs()
     assert pairs[99.9][1] == pytest.approx(float(c.models[0].ppf(0.999)), rel=1e-12)
     assert c.gamma is not None and pairs[99.9][1] != pytest.approx(float(c.gamma.ppf(0.999)))
-    assert c.to_dict()["table5_model"] == "weibull"
+    assert configuration_entry(c)["table5_model"] == "weibull"
     assert any("Table 5's estimated column uses weibull" in n for n in c.notes)
 
 

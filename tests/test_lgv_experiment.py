@@ -105,7 +105,7 @@ def test_cli_lgv(tmp_path, capsys):
 
 
 def test_figures(ev, tmp_path):
-    from rtls_eval.lgv.figures import save_all
+    from rtls_eval.output.lgv_figures import save_all
 
     names = save_all(ev, tmp_path)
     assert "fig4_map.png" in names and "crb_map.png" in names

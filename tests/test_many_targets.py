@@ -12,6 +12,7 @@ import pytest
 import rtls_eval
 from conftest import run_cli
 from rtls_eval.exceptions import InputError
+from rtls_eval.output.results_json import configuration_entry
 
 T0 = 1_700_000_000.0
 OFFSETS = {"tag0": 0.10, "tag1": 0.20, "tag2": 0.30}  # metres along y: the exact errors
@@ -74,7 +75,7 @@ def test_pooling_on_purpose_is_recorded_with_per_id_rows(tmp_path):
     c = res["trolley"]
     assert c.n == 3 * 598
     assert c.stats.mean == pytest.approx(np.mean(list(OFFSETS.values())), abs=1e-12)
-    doc = c.to_dict()
+    doc = configuration_entry(c)
     assert doc["pool_ids"] is True
     for tag, off in OFFSETS.items():
         assert doc["ids"][tag]["n"] == 598
@@ -85,7 +86,7 @@ def test_ids_one_after_another_are_one_target(tmp_path):
     """A tag swapped mid-walk (or a camera track that restarts) is the same person: the
     ids do not overlap in time, so they are evaluated together, and listed."""
     res = rtls_eval.evaluate(trolley(tmp_path, sequential=True), bootstrap=0, compare=False)
-    doc = res["trolley"].to_dict()
+    doc = configuration_entry(res["trolley"])
     assert set(doc["ids"]) == set(OFFSETS) and doc["pool_ids"] is False
 
 

@@ -13,6 +13,7 @@ import pytest
 import rtls_eval
 from conftest import POINTS, ROUTE, WINDOWS
 from rtls_eval.exceptions import AlignmentError, InputError, InputWarning
+from rtls_eval.output.results_json import campaign_document
 
 
 def _stats_ok(stats: dict, err: np.ndarray) -> None:
@@ -27,7 +28,7 @@ def _stats_ok(stats: dict, err: np.ndarray) -> None:
 def test_example_manifest_runs_and_matches_numpy(example):
     manifest, frames = example
     res = rtls_eval.evaluate(manifest)
-    doc = res.to_dict()
+    doc = campaign_document(res)
     assert [c["name"] for c in doc["configurations"]] == [
         "UWB (tripod)", "UWB", "CV", "UWB vs reference trajectory", "mobile case"]
 

@@ -14,13 +14,14 @@ from rtls_eval.exceptions import InputError
 from rtls_eval.io.cv import decode_frame as cv_frame
 from rtls_eval.io.pozyx import decode_positions as pozyx_positions
 from rtls_eval.live.monitor import SafetyEngine
+from rtls_eval.output.results_json import read_margins
 from rtls_eval.safety import (
     HAZARD,
     NOMINAL,
     TAG_ONLY,
     MonitorSettings,
     classify,
-    margins_from_results,
+    margins_from_document,
     match,
     safety_margins,
 )
@@ -182,7 +183,7 @@ def test_margins_come_from_a_fitted_results_json(tmp_path):
     assert run_cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out), "--quiet",
                     "--bootstrap", "0", "--no-compare", "--no-figures"]) == 0
     doc = orjson.loads((out / "results.json").read_bytes())
-    m = margins_from_results(out / "results.json")
+    m = read_margins(out / "results.json")
     sm = doc["safety_margins"]
     assert m.thresholds == sm["thresholds_m"]
     assert m.hazard["mobile"][99.9] == sm["hazard"]["mobile"]["99.9"]
@@ -190,9 +191,9 @@ def test_margins_come_from_a_fitted_results_json(tmp_path):
                                                      + m.thresholds["static"])
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(InputError, match="no safety_margins"):
-        margins_from_results(tmp_path / "bad.json")
+        read_margins(tmp_path / "bad.json")
     with pytest.raises(InputError, match="not found"):
-        margins_from_results(tmp_path / "nope.json")
+        read_margins(tmp_path / "nope.json")
 
 
 def test_batch_and_streaming_classifiers_decide_alike():
@@ -254,7 +255,7 @@ def test_margins_are_checked_before_a_monitor_trusts_them(tmp_path, mutate, msg,
     sm = M.to_dict()
     mutate(sm)
     with pytest.raises(InputError, match=msg):
-        margins_from_results({"safety_margins": sm})
+        margins_from_document({"safety_margins": sm})
     p = tmp_path / "results.json"
     p.write_bytes(orjson.dumps({"safety_margins": sm}))
     code = run_cli(["monitor", "--margins", str(p), "--broker", "127.0.0.1:9", "-q",

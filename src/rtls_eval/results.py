@@ -22,10 +22,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import pandas as pd
 
-from rtls_eval._version import __version__
 from rtls_eval.camera import Calibration
 from rtls_eval.campaign import Campaign
-from rtls_eval.config import Configuration, SourceConfiguration
+from rtls_eval.config import Configuration
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.metrics import PERCENTILES, Iso18305, SummaryStats
@@ -182,6 +181,40 @@ MIN_TAIL_COUNT = 10.0
 
 
 @dataclass(frozen=True)
+class ConfigurationModel:
+    """What the fit computes for a configuration (:func:`rtls_eval.engine.fit.fit_model`).
+
+    Attributes
+    ----------
+    gamma
+        The Gamma model (Table 4), fitted under the configuration's small-values policy.
+    ci
+        Its 95% intervals, or None (``notes`` says why).
+    models, models_n, models_left_out
+        The model comparison (best first) on ``models_n`` values, and the families it left
+        out (name -> why).
+    heterogeneity
+        Static configurations: between- and within-point variance and per-point fits.
+    tail
+        The heavy-tail checks (:func:`rtls_eval.engine.fit.tail_check`).
+    table5_model
+        The model of Table 5's estimated column when it is not the Gamma, else None.
+    notes
+        What the fit found that the user should know (intervals, subsamples, flags).
+    """
+
+    gamma: GammaFit
+    ci: BootstrapCI | None = None
+    models: tuple[ModelFit, ...] = ()
+    models_n: int = 0
+    models_left_out: Mapping[str, str] = field(default_factory=dict)
+    heterogeneity: Heterogeneity | None = None
+    tail: Mapping[str, Any] | None = None
+    table5_model: ModelFit | None = None
+    notes: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class ConfigurationResult:
     """Evaluation of one configuration (a column of the paper's Table 3).
 
@@ -205,10 +238,12 @@ class ConfigurationResult:
         The engine's :class:`ErrorData` of the magnitudes.
     scenario
         "static" or "mobile" (a delta's scenario is the kind of its two configurations).
-    gamma, ci, models, models_n, models_left_out, levels
-        Filled by the fit: the Gamma model, its 95% intervals (None: see ``notes``), the
-        model comparison on ``models_n`` values and the families it left out (name ->
-        why), and Table 5's levels [%].
+    model
+        What the fit computed (:class:`ConfigurationModel`), or None before the fit or
+        when the errors cannot be modelled (``fit_error``); ``gamma``, ``ci``, ``models``,
+        ``heterogeneity``, ``tail`` and ``table5_model`` read it.
+    levels
+        Table 5's levels [%].
     notes
         Why something is missing (an interval, the per-sample file).
     ids, pool_ids
@@ -218,13 +253,6 @@ class ConfigurationResult:
         The CLEAR-MOD counts of a detection configuration (kind "detection"), else None.
     fit_error
         Why the configuration has no model (its errors cannot be modelled), or None.
-    heterogeneity
-        Static configurations: between- and within-point variance and per-point fits.
-    tail
-        The heavy-tail checks of the fit (:func:`rtls_eval.engine.fit.tail_check`).
-    table5_model
-        The model of Table 5's estimated column when it is not the Gamma (``model =
-        "best"``), else None.
     iso18305
         The ISO/IEC 18305 metric set (static and mobile configurations of an engine that
         keeps per-sample rows), else None (``notes`` says why).
@@ -238,21 +266,55 @@ class ConfigurationResult:
     points: Mapping[str, SummaryStats]
     errors: ErrorData = field(repr=False)
     scenario: str = ""
-    gamma: GammaFit | None = None
-    ci: BootstrapCI | None = None
-    models: tuple[ModelFit, ...] = ()
-    models_n: int = 0
-    models_left_out: Mapping[str, str] = field(default_factory=dict)
+    model: ConfigurationModel | None = None
     levels: tuple[float, ...] = DEFAULT_LEVELS
     notes: tuple[str, ...] = ()
     ids: Mapping[str, SummaryStats] = field(default_factory=dict)
     pool_ids: bool = False
     detection: DetectionCounts | None = None
     fit_error: str | None = None
-    heterogeneity: Heterogeneity | None = None
-    tail: Mapping[str, Any] | None = None
-    table5_model: ModelFit | None = None
     iso18305: Iso18305 | None = None
+
+    @property
+    def gamma(self) -> GammaFit | None:
+        """The Gamma model of Table 4, or None (not fitted; ``fit_error`` says why)."""
+        return self.model.gamma if self.model is not None else None
+
+    @property
+    def ci(self) -> BootstrapCI | None:
+        """The Gamma model's 95% intervals, or None (``notes`` says why)."""
+        return self.model.ci if self.model is not None else None
+
+    @property
+    def models(self) -> tuple[ModelFit, ...]:
+        """The model comparison, best first (empty when it did not run)."""
+        return self.model.models if self.model is not None else ()
+
+    @property
+    def models_n(self) -> int:
+        """The values the model comparison used."""
+        return self.model.models_n if self.model is not None else 0
+
+    @property
+    def models_left_out(self) -> Mapping[str, str]:
+        """Families the model comparison left out, with why."""
+        return self.model.models_left_out if self.model is not None else {}
+
+    @property
+    def heterogeneity(self) -> Heterogeneity | None:
+        """Static configurations: between- and within-point variance, per-point fits."""
+        return self.model.heterogeneity if self.model is not None else None
+
+    @property
+    def tail(self) -> Mapping[str, Any] | None:
+        """The heavy-tail checks of the fit (:func:`rtls_eval.engine.fit.tail_check`)."""
+        return self.model.tail if self.model is not None else None
+
+    @property
+    def table5_model(self) -> ModelFit | None:
+        """The model of Table 5's estimated column when it is not the Gamma (``model =
+        "best"``), else None."""
+        return self.model.table5_model if self.model is not None else None
 
     @property
     def name(self) -> str:
@@ -343,75 +405,6 @@ class ConfigurationResult:
         :data:`MIN_TAIL_COUNT` effective samples beyond it."""
         return self.tail_count(level) >= MIN_TAIL_COUNT
 
-    def to_dict(self) -> dict[str, Any]:
-        """The configuration's entry of results.json."""
-        s = self.stats
-        d: dict[str, Any] = {
-            "name": self.name,
-            "label": self.label,
-            "kind": self.kind,
-            "system": self.system,
-            "n": self.n,
-            "excluded": dict(self.excluded),
-            "stats_m": s.stats_dict(),
-            "points": {p: {"n": v.n, **v.stats_dict()} for p, v in self.points.items()},
-        }
-        if not math.isnan(s.bias_x):
-            d["bias_m"] = [s.bias_x, s.bias_y]
-            d["cov_m2"] = [[s.cov_xx, s.cov_xy], [s.cov_xy, s.cov_yy]]
-        d["scenario"] = self.scenario
-        if isinstance(self.configuration, SourceConfiguration):
-            d["ids"] = {i: {"n": v.n, **v.stats_dict()} for i, v in self.ids.items()}
-            d["pool_ids"] = self.pool_ids
-        if self.fit_error is not None:
-            d["fit_error"] = self.fit_error
-        if self.gamma is not None:
-            g = self.gamma.to_dict()
-            g["scale_m"] = g.pop("scale")
-            g["se_scale_m"] = g.pop("se_scale")
-            g["mean_m"] = g.pop("mean")
-            g["var_m2"] = g.pop("var")
-            if "missing" in g:  # the same names as the fields
-                ren = {"scale": "scale_m", "se_scale": "se_scale_m", "mean": "mean_m"}
-                g["missing"] = {ren.get(k, k): v for k, v in g["missing"].items()}
-            if self.ci is not None:
-                g["ci"] = self.ci.to_dict()
-            g["small_values"] = self.small_values.to_dict()
-            d["gamma"] = g
-            d["table5_model"] = (self.table5_model.family if self.table5_model is not None
-                                 else "gamma")
-            d["percentiles"] = {
-                f"{lv:g}": {"experimental_m": e, "estimated_m": m, "deviation_m": m - e,
-                            "n_tail": self.tail_count(lv),
-                            "reliable": self.level_reliable(lv)}
-                for lv, (e, m) in self.percentile_pairs().items()
-            }
-            d["n_effective"] = self.n_effective
-        if self.models:
-            eff = math.isfinite(self.models[0].n_eff)
-            d["model_comparison"] = {
-                "n_used": self.models_n,
-                "subsample": self.models_n < self.n,
-                "criterion": ("aic_eff: AIC with the log-likelihood scaled to n_eff / n "
-                              f"(n_eff = {self.models[0].n_eff:.0f} of {self.models_n})"
-                              if eff else "aic (iid samples assumed)"),
-                "ranking": [m.to_dict() for m in self.models],
-            }
-            if self.models_left_out:
-                d["model_comparison"]["left_out"] = dict(self.models_left_out)
-        if self.heterogeneity is not None:
-            d["heterogeneity"] = self.heterogeneity.to_dict()
-        if self.tail is not None:
-            d["tail"] = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                         for k, v in self.tail.items()}
-        if self.detection is not None:
-            d["detection"] = self.detection.to_dict()
-        if self.iso18305 is not None:
-            d["iso18305"] = self.iso18305.to_dict()
-        if self.notes:
-            d["notes"] = list(self.notes)
-        return d
-
 
 @dataclass(frozen=True)
 class CampaignResult:
@@ -452,20 +445,6 @@ class CampaignResult:
             if c.name == name:
                 return c
         raise KeyError(name)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The results.json document (see docs/results-json.md)."""
-        return {
-            "schema": RESULTS_SCHEMA,
-            "rtls_eval_version": __version__,
-            "campaign": self.campaign.name,
-            "manifest": self.campaign.path.name,
-            "configurations": [c.to_dict() for c in self.configurations],
-            "sources": {k: v.to_dict() for k, v in self.sources.items()},
-            "warnings": list(self.warnings),
-            "safety_margins": None if self.safety is None else self.safety.to_dict(),
-            **({"registration": dict(self.registration)} if self.registration else {}),
-        }
 
 
 @dataclass(frozen=True)

@@ -19,16 +19,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
 import pandas as pd
 
 from rtls_eval.association import match
 from rtls_eval.exceptions import InputError, quote
-from rtls_eval.fileio import read_bytes
 
 #: Confidence levels of Table 6 [%].
 LEVELS: tuple[float, ...] = (99.9, 90.0, 50.0)
@@ -94,26 +91,24 @@ def safety_margins(
                          sources=dict(sources or {}))
 
 
-def margins_from_results(path_or_doc: str | Any) -> SafetyMargins:
-    """Load the Table 6 margins of a fitted campaign (``results.json``, or its dict).
+def margins_from_document(doc: Any, where: str | None = None) -> SafetyMargins:
+    """The Table 6 margins of a fitted campaign's results.json document (parsed; the file
+    is read by :func:`rtls_eval.output.results_json.read_margins`).
+
+    Parameters
+    ----------
+    doc
+        The parsed results.json.
+    where
+        The file it came from, for the messages.
 
     Raises
     ------
     InputError
-        The file is not a results.json or has no ``safety_margins`` (the campaign lacks a
-        static or mobile UWB configuration or a delta), or its margins are not usable
-        (another unit, a missing scenario, a negative or non-numeric radius).
+        No ``safety_margins`` (the campaign lacks a static or mobile UWB configuration or a
+        delta), or margins that are not usable (another unit, a missing scenario, a
+        negative or non-numeric radius).
     """
-    where = None
-    doc = path_or_doc
-    if isinstance(path_or_doc, str | Path):
-        where = str(path_or_doc)
-        try:
-            doc = orjson.loads(read_bytes(path_or_doc))
-        except FileNotFoundError:
-            raise InputError("results file not found", path=where) from None
-        except orjson.JSONDecodeError as exc:
-            raise InputError(f"not JSON: {exc}", path=where) from None
     sm = doc.get("safety_margins") if isinstance(doc, Mapping) else None
     if not isinstance(sm, Mapping):
         raise InputError("no safety_margins: fit a campaign with static and mobile UWB "
@@ -292,7 +287,7 @@ def classify(uwb: pd.DataFrame, cv: pd.DataFrame, *, margins: SafetyMargins,
         slot are one person.
     margins
         Table 6 margins and thresholds of a fitted campaign
-        (:func:`margins_from_results`).
+        (:func:`margins_from_document`).
     slot_s
         Slot length [s].
     settings

@@ -71,8 +71,8 @@ def show(
 ) -> None:
     """Print per point each camera's accuracy and the selected camera, and the fused CV
     against the averaging baseline; write DIR/cameras.csv and DIR/fig11_cameras.png."""
-    from rtls_eval.camera import fig11
     from rtls_eval.engine import evaluate_cameras
+    from rtls_eval.output.plotting import fig11
 
     with progress(json_out) as say:
         say("per-camera accuracy and selection")

@@ -73,7 +73,7 @@ def lgv_evaluate(
             (tmp / "counts.json").write_bytes(dumps(ev.counts))
             if figures:
                 say("drawing figures")
-                from rtls_eval.lgv.figures import save_all  # matplotlib: only when drawn
+                from rtls_eval.output.lgv_figures import save_all  # matplotlib: only when drawn
 
                 save_all(ev, tmp / "figures", svg=svg)
     if json_out:

@@ -283,10 +283,11 @@ def monitor(
     from rtls_eval.io.cv import CV_TOPICS
     from rtls_eval.io.pozyx import POZYX_TOPICS
     from rtls_eval.live.monitor import Monitor, SafetyEngine
-    from rtls_eval.safety import MonitorSettings, margins_from_results
+    from rtls_eval.output.results_json import read_margins
+    from rtls_eval.safety import MonitorSettings
 
     cfg = _cfg(broker, username, password, cafile, cert, key)
-    m = margins_from_results(margins)
+    m = read_margins(margins)
     engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),
                           confirm_frames=confirm_frames)
     mon = Monitor(cfg, engine, uwb_topics=uwb_topic or POZYX_TOPICS,

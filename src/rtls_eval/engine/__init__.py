@@ -18,7 +18,13 @@
 from rtls_eval.engine.base import Engine, Reduction
 from rtls_eval.engine.cameras import evaluate_cameras
 from rtls_eval.engine.evaluate import EngineName, evaluate, get_engine
-from rtls_eval.engine.fit import BootstrapMethod, config_rng, fit_configuration, safety_from
+from rtls_eval.engine.fit import (
+    BootstrapMethod,
+    config_rng,
+    fit_configuration,
+    fit_model,
+    safety_from,
+)
 from rtls_eval.engine.memory import MemoryEngine, read_source
 from rtls_eval.engine.plan import Plan, make_plan, route_of
 from rtls_eval.engine.sample_errors import SampleErrors
@@ -35,6 +41,7 @@ __all__ = [
     "evaluate",
     "evaluate_cameras",
     "fit_configuration",
+    "fit_model",
     "get_engine",
     "make_plan",
     "read_source",

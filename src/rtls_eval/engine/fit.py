@@ -42,6 +42,7 @@ from rtls_eval.models.tail import fit_tail_model
 from rtls_eval.results import (
     DEFAULT_LEVELS,
     MIN_TAIL_COUNT,
+    ConfigurationModel,
     ConfigurationResult,
     ErrorData,
     Heterogeneity,
@@ -168,7 +169,29 @@ def fit_configuration(
     rng: np.random.Generator | None = None,
     progress: Progress = no_progress,
 ) -> ConfigurationResult:
-    """Add the Gamma fit, 95% intervals and model comparison to a configuration.
+    """The configuration with its model (:func:`fit_model`) and Table 5's ``levels`` [%];
+    the model's notes join the configuration's.
+
+    Raises
+    ------
+    FitError
+        The errors cannot be modelled (zeros without ``min_error_m``; no spread).
+    """
+    model = fit_model(cfg, bootstrap=bootstrap, method=method, compare=compare, rng=rng,
+                      progress=progress)
+    return replace(cfg, model=model, levels=tuple(levels), notes=(*cfg.notes, *model.notes))
+
+
+def fit_model(
+    cfg: ConfigurationResult,
+    *,
+    bootstrap: int = 1000,
+    method: str | BootstrapMethod = BootstrapMethod.block,
+    compare: bool = True,
+    rng: np.random.Generator | None = None,
+    progress: Progress = no_progress,
+) -> ConfigurationModel:
+    """The Gamma fit, 95% intervals and model comparison of a configuration, as one value.
 
     Every model step reads the configuration's small-values policy
     (``cfg.configuration.small_values``): the declared ``resolution_m`` groups ties in the
@@ -212,7 +235,7 @@ def fit_configuration(
         g = replace(g, gof_mse=gof["gof_mse"], ks=gof["ks"], cvm=gof["cvm"], ad=gof["ad"],
                     skewness_sample=e.skewness(), n_floored=e.n_floored,
                     min_error=e.min_error_m, resolution=policy.resolution_m)
-    notes = list(cfg.notes)
+    notes: list[str] = []
     ci = None
     if bootstrap > 0 and policy.rule == "censor":
         ci, why = _censored_interval(cfg, policy)
@@ -265,9 +288,9 @@ def fit_configuration(
         elif not fits:
             notes.append(f"{cfg.name!r}: model = \"best\" needs the model comparison; Table 5 "
                          "uses the Gamma")
-    return replace(cfg, gamma=g, ci=ci, models=fits, models_n=n_used,
-                   models_left_out=left_out, levels=tuple(levels),
-                   notes=tuple(notes), heterogeneity=het, tail=tail, table5_model=best)
+    return ConfigurationModel(gamma=g, ci=ci, models=fits, models_n=n_used,
+                              models_left_out=left_out, heterogeneity=het, tail=tail,
+                              table5_model=best, notes=tuple(notes))
 
 
 def _censored_interval(cfg: ConfigurationResult, policy: SmallValues

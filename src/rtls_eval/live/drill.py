@@ -241,7 +241,7 @@ def run_drill(uwb: tuple[TwinModel, TwinModel], cv: tuple[TwinModel, TwinModel],
     uwb, cv
         (static twin, mobile twin) of the UWB tags and of the CV detections.
     margins
-        Table 6 margins and thresholds (:func:`rtls_eval.safety.margins_from_results`).
+        Table 6 margins and thresholds (:func:`rtls_eval.output.results_json.read_margins`).
     settings
         The scene.
     monitor, confirm_frames

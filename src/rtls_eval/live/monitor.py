@@ -73,7 +73,7 @@ class SafetyEngine:
     ----------
     margins
         Table 6 margins and thresholds of a fitted campaign (never hard-coded:
-        :func:`rtls_eval.safety.margins_from_results`).
+        :func:`rtls_eval.output.results_json.read_margins`).
     settings
         Level, speed threshold and windows (:class:`rtls_eval.safety.MonitorSettings`).
     confirm_frames

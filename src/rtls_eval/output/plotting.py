@@ -25,7 +25,6 @@ from typing import Any, cast
 import numpy as np
 import pandas as pd
 
-from rtls_eval.camera import fig11
 from rtls_eval.config import (
     Configuration,
     DeltaConfiguration,
@@ -776,8 +775,51 @@ class _FigureWorker:
         return self.proc.communicate()
 
 
+#: Colours of Fig. 11 (camera 1 orange, camera 2 blue, camera 3 red).
+CAMERA_COLOURS = {"cam1": "tab:orange", "cam2": "tab:blue", "cam3": "tab:red"}
+
+
 def camera_errors(ev: Any, ax: Any = None) -> Any:
     """Per-camera, per-point error with the selection and the baseline (paper Fig. 11);
     ``ev`` is :func:`rtls_eval.engine.evaluate_cameras`'s result."""
 
     return fig11(ev, ax)
+
+
+def fig11(ev: Any, ax: Any = None) -> Any:
+    """Paper Fig. 11: per-camera error at each GT point, the selection and the baseline.
+
+    Parameters
+    ----------
+    ev
+        :class:`rtls_eval.results.CameraEvaluation`.
+    """
+    if ax is None:
+        _, ax = _plt().subplots(figsize=(9, 4.5))
+    pts = list(ev.calibration.points["point"])
+    x = np.arange(len(pts))
+    st = ev.calibration.stats
+    cams = sorted(st["camera"].unique())
+    for j, cam in enumerate(cams):
+        s = st[st["camera"] == cam].set_index("point").reindex(pts)
+        off = (j - (len(cams) - 1) / 2) * 0.12
+        ax.errorbar(x + off, s["d_avg_m"] * 100, yerr=s["d_sd_m"] * 100, fmt="o", ms=5,
+                    capsize=2, color=CAMERA_COLOURS.get(cam), label=f"{cam} (mean ± SD)")
+    fz = [ev.fused_points[p].mean * 100 if p in ev.fused_points else np.nan for p in pts]
+    bl = [ev.baseline_points[p].mean * 100 if p in ev.baseline_points else np.nan for p in pts]
+    ax.plot(x, fz, "-", color="tab:green", lw=2,
+            label=f"best-camera selection (mean {ev.fused.mean * 100:.0f} cm)")
+    ax.plot(x, bl, "--", color="k",
+            label=f"averaging baseline (mean {ev.baseline.mean * 100:.0f} cm)")
+    for xi, p in zip(x, pts, strict=True):
+        best = ev.calibration.best().get(p, "")
+        ax.annotate(best, (xi, 0.0), xycoords=("data", "axes fraction"), xytext=(0, 4),
+                    textcoords="offset points", ha="center", fontsize=8,
+                    color=CAMERA_COLOURS.get(best, "k"))
+    ax.set_yscale("log")
+    ax.set_xticks(x, pts)
+    ax.set_xlabel("GT point (label: selected camera)")
+    ax.set_ylabel("CV error d_CV [cm]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return ax

@@ -22,6 +22,7 @@ from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.output.plotting import save_figures
+from rtls_eval.output.results_json import configuration_entry
 from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
     flat_index,
@@ -202,7 +203,7 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                                                             src.items())) + "</p>"
                          + _notes_html(table6_notes(result)))
         parts.append(_comparison_html(result))
-    entries = result.to_dict()["configurations"]
+    entries = [configuration_entry(c) for c in result.configurations]
     parts.append(_bias_html(entries))
     parts.append(_points_html(result))
     if figures:

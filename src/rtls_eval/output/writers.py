@@ -33,6 +33,7 @@ from rtls_eval._version import __version__
 from rtls_eval.fileio import staged_folder
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
+from rtls_eval.output.results_json import campaign_document
 from rtls_eval.output.tables import (
     ISO18305_DECIMALS,
     TABLE4_DECIMALS,
@@ -86,7 +87,7 @@ def dumps(doc: Any) -> bytes:
 
 def results_document(result: CampaignResult) -> dict[str, Any]:
     """results.json content, with the relative paths of the per-sample error files."""
-    doc = result.to_dict()
+    doc = campaign_document(result)
     names = file_names([c.name for c in result.configurations])
     for entry, cfg in zip(doc["configurations"], result.configurations, strict=True):
         if _has_samples(cfg):

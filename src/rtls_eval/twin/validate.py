@@ -7,7 +7,7 @@ Every check compares a statistic of the recording with the same statistic of a s
   moving-block bootstrap within segments (blocks of three integrated autocorrelation
   times, so that the interval has the recording's dependence; the per-point biases are
   features of the site and are not resampled);
-- ``table4.shape`` / ``table4.scale``: the simulated Gamma fit inside the recording's
+- ``table4.shape`` / ``table4.scale_m``: the simulated Gamma fit inside the recording's
   Table 4 interval (:attr:`ConfigurationResult.ci`);
 - ``tau_int``: the integrated autocorrelation time of the magnitudes (an AR estimate,
   :func:`ar_integrated_time`; mean over segments, weighted by length) within 20 % of the
@@ -223,9 +223,11 @@ def compare(original: ConfigurationResult, simulated: pd.DataFrame | Sequence[pd
         rule = original.small_values  # the simulations under the recording's policy
         fits = [fit_gamma_censored(e, rule.threshold_m) if rule.threshold_m is not None
                 else fit_gamma(rule.apply(e).observed) for e in errs]
-        for key, rv in (("shape", original.gamma.shape), ("scale", original.gamma.scale)):
-            sv = float(np.mean([getattr(g, key) for g in fits]))
-            lo, hi = getattr(original.ci, key)
+        # results.json's names: the scale in metres is ``scale_m``
+        for key, field, rv in (("shape", "shape", original.gamma.shape),
+                               ("scale_m", "scale", original.gamma.scale)):
+            sv = float(np.mean([getattr(g, field) for g in fits]))
+            lo, hi = getattr(original.ci, field)
             out.append(Check(name, f"table4.{key}", rv, sv, lo, hi, lo <= sv <= hi,
                              f"{mean_of} inside the recording's Table 4 95 % interval"))
     tr = tau_int(f, stationary)
