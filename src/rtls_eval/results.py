@@ -58,9 +58,10 @@ class ErrorData(Protocol):
         The floor applied for the Gamma answers [m], or None.
     n_floored
         Values below the floor.
-    resolution_m
+    bin_width_m
         0 when order statistics are exact; otherwise the width [m] within which they are
-        known (the Dask engine's histogram bin).
+        known (the Dask engine's histogram bin; not the declared ``resolution_m`` of the
+        errors, which is the configuration's small-values policy).
     frame
         Per-sample rows (positions, ``point``, ``x_gt_m``, ``y_gt_m``, ``error_m``; the
         error vector is :func:`rtls_eval.metrics.error_vectors`; for a delta ``t_s, point,
@@ -75,7 +76,7 @@ class ErrorData(Protocol):
     n: int
     min_error_m: float | None
     n_floored: int
-    resolution_m: float
+    bin_width_m: float
     frame: pd.DataFrame | None
     positions: pd.DataFrame
     note: str
@@ -107,7 +108,7 @@ class ErrorData(Protocol):
         ...
 
     def count_above(self, x_m: float) -> int:
-        """Values above ``x_m`` [m] (within ``resolution_m``)."""
+        """Values above ``x_m`` [m] (within ``bin_width_m``)."""
         ...
 
     def gamma_stats(self) -> GammaSuffStats:
@@ -363,7 +364,7 @@ class ConfigurationResult:
     @functools.cached_property
     def sorted_m(self) -> np.ndarray:
         """Every magnitude sorted ascending [m] (order statistics; within
-        ``errors.resolution_m`` when the engine bins them)."""
+        ``errors.bin_width_m`` when the engine bins them)."""
         return self.errors.order_stats(np.arange(self.n))
 
     def order_stats(self, ranks: Any) -> np.ndarray:

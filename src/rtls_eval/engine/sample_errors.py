@@ -47,7 +47,7 @@ class SampleErrors:
         else needs it).
     """
 
-    resolution_m = 0.0
+    bin_width_m = 0.0
     note = ""
 
     def __init__(self, frame: pd.DataFrame, value: str = "error_m",

@@ -65,7 +65,7 @@ class SummaryErrors:
         self.min_error_m = min_error_m
         self.n = int(summary.total.n)
         self.n_floored = int(summary.total.n_floored)
-        self.resolution_m = float(summary.hist.width)
+        self.bin_width_m = float(summary.hist.width)
         rank = {p: i for i, p in enumerate(point_order)}
         self._points = sorted(summary.points, key=lambda p: rank.get(p, len(rank)))
         self.name = name

@@ -641,7 +641,7 @@ class DrawnErrors:
     n: int
     min_error_m: float | None
     n_floored: int
-    resolution_m: float
+    bin_width_m: float
     frame: pd.DataFrame | None
     positions: pd.DataFrame
     note: str
@@ -692,7 +692,7 @@ def figure_data(result: CampaignResult) -> CampaignResult:
             frame = _even_rows(e.frame, ["t_s", c.value_column])
         drawn = DrawnErrors(
             n=e.n, min_error_m=e.min_error_m, n_floored=e.n_floored,
-            resolution_m=e.resolution_m, frame=frame,
+            bin_width_m=e.bin_width_m, frame=frame,
             positions=_even_rows(e.positions, ["x_m", "y_m"]), note=e.note, ranks=ranks,
             values=e.order_stats(ranks) if ranks.size else np.zeros(0),
             percentiles=dict(zip((float(lv) for lv in c.levels),
