@@ -16,13 +16,13 @@ import rtls_eval
 from conftest import SAMPLE, run_captured, run_cli
 from rtls_eval.exceptions import InputError
 from rtls_eval.models.error_model import ErrorModel
+from rtls_eval.simulate import simulate_campaign
 from rtls_eval.twin import validate as V
 from rtls_eval.twin.availability import Availability, gap_lengths
 from rtls_eval.twin.dependence import VarModel
 from rtls_eval.twin.document import TwinSet, fit_twins
 from rtls_eval.twin.field import SpatialField, _kernel
 from rtls_eval.twin.model import TwinModel
-from rtls_eval.twin.scene import simulate_campaign
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +173,7 @@ def test_field_keeps_noiseless_values_and_clamps_outside_the_support():
 # --------------------------------------------------------------------------- validation
 
 def test_round_trip_reproduces_the_recording(sample, twins, tmp_path):
-    manifest = simulate_campaign(twins, sample, tmp_path / "twin", fmt="mqtt", seed=1)
+    manifest = simulate_campaign(tmp_path / "twin", twins=twins, layout=sample, fmt="mqtt", seed=1)
     sim = rtls_eval.evaluate(manifest, bootstrap=0)
     checks = V.round_trip(sample, sim, twins.twins, replicates=10, seed=1)
     failed = [(c.configuration, c.check, c.simulated, c.low, c.high) for c in checks
@@ -225,7 +225,7 @@ def test_out_of_sample_band_holds_the_second_half_of_the_walk(sample):
 def test_simulated_formats_give_the_same_tables(sample, twins, tmp_path):
     res = {}
     for fmt in ("csv", "parquet", "mqtt"):
-        m = simulate_campaign(twins, sample, tmp_path / fmt, fmt=fmt, seed=3,
+        m = simulate_campaign(tmp_path / fmt, twins=twins, layout=sample, fmt=fmt, seed=3,
                               configurations=["UWB (tripod)", "CV mobile"])
         res[fmt] = {c.name: c.stats for c in rtls_eval.evaluate(m, bootstrap=0).configurations}
     assert set(res["csv"]) == {"UWB (tripod)", "CV mobile"}
@@ -378,7 +378,7 @@ def test_simulate_a_new_layout(twins, tmp_path):
         '[[mobile]]\nname = "walking"\nsource = "tag"\nroute = "route.csv"\n')
     with pytest.raises(InputError, match="file not found"):
         rtls_eval.load_campaign(lay / "campaign.toml")  # as a campaign: no data yet
-    m = simulate_campaign(twins, lay / "campaign.toml", tmp_path / "sim", seed=4,
+    m = simulate_campaign(tmp_path / "sim", twins=twins, layout=lay / "campaign.toml", seed=4,
                           twin_of={"standing": "UWB (human)", "walking": "UWB mobile"})
     res = {c.name: c for c in rtls_eval.evaluate(m, bootstrap=0).configurations}
     assert set(res) == {"standing", "walking"}
@@ -440,3 +440,13 @@ def test_directions_follow_the_recording_not_a_uniform_circle(sample, twins):
     gt = f[["x_gt_m", "y_gt_m"]].to_numpy()
     e = em.perturb(gt, np.random.default_rng(14)) - gt
     assert np.hypot(*e.mean(axis=0)) < 0.005  # uniform directions: no bias anywhere
+
+
+def test_the_one_campaign_simulator_refuses_a_mixed_request(tmp_path):
+    """``simulate_campaign`` is the paper-model campaign or the twins' one, never a guess
+    between them."""
+    with pytest.raises(InputError, match="needs the layout"):
+        simulate_campaign(tmp_path / "a", twins=TwinSet({}))
+    with pytest.raises(InputError, match="give twins too"):
+        simulate_campaign(tmp_path / "b", layout=SAMPLE)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

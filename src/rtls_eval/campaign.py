@@ -366,7 +366,7 @@ def load_campaign(path: str | Path, *, layout: bool = False) -> Campaign:
         TOML manifest.
     layout
         Read the manifest as the layout of a campaign still to be recorded or simulated
-        (:func:`rtls_eval.twin.scene.simulate_campaign`): the sources' data files need not
+        (:func:`rtls_eval.simulate.simulate_campaign`): the sources' data files need not
         exist yet; every other file (GT points, windows, routes, references) must.
 
     Returns

@@ -20,9 +20,10 @@ mobile-delta model where the triangle inequality allows.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import orjson
@@ -37,6 +38,12 @@ from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.schema import CV_FRAME_PERIOD_S
 from rtls_eval.site import derive_layout
+from rtls_eval.twin.scene import simulate_twin_campaign
+
+if TYPE_CHECKING:
+    from rtls_eval.campaign import Campaign
+    from rtls_eval.results import CampaignResult
+    from rtls_eval.twin.document import TwinSet
 
 #: Paper Table 4 (alpha, beta [cm]) by sample-campaign configuration name.
 PAPER_TABLE4_CM: Mapping[str, tuple[float, float]] = {
@@ -558,30 +565,73 @@ def simulate_campaign(
     settings: SimulationSettings | None = None,
     models: Mapping[str, ErrorModel] | None = None,
     fmt: str | SampleFormat = "mqtt",
+    twins: TwinSet | None = None,
+    layout: CampaignResult | Campaign | str | Path | None = None,
+    seed: int | None = None,
+    configurations: Sequence[str] | None = None,
+    twin_of: Mapping[str, str] | None = None,
 ) -> Path:
-    """Write a simulated campaign (data files and ``campaign.toml``) into ``out_dir``.
+    """Write a simulated campaign (data files and ``campaign.toml``) into ``out_dir``: the
+    one campaign simulator, of the paper's error models or of digital twins.
+
+    Without ``twins``, the paper's lab (the bundled sample's layout, its people and sensors
+    generated from ``models``); with ``twins``, each twinned configuration's simulation of
+    ``layout``'s ground truth (:func:`rtls_eval.twin.scene.simulate_twin_campaign`).
 
     Parameters
     ----------
     out_dir
-        Folder to write (created).
+        Folder to write (staged: a failure leaves no partial campaign).
     settings
-        Simulation knobs; defaults give the bundled sample.
+        Simulation knobs of the paper-model campaign; defaults give the bundled sample.
     models
         Generating models by configuration name (default: :func:`paper_models`).
     fmt
         "mqtt" (the default: Pozyx and CV MQTT captures, gzip-compressed rtls-eval JSONL,
         as the paper's lab records them), "csv" or "parquet" for the position files. The
         three give the same positions, hence the same tables.
+    twins
+        Digital twins (:class:`rtls_eval.twin.document.TwinSet`) to simulate instead of
+        the paper's models.
+    layout
+        With ``twins``: an evaluated campaign (its recorded ground truth) or a manifest
+        read as a layout.
+    seed
+        Seed (default: ``settings.seed`` for the paper models, 0 for twins).
+    configurations, twin_of
+        With ``twins``: the configurations to simulate and the twin of each (see
+        :func:`rtls_eval.twin.scene.simulate_twin_campaign`).
 
     Returns
     -------
     pathlib.Path
         The manifest written.
+
+    Raises
+    ------
+    InputError
+        ``twins`` without ``layout`` (or with the paper models' ``settings``/``models``),
+        or ``layout``/``configurations``/``twin_of`` without ``twins``.
     """
+    if twins is not None:
+        if layout is None:
+            raise InputError("a twin campaign needs the layout it simulates (an evaluated "
+                             "campaign or a manifest)", field="layout")
+        if settings is not None or models is not None:
+            raise InputError("choose one: the paper models (settings, models) or twins",
+                             field="twins")
+        return simulate_twin_campaign(twins, layout, out_dir, fmt=str(fmt),
+                                      seed=0 if seed is None else seed,
+                                      configurations=configurations, twin_of=twin_of)
+    if layout is not None or configurations is not None or twin_of is not None:
+        raise InputError("layout, configurations and twin_of choose what twins simulate; "
+                         "give twins too", field="twins")
+    s = settings or SimulationSettings()
+    if seed is not None:
+        s = replace(s, seed=seed)
     final = Path(out_dir)
     with staged_entries(final, last="campaign.toml") as tmp:
-        _simulate(tmp, settings=settings, fmt=fmt, models=models)
+        _simulate(tmp, settings=s, fmt=fmt, models=models)
     return final / "campaign.toml"
 
 

@@ -39,11 +39,9 @@ from rtls_eval.cli.mqtt import (
 from rtls_eval.exceptions import InputError
 
 if TYPE_CHECKING:
-    import pandas as pd
 
     from rtls_eval.results import CampaignResult
     from rtls_eval.twin.document import TwinSet
-    from rtls_eval.twin.model import TwinSimulation
 
 twin_app = typer.Typer(no_args_is_help=True,
                        help="Digital twins: fitted error processes that look like recordings.")
@@ -119,30 +117,6 @@ def _fit_table(twins: TwinSet) -> Table:
     return t
 
 
-def _simulations(twins: TwinSet, names: list[str], track: pd.DataFrame, seed: int,
-                 max_gap_s: float) -> tuple[list[TwinSimulation], list[str]]:
-    """Each configuration's simulation of each id of the track (UWB: tagged ids only)."""
-    import numpy as np
-
-    rng = np.random.default_rng(seed)
-    anchor = float(track["t_s"].min())
-    sims, notes = [], []
-    for name in names:  # loop over configurations
-        tw = twins[name]
-        for tid, grp in track.groupby("id", sort=False):  # loop over people
-            if tw.system == "uwb" and not bool(grp["tagged"].iloc[0]):
-                continue
-            s = tw.simulate(grp["t_s"].to_numpy(), grp[["x_m", "y_m"]].to_numpy(), rng,
-                            id=str(tid) or None, anchor_s=anchor, max_gap_s=max_gap_s)
-            sims.append(s)
-            if s.counts["extrapolated"]:
-                notes.append(f"{name}, id {tid or tw.ids[0]}: {s.counts['extrapolated']:,} of "
-                             f"{s.counts['reported']:,} positions are outside the bias "
-                             "field's support (flagged; bias clamped to the nearest "
-                             "support value)")
-    return sims, notes
-
-
 @twin_app.command("simulate")
 def simulate(
     twin: TwinFile,
@@ -160,13 +134,14 @@ def simulate(
     from rtls_eval.io.track import read_track
     from rtls_eval.output.convert import POSITION_SUFFIXES, write_positions
     from rtls_eval.twin.document import TwinSet
+    from rtls_eval.twin.scene import simulate_people
 
     if out.suffix.lower() not in POSITION_SUFFIXES:
         raise InputError("output must end in .parquet or .csv", path=out, field="--out")
     twins = TwinSet.load(twin)
     tw = twins[configuration]
     tr = read_track(track)
-    sims, notes = _simulations(twins, [configuration], tr, seed, max_gap_s)
+    sims, notes = simulate_people(twins, [configuration], tr, seed=seed, max_gap_s=max_gap_s)
     if not sims:
         raise InputError(f"no id of the track is tagged: a {tw.system} twin reports tagged "
                          "people only", path=track, field="tagged")
@@ -208,7 +183,7 @@ def publish(
     from rtls_eval.io.track import read_track
     from rtls_eval.live import mqtt
     from rtls_eval.twin.document import TwinSet
-    from rtls_eval.twin.scene import capture_lines
+    from rtls_eval.twin.scene import capture_lines, simulate_people
 
     setup_logging(log_level, log_format)
     cfg = _cfg(broker, username, password, cafile, cert, key)
@@ -216,7 +191,7 @@ def publish(
     for name in configuration:
         twins[name]  # an unknown configuration: before simulating
     tr = read_track(track)
-    sims, notes = _simulations(twins, configuration, tr, seed, max_gap_s)
+    sims, notes = simulate_people(twins, configuration, tr, seed=seed, max_gap_s=max_gap_s)
     print_warnings(notes)
     with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
         cap = Path(tmp) / "twin.jsonl"
@@ -241,14 +216,14 @@ def check(
     """Validate the twins of a campaign: fit, simulate its ground truth as a campaign,
     evaluate that, and check it against the recording (exit 1 if a check fails)."""
     from rtls_eval.engine import evaluate
+    from rtls_eval.simulate import simulate_campaign
     from rtls_eval.twin.document import fit_twins
-    from rtls_eval.twin.scene import simulate_campaign
     from rtls_eval.twin.validate import round_trip
 
     result = _evaluated(campaign, quiet, 1000)
     twins = fit_twins(result, seed=seed)
     with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
-        manifest = simulate_campaign(twins, result, Path(tmp) / "twin",
+        manifest = simulate_campaign(Path(tmp) / "twin", twins=twins, layout=result,
                                      fmt=fmt, seed=seed)
         with progress(quiet) as say:
             say("evaluating the simulated campaign")

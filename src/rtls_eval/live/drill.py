@@ -30,8 +30,8 @@ import pandas as pd
 
 from rtls_eval.live.monitor import SafetyEngine
 from rtls_eval.safety import MonitorSettings, SafetyMargins
-from rtls_eval.twin.model import TwinModel, TwinSimulation
-from rtls_eval.twin.scene import cv_frames
+from rtls_eval.twin.model import SEGMENT_GAP_S, TwinModel, TwinSimulation
+from rtls_eval.twin.scene import cv_frames, simulate_tracks
 
 
 @dataclass(frozen=True)
@@ -193,8 +193,8 @@ def _by_state(track: pd.DataFrame, static: TwinModel, mobile: TwinModel, who: st
         t = seg["t_s"].to_numpy()
         if t[-1] - t[0] < 2.0 / tw.rate_hz:  # shorter than the twin's update period
             continue
-        out.append(tw.simulate(t, seg[["x_m", "y_m"]].to_numpy(), rng, id=who,
-                               anchor_s=anchor))
+        out += simulate_tracks(tw, [(who, t, seg[["x_m", "y_m"]].to_numpy(), SEGMENT_GAP_S)],
+                               rng, anchor_s=anchor)
     return out
 
 

@@ -3,10 +3,14 @@
 - :func:`recorded_tracks` is the ground truth a configuration was recorded on (per id);
   :func:`layout_tracks` the ground truth a campaign's layout prescribes (static windows at
   GT points, routes, reference trajectories);
-- :func:`simulate_campaign` simulates every twinned configuration on the recorded ground
-  truth of an evaluated campaign, or on the layout of another manifest, and writes a
+- :func:`simulate_tracks` is the one loop of a twin over ground-truth tracks (a campaign's,
+  a track file's people, a drill's stretches); :func:`simulate_people` the twins of several
+  configurations over a track file's people (UWB: the tagged ones);
+- :func:`simulate_twin_campaign` simulates every twinned configuration on the recorded
+  ground truth of an evaluated campaign, or on the layout of another manifest, and writes a
   campaign (``campaign.toml`` plus one file per source, as Pozyx / CV MQTT captures, CSV or
-  Parquet) that the readers evaluate like a recorded one;
+  Parquet) that the readers evaluate like a recorded one (the campaign simulator's twin
+  form: :func:`rtls_eval.simulate.simulate_campaign` with ``twins``);
 - :func:`capture_lines` turns simulations into MQTT capture lines in time order (Pozyx
   updates, including the failed ones of dropped slots, and CV frames), which
   ``rtls-eval twin publish`` replays in real time.
@@ -33,9 +37,9 @@ from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import capture_line, write_capture
 from rtls_eval.results import CampaignResult, ConfigurationResult
 from rtls_eval.twin.document import TwinSet
-from rtls_eval.twin.model import SEGMENT_GAP_S, TwinSimulation
+from rtls_eval.twin.model import SEGMENT_GAP_S, TwinModel, TwinSimulation
 
-#: Formats :func:`simulate_campaign` writes, with the file suffix.
+#: Formats :func:`simulate_twin_campaign` writes, with the file suffix.
 SCENE_FORMATS: Mapping[str, str] = {"mqtt": "jsonl.gz", "csv": "csv", "parquet": "parquet"}
 
 #: Manifest keys that name files (made absolute in a simulated campaign's manifest).
@@ -102,10 +106,64 @@ def layout_tracks(cfg: ConfigurationPlan) -> list[Track]:
     return out
 
 
-def simulate_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | Path,
-                      out_dir: str | Path, *, fmt: str = "mqtt", seed: int = 0,
-                      configurations: Sequence[str] | None = None,
-                      twin_of: Mapping[str, str] | None = None) -> Path:
+def simulate_tracks(twin: TwinModel, tracks: Iterable[Track], rng: np.random.Generator, *,
+                    anchor_s: float | None = None) -> list[TwinSimulation]:
+    """A twin's simulation of each ground-truth track, in order (the one simulation loop of
+    the twin campaign, ``rtls-eval twin simulate | publish`` and the drill).
+
+    Parameters
+    ----------
+    twin
+        The twin.
+    tracks
+        ``(id, t_s, xy_m, max_gap_s)`` per track: the id reported (None: the twin's own),
+        times [s], ground-truth positions [m] and the largest gap between rows [s].
+    rng
+        Random generator (drawn from in track order).
+    anchor_s
+        Time of one update slot [s] shared by the tracks (None: each track's first time).
+    """
+    return [twin.simulate(t, xy, rng, id=tag, anchor_s=anchor_s, max_gap_s=gap)
+            for tag, t, xy, gap in tracks]
+
+
+def simulate_people(twins: TwinSet, names: Sequence[str], people: pd.DataFrame, *,
+                    seed: int = 0, max_gap_s: float = SEGMENT_GAP_S
+                    ) -> tuple[list[TwinSimulation], list[str]]:
+    """Each named twin's simulation of every person of a track file (``t_s, x_m, y_m, id,
+    tagged``; :func:`rtls_eval.io.track.read_track`); a UWB twin reports tagged people only.
+
+    Returns
+    -------
+    (list, list)
+        The simulations, and a note per simulation whose positions left the bias field's
+        support (extrapolated).
+    """
+    rng = np.random.default_rng(seed)
+    anchor = float(people["t_s"].min())
+    sims: list[TwinSimulation] = []
+    notes: list[str] = []
+    for name in names:  # loop over configurations
+        twin = twins[name]
+        tracks: list[Track] = [
+            (str(who) or None, g["t_s"].to_numpy(), g[["x_m", "y_m"]].to_numpy(), max_gap_s)
+            for who, g in people.groupby("id", sort=False)
+            if twin.system != "uwb" or bool(g["tagged"].iloc[0])]
+        for tag, sim in zip((t[0] for t in tracks),
+                            simulate_tracks(twin, tracks, rng, anchor_s=anchor), strict=True):
+            sims.append(sim)
+            if sim.counts["extrapolated"]:
+                notes.append(f"{name}, id {tag or twin.ids[0]}: "
+                             f"{sim.counts['extrapolated']:,} of {sim.counts['reported']:,} "
+                             "positions are outside the bias field's support (flagged; bias "
+                             "clamped to the nearest support value)")
+    return sims, notes
+
+
+def simulate_twin_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | Path,
+                           out_dir: str | Path, *, fmt: str = "mqtt", seed: int = 0,
+                           configurations: Sequence[str] | None = None,
+                           twin_of: Mapping[str, str] | None = None) -> Path:
     """Write a campaign of the twins' simulations of a ground truth.
 
     Parameters
@@ -160,10 +218,8 @@ def simulate_campaign(twins: TwinSet, layout: CampaignResult | Campaign | str | 
         if name not in gts:
             raise InputError(f"{name!r} is not a static or mobile configuration of the "
                              "campaign", field="configuration")
-        twin = twins[which.get(name, name)]
-        for tag, t, xy, gap in gts[name]:  # loop over ids (and static windows)
-            by_source.setdefault(source[name], []).append(
-                twin.simulate(t, xy, rng, id=tag, max_gap_s=gap))
+        by_source.setdefault(source[name], []).extend(
+            simulate_tracks(twins[which.get(name, name)], gts[name], rng))
     raw = camp.raw
     base = camp.path.parent
     ext = SCENE_FORMATS[fmt]

@@ -282,7 +282,7 @@ def round_trip(original: CampaignResult, simulated: CampaignResult,
                twins: Mapping[str, TwinModel], *, replicates: int = 20, seed: int = 0
                ) -> list[Check]:
     """:func:`compare` for every configuration of ``simulated`` (a campaign written by
-    :func:`rtls_eval.twin.scene.simulate_campaign` and evaluated through the readers) that
+    :func:`rtls_eval.simulate.simulate_campaign` and evaluated through the readers) that
     has a twin: the simulated campaign is the first replicate, ``replicates - 1`` more are
     simulated on the same recorded ground truth."""
     out: list[Check] = []
