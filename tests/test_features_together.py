@@ -33,9 +33,8 @@ HAZARDS = {"nan": ("", "nan_position"), "inf": ("inf", "infinite_position"),
            "duplicate": (None, "duplicate")}
 
 
-@pytest.fixture(scope="module")
-def small(tmp_path_factory):
-    d = tmp_path_factory.mktemp("small") / "camp"
+def small_campaign(d):
+    """The small simulated campaign of these cells (CSV sources, two seconds per point)."""
     try:
         run_cli(["simulate", "--out", str(d), "--format", "csv", "--dwell-s", "2", "-q"])
     except SystemExit:
@@ -45,6 +44,44 @@ def small(tmp_path_factory):
     m.write_text(m.read_text().replace('name = "CV static"\n',
                                        'name = "CV static"\npool_ids = true\n'))
     return d
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    return small_campaign(tmp_path_factory.mktemp("small") / "camp")
+
+
+def put_hazard(bad, ref, kind, hazard):
+    """Write ``hazard`` into the ``kind`` configuration's file of ``bad`` (``ref``: the
+    same campaign without the bad row, or None); returns (reason counted, line of the bad
+    row)."""
+    file, column = KIND_FILES[kind]
+    value, reason = HAZARDS[hazard]
+    lines = (bad / file).read_text().splitlines()
+    head = lines[0].split(",")
+    row = len(lines) // 2  # a row in use (inside the windows, the route and the frames)
+    if value is None:  # the same row twice: counted once
+        lines.insert(row + 1, lines[row])
+    else:
+        cells = lines[row].split(",")
+        cells[head.index(column)] = value
+        gone = lines.pop(row)
+        if ref is not None:
+            (ref / file).write_text("\n".join(lines) + "\n")
+        lines.insert(row, ",".join(cells))
+        assert gone != lines[row]
+    (bad / file).write_text("\n".join(lines) + "\n")
+    return reason, row + 1
+
+
+def empty_window(folder):
+    """Move one static window of the tripod to a day without samples; returns its point."""
+    w = folder / "static_windows_tripod.csv"
+    lines = w.read_text().splitlines()
+    point, t0, t1 = lines[3].split(",")
+    lines[3] = f"{point},{float(t0) - 1e6},{float(t1) - 1e6}"  # a wrong day: no sample
+    w.write_text("\n".join(lines) + "\n")
+    return point
 
 
 def _copy(small, tmp_path, name):
@@ -77,23 +114,11 @@ def _assert_every_model_or_reason(configs, notes):
 @pytest.mark.parametrize("hazard", list(HAZARDS))
 @pytest.mark.parametrize("kind", list(KIND_FILES))
 def test_one_bad_row_is_the_campaign_without_it(small, tmp_path, kind, hazard):
-    file, column = KIND_FILES[kind]
-    value, reason = HAZARDS[hazard]
+    file = KIND_FILES[kind][0]
+    value = HAZARDS[hazard][0]
     bad = _copy(small, tmp_path, "bad")
     ref = _copy(small, tmp_path, "ref")
-    lines = (bad / file).read_text().splitlines()
-    head = lines[0].split(",")
-    row = len(lines) // 2  # a row in use (inside the windows, the route and the frames)
-    if value is None:  # the same row twice: counted once
-        lines.insert(row + 1, lines[row])
-    else:
-        cells = lines[row].split(",")
-        cells[head.index(column)] = value
-        gone = lines.pop(row)
-        (ref / file).write_text("\n".join(lines) + "\n")
-        lines.insert(row, ",".join(cells))
-        assert gone != lines[row]
-    (bad / file).write_text("\n".join(lines) + "\n")
+    reason, line = put_hazard(bad, ref, kind, hazard)
     got, got_warnings = _evaluate(bad)
     want, _ = _evaluate(ref)
     got_configs, got_doc = _configurations(got)
@@ -113,17 +138,13 @@ def test_one_bad_row_is_the_campaign_without_it(small, tmp_path, kind, hazard):
                   if value["path"].endswith(file))
     assert got_doc["sources"][source]["skipped"].get(reason) == 1
     if value is not None:  # named with its line (the header is line 1)
-        assert any(f"{reason}=1 (first on line {row + 1})" in w for w in got_warnings), \
+        assert any(f"{reason}=1 (first on line {line})" in w for w in got_warnings), \
             got_warnings
 
 
 def test_a_window_without_samples_keeps_its_point(small, tmp_path):
     d = _copy(small, tmp_path, "win")
-    w = d / "static_windows_tripod.csv"
-    lines = w.read_text().splitlines()
-    point, t0, t1 = lines[3].split(",")
-    lines[3] = f"{point},{float(t0) - 1e6},{float(t1) - 1e6}"  # a wrong day: no sample
-    w.write_text("\n".join(lines) + "\n")
+    point = empty_window(d)
     res, caught = _evaluate(d)
     configs, doc = _configurations(res)
     tripod = configs["UWB (tripod)"]

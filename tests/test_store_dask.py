@@ -20,6 +20,7 @@ from rtls_eval.engine import evaluate
 from rtls_eval.engine.ingest import ingest
 from rtls_eval.io.store import load_log
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, gof_error_bound
+from rtls_eval.output.results_json import campaign_document
 
 EXACT = ("n",)
 EXACT_STATS = ("mean", "std", "max", "rmse")
@@ -105,8 +106,8 @@ def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
         warnings.simplefilter("ignore")
         mem_result = evaluate(SAMPLE / "campaign.toml", compare=False)
         dk_result = evaluate(man, engine="dask", client=client, compare=False)
-        mem, dk = mem_result.to_dict(), dk_result.to_dict()
-        via_store = evaluate(man, compare=False).to_dict()
+        mem, dk = campaign_document(mem_result), campaign_document(dk_result)
+        via_store = campaign_document(evaluate(man, compare=False))
     # the store itself changes nothing for the in-memory engine
     assert via_store["configurations"] == mem["configurations"]
     assert via_store["sources"]["uwb_human"]["skipped"] == mem["sources"]["uwb_human"][
@@ -207,7 +208,7 @@ def test_series_of_sources_over_the_limit_stay_on_the_workers(client, tmp_path):
                          compare=False)
     assert mem["UWB (tripod)"].n <= 17_000
     assert dk["UWB (tripod)"].errors.series() is not None  # from the second pass
-    assert_same(mem.to_dict(), dk.to_dict())
+    assert_same(campaign_document(mem), campaign_document(dk))
     assert tight["UWB (tripod)"].errors.series() is None
     assert any("series_limit = 10,000" in n for n in tight.warnings)
 
@@ -223,9 +224,9 @@ def test_ten_million_samples_equal_the_in_memory_engine(client, tmp_path):
     assert total >= 10_000_000
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        mem = evaluate(man, compare=False, bootstrap=200).to_dict()
-        dk = evaluate(rep.manifest, engine="dask", client=client, compare=False,
-                           bootstrap=200).to_dict()
+        mem = campaign_document(evaluate(man, compare=False, bootstrap=200))
+        dk = campaign_document(evaluate(rep.manifest, engine="dask", client=client,
+                                        compare=False, bootstrap=200))
     worst = assert_same(mem, dk)
     assert worst["pct_m"] < 1e-6 and math.isfinite(worst["ks"])
 
@@ -336,3 +337,56 @@ def test_censored_detector_on_the_dask_engine_says_why(client, tmp_path):
     assert dk.detection is not None and mem.detection is not None
     assert (dk.detection.tp, dk.detection.fp, dk.detection.fn) == (
         mem.detection.tp, mem.detection.fp, mem.detection.fn)
+
+
+#: Engine cells of the features-together matrix: each hazard in one kind's file (the
+#: whole campaign, all kinds and both deltas, is evaluated in every cell), with the model
+#: comparison and the intervals on. The memory engine's cells of every kind x hazard are in
+#: test_features_together; here each hazard once, each kind at least once.
+ENGINE_CELLS = [("static", "clean"), ("static", "nan"), ("mobile", "inf"),
+                ("detection", "1e300"), ("mobile", "duplicate"), ("static", "empty window")]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    from test_features_together import small_campaign
+
+    return small_campaign(tmp_path_factory.mktemp("small") / "camp")
+
+
+@pytest.mark.parametrize(("kind", "hazard"), ENGINE_CELLS)
+def test_a_hazard_gives_both_engines_one_answer(client, small, tmp_path, kind, hazard):
+    """One bad row (or a window without a sample) through both engines, models on: the same
+    counts, statistics, Gamma models, intervals and families for every configuration, the
+    dropped row counted once by its reason, and every configuration with a model and its
+    interval or one named reason."""
+    from test_features_together import _assert_every_model_or_reason, empty_window, put_hazard
+
+    bad = tmp_path / "bad"
+    shutil.copytree(small, bad)
+    reason = point = None
+    if hazard == "empty window":
+        point = empty_window(bad)
+    elif hazard != "clean":
+        reason, _ = put_hazard(bad, None, kind, hazard)
+    rep = ingest(bad / "campaign.toml", tmp_path / "store")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mem = campaign_document(evaluate(bad / "campaign.toml", bootstrap=200))
+        dk = campaign_document(evaluate(rep.manifest, engine="dask", client=client,
+                                        bootstrap=200))
+    for doc in (mem, dk):
+        _assert_every_model_or_reason({c["name"]: c for c in doc["configurations"]},
+                                      doc["warnings"])
+    assert_same(mem, dk)
+    for a, b in zip(mem["configurations"], dk["configurations"], strict=True):
+        ra = [m["family"] for m in a["model_comparison"]["ranking"]]
+        rb = [m["family"] for m in b["model_comparison"]["ranking"]]
+        assert sorted(ra) == sorted(rb) and ra[0] == rb[0], a["name"]
+    if reason is not None:
+        for doc in (mem, dk):
+            assert sum(s["skipped"].get(reason, 0) for s in doc["sources"].values()) == 1
+    if point is not None:
+        for doc in (mem, dk):
+            tripod = next(c for c in doc["configurations"] if c["name"] == "UWB (tripod)")
+            assert tripod["points"][point]["n"] == 0 and len(tripod["points"]) == 11

@@ -717,7 +717,11 @@ def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "ii
     done = 0
     while done < n_resamples:
         b = min(chunk, n_resamples - done)
-        counts = gen.multinomial(k, np.full(k, 1.0 / k), size=b).astype("float64")
+        # the multinomial(k, 1/k) counts of b resamples, as the counts of k uniform draws
+        # each (the same distribution; numpy's multinomial draws k binomials in turn, about
+        # ten times slower)
+        draws = gen.integers(0, k, size=(b, k)) + np.arange(b)[:, None] * k
+        counts = np.bincount(draws.ravel(), minlength=b * k).reshape(b, k).astype("float64")
         out[done:done + b] = counts @ stats
         done += b
         if progress is not None:
