@@ -67,6 +67,9 @@ def assert_same(mem: dict, dk: dict) -> dict[str, float]:
         assert set(a["points"]) == set(b["points"]), name
         for p, pa in a["points"].items():
             pb = b["points"][p]
+            if pa["n"] == 0:  # a point whose windows hold no sample: no statistic in both
+                assert pb["n"] == 0 and pa["mean"] is None and pb["mean"] is None, (name, p)
+                continue
             assert pa["n"] == pb["n"] and rel(pa["mean"], pb["mean"]) < 1e-9, (name, p)
             assert abs(pa["p90"] - pb["p90"]) < 1e-4, (name, p)
         ga, gb = a["gamma"], b["gamma"]
