@@ -272,3 +272,45 @@ def test_strict_names_the_line_and_the_field(tmp_path):
         rtls_eval.io.read_positions("csv", str(path), strict=True)
     assert info.value.line == 3 and info.value.field == "y_m"
     assert "infinite_position" in str(info.value)
+
+
+@pytest.mark.parametrize("policy", ["floor", "censor"])
+def test_every_kind_keeps_its_model_under_a_small_values_policy(small, tmp_path, policy):
+    """The policy on every table of the campaign (static, mobile, detection, delta), with
+    the model comparison and the intervals on: every configuration keeps its Gamma model,
+    fitted under the policy, with its interval or one named reason, and a comparison whose
+    Gamma is that same fit (the censored likelihood under ``censor``)."""
+    import tomllib
+
+    import tomli_w
+
+    threshold = 0.005  # [m]: the floor, or half the declared 1 cm resolution
+    d = _copy(small, tmp_path, policy)
+    manifest = d / "campaign.toml"
+    doc = tomllib.loads(manifest.read_text())
+    for table in ("static", "mobile", "detection", "delta"):
+        for entry in doc.get(table, []):
+            entry.update({"min_error_m": threshold} if policy == "floor"
+                         else {"zeros": "censor", "resolution_m": 2 * threshold})
+    manifest.write_text(tomli_w.dumps(doc))
+    res, _ = _evaluate(d)
+    configs, out = _configurations(res)
+    _assert_every_model_or_reason(configs, out.get("warnings", []))
+    below_total = 0
+    for c in res.configurations:
+        assert c.gamma is not None, (c.name, c.fit_error)
+        assert c.small_values.rule == policy and configs[c.name]["gamma"]["small_values"][
+            "rule"] == policy
+        values = c.values_m
+        assert values is not None
+        below = int(np.count_nonzero(values < threshold))
+        below_total += below
+        if policy == "censor":
+            assert c.gamma.n_censored == below and c.gamma.censored_below == threshold
+        else:
+            assert c.gamma.n_floored == below
+        gamma_fit = next(f for f in c.models if f.family == "gamma")
+        assert gamma_fit.loglik == pytest.approx(c.gamma.loglik, rel=1e-9), c.name
+        if policy == "censor" and below:  # (no value below it: nothing is censored)
+            assert "gauss+gamma" in c.models_left_out, c.name
+    assert below_total > 0  # the policy did something

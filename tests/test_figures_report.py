@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -352,6 +353,12 @@ def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, 
     from rtls_eval.exceptions import OutputError
     from rtls_eval.output import plotting
 
+    # a static, a mobile and a delta configuration: every kind of figure, each smaller
+    # (the equality of the two processes' files does not need all eight curves)
+    full = result
+    result = dataclasses.replace(full, configurations=tuple(
+        c for c in full.configurations if c.name in ("UWB (human)", "UWB mobile",
+                                                     "mobile case")))
     one = save_figures(result, tmp_path / "one", svg=True)
     started = []
     real_start = plotting._FigureWorker.start
@@ -376,11 +383,11 @@ def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, 
     for a, b in zip(one, two, strict=True):
         assert content(a) == content(b), a.name
     # The copy holds what the figures draw; asked for anything else it says so.
-    drawn = plotting.figure_data(result)
-    assert len(pickle.dumps(drawn)) < len(pickle.dumps(result)) / 2  # 3.7 MB at 10^7
+    drawn = plotting.figure_data(full)
+    assert len(pickle.dumps(drawn)) < len(pickle.dumps(full)) / 2  # 3.7 MB at 10^7
     hum = drawn["UWB (human)"]
     k = plotting.drawn_ranks(hum.n)
-    np.testing.assert_array_equal(hum.order_stats(k), result["UWB (human)"].order_stats(k))
+    np.testing.assert_array_equal(hum.order_stats(k), full["UWB (human)"].order_stats(k))
     with pytest.raises(KeyError, match="only the ranks they draw"):
         hum.order_stats([int(k[0]) + 1 if k[1] != k[0] + 1 else int(k[-1]) + 1])
     assert hum.percentile_pairs() == result["UWB (human)"].percentile_pairs()

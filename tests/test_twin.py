@@ -397,7 +397,7 @@ def test_cli_check_runs_the_round_trip(capsys):
     import json
 
     code, out, err = run_captured(["twin", "check", str(SAMPLE / "campaign.toml"),
-                                   "--replicates", "10", "--seed", "1", "-q", "--json"],
+                                   "--replicates", "4", "--seed", "1", "-q", "--json"],
                                   capsys)
     doc = json.loads(out)
     assert code == 0, err

@@ -11,6 +11,7 @@ coverage should be close to the nominal 95%.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,7 +42,21 @@ def draw(shape: float, scale: float, n_points: int, n_per_point: int, *,
     from scipy import signal  # imported where used (scipy.signal takes 0.1 s)
 
     z = signal.lfilter([1.0], [1.0, -phi], e, axis=1)
-    return np.asarray(special.gammaincinv(shape, special.ndtr(z.ravel())) * scale)
+    nodes, quantiles = _normal_score_quantiles(shape)
+    return np.interp(z.ravel(), nodes, quantiles) * scale
+
+
+#: Normal scores of the tabulated Gamma quantile function (|z| beyond 8.2: p < 1e-16).
+_Z_NODES = np.linspace(-8.2, 8.2, 32_769)
+
+
+@functools.lru_cache(maxsize=16)
+def _normal_score_quantiles(shape: float) -> tuple[np.ndarray, np.ndarray]:
+    """The unit-scale Gamma quantile ``F^-1(Phi(z))`` tabulated at :data:`_Z_NODES`: a
+    smooth function of z, which linear interpolation between the nodes gives to 3e-6
+    relative at worst (in the far lower tail; the exact ``gammaincinv`` of every value cost
+    most of a coverage run)."""
+    return _Z_NODES, np.asarray(special.gammaincinv(shape, special.ndtr(_Z_NODES)))
 
 
 def coverage(shape: float, scale: float, n_points: int, n_per_point: int, *, seeds: int = 200,
