@@ -95,7 +95,7 @@ def test_an_errors_file_failing_while_the_figures_are_drawn_fails_the_run(
     written."""
     out = tmp_path / "o"
     assert run(["fit", str(camp / "campaign.toml"), "--out", str(out), "--no-models",
-                "-q"], capsys)[0] == 0
+                "--no-figures", "-q"], capsys)[0] == 0  # the previous folder (no figures)
     before = _snapshot(out)
     import threading
 

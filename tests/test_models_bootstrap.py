@@ -289,3 +289,20 @@ def test_interp_grid_is_numpys_interp_bit_for_bit(chunk, monkeypatch):
     assert np.array_equal(bs.interp_grid(few, uneven, fp), np.interp(few, uneven, fp))
     assert np.array_equal(bs.interp_grid(with_nan, uneven, fp), np.interp(with_nan, uneven, fp),
                           equal_nan=True)
+
+
+def test_iid_bootstrap_equals_scipys_percentile_bootstrap():
+    """The iid interval (resample counts drawn as uniform draws per resample) against
+    scipy.stats.bootstrap's percentile interval of the Gamma MLE on the same sample: the
+    same distribution of resamples, so the ends agree to their Monte Carlo error."""
+    x = np.random.default_rng(4).gamma(2.5, 0.05, 600)
+    ours = bootstrap_gamma(x, method="iid", n_resamples=4000, rng=1)
+
+    def shape(sample, axis=-1):
+        return np.apply_along_axis(lambda s: fit_gamma(s, full=False).shape, axis, sample)
+
+    ref = stats.bootstrap((x,), shape, n_resamples=4000, method="percentile",
+                          random_state=2, vectorized=True).confidence_interval
+    width = ref.high - ref.low
+    assert abs(ours.shape[0] - ref.low) < 0.08 * width
+    assert abs(ours.shape[1] - ref.high) < 0.08 * width

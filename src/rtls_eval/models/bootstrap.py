@@ -720,7 +720,9 @@ def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "ii
         # the multinomial(k, 1/k) counts of b resamples, as the counts of k uniform draws
         # each (the same distribution; numpy's multinomial draws k binomials in turn, about
         # ten times slower)
-        draws = gen.integers(0, k, size=(b, k)) + np.arange(b)[:, None] * k
+        index = np.int32 if b * k < 2**31 else np.int64
+        draws = gen.integers(0, k, size=(b, k), dtype=index) + (
+            np.arange(b, dtype=index)[:, None] * k)
         counts = np.bincount(draws.ravel(), minlength=b * k).reshape(b, k).astype("float64")
         out[done:done + b] = counts @ stats
         done += b
