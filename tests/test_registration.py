@@ -209,3 +209,112 @@ b = "walk"
     m.write_text(m.read_text().replace('offset_against = "cv-uwb"', 'offset_against = "nope"'))
     with pytest.raises(InputError, match="offset_against names 'nope'"):
         rtls_eval.evaluate(m, models=False)
+
+
+# --- issue 39: the offset and the frame estimated together, and flags -------------------
+
+def _walk(t):
+    """A walk that identifies both a clock offset and a rotation: a lemniscate with
+    straight-ish runs and turns at uneven speed (a circle at constant speed would not)."""
+    u = 2 * math.pi * (t - T0) / 80.0 + 0.4 * np.sin(2 * math.pi * (t - T0) / 23.0)
+    return np.c_[10 + 9 * np.sin(u), 8 + 6 * np.sin(u) * np.cos(u)]
+
+
+def _circle(t):
+    w = 2 * math.pi / 40.0
+    return np.c_[10 + 6 * np.cos(w * (t - T0)), 8 + 6 * np.sin(w * (t - T0))]
+
+
+def _registration(truth, *, offset_s, rotation_deg=0.0, translation=(0.0, 0.0),
+                  scale=1.0, frame="se2", bracket=(-3.0, 3.0), seed=3):
+    from rtls_eval.engine.registration import estimate_registration
+
+    rng = np.random.default_rng(seed)
+    tr = np.arange(T0 - 10, T0 + 190, 0.02)
+    ref = pd.DataFrame({"t_s": tr, "x_m": truth(tr)[:, 0], "y_m": truth(tr)[:, 1]})
+    t_true = np.arange(T0, T0 + 180, 0.1)
+    gt = truth(t_true) + rng.normal(0, 0.05, (t_true.size, 2))
+    a = math.radians(rotation_deg)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    # the system's frame: x_gt = scale R x + t, so x = R^T (x_gt - t) / scale
+    own = ((gt - np.asarray(translation)) @ rot) / scale
+    pos = pd.DataFrame({"t_s": t_true - offset_s, "x_m": own[:, 0], "y_m": own[:, 1]})
+    return estimate_registration(pos, ref, source="uwb", configuration="walk",
+                                 bracket_s=bracket, frame=frame, max_gap_s=1.0)
+
+
+def test_offset_and_frame_are_estimated_jointly():
+    """A known offset and rotation on a walk that identifies both: the joint estimate
+    recovers them, its interval covers the truth and is not the grid step."""
+    est, frame = _registration(_walk, offset_s=0.7, rotation_deg=-35.0, translation=(2, -1))
+    assert est.frame == "se2" and frame is not None and frame.kind == "se2"
+    assert abs(est.offset_s - 0.7) < 0.02
+    assert est.ci95_s[0] <= 0.7 <= est.ci95_s[1]
+    step = 6.0 / 200
+    assert est.ci95_s[1] - est.ci95_s[0] != pytest.approx(2 * step, rel=1e-6)
+    assert abs(frame.rotation_deg + 35.0) < 0.5
+    assert frame.translation_m == pytest.approx((2, -1), abs=0.05)
+    assert frame.rms_residual_m < 0.09 and frame.rms_residual_m < frame.rms_before_m
+    assert est.flags == () and frame.flags == ()
+
+
+def test_the_joint_profile_equals_a_refit_at_every_offset():
+    """The profile from per-block sums equals Umeyama refitted on the pairs at each offset
+    (the closed form is the least-squares frame, not an approximation)."""
+    from rtls_eval.align import OK, interp_at
+    from rtls_eval.engine.registration import _mean_square, _pair_sums
+
+    rng = np.random.default_rng(5)
+    t = np.sort(rng.uniform(T0, T0 + 60, 500))
+    rt = np.arange(T0 - 5, T0 + 65, 0.05)
+    rxy = _walk(rt)
+    src = rng.normal(0, 3, (t.size, 2))
+    for delta in (-0.5, 0.0, 0.8):
+        g, code = interp_at(rt, rxy, t + delta, 1.0)
+        ok = code == OK
+        sums = _pair_sums(src, g, ok, np.zeros(t.size, np.int64), 1)[0]
+        for kind in ("se2", "sim2"):
+            rot, tvec, c = umeyama(src[ok], g[ok], scale=kind == "sim2")
+            res = g[ok] - (c * (rot @ src[ok].T)).T - tvec
+            want = float(np.mean((res ** 2).sum(axis=1)))
+            assert float(_mean_square(sums, kind)) == pytest.approx(want, rel=1e-9)
+        raw = float(np.mean(((g[ok] - src[ok]) ** 2).sum(axis=1)))
+        assert float(_mean_square(sums, "none")) == pytest.approx(raw, rel=1e-9)
+
+
+def test_a_circle_does_not_identify_offset_and_rotation():
+    """On a circle at constant speed a time shift is a rotation: the estimate says so."""
+    est, _ = _registration(_circle, offset_s=0.5, rotation_deg=20.0)
+    assert any("does not identify the offset" in f and "rotation" in f for f in est.flags)
+
+
+def test_an_estimate_at_the_bracket_edge_and_a_units_scale_are_flagged():
+    est, _ = _registration(_walk, offset_s=2.6, frame="none", bracket=(-2.0, 2.0))
+    assert any("edge of offset_bracket_s" in f for f in est.flags)
+    est, frame = _registration(_walk, offset_s=0.3, scale=0.32, frame="sim2")
+    assert frame is not None and frame.scale == pytest.approx(0.32, rel=0.01)
+    assert any("units mismatch" in f for f in frame.flags)
+
+
+def test_the_offset_is_estimated_against_a_route(tmp_path):
+    """The sample's walk against its route (points about 2 s apart): the route is
+    interpolated as the alignment does, whatever max_gap_s, and the true offset (0) is
+    found."""
+    import shutil
+    import warnings
+
+    from rtls_eval.data import sample_dir
+
+    d = tmp_path / "s"
+    shutil.copytree(sample_dir(), d)
+    m = d / "campaign.toml"
+    text = m.read_text()
+    at = text.index("[sources.uwb_walk]")
+    end = text.index("\n\n", at)
+    m.write_text(text[:end] + '\noffset_s = "estimate"' + text[end:])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = rtls_eval.evaluate(m, models=False)
+    o = res.registration["offsets"]["uwb_walk"]
+    assert abs(o["offset_s"]) < 0.1 and o["ci95_s"][0] <= 0 <= o["ci95_s"][1]
+    assert o["error_after_m"] <= o["error_before_m"]

@@ -230,15 +230,21 @@ def print_registration(reg: Mapping[str, Any]) -> None:
             f"clock offset of {escape(source)} (against {escape(o['configuration'])}): "
             f"{o['offset_s']:+.4f} s (95% {lo:+.4f} … {hi:+.4f} s; searched "
             f"{o['bracket_s'][0]:g} … {o['bracket_s'][1]:g} s); {o['measure']} error "
-            f"{100 * o['error_before_m']:.2f} cm at 0 → {100 * o['error_after_m']:.2f} cm, "
-            "applied", highlight=False)
+            f"{100 * o['error_before_m']:.2f} cm at 0 → {100 * o['error_after_m']:.2f} cm"
+            + (f" with the {o['frame']} frame estimated jointly" if o.get("frame", "none")
+               != "none" else "") + ", applied", highlight=False)
+        for flag in o.get("flags", []):
+            out_console.print(f"  † {escape(flag)}", highlight=False)
     for cfg, f in reg.get("frames", {}).items():
         tx, ty = f["translation_m"]
         out_console.print(
             f"frame of {escape(cfg)} ({f['kind']}, axes {f['axes']}): rotation "
             f"{f['rotation_deg']:+.3f}°, translation ({tx:+.3f}, {ty:+.3f}) m, scale "
             f"{f['scale']:.5f}; RMS residual {100 * f['rms_residual_m']:.2f} cm over "
-            f"{f['n']} pairs, applied", highlight=False)
+            f"{f['n']} pairs" + (" (jointly with the clock offset)" if f.get("with_offset")
+                                  else "") + ", applied", highlight=False)
+        for flag in f.get("flags", []):
+            out_console.print(f"  † {escape(flag)}", highlight=False)
 
 
 class LogLevel(enum.StrEnum):

@@ -8,6 +8,7 @@ depends on the engine; the plan (:mod:`rtls_eval.engine.plan`) and the finish an
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,11 @@ from rtls_eval.engine.fit import (
 from rtls_eval.engine.fit import bootstrap_method as parse_bootstrap_method
 from rtls_eval.engine.memory import MemoryEngine, read_source
 from rtls_eval.engine.plan import ConfigurationPlan, DeltaPlan, Plan, make_plan
-from rtls_eval.engine.registration import FrameTransform, estimate_frame, estimate_offset
+from rtls_eval.engine.registration import (
+    FrameTransform,
+    estimate_frame,
+    estimate_registration,
+)
 from rtls_eval.engine.steps import (
     align_configuration,
     check_one_target,
@@ -208,6 +213,7 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
     camp = plan.campaign
     offsets: dict[str, Any] = {}
     frames: dict[str, Any] = {}
+    joint: dict[str, FrameTransform] = {}  # frames estimated with their source's offset
     sources = dict(plan.sources)
     for name, spec in camp.sources.items():
         if not spec.estimate_offset:
@@ -227,7 +233,8 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
             cfg, against = found, found.name
         progress(f"estimating the clock offset of {name}")
         df, _ = read_source(camp, name, plan=plan)
-        df, _ = target_positions(df, cfg, plan.sources[name])
+        # in the system's own axes: a frame asked for is estimated with the offset
+        df, _ = target_positions(df, dataclasses.replace(cfg, frame=None), plan.sources[name])
         if cfg.trajectory is not None and "id" in cfg.trajectory.columns:
             bodies = cfg.trajectory["id"].nunique()
             raise InputError(f"source {quote(name)}: its reference holds {bodies} bodies (an "
@@ -242,9 +249,18 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
                 {"t_s": cfg.route.t_s, "x_m": cfg.route.xy_m[:, 0],
                  "y_m": cfg.route.xy_m[:, 1]}) if cfg.route is not None else None)
         assert ref is not None
-        est = estimate_offset(df, ref, source=name, configuration=against,
-                              bracket_s=spec.offset_bracket_s, measure=spec.offset_measure,
-                              max_gap_s=cfg.max_gap_s or 1.0)
+        # a route's points are vertices, interpolated across as the alignment does
+        gap = math.inf if cfg.route is not None and cfg.trajectory is None else (
+            cfg.max_gap_s or 1.0)
+        jointly = cfg.align if spec.offset_against is None else "none"
+        est, frame = estimate_registration(
+            df, ref, source=name, configuration=against, bracket_s=spec.offset_bracket_s,
+            measure=spec.offset_measure, max_gap_s=gap, frame=jointly, axes=cfg.axes)
+        if frame is not None:
+            joint[cfg.name] = frame
+        for flag in est.flags:
+            warnings.warn(f"source {quote(name)}: clock offset: {flag}", InputWarning,
+                          stacklevel=2)
         offsets[name] = est.to_dict()
         sources[name] = dataclasses.replace(sources[name],
                                             offset_s=sources[name].offset_s + est.offset_s)
@@ -254,10 +270,14 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
     for cfg in plan.configurations:
         if cfg.align != "none":  # static and mobile (a detection has no frame of its own)
             progress(f"registering the frame of {cfg.name}")
-            # estimated from the system's own axes (estimate_frame applies ``axes``)
-            own = _aligned(plan, reads, dataclasses.replace(cfg, frame=None))
-            tr = estimate_frame(own, cfg.align, cfg.axes)
-            frames[cfg.name] = tr.to_dict()
+            tr = joint.get(cfg.name)
+            if tr is None:  # from the system's own axes (estimate_frame applies ``axes``)
+                own = _aligned(plan, reads, dataclasses.replace(cfg, frame=None))
+                tr = estimate_frame(own, cfg.align, cfg.axes)
+            for flag in tr.flags:
+                warnings.warn(f"configuration {quote(cfg.name)}: frame: {flag}", InputWarning,
+                              stacklevel=2)
+            frames[cfg.name] = {**tr.to_dict(), "with_offset": cfg.name in joint}
             cfg = dataclasses.replace(cfg, frame=tr)
         configs.append(cfg)
     plan = dataclasses.replace(plan, configurations=tuple(configs))
@@ -266,6 +286,9 @@ def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dic
         if de.align != "none":
             progress(f"registering the frame of {de.a} to {de.b}")
             tr = _delta_frame(plan, de, reads)
+            for flag in tr.flags:
+                warnings.warn(f"delta {quote(de.name)}: frame: {flag}", InputWarning,
+                              stacklevel=2)
             frames[de.name] = tr.to_dict()
             de = dataclasses.replace(de, frame=tr)
         deltas.append(de)
