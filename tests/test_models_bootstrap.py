@@ -306,3 +306,29 @@ def test_iid_bootstrap_equals_scipys_percentile_bootstrap():
     width = ref.high - ref.low
     assert abs(ours.shape[0] - ref.low) < 0.08 * width
     assert abs(ours.shape[1] - ref.high) < 0.08 * width
+
+
+def test_n_eff_is_stable_across_series_and_outliers():
+    """n_eff is n over the AR model's autocorrelation time of the normal scores: 20 AR(1)
+    walks of one process (13,000 samples, phi = 0.96 on normal scores, true tau 49) agree
+    within 1.5x and are near n / 49, and 10 outliers move it by less than 1.3x; the
+    interval's own (batch) figure, kept as n_eff_interval, is the noisy one."""
+    from rtls_eval.models.coverage import draw
+
+    rng = np.random.default_rng(8)
+    values, own = [], []
+    for _ in range(20):
+        x = draw(2.4, 0.05, 1, 13_000, correlated=True, rng=rng)
+        ci = bootstrap_gamma(x, method="block", n_resamples=0)
+        values.append(ci.n_eff)
+        own.append(ci.n_eff_interval)
+        assert ci.n_eff == pytest.approx(x.size / bs.ar_autocorrelation_time(x))
+    assert max(values) / min(values) < 1.5
+    assert 0.75 < np.median(values) / (13_000 / 49.0) < 1.33
+    assert max(own) / min(own) > max(values) / min(values)  # the noisy one it replaces
+    x = draw(2.4, 0.05, 1, 13_000, correlated=True, rng=rng)
+    clean = bootstrap_gamma(x, method="block", n_resamples=0).n_eff
+    dirty = x.copy()
+    dirty[rng.choice(x.size, 10, replace=False)] = 5.0  # 5 m outliers
+    moved = bootstrap_gamma(dirty, method="block", n_resamples=0).n_eff
+    assert 1 / 1.3 < moved / clean < 1.3

@@ -262,8 +262,9 @@ def fit_model(
         # fitted with the censored likelihood (the engines' sample is already floored)
         seen = policy.apply(sub) if policy.rule == "censor" else None
         comparison = (rank_models(seen.observed, n_eff=n_eff, n_censored=seen.n_censored,
-                                  threshold=seen.threshold_m) if seen is not None
-                      else rank_models(sub, n_eff=n_eff))
+                                  threshold=seen.threshold_m,
+                                  resolution=policy.resolution_m) if seen is not None
+                      else rank_models(sub, n_eff=n_eff, resolution=policy.resolution_m))
         fits, left_out = comparison.fits, comparison.left_out
         if n_used < cfg.n:
             notes.append(f"model comparison of {cfg.name!r} on an even subsample of "

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -81,7 +81,15 @@ class BootstrapCI:
     q90, q999
         (low, high) intervals of the model's 90% and 99.9% quantiles [unit].
     n_eff
-        Effective sample size: var(x) / (the interval method's variance of the mean).
+        Effective sample size, stable: ``n`` over the autocorrelation time of an AR model
+        of the values' normal scores (:func:`ar_autocorrelation_time`: robust to outliers,
+        a few per cent between series of one process) for a time series and iid values;
+        for independent blocks (GT points) the blocks' own, ``n_eff_interval``, which
+        carries the between-point variance a series' autocorrelation does not see.
+        ``aic_eff`` and the † flags use it.
+    n_eff_interval
+        var(x) / (the interval method's variance of the mean): with a handful of batches a
+        noisy number (kept to show what the interval saw).
     tau_int
         Integrated autocorrelation time of the series [samples] (1 for iid data; NaN when
         only block statistics were available).
@@ -110,6 +118,7 @@ class BootstrapCI:
     tau_int: float
     interval: str = "percentile"
     ar_order: int = 0
+    n_eff_interval: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -320,8 +329,9 @@ def bootstrap_gamma(
             kind = "sample"
     elif method == "block":
         if blocks is None:
-            return time_series_interval(a, la, tau=tau, n_resamples=n_resamples, level=level,
-                                        rng=gen, progress=progress, label=label)
+            return with_stable_n_eff(time_series_interval(
+                a, la, tau=tau, n_resamples=n_resamples, level=level, rng=gen,
+                progress=progress, label=label), a)
         bl = np.asarray(blocks)
         if bl.dtype.kind in "iu" and bl.size and bl.min() >= 0:
             used = np.flatnonzero(np.bincount(bl))  # relabel to 0..K-1
@@ -339,10 +349,12 @@ def bootstrap_gamma(
                       np.bincount(codes, la, minlength=k)], axis=1)  # (K, 3)
     var = float(np.var(a, ddof=1))
     if method == "block":
-        return jackknife_blocks(stats, a.size, var, kind=kind, level=level, tau=tau)
-    return bootstrap_blocks(stats, a.size, var, method=method, kind=kind,
-                            n_resamples=n_resamples, level=level, rng=gen, tau=tau,
-                            chunk=chunk, progress=progress, label=label)
+        return with_stable_n_eff(jackknife_blocks(stats, a.size, var, kind=kind, level=level,
+                                                  tau=tau), a)
+    return with_stable_n_eff(bootstrap_blocks(stats, a.size, var, method=method, kind=kind,
+                                              n_resamples=n_resamples, level=level, rng=gen,
+                                              tau=tau, chunk=chunk, progress=progress,
+                                              label=label), a)
 
 
 def _log_params(n: np.ndarray, sx: np.ndarray, sl: np.ndarray) -> np.ndarray:
@@ -386,11 +398,34 @@ def _make_ci(full: np.ndarray, se: np.ndarray, lo: np.ndarray, hi: np.ndarray, *
         raise FitError("the blocks have no spread: no interval")
     ends = [(float(np.exp(full[j] - hi[j] * se[j])), float(np.exp(full[j] - lo[j] * se[j])))
             for j in range(4)]
-    n_eff = float(var / var_mean) if var_mean > 0 else math.inf
+    own = float(var / var_mean) if var_mean > 0 else math.inf
     return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n / k,
                        n_resamples=resamples, level=level, shape=ends[0], scale=ends[1],
-                       q90=ends[2], q999=ends[3], n_eff=n_eff, tau_int=tau,
-                       interval=interval, ar_order=ar_order)
+                       q90=ends[2], q999=ends[3], n_eff=own, tau_int=tau,
+                       interval=interval, ar_order=ar_order, n_eff_interval=own)
+
+
+def ar_autocorrelation_time(x: np.ndarray, sorted_x: np.ndarray | None = None) -> float:
+    """The integrated autocorrelation time of the AR(p) model of the values' normal scores
+    (order by AIC, :func:`fit_ar`): ``S(0) / var = 1 / ((var(z) / var(e)) (1 - sum
+    phi)^2)`` [samples]. A parametric estimate: on a 13,000-sample AR(1) walk it varies by
+    about 6 % between series, where the windowed sum of :func:`integrated_autocorrelation_time`
+    varies by 30 %; like it, it is robust to a handful of outliers (ranks)."""
+    if x.size < 20:
+        return 1.0
+    z = normal_scores(x, sorted_x)
+    phi, ratio = fit_ar(z)
+    denominator = ratio * (1.0 - float(phi.sum())) ** 2
+    return float(max(1.0 / denominator, 1.0)) if denominator > 0 else math.inf
+
+
+def with_stable_n_eff(ci: BootstrapCI, x: np.ndarray) -> BootstrapCI:
+    """``ci`` with the stable ``n_eff`` of a series or iid values: ``n`` over
+    :func:`ar_autocorrelation_time` (GT-point blocks keep their own, which carries the
+    between-point variance)."""
+    if ci.blocks == "point":
+        return ci
+    return replace(ci, n_eff=float(x.size / ar_autocorrelation_time(x)))
 
 
 def _student_t(k: int, level: float) -> np.ndarray:
@@ -735,8 +770,8 @@ def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "ii
     lo, hi = np.percentile(np.exp(lp[good]), [alpha * 100, (1 - alpha) * 100], axis=0)
     ends = [(float(lo[j]), float(hi[j])) for j in range(4)]
     var_mean = float(np.var(sx / nn, ddof=1))
-    n_eff = float(var / var_mean) if var_mean > 0 else math.inf
+    own = float(var / var_mean) if var_mean > 0 else math.inf
     return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n / k,
                        n_resamples=int(good.sum()), level=level, shape=ends[0],
-                       scale=ends[1], q90=ends[2], q999=ends[3], n_eff=n_eff, tau_int=tau,
-                       interval="percentile")
+                       scale=ends[1], q90=ends[2], q999=ends[3], n_eff=own, tau_int=tau,
+                       interval="percentile", n_eff_interval=own)

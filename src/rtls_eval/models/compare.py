@@ -173,6 +173,39 @@ MIXTURE_LL_TOL = 1e-6
 MIXTURE_SIGMA_FLOOR = 1e-3
 #: The values the Gaussian must carry (n times its weight) to be a component.
 MIXTURE_MIN_COUNT = 2.0
+#: A mixture's Gaussian narrower than this share of the sample's sd (or than the declared
+#: resolution) is a spike of ties or lattice values, not a component of the errors.
+MIXTURE_MIN_SIGMA_SHARE = 0.05
+#: ... and one carrying fewer effective values than this (its weight times n_eff) is not
+#: supported by the data.
+MIXTURE_MIN_EFFECTIVE = 10.0
+
+
+def mixture_degenerate(fit: ModelFit, xs: np.ndarray, *, resolution: float | None = None,
+                       n_eff: float | None = None) -> str | None:
+    """Why a fitted Gauss+Gamma mixture is no model of the errors, or None.
+
+    Its Gaussian is degenerate when it is narrower than the declared ``resolution`` [m]
+    (quantised errors: the Gaussian sits on one or two lattice values), or, without one,
+    than :data:`MIXTURE_MIN_SIGMA_SHARE` of the sample's sd (a spike of near-ties, which
+    any continuous sample offers the likelihood); or when it carries fewer than
+    :data:`MIXTURE_MIN_EFFECTIVE` effective values (``n_eff`` times its weight; ``n``
+    without ``n_eff``).
+    """
+    w, sigma = float(fit.params["weight_gauss"]), float(fit.params["sigma_m"])
+    sd = float(np.std(xs))
+    if resolution is not None and sigma < resolution:
+        return (f"degenerate: the Gaussian's sd ({1000 * sigma:.3g} mm) is below the declared "
+                f"resolution ({1000 * resolution:.3g} mm): it sits on lattice values")
+    if resolution is None and sigma < MIXTURE_MIN_SIGMA_SHARE * sd:
+        return (f"degenerate: the Gaussian's sd ({1000 * sigma:.3g} mm) is below "
+                f"{MIXTURE_MIN_SIGMA_SHARE:g} of the sample's ({1000 * sd:.3g} mm): a spike "
+                "of near-ties, not a component")
+    effective = w * (n_eff if n_eff is not None and n_eff > 0 else xs.size)
+    if effective < MIXTURE_MIN_EFFECTIVE:
+        return (f"degenerate: the Gaussian carries {effective:.3g} effective values (fewer "
+                f"than {MIXTURE_MIN_EFFECTIVE:g})")
+    return None
 
 
 class _Mixture:
@@ -461,7 +494,8 @@ class ModelComparison:
 
 def rank_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
                 n_eff: float | None = None, n_censored: int = 0,
-                threshold: float | None = None) -> ModelComparison:
+                threshold: float | None = None,
+                resolution: float | None = None) -> ModelComparison:
     """Fit each family to the positive values ``x`` and rank the fits by AIC, or, given the
     values' effective sample size ``n_eff`` (autocorrelated or clustered samples), by
     :attr:`ModelFit.aic_eff`; say why each family without a fit is left out.
@@ -470,6 +504,10 @@ def rank_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
     policy ``censor``, :mod:`rtls_eval.models.small_values`): every family is fitted with
     the same left-censored likelihood (:func:`fit_censored`), so their AICs compare; ``x``
     then holds the observed values only.
+
+    A Gauss+Gamma mixture whose Gaussian is narrower than the declared ``resolution`` [m]
+    (or a share of the sample's sd) or carries too few effective values is left out as
+    degenerate (:func:`mixture_degenerate`).
 
     Raises
     ------
@@ -484,10 +522,17 @@ def rank_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
     left_out = {}
     for f in families:
         try:
-            out.append(fit_censored(f, xs, n_censored, float(threshold)) if n_censored
-                       and threshold is not None else FITTERS[f](xs))
+            fit = (fit_censored(f, xs, n_censored, float(threshold)) if n_censored
+                   and threshold is not None else FITTERS[f](xs))
         except (FitError, ValueError, RuntimeError) as exc:
             left_out[f] = str(exc)
+            continue
+        why = (mixture_degenerate(fit, xs, resolution=resolution, n_eff=n_eff)
+               if f == "gauss+gamma" else None)
+        if why is not None:
+            left_out[f] = why
+        else:
+            out.append(fit)
     if not out:
         raise FitError("no model could be fitted: " + "; ".join(
             f"{f}: {why}" for f, why in left_out.items()))
@@ -530,4 +575,4 @@ def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.Dat
 
 
 __all__ = ["FITTERS", "ModelComparison", "ModelFit", "compare_models", "comparison_table",
-           "fit_censored", "rank_models"]
+           "fit_censored", "mixture_degenerate", "rank_models"]
