@@ -168,3 +168,42 @@ def test_ranking_with_the_effective_sample_size():
     we = {m.family: m for m in eff}
     assert we["weibull"].aic_eff - we["gamma"].aic_eff == pytest.approx(w / 100, abs=1e-9)
     assert all(math.isnan(m.aic_eff) for m in iid.values())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_iid_gamma_values_rank_the_gamma_first(seed):
+    """On iid Gamma values (no mixture at all) the mixture's best maximum is a spike of
+    near-ties: it is left out as degenerate, or ranks within 2 AIC of the Gamma."""
+    from rtls_eval.models.compare import rank_models
+
+    x = np.random.default_rng(seed).gamma(2.5, 0.05, 60_000)
+    comparison = rank_models(x)
+    by = {m.family: m for m in comparison.fits}
+    best = comparison.fits[0]
+    assert best.family == "gamma" or by["gamma"].aic - best.aic <= 2.0
+    if "gauss+gamma" in comparison.left_out:
+        assert "degenerate" in comparison.left_out["gauss+gamma"]
+
+
+def test_a_lattice_spike_is_no_mixture_component():
+    """The rule on the issue's lattice case (a 2.5 cm grid detector: the Gaussian at
+    15.91 cm with sd 0.98 mm and weight 2.9 % of 904), on a spike of near-ties, and on a
+    component with too few effective values; a real two-component sample keeps its
+    mixture."""
+    import dataclasses
+
+    from rtls_eval.models.compare import mixture_degenerate, rank_models
+
+    rng = np.random.default_rng(3)
+    real = np.sort(np.r_[rng.normal(0.05, 0.01, 1500).clip(1e-4), rng.gamma(3.0, 0.1, 3500)])
+    kept = rank_models(real, resolution=0.001)
+    mixture = next(m for m in kept.fits if m.family == "gauss+gamma")
+    assert mixture_degenerate(mixture, real, resolution=0.001) is None
+    spike = dataclasses.replace(mixture, params={**mixture.params, "mu_m": 0.1591,
+                                                 "sigma_m": 0.00098, "weight_gauss": 0.029})
+    lattice = np.sort(rng.gamma(3.0, 0.05, 904))
+    assert "declared resolution" in mixture_degenerate(spike, lattice, resolution=0.025)
+    assert "near-ties" in mixture_degenerate(spike, lattice)  # 0.98 mm < 5 % of the sd
+    few = dataclasses.replace(mixture, params={**mixture.params, "weight_gauss": 0.02})
+    assert mixture_degenerate(few, real, n_eff=5000) is None  # 100 effective values
+    assert "effective values" in mixture_degenerate(few, real, n_eff=300)  # 6
