@@ -255,3 +255,51 @@ def test_a_detection_evaluation_of_pairs_and_stars_does_not_import_scipy_sparse(
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.splitlines()
     assert out == ["6 2 3", "[]"]
+
+
+def _spans_campaign(tmp_path, truth_frames, det_frames, det_offset_s=0.0):
+    """Two people walking; the truth over ``truth_frames`` and the detections (the people
+    2 cm off) over ``det_frames`` frames of 0.1 s, shifted by ``det_offset_s``."""
+    pd.DataFrame({"point": ["P"], "x_m": [0.0], "y_m": [0.0]}).to_csv(tmp_path / "points.csv",
+                                                                      index=False)
+    t = np.round(np.arange(truth_frames) * 0.1 + 1000.0, 6)
+    rows = [(tt, pid, 1.0 + 0.01 * k + 3 * j, 2.0) for k, tt in enumerate(t)
+            for j, pid in enumerate("AB")]
+    truth = pd.DataFrame(rows, columns=["t", "person", "x", "y"])
+    truth.to_csv(tmp_path / "people.csv", index=False)
+    det = truth[truth["t"] < t[det_frames - 1] + 1e-9].rename(columns={"person": "track"})
+    det = det.assign(t=det["t"] + det_offset_s, x=det["x"] + 0.02).drop(columns="track")
+    det.to_csv(tmp_path / "detections.csv", index=False)
+    (tmp_path / "campaign.toml").write_text(MANIFEST)
+    return tmp_path / "campaign.toml"
+
+
+def test_mismatched_spans_are_named_with_the_window_that_aligns_them(tmp_path):
+    """Truth over 400 frames, detections over 40: the run warns, naming both spans and
+    the window where both are, instead of reporting a recall of 0.1 as the detector's."""
+    import warnings
+
+    m = _spans_campaign(tmp_path, 400, 40)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = rtls_eval.evaluate(m, bootstrap=0, compare=False)
+    c = res["CV detector"].detection
+    assert c.recall == pytest.approx(0.1) and c.frames_truth_only == 360
+    text = next(str(w.message) for w in caught if "evaluated frames" in str(w.message))
+    assert "90 %" in text and "only truth (360)" in text
+    assert "[1000.000, 1039.900] s" in text and "[1000.000, 1003.900] s" in text
+    assert "window = { t_start_s = 1000.000, t_end_s = 1003.900 }" in text
+    assert any("evaluated frames" in n for n in res.warnings)
+
+
+def test_frame_times_that_never_meet_are_named_not_the_reader(tmp_path):
+    """Detections 5 ms off the truth's frames: every record is read and none pairs; the
+    error says the frame times do not meet and how far apart they are."""
+    from rtls_eval.exceptions import AlignmentError
+
+    m = _spans_campaign(tmp_path, 100, 100, det_offset_s=0.005)
+    with pytest.raises(AlignmentError) as info:
+        rtls_eval.evaluate(m, bootstrap=0, compare=False)
+    text = str(info.value)
+    assert "do not meet" in text and "0.005 s away" in text
+    assert "column mapping" not in text

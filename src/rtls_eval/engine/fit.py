@@ -25,7 +25,12 @@ from rtls_eval.config import (
     TargetConfiguration,
 )
 from rtls_eval.detection import DetectionCounts
-from rtls_eval.engine.steps import no_sample_error, warn_extent
+from rtls_eval.engine.steps import (
+    frames_do_not_meet,
+    no_sample_error,
+    warn_detection_spans,
+    warn_extent,
+)
 from rtls_eval.exceptions import FitError, InputError, InputWarning
 from rtls_eval.metrics import SummaryStats, group_codes, group_spans, iso18305
 from rtls_eval.models.bootstrap import (
@@ -105,6 +110,13 @@ def finish(configuration: Configuration, system: str, errors: ErrorData,
         make the hint).
     """
     name = configuration.name
+    frames = detection.per_frame if detection is not None else None
+    if frames is not None and errors.n == 0:
+        unmet = frames_do_not_meet(name, frames)
+        if unmet is not None:
+            raise unmet
+    if frames is not None:
+        warn_detection_spans(name, frames)
     if errors.n == 0:
         raise no_sample_error(name, excluded, source=source, ids=ids, ids_seen=ids_seen)
     stats = errors.summary()

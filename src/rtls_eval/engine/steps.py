@@ -322,3 +322,64 @@ def warn_extent(name: str, stats: SummaryStats, extent_m: float, n_beyond: int =
             "mean, std and RMSE are dominated by them (the median and percentiles are not)",
             InputWarning, stacklevel=3,
         )
+
+
+#: Share of evaluated frames with only truth or only detections above which the two spans
+#: are said not to match.
+UNPAIRED_FRAME_SHARE = 0.2
+
+
+def detection_spans(per_frame: pd.DataFrame) -> tuple[tuple[float, float] | None,
+                                                      tuple[float, float] | None]:
+    """The time spans [s] of the frames with people and of those with detections."""
+    t = per_frame["t_s"].to_numpy(dtype="float64")
+    gt, det = per_frame["n_gt"].to_numpy() > 0, per_frame["n_det"].to_numpy() > 0
+    return ((float(t[gt].min()), float(t[gt].max())) if gt.any() else None,
+            (float(t[det].min()), float(t[det].max())) if det.any() else None)
+
+
+def warn_detection_spans(name: str, per_frame: pd.DataFrame) -> None:
+    """Warn (InputWarning) when more than :data:`UNPAIRED_FRAME_SHARE` of a detection
+    configuration's evaluated frames hold only truth or only detections: recall, precision
+    and MODA then measure the mismatch of the two files' spans, not the detector. The
+    message names both spans and the ``window`` that would align them."""
+    if per_frame.empty:
+        return
+    n_gt, n_det = per_frame["n_gt"].to_numpy(), per_frame["n_det"].to_numpy()
+    truth_only = int(np.count_nonzero((n_gt > 0) & (n_det == 0)))
+    det_only = int(np.count_nonzero((n_gt == 0) & (n_det > 0)))
+    share = (truth_only + det_only) / len(per_frame)
+    if share <= UNPAIRED_FRAME_SHARE:
+        return
+    truth, det = detection_spans(per_frame)
+    text = (f"configuration {quote(name)}: {100 * share:.0f} % of the {len(per_frame):,} "
+            f"evaluated frames hold only truth ({truth_only:,}) or only detections "
+            f"({det_only:,})")
+    if truth is not None and det is not None:
+        lo, hi = max(truth[0], det[0]), min(truth[1], det[1])
+        text += (f": the truth spans [{truth[0]:.3f}, {truth[1]:.3f}] s, the detections "
+                 f"[{det[0]:.3f}, {det[1]:.3f}] s")
+        if hi > lo:
+            text += (f"; window = {{ t_start_s = {lo:.3f}, t_end_s = {hi:.3f} }} evaluates "
+                     "where both are")
+    warnings.warn(text + " (recall, precision and MODA count the rest as misses or false "
+                  "positives)", InputWarning, stacklevel=3)
+
+
+def frames_do_not_meet(name: str, per_frame: pd.DataFrame) -> AlignmentError | None:
+    """The error of a detection configuration in which no frame of detections meets a
+    frame of the truth (every record read, none paired): the nearest time difference seen
+    between the two, instead of a hint at the reader. None when some frame pairs."""
+    t = per_frame["t_s"].to_numpy(dtype="float64")
+    gt, det = per_frame["n_gt"].to_numpy() > 0, per_frame["n_det"].to_numpy() > 0
+    if not gt.any() or not det.any() or bool((gt & det).any()):
+        return None
+    truth, detections = np.sort(t[gt]), t[det]
+    k = np.clip(np.searchsorted(truth, detections), 0, truth.size - 1)
+    near = np.minimum(np.abs(truth[k] - detections),
+                      np.abs(truth[np.maximum(k - 1, 0)] - detections))
+    return AlignmentError(
+        f"configuration {quote(name)}: no frame of detections meets a frame of its truth "
+        f"({int(per_frame['n_det'].sum()):,} detections in {int(det.sum()):,} frames, all "
+        f"read; the nearest truth frame is {float(near.min()):.4g} s away): the two clocks "
+        "or frame times do not meet; give the source an offset_s (or the truth its own)")
