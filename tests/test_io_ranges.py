@@ -107,3 +107,48 @@ def test_cli_locate(tmp_path, capsys):
     assert list(df.columns) == ["t_s", "id", "x_m", "y_m", "z_m", "quality"] and len(df) == 100
     np.testing.assert_allclose(df["y_m"], 5.0, atol=0.01)  # it moves 3 cm during a fix
     assert "100 positions from 400 ranges" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_the_default_solver_does_not_move_the_answer(tmp_path, seed):
+    """Simulated range logs with known truth (per-anchor biases of sd 0.2 m): without
+    outliers the default solver (least squares after rejecting outlying ranges) is within
+    5 % of plain least squares in mean error; with 2 % NLOS ranges (+1-3 m) it is better.
+    The solver, its threshold and the rejected ranges are in results.json and the notes,
+    and a difference of more than 10 % from least squares is said."""
+    import warnings
+
+    import rtls_eval
+    from rtls_eval.output.results_json import campaign_document
+    from rtls_eval.simulate import range_log_campaign
+
+    means = {}
+    for nlos in (0.0, 0.02):
+        for loss in (None, "none"):
+            m = range_log_campaign(tmp_path / f"{nlos}-{loss}", nlos_fraction=nlos,
+                                   huber_m=loss, seed=seed)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = rtls_eval.evaluate(m, models=False)
+            means[nlos, loss] = res["tag0"].stats.mean
+            solver = campaign_document(res)["sources"]["tag"]["details"]["solver"]
+            assert solver["rule"] == ("reject" if loss is None else "none")
+            assert any(n.startswith("solver: ") for n in res.sources["tag"].notes)
+            if loss is None and nlos:
+                assert solver["rejected_ranges"] > 0
+                assert any("differs by" in n for n in res["tag0"].notes)
+    assert abs(means[0.0, None] / means[0.0, "none"] - 1) < 0.05
+    assert means[0.02, None] < means[0.02, "none"]
+
+
+def test_a_bad_solver_option_names_the_file(tmp_path):
+    from rtls_eval.exceptions import InputError
+    from rtls_eval.io.ranges import read_ranges
+    from rtls_eval.simulate import range_log_campaign
+
+    range_log_campaign(tmp_path, seconds=5.0)
+    with pytest.raises(InputError, match="reject") as info:
+        read_ranges(tmp_path / "ranges.csv", anchors=tmp_path / "anchors.csv",
+                    columns={"t_s": "t", "id": "tag", "anchor": "anchor", "range_m": "range"},
+                    window_s=0.001, huber_m="auto")
+    assert info.value.path is not None and info.value.field == "huber_m"

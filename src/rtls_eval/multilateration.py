@@ -44,6 +44,150 @@ NEWTON_ITERATIONS = 30
 #: Largest condition number of the linearised system of an estimable fix.
 MAX_CONDITION = 1e8
 
+#: The median absolute deviation of a Gaussian times this is its sd.
+MAD_TO_SD = 1.4826
+#: ``huber_m = "reject"`` (the default) drops ranges whose least-squares residual is
+#: farther than this many robust sds from the median residual ...
+REJECT_SD = 4.0
+#: ... in at most this many passes (each re-solves by least squares).
+REJECT_PASSES = 2
+#: What ``huber_m`` may say besides a Huber threshold in metres.
+HUBER_RULES: tuple[str, ...] = ("reject", "none")
+
+
+@dataclass(frozen=True)
+class Solver:
+    """The loss a range log's fixes were solved with, and why (results.json, Table 3).
+
+    Attributes
+    ----------
+    loss
+        "linear" (least squares) or "huber".
+    rule
+        "reject" (the default: least squares after dropping ranges whose least-squares
+        residual is more than :data:`REJECT_SD` robust sds from the median residual),
+        "none" (least squares) or "given" (Huber with the given threshold).
+    threshold_m
+        The rejection threshold (``REJECT_SD`` times ``residual_scale_m``) or the Huber
+        threshold [m]; None for least squares.
+    residual_scale_m
+        The robust scale of the least-squares range residuals of the log: ``MAD_TO_SD``
+        times their median absolute deviation [m] (NaN without ranges).
+    rejected_ranges
+        Ranges dropped by the rejection (their fixes are still solved from the rest).
+    mean_shift_m
+        Mean distance between a fix's position and its plain least-squares one [m].
+    """
+
+    loss: str
+    rule: str
+    threshold_m: float | None
+    residual_scale_m: float = float("nan")
+    rejected_ranges: int = 0
+    mean_shift_m: float = 0.0
+
+    def describe(self) -> str:
+        """One line for the notes."""
+        moved = f"; fixes moved {100 * self.mean_shift_m:.2g} cm on average from least squares"
+        if self.rule == "none":
+            return "solver: least squares (huber_m = \"none\")"
+        if self.rule == "reject":
+            return (f"solver: least squares after rejecting {self.rejected_ranges:,} range(s) "
+                    f"beyond {REJECT_SD:g} robust sd ({self.threshold_m or 0:.3g} m) of the "
+                    "least-squares residuals (huber_m = \"reject\", the default)" + moved)
+        return f"solver: Huber loss, threshold {self.threshold_m or 0:.3g} m (given)" + moved
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (NaN as None)."""
+        d = dataclasses.asdict(self)
+        return {k: (None if isinstance(v, float) and v != v else v) for k, v in d.items()}
+
+
+def range_residuals(position_m: np.ndarray, ranges: Any, anchors: Any, *, dims: int = 2,
+                    tag_z_m: float = 0.0) -> np.ndarray:
+    """(n, k) residuals ``|p - a_i| - r_i`` [m] of fixes at ``position_m`` (NaN where a fix
+    has no range to an anchor or no position)."""
+    r, a, _ = _check(ranges, anchors, None)
+    zoff = np.zeros(len(a)) if dims == 3 else (tag_z_m - a[:, 2])
+    p = np.asarray(position_m, dtype="float64").reshape(len(r), dims)
+    _, res, _ = _residuals(np.nan_to_num(p), np.nan_to_num(r), a, dims, zoff)
+    return np.where(np.isnan(r) | np.isnan(p).any(axis=1)[:, None], np.nan, res)
+
+
+def robust_scale(residuals: np.ndarray) -> float:
+    """``MAD_TO_SD`` times the median absolute deviation of the finite residuals [m]."""
+    e = np.asarray(residuals, dtype="float64")
+    e = e[np.isfinite(e)]
+    if not e.size:
+        return float("nan")
+    return float(MAD_TO_SD * np.median(np.abs(e - np.median(e))))
+
+
+def solve_fixes(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 0.0,
+                weights: Any = None, huber_m: float | str = "reject"
+                ) -> tuple[Fixes, Fixes, Solver]:
+    """Fixes under the chosen loss, their plain least-squares solution, and the
+    :class:`Solver`.
+
+    ``huber_m``: "reject" (the default) solves by least squares, drops the ranges whose
+    residual is more than :data:`REJECT_SD` robust sds (``MAD_TO_SD`` times the median
+    absolute deviation of all the log's residuals) from the median residual, and solves
+    again (at most :data:`REJECT_PASSES` times; a fix keeps at least ``dims + 1`` ranges).
+    Per-anchor biases of tens of centimetres are then averaged as least squares averages
+    them, and NLOS excesses of a metre or more are dropped. A number is a Huber threshold
+    [m]; "none" (or inf) is least squares.
+
+    Raises
+    ------
+    InputError
+        A ``huber_m`` that is neither a positive number nor "reject" / "none", and what
+        :func:`multilaterate` raises.
+    """
+    if isinstance(huber_m, str):
+        if huber_m not in HUBER_RULES:
+            raise InputError(f"huber_m must be a Huber threshold in metres, \"reject\" (the "
+                             f"default) or \"none\"; got {huber_m!r}", field="huber_m")
+    elif isinstance(huber_m, bool) or not huber_m > 0:
+        raise InputError(f"huber_m must be a positive threshold [m], got {huber_m!r}",
+                         field="huber_m")
+    r, a, _ = _check(ranges, anchors, weights)
+    plain = multilaterate(r, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
+                          huber_m=float("inf"))
+    scale = robust_scale(range_residuals(plain.position_m, r, a, dims=dims, tag_z_m=tag_z_m))
+    if huber_m == "none" or huber_m == float("inf"):
+        return plain, plain, Solver("linear", "none", None, scale)
+    if huber_m == "reject":
+        threshold = REJECT_SD * scale
+        current, kept = plain, r.copy()
+        rejected = np.zeros(r.shape, dtype=bool)
+        for _ in range(REJECT_PASSES if threshold == threshold else 0):
+            res = range_residuals(current.position_m, kept, a, dims=dims, tag_z_m=tag_z_m)
+            bad = np.abs(res - np.nanmedian(res)) > threshold
+            left = (~np.isnan(kept) & ~bad).sum(axis=1)
+            bad[left < dims + 1] = False  # a fix keeps enough ranges to be solved
+            if not bad.any():
+                break
+            kept[bad] = np.nan
+            rejected |= bad
+            current = multilaterate(kept, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
+                                    huber_m=float("inf"))
+        return current, plain, Solver("linear", "reject", threshold, scale,
+                                      int(rejected.sum()), _mean_shift(current, plain))
+    robust = multilaterate(r, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
+                           huber_m=float(huber_m))
+    return robust, plain, Solver("huber", "given", float(huber_m), scale, 0,
+                                 _mean_shift(robust, plain))
+
+
+def _mean_shift(fixes: Fixes, plain: Fixes) -> float:
+    """Mean distance between the positions of two solutions of the same fixes [m]."""
+    both = fixes.estimable & plain.estimable
+    if not both.any():
+        return 0.0
+    return float(np.mean(np.linalg.norm(fixes.position_m[both] - plain.position_m[both],
+                                        axis=1)))
+
+
 
 @dataclass(frozen=True)
 class Fixes:

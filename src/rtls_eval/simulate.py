@@ -820,3 +820,64 @@ def _write(df: pd.DataFrame, path: Path) -> None:
         df.to_parquet(path, index=False)
     else:
         df.to_csv(path, index=False)
+
+
+def range_log_campaign(out_dir: str | Path, *, nlos_fraction: float = 0.0,
+                       bias_sd_m: float = 0.2, noise_m: float = 0.05, seconds: float = 200.0,
+                       rate_hz: float = 10.0, huber_m: float | str | None = None,
+                       seed: int = 0) -> Path:
+    """Write a range-log campaign with known truth: a tag walking a smooth loop among 8
+    anchors (20 x 15 m, heights 2-3 m), every anchor ranged at each update, each range off
+    by its anchor's constant bias (sd ``bias_sd_m``), Gaussian noise (``noise_m``) and, on
+    a ``nlos_fraction`` of the ranges, an NLOS excess of 1-3 m; the reference trajectory of
+    the tag; a ``campaign.toml`` with one mobile configuration (``huber_m`` on the source
+    when given).
+
+    Returns
+    -------
+    pathlib.Path
+        The manifest.
+    """
+    rng = np.random.default_rng(seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    anchors = pd.DataFrame({
+        "anchor": [f"A{i}" for i in range(8)],
+        "x_m": [0.0, 10.0, 20.0, 20.0, 20.0, 10.0, 0.0, 0.0],
+        "y_m": [0.0, 0.0, 0.0, 7.5, 15.0, 15.0, 15.0, 7.5],
+        "z_m": [2.0, 3.0, 2.0, 3.0, 2.0, 3.0, 2.0, 3.0]})
+    t = 1_700_000_000.0 + np.arange(0.0, seconds, 1.0 / rate_hz)
+    u = 2 * np.pi * (t - t[0]) / 60.0
+    xy = np.c_[10 + 6 * np.cos(u) + np.sin(3 * u), 7.5 + 4 * np.sin(u)]
+    bias = rng.normal(0.0, bias_sd_m, len(anchors))
+    a = anchors[["x_m", "y_m", "z_m"]].to_numpy()
+    true = np.sqrt(((xy[:, None, :] - a[None, :, :2]) ** 2).sum(axis=2) + a[None, :, 2] ** 2)
+    r = true + bias[None, :] + rng.normal(0.0, noise_m, true.shape)
+    nlos = rng.random(true.shape) < nlos_fraction
+    r[nlos] += rng.uniform(1.0, 3.0, int(nlos.sum()))
+    log = pd.DataFrame({"t": np.repeat(t, len(anchors)), "tag": "tag0",
+                        "anchor": np.tile(anchors["anchor"].to_numpy(), t.size),
+                        "range": r.ravel()})
+    log.to_csv(out / "ranges.csv", index=False, float_format="%.5f")
+    anchors.to_csv(out / "anchors.csv", index=False)
+    tr = np.arange(t[0] - 1.0, t[-1] + 1.0, 0.01)
+    ur = 2 * np.pi * (tr - t[0]) / 60.0
+    pd.DataFrame({"t": tr, "x": 10 + 6 * np.cos(ur) + np.sin(3 * ur),
+                  "y": 7.5 + 4 * np.sin(ur)}).to_csv(out / "reference.csv", index=False,
+                                                    float_format="%.5f")
+    loss = "" if huber_m is None else (f'huber_m = "{huber_m}"\n' if isinstance(huber_m, str)
+                                       else f"huber_m = {huber_m}\n")
+    (out / "campaign.toml").write_text(f"""[sources.tag]
+system = "uwb"
+format = "ranges"
+path = "ranges.csv"
+anchors = "anchors.csv"
+window_s = 0.001
+columns = {{ t_s = "t", id = "tag", anchor = "anchor", range_m = "range" }}
+{loss}
+[[mobile]]
+name = "tag0"
+source = "tag"
+reference = {{ path = "reference.csv", columns = {{ t_s = "t", x_m = "x", y_m = "y" }} }}
+""")
+    return out / "campaign.toml"

@@ -42,7 +42,9 @@ def locate(
     = DEFAULT_WINDOW_S,
     dims: Annotated[int, typer.Option(min=2, max=3, help="2 (tag height known) or 3.")] = 2,
     tag_z_m: Annotated[float, typer.Option(help="Tag height of a 2D solve [m].")] = 0.0,
-    huber_m: Annotated[float, typer.Option(min=1e-9, help="Huber threshold [m].")] = 0.15,
+    huber_m: Annotated[str, typer.Option(
+        help="reject (least squares after dropping outlying ranges), none (least squares) "
+             "or a Huber threshold [m].")] = "reject",
     time_unit: Annotated[str, typer.Option(help="s, ms, us or ns.")] = "s",
     length_unit: Annotated[str, typer.Option(help="m, cm or mm (ranges).")] = "m",
     json_out: JsonOut = False,
@@ -52,11 +54,19 @@ def locate(
 
     if out.suffix.lower() != ".csv":
         raise InputError("the positions file must be a .csv", path=out)
+    loss: float | str = huber_m
+    if huber_m not in ("reject", "none"):
+        try:
+            loss = float(huber_m)
+        except ValueError:
+            raise InputError(f"--huber-m must be reject, none or a threshold in metres; "
+                             f"got {huber_m!r}", field="--huber-m") from None
     df, meta = read_ranges(ranges, anchors=anchors, columns=_columns(column),
-                           window_s=window_s, dims=dims, tag_z_m=tag_z_m, huber_m=huber_m,
+                           window_s=window_s, dims=dims, tag_z_m=tag_z_m, huber_m=loss,
                            time_unit=time_unit, length_unit=length_unit)
     with staged_file(out) as tmp:
-        df.drop(columns="system").to_csv(tmp, index=False, float_format="%.6f")
+        df.drop(columns=["system", "x_ls_m", "y_ls_m"], errors="ignore").to_csv(
+            tmp, index=False, float_format="%.6f")
     if json_out:
         emit_json(meta.to_dict())
         return

@@ -28,6 +28,7 @@ from rtls_eval.detection import DetectionCounts
 from rtls_eval.engine.steps import (
     frames_do_not_meet,
     no_sample_error,
+    solver_note,
     warn_detection_spans,
     warn_extent,
 )
@@ -124,6 +125,10 @@ def finish(configuration: Configuration, system: str, errors: ErrorData,
         warn_extent(name, stats, extent_m,
                     errors.count_above(extent_m) if stats.max > extent_m else 0)
     notes: tuple[str, ...] = (errors.note,) if errors.note else ()
+    solver = solver_note(name, errors.frame, stats.mean)
+    if solver is not None:
+        warnings.warn(solver, InputWarning, stacklevel=2)
+        notes += (solver,)
     iso = None
     if isinstance(configuration, TargetConfiguration):
         if errors.frame is not None:

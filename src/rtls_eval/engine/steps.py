@@ -93,6 +93,10 @@ def target_positions(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
         x, y = cfg.frame.apply(df["x_m"].to_numpy(dtype="float64"),
                                df["y_m"].to_numpy(dtype="float64"))
         df = df.assign(x_m=x, y_m=y)
+        if "x_ls_m" in df.columns:  # a range log's least-squares positions, alike
+            x, y = cfg.frame.apply(df["x_ls_m"].to_numpy(dtype="float64"),
+                                   df["y_ls_m"].to_numpy(dtype="float64"))
+            df = df.assign(x_ls_m=x, y_ls_m=y)
     return df, excl
 
 
@@ -383,3 +387,29 @@ def frames_do_not_meet(name: str, per_frame: pd.DataFrame) -> AlignmentError | N
         f"({int(per_frame['n_det'].sum()):,} detections in {int(det.sum()):,} frames, all "
         f"read; the nearest truth frame is {float(near.min()):.4g} s away): the two clocks "
         "or frame times do not meet; give the source an offset_s (or the truth its own)")
+
+
+#: Relative difference in mean error between a range log's robust and least-squares fixes
+#: above which the run says so.
+SOLVER_DIFFERENCE = 0.10
+
+
+def solver_note(name: str, frame: pd.DataFrame | None, mean_m: float) -> str | None:
+    """The note of a configuration of range-log fixes whose positions (outliers rejected, or
+    Huber) and plain least-squares ones differ by more than :data:`SOLVER_DIFFERENCE` in
+    mean error: the loss then
+    moves the answer, and the user should know by how much (None otherwise, or without the
+    least-squares columns)."""
+    if frame is None or "x_ls_m" not in frame.columns or not len(frame):
+        return None
+    plain = np.hypot(frame["x_ls_m"].to_numpy(dtype="float64")
+                     - frame["x_gt_m"].to_numpy(dtype="float64"),
+                     frame["y_ls_m"].to_numpy(dtype="float64")
+                     - frame["y_gt_m"].to_numpy(dtype="float64"))
+    plain_mean = float(np.nanmean(plain))
+    if not (plain_mean > 0 and abs(mean_m - plain_mean) > SOLVER_DIFFERENCE * plain_mean):
+        return None
+    return (f"configuration {quote(name)}: the fixes' mean error, {100 * mean_m:.1f} cm, "
+            f"differs by {100 * (mean_m / plain_mean - 1):+.0f} % from plain least squares' "
+            f"({100 * plain_mean:.1f} cm): the solver's loss moves the answer (the source's "
+            "solver note says which; huber_m = \"none\" solves by plain least squares)")

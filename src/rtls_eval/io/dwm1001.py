@@ -44,7 +44,7 @@ from rtls_eval.io.mqtt_records import MESSAGE_REASONS, fixed_schema
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import constant_labels
 from rtls_eval.io.vendor import iso_seconds
-from rtls_eval.multilateration import multilaterate
+from rtls_eval.multilateration import solve_fixes
 
 #: Ways to get a position from a line.
 SOLVE: tuple[str, ...] = ("device", "multilateration")
@@ -285,7 +285,7 @@ def read_dwm1001(
     solve: str = "device",
     dims: int = 2,
     tag_z_m: float = 0.0,
-    huber_m: float = 0.15,
+    huber_m: float | str = "reject",
     system: str = "uwb",
     source_name: str | None = None,
     columns: Any = None,
@@ -357,6 +357,7 @@ def read_dwm1001(
     keep = np.flatnonzero(usable & ~no_time)
     tag = source_name or Path(path).stem
     details: dict[str, Any] = {"solve": solve, "problems": log.to_dict()}
+    solved = ""  # the solver's line, when the positions are ours
     if solve == "device":
         pos = p.pos[keep]
         xyz = pos[:, :3] * lf
@@ -372,8 +373,13 @@ def read_dwm1001(
         fix = np.searchsorted(keep, row)
         mat = np.full((keep.size, len(anc)), np.nan)
         mat[fix[ok], a_idx[ok]] = vals[ok, 3] * lf
-        fx = multilaterate(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims,
-                           tag_z_m=tag_z_m, huber_m=huber_m)
+        try:
+            fx, _, solver = solve_fixes(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims,
+                                        tag_z_m=tag_z_m, huber_m=huber_m)
+        except InputError as exc:
+            raise InputError(exc.detail, path=path, field=exc.field) from None
+        details["solver"] = solver.to_dict()
+        solved = solver.describe()
         est = fx.estimable
         lost = np.zeros(len(lines), dtype=bool)
         lost[keep[~est]] = True
@@ -399,8 +405,11 @@ def read_dwm1001(
     for r, c in log.counts.items():  # messages a capture could not turn into lines
         if r not in skipped:
             skipped[r] = c
-    notes = ((f"{path}: {sum(skipped.values())} line(s) not returned: {log.summary()}",)
-             if skipped else ())
+    notes: tuple[str, ...] = (
+        (f"{path}: {sum(skipped.values())} line(s) not returned: {log.summary()}",)
+        if skipped else ())
+    if solved:
+        notes = (*notes, solved)
     meta = ReadMeta(format="dwm1001", path=str(path),
                     lines_read=len(lines) + sum(v for k, v in skipped.items()
                                                 if k in MESSAGE_REASONS),

@@ -44,7 +44,7 @@ from rtls_eval.io.tabular import (
     row_label,
     times_to_seconds,
 )
-from rtls_eval.multilateration import multilaterate
+from rtls_eval.multilateration import solve_fixes
 from rtls_eval.schema import length_factor
 
 #: Canonical columns a range log may map.
@@ -114,7 +114,7 @@ def read_ranges(
     window_s: float = DEFAULT_WINDOW_S,
     dims: int = 2,
     tag_z_m: float = 0.0,
-    huber_m: float = 0.15,
+    huber_m: float | str = "reject",
     **dialect: Any,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Positions from a range log (see the module notes).
@@ -126,8 +126,9 @@ def read_ranges(
     window_s
         Length of one fix's round-robin [s] (> 0).
     dims, tag_z_m, huber_m
-        As :func:`rtls_eval.multilateration.multilaterate` (2D with the tag height
-        known, or 3D; the Huber threshold [m]).
+        As :func:`rtls_eval.multilateration.solve_fixes` (2D with the tag height known, or
+        3D; "reject" (the default: least squares after dropping outlying ranges), "none"
+        (least squares) or a Huber threshold [m]).
 
     Returns
     -------
@@ -196,8 +197,11 @@ def read_ranges(
         np.bincount(fix, minlength=n_fix), 1)
     tag_fix = np.zeros(n_fix, dtype=np.int64)
     tag_fix[fix] = tg
-    fx = multilaterate(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims, tag_z_m=tag_z_m,
-                       weights=wt, huber_m=huber_m)
+    try:
+        fx, plain, solver = solve_fixes(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims,
+                                        tag_z_m=tag_z_m, weights=wt, huber_m=huber_m)
+    except InputError as exc:
+        raise InputError(exc.detail, path=path, field=exc.field) from None
     est = fx.estimable
     lost = int(per_fix[~est].sum())
     if lost:
@@ -214,9 +218,12 @@ def read_ranges(
         "x_m": pos[:, 0], "y_m": pos[:, 1],
         "z_m": pos[:, 2] if dims == 3 else np.full(sel.size, float(tag_z_m)),
         "quality": fx.gdop[sel]})
+    if solver.rule != "none":  # the plain least-squares positions beside: the run compares
+        df["x_ls_m"] = plain.position_m[sel, 0]
+        df["y_ls_m"] = plain.position_m[sel, 1]
     reasons = {r: int(np.count_nonzero(fx.reason == r)) for r in set(fx.reason) if r}
     notes = [f"{n_fix} fixes from {n} ranges ({len(anc)} anchors, window {window_s:g} s); "
-             f"quality = GDOP"]
+             f"quality = GDOP", solver.describe()]
     if reasons:
         notes.append("fixes not estimable: " + ", ".join(f"{k}={v}" for k, v in
                                                          sorted(reasons.items())))
@@ -226,6 +233,7 @@ def read_ranges(
     meta = ReadMeta(format="ranges", path=str(path), lines_read=n, rows=len(df),
                     skipped=skipped, notes=tuple(notes),
                     details={"fixes": n_fix, "not_estimable": reasons,
+                             "solver": solver.to_dict(),
                              "not_converged": slow,
                              "gdop_median": float(np.median(fx.gdop[sel])) if sel.size
                              else None})
