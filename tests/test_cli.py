@@ -100,7 +100,10 @@ def test_fit_writes_model_tables_and_models_json(tmp_path, capsys):
     t5 = pd.read_csv(tmp_path / "r" / "tables" / "table5.csv", index_col=0)
     assert len(t5) == 9
     cmp_ = pd.read_csv(tmp_path / "r" / "tables" / "models_UWB_human.csv")
-    assert set(cmp_["family"]) == {"gamma", "rayleigh", "weibull", "lognormal", "gauss+gamma"}
+    # the sample is drawn from Gamma models: the mixture's Gaussian is no component of it
+    # (too few effective values, or a spike), left out with its reason
+    assert set(cmp_["family"]) == {"gamma", "rayleigh", "weibull", "lognormal"}
+    assert "degenerate" in hum["model_comparison"]["left_out"]["gauss+gamma"]
 
 
 def test_zero_errors_need_min_error(tmp_path, capsys):

@@ -117,8 +117,11 @@ def test_correlated_series_gets_wider_intervals_and_small_n_eff():
     assert (blk.shape[1] - blk.shape[0]) > 3 * (iid.shape[1] - iid.shape[0])
     tau = integrated_autocorrelation_time(x)
     assert 30 < tau < 150  # AR(1) with phi = 0.98 on the normal scale: ~ (1+phi)/(1-phi)
-    assert iid.n_eff == pytest.approx(n, rel=0.25)
-    assert blk.n_eff < n / 10
+    # what the iid interval saw (independent values) against the data's n_eff, which
+    # both report alike
+    assert iid.n_eff_interval == pytest.approx(n, rel=0.25)
+    assert blk.n_eff < n / 10 and iid.n_eff == pytest.approx(blk.n_eff)
+    assert blk.n_eff == pytest.approx(n / ((1 + phi) / (1 - phi)), rel=0.3)
 
 
 def test_long_series_gets_student_t_batches():
