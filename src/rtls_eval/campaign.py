@@ -202,6 +202,8 @@ class _Ctx:
     def num(self, v: Any, key: str) -> float:
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.err(f"expected a number, got {quote(v)}", key)
+        if not math.isfinite(v):  # TOML has nan and inf; no manifest number means them
+            raise self.err(f"expected a finite number, got {v}", key)
         return float(v)
 
     def file(self, v: Any, key: str) -> Path:

@@ -49,6 +49,23 @@ class CaptureKind(enum.StrEnum):
     cv = "cv"
 
 
+class TimeUnit(enum.StrEnum):
+    """Time units of input columns (``time_unit``; :data:`rtls_eval.schema.TIME_UNITS`)."""
+
+    s = "s"
+    ms = "ms"
+    us = "us"
+    ns = "ns"
+
+
+class LengthUnit(enum.StrEnum):
+    """Length units of input columns (``length_unit``; :data:`rtls_eval.schema.LENGTH_UNITS`)."""
+
+    m = "m"
+    cm = "cm"
+    mm = "mm"
+
+
 #: Default window that groups ranges of one tag into one fix [s] (``format = "ranges"``).
 DEFAULT_WINDOW_S = 0.4
 
@@ -56,4 +73,4 @@ DEFAULT_WINDOW_S = 0.4
 PASSWORD_ENV = "RTLS_EVAL_MQTT_PASSWORD"
 
 __all__ = ["DEFAULT_WINDOW_S", "PASSWORD_ENV", "BootstrapMethod", "CaptureKind", "EngineName",
-           "SampleFormat", "SchemaName"]
+           "LengthUnit", "SampleFormat", "SchemaName", "TimeUnit"]

@@ -59,6 +59,38 @@ class FitError(RtlsEvalError):
     """A model cannot be fitted to the data (too few values, zeros, degenerate sample)."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what ``timeout``, systemd and CI runners send), raised in the main thread
+    like Ctrl-C's KeyboardInterrupt, so that the same clean-up runs (staged outputs are
+    removed, the previous ones stay) and the command exits 143."""
+
+
+#: The signal that interrupted the run (set by the CLI's handlers), or None.
+_INTERRUPTED: list[int] = []
+
+
+def note_interrupt(signum: int) -> None:
+    """Record that a signal interrupts the run (see :func:`interrupted`)."""
+    _INTERRUPTED.append(signum)
+
+
+def interrupted() -> int | None:
+    """The signal that interrupted the run, or None: a reader whose library turned the
+    interrupt into an error of its own (pandas' C parser makes it a ``ParserError``)
+    re-raises it as the interrupt it was."""
+    return _INTERRUPTED[-1] if _INTERRUPTED else None
+
+
+def raise_interrupt() -> None:
+    """Raise the recorded interrupt: :class:`Terminated` for SIGTERM, else
+    KeyboardInterrupt."""
+    import signal
+
+    if interrupted() == signal.SIGTERM:
+        raise Terminated
+    raise KeyboardInterrupt
+
+
 class InputWarning(UserWarning):
     """Partial or suspicious input that was used with a correction (sorted, counted, skipped)."""
 

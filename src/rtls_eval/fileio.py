@@ -55,6 +55,36 @@ def reading(path: str | Path) -> Iterator[None]:
                          path=where) from None
 
 
+def umask() -> int:
+    """The process's umask (read from /proc where it can be, so that no thread ever sees
+    it changed; else set and restored at once)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _as_created(path: str | Path, *, folder: bool) -> None:
+    """Give a staged entry the mode an ordinary ``open``/``mkdir`` would (0o666 or 0o777
+    less the umask): ``tempfile`` creates them private (0o600, 0o700), and a rename keeps
+    that, so a web server, a CI uploader or a colleague could not read the output."""
+    os.chmod(path, (0o777 if folder else 0o666) & ~umask())
+
+
+def _target(target: str | Path) -> Path:
+    """The output path to stage against: a symlink is followed (the link stays, what it
+    points to is replaced), and ``.`` or a relative path is made absolute."""
+    t = Path(target)
+    if t.is_symlink():
+        t = t.resolve()
+    return Path(os.path.abspath(t))
+
+
 def _check_parent(target: Path) -> Path:
     parent = target.parent
     try:
@@ -82,20 +112,26 @@ def atomic_write(path: str | Path, data: bytes | str) -> Path:
 @contextlib.contextmanager
 def staged_file(path: str | Path) -> Iterator[Path]:
     """A temporary sibling of ``path`` to write (by any library) and rename into place."""
-    p = Path(path)
+    given = Path(path)
+    p = _target(given)
     if p.is_dir():
-        raise OutputError("is a folder, not a file", path=p)
+        raise OutputError("is a folder, not a file", path=given)
     parent = _check_parent(p)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".partial{p.suffix}", dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".partial{p.suffix}",
+                                   dir=parent)
+    except OSError as exc:
+        raise OutputError(f"cannot create files here: {describe(exc)}", path=given) from None
     os.close(fd)
     try:
         yield Path(tmp)
+        _as_created(tmp, folder=False)
         os.replace(tmp, p)
     except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(exc, OSError):
-            raise OutputError(f"cannot write: {describe(exc)}", path=p) from None
+            raise OutputError(f"cannot write: {describe(exc)}", path=given) from None
         raise
 
 
@@ -116,22 +152,39 @@ def staged_folder(target: str | Path, *, owned: tuple[str, ...] = ()) -> Iterato
     OutputError
         ``target`` is a file, holds foreign files, or cannot be written.
     """
-    t = Path(target)
+    given = Path(target)
+    t = _target(given)
     if t.exists() and not t.is_dir():
-        raise OutputError("exists and is a file, not a folder", path=t)
+        raise OutputError("exists and is a file, not a folder", path=given)
     if t.is_dir() and owned:
         foreign = sorted(p.name for p in t.iterdir() if p.name not in owned)
         if foreign:
             raise OutputError(f"exists and holds files rtls-eval did not write "
                               f"({', '.join(foreign[:3])}); choose an empty or new folder",
-                              path=t)
+                              path=given)
     parent = _check_parent(t)
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
     except OSError as exc:
-        raise OutputError(f"cannot write: {describe(exc)}", path=parent) from None
+        raise OutputError(f"cannot create files here: {describe(exc)}", path=given) from None
+    # the working folder (``--out .``) or one that holds it cannot be swapped away from
+    # under the shell that is in it: its entries are replaced one by one instead
+    here = Path.cwd().resolve()
+    in_place = t.exists() and (here == t.resolve() or t.resolve() in here.parents)
     try:
         yield tmp
+        _as_created(tmp, folder=True)
+        if in_place:
+            for name in owned:
+                entry = t / name
+                if entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry)
+                elif entry.exists() or entry.is_symlink():
+                    entry.unlink()
+            for entry in sorted(tmp.iterdir()):
+                os.replace(entry, t / entry.name)
+            tmp.rmdir()
+            return
         old = None
         if t.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".old", dir=parent))
@@ -142,7 +195,7 @@ def staged_folder(target: str | Path, *, owned: tuple[str, ...] = ()) -> Iterato
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, OSError) and not isinstance(exc, InputError):
-            where = getattr(exc, "filename", None) or t
+            where = getattr(exc, "filename", None) or given
             raise OutputError(f"cannot write: {describe(exc)}", path=where) from None
         raise
 
@@ -173,11 +226,15 @@ def staged_entries(target: str | Path, *, last: str | None = None) -> Iterator[P
     OutputError
         ``target`` is a file, or cannot be written.
     """
-    t = Path(target)
+    given = Path(target)
+    t = _target(given)
     if t.exists() and not t.is_dir():
-        raise OutputError("exists and is a file, not a folder", path=t)
+        raise OutputError("exists and is a file, not a folder", path=given)
     parent = _check_parent(t)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
+    except OSError as exc:
+        raise OutputError(f"cannot create files here: {describe(exc)}", path=given) from None
     try:
         yield tmp
         t.mkdir(parents=True, exist_ok=True)

@@ -41,6 +41,7 @@ from rtls_eval.fileio import read_bytes
 from rtls_eval.lgv.evaluate import default_positions, evaluate_rounds
 from rtls_eval.lgv.simulate import simulate_rounds
 from rtls_eval.output.writers import results_document
+from rtls_eval.results import RESULTS_SCHEMA
 from rtls_eval.safety import safety_margins
 from rtls_eval.schema import Progress, no_progress
 from rtls_eval.site import derive_layout
@@ -331,7 +332,26 @@ def load_results(path: str | Path, *, progress: Progress = no_progress) -> dict[
         doc: dict[str, Any] = orjson.loads(read_bytes(p))
     except orjson.JSONDecodeError as exc:
         raise InputError(f"not JSON: {exc}", path=p) from None
+    schema = doc.get("schema") if isinstance(doc, dict) else None
+    if schema not in REGRESSABLE or (schema == RESULTS_SCHEMA
+                                     and not isinstance(doc.get("configurations"), list)):
+        what = (f"a {KNOWN_DOCUMENTS[schema]} (schema {quote(schema)})"
+                if schema in KNOWN_DOCUMENTS else
+                f"a document of schema {quote(schema)}" if schema is not None else
+                f"JSON without a schema (a {type(doc).__name__})")
+        if schema == RESULTS_SCHEMA:
+            what = "a results.json without configurations"
+        raise InputError(f"not a results.json or reproduction.json: {what}; give the "
+                         "results.json of rtls-eval fit (or a campaign manifest)", path=p)
     return doc
+
+
+#: Documents regress compares with a reference.
+REGRESSABLE = (RESULTS_SCHEMA, "rtls-eval/reproduction/1")
+#: Other rtls-eval documents, named when given where results are expected.
+KNOWN_DOCUMENTS = {"rtls-eval/models/1": "models.json", SCHEMA: "reference file",
+                   "rtls-eval/regression/1": "regression report",
+                   "rtls-eval/twin/1": "twin.json"}
 
 
 def _cells(ref: Mapping[str, Any], prefix: str) -> dict[str, Any]:

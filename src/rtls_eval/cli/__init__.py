@@ -89,6 +89,7 @@ def main(argv: list[str] | None = None) -> None:
     from rtls_eval.exceptions import RtlsEvalError
     from rtls_eval.fileio import describe
 
+    _handle_signals()
     try:
         app(args=argv, prog_name="rtls-eval")
     except (RtlsEvalError, OSError) as exc:
@@ -99,6 +100,33 @@ def main(argv: list[str] | None = None) -> None:
             msg = f"{exc.filename}: {describe(exc)}" if exc.filename else describe(exc)
         err_console.print(f"[red]error:[/] {escape(msg)}", highlight=False)
         sys.exit(EXIT_FAILED)
+
+
+def _handle_signals() -> None:
+    """SIGTERM is handled like Ctrl-C (raised in the main thread as
+    :class:`~rtls_eval.exceptions.Terminated`, exit 143), and both are recorded, so that a
+    reader whose library turned the interrupt into a parse error re-raises it as the
+    interrupt it was. Commands that stop cleanly on SIGTERM (``record``, ``monitor``)
+    install their own handler while they run."""
+    import signal
+    import threading
+
+    from rtls_eval.exceptions import Terminated, note_interrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def on_interrupt(signum: int, frame: object) -> None:
+        note_interrupt(signum)
+        raise KeyboardInterrupt
+
+    def on_terminate(signum: int, frame: object) -> None:
+        note_interrupt(signum)
+        raise Terminated
+
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, on_interrupt)
+    signal.signal(signal.SIGTERM, on_terminate)
 
 
 __all__ = ["main"]

@@ -26,7 +26,7 @@ from rich.table import Table
 from typer.core import TyperGroup
 
 from rtls_eval._version import __version__
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, Terminated
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -41,6 +41,10 @@ class _Root(TyperGroup):
     def invoke(self, ctx: Any) -> Any:
         try:
             return super().invoke(ctx)
+        except Terminated:
+            err_console.print("[red]terminated[/] (SIGTERM, exit 143): outputs of this run "
+                              "are kept only when complete", highlight=False)
+            raise typer.Exit(EXIT_TERMINATED) from None
         except KeyboardInterrupt:
             err_console.print("[red]interrupted[/] (exit 130): outputs of this run are kept "
                               "only when complete", highlight=False)
@@ -66,7 +70,7 @@ def checked(parse: Callable[[Any], Any]) -> Callable[[Any], Any]:
 
 
 #: Exit codes of every command (README, "Exit status").
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 app = typer.Typer(
     cls=_Root,

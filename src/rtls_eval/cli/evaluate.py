@@ -26,6 +26,7 @@ from rtls_eval.cli._app import (
     progress,
 )
 from rtls_eval.data import sample_manifest
+from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import atomic_write
 
 Campaign = Annotated[Path | None, typer.Argument(
@@ -120,8 +121,8 @@ def fit(
 @app.command()
 def export(
     results: Annotated[Path, typer.Argument(
-        help="results.json of a fit (with its errors/ files), or a campaign manifest "
-             "(evaluated first, without models).")],
+        help="A fit's output folder or its results.json (with its errors/ files), or a "
+             "campaign manifest (evaluated first, without models).")],
     tum: Annotated[Path | None, typer.Option(
         "--tum", help="Folder for the TUM files of each mobile configuration.")] = None,
     csv: Annotated[Path | None, typer.Option(
@@ -144,6 +145,11 @@ def export(
     if tum is None and csv is None:
         raise typer.BadParameter("give --tum DIR and/or --csv DIR", param_hint="--tum/--csv")
     result = None
+    if results.is_dir():  # a fit's output folder, as report takes it
+        if not (results / "results.json").is_file():
+            raise InputError("no results.json in this folder (give a fit's output folder, "
+                             "its results.json, or a campaign manifest)", path=results)
+        results = results / "results.json"
     if results.suffix.lower() != ".json":
         with progress(quiet) as say:
             result = evaluate(results, models=False, progress=say)

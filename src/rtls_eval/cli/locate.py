@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from rtls_eval.choices import DEFAULT_WINDOW_S
+from rtls_eval.choices import DEFAULT_WINDOW_S, LengthUnit, TimeUnit
 from rtls_eval.cli._app import JsonOut, app, emit_json, out_console
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_file
@@ -45,8 +45,9 @@ def locate(
     huber_m: Annotated[str, typer.Option(
         help="reject (least squares after dropping outlying ranges), none (least squares) "
              "or a Huber threshold [m].")] = "reject",
-    time_unit: Annotated[str, typer.Option(help="s, ms, us or ns.")] = "s",
-    length_unit: Annotated[str, typer.Option(help="m, cm or mm (ranges).")] = "m",
+    time_unit: Annotated[TimeUnit, typer.Option(help="Unit of the times.")] = TimeUnit.s,
+    length_unit: Annotated[LengthUnit, typer.Option(help="Unit of the ranges.")]
+    = LengthUnit.m,
     json_out: JsonOut = False,
 ) -> None:
     """Multilaterate a range log into positions (t_s, id, x_m, y_m, z_m, quality = GDOP)."""
@@ -63,7 +64,7 @@ def locate(
                              f"got {huber_m!r}", field="--huber-m") from None
     df, meta = read_ranges(ranges, anchors=anchors, columns=_columns(column),
                            window_s=window_s, dims=dims, tag_z_m=tag_z_m, huber_m=loss,
-                           time_unit=time_unit, length_unit=length_unit)
+                           time_unit=time_unit.value, length_unit=length_unit.value)
     with staged_file(out) as tmp:
         df.drop(columns=["system", "x_ls_m", "y_ls_m"], errors="ignore").to_csv(
             tmp, index=False, float_format="%.6f")

@@ -11,6 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from rtls_eval.choices import SampleFormat
 from rtls_eval.cli._app import (
     EXIT_FAILED,
     JsonOut,
@@ -207,8 +208,9 @@ def check(
     campaign: Campaign = None,
     replicates: Annotated[int, typer.Option(min=1, help="Simulations per configuration.")]
     = 20,
-    fmt: Annotated[str, typer.Option("--format", help="Simulated campaign: mqtt, csv or "
-                                                     "parquet.")] = "mqtt",
+    fmt: Annotated[SampleFormat, typer.Option("--format", help="How the simulated campaign "
+                                                              "stores positions.")]
+    = SampleFormat.mqtt,
     seed: Seed = 0,
     quiet: Quiet = False,
     json_out: JsonOut = False,
@@ -224,7 +226,7 @@ def check(
     twins = fit_twins(result, seed=seed)
     with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
         manifest = simulate_campaign(Path(tmp) / "twin", twins=twins, layout=result,
-                                     fmt=fmt, seed=seed)
+                                     fmt=fmt.value, seed=seed)
         with progress(quiet) as say:
             say("evaluating the simulated campaign")
             sim = evaluate(manifest, bootstrap=0)

@@ -148,8 +148,13 @@ class Message:
         return orjson.dumps(self.payload)
 
 
+#: The UTF-8 byte-order mark some Windows tools write first.
+BOM = b"\xef\xbb\xbf"
+
+
 def open_capture(path: str | Path) -> IO[bytes]:
-    """Open a capture for binary reading, decompressing gzip transparently.
+    """Open a capture for binary reading, decompressing gzip transparently and skipping a
+    leading UTF-8 byte-order mark.
 
     Raises
     ------
@@ -165,9 +170,12 @@ def open_capture(path: str | Path) -> IO[bytes]:
         fh.seek(0)
         if magic == b"\x1f\x8b":
             fh.close()
-            return cast(IO[bytes], gzip.open(p, "rb"))
+            fh = cast(IO[bytes], gzip.open(p, "rb"))
+        # a UTF-8 byte-order mark (PowerShell 5's Out-File, Notepad) is not the first line's
+        if fh.read(len(BOM)) != BOM:
+            fh.seek(0)
         return fh
-    except OSError as exc:
+    except (OSError, EOFError) as exc:
         raise InputError(f"cannot open: {exc}", path=p) from None
 
 

@@ -21,7 +21,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rtls_eval.exceptions import InputError, InputWarning, quote
+from rtls_eval.exceptions import InputError, InputWarning, interrupted, quote, raise_interrupt
 from rtls_eval.fileio import DAMAGED, describe
 from rtls_eval.io.dialect import (
     TABLE_OPTIONS,
@@ -91,8 +91,12 @@ def read_table(path: str | Path, options: TableOptions | None = None, *,
     except pd.errors.EmptyDataError:
         raise InputError("file is empty (no header line)", path=p) from None
     except pd.errors.ParserError as exc:
+        if interrupted() is not None:  # pandas' C reader makes Ctrl-C / SIGTERM its error
+            raise_interrupt()
         raise InputError(f"cannot parse as CSV: {exc}", path=p) from None
     except (OSError, ValueError, *DAMAGED) as exc:
+        if interrupted() is not None:
+            raise_interrupt()
         if isinstance(exc, InputError):
             raise
         raise InputError(f"cannot read: {describe(exc)}", path=p) from None
