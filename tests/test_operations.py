@@ -1,0 +1,219 @@
+"""Faults and operations, third round (issue 41): outputs others can read, symlinked and
+working-folder targets, SIGTERM like Ctrl-C, captures from Windows tools, and errors that
+name the right thing. The CLI runs as a real child process where the cause is the process
+(umask, signals, the working folder)."""
+
+from __future__ import annotations
+
+import gzip
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import SAMPLE, run_captured
+from rtls_eval.cli import main
+
+QUICK = ["--no-figures", "--no-compare", "--bootstrap", "0", "-q"]
+CLI = [sys.executable, "-m", "rtls_eval"]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ops") / "camp"
+    try:
+        main(["simulate", "--out", str(d), "--format", "csv", "--dwell-s", "2", "-q"])
+    except SystemExit:
+        pass
+    m = d / "campaign.toml"
+    m.write_text(m.read_text().replace('name = "CV static"\n',
+                                       'name = "CV static"\npool_ids = true\n'))
+    return d
+
+
+def _cli(args, *, cwd=None, umask=None, timeout=300):
+    def child():
+        if umask is not None:
+            os.umask(umask)
+
+    return subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=child)
+
+
+def _left_behind(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if ".partial" in p.name or
+                  p.name.endswith(".old"))
+
+
+@pytest.mark.parametrize(("mask", "folder", "file"), [(0o022, 0o755, 0o644),
+                                                      (0o077, 0o700, 0o600)])
+def test_outputs_get_the_modes_the_umask_allows(small, tmp_path, mask, folder, file):
+    out = tmp_path / "res"
+    done = _cli(["fit", str(small / "campaign.toml"), "--out", str(out), *QUICK], umask=mask)
+    assert done.returncode == 0, done.stderr
+    assert stat.S_IMODE(out.stat().st_mode) == folder
+    assert stat.S_IMODE((out / "results.json").stat().st_mode) == file
+    assert stat.S_IMODE((out / "tables").stat().st_mode) == folder
+    report = tmp_path / "report.html"
+    done = _cli(["report", str(out), "-o", str(report)], umask=mask)
+    assert done.returncode == 0, done.stderr
+    assert stat.S_IMODE(report.stat().st_mode) == file
+
+
+def test_a_symlinked_and_the_working_folder_are_written_where_they_point(small, tmp_path):
+    target = tmp_path / "res4"
+    target.mkdir()
+    (tmp_path / "reslink").symlink_to(target)
+    done = _cli(["fit", str(small / "campaign.toml"), "--out", "reslink", *QUICK],
+                cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "reslink").is_symlink() and (target / "results.json").is_file()
+    here = tmp_path / "here"
+    here.mkdir()
+    for _ in range(2):  # empty, then holding the previous run
+        done = _cli(["fit", str(small / "campaign.toml"), "--out", ".", *QUICK], cwd=here)
+        assert done.returncode == 0, done.stderr
+        assert (here / "results.json").is_file() and _left_behind(here) == []
+    assert _left_behind(tmp_path) == []
+
+
+def test_sigterm_is_handled_like_ctrl_c(tmp_path):
+    """A fit killed by SIGTERM (what timeout, systemd and CI runners send) exits 143 with
+    one line; the previous output stays and no partial folder is left."""
+    out = tmp_path / "res"
+    done = _cli(["fit", str(SAMPLE / "campaign.toml"), "--out", str(out), *QUICK])
+    assert done.returncode == 0, done.stderr
+    before = (out / "results.json").read_bytes()
+    proc = subprocess.Popen([*CLI, "fit", str(SAMPLE / "campaign.toml"), "--out", str(out),
+                             "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)  # reading and fitting (a full fit takes longer)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "terminated" in err and "Traceback" not in err
+    assert (out / "results.json").read_bytes() == before
+    assert _left_behind(tmp_path) == []
+
+
+INTERRUPTED_READ = """
+import signal, sys
+import pandas as pd
+from rtls_eval import exceptions
+from rtls_eval.io import tabular
+
+def interrupted_read(*args, **kwargs):
+    exceptions.note_interrupt(getattr(signal, sys.argv[2]))
+    raise pd.errors.ParserError("Error tokenizing data. C error: Calling read(nbytes) "
+                                "on source failed")
+
+tabular.read_csv_table = interrupted_read
+try:
+    tabular.read_table(sys.argv[1])
+except BaseException as exc:
+    print(type(exc).__name__)
+"""
+
+
+@pytest.mark.parametrize(("signal_name", "raised"), [("SIGINT", "KeyboardInterrupt"),
+                                                     ("SIGTERM", "Terminated")])
+def test_an_interrupt_during_a_csv_read_is_an_interrupt(tmp_path, signal_name, raised):
+    """pandas' C reader turns Ctrl-C into a ParserError; the reader re-raises the interrupt
+    (SIGTERM's as Terminated) instead of blaming a good file. (In a child process: pytest
+    itself stops on a KeyboardInterrupt.)"""
+    path = tmp_path / "p.csv"
+    path.write_text("t_s,x_m,y_m\n1,2,3\n")
+    done = subprocess.run([sys.executable, "-c", INTERRUPTED_READ, str(path), signal_name],
+                          capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == raised, done.stderr
+
+
+def _capture_lines(n=40):
+    from rtls_eval.data import sample_dir
+
+    with gzip.open(sample_dir() / "uwb_mobile.jsonl.gz", "rb") as fh:
+        return [next(fh).rstrip(b"\r\n") for _ in range(n)]
+
+
+@settings(max_examples=25, deadline=None)
+@given(bom=st.booleans(), crlf=st.booleans(), zipped=st.booleans())
+def test_a_capture_reads_the_same_with_a_bom_and_crlf(tmp_path_factory, bom, crlf, zipped):
+    """A UTF-8 byte-order mark (PowerShell 5, Notepad) and CRLF line ends change nothing:
+    the same container, the same positions, nothing skipped as malformed."""
+    import rtls_eval
+    from rtls_eval.io.captures import detect_container
+
+    lines = _capture_lines()
+    plain = tmp_path_factory.mktemp("cap") / "plain.jsonl"
+    plain.write_bytes(b"\n".join(lines) + b"\n")
+    data = (b"\xef\xbb\xbf" if bom else b"") + (b"\r\n" if crlf else b"\n").join(lines) + (
+        b"\r\n" if crlf else b"\n")
+    other = plain.with_name("other.jsonl.gz" if zipped else "other.jsonl")
+    other.write_bytes(gzip.compress(data) if zipped else data)
+    assert detect_container(other) == detect_container(plain) == "jsonl"
+    want, want_meta = rtls_eval.io.read_positions("pozyx-mqtt", str(plain))
+    got, got_meta = rtls_eval.io.read_positions("pozyx-mqtt", str(other))
+    assert "malformed_line" not in got_meta.skipped
+    assert got_meta.skipped == want_meta.skipped and len(got) == len(want)
+    assert got["x_m"].tolist() == want["x_m"].tolist()
+
+
+def test_regress_refuses_what_is_not_results(small, tmp_path, capsys):
+    out = tmp_path / "res"
+    assert run_captured(["fit", str(small / "campaign.toml"), "--out", str(out), *QUICK],
+                        capsys)[0] == 0
+    for doc, named in ((out / "models.json", "models.json"), ("[1, 2]", "a list"),
+                       ('{"schema": "rtls-eval/results/1"}', "without configurations")):
+        path = doc if isinstance(doc, Path) else tmp_path / "x.json"
+        if not isinstance(doc, Path):
+            path.write_text(doc)
+        code, _, err = run_captured(["regress", str(path), "-r", "sample-campaign"], capsys)
+        assert code == 2 and named in err and "outside tolerance" not in err, err
+
+
+def test_an_output_where_no_file_can_be_made_names_the_target(tmp_path, capsys):
+    from rtls_eval.exceptions import OutputError
+    from rtls_eval.fileio import atomic_write
+
+    with pytest.raises(OutputError) as info:
+        atomic_write("/proc/p.csv", "x")
+    text = str(info.value)
+    assert text.startswith("/proc/p.csv: cannot create files here") and ".partial" not in text
+
+
+def test_closed_choices_are_checked_when_parsed(tmp_path, capsys):
+    code, _, err = run_captured(["locate", "r.csv", "--anchors", "a.csv", "-o", "p.csv",
+                                 "--time-unit", "fortnight"], capsys)
+    assert code == 2 and "fortnight" in err
+    code, _, err = run_captured(["twin", "check", "--format", "xml"], capsys)
+    assert code == 2 and "xml" in err
+
+
+def test_a_non_finite_manifest_number_is_refused(small, tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "c"
+    shutil.copytree(small, d)
+    m = d / "campaign.toml"
+    text = m.read_text()
+    at = text.index("[sources.uwb_walk]")
+    end = text.index("\n\n", at)
+    m.write_text(text[:end] + "\noffset_s = nan" + text[end:])
+    code, _, err = run_captured(["fit", str(m), "--out", str(tmp_path / "o"), *QUICK], capsys)
+    assert code == 1 and "sources.uwb_walk.offset_s" in err and "finite" in err
+
+
+def test_export_takes_a_fit_folder(small, tmp_path, capsys):
+    out = tmp_path / "res"
+    assert run_captured(["fit", str(small / "campaign.toml"), "--out", str(out), *QUICK],
+                        capsys)[0] == 0
+    code, _, err = run_captured(["export", str(out), "--csv", str(tmp_path / "x"), "-q"],
+                                capsys)
+    assert code == 0, err
+    assert len(list((tmp_path / "x").glob("*.csv"))) >= 9
