@@ -534,3 +534,36 @@ def test_replay_refuses_a_backlog_bound_that_would_reuse_packet_ids(tmp_path, ma
     cap = pozyx_capture(tmp_path / "p.jsonl", 3, tag="1")
     with pytest.raises(InputError, match="max_pending must be 1 to 65,534"):
         replay(cap, BrokerConfig.parse("127.0.0.1:1"), max_pending=max_pending)
+
+
+def test_replay_counts_topics_it_cannot_publish(broker, tmp_path):
+    """Wildcards and a NUL in a capture's topics: each is counted as bad_topic with its line
+    and not published; the rest of the capture is (no traceback, no half replay). An empty
+    topic is refused too (here the prefix makes one)."""
+    from rtls_eval.live.mqtt import unpublishable
+
+    assert "empty" in unpublishable("") and unpublishable("again/") == ""
+    good = [capture_line(1_700_000_000.0 + k, "tags/1", 1, False, b'{"k": %d}' % k)[0]
+            for k in range(4)]
+    bad = [capture_line(1_700_000_010.0, topic, 1, False, b'{"k": 9}')[0]
+           for topic in ("tags/#", "tags/+/x", "tags/\x00x")]
+    cap = write_capture(tmp_path / "topics.jsonl", [good[0], *bad, *good[1:]])
+    got: list[bytes] = []
+    c = make_client(BrokerConfig.parse(broker.address))
+    c.on_message = lambda cl, u, msg: got.append(msg.payload)
+    c.connect("127.0.0.1", broker.port)
+    c.subscribe("again/#", qos=1)
+    c.loop_start()
+    try:
+        time.sleep(0.5)
+        st = replay(cap, BrokerConfig.parse(broker.address), speed=None, topic_prefix="again/")
+        t_end = time.monotonic() + 10
+        while len(got) < len(good) and time.monotonic() < t_end:
+            time.sleep(0.05)
+    finally:
+        c.disconnect()
+        c.loop_stop()
+    assert st.messages == len(good) and st.skipped == {"bad_topic": 3}
+    assert len(got) == len(good)
+    with pytest.raises(InputError, match="wildcard"):
+        replay(cap, BrokerConfig.parse(broker.address), topic_prefix="a/#/")

@@ -495,6 +495,24 @@ class ReplayStats:
     skipped: dict[str, int]
 
 
+def unpublishable(topic: str) -> str:
+    """Why a topic cannot be published (MQTT 3.1.1 section 4.7), or "": empty, a wildcard
+    (``+``, ``#``), a NUL character, or longer than 65,535 bytes in UTF-8."""
+    if not topic:
+        return "it is empty"
+    if "+" in topic or "#" in topic:
+        return "a wildcard (+ or #) subscribes, it does not publish"
+    if "\x00" in topic:
+        return "it holds a NUL character"
+    try:
+        size = len(topic.encode("utf-8"))
+    except UnicodeEncodeError:
+        return "it is not valid UTF-8"
+    if size > 65_535:
+        return "longer than 65,535 bytes"
+    return ""
+
+
 def message_time(m: Message) -> float | None:
     """The time a message was received, or else the time its payload carries [s]."""
     if m.t_rx is not None:
@@ -598,6 +616,11 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
     if not 1 <= max_pending < MAX_PACKET_IDS:  # the check follows a publish: one more
         raise InputError(f"max_pending must be 1 to {MAX_PACKET_IDS - 1:,}, got "
                          f"{max_pending}", field="max_pending")
+    why = unpublishable(topic_prefix + "x") if topic_prefix else ""
+    if why:
+        raise InputError(f"topic prefix {quote(topic_prefix)}: {why}", field="topic_prefix")
+    if topic is not None and unpublishable(topic):
+        raise InputError(f"topic {quote(topic)}: {unpublishable(topic)}", field="topic")
     log = CaptureLog(path, keep_raw=True)  # binary payloads are published as recorded
     container = check_container(container, path)  # a missing or unknown file: before connecting
     client = make_client(cfg, client_id, clean_session=not client_id)
@@ -639,6 +662,11 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
             if tp is None:
                 raise InputError("the capture has no topics: give --topic", path=path,
                                  line=m.line or None, field="topic")
+            why = unpublishable(topic_prefix + tp)
+            if why:  # counted with its line, never half a capture and a traceback
+                log.bad("bad_topic", m.line or None, f"topic {quote(topic_prefix + tp)} "
+                        f"cannot be published: {why}")
+                continue
             t = message_time(m)
             if speed is not None and t is not None:
                 if t0 is None:
