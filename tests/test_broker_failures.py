@@ -90,3 +90,23 @@ def test_topic_matching_is_paho_s():
     assert topic_matches("tags/#", "tags/27196") and topic_matches("#", "tags")
     assert not topic_matches("#", "$SYS/broker/uptime")  # wildcards skip $-topics
     assert topic_matches("$SYS/#", "$SYS/broker/uptime")
+
+
+def test_the_fatal_error_is_a_json_line_under_log_format_json(tmp_path):
+    """Under ``--log-format json`` the line a log shipper most needs, the error that ends
+    the run, is one JSON object like the retries before it (not plain text)."""
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "rtls_eval", "record", "--broker",
+         f"127.0.0.1:{_closed_port()}", "-t", "tags", "-o", str(tmp_path / "c.jsonl"),
+         "--duration", "1", "--log-format", "json", "--log-level", "info"],
+        capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    events = [json.loads(line) for line in lines]  # every line is JSON
+    fatal = events[-1]
+    assert fatal["level"] == "error" and fatal["event"] == "fatal"
+    assert "refused" in fatal["message"] and fatal["message"].startswith("error: ")

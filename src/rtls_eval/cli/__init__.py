@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
         store,
         twin,
     )
-    from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console
+    from rtls_eval.cli._app import EXIT_FAILED, State, app, err_console, report_fatal
     from rtls_eval.exceptions import RtlsEvalError
     from rtls_eval.fileio import describe
 
@@ -98,7 +98,8 @@ def main(argv: list[str] | None = None) -> None:
         msg = str(exc)
         if isinstance(exc, OSError) and not isinstance(exc, RtlsEvalError):
             msg = f"{exc.filename}: {describe(exc)}" if exc.filename else describe(exc)
-        err_console.print(f"[red]error:[/] {escape(msg)}", highlight=False)
+        if not report_fatal(msg):
+            err_console.print(f"[red]error:[/] {escape(msg)}", highlight=False)
         sys.exit(EXIT_FAILED)
 
 

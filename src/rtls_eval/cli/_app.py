@@ -310,6 +310,17 @@ def setup_logging(level: LogLevel | None, fmt: LogFormat) -> bool:
     return True
 
 
+def report_fatal(message: str) -> bool:
+    """Log the error that ends the run as the logs are written (one JSON object under
+    ``--log-format json``), so that a log shipper sees the line it most needs; False when
+    the run logs as text or not at all (the caller prints ``error: ...``)."""
+    lg = logging.getLogger("rtls_eval")
+    if not any(isinstance(h.formatter, JsonLogFormatter) for h in lg.handlers):
+        return False
+    lg.error("error: %s", message, extra={"event": "fatal"})
+    return True
+
+
 #: The ``--json`` option of every command that produces results.
 JsonOut = Annotated[bool, typer.Option(
     "--json", help="Print the result as JSON on stdout (and nothing else there).")]
