@@ -19,6 +19,17 @@ import orjson
 import pytest
 
 
+def self_signed(folder: Path, name: str = "localhost") -> tuple[Path, Path]:
+    """A self-signed certificate and its key for ``name`` (openssl), for a TLS listener."""
+    binary = need("openssl")
+    folder.mkdir(parents=True, exist_ok=True)
+    cert, key = folder / "cert.pem", folder / "key.pem"
+    subprocess.run([binary, "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
+                    "-subj", f"/CN={name}", "-keyout", str(key), "-out", str(cert)],
+                   check=True, capture_output=True, timeout=60)
+    return cert, key
+
+
 def free_port() -> int:
     """A TCP port free on 127.0.0.1 right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -50,7 +61,8 @@ class Mosquitto:
     """
 
     def __init__(self, folder: Path, *, port: int | None = None,
-                 durable: bool = False, websockets: bool = False) -> None:
+                 durable: bool = False, websockets: bool = False,
+                 tls: tuple[Path, Path] | None = None) -> None:
         self.binary = need("mosquitto")
         self.folder = folder
         self.port = port or free_port()
@@ -60,6 +72,7 @@ class Mosquitto:
         self.conf = folder / "mosquitto.conf"
         self.conf.write_text(
             f"listener {self.port} 127.0.0.1\n"
+            + (f"certfile {tls[0]}\nkeyfile {tls[1]}\n" if tls is not None else "")
             + (f"listener {self.ws_port} 127.0.0.1\nprotocol websockets\n" if websockets
                else "")
             + "allow_anonymous true\n"

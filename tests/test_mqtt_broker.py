@@ -567,3 +567,31 @@ def test_replay_counts_topics_it_cannot_publish(broker, tmp_path):
     assert len(got) == len(good)
     with pytest.raises(InputError, match="wildcard"):
         replay(cap, BrokerConfig.parse(broker.address), topic_prefix="a/#/")
+
+
+def test_replay_says_why_it_cannot_connect(tmp_path, broker):
+    """A self-signed TLS listener, plain MQTT to that TLS port and TLS to a plain port:
+    replay (and so twin publish) names each cause at once or after its short wait, with the
+    TLS verification text, instead of "no connection within 10 s"."""
+    from broker import self_signed
+    from rtls_eval.live.mqtt import BrokerError
+
+    cap = write_capture(tmp_path / "c.jsonl", [capture_line(1.0, "t", 1, False, b"{}")[0]])
+    cert, key = self_signed(tmp_path / "pki", "localhost")
+    tls = Mosquitto(tmp_path / "tls", tls=(cert, key))
+    tls.start()
+    try:
+        with pytest.raises(BrokerError) as info:  # a certificate no CA vouches for
+            replay(cap, BrokerConfig.parse(f"mqtts://127.0.0.1:{tls.port}"), speed=None)
+        assert "certificate is not accepted" in str(info.value)
+        assert "self-signed" in str(info.value) or "self signed" in str(info.value)
+        with pytest.raises(BrokerError) as info:  # plain MQTT to the TLS port
+            replay(cap, BrokerConfig.parse(f"mqtt://127.0.0.1:{tls.port}"), speed=None,
+                   connect_timeout=1.0)
+        assert "MQTT handshake fails" in str(info.value)
+    finally:
+        tls.stop()
+    with pytest.raises(BrokerError) as info:  # TLS to a plain port
+        replay(cap, BrokerConfig.parse(f"mqtts://{broker.address}", cafile=str(cert)),
+               speed=None)
+    assert "TLS handshake fails" in str(info.value) and "plain MQTT port" in str(info.value)

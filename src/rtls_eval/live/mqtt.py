@@ -224,6 +224,28 @@ class RecordStats(ConnectionStats):
     non_json: int = 0
 
 
+def connect_error(exc: BaseException, *, tls: bool = False) -> str:
+    """What a failed connection says, for one line: the TLS verification text (a
+    self-signed certificate, a host-name mismatch), a TLS handshake that is not one (a plain
+    MQTT port, which answers the TLS greeting by closing), a refused port, an unknown host."""
+    if tls and isinstance(exc, ConnectionResetError | BrokenPipeError | ssl.SSLEOFError):
+        return ("the TLS handshake fails (the broker closed the connection): is it a plain "
+                "MQTT port? (mqtt:// or mqtts://)")
+    if isinstance(exc, ssl.SSLCertVerificationError):
+        return (f"the broker's TLS certificate is not accepted: "
+                f"{exc.verify_message or exc.reason} (give --cafile, or check the host name)")
+    if isinstance(exc, ssl.SSLError):
+        return (f"the TLS handshake fails ({exc.reason or exc}): is it a plain MQTT port? "
+                "(mqtt:// or mqtts://)")
+    if isinstance(exc, socket.gaierror):
+        return f"cannot resolve host ({exc.strerror or exc})"
+    if isinstance(exc, ConnectionRefusedError):
+        return "connection refused (no broker on that port)"
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc) or type(exc).__name__
+    return str(exc) or type(exc).__name__
+
+
 def probe(cfg: BrokerConfig, timeout: float = 2.0) -> str:
     """Why a TCP connection to the broker fails ("cannot resolve host", "connection refused",
     ...), or "TCP connects but MQTT does not" when it does not fail."""
@@ -640,7 +662,10 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
 
     client.on_connect = on_connect
     client.on_publish = on_publish
-    client.connect_async(cfg.host, cfg.port, keepalive=cfg.keepalive)
+    try:  # at once, so that a refused port, DNS or a TLS failure is said as it is
+        client.connect(cfg.host, cfg.port, keepalive=cfg.keepalive)
+    except (OSError, ValueError) as exc:
+        raise BrokerError(f"{cfg.describe()}: {connect_error(exc, tls=cfg.tls)}") from None
     client.loop_start()
     t_start = time.monotonic()
     n = 0
@@ -648,7 +673,8 @@ def replay(path: str | Path, cfg: BrokerConfig, *, speed: float | None = 1.0,
     t_last = 0.0
     try:
         if not connected.wait(connect_timeout) or refused:
-            why = refused[0] if refused else f"no connection within {connect_timeout:g} s"
+            why = refused[0] if refused else (
+                f"no MQTT answer within {connect_timeout:g} s: {probe(cfg)}")
             raise BrokerError(f"{cfg.describe()}: {why}")
         logger.info("connected to %s; replaying %s", cfg.describe(), path,
                  extra={"event": "connected", "broker": cfg.describe()})
