@@ -217,3 +217,24 @@ def test_export_takes_a_fit_folder(small, tmp_path, capsys):
                                 capsys)
     assert code == 0, err
     assert len(list((tmp_path / "x").glob("*.csv"))) >= 9
+
+
+def test_the_warnings_that_explain_a_failure_are_shown(small, tmp_path):
+    """Naive local ISO 8601 times without timezone, two hours off the route: the run fails
+    (every sample outside the route), and the warning that says why (read as UTC, set
+    timezone) is shown with the error instead of being dropped."""
+    import shutil
+
+    import pandas as pd
+
+    d = tmp_path / "c"
+    shutil.copytree(small, d)
+    walk = pd.read_csv(d / "uwb_mobile.csv")
+    walk["timestamp"] = pd.to_datetime(walk["timestamp"] + 7200, unit="s").dt.strftime(
+        "%Y-%m-%dT%H:%M:%S.%f")
+    walk.to_csv(d / "uwb_mobile.csv", index=False)
+    m = d / "campaign.toml"
+    done = _cli(["fit", str(m), "--out", str(tmp_path / "o"), *QUICK])
+    assert done.returncode == 1
+    assert "read as UTC" in done.stderr and "timezone" in done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith("error: ")

@@ -77,15 +77,23 @@ def fit(
     from rtls_eval.output.writers import RunWriter, dumps, results_document
 
     manifest = campaign if campaign is not None else sample_manifest()
-    with progress(quiet or json_out) as say, warnings.catch_warnings(record=True) as caught, \
-            RunWriter(out) as run:  # the errors files are written while the rest runs
-        warnings.simplefilter("always")
-        result = evaluate(manifest, engine=engine, models=models, levels=tuple(levels or ()),
-                          bootstrap=bootstrap, bootstrap_method=bootstrap_method,
-                          compare=compare, seed=seed, progress=say, scheduler=scheduler,
-                          workers=workers, on_errors=run.errors)
-        say("writing results" + (" and drawing figures" if figures else ""))
-        written = run.finish(result, figures=figures, svg=svg)
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with progress(quiet or json_out) as say, \
+                warnings.catch_warnings(record=True) as caught, \
+                RunWriter(out) as run:  # the errors files are written while the rest runs
+            warnings.simplefilter("always")
+            result = evaluate(manifest, engine=engine, models=models,
+                              levels=tuple(levels or ()), bootstrap=bootstrap,
+                              bootstrap_method=bootstrap_method, compare=compare, seed=seed,
+                              progress=say, scheduler=scheduler, workers=workers,
+                              on_errors=run.errors)
+            say("writing results" + (" and drawing figures" if figures else ""))
+            written = run.finish(result, figures=figures, svg=svg)
+    except Exception:
+        # what was read before the failure often says why (naive times read as UTC)
+        print_warnings(list(dict.fromkeys(str(w.message) for w in caught)))
+        raise
     if json_out:
         sys.stdout.buffer.write(dumps(results_document(result)))
         if any(c.fit_error is not None for c in result.configurations):

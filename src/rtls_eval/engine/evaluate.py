@@ -156,14 +156,22 @@ def evaluate(
     say = progress or no_progress
     eng = get_engine(engine, **engine_options)
     camp = campaign if isinstance(campaign, Campaign) else load_campaign(campaign)
+    failure: Exception | None = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", InputWarning)
-        say("reading ground truth")
-        plan = make_plan(camp)
-        plan, registration = register(plan, progress=say)
-        hook = {} if on_errors is None else {"on_errors": on_errors}
-        red = eng.reduce(plan, keep_series=models and bootstrap > 0, progress=say, **hook)
-        configs = _finish_all(plan, red)
+        try:
+            say("reading ground truth")
+            plan = make_plan(camp)
+            plan, registration = register(plan, progress=say)
+            hook = {} if on_errors is None else {"on_errors": on_errors}
+            red = eng.reduce(plan, keep_series=models and bootstrap > 0, progress=say, **hook)
+            configs = _finish_all(plan, red)
+        except Exception as exc:
+            failure = exc
+    if failure is not None:  # what was read before the failure often says why it failed
+        for w in caught:  # (naive times read as UTC, skipped rows): shown, not dropped
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        raise failure
     collected = [str(w.message) for w in caught]
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

@@ -306,8 +306,14 @@ def parse_datetimes(s: pd.Series, options: TableOptions, *, path: str | Path, fi
     bad = parsed.isna() & ~empty
     if bool(bad.any()):
         i = int(np.flatnonzero(bad.to_numpy())[0])
+        value = str(text.iloc[i])
+        comma = (options.decimal == "." and re.fullmatch(r"[+-]?\d+,\d+", value.strip())
+                 is not None)
         what = (f"is not a date-time in time_format {quote(options.time_format)}"
-                if options.time_format else "is neither a number nor an ISO 8601 date-time "
+                if options.time_format else
+                "is a number with a decimal comma: set decimal = \",\" (with a delimiter "
+                "other than the comma)" if comma else
+                "is neither a number nor an ISO 8601 date-time "
                 "(set time_format = ... for other forms)")
         raise InputError(f"{quote(text.iloc[i])} {what} ({int(bad.sum())} such row(s))",
                          path=path, line=line(i), field=field)
