@@ -238,3 +238,16 @@ def test_the_warnings_that_explain_a_failure_are_shown(small, tmp_path):
     assert done.returncode == 1
     assert "read as UTC" in done.stderr and "timezone" in done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_locate_reads_the_layout_its_help_names(tmp_path, capsys):
+    """``t, tag, anchor, range`` (what ``rtls-eval locate --help`` shows) is read as such,
+    without a column map."""
+    from rtls_eval.simulate import range_log_campaign
+
+    range_log_campaign(tmp_path, seconds=5.0)
+    code, out, err = run_captured(["locate", str(tmp_path / "ranges.csv"), "--anchors",
+                                   str(tmp_path / "anchors.csv"), "-o",
+                                   str(tmp_path / "p.csv"), "--window-s", "0.001"], capsys)
+    assert code == 0, err
+    assert "positions from" in out and (tmp_path / "p.csv").is_file()

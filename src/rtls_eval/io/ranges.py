@@ -49,6 +49,10 @@ from rtls_eval.schema import length_factor
 
 #: Canonical columns a range log may map.
 RANGE_COLUMNS: tuple[str, ...] = ("t_s", "id", "anchor", "range_m", "quality")
+#: The documented short layout ``t, tag, anchor, range[, quality]``: canonical -> column
+#: (read as such when no ``columns`` map is given and the file has these names).
+SHORT_COLUMNS: dict[str, str] = {"t_s": "t", "id": "tag", "anchor": "anchor", "range_m": "range",
+                                 "quality": "quality"}
 
 
 
@@ -148,6 +152,9 @@ def read_ranges(
     opts = TableOptions.from_options(dialect, path=path)
     anc = read_anchors(anchors)
     raw = read_table(path, opts)
+    if columns is None and {"t", "anchor", "range"} <= set(map(str, raw.columns)):
+        # the layout the module notes and ``rtls-eval locate --help`` show, read as named
+        columns = {k: v for k, v in SHORT_COLUMNS.items() if v in set(map(str, raw.columns))}
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "anchor", "range_m"),
                            mappable=RANGE_COLUMNS)
     n = len(raw)
