@@ -251,3 +251,35 @@ def test_locate_reads_the_layout_its_help_names(tmp_path, capsys):
                                    str(tmp_path / "p.csv"), "--window-s", "0.001"], capsys)
     assert code == 0, err
     assert "positions from" in out and (tmp_path / "p.csv").is_file()
+
+
+@pytest.mark.parametrize(("name", "want"), [(".hidden", "hidden"), ("..", "configuration"),
+                                            ("UWB (tripod)", "UWB_tripod"), ("._a", "_a")])
+def test_no_configuration_name_makes_a_hidden_or_special_file(name, want):
+    from rtls_eval.output.writers import slug
+
+    assert slug(name) == want and not slug(name).startswith(".")
+
+
+def test_the_site_extent_warning_names_the_deltas_built_from_it(small, tmp_path):
+    """Millimetres declared as metres: the warning names the configuration and the delta
+    whose differences carry the same positions."""
+    import shutil
+    import warnings
+
+    import rtls_eval
+
+    d = tmp_path / "c"
+    shutil.copytree(small, d)
+    m = d / "campaign.toml"
+    text = m.read_text()
+    at = text.index("[sources.uwb_human]")
+    m.write_text(text[:at] + text[at:].replace('length_unit = "mm"', 'length_unit = "m"', 1))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            rtls_eval.evaluate(m, models=False)
+        except rtls_eval.exceptions.RtlsEvalError:
+            pass  # the delta of such positions may not be computable: the warning came first
+    text = next(str(w.message) for w in caught if "site's extent" in str(w.message))
+    assert "'UWB (human)'" in text and "'static case'" in text

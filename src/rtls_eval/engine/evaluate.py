@@ -395,7 +395,9 @@ def _finish_all(plan: Plan, red: Reduction) -> tuple[ConfigurationResult, ...]:
                                    pool_ids=cfg.pool_ids,
                                    detection=red.detection.get(cfg.name),
                                    update_rate_hz=src.update_rate_hz,
-                                   windows=_windows_in(cfg.windows, cfg.window))
+                                   windows=_windows_in(cfg.windows, cfg.window),
+                                   deltas=tuple(de.name for de in plan.deltas
+                                                if cfg.name in (de.a, de.b)))
     for de in plan.deltas:
         results[de.name] = finish(de.configuration, "cv-uwb", red.errors[de.name],
                                   red.excluded[de.name], scenario=de.scenario, extent_m=None)

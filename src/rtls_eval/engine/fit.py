@@ -97,7 +97,8 @@ def finish(configuration: Configuration, system: str, errors: ErrorData,
            ids_seen: tuple[str, ...] = (), pool_ids: bool = False,
            detection: DetectionCounts | None = None,
            update_rate_hz: float | None = None,
-           windows: pd.DataFrame | None = None) -> ConfigurationResult:
+           windows: pd.DataFrame | None = None,
+           deltas: tuple[str, ...] = ()) -> ConfigurationResult:
     """A configuration's result from its reduced errors (statistics, per-point, checks).
 
     ``windows`` (a static configuration's ``point, t_start_s, t_end_s``): a GT point whose
@@ -123,7 +124,7 @@ def finish(configuration: Configuration, system: str, errors: ErrorData,
     stats = errors.summary()
     if extent_m is not None:
         warn_extent(name, stats, extent_m,
-                    errors.count_above(extent_m) if stats.max > extent_m else 0)
+                    errors.count_above(extent_m) if stats.max > extent_m else 0, deltas)
     notes: tuple[str, ...] = (errors.note,) if errors.note else ()
     solver = solver_note(name, errors.frame, stats.mean)
     if solver is not None:

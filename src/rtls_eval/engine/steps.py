@@ -309,19 +309,23 @@ def no_sample_error(name: str, excluded: Mapping[str, int], *,
     return AlignmentError(f"configuration {quote(name)} has no usable sample ({why}); {hint}")
 
 
-def warn_extent(name: str, stats: SummaryStats, extent_m: float, n_beyond: int = 0) -> None:
+def warn_extent(name: str, stats: SummaryStats, extent_m: float, n_beyond: int = 0,
+                deltas: tuple[str, ...] = ()) -> None:
     """Warn (InputWarning) when the median error exceeds the site (a unit is likely wrong),
-    or when some errors do (impossible positions that make the mean and RMSE meaningless).
-    """
+    or when some errors do (impossible positions that make the mean and RMSE meaningless);
+    the ``deltas`` built from the configuration are named too (their differences carry the
+    same positions)."""
+    also = (f" (and so the delta(s) built from it: {', '.join(map(quote, deltas))})"
+            if deltas else "")
     if stats.median > extent_m:
         warnings.warn(
-            f"configuration {quote(name)}: median error {stats.median:.3g} m exceeds the site's "
-            f"extent ({extent_m:.3g} m); is a length_unit wrong (mm data declared as m?)",
-            InputWarning, stacklevel=3,
+            f"configuration {quote(name)}{also}: median error {stats.median:.3g} m exceeds the "
+            f"site's extent ({extent_m:.3g} m); is a length_unit wrong (mm data declared as "
+            "m?)", InputWarning, stacklevel=3,
         )
     elif n_beyond:
         warnings.warn(
-            f"configuration {quote(name)}: {n_beyond} error(s) exceed the site's extent "
+            f"configuration {quote(name)}{also}: {n_beyond} error(s) exceed the site's extent "
             f"({extent_m:.3g} m; the largest {stats.max:.3g} m): impossible positions; the "
             "mean, std and RMSE are dominated by them (the median and percentiles are not)",
             InputWarning, stacklevel=3,

@@ -57,8 +57,9 @@ ERROR_FILE_COLUMNS: tuple[str, ...] = (
 
 
 def slug(name: str) -> str:
-    """File-system-safe name of a configuration: ``"UWB (tripod)" -> "UWB_tripod"``."""
-    s = re.sub(r"[^A-Za-z0-9.-]+", "_", name).strip("_")
+    """File-system-safe name of a configuration: ``"UWB (tripod)" -> "UWB_tripod"``; never
+    hidden (a leading dot) nor ``.``/``..``."""
+    s = re.sub(r"[^A-Za-z0-9.-]+", "_", name).strip("_").lstrip(".")
     return s or "configuration"
 
 
