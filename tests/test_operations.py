@@ -283,3 +283,22 @@ def test_the_site_extent_warning_names_the_deltas_built_from_it(small, tmp_path)
             pass  # the delta of such positions may not be computable: the warning came first
     text = next(str(w.message) for w in caught if "site's extent" in str(w.message))
     assert "'UWB (human)'" in text and "'static case'" in text
+
+
+def test_a_first_ingest_that_fails_leaves_no_half_store(small, tmp_path, capsys):
+    """A truncated input in a first ingest: no store folder is left (no data/ without a
+    campaign.toml)."""
+    import gzip
+    import shutil
+
+    d = tmp_path / "c"
+    shutil.copytree(small, d)
+    data = gzip.compress((d / "cv_mobile.csv").read_bytes())
+    (d / "cv_mobile.csv").unlink()
+    (d / "cv_mobile.csv.gz").write_bytes(data[:-100])
+    m = d / "campaign.toml"
+    m.write_text(m.read_text().replace('path = "cv_mobile.csv"', 'path = "cv_mobile.csv.gz"'))
+    store = tmp_path / "store"
+    code, _, err = run_captured(["ingest", str(m), "--store", str(store)], capsys)
+    assert code == 1 and "cv_mobile.csv.gz" in err
+    assert not store.exists()

@@ -84,6 +84,7 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
     if root.exists() and not root.is_dir():
         raise OutputError("exists and is a file, not a store folder", path=root)
     log = load_log(root)
+    existed = root.exists()
     written: list[Path] = []
     stale: list[Path] = []
     try:
@@ -94,6 +95,14 @@ def ingest(campaign: str | Path, store: str | Path) -> IngestReport:
         for part in written:
             with contextlib.suppress(OSError):
                 part.unlink()
+        if not existed:  # a first ingest that failed leaves no half store behind
+            shutil.rmtree(root, ignore_errors=True)
+        else:  # the day and source folders this ingest made, now empty
+            for folder in sorted({p.parent for p in written} | {p.parent.parent
+                                                                for p in written},
+                                 key=lambda q: len(q.parts), reverse=True):
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
         if isinstance(exc, OSError):
             raise OutputError(f"cannot write the store: {describe(exc)}",
                               path=getattr(exc, "filename", None) or root) from None
