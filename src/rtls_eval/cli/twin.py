@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -222,16 +223,20 @@ def check(
     from rtls_eval.twin.document import fit_twins
     from rtls_eval.twin.validate import round_trip
 
-    result = _evaluated(campaign, quiet, 1000)
-    twins = fit_twins(result, seed=seed)
-    with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
-        manifest = simulate_campaign(Path(tmp) / "twin", twins=twins, layout=result,
-                                     fmt=fmt.value, seed=seed)
-        with progress(quiet) as say:
-            say("evaluating the simulated campaign")
-            sim = evaluate(manifest, bootstrap=0)
-    checks = round_trip(result, sim, twins.twins, replicates=replicates,
-                        seed=seed)
+    with warnings.catch_warnings(record=True) as caught:  # said as warnings, not Python's
+        warnings.simplefilter("always")
+        result = _evaluated(campaign, quiet, 1000)
+        twins = fit_twins(result, seed=seed)
+        with tempfile.TemporaryDirectory(prefix="rtls-eval-twin-") as tmp:
+            manifest = simulate_campaign(Path(tmp) / "twin", twins=twins, layout=result,
+                                         fmt=fmt.value, seed=seed)
+            with progress(quiet) as say:
+                say("evaluating the simulated campaign")
+                sim = evaluate(manifest, bootstrap=0)
+        checks = round_trip(result, sim, twins.twins, replicates=replicates,
+                            seed=seed)
+    if not json_out:
+        print_warnings(list(dict.fromkeys(str(w.message) for w in caught)))
     failed = [c for c in checks if not c.passed]
     if json_out:
         emit_json({"checks": [c.to_dict() for c in checks], "failed": len(failed)})

@@ -195,10 +195,23 @@ def _fit_or_record(c: ConfigurationResult, **kw: Any) -> ConfigurationResult:
     without a model and with the reason (``fit_error``): one failed fit does not lose the
     others, Table 3 or the files."""
     try:
-        return fit_configuration(c, **kw)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fitted = fit_configuration(c, **kw)
     except FitError as exc:
         msg = str(exc)
         return dataclasses.replace(c, fit_error=msg, notes=(*c.notes, f"no model: {msg}"))
+    numerical = []
+    for w in caught:  # numpy's warnings say nothing of the configuration: they now do
+        if issubclass(w.category, RuntimeWarning):
+            if str(w.message) not in numerical:
+                numerical.append(str(w.message))
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    for text in numerical:
+        warnings.warn(f"configuration {quote(c.name)}: numerical warning while fitting: "
+                      f"{text}", InputWarning, stacklevel=2)
+    return fitted
 
 
 def register(plan: Plan, *, progress: Progress = no_progress) -> tuple[Plan, dict[str, Any]]:
