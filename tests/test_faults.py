@@ -202,7 +202,8 @@ def test_unusable_references_are_refused(tmp_path, cells, msg, capsys):
     ref.write_text(json.dumps({"schema": "rtls-eval/reference/1", "title": "t",
                                "cells": cells}))
     res = tmp_path / "r.json"
-    res.write_text(json.dumps({"n": 3}))
+    res.write_text(json.dumps({"schema": "rtls-eval/results/1", "configurations": [],
+                               "n": 3}))
     code, _, err = run(["regress", str(res), "-r", str(ref)], capsys)
     assert code == 2 and msg in err and "ref.json" in err  # unreadable input: 2, as linters
 
@@ -212,7 +213,8 @@ def test_a_text_reference_against_a_number_fails_without_a_traceback(tmp_path, c
     ref.write_text(json.dumps({"schema": "rtls-eval/reference/1", "title": "t", "cells": [
         {"id": "a", "value": "x", "path": ["n"], "tolerance": {"abs": 0}}]}))
     res = tmp_path / "r.json"
-    res.write_text(json.dumps({"n": 3}))
+    res.write_text(json.dumps({"schema": "rtls-eval/results/1", "configurations": [],
+                               "n": 3}))
     code, out, err = run(["regress", str(res), "-r", str(ref)], capsys)
     assert code == 1 and "FAIL" in out and "Traceback" not in err
 
