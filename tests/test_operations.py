@@ -184,7 +184,7 @@ def test_an_output_where_no_file_can_be_made_names_the_target(tmp_path, capsys):
     with pytest.raises(OutputError) as info:
         atomic_write("/proc/p.csv", "x")
     text = str(info.value)
-    assert text.startswith("/proc/p.csv: cannot create files here") and ".partial" not in text
+    assert text.startswith("/proc/p.csv: cannot create files here (") and ".partial" not in text
 
 
 def test_closed_choices_are_checked_when_parsed(tmp_path, capsys):
@@ -302,3 +302,17 @@ def test_a_first_ingest_that_fails_leaves_no_half_store(small, tmp_path, capsys)
     code, _, err = run_captured(["ingest", str(m), "--store", str(store)], capsys)
     assert code == 1 and "cv_mobile.csv.gz" in err
     assert not store.exists()
+
+
+def test_an_unwritable_junit_file_is_no_regression(small, tmp_path, capsys):
+    """regress --junit where no file can be made: exit 2 (the run could not report), not 1
+    (a regression), naming the target."""
+    out = tmp_path / "res"
+    assert run_captured(["fit", str(small / "campaign.toml"), "--out", str(out), *QUICK],
+                        capsys)[0] == 0
+    code, _, err = run_captured(["regress", str(out / "results.json"), "--write-reference",
+                                 str(tmp_path / "ref.json")], capsys)
+    assert code == 0, err
+    code, _, err = run_captured(["regress", str(out / "results.json"), "-r",
+                                 str(tmp_path / "ref.json"), "--junit", "/proc/j.xml"], capsys)
+    assert code == 2 and "/proc/j.xml: cannot create files here" in err

@@ -121,7 +121,8 @@ def staged_file(path: str | Path) -> Iterator[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=f".partial{p.suffix}",
                                    dir=parent)
     except OSError as exc:
-        raise OutputError(f"cannot create files here: {describe(exc)}", path=given) from None
+        raise OutputError(f"cannot create files here ({exc.strerror or describe(exc)})",
+                          path=given) from None
     os.close(fd)
     try:
         yield Path(tmp)
@@ -166,7 +167,8 @@ def staged_folder(target: str | Path, *, owned: tuple[str, ...] = ()) -> Iterato
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
     except OSError as exc:
-        raise OutputError(f"cannot create files here: {describe(exc)}", path=given) from None
+        raise OutputError(f"cannot create files here ({exc.strerror or describe(exc)})",
+                          path=given) from None
     # the working folder (``--out .``) or one that holds it cannot be swapped away from
     # under the shell that is in it: its entries are replaced one by one instead
     here = Path.cwd().resolve()
@@ -234,7 +236,8 @@ def staged_entries(target: str | Path, *, last: str | None = None) -> Iterator[P
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".partial", dir=parent))
     except OSError as exc:
-        raise OutputError(f"cannot create files here: {describe(exc)}", path=given) from None
+        raise OutputError(f"cannot create files here ({exc.strerror or describe(exc)})",
+                          path=given) from None
     try:
         yield tmp
         t.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from rtls_eval.cli._app import (
     progress,
 )
 from rtls_eval.data import BUNDLED_REFERENCES
-from rtls_eval.exceptions import InputError
+from rtls_eval.exceptions import InputError, OutputError
 from rtls_eval.fileio import atomic_write
 
 
@@ -112,7 +112,11 @@ def regress(
     assert reference is not None and ref_doc is not None
     rep = rg.regress(doc, ref_doc, tolerance=tol)
     if junit is not None:
-        atomic_write(junit, rep.junit_xml())
+        try:
+            atomic_write(junit, rep.junit_xml())
+        except OutputError as exc:  # not a regression (exit 1): the run could not report
+            err_console.print(f"[red]error:[/] {escape(str(exc))}", highlight=False)
+            raise typer.Exit(EXIT_USAGE) from None
     if json_out:
         emit_json(rep.to_dict())
         if not rep.passed:
