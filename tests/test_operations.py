@@ -141,26 +141,35 @@ def _capture_lines(n=40):
         return [next(fh).rstrip(b"\r\n") for _ in range(n)]
 
 
-@settings(max_examples=25, deadline=None)
-@given(bom=st.booleans(), crlf=st.booleans(), zipped=st.booleans())
-def test_a_capture_reads_the_same_with_a_bom_and_crlf(tmp_path_factory, bom, crlf, zipped):
+@settings(max_examples=30, deadline=None)
+@given(bom=st.booleans(), crlf=st.booleans(), zipped=st.booleans(),
+       latin1=st.one_of(st.none(), st.integers(1, 38)))
+def test_a_capture_reads_the_same_with_a_bom_and_crlf(tmp_path_factory, bom, crlf, zipped,
+                                                       latin1):
     """A UTF-8 byte-order mark (PowerShell 5, Notepad) and CRLF line ends change nothing:
-    the same container, the same positions, nothing skipped as malformed."""
-    import rtls_eval
+    the same container, the same positions, nothing skipped as malformed; a line in
+    another encoding (latin-1 bytes) costs that line only, counted."""
+    from rtls_eval.io import read_positions
     from rtls_eval.io.captures import detect_container
 
     lines = _capture_lines()
     plain = tmp_path_factory.mktemp("cap") / "plain.jsonl"
     plain.write_bytes(b"\n".join(lines) + b"\n")
-    data = (b"\xef\xbb\xbf" if bom else b"") + (b"\r\n" if crlf else b"\n").join(lines) + (
+    mixed = list(lines)
+    if latin1 is not None:  # a tag id written by a latin-1 tool: not UTF-8
+        mixed.insert(latin1, b'{"t_rx":1.0,"topic":"tags/caf\xe9","qos":0,"retain":false,'
+                             b'"payload":{"x":1}}')
+    data = (b"\xef\xbb\xbf" if bom else b"") + (b"\r\n" if crlf else b"\n").join(mixed) + (
         b"\r\n" if crlf else b"\n")
     other = plain.with_name("other.jsonl.gz" if zipped else "other.jsonl")
     other.write_bytes(gzip.compress(data) if zipped else data)
     assert detect_container(other) == detect_container(plain) == "jsonl"
-    want, want_meta = rtls_eval.io.read_positions("pozyx-mqtt", str(plain))
-    got, got_meta = rtls_eval.io.read_positions("pozyx-mqtt", str(other))
-    assert "malformed_line" not in got_meta.skipped
-    assert got_meta.skipped == want_meta.skipped and len(got) == len(want)
+    want, want_meta = read_positions("pozyx-mqtt", str(plain))
+    got, got_meta = read_positions("pozyx-mqtt", str(other))
+    extra = {k: v - want_meta.skipped.get(k, 0) for k, v in got_meta.skipped.items()
+             if v != want_meta.skipped.get(k, 0)}
+    assert sum(extra.values()) == (0 if latin1 is None else 1), extra
+    assert len(got) == len(want)
     assert got["x_m"].tolist() == want["x_m"].tolist()
 
 
