@@ -325,3 +325,18 @@ def test_an_unwritable_junit_file_is_no_regression(small, tmp_path, capsys):
     code, _, err = run_captured(["regress", str(out / "results.json"), "-r",
                                  str(tmp_path / "ref.json"), "--junit", "/proc/j.xml"], capsys)
     assert code == 2 and "/proc/j.xml: cannot create files here" in err
+
+
+def test_error_paths_read_as_the_user_gave_them(small, tmp_path):
+    """Run in a folder with relative paths: the manifest and the files it names are shown
+    relative to it in errors, not as resolved absolute paths."""
+    import shutil
+
+    shutil.copytree(small, tmp_path / "camp")
+    m = tmp_path / "camp" / "campaign.toml"
+    m.write_text(m.read_text().replace('path = "uwb_mobile.csv"', 'path = "missing.csv"'))
+    done = _cli(["fit", "camp/campaign.toml", "--out", "o", *QUICK], cwd=tmp_path)
+    assert done.returncode == 1
+    line = done.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: camp/campaign.toml, field 'sources.uwb_walk.path'")
+    assert "file not found: camp/missing.csv" in line and str(tmp_path) not in line

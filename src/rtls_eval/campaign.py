@@ -36,7 +36,7 @@ from rtls_eval.config import (
     manifest_keys,
     required_keys,
 )
-from rtls_eval.exceptions import InputError, quote
+from rtls_eval.exceptions import InputError, quote, shown_path
 from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.io.dialect import TABLE_OPTIONS, TableOptions
@@ -209,13 +209,13 @@ class _Ctx:
     def file(self, v: Any, key: str) -> Path:
         p = (self.base / self.str_(v, key)).resolve()
         if not p.is_file():
-            raise self.err(f"file not found: {p}", key)
+            raise self.err(f"file not found: {shown_path(p)}", key)
         return p
 
     def file_or_dir(self, v: Any, key: str) -> Path:
         p = (self.base / self.str_(v, key)).resolve()
         if not p.exists():
-            raise self.err(f"file or folder not found: {p}", key)
+            raise self.err(f"file or folder not found: {shown_path(p)}", key)
         return p
 
     def unit(self, v: Any, allowed: Mapping[str, float], key: str) -> str:

@@ -6,11 +6,27 @@ so that a user can fix the input without reading a traceback.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
 class RtlsEvalError(Exception):
     """Base class of all rtls_eval errors."""
+
+
+def shown_path(path: str | Path) -> str:
+    """A path as a message shows it: relative to the working folder when it lies in it (as
+    a user gives paths there), else as it is; so that one run's messages name files alike
+    whether the path came from the command line or was resolved from a manifest."""
+    text = str(path)
+    try:
+        if os.path.isabs(text):
+            relative = os.path.relpath(text, os.getcwd())
+            if relative != ".." and not relative.startswith(".." + os.sep):
+                return relative
+    except (OSError, ValueError):
+        pass
+    return text
 
 
 class InputError(RtlsEvalError, ValueError):
@@ -42,7 +58,8 @@ class InputError(RtlsEvalError, ValueError):
         self.detail = message
         where = []
         if self.path is not None:
-            where.append(self.path if line is None else f"{self.path}:{line}")
+            shown = shown_path(self.path)
+            where.append(shown if line is None else f"{shown}:{line}")
         elif line is not None:
             where.append(f"line {line}")
         if field is not None:
@@ -104,7 +121,7 @@ class OutputError(RtlsEvalError):
 
     def __init__(self, message: str, *, path: str | Path | None = None) -> None:
         self.path = None if path is None else str(path)
-        super().__init__(f"{self.path}: {message}" if self.path else message)
+        super().__init__(f"{shown_path(self.path)}: {message}" if self.path else message)
 
 
 #: Longest value quoted in a message [characters]; longer ones are cut with "…".
