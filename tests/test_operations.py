@@ -19,7 +19,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import SAMPLE, run_captured
-from rtls_eval.cli import main
 
 QUICK = ["--no-figures", "--no-compare", "--bootstrap", "0", "-q"]
 CLI = [sys.executable, "-m", "rtls_eval"]
@@ -27,15 +26,9 @@ CLI = [sys.executable, "-m", "rtls_eval"]
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
-    d = tmp_path_factory.mktemp("ops") / "camp"
-    try:
-        main(["simulate", "--out", str(d), "--format", "csv", "--dwell-s", "2", "-q"])
-    except SystemExit:
-        pass
-    m = d / "campaign.toml"
-    m.write_text(m.read_text().replace('name = "CV static"\n',
-                                       'name = "CV static"\npool_ids = true\n'))
-    return d
+    from test_features_together import small_campaign
+
+    return small_campaign(tmp_path_factory.mktemp("ops") / "camp")
 
 
 def _cli(args, *, cwd=None, umask=None, timeout=300):
