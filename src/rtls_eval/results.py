@@ -17,7 +17,7 @@ import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import pandas as pd
@@ -317,6 +317,30 @@ class ConfigurationResult:
         "best"``), else None."""
         return self.model.table5_model if self.model is not None else None
 
+    def __repr__(self) -> str:
+        """A few lines (the full content is in results.json): name, kind, system, n, the
+        statistics, the model and its interval, and the counts of notes."""
+        s = self.stats
+        head = (f"ConfigurationResult({self.name!r}, {self.kind}, {self.system}: n={self.n:,}, "
+                f"mean {100 * s.mean:.2f} cm, p90 {100 * s.p90:.2f} cm, max "
+                f"{100 * s.max:.2f} cm")
+        lines = [head + ")"]
+        if self.gamma is not None:
+            g = self.gamma
+            model = f"  Gamma shape {g.shape:.3g}, scale {100 * g.scale:.3g} cm"
+            if self.ci is not None:
+                model += (f" (95%: shape {self.ci.shape[0]:.3g}-{self.ci.shape[1]:.3g}, "
+                          f"{self.ci.interval})")
+            lines.append(model + f"; small values: {self.small_values.rule}")
+        elif self.fit_error:
+            lines.append(f"  no model: {self.fit_error[:120]}")
+        if self.models:
+            lines.append(f"  model comparison: {', '.join(m.family for m in self.models)}")
+        if self.notes:
+            lines.append(f"  {len(self.notes)} note(s); excluded: "
+                         + (", ".join(f"{k}={v:,}" for k, v in self.excluded.items()) or "none"))
+        return "\n".join(lines)
+
     @property
     def name(self) -> str:
         """The configuration's unique name."""
@@ -446,6 +470,29 @@ class CampaignResult:
             if c.name == name:
                 return c
         raise KeyError(name)
+
+    #: Configurations a repr lists before "... and N more".
+    REPR_ROWS: ClassVar[int] = 15
+
+    def __repr__(self) -> str:
+        """One screen (the full content is in results.json): the campaign, the engine, a
+        row per configuration (kind, n, mean, the Gamma model) and the counts of warnings."""
+        rows = [f"CampaignResult({self.campaign.name!r}, engine={self.engine!r}, "
+                f"{len(self.configurations)} configurations, {len(self.warnings)} warning(s))",
+                f"  {'configuration':<24} {'kind':<9} {'system':<7} {'n':>8} {'mean cm':>8} "
+                f"{'shape':>7} {'scale cm':>8}"]
+        for c in self.configurations[:self.REPR_ROWS]:
+            g = c.gamma
+            model = (f"{g.shape:7.3g} {100 * g.scale:8.3g}" if g is not None
+                     else f"{'-':>7} {'-':>8}")
+            rows.append(f"  {c.name[:24]:<24} {c.kind:<9} {c.system[:7]:<7} {c.n:>8,} "
+                        f"{100 * c.stats.mean:8.2f} {model}")
+        more = len(self.configurations) - self.REPR_ROWS
+        if more > 0:
+            rows.append(f"  ... and {more} more")
+        if self.safety is not None:
+            rows.append("  Table 6 safety margins: computed")
+        return "\n".join(rows)
 
 
 @dataclass(frozen=True)

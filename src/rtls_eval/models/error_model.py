@@ -50,6 +50,12 @@ class ErrorModel(Distribution):
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", check_params(self.family, self.params))
 
+    def __repr__(self) -> str:
+        """One line: the family and its parameters (lengths in metres)."""
+        params = ", ".join(f"{k}={v:.4g}" for k, v in self.params.items())
+        return f"ErrorModel({self.family}, {params}" + (f", name={self.name!r})" if self.name
+                                                        else ")")
+
     @classmethod
     def gamma(cls, shape: float, scale_m: float, **kw: Any) -> ErrorModel:
         """A Gamma model with location 0 (paper Eq. 4): shape alpha, scale beta [m]."""

@@ -314,6 +314,14 @@ class GammaFit:
         """``n`` draws from the model with the generator ``rng`` [unit]."""
         return rng.gamma(self.shape, self.scale, size=n)
 
+    def __repr__(self) -> str:
+        """One line: the parameters, n, the fit and the skewness (``to_dict`` has all)."""
+        censored = f", {self.n_censored} censored" if getattr(self, "n_censored", 0) else ""
+        return (f"GammaFit(shape={self.shape:.4g}, scale={self.scale:.4g} m, n={self.n:,}"
+                f"{censored}, loglik={self.loglik:.6g}, gof_mse={self.gof_mse:.3g}, "
+                f"skewness {self.skewness_sample:.3g} sample / {self.skewness_model:.3g} "
+                "model)")
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (non-finite values as None, and ``missing`` says why each None
         is one)."""

@@ -472,6 +472,14 @@ class TwinModel:
         """Integrated autocorrelation time of the latent (mean of x and y) [slots]."""
         return float(np.mean(self.dependence.integrated_time()))
 
+    def __repr__(self) -> str:
+        """A few lines: what it models, its marginal, dependence and availability (the
+        twin JSON, ``to_dict``, has all)."""
+        return (f"TwinModel({self.name!r}, {self.system} {self.kind}, {self.rate_hz:.3g} Hz, "
+                f"n={self.n:,})\n  marginal {self.marginal!r}\n"
+                f"  dependence VAR({self.dependence.order}); reported "
+                f"{self.availability.on_fraction:.1%} of the update slots")
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (lengths in metres, times in seconds)."""
         return {
@@ -582,6 +590,16 @@ class TwinSet:
     twins: Mapping[str, TwinModel]
     skipped: Mapping[str, str] = field(default_factory=dict)
     campaign: str = ""
+
+    def __repr__(self) -> str:
+        """One line per twin (at most a screen), and the skipped configurations."""
+        rows = [f"TwinSet({self.campaign!r}, {len(self.twins)} twin(s), "
+                f"{len(self.skipped)} skipped)"]
+        rows += [f"  {name}: {t.system} {t.kind}, {t.rate_hz:.3g} Hz, {t.marginal!r}"
+                 for name, t in list(self.twins.items())[:15]]
+        if len(self.twins) > 15:
+            rows.append(f"  ... and {len(self.twins) - 15} more")
+        return "\n".join(rows)
 
     def __getitem__(self, name: str) -> TwinModel:
         try:
