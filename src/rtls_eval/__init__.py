@@ -25,8 +25,16 @@ from rtls_eval.exceptions import (
 
 if TYPE_CHECKING:  # the names below, for type checkers and editors
     from rtls_eval.campaign import Campaign, load_campaign
+    from rtls_eval.config import (
+        DeltaConfiguration,
+        DetectionConfiguration,
+        MobileConfiguration,
+        StaticConfiguration,
+    )
     from rtls_eval.data import sample_manifest
+    from rtls_eval.detection import evaluate_detections
     from rtls_eval.engine import evaluate, evaluate_cameras
+    from rtls_eval.engine.registration import umeyama
     from rtls_eval.models.error_model import ErrorModel
     from rtls_eval.models.gamma import GammaFit, GammaSuffStats, fit_gamma
     from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
@@ -36,6 +44,12 @@ _LAZY: dict[str, str] = {
     "Campaign": "rtls_eval.campaign",
     "load_campaign": "rtls_eval.campaign",
     "sample_manifest": "rtls_eval.data",
+    "StaticConfiguration": "rtls_eval.config",
+    "MobileConfiguration": "rtls_eval.config",
+    "DetectionConfiguration": "rtls_eval.config",
+    "DeltaConfiguration": "rtls_eval.config",
+    "evaluate_detections": "rtls_eval.detection",
+    "umeyama": "rtls_eval.engine.registration",
     "evaluate": "rtls_eval.engine",
     "evaluate_cameras": "rtls_eval.engine",
     "ErrorModel": "rtls_eval.models.error_model",
@@ -67,6 +81,8 @@ __all__ = [
     "Campaign",
     "CampaignResult",
     "ConfigurationResult",
+    "DeltaConfiguration",
+    "DetectionConfiguration",
     "ErrorData",
     "ErrorModel",
     "FitError",
@@ -74,11 +90,15 @@ __all__ = [
     "GammaSuffStats",
     "InputError",
     "InputWarning",
+    "MobileConfiguration",
     "RtlsEvalError",
+    "StaticConfiguration",
     "__version__",
     "evaluate",
     "evaluate_cameras",
+    "evaluate_detections",
     "fit_gamma",
     "load_campaign",
     "sample_manifest",
+    "umeyama",
 ]
