@@ -383,12 +383,9 @@ def test_tls_broker_recorded_with_a_ca_file(tmp_path):
         b.stop()
 
 
-def test_replay_publishes_binary_payloads_as_recorded(broker, tmp_path):
-    """A base64 line (a payload that is not JSON) is replayed byte for byte, not skipped."""
-    blobs = [bytes(range(256)), b"\xff\x00not json", b'{"ok": 1}']
-    lines = [capture_line(1_700_000_000.0 + k, "raw/blob", 1, False, b)[0]
-             for k, b in enumerate(blobs)]
-    cap = write_capture(tmp_path / "bin.jsonl", lines)
+def _replayed_under_again(broker, cap, expected: int):
+    """Replay ``cap`` under the prefix ``again/`` and collect what a subscriber receives
+    (until ``expected`` payloads or 10 s)."""
     got: list[bytes] = []
     c = make_client(BrokerConfig.parse(broker.address))
     c.on_message = lambda cl, u, msg: got.append(msg.payload)
@@ -399,11 +396,21 @@ def test_replay_publishes_binary_payloads_as_recorded(broker, tmp_path):
         time.sleep(0.5)
         st = replay(cap, BrokerConfig.parse(broker.address), speed=None, topic_prefix="again/")
         t_end = time.monotonic() + 10
-        while len(got) < len(blobs) and time.monotonic() < t_end:
+        while len(got) < expected and time.monotonic() < t_end:
             time.sleep(0.05)
     finally:
         c.disconnect()
         c.loop_stop()
+    return st, got
+
+
+def test_replay_publishes_binary_payloads_as_recorded(broker, tmp_path):
+    """A base64 line (a payload that is not JSON) is replayed byte for byte, not skipped."""
+    blobs = [bytes(range(256)), b"\xff\x00not json", b'{"ok": 1}']
+    lines = [capture_line(1_700_000_000.0 + k, "raw/blob", 1, False, b)[0]
+             for k, b in enumerate(blobs)]
+    cap = write_capture(tmp_path / "bin.jsonl", lines)
+    st, got = _replayed_under_again(broker, cap, len(blobs))
     assert st.messages == len(blobs) and not st.skipped
     assert got == blobs
 
@@ -548,21 +555,7 @@ def test_replay_counts_topics_it_cannot_publish(broker, tmp_path):
     bad = [capture_line(1_700_000_010.0, topic, 1, False, b'{"k": 9}')[0]
            for topic in ("tags/#", "tags/+/x", "tags/\x00x")]
     cap = write_capture(tmp_path / "topics.jsonl", [good[0], *bad, *good[1:]])
-    got: list[bytes] = []
-    c = make_client(BrokerConfig.parse(broker.address))
-    c.on_message = lambda cl, u, msg: got.append(msg.payload)
-    c.connect("127.0.0.1", broker.port)
-    c.subscribe("again/#", qos=1)
-    c.loop_start()
-    try:
-        time.sleep(0.5)
-        st = replay(cap, BrokerConfig.parse(broker.address), speed=None, topic_prefix="again/")
-        t_end = time.monotonic() + 10
-        while len(got) < len(good) and time.monotonic() < t_end:
-            time.sleep(0.05)
-    finally:
-        c.disconnect()
-        c.loop_stop()
+    st, got = _replayed_under_again(broker, cap, len(good))
     assert st.messages == len(good) and st.skipped == {"bad_topic": 3}
     assert len(got) == len(good)
     with pytest.raises(InputError, match="wildcard"):

@@ -428,8 +428,9 @@ def estimate_registration(positions: pd.DataFrame, reference: pd.DataFrame, *, s
                          f"{quote(source)} do not overlap its reference at any offset in "
                          f"[{lo:g}, {hi:g}] s; widen offset_bracket_s", field=f"sources.{source}"
                          ".offset_s")
-    inside = np.flatnonzero(np.isfinite(distances(0.0)))
-    g0, ok0 = pairs(0.0)
+    g0, ok0 = pairs(0.0)  # offset 0, without a frame: the motion check and "before"
+    at_zero = np.where(ok0, np.hypot(xy[:, 0] - g0[:, 0], xy[:, 1] - g0[:, 1]), np.nan)
+    inside = np.flatnonzero(np.isfinite(at_zero))
     path = g0[ok0]
     motion = float(np.ptp(path, axis=0).max()) if path.size else 0.0
     if motion < MIN_MOTION_M or inside.size < 10:
@@ -462,7 +463,7 @@ def estimate_registration(positions: pd.DataFrame, reference: pd.DataFrame, *, s
             boots.append(_parabola_vertex(grid[window], c, int(np.argmin(c))))
     ci = ((float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))) if boots
           else (math.nan, math.nan))
-    before = _measure(distances(0.0), measure)
+    before = _measure(at_zero, measure)
     after = objective(best)
     tr = None
     if frame != "none":
