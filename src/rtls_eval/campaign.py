@@ -41,7 +41,7 @@ from rtls_eval.fileio import reading
 from rtls_eval.io import COMMON_OPTIONS, READERS, get_reader
 from rtls_eval.io.dialect import TABLE_OPTIONS, TableOptions
 from rtls_eval.models.small_values import SmallValues
-from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS
+from rtls_eval.schema import CV_FRAME_PERIOD_S, LENGTH_UNITS, TIME_UNITS, Unit
 
 _TOP_KEYS = {"campaign", "ground_truth", "sources", "static", "mobile", "delta", "safety",
              "cameras", "detection"}
@@ -49,13 +49,13 @@ _CAMERAS_KEYS = {"declared", "regions", "thresholds", "frame_s"}
 _THRESHOLD_KEYS = {"avg_ratio", "sd_ratio", "var_ratio", "numel_ratio", "rule"}
 _SAFETY_KEYS = {"static", "mobile", "static_delta", "mobile_delta"}
 _CAMPAIGN_KEYS = {"name", "description", "site_extent_m"}
-_GT_KEYS = {"points", "columns", "length_unit"}
+_GT_KEYS = {"points", "columns", "length_unit", "origin_m", *TABLE_OPTIONS}
 _SOURCE_KEYS = {"system", "format", "path", "offset_s", "ids", "cameras", "calibration",
                 "fusion_gate_m", "offset_bracket_s", "offset_measure", "offset_against",
-                "update_rate_hz", *COMMON_OPTIONS} - {"source_name"}
+                "update_rate_hz", "origin_m", *COMMON_OPTIONS} - {"source_name"}
 _ROUTE_KEYS = {"path", "points", "t_start_s", "t_end_s", "time_unit"}
 _REFERENCE_KEYS = {"path", "format", "columns", "time_unit", "length_unit", "offset_s",
-                   *TABLE_OPTIONS}
+                   "origin_m", "lever_arm_m", *TABLE_OPTIONS}
 #: Keys of a ``format = "rosbag"`` reference (the topic to read and how to time it).
 _BAG_KEYS = {"topic", "stamp", "child_frame"}
 _WINDOW_KEYS = {"t_start_s", "t_end_s"}
@@ -130,7 +130,7 @@ class Campaign:
     path: Path
     points_path: Path | None
     points_columns: Mapping[str, str] | None
-    points_length_unit: str
+    points_length_unit: Unit
     sources: Mapping[str, SourceSpec]
     static: tuple[StaticConfiguration, ...]
     mobile: tuple[MobileConfiguration, ...]
@@ -140,6 +140,8 @@ class Campaign:
     cameras: CamerasSpec | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
     detection: tuple[DetectionConfiguration, ...] = ()
+    points_origin_m: tuple[float, ...] | None = None
+    points_options: TableOptions = field(default_factory=TableOptions)
 
     @property
     def configurations(self) -> tuple[Configuration, ...]:
@@ -218,10 +220,43 @@ class _Ctx:
             raise self.err(f"file or folder not found: {shown_path(p)}", key)
         return p
 
-    def unit(self, v: Any, allowed: Mapping[str, float], key: str) -> str:
+    def unit(self, v: Any, allowed: Mapping[str, float], key: str) -> Unit:
+        """A unit: a name of ``allowed``, or a positive number (seconds or metres per
+        unit: ``length_unit = 0.025`` for a 2.5 cm grid)."""
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            g = self.num(v, key)
+            if not g > 0:
+                raise self.err(f"a unit given as a number is the size of one unit and must "
+                               f"be positive, got {g:g}", key)
+            return g
         if v not in allowed:
-            raise self.err(f"unknown unit {quote(v)}; allowed: {', '.join(allowed)}", key)
+            raise self.err(f"unknown unit {quote(v)}; allowed: {', '.join(allowed)}, or a "
+                           "positive number (the size of one unit)", key)
         return str(v)
+
+    def lever_arms(self, v: Any, key: str) -> dict[str, tuple[float, ...]]:
+        """``lever_arm_m = { TAG = [dx, dy, dz] }``: each tag's offset in the body frame of
+        the reference [m] ([dx, dy] for a tag at the body's height)."""
+        if v is None:
+            return {}
+        if not isinstance(v, Mapping) or not v:
+            raise self.err("expected a table of tag = [dx, dy, dz] in metres", key)
+        out = {}
+        for tag, d in v.items():
+            if not isinstance(d, list) or len(d) not in (2, 3):
+                raise self.err(f"expected [dx, dy] or [dx, dy, dz] in metres for "
+                               f"{quote(tag)}, got {quote(d)}", f"{key}.{tag}")
+            out[str(tag)] = tuple(self.num(x, f"{key}.{tag}") for x in d)
+        return out
+
+    def origin(self, v: Any, key: str) -> tuple[float, ...] | None:
+        """``origin_m = [x, y]`` or ``[x, y, z]``: added to the coordinates after their
+        unit [m]."""
+        if v is None:
+            return None
+        if not isinstance(v, list) or len(v) not in (2, 3):
+            raise self.err(f"expected [x, y] or [x, y, z] in metres, got {quote(v)}", key)
+        return tuple(self.num(x, key) for x in v)
 
     def columns(self, v: Any, key: str) -> dict[str, str] | None:
         if v is None:
@@ -259,13 +294,25 @@ class _Ctx:
             raise self.err(f"expected a non-empty list of ids, got {quote(v)}", key)
         return tuple(str(i) for i in v)
 
-    def match(self, v: Any, key: str) -> Mapping[str, str] | None:
-        """Source id -> reference id (``match = { tag0 = "body0" }``)."""
+    def match(self, v: Any, key: str) -> Mapping[str, str | tuple[str, ...]] | None:
+        """Source id -> reference id (``match = { tag0 = "body0" }``), or a list of
+        reference ids joined in time order (a camera track that restarted:
+        ``match = { "0x6733" = ["27966", "27984"] }``)."""
         if v is None:
             return None
         if not isinstance(v, Mapping) or not v:
             raise self.err("expected a table of source id = reference id", key)
-        return {str(k): str(x) for k, x in v.items()}
+        out: dict[str, str | tuple[str, ...]] = {}
+        for k, x in v.items():
+            if isinstance(x, list):
+                if not x or not all(isinstance(i, str | int) and not isinstance(i, bool)
+                                    for i in x):
+                    raise self.err(f"expected a non-empty list of reference ids for "
+                                   f"{quote(k)}", f"{key}.{k}")
+                out[str(k)] = str(x[0]) if len(x) == 1 else tuple(str(i) for i in x)
+            else:
+                out[str(k)] = str(x)
+        return out
 
     def flag(self, v: Any, key: str) -> bool:
         """A true/false value."""
@@ -455,6 +502,8 @@ def parse_campaign(doc: Mapping[str, Any], path: Path, *, layout: bool = False) 
         for k, allowed in (("time_unit", TIME_UNITS), ("length_unit", LENGTH_UNITS)):
             if k in s:
                 opts[k] = c.unit(s[k], allowed, f"{key}.{k}")
+        if "origin_m" in s:  # applied by io.read_positions to every reader's output
+            opts["origin_m"] = c.origin(s["origin_m"], f"{key}.origin_m")
         ids = c.ids(s.get("ids"), f"{key}.ids")
         paths = _source_paths(c, c.need(s, "path", key), f"{key}.path", fmt)
         sources[sname] = SourceSpec(
@@ -522,7 +571,11 @@ def parse_campaign(doc: Mapping[str, Any], path: Path, *, layout: bool = False) 
     return Campaign(
         name=name, path=path, points_path=points_path,
         points_columns=c.columns(gt.get("columns"), "ground_truth.columns"),
-        points_length_unit=gt_lu, sources=sources, static=tuple(static),
+        points_length_unit=gt_lu, points_origin_m=c.origin(gt.get("origin_m"),
+                                                            "ground_truth.origin_m"),
+        points_options=c.table_options({k: gt[k] for k in TABLE_OPTIONS if k in gt},
+                                       "ground_truth"),
+        sources=sources, static=tuple(static),
         mobile=tuple(mobile), delta=tuple(delta),
         site_extent_m=None if extent is None else c.num(extent, "campaign.site_extent_m"),
         safety=safety, cameras=_cameras(c, doc.get("cameras")), raw=doc,
@@ -545,11 +598,6 @@ def _configuration(c: _Ctx, cls: type[Configuration], table: Any, key: str) -> A
     if issubclass(cls, MobileConfiguration) and (
             values.get("route") is None) == (values.get("reference") is None):
         raise c.err("a mobile configuration needs exactly one of 'route' or 'reference'", key)
-    if issubclass(cls, DetectionConfiguration):
-        truth = values["truth"]
-        if not truth.columns or "id" not in truth.columns:
-            raise c.err("the truth needs an id column (columns = { id = ... }): people are "
-                        "told apart by it", f"{key}.truth.columns")
     return cls(**values)
 
 
@@ -663,6 +711,8 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
         time_unit=c.unit(t.get("time_unit", "s"), TIME_UNITS, f"{key}.time_unit"),
         length_unit=c.unit(t.get("length_unit", "m"), LENGTH_UNITS, f"{key}.length_unit"),
         offset_s=c.num(t.get("offset_s", 0.0), f"{key}.offset_s"),
+        origin_m=c.origin(t.get("origin_m"), f"{key}.origin_m"),
+        lever_arm_m=c.lever_arms(t.get("lever_arm_m"), f"{key}.lever_arm_m"),
         format=fmt,
         options=c.table_options({k: t[k] for k in TABLE_OPTIONS if k in t}, key),
     )
@@ -677,8 +727,13 @@ def manifest_schema() -> dict[str, Any]:
     loader accepts, so the two cannot drift. The loader checks more than the schema can
     (files exist, names are known, units): the schema is for editors and CI."""
     formats = sorted(READERS)
-    units = {"time_unit": {"enum": sorted(TIME_UNITS)},
-             "length_unit": {"enum": sorted(LENGTH_UNITS)}}
+    def unit_schema(names: Mapping[str, float]) -> dict[str, Any]:
+        return {"oneOf": [{"enum": sorted(names)},
+                          {"type": "number", "exclusiveMinimum": 0}]}
+
+    units = {"time_unit": unit_schema(TIME_UNITS), "length_unit": unit_schema(LENGTH_UNITS),
+             "origin_m": {"type": "array", "items": {"type": "number"}, "minItems": 2,
+                          "maxItems": 3}}
 
     def obj(keys: set[str] | frozenset[str], required: tuple[str, ...] = (),
             props: Mapping[str, Any] | None = None) -> dict[str, Any]:

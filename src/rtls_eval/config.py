@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 
 from rtls_eval.io.dialect import TableOptions
 from rtls_eval.models.small_values import SmallValues
+from rtls_eval.schema import Unit
 
 #: Frame registrations of a configuration (``align = ...``).
 ALIGN_KINDS: tuple[str, ...] = ("none", "se2", "sim2")
@@ -78,7 +79,9 @@ _WINDOW = {"type": "object", "required": ["t_start_s", "t_end_s"],
            "additionalProperties": False,
            "properties": {"t_start_s": {"type": "number"}, "t_end_s": {"type": "number"}}}
 _ID = {"type": ["string", "integer"]}
-_MATCH = {"type": "object", "additionalProperties": {"type": "string"}}
+_MATCH = {"type": "object", "additionalProperties": {
+    "oneOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"},
+                                   "minItems": 1}]}}
 _SMALL_VALUES_SCHEMA = {
     "min_error_m": _NUMBER_POSITIVE,
     "resolution_m": _NUMBER_POSITIVE,
@@ -94,7 +97,7 @@ class RouteSpec:
     points: tuple[str, ...] | None
     t_start_s: float | None
     t_end_s: float | None
-    time_unit: str = "s"
+    time_unit: Unit = "s"
 
 
 @dataclass(frozen=True)
@@ -103,12 +106,14 @@ class ReferenceSpec:
 
     path: Path
     columns: Mapping[str, str] | None
-    time_unit: str = "s"
-    length_unit: str = "m"
+    time_unit: Unit = "s"
+    length_unit: Unit = "m"
     offset_s: float = 0.0
     format: str = "csv"
     options: TableOptions = field(default_factory=TableOptions)
     bag: Mapping[str, str] = field(default_factory=dict)
+    origin_m: tuple[float, ...] | None = None
+    lever_arm_m: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -188,13 +193,15 @@ class TargetConfiguration(SourceConfiguration):
         Whether ids seen at the same time may be pooled on purpose against the one ground
         truth.
     match
-        Source id -> ground-truth id, for a ground truth with an ``id`` column.
+        Source id -> ground-truth id, for a ground truth with an ``id`` column; or a tuple
+        of ground-truth ids joined in time order into one body (a track that restarted).
     align, axes
         The frame registration ("none", "se2", "sim2") and the system's axis order.
     """
 
     pool_ids: bool = field(default=False, metadata=key("flag", {"type": "boolean"}))
-    match: Mapping[str, str] | None = field(default=None, metadata=key("match", _MATCH))
+    match: Mapping[str, str | tuple[str, ...]] | None = field(default=None,
+                                                              metadata=key("match", _MATCH))
     align: str = field(default="none", metadata=key("choice", {"enum": list(ALIGN_KINDS)}))
     axes: str = field(default="xy", metadata=key("choice", {"enum": ["xy", "yx"]}))
 
@@ -214,7 +221,7 @@ class StaticConfiguration(TargetConfiguration):
     stationary: ClassVar[bool] = True
 
     windows: Path = field(metadata=key("file", {"type": "string"}, required=True))
-    time_unit: str = field(default="s", metadata=key("time_unit"))
+    time_unit: Unit = field(default="s", metadata=key("time_unit"))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -29,6 +29,9 @@ from rtls_eval.association import match
 from rtls_eval.exceptions import InputError
 from rtls_eval.validate import usable_rows
 
+#: ``id_gt`` of matches to a truth without an id column.
+UNNAMED = "(unnamed)"
+
 #: Frames of the detections and of the truth with times equal to this are one frame [s].
 FRAME_RESOLUTION_S = 1e-3
 
@@ -50,7 +53,11 @@ class DetectionCounts:
         but no person.
     id_switches
         When the detections carry track ids: how often a person's matched track id changes
-        from one matched frame to the next (CLEAR-MOT IDSW); None without track ids.
+        from one matched frame to the next (CLEAR-MOT IDSW); None without track ids, or
+        when the truth has no ids.
+    not_computable
+        (metric, reason) of each metric the inputs cannot give (identity switches without
+        track ids, or with a truth that does not name its people).
     per_frame
         The counts of each evaluated frame in time order (:data:`FRAME_COLUMNS`), or None;
         not part of :meth:`to_dict` (the writers save it as a file).
@@ -71,14 +78,20 @@ class DetectionCounts:
     frames_detections_only: int
     id_switches: int | None = None
     per_frame: pd.DataFrame | None = field(default=None, repr=False, compare=False)
+    not_computable: tuple[tuple[str, str], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready (NaN as None; without :attr:`per_frame`)."""
+        """JSON-ready (NaN as None; without :attr:`per_frame`; ``not_computable`` as a
+        table metric -> reason)."""
         out: dict[str, Any] = {}
         for f in fields(self):
             if f.name == "per_frame":
                 continue
             v = getattr(self, f.name)
+            if f.name == "not_computable":
+                if v:
+                    out[f.name] = dict(v)
+                continue
             out[f.name] = None if isinstance(v, float) and not math.isfinite(v) else v
         return out
 
@@ -92,10 +105,12 @@ class DetectionCounts:
               else self.id_switches + o.id_switches)
         per = (None if self.per_frame is None or o.per_frame is None
                else merge_frames(self.per_frame, o.per_frame))
-        return counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
-                      self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
-                      self.frames_truth_only + o.frames_truth_only,
-                      self.frames_detections_only + o.frames_detections_only, sw, per)
+        missing = tuple(dict((*self.not_computable, *o.not_computable)).items())
+        merged = counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
+                        self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
+                        self.frames_truth_only + o.frames_truth_only,
+                        self.frames_detections_only + o.frames_detections_only, sw, per)
+        return dataclasses.replace(merged, not_computable=missing)
 
 
 #: Columns of :attr:`DetectionCounts.per_frame`: the frame time [s] and its counts.
@@ -345,7 +360,8 @@ def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
     det
         Detections: ``t_s``, ``x_m``, ``y_m`` (other columns are kept on the matched rows).
     truth
-        People: ``t_s``, ``id``, ``x_m``, ``y_m``.
+        People: ``t_s``, ``x_m``, ``y_m`` and ``id`` (without it every row is a person of
+        its frame, and identity switches are not computable).
     gate_m
         Largest distance of a match [m] (> 0).
 
@@ -381,10 +397,15 @@ def evaluate_frames(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
     ft = frame_keys(truth["t_s"].to_numpy())
     frames = np.union1d(_distinct(fd), _distinct(ft))
     d_frame, t_frame = np.searchsorted(frames, fd), np.searchsorted(frames, ft)
-    codes, uniques = pd.factorize(truth["id"])  # hashes the column as it is typed
-    codes = np.asarray(codes, dtype=np.int64)
-    names = [str(u) for u in uniques]
-    check_truth(truth, t_frame, codes)
+    named = "id" in truth.columns
+    if named:
+        codes, uniques = pd.factorize(truth["id"])  # hashes the column as it is typed
+        codes = np.asarray(codes, dtype=np.int64)
+        names = [str(u) for u in uniques]
+        check_truth(truth, t_frame, codes)
+    else:  # people without names: each truth row is one person in its frame
+        codes = np.zeros(len(truth), dtype=np.int64)
+        names = [UNNAMED]
     dxy = det[["x_m", "y_m"]].to_numpy(dtype="float64")
     txy = truth[["x_m", "y_m"]].to_numpy(dtype="float64")
     md, mt = _assign(dxy, txy, d_frame, t_frame, gate_m)
@@ -405,8 +426,13 @@ def evaluate_frames(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                int(np.count_nonzero((per["n_det"] == 0) & (per["n_gt"] > 0))),
                int(np.count_nonzero((per["n_gt"] == 0) & (per["n_det"] > 0))))
     ids = np.asarray(names, dtype=object)[codes[mt]] if names else np.empty(0, object)
-    c = dataclasses.replace(c, id_switches=id_switches(det, md, ids, d_frame[md]),
-                            per_frame=per)
+    switches = id_switches(det, md, ids, d_frame[md]) if named else None
+    missing: tuple[tuple[str, str], ...] = ()
+    if not named:
+        missing = (("id_switches", "the truth does not name its people (no id column)"),)
+    elif switches is None:
+        missing = (("id_switches", "the detections carry no track ids"),)
+    c = dataclasses.replace(c, id_switches=switches, per_frame=per, not_computable=missing)
     out = det.iloc[md].reset_index(drop=True)
     out["id_gt"] = pd.Categorical.from_codes(codes[mt], categories=pd.Index(names,
                                                                            dtype=object))

@@ -339,7 +339,7 @@ def multilaterate(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 
         # range's curvature psi(e) (I - u u^T) / d (psi = e inside the threshold, +-c
         # outside), i.e. sum_k (inl w - psi) u u^T + (sum_k psi) I; where it is not
         # positive definite, the IRLS (majorise-minimise) step
-        psi = w_a * np.where(inlier, res, huber_m * np.sign(res)) / dist
+        psi = w_a * np.clip(res, -huber_m, huber_m) / dist  # no inf * 0 when huber_m = inf
         h_newton = _weighted_outer(w_a * inlier - psi, u) + psi.sum(axis=1)[
             :, None, None] * np.eye(dims)[None]
         lo, hi = _eig_bounds(h_newton)

@@ -6,6 +6,7 @@ Units are converted once, at the reader, with the factors below.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
@@ -67,38 +68,61 @@ TIME_UNITS: Mapping[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 LENGTH_UNITS: Mapping[str, float] = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 
 
-def time_factor(unit: str, *, key: str = "time_unit", path: str | None = None) -> float:
-    """Return the factor that converts ``unit`` to seconds.
+#: A unit of input columns: a name of :data:`TIME_UNITS` / :data:`LENGTH_UNITS`, or a
+#: positive number of seconds / metres per unit (a 2.5 cm grid: ``0.025``; frame numbers
+#: at 10 Hz: ``0.1``).
+Unit = str | float
+
+
+def unit_factor(unit: Unit, named: Mapping[str, float], *, what: str, per: str,
+                key: str, path: str | None = None) -> float:
+    """The factor of ``unit``: its entry in ``named``, or the unit itself when it is a
+    positive finite number.
 
     Raises
     ------
     InputError
-        If ``unit`` is not one of :data:`TIME_UNITS`.
+        Neither a known name nor a positive finite number.
     """
+    if isinstance(unit, int | float) and not isinstance(unit, bool):
+        f = float(unit)
+        if f > 0 and math.isfinite(f):
+            return f
+        raise InputError(f"a {what} unit given as a number is {per} per unit and must be "
+                         f"positive, got {unit!r}", path=path, field=key)
     try:
-        return TIME_UNITS[unit]
+        if not isinstance(unit, str):
+            raise TypeError(unit)
+        return named[unit]
     except (KeyError, TypeError):
         raise InputError(
-            f"unknown time unit {unit!r}; allowed: {', '.join(TIME_UNITS)}", path=path, field=key
+            f"unknown {what} unit {unit!r}; allowed: {', '.join(named)}, or a positive "
+            f"number ({per} per unit)", path=path, field=key
         ) from None
 
 
-def length_factor(unit: str, *, key: str = "length_unit", path: str | None = None) -> float:
-    """Return the factor that converts ``unit`` to metres.
+def time_factor(unit: Unit, *, key: str = "time_unit", path: str | None = None) -> float:
+    """Return the factor that converts ``unit`` to seconds (a name of :data:`TIME_UNITS`,
+    or seconds per unit).
 
     Raises
     ------
     InputError
-        If ``unit`` is not one of :data:`LENGTH_UNITS`.
+        If ``unit`` is neither one of :data:`TIME_UNITS` nor a positive number.
     """
-    try:
-        return LENGTH_UNITS[unit]
-    except (KeyError, TypeError):
-        raise InputError(
-            f"unknown length unit {unit!r}; allowed: {', '.join(LENGTH_UNITS)}",
-            path=path,
-            field=key,
-        ) from None
+    return unit_factor(unit, TIME_UNITS, what="time", per="seconds", key=key, path=path)
+
+
+def length_factor(unit: Unit, *, key: str = "length_unit", path: str | None = None) -> float:
+    """Return the factor that converts ``unit`` to metres (a name of
+    :data:`LENGTH_UNITS`, or metres per unit).
+
+    Raises
+    ------
+    InputError
+        If ``unit`` is neither one of :data:`LENGTH_UNITS` nor a positive number.
+    """
+    return unit_factor(unit, LENGTH_UNITS, what="length", per="metres", key=key, path=path)
 
 
 def require_columns(

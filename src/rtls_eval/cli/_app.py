@@ -223,6 +223,10 @@ def print_tables(result: CampaignResult) -> None:
         for label, key, dec in rows:
             t.add_row(label, *[fmt_cell(getattr(c.detection, key), dec) for c in dets])
         out_console.print(t)
+        for c in dets:
+            for metric, why in c.detection.not_computable if c.detection else ():
+                out_console.print(f"{escape(c.label)}: {metric} not computable: {escape(why)}",
+                                  highlight=False)
     print_registration(result.registration)
 
 

@@ -13,18 +13,20 @@ from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import staged_file
 
 
-def _columns(items: list[str] | None) -> dict[str, str] | None:
-    """``canonical=file`` pairs of --column."""
+def _columns(items: list[str] | None, allowed: tuple[str, ...] | None = None
+             ) -> dict[str, str] | None:
+    """``canonical=file`` pairs of --column (or --anchor-column: ``allowed``)."""
     from rtls_eval.io.ranges import RANGE_COLUMNS  # the library: when a command runs
 
     if not items:
         return None
+    names = allowed or RANGE_COLUMNS
     out: dict[str, str] = {}
     for it in items:
         canon, sep, col = it.partition("=")
-        if not sep or canon.strip() not in RANGE_COLUMNS or not col.strip():
+        if not sep or canon.strip() not in names or not col.strip():
             raise typer.BadParameter(f"expected CANONICAL=COLUMN with CANONICAL one of "
-                                     f"{', '.join(RANGE_COLUMNS)}, got {it!r}")
+                                     f"{', '.join(names)}, got {it!r}")
         out[canon.strip()] = col.strip()
     return out
 
@@ -33,8 +35,13 @@ def _columns(items: list[str] | None) -> dict[str, str] | None:
 def locate(
     ranges: Annotated[Path, typer.Argument(help="Range log (CSV/Parquet: t, tag, anchor, "
                                                 "range[, quality]).")],
-    anchors: Annotated[Path, typer.Option("--anchors", help="anchor,x_m,y_m[,z_m] file.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Positions CSV to write.")],
+    anchors: Annotated[Path | None, typer.Option(
+        "--anchors", help="anchor,x_m,y_m[,z_m] file (or --anchor-column).")] = None,
+    anchor_column: Annotated[list[str] | None, typer.Option(
+        "--anchor-column", help="Anchor positions from columns of the range rows, "
+                                "CANONICAL=COLUMN with CANONICAL x_m, y_m or z_m "
+                                "(repeatable).")] = None,
     column: Annotated[list[str] | None, typer.Option(
         "--column", help="Column map CANONICAL=FILE_COLUMN (repeatable; canonical: t_s, id, "
                          "anchor, range_m, quality).")] = None,
@@ -48,6 +55,18 @@ def locate(
     time_unit: Annotated[TimeUnit, typer.Option(help="Unit of the times.")] = TimeUnit.s,
     length_unit: Annotated[LengthUnit, typer.Option(help="Unit of the ranges.")]
     = LengthUnit.m,
+    fix: Annotated[str | None, typer.Option(
+        help="window (disjoint groups of --window-s; a long table's default), sliding (a "
+             "fix at each range from the latest of each anchor within --window-s) or row "
+             "(one fix per row; a wide table's default).")] = None,
+    range_columns: Annotated[str | None, typer.Option(
+        help="A wide table: the template of its range columns, e.g. '{anchor}-{tag}'.")]
+    = None,
+    delimiter: Annotated[str | None, typer.Option(
+        help="Field delimiter: ',', ';', tab, whitespace (default: sniffed).")] = None,
+    no_header: Annotated[bool, typer.Option(
+        "--no-header", help="The file has no header line: its fields are numbered 1, 2, "
+                            "... for --column.")] = False,
     json_out: JsonOut = False,
 ) -> None:
     """Multilaterate a range log into positions (t_s, id, x_m, y_m, z_m, quality = GDOP)."""
@@ -62,9 +81,17 @@ def locate(
         except ValueError:
             raise InputError(f"--huber-m must be reject, none or a threshold in metres; "
                              f"got {huber_m!r}", field="--huber-m") from None
+    dialect: dict[str, object] = {}
+    if delimiter is not None:
+        dialect["delimiter"] = delimiter
+    if no_header:
+        dialect["header"] = False
     df, meta = read_ranges(ranges, anchors=anchors, columns=_columns(column),
                            window_s=window_s, dims=dims, tag_z_m=tag_z_m, huber_m=loss,
-                           time_unit=time_unit.value, length_unit=length_unit.value)
+                           time_unit=time_unit.value, length_unit=length_unit.value,
+                           fix=fix, range_columns=range_columns,
+                           anchor_columns=_columns(anchor_column, ("x_m", "y_m", "z_m")),
+                           **dialect)
     with staged_file(out) as tmp:
         df.drop(columns=["system", "x_ls_m", "y_ls_m"], errors="ignore").to_csv(
             tmp, index=False, float_format="%.6f")

@@ -208,10 +208,11 @@ def _detection_total(cfg: ConfigurationPlan, parts: Any, path: Any) -> Any:
     missed = pd.DataFrame({"t_s": k * FRAME_RESOLUTION_S, "n_gt": n, "n_det": 0, "tp": 0,
                            "fp": 0, "fn": n})
     per = None if c.per_frame is None else merge_frames(c.per_frame, missed)
-    return detection_counts(c.tp, c.fp, c.fn + extra_fn, c.n_gt + extra_fn, c.n_det,
-                            (c.modp * c.tp) if c.tp else 0.0, c.gate_m,
-                            c.frames + int(k.size), c.frames_truth_only + int(k.size),
-                            c.frames_detections_only, c.id_switches, per)
+    total = detection_counts(c.tp, c.fp, c.fn + extra_fn, c.n_gt + extra_fn, c.n_det,
+                             (c.modp * c.tp) if c.tp else 0.0, c.gate_m,
+                             c.frames + int(k.size), c.frames_truth_only + int(k.size),
+                             c.frames_detections_only, c.id_switches, per)
+    return replace(total, not_computable=c.not_computable)
 
 
 def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int, *,

@@ -9,9 +9,10 @@ apply to it are :mod:`rtls_eval.engine.steps`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -154,9 +155,14 @@ class ConfigurationPlan:
 
     @property
     def match(self) -> Mapping[str, str] | None:
-        """Source id -> ground-truth id, or None."""
+        """Source id -> ground-truth id, or None (bodies joined by a list in the manifest
+        are one id here: :func:`join_bodies`)."""
         c = self.configuration
-        return c.match if isinstance(c, TargetConfiguration) else None
+        if not isinstance(c, TargetConfiguration) or c.match is None:
+            return None
+        joined = {k: v for k, v in c.match.items() if isinstance(v, str)}
+        assert len(joined) == len(c.match), "join_bodies resolves every list"
+        return joined
 
     @property
     def align(self) -> str:
@@ -334,19 +340,128 @@ def campaign_points(camp: Campaign) -> pd.DataFrame:
         return pd.DataFrame({"point": pd.Series([], dtype=object), "x_m": np.empty(0),
                              "y_m": np.empty(0)})
     return read_points(camp.points_path, columns=camp.points_columns,
-                       length_unit=camp.points_length_unit)
+                       length_unit=camp.points_length_unit, origin_m=camp.points_origin_m,
+                       options=camp.points_options)
 
 
-def read_reference(r: ReferenceSpec, *, min_positions: int = 2) -> pd.DataFrame:
-    """The trajectory of a manifest ``reference`` (or detection ``truth``) table."""
+def read_reference(r: ReferenceSpec, *, min_positions: int = 2,
+                   several_per_time: bool = False) -> pd.DataFrame:
+    """The trajectory of a manifest ``reference`` (or detection ``truth``) table
+    (``several_per_time``: see :func:`rtls_eval.io.groundtruth.read_trajectory`)."""
     return read_trajectory(r.path, columns=r.columns, time_unit=r.time_unit,
                            length_unit=r.length_unit, offset_s=r.offset_s,
                            min_positions=min_positions, format=r.format, options=r.options,
-                           bag=r.bag)
+                           bag=r.bag, origin_m=r.origin_m, several_per_time=several_per_time)
 
 
-def check_match(name: str, match: Mapping[str, str] | None, truth: pd.DataFrame | None,
-                path: Path, what: str) -> None:
+def join_bodies(name: str, match: Mapping[str, str | tuple[str, ...]] | None,
+                truth: pd.DataFrame | None, path: Path, what: str
+                ) -> tuple[Mapping[str, str] | None, pd.DataFrame | None]:
+    """Resolve a ``match`` whose values list several ground-truth ids (a camera track that
+    restarted under a new id): their rows become one body named ``"A+B"`` in the
+    ground truth, and the match maps to it.
+
+    Raises
+    ------
+    InputError
+        A listed id the ground truth lacks, or two listed bodies that overlap in time
+        (naming both and their spans).
+    """
+    if match is None or not any(isinstance(v, tuple) for v in match.values()):
+        return (None if match is None else {k: str(v) for k, v in match.items()}), truth
+    check_match(name, match, truth, path, what)
+    assert truth is not None
+    ids = truth["id"].astype(str).to_numpy(dtype=object)
+    start = truth["t_start_s" if "t_start_s" in truth.columns else "t_s"].to_numpy()
+    end = truth["t_end_s" if "t_end_s" in truth.columns else "t_s"].to_numpy()
+    resolved: dict[str, str] = {}
+    for k, v in match.items():
+        if not isinstance(v, tuple):
+            resolved[k] = v
+            continue
+        spans = sorted((float(start[ids == b].min()), float(end[ids == b].max()), b)
+                       for b in v)
+        for (_, e0, b0), (s1, _, b1) in itertools.pairwise(spans):
+            if s1 < e0:
+                raise InputError(
+                    f"configuration {quote(name)}: match joins {what} bodies {b0!r} and "
+                    f"{b1!r} of {k!r}, but they overlap in time ({b0!r} until {e0:.3f} s, "
+                    f"{b1!r} from {s1:.3f} s): one person cannot be two bodies at once",
+                    path=path, field=f"{name}.match.{k}")
+        joined = "+".join(b for _, _, b in spans)
+        ids = np.where(np.isin(ids, list(v)), joined, ids)
+        resolved[k] = joined
+    out = truth.assign(id=pd.Categorical(ids))
+    sort = ["id", "t_start_s" if "t_start_s" in truth.columns else "t_s"]
+    if "t_start_s" in truth.columns:  # windows: in time order
+        sort = ["t_start_s"]
+    return resolved, out.sort_values(sort, kind="stable").reset_index(drop=True)
+
+
+def lever_arm_bodies(name: str, arms: Mapping[str, tuple[float, ...]],
+                     match: Mapping[str, str] | None, traj: pd.DataFrame, path: Path
+                     ) -> tuple[Mapping[str, str], pd.DataFrame]:
+    """Each tag of ``arms`` (``lever_arm_m``: tag -> [dx, dy(, dz)] in the body frame, m)
+    gets a reference body of its own, ``"TAG@BODY"``: the point of the body where the tag
+    sits, p + R d, with R the body's heading (``yaw_rad``) or orientation (quaternion
+    ``qx, qy, qz, qw``) at each reference time. The match maps the tag to it.
+
+    Raises
+    ------
+    InputError
+        A reference without a heading or orientation, or a tag whose body it lacks.
+    """
+    has_yaw = "yaw_rad" in traj.columns
+    has_q = {"qx", "qy", "qz", "qw"} <= set(traj.columns)
+    if not (has_yaw or has_q):
+        raise InputError(f"configuration {quote(name)}: lever_arm_m needs the body's heading "
+                         "in the reference: map yaw_rad, or qx, qy, qz, qw, in its columns "
+                         "(a TUM file carries the quaternion)", path=path,
+                         field=f"{name}.reference.lever_arm_m")
+    resolved = dict(match or {})
+    named = "id" in traj.columns
+    parts = [traj] if named else [traj.assign(id="reference")]
+    for tag, d in arms.items():
+        body = resolved.get(tag, tag) if named else None
+        rows = traj[np.asarray(traj["id"].astype(str) == body)] if named else traj
+        if named and rows.empty:
+            held = ", ".join(map(repr, sorted(map(str, traj["id"].cat.categories))))
+            raise InputError(f"configuration {quote(name)}: lever_arm_m names tag {tag!r}, "
+                             f"whose reference body {body!r} is not in the reference (it "
+                             f"holds {held})", path=path,
+                             field=f"{name}.reference.lever_arm_m.{tag}")
+        off = body_offsets(rows, d)
+        moved = rows.assign(x_m=rows["x_m"].to_numpy() + off[:, 0],
+                            y_m=rows["y_m"].to_numpy() + off[:, 1],
+                            z_m=rows["z_m"].to_numpy() + off[:, 2],
+                            id=f"{tag}@{body or 'reference'}")
+        parts.append(moved)
+        resolved[tag] = f"{tag}@{body or 'reference'}"
+    out = pd.concat(parts, ignore_index=True)
+    out["id"] = pd.Categorical(out["id"].astype(str))
+    return resolved, out.sort_values(["id", "t_s"], kind="stable").reset_index(drop=True)
+
+
+def body_offsets(rows: pd.DataFrame, d: tuple[float, ...]) -> np.ndarray:
+    """The lever arm ``d`` ([dx, dy(, dz)], body frame, m) in the site frame at each row:
+    rotated by ``yaw_rad`` about z, or by the unit quaternion ``qx, qy, qz, qw``."""
+    dx, dy, dz = (*d, 0.0)[:3]
+    if "yaw_rad" in rows.columns:
+        yaw = rows["yaw_rad"].to_numpy()
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.c_[c * dx - s * dy, s * dx + c * dy, np.full(yaw.size, dz)]
+    q = rows[["qx", "qy", "qz", "qw"]].to_numpy(dtype="float64")
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    rot = np.stack([
+        np.c_[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        np.c_[2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        np.c_[2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]], axis=1)
+    return rot @ np.array([dx, dy, dz])
+
+
+def check_match(name: str, match: Mapping[str, str | tuple[str, ...]] | None,
+                truth: pd.DataFrame | None, path: Path, what: str) -> None:
     """Check a configuration's ``match`` (source id -> ground-truth id) against its ground
     truth (``what``: "reference" or "windows").
 
@@ -363,7 +478,8 @@ def check_match(name: str, match: Mapping[str, str] | None, truth: pd.DataFrame 
         raise InputError(f"configuration {quote(name)}: match needs {how}", path=path,
                          field=f"{name}.match")
     held = set(map(str, truth["id"].cat.categories))
-    missing = sorted(set(match.values()) - held)
+    named = {b for v in match.values() for b in ((v,) if isinstance(v, str) else v)}
+    missing = sorted(named - held)
     if missing:
         raise InputError(f"configuration {quote(name)}: match names {what} id(s) "
                          f"{', '.join(map(repr, missing))} the {what} file does not hold (it "
@@ -422,18 +538,24 @@ def configuration_plan(camp: Campaign, cfg: SourceConfiguration, points: pd.Data
     if isinstance(cfg, StaticConfiguration):
         windows = read_windows(cfg.windows, points, time_unit=cfg.time_unit)
         check_match(cfg.name, cfg.match, windows, camp.path, "windows")
-        return ConfigurationPlan(configuration=cfg, system=system, points=points,
-                                 windows=windows, frame=axes_only(cfg.axes))
+        match, joined = join_bodies(cfg.name, cfg.match, windows, camp.path, "windows")
+        assert joined is not None
+        return ConfigurationPlan(configuration=replace(cfg, match=match), system=system,
+                                 points=points, windows=joined, frame=axes_only(cfg.axes))
     if isinstance(cfg, MobileConfiguration):
         traj = read_reference(cfg.reference) if cfg.reference is not None else None
-        plan = ConfigurationPlan(
-            configuration=cfg, system=system, points=points,
+        check_match(cfg.name, cfg.match, traj, camp.path, "reference")
+        match, traj = join_bodies(cfg.name, cfg.match, traj, camp.path, "reference")
+        if cfg.reference is not None and cfg.reference.lever_arm_m:
+            assert traj is not None
+            match, traj = lever_arm_bodies(cfg.name, cfg.reference.lever_arm_m, match, traj,
+                                           camp.path)
+        return ConfigurationPlan(
+            configuration=replace(cfg, match=match), system=system, points=points,
             route=route_of(cfg, points) if cfg.route is not None else None,
             trajectory=traj, frame=axes_only(cfg.axes))
-        check_match(cfg.name, cfg.match, traj, camp.path, "reference")
-        return plan
     if isinstance(cfg, DetectionConfiguration):
-        truth = read_reference(cfg.truth, min_positions=1)
+        truth = read_reference(cfg.truth, min_positions=1, several_per_time=True)
         if cfg.window is not None:
             truth = truth[(truth["t_s"] >= cfg.window[0]) & (truth["t_s"] < cfg.window[1])]
         return ConfigurationPlan(configuration=cfg, system=system, points=points,

@@ -42,6 +42,7 @@ from rtls_eval.io.mqtt_records import (
 )
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import read_table, to_positions
+from rtls_eval.schema import Unit
 from rtls_eval.validate import REASONS, nonfinite_faults, usable
 
 #: Topics CV detections are published on.
@@ -173,8 +174,8 @@ def read_cv_mqtt(
     system: str = "cv",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     chunk_bytes: int = 32 << 20,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read CV detections from an MQTT capture.
@@ -285,8 +286,8 @@ def read_cv_csv(
     path: str | Path,
     *,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     system: str = "cv",
     source_name: str | None = None,
 ) -> tuple[pd.DataFrame, ReadMeta]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import codecs
 import csv
 import re
+import warnings
 import zoneinfo
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,7 @@ from rtls_eval.exceptions import InputError, quote
 #: Manifest keys of :class:`TableOptions` (sources in csv/parquet/tum, references).
 TABLE_OPTIONS: frozenset[str] = frozenset({
     "delimiter", "comment", "decimal", "skiprows", "encoding", "time_format", "timezone",
-    "duplicates", "strict"})
+    "duplicates", "strict", "header", "names", "rows"})
 
 #: Delimiters the sniffer chooses between ("whitespace": runs of spaces or tabs).
 DELIMITERS: tuple[str, ...] = (",", ";", "\t", "whitespace")
@@ -72,6 +73,16 @@ class TableOptions:
         A row without a usable time or position (NaN, infinite, beyond
         :data:`rtls_eval.validate.MAX_COORDINATE_M`) is an error naming its line and field,
         instead of being skipped and counted.
+    header
+        Whether the first line (after the preamble) names the columns. A file without one
+        (``header = false``) gets its names from ``names``, or is numbered "1", "2", ...
+        (the fields as awk counts them).
+    names
+        Names of the columns of a file without a header, in order.
+    rows
+        Keep only the rows whose named column equals the value (``rows = { 1 = "range2" }``
+        keeps one record type of a mixed log); the others, and rows with more fields than
+        the header, are counted as ``other_record``.
     """
 
     delimiter: str | None = None
@@ -83,6 +94,9 @@ class TableOptions:
     timezone: str | None = None
     duplicates: str | None = None
     strict: bool = False
+    header: bool = True
+    names: tuple[str, ...] | None = None
+    rows: tuple[tuple[str, str], ...] = ()
 
     @classmethod
     def from_options(cls, options: dict[str, Any] | None, *, path: str | Path | None = None
@@ -140,9 +154,41 @@ class TableOptions:
         if not isinstance(strict, bool):
             raise InputError(f"strict must be true or false, got {quote(strict)}", path=path,
                              field="strict")
+        header = o.get("header", True)
+        if not isinstance(header, bool):
+            raise InputError(f"header must be true or false, got {quote(header)}", path=path,
+                             field="header")
+        names = o.get("names")
+        if names is not None:
+            if header:
+                raise InputError("names are for a file without a header: add header = false",
+                                 path=path, field="names")
+            if (not isinstance(names, list | tuple) or not names
+                    or not all(isinstance(x, str) and x.strip() for x in names)):
+                raise InputError(f"names must be a list of column names, got {quote(names)}",
+                                 path=path, field="names")
+            names = tuple(x.strip() for x in names)
+            twice = sorted({x for x in names if names.count(x) > 1})
+            if twice:
+                raise InputError(f"column name {quote(twice[0])} given twice in names",
+                                 path=path, field="names")
+        rows = o.get("rows", {})
+        if not isinstance(rows, dict) or not all(
+                isinstance(v, str | int | float) and not isinstance(v, bool)
+                for v in rows.values()):
+            raise InputError("rows must be a table of column = value (rows = { 1 = "
+                             f"\"range2\" }}), got {quote(rows)}", path=path, field="rows")
         return cls(delimiter=d, comment=c, decimal=dec, skiprows=sk, encoding=enc,
                    time_format=o.get("time_format"), timezone=tz, duplicates=dup,
-                   strict=strict)
+                   strict=strict, header=header, names=names,
+                   rows=tuple((str(k), _cell_text(v)) for k, v in rows.items()))
+
+
+def _cell_text(v: str | int | float) -> str:
+    """A ``rows`` value as the text of a cell (an integral number without ".0")."""
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))
+    return str(v).strip()
 
 
 def zone(name: str, *, path: str | Path | None = None) -> zoneinfo.ZoneInfo:
@@ -160,13 +206,9 @@ def zone(name: str, *, path: str | Path | None = None) -> zoneinfo.ZoneInfo:
                          "'Europe/Copenhagen' or 'UTC')", path=path, field="timezone") from None
 
 
-def sniff_delimiter(path: Path, options: TableOptions) -> str:
-    """The delimiter of a CSV file: ``,`` ``;`` tab, or whitespace (aligned columns).
-
-    Looks at the first lines after the preamble (comment lines left out): a delimiter that
-    splits every line into the same number (> 1) of fields wins, in the order of
-    :data:`DELIMITERS`; a decimal comma rules out the comma.
-    """
+def _head_lines(path: Path, options: TableOptions) -> list[str]:
+    """The first (up to 50) lines after the preamble that are neither blank nor comments
+    (the header, if any, first)."""
     with open(path, "rb") as f:
         head = f.read(SNIFF_BYTES)
     text = head.decode(options.encoding, errors="replace")
@@ -175,52 +217,118 @@ def sniff_delimiter(path: Path, options: TableOptions) -> str:
         lines = lines[:-1]  # the last line may be cut
     if options.comment:
         lines = [ln for ln in lines if not ln.lstrip().startswith(options.comment)]
-    lines = [ln for ln in lines if ln.strip()][:50]
+    return [ln for ln in lines if ln.strip()][:50]
+
+
+def _fields(line: str, delimiter: str) -> list[str]:
+    """The fields of one line in ``delimiter`` ("whitespace": runs of blanks)."""
+    if delimiter == "whitespace":
+        return line.split()
+    try:
+        return next(csv.reader([line], delimiter=delimiter, skipinitialspace=True))
+    except (csv.Error, StopIteration):
+        return line.split(delimiter)
+
+
+def sniff_delimiter(path: Path, options: TableOptions) -> str:
+    """The delimiter of a CSV file: ``,`` ``;`` tab, or whitespace (aligned columns).
+
+    Looks at the first lines after the preamble (comment lines left out): a delimiter that
+    splits every line into the same number (> 1) of fields wins, in the order of
+    :data:`DELIMITERS`; a decimal comma rules out the comma. Lines of several lengths (a
+    log of several record types) choose the delimiter that splits the most of them.
+    """
+    lines = _head_lines(path, options)
     if not lines:
         return ","
-    for d in DELIMITERS:
-        if d == "," and options.decimal == ",":
-            continue
-        if d == "whitespace":
-            counts = {len(ln.split()) for ln in lines}
-        else:
-            try:
-                counts = {len(r) for r in csv.reader(lines, delimiter=d)}
-            except csv.Error:
-                continue
+    candidates = [d for d in DELIMITERS if not (d == "," and options.decimal == ",")]
+    for d in candidates:
+        counts = {len(_fields(ln, d)) for ln in lines}
         if len(counts) == 1 and counts.pop() > 1:
             return d
-    # ragged lines: the delimiter most common on the header line
-    header = lines[0]
-    best = max((",", ";", "\t"), key=header.count)
-    return best if header.count(best) else ","
+    # ragged lines (several record types): the delimiter splitting most lines, the header
+    # line deciding ties
+    def score(d: str) -> tuple[int, int]:
+        split = sum(len(_fields(ln, d)) > 1 for ln in lines)
+        return split, len(_fields(lines[0], d))
+
+    best = max(candidates, key=score)
+    return best if score(best)[0] else ","
+
+
+#: pandas' warning for a line with more fields than the header.
+BAD_LINE = re.compile(r"Skipping line (\d+): expected (\d+) fields, saw (\d+)")
 
 
 def read_csv_table(path: Path, options: TableOptions) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Read a CSV file as written (no conversion) with its dialect.
+
+    Lines with more fields than the header (or than ``names``), and with a ``rows``
+    filter the rows of other record types, are not returned: they are counted in
+    ``raw.attrs["skipped"]`` (``other_record``) with a note, and ``raw.attrs["lines"]``
+    gives the file line of each row returned (None: the rows are the file's data lines in
+    order).
 
     Returns
     -------
     (DataFrame, dict)
         The raw table (an unnamed leading index column dropped) and the dialect used
         (``delimiter``, ``sniffed``, ...) for the read metadata.
+
+    Raises
+    ------
+    InputError
+        A ``rows`` filter naming a column the file lacks; a header naming one column twice
+        where that column is used (see :func:`rtls_eval.io.tabular.resolve_columns`).
     """
     sniffed = options.delimiter is None
     d = sniff_delimiter(path, options) if sniffed else options.delimiter
     assert d is not None
     sep = r"\s+" if d == "whitespace" else d
-    raw = pd.read_csv(path, sep=sep, comment=options.comment, decimal=options.decimal,
-                      skiprows=options.skiprows, encoding=options.encoding,
-                      skipinitialspace=d != "whitespace")
+    head = _head_lines(path, options)
+    kwargs: dict[str, Any] = {}
+    extra: list[str] = []
+    if not options.header:
+        width = max((len(_fields(ln, d)) for ln in head), default=0)
+        names = list(options.names or (str(i) for i in range(1, width + 1)))
+        extra = [f"\x00extra{i}" for i in range(max(0, width - len(names)))]
+        kwargs = {"header": None, "names": names + extra, "index_col": False}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", pd.errors.ParserWarning)
+        raw = pd.read_csv(path, sep=sep, comment=options.comment, decimal=options.decimal,
+                          skiprows=options.skiprows, encoding=options.encoding,
+                          skipinitialspace=d != "whitespace", on_bad_lines="warn", **kwargs)
+    long_lines = [int(m.group(1)) for w in caught if issubclass(w.category,
+                                                                  pd.errors.ParserWarning)
+                  for m in BAD_LINE.finditer(str(w.message))]
+    for w in caught:  # anything else pandas says is passed on
+        if not (issubclass(w.category, pd.errors.ParserWarning)
+                and BAD_LINE.search(str(w.message))):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     dropped = []
     if not isinstance(raw.index, pd.RangeIndex):  # rows one field longer than the header
         raw = raw.reset_index(drop=True)
         dropped.append("(index)")
-    if len(raw.columns) and str(raw.columns[0]).startswith("Unnamed: 0"):
+    if options.header and len(raw.columns) and str(raw.columns[0]).startswith("Unnamed: 0"):
         dropped.append(str(raw.columns[0]))
         raw = raw.drop(columns=raw.columns[0])
     raw.columns = [str(c).strip() for c in raw.columns]
+    keep = np.ones(len(raw), dtype=bool)
+    too_long = np.zeros(len(raw), dtype=bool)
+    for c in extra:  # a line longer than ``names``: another record type
+        too_long |= raw[c].notna().to_numpy()
+    if extra:
+        raw = raw.drop(columns=extra)
+    other = too_long.copy()
+    for column, value in options.rows:
+        if column not in raw.columns:
+            raise InputError(f"rows names column {quote(column)}, which is not in the file; "
+                             f"file columns: {', '.join(map(str, raw.columns))}", path=path,
+                             field=f"rows.{column}")
+        other |= ~_equals(raw[column], value)
     dialect: dict[str, Any] = {"delimiter": "tab" if d == "\t" else d, "sniffed": sniffed}
+    if not options.header:
+        dialect["header"] = False
     if options.decimal != ".":
         dialect["decimal"] = options.decimal
     if options.comment:
@@ -229,18 +337,88 @@ def read_csv_table(path: Path, options: TableOptions) -> tuple[pd.DataFrame, dic
         dialect["skiprows"] = options.skiprows
     if dropped:
         dialect["index_column_ignored"] = True
+    layout = (options.skiprows, options.comment, options.encoding, options.header)
+    lines: np.ndarray | None = None
+    n_other = len(long_lines) + int(other.sum())
+    if n_other:
+        lines = data_lines(path, layout)
+        if long_lines:
+            lines = lines[~np.isin(lines, np.asarray(long_lines, dtype=np.int64))]
+        if lines.size != len(raw):  # quoted line breaks: rows are not lines
+            lines = None
+        keep = ~other
+        first = [*long_lines[:1]]
+        if other.any() and lines is not None:
+            first.append(int(lines[np.flatnonzero(other)[0]]))
+        raw = raw[keep].reset_index(drop=True)
+        if lines is not None:
+            lines = lines[keep]
+        what = "of another record type (rows = ...) or " if options.rows else ""
+        where = f", first on line {min(first)}" if first else ""
+        raw.attrs["skipped"] = {"other_record": n_other}
+        raw.attrs["notes"] = (f"{path}: {n_other} line(s) {what}with more fields than "
+                              f"{'names' if not options.header else 'the header'} skipped "
+                              f"(other_record{where})",)
+    header_names = _header_names(head, d) if options.header else None
+    if header_names is not None and len(set(header_names)) < len(header_names):
+        raw.attrs["header_names"] = header_names
     raw.attrs["dialect"] = dialect
-    raw.attrs["layout"] = (options.skiprows, options.comment, options.encoding)
+    raw.attrs["layout"] = layout
+    raw.attrs["lines"] = lines
     return raw, dialect
 
 
-def physical_line(path: str | Path, index: int, layout: tuple[int, str | None, str]) -> int:
+def _header_names(head: list[str], delimiter: str) -> list[str] | None:
+    """The header line's names as written (pandas renames a repeated one ``x.1``)."""
+    if not head:
+        return None
+    return [f.strip() for f in _fields(head[0], delimiter)]
+
+
+def _equals(column: pd.Series, value: str) -> np.ndarray:
+    """Which cells of ``column`` equal the ``rows`` value ``value`` (numbers compared as
+    numbers, text stripped)."""
+    if column.dtype.kind in "fiu":
+        try:
+            return (column.to_numpy(dtype="float64") == float(value))
+        except ValueError:
+            return np.zeros(len(column), dtype=bool)
+    text = column.astype("string").str.strip()
+    return (text == value).fillna(False).to_numpy(dtype=bool)
+
+
+def data_lines(path: str | Path, layout: tuple[int, str | None, str, bool]) -> np.ndarray:
+    """1-based file lines of the data rows of a CSV read with ``layout`` (skiprows,
+    comment, encoding, header): the lines after the preamble that are neither blank nor
+    comments, less the header. One pass over the file (for files whose rows are not
+    their lines in order)."""
+    skip, comment, encoding, header = layout
+    out = []
+    seen_header = not header
+    with open(path, encoding=encoding, errors="replace") as f:
+        for n, line in enumerate(f, start=1):
+            if n <= skip:
+                continue
+            s = line.strip()
+            if not s or (comment and s.startswith(comment)):
+                continue
+            if not seen_header:
+                seen_header = True
+                continue
+            out.append(n)
+    return np.asarray(out, dtype=np.int64)
+
+
+def physical_line(path: str | Path, index: int,
+                  layout: tuple[int, str | None, str] | tuple[int, str | None, str, bool]
+                  ) -> int:
     """1-based file line of data row ``index`` of a CSV read with ``layout`` (skiprows,
-    comment, encoding): the header is the first line after the preamble that is neither
-    blank nor a comment; data rows are the following such lines. Scans the file, so it is
-    for error messages only."""
-    skip, comment, encoding = layout
-    seen_header = False
+    comment, encoding[, header]): the header is the first line after the preamble that is
+    neither blank nor a comment; data rows are the following such lines. Scans the file, so
+    it is for error messages only."""
+    skip, comment, encoding = layout[:3]
+    header = bool(layout[3]) if len(layout) > 3 else True
+    seen_header = not header
     k = -1
     with open(path, encoding=encoding, errors="replace") as f:
         for n, line in enumerate(f, start=1):
@@ -255,7 +433,7 @@ def physical_line(path: str | Path, index: int, layout: tuple[int, str | None, s
             k += 1
             if k == index:
                 return n
-    return index + 2 + skip
+    return index + (2 if header else 1) + skip
 
 
 #: A UTC offset at the end of a date-time string (``Z``, ``+02:00``, ``-0500``).

@@ -45,6 +45,7 @@ from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import constant_labels
 from rtls_eval.io.vendor import iso_seconds
 from rtls_eval.multilateration import solve_fixes
+from rtls_eval.schema import Unit
 
 #: Ways to get a position from a line.
 SOLVE: tuple[str, ...] = ("device", "multilateration")
@@ -289,8 +290,8 @@ def read_dwm1001(
     system: str = "uwb",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read DWM1001 location updates (see the module notes).
 

@@ -29,7 +29,7 @@ from rtls_eval.io.tabular import (
     times_to_seconds,
 )
 from rtls_eval.io.tum import read_tum_table
-from rtls_eval.schema import length_factor, require_columns, time_factor
+from rtls_eval.schema import Unit, length_factor, require_columns, time_factor
 from rtls_eval.validate import MAX_COORDINATE_M, raise_first, row_faults, usable
 from rtls_eval.validate import describe as describe_faults
 
@@ -38,7 +38,9 @@ def read_points(
     path: str | Path,
     *,
     columns: Mapping[str, str] | None = None,
-    length_unit: str = "m",
+    length_unit: Unit = "m",
+    origin_m: Sequence[float] | None = None,
+    options: TableOptions | None = None,
 ) -> pd.DataFrame:
     """Read surveyed ground-truth points.
 
@@ -48,7 +50,11 @@ def read_points(
         CSV/Parquet with columns ``point, x_m, y_m[, z_m][, level]`` (or mapped by
         ``columns``).
     length_unit
-        Unit of the coordinates (m, cm, mm).
+        Unit of the coordinates (m, cm, mm, or metres per unit).
+    origin_m
+        ``[x, y]`` or ``[x, y, z]`` added to the coordinates after their unit [m].
+    options
+        The table's dialect (header, names, delimiter, ...).
 
     Returns
     -------
@@ -60,13 +66,15 @@ def read_points(
     InputError
         Missing columns, non-numeric or NaN coordinates, duplicate point names.
     """
-    raw = read_table(path)
+    raw = read_table(path, options)
     cmap = resolve_columns(raw, columns, path=path, required=("point", "x_m", "y_m"),
                            mappable=("point", "x_m", "y_m", "z_m", "level"))
     lf = length_factor(length_unit, path=str(path))
+    shift = origin_offsets(origin_m)
     out = pd.DataFrame({"point": raw[cmap["point"]].astype(str).str.strip()})
     for c in ("x_m", "y_m", "z_m"):
-        out[c] = numeric(raw, cmap[c], path=path, field=cmap[c]) * lf if c in cmap else np.nan
+        out[c] = (numeric(raw, cmap[c], path=path, field=cmap[c]) * lf + shift[c]
+                  if c in cmap else np.nan)
     if "level" in cmap:  # the floor of each point (ISO/IEC 18305 floor detection)
         out["level"] = raw[cmap["level"]].astype(str).str.strip()
     for c in ("x_m", "y_m", "z_m"):  # a surveyed point is never skipped: an error
@@ -88,6 +96,17 @@ def read_points(
     return out.reset_index(drop=True)
 
 
+def origin_offsets(origin_m: Sequence[float] | None) -> dict[str, float]:
+    """``origin_m`` ([x, y] or [x, y, z], metres) as the offset of each coordinate
+    column."""
+    o = tuple(origin_m or ())
+    if len(o) not in (0, 2, 3):
+        raise InputError(f"origin_m must be [x, y] or [x, y, z], got {list(o)}",
+                         field="origin_m")
+    return {"x_m": float(o[0]) if o else 0.0, "y_m": float(o[1]) if o else 0.0,
+            "z_m": float(o[2]) if len(o) == 3 else 0.0}
+
+
 def check_points_known(
     names: Sequence[str], points: pd.DataFrame, *, path: str | Path, field: str = "point"
 ) -> None:
@@ -105,7 +124,7 @@ def check_points_known(
 
 
 def read_windows(
-    path: str | Path, points: pd.DataFrame, *, time_unit: str = "s", offset_s: float = 0.0
+    path: str | Path, points: pd.DataFrame, *, time_unit: Unit = "s", offset_s: float = 0.0
 ) -> pd.DataFrame:
     """Read static windows: when a person (or tripod) stood on each point.
 
@@ -180,7 +199,7 @@ def read_route(
     path: str | Path,
     points: pd.DataFrame,
     *,
-    time_unit: str = "s",
+    time_unit: Unit = "s",
     offset_s: float = 0.0,
     t_start_s: float | None = None,
     t_end_s: float | None = None,
@@ -231,13 +250,15 @@ def read_trajectory(
     path: str | Path,
     *,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     offset_s: float = 0.0,
     min_positions: int = 2,
     format: str = "csv",
     options: TableOptions | None = None,
     bag: Mapping[str, str] | None = None,
+    origin_m: Sequence[float] | None = None,
+    several_per_time: bool = False,
 ) -> pd.DataFrame:
     """Read a reference trajectory (time-stamped positions of a reference system).
 
@@ -248,6 +269,12 @@ def read_trajectory(
     its ``topic``, ``stamp`` and ``child_frame``); ``options`` the CSV dialect, date-times
     and what to do with two positions of one body at one time (``duplicates``: "error" by
     default, or "mean", "first", "last"; merged rows are counted in a warning).
+    ``origin_m`` ([x, y] or [x, y, z]) is added to the coordinates after their unit.
+    ``several_per_time``: without an id column, rows at one time are different bodies (a
+    detection truth of unnamed people), not duplicates.
+
+    The bodies are read in one pass over the table (sorted by id and time once), so a file
+    of many bodies costs what one of as many rows does.
 
     Returns
     -------
@@ -266,30 +293,29 @@ def read_trajectory(
     else:
         raw = read_tum_table(path) if format == "tum" else read_table(path, opts)
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "x_m", "y_m"),
-                           mappable=("t_s", "x_m", "y_m", "z_m", "id"))
-    if "id" in cmap:
-        parts = []
-        ids = labels(raw[cmap["id"]])
-        for body in ids.categories:
-            sel = raw[np.asarray(ids == body)]
-            one = read_trajectory_frame(sel, cmap, path, time_unit, length_unit, offset_s,
-                                        body=str(body), min_positions=min_positions,
-                                        options=opts)
-            parts.append(one.assign(id=str(body)))
-        out = pd.concat(parts, ignore_index=True)
-        out["id"] = out["id"].astype("category")
-        return out
+                           mappable=("t_s", "x_m", "y_m", "z_m", "id", *POSE_COLUMNS))
+    ids = labels(raw[cmap["id"]]) if "id" in cmap else None
     return read_trajectory_frame(raw, cmap, path, time_unit, length_unit, offset_s,
-                                 min_positions=min_positions, options=opts)
+                                 min_positions=min_positions, options=opts, ids=ids,
+                                 origin_m=origin_m, several_per_time=several_per_time)
+
+
+#: Orientation columns a reference may carry (the body's heading, for lever arms).
+POSE_COLUMNS: tuple[str, ...] = ("yaw_rad", "qx", "qy", "qz", "qw")
 
 
 def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str | Path,
-                          time_unit: str, length_unit: str, offset_s: float,
+                          time_unit: Unit, length_unit: Unit, offset_s: float,
                           body: str | None = None, min_positions: int = 2,
-                          options: TableOptions | None = None) -> pd.DataFrame:
-    """One body's trajectory from its rows of a raw table (see :func:`read_trajectory`)."""
+                          options: TableOptions | None = None, *,
+                          ids: pd.Categorical | None = None,
+                          origin_m: Sequence[float] | None = None,
+                          several_per_time: bool = False) -> pd.DataFrame:
+    """The trajectories of a raw table's rows (see :func:`read_trajectory`): one body
+    (``body`` names it in messages), or one per category of ``ids``."""
     opts = options or TableOptions()
     lf = length_factor(length_unit, path=str(path))
+    shift = origin_offsets(origin_m)
     t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts)
     if offset_s:
         t = t + offset_s
@@ -297,17 +323,29 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
     for c in ("x_m", "y_m", "z_m"):
         if c in cmap:
             v = numeric(raw, cmap[c], path=path, field=cmap[c])
-            cols[c] = v * lf if lf != 1.0 else v
+            v = v * lf if lf != 1.0 else v
+            cols[c] = v + shift[c] if shift[c] else v
         else:
             cols[c] = missing_column(len(t))
-    out = pd.DataFrame(cols, copy=False)  # one array per column, no consolidation copy
+    for c in POSE_COLUMNS:
+        if c in cmap:
+            cols[c] = numeric(raw, cmap[c], path=path, field=cmap[c])
+    rows = raw.index.to_numpy()  # the rows' numbers in the file
+
+    def line(i: int) -> int:
+        return row_label(path, int(rows[i]))
+
+    codes = (None if ids is None else np.asarray(ids.codes, dtype=np.int64))
+    names = None if ids is None else ids.categories.astype(object).tolist()
+
+    def who(i: int) -> str:
+        if names is not None and codes is not None:
+            return f" of body {names[int(codes[i])]!r}"
+        return f" of body {body!r}" if body is not None else ""
+
     faults = row_faults(t, cols["x_m"], cols["y_m"], cols["z_m"])
+    keep = None
     if faults:  # the validation boundary's rule (rtls_eval.validate)
-        rows = raw.index.to_numpy()  # a body's rows keep their row numbers in the file
-
-        def line(i: int) -> int:
-            return row_label(path, int(rows[i]))
-
         if opts.strict:
             raise_first(faults, path=str(path), line_of=line, values=cols)
         bad = np.zeros(len(t), dtype=bool)
@@ -320,44 +358,78 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         warnings.warn(f"{path}: {int(bad.sum())} reference row(s) without a usable time or "
                       f"position skipped ({describe_faults(faults, where)}); they count as "
                       "gaps", InputWarning, stacklevel=2)
-        out = out[~bad]
-    ts = out["t_s"].to_numpy()
-    if ts.size < 2 or bool(np.all(ts[1:] >= ts[:-1])):  # as exported: no sort, no copy
-        order = None
-    else:
-        order = np.argsort(ts, kind="stable")
-        warnings.warn(f"{path}: reference timestamps not monotonic; sorted", InputWarning,
-                      stacklevel=2)
-        ts = ts[order]
-    same = np.flatnonzero(ts[1:] == ts[:-1])
+        keep = np.flatnonzero(~bad)
+    index = np.arange(len(t)) if keep is None else keep  # kept rows, in file order
+    ts = t[index]
+    key = None if codes is None else codes[index]
+    order = None
+    if key is None:
+        if ts.size > 1 and not bool(np.all(ts[1:] >= ts[:-1])):
+            order = np.argsort(ts, kind="stable")
+            warnings.warn(f"{path}: reference timestamps not monotonic; sorted",
+                          InputWarning, stacklevel=2)
+    else:  # bodies interleaved row by row (a mocap export) are grouped without a warning
+        by_body = np.argsort(key, kind="stable")
+        kb, tb = key[by_body], ts[by_body]
+        if bool(np.any((kb[1:] == kb[:-1]) & (tb[1:] < tb[:-1]))):
+            order = np.lexsort((ts, key))
+            warnings.warn(f"{path}: reference timestamps not monotonic; sorted",
+                          InputWarning, stacklevel=2)
+        elif not bool(np.all(by_body[1:] > by_body[:-1])):
+            order = by_body
+    if order is not None:
+        index, ts = index[order], ts[order]
+        key = None if key is None else key[order]
+    same_time = ts[1:] == ts[:-1]
+    if key is not None:
+        same_time &= key[1:] == key[:-1]
+    same = np.flatnonzero(same_time) if not (several_per_time and key is None) else \
+        np.empty(0, dtype=np.int64)
     policy = opts.duplicates or "error"
+    out = pd.DataFrame({c: v[index] for c, v in cols.items()}, copy=False)
+    if key is not None:
+        out["id"] = _categories(names or [], key)
     if same.size and policy in ("error", "keep"):
-        rows = (same[0], same[0] + 1) if order is None else (order[same[0]],
-                                                              order[same[0] + 1])
-        a, b = out.index[rows[0]], out.index[rows[1]]
-        who = f" of body {body!r}" if body is not None else ""
-        hint = ("" if body is not None else "; several bodies in one file need an id column "
-                "(columns = { id = ... })")
+        a, b = int(index[same[0]]), int(index[same[0] + 1])
+        hint = ("" if key is not None or body is not None else "; several bodies in one "
+                "file need an id column (columns = { id = ... })")
         raise InputError(
-            f"two reference positions{who} at one time t={float(ts[same[0]]):.6f} s (lines "
-            f"{row_label(path, int(a))} and {row_label(path, int(b))}); a trajectory must be a "
-            f"function of time{hint}; or merge them with duplicates = \"mean\", \"first\" "
-            "or \"last\"",
-            path=path, line=row_label(path, int(b)), field=cmap["t_s"],
+            f"two reference positions{who(a)} at one time t={float(ts[same[0]]):.6f} s "
+            f"(lines {line(a)} and {line(b)}); a trajectory must be a function of time"
+            f"{hint}; or merge them with duplicates = \"mean\", \"first\" or \"last\"",
+            path=path, line=line(b), field=cmap["t_s"],
         )
     if same.size:
-        out = (out if order is None else out.iloc[order]).reset_index(drop=True)
+        keys = ["t_s"] if key is None else ["id", "t_s"]
         if policy == "mean":
-            out = out.groupby("t_s", sort=True, as_index=False).mean()
+            out = out.groupby(keys, sort=False, as_index=False, observed=True).mean()
         else:
-            out = out.drop_duplicates("t_s", keep=policy).reset_index(drop=True)
-        who = f" (body {body!r})" if body is not None else ""
-        warnings.warn(f"{path}: {same.size} reference row(s){who} at the time of an earlier "
-                      f"row merged (duplicates = {policy!r})", InputWarning, stacklevel=2)
-        order = None
-        ts = out["t_s"].to_numpy()
-    if len(ts) < min_positions:
-        who = f" (body {body!r})" if body is not None else ""
-        raise InputError(f"a reference trajectory needs at least {min_positions} "
-                         f"position(s){who}", path=path)
-    return (out if order is None else out.iloc[order]).reset_index(drop=True)
+            out = out.drop_duplicates(keys, keep=policy).reset_index(drop=True)
+        whose = f" (body {body!r})" if body is not None else ""
+        warnings.warn(f"{path}: {same.size} reference row(s){whose} at the time of an "
+                      f"earlier row merged (duplicates = {policy!r})", InputWarning,
+                      stacklevel=2)
+    if key is None:
+        if len(out) < min_positions:
+            whose = f" (body {body!r})" if body is not None else ""
+            raise InputError(f"a reference trajectory needs at least {min_positions} "
+                             f"position(s){whose}", path=path)
+    else:
+        n_of = np.bincount(out["id"].cat.codes.to_numpy(), minlength=len(names or []))
+        present = np.flatnonzero(n_of)
+        short = present[n_of[present] < min_positions]
+        if short.size:
+            name = out["id"].cat.categories[int(short[0])]
+            raise InputError(f"a reference trajectory needs at least {min_positions} "
+                             f"position(s) (body {str(name)!r})", path=path)
+    return out.reset_index(drop=True)
+
+
+def _categories(names: Sequence[str], codes: np.ndarray) -> pd.Categorical:
+    """Bodies as a Categorical with its categories sorted (codes index ``names``)."""
+    texts = np.asarray(list(names), dtype=str)
+    order = np.argsort(texts, kind="stable")
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    return pd.Categorical.from_codes(rank[codes], categories=pd.Index(
+        texts[order].astype(object), dtype=object), validate=False)

@@ -32,7 +32,7 @@ from rtls_eval.io.captures import (
     topic_matches,
 )
 from rtls_eval.io.meta import ReadMeta
-from rtls_eval.schema import length_factor
+from rtls_eval.schema import Unit, length_factor
 
 #: A line that is a bare JSON ``null`` (after blanks). pyarrow's JSON reader crashes the
 #: process on one that starts the text it parses (or one of the chunks it splits it into)
@@ -245,7 +245,7 @@ def first_line(lines: np.ndarray, mask: np.ndarray) -> int | None:
 
 
 def fixed_schema(path: str | Path, fmt: str, noun: str, system: str, columns: Any,
-                 time_unit: str, length_unit: str) -> float:
+                 time_unit: Unit, length_unit: Unit) -> float:
     """Check that a fixed-schema reader got no column map and seconds; return the factor of
     ``length_unit`` to metres.
 

@@ -45,6 +45,7 @@ from rtls_eval.io.mqtt_records import (
     read_records,
 )
 from rtls_eval.io.registry import register_reader
+from rtls_eval.schema import Unit
 from rtls_eval.validate import REASONS, nonfinite_faults, usable
 
 #: Pozyx coordinates are millimetres: the factor to metres.
@@ -165,8 +166,8 @@ def read_pozyx(
     system: str = "uwb",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "mm",
+    time_unit: Unit = "s",
+    length_unit: Unit = "mm",
     chunk_bytes: int = 32 << 20,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read Pozyx position updates from an MQTT capture.

@@ -42,6 +42,7 @@ from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import categorical, column, fixed_schema, num, read_records
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.vendor import reasons_of, records_to_positions, with_reasons
+from rtls_eval.schema import Unit
 
 #: Quuppa location times are UNIX milliseconds: the divisor to seconds (a division, not a
 #: product with 1e-3, so a whole millisecond gives the nearest double of its second).
@@ -194,8 +195,8 @@ def read_quuppa(
     system: str = "ble",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     chunk_bytes: int = 32 << 20,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read Quuppa tag locations from a recorded output target or REST poll.

@@ -23,6 +23,7 @@ ranges, degenerate geometry) as ``not_estimable``, so ``lines_read - rows`` is t
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ from rtls_eval.io.tabular import (
     times_to_seconds,
 )
 from rtls_eval.multilateration import solve_fixes
-from rtls_eval.schema import length_factor
+from rtls_eval.schema import Unit, length_factor
 
 #: Canonical columns a range log may map.
 RANGE_COLUMNS: tuple[str, ...] = ("t_s", "id", "anchor", "range_m", "quality")
@@ -53,7 +54,6 @@ RANGE_COLUMNS: tuple[str, ...] = ("t_s", "id", "anchor", "range_m", "quality")
 #: (read as such when no ``columns`` map is given and the file has these names).
 SHORT_COLUMNS: dict[str, str] = {"t_s": "t", "id": "tag", "anchor": "anchor", "range_m": "range",
                                  "quality": "quality"}
-
 
 
 def read_anchors(path: str | Path) -> pd.DataFrame:
@@ -103,22 +103,165 @@ def fix_groups(t: np.ndarray, tag: np.ndarray, window_s: float) -> np.ndarray:
     return fix
 
 
+#: How the ranges of a tag are grouped into fixes (``fix = ...``).
+FIX_MODES: tuple[str, ...] = ("window", "sliding", "row")
+
+
+def fix_runs(keys: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Fix number of each range (rows sorted by ``keys``): one fix per run of equal keys
+    (``fix = "row"``: the ranges of one tag at one time, or of one row of a wide table)."""
+    n = keys[0].size
+    new = np.zeros(n, dtype=bool)
+    if n:
+        new[0] = True
+        for k in keys:
+            new[1:] |= k[1:] != k[:-1]
+    return np.cumsum(new) - 1
+
+
+def sliding_fixes(t: np.ndarray, tag: np.ndarray, anchor: np.ndarray, ranges: np.ndarray,
+                  weights: np.ndarray, n_anchors: int, window_s: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A fix at each range (rows sorted by tag, then time), from the latest range of each
+    anchor of the same tag within ``window_s`` before it (``fix = "sliding"``: a system
+    ranging one anchor per update).
+
+    Returns
+    -------
+    (ranges, weights, t_fix)
+        One row per range: the range of each anchor in its fix (NaN: none in the window)
+        [m], their weights, and the fix's time, the mean of its ranges' times [s].
+    """
+    n = t.size
+    idx = np.arange(n)
+    starts = np.flatnonzero(np.r_[True, tag[1:] != tag[:-1]]) if n else np.empty(0, int)
+    first = starts[np.searchsorted(starts, idx, "right") - 1] if n else idx
+    mat = np.full((n, n_anchors), np.nan)
+    wt = np.zeros((n, n_anchors))
+    t_sum = np.zeros(n)
+    count = np.zeros(n)
+    for a in range(n_anchors):
+        last = np.maximum.accumulate(np.where(anchor == a, idx, -1)) if n else idx
+        ok = (last >= first) & (t - t[np.maximum(last, 0)] <= window_s)
+        src = last[ok]
+        mat[ok, a] = ranges[src]
+        wt[ok, a] = weights[src]
+        t_sum[ok] += t[src]
+        count[ok] += 1
+    return mat, wt, t_sum / np.maximum(count, 1)
+
+
+def template_pattern(template: str, *, path: str | Path) -> re.Pattern[str]:
+    """The column names a wide table's ``range_columns`` template matches (``{anchor}``
+    and optionally ``{tag}`` stand for the names: ``"{anchor}-{tag}"`` matches
+    ``A1-T7``).
+
+    Raises
+    ------
+    InputError
+        A template without ``{anchor}``, or with another field.
+    """
+    parts = re.split(r"(\{[^{}]*\})", template)
+    fields = [x for x in parts if x.startswith("{")]
+    if "{anchor}" not in fields or any(f not in ("{anchor}", "{tag}") for f in fields) or (
+            len(fields) != len(set(fields))):
+        raise InputError(f"range_columns must be a template with {{anchor}} (and optionally "
+                         f"{{tag}}) once each, e.g. \"{{anchor}}-{{tag}}\"; got "
+                         f"{quote(template)}", path=path, field="range_columns")
+    rx = "".join(f"(?P<{x[1:-1]}>.+?)" if x.startswith("{") else re.escape(x) for x in parts)
+    return re.compile(rx)
+
+
+def _wide_to_long(raw: pd.DataFrame, template: str, cmap: Mapping[str, str], *,
+                  path: str | Path, source_name: str) -> tuple[pd.DataFrame, int]:
+    """A wide range table (one column per anchor-tag pair) as the long layout: ``t``,
+    ``tag``, ``anchor``, ``range`` and the file row of each range; empty cells (a pair not
+    ranged in that row) are not ranges. Returns the long table and the empty cells."""
+    rx = template_pattern(template, path=path)
+    used = set(cmap.values())
+    matched = [(c, m) for c in map(str, raw.columns) if c not in used
+               for m in [rx.fullmatch(c)] if m is not None]
+    if not matched:
+        raise InputError(f"no column matches range_columns = {quote(template)}; file "
+                         f"columns: {', '.join(map(str, raw.columns))}", path=path,
+                         field="range_columns")
+    t_col = cmap["t_s"]
+    parts = []
+    empty = 0
+    for c, m in matched:
+        v = numeric(raw, c, path=path, field=c)
+        has = ~np.isnan(v)
+        empty += int((~has).sum())
+        rows = np.flatnonzero(has)
+        tag = m.groupdict().get("tag") or source_name
+        parts.append(pd.DataFrame({"t": raw[t_col].to_numpy()[rows], "tag": tag,
+                                   "anchor": m.group("anchor"), "range": v[rows],
+                                   "row": rows}))
+    long = pd.concat(parts, ignore_index=True).sort_values(["row"], kind="stable")
+    return long.reset_index(drop=True), empty
+
+
+def _anchors_from_rows(raw: pd.DataFrame, anchor_columns: Mapping[str, str], anchor: Any,
+                       lf: float, *, path: str | Path) -> pd.DataFrame:
+    """Anchor positions from columns of the range rows (``anchor_columns = { x_m = "ax",
+    y_m = "ay" }``), one per anchor; an anchor whose rows disagree by more than 1 mm is
+    an error naming two of its lines."""
+    if not isinstance(anchor_columns, Mapping) or not {"x_m", "y_m"} <= set(anchor_columns) or (
+            set(anchor_columns) - {"x_m", "y_m", "z_m"}) or not all(
+            isinstance(v, str) for v in anchor_columns.values()):
+        raise InputError("anchor_columns must map x_m, y_m (and optionally z_m) to columns "
+                         "of the range rows", path=path, field="anchor_columns")
+    codes = np.asarray(anchor.codes)
+    out: dict[str, Any] = {"anchor": [str(c) for c in anchor.categories]}
+    for canon in ("x_m", "y_m", "z_m"):
+        col = anchor_columns.get(canon)
+        if col is None:
+            out[canon] = np.zeros(len(out["anchor"]))
+            continue
+        if col not in raw.columns:
+            raise InputError(f"anchor_columns.{canon} names {quote(col)}, which is not in "
+                             f"the file; file columns: {', '.join(map(str, raw.columns))}",
+                             path=path, field=f"anchor_columns.{canon}")
+        v = numeric(raw, col, path=path, field=col) * lf
+        k = len(out["anchor"])
+        lo = np.full(k, np.inf)
+        hi = np.full(k, -np.inf)
+        np.minimum.at(lo, codes, v)
+        np.maximum.at(hi, codes, v)
+        bad = np.flatnonzero(~(hi - lo <= 1e-3))
+        if bad.size:
+            a = int(bad[0])
+            rows = np.flatnonzero(codes == a)
+            vals = v[rows]
+            i, j = int(rows[np.nanargmin(vals)]), int(rows[np.nanargmax(vals)])
+            raise InputError(f"anchor {quote(out['anchor'][a])} is at {canon} = {v[i]:g} m on "
+                             f"line {row_label(path, i)} and {v[j]:g} m on line "
+                             f"{row_label(path, j)}: anchors must stand still", path=path,
+                             line=row_label(path, j), field=col)
+        out[canon] = lo
+    return pd.DataFrame(out)
+
+
 @register_reader("ranges", options={"anchors", "window_s", "dims", "tag_z_m", "huber_m",
+                                    "fix", "range_columns", "anchor_columns",
                                     *TABLE_OPTIONS},
                  description="UWB range log (t, tag, anchor, range) + anchors file")
 def read_ranges(
     path: str | Path,
     *,
-    anchors: str | Path,
+    anchors: str | Path | None = None,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     system: str = "uwb",
     source_name: str | None = None,
     window_s: float = DEFAULT_WINDOW_S,
     dims: int = 2,
     tag_z_m: float = 0.0,
     huber_m: float | str = "reject",
+    fix: str | None = None,
+    range_columns: str | None = None,
+    anchor_columns: Mapping[str, str] | None = None,
     **dialect: Any,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Positions from a range log (see the module notes).
@@ -126,13 +269,25 @@ def read_ranges(
     Parameters
     ----------
     anchors
-        The anchors file.
+        The anchors file (or ``anchor_columns``).
     window_s
-        Length of one fix's round-robin [s] (> 0).
+        Length of one fix's round-robin [s] (> 0); with ``fix = "sliding"`` how old the
+        latest range of an anchor may be.
     dims, tag_z_m, huber_m
         As :func:`rtls_eval.multilateration.solve_fixes` (2D with the tag height known, or
         3D; "reject" (the default: least squares after dropping outlying ranges), "none"
         (least squares) or a Huber threshold [m]).
+    fix
+        How a tag's ranges become fixes: "window" (disjoint groups of ``window_s``, the
+        default of a long table), "sliding" (a fix at each new range from the latest range
+        of each anchor within ``window_s``) or "row" (the ranges of one row of a wide
+        table, or of one time of a long one; the default of a wide table).
+    range_columns
+        A wide table: the template of its range columns, ``"{anchor}-{tag}"`` (or
+        ``"{anchor}"`` for one tag), matched against the column names.
+    anchor_columns
+        Anchor positions from columns of the range rows, ``{ x_m = "ax", y_m = "ay" }``
+        (in ``length_unit``), instead of an anchors file.
 
     Returns
     -------
@@ -149,36 +304,69 @@ def read_ranges(
     if isinstance(window_s, bool) or not isinstance(window_s, int | float) or not window_s > 0:
         raise InputError(f"window_s must be a positive number of seconds, got {window_s!r}",
                          path=path, field="window_s")
+    mode = fix or ("row" if range_columns is not None else "window")
+    if mode not in FIX_MODES:
+        raise InputError(f"fix must be one of {', '.join(FIX_MODES)}, got {quote(fix)}",
+                         path=path, field="fix")
+    if (anchors is None) == (anchor_columns is None):
+        raise InputError("give the anchors once: an anchors file (anchors = ...) or columns "
+                         "of the range rows (anchor_columns = { x_m = ..., y_m = ... })",
+                         path=path, field="anchors")
+    if range_columns is not None and anchor_columns is not None:
+        raise InputError("a wide table's anchors come from an anchors file (anchor_columns "
+                         "are for long range logs)", path=path, field="anchor_columns")
     opts = TableOptions.from_options(dialect, path=path)
-    anc = read_anchors(anchors)
     raw = read_table(path, opts)
+    read_attrs = dict(raw.attrs)  # other_record counts of the file as read
+    lf = length_factor(length_unit, path=str(path))
+    row_of: np.ndarray | None = None
+    empty_cells = 0
+    if range_columns is not None:
+        cmap0 = resolve_columns(raw, {k: v for k, v in (columns or {}).items()
+                                      if k == "t_s"} or None, path=path,
+                                required=("t_s",), mappable=("t_s",))
+        raw, empty_cells = _wide_to_long(raw, range_columns, cmap0, path=path,
+                                         source_name=source_name or Path(path).stem)
+        row_of = raw["row"].to_numpy()
+        columns = {"t_s": "t", "id": "tag", "anchor": "anchor", "range_m": "range"}
     if columns is None and {"t", "anchor", "range"} <= set(map(str, raw.columns)):
         # the layout the module notes and ``rtls-eval locate --help`` show, read as named
         columns = {k: v for k, v in SHORT_COLUMNS.items() if v in set(map(str, raw.columns))}
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "anchor", "range_m"),
                            mappable=RANGE_COLUMNS)
+
+    def line(i: int) -> int:  # a range's file line (a wide table: its row's)
+        return row_label(path, int(row_of[i]) if row_of is not None else i)
+
     n = len(raw)
-    lf = length_factor(length_unit, path=str(path))
     t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts)
     rng = numeric(raw, cmap["range_m"], path=path, field=cmap["range_m"]) * lf
     neg = np.flatnonzero(rng < 0)
     if neg.size:
         raise InputError(f"negative range {rng[neg[0]] / lf:g} ({neg.size} such row(s))",
-                         path=path, line=row_label(path, int(neg[0])), field=cmap["range_m"])
+                         path=path, line=line(int(neg[0])), field=cmap["range_m"])
     anchor = labels(raw[cmap["anchor"]])
+    if anchor_columns is not None:
+        anc = _anchors_from_rows(raw, anchor_columns, anchor, lf, path=path)
+        anchors_from = "columns " + ", ".join(anchor_columns.values())
+    else:
+        assert anchors is not None
+        anc = read_anchors(anchors)
+        anchors_from = Path(anchors).name
     code = pd.Index(anc["anchor"]).get_indexer(anchor.categories.astype(str))
     if bool((code < 0).any()):
         missing = str(anchor.categories[int(np.flatnonzero(code < 0)[0])])
         i = int(np.flatnonzero(np.asarray(anchor == missing))[0])
-        raise InputError(f"anchor {quote(missing)} is not in the anchors file {Path(anchors).name} "
-                         f"(it holds {', '.join(anc['anchor'])})", path=path,
-                         line=row_label(path, i), field=cmap["anchor"])
+        raise InputError(f"anchor {quote(missing)} is not in the anchors file "
+                         f"{anchors_from} (it holds {', '.join(anc['anchor'])})", path=path,
+                         line=line(i), field=cmap["anchor"])
     a_idx = code[anchor.codes]
     tag = labels(raw[cmap["id"]]) if "id" in cmap else constant_labels(
         source_name or Path(path).stem, n)
     w = numeric(raw, cmap["quality"], path=path, field=cmap["quality"]) if (
         "quality" in cmap) else np.ones(n)
-    skipped: dict[str, int] = {}
+    skipped: dict[str, int] = dict(read_attrs.get("skipped", {}))
+    n_other = sum(skipped.values())
     bad_t, bad_r = np.isnan(t), ~np.isnan(t) & np.isnan(rng)
     for reason, m in (("nan_time", bad_t), ("nan_range", bad_r)):
         if m.any():
@@ -187,23 +375,34 @@ def read_ranges(
     tc = np.asarray(tag.codes)[keep]
     order = keep[np.lexsort((t[keep], tc))]
     tt, tg = t[order], np.asarray(tag.codes)[order]
-    fix = fix_groups(tt, tg, float(window_s))
-    n_fix = int(fix.max()) + 1 if fix.size else 0
-    mat = np.full((n_fix, len(anc)), np.nan)
-    wt = np.zeros((n_fix, len(anc)))
     ai = a_idx[order]
-    # an anchor ranged twice in one fix: the later range (rows are in time order) wins
-    later = pd.DataFrame({"f": fix, "a": ai}).duplicated(keep="last").to_numpy()
-    if later.any():
-        skipped["superseded_range"] = int(later.sum())
-    use = ~later
-    mat[fix[use], ai[use]] = rng[order][use]
-    wt[fix[use], ai[use]] = w[order][use]
-    per_fix = np.bincount(fix[use], minlength=n_fix)
-    t_fix = np.bincount(fix, weights=tt, minlength=n_fix) / np.maximum(
-        np.bincount(fix, minlength=n_fix), 1)
-    tag_fix = np.zeros(n_fix, dtype=np.int64)
-    tag_fix[fix] = tg
+    if mode == "sliding":
+        mat, wt, t_fix = sliding_fixes(tt, tg, ai, rng[order], w[order], len(anc),
+                                       float(window_s))
+        n_fix = tt.size
+        per_fix = np.ones(n_fix, dtype=np.int64)
+        tag_fix = tg.astype(np.int64)
+    else:
+        if mode == "row":
+            group = row_of[order] if row_of is not None else tt
+            fixno = fix_runs((tg, group))
+        else:
+            fixno = fix_groups(tt, tg, float(window_s))
+        n_fix = int(fixno.max()) + 1 if fixno.size else 0
+        mat = np.full((n_fix, len(anc)), np.nan)
+        wt = np.zeros((n_fix, len(anc)))
+        # an anchor ranged twice in one fix: the later range (rows are in time order) wins
+        later = pd.DataFrame({"f": fixno, "a": ai}).duplicated(keep="last").to_numpy()
+        if later.any():
+            skipped["superseded_range"] = int(later.sum())
+        use = ~later
+        mat[fixno[use], ai[use]] = rng[order][use]
+        wt[fixno[use], ai[use]] = w[order][use]
+        per_fix = np.bincount(fixno[use], minlength=n_fix)
+        t_fix = np.bincount(fixno, weights=tt, minlength=n_fix) / np.maximum(
+            np.bincount(fixno, minlength=n_fix), 1)
+        tag_fix = np.zeros(n_fix, dtype=np.int64)
+        tag_fix[fixno] = tg
     try:
         fx, plain, solver = solve_fixes(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims,
                                         tag_z_m=tag_z_m, weights=wt, huber_m=huber_m)
@@ -229,17 +428,26 @@ def read_ranges(
         df["x_ls_m"] = plain.position_m[sel, 0]
         df["y_ls_m"] = plain.position_m[sel, 1]
     reasons = {r: int(np.count_nonzero(fx.reason == r)) for r in set(fx.reason) if r}
-    notes = [f"{n_fix} fixes from {n} ranges ({len(anc)} anchors, window {window_s:g} s); "
-             f"quality = GDOP", solver.describe()]
+    how = {"window": f"window {window_s:g} s",
+           "sliding": f"a fix at each range from the latest of each anchor within "
+                      f"{window_s:g} s",
+           "row": "one fix per row" if row_of is not None else "one fix per time"}[mode]
+    notes = [*read_attrs.get("notes", ()),
+             f"{n_fix} fixes from {n} ranges ({len(anc)} anchors from {anchors_from}; "
+             f"fix = {mode!r}: {how}); quality = GDOP", solver.describe()]
+    if row_of is not None:
+        notes.append(f"wide table: {n} ranges in {len(set(row_of.tolist()))} rows of "
+                     f"range columns {range_columns!r} ({empty_cells} empty cells: pairs not "
+                     "ranged in their row)")
     if reasons:
         notes.append("fixes not estimable: " + ", ".join(f"{k}={v}" for k, v in
                                                          sorted(reasons.items())))
     slow = int(np.count_nonzero(est & ~fx.converged))
     if slow:
         notes.append(f"{slow} fix(es) did not converge within the iteration cap")
-    meta = ReadMeta(format="ranges", path=str(path), lines_read=n, rows=len(df),
+    meta = ReadMeta(format="ranges", path=str(path), lines_read=n + n_other, rows=len(df),
                     skipped=skipped, notes=tuple(notes),
-                    details={"fixes": n_fix, "not_estimable": reasons,
+                    details={"fixes": n_fix, "fix": mode, "not_estimable": reasons,
                              "solver": solver.to_dict(),
                              "not_converged": slow,
                              "gdop_median": float(np.median(fx.gdop[sel])) if sel.size

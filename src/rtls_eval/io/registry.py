@@ -85,10 +85,14 @@ def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, R
     """Read a positions file with the reader registered for ``fmt``, through the validation
     boundary (:func:`rtls_eval.validate.check_positions`): every row returned has a finite
     time and usable coordinates; the others are counted in ``meta.skipped`` by reason
-    (``strict = true``: the first is an error)."""
+    (``strict = true``: the first is an error). ``origin_m`` ([x, y] or [x, y, z], metres)
+    is added to every reader's coordinates, after their unit."""
     spec = get_reader(fmt, path=path)
+    origin = options.pop("origin_m", None)
     with reading(path):
         frame, meta = spec.func(path, **options)
+    if origin is not None:
+        frame = shift_origin(frame, origin)
     frame, counts, note = check_positions(frame, path=path,
                                           strict=bool(options.get("strict", False)))
     if note is None:
@@ -98,3 +102,14 @@ def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, R
     for reason, k in counts.items():
         skipped[reason] = skipped.get(reason, 0) + k
     return frame, replace(meta, rows=len(frame), skipped=skipped, notes=(*meta.notes, note))
+
+
+def shift_origin(frame: pd.DataFrame, origin_m: Any) -> pd.DataFrame:
+    """``frame`` with ``origin_m`` ([x, y] or [x, y, z], metres) added to its coordinates."""
+    o = [float(v) for v in origin_m]
+    if len(o) not in (2, 3):
+        raise InputError(f"origin_m must be [x, y] or [x, y, z], got {o}", field="origin_m")
+    cols = {"x_m": frame["x_m"].to_numpy() + o[0], "y_m": frame["y_m"].to_numpy() + o[1]}
+    if len(o) == 3 and "z_m" in frame.columns:
+        cols["z_m"] = frame["z_m"].to_numpy() + o[2]
+    return frame.assign(**cols)

@@ -42,6 +42,7 @@ from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import fixed_schema
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import constant_labels
+from rtls_eval.schema import Unit
 
 #: Ways to time a message.
 STAMPS: tuple[str, ...] = ("header", "receive")
@@ -188,8 +189,8 @@ def read_rosbag(
     system: str = "mocap",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Positions of one topic of a ROS bag (see the module notes).
 

@@ -47,6 +47,7 @@ from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.mqtt_records import column, fixed_schema, read_records
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.vendor import iso_seconds, reasons_of, records_to_positions, with_reasons
+from rtls_eval.schema import Unit
 
 #: Datastream ids of a position, and the record column each fills.
 DATASTREAMS: dict[str, str] = {"posX": "x", "posY": "y", "posZ": "z", "clr": "clr"}
@@ -207,8 +208,8 @@ def read_sewio(
     system: str = "uwb",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     chunk_bytes: int = 32 << 20,
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read Sewio position updates from a recorded feed (see the module notes).

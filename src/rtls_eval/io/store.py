@@ -26,7 +26,7 @@ from rtls_eval.fileio import read_bytes
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import _read_parquet_table
-from rtls_eval.schema import empty_positions
+from rtls_eval.schema import Unit, empty_positions
 
 STORE_SCHEMA = "rtls-eval/store/1"
 
@@ -75,8 +75,8 @@ def read_store(
     system: str = "unknown",
     source_name: str | None = None,
     columns: Any = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
 ) -> tuple[pd.DataFrame, ReadMeta]:
     """Read every part of a store source (``data/source=<name>``) into one frame.
 

@@ -11,6 +11,7 @@ Line numbers in error messages are 1-based file lines with the header on line 1 
 
 from __future__ import annotations
 
+import re
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -34,7 +35,7 @@ from rtls_eval.io.dialect import (
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
 from rtls_eval.metrics import run_codes
-from rtls_eval.schema import length_factor, time_factor
+from rtls_eval.schema import Unit, length_factor, time_factor
 from rtls_eval.validate import describe as describe_faults
 from rtls_eval.validate import raise_first, row_faults
 
@@ -47,14 +48,16 @@ REQUIRED: tuple[str, ...] = ("t_s", "x_m", "y_m")
 
 #: How CSV files with a preamble or comment lines were read (skiprows, comment, encoding),
 #: by path: error messages name the file's own line numbers.
-_LAYOUTS: dict[str, tuple[int, str | None, str]] = {}
+_LAYOUTS: dict[str, tuple[int, str | None, str, bool]] = {}
 #: The file line of each data row, by path, for formats without a header (TUM).
 _LINES: dict[str, np.ndarray] = {}
 
 
-def register_lines(path: str | Path, lines: np.ndarray) -> None:
-    """Record the file line of each data row of ``path`` (for :func:`row_label`)."""
-    _LINES[str(path)] = np.asarray(lines, dtype=np.int64)
+def register_layout(path: str | Path, layout: tuple[int, str | None, str, bool]) -> None:
+    """Record how ``path`` was read (skiprows, comment, encoding, header), so that
+    :func:`row_label` finds the file line of a row when a message needs it."""
+    _LAYOUTS[str(path)] = layout
+    _LINES.pop(str(path), None)
 
 
 def read_table(path: str | Path, options: TableOptions | None = None, *,
@@ -80,10 +83,17 @@ def read_table(path: str | Path, options: TableOptions | None = None, *,
         if p.suffix.lower() in (".parquet", ".pq"):
             return _read_parquet_table(p, select)
         raw, _ = read_csv_table(p, opts)
-        if opts.skiprows or opts.comment:
-            _LAYOUTS[str(path)] = (opts.skiprows, opts.comment, opts.encoding)
+        if opts.skiprows or opts.comment or not opts.header:
+            _LAYOUTS[str(path)] = raw.attrs["layout"]
         else:
             _LAYOUTS.pop(str(path), None)
+        lines = raw.attrs.get("lines")
+        if lines is not None:
+            _LINES[str(path)] = lines
+        else:
+            _LINES.pop(str(path), None)
+        for note in raw.attrs.get("notes", ()):
+            warnings.warn(note, InputWarning, stacklevel=3)
         return raw
     except UnicodeDecodeError as exc:
         raise InputError(f"not {opts.encoding} text ({describe(exc)}); set encoding = ...",
@@ -93,13 +103,27 @@ def read_table(path: str | Path, options: TableOptions | None = None, *,
     except pd.errors.ParserError as exc:
         if interrupted() is not None:  # pandas' C reader makes Ctrl-C / SIGTERM its error
             raise_interrupt()
-        raise InputError(f"cannot parse as CSV: {exc}", path=p) from None
+        raise InputError(f"cannot parse as CSV: {_parser_message(exc)}", path=p) from None
     except (OSError, ValueError, *DAMAGED) as exc:
         if interrupted() is not None:
             raise_interrupt()
         if isinstance(exc, InputError):
             raise
         raise InputError(f"cannot read: {describe(exc)}", path=p) from None
+
+
+#: pandas' tokenizer error, in its words.
+_TOKENIZER = re.compile(r"Expected (\d+) fields in line (\d+), saw (\d+)")
+
+
+def _parser_message(exc: Exception) -> str:
+    """pandas' parser error in rtls-eval's words (the line and what it holds)."""
+    m = _TOKENIZER.search(str(exc))
+    if m is None:
+        return str(exc).replace("Error tokenizing data. C error: ", "")
+    return (f"line {m.group(2)} has {m.group(3)} fields where the lines before have "
+            f"{m.group(1)}; a log of several record types: keep one with rows = {{ COLUMN = "
+            "\"VALUE\" }")
 
 
 def _read_parquet_table(p: Path, select: Callable[[list[str]], list[str]] | None = None
@@ -248,7 +272,7 @@ def numeric(raw: pd.DataFrame, column: str, *, path: str | Path, field: str) -> 
     return conv.to_numpy(dtype="float64")
 
 
-def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | Path,
+def times_to_seconds(raw: pd.DataFrame, column: str, unit: Unit, *, path: str | Path,
                      options: TableOptions | None = None) -> np.ndarray:
     """Convert a time column to float64 seconds, exactly for integer nanoseconds epochs.
 
@@ -262,7 +286,7 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
     s = raw[column]
     if s.dtype.kind not in "fiubM" and not isinstance(s.dtype, pd.DatetimeTZDtype) and (
             opts.time_format is not None or not _all_numeric(s)):
-        if unit != "s":
+        if factor != 1.0:
             raise InputError("a date-time column carries its own unit: remove time_unit",
                              path=path, field=column)
         out, naive = parse_datetimes(s, opts, path=path, field=column,
@@ -273,15 +297,15 @@ def times_to_seconds(raw: pd.DataFrame, column: str, unit: str, *, path: str | P
                           InputWarning, stacklevel=3)
         return out
     if s.dtype.kind == "M" or isinstance(s.dtype, pd.DatetimeTZDtype):
-        if unit != "s":
+        if factor != 1.0:
             raise InputError("a date-time column carries its own unit: remove time_unit",
                              path=path, field=column)
         if not isinstance(s.dtype, pd.DatetimeTZDtype):
             warnings.warn(f"{path}: column {quote(column)} holds date-times without a time zone; "
                           "read as UTC", InputWarning, stacklevel=3)
         return datetime_seconds(s)
-    if s.dtype.kind in "iu" and factor < 1.0:
-        per = round(1.0 / factor)
+    per = round(1.0 / factor) if factor < 1.0 else 0
+    if s.dtype.kind in "iu" and per and abs(per * factor - 1.0) < 1e-12:  # exact: 1/k s
         v = s.to_numpy(dtype="int64")
         whole, frac = np.divmod(v, per)
         return whole.astype("float64") + frac.astype("float64") / per
@@ -317,10 +341,24 @@ def labels(s: pd.Series) -> pd.Categorical:
                                              validate=False)
         s = s.astype(object)
     codes, uniques = pd.factorize(s, use_na_sentinel=False)
-    cats = pd.Index([_label(u) for u in uniques])
+    cats = pd.Index(_label_texts(uniques), dtype=object)
     if cats.has_duplicates:  # e.g. 1 and "1" in one column
         return pd.Categorical([_label(u) for u in s])
     return pd.Categorical.from_codes(codes, categories=cats)
+
+
+def _label_texts(uniques: Any) -> list[str] | np.ndarray:
+    """The texts of factorised labels, integers (and integral floats) spelt as integers;
+    whole arrays at a time for integer and text columns (a truth of 40 000 people)."""
+    a = np.asarray(uniques)
+    if a.dtype.kind in "iu":
+        return a.astype(str).astype(object)
+    if a.dtype.kind == "f" and a.size and bool(np.all(np.isfinite(a))) and bool(
+            np.all(a == np.round(a))) and float(np.max(np.abs(a))) < 2.0**53:
+        return a.astype(np.int64).astype(str).astype(object)
+    if a.dtype == object and all(type(u) is str for u in a):
+        return a
+    return [_label(u) for u in uniques]
 
 
 def _label(u: object) -> str:
@@ -372,18 +410,52 @@ def resolve_columns(
         raise InputError(
             f"no column for {', '.join(missing)}: map it with "
             f"columns = {{ {missing[0]} = \"...\" }}; "
-            f"file columns: {', '.join(map(str, raw.columns))}",
+            f"file columns: {file_columns(raw)}{_no_header_hint(raw)}",
             path=path,
             field=missing[0],
         )
+    written = raw.attrs.get("header_names")
     for canon, col in cmap.items():
+        if written is not None and written.count(col) > 1:
+            at = [i + 1 for i, w in enumerate(written) if w == col]
+            raise InputError(
+                f"column {quote(col)} (mapped to {canon}) is named {len(at)} times in the "
+                f"header (fields {', '.join(map(str, at))}); rename one, or read the file "
+                "with header = false and names = [...]", path=path, field=col)
         if col not in raw.columns:
             raise InputError(
                 f"column {quote(col)} (mapped to {canon}) is not in the file; file columns: "
-                f"{', '.join(map(str, raw.columns))}",
+                f"{file_columns(raw)}{_no_header_hint(raw)}",
                 path=path, field=col,
             )
     return cmap
+
+
+def file_columns(raw: pd.DataFrame) -> str:
+    """The file's column names for a message, as the header writes them."""
+    written = raw.attrs.get("header_names")
+    names = written if written is not None else list(map(str, raw.columns))
+    return ", ".join(names)
+
+
+def _no_header_hint(raw: pd.DataFrame) -> str:
+    """A hint when the "header" read is a row of numbers (a file without a header)."""
+    written = raw.attrs.get("header_names") or list(map(str, raw.columns))
+    if not raw.attrs.get("dialect") or not written:
+        return ""
+    numeric_names = sum(_is_number(str(w)) for w in written)
+    if numeric_names * 2 < len(written):
+        return ""
+    return ("; the first line holds numbers: a file without a header needs header = false "
+            "(and names = [...], or the fields by number: \"1\", \"2\", ...)")
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def sort_by_time(
@@ -473,8 +545,8 @@ def to_positions(
     path: str | Path,
     fmt: str,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     system: str = "unknown",
     source_name: str | None = None,
     options: TableOptions | None = None,
@@ -527,8 +599,8 @@ def to_positions(
     if "level" in cmap:  # the floor (building level) the system reports, as text
         data["level"] = labels(raw[cmap["level"]])
     df = pd.DataFrame(data, copy=False)  # no block consolidation: one array per column
-    skipped: dict[str, int] = {}
-    notes: list[str] = []
+    skipped: dict[str, int] = dict(raw.attrs.get("skipped", {}))
+    notes: list[str] = list(raw.attrs.get("notes", ()))
     faults = row_faults(t, df["x_m"].to_numpy(), df["y_m"].to_numpy(),
                         df["z_m"].to_numpy())
     if faults:  # the validation boundary's rule, here where the file lines are known
@@ -572,7 +644,9 @@ def to_positions(
     dialect = raw.attrs.get("dialect")
     if dialect:
         notes.append("read as " + ", ".join(f"{k} {v!r}" for k, v in dialect.items()))
-    meta = ReadMeta(format=fmt, path=str(path), lines_read=n, rows=len(df), skipped=skipped,
+    n_read = n + int(raw.attrs.get("skipped", {}).get("other_record", 0))
+    meta = ReadMeta(format=fmt, path=str(path), lines_read=n_read, rows=len(df),
+                    skipped=skipped,
                     notes=tuple(notes), details={"dialect": dialect} if dialect else {})
     return df, meta
 
@@ -602,8 +676,8 @@ def read_csv(
     path: str | Path,
     *,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     system: str = "unknown",
     source_name: str | None = None,
     **dialect: Any,
@@ -619,9 +693,11 @@ def read_csv(
         ``z_m``, ``camera``, ``quality``, ``t_rx_s`` optional). Without it the file must use
         the canonical names.
     time_unit
-        Unit of the time columns: s, ms, us or ns (UNIX epoch).
+        Unit of the time columns: s, ms, us or ns (UNIX epoch), or a positive number of
+        seconds per unit (frame numbers at 10 Hz: 0.1).
     length_unit
-        Unit of the coordinates: m, cm or mm.
+        Unit of the coordinates: m, cm or mm, or a positive number of metres per unit (a
+        2.5 cm grid: 0.025).
     system
         Value of the ``system`` column ("uwb", "cv", ...).
     source_name
@@ -646,8 +722,8 @@ def read_parquet(
     path: str | Path,
     *,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     system: str = "unknown",
     source_name: str | None = None,
     **dialect: Any,
@@ -658,8 +734,8 @@ def read_parquet(
                  dialect)
 
 
-def _read(path: str | Path, fmt: str, columns: Mapping[str, str] | None, time_unit: str,
-          length_unit: str, system: str, source_name: str | None, dialect: dict[str, Any]
+def _read(path: str | Path, fmt: str, columns: Mapping[str, str] | None, time_unit: Unit,
+          length_unit: Unit, system: str, source_name: str | None, dialect: dict[str, Any]
           ) -> tuple[pd.DataFrame, ReadMeta]:
     opts = TableOptions.from_options(dialect, path=path)
 

@@ -13,6 +13,7 @@ orientation is kept in the raw table (``qx`` ... ``qw``) and not used. Lines wit
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,11 @@ import pandas as pd
 
 from rtls_eval.exceptions import InputError
 from rtls_eval.fileio import DAMAGED, describe
-from rtls_eval.io.dialect import TableOptions
+from rtls_eval.io.dialect import BAD_LINE, SNIFF_BYTES, TableOptions
 from rtls_eval.io.meta import ReadMeta
 from rtls_eval.io.registry import register_reader
-from rtls_eval.io.tabular import register_lines, to_positions
+from rtls_eval.io.tabular import register_layout, to_positions
+from rtls_eval.schema import Unit
 
 #: Columns of a TUM file, in order.
 TUM_COLUMNS: tuple[str, ...] = ("t_s", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")
@@ -34,40 +36,70 @@ TUM_COLUMNS: tuple[str, ...] = ("t_s", "x_m", "y_m", "z_m", "qx", "qy", "qz", "q
 def read_tum_table(path: str | Path) -> pd.DataFrame:
     """A TUM file as a raw table with :data:`TUM_COLUMNS` (orientation NaN when absent).
 
+    Read by pandas' C parser (whitespace or commas between the numbers, ``#`` comments,
+    blank lines), so a 10^6-pose file costs what ``pandas.read_csv`` of it does; the file
+    lines of the rows are found only when a message needs them.
+
     Raises
     ------
     InputError
-        Missing file, a line with other than 4 or 8 numbers (its line).
+        Missing file, a line with other than 4 or 8 numbers (its line), text that is not
+        a number (its line and column).
     """
     p = Path(path)
     if not p.is_file():
         raise InputError("file not found", path=p)
     try:
-        with open(p, encoding="utf-8-sig") as f:
-            lines = f.read().splitlines()
+        with open(p, "rb") as f:
+            head = f.read(SNIFF_BYTES).decode("utf-8-sig", errors="replace")
+        first = next((ln for ln in head.splitlines()
+                      if ln.strip() and not ln.lstrip().startswith("#")), "")
+        sep = r"\s*,\s*" if "," in first else r"\s+"
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", pd.errors.ParserWarning)
+            raw = pd.read_csv(p, sep=sep, comment="#", header=None, names=list(TUM_COLUMNS),
+                              index_col=False, on_bad_lines="warn", encoding="utf-8-sig",
+                              skipinitialspace=True, engine="c" if sep == r"\s+" else "python",
+                              dtype="float64")
     except (OSError, UnicodeDecodeError, *DAMAGED) as exc:
         raise InputError(f"cannot read: {describe(exc)}", path=p) from None
-    rows: list[list[float]] = []
-    line_of: list[int] = []
-    for n, line in enumerate(lines, start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = s.replace(",", " ").split()
-        if len(parts) not in (4, 8):
-            raise InputError(f"a TUM line holds 8 numbers (timestamp tx ty tz qx qy qz qw), "
-                             f"got {len(parts)}", path=p, line=n)
-        try:
-            vals = [float(x) for x in parts]
-        except ValueError:
-            raise InputError(f"non-numeric value in a TUM line: {s[:60]!r}", path=p,
-                             line=n) from None
-        rows.append(vals + [np.nan] * (8 - len(vals)))
-        line_of.append(n)
-    arr = np.asarray(rows, dtype="float64").reshape(-1, 8)
-    raw = pd.DataFrame(arr, columns=list(TUM_COLUMNS))
-    register_lines(p, np.asarray(line_of, dtype=np.int64))
+    except pd.errors.EmptyDataError:
+        raw = pd.DataFrame({c: np.empty(0) for c in TUM_COLUMNS})
+    except ValueError:  # text where a number belongs: found line by line below
+        raw = None
+    layout = (0, "#", "utf-8-sig", False)
+    long_lines = [int(m.group(1)) for w in caught for m in BAD_LINE.finditer(str(w.message))]
+    if raw is None or long_lines:
+        _check_lines(p)  # raises naming the line
+    if raw is None:
+        raise InputError("cannot read as a TUM file (numbers separated by spaces)", path=p)
+    register_layout(p, layout)
+    n_fields = 8 - raw.isna().to_numpy()[:, ::-1].argmin(axis=1) if len(raw) else None
+    if n_fields is not None:  # padded rows: 4 numbers are a TUM line, other counts are not
+        suspect = ~np.isin(n_fields, (4, 8)) | raw["t_s"].isna().to_numpy()
+        if suspect.any():
+            _check_lines(p)
     return raw
+
+
+def _check_lines(p: Path) -> None:
+    """Find the first line that is not a TUM pose (field count or a non-number) and raise
+    naming it; a slow pass over the file, for messages only."""
+    with open(p, encoding="utf-8-sig", errors="replace") as f:
+        for n, line in enumerate(f, start=1):
+            s = line.split("#", 1)[0].strip()
+            if not s:
+                continue
+            parts = s.replace(",", " ").split()
+            if len(parts) not in (4, 8):
+                raise InputError(f"a TUM line holds 8 numbers (timestamp tx ty tz qx qy qz "
+                                 f"qw), got {len(parts)}", path=p, line=n)
+            for k, x in enumerate(parts):
+                try:
+                    float(x)
+                except ValueError:
+                    raise InputError(f"non-numeric value {x[:30]!r} in a TUM line",
+                                     path=p, line=n, field=TUM_COLUMNS[k]) from None
 
 
 @register_reader("tum", options={"duplicates"},
@@ -76,8 +108,8 @@ def read_tum(
     path: str | Path,
     *,
     columns: Mapping[str, str] | None = None,
-    time_unit: str = "s",
-    length_unit: str = "m",
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
     system: str = "unknown",
     source_name: str | None = None,
     **options: Any,
