@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # the names below, for type checkers and editors
     from rtls_eval.detection import evaluate_detections
     from rtls_eval.engine import evaluate, evaluate_cameras
     from rtls_eval.engine.registration import umeyama
+    from rtls_eval.engine.trajectories import compare
     from rtls_eval.models.error_model import ErrorModel
     from rtls_eval.models.gamma import GammaFit, GammaSuffStats, fit_gamma
     from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
@@ -50,6 +51,7 @@ _LAZY: dict[str, str] = {
     "DeltaConfiguration": "rtls_eval.config",
     "evaluate_detections": "rtls_eval.detection",
     "umeyama": "rtls_eval.engine.registration",
+    "compare": "rtls_eval.engine.trajectories",
     "evaluate": "rtls_eval.engine",
     "evaluate_cameras": "rtls_eval.engine",
     "ErrorModel": "rtls_eval.models.error_model",
@@ -94,6 +96,7 @@ __all__ = [
     "RtlsEvalError",
     "StaticConfiguration",
     "__version__",
+    "compare",
     "evaluate",
     "evaluate_cameras",
     "evaluate_detections",

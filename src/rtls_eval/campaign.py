@@ -719,7 +719,7 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
 
 
 #: Formats of a reference trajectory file.
-REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum", "rosbag")
+REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum", "kitti", "euroc", "rosbag")
 
 
 def manifest_schema() -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""``rtls-eval fit`` and ``rtls-eval report``: evaluate a campaign, write and render it.
+"""``rtls-eval fit``, ``ape`` and ``report``: evaluate a campaign (or two trajectories),
+write and render it.
 
 The library (numpy, scipy, pandas, matplotlib) is imported inside each command, so that
 ``--help`` is built from this module alone.
@@ -123,6 +124,90 @@ def fit(
                               highlight=False)
         err_console.print(f"error: {len(failed)} configuration(s) without a model: "
                           + ", ".join(escape(c.name) for c in failed), highlight=False)
+        raise typer.Exit(EXIT_FAILED)
+
+
+@app.command()
+def ape(
+    reference: Annotated[Path, typer.Argument(help="Reference trajectory file.")],
+    estimate: Annotated[Path, typer.Argument(help="Estimated trajectory file.")],
+    format: Annotated[str, typer.Option(
+        "--format", "-f", help="Layout of both files: tum, csv (t_s, x_m, y_m[, z_m]), "
+                               "parquet, kitti (time = line index x --time-unit) or euroc."
+    )] = "tum",
+    align: Annotated[str, typer.Option(
+        help="Frame registration of the estimate: none, se2 or sim2.")] = "none",
+    offset_s: Annotated[str, typer.Option(
+        help="Clock offset added to the estimate's times [s], or 'estimate'.")] = "0",
+    max_gap_s: Annotated[float | None, typer.Option(
+        min=1e-9, help="Longest reference gap interpolated across [s].")] = None,
+    plane: Annotated[str, typer.Option(
+        help="The two coordinates of the floor: xy, xz (KITTI's camera frame) or yz.")]
+    = "xy",
+    time_unit: Annotated[str, typer.Option(
+        help="Unit of the times: s, ms, us, ns or seconds per unit (KITTI: the pose "
+             "period, e.g. 0.1).")] = "s",
+    min_error_m: Annotated[float | None, typer.Option(
+        min=0.0, help="Floor of the errors the model sees [m].")] = None,
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Also write the usual outputs (results.json, tables/, errors/, "
+                            "figures/) to this folder.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print results.json to stdout.")]
+    = False,
+    models: Annotated[bool, typer.Option("--models/--no-models",
+                                         help="Fit the error model.")] = True,
+    bootstrap: Annotated[int, typer.Option(
+        min=0, help="Simulated series of the 95% intervals (0: none).")] = 1000,
+    seed: Annotated[int, typer.Option(help="Seed of the intervals' random draws.")] = 0,
+    quiet: Quiet = False,
+) -> None:
+    """Compare an estimated trajectory with a reference, without a manifest: Table 3 and
+    the model (the trajectory comparison of evo_ape, in the plane)."""
+    import contextlib
+
+    from rtls_eval.engine.trajectories import compare
+    from rtls_eval.output.writers import RunWriter, dumps, results_document
+
+    offset: float | str = offset_s
+    if offset_s != "estimate":
+        try:
+            offset = float(offset_s)
+        except ValueError:
+            raise InputError(f"--offset-s must be seconds or 'estimate', got {offset_s!r}",
+                             field="--offset-s") from None
+    unit: float | str = time_unit
+    with contextlib.suppress(ValueError):
+        unit = float(time_unit)
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with progress(quiet or json_out) as say, \
+                warnings.catch_warnings(record=True) as caught, \
+                (RunWriter(out) if out is not None else contextlib.nullcontext()) as run:
+            warnings.simplefilter("always")
+            result = compare(reference, estimate, format=format, align=align,
+                             offset_s=offset, max_gap_s=max_gap_s, plane=plane,
+                             time_unit=unit, min_error_m=min_error_m, models=models,
+                             bootstrap=bootstrap, seed=seed, progress=say,
+                             on_errors=run.errors if run is not None else None)
+            if run is not None:
+                run.finish(result, figures=True)
+    except Exception:
+        print_warnings(list(dict.fromkeys(str(w.message) for w in caught)))
+        raise
+    if json_out:
+        sys.stdout.buffer.write(dumps(results_document(result)))
+    else:
+        print_warnings([str(w.message) for w in caught])
+        print_tables(result)
+        for n in result.warnings:
+            out_console.print(f"  note: {escape(n)}", highlight=False)
+        if out is not None:
+            out_console.print(f"results written to {out}/", highlight=False)
+    if any(c.fit_error is not None for c in result.configurations):
+        for c in result.configurations:
+            if c.fit_error is not None:
+                err_console.print(f"[red]no model[/] for {escape(c.name)}: "
+                                  f"{escape(c.fit_error)}", highlight=False)
         raise typer.Exit(EXIT_FAILED)
 
 
