@@ -24,6 +24,7 @@ the solution (in the solved dimensions).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -143,6 +144,28 @@ def solve_fixes(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 0.
         A ``huber_m`` that is neither a positive number nor "reject" / "none", and what
         :func:`multilaterate` raises.
     """
+    check_loss(huber_m)
+    r, a, _ = _check(ranges, anchors, weights)
+
+    def solve(kept: np.ndarray, threshold_m: float) -> Fixes:
+        return multilaterate(kept, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
+                             huber_m=threshold_m)
+
+    def residuals(position_m: np.ndarray, kept: np.ndarray) -> np.ndarray:
+        return range_residuals(position_m, kept, a, dims=dims, tag_z_m=tag_z_m)
+
+    return robust_solve(r, huber_m, solve, residuals, min_kept=dims + 1)
+
+
+def check_loss(huber_m: float | str) -> None:
+    """Refuse a ``huber_m`` that is neither a positive threshold [m] nor one of
+    :data:`HUBER_RULES`.
+
+    Raises
+    ------
+    InputError
+        Naming the allowed values.
+    """
     if isinstance(huber_m, str):
         if huber_m not in HUBER_RULES:
             raise InputError(f"huber_m must be a Huber threshold in metres, \"reject\" (the "
@@ -150,31 +173,47 @@ def solve_fixes(ranges: Any, anchors: Any, *, dims: int = 2, tag_z_m: float = 0.
     elif isinstance(huber_m, bool) or not huber_m > 0:
         raise InputError(f"huber_m must be a positive threshold [m], got {huber_m!r}",
                          field="huber_m")
-    r, a, _ = _check(ranges, anchors, weights)
-    plain = multilaterate(r, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
-                          huber_m=float("inf"))
-    scale = robust_scale(range_residuals(plain.position_m, r, a, dims=dims, tag_z_m=tag_z_m))
+
+
+def robust_solve(values: np.ndarray, huber_m: float | str,
+                 solve: Callable[[np.ndarray, float], Fixes],
+                 residuals: Callable[[np.ndarray, np.ndarray], np.ndarray], *,
+                 min_kept: int, worst_only: bool = False, passes: int = REJECT_PASSES
+                 ) -> tuple[Fixes, Fixes, Solver]:
+    """The loss rule of :func:`solve_fixes` for any measurement model: ``solve(values,
+    threshold)`` solves every fix (NaN: no measurement; threshold inf: least squares) and
+    ``residuals(positions, values)`` gives the (n, k) residuals [m]. ``min_kept``: the
+    measurements a fix keeps through the rejection. ``worst_only``: each pass drops only
+    a fix's largest residual beyond the threshold (for measurements that share an anchor,
+    as time differences do, where one outlier moves every residual of its fix), in up to
+    ``passes`` passes."""
+    plain = solve(values, float("inf"))
+    scale = robust_scale(residuals(plain.position_m, values))
     if huber_m == "none" or huber_m == float("inf"):
         return plain, plain, Solver("linear", "none", None, scale)
     if huber_m == "reject":
         threshold = REJECT_SD * scale
-        current, kept = plain, r.copy()
-        rejected = np.zeros(r.shape, dtype=bool)
-        for _ in range(REJECT_PASSES if threshold == threshold else 0):
-            res = range_residuals(current.position_m, kept, a, dims=dims, tag_z_m=tag_z_m)
-            bad = np.abs(res - np.nanmedian(res)) > threshold
+        current, kept = plain, values.copy()
+        rejected = np.zeros(values.shape, dtype=bool)
+        for _ in range(passes if threshold == threshold else 0):
+            res = residuals(current.position_m, kept)
+            dev = np.abs(res - np.nanmedian(res))
+            bad = dev > threshold
+            if worst_only:
+                worst = np.zeros_like(bad)
+                rows = np.flatnonzero(bad.any(axis=1))
+                worst[rows, np.nanargmax(np.where(bad[rows], dev[rows], -1.0), axis=1)] = True
+                bad = worst
             left = (~np.isnan(kept) & ~bad).sum(axis=1)
-            bad[left < dims + 1] = False  # a fix keeps enough ranges to be solved
+            bad[left < min_kept] = False  # a fix keeps enough measurements to be solved
             if not bad.any():
                 break
             kept[bad] = np.nan
             rejected |= bad
-            current = multilaterate(kept, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
-                                    huber_m=float("inf"))
+            current = solve(kept, float("inf"))
         return current, plain, Solver("linear", "reject", threshold, scale,
                                       int(rejected.sum()), _mean_shift(current, plain))
-    robust = multilaterate(r, a, dims=dims, tag_z_m=tag_z_m, weights=weights,
-                           huber_m=float(huber_m))
+    robust = solve(values, float(huber_m))
     return robust, plain, Solver("huber", "given", float(huber_m), scale, 0,
                                  _mean_shift(robust, plain))
 

@@ -24,7 +24,7 @@ ranges, degenerate geometry) as ``not_estimable``, so ``lines_read - rows`` is t
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ from rtls_eval.io.tabular import (
 )
 from rtls_eval.multilateration import solve_fixes
 from rtls_eval.schema import Unit, length_factor
+from rtls_eval.tdoa import SPEED_OF_LIGHT_M_S, solve_tdoa_fixes
 
 #: Canonical columns a range log may map.
 RANGE_COLUMNS: tuple[str, ...] = ("t_s", "id", "anchor", "range_m", "quality")
@@ -365,20 +366,48 @@ def read_ranges(
         source_name or Path(path).stem, n)
     w = numeric(raw, cmap["quality"], path=path, field=cmap["quality"]) if (
         "quality" in cmap) else np.ones(n)
-    skipped: dict[str, int] = dict(read_attrs.get("skipped", {}))
+    notes = list(read_attrs.get("notes", ()))
+    if row_of is not None:
+        notes.append(f"wide table: {n} ranges in {len(set(row_of.tolist()))} rows of "
+                     f"range columns {range_columns!r} ({empty_cells} empty cells: pairs not "
+                     "ranged in their row)")
+    xyz = anc[["x_m", "y_m", "z_m"]].to_numpy()
+
+    def solve(mat: np.ndarray, wt: np.ndarray) -> tuple[Any, Any, Any]:
+        return solve_fixes(mat, xyz, dims=dims, tag_z_m=tag_z_m, weights=wt, huber_m=huber_m)
+
+    return solve_log(path=path, fmt="ranges", t=t, value=rng, key=a_idx, n_keys=len(anc),
+                     tag=tag, weights=w, mode=mode, window_s=float(window_s), row_of=row_of,
+                     skipped=dict(read_attrs.get("skipped", {})), notes=notes, solve=solve,
+                     what=f"ranges ({len(anc)} anchors from {anchors_from}", system=system,
+                     dims=dims, tag_z_m=tag_z_m, value_name="range")
+
+
+def solve_log(*, path: str | Path, fmt: str, t: np.ndarray, value: np.ndarray,
+              key: np.ndarray, n_keys: int, tag: pd.Categorical, weights: np.ndarray,
+              mode: str, window_s: float, row_of: np.ndarray | None,
+              skipped: dict[str, int], notes: list[str],
+              solve: Callable[[np.ndarray, np.ndarray], tuple[Any, Any, Any]], what: str,
+              system: str, dims: int, tag_z_m: float, value_name: str
+              ) -> tuple[pd.DataFrame, ReadMeta]:
+    """Group a measurement log's rows into fixes and solve them: the part of the range
+    and TDoA readers after their columns are read. ``key``: each row's measurement column
+    (its anchor, or anchor pair) of ``n_keys``; ``value``: its range or difference [m];
+    ``skipped``: the counts so far (``other_record``), all counted in ``lines_read``."""
+    n = t.size
     n_other = sum(skipped.values())
-    bad_t, bad_r = np.isnan(t), ~np.isnan(t) & np.isnan(rng)
-    for reason, m in (("nan_time", bad_t), ("nan_range", bad_r)):
+    bad_t, bad_v = np.isnan(t), ~np.isnan(t) & np.isnan(value)
+    for reason, m in (("nan_time", bad_t), (f"nan_{value_name}", bad_v)):
         if m.any():
             skipped[reason] = int(m.sum())
-    keep = np.flatnonzero(~(bad_t | bad_r))
+    keep = np.flatnonzero(~(bad_t | bad_v))
     tc = np.asarray(tag.codes)[keep]
     order = keep[np.lexsort((t[keep], tc))]
     tt, tg = t[order], np.asarray(tag.codes)[order]
-    ai = a_idx[order]
+    ai = key[order]
     if mode == "sliding":
-        mat, wt, t_fix = sliding_fixes(tt, tg, ai, rng[order], w[order], len(anc),
-                                       float(window_s))
+        mat, wt, t_fix = sliding_fixes(tt, tg, ai, value[order], weights[order], n_keys,
+                                       window_s)
         n_fix = tt.size
         per_fix = np.ones(n_fix, dtype=np.int64)
         tag_fix = tg.astype(np.int64)
@@ -387,25 +416,24 @@ def read_ranges(
             group = row_of[order] if row_of is not None else tt
             fixno = fix_runs((tg, group))
         else:
-            fixno = fix_groups(tt, tg, float(window_s))
+            fixno = fix_groups(tt, tg, window_s)
         n_fix = int(fixno.max()) + 1 if fixno.size else 0
-        mat = np.full((n_fix, len(anc)), np.nan)
-        wt = np.zeros((n_fix, len(anc)))
-        # an anchor ranged twice in one fix: the later range (rows are in time order) wins
+        mat = np.full((n_fix, n_keys), np.nan)
+        wt = np.zeros((n_fix, n_keys))
+        # a measurement repeated in one fix: the later one (rows are in time order) wins
         later = pd.DataFrame({"f": fixno, "a": ai}).duplicated(keep="last").to_numpy()
         if later.any():
-            skipped["superseded_range"] = int(later.sum())
+            skipped[f"superseded_{value_name}"] = int(later.sum())
         use = ~later
-        mat[fixno[use], ai[use]] = rng[order][use]
-        wt[fixno[use], ai[use]] = w[order][use]
+        mat[fixno[use], ai[use]] = value[order][use]
+        wt[fixno[use], ai[use]] = weights[order][use]
         per_fix = np.bincount(fixno[use], minlength=n_fix)
         t_fix = np.bincount(fixno, weights=tt, minlength=n_fix) / np.maximum(
             np.bincount(fixno, minlength=n_fix), 1)
         tag_fix = np.zeros(n_fix, dtype=np.int64)
         tag_fix[fixno] = tg
     try:
-        fx, plain, solver = solve_fixes(mat, anc[["x_m", "y_m", "z_m"]].to_numpy(), dims=dims,
-                                        tag_z_m=tag_z_m, weights=wt, huber_m=huber_m)
+        fx, plain, solver = solve(mat, wt)
     except InputError as exc:
         raise InputError(exc.detail, path=path, field=exc.field) from None
     est = fx.estimable
@@ -429,23 +457,18 @@ def read_ranges(
         df["y_ls_m"] = plain.position_m[sel, 1]
     reasons = {r: int(np.count_nonzero(fx.reason == r)) for r in set(fx.reason) if r}
     how = {"window": f"window {window_s:g} s",
-           "sliding": f"a fix at each range from the latest of each anchor within "
-                      f"{window_s:g} s",
+           "sliding": f"a fix at each {value_name} from the latest of each "
+                      f"{'anchor' if value_name == 'range' else 'pair'} within {window_s:g} s",
            "row": "one fix per row" if row_of is not None else "one fix per time"}[mode]
-    notes = [*read_attrs.get("notes", ()),
-             f"{n_fix} fixes from {n} ranges ({len(anc)} anchors from {anchors_from}; "
-             f"fix = {mode!r}: {how}); quality = GDOP", solver.describe()]
-    if row_of is not None:
-        notes.append(f"wide table: {n} ranges in {len(set(row_of.tolist()))} rows of "
-                     f"range columns {range_columns!r} ({empty_cells} empty cells: pairs not "
-                     "ranged in their row)")
+    notes = [*notes, f"{n_fix} fixes from {n} {what}; fix = {mode!r}: {how}); "
+             "quality = GDOP", solver.describe()]
     if reasons:
         notes.append("fixes not estimable: " + ", ".join(f"{k}={v}" for k, v in
                                                          sorted(reasons.items())))
     slow = int(np.count_nonzero(est & ~fx.converged))
     if slow:
         notes.append(f"{slow} fix(es) did not converge within the iteration cap")
-    meta = ReadMeta(format="ranges", path=str(path), lines_read=n + n_other, rows=len(df),
+    meta = ReadMeta(format=fmt, path=str(path), lines_read=n + n_other, rows=len(df),
                     skipped=skipped, notes=tuple(notes),
                     details={"fixes": n_fix, "fix": mode, "not_estimable": reasons,
                              "solver": solver.to_dict(),
@@ -454,3 +477,104 @@ def read_ranges(
                              else None})
     assert meta.lines_read - meta.rows == sum(skipped.values())
     return df, meta
+
+
+#: Canonical columns a TDoA log may map (``tdoa_m`` or ``tdoa_s``).
+TDOA_COLUMNS: tuple[str, ...] = ("t_s", "id", "anchor_a", "anchor_b", "tdoa_m", "tdoa_s",
+                                 "quality")
+
+
+@register_reader("tdoa", options={"anchors", "window_s", "dims", "tag_z_m", "huber_m", "fix",
+                                  *TABLE_OPTIONS},
+                 description="UWB TDoA log (t, tag, anchor_a, anchor_b, tdoa) + anchors file")
+def read_tdoa(
+    path: str | Path,
+    *,
+    anchors: str | Path,
+    columns: Mapping[str, str] | None = None,
+    time_unit: Unit = "s",
+    length_unit: Unit = "m",
+    system: str = "uwb",
+    source_name: str | None = None,
+    window_s: float = DEFAULT_WINDOW_S,
+    dims: int = 2,
+    tag_z_m: float = 0.0,
+    huber_m: float | str = "reject",
+    fix: str = "window",
+    **dialect: Any,
+) -> tuple[pd.DataFrame, ReadMeta]:
+    """Positions from a TDoA log by hyperbolic multilateration (:mod:`rtls_eval.tdoa`).
+
+    One time difference per row: ``columns = { t_s = ..., id = ..., anchor_a = ...,
+    anchor_b = ..., tdoa_m = ... }`` with ``tdoa_m = |p - anchor_b| - |p - anchor_a|`` in
+    ``length_unit``, or ``tdoa_s`` (seconds, times the speed of light). The anchors file,
+    ``fix`` modes ("window", "sliding": the latest difference of each anchor pair within
+    ``window_s``, "row": the differences of one time), ``dims``, ``tag_z_m`` and the loss
+    ``huber_m`` are those of :func:`read_ranges`; the counts follow its rules
+    (``nan_tdoa``, ``superseded_tdoa``, ``combined_into_fix``, ``not_estimable``).
+
+    Raises
+    ------
+    InputError
+        An anchor the anchors file does not hold, a pair of one anchor with itself (the
+        line), neither or both of ``tdoa_m`` and ``tdoa_s``.
+    """
+    if isinstance(window_s, bool) or not isinstance(window_s, int | float) or not window_s > 0:
+        raise InputError(f"window_s must be a positive number of seconds, got {window_s!r}",
+                         path=path, field="window_s")
+    if fix not in FIX_MODES:
+        raise InputError(f"fix must be one of {', '.join(FIX_MODES)}, got {quote(fix)}",
+                         path=path, field="fix")
+    opts = TableOptions.from_options(dialect, path=path)
+    raw = read_table(path, opts)
+    read_attrs = dict(raw.attrs)
+    value_cols = [c for c in ("tdoa_m", "tdoa_s") if c in (columns or {}) or (
+        columns is None and c in raw.columns)]
+    if len(value_cols) != 1:
+        raise InputError("a TDoA log maps exactly one of tdoa_m (metres) or tdoa_s "
+                         "(seconds) in columns", path=path, field="columns")
+    cmap = resolve_columns(raw, columns, path=path,
+                           required=("t_s", "anchor_a", "anchor_b", value_cols[0]),
+                           mappable=TDOA_COLUMNS)
+    n = len(raw)
+    t = times_to_seconds(raw, cmap["t_s"], time_unit, path=path, options=opts)
+    v = numeric(raw, cmap[value_cols[0]], path=path, field=cmap[value_cols[0]])
+    d = v * SPEED_OF_LIGHT_M_S if value_cols[0] == "tdoa_s" else v * length_factor(
+        length_unit, path=str(path))
+    anc = read_anchors(anchors)
+    names = pd.Index(anc["anchor"])
+    ends = []
+    for side in ("anchor_a", "anchor_b"):
+        lab = labels(raw[cmap[side]])
+        code = names.get_indexer(lab.categories.astype(str))
+        if bool((code < 0).any()):
+            missing = str(lab.categories[int(np.flatnonzero(code < 0)[0])])
+            i = int(np.flatnonzero(np.asarray(lab == missing))[0])
+            raise InputError(f"anchor {quote(missing)} is not in the anchors file "
+                             f"{Path(anchors).name} (it holds {', '.join(anc['anchor'])})",
+                             path=path, line=row_label(path, i), field=cmap[side])
+        ends.append(code[lab.codes])
+    same = np.flatnonzero(ends[0] == ends[1])
+    if same.size:
+        raise InputError("a time difference between an anchor and itself", path=path,
+                         line=row_label(path, int(same[0])), field=cmap["anchor_b"])
+    pair_key = ends[0] * len(anc) + ends[1]
+    uniq, key = np.unique(pair_key, return_inverse=True)
+    pairs = np.c_[uniq // len(anc), uniq % len(anc)]
+    tag = labels(raw[cmap["id"]]) if "id" in cmap else constant_labels(
+        source_name or Path(path).stem, n)
+    w = numeric(raw, cmap["quality"], path=path, field=cmap["quality"]) if (
+        "quality" in cmap) else np.ones(n)
+    xyz = anc[["x_m", "y_m", "z_m"]].to_numpy()
+
+    def solve(mat: np.ndarray, wt: np.ndarray) -> tuple[Any, Any, Any]:
+        return solve_tdoa_fixes(mat, pairs, xyz, dims=dims, tag_z_m=tag_z_m, weights=wt,
+                                huber_m=huber_m)
+
+    return solve_log(path=path, fmt="tdoa", t=t, value=d, key=np.asarray(key), n_keys=len(uniq),
+                     tag=tag, weights=w, mode=fix, window_s=float(window_s), row_of=None,
+                     skipped=dict(read_attrs.get("skipped", {})),
+                     notes=list(read_attrs.get("notes", ())), solve=solve,
+                     what=f"time differences ({len(uniq)} anchor pairs of {len(anc)} anchors "
+                          f"from {Path(anchors).name}", system=system, dims=dims,
+                     tag_z_m=tag_z_m, value_name="tdoa")
