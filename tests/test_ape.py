@@ -86,8 +86,12 @@ def test_kitti_and_euroc_excerpts_are_read_as_written():
     m = np.loadtxt(DATA / "kitti_poses_excerpt.txt").reshape(-1, 3, 4)
     np.testing.assert_array_equal(k["t_s"], np.arange(len(m)))
     np.testing.assert_array_equal(k[["x_m", "y_m", "z_m"]], m[:, :, 3])
-    q = Rotation.from_quat(k[["qx", "qy", "qz", "qw"]].to_numpy()).as_matrix()
-    np.testing.assert_allclose(q, m[:, :, :3], atol=1e-6)
+    rot = k[[f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]].to_numpy().reshape(-1, 3, 3)
+    np.testing.assert_array_equal(rot, m[:, :, :3])
+    q = Rotation.from_quat(e_quat := read_euroc_table(
+        DATA / "euroc_groundtruth_excerpt.csv")[["qx", "qy", "qz", "qw"]].to_numpy())
+    np.testing.assert_allclose(q.as_euler("xyz")[:, 2], 0.1 * np.arange(len(e_quat)),
+                               atol=1e-5)  # the excerpt turns 0.1 rad about z per pose
     e = read_euroc_table(DATA / "euroc_groundtruth_excerpt.csv")
     lines = [ln.split(",") for ln in (DATA / "euroc_groundtruth_excerpt.csv").read_text()
              .splitlines() if not ln.startswith("#")]

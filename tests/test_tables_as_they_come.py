@@ -239,7 +239,7 @@ def test_a_reference_of_many_bodies_is_each_body_sorted_by_time(tmp_path):
     got = pd.concat([got[got["id"] == b] for b in ref_order[:50]])
     np.testing.assert_array_equal(got["t_s"], ref["t"])
     np.testing.assert_array_equal(got["x_m"], ref["x"])
-    assert list(tr["id"].cat.categories) == sorted(tr["id"].cat.categories)
+    assert list(tr["id"].cat.categories) == list(ref_order)  # as the file first names them
     assert len(tr) == len(df)
     # a body twice at one time names the body and both lines
     p.write_text("t,id,x,y\n1,a,0,0\n1,b,0,0\n2,a,1,1\n2,a,2,2\n")

@@ -412,7 +412,7 @@ def lever_arm_bodies(name: str, arms: Mapping[str, tuple[float, ...]],
         A reference without a heading or orientation, or a tag whose body it lacks.
     """
     has_yaw = "yaw_rad" in traj.columns
-    has_q = {"qx", "qy", "qz", "qw"} <= set(traj.columns)
+    has_q = {"qx", "qy", "qz", "qw"} <= set(traj.columns) or "r11" in traj.columns
     if not (has_yaw or has_q):
         raise InputError(f"configuration {quote(name)}: lever_arm_m needs the body's heading "
                          "in the reference: map yaw_rad, or qx, qy, qz, qw, in its columns "
@@ -444,12 +444,17 @@ def lever_arm_bodies(name: str, arms: Mapping[str, tuple[float, ...]],
 
 def body_offsets(rows: pd.DataFrame, d: tuple[float, ...]) -> np.ndarray:
     """The lever arm ``d`` ([dx, dy(, dz)], body frame, m) in the site frame at each row:
-    rotated by ``yaw_rad`` about z, or by the unit quaternion ``qx, qy, qz, qw``."""
+    rotated by ``yaw_rad`` about z, by the unit quaternion ``qx, qy, qz, qw``, or by the
+    rotation matrix ``r11 ... r33``."""
     dx, dy, dz = (*d, 0.0)[:3]
     if "yaw_rad" in rows.columns:
         yaw = rows["yaw_rad"].to_numpy()
         c, s = np.cos(yaw), np.sin(yaw)
         return np.c_[c * dx - s * dy, s * dx + c * dy, np.full(yaw.size, dz)]
+    if "r11" in rows.columns:  # a rotation matrix (KITTI), row by row
+        rot = rows[[f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]].to_numpy(
+            dtype="float64").reshape(-1, 3, 3)
+        return rot @ np.array([dx, dy, dz])
     q = rows[["qx", "qy", "qz", "qw"]].to_numpy(dtype="float64")
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     x, y, z, w = q.T

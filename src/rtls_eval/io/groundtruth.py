@@ -18,7 +18,7 @@ import pandas as pd
 from rtls_eval.align import Route, xy_of
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.io.dialect import TableOptions
-from rtls_eval.io.poses import POSE_TABLES
+from rtls_eval.io.poses import POSE_TABLES, ROTATION_COLUMNS
 from rtls_eval.io.rosbag import read_bag_table
 from rtls_eval.io.tabular import (
     labels,
@@ -303,7 +303,7 @@ def read_trajectory(
 
 
 #: Orientation columns a reference may carry (the body's heading, for lever arms).
-POSE_COLUMNS: tuple[str, ...] = ("yaw_rad", "qx", "qy", "qz", "qw")
+POSE_COLUMNS: tuple[str, ...] = ("yaw_rad", "qx", "qy", "qz", "qw", *ROTATION_COLUMNS)
 
 
 def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str | Path,
@@ -338,7 +338,7 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         return row_label(path, int(rows[i]))
 
     codes = (None if ids is None else np.asarray(ids.codes, dtype=np.int64))
-    names = None if ids is None else ids.categories.astype(object).tolist()
+    names = None if ids is None else ids.categories
 
     def who(i: int) -> str:
         if names is not None and codes is not None:
@@ -389,8 +389,9 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
         np.empty(0, dtype=np.int64)
     policy = opts.duplicates or "error"
     out = pd.DataFrame({c: v[index] for c, v in cols.items()}, copy=False)
-    if key is not None:
-        out["id"] = _categories(names or [], key)
+    if key is not None:  # the bodies in the order the file first names them
+        assert ids is not None
+        out["id"] = pd.Categorical.from_codes(key, categories=ids.categories, validate=False)
     if same.size and policy in ("error", "keep"):
         a, b = int(index[same[0]]), int(index[same[0] + 1])
         hint = ("" if key is not None or body is not None else "; several bodies in one "
@@ -417,7 +418,8 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
             raise InputError(f"a reference trajectory needs at least {min_positions} "
                              f"position(s){whose}", path=path)
     else:
-        n_of = np.bincount(out["id"].cat.codes.to_numpy(), minlength=len(names or []))
+        n_of = np.bincount(out["id"].cat.codes.to_numpy(),
+                           minlength=0 if names is None else len(names))
         present = np.flatnonzero(n_of)
         short = present[n_of[present] < min_positions]
         if short.size:
@@ -425,13 +427,3 @@ def read_trajectory_frame(raw: pd.DataFrame, cmap: Mapping[str, str], path: str 
             raise InputError(f"a reference trajectory needs at least {min_positions} "
                              f"position(s) (body {str(name)!r})", path=path)
     return out.reset_index(drop=True)
-
-
-def _categories(names: Sequence[str], codes: np.ndarray) -> pd.Categorical:
-    """Bodies as a Categorical with its categories sorted (codes index ``names``)."""
-    texts = np.asarray(list(names), dtype=str)
-    order = np.argsort(texts, kind="stable")
-    rank = np.empty(order.size, dtype=np.int64)
-    rank[order] = np.arange(order.size)
-    return pd.Categorical.from_codes(rank[codes], categories=pd.Index(
-        texts[order].astype(object), dtype=object), validate=False)

@@ -16,7 +16,8 @@ layout: a CSV whose header starts with ``#``, the time in integer nanoseconds, t
 (velocities, biases) are ignored.
 
 Both are read by pandas' C parser; the raw table has ``t_s, x_m, y_m, z_m`` and the
-orientation ``qx, qy, qz, qw`` (scalar last, as TUM), for lever arms.
+orientation, for lever arms: the rotation matrix ``r11 ... r33`` (KITTI) or the quaternion
+``qx, qy, qz, qw`` (EuRoC; scalar last, as TUM).
 """
 
 from __future__ import annotations
@@ -36,17 +37,22 @@ from rtls_eval.io.registry import register_reader
 from rtls_eval.io.tabular import register_layout, to_positions
 from rtls_eval.schema import Unit
 
-#: Columns of the raw tables of :func:`read_kitti_table` and :func:`read_euroc_table`.
+#: Columns of the raw table of :func:`read_euroc_table` (a quaternion, scalar last).
 POSE_TABLE_COLUMNS: tuple[str, ...] = ("t_s", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")
+#: The rotation matrix of a KITTI pose, row by row, in the raw table of
+#: :func:`read_kitti_table` (for lever arms).
+ROTATION_COLUMNS: tuple[str, ...] = ("r11", "r12", "r13", "r21", "r22", "r23", "r31", "r32",
+                                     "r33")
 
 
 def _read_numbers(p: Path, sep: str, width: int, what: str) -> np.ndarray:
-    """The numbers of a pose file as an (n, >= width) array; a line with fewer fields, or
-    text, is an error naming its line."""
+    """The numbers of a pose file (no comment lines: pandas reads half as fast with
+    ``comment``) as an (n, >= width) array; a line with fewer fields, or text, is an error
+    naming its line."""
     if not p.is_file():
         raise InputError("file not found", path=p)
     try:
-        raw = pd.read_csv(p, sep=sep, comment="#", header=None, skipinitialspace=True,
+        raw = pd.read_csv(p, sep=sep, header=None, skipinitialspace=True,
                           dtype="float64", encoding="utf-8-sig")
     except pd.errors.EmptyDataError:
         return np.empty((0, width))
@@ -80,18 +86,10 @@ def _first_bad_line(p: Path, sep: str, width: int, what: str) -> None:
                                      line=n) from None
 
 
-def _quaternions(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) as unit quaternions (n, 4), scalar last."""
-    from scipy.spatial.transform import Rotation
-
-    if not len(rot):
-        return np.empty((0, 4))
-    return Rotation.from_matrix(rot).as_quat()
-
-
 def read_kitti_table(path: str | Path) -> pd.DataFrame:
-    """A KITTI pose file as a raw table (:data:`POSE_TABLE_COLUMNS`; ``t_s`` is the pose's
-    line index, 0, 1, 2, ...: scale it with ``time_unit``).
+    """A KITTI pose file as a raw table (``t_s, x_m, y_m, z_m`` and
+    :data:`ROTATION_COLUMNS`; ``t_s`` is the pose's line index, 0, 1, 2, ...: scale it with
+    ``time_unit``).
 
     Raises
     ------
@@ -103,12 +101,11 @@ def read_kitti_table(path: str | Path) -> pd.DataFrame:
     if a.shape[1] != 12:
         raise InputError(f"a KITTI pose line holds 12 numbers (the 3 x 4 matrix [R | t]), "
                          f"got {a.shape[1]}", path=p, line=1)
-    m = a.reshape(-1, 3, 4)
-    q = _quaternions(m[:, :, :3])
-    register_layout(p, (0, "#", "utf-8-sig", False))
-    return pd.DataFrame({"t_s": np.arange(len(m), dtype="float64"), "x_m": m[:, 0, 3],
-                         "y_m": m[:, 1, 3], "z_m": m[:, 2, 3], "qx": q[:, 0], "qy": q[:, 1],
-                         "qz": q[:, 2], "qw": q[:, 3]})
+    register_layout(p, (0, None, "utf-8-sig", False))
+    cols = {"t_s": np.arange(len(a), dtype="float64"), "x_m": a[:, 3], "y_m": a[:, 7],
+            "z_m": a[:, 11]}
+    cols.update({name: a[:, 4 * (k // 3) + k % 3] for k, name in enumerate(ROTATION_COLUMNS)})
+    return pd.DataFrame(cols)
 
 
 def read_euroc_table(path: str | Path) -> pd.DataFrame:
@@ -124,21 +121,37 @@ def read_euroc_table(path: str | Path) -> pd.DataFrame:
     if not p.is_file():
         raise InputError("file not found", path=p)
     try:  # the time as integers: float64 nanoseconds since 1970 lose the microseconds
-        ns = pd.read_csv(p, sep=",", comment="#", header=None, usecols=[0], dtype="int64",
-                         encoding="utf-8-sig")[0].to_numpy()
+        raw = pd.read_csv(p, sep=",", header=None, skipinitialspace=True,
+                          skiprows=_leading_comments(p), dtype={0: "int64"},
+                          encoding="utf-8-sig")
+        ns = raw[0].to_numpy()
+        a = raw.iloc[:, :8].to_numpy(dtype="float64")
+        if raw.shape[1] < 8 or np.isnan(a).any():
+            raise ValueError("short line")
     except pd.errors.EmptyDataError:
-        ns = np.empty(0, dtype=np.int64)
+        ns, a = np.empty(0, dtype=np.int64), np.empty((0, 8))
     except (ValueError, pd.errors.ParserError):
         _first_bad_line(p, ",", 8, "a EuRoC pose file")
         raise InputError("cannot read the times as integer nanoseconds", path=p) from None
     except (OSError, UnicodeDecodeError, *DAMAGED) as exc:
         raise InputError(f"cannot read: {describe(exc)}", path=p) from None
-    a = _read_numbers(p, ",", 8, "a EuRoC pose file")
     whole, frac = np.divmod(ns, 1_000_000_000)
-    register_layout(p, (0, "#", "utf-8-sig", False))
+    register_layout(p, (_leading_comments(p), None, "utf-8-sig", False))
     return pd.DataFrame({"t_s": whole.astype("float64") + frac.astype("float64") / 1e9,
                          "x_m": a[:, 1], "y_m": a[:, 2], "z_m": a[:, 3], "qx": a[:, 5],
                          "qy": a[:, 6], "qz": a[:, 7], "qw": a[:, 4]})
+
+
+def _leading_comments(p: Path) -> int:
+    """The ``#`` lines (EuRoC's header) before the first pose: skipped as rows, since
+    pandas reads half as fast with ``comment``."""
+    k = 0
+    with open(p, encoding="utf-8-sig", errors="replace") as f:
+        for line in f:
+            if not line.lstrip().startswith("#") and line.strip():
+                break
+            k += 1
+    return k
 
 
 #: Raw-table readers of the pose formats, by manifest ``format``.

@@ -342,6 +342,8 @@ def labels(s: pd.Series) -> pd.Categorical:
         s = s.astype(object)
     codes, uniques = pd.factorize(s, use_na_sentinel=False)
     cats = pd.Index(_label_texts(uniques), dtype=object)
+    if np.asarray(uniques).dtype.kind in "iu":  # distinct integers: distinct texts
+        return pd.Categorical.from_codes(codes, categories=cats, validate=False)
     if cats.has_duplicates:  # e.g. 1 and "1" in one column
         return pd.Categorical([_label(u) for u in s])
     return pd.Categorical.from_codes(codes, categories=cats)
@@ -351,11 +353,11 @@ def _label_texts(uniques: Any) -> list[str] | np.ndarray:
     """The texts of factorised labels, integers (and integral floats) spelt as integers;
     whole arrays at a time for integer and text columns (a truth of 40 000 people)."""
     a = np.asarray(uniques)
-    if a.dtype.kind in "iu":
-        return a.astype(str).astype(object)
+    if a.dtype.kind in "iu":  # str of Python ints: faster than numpy's astype(str)
+        return np.array(list(map(str, a.tolist())), dtype=object)
     if a.dtype.kind == "f" and a.size and bool(np.all(np.isfinite(a))) and bool(
             np.all(a == np.round(a))) and float(np.max(np.abs(a))) < 2.0**53:
-        return a.astype(np.int64).astype(str).astype(object)
+        return np.array(list(map(str, a.astype(np.int64).tolist())), dtype=object)
     if a.dtype == object and all(type(u) is str for u in a):
         return a
     return [_label(u) for u in uniques]
