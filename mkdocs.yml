@@ -8,6 +8,7 @@ nav:
   - results.json: results-json.md
   - Reproduction of the papers: reproduction.md
   - MQTT captures: mqtt.md
+  - Files as they come: inputs.md
   - Vendor formats and ROS bags: vendors.md
   - Safety monitor: monitor.md
   - Digital twin: twin.md
