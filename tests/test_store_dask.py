@@ -120,8 +120,12 @@ def test_sample_campaign_equals_the_in_memory_engine(client, tmp_path):
     # the detection configuration: the same CLEAR-MOD counts from the partitions
     md = next(c for c in mem["configurations"] if c["kind"] == "detection")["detection"]
     kd = next(c for c in dk["configurations"] if c["kind"] == "detection")["detection"]
-    assert {k: kd[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames", "id_switches")} \
-        == {k: md[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames", "id_switches")}
+    assert {k: kd[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames")} \
+        == {k: md[k] for k in ("tp", "fp", "fn", "n_gt", "n_det", "frames")}
+    # the tracking metrics need the whole sequence: the Dask engine says so, with the reason
+    assert md["id_switches"] == md["tracking"]["id_switches"] and "tracking" not in kd
+    assert kd["id_switches"] is None
+    assert kd["not_computable"]["mota"].startswith("the tracking metrics need each sequence")
     assert kd["moda"] == pytest.approx(md["moda"], rel=1e-12)
     assert kd["modp"] == pytest.approx(md["modp"], rel=1e-12)
     # and the same per-frame series (misses of frames without detections included)

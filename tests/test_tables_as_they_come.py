@@ -197,8 +197,10 @@ def test_a_grid_detection_campaign_with_a_truth_without_ids(tmp_path):
     assert (c.tp, c.fp, c.fn) == (ref["tp"], ref["fp"], ref["fn"])
     assert c.moda == pytest.approx(ref["moda"]) and c.modp == pytest.approx(ref["modp"])
     assert c.id_switches is None
-    assert dict(c.not_computable) == {
-        "id_switches": "the truth does not name its people (no id column)"}
+    why = dict(c.not_computable)
+    assert why["id_switches"] == "the truth does not name its people (no id column)"
+    assert why["mota"] == why["idf1"] == why["hota"] == why["id_switches"]
+    assert c.tracking is None
     doc = c.to_dict()
     assert doc["not_computable"]["id_switches"].startswith("the truth does not name")
     json.dumps(doc)

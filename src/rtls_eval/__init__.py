@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # the names below, for type checkers and editors
     from rtls_eval.detection import evaluate_detections
     from rtls_eval.engine import evaluate, evaluate_cameras
     from rtls_eval.engine.registration import umeyama
-    from rtls_eval.engine.trajectories import compare
+    from rtls_eval.engine.trajectories import compare, detect
     from rtls_eval.models.error_model import ErrorModel
     from rtls_eval.models.gamma import GammaFit, GammaSuffStats, fit_gamma
     from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
@@ -52,6 +52,7 @@ _LAZY: dict[str, str] = {
     "evaluate_detections": "rtls_eval.detection",
     "umeyama": "rtls_eval.engine.registration",
     "compare": "rtls_eval.engine.trajectories",
+    "detect": "rtls_eval.engine.trajectories",
     "evaluate": "rtls_eval.engine",
     "evaluate_cameras": "rtls_eval.engine",
     "ErrorModel": "rtls_eval.models.error_model",
@@ -97,6 +98,7 @@ __all__ = [
     "StaticConfiguration",
     "__version__",
     "compare",
+    "detect",
     "evaluate",
     "evaluate_cameras",
     "evaluate_detections",

@@ -385,6 +385,17 @@ class _Ctx:
             return other
         if parse == "time_unit":
             return self.unit(v, TIME_UNITS, key)
+        if parse == "gates":
+            values = v if isinstance(v, list) else [v]
+            if not values:
+                raise self.err("gate_m lists no gate", key)
+            gates = tuple(self.num(g, key) for g in values)
+            bad = [g for g in gates if not g > 0]
+            if bad:
+                raise self.err(f"{name} must be positive, got {bad[0]:g}", key)
+            if len(set(gates)) != len(gates):
+                raise self.err(f"gate_m lists a gate twice: {list(gates)}", key)
+            return gates
         if parse == "route":
             return _route(self, v, key)
         if parse == "reference":
@@ -719,7 +730,8 @@ def _reference(c: _Ctx, v: Any, key: str) -> ReferenceSpec:
 
 
 #: Formats of a reference trajectory file.
-REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum", "kitti", "euroc", "rosbag")
+REFERENCE_FORMATS: tuple[str, ...] = ("csv", "parquet", "tum", "kitti", "euroc", "motchallenge",
+                                      "rosbag")
 
 
 def manifest_schema() -> dict[str, Any]:

@@ -252,16 +252,33 @@ class DetectionConfiguration(SourceConfiguration):
     Attributes
     ----------
     truth
-        The people per frame (a reference trajectory with an ``id`` column).
+        The people per frame (a reference trajectory; with an ``id`` column its people are
+        told apart, which identity switches and the tracking metrics need).
     gate_m
-        The association gate [m].
+        The association gate(s) [m]: every metric at each, the first for the errors and
+        the models (a number is one gate).
+    pool
+        The name of a pooled row: detection configurations with the same ``pool`` are also
+        reported as one (their counts summed, the tracking metrics by their own rules).
     """
 
     kind: ClassVar[str] = "detection"
     heading: ClassVar[str] = "Detection"
 
     truth: ReferenceSpec = field(metadata=key("reference", required=True))
-    gate_m: float = field(default=DEFAULT_GATE_M, metadata=key("positive", _NUMBER_POSITIVE))
+    gate_m: tuple[float, ...] = field(default=(DEFAULT_GATE_M,), metadata=key("gates", {
+        "oneOf": [_NUMBER_POSITIVE, {"type": "array", "items": _NUMBER_POSITIVE,
+                                     "minItems": 1}]}))
+    pool: str | None = field(default=None, metadata=key("str", {"type": "string"}))
+
+    def __post_init__(self) -> None:
+        if isinstance(self.gate_m, int | float):  # one gate given as a number
+            object.__setattr__(self, "gate_m", (float(self.gate_m),))
+
+    @property
+    def gate(self) -> float:
+        """The first gate [m]: the one of the errors and the models."""
+        return self.gate_m[0]
 
 
 @dataclass(frozen=True, kw_only=True)

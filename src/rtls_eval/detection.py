@@ -8,7 +8,8 @@ frame. Per frame, detections are assigned to people by the gated optimal assignm
 - FP: detections left unmatched; FN: people left unmatched; N_gt: people;
 - precision = TP / (TP + FP), recall = TP / N_gt;
 - MODA = 1 - (FN + FP) / N_gt; MODP = sum(1 - d / gate_m) / TP;
-- identity switches (CLEAR-MOT IDSW) when the detections carry track ids.
+- with track ids on the detections (and a truth that names its people) the tracking
+  metrics of :mod:`rtls_eval.tracking`: MOTA, IDF1, HOTA and the rest.
 
 Frames are identified by their time rounded to :data:`FRAME_RESOLUTION_S`. A frame only in
 the detections counts all its detections as FP, a frame only in the truth all its people as
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -27,7 +29,17 @@ import pandas as pd
 
 from rtls_eval.association import match
 from rtls_eval.exceptions import InputError
+from rtls_eval.tracking import TrackingMetrics, tracking_metrics
 from rtls_eval.validate import usable_rows
+
+#: The tracking metrics reported in :attr:`DetectionCounts.tracking` (and named in
+#: ``not_computable`` when missing).
+TRACKING_METRICS: tuple[str, ...] = ("mota", "motp_m", "idf1", "idp", "idr", "hota",
+                                     "deta", "assa", "loca", "mostly_tracked",
+                                     "partially_tracked", "mostly_lost", "fragmentations")
+#: Why partitions evaluated apart (the Dask engine) have no tracking metrics.
+PARTS_REASON = ("the tracking metrics need each sequence whole (the Dask engine evaluates "
+                "partitions apart)")
 
 #: ``id_gt`` of matches to a truth without an id column.
 UNNAMED = "(unnamed)"
@@ -52,12 +64,17 @@ class DetectionCounts:
         Frames evaluated; of them, frames with people but no detection, and detections
         but no person.
     id_switches
-        When the detections carry track ids: how often a person's matched track id changes
-        from one matched frame to the next (CLEAR-MOT IDSW); None without track ids, or
-        when the truth has no ids.
+        When the detections carry track ids: CLEAR-MOT identity switches (as
+        ``tracking.id_switches``); None without track ids, or when the truth has no ids.
     not_computable
-        (metric, reason) of each metric the inputs cannot give (identity switches without
-        track ids, or with a truth that does not name its people).
+        (metric, reason) of each metric the inputs cannot give (identity switches and the
+        tracking metrics without track ids, or with a truth that does not name its people).
+    tracking
+        MOTA, IDF1, HOTA and the rest (:class:`rtls_eval.tracking.TrackingMetrics`) when
+        the detections carry track ids and the truth names its people; None otherwise.
+    other_gates
+        The counts (and tracking metrics) at the further gates of a gate list, in order;
+        this object is the first gate's, which the errors and models use.
     per_frame
         The counts of each evaluated frame in time order (:data:`FRAME_COLUMNS`), or None;
         not part of :meth:`to_dict` (the writers save it as a file).
@@ -79,6 +96,8 @@ class DetectionCounts:
     id_switches: int | None = None
     per_frame: pd.DataFrame | None = field(default=None, repr=False, compare=False)
     not_computable: tuple[tuple[str, str], ...] = ()
+    tracking: TrackingMetrics | None = None
+    other_gates: tuple[DetectionCounts, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (NaN as None; without :attr:`per_frame`; ``not_computable`` as a
@@ -91,6 +110,15 @@ class DetectionCounts:
             if f.name == "not_computable":
                 if v:
                     out[f.name] = dict(v)
+                continue
+            if f.name == "tracking":
+                if v is not None:
+                    out[f.name] = v.to_dict()
+                continue
+            if f.name == "other_gates":
+                if v:
+                    out["gates"] = [dataclasses.replace(g, other_gates=()).to_dict()
+                                    for g in (self, *v)]
                 continue
             out[f.name] = None if isinstance(v, float) and not math.isfinite(v) else v
         return out
@@ -105,12 +133,37 @@ class DetectionCounts:
               else self.id_switches + o.id_switches)
         per = (None if self.per_frame is None or o.per_frame is None
                else merge_frames(self.per_frame, o.per_frame))
-        missing = tuple(dict((*self.not_computable, *o.not_computable)).items())
+        missing = dict((*self.not_computable, *o.not_computable))
+        if self.tracking is not None or o.tracking is not None:
+            missing.update(dict.fromkeys(TRACKING_METRICS, PARTS_REASON))
         merged = counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
                         self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
                         self.frames_truth_only + o.frames_truth_only,
                         self.frames_detections_only + o.frames_detections_only, sw, per)
-        return dataclasses.replace(merged, not_computable=missing)
+        gates = tuple(a + b for a, b in zip(self.other_gates, o.other_gates, strict=True))
+        return dataclasses.replace(merged, not_computable=tuple(missing.items()),
+                                   other_gates=gates)
+
+    def pooled(self, o: DetectionCounts) -> DetectionCounts:
+        """Two sequences (configurations) as one row: the counts summed and the tracking
+        metrics pooled by their own rules (:class:`rtls_eval.tracking.TrackingMetrics`);
+        a metric missing in either is missing in the pool."""
+        if o.gate_m != self.gate_m or len(o.other_gates) != len(self.other_gates):
+            raise ValueError("cannot pool counts of different gates")
+        sum_modp = (self.modp * self.tp if self.tp else 0.0) + (o.modp * o.tp if o.tp else 0.0)
+        sw = (None if self.id_switches is None or o.id_switches is None
+              else self.id_switches + o.id_switches)
+        merged = counts(self.tp + o.tp, self.fp + o.fp, self.fn + o.fn, self.n_gt + o.n_gt,
+                        self.n_det + o.n_det, sum_modp, self.gate_m, self.frames + o.frames,
+                        self.frames_truth_only + o.frames_truth_only,
+                        self.frames_detections_only + o.frames_detections_only, sw, None)
+        tracking = (None if self.tracking is None or o.tracking is None
+                    else self.tracking + o.tracking)
+        return dataclasses.replace(
+            merged, tracking=tracking,
+            not_computable=tuple(dict((*self.not_computable, *o.not_computable)).items()),
+            other_gates=tuple(a.pooled(b) for a, b in zip(self.other_gates, o.other_gates,
+                                                          strict=True)))
 
 
 #: Columns of :attr:`DetectionCounts.per_frame`: the frame time [s] and its counts.
@@ -337,21 +390,8 @@ def component_labels(u: np.ndarray, v: np.ndarray, n_nodes: int) -> np.ndarray:
     return np.unique(parent, return_inverse=True)[1].astype(np.int32)
 
 
-def id_switches(det: pd.DataFrame, rows: np.ndarray, gt_ids: np.ndarray,
-                frame: np.ndarray) -> int | None:
-    """CLEAR-MOT identity switches of matched pairs (detection ``rows``, their people
-    ``gt_ids`` and frame keys): per person in time order, the changes of the matched track
-    id. None when the detections carry no track ids (one label for all)."""
-    if "id" not in det.columns or det["id"].nunique() < 2:
-        return None
-    track = det["id"].astype(str).to_numpy()[rows]
-    order = np.lexsort((frame, gt_ids))
-    g, tr = gt_ids[order], track[order]
-    same_person = g[1:] == g[:-1]
-    return int(np.count_nonzero(same_person & (tr[1:] != tr[:-1])))
-
-
-def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
+def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame,
+                        gate_m: float | Sequence[float]
                         ) -> tuple[pd.DataFrame, DetectionCounts]:
     """Match detections to ground-truth people frame by frame (see the module notes).
 
@@ -363,20 +403,40 @@ def evaluate_detections(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
         People: ``t_s``, ``x_m``, ``y_m`` and ``id`` (without it every row is a person of
         its frame, and identity switches are not computable).
     gate_m
-        Largest distance of a match [m] (> 0).
+        Largest distance of a match [m] (> 0), or several: the first gives the matched
+        detections and the counts, the others ``counts.other_gates``.
 
     Returns
     -------
     (DataFrame, DetectionCounts)
         The matched detections with ``id_gt``, ``x_gt_m``, ``y_gt_m`` (in time order), and
-        the counts.
+        the counts (with MOTA, IDF1, HOTA in ``counts.tracking`` when the detections carry
+        track ids in ``id`` and the truth names its people).
+
+    Examples
+    --------
+    >>> import pandas as pd, rtls_eval
+    >>> truth = pd.DataFrame({"t_s": [0.0, 0.0, 0.1], "id": ["a", "b", "a"],
+    ...                       "x_m": [0.0, 5.0, 0.1], "y_m": [0.0, 0.0, 0.0]})
+    >>> det = pd.DataFrame({"t_s": [0.0, 0.1, 0.1], "id": ["7", "7", "8"],
+    ...                     "x_m": [0.2, 0.1, 9.0], "y_m": [0.0, 0.0, 0.0]})
+    >>> _, c = rtls_eval.evaluate_detections(det, truth, [0.5, 1.0])
+    >>> c.tp, c.fp, c.fn, round(c.moda, 3), round(c.tracking.mota, 3)
+    (2, 1, 1, 0.333, 0.333)
 
     Raises
     ------
     InputError
         A gate that is not positive, or a person twice in one truth frame.
     """
-    matched, c, _ = evaluate_frames(det, truth, gate_m)
+    gates = [float(g) for g in (gate_m if isinstance(gate_m, Sequence) else [gate_m])]
+    if not gates:
+        raise InputError("gate_m lists no gate", field="gate_m")
+    matched, c, _ = evaluate_frames(det, truth, gates[0])
+    if len(gates) > 1:
+        c = dataclasses.replace(c, other_gates=tuple(
+            dataclasses.replace(evaluate_frames(det, truth, g)[1], per_frame=None)
+            for g in gates[1:]))
     return matched, c
 
 
@@ -425,14 +485,21 @@ def evaluate_frames(det: pd.DataFrame, truth: pd.DataFrame, gate_m: float
                float(gate_m), int(n_f),
                int(np.count_nonzero((per["n_det"] == 0) & (per["n_gt"] > 0))),
                int(np.count_nonzero((per["n_gt"] == 0) & (per["n_det"] > 0))))
-    ids = np.asarray(names, dtype=object)[codes[mt]] if names else np.empty(0, object)
-    switches = id_switches(det, md, ids, d_frame[md]) if named else None
-    missing: tuple[tuple[str, str], ...] = ()
+    tracked = "id" in det.columns and det["id"].nunique() > 1
+    tracking = None
+    why = None
     if not named:
-        missing = (("id_switches", "the truth does not name its people (no id column)"),)
-    elif switches is None:
-        missing = (("id_switches", "the detections carry no track ids"),)
-    c = dataclasses.replace(c, id_switches=switches, per_frame=per, not_computable=missing)
+        why = "the truth does not name its people (no id column)"
+    elif not tracked:
+        why = "the detections carry no track ids"
+    else:
+        track_codes, _ = pd.factorize(det["id"])
+        tracking = tracking_metrics(ft, codes, txy, fd, np.asarray(track_codes), dxy,
+                                    float(gate_m))
+    missing = () if why is None else tuple((m, why) for m in ("id_switches",
+                                                              *TRACKING_METRICS))
+    c = dataclasses.replace(c, id_switches=None if tracking is None else tracking.id_switches,
+                            per_frame=per, not_computable=missing, tracking=tracking)
     out = det.iloc[md].reset_index(drop=True)
     out["id_gt"] = pd.Categorical.from_codes(codes[mt], categories=pd.Index(names,
                                                                            dtype=object))

@@ -465,6 +465,26 @@ class CampaignResult:
     engine: str = "memory"
     registration: Mapping[str, Any] = field(default_factory=dict)
 
+    @property
+    def detection_pools(self) -> dict[str, tuple[tuple[str, ...], DetectionCounts]]:
+        """Pooled rows of detection configurations (``pool = "OVERALL"``): pool name ->
+        (its configurations, their counts pooled by
+        :meth:`rtls_eval.detection.DetectionCounts.pooled`)."""
+        members: dict[str, list[ConfigurationResult]] = {}
+        for c in self.configurations:
+            pool = getattr(c.configuration, "pool", None)
+            if pool is not None and c.detection is not None:
+                members.setdefault(pool, []).append(c)
+        out = {}
+        for pool, cs in members.items():
+            total = cs[0].detection
+            assert total is not None
+            for c in cs[1:]:
+                assert c.detection is not None
+                total = total.pooled(c.detection)
+            out[pool] = (tuple(c.name for c in cs), total)
+        return out
+
     def __getitem__(self, name: str) -> ConfigurationResult:
         for c in self.configurations:
             if c.name == name:

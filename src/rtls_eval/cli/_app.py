@@ -161,7 +161,6 @@ def rich_table(df: pd.DataFrame, title: str, decimals: Mapping[str, int] | None 
 def print_tables(result: CampaignResult) -> None:
     """Tables 3-6 of a result on stdout."""
     from rtls_eval.output.tables import (
-        fmt_cell,
         table3,
         table4,
         table5,
@@ -209,25 +208,69 @@ def print_tables(result: CampaignResult) -> None:
         t.add_row("criterion", *["aic_eff" if math.isfinite(c.models[0].aic_eff) else "aic"
                                   for c in ranked])
         out_console.print(t)
-    dets = [c for c in result.configurations if c.detection is not None]
-    if dets:
-        t = Table(title="Detection (CLEAR-MOD): matched to people per frame",
-                  title_justify="left")
-        t.add_column("")
-        for c in dets:
-            t.add_column(escape(c.label), justify="right")
-        rows = (("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
-                ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
-                ("MODP", "modp", 3), ("ID switches", "id_switches", 0),
-                ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
-        for label, key, dec in rows:
-            t.add_row(label, *[fmt_cell(getattr(c.detection, key), dec) for c in dets])
-        out_console.print(t)
-        for c in dets:
-            for metric, why in c.detection.not_computable if c.detection else ():
-                out_console.print(f"{escape(c.label)}: {metric} not computable: {escape(why)}",
-                                  highlight=False)
+    columns = [(c.label, c.detection) for c in result.configurations
+               if c.detection is not None]
+    columns += [(f"{pool} (pooled: {', '.join(names)})", counts)
+                for pool, (names, counts) in result.detection_pools.items()]
+    print_detection(columns)
     print_registration(result.registration)
+
+
+#: Rows of the detection table: label, DetectionCounts attribute, decimals.
+DETECTION_ROWS = (("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0),
+                  ("people (N_gt)", "n_gt", 0), ("precision", "precision", 3),
+                  ("recall", "recall", 3), ("MODA", "moda", 3), ("MODP", "modp", 3),
+                  ("ID switches", "id_switches", 0), ("gate [m]", "gate_m", 2),
+                  ("frames", "frames", 0))
+#: Rows of the tracking metrics (``DetectionCounts.tracking``).
+TRACKING_ROWS = (("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3),
+                 ("IDP", "idp", 3), ("IDR", "idr", 3), ("HOTA", "hota", 3),
+                 ("DetA", "deta", 3), ("AssA", "assa", 3), ("LocA", "loca", 3),
+                 ("mostly tracked", "mostly_tracked", 0),
+                 ("partially tracked", "partially_tracked", 0),
+                 ("mostly lost", "mostly_lost", 0), ("fragmentations", "fragmentations", 0))
+
+
+def print_detection(columns: list[tuple[str, Any]]) -> None:
+    """The detection table (CLEAR-MOD, and the tracking metrics where computable), one
+    column per configuration or pool; a table per gate list; what is not computable and
+    why."""
+    from rtls_eval.output.tables import fmt_cell  # the library: when a command prints
+
+    if not columns:
+        return
+    t = Table(title="Detection (CLEAR-MOD; tracking metrics with track ids)",
+              title_justify="left")
+    t.add_column("")
+    for label, _ in columns:
+        t.add_column(escape(label), justify="right")
+    for label, key, dec in DETECTION_ROWS:
+        t.add_row(escape(label), *[fmt_cell(getattr(c, key), dec) for _, c in columns])
+    if any(c.tracking is not None for _, c in columns):
+        for label, key, dec in TRACKING_ROWS:
+            t.add_row(escape(label), *[fmt_cell(getattr(c.tracking, key), dec)
+                               if c.tracking is not None else "–" for _, c in columns])
+    out_console.print(t)
+    for label, c in columns:
+        if c.other_gates:
+            g = Table(title=f"{escape(label)} at each gate", title_justify="left")
+            for head in ("gate [m]", "TP", "FP", "FN", "precision", "recall", "MODA",
+                         "MODP", "MOTA", "IDF1", "HOTA"):
+                g.add_column(escape(head), justify="right")
+            for x in (c, *c.other_gates):
+                tr = x.tracking
+                g.add_row(fmt_cell(x.gate_m, 2), *[fmt_cell(getattr(x, k), d) for k, d in (
+                    ("tp", 0), ("fp", 0), ("fn", 0), ("precision", 3), ("recall", 3),
+                    ("moda", 3), ("modp", 3))],
+                    *[fmt_cell(getattr(tr, k), 3) if tr is not None else "–"
+                      for k in ("mota", "idf1", "hota")])
+            out_console.print(g)
+        by_reason: dict[str, list[str]] = {}
+        for metric, why in c.not_computable:
+            by_reason.setdefault(why, []).append(metric)
+        for why, metrics in by_reason.items():
+            out_console.print(f"{escape(label)}: not computable: {', '.join(metrics)} "
+                              f"({escape(why)})", highlight=False)
 
 
 def print_registration(reg: Mapping[str, Any]) -> None:

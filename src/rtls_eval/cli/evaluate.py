@@ -1,5 +1,5 @@
-"""``rtls-eval fit``, ``ape`` and ``report``: evaluate a campaign (or two trajectories),
-write and render it.
+"""``rtls-eval fit``, ``ape``, ``detect`` and ``report``: evaluate a campaign (or two
+trajectories, or detections against a truth), write and render it.
 
 The library (numpy, scipy, pandas, matplotlib) is imported inside each command, so that
 ``--help`` is built from this module alone.
@@ -22,6 +22,7 @@ from rtls_eval.cli._app import (
     checked,
     err_console,
     out_console,
+    print_detection,
     print_tables,
     print_warnings,
     progress,
@@ -209,6 +210,53 @@ def ape(
                 err_console.print(f"[red]no model[/] for {escape(c.name)}: "
                                   f"{escape(c.fit_error)}", highlight=False)
         raise typer.Exit(EXIT_FAILED)
+
+
+@app.command()
+def detect(
+    truth: Annotated[Path, typer.Argument(help="Ground-truth people (t_s, id, x_m, y_m).")],
+    detections: Annotated[Path, typer.Argument(
+        help="Detections (t_s, x_m, y_m; id: track ids for MOTA, IDF1, HOTA).")],
+    gate_m: Annotated[list[float] | None, typer.Option(
+        "--gate-m", min=1e-9, help="Match gate [m] (repeatable: every metric at each; the "
+                                   "first for the errors). Default 0.5.")] = None,
+    format: Annotated[str, typer.Option(
+        "--format", "-f", help="Layout of both files: csv (canonical columns), parquet or "
+                               "motchallenge (3D text; --time-unit is the frame period).")]
+    = "csv",
+    time_unit: Annotated[str, typer.Option(
+        help="Unit of the times: s, ms, us, ns or seconds per unit (a frame period).")]
+    = "s",
+    json_out: Annotated[bool, typer.Option("--json", help="Print results.json to stdout.")]
+    = False,
+    quiet: Quiet = False,
+) -> None:
+    """Evaluate people detections against a truth, without a manifest: CLEAR-MOD, and with
+    track ids MOTA, IDF1, HOTA and the rest, at each gate."""
+    import contextlib
+
+    from rtls_eval.engine.trajectories import detect as run_detect
+    from rtls_eval.output.writers import dumps, results_document
+
+    unit: float | str = time_unit
+    with contextlib.suppress(ValueError):
+        unit = float(time_unit)
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with progress(quiet or json_out) as say, \
+                warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = run_detect(truth, detections, gate_m=gate_m or [0.5], format=format,
+                                time_unit=unit, progress=say)
+    except Exception:
+        print_warnings(list(dict.fromkeys(str(w.message) for w in caught)))
+        raise
+    if json_out:
+        sys.stdout.buffer.write(dumps(results_document(result)))
+        return
+    print_warnings([str(w.message) for w in caught])
+    print_detection([(c.label, c.detection) for c in result.configurations
+                     if c.detection is not None])
 
 
 @app.command()

@@ -39,7 +39,13 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from rtls_eval.align import OK, resample_positions
-from rtls_eval.detection import FRAME_RESOLUTION_S, frame_keys, merge_frames
+from rtls_eval.detection import (
+    FRAME_RESOLUTION_S,
+    PARTS_REASON,
+    TRACKING_METRICS,
+    frame_keys,
+    merge_frames,
+)
 from rtls_eval.detection import counts as detection_counts
 from rtls_eval.engine.base import Reduction
 from rtls_eval.engine.plan import ConfigurationPlan, DeltaPlan, Plan, SourcePlan
@@ -207,12 +213,20 @@ def _detection_total(cfg: ConfigurationPlan, parts: Any, path: Any) -> Any:
     k, n = np.unique(keys[alone], return_counts=True)
     missed = pd.DataFrame({"t_s": k * FRAME_RESOLUTION_S, "n_gt": n, "n_det": 0, "tp": 0,
                            "fp": 0, "fn": n})
-    per = None if c.per_frame is None else merge_frames(c.per_frame, missed)
-    total = detection_counts(c.tp, c.fp, c.fn + extra_fn, c.n_gt + extra_fn, c.n_det,
-                             (c.modp * c.tp) if c.tp else 0.0, c.gate_m,
-                             c.frames + int(k.size), c.frames_truth_only + int(k.size),
-                             c.frames_detections_only, c.id_switches, per)
-    return replace(total, not_computable=c.not_computable)
+
+    def total(c: Any) -> Any:
+        per = None if c.per_frame is None else merge_frames(c.per_frame, missed)
+        out = detection_counts(c.tp, c.fp, c.fn + extra_fn, c.n_gt + extra_fn, c.n_det,
+                               (c.modp * c.tp) if c.tp else 0.0, c.gate_m,
+                               c.frames + int(k.size), c.frames_truth_only + int(k.size),
+                               c.frames_detections_only, c.id_switches, per)
+        missing = dict(c.not_computable)
+        if c.tracking is not None:  # partitions apart, truth-only frames added here
+            missing.update({m: PARTS_REASON for m in ("id_switches", *TRACKING_METRICS)})
+        return replace(out, not_computable=tuple(missing.items()), tracking=None,
+                       id_switches=None, other_gates=tuple(total(g) for g in c.other_gates))
+
+    return total(c)
 
 
 def _with_series(s: ErrorSummary, t: np.ndarray, e: np.ndarray, limit: int, *,

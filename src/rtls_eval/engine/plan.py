@@ -186,7 +186,13 @@ class ConfigurationPlan:
     def gate_m(self) -> float:
         """The association gate of a detection configuration [m] (0 otherwise)."""
         c = self.configuration
-        return c.gate_m if isinstance(c, DetectionConfiguration) else 0.0
+        return c.gate if isinstance(c, DetectionConfiguration) else 0.0
+
+    @property
+    def gates_m(self) -> tuple[float, ...]:
+        """Every gate of a detection configuration [m], the first driving the errors."""
+        c = self.configuration
+        return c.gate_m if isinstance(c, DetectionConfiguration) else ()
 
     @property
     def truth(self) -> pd.DataFrame | None:

@@ -144,7 +144,7 @@ def align_detection(df: pd.DataFrame, cfg: ConfigurationPlan, src: SourcePlan
     ``false_positive`` in the exclusions."""
     df, excl = target_positions(df, cfg, src)
     assert cfg.trajectory is not None
-    matched, counts = evaluate_detections(df, cfg.trajectory, cfg.gate_m)
+    matched, counts = evaluate_detections(df, cfg.trajectory, cfg.gates_m)
     if counts.fp:
         excl = add_counts(excl, {"false_positive": counts.fp})
     if len(cfg.points):

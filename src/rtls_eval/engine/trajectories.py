@@ -1,5 +1,6 @@
-"""One trajectory against another without a manifest: ``rtls_eval.compare`` and
-``rtls-eval ape``.
+"""One-off evaluations without a manifest: two trajectories (``rtls_eval.compare``,
+``rtls-eval ape``) and people detections against a truth (``rtls_eval.detect``,
+``rtls-eval detect``).
 
 A one-off comparison of an estimate (a UWB tag, a SLAM or VIO run) with a reference
 (motion capture, a total station, RTK), as ``evo_ape tum ref.txt est.txt -a`` does: the
@@ -13,7 +14,7 @@ as that manifest, so it runs the same steps as ``rtls-eval fit``.
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeAlias
 
@@ -169,3 +170,86 @@ def _present(columns: Mapping[str, str], path: Path, fmt: str) -> dict[str, str]
     names = set(read_table(path).columns) if fmt == "csv" else set(
         pd.read_parquet(path).columns)
     return {k: v for k, v in columns.items() if v in names}
+
+
+#: Layouts of ``detect``'s files.
+DETECTION_FORMATS: tuple[str, ...] = ("csv", "parquet", "motchallenge")
+
+
+def detect(truth: str | Path | pd.DataFrame, detections: str | Path | pd.DataFrame, *,
+           gate_m: float | Sequence[float] = 0.5, format: str = "csv",
+           truth_format: str | None = None, detections_format: str | None = None,
+           time_unit: Unit = "s", length_unit: Unit = "m", name: str = "detection",
+           **evaluate_options: Any) -> CampaignResult:
+    """Evaluate people detections against a truth without a manifest: CLEAR-MOD, and with
+    track ids MOTA, IDF1 and HOTA, at each gate (``rtls-eval detect``).
+
+    Parameters
+    ----------
+    truth, detections
+        Files (``format``) or DataFrames with ``t_s, x_m, y_m`` and ``id`` (the truth's
+        people; the detections' track ids, if any).
+    gate_m
+        The gate(s) [m]; the first drives the errors.
+    format, truth_format, detections_format
+        "csv" (canonical column names), "parquet" or "motchallenge" (3D text; ``time_unit``
+        is then the frame period).
+    time_unit, length_unit
+        Units of both files.
+    **evaluate_options
+        Passed to :func:`rtls_eval.engine.evaluate` (default ``models=False``).
+
+    Returns
+    -------
+    CampaignResult
+        One detection configuration, ``result[name].detection``.
+    """
+    from rtls_eval.engine.evaluate import evaluate
+
+    gates = [float(g) for g in (gate_m if isinstance(gate_m, Sequence) else [gate_m])]
+    evaluate_options.setdefault("models", False)
+    with tempfile.TemporaryDirectory(prefix="rtls-eval-detect-") as tmp:
+        t_path, t_fmt = _detection_file(truth, truth_format or format, Path(tmp), "truth")
+        d_path, d_fmt = _detection_file(detections, detections_format or format, Path(tmp),
+                                        "detections")
+        units: dict[str, Any] = {"time_unit": time_unit, "length_unit": length_unit}
+        source: dict[str, Any] = {"system": "cv", "format": d_fmt, "path": str(d_path),
+                                  **units}
+        if d_fmt != "motchallenge":
+            source["columns"] = {k: k for k in ("t_s", "id", "x_m", "y_m")
+                                 if k in _names(d_path, d_fmt)}
+        ref: dict[str, Any] = {"path": str(t_path), "format": t_fmt, **units}
+        if t_fmt != "motchallenge":
+            ref["columns"] = {k: k for k in ("t_s", "id", "x_m", "y_m")
+                              if k in _names(t_path, t_fmt)}
+        doc = {"campaign": {"name": name}, "sources": {"detections": source},
+               "detection": [{"name": name, "source": "detections", "truth": ref,
+                              "gate_m": gates}]}
+        campaign = parse_campaign(doc, Path(tmp) / f"{name}.toml")
+        return evaluate(campaign, **evaluate_options)
+
+
+def _detection_file(value: str | Path | pd.DataFrame, fmt: str, tmp: Path, what: str
+                    ) -> tuple[Path, str]:
+    if isinstance(value, pd.DataFrame):
+        missing = [c for c in ("t_s", "x_m", "y_m") if c not in value.columns]
+        if missing:
+            raise InputError(f"the {what} DataFrame lacks {', '.join(missing)}", field=what)
+        p = tmp / f"{what}.parquet"
+        value.to_parquet(p, index=False)
+        return p, "parquet"
+    if fmt not in DETECTION_FORMATS:
+        raise InputError(f"unknown detection format {quote(fmt)}; allowed: "
+                         f"{', '.join(DETECTION_FORMATS)}", field="format")
+    p = Path(value).resolve()
+    if not p.is_file():
+        raise InputError(f"{what} file not found", path=p)
+    return p, ("parquet" if p.suffix.lower() in (".parquet", ".pq") else fmt)
+
+
+def _names(path: Path, fmt: str) -> set[str]:
+    """The column names of a CSV or Parquet file."""
+    from rtls_eval.io.tabular import read_table
+
+    return set(read_table(path).columns) if fmt == "csv" else set(
+        pd.read_parquet(path).columns)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from rtls_eval.io import (  # noqa: F401
     cv,
     dwm1001,
+    motchallenge,
     poses,
     pozyx,
     quuppa,

@@ -18,6 +18,7 @@ import pandas as pd
 from rtls_eval.align import Route, xy_of
 from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.io.dialect import TableOptions
+from rtls_eval.io.motchallenge import read_motchallenge_table
 from rtls_eval.io.poses import POSE_TABLES, ROTATION_COLUMNS
 from rtls_eval.io.rosbag import read_bag_table
 from rtls_eval.io.tabular import (
@@ -293,7 +294,8 @@ def read_trajectory(
         raw = read_bag_table(path, **dict(bag or {}))[0].drop(columns="t_rx_s")
     else:
         raw = (read_tum_table(path) if format == "tum" else POSE_TABLES[format](path)
-               if format in POSE_TABLES else read_table(path, opts))
+               if format in POSE_TABLES else read_motchallenge_table(path)
+               if format == "motchallenge" else read_table(path, opts))
     cmap = resolve_columns(raw, columns, path=path, required=("t_s", "x_m", "y_m"),
                            mappable=("t_s", "x_m", "y_m", "z_m", "id", *POSE_COLUMNS))
     ids = labels(raw[cmap["id"]]) if "id" in cmap else None

@@ -114,6 +114,9 @@ def campaign_document(result: CampaignResult) -> dict[str, Any]:
         "warnings": list(result.warnings),
         "safety_margins": None if result.safety is None else result.safety.to_dict(),
         **({"registration": dict(result.registration)} if result.registration else {}),
+        **({"detection_pools": {name: {"configurations": list(names), **counts.to_dict()}
+                                for name, (names, counts) in pools.items()}}
+           if (pools := result.detection_pools) else {}),
     }
 
 
