@@ -258,6 +258,12 @@ def test_a_campaign_with_gate_lists_and_a_pooled_row(tmp_path, capsys):
                     "-o", str(tmp_path / "out")]) == 0
     out = capsys.readouterr().out
     assert "OVERALL (pooled: s1, s2)" in out and "MOTA" in out and "at each gate" in out
+    # the report prints them too, from the folder as written
+    from rtls_eval.output.report import build_report_from_dir
+
+    page = build_report_from_dir(tmp_path / "out")
+    assert "<h2>Detection and tracking</h2>" in page and "OVERALL (pooled: s1, s2)" in page
+    assert f"<td>{pooled.tracking.hota:.3f}</td>" in page and "s1 at each gate" in page
 
 
 def test_motchallenge_excerpts_and_the_detect_command(tmp_path, capsys):

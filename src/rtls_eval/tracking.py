@@ -180,50 +180,43 @@ def _finish(*, gate_m: float, n_gt: int, n_det: int, people: int, tracks: int, t
         _loca=tuple(map(float, loca_sum)), _dist_sum_m=float(dist_sum))
 
 
-#: Frame pairs examined at once when the gated pairs are collected.
-PAIR_CHUNK = 2_000_000
-
-
 def _gated_pairs(g_frame: np.ndarray, d_frame: np.ndarray, gxy: np.ndarray, dxy: np.ndarray,
                  gate_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (ground-truth row, detection row, distance) of one frame within ``gate_m``,
-    in frame order: the frames' all-pairs products, built in chunks of
-    :data:`PAIR_CHUNK` pairs and filtered as they are built."""
-    g_order = np.argsort(g_frame, kind="stable")
-    d_order = np.argsort(d_frame, kind="stable")
-    gf, df = g_frame[g_order], d_frame[d_order]
-    frames = np.unique(gf)
-    d_lo = np.searchsorted(df, frames, "left")
-    d_n = np.searchsorted(df, frames, "right") - d_lo
-    k_of_g = np.searchsorted(frames, gf)
-    per_g = d_n[k_of_g]  # pairs of each ground-truth row
-    ends = np.cumsum(per_g)
-    out_g, out_d, out_dist = [], [], []
-    start = 0
-    while start < gf.size:
-        stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + PAIR_CHUNK,
-                                   "right"))
-        stop = max(stop, start + 1)
-        cnt = per_g[start:stop]
-        total = int(cnt.sum())
-        if total:
-            rows = np.repeat(np.arange(start, stop), cnt)
-            first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-            j = d_lo[k_of_g[rows]] + (np.arange(total) - first)
-            gi, di = g_order[rows], d_order[j]
-            dist = np.hypot(gxy[gi, 0] - dxy[di, 0], gxy[gi, 1] - dxy[di, 1])
-            keep = dist <= gate_m
-            out_g.append(gi[keep])
-            out_d.append(di[keep])
-            out_dist.append(dist[keep])
-        start = stop
-    if not out_g:
-        return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0)
-    return np.concatenate(out_g), np.concatenate(out_d), np.concatenate(out_dist)
+    in frame order (then ground-truth row, then detection row).
+
+    One k-d tree over all frames at once: each frame is moved along x by its index times
+    more than the floor's extent plus the gate, so only rows of one frame can be within
+    the gate of each other; the distances are then recomputed from the positions."""
+    from scipy.spatial import cKDTree
+
+    empty = (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
+    if not g_frame.size or not d_frame.size:
+        return empty
+    _, inv = np.unique(np.r_[g_frame, d_frame], return_inverse=True)
+    both = np.r_[gxy, dxy]
+    lo = np.nanmin(both, axis=0)
+    span = float(np.nanmax(both[:, 0]) - lo[0]) + 4.0 * gate_m + 1.0
+    shifted = both - lo
+    shifted[:, 0] += inv * span
+    n_g = g_frame.size
+    tree_d = cKDTree(shifted[n_g:])
+    tree_g = cKDTree(shifted[:n_g])
+    pairs = tree_g.sparse_distance_matrix(tree_d, gate_m * (1 + 1e-9) + 1e-9,
+                                          output_type="ndarray")
+    gi = pairs["i"].astype(np.int64)
+    di = pairs["j"].astype(np.int64)
+    same = g_frame[gi] == d_frame[di]
+    gi, di = gi[same], di[same]
+    dist = np.hypot(gxy[gi, 0] - dxy[di, 0], gxy[gi, 1] - dxy[di, 1])
+    keep = dist <= gate_m
+    gi, di, dist = gi[keep], di[keep], dist[keep]
+    order = np.lexsort((di, gi, g_frame[gi]))
+    return gi[order], di[order], dist[order]
 
 
 def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_id: Any,
-                     det_xy: Any, gate_m: float) -> TrackingMetrics:
+                     det_xy: Any, gate_m: float, *, hota: bool = True) -> TrackingMetrics:
     """Tracking metrics of one sequence (see the module notes).
 
     Parameters
@@ -238,6 +231,9 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
         (n, 2) positions [m].
     gate_m
         Largest distance of a match [m] (> 0).
+    hota
+        Also compute HOTA (False: its fields are NaN; for timing CLEAR-MOT and identity
+        alone against tools that compute only those).
 
     Returns
     -------
@@ -279,20 +275,44 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
     mot_d: list[np.ndarray] = []
     mot_dist: list[np.ndarray] = []
     switches = 0
-    for f in range(frames.size):
-        a, b = p_cut[f], p_cut[f + 1]
-        if a == b:
-            continue
-        if not is_complex[f]:  # disjoint pairs: all of them match
-            mg, md, mdist = pg[a:b], pd_[a:b], pdist[a:b]
-        else:
-            mg, md, mdist = _clear_mot_frame(pg[a:b], pd_[a:b], pdist[a:b], go, dh, last)
+
+    def settle(mg: np.ndarray, md: np.ndarray, mdist: np.ndarray, one_frame: bool) -> None:
+        """Matches in time order: count the switches against each person's previous
+        track and keep the latest (``one_frame``: each person once)."""
+        nonlocal switches
         o, h = go[mg], dh[md]
-        switches += int(np.count_nonzero((last[o] >= 0) & (last[o] != h)))
-        last[o] = h
+        if one_frame:
+            prev = last[o]
+            switches += int(np.count_nonzero((prev >= 0) & (prev != h)))
+            last[o] = h
+        else:
+            by = np.argsort(o, kind="stable")
+            ob, hb = o[by], h[by]
+            change = np.empty(ob.size, dtype=bool)
+            change[0] = True
+            np.not_equal(ob[1:], ob[:-1], out=change[1:])
+            prev = last[ob]
+            prev[1:] = np.where(change[1:], prev[1:], hb[:-1])
+            switches += int(np.count_nonzero((prev >= 0) & (prev != hb)))
+            final = np.empty(ob.size, dtype=bool)
+            final[-1] = True
+            final[:-1] = change[1:]
+            last[ob[final]] = hb[final]
         mot_g.append(mg)
         mot_d.append(md)
         mot_dist.append(mdist)
+
+    hard = np.flatnonzero(is_complex)
+    start = 0
+    for f in (*hard.tolist(), frames.size):  # runs of disjoint frames, then a shared one
+        a, b = p_cut[start], p_cut[f]
+        if b > a:  # disjoint pairs: all of them match
+            settle(pg[a:b], pd_[a:b], pdist[a:b], one_frame=False)
+        if f < frames.size:
+            a, b = p_cut[f], p_cut[f + 1]
+            settle(*_clear_mot_frame(pg[a:b], pd_[a:b], pdist[a:b], go, dh, last),
+                   one_frame=True)
+        start = f + 1
     mg_all = np.concatenate(mot_g) if mot_g else np.empty(0, np.int64)
     dist_all = np.concatenate(mot_dist) if mot_dist else np.empty(0)
     matched_g[mg_all] = True
@@ -325,6 +345,15 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
                                                                         np.empty(0, int))
     idtp = int(pair_count[r, c].sum())
     # ---- HOTA (TrackEval's algorithm); pairs at the gate have similarity 0
+    n_a = HOTA_ALPHAS.size
+    if not hota:
+        nan = np.full(n_a, np.nan)
+        return _finish(gate_m=float(gate_m), n_gt=int(n_gt), n_det=int(n_det),
+                       people=int(n_o), tracks=int(n_h), tp=tp, fp=fp, fn=fn,
+                       switches=switches, frag=frag, mt=mt, pt=pt, ml=ml,
+                       dist_sum=float(dist_all.sum()), idtp=idtp, hota_tp=nan, hota_fn=nan,
+                       hota_fp=nan, assa_sum=nan, assre_sum=nan, asspr_sum=nan,
+                       loca_sum=nan)
     pos = pdist < gate_m
     sg, sd, sim = pg[pos], pd_[pos], 1.0 - pdist[pos] / gate_m
     row_sum = np.bincount(sg, weights=sim, minlength=n_gt)
@@ -339,16 +368,16 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
     sdd = np.bincount(sd, minlength=n_det)
     s_shared = (sgd[sg] > 1) | (sdd[sd] > 1)
     s_frame = gf[sg]
-    hard = np.isin(s_frame, np.unique(s_frame[s_shared]))
-    hm_g, hm_d, hm_s = [sg[~hard]], [sd[~hard]], [sim[~hard]]
-    if hard.any():
-        hf = s_frame[hard]
+    tangled = np.isin(s_frame, np.unique(s_frame[s_shared]))
+    hm_g, hm_d, hm_s = [sg[~tangled]], [sd[~tangled]], [sim[~tangled]]
+    if tangled.any():
+        hf = s_frame[tangled]
         cut = np.flatnonzero(np.r_[True, hf[1:] != hf[:-1], True])
-        hg, hd, hs = sg[hard], sd[hard], sim[hard]
+        hg, hd, hs = sg[tangled], sd[tangled], sim[tangled]
         for k in range(cut.size - 1):
             lo, hi = cut[k], cut[k + 1]
-            rows, ri = np.unique(hg[lo:hi], return_inverse=True)
-            cols, ci = np.unique(hd[lo:hi], return_inverse=True)
+            rows, ri = _compact(hg[lo:hi])
+            cols, ci = _compact(hd[lo:hi])
             sm = np.zeros((rows.size, cols.size))
             sm[ri, ci] = hs[lo:hi]
             score = glob[np.ix_(go[rows], dh[cols])] * sm
@@ -358,7 +387,6 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
             hm_d.append(cols[mc[ok]])
             hm_s.append(sm[mr, mc][ok])
     m_g, m_d, m_s = np.concatenate(hm_g), np.concatenate(hm_d), np.concatenate(hm_s)
-    n_a = HOTA_ALPHAS.size
     hota_tp = np.zeros(n_a)
     loca_sum = np.zeros(n_a)
     assa_sum = np.zeros(n_a)
@@ -390,23 +418,27 @@ def _clear_mot_frame(pg: np.ndarray, pd_: np.ndarray, dist: np.ndarray, go: np.n
                      dh: np.ndarray, last: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The CLEAR-MOT matches of one frame from its gated pairs: a person whose track of
-    the latest match is within the gate keeps it; the rest are assigned by
+    the latest match is within the gate keeps it (in the order of the ground-truth rows,
+    the first such person of a track, as py-motmetrics); the rest are assigned by
     :func:`_assign`. Returns the matched ground-truth rows, detection rows, distances."""
-    rows, ri = np.unique(pg, return_inverse=True)
-    cols, ci = np.unique(pd_, return_inverse=True)
+    new_row = np.empty(pg.size, dtype=bool)  # pg is sorted: its rows without a sort
+    new_row[0] = True
+    np.not_equal(pg[1:], pg[:-1], out=new_row[1:])
+    ri = np.cumsum(new_row) - 1
+    rows = pg[new_row]
+    cols, ci = _compact(pd_)
+    # carry forward: the pairs whose detection is the person's previous track
+    keep = last[go[pg]] == dh[pd_]
+    kr, kc = ri[keep], ci[keep]
+    if kc.size > 1:  # a track kept by its first person only (one track per row already)
+        _, first = np.unique(kc, return_index=True)
+        kr, kc = kr[first], kc[first]
+    g_m = np.full(rows.size, -1, dtype=np.int64)
+    g_m[kr] = kc
+    taken = np.zeros(cols.size, dtype=bool)
+    taken[kc] = True
     cost = np.full((rows.size, cols.size), np.inf)
     cost[ri, ci] = dist
-    g_m = np.full(rows.size, -1, dtype=np.int64)
-    taken = np.zeros(cols.size, dtype=bool)
-    col_track = dh[cols]
-    for i in range(rows.size):  # in the order of the ground-truth rows, as py-motmetrics
-        prev = last[go[rows[i]]]
-        if prev < 0:
-            continue
-        j = np.flatnonzero((col_track == prev) & ~taken)
-        if j.size and np.isfinite(cost[i, j[0]]):
-            g_m[i] = j[0]
-            taken[j[0]] = True
     free_g = np.flatnonzero(g_m < 0)
     free_d = np.flatnonzero(~taken)
     if free_g.size and free_d.size:
@@ -414,6 +446,18 @@ def _clear_mot_frame(pg: np.ndarray, pd_: np.ndarray, dist: np.ndarray, go: np.n
         g_m[free_g[pick >= 0]] = free_d[pick[pick >= 0]]
     hit = np.flatnonzero(g_m >= 0)
     return rows[hit], cols[g_m[hit]], cost[hit, g_m[hit]]
+
+
+def _compact(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` for the row numbers of one frame: by a
+    lookup table over their range when it is short (a file in frame order), else sorted."""
+    lo, hi = int(values.min()), int(values.max())
+    if hi - lo > 4 * values.size + 64:
+        return np.unique(values, return_inverse=True)
+    present = np.zeros(hi - lo + 1, dtype=bool)
+    present[values - lo] = True
+    rank = np.cumsum(present) - 1
+    return np.flatnonzero(present) + lo, rank[values - lo]
 
 
 def _assign(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.output.plotting import save_figures
-from rtls_eval.output.results_json import configuration_entry
+from rtls_eval.output.results_json import campaign_document, configuration_entry
 from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
     flat_index,
@@ -167,6 +167,68 @@ def _points_html(result: CampaignResult) -> str:
             "<th>bias y</th></tr>" + "".join(rows) + "</table>")
 
 
+#: Rows of the detection section: label, key of the results.json detection block (or of
+#: its ``tracking`` block), decimals.
+_DETECTION_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
+    ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
+    ("MODP", "modp", 3), ("ID switches", "id_switches", 0), ("gate [m]", "gate_m", 2),
+    ("frames", "frames", 0))
+_TRACKING_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3), ("IDP", "idp", 3),
+    ("IDR", "idr", 3), ("HOTA", "hota", 3), ("DetA", "deta", 3), ("AssA", "assa", 3),
+    ("LocA", "loca", 3), ("mostly tracked", "mostly_tracked", 0),
+    ("partially tracked", "partially_tracked", 0), ("mostly lost", "mostly_lost", 0),
+    ("fragmentations", "fragmentations", 0))
+
+
+def _detection_html(doc: Mapping[str, Any]) -> str:
+    """The detection configurations and pooled rows of a results.json document: CLEAR-MOD
+    and the tracking metrics (one column each), a table per gate list, and what is not
+    computable, with why."""
+    cols = [(c["label"] if "label" in c else c["name"], c["detection"])
+            for c in doc["configurations"] if c.get("detection")]
+    cols += [(f"{k} (pooled: {', '.join(v['configurations'])})", v)
+             for k, v in doc.get("detection_pools", {}).items()]
+    if not cols:
+        return ""
+
+    def cell(v: Any, dec: int) -> str:
+        if v is None:
+            return "–"
+        return f"{v:.{dec}f}" if dec else f"{int(v)}"
+
+    rows = [(label, [cell(d.get(key), dec) for _, d in cols])
+            for label, key, dec in _DETECTION_ROWS]
+    if any(d.get("tracking") for _, d in cols):
+        rows += [(label, [cell(d["tracking"].get(key), dec) if d.get("tracking") else "–"
+                          for _, d in cols]) for label, key, dec in _TRACKING_ROWS]
+    head = "".join(f"<th>{html.escape(str(n))}</th>" for n, _ in cols)
+    body = "".join(f"<tr><td>{html.escape(label)}</td>"
+                   + "".join(f"<td>{html.escape(v)}</td>" for v in vals) + "</tr>"
+                   for label, vals in rows)
+    out = [f"<h2>Detection and tracking</h2><table><tr><th></th>{head}</tr>{body}</table>"]
+    for name, d in cols:
+        if d.get("gates"):
+            g_head = "".join(f"<th>{html.escape(h)}</th>" for h in (
+                "gate [m]", "TP", "FP", "FN", "MODA", "MODP", "MOTA", "IDF1", "HOTA"))
+            g_rows = "".join(
+                "<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in (
+                    cell(g["gate_m"], 2), cell(g["tp"], 0), cell(g["fp"], 0),
+                    cell(g["fn"], 0), cell(g["moda"], 3), cell(g["modp"], 3),
+                    *(cell((g.get("tracking") or {}).get(k), 3)
+                      for k in ("mota", "idf1", "hota")))) + "</tr>"
+                for g in d["gates"])
+            out.append(f"<h3>{html.escape(str(name))} at each gate</h3><table><tr>{g_head}"
+                       f"</tr>{g_rows}</table>")
+        why: dict[str, list[str]] = {}
+        for metric, reason in (d.get("not_computable") or {}).items():
+            why.setdefault(reason, []).append(metric)
+        out.append(_notes_html([f"{name}: not computable: {', '.join(m)} ({r})"
+                                for r, m in why.items()]))
+    return "".join(out)
+
+
 def _versions() -> dict[str, str]:
 
     return {"rtls_eval": __version__, "python": platform.python_version(),
@@ -204,6 +266,7 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
                          + _notes_html(table6_notes(result)))
         parts.append(_comparison_html(result))
     entries = [configuration_entry(c) for c in result.configurations]
+    parts.append(_detection_html(campaign_document(result)))
     parts.append(_bias_html(entries))
     parts.append(_points_html(result))
     if figures:
@@ -285,6 +348,7 @@ def build_report_from_dir(out_dir: str | Path) -> str:
         if csv.is_file():
             parts.append(f"<h2>{title}</h2>" + _csv_html(csv)
                          + _notes_html(_md_notes(d / "tables" / f"{key}.md")))
+    parts.append(_detection_html(doc))
     parts.append(_bias_html(doc["configurations"]))
     models = sorted((d / "tables").glob("models_*.csv"))
     if models:
