@@ -34,6 +34,33 @@ from rtls_eval.models.gamma import GammaFit, GammaSuffStats
 from rtls_eval.models.small_values import SmallValues
 from rtls_eval.safety import SafetyMargins
 
+#: How results are shown and tabulated (Tables 3-6 as DataFrames, figures, HTML,
+#: results.json), by name: filled by :mod:`rtls_eval.output.views`, which sits above this
+#: layer (it draws with matplotlib and builds the paper's tables), and loaded on first use
+#: so that ``import rtls_eval`` stays light.
+_VIEWS: dict[str, Any] = {}
+#: The module that registers the views.
+VIEW_PROVIDER = "rtls_eval.output.views"
+
+
+def register_view(name: str) -> Any:
+    """Register a view of results under ``name`` (decorator; :mod:`rtls_eval.output.views`)."""
+
+    def deco(fn: Any) -> Any:
+        _VIEWS[name] = fn
+        return fn
+
+    return deco
+
+
+def view(name: str) -> Any:
+    """The view registered as ``name``, loading its provider on first use."""
+    if name not in _VIEWS:
+        import importlib
+
+        importlib.import_module(VIEW_PROVIDER)
+    return _VIEWS[name]
+
 #: Percentile levels of Table 5 [%] (more can be asked for).
 DEFAULT_LEVELS: tuple[float, ...] = (99.9, 90.0)
 
@@ -341,6 +368,14 @@ class ConfigurationResult:
                          + (", ".join(f"{k}={v:,}" for k, v in self.excluded.items()) or "none"))
         return "\n".join(lines)
 
+    def _repr_html_(self) -> str:
+        """Jupyter's display: the statistics, the model and its intervals (escaped)."""
+        return str(view("configuration_html")(self))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration's entry of results.json (everything, JSON-ready)."""
+        return dict(view("configuration_dict")(self))
+
     @property
     def name(self) -> str:
         """The configuration's unique name."""
@@ -493,6 +528,34 @@ class CampaignResult:
 
     #: Configurations a repr lists before "... and N more".
     REPR_ROWS: ClassVar[int] = 15
+
+    @property
+    def tables(self) -> Any:
+        """The tables ``rtls-eval fit`` writes, as DataFrames: ``tables.table3()`` ...
+        ``table6()``, ``iso18305()``, ``detection()``, ``models(name)``, ``points()``
+        (:class:`rtls_eval.output.views.Tables`)."""
+        return view("tables")(self)
+
+    @property
+    def plot(self) -> Any:
+        """The figures of ``rtls-eval fit``, each a matplotlib Figure not saved:
+        ``plot.cdf("static")``, ``plot.ccdf(...)``, ``plot.scatter(...)``,
+        ``plot.error_time()``, ``plot.model_checks(...)``, ``plot.percentiles()``
+        (:class:`rtls_eval.output.views.Plots`)."""
+        return view("plots")(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """results.json as a dict (everything, JSON-ready; without the file names of a
+        written run)."""
+        return dict(view("campaign_dict")(self))
+
+    def _repr_html_(self) -> str:
+        """Jupyter's display: Table 3, Table 4, the notes and † flags (escaped)."""
+        return str(view("campaign_html")(self))
+
+    def _repr_markdown_(self) -> str:
+        """Markdown display: Table 3 and the counts of warnings."""
+        return str(view("campaign_markdown")(self))
 
     def __repr__(self) -> str:
         """One screen (the full content is in results.json): the campaign, the engine, a
