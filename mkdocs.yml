@@ -24,6 +24,8 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - docs/_ext/sphinx_roles.py:SphinxRoles
             docstring_style: numpy
             show_source: false
             show_root_heading: true

@@ -18,6 +18,17 @@ def test_docs_build_strict(tmp_path):
     for name in ("evaluate", "ErrorData", "fit_gamma", "ErrorModel", "locate_nlls"):
         assert name in api
     assert "Time on each" not in api  # sanity: this is the API page, not the CLI help
+    # the docstrings' Sphinx roles are cross-references (docs/_ext/sphinx_roles.py), never
+    # printed literally
+    for page in (tmp_path / "site").rglob("*.html"):
+        text = page.read_text()
+        for role in (":class:", ":func:", ":mod:", ":meth:", ":data:", ":attr:"):
+            assert role not in text, f"{role} in {page.relative_to(tmp_path)}"
+    assert 'href="#rtls_eval.results.CampaignResult"' in api
+    for path in ("engine.trajectories.compare", "engine.trajectories.detect",
+                 "output.views.Tables", "output.views.Plots",
+                 "detection.evaluate_detections", "engine.registration.umeyama", "tracking"):
+        assert f'id="rtls_eval.{path}"' in api, path
 
 
 def test_citation_and_license_exist():
