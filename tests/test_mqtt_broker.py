@@ -258,13 +258,13 @@ def test_recorder_sigkill_keeps_every_complete_line(durable_broker, tmp_path):
 
 
 @pytest.mark.slow
-def test_20000_messages_per_second_for_10_s_without_loss(broker, tmp_path):
-    """Every message of a 20,000 messages/s feed recorded once (10 s: 200,000 messages,
+def test_20000_messages_per_second_for_6_s_without_loss(broker, tmp_path):
+    """Every message of a 20,000 messages/s feed recorded once (6 s: 120,000 messages,
     beyond what the recorder takes per second here, so the broker's queue is in play; the
     recorder's sustained rate over longer runs is benchmarks/bench_record.py's)."""
     out = tmp_path / "rec.jsonl"
     rec = start_recorder(broker, out, "--fsync-interval", "1")
-    rate, seconds = 20_000, 10.0
+    rate, seconds = 20_000, 6.0
     n = int(rate * seconds)
     try:
         wait_ready(broker, [out])

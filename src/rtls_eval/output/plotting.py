@@ -109,6 +109,15 @@ ECDF_LINEAR_RANKS = 4000
 ECDF_TAIL_RANKS = 2000
 
 
+def model_colour(colour: Any) -> tuple[float, float, float]:
+    """The colour of a model's curve: its data's colour, darkened to half (so each model
+    keeps its configuration's hue and still stands out above the data)."""
+    from matplotlib.colors import to_rgb
+
+    r, g, b = to_rgb(colour)
+    return (0.5 * r, 0.5 * g, 0.5 * b)
+
+
 def ecdf_ranks(n: int) -> np.ndarray:
     """The 0-based ranks of ``n`` sorted values that an ECDF or CCDF figure draws.
 
@@ -180,7 +189,12 @@ def cdf_plot(configs: Sequence[ConfigurationResult], ax: Any = None, *, ccdf: bo
             ym = 1 - fm if ccdf else fm
             if ccdf:  # the model below 1/n says nothing the data can check
                 ym = np.where(ym >= 0.5 / n, ym, np.nan)
-            ax.plot(grid, ym, "--", color=col, lw=1.2,
+            # above the data, darker and with a white halo: a misfit shows where the two
+            # part, not only in the far tail
+            from matplotlib import patheffects
+
+            ax.plot(grid, ym, "--", color=model_colour(col), lw=1.3, zorder=3,
+                    path_effects=[patheffects.withStroke(linewidth=2.6, foreground="white")],
                     label=f"Gamma α = {c.gamma.shape:.2f}, β = {c.gamma.scale * 100:.2f} cm")
     if logx:
         ax.set_xscale("log")
@@ -247,20 +261,49 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
                 handles.append(Line2D([], [], color="k", lw=0.8, label="GT route"))
                 break
     many = len(pts) > MAX_POINT_LABELS
-    ax.plot(pts["x_m"], pts["y_m"], "o", mfc="none", mec="k", ms=4 if many else 7)
     step = -(-len(pts) // MAX_POINT_LABELS) if many else 1
-    handles.append(Line2D([], [], ls="", marker="o", mfc="none", mec="k", ms=7,
-                          label="GT points" + (f" (1 in {step} labelled; all in the "
-                                               "per-point table)" if many else "")))
+    if len(pts):  # a legend entry only for what is drawn
+        ax.plot(pts["x_m"], pts["y_m"], "o", mfc="none", mec="k", ms=4 if many else 7)
+        handles.append(Line2D([], [], ls="", marker="o", mfc="none", mec="k", ms=7,
+                              label="GT points" + (f" (1 in {step} labelled; all in the "
+                                                   "per-point table)" if many else "")))
     for _, p in pts.iloc[::step].iterrows():  # readable: at most MAX_POINT_LABELS labels
         ax.annotate(p["point"], (p["x_m"], p["y_m"]), xytext=(6, -3),
                     textcoords="offset points", fontsize=8 if not many else 6)
+    anchors = source_anchors(result, configs)
+    if anchors is not None:
+        ax.plot(anchors["x_m"], anchors["y_m"], "^", color="0.25", ms=7, mfc="gold",
+                zorder=4)
+        handles.append(Line2D([], [], ls="", marker="^", color="0.25", mfc="gold", ms=7,
+                              label=f"anchors ({len(anchors)})"))
+        for _, a in anchors.iterrows():
+            ax.annotate(str(a["anchor"]), (a["x_m"], a["y_m"]), xytext=(5, 4),
+                        textcoords="offset points", fontsize=7, color="0.25")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(alpha=0.3)
     ax.legend(handles=handles, fontsize=7, loc="upper left")
     return ax
+
+
+def source_anchors(result: CampaignResult, configs: Sequence[ConfigurationResult]
+                   ) -> pd.DataFrame | None:
+    """The anchors of the range or TDoA sources (an ``anchors`` file) of ``configs``, or
+    None when they have none."""
+    from rtls_eval.io.ranges import read_anchors
+
+    files = []
+    for c in configs:
+        name = getattr(c.configuration, "source", None)
+        spec = result.campaign.sources.get(name) if name else None
+        path = spec.options.get("anchors") if spec is not None else None
+        if path and path not in files:
+            files.append(path)
+    if not files:
+        return None
+    frames = [read_anchors(f) for f in files]
+    return pd.concat(frames, ignore_index=True).drop_duplicates("anchor")
 
 
 def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, colour: str,
