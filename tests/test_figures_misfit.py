@@ -68,3 +68,28 @@ def test_a_range_log_campaign_draws_its_anchors(tmp_path):
     np.testing.assert_allclose(drawn.get_xdata(), anchors["x_m"])
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert f"anchors ({len(anchors)})" in labels
+
+
+def test_the_floor_map_draws_each_points_ce95_bias_and_best_camera():
+    from matplotlib.patches import Circle
+
+    from rtls_eval.camera import Calibration
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = rtls_eval.evaluate(rtls_eval.sample_manifest(), bootstrap=0, compare=False)
+    assert "floor_map" in r.plot.names()
+    ax = r.plot.figure("floor_map").axes[0]
+    static = next(c for c in r.configurations if c.kind == "static")
+    circles = [p for p in ax.patches if isinstance(p, Circle)]
+    radii = sorted(c.get_radius() for c in circles)
+    assert radii == sorted(st.p95 for st in static.points.values() if st.n)  # CE95, to scale
+    arrows = [t for t in ax.texts if getattr(t, "arrow_patch", None) is not None]
+    assert len(arrows) == len(circles)  # one bias arrow per point
+    cal = next(s.cameras for s in r.campaign.sources.values() if s.cameras is not None)
+    best = Calibration.from_json(cal).best()
+    labels = {t.get_text() for t in ax.texts}
+    assert any(f"GT1\n{best['GT1']}" == t for t in labels)
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "CE95 of a point (to scale)" in legend and any("region of camera" in t
+                                                         for t in legend)

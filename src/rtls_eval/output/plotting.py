@@ -287,6 +287,105 @@ def spatial_scatter(result: CampaignResult, configs: Sequence[ConfigurationResul
     return ax
 
 
+#: Bias arrows of the floor map are drawn this many times their length.
+BIAS_ARROW_SCALE = 5.0
+
+
+def floor_map(result: CampaignResult, c: ConfigurationResult, ax: Any = None) -> Any:
+    """The floor plan of one static configuration: each GT point with a circle of its CE95
+    (the 95th percentile of its errors, to scale) coloured by its mean error, its bias as an
+    arrow (:data:`BIAS_ARROW_SCALE` times its length), the camera regions and the best
+    camera of each point (Algorithm 1, from the source's calibration), the walked routes and
+    the anchors."""
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle, Ellipse, Polygon
+
+    ax = _ax(ax, (6.5, 7.5))
+    pts = result.points.set_index("point")
+    stats = {p: st for p, st in c.points.items() if st.n and p in pts.index}
+    means = np.array([100 * st.mean for st in stats.values()]) if stats else np.zeros(1)
+    norm = Normalize(vmin=0.0, vmax=max(float(means.max()), 1e-9))
+    cmap = colormaps["viridis"]
+    handles: list[Any] = []
+    cams = result.campaign.cameras
+    region_colours = dict(zip(sorted({r.camera for r in (cams.regions if cams else ())}),
+                              colours(len(cams.regions) if cams else 0), strict=False))
+    for reg in cams.regions if cams else ():
+        col = region_colours[reg.camera]
+        patch: Any
+        if reg.polygon is not None:
+            patch = Polygon(reg.polygon, closed=True, fc=col, ec=col, alpha=0.12)
+        else:
+            assert reg.centre is not None and reg.semi_axes is not None
+            patch = Ellipse(reg.centre, 2 * reg.semi_axes[0], 2 * reg.semi_axes[1],
+                            angle=reg.angle_deg, fc=col, ec=col, alpha=0.12)
+        ax.add_patch(patch)
+    for cam, col in region_colours.items():
+        handles.append(Line2D([], [], ls="", marker="s", ms=8, color=col, alpha=0.4,
+                              label=f"region of camera {cam}"))
+    for p, st in stats.items():
+        x, y = float(pts.at[p, "x_m"]), float(pts.at[p, "y_m"])
+        col = cmap(norm(100 * st.mean))
+        ax.add_patch(Circle((x, y), st.p95, fc=col, ec="k", lw=0.6, alpha=0.45))
+        if math.isfinite(st.bias_x) and math.isfinite(st.bias_y):
+            ax.annotate("", xy=(x + BIAS_ARROW_SCALE * st.bias_x,
+                                y + BIAS_ARROW_SCALE * st.bias_y), xytext=(x, y),
+                        arrowprops={"arrowstyle": "->", "color": "crimson", "lw": 1.1})
+    if stats:
+        handles.append(Line2D([], [], ls="", marker="o", ms=10, mfc=cmap(0.6), mec="k",
+                              alpha=0.5, label="CE95 of a point (to scale)"))
+        handles.append(Line2D([], [], color="crimson", lw=1.1,
+                              label=f"bias (x {BIAS_ARROW_SCALE:g})"))
+    best = _best_cameras(result, c)
+    for p in pts.index:
+        x, y = float(pts.at[p, "x_m"]), float(pts.at[p, "y_m"])
+        text = p + (f"\n{best[p]}" if best.get(p) else "")
+        ax.plot([x], [y], "k+", ms=6)
+        ax.annotate(text, (x, y), xytext=(5, -10), textcoords="offset points", fontsize=7)
+    if best:
+        handles.append(Line2D([], [], ls="", marker="", label="point name / best camera"))
+    for mo in result.campaign.mobile:
+        if mo.route is not None:
+            r = route_of(mo, result.points)
+            ax.plot(r.xy_m[:, 0], r.xy_m[:, 1], "-", color="0.4", lw=0.8)
+            handles.append(Line2D([], [], color="0.4", lw=0.8, label="GT route"))
+            break
+    anchors = source_anchors(result, result.configurations)
+    if anchors is not None:
+        ax.plot(anchors["x_m"], anchors["y_m"], "^", color="0.25", ms=7, mfc="gold")
+        handles.append(Line2D([], [], ls="", marker="^", color="0.25", mfc="gold", ms=7,
+                              label=f"anchors ({len(anchors)})"))
+    sm = __import__("matplotlib.cm", fromlist=["ScalarMappable"]).ScalarMappable(
+        norm=norm, cmap=cmap)
+    ax.figure.colorbar(sm, ax=ax, shrink=0.45, pad=0.02, label="mean error of the point [cm]")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"Floor map: {_title(c)}", fontsize=10)
+    ax.grid(alpha=0.3)
+    if handles:  # beside the plan (left of it; the colour bar on its right): the plan stays clear
+        ax.legend(handles=handles, fontsize=7, loc="upper right", bbox_to_anchor=(-0.22, 1.0))
+    return ax
+
+
+def _best_cameras(result: CampaignResult, c: ConfigurationResult) -> dict[str, str]:
+    """Point -> the best camera of Algorithm 1, from the calibration of ``c``'s source (or
+    of the campaign's first source with one)."""
+    from rtls_eval.camera import Calibration
+
+    name = str(getattr(c.configuration, "source", ""))
+    specs = [result.campaign.sources[name]] if name in result.campaign.sources else []
+    specs += list(result.campaign.sources.values())
+    for spec in specs:
+        if spec.cameras is not None and spec.cameras.is_file():
+            return {str(k): str(v) for k, v in Calibration.from_json(spec.cameras).best().items()
+                    if v}
+    return {}
+
+
 def source_anchors(result: CampaignResult, configs: Sequence[ConfigurationResult]
                    ) -> pd.DataFrame | None:
     """The anchors of the range or TDoA sources (an ``anchors`` file) of ``configs``, or
@@ -646,6 +745,12 @@ def _figure_jobs(result: CampaignResult) -> list[tuple[str, Job]]:
                             wspace=0.32, hspace=0.38)
         return fig, True
 
+    def floor(c: ConfigurationResult) -> tuple[Any, bool]:
+        fig, ax = plt().subplots(figsize=(8.5, 7.5))
+        floor_map(result, c, ax)
+        fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.95)
+        return fig, True
+
     def percentiles() -> tuple[Any, bool]:
         fig, ax = plt().subplots(figsize=(8, 4.5))
         percentiles_plot(result, ax)
@@ -670,6 +775,9 @@ def _figure_jobs(result: CampaignResult) -> list[tuple[str, Job]]:
                          functools.partial(model_checks, checked)))
     if any(c.gamma is not None for c in result.configurations):
         jobs.append(("percentiles", percentiles))
+    mapped = [c for c in by_type.get(StaticConfiguration, []) if c.points]
+    if mapped and len(result.points):  # the floor map of the first static configuration
+        jobs.append(("floor_map", functools.partial(floor, mapped[0])))
     return jobs
 
 
