@@ -177,7 +177,7 @@ def results(tmp_path_factory) -> Path:
 #: The longest tests (``pytest --durations``: 10-45 s each on 2 cores), started first so
 #: that the workers finish together instead of one of them running a long test at the end.
 LONGEST: tuple[str, ...] = (
-    "test_ten_million_samples_equal_the_in_memory_engine",
+    "test_four_million_samples_equal_the_in_memory_engine",
     "test_parameter_recovery_coverage",
     "test_20000_messages_per_second_for_6_s_without_loss",
     "test_notebooks_execute",

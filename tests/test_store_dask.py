@@ -185,7 +185,7 @@ def test_cli_ingest_is_incremental_and_fit_engine_dask(tmp_path):
     assert {p.name for p in (out_d / "figures").iterdir()} == {
         f"{k}_{kind}.png" for k in ("cdf", "ccdf", "model_checks")
         for kind in ("static", "mobile", "detection", "delta")
-    } | {"scatter_static.png", "scatter_mobile.png", "percentiles.png"}
+    } | {"scatter_static.png", "scatter_mobile.png", "percentiles.png", "floor_map.png"}
     # the Dask engine refuses a manifest that does not read a store
     assert run_cli(["fit", str(man), "--engine", "dask", "--out", str(tmp_path / "x"),
                     "--quiet"]) == 1
@@ -220,15 +220,17 @@ def test_series_of_sources_over_the_limit_stay_on_the_workers(client, tmp_path):
     assert any("series_limit = 10,000" in n for n in tight.warnings)
 
 
-def test_ten_million_samples_equal_the_in_memory_engine(client, tmp_path):
+def test_four_million_samples_equal_the_in_memory_engine(client, tmp_path):
+    """Millions of samples in several partitions per source: the engines agree (the Dask
+    engine's own scale, 10^8 samples, is benchmarks/bench_dask.py's)."""
     from rtls_eval.simulate import SimulationSettings, simulate_campaign
 
-    n_uwb = 7_700_000
+    n_uwb = 3_500_000
     man = simulate_campaign(tmp_path / "camp", fmt="parquet",
                             settings=SimulationSettings(dwell_s=n_uwb / (2 * 11 * 50.0)))
     rep = ingest(man, tmp_path / "store")
     total = sum(rep.rows.values())
-    assert total >= 10_000_000
+    assert total >= 4_000_000
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mem = campaign_document(evaluate(man, compare=False, bootstrap=200))
