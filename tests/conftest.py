@@ -173,24 +173,3 @@ def results(tmp_path_factory) -> Path:
                     "--bootstrap", "0", "--no-compare", "--no-figures"]) == 0
     return out / "results.json"
 
-
-#: The longest tests (``pytest --durations``: 10-45 s each on 2 cores), started first so
-#: that the workers finish together instead of one of them running a long test at the end.
-LONGEST: tuple[str, ...] = (
-    "test_four_million_samples_equal_the_in_memory_engine",
-    "test_parameter_recovery_coverage",
-    "test_20000_messages_per_second_for_6_s_without_loss",
-    "test_notebooks_execute",
-    "test_a_second_process_draws_the_same_figures",
-    "test_round_trip_reproduces_the_recording",
-    "test_broker_sigkill_during_recording_loses_only_what_the_broker_lost",
-    "test_cli_ingest_is_incremental_and_fit_engine_dask",
-    "test_fit_writes_figures",
-    "test_monitor_survives_a_broker_restart",
-    "test_cli_check_runs_the_round_trip",
-)
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Run :data:`LONGEST` first (a stable sort: the rest keep their order)."""
-    items.sort(key=lambda item: 0 if item.originalname in LONGEST else 1)
