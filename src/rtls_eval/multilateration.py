@@ -261,17 +261,27 @@ class Fixes:
         return self.reason == ""
 
 
+def anchor_positions(anchors: Any) -> np.ndarray:
+    """Anchor positions as (k, 3) [m] (z 0 for (k, 2) input).
+
+    Raises
+    ------
+    InputError
+        Not a (k, 2) or (k, 3) array.
+    """
+    a = np.asarray(anchors, dtype="float64")
+    if a.ndim != 2 or a.shape[1] not in (2, 3):
+        raise InputError(f"anchors must be (k, 2) or (k, 3) positions [m], got shape {a.shape}",
+                         field="anchors")
+    return np.c_[a, np.zeros(len(a))] if a.shape[1] == 2 else a
+
+
 def _check(ranges: Any, anchors: Any, weights: Any) -> tuple[np.ndarray, np.ndarray,
                                                             np.ndarray]:
     r = np.asarray(ranges, dtype="float64")
     if r.ndim == 1:
         r = r[None, :]
-    a = np.asarray(anchors, dtype="float64")
-    if a.ndim != 2 or a.shape[1] not in (2, 3):
-        raise InputError(f"anchors must be (k, 2) or (k, 3) positions [m], got shape {a.shape}",
-                         field="anchors")
-    if a.shape[1] == 2:
-        a = np.c_[a, np.zeros(len(a))]
+    a = anchor_positions(anchors)
     if r.shape[1] != len(a):
         raise InputError(f"{r.shape[1]} range columns for {len(a)} anchors", field="ranges")
     if bool(np.any(r < 0)):

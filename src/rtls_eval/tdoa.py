@@ -29,6 +29,7 @@ from rtls_eval.multilateration import (
     MAX_CONDITION,
     Fixes,
     Solver,
+    anchor_positions,
     check_loss,
     robust_solve,
 )
@@ -67,12 +68,7 @@ def _check(tdoa_m: Any, pairs: Any, anchors: Any) -> tuple[np.ndarray, np.ndarra
     d = np.asarray(tdoa_m, dtype="float64")
     if d.ndim == 1:
         d = d[None, :]
-    a = np.asarray(anchors, dtype="float64")
-    if a.ndim != 2 or a.shape[1] not in (2, 3):
-        raise InputError(f"anchors must be (k, 2) or (k, 3) positions [m], got shape {a.shape}",
-                         field="anchors")
-    if a.shape[1] == 2:
-        a = np.c_[a, np.zeros(len(a))]
+    a = anchor_positions(anchors)
     pr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if pr.shape[0] != d.shape[1]:
         raise InputError(f"{d.shape[1]} difference columns for {pr.shape[0]} anchor pairs",

@@ -37,6 +37,14 @@ Campaign = Annotated[Path | None, typer.Argument(
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 
 
+def _unit(text: str) -> float | str:
+    """A ``--time-unit``: a unit's name, or a number (seconds per unit)."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 def _levels(values: list[float]) -> tuple[float, ...]:
     """``--levels`` checked by the library's own rule."""
     from rtls_eval.engine.fit import table5_levels  # the scientific stack: when used
@@ -176,9 +184,7 @@ def ape(
         except ValueError:
             raise InputError(f"--offset-s must be seconds or 'estimate', got {offset_s!r}",
                              field="--offset-s") from None
-    unit: float | str = time_unit
-    with contextlib.suppress(ValueError):
-        unit = float(time_unit)
+    unit = _unit(time_unit)
     caught: list[warnings.WarningMessage] = []
     try:
         with progress(quiet or json_out) as say, \
@@ -233,14 +239,11 @@ def detect(
 ) -> None:
     """Evaluate people detections against a truth, without a manifest: CLEAR-MOD, and with
     track ids MOTA, IDF1, HOTA and the rest, at each gate."""
-    import contextlib
 
     from rtls_eval.engine.trajectories import detect as run_detect
     from rtls_eval.output.writers import dumps, results_document
 
-    unit: float | str = time_unit
-    with contextlib.suppress(ValueError):
-        unit = float(time_unit)
+    unit = _unit(time_unit)
     caught: list[warnings.WarningMessage] = []
     try:
         with progress(quiet or json_out) as say, \

@@ -19,6 +19,7 @@ import csv
 import re
 import warnings
 import zoneinfo
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -387,13 +388,10 @@ def _equals(column: pd.Series, value: str) -> np.ndarray:
     return (text == value).fillna(False).to_numpy(dtype=bool)
 
 
-def data_lines(path: str | Path, layout: tuple[int, str | None, str, bool]) -> np.ndarray:
-    """1-based file lines of the data rows of a CSV read with ``layout`` (skiprows,
-    comment, encoding, header): the lines after the preamble that are neither blank nor
-    comments, less the header. One pass over the file (for files whose rows are not
-    their lines in order)."""
-    skip, comment, encoding, header = layout
-    out = []
+def _data_line_numbers(path: str | Path, skip: int, comment: str | None, encoding: str,
+                       header: bool) -> Iterator[int]:
+    """The 1-based file lines of a CSV's data rows, in order: the lines after the preamble
+    that are neither blank nor comments, less the header (the first such line)."""
     seen_header = not header
     with open(path, encoding=encoding, errors="replace") as f:
         for n, line in enumerate(f, start=1):
@@ -405,34 +403,26 @@ def data_lines(path: str | Path, layout: tuple[int, str | None, str, bool]) -> n
             if not seen_header:
                 seen_header = True
                 continue
-            out.append(n)
-    return np.asarray(out, dtype=np.int64)
+            yield n
+
+
+def data_lines(path: str | Path, layout: tuple[int, str | None, str, bool]) -> np.ndarray:
+    """1-based file lines of the data rows of a CSV read with ``layout`` (skiprows,
+    comment, encoding, header). One pass over the file (for files whose rows are not
+    their lines in order)."""
+    return np.fromiter(_data_line_numbers(path, *layout), dtype=np.int64)
 
 
 def physical_line(path: str | Path, index: int,
                   layout: tuple[int, str | None, str] | tuple[int, str | None, str, bool]
                   ) -> int:
     """1-based file line of data row ``index`` of a CSV read with ``layout`` (skiprows,
-    comment, encoding[, header]): the header is the first line after the preamble that is
-    neither blank nor a comment; data rows are the following such lines. Scans the file, so
-    it is for error messages only."""
+    comment, encoding[, header]). Scans the file, so it is for error messages only."""
     skip, comment, encoding = layout[:3]
     header = bool(layout[3]) if len(layout) > 3 else True
-    seen_header = not header
-    k = -1
-    with open(path, encoding=encoding, errors="replace") as f:
-        for n, line in enumerate(f, start=1):
-            if n <= skip:
-                continue
-            s = line.strip()
-            if not s or (comment and s.startswith(comment)):
-                continue
-            if not seen_header:
-                seen_header = True
-                continue
-            k += 1
-            if k == index:
-                return n
+    for k, n in enumerate(_data_line_numbers(path, skip, comment, encoding, header)):
+        if k == index:
+            return n
     return index + (2 if header else 1) + skip
 
 
