@@ -216,26 +216,12 @@ def print_tables(result: CampaignResult) -> None:
     print_registration(result.registration)
 
 
-#: Rows of the detection table: label, DetectionCounts attribute, decimals.
-DETECTION_ROWS = (("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0),
-                  ("people (N_gt)", "n_gt", 0), ("precision", "precision", 3),
-                  ("recall", "recall", 3), ("MODA", "moda", 3), ("MODP", "modp", 3),
-                  ("ID switches", "id_switches", 0), ("gate [m]", "gate_m", 2),
-                  ("frames", "frames", 0))
-#: Rows of the tracking metrics (``DetectionCounts.tracking``).
-TRACKING_ROWS = (("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3),
-                 ("IDP", "idp", 3), ("IDR", "idr", 3), ("HOTA", "hota", 3),
-                 ("DetA", "deta", 3), ("AssA", "assa", 3), ("LocA", "loca", 3),
-                 ("mostly tracked", "mostly_tracked", 0),
-                 ("partially tracked", "partially_tracked", 0),
-                 ("mostly lost", "mostly_lost", 0), ("fragmentations", "fragmentations", 0))
-
-
 def print_detection(columns: list[tuple[str, Any]]) -> None:
     """The detection table (CLEAR-MOD, and the tracking metrics where computable), one
     column per configuration or pool; a table per gate list; what is not computable and
     why."""
     from rtls_eval.output.tables import fmt_cell  # the library: when a command prints
+    from rtls_eval.output.views import DETECTION_ROWS, TRACKING_ROWS
 
     if not columns:
         return

@@ -34,6 +34,7 @@ from rtls_eval.output.tables import (
     table6,
     table6_notes,
 )
+from rtls_eval.output.views import DETECTION_ROWS, TRACKING_ROWS
 from rtls_eval.results import CampaignResult
 
 _CSS = """
@@ -167,21 +168,6 @@ def _points_html(result: CampaignResult) -> str:
             "<th>bias y</th></tr>" + "".join(rows) + "</table>")
 
 
-#: Rows of the detection section: label, key of the results.json detection block (or of
-#: its ``tracking`` block), decimals.
-_DETECTION_ROWS: tuple[tuple[str, str, int], ...] = (
-    ("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
-    ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
-    ("MODP", "modp", 3), ("ID switches", "id_switches", 0), ("gate [m]", "gate_m", 2),
-    ("frames", "frames", 0))
-_TRACKING_ROWS: tuple[tuple[str, str, int], ...] = (
-    ("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3), ("IDP", "idp", 3),
-    ("IDR", "idr", 3), ("HOTA", "hota", 3), ("DetA", "deta", 3), ("AssA", "assa", 3),
-    ("LocA", "loca", 3), ("mostly tracked", "mostly_tracked", 0),
-    ("partially tracked", "partially_tracked", 0), ("mostly lost", "mostly_lost", 0),
-    ("fragmentations", "fragmentations", 0))
-
-
 def _detection_html(doc: Mapping[str, Any]) -> str:
     """The detection configurations and pooled rows of a results.json document: CLEAR-MOD
     and the tracking metrics (one column each), a table per gate list, and what is not
@@ -199,10 +185,10 @@ def _detection_html(doc: Mapping[str, Any]) -> str:
         return f"{v:.{dec}f}" if dec else f"{int(v)}"
 
     rows = [(label, [cell(d.get(key), dec) for _, d in cols])
-            for label, key, dec in _DETECTION_ROWS]
+            for label, key, dec in DETECTION_ROWS]
     if any(d.get("tracking") for _, d in cols):
         rows += [(label, [cell(d["tracking"].get(key), dec) if d.get("tracking") else "–"
-                          for _, d in cols]) for label, key, dec in _TRACKING_ROWS]
+                          for _, d in cols]) for label, key, dec in TRACKING_ROWS]
     head = "".join(f"<th>{html.escape(str(n))}</th>" for n, _ in cols)
     body = "".join(f"<tr><td>{html.escape(label)}</td>"
                    + "".join(f"<td>{html.escape(v)}</td>" for v in vals) + "</tr>"

@@ -35,17 +35,20 @@ from rtls_eval.output.tables import (
 )
 from rtls_eval.results import CampaignResult, ConfigurationResult, register_view
 
-#: Rows of :meth:`Tables.detection`: label, attribute of the counts (or of ``tracking``).
-DETECTION_ROWS: tuple[tuple[str, str], ...] = (
-    ("TP", "tp"), ("FP", "fp"), ("FN", "fn"), ("people (N_gt)", "n_gt"),
-    ("detections", "n_det"), ("precision", "precision"), ("recall", "recall"),
-    ("MODA", "moda"), ("MODP", "modp"), ("ID switches", "id_switches"),
-    ("gate [m]", "gate_m"), ("frames", "frames"))
-TRACKING_ROWS: tuple[tuple[str, str], ...] = (
-    ("MOTA", "mota"), ("MOTP [m]", "motp_m"), ("IDF1", "idf1"), ("IDP", "idp"),
-    ("IDR", "idr"), ("HOTA", "hota"), ("DetA", "deta"), ("AssA", "assa"), ("LocA", "loca"),
-    ("mostly tracked", "mostly_tracked"), ("partially tracked", "partially_tracked"),
-    ("mostly lost", "mostly_lost"), ("fragmentations", "fragmentations"))
+#: Rows of the detection table (:meth:`Tables.detection`, the CLI, the report): label,
+#: attribute of the counts, decimals printed.
+DETECTION_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
+    ("detections", "n_det", 0), ("precision", "precision", 3), ("recall", "recall", 3),
+    ("MODA", "moda", 3), ("MODP", "modp", 3), ("ID switches", "id_switches", 0),
+    ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
+#: Rows of the tracking metrics (attributes of ``DetectionCounts.tracking``).
+TRACKING_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3), ("IDP", "idp", 3),
+    ("IDR", "idr", 3), ("HOTA", "hota", 3), ("DetA", "deta", 3), ("AssA", "assa", 3),
+    ("LocA", "loca", 3), ("mostly tracked", "mostly_tracked", 0),
+    ("partially tracked", "partially_tracked", 0), ("mostly lost", "mostly_lost", 0),
+    ("fragmentations", "fragmentations", 0))
 
 
 class Tables:
@@ -110,10 +113,10 @@ class Tables:
         for pool, (_, counts) in self._r.detection_pools.items():
             cols[pool] = counts
         rows = {}
-        for label, key in DETECTION_ROWS:
+        for label, key, _ in DETECTION_ROWS:
             rows[label] = [getattr(d, key) for d in cols.values()]
         if any(d.tracking is not None for d in cols.values()):
-            for label, key in TRACKING_ROWS:
+            for label, key, _ in TRACKING_ROWS:
                 rows[label] = [getattr(d.tracking, key) if d.tracking is not None else None
                                for d in cols.values()]
         return pd.DataFrame(rows, index=list(cols)).T.astype(float)
