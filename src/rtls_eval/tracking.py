@@ -267,8 +267,6 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
     frames = np.union1d(gf, df)
     fi_pair = np.searchsorted(frames, pf)
     p_cut = np.searchsorted(fi_pair, np.arange(frames.size + 1))
-    is_complex = np.zeros(frames.size, dtype=bool)
-    is_complex[np.searchsorted(frames, complex_frames)] = True
     last = np.full(n_o, -1, dtype=np.int64)
     matched_g = np.zeros(n_gt, dtype=bool)
     mot_g: list[np.ndarray] = []
@@ -302,7 +300,7 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
         mot_d.append(md)
         mot_dist.append(mdist)
 
-    hard = np.flatnonzero(is_complex)
+    hard = np.searchsorted(frames, complex_frames)  # frame indices, ascending
     start = 0
     for f in (*hard.tolist(), frames.size):  # runs of disjoint frames, then a shared one
         a, b = p_cut[start], p_cut[f]

@@ -231,15 +231,18 @@ def _fields(line: str, delimiter: str) -> list[str]:
         return line.split(delimiter)
 
 
-def sniff_delimiter(path: Path, options: TableOptions) -> str:
+def sniff_delimiter(path: Path, options: TableOptions,
+                    lines: list[str] | None = None) -> str:
     """The delimiter of a CSV file: ``,`` ``;`` tab, or whitespace (aligned columns).
 
     Looks at the first lines after the preamble (comment lines left out): a delimiter that
     splits every line into the same number (> 1) of fields wins, in the order of
     :data:`DELIMITERS`; a decimal comma rules out the comma. Lines of several lengths (a
     log of several record types) choose the delimiter that splits the most of them.
+    ``lines``: the file's first lines when the caller has read them (:func:`_head_lines`).
     """
-    lines = _head_lines(path, options)
+    if lines is None:
+        lines = _head_lines(path, options)
     if not lines:
         return ","
     candidates = [d for d in DELIMITERS if not (d == "," and options.decimal == ",")]
@@ -283,10 +286,10 @@ def read_csv_table(path: Path, options: TableOptions) -> tuple[pd.DataFrame, dic
         where that column is used (see :func:`rtls_eval.io.tabular.resolve_columns`).
     """
     sniffed = options.delimiter is None
-    d = sniff_delimiter(path, options) if sniffed else options.delimiter
+    head = _head_lines(path, options)
+    d = sniff_delimiter(path, options, head) if sniffed else options.delimiter
     assert d is not None
     sep = r"\s+" if d == "whitespace" else d
-    head = _head_lines(path, options)
     kwargs: dict[str, Any] = {}
     extra: list[str] = []
     if not options.header:

@@ -20,6 +20,7 @@ from rtls_eval.exceptions import InputError, InputWarning, quote
 from rtls_eval.io.dialect import TableOptions
 from rtls_eval.io.motchallenge import read_motchallenge_table
 from rtls_eval.io.poses import POSE_TABLES, ROTATION_COLUMNS
+from rtls_eval.io.registry import origin_offsets
 from rtls_eval.io.rosbag import read_bag_table
 from rtls_eval.io.tabular import (
     labels,
@@ -96,17 +97,6 @@ def read_points(
     if out.empty:
         raise InputError("no ground-truth points", path=path)
     return out.reset_index(drop=True)
-
-
-def origin_offsets(origin_m: Sequence[float] | None) -> dict[str, float]:
-    """``origin_m`` ([x, y] or [x, y, z], metres) as the offset of each coordinate
-    column."""
-    o = tuple(origin_m or ())
-    if len(o) not in (0, 2, 3):
-        raise InputError(f"origin_m must be [x, y] or [x, y, z], got {list(o)}",
-                         field="origin_m")
-    return {"x_m": float(o[0]) if o else 0.0, "y_m": float(o[1]) if o else 0.0,
-            "z_m": float(o[2]) if len(o) == 3 else 0.0}
 
 
 def check_points_known(

@@ -104,12 +104,25 @@ def read_positions(fmt: str, path: str, **options: Any) -> tuple[pd.DataFrame, R
     return frame, replace(meta, rows=len(frame), skipped=skipped, notes=(*meta.notes, note))
 
 
+def origin_offsets(origin_m: Any) -> dict[str, float]:
+    """``origin_m`` ([x, y] or [x, y, z], metres; None: none) as the offset of each
+    coordinate column.
+
+    Raises
+    ------
+    InputError
+        Not two or three numbers.
+    """
+    o = [float(v) for v in (origin_m or ())]
+    if len(o) not in (0, 2, 3):
+        raise InputError(f"origin_m must be [x, y] or [x, y, z], got {o}", field="origin_m")
+    return {"x_m": o[0] if o else 0.0, "y_m": o[1] if o else 0.0,
+            "z_m": o[2] if len(o) == 3 else 0.0}
+
+
 def shift_origin(frame: pd.DataFrame, origin_m: Any) -> pd.DataFrame:
     """``frame`` with ``origin_m`` ([x, y] or [x, y, z], metres) added to its coordinates."""
-    o = [float(v) for v in origin_m]
-    if len(o) not in (2, 3):
-        raise InputError(f"origin_m must be [x, y] or [x, y, z], got {o}", field="origin_m")
-    cols = {"x_m": frame["x_m"].to_numpy() + o[0], "y_m": frame["y_m"].to_numpy() + o[1]}
-    if len(o) == 3 and "z_m" in frame.columns:
-        cols["z_m"] = frame["z_m"].to_numpy() + o[2]
+    shift = origin_offsets(origin_m)
+    cols = {c: frame[c].to_numpy() + v for c, v in shift.items()
+            if c in frame.columns and (c != "z_m" or v)}
     return frame.assign(**cols)

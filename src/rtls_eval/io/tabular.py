@@ -46,10 +46,11 @@ MAPPABLE: tuple[str, ...] = ("t_s", "id", "x_m", "y_m", "z_m", "camera", "qualit
 REQUIRED: tuple[str, ...] = ("t_s", "x_m", "y_m")
 
 
-#: How CSV files with a preamble or comment lines were read (skiprows, comment, encoding),
-#: by path: error messages name the file's own line numbers.
+#: How CSV files with a preamble, comment lines or no header were read (skiprows, comment,
+#: encoding, header), by path: error messages name the file's own line numbers.
 _LAYOUTS: dict[str, tuple[int, str | None, str, bool]] = {}
-#: The file line of each data row, by path, for formats without a header (TUM).
+#: The file line of each data row, by path, for files whose rows are not their data lines
+#: in order (lines of other records skipped).
 _LINES: dict[str, np.ndarray] = {}
 
 

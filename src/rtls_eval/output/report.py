@@ -25,7 +25,6 @@ from rtls_eval.output.plotting import save_figures
 from rtls_eval.output.results_json import campaign_document, configuration_entry
 from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
-    flat_index,
     fmt_cell,
     table3,
     table4,
@@ -33,6 +32,7 @@ from rtls_eval.output.tables import (
     table5_notes,
     table6,
     table6_notes,
+    to_html,
 )
 from rtls_eval.output.views import DETECTION_ROWS, TRACKING_ROWS
 from rtls_eval.results import CampaignResult
@@ -48,23 +48,6 @@ pre { background: #f6f8fa; padding: .8em; overflow-x: auto; font-size: .8em; }
 .warn { color: #8a5300; } .muted { color: #666; font-size: .85em; }
 figure { margin: 0 0 1.2em; } figcaption { color: #555; font-size: .85em; }
 """
-
-
-def _table_html(df: pd.DataFrame, decimals: int | dict[str, int] = 0) -> str:
-    """A table as HTML; every label (manifest names and labels) escaped here, so only the
-    ``<br>`` this function puts between heading levels is markup."""
-    df = flat_index(df)
-    out = df.astype(object).copy()
-    for r in df.index:
-        d = decimals if isinstance(decimals, int) else decimals.get(str(r), 2)
-        out.loc[r] = [html.escape(fmt_cell(v, d)) for v in df.loc[r]]
-    if isinstance(out.columns, pd.MultiIndex):
-        out.columns = [f"{html.escape(str(a))}<br>{html.escape(str(b))}" if b
-                       else html.escape(str(a)) for a, b in out.columns]
-    else:
-        out.columns = [html.escape(str(c)) for c in out.columns]
-    out.index = [html.escape(str(i)) for i in out.index]
-    return out.to_html(escape=False, border=0)
 
 
 def _notes_html(notes: list[str]) -> str:
@@ -234,17 +217,17 @@ def build_report(result: CampaignResult, *, figures: bool = True) -> str:
              f"{html.escape(result.campaign.path.name)}; "
              f"{sum(c.n for c in result.configurations)} samples in "
              f"{len(result.configurations)} configurations.</p>"]
-    parts.append("<h2>Table 3 — accuracy statistics [cm]</h2>" + _table_html(table3(result)))
+    parts.append("<h2>Table 3 — accuracy statistics [cm]</h2>" + to_html(table3(result)))
     if any(c.gamma is not None for c in result.configurations):
         parts.append("<h2>Table 4 — Gamma error models</h2>"
-                     + _table_html(table4(result), TABLE4_DECIMALS))
+                     + to_html(table4(result), TABLE4_DECIMALS))
         parts.append("<h2>Table 5 — experimental vs model percentiles [cm]</h2>"
-                     + _table_html(table5(result)) + _notes_html(table5_notes(result)))
+                     + to_html(table5(result)) + _notes_html(table5_notes(result)))
         t6 = table6(result)
         if t6 is not None:
             src = result.safety.sources if result.safety else {}
             parts.append("<h2>Table 6 — operational safety margins [m]</h2>"
-                         + _table_html(t6, 2)
+                         + to_html(t6, 2)
                          + "<p class='muted'>Nominal = UWB error percentile (50%: median); "
                            "hazard = nominal + the scenario's maximum CV–UWB difference. "
                            "From: " + html.escape(", ".join(f"{k}: {v}" for k, v in

@@ -7,6 +7,7 @@ order: static, mobile, then the run-time-safety (CV vs. UWB) deltas.
 
 from __future__ import annotations
 
+import html
 from collections.abc import Sequence
 
 import numpy as np
@@ -114,6 +115,24 @@ def _tex(s: str) -> str:
                  ("#", "\\#")):
         s = s.replace(a, b)
     return s
+
+
+def to_html(df: pd.DataFrame, decimals: int | dict[str, int] = 0) -> str:
+    """A table as HTML, numbers as the terminal tables print them (``decimals`` per row
+    label, 2 for a row it does not name); every label (manifest names and labels) escaped
+    here, so only the ``<br>`` this function puts between heading levels is markup."""
+    df = flat_index(df)
+    out = df.astype(object).copy()
+    for r in df.index:
+        d = decimals if isinstance(decimals, int) else decimals.get(str(r), 2)
+        out.loc[r] = [html.escape(fmt_cell(v, d)) for v in df.loc[r]]
+    if isinstance(out.columns, pd.MultiIndex):
+        out.columns = [f"{html.escape(str(a))}<br>{html.escape(str(b))}" if b
+                       else html.escape(str(a)) for a, b in out.columns]
+    else:
+        out.columns = [html.escape(str(c)) for c in out.columns]
+    out.index = [html.escape(str(i)) for i in out.index]
+    return out.to_html(escape=False, border=0)
 
 
 def fmt_cell(v: object, decimals: int) -> str:

@@ -31,6 +31,7 @@ from rtls_eval.output.tables import (
     table5_notes,
     table6,
     table6_notes,
+    to_html,
     to_markdown,
 )
 from rtls_eval.results import CampaignResult, ConfigurationResult, register_view
@@ -216,22 +217,6 @@ class Plots:
         return self.figure("percentiles")
 
 
-def _frame_html(df: pd.DataFrame, decimals: int | dict[str, int]) -> str:
-    """A table as escaped HTML, numbers rounded as in the terminal tables."""
-    def dec(row: Any) -> int:
-        if isinstance(decimals, dict):
-            return decimals.get(str(row), 0)
-        return decimals
-
-    cols = [" ".join(map(str, c)) if isinstance(c, tuple) else str(c) for c in df.columns]
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
-    body = "".join(
-        f"<tr><th>{html.escape(str(idx))}</th>"
-        + "".join(f"<td>{html.escape(fmt_cell(v, dec(idx)))}</td>" for v in row) + "</tr>"
-        for idx, row in zip(df.index, df.itertuples(index=False), strict=True))
-    return (f"<table><thead><tr><th></th>{head}</tr></thead><tbody>{body}</tbody></table>")
-
-
 @register_view("tables")
 def _tables(result: CampaignResult) -> Tables:
     return Tables(result)
@@ -260,10 +245,10 @@ def campaign_html(result: CampaignResult) -> str:
     parts = [f"<div class='rtls-eval'><p><b>{name}</b> — {len(result.configurations)} "
              f"configurations, engine {html.escape(result.engine)}, "
              f"{len(result.warnings)} warning(s)</p>",
-             "<p>Table 3 — accuracy statistics [cm]</p>", _frame_html(table3(result), 1)]
+             "<p>Table 3 — accuracy statistics [cm]</p>", to_html(table3(result), 1)]
     if any(c.gamma is not None for c in result.configurations):
         parts += ["<p>Table 4 — Gamma error models</p>",
-                  _frame_html(table4(result), TABLE4_DECIMALS)]
+                  to_html(table4(result), TABLE4_DECIMALS)]
     notes = [*table5_notes(result), *table6_notes(result)]
     notes += [f"{c.name}: no model ({c.fit_error})" for c in result.configurations
               if c.fit_error]
