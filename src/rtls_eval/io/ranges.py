@@ -86,6 +86,25 @@ def read_anchors(path: str | Path) -> pd.DataFrame:
     return out
 
 
+def anchor_index(anchor: pd.Categorical, anchors: pd.DataFrame, *, source: str,
+                 path: str | Path, line: Callable[[int], int], field: str) -> np.ndarray:
+    """The row of ``anchors`` of each range's anchor label.
+
+    Raises
+    ------
+    InputError
+        An anchor ``anchors`` (read from ``source``) does not hold, naming its first line.
+    """
+    code = pd.Index(anchors["anchor"]).get_indexer(anchor.categories.astype(str))
+    if bool((code < 0).any()):
+        missing = str(anchor.categories[int(np.flatnonzero(code < 0)[0])])
+        i = int(np.flatnonzero(np.asarray(anchor == missing))[0])
+        raise InputError(f"anchor {quote(missing)} is not in the anchors file {source} (it "
+                         f"holds {', '.join(anchors['anchor'])})", path=path, line=line(i),
+                         field=field)
+    return np.asarray(code[anchor.codes])
+
+
 def fix_groups(t: np.ndarray, tag: np.ndarray, window_s: float) -> np.ndarray:
     """Fix number of each range (rows sorted by tag, then time): a fix takes a tag's ranges
     from its first one for ``window_s`` [s]."""
@@ -354,14 +373,8 @@ def read_ranges(
         assert anchors is not None
         anc = read_anchors(anchors)
         anchors_from = Path(anchors).name
-    code = pd.Index(anc["anchor"]).get_indexer(anchor.categories.astype(str))
-    if bool((code < 0).any()):
-        missing = str(anchor.categories[int(np.flatnonzero(code < 0)[0])])
-        i = int(np.flatnonzero(np.asarray(anchor == missing))[0])
-        raise InputError(f"anchor {quote(missing)} is not in the anchors file "
-                         f"{anchors_from} (it holds {', '.join(anc['anchor'])})", path=path,
-                         line=line(i), field=cmap["anchor"])
-    a_idx = code[anchor.codes]
+    a_idx = anchor_index(anchor, anc, source=anchors_from, path=path, line=line,
+                         field=cmap["anchor"])
     tag = labels(raw[cmap["id"]]) if "id" in cmap else constant_labels(
         source_name or Path(path).stem, n)
     w = numeric(raw, cmap["quality"], path=path, field=cmap["quality"]) if (
@@ -542,18 +555,9 @@ def read_tdoa(
     d = v * SPEED_OF_LIGHT_M_S if value_cols[0] == "tdoa_s" else v * length_factor(
         length_unit, path=str(path))
     anc = read_anchors(anchors)
-    names = pd.Index(anc["anchor"])
-    ends = []
-    for side in ("anchor_a", "anchor_b"):
-        lab = labels(raw[cmap[side]])
-        code = names.get_indexer(lab.categories.astype(str))
-        if bool((code < 0).any()):
-            missing = str(lab.categories[int(np.flatnonzero(code < 0)[0])])
-            i = int(np.flatnonzero(np.asarray(lab == missing))[0])
-            raise InputError(f"anchor {quote(missing)} is not in the anchors file "
-                             f"{Path(anchors).name} (it holds {', '.join(anc['anchor'])})",
-                             path=path, line=row_label(path, i), field=cmap[side])
-        ends.append(code[lab.codes])
+    ends = [anchor_index(labels(raw[cmap[side]]), anc, source=Path(anchors).name, path=path,
+                         line=lambda i: row_label(path, i), field=cmap[side])
+            for side in ("anchor_a", "anchor_b")]
     same = np.flatnonzero(ends[0] == ends[1])
     if same.size:
         raise InputError("a time difference between an anchor and itself", path=path,
