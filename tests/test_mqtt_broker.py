@@ -140,6 +140,9 @@ def test_record_and_mosquitto_sub_convert_identically(broker, tmp_path):
             n = 2035 + st2.messages + 3
             k_sub = wait_lines(sub_out, n, 20)
             k_rec = wait_lines(rec_out, n, 20)
+            # the readiness pings count as lines too: wait for the last payload itself
+            for out in (sub_out, rec_out):
+                wait_quiet(out, 0.5, 10)
         finally:
             sub.terminate()
             sub.wait(10)

@@ -326,6 +326,20 @@ class JsonLogFormatter(logging.Formatter):
         return dumps(doc).decode().replace("\n", " ").strip()
 
 
+class _StderrHandler(logging.StreamHandler):
+    """A stream handler writing to whatever ``sys.stderr`` is when a record is emitted (a
+    command run in-process, as the tests and notebooks do, must not keep the stream that
+    was current at its start: it may be closed by then)."""
+
+    @property
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: Any) -> None:
+        pass
+
+
 def setup_logging(level: LogLevel | None, fmt: LogFormat) -> bool:
     """Send the ``rtls_eval`` loggers to stderr; returns whether logging is on (then the
     live terminal view is off, so the two never interleave)."""
@@ -334,7 +348,7 @@ def setup_logging(level: LogLevel | None, fmt: LogFormat) -> bool:
     lg = logging.getLogger("rtls_eval")
     for h in list(lg.handlers):
         lg.removeHandler(h)
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     handler.setFormatter(JsonLogFormatter() if fmt is LogFormat.json else logging.Formatter(
         "%(asctime)s %(levelname)s %(name)s: %(message)s"))
     lg.addHandler(handler)
