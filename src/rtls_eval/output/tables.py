@@ -8,12 +8,13 @@ order: static, mobile, then the run-time-safety (CV vs. UWB) deltas.
 from __future__ import annotations
 
 import html
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from rtls_eval.results import MIN_TAIL_COUNT, CampaignResult, ConfigurationResult
+from rtls_eval.results import MIN_TAIL_COUNT, CampaignResult
 
 #: Table heading of each configuration kind.
 SCENARIOS: dict[str, str] = {
@@ -32,22 +33,44 @@ TABLE3_ROWS: tuple[tuple[str, str], ...] = (
 )
 
 
-def ordered(configs: Sequence[ConfigurationResult]) -> list[ConfigurationResult]:
-    """Configurations in the paper's column order (static, mobile, delta; stable)."""
+#: What a table is built from: a campaign result, or its results.json document (parsed;
+#: what ``rtls-eval report DIR`` reads). Both give the same table, since a result's tables
+#: are built from its document.
+TableSource = CampaignResult | Mapping[str, Any]
+
+
+def document(source: TableSource) -> Mapping[str, Any]:
+    """The results.json document of a table source (a result's is built, a few ms)."""
+    if isinstance(source, CampaignResult):
+        from rtls_eval.output.results_json import campaign_document
+
+        return campaign_document(source)
+    return source
+
+
+def _num(v: Any) -> float:
+    """A results.json number (null where the value is NaN) as a float."""
+    return float("nan") if v is None else float(v)
+
+
+def ordered(entries: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """Configuration entries in the paper's column order (static, mobile, delta; stable)."""
     rank = {k: i for i, k in enumerate(SCENARIOS)}
-    return sorted(configs, key=lambda c: rank.get(c.kind, len(rank)))
+    return sorted(entries, key=lambda c: rank.get(c["kind"], len(rank)))
 
 
-def columns_of(configs: Sequence[ConfigurationResult]) -> pd.MultiIndex:
-    """(scenario, label) column index of the configurations."""
-    return pd.MultiIndex.from_tuples([(SCENARIOS.get(c.kind, c.kind), c.label) for c in configs],
-                                     names=["scenario", "configuration"])
+def columns_of(entries: Sequence[Mapping[str, Any]]) -> pd.MultiIndex:
+    """(scenario, label) column index of configuration entries."""
+    return pd.MultiIndex.from_tuples(
+        [(SCENARIOS.get(c["kind"], c["kind"]), c["label"]) for c in entries],
+        names=["scenario", "configuration"])
 
 
-def table3(result: CampaignResult) -> pd.DataFrame:
+def table3(source: TableSource) -> pd.DataFrame:
     """Paper Table 3: average, std, median and maximum of each configuration [cm]."""
-    cfgs = ordered(result.configurations)
-    data = np.array([[getattr(c.stats, attr) * 100.0 for c in cfgs] for _, attr in TABLE3_ROWS])
+    cfgs = ordered(document(source)["configurations"])
+    data = np.array([[_num(c["stats_m"][attr]) * 100.0 for c in cfgs]
+                     for _, attr in TABLE3_ROWS]).reshape(len(TABLE3_ROWS), len(cfgs))
     return pd.DataFrame(data, index=[r for r, _ in TABLE3_ROWS], columns=columns_of(cfgs))
 
 
@@ -153,52 +176,65 @@ def fmt_cell(v: object, decimals: int) -> str:
     return "0" if out in ("-0", "+0") else out
 
 
-def _fitted(result: CampaignResult) -> list[ConfigurationResult]:
-    return [c for c in ordered(result.configurations) if c.gamma is not None]
+def _fitted(doc: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    return [c for c in ordered(doc["configurations"]) if c.get("gamma")]
 
 
-def table4(result: CampaignResult) -> pd.DataFrame:
+def _levels(c: Mapping[str, Any]) -> list[float]:
+    """A fitted entry's Table 5 levels [%] (the ``percentiles`` keys, as numbers)."""
+    return [float(k) for k in c.get("percentiles", {})]
+
+
+def _percentile(c: Mapping[str, Any], level: float) -> Mapping[str, Any] | None:
+    for k, v in c.get("percentiles", {}).items():
+        if float(k) == level:
+            return v
+    return None
+
+
+def table4(source: TableSource) -> pd.DataFrame:
     """Paper Table 4: alpha, beta [cm], S and GOF per configuration.
 
     ``S`` is Eq. 5 on the data (sample skewness); the model's 2/sqrt(alpha), the 95%
     interval bounds of alpha and beta (when bootstrapped) and n follow as extra rows.
     """
-    cfgs = _fitted(result)
+    cfgs = _fitted(document(source))
     rows: dict[str, list[float]] = {
         "α": [], "β [cm]": [], "S": [], "GOF": [], "S model (2/√α)": [],
         "α 95% low": [], "α 95% high": [], "β 95% low [cm]": [], "β 95% high [cm]": [],
         "n": [],
     }
+    nan = float("nan")
     for c in cfgs:
-        g = c.gamma
-        assert g is not None
-        rows["α"].append(g.shape)
-        rows["β [cm]"].append(g.scale * 100)
-        rows["S"].append(g.skewness_sample)
-        rows["GOF"].append(g.gof_mse)
-        rows["S model (2/√α)"].append(g.skewness_model)
-        ci = c.ci
-        nan = float("nan")
-        rows["α 95% low"].append(ci.shape[0] if ci else nan)
-        rows["α 95% high"].append(ci.shape[1] if ci else nan)
-        rows["β 95% low [cm]"].append(ci.scale[0] * 100 if ci else nan)
-        rows["β 95% high [cm]"].append(ci.scale[1] * 100 if ci else nan)
-        rows["n"].append(float(g.n))
+        g = c["gamma"]
+        rows["α"].append(_num(g["shape"]))
+        rows["β [cm]"].append(_num(g["scale_m"]) * 100)
+        rows["S"].append(_num(g.get("skewness_sample")))
+        rows["GOF"].append(_num(g.get("gof_mse")))
+        rows["S model (2/√α)"].append(_num(g.get("skewness_model")))
+        ci = g.get("ci")
+        rows["α 95% low"].append(_num(ci["shape"][0]) if ci else nan)
+        rows["α 95% high"].append(_num(ci["shape"][1]) if ci else nan)
+        rows["β 95% low [cm]"].append(_num(ci["scale"][0]) * 100 if ci else nan)
+        rows["β 95% high [cm]"].append(_num(ci["scale"][1]) * 100 if ci else nan)
+        rows["n"].append(float(g["n"]))
     return pd.DataFrame(rows, index=columns_of(cfgs)).T
 
 
-def table5(result: CampaignResult) -> pd.DataFrame:
+def table5(source: TableSource) -> pd.DataFrame:
     """Paper Table 5: experimental vs estimated (Gamma model) percentiles [cm].
 
     Rows are (level, quantity) with quantity Experimental, Estimated and Deviation
     (= Estimated - Experimental, the paper's sign).
     """
-    cfgs = _fitted(result)
-    levels = sorted({lv for c in cfgs for lv in c.levels}, reverse=True)
+    cfgs = _fitted(document(source))
+    levels = sorted({lv for c in cfgs for lv in _levels(c)}, reverse=True)
     idx = []
     data = []
+    nan = float("nan")
     for lv in levels:
-        pairs = [c.percentile_pairs().get(lv, (np.nan, np.nan)) for c in cfgs]
+        pairs = [(_num(p["experimental_m"]), _num(p["estimated_m"])) if p else (nan, nan)
+                 for p in (_percentile(c, lv) for c in cfgs)]
         for q, f in (("Experimental [cm]", lambda e, m: e), ("Estimated [cm]", lambda e, m: m),
                      ("Deviation [cm]", lambda e, m: m - e)):
             idx.append((f"{lv:g}%", q))
@@ -207,50 +243,61 @@ def table5(result: CampaignResult) -> pd.DataFrame:
                         columns=columns_of(cfgs))
 
 
-def table5_notes(result: CampaignResult) -> list[str]:
+def _tail_count(c: Mapping[str, Any], level: float) -> float:
+    """Expected effective samples beyond a level (``ConfigurationResult.tail_count``)."""
+    p = level / 100.0
+    return _num(c.get("n_effective", c["n"])) * min(p, 1.0 - p)
+
+
+def table5_notes(source: TableSource) -> list[str]:
     """The Table 5 cells the data cannot support: a percentile level with fewer than
     ``MIN_TAIL_COUNT`` effective samples beyond it (n_eff (1 - p)); their experimental value
     is an extrapolation of a handful of samples, and the model's is untested there."""
     out = []
-    for c in _fitted(result):
-        weak = [lv for lv in c.levels if not c.level_reliable(lv)]
+    for c in _fitted(document(source)):
+        weak = [lv for lv in _levels(c) if not (_percentile(c, lv) or {}).get("reliable")]
         if weak:
-            out.append(f"{c.label}: {', '.join(f'{lv:g}%' for lv in weak)} not supported by "
-                       f"the data (n_eff = {c.n_effective:.0f}; n_eff (1 - p) = "
-                       + ", ".join(f"{c.tail_count(lv):.2g}" for lv in weak)
+            out.append(f"{c['label']}: {', '.join(f'{lv:g}%' for lv in weak)} not supported "
+                       f"by the data (n_eff = {_num(c['n_effective']):.0f}; n_eff (1 - p) = "
+                       + ", ".join(f"{_tail_count(c, lv):.2g}" for lv in weak)
                        + f" < {MIN_TAIL_COUNT:g})")
     return out
 
 
-def table6_notes(result: CampaignResult) -> list[str]:
+def table6_notes(source: TableSource) -> list[str]:
     """Table 6 rows whose source percentile the data cannot support (see
     :func:`table5_notes`)."""
-    s = result.safety
-    if s is None:
+    doc = document(source)
+    s = doc.get("safety_margins")
+    if not s:
         return []
     out = []
-    names = {c.name: c for c in result.configurations}
-    for role, name in sorted(s.sources.items()):
+    names = {c["name"]: c for c in doc["configurations"]}
+    for role, name in sorted(s["sources"].items()):
         c = names.get(name)
-        if c is not None and c.gamma is not None and not c.level_reliable(99.9):
-            out.append(f"{role} ({c.label}): its 99.9% rests on n_eff (1 - p) = "
-                       f"{c.tail_count(99.9):.2g} < {MIN_TAIL_COUNT:g} effective samples")
+        if c is not None and c.get("gamma") and _tail_count(c, 99.9) < MIN_TAIL_COUNT:
+            out.append(f"{role} ({c['label']}): its 99.9% rests on n_eff (1 - p) = "
+                       f"{_tail_count(c, 99.9):.2g} < {MIN_TAIL_COUNT:g} effective samples")
     return out
 
 
-def table6(result: CampaignResult) -> pd.DataFrame | None:
+def table6(source: TableSource) -> pd.DataFrame | None:
     """Paper Table 6: safety margins [m] (None if the campaign lacks a source of the rule)."""
-    s = result.safety
-    if s is None:
+    s = document(source).get("safety_margins")
+    if not s:
         return None
     cols = pd.MultiIndex.from_tuples(
         [("Nominal Safety", "Static Human Worker"), ("Nominal Safety", "Mobile Human Worker"),
          ("Hazard Situation", "Static Human Worker"),
          ("Hazard Situation", "Mobile Human Worker")])
+
+    def at(block: Mapping[str, Any], level: float) -> float:
+        return next(_num(v) for k, v in block.items() if float(k) == level)
+
     rows = []
     for lv in (99.9, 90.0, 50.0):
-        rows.append([s.nominal["static"][lv], s.nominal["mobile"][lv], s.hazard["static"][lv],
-                     s.hazard["mobile"][lv]])
+        rows.append([at(s["nominal"]["static"], lv), at(s["nominal"]["mobile"], lv),
+                     at(s["hazard"]["static"], lv), at(s["hazard"]["mobile"], lv)])
     return pd.DataFrame(rows, index=["99.9% [m]", "90% [m]", "50% [m]"], columns=cols)
 
 
@@ -306,20 +353,19 @@ ISO18305_DECIMALS: dict[str, int] = {
     **{r: 1 for r, *_ in ISO18305_ROWS if "[cm]" in r or "[ms]" in r or "[%]" in r}}
 
 
-def iso18305_table(result: CampaignResult) -> pd.DataFrame | None:
+def iso18305_table(source: TableSource) -> pd.DataFrame | None:
     """The ISO/IEC 18305 metrics of every static and mobile configuration that has them
     (horizontal, vertical and 3D errors [cm], latency [ms], availability), or None. A
     block the data cannot give is empty ("–"; results.json's ``missing`` says why)."""
-    cfgs = [c for c in ordered(result.configurations) if c.iso18305 is not None]
+    cfgs = [c for c in ordered(document(source)["configurations"]) if c.get("iso18305")]
     if not cfgs:
         return None
     cols = []
     for c in cfgs:
-        iso = c.iso18305
-        assert iso is not None
+        iso = c["iso18305"]
         col = []
         for _, block, key, factor in ISO18305_ROWS:
-            b = getattr(iso, block)
+            b = iso.get(block)
             v = None if b is None else b.get(key)
             col.append(np.nan if v is None else float(v) * factor)
         cols.append(col)
