@@ -170,6 +170,58 @@ def _chromium() -> str | None:
     return None
 
 
+_MEASURE = """<script>
+(function () {
+  var vw = document.documentElement.clientWidth;
+  var tables = Array.prototype.map.call(document.querySelectorAll("table"), function (t) {
+    var r = t.getBoundingClientRect();
+    var head = Array.prototype.map.call(t.querySelectorAll("thead th"),
+                                        function (c) { return c.textContent; });
+    return {right: r.right, width: r.width, box: t.parentElement.clientWidth,
+            scroll: t.parentElement.scrollWidth, head: head,
+            section: t.closest("section").id};
+  });
+  var pre = document.createElement("pre");
+  pre.id = "measure";
+  pre.textContent = JSON.stringify({vw: vw, page: document.documentElement.scrollWidth,
+                                    tables: tables});
+  document.body.appendChild(pre);
+})();
+</script>"""
+
+
+def measure_tables(page: str, tmp_path, width: int = 1400) -> dict:
+    """Each table's box in headless Chromium at a ``width`` px window: its right edge, its
+    width and its scroll box, its header cells and its section."""
+    import html as html_lib
+    import json
+    import re
+
+    browser = _chromium()
+    if browser is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("chromium is not installed (.ci/run installs it)")
+        pytest.skip("chromium not installed (apt-get install chromium chromium-driver)")
+    f = tmp_path / "measured.html"
+    f.write_text(page.replace("</body>", _MEASURE + "</body>"), encoding="utf-8")
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                          f"--window-size={width},1000", f"--user-data-dir={tmp_path / 'm'}",
+                          "--dump-dom", f.as_uri()],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    m = re.search(r'<pre id="measure">(.*?)</pre>', dom, re.S)
+    assert m, dom[-2000:]
+    return json.loads(html_lib.unescape(m.group(1)))
+
+
+def assert_fits_the_page(measured: dict) -> None:
+    """No table wider than the page, none that needs its scroll box, no page scrolling."""
+    assert measured["tables"]
+    for t in measured["tables"]:
+        assert t["right"] <= measured["vw"] + 0.5, t
+        assert t["scroll"] <= t["box"] + 1, t
+    assert measured["page"] <= measured["vw"]
+
+
 def test_report_renders_in_headless_chromium(result, tmp_path):
     from rtls_eval.output.report import build_report
 
@@ -190,6 +242,7 @@ def test_report_renders_in_headless_chromium(result, tmp_path):
     dom = subprocess.run([browser, *flags, "--dump-dom", page.as_uri()], capture_output=True,
                          text=True, timeout=120, check=True).stdout
     assert "<table" in dom and "Table 6" in dom and dom.count("<img") >= 8
+    assert_fits_the_page(measure_tables(html, tmp_path, width=1280))
     shot = tmp_path / "shot.png"
     subprocess.run([browser, *flags, f"--screenshot={shot}", "--window-size=1280,2200",
                     page.as_uri()], capture_output=True, timeout=120, check=True)
@@ -336,11 +389,88 @@ def test_report_of_an_output_folder_renders_it_as_written(tmp_path):
     for t in ("Table 3", "Table 4", "Table 5", "Table 6", "Model comparison", "Figures",
               "What was used and what was excluded", "not supported by the data",
               "RMSE, bias and covariance",
-              "<li>static case: gauss+gamma left out: degenerate: the Gaussian carries"):
+              "<li>gauss+gamma left out: degenerate: the Gaussian carries"):
         assert t in page
     assert "<b>x</b>" not in page and "CV &lt;b&gt;x&lt;/b&gt;" in page
     assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))
+    assert "Unnamed" not in page
+    # the numbers are results.json's, rounded as the terminal prints them
+    import json
+
+    doc = json.loads((out / "results.json").read_text())
+    measured = measure_tables(page, tmp_path)
+    assert_fits_the_page(measured)
+    sections = {}
+    for t in measured["tables"]:
+        sections.setdefault(t["section"], t)
+    for key in ("table3", "table4", "table5", "table6", "models", "detection", "iso18305",
+                "points", "used"):
+        assert key in sections, key
+    t3 = sections["table3"]["head"]
+    assert t3[0] == "" and "Static Scenario" in t3 and "CV <b>x</b>" in t3  # text, escaped
+    cfg = {c["name"]: c for c in doc["configurations"]}
+    hum = cfg["UWB (human)"]
+    rows = _table_rows(page, "table3")
+    assert rows["Average [cm]"][list(rows["labels"]).index("UWB (human)")] == \
+        f"{100 * hum['stats_m']['mean']:.0f}"
+    rows4 = _table_rows(page, "table4")
+    col = list(rows4["labels"]).index("UWB (human)")
+    assert rows4["α"][col] == f"{hum['gamma']['shape']:.2f}"
+    assert rows4["n"][col] == str(hum["gamma"]["n"])  # an integer, not 16029.0
+    assert rows4["GOF"][col] == f"{hum['gamma']['gof_mse']:.1e}"
     assert run_cli(["report", str(tmp_path), "-o", str(tmp_path / "r2.html")]) == 1
+
+
+def _table_rows(page: str, section: str) -> dict:
+    """The first table of a report section: its column labels (the last header row) and
+    its body rows by row label."""
+    import html.parser
+
+    class P(html.parser.HTMLParser):
+        def __init__(self) -> None:
+            super().__init__()
+            self.inside = self.done = False
+            self.rows: list[list[str]] = []
+            self.head: list[str] = []
+            self.cell: list[str] | None = None
+            self.in_head = False
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "section" and dict(attrs).get("id") == section:
+                self.inside = True
+            if not self.inside or self.done:
+                return
+            if tag == "thead":
+                self.in_head, self.head = True, []
+            elif tag == "tr" and not self.in_head:
+                self.rows.append([])
+            elif tag in ("td", "th"):
+                self.cell = []
+
+        def handle_endtag(self, tag):
+            if not self.inside or self.done:
+                return
+            if tag in ("td", "th") and self.cell is not None:
+                text = "".join(self.cell)
+                (self.head if self.in_head else self.rows[-1]).append(text)
+                self.cell = None
+            elif tag == "tr" and self.in_head:
+                self.last_head = self.head
+                self.head = []
+            elif tag == "thead":
+                self.in_head = False
+            elif tag == "table":
+                self.done = True
+
+        def handle_data(self, data):
+            if self.cell is not None:
+                self.cell.append(data)
+
+    p = P()
+    p.feed(page)
+    out: dict = {r[0]: r[1:] for r in p.rows}
+    out["labels"] = p.last_head[1:]
+    return out
 
 
 def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, capsys):

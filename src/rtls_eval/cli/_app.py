@@ -15,7 +15,7 @@ import enum
 import logging
 import math
 import sys
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -159,8 +159,12 @@ def rich_table(df: pd.DataFrame, title: str, decimals: Mapping[str, int] | None 
 
 
 def print_tables(result: CampaignResult) -> None:
-    """Tables 3-6 of a result on stdout."""
+    """Tables 3-6 of a result on stdout, the model comparison, the detection tables and
+    what was registered (built from the result's results.json document, as the files and
+    the report are)."""
     from rtls_eval.output.tables import (
+        detection_columns,
+        document,
         table3,
         table4,
         table5,
@@ -169,22 +173,23 @@ def print_tables(result: CampaignResult) -> None:
         table6_notes,
     )
 
+    doc = document(result)
     name = result.campaign.name
-    out_console.print(rich_table(table3(result), f"Table 3 — {name} [cm]"))
+    out_console.print(rich_table(table3(doc), f"Table 3 — {name} [cm]"))
     if any(c.gamma is not None for c in result.configurations):
-        t4 = table4(result)
+        t4 = table4(doc)
         out_console.print(rich_table(t4, "Table 4 — Gamma models (β in cm; GOF = MSE of CDFs)",
                                      decimals={"GOF": -1, "n": 0}, default=2))
-        t5 = table5(result)
+        t5 = table5(doc)
         t5.index = [f"{a} {b}" for a, b in t5.index]
         out_console.print(rich_table(t5, "Table 5 — experimental vs model percentiles [cm]"))
-        for n in table5_notes(result):
+        for n in table5_notes(doc):
             out_console.print(f"  † {escape(n)}", highlight=False)
-        t6 = table6(result)
+        t6 = table6(doc)
         if t6 is not None:
             out_console.print(rich_table(t6, "Table 6 — safety margins [m]", default=2,
                                          short=False))
-            for n in table6_notes(result):
+            for n in table6_notes(doc):
                 out_console.print(f"  † {escape(n)}", highlight=False)
     ranked = [c for c in result.configurations if c.models]
     if ranked:
@@ -208,79 +213,55 @@ def print_tables(result: CampaignResult) -> None:
         t.add_row("criterion", *["aic_eff" if math.isfinite(c.models[0].aic_eff) else "aic"
                                   for c in ranked])
         out_console.print(t)
-    columns = [(c.label, c.detection) for c in result.configurations
-               if c.detection is not None]
-    columns += [(f"{pool} (pooled: {', '.join(names)})", counts)
-                for pool, (names, counts) in result.detection_pools.items()]
-    print_detection(columns)
+    print_detection(detection_columns(doc))
     print_registration(result.registration)
 
 
-def print_detection(columns: list[tuple[str, Any]]) -> None:
+def print_detection(columns: Sequence[tuple[str, Mapping[str, Any]]]) -> None:
     """The detection table (CLEAR-MOD, and the tracking metrics where computable), one
-    column per configuration or pool; a table per gate list; what is not computable and
-    why."""
-    from rtls_eval.output.tables import fmt_cell  # the library: when a command prints
-    from rtls_eval.output.views import DETECTION_ROWS, TRACKING_ROWS
+    column per detection block of results.json (a configuration or a pool); a table per
+    gate list; what is not computable and why."""
+    from rtls_eval.output.tables import (  # the library: when a command prints
+        DETECTION_DECIMALS,
+        detection_table,
+        gate_table,
+        not_computable_notes,
+    )
 
     if not columns:
         return
-    t = Table(title="Detection (CLEAR-MOD; tracking metrics with track ids)",
-              title_justify="left")
-    t.add_column("")
-    for label, _ in columns:
-        t.add_column(escape(label), justify="right")
-    for label, key, dec in DETECTION_ROWS:
-        t.add_row(escape(label), *[fmt_cell(getattr(c, key), dec) for _, c in columns])
-    if any(c.tracking is not None for _, c in columns):
-        for label, key, dec in TRACKING_ROWS:
-            t.add_row(escape(label), *[fmt_cell(getattr(c.tracking, key), dec)
-                               if c.tracking is not None else "–" for _, c in columns])
-    out_console.print(t)
-    for label, c in columns:
-        if c.other_gates:
-            g = Table(title=f"{escape(label)} at each gate", title_justify="left")
-            for head in ("gate [m]", "TP", "FP", "FN", "precision", "recall", "MODA",
-                         "MODP", "MOTA", "IDF1", "HOTA"):
-                g.add_column(escape(head), justify="right")
-            for x in (c, *c.other_gates):
-                tr = x.tracking
-                g.add_row(fmt_cell(x.gate_m, 2), *[fmt_cell(getattr(x, k), d) for k, d in (
-                    ("tp", 0), ("fp", 0), ("fn", 0), ("precision", 3), ("recall", 3),
-                    ("moda", 3), ("modp", 3))],
-                    *[fmt_cell(getattr(tr, k), 3) if tr is not None else "–"
-                      for k in ("mota", "idf1", "hota")])
-            out_console.print(g)
-        by_reason: dict[str, list[str]] = {}
-        for metric, why in c.not_computable:
-            by_reason.setdefault(why, []).append(metric)
-        for why, metrics in by_reason.items():
-            out_console.print(f"{escape(label)}: not computable: {', '.join(metrics)} "
-                              f"({escape(why)})", highlight=False)
+    out_console.print(rich_table(detection_table(columns),
+                                 "Detection (CLEAR-MOD; tracking metrics with track ids)",
+                                 decimals=DETECTION_DECIMALS))
+    for label, block in columns:
+        g = gate_table(block)
+        if g is not None:
+            out_console.print(rich_frame(g, f"{label} at each gate"))
+        for note in not_computable_notes(label, block):
+            out_console.print(escape(note), highlight=False)
+
+
+def rich_frame(df: pd.DataFrame, title: str) -> Table:
+    """A rich table of a plain frame, decimals by column (:data:`GATE_COLUMNS`)."""
+    from rtls_eval.output.tables import GATE_COLUMNS, fmt_cell
+
+    dec = {label: d for label, _, d in GATE_COLUMNS}
+    t = Table(title=escape(title), title_justify="left")
+    for c in df.columns:
+        t.add_column(escape(str(c)), justify="right")
+    for row in df.itertuples(index=False):
+        t.add_row(*[fmt_cell(v, dec.get(str(c), 3)) for c, v in zip(df.columns, row,
+                                                                      strict=True)])
+    return t
 
 
 def print_registration(reg: Mapping[str, Any]) -> None:
     """What was estimated before evaluating (clock offsets, frame transforms)."""
-    for source, o in reg.get("offsets", {}).items():
-        lo, hi = o["ci95_s"]
-        out_console.print(
-            f"clock offset of {escape(source)} (against {escape(o['configuration'])}): "
-            f"{o['offset_s']:+.4f} s (95% {lo:+.4f} … {hi:+.4f} s; searched "
-            f"{o['bracket_s'][0]:g} … {o['bracket_s'][1]:g} s); {o['measure']} error "
-            f"{100 * o['error_before_m']:.2f} cm at 0 → {100 * o['error_after_m']:.2f} cm"
-            + (f" with the {o['frame']} frame estimated jointly" if o.get("frame", "none")
-               != "none" else "") + ", applied", highlight=False)
-        for flag in o.get("flags", []):
-            out_console.print(f"  † {escape(flag)}", highlight=False)
-    for cfg, f in reg.get("frames", {}).items():
-        tx, ty = f["translation_m"]
-        out_console.print(
-            f"frame of {escape(cfg)} ({f['kind']}, axes {f['axes']}): rotation "
-            f"{f['rotation_deg']:+.3f}°, translation ({tx:+.3f}, {ty:+.3f}) m, scale "
-            f"{f['scale']:.5f}; RMS residual {100 * f['rms_residual_m']:.2f} cm over "
-            f"{f['n']} pairs" + (" (jointly with the clock offset)" if f.get("with_offset")
-                                  else "") + ", applied", highlight=False)
-        for flag in f.get("flags", []):
+    from rtls_eval.output.tables import registration_lines
+
+    for line, flags in registration_lines(reg):
+        out_console.print(escape(line), highlight=False)
+        for flag in flags:
             out_console.print(f"  † {escape(flag)}", highlight=False)
 
 

@@ -258,8 +258,9 @@ def detect(
         sys.stdout.buffer.write(dumps(results_document(result)))
         return
     print_warnings([str(w.message) for w in caught])
-    print_detection([(c.label, c.detection) for c in result.configurations
-                     if c.detection is not None])
+    from rtls_eval.output.tables import detection_columns
+
+    print_detection(detection_columns(result))
 
 
 @app.command()

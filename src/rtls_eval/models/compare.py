@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,6 +95,7 @@ class ModelFit(Distribution):
              "gof_mse": self.gof_mse, "ks": self.ks}
         if math.isfinite(self.aic_eff):
             d["aic_eff"] = self.aic_eff
+            d["n_eff"] = self.n_eff
         return d
 
 
@@ -551,24 +552,31 @@ def compare_models(x: Any, families: tuple[str, ...] = tuple(FITTERS), *,
     return list(rank_models(x, families, n_eff=n_eff).fits)
 
 
-def comparison_table(fits: list[ModelFit], *, unit_scale: float = 1.0) -> pd.DataFrame:
+def comparison_table(fits: Sequence[ModelFit | Mapping[str, Any]], *,
+                     unit_scale: float = 1.0) -> pd.DataFrame:
     """One row per family: rank, k, loglik, AIC, BIC, delta AIC, GOF, KS, parameters.
 
-    ``unit_scale`` converts length parameters from metres (e.g. 100 for cm; the ``_m``
-    suffix is then dropped from their names and the caller states the unit).
+    ``fits`` are the fits, best first, or their ``ranking`` entries of results.json (the
+    same table from either). ``unit_scale`` converts length parameters from metres (e.g.
+    100 for cm; the ``_m`` suffix is then dropped from their names and the caller states
+    the unit).
     """
-    best = min(m.aic for m in fits)
-    eff = [m.aic_eff for m in fits if math.isfinite(m.aic_eff)]
+    entries = [m.to_dict() if isinstance(m, ModelFit) else m for m in fits]
+    best = min(m["aic"] for m in entries)
+    eff = [float(m["aic_eff"]) for m in entries if m.get("aic_eff") is not None
+           and math.isfinite(m["aic_eff"])]
     best_eff = min(eff) if eff else math.nan
     rows = []
-    for rank, m in enumerate(fits, start=1):
-        p = scaled(m.family, m.params, unit_scale)
-        row = {"rank": rank, "family": m.family, "k": m.k, "loglik": m.loglik,
-               "aic": m.aic, "bic": m.bic, "delta_aic": m.aic - best}
+    for rank, m in enumerate(entries, start=1):
+        p = scaled(m["family"], m["params"], unit_scale)
+        row = {"rank": rank, "family": m["family"], "k": m["k"], "loglik": m["loglik"],
+               "aic": m["aic"], "bic": m["bic"], "delta_aic": m["aic"] - best}
         if eff:
-            row.update({"n_eff": m.n_eff, "aic_eff": m.aic_eff,
-                        "delta_aic_eff": m.aic_eff - best_eff})
-        row.update({"gof_mse": m.gof_mse, "ks": m.ks,
+            aic_eff = m.get("aic_eff")
+            row.update({"n_eff": m.get("n_eff", math.nan),
+                        "aic_eff": math.nan if aic_eff is None else aic_eff,
+                        "delta_aic_eff": math.nan if aic_eff is None else aic_eff - best_eff})
+        row.update({"gof_mse": m["gof_mse"], "ks": m["ks"],
                     "params": "; ".join(f"{k}={v:.6g}" for k, v in p.items())})
         rows.append(row)
     return pd.DataFrame(rows)

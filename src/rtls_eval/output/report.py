@@ -1,16 +1,20 @@
 """One self-contained HTML report of a campaign: tables, figures, manifest, exclusions.
 
-Figures are embedded as base64 PNG and the style is inline, so the file opens anywhere,
-offline, and can be attached to a ticket or an audit.
+The report is built from the campaign's results.json document: the one a result gives
+(:func:`build_report`) or the one a finished run wrote (:func:`build_report_from_dir`),
+so both show the same tables, rounded as the terminal prints them. The page is rendered
+by an autoescaped jinja2 template (``rtls_eval/data/templates/report.html.j2``): every
+manifest name, label and note is text. Figures are embedded as base64 PNG and the style
+is inline, so the file opens anywhere, offline, and can be attached to a ticket or audit.
 """
 
 from __future__ import annotations
 
 import base64
-import html
 import platform
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -21,328 +25,370 @@ import pandas as pd
 from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
 from rtls_eval.models.compare import comparison_table
-from rtls_eval.output.plotting import save_figures
-from rtls_eval.output.results_json import campaign_document, configuration_entry
+from rtls_eval.output.results_json import campaign_document
 from rtls_eval.output.tables import (
+    DETECTION_DECIMALS,
+    GATE_COLUMNS,
+    ISO18305_DECIMALS,
     TABLE4_DECIMALS,
+    detection_columns,
+    detection_table,
+    flat_index,
     fmt_cell,
+    gate_table,
+    iso18305_table,
+    not_computable_notes,
+    registration_lines,
     table3,
     table4,
     table5,
     table5_notes,
     table6,
     table6_notes,
-    to_html,
 )
-from rtls_eval.output.views import DETECTION_ROWS, TRACKING_ROWS
 from rtls_eval.results import CampaignResult
 
-_CSS = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1150px; color: #222; }
+#: The page's style: tables wrap their cells and never grow wider than the page; a table
+#: that still cannot fit (a very long unbroken word) scrolls inside its own box.
+CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1150px;
+       padding: 0 1em; color: #222; }
 h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
-table { border-collapse: collapse; margin: .6em 0 1.4em; font-size: .85em; }
-th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
-th { background: #f2f4f7; } td:first-child, th:first-child { text-align: left; }
+h3 { font-size: 1.05em; margin-bottom: .2em; }
+nav ul { columns: 3; font-size: .85em; padding-left: 1.2em; }
+.wrap { max-width: 100%; overflow-x: auto; }
+table { border-collapse: collapse; margin: .6em 0 1.2em; font-size: .85em; max-width: 100%; }
+th, td { border: 1px solid #ccc; padding: .25em .5em; text-align: right;
+         white-space: nowrap; vertical-align: top; }
+thead th { background: #f2f4f7; text-align: center; white-space: normal; }
+tbody th { background: #fafbfc; text-align: left; font-weight: normal; }
+td.text { text-align: left; }
+td.long { text-align: left; white-space: normal; overflow-wrap: anywhere; min-width: 12em; }
 img { max-width: 100%; border: 1px solid #eee; margin: .4em 0; }
-pre { background: #f6f8fa; padding: .8em; overflow-x: auto; font-size: .8em; }
+pre { background: #f6f8fa; padding: .8em; overflow-x: auto; font-size: .8em;
+      white-space: pre-wrap; overflow-wrap: anywhere; }
 .warn { color: #8a5300; } .muted { color: #666; font-size: .85em; }
+ul.notes { color: #555; font-size: .85em; }
 figure { margin: 0 0 1.2em; } figcaption { color: #555; font-size: .85em; }
 """
 
 
-def _notes_html(notes: list[str]) -> str:
-    return ("<ul class='muted'>" + "".join(f"<li>† {html.escape(n)}</li>" for n in notes)
-            + "</ul>") if notes else ""
+@dataclass(frozen=True)
+class Cell:
+    """A header cell: its text and how many columns it spans."""
+
+    text: str
+    span: int = 1
 
 
-def _left_out_html(left_out: Mapping[str, str]) -> str:
-    """The families a model comparison has no fit for, and why."""
-    return ("<ul class='muted'>" + "".join(
-        f"<li>{html.escape(f)} left out: {html.escape(why)}</li>"
-        for f, why in left_out.items()) + "</ul>") if left_out else ""
+@dataclass
+class HtmlTable:
+    """A table as the template draws it: header rows of :class:`Cell`, body rows of text
+    (the first cell a row label when ``labelled``), the columns whose cells are text."""
+
+    head: list[list[Cell]]
+    body: list[list[str]]
+    caption: str = ""
+    labelled: bool = True
+    text_columns: frozenset[int] = frozenset()
+    long_columns: frozenset[int] = frozenset()  # text that wraps (notes, parameters)
+    notes: list[str] = field(default_factory=list)  # † flags
+    remarks: list[str] = field(default_factory=list)  # how to read it
 
 
-def _comparison_html(result: CampaignResult) -> str:
-    """Each configuration's model comparison (criterion, Δ, the parameters)."""
-    parts = []
-    for c in result.configurations:
-        if not c.models:
+@dataclass
+class Section:
+    """A section of the report (one entry of its table of contents)."""
+
+    id: str
+    title: str
+    tables: list[HtmlTable] = field(default_factory=list)
+    paragraphs: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    figures: list[dict[str, str]] = field(default_factory=list)
+    pre: str = ""
+
+
+def _cm(v: Any, factor: float = 100.0) -> float:
+    """A results.json length (null where NaN) in another unit (cm by default)."""
+    return float("nan") if v is None else factor * float(v)
+
+
+def frame_table(df: pd.DataFrame, decimals: int | Mapping[str, int] = 0, *,
+                caption: str = "", notes: Sequence[str] = ()) -> HtmlTable:
+    """A table of the paper's shape (a row label per row; columns (scenario, label) or
+    plain) with its numbers as the terminal prints them: ``decimals`` per row label
+    (2 for a label it does not name)."""
+    df = flat_index(df)
+    cols = df.columns
+    if isinstance(cols, pd.MultiIndex):
+        top: list[Cell] = [Cell("")]
+        for a, _ in cols:
+            if len(top) > 1 and top[-1].text == str(a):
+                top[-1] = Cell(top[-1].text, top[-1].span + 1)
+            else:
+                top.append(Cell(str(a)))
+        head = [top, [Cell(""), *[Cell(str(b)) for _, b in cols]]]
+    else:
+        head = [[Cell(""), *[Cell(str(c)) for c in cols]]]
+    body = []
+    for idx, row in zip(df.index, df.to_numpy(), strict=True):
+        d = decimals if isinstance(decimals, int) else decimals.get(str(idx), 2)
+        body.append([str(idx), *[fmt_cell(v, d) for v in row]])
+    return HtmlTable(head, body, caption=caption, notes=list(notes))
+
+
+def records_table(header: Sequence[str], rows: Sequence[Sequence[Any]], *,
+                  decimals: Mapping[str, int] | int = 2, caption: str = "",
+                  text_columns: Sequence[int] = (), long_columns: Sequence[int] = (),
+                  notes: Sequence[str] = (),
+                  remarks: Sequence[str] = ()) -> HtmlTable:
+    """A table of records (no row labels): ``decimals`` by column name."""
+    body = []
+    for r in rows:
+        body.append([fmt_cell(v, decimals if isinstance(decimals, int)
+                              else decimals.get(h, 2)) for h, v in zip(header, r, strict=True)])
+    return HtmlTable([[Cell(h) for h in header]], body, caption=caption, labelled=False,
+                     text_columns=frozenset(text_columns),
+                     long_columns=frozenset(long_columns), notes=list(notes),
+                     remarks=list(remarks))
+
+
+def _comparison(doc: Mapping[str, Any]) -> Section | None:
+    """Each configuration's model comparison (criterion, Δ, the parameters in cm)."""
+    s = Section("models", "Model comparison")
+    decimals = {"rank": 0, "k": 0, "n_eff": 0, "loglik": 1, "aic": 1, "bic": 1,
+                "delta_aic": 1, "aic_eff": 2, "delta_aic_eff": 2, "gof_mse": -1, "ks": 4}
+    for c in doc["configurations"]:
+        mc = c.get("model_comparison")
+        if not mc:
             continue
-        t = comparison_table(list(c.models), unit_scale=100.0)
+        t = comparison_table(mc["ranking"], unit_scale=100.0)
         keep = [k for k in ("rank", "family", "k", "loglik", "delta_aic", "n_eff",
                             "delta_aic_eff", "gof_mse", "ks", "params") if k in t.columns]
-        def cell(v: object) -> str:
-            text = fmt_cell(v, 2) if isinstance(v, float) else str(v)
-            return f"<td>{html.escape(text)}</td>"
-
-        rows = "".join("<tr>" + "".join(cell(v) for v in r) + "</tr>"
-                       for r in t[keep].itertuples(index=False))
-        crit = ("AIC with the log-likelihood scaled to n_eff" if "delta_aic_eff" in keep
-                else "AIC (iid samples assumed)")
-        parts.append(f"<h3>{html.escape(c.label)}</h3><p class='muted'>ranked by {crit}; "
-                     f"{c.models_n} of {c.n} values; lengths in cm</p><table><tr>"
-                     + "".join(f"<th>{k}</th>" for k in keep) + "</tr>" + rows + "</table>"
-                     + _left_out_html(c.models_left_out))
-    return ("<h2>Model comparison</h2>" + "".join(parts)) if parts else ""
+        left = [f"{f} left out: {why}" for f, why in mc.get("left_out", {}).items()]
+        s.tables.append(records_table(
+            keep, t[keep].itertuples(index=False), decimals=decimals,
+            caption=c["label"] if c["label"] == c["name"] else f"{c['label']} ({c['name']})",
+            text_columns=[keep.index("family")], long_columns=[keep.index("params")],
+            remarks=[f"ranked by {mc.get('criterion', 'AIC')}; {mc['n_used']} of {c['n']} "
+                     "values; lengths in cm", *left]))
+    return s if s.tables else None
 
 
-def _figures_html(paths: list[Path]) -> str:
-    """PNG figures embedded as base64 (nothing when there are none)."""
-    if not paths:
-        return ""
-    parts = ["<h2>Figures</h2>"]
-    for p in paths:
-        data = base64.b64encode(Path(p).read_bytes()).decode()
-        parts.append(f"<figure><img alt='{html.escape(p.stem)}' "
-                     f"src='data:image/png;base64,{data}'><figcaption>"
-                     f"{html.escape(p.stem.replace('_', ' '))}</figcaption></figure>")
-    return "".join(parts)
+def _detection(doc: Mapping[str, Any]) -> Section | None:
+    """CLEAR-MOD and the tracking metrics (a column per configuration and pool), a table
+    per gate list, and what is not computable, with why."""
+    cols = detection_columns(doc)
+    if not cols:
+        return None
+    s = Section("detection", "Detection and tracking")
+    s.tables.append(frame_table(detection_table(cols), DETECTION_DECIMALS))
+    gate_dec = {label: d for label, _, d in GATE_COLUMNS}
+    for label, block in cols:
+        g = gate_table(block)
+        if g is not None:
+            s.tables.append(records_table(list(g.columns), g.itertuples(index=False),
+                                          decimals=gate_dec, caption=f"{label} at each gate"))
+        s.notes += not_computable_notes(label, block)
+    return s
 
 
-def _used_html(configs: list[dict[str, Any]]) -> str:
-    """Samples used and excluded by reason, per configuration (results.json entries)."""
+def _iso(doc: Mapping[str, Any]) -> Section | None:
+    """The ISO/IEC 18305 metric set, with why a block is missing."""
+    t = iso18305_table(doc)
+    if t is None:
+        return None
+    missing = [f"{c['label']}: {block}: {why}" for c in doc["configurations"]
+               for block, why in (c.get("iso18305") or {}).get("missing", {}).items()]
+    return Section("iso18305", "ISO/IEC 18305 metrics",
+                   tables=[frame_table(t, ISO18305_DECIMALS, notes=missing)])
+
+
+def _bias(doc: Mapping[str, Any]) -> Section | None:
+    """RMSE, bias and covariance of each configuration [cm, cm²]."""
     rows = []
-    for c in configs:
-        excl = ", ".join(f"{k}: {v}" for k, v in c.get("excluded", {}).items()) or "none"
-        rows.append(f"<tr><td>{html.escape(c['name'])}</td><td>{html.escape(c['kind'])}</td>"
-                    f"<td>{c['n']}</td><td style='text-align:left'>{html.escape(excl)}</td>"
-                    "</tr>")
-    return ("<h2>What was used and what was excluded</h2><table><tr><th>configuration"
-            "</th><th>kind</th><th>samples used</th><th>not used, by reason</th></tr>"
-            + "".join(rows) + "</table>")
-
-
-def _bias_html(configs: list[dict[str, Any]]) -> str:
-    """RMSE, bias and covariance of each configuration (results.json entries) [cm, cm^2]."""
-    rows = []
-    for c in configs:
+    for c in doc["configurations"]:
         b, cov = c.get("bias_m"), c.get("cov_m2")
         if not b or not cov or None in b or None in cov[0] or None in cov[1]:
             continue  # a delta, or an engine that keeps no positions
-        cells = (c["label"], c["n"], fmt_cell(100 * c["stats_m"]["rmse"], 1),
-                 fmt_cell(100 * b[0], 1), fmt_cell(100 * b[1], 1),
-                 fmt_cell(1e4 * cov[0][0], 1), fmt_cell(1e4 * cov[0][1], 1),
-                 fmt_cell(1e4 * cov[1][1], 1))
-        rows.append("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in cells)
-                    + "</tr>")
+        rows.append((c["label"], c["n"], _cm(c["stats_m"]["rmse"]), _cm(b[0]), _cm(b[1]),
+                     _cm(cov[0][0], 1e4), _cm(cov[0][1], 1e4), _cm(cov[1][1], 1e4)))
     if not rows:
-        return ""
-    return ("<h2>RMSE, bias and covariance (ISO/IEC 18305)</h2><table><tr><th>configuration"
-            "</th><th>n</th><th>RMSE [cm]</th><th>bias x [cm]</th><th>bias y [cm]</th>"
-            "<th>cov xx [cm²]</th><th>cov xy [cm²]</th><th>cov yy [cm²]</th></tr>"
-            + "".join(rows) + "</table>")
+        return None
+    header = ["configuration", "n", "RMSE [cm]", "bias x [cm]", "bias y [cm]",
+              "cov xx [cm²]", "cov xy [cm²]", "cov yy [cm²]"]
+    return Section("bias", "RMSE, bias and covariance (ISO/IEC 18305)", tables=[
+        records_table(header, rows, decimals={"n": 0, **{h: 1 for h in header[2:]}},
+                      text_columns=[0])])
 
 
-def _points_html(result: CampaignResult) -> str:
-    """Per-point statistics, bias and RMSE of every configuration with GT points."""
+def _points(doc: Mapping[str, Any]) -> Section | None:
+    """Per-point statistics and the between/within-point variance of each configuration."""
     rows = []
-    for c in result.configurations:
-        for p, st in c.points.items():
-            if not st.n:
-                continue
-            rows.append("<tr>" + "".join(f"<td>{html.escape(str(v))}</td>" for v in (
-                c.label, p, st.n, fmt_cell(100 * st.mean, 1), fmt_cell(100 * st.std, 1),
-                fmt_cell(100 * st.rmse, 1), fmt_cell(100 * st.bias_x, 1),
-                fmt_cell(100 * st.bias_y, 1))) + "</tr>")
+    for c in doc["configurations"]:
+        for p, st in c.get("points", {}).items():
+            if st.get("n"):
+                rows.append((c["label"], p, st["n"], _cm(st["mean"]), _cm(st["std"]),
+                             _cm(st["rmse"]), _cm(st["p90"])))
     if not rows:
-        return ""
-    return ("<h2>Per-point statistics [cm]</h2><table><tr><th>configuration</th><th>point"
-            "</th><th>n</th><th>mean</th><th>SD</th><th>RMSE</th><th>bias x</th>"
-            "<th>bias y</th></tr>" + "".join(rows) + "</table>")
+        return None
+    header = ["configuration", "point", "n", "mean", "SD", "RMSE", "p90"]
+    s = Section("points", "Per-point statistics [cm]", tables=[records_table(
+        header, rows, decimals={"n": 0, "mean": 1, "SD": 1, "RMSE": 1, "p90": 1},
+        text_columns=[0, 1])])
+    het = [(c["label"], len(h["points"]), _cm(h["between_var_m2"], 1e4),
+            _cm(h["within_var_m2"], 1e4), h["ratio"])
+           for c in doc["configurations"] if (h := c.get("heterogeneity"))]
+    if het:
+        s.tables.append(records_table(
+            ["configuration", "points", "between-point variance [cm²]",
+             "within-point variance [cm²]", "ratio"], het,
+            decimals={"points": 0, "between-point variance [cm²]": 1,
+                      "within-point variance [cm²]": 1, "ratio": 3},
+            caption="Heterogeneity of the points", text_columns=[0],
+            remarks=["ratio = between / within: well above 0 means the points differ more "
+                   "than one pooled model says"]))
+    return s
 
 
-def _detection_html(doc: Mapping[str, Any]) -> str:
-    """The detection configurations and pooled rows of a results.json document: CLEAR-MOD
-    and the tracking metrics (one column each), a table per gate list, and what is not
-    computable, with why."""
-    cols = [(c["label"] if "label" in c else c["name"], c["detection"])
-            for c in doc["configurations"] if c.get("detection")]
-    cols += [(f"{k} (pooled: {', '.join(v['configurations'])})", v)
-             for k, v in doc.get("detection_pools", {}).items()]
-    if not cols:
-        return ""
+def _used(doc: Mapping[str, Any]) -> Section:
+    """Samples used and excluded by reason, per configuration, and each source's lines."""
+    rows = [(c["name"], c["kind"], c["n"],
+             ", ".join(f"{k}: {v}" for k, v in c.get("excluded", {}).items()) or "none")
+            for c in doc["configurations"]]
+    s = Section("used", "What was used and what was excluded", tables=[records_table(
+        ["configuration", "kind", "samples used", "not used, by reason"], rows,
+        decimals={"samples used": 0}, text_columns=[0, 1], long_columns=[3])])
+    src = [(k, m.get("format", ""), m.get("lines_read"), m.get("rows"),
+            ", ".join(f"{a}: {b}" for a, b in m.get("skipped", {}).items()) or "none",
+            "; ".join(m.get("notes", [])))
+           for k, m in doc.get("sources", {}).items()]
+    if src:
+        s.tables.append(records_table(
+            ["source", "format", "lines read", "rows", "skipped", "notes"], src,
+            decimals={"lines read": 0, "rows": 0}, caption="Sources",
+            text_columns=[0, 1], long_columns=[4, 5]))
+    return s
 
-    def cell(v: Any, dec: int) -> str:
-        if v is None:
-            return "–"
-        return f"{v:.{dec}f}" if dec else f"{int(v)}"
 
-    rows = [(label, [cell(d.get(key), dec) for _, d in cols])
-            for label, key, dec in DETECTION_ROWS]
-    if any(d.get("tracking") for _, d in cols):
-        rows += [(label, [cell(d["tracking"].get(key), dec) if d.get("tracking") else "–"
-                          for _, d in cols]) for label, key, dec in TRACKING_ROWS]
-    head = "".join(f"<th>{html.escape(str(n))}</th>" for n, _ in cols)
-    body = "".join(f"<tr><td>{html.escape(label)}</td>"
-                   + "".join(f"<td>{html.escape(v)}</td>" for v in vals) + "</tr>"
-                   for label, vals in rows)
-    out = [f"<h2>Detection and tracking</h2><table><tr><th></th>{head}</tr>{body}</table>"]
-    for name, d in cols:
-        if d.get("gates"):
-            g_head = "".join(f"<th>{html.escape(h)}</th>" for h in (
-                "gate [m]", "TP", "FP", "FN", "MODA", "MODP", "MOTA", "IDF1", "HOTA"))
-            g_rows = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in (
-                    cell(g["gate_m"], 2), cell(g["tp"], 0), cell(g["fp"], 0),
-                    cell(g["fn"], 0), cell(g["moda"], 3), cell(g["modp"], 3),
-                    *(cell((g.get("tracking") or {}).get(k), 3)
-                      for k in ("mota", "idf1", "hota")))) + "</tr>"
-                for g in d["gates"])
-            out.append(f"<h3>{html.escape(str(name))} at each gate</h3><table><tr>{g_head}"
-                       f"</tr>{g_rows}</table>")
-        why: dict[str, list[str]] = {}
-        for metric, reason in (d.get("not_computable") or {}).items():
-            why.setdefault(reason, []).append(metric)
-        out.append(_notes_html([f"{name}: not computable: {', '.join(m)} ({r})"
-                                for r, m in why.items()]))
-    return "".join(out)
+def _figures(figures: Sequence[tuple[str, bytes]]) -> Section | None:
+    if not figures:
+        return None
+    return Section("figures", "Figures", figures=[
+        {"name": name, "caption": name.replace("_", " "),
+         "data": base64.b64encode(data).decode()} for name, data in figures])
 
 
 def _versions() -> dict[str, str]:
-
     return {"rtls_eval": __version__, "python": platform.python_version(),
             "numpy": version("numpy"), "scipy": version("scipy"),
             "pandas": version("pandas"), "matplotlib": version("matplotlib"),
             "platform": platform.platform()}
 
 
-def build_report(result: CampaignResult, *, figures: bool = True) -> str:
-    """The report of an evaluated campaign, as one HTML string."""
-
-    name = html.escape(result.campaign.name)
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-             f"<title>rtls-eval report — {name}</title><style>{_CSS}</style></head><body>",
-             f"<h1>Accuracy report — {name}</h1>",
-             f"<p class='muted'>rtls-eval {__version__}; manifest "
-             f"{html.escape(result.campaign.path.name)}; "
-             f"{sum(c.n for c in result.configurations)} samples in "
-             f"{len(result.configurations)} configurations.</p>"]
-    parts.append("<h2>Table 3 — accuracy statistics [cm]</h2>" + to_html(table3(result)))
-    if any(c.gamma is not None for c in result.configurations):
-        parts.append("<h2>Table 4 — Gamma error models</h2>"
-                     + to_html(table4(result), TABLE4_DECIMALS))
-        parts.append("<h2>Table 5 — experimental vs model percentiles [cm]</h2>"
-                     + to_html(table5(result)) + _notes_html(table5_notes(result)))
-        t6 = table6(result)
+def sections(doc: Mapping[str, Any], *, figures: Sequence[tuple[str, bytes]] = (),
+             manifest: str | None = None) -> list[Section]:
+    """The report's sections, in order, from a results.json document."""
+    out: list[Section | None] = [Section("table3", "Table 3 — accuracy statistics [cm]",
+                                         tables=[frame_table(table3(doc), 0)])]
+    if any(c.get("gamma") for c in doc["configurations"]):
+        out.append(Section("table4", "Table 4 — Gamma error models",
+                           tables=[frame_table(table4(doc), TABLE4_DECIMALS)]))
+        out.append(Section("table5", "Table 5 — experimental vs model percentiles [cm]",
+                           tables=[frame_table(table5(doc), 0, notes=table5_notes(doc))]))
+        t6 = table6(doc)
         if t6 is not None:
-            src = result.safety.sources if result.safety else {}
-            parts.append("<h2>Table 6 — operational safety margins [m]</h2>"
-                         + to_html(t6, 2)
-                         + "<p class='muted'>Nominal = UWB error percentile (50%: median); "
-                           "hazard = nominal + the scenario's maximum CV–UWB difference. "
-                           "From: " + html.escape(", ".join(f"{k}: {v}" for k, v in
-                                                            src.items())) + "</p>"
-                         + _notes_html(table6_notes(result)))
-        parts.append(_comparison_html(result))
-    entries = [configuration_entry(c) for c in result.configurations]
-    parts.append(_detection_html(campaign_document(result)))
-    parts.append(_bias_html(entries))
-    parts.append(_points_html(result))
+            src = doc["safety_margins"].get("sources", {})
+            out.append(Section(
+                "table6", "Table 6 — operational safety margins [m]",
+                tables=[frame_table(t6, 2, notes=table6_notes(doc))],
+                paragraphs=["Nominal = UWB error percentile (50%: median); hazard = nominal "
+                            "+ the scenario's maximum CV–UWB difference. From: "
+                            + ", ".join(f"{k}: {v}" for k, v in src.items())]))
+    no_model = [f"{c['name']}: no model ({c['fit_error']})" for c in doc["configurations"]
+                if c.get("fit_error")]
+    if no_model:
+        out.append(Section("no-model", "Configurations without a model", notes=no_model))
+    out += [_comparison(doc), _detection(doc), _iso(doc), _bias(doc), _points(doc)]
+    reg = registration_lines(doc.get("registration", {}))
+    if reg:
+        out.append(Section("registration", "Registration (estimated before evaluating)",
+                           notes=[line for line, _ in reg],
+                           warnings=[flag for _, flags in reg for flag in flags]))
+    out.append(_figures(figures))
+    out.append(_used(doc))
+    notes = [f"{c['name']}: {n}" for c in doc["configurations"] for n in c.get("notes", [])]
+    warns = [str(w) for w in doc.get("warnings", [])]
+    if notes or warns:
+        out.append(Section("warnings", "Warnings and notes", notes=notes, warnings=warns))
+    out.append(Section("manifest", "Manifest", pre=manifest) if manifest is not None else
+               Section("manifest", "Manifest", paragraphs=[
+                   "The manifest is not part of an output folder; render the campaign "
+                   "(rtls-eval report CAMPAIGN) to include it."]))
+    v = _versions()
+    out.append(Section("versions", "Versions", tables=[records_table(
+        ["package", "version"], [("rtls_eval (the run)", doc.get("rtls_eval_version", "?")),
+                                 *(("rendered with " + k if k == "rtls_eval" else k, x)
+                                   for k, x in v.items())],
+        text_columns=[0], long_columns=[1])]))
+    return [s for s in out if s is not None]
+
+
+def render(doc: Mapping[str, Any], *, summary: str,
+           figures: Sequence[tuple[str, bytes]] = (), manifest: str | None = None) -> str:
+    """The report page of a results.json document (one HTML string)."""
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.PackageLoader("rtls_eval", "data/templates"),
+                             autoescape=True, trim_blocks=True, lstrip_blocks=True,
+                             undefined=jinja2.StrictUndefined)
+    return env.get_template("report.html.j2").render(
+        campaign=str(doc.get("campaign", "")), summary=summary, css=CSS,
+        sections=sections(doc, figures=figures, manifest=manifest))
+
+
+def _summary(doc: Mapping[str, Any]) -> str:
+    return (f"{sum(c['n'] for c in doc['configurations'])} samples in "
+            f"{len(doc['configurations'])} configurations.")
+
+
+def build_report(result: CampaignResult, *, figures: bool = True) -> str:
+    """The report of an evaluated campaign, as one HTML string (its figures drawn)."""
+    from rtls_eval.output.plotting import save_figures
+
+    doc = campaign_document(result)
+    pngs: list[tuple[str, bytes]] = []
     if figures:
         with tempfile.TemporaryDirectory() as d:
-            parts.append(_figures_html(save_figures(result, d)))
-    parts.append(_used_html(entries))
-    srows = []
-    for k, m in result.sources.items():
-        notes = "; ".join(m.notes) or ""
-        skipped = ", ".join(f"{a}: {b}" for a, b in m.skipped.items()) or "none"
-        srows.append(f"<tr><td>{html.escape(k)}</td><td>{html.escape(m.format)}</td>"
-                     f"<td>{m.lines_read}</td><td>{m.rows}</td>"
-                     f"<td style='text-align:left'>{html.escape(skipped)}</td>"
-                     f"<td style='text-align:left'>{html.escape(notes)}</td></tr>")
-    parts.append("<table><tr><th>source</th><th>format</th><th>lines read</th><th>rows</th>"
-                 "<th>skipped</th><th>notes</th></tr>" + "".join(srows) + "</table>")
-    if result.warnings:
-        parts.append("<h2>Warnings</h2><ul>" + "".join(
-            f"<li class='warn'>{html.escape(w)}</li>" for w in result.warnings) + "</ul>")
-    parts.append("<h2>Manifest</h2><pre>"
-                 + html.escape(result.campaign.path.read_text()) + "</pre>")
-    parts.append("<h2>Versions</h2><table>" + "".join(
-        f"<tr><td>{k}</td><td style='text-align:left'>{html.escape(v)}</td></tr>"
-        for k, v in _versions().items()) + "</table></body></html>")
-    return "\n".join(parts)
-
-
-#: The tables of an output folder, in report order, with their headings.
-_DIR_TABLES: tuple[tuple[str, str], ...] = (
-    ("table3", "Table 3 — accuracy statistics [cm]"),
-    ("table4", "Table 4 — Gamma error models"),
-    ("table5", "Table 5 — experimental vs model percentiles [cm]"),
-    ("table6", "Table 6 — operational safety margins [m]"),
-)
-
-
-def _csv_html(path: Path) -> str:
-    """A written table (CSV) as an HTML table, every cell escaped."""
-    df = pd.read_csv(path, keep_default_na=False, dtype=str)
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in df.columns)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in row) + "</tr>"
-                   for row in df.itertuples(index=False))
-    return f"<table><tr>{head}</tr>{body}</table>"
-
-
-def _md_notes(path: Path) -> list[str]:
-    """The † notes under a written Markdown table."""
-    if not path.is_file():
-        return []
-    return [ln[4:].strip() for ln in path.read_text(encoding="utf-8").splitlines()
-            if ln.startswith("- † ")]
+            pngs = [(p.stem, p.read_bytes()) for p in save_figures(result, d)]
+    return render(doc, figures=pngs, manifest=result.campaign.path.read_text(),
+                  summary=f"rtls-eval {__version__}; manifest {result.campaign.path.name}; "
+                          + _summary(doc))
 
 
 def build_report_from_dir(out_dir: str | Path) -> str:
     """The report of a finished run, from its output folder (``rtls-eval fit --out DIR``):
-    its tables, notes, model comparisons and figures as written, and what results.json
-    says of exclusions, sources and warnings. Nothing is evaluated again.
+    its results.json and figures as written. Nothing is evaluated again.
 
     Raises
     ------
     InputError
-        The folder holds no results.json.
+        The folder holds no results.json, or it is not one.
     """
     d = Path(out_dir)
-    if not (d / "results.json").is_file():
+    path = d / "results.json"
+    if not path.is_file():
         raise InputError("not an output folder of rtls-eval fit (no results.json)", path=d)
-    doc = orjson.loads((d / "results.json").read_bytes())
-    name = html.escape(str(doc.get("campaign", "")))
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-             f"<title>rtls-eval report — {name}</title><style>{_CSS}</style></head><body>",
-             f"<h1>Accuracy report — {name}</h1>",
-             f"<p class='muted'>rendered from {html.escape(d.name)}/ (results of rtls-eval "
-             f"{html.escape(str(doc.get('rtls_eval_version', '?')))}, manifest "
-             f"{html.escape(str(doc.get('manifest', '?')))}); "
-             f"{sum(c['n'] for c in doc['configurations'])} samples in "
-             f"{len(doc['configurations'])} configurations.</p>"]
-    for key, title in _DIR_TABLES:
-        csv = d / "tables" / f"{key}.csv"
-        if csv.is_file():
-            parts.append(f"<h2>{title}</h2>" + _csv_html(csv)
-                         + _notes_html(_md_notes(d / "tables" / f"{key}.md")))
-    parts.append(_detection_html(doc))
-    parts.append(_bias_html(doc["configurations"]))
-    models = sorted((d / "tables").glob("models_*.csv"))
-    if models:
-        parts.append("<h2>Model comparison</h2>")
-        criteria = {}
-        left_out: dict[str, str] = {}
-        for c in doc["configurations"]:
-            mc = c.get("model_comparison")
-            if mc:
-                criteria[c["name"]] = mc.get("criterion", "")
-                left_out.update({f"{c['name']}: {f}": why
-                                 for f, why in mc.get("left_out", {}).items()})
-        for p in models:
-            parts.append(f"<h3>{html.escape(p.stem[len('models_'):])}</h3>" + _csv_html(p))
-        if criteria:
-            parts.append("<ul class='muted'>" + "".join(
-                f"<li>{html.escape(k)}: ranked by {html.escape(v)}</li>"
-                for k, v in criteria.items()) + "</ul>")
-        parts.append(_left_out_html(left_out))
-    parts.append(_figures_html(sorted((d / "figures").glob("*.png"))))
-    parts.append(_used_html(doc["configurations"]))
-    warn = list(doc.get("warnings", []))
-    if warn:
-        parts.append("<h2>Warnings and notes</h2><ul>" + "".join(
-            f"<li class='warn'>{html.escape(str(w))}</li>" for w in warn) + "</ul>")
-    parts.append("<p class='muted'>The manifest is not part of an output folder; render "
-                 "the campaign (rtls-eval report CAMPAIGN) to include it.</p></body></html>")
-    return "\n".join(parts)
+    try:
+        doc = orjson.loads(path.read_bytes())
+    except orjson.JSONDecodeError as exc:
+        raise InputError(f"not JSON: {exc}", path=path) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("configurations"), list):
+        raise InputError("not a results.json of rtls-eval fit (no configurations)", path=path)
+    pngs = [(p.stem, p.read_bytes()) for p in sorted((d / "figures").glob("*.png"))]
+    return render(doc, figures=pngs, summary=(
+        f"rendered from {d.name}/ (results of rtls-eval "
+        f"{doc.get('rtls_eval_version', '?')}, manifest {doc.get('manifest', '?')}); "
+        + _summary(doc)))

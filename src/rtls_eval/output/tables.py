@@ -371,3 +371,98 @@ def iso18305_table(source: TableSource) -> pd.DataFrame | None:
         cols.append(col)
     return pd.DataFrame(np.array(cols).T, index=[r for r, *_ in ISO18305_ROWS],
                         columns=columns_of(cfgs))
+
+
+#: Rows of the detection table (CLI, report, :meth:`rtls_eval.output.views.Tables.detection`):
+#: label, key of the ``detection`` block of results.json, decimals printed.
+DETECTION_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
+    ("detections", "n_det", 0), ("precision", "precision", 3), ("recall", "recall", 3),
+    ("MODA", "moda", 3), ("MODP", "modp", 3), ("ID switches", "id_switches", 0),
+    ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
+#: Rows of the tracking metrics (keys of the block's ``tracking``).
+TRACKING_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3), ("IDP", "idp", 3),
+    ("IDR", "idr", 3), ("HOTA", "hota", 3), ("DetA", "deta", 3), ("AssA", "assa", 3),
+    ("LocA", "loca", 3), ("mostly tracked", "mostly_tracked", 0),
+    ("partially tracked", "partially_tracked", 0), ("mostly lost", "mostly_lost", 0),
+    ("fragmentations", "fragmentations", 0))
+#: Display decimals of the detection table's rows.
+DETECTION_DECIMALS: dict[str, int] = {label: d for label, _, d in
+                                      (*DETECTION_ROWS, *TRACKING_ROWS)}
+#: Columns of a detection configuration's table per gate: label, key, decimals.
+GATE_COLUMNS: tuple[tuple[str, str, int], ...] = (
+    ("gate [m]", "gate_m", 2), ("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0),
+    ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
+    ("MODP", "modp", 3), ("MOTA", "tracking.mota", 3), ("IDF1", "tracking.idf1", 3),
+    ("HOTA", "tracking.hota", 3))
+
+
+def detection_columns(source: TableSource) -> list[tuple[str, Mapping[str, Any]]]:
+    """The detection blocks of a campaign, by column label: each ``[[detection]]``
+    configuration, then each pool ("OVERALL (pooled: a, b)")."""
+    doc = document(source)
+    cols: list[tuple[str, Mapping[str, Any]]] = [
+        (c["label"], c["detection"]) for c in doc["configurations"] if c.get("detection")]
+    cols += [(f"{k} (pooled: {', '.join(v['configurations'])})", v)
+             for k, v in doc.get("detection_pools", {}).items()]
+    return cols
+
+
+def detection_table(columns: Sequence[tuple[str, Mapping[str, Any]]]) -> pd.DataFrame:
+    """A row per metric (CLEAR-MOD, and the tracking metrics where any column has them;
+    NaN where a metric is not computable), a column per detection block."""
+    rows: dict[str, list[float]] = {
+        label: [_num(d.get(key)) for _, d in columns] for label, key, _ in DETECTION_ROWS}
+    if any(d.get("tracking") for _, d in columns):
+        for label, key, _ in TRACKING_ROWS:
+            rows[label] = [_num((d.get("tracking") or {}).get(key)) for _, d in columns]
+    return pd.DataFrame(rows, index=[label for label, _ in columns], dtype=float).T
+
+
+def gate_table(block: Mapping[str, Any]) -> pd.DataFrame | None:
+    """A detection block's metrics at each gate of its ``gate_m`` list (the first gate
+    first), or None when it was evaluated at one gate."""
+    gates = block.get("gates")
+    if not gates:
+        return None
+
+    def get(g: Mapping[str, Any], key: str) -> float:
+        for part in key.split("."):
+            g = (g or {}).get(part)  # type: ignore[assignment]
+        return _num(g)
+
+    return pd.DataFrame([[get(g, key) for _, key, _ in GATE_COLUMNS] for g in gates],
+                        columns=[label for label, _, _ in GATE_COLUMNS], dtype=float)
+
+
+def not_computable_notes(label: str, block: Mapping[str, Any]) -> list[str]:
+    """Which metrics of a detection block are not computable, grouped by why."""
+    why: dict[str, list[str]] = {}
+    for metric, reason in (block.get("not_computable") or {}).items():
+        why.setdefault(reason, []).append(metric)
+    return [f"{label}: not computable: {', '.join(m)} ({r})" for r, m in why.items()]
+
+
+def registration_lines(registration: Mapping[str, Any]) -> list[tuple[str, list[str]]]:
+    """What was estimated before evaluating (the ``registration`` block of results.json:
+    clock offsets, frame transforms), one sentence each with its † flags."""
+    out = []
+    for source, o in registration.get("offsets", {}).items():
+        lo, hi = o["ci95_s"]
+        out.append((
+            f"clock offset of {source} (against {o['configuration']}): "
+            f"{o['offset_s']:+.4f} s (95% {lo:+.4f} … {hi:+.4f} s; searched "
+            f"{o['bracket_s'][0]:g} … {o['bracket_s'][1]:g} s); {o['measure']} error "
+            f"{100 * o['error_before_m']:.2f} cm at 0 → {100 * o['error_after_m']:.2f} cm"
+            + (f" with the {o['frame']} frame estimated jointly" if o.get("frame", "none")
+               != "none" else "") + ", applied", list(o.get("flags", []))))
+    for cfg, f in registration.get("frames", {}).items():
+        tx, ty = f["translation_m"]
+        out.append((
+            f"frame of {cfg} ({f['kind']}, axes {f['axes']}): rotation "
+            f"{f['rotation_deg']:+.3f}°, translation ({tx:+.3f}, {ty:+.3f}) m, scale "
+            f"{f['scale']:.5f}; RMS residual {100 * f['rms_residual_m']:.2f} cm over "
+            f"{f['n']} pairs" + (" (jointly with the clock offset)" if f.get("with_offset")
+                                  else "") + ", applied", list(f.get("flags", []))))
+    return out

@@ -23,6 +23,8 @@ from rtls_eval.output.plotting import _figure_jobs, _plt
 from rtls_eval.output.results_json import campaign_document, configuration_entry
 from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
+    detection_columns,
+    detection_table,
     fmt_cell,
     iso18305_table,
     table3,
@@ -35,21 +37,6 @@ from rtls_eval.output.tables import (
     to_markdown,
 )
 from rtls_eval.results import CampaignResult, ConfigurationResult, register_view
-
-#: Rows of the detection table (:meth:`Tables.detection`, the CLI, the report): label,
-#: attribute of the counts, decimals printed.
-DETECTION_ROWS: tuple[tuple[str, str, int], ...] = (
-    ("TP", "tp", 0), ("FP", "fp", 0), ("FN", "fn", 0), ("people (N_gt)", "n_gt", 0),
-    ("detections", "n_det", 0), ("precision", "precision", 3), ("recall", "recall", 3),
-    ("MODA", "moda", 3), ("MODP", "modp", 3), ("ID switches", "id_switches", 0),
-    ("gate [m]", "gate_m", 2), ("frames", "frames", 0))
-#: Rows of the tracking metrics (attributes of ``DetectionCounts.tracking``).
-TRACKING_ROWS: tuple[tuple[str, str, int], ...] = (
-    ("MOTA", "mota", 3), ("MOTP [m]", "motp_m", 3), ("IDF1", "idf1", 3), ("IDP", "idp", 3),
-    ("IDR", "idr", 3), ("HOTA", "hota", 3), ("DetA", "deta", 3), ("AssA", "assa", 3),
-    ("LocA", "loca", 3), ("mostly tracked", "mostly_tracked", 0),
-    ("partially tracked", "partially_tracked", 0), ("mostly lost", "mostly_lost", 0),
-    ("fragmentations", "fragmentations", 0))
 
 
 class Tables:
@@ -109,18 +96,7 @@ class Tables:
     def detection(self) -> pd.DataFrame:
         """The detection table: a row per metric (CLEAR-MOD, and MOTA, IDF1, HOTA where
         computable; NaN where not), a column per detection configuration and pool."""
-        cols: dict[str, Any] = {c.label: c.detection for c in self._r.configurations
-                                if c.detection is not None}
-        for pool, (_, counts) in self._r.detection_pools.items():
-            cols[pool] = counts
-        rows = {}
-        for label, key, _ in DETECTION_ROWS:
-            rows[label] = [getattr(d, key) for d in cols.values()]
-        if any(d.tracking is not None for d in cols.values()):
-            for label, key, _ in TRACKING_ROWS:
-                rows[label] = [getattr(d.tracking, key) if d.tracking is not None else None
-                               for d in cols.values()]
-        return pd.DataFrame(rows, index=list(cols)).T.astype(float)
+        return detection_table(detection_columns(self._r))
 
     def points(self) -> pd.DataFrame:
         """Per-point statistics of every configuration with GT points [cm]: n, mean,
