@@ -13,12 +13,22 @@ nav:
   - Safety monitor: monitor.md
   - Digital twin: twin.md
   - Dask engine: dask.md
+  - Notebooks:
+      - Campaign walkthrough: notebooks/01-campaign-walkthrough.ipynb
+      - LGV localizers: notebooks/02-lgv-localizers.ipynb
+      - Digital twin: notebooks/03-digital-twin.ipynb
   - API reference: api.md
   - Changelog: changelog.md
 theme:
   name: mkdocs
 plugins:
   - search
+  # the notebooks as they are stored, with the outputs the tests keep current
+  # (tests/notebook_runs.py); not executed again by the docs build
+  - mkdocs-jupyter:
+      execute: false
+      include_source: true
+      include: ["*.ipynb"]
   - mkdocstrings:
       handlers:
         python:

@@ -29,6 +29,12 @@ def test_docs_build_strict(tmp_path):
                  "output.views.Tables", "output.views.Plots",
                  "detection.evaluate_detections", "engine.registration.umeyama", "tracking"):
         assert f'id="rtls_eval.{path}"' in api, path
+    # the notebooks are pages of the site, with the outputs they are stored with
+    for nb, shown in (("01-campaign-walkthrough", "Table 3 — accuracy statistics"),
+                      ("02-lgv-localizers", "availability"),
+                      ("03-digital-twin", "checks pass")):
+        page = (tmp_path / "site" / "notebooks" / nb / "index.html").read_text()
+        assert "data:image/png;base64," in page and shown in page, nb
 
 
 def test_citation_and_license_exist():

@@ -13,6 +13,9 @@ import pytest
 
 import rtls_eval
 from conftest import REPO, SAMPLE
+from notebook_runs import NAMES as NOTEBOOK_NAMES
+from notebook_runs import execute as execute_notebook
+from notebook_runs import fingerprint
 from rtls_eval.output.plotting import (
     cdf_plot,
     percentiles_plot,
@@ -265,31 +268,22 @@ def test_cli_report(tmp_path):
     assert len(page) > 100_000 and "95%" in page  # every level of the run, 95 % included
 
 
-@pytest.mark.parametrize("name", ["01-campaign-walkthrough.ipynb", "02-lgv-localizers.ipynb",
-                                  "03-digital-twin.ipynb"])
-def test_notebooks_execute(name, tmp_path, monkeypatch):
-    import json
-
+@pytest.mark.parametrize("name", NOTEBOOK_NAMES)
+def test_notebooks_execute_to_their_stored_outputs(name, tmp_path):
+    """Each notebook runs without an error, draws figures, and its stored outputs (what
+    GitHub and the docs site show) are what this rtls_eval produces: a change that moves a
+    number the notebook prints fails here until ``python tests/notebook_runs.py --write``."""
     import nbformat
-    from nbclient import NotebookClient
 
-    path = REPO / "notebooks" / name
-    nb = nbformat.read(path, as_version=4)
-    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), \
-        "notebooks are stored without outputs"
-    # A kernel spec for this very interpreter (the one with rtls_eval installed).
-    spec = tmp_path / "jupyter" / "kernels" / "rtls-eval-test"
-    spec.mkdir(parents=True)
-    (spec / "kernel.json").write_text(json.dumps({
-        "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
-        "display_name": "rtls-eval test", "language": "python"}))
-    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path / "jupyter"))
-    client = NotebookClient(nb, kernel_name="rtls-eval-test", timeout=600,
-                            resources={"metadata": {"path": str(tmp_path)}})
-    client.execute()
+    stored = nbformat.read(REPO / "notebooks" / name, as_version=4)
+    assert any(c.get("outputs") for c in stored.cells if c.cell_type == "code"), \
+        "the stored notebook carries its outputs"
+    nb = execute_notebook(name, tmp_path)
     outs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outs)
+    for k, (fresh, kept) in enumerate(zip(fingerprint(nb), fingerprint(stored), strict=True)):
+        assert fresh == kept, f"{name}, code cell {k}: stored outputs are stale"
 
 
 def test_report_escapes_manifest_text_and_shows_comparison_and_points(tmp_path):

@@ -113,6 +113,27 @@ class DrillResult:
     settings: DrillSettings = field(default_factory=DrillSettings)
     margins: Mapping[str, Any] = field(default_factory=dict)
 
+    def summary(self) -> str:
+        """The drill in three lines: thresholds, false hazards, missed visitors (or why the
+        missed fraction is not computable)."""
+        th = self.margins.get("thresholds_m", {})
+        lines = []
+        if th:
+            lines.append("thresholds: " + ", ".join(f"{k} {float(v):.2f} m"
+                                                    for k, v in th.items()))
+        lines.append(f"false hazards: {self.false_hazards_per_hour:.0f} per hour over "
+                     f"{60 * self.hours:.0f} min ("
+                     + ", ".join(f"{k} {v}" for k, v in self.false_by_state.items()) + ")")
+        if not self.detected:
+            lines.append(f"missed hazards: not computable: {self.visitors} visitor(s), none "
+                         "seen by a camera (a longer drill or more visitors per hour)")
+        else:
+            alert = (f"median time to alert {self.time_to_alert_s:.2f} s"
+                     if not math.isnan(self.time_to_alert_s) else "no visitor alerted")
+            lines.append(f"missed hazards: {self.missed} of {self.detected} visitors seen "
+                         f"({self.missed / self.detected:.1%}); {alert}")
+        return "\n".join(lines)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (without the alerts)."""
         return {"hours": self.hours, "false_hazards": self.false_hazards,
