@@ -70,10 +70,11 @@ def stop(proc: subprocess.Popen[bytes]) -> str:
 
 
 def scene_capture(path: Path, *, untagged: bool, seconds: float = 4.0,
-                  t0: float = 1_700_000_000.0) -> tuple[Path, float]:
+                  t0: float = 1_700_000_000.0, leave_s: float = np.inf) -> tuple[Path, float]:
     """Tag 27196 walks with CV track 17 (cam1); with ``untagged``, CV track 23 (cam2)
-    walks from 2 s on without a tag. Returns the capture and the offset of track 23's
-    first frame from the capture's first message [s]."""
+    walks from 2 s on without a tag (until ``leave_s``, when it leaves the cameras' view).
+    Returns the capture and the offset of track 23's first frame from the capture's first
+    message [s]."""
     rng = np.random.default_rng(7)
     msgs: list[tuple[float, bytes]] = []
     for k in range(int(seconds * 50)):
@@ -93,7 +94,7 @@ def scene_capture(path: Path, *, untagged: bool, seconds: float = 4.0,
         p = {"timestamp": t, "camera": "cam1", "detections": det}
         msgs.append((t + 0.06, capture_line(t + 0.06, "cv/cam1/detections", 1, False,
                                             orjson.dumps(p))[0]))
-        if untagged and t - t0 >= 2.0:
+        if untagged and 2.0 <= t - t0 < leave_s:
             first = min(first, t + 0.06 - (t0 + 0.03))
             q = {"timestamp": t, "camera": "cam2",
                  "detections": [{"id": "23", "x": round(12.0 - 1.1 * (t - t0 - 2), 4),

@@ -233,6 +233,36 @@ def _print_meta(meta: ReadMeta) -> None:
                               f"{t['availability']:.2%}", highlight=False)
 
 
+def _floor_view(serve: str, mon: Any, margins: Path, campaign: Path | None,
+                cfg: BrokerConfig) -> Any:
+    """Start the live floor view of ``mon`` (``--serve``) and say where it is."""
+    import orjson
+
+    from rtls_eval.campaign import load_campaign
+    from rtls_eval.exceptions import InputError
+    from rtls_eval.live.floor import FloorView, is_loopback, parse_serve, site_layout
+
+    try:
+        host, port = parse_serve(serve)
+    except ValueError as exc:
+        raise InputError(str(exc), field="--serve") from None
+    title = str(orjson.loads(margins.read_bytes()).get("campaign") or margins.name)
+    camp = load_campaign(campaign, layout=True) if campaign is not None else None
+    try:
+        view = FloorView(mon, title=title, site=site_layout(camp), host=host, port=port,
+                         broker=cfg.describe())
+    except OSError as exc:
+        raise InputError(f"cannot listen on {serve}: {exc.strerror or exc}",
+                         field="--serve") from None
+    view.start()
+    out_console.print(f"live floor view on {view.url}", highlight=False)
+    if not is_loopback(host):
+        err_console.print(f"[yellow]warning:[/] the floor view listens on {escape(host)}, "
+                          "beyond this machine, without authentication: anyone who can "
+                          "reach it sees the floor", highlight=False)
+    return view
+
+
 def _monitor_view(st: dict[str, Any], cfg: BrokerConfig) -> Table:
     t = Table(title=f"safety monitor on {escape(cfg.describe())}", title_justify="left")
     for col in ("person", "x [m]", "y [m]", "state"):
@@ -275,6 +305,13 @@ def monitor(
         help="Keep a broker session (and its backlog) across reconnects.")] = False,
     client_id: Annotated[str, typer.Option(help="Client id.")] = "",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
+    serve: Annotated[str | None, typer.Option(
+        "--serve", metavar="HOST:PORT",
+        help="Serve the live floor view (one page, updated as messages arrive) at "
+             "HOST:PORT (PORT or :PORT: loopback; port 0: a free one).")] = None,
+    campaign: Annotated[Path | None, typer.Option(
+        "--campaign", help="Campaign manifest whose GT points, camera regions, route and "
+                           "anchors the floor view draws.")] = None,
     log_level: LogLevelOpt = None, log_format: LogFormatOpt = LogFormat.text,
     username: Username = None, password: Password = None, cafile: CaFile = None,
     cert: CertFile = None, key: KeyFile = None,
@@ -294,6 +331,9 @@ def monitor(
                   cv_topics=cv_topic or CV_TOPICS, alerts_topic=alerts_topic,
                   status_interval=status_interval, client_id=client_id,
                   persistent_session=persistent_session)
+    view = None
+    if serve is not None:
+        view = _floor_view(serve, mon, margins, campaign, cfg)
     old = signal.signal(signal.SIGTERM, lambda *_: mon.done.set())
     out_console.print(
         f"monitoring {cfg.describe()}: thresholds static {m.thresholds['static']:.2f} m, "
@@ -311,6 +351,8 @@ def monitor(
                                 on_status=lambda st: live.update(_monitor_view(st, cfg)))
     finally:
         signal.signal(signal.SIGTERM, old)
+        if view is not None:
+            view.stop()
     out_console.print(f"monitored {stats.uwb_messages:,} UWB and {stats.cv_messages:,} CV "
                       f"messages ({stats.malformed:,} malformed, not used); "
                       f"{stats.alerts} alert(s); reconnects {stats.reconnects}",

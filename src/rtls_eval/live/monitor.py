@@ -21,6 +21,7 @@ seen twice: it is linked to it and raises no second alert.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -299,6 +300,15 @@ class Monitor(Subscriber):
         self.lf = uwb_length_factor
         self.stats: MonitorStats = MonitorStats()
         self.lock = threading.Lock()
+        #: Called with each alert after it is published (the live floor view).
+        self.alert_listeners: list[Callable[[dict[str, Any]], None]] = []
+        #: Called after each message is classified (the live floor view's wake-up).
+        self.message_listeners: list[Callable[[], None]] = []
+        #: Wall time of the last message received [s], or None.
+        self.last_rx: float | None = None
+        #: The oldest data time among the messages since a view last took it [s] (inf:
+        #: none); :meth:`take_oldest_unshown` reads and resets it.
+        self.oldest_unshown = float("inf")
         self._match = topic_matches
         cid = client_id or (f"rtls-eval-monitor-{threading.get_ident()}"
                             if not persistent_session else "rtls-eval-monitor")
@@ -311,6 +321,7 @@ class Monitor(Subscriber):
         topic = msg.topic
         alerts: list[dict[str, Any]] = []
         with self.lock:
+            self.last_rx = t_rx
             if any(self._match(p, topic) for p in self.cv_topics):
                 self.stats.cv_messages += 1
                 fr, dropped = cv.decode_frame_counted(msg.payload, topic)
@@ -320,6 +331,7 @@ class Monitor(Subscriber):
                     return
                 alerts = self.engine.on_cv_frame(fr[0], fr[1], fr[2], t_rx=t_rx)
                 alerts += self.engine.expire()
+                self.oldest_unshown = min(self.oldest_unshown, fr[1])
             else:
                 self.stats.uwb_messages += 1
                 pos, failed, unusable = pozyx.decode_updates(msg.payload, self.lf)
@@ -329,12 +341,24 @@ class Monitor(Subscriber):
                     self.stats.malformed += 1
                 for tag, t, x, y in pos:
                     self.engine.on_uwb(tag, t, x, y)
+                    if t < self.oldest_unshown:
+                        self.oldest_unshown = t
         for a in alerts:
             a["t_alert"] = time.time()
             a["processing_s"] = a["t_alert"] - t_rx
             client.publish(self.alerts_topic, orjson.dumps(a), qos=1)
             self.stats.alerts += 1
             self.stats.processing_s.append(a["processing_s"])
+            for listener in self.alert_listeners:
+                listener(a)
+        for wake in self.message_listeners:
+            wake()
+
+    def take_oldest_unshown(self) -> float | None:
+        """The oldest data time [s] among the messages since the last call (None: no
+        message since), and reset it; call under :attr:`lock`."""
+        t, self.oldest_unshown = self.oldest_unshown, float("inf")
+        return t if math.isfinite(t) else None
 
     def start(self) -> None:
         """Connect in the background (retried until it works)."""
