@@ -2,7 +2,8 @@
 
 200 UWB tags at 50 Hz (10,000 Pozyx messages/s, fed through the stock ``mosquitto_pub -l``)
 and 3 cameras at 25 fps seeing 20 people (15 carry a tag; 5 do not, and their track ids
-are renewed every 2 s, so that new hazards keep arising). Every payload carries its
+are renewed every 2 s, so that new hazards keep arising), each camera through its own
+``mosquitto_pub -l``. Every payload carries its
 publish time as ``timestamp``; the latency of an alert is its arrival at a subscriber
 minus the timestamp of the CV frame that raised it. Printed: p50 / p99 latency, the
 monitor's CPU use, and the same figures of a reference run without the 185 extra tags
@@ -24,7 +25,9 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import orjson
@@ -49,17 +52,29 @@ def people(t: float, n: int = 20) -> np.ndarray:
     return np.column_stack([cx + 3.0 * np.cos(ang), cy + 3.0 * np.sin(ang)])
 
 
-def run(port: int, results: Path, seconds: float, n_tags: int) -> dict[str, float]:
+#: Seconds of each run before anything is measured (the publishers connect, the monitor
+#: first sees the tags: the tagged people's first frames raise start-up hazards).
+WARM_UP_S = 2.0
+
+
+def run(port: int, results: Path, seconds: float, n_tags: int,
+        view: Callable[[str], Any] | None = None) -> dict[str, float]:
+    """One run; with ``view``, the monitor serves its live floor view and ``view(url)``
+    opens it, returning an object whose ``mark()`` starts the measurement (after the
+    warm-up) and ``read()`` gives the page's figures at the end."""
     import paho.mqtt.client as mqtt
 
     from rtls_eval.live.mqtt import BrokerConfig, make_client
 
+    view_port = free_port() if view is not None else None
     mon = subprocess.Popen([sys.executable, "-m", "rtls_eval", "monitor", "--broker",
                             f"127.0.0.1:{port}", "--margins", str(results), "--quiet",
                             "--alerts-topic", "bench/alerts", "--duration",
-                            str(seconds + 30)], stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL)
+                            str(seconds + 30),
+                            *(["--serve", f"127.0.0.1:{view_port}"] if view_port else [])],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     lat: list[float] = []
+    t_measure = [float("inf")]
     status: list[dict] = []
 
     def on_msg(c: mqtt.Client, u: object, m: mqtt.MQTTMessage) -> None:
@@ -67,7 +82,8 @@ def run(port: int, results: Path, seconds: float, n_tags: int) -> dict[str, floa
         if m.topic.endswith("/status"):
             status.append(d)
         elif d["type"] == "hazard" and not d["update"]:
-            lat.append(time.time() - d["t_detection"])
+            if d["t_detection"] >= t_measure[0]:
+                lat.append(time.time() - d["t_detection"])
 
     sub = make_client(BrokerConfig.parse(f"127.0.0.1:{port}"))
     sub.on_message = on_msg
@@ -77,12 +93,16 @@ def run(port: int, results: Path, seconds: float, n_tags: int) -> dict[str, floa
     sub.loop_start()
     while not status:
         time.sleep(0.05)
+    read_view = view(f"http://127.0.0.1:{view_port}/") if view is not None else None
     pub = subprocess.Popen(["mosquitto_pub", "-h", "127.0.0.1", "-p", str(port), "-q", "1",
                             "-t", "tags", "-l"], stdin=subprocess.PIPE)
     assert pub.stdin is not None
-    cv = make_client(BrokerConfig.parse(f"127.0.0.1:{port}"))
-    cv.connect("127.0.0.1", port)
-    cv.loop_start()
+    # the cameras publish through the stock client too (one per camera topic): a frame's
+    # time stamp is when it is written to the publisher, not when a Python network thread
+    # of this process gets round to sending it
+    cams = [subprocess.Popen(["mosquitto_pub", "-h", "127.0.0.1", "-p", str(port), "-q", "1",
+                              "-t", f"cv/cam{cam + 1}/detections", "-l"],
+                             stdin=subprocess.PIPE) for cam in range(3)]
     stop = threading.Event()
     rng = np.random.default_rng(1)
     far = rng.uniform(0, 40, (n_tags, 2))  # tags nobody in view carries
@@ -124,33 +144,44 @@ def run(port: int, results: Path, seconds: float, n_tags: int) -> dict[str, floa
                          "x": float(pos[p][0] + rng.normal(0, 0.08)),
                          "y": float(pos[p][1] + rng.normal(0, 0.08)), "confidence": 0.9}
                         for p in mine]
-                cv.publish(f"cv/cam{cam + 1}/detections", orjson.dumps(
-                    {"timestamp": now, "camera": f"cam{cam + 1}", "detections": dets}), qos=1)
+                pipe = cams[cam].stdin
+                assert pipe is not None
+                pipe.write(orjson.dumps({"timestamp": time.time(), "camera": f"cam{cam + 1}",
+                                         "detections": dets}) + b"\n")
+                pipe.flush()
             k += 1
 
     threads = [threading.Thread(target=feed_uwb), threading.Thread(target=feed_cv)]
-    cpu0, w0 = cpu_seconds(mon.pid), time.monotonic()
     for th in threads:
         th.start()
+    time.sleep(WARM_UP_S)
+    t_measure[0] = time.time()
+    if read_view is not None:
+        read_view.mark()
+    cpu0, w0 = cpu_seconds(mon.pid), time.monotonic()
     time.sleep(seconds)
     stop.set()
     for th in threads:
         th.join()
     cpu = (cpu_seconds(mon.pid) - cpu0) / (time.monotonic() - w0)
+    page = read_view.read() if read_view is not None else {}
     pub.stdin.close()
     pub.wait(30)
     time.sleep(1.5)
     mon.send_signal(signal.SIGINT)
     mon.wait(30)
-    cv.disconnect()
-    cv.loop_stop()
+    for cam_pub in cams:
+        assert cam_pub.stdin is not None
+        cam_pub.stdin.close()
+        cam_pub.wait(30)
     sub.disconnect()
     sub.loop_stop()
     a = np.array(lat)
     last = status[-1]
     return {"alerts": float(a.size), "p50_ms": float(np.median(a) * 1e3) if a.size else np.nan,
             "p99_ms": float(np.quantile(a, 0.99) * 1e3) if a.size else np.nan,
-            "cpu": cpu, "uwb": float(last["uwb_messages"]), "cv": float(last["cv_messages"])}
+            "cpu": cpu, "uwb": float(last["uwb_messages"]), "cv": float(last["cv_messages"]),
+            **page}
 
 
 def main() -> None:

@@ -79,6 +79,15 @@ def _text(page, selector: str) -> str:
         selector))
 
 
+def _ink(page) -> float:
+    """The fraction of the floor canvas that is drawn on (not transparent)."""
+    return float(page.execute_script(
+        "const c = document.getElementById('floor');"
+        "const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+        "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++;"
+        "return n / (d.length / 4);"))
+
+
 def _wait(predicate, timeout: float, what: str) -> float:
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
@@ -102,14 +111,19 @@ def test_hazard_appears_on_the_floor_view_and_goes_when_the_person_leaves(
               "the page shows the monitor connected")
         assert SECRET not in page.page_source
         # the site of the campaign is drawn: its GT points and camera regions
-        assert page.execute_script(
-            "return document.querySelectorAll('#site text').length") >= 11
-        assert page.execute_script(
-            "return document.querySelectorAll('#site polygon, #site ellipse').length") >= 1
+        assert re.search(r"Site: 11 GT points, [1-9]\d* camera regions, a GT route",
+                         _text(page, "#site-summary"))
+        assert _ink(page) > 0.01
         assert _hazards(page) == {}
         rep = subprocess.Popen([sys.executable, "-m", "rtls_eval", "replay", str(cap),
-                                "--broker", broker.address, "--speed", "1"],
+                                "--broker", broker.address, "--speed", "1",
+                                "--log-level", "info"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # the capture's clock starts when the replay says it is connected and replaying
+        assert rep.stderr is not None
+        for line in rep.stderr:
+            if b"replaying" in line:
+                break
         t0 = time.monotonic()
         t_seen = _wait(lambda: "cam2/23" in _hazards(page), 10,
                        "the untagged person's hazard element appears")
@@ -120,6 +134,7 @@ def test_hazard_appears_on_the_floor_view_and_goes_when_the_person_leaves(
         assert t_seen - t0 < first + 1.5
         # the tagged worker is drawn but never a hazard; the rates are shown
         assert "cam1/17" not in hz
+        assert _ink(page) > 0.05  # the hazard margin, to scale, is a large red disc
         assert re.search(r"UWB \d+ msg/s, CV \d+ msg/s", _text(page, "#rates"))
         assert "hazard: cam2/23" in _text(page, "#alerts")
         # the person leaves at 5 s; the hazard is cleared 1 s (lost_s) of data later
@@ -127,11 +142,13 @@ def test_hazard_appears_on_the_floor_view_and_goes_when_the_person_leaves(
         assert 5.0 - first < t_gone - t_seen < 5.0 - first + 3.0
         assert "cleared: cam2/23" in _text(page, "#alerts")
         assert _text(page, "#hazards li.none") == "no hazard"
+        rest = rep.stderr.read()
         rep.wait(30)
-        assert rep.returncode == 0, rep.stderr.read() if rep.stderr else ""
+        assert rep.returncode == 0, rest
         state = orjson.loads(page.execute_script(
             "return JSON.stringify(window.rtlsFloor)"))
-        assert state["updates"] > 20 and len(state["ages"]) > 20
+        assert state["updates"] > 20 and len(state["ages"]["cv"]) > 20
+        assert len(state["ages"]["uwb"]) > 20
     finally:
         page.quit()
         log = stop(mon)

@@ -51,6 +51,11 @@ def usable(values: np.ndarray, length_factor: float = 1.0) -> np.ndarray:
     return np.asarray(np.abs(values) <= MAX_COORDINATE_M / length_factor, dtype=bool)
 
 
+def usable_value(value: float, length_factor: float = 1.0) -> bool:
+    """:func:`usable` of one coordinate (no array: the live path's per-message check)."""
+    return abs(value) <= MAX_COORDINATE_M / length_factor
+
+
 def usable_rows(xy: np.ndarray) -> np.ndarray:
     """True for the rows of ``xy`` [m] (n, k) whose every coordinate is usable
     (:func:`usable`)."""

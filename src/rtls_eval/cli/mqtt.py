@@ -305,6 +305,9 @@ def monitor(
         help="Keep a broker session (and its backlog) across reconnects.")] = False,
     client_id: Annotated[str, typer.Option(help="Client id.")] = "",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No live view.")] = False,
+    uwb_qos: Annotated[int, typer.Option(
+        min=0, max=1, help="QoS of the UWB subscriptions (0: a lost position is replaced "
+                           "by the next; CV is always QoS 1).")] = 0,
     serve: Annotated[str | None, typer.Option(
         "--serve", metavar="HOST:PORT",
         help="Serve the live floor view (one page, updated as messages arrive) at "
@@ -330,7 +333,7 @@ def monitor(
     mon = Monitor(cfg, engine, uwb_topics=uwb_topic or POZYX_TOPICS,
                   cv_topics=cv_topic or CV_TOPICS, alerts_topic=alerts_topic,
                   status_interval=status_interval, client_id=client_id,
-                  persistent_session=persistent_session)
+                  persistent_session=persistent_session, uwb_qos=uwb_qos)
     view = None
     if serve is not None:
         view = _floor_view(serve, mon, margins, campaign, cfg)

@@ -46,7 +46,7 @@ from rtls_eval.io.mqtt_records import (
 )
 from rtls_eval.io.registry import register_reader
 from rtls_eval.schema import Unit
-from rtls_eval.validate import REASONS, nonfinite_faults, usable
+from rtls_eval.validate import REASONS, nonfinite_faults, usable_value
 
 #: Pozyx coordinates are millimetres: the factor to metres.
 LENGTH_FACTOR = 1e-3
@@ -341,7 +341,7 @@ def decode_updates(payload: bytes, length_factor: float = LENGTH_FACTOR
                       float(c["y"]) * length_factor)
         except (KeyError, TypeError, ValueError):
             continue
-        if math.isfinite(update[1]) and usable(np.array(update[2:])).all():
+        if math.isfinite(update[1]) and usable_value(update[2]) and usable_value(update[3]):
             out.append(update)
         else:
             unusable_updates += 1

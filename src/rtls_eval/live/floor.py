@@ -2,7 +2,9 @@
 with their Table 6 margin circles, the CV persons, each current hazard, the alerts and the
 message rates, updated as messages arrive (``rtls-eval monitor --serve HOST:PORT``).
 
-The server is the standard library's threading HTTP server and the page's updates are
+The floor is drawn on a canvas (a few hundred circles ten to twenty times a second cost a
+browser far less than as SVG elements); the hazards and alerts are HTML lists. The server
+is the standard library's threading HTTP server and the page's updates are
 server-sent events (``EventSource``): no dependency beyond the monitor's own, nothing
 loaded from the internet (the page's script and style are inline, under a Content Security
 Policy that allows nothing else). It serves exactly three things: the page (``/``), its
@@ -38,8 +40,9 @@ from rtls_eval.live.monitor import Monitor
 from rtls_eval.live.mqtt import logger
 from rtls_eval.safety import HAZARD, NOMINAL, radius, scenario_of
 
-#: Fastest update of the page [s]: a snapshot at most this often while messages arrive.
-PUSH_INTERVAL_S = 0.05
+#: Fastest update of the page [s]: a snapshot at most this often while messages arrive
+#: (10 per second: smooth for people walking at 1-2 m/s, and cheap for the browser).
+PUSH_INTERVAL_S = 0.1
 #: A snapshot at least this often when nothing arrives, so the page can show the data's age.
 IDLE_PUSH_S = 1.0
 #: Alerts the page lists (newest first).
@@ -417,7 +420,8 @@ header h1 { font-size: 1.1em; margin: 0; }
 header span { font-size: .85em; color: #cbd2d9; }
 #stale { display: none; background: #b44; color: #fff; padding: .4em 1em; }
 main { display: flex; gap: 1em; padding: 1em; flex-wrap: wrap; }
-#floor { flex: 3 1 600px; background: #fff; border: 1px solid #ddd; min-height: 420px; }
+#floor { flex: 3 1 600px; background: #fff; border: 1px solid #ddd; height: 620px;
+         min-width: 0; }
 aside { flex: 1 1 280px; font-size: .9em; }
 aside h2 { font-size: 1em; margin: .2em 0 .4em; }
 #hazards li { color: #a40000; margin-bottom: .3em; }
@@ -425,7 +429,6 @@ aside h2 { font-size: 1em; margin: .2em 0 .4em; }
 #alerts { max-height: 420px; overflow-y: auto; padding-left: 1.4em; }
 #alerts li.cleared { color: #555; } #alerts li.hazard { color: #a40000; }
 .legend { font-size: .8em; color: #555; }
-svg text { font-size: 11px; fill: #333; }
 </style>
 </head>
 <body>
@@ -434,10 +437,9 @@ svg text { font-size: 11px; fill: #333; }
 <span id="margins"></span></header>
 <div id="stale"></div>
 <main>
-<svg id="floor" viewBox="0 0 800 600" preserveAspectRatio="xMidYMid meet"
-     xmlns="http://www.w3.org/2000/svg" role="img" aria-label="floor plan">
-<g id="site"></g><g id="tags"></g><g id="people"></g></svg>
+<canvas id="floor" role="img" aria-label="floor plan: tags, persons and hazards"></canvas>
 <aside>
+<p class="legend" id="site-summary"></p>
 <h2>Current hazards</h2><ul id="hazards"></ul>
 <h2>Alerts</h2><ol id="alerts"></ol>
 <p class="legend">Blue: UWB tags with their nominal margin (Table 6). Grey: CV persons
@@ -449,9 +451,10 @@ margin. Circles to scale.</p>
 <script nonce="{{NONCE}}">
 "use strict";
 (function () {
-  const NS = "http://www.w3.org/2000/svg";
   const site = JSON.parse(document.getElementById("site-data").textContent);
-  const W = 800, H = 600, PAD = 30;
+  const canvas = document.getElementById("floor"), ctx = canvas.getContext("2d");
+  const PAD = 30;
+  let W = 800, H = 600;
   const box = {x0: Infinity, y0: Infinity, x1: -Infinity, y1: -Infinity};
   function grow(x, y, r) {
     r = r || 0;
@@ -466,8 +469,16 @@ margin. Circles to scale.</p>
   site.anchors.forEach(a => grow(a[1], a[2], 1));
   site.route.forEach(p => grow(p[0], p[1], 1));
   site.regions.forEach(r => (r.polygon || [r.centre]).forEach(p => grow(p[0], p[1], 0)));
+  document.getElementById("site-summary").textContent = "Site: " + site.points.length +
+      " GT points, " + site.regions.length + " camera regions, " +
+      (site.route.length ? "a GT route, " : "no route, ") + site.anchors.length +
+      " anchors.";
   let k = 1, ox = 0, oy = 0;
   function fit() {
+    const dpr = window.devicePixelRatio || 1;
+    W = canvas.clientWidth || 800; H = canvas.clientHeight || 600;
+    canvas.width = Math.round(W * dpr); canvas.height = Math.round(H * dpr);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     if (!isFinite(box.x0)) { box.x0 = 0; box.y0 = 0; box.x1 = 10; box.y1 = 10; }
     const w = Math.max(box.x1 - box.x0, 1), h = Math.max(box.y1 - box.y0, 1);
     k = Math.min((W - 2 * PAD) / w, (H - 2 * PAD) / h);
@@ -475,77 +486,87 @@ margin. Circles to scale.</p>
     oy = H - PAD - ((H - 2 * PAD) - k * h) / 2 + k * box.y0;
   }
   const sx = x => ox + k * x, sy = y => oy - k * y;
-  function el(name, attrs, parent) {
-    const e = document.createElementNS(NS, name);
-    for (const a in attrs) e.setAttribute(a, attrs[a]);
-    if (parent) parent.appendChild(e);
-    return e;
-  }
-  function text(parent, x, y, s) {
-    const t = el("text", {x: x, y: y}, parent);
-    t.textContent = s;
-    return t;
-  }
+  ctx.font = "11px system-ui, sans-serif";
   function drawSite() {
-    const g = document.getElementById("site");
-    g.replaceChildren();
+    ctx.lineWidth = 1;
     site.regions.forEach(r => {
+      ctx.fillStyle = "rgba(122, 166, 214, 0.12)"; ctx.strokeStyle = "#7aa6d6";
+      ctx.beginPath();
       if (r.polygon) {
-        el("polygon", {points: r.polygon.map(p => sx(p[0]) + "," + sy(p[1])).join(" "),
-                       fill: "#7aa6d6", "fill-opacity": 0.12, stroke: "#7aa6d6"}, g);
-        const top = r.polygon.reduce((a, p) => (p[1] > a[1] || (p[1] === a[1] && p[0] < a[0])
-                                                ? p : a));
-        text(g, sx(top[0]) + 3, sy(top[1]) + 12, r.camera).setAttribute("fill", "#3d6ea5");
+        r.polygon.forEach((p, i) => i ? ctx.lineTo(sx(p[0]), sy(p[1]))
+                                      : ctx.moveTo(sx(p[0]), sy(p[1])));
+        ctx.closePath();
       } else {
-        el("ellipse", {cx: sx(r.centre[0]), cy: sy(r.centre[1]), rx: k * r.semi_axes[0],
-                       ry: k * r.semi_axes[1], fill: "#7aa6d6", "fill-opacity": 0.12,
-                       stroke: "#7aa6d6", transform: "rotate(" + (-r.angle_deg) + " " +
-                       sx(r.centre[0]) + " " + sy(r.centre[1]) + ")"}, g);
+        ctx.ellipse(sx(r.centre[0]), sy(r.centre[1]), k * r.semi_axes[0],
+                    k * r.semi_axes[1], -r.angle_deg * Math.PI / 180, 0, 2 * Math.PI);
       }
+      ctx.fill(); ctx.stroke();
+      const top = (r.polygon || [r.centre]).reduce(
+          (a, p) => (p[1] > a[1] || (p[1] === a[1] && p[0] < a[0]) ? p : a));
+      ctx.fillStyle = "#3d6ea5";
+      ctx.fillText(r.camera, sx(top[0]) + 3, sy(top[1]) + 12);
     });
     if (site.route.length) {
-      el("polyline", {points: site.route.map(p => sx(p[0]) + "," + sy(p[1])).join(" "),
-                      fill: "none", stroke: "#999", "stroke-dasharray": "4 3"}, g);
+      ctx.strokeStyle = "#999"; ctx.setLineDash([4, 3]); ctx.beginPath();
+      site.route.forEach((p, i) => i ? ctx.lineTo(sx(p[0]), sy(p[1]))
+                                     : ctx.moveTo(sx(p[0]), sy(p[1])));
+      ctx.stroke(); ctx.setLineDash([]);
     }
+    ctx.strokeStyle = "#333"; ctx.fillStyle = "#333";
     site.points.forEach(p => {
-      el("path", {d: "M" + (sx(p[1]) - 4) + " " + sy(p[2]) + "h8M" + sx(p[1]) + " " +
-                  (sy(p[2]) - 4) + "v8", stroke: "#333"}, g);
-      text(g, sx(p[1]) + 5, sy(p[2]) - 5, p[0]);
+      const x = sx(p[1]), y = sy(p[2]);
+      ctx.beginPath(); ctx.moveTo(x - 4, y); ctx.lineTo(x + 4, y);
+      ctx.moveTo(x, y - 4); ctx.lineTo(x, y + 4); ctx.stroke();
+      ctx.fillText(p[0], x + 5, y - 5);
     });
     site.anchors.forEach(a => {
       const x = sx(a[1]), y = sy(a[2]);
-      el("polygon", {points: x + "," + (y - 6) + " " + (x - 5) + "," + (y + 4) + " " +
-                     (x + 5) + "," + (y + 4), fill: "gold", stroke: "#444"}, g);
-      text(g, x + 6, y + 4, a[0]);
+      ctx.fillStyle = "gold"; ctx.strokeStyle = "#444"; ctx.beginPath();
+      ctx.moveTo(x, y - 6); ctx.lineTo(x - 5, y + 4); ctx.lineTo(x + 5, y + 4);
+      ctx.closePath(); ctx.fill(); ctx.stroke();
+      ctx.fillStyle = "#333"; ctx.fillText(a[0], x + 6, y + 4);
     });
   }
-  fit(); drawSite();
-  const ages = [];
+  const ages = {uwb: [], cv: []};
   window.rtlsFloor = {ages: ages, updates: 0, last: null};
-  let lastState = null;
+  let lastState = null, lastHazards = null, lastAlerts = null, sized = "";
+  function circle(x, y, r) {
+    ctx.moveTo(x + r, y); ctx.arc(x, y, r, 0, 2 * Math.PI);
+  }
   function draw(s) {
     let refit = false;
     s.tags.forEach(t => { refit = grow(t[1], t[2], t[4]) || refit; });
     s.people.forEach(p => { refit = grow(p[1], p[2], p[5]) || refit; });
-    if (refit) { fit(); drawSite(); }
-    const tg = document.getElementById("tags"), pg = document.getElementById("people");
-    const tf = document.createDocumentFragment(), pf = document.createDocumentFragment();
-    s.tags.forEach(t => {
-      el("circle", {cx: sx(t[1]), cy: sy(t[2]), r: k * t[4], fill: "#2f6fd6",
-                    "fill-opacity": 0.08, stroke: "#2f6fd6", "stroke-opacity": 0.5}, tf);
-      el("circle", {cx: sx(t[1]), cy: sy(t[2]), r: 3, fill: "#2f6fd6"}, tf);
-    });
+    const size = canvas.clientWidth + "x" + canvas.clientHeight;
+    if (refit || size !== sized) { sized = size; fit(); }
+    ctx.clearRect(0, 0, W, H);
+    drawSite();
+    // the tags with their nominal margins, then the dots, each layer one path
+    ctx.beginPath();
+    s.tags.forEach(t => circle(sx(t[1]), sy(t[2]), k * t[4]));
+    ctx.fillStyle = "rgba(47, 111, 214, 0.07)"; ctx.fill();
+    ctx.strokeStyle = "rgba(47, 111, 214, 0.5)"; ctx.stroke();
+    ctx.beginPath();
+    s.tags.forEach(t => circle(sx(t[1]), sy(t[2]), 3));
+    ctx.fillStyle = "#2f6fd6"; ctx.fill();
+    const hz = s.people.filter(p => p[4]);
+    ctx.beginPath();
+    hz.forEach(p => circle(sx(p[1]), sy(p[2]), k * p[5]));
+    ctx.fillStyle = "rgba(214, 47, 47, 0.15)"; ctx.fill();
+    ctx.strokeStyle = "#d62f2f"; ctx.stroke();
     s.people.forEach(p => {
-      const hz = p[4];
-      if (hz) {
-        el("circle", {cx: sx(p[1]), cy: sy(p[2]), r: k * p[5], fill: "#d62f2f",
-                      "fill-opacity": 0.15, stroke: "#d62f2f"}, pf);
-      }
-      el("rect", {x: sx(p[1]) - 4, y: sy(p[2]) - 4, width: 8, height: 8,
-                  fill: hz ? "#d62f2f" : "#777"}, pf);
-      if (hz) text(pf, sx(p[1]) + 7, sy(p[2]) - 7, p[0]);
+      ctx.fillStyle = p[4] ? "#d62f2f" : "#777";
+      ctx.fillRect(sx(p[1]) - 4, sy(p[2]) - 4, 8, 8);
     });
-    tg.replaceChildren(tf); pg.replaceChildren(pf);
+    ctx.fillStyle = "#a40000";
+    hz.forEach(p => ctx.fillText(p[0], sx(p[1]) + 7, sy(p[2]) - 7));
+    const hzKey = JSON.stringify(s.hazards), alKey = JSON.stringify(s.alerts);
+    if (hzKey !== lastHazards) { lastHazards = hzKey; listHazards(s); }
+    if (alKey !== lastAlerts) { lastAlerts = alKey; listAlerts(s); }
+    status(s);
+  }
+  fit(); drawSite();
+  function listHazards(s) {
     const hl = document.getElementById("hazards");
     const items = s.hazards.map(h => {
       const li = document.createElement("li");
@@ -565,6 +586,8 @@ margin. Circles to scale.</p>
       items.push(li);
     }
     hl.replaceChildren(...items);
+  }
+  function listAlerts(s) {
     const al = document.getElementById("alerts");
     al.replaceChildren(...s.alerts.map(a => {
       const li = document.createElement("li");
@@ -574,6 +597,8 @@ margin. Circles to scale.</p>
           a.person + (a.reason ? " — " + a.reason : "");
       return li;
     }));
+  }
+  function status(s) {
     const r = s.rates;
     document.getElementById("rates").textContent = r.uwb_msgs_s === null ? "" :
         "UWB " + r.uwb_msgs_s.toFixed(0) + " msg/s, CV " + r.cv_msgs_s.toFixed(0) +
@@ -585,11 +610,15 @@ margin. Circles to scale.</p>
         s.thresholds_m.mobile.toFixed(2) + " m";
     window.rtlsFloor.updates += 1;
     window.rtlsFloor.last = s.seq;
-    if (s.t_oldest_new !== null) {
-      // the oldest message of this update, from its own time stamp to the page showing it
-      // (meaningful where the sources stamp with this machine's clock, as the benchmark)
-      ages.push(Date.now() / 1000 - s.t_oldest_new);
-      if (ages.length > 20000) ages.shift();
+    // per system, the oldest message this update is the first to show: from its own
+    // time stamp to the page showing it (meaningful where the sources stamp with this
+    // machine's clock, as the benchmark does)
+    const now = Date.now() / 1000;
+    for (const sys of ["uwb", "cv"]) {
+      const t = s.t_oldest_new[sys];
+      if (t === null || t === undefined) continue;
+      ages[sys].push(now - t);
+      if (ages[sys].length > 20000) ages[sys].shift();
     }
   }
   function staleness() {

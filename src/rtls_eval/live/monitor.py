@@ -246,6 +246,10 @@ class SafetyEngine:
 
 # --------------------------------------------------------------------------- MQTT
 
+#: Topics whose kind (CV or UWB) the monitor remembers (a feed with a topic per tag has a
+#: few hundred; beyond this many each is matched against the filters again).
+MAX_CACHED_TOPICS = 10_000
+
 
 @dataclass
 class MonitorStats(ConnectionStats):
@@ -279,6 +283,11 @@ class Monitor(Subscriber):
         Alerts are published here (QoS 1), the status on ``<alerts_topic>/status``.
     status_interval
         Seconds between status messages.
+    uwb_qos
+        QoS of the UWB subscriptions: 0 by default (a lost position is replaced by the
+        tag's next one, 20 ms later at 50 Hz, while acknowledging every one of 10,000
+        messages a second costs the monitor more time than a lost one is worth); 1 to have
+        each acknowledged. The CV subscriptions are always QoS 1: a hazard comes from them.
     client_id, persistent_session
         By default a clean session: after an outage a live monitor wants the present, not
         a backlog of stale positions; ``persistent_session=True`` keeps the backlog.
@@ -289,7 +298,7 @@ class Monitor(Subscriber):
                  cv_topics: Sequence[str] = cv.CV_TOPICS,
                  alerts_topic: str = "rtls-eval/alerts", status_interval: float = 1.0,
                  client_id: str = "", persistent_session: bool = False,
-                 uwb_length_factor: float = 1e-3) -> None:
+                 uwb_length_factor: float = 1e-3, uwb_qos: int = 0) -> None:
 
         self.engine = engine
         self.uwb_topics = [check_topic_filter(t, field="uwb_topic") for t in uwb_topics]
@@ -306,13 +315,15 @@ class Monitor(Subscriber):
         self.message_listeners: list[Callable[[], None]] = []
         #: Wall time of the last message received [s], or None.
         self.last_rx: float | None = None
-        #: The oldest data time among the messages since a view last took it [s] (inf:
-        #: none); :meth:`take_oldest_unshown` reads and resets it.
-        self.oldest_unshown = float("inf")
+        #: The oldest data time among the messages of each system ("uwb", "cv") since a
+        #: view last took it [s] (inf: none); :meth:`take_oldest_unshown` reads and resets.
+        self.oldest_unshown = {"uwb": math.inf, "cv": math.inf}
         self._match = topic_matches
+        self._is_cv: dict[str, bool] = {}  # topic -> a CV topic (filters matched once)
         cid = client_id or (f"rtls-eval-monitor-{threading.get_ident()}"
                             if not persistent_session else "rtls-eval-monitor")
-        super().__init__(cfg, cid, [(t, 1) for t in (*self.uwb_topics, *self.cv_topics)],
+        super().__init__(cfg, cid, [*((t, uwb_qos) for t in self.uwb_topics),
+                                   *((t, 1) for t in self.cv_topics)],
                          clean_session=not persistent_session,
                          thread_name="rtls-eval-monitor")
 
@@ -322,7 +333,12 @@ class Monitor(Subscriber):
         alerts: list[dict[str, Any]] = []
         with self.lock:
             self.last_rx = t_rx
-            if any(self._match(p, topic) for p in self.cv_topics):
+            is_cv = self._is_cv.get(topic)
+            if is_cv is None:
+                is_cv = any(self._match(p, topic) for p in self.cv_topics)
+                if len(self._is_cv) < MAX_CACHED_TOPICS:
+                    self._is_cv[topic] = is_cv
+            if is_cv:
                 self.stats.cv_messages += 1
                 fr, dropped = cv.decode_frame_counted(msg.payload, topic)
                 self.stats.unusable_detections += dropped
@@ -331,7 +347,8 @@ class Monitor(Subscriber):
                     return
                 alerts = self.engine.on_cv_frame(fr[0], fr[1], fr[2], t_rx=t_rx)
                 alerts += self.engine.expire()
-                self.oldest_unshown = min(self.oldest_unshown, fr[1])
+                if fr[1] < self.oldest_unshown["cv"]:
+                    self.oldest_unshown["cv"] = fr[1]
             else:
                 self.stats.uwb_messages += 1
                 pos, failed, unusable = pozyx.decode_updates(msg.payload, self.lf)
@@ -339,10 +356,12 @@ class Monitor(Subscriber):
                 self.stats.unusable_updates += unusable
                 if not pos and not failed and not unusable:
                     self.stats.malformed += 1
+                oldest = self.oldest_unshown["uwb"]
                 for tag, t, x, y in pos:
                     self.engine.on_uwb(tag, t, x, y)
-                    if t < self.oldest_unshown:
-                        self.oldest_unshown = t
+                    if t < oldest:
+                        oldest = t
+                self.oldest_unshown["uwb"] = oldest
         for a in alerts:
             a["t_alert"] = time.time()
             a["processing_s"] = a["t_alert"] - t_rx
@@ -354,11 +373,12 @@ class Monitor(Subscriber):
         for wake in self.message_listeners:
             wake()
 
-    def take_oldest_unshown(self) -> float | None:
-        """The oldest data time [s] among the messages since the last call (None: no
-        message since), and reset it; call under :attr:`lock`."""
-        t, self.oldest_unshown = self.oldest_unshown, float("inf")
-        return t if math.isfinite(t) else None
+    def take_oldest_unshown(self) -> dict[str, float | None]:
+        """Per system ("uwb", "cv"), the oldest data time [s] among the messages since the
+        last call (None: no message since), and reset them; call under :attr:`lock`."""
+        out = {k: (v if math.isfinite(v) else None) for k, v in self.oldest_unshown.items()}
+        self.oldest_unshown = {"uwb": math.inf, "cv": math.inf}
+        return out
 
     def start(self) -> None:
         """Connect in the background (retried until it works)."""
