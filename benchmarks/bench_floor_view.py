@@ -5,8 +5,11 @@ cameras at 25 fps seeing 20 people, 5 without a tag), with the monitor serving i
 view to a headless Chromium (selenium). Every payload carries its publish time as
 ``timestamp``; at each update the page records its own clock minus the time stamp of the
 oldest message the update is the first to show: the time from a published message to the
-page showing it. Printed: p50 / p99 / max of that latency, the page's updates per second,
-the monitor's CPU, and the same of a reference run with 15 tags (same process). Target:
+page showing it. Chromium runs with its background throttling off: headless, it treats
+its window as hidden and delays a hidden page's updates, where a floor display or a
+user's open tab is in front. Printed: p50 / p99 / max of that latency, the page's updates
+per second, the monitor's CPU, and the same of a reference run with 15 tags (same
+process). Target:
 p99 <= 250 ms under load. Needs mosquitto, mosquitto-clients, chromium, chromium-driver
 and selenium; bounded by --seconds (default 30) + 30 s.
 
@@ -39,7 +42,9 @@ class View:
 
         opts = webdriver.ChromeOptions()
         for a in ("--headless=new", "--no-sandbox", "--disable-gpu",
-                  "--disable-dev-shm-usage"):
+                  "--disable-dev-shm-usage", "--disable-renderer-backgrounding",
+                  "--disable-background-timer-throttling",
+                  "--disable-backgrounding-occluded-windows"):
             opts.add_argument(a)
         opts.binary_location = shutil.which("chromium") or "chromium"
         self.page = webdriver.Chrome(

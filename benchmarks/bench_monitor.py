@@ -1,6 +1,7 @@
 """Alert latency of ``rtls-eval monitor`` under load, on loopback.
 
-200 UWB tags at 50 Hz (10,000 Pozyx messages/s, fed through the stock ``mosquitto_pub -l``)
+200 UWB tags at 50 Hz (10,000 Pozyx messages/s, fed through the stock ``mosquitto_pub -l``
+at QoS 0, as a position stream is published)
 and 3 cameras at 25 fps seeing 20 people (15 carry a tag; 5 do not, and their track ids
 are renewed every 2 s, so that new hazards keep arising), each camera through its own
 ``mosquitto_pub -l``. Every payload carries its
@@ -94,7 +95,7 @@ def run(port: int, results: Path, seconds: float, n_tags: int,
     while not status:
         time.sleep(0.05)
     read_view = view(f"http://127.0.0.1:{view_port}/") if view is not None else None
-    pub = subprocess.Popen(["mosquitto_pub", "-h", "127.0.0.1", "-p", str(port), "-q", "1",
+    pub = subprocess.Popen(["mosquitto_pub", "-h", "127.0.0.1", "-p", str(port), "-q", "0",
                             "-t", "tags", "-l"], stdin=subprocess.PIPE)
     assert pub.stdin is not None
     # the cameras publish through the stock client too (one per camera topic): a frame's

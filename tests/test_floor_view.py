@@ -60,7 +60,11 @@ def _browser():
         pytest.skip("chromium and chromium-driver are not installed")
     opts = webdriver.ChromeOptions()
     for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--no-first-run", "--disable-background-networking"):
+              "--no-first-run", "--disable-background-networking",
+              # a page in front, as on a floor display: headless Chromium otherwise
+              # treats its window as hidden and throttles it
+              "--disable-renderer-backgrounding", "--disable-background-timer-throttling",
+              "--disable-backgrounding-occluded-windows"):
         opts.add_argument(a)
     opts.binary_location = chromium
     return webdriver.Chrome(service=Service(driver), options=opts)
