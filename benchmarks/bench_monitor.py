@@ -185,6 +185,27 @@ def run(port: int, results: Path, seconds: float, n_tags: int,
             **page}
 
 
+def own_cost(results: Path, n: int = 20_000) -> float:
+    """The monitor's own work per Pozyx message [µs]: its message callback on ``n``
+    one-update messages of 200 tags, in this process, without a broker or paho's reading."""
+    from types import SimpleNamespace
+
+    from rtls_eval.live.monitor import Monitor, SafetyEngine
+    from rtls_eval.live.mqtt import BrokerConfig
+    from rtls_eval.output.results_json import read_margins
+
+    mon = Monitor(BrokerConfig.parse("127.0.0.1:1"), SafetyEngine(read_margins(results)))
+    client = SimpleNamespace(publish=lambda *a, **k: None)
+    msgs = [SimpleNamespace(topic="tags", payload=orjson.dumps([{
+        "tagId": str(27000 + k % 200), "success": True, "timestamp": 1.7e9 + k / 1e4,
+        "data": {"coordinates": {"x": 1000 + k % 7, "y": 2000, "z": 1200}}}]))
+        for k in range(n)]
+    t0 = time.perf_counter()
+    for m in msgs:
+        mon._on_message(client, None, m)  # the callback paho calls
+    return (time.perf_counter() - t0) / n * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=30.0)
@@ -213,6 +234,8 @@ def main() -> None:
         finally:
             broker.terminate()
             broker.wait(10)
+        own = own_cost(results)
+    print(f"the monitor's own work per UWB message (no broker, no paho): {own:.1f} µs")
     for name, r in (("reference: 15 tags + 3 cameras", ref),
                     ("load: 200 tags at 50 Hz + 3 cameras", load)):
         print(f"{name:38s} alerts {r['alerts']:5.0f}  latency p50 {r['p50_ms']:6.1f} ms  "
