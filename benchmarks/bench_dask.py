@@ -17,7 +17,7 @@ import os
 
 # as the CLI starts its process and the workers it spawns (rtls_eval.cli): before numpy
 # and pyarrow load here and in the LocalCluster's worker processes
-os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")  # rtls_eval.memory.NUMPY_HUGEPAGE
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
 import argparse

@@ -7,53 +7,15 @@ modules below register themselves on it when imported.
 
 from __future__ import annotations
 
-import os
 import sys
 import traceback
 
 from rtls_eval._version import __version__
 
-#: Arrow's allocator for the CLI's process (and the Dask workers it starts), unless the
-#: user's ``ARROW_DEFAULT_MEMORY_POOL`` says otherwise. Arrow's default, mimalloc, maps
-#: fresh pages for each large table; on the 10^7-sample benchmark jemalloc (in pyarrow's
-#: Linux wheels) or the system allocator cut the kernel time of ``fit`` from 5.8 to 2.8 s
-#: and the peak memory by 0.35 GB (benchmarks/README.md).
-ARROW_POOL = "jemalloc" if sys.platform == "linux" else "system"
+#: The memory and allocator settings the CLI applies once (:mod:`rtls_eval.memory`).
+from rtls_eval.memory import ARROW_POOL, NUMPY_HUGEPAGE, configure_process
 
-#: numpy's transparent-hugepage advice for the CLI's process (and its Dask workers), unless
-#: the user's ``NUMPY_MADVISE_HUGEPAGE`` says otherwise. With the kernel's common
-#: ``defrag = madvise`` setting, each advised allocation may stall in direct memory
-#: compaction: on the 2-core benchmark machine a fresh 0.8 GB array took 3.5-6.8 s with the
-#: advice and 0.27-0.29 s without, and the kernel time of the 10^7-sample ``fit --no-models
-#: --no-figures`` fell from 10.1 to 2.3 s (benchmarks/README.md).
-NUMPY_HUGEPAGE = "0"
-
-#: glibc's malloc arenas for the CLI's process, unless the user's ``MALLOC_ARENA_MAX`` says
-#: otherwise. The threads a fit starts (the errors writer, the two threads of the GOF pass)
-#: would each get an arena of their own, which keeps the blocks freed in it: on the
-#: 10^7-sample benchmark 0.22 GB of the full fit's peak (1.40 -> 1.18 GB), and no slower
-#: with one (benchmarks/README.md).
-MALLOC_ARENAS = 1
-
-#: ``mallopt``'s parameter for the most arenas (glibc's malloc.h).
-M_ARENA_MAX = -8
-
-
-def limit_malloc_arenas() -> bool:
-    """Limit glibc's malloc to :data:`MALLOC_ARENAS` arenas for the rest of the process
-    (threads started later share them); True when done. Nothing on another C library or
-    system, or when the user set ``MALLOC_ARENA_MAX`` (glibc read it at start)."""
-    if "MALLOC_ARENA_MAX" in os.environ or not sys.platform.startswith("linux"):
-        return False
-    import ctypes
-
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
-        return False
-    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
-    mallopt.restype = ctypes.c_int
-    return mallopt(M_ARENA_MAX, MALLOC_ARENAS) == 1
+__all__ = ["ARROW_POOL", "NUMPY_HUGEPAGE", "main"]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -67,11 +29,9 @@ def main(argv: list[str] | None = None) -> None:
     if args == ["--version"]:
         sys.stdout.write(f"rtls-eval {__version__}\n")
         return
-    # set before pyarrow and numpy load (each reads its variable once); the commands import the
+    # before pyarrow and numpy load (each reads its variable once); the commands import the
     # library (numpy, scipy, pandas, pyarrow) only when one runs
-    os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", ARROW_POOL)
-    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", NUMPY_HUGEPAGE)
-    limit_malloc_arenas()
+    configure_process()
     from rich.markup import escape
 
     from rtls_eval.cli import (  # noqa: F401

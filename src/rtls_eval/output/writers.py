@@ -241,16 +241,9 @@ def figure_worker_fits() -> bool:
     """Whether this process's resident memory now plus :data:`FIGURE_WORKER_RSS` stays
     within the larger of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where
     the system does not say: ``/proc/self/status``)."""
-    try:
-        with open("/proc/self/status") as fh:
-            kb = {k: int(v.split()[0]) for k, _, v in (ln.partition(":") for ln in fh)
-                  if k in ("VmRSS", "VmHWM")}
-    except (OSError, ValueError):
-        return False
-    if len(kb) < 2:
-        return False
-    return kb["VmRSS"] * 1024 + FIGURE_WORKER_RSS <= max(kb["VmHWM"] * 1024,
-                                                        FIGURE_WORKER_MEMORY)
+    from rtls_eval.memory import room_for
+
+    return room_for(FIGURE_WORKER_RSS, FIGURE_WORKER_MEMORY)
 
 
 #: Rows of an errors file's row group (pyarrow's default, 1024 x 1024); the writer converts
