@@ -200,10 +200,11 @@ def _iso(doc: Mapping[str, Any]) -> Section | None:
     t = iso18305_table(doc)
     if t is None:
         return None
-    missing = [f"{c['label']}: {block}: {why}" for c in doc["configurations"]
+    missing = [f"{c['name']}: {block}: {why}" for c in doc["configurations"]
                for block, why in (c.get("iso18305") or {}).get("missing", {}).items()]
-    return Section("iso18305", "ISO/IEC 18305 metrics",
-                   tables=[frame_table(t, ISO18305_DECIMALS, notes=missing)])
+    table = frame_table(t, ISO18305_DECIMALS)
+    table.remarks = [f"empty: {m}" for m in missing]
+    return Section("iso18305", "ISO/IEC 18305 metrics", tables=[table])
 
 
 def _bias(doc: Mapping[str, Any]) -> Section | None:
@@ -213,7 +214,7 @@ def _bias(doc: Mapping[str, Any]) -> Section | None:
         b, cov = c.get("bias_m"), c.get("cov_m2")
         if not b or not cov or None in b or None in cov[0] or None in cov[1]:
             continue  # a delta, or an engine that keeps no positions
-        rows.append((c["label"], c["n"], _cm(c["stats_m"]["rmse"]), _cm(b[0]), _cm(b[1]),
+        rows.append((c["name"], c["n"], _cm(c["stats_m"]["rmse"]), _cm(b[0]), _cm(b[1]),
                      _cm(cov[0][0], 1e4), _cm(cov[0][1], 1e4), _cm(cov[1][1], 1e4)))
     if not rows:
         return None
@@ -230,7 +231,7 @@ def _points(doc: Mapping[str, Any]) -> Section | None:
     for c in doc["configurations"]:
         for p, st in c.get("points", {}).items():
             if st.get("n"):
-                rows.append((c["label"], p, st["n"], _cm(st["mean"]), _cm(st["std"]),
+                rows.append((c["name"], p, st["n"], _cm(st["mean"]), _cm(st["std"]),
                              _cm(st["rmse"]), _cm(st["p90"])))
     if not rows:
         return None
@@ -238,7 +239,7 @@ def _points(doc: Mapping[str, Any]) -> Section | None:
     s = Section("points", "Per-point statistics [cm]", tables=[records_table(
         header, rows, decimals={"n": 0, "mean": 1, "SD": 1, "RMSE": 1, "p90": 1},
         text_columns=[0, 1])])
-    het = [(c["label"], len(h["points"]), _cm(h["between_var_m2"], 1e4),
+    het = [(c["name"], len(h["points"]), _cm(h["between_var_m2"], 1e4),
             _cm(h["within_var_m2"], 1e4), h["ratio"])
            for c in doc["configurations"] if (h := c.get("heterogeneity"))]
     if het:
