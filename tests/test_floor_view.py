@@ -103,8 +103,9 @@ def _wait(predicate, timeout: float, what: str) -> float:
 
 def test_hazard_appears_on_the_floor_view_and_goes_when_the_person_leaves(
         broker, results, tmp_path):
-    cap, first = scene_capture(tmp_path / "scene.jsonl", untagged=True, seconds=9.0,
-                               leave_s=5.0)
+    leave = 4.0  # the untagged person walks in at 2 s and leaves at 4 s
+    cap, first = scene_capture(tmp_path / "scene.jsonl", untagged=True, seconds=7.0,
+                               leave_s=leave)
     mon, url = _start(broker, results, "--campaign", str(SAMPLE / "campaign.toml"))
     page = _browser()
     try:
@@ -141,9 +142,9 @@ def test_hazard_appears_on_the_floor_view_and_goes_when_the_person_leaves(
         assert _ink(page) > 0.05  # the hazard margin, to scale, is a large red disc
         assert re.search(r"UWB \d+ msg/s, CV \d+ msg/s", _text(page, "#rates"))
         assert "hazard: cam2/23" in _text(page, "#alerts")
-        # the person leaves at 5 s; the hazard is cleared 1 s (lost_s) of data later
+        # the person leaves; the hazard is cleared 1 s (lost_s) of data later
         t_gone = _wait(lambda: not _hazards(page), 10, "the hazard element disappears")
-        assert 5.0 - first < t_gone - t_seen < 5.0 - first + 3.0
+        assert leave - first < t_gone - t_seen < leave - first + 3.0
         assert "cleared: cam2/23" in _text(page, "#alerts")
         assert _text(page, "#hazards li.none") == "no hazard"
         rest = rep.stderr.read()
