@@ -119,6 +119,13 @@ def main() -> None:
                 rmse_r = float(m.group(1)) if m else float("nan")
             w_f, m_f, _, _ = run([*cli, "fit", str(d / "campaign.toml"), "-o",
                                   str(d / "out2"), "--no-figures", "-q"])
+            # the one-line command on the very TUM files evo reads
+            w_t, m_t, code_t, out_t = run([*cli, "ape", str(d / "ref.tum"),
+                                           str(d / "est.tum"), "--no-models", "--json", "-q"])
+            mt = re.search(rb'"rmse":\s*([0-9.eE+-]+)', out_t.encode())
+            rmse_t = float(mt.group(1)) if mt and code_t in (0, 1) else float("nan")
+            print(f"| {n:,} | rtls-eval ape ref.tum est.tum --no-models | {w_t:.2f} | "
+                  f"{m_t:.2f} | {rmse_t:.6f} |")
             print(f"| {n:,} | rtls-eval fit --no-models --no-figures | {w_r:.2f} | "
                   f"{m_r:.2f} | {rmse_r:.6f} |")
             print(f"| {n:,} | rtls-eval fit --no-figures (Gamma, intervals, comparison) | "
@@ -133,12 +140,15 @@ def main() -> None:
                 continue
             rmse_e = float(m.group(1))
             print(f"| {n:,} | evo_ape tum | {w_e:.2f} | {m_e:.2f} | {rmse_e:.6f} |")
-            ratios.append((n, w_e / w_r, m_e / m_r, rmse_e, rmse_r, truth))
+            ratios.append((n, w_e / w_r, m_e / m_r, rmse_e, rmse_r, truth, w_e / w_t,
+                           m_e / m_t, rmse_t))
     print()
-    for n, rw, rm, re_, rr, truth in ratios:
+    for n, rw, rm, re_, rr, truth, tw, tm, rt in ratios:
         print(f"n = {n:,}: evo / rtls-eval (Table 3 path) wall {rw:.1f}x, peak RSS {rm:.1f}x; "
-              f"RMSE evo {re_:.6f} m, rtls-eval {rr:.6f} m (drawn noise {truth:.6f} m; "
-              f"agree: {abs(re_ - rr) < 1e-6})")
+              f"evo / `rtls-eval ape` on the same TUM files wall {tw:.1f}x, peak RSS "
+              f"{tm:.1f}x (target >= 10x, evo's memory >= 3x); RMSE evo {re_:.6f} m, "
+              f"rtls-eval {rr:.6f} / {rt:.6f} m (drawn noise {truth:.6f} m; agree: "
+              f"{abs(re_ - rr) < 1e-6 and abs(re_ - rt) < 1e-6})")
 
 
 if __name__ == "__main__":

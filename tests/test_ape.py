@@ -148,3 +148,51 @@ def test_ape_equals_fit_of_the_same_manifest_and_reads_kitti(tmp_path, capsys):
     assert k["n"] == tk.size and k["stats_m"]["mean"] == pytest.approx(0.05, abs=1e-6)
     assert run_cli(["ape", str(tmp_path / "ref.txt"), str(tmp_path / "est.txt"), "-f",
                     "bogus"]) == 1
+
+
+def test_tum_single_spaced_files_read_fast_and_the_same(tmp_path):
+    """evo's single-spaced TUM files go through pyarrow's reader; any other layout through
+    the general one: the values are the same to the bit, and what only the general reader
+    accepts (runs of spaces, tabs, comments further down, 4-number lines among 8) still
+    reads, while a damaged line is still named."""
+    from rtls_eval.exceptions import InputError
+    from rtls_eval.io import tum
+
+    rng = np.random.default_rng(3)
+    t = 1.7e9 + np.arange(2000) / 100
+    text = tum.tum_lines(t, rng.normal(0, 10, (t.size, 3)), rng.normal(0, 1, (t.size, 4)))
+    fast = tmp_path / "fast.tum"
+    fast.write_text(text)
+    calls = []
+    real = tum._read_single_spaced
+
+    def spy(*a):
+        out = real(*a)
+        calls.append(out is not None)
+        return out
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(tum, "_read_single_spaced", spy)
+    try:
+        a = tum.read_tum_table(fast)
+        lines = text.splitlines()
+        variants = {
+            "spaces": text.replace(" ", "  "),
+            "tabs": text.replace(" ", "\t"),
+            "comment_later": "\n".join([*lines[:500], "# a note", *lines[500:]]) + "\n",
+            "four_numbers": "\n".join([*lines[:10], " ".join(lines[10].split()[:4]),
+                                       *lines[11:]]) + "\n",
+        }
+        for name, body in variants.items():
+            f = tmp_path / f"{name}.tum"
+            f.write_text(body)
+            b = tum.read_tum_table(f)
+            for c in ("t_s", "x_m", "y_m", "z_m"):
+                np.testing.assert_array_equal(b[c].to_numpy(), a[c].to_numpy(), err_msg=name)
+        assert calls == [True, False, False, False, False]
+        bad = tmp_path / "bad.tum"
+        bad.write_text("\n".join([*lines[:20], "1.0 2.0 x 4.0 0 0 0 1", *lines[20:]]) + "\n")
+        with pytest.raises(InputError, match=r":21, field 'y_m': non-numeric value 'x'"):
+            tum.read_tum_table(bad)
+    finally:
+        mp.undo()

@@ -51,9 +51,14 @@ def read_tum_table(path: str | Path) -> pd.DataFrame:
         raise InputError("file not found", path=p)
     try:
         with open(p, "rb") as f:
-            head = f.read(SNIFF_BYTES).decode("utf-8-sig", errors="replace")
+            head_bytes = f.read(SNIFF_BYTES)
+        head = head_bytes.decode("utf-8-sig", errors="replace")
         first = next((ln for ln in head.splitlines()
                       if ln.strip() and not ln.lstrip().startswith("#")), "")
+        fast = _read_single_spaced(p, head_bytes, first)
+        if fast is not None:
+            register_layout(p, (0, "#", "utf-8-sig", False))
+            return fast
         sep = r"\s*,\s*" if "," in first else r"\s+"
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", pd.errors.ParserWarning)
@@ -79,6 +84,45 @@ def read_tum_table(path: str | Path) -> pd.DataFrame:
         suspect = ~np.isin(n_fields, (4, 8)) | raw["t_s"].isna().to_numpy()
         if suspect.any():
             _check_lines(p)
+    return raw
+
+
+def _read_single_spaced(p: Path, head: bytes, first: str) -> pd.DataFrame | None:
+    """The common TUM file, as evo and most tools write it, read by pyarrow's CSV reader
+    (about twice pandas' speed): single spaces between 8 (or 4) numbers on every line,
+    ``#`` comments only before the first pose. None for anything else (the general
+    reader takes it: runs of spaces, tabs, commas, comments further down, a byte-order
+    mark, mixed field counts), so no file is read differently, only faster."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    if (not first or head.startswith(b"\xef\xbb\xbf") or b"\t" in head or b"\r" in head
+            or "  " in first or first != first.strip()):
+        return None
+    fields = first.split(" ")
+    if len(fields) not in (4, 8):
+        return None
+    lines = head.split(b"\n")
+    skip = 0
+    while skip < len(lines) and (not lines[skip].strip() or lines[skip].startswith(b"#")):
+        skip += 1
+    if skip == len(lines):
+        return None
+    names = list(TUM_COLUMNS[:len(fields)])
+    try:
+        table = pcsv.read_csv(
+            p, read_options=pcsv.ReadOptions(skip_rows=skip, column_names=names),
+            parse_options=pcsv.ParseOptions(delimiter=" ", quote_char=False),
+            convert_options=pcsv.ConvertOptions(
+                column_types={c: pa.float64() for c in names}, strings_can_be_null=False,
+                quoted_strings_can_be_null=False, null_values=[]))
+    except (pa.ArrowInvalid, OSError):
+        return None
+    raw = table.to_pandas()
+    for c in TUM_COLUMNS[len(fields):]:
+        raw[c] = np.nan
+    if len(raw) and bool(raw["t_s"].isna().any()):
+        return None
     return raw
 
 
