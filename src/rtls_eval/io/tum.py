@@ -118,7 +118,9 @@ def _read_single_spaced(p: Path, head: bytes, first: str) -> pd.DataFrame | None
                 quoted_strings_can_be_null=False, null_values=[]))
     except (pa.ArrowInvalid, OSError):
         return None
-    raw = table.to_pandas()
+    # one copy at a time: each Arrow column is freed as pandas takes it
+    raw = table.to_pandas(split_blocks=True, self_destruct=True)
+    del table
     for c in TUM_COLUMNS[len(fields):]:
         raw[c] = np.nan
     if len(raw) and bool(raw["t_s"].isna().any()):
