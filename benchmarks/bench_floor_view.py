@@ -18,11 +18,8 @@ and selenium; bounded by --seconds (default 30) + 30 s.
 
 from __future__ import annotations
 
-import argparse
 import shutil
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -30,7 +27,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_monitor import free_port, run
+from bench_monitor import arguments, broker_and_margins, run  # the benchmark next to this one
 
 
 class View:
@@ -85,33 +82,10 @@ class View:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=30.0)
-    ap.add_argument("--results", type=Path, default=None,
-                    help="results.json with the margins (default: fit the sample)")
-    args = ap.parse_args()
-    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-    if not Path(binary).is_file() or not shutil.which("mosquitto_pub"):
-        sys.exit("needs mosquitto and mosquitto-clients")
-    with tempfile.TemporaryDirectory() as d:
-        results = args.results
-        if results is None:
-            subprocess.run([sys.executable, "-m", "rtls_eval", "fit", "--out", d, "--quiet",
-                            "--bootstrap", "0", "--no-compare", "--no-figures"], check=True,
-                           stdout=subprocess.DEVNULL)
-            results = Path(d) / "results.json"
-        port = free_port()
-        conf = Path(d) / "mosquitto.conf"
-        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\n"
-                        "max_queued_messages 0\nmax_inflight_messages 100\n")
-        broker = subprocess.Popen([binary, "-c", str(conf)], stderr=subprocess.DEVNULL)
-        time.sleep(0.5)
-        try:
-            ref = run(port, results, min(10.0, args.seconds), 15, view=View)
-            load = run(port, results, args.seconds, 200, view=View)
-        finally:
-            broker.terminate()
-            broker.wait(10)
+    args = arguments()
+    with broker_and_margins(args.results) as (port, results):
+        ref, load = (run(port, results, min(10.0, args.seconds), 15, view=View),
+                     run(port, results, args.seconds, 200, view=View))
     for name, r in (("reference: 15 tags + 3 cameras", ref),
                     ("load: 200 tags at 50 Hz + 3 cameras", load)):
         print(f"{name:38s} CV frame -> page p50 {r['view_p50_ms']:6.1f} ms  p99 "

@@ -17,6 +17,7 @@ Needs mosquitto and mosquitto-clients; bounded by --seconds (default 30) + 20 s.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import signal
@@ -26,7 +27,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -206,17 +207,23 @@ def own_cost(results: Path, n: int = 20_000) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
-def main() -> None:
+def arguments() -> argparse.Namespace:
+    """``--seconds`` of each loaded run and ``--results`` with the margins."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--results", type=Path, default=None,
                     help="results.json with the margins (default: fit the sample)")
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+@contextlib.contextmanager
+def broker_and_margins(results: Path | None) -> Iterator[tuple[int, Path]]:
+    """A mosquitto on a free loopback port and the margins' results.json (``results``, or
+    the sample fitted here) for the runs, stopped afterwards."""
     binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     if not Path(binary).is_file() or not shutil.which("mosquitto_pub"):
         sys.exit("needs mosquitto and mosquitto-clients")
     with tempfile.TemporaryDirectory() as d:
-        results = args.results
         if results is None:
             subprocess.run([sys.executable, "-m", "rtls_eval", "fit", "--out", d, "--quiet",
                             "--bootstrap", "0", "--no-compare", "--no-figures"], check=True,
@@ -229,11 +236,17 @@ def main() -> None:
         broker = subprocess.Popen([binary, "-c", str(conf)], stderr=subprocess.DEVNULL)
         time.sleep(0.5)
         try:
-            ref = run(port, results, min(10.0, args.seconds), 15)
-            load = run(port, results, args.seconds, 200)
+            yield port, results
         finally:
             broker.terminate()
             broker.wait(10)
+
+
+def main() -> None:
+    args = arguments()
+    with broker_and_margins(args.results) as (port, results):
+        ref, load = (run(port, results, min(10.0, args.seconds), 15),
+                     run(port, results, args.seconds, 200))
         own = own_cost(results)
     print(f"the monitor's own work per UWB message (no broker, no paho): {own:.1f} µs")
     for name, r in (("reference: 15 tags + 3 cameras", ref),
