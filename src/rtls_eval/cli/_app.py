@@ -242,16 +242,15 @@ def print_detection(columns: Sequence[tuple[str, Mapping[str, Any]]]) -> None:
 
 
 def rich_frame(df: pd.DataFrame, title: str) -> Table:
-    """A rich table of a plain frame, decimals by column (:data:`GATE_COLUMNS`)."""
-    from rtls_eval.output.tables import GATE_COLUMNS, fmt_cell
+    """A rich table of a plain frame, decimals by column (:data:`GATE_DECIMALS`)."""
+    from rtls_eval.output.tables import GATE_DECIMALS, fmt_cell
 
-    dec = {label: d for label, _, d in GATE_COLUMNS}
     t = Table(title=escape(title), title_justify="left")
     for c in df.columns:
         t.add_column(escape(str(c)), justify="right")
     for row in df.itertuples(index=False):
-        t.add_row(*[fmt_cell(v, dec.get(str(c), 3)) for c, v in zip(df.columns, row,
-                                                                      strict=True)])
+        t.add_row(*[fmt_cell(v, GATE_DECIMALS.get(str(c), 3))
+                    for c, v in zip(df.columns, row, strict=True)])
     return t
 
 

@@ -233,11 +233,10 @@ def _print_meta(meta: ReadMeta) -> None:
                               f"{t['availability']:.2%}", highlight=False)
 
 
-def _floor_view(serve: str, mon: Any, margins: Path, campaign: Path | None,
+def _floor_view(serve: str, mon: Any, title: str, campaign: Path | None,
                 cfg: BrokerConfig) -> Any:
-    """Start the live floor view of ``mon`` (``--serve``) and say where it is."""
-    import orjson
-
+    """Start the live floor view of ``mon`` (``--serve``), titled with the campaign's
+    name, and say where it is."""
     from rtls_eval.campaign import load_campaign
     from rtls_eval.exceptions import InputError
     from rtls_eval.live.floor import FloorView, is_loopback, parse_serve, site_layout
@@ -246,7 +245,6 @@ def _floor_view(serve: str, mon: Any, margins: Path, campaign: Path | None,
         host, port = parse_serve(serve)
     except ValueError as exc:
         raise InputError(str(exc), field="--serve") from None
-    title = str(orjson.loads(margins.read_bytes()).get("campaign") or margins.name)
     camp = load_campaign(campaign, layout=True) if campaign is not None else None
     try:
         view = FloorView(mon, title=title, site=site_layout(camp), host=host, port=port,
@@ -323,11 +321,12 @@ def monitor(
     from rtls_eval.io.cv import CV_TOPICS
     from rtls_eval.io.pozyx import POZYX_TOPICS
     from rtls_eval.live.monitor import Monitor, SafetyEngine
-    from rtls_eval.output.results_json import read_margins
-    from rtls_eval.safety import MonitorSettings
+    from rtls_eval.output.results_json import read_document
+    from rtls_eval.safety import MonitorSettings, margins_from_document
 
     cfg = _cfg(broker, username, password, cafile, cert, key)
-    m = read_margins(margins)
+    doc = read_document(margins)
+    m = margins_from_document(doc, str(margins))
     engine = SafetyEngine(m, MonitorSettings(level=level, speed_mobile_m_s=speed_mobile),
                           confirm_frames=confirm_frames)
     mon = Monitor(cfg, engine, uwb_topics=uwb_topic or POZYX_TOPICS,
@@ -336,7 +335,8 @@ def monitor(
                   persistent_session=persistent_session, uwb_qos=uwb_qos)
     view = None
     if serve is not None:
-        view = _floor_view(serve, mon, margins, campaign, cfg)
+        view = _floor_view(serve, mon, str(doc.get("campaign") or margins.name), campaign,
+                           cfg)
     old = signal.signal(signal.SIGTERM, lambda *_: mon.done.set())
     out_console.print(
         f"monitoring {cfg.describe()}: thresholds static {m.thresholds['static']:.2f} m, "

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -348,6 +348,25 @@ def campaign_points(camp: Campaign) -> pd.DataFrame:
     return read_points(camp.points_path, columns=camp.points_columns,
                        length_unit=camp.points_length_unit, origin_m=camp.points_origin_m,
                        options=camp.points_options)
+
+
+def campaign_anchors(campaign: Campaign, sources: Iterable[str] | None = None
+                     ) -> pd.DataFrame | None:
+    """The anchors of a campaign's range or TDoA sources (their ``anchors`` files; of
+    ``sources`` only, when given): ``anchor, x_m, y_m, z_m``, an anchor named in two files
+    once; None when no source has any."""
+    from rtls_eval.io.ranges import read_anchors
+
+    files = []
+    for name in campaign.sources if sources is None else sources:
+        spec = campaign.sources.get(name)
+        path = spec.options.get("anchors") if spec is not None else None
+        if path and path not in files:
+            files.append(path)
+    if not files:
+        return None
+    frames = [read_anchors(f) for f in files]
+    return pd.concat(frames, ignore_index=True).drop_duplicates("anchor")
 
 
 def read_reference(r: ReferenceSpec, *, min_positions: int = 2,

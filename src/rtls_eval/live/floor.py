@@ -58,33 +58,20 @@ def site_layout(campaign: Campaign | None) -> dict[str, Any]:
     out: dict[str, Any] = {"points": [], "regions": [], "route": [], "anchors": []}
     if campaign is None:
         return out
-    from rtls_eval.engine.plan import campaign_points, route_of
-    from rtls_eval.io.ranges import read_anchors
+    from rtls_eval.engine.plan import campaign_anchors, campaign_points, route_of
 
     pts = campaign_points(campaign)
     out["points"] = [[str(p), float(x), float(y)] for p, x, y in
                      zip(pts["point"], pts["x_m"], pts["y_m"], strict=True)]
-    for reg in campaign.cameras.regions if campaign.cameras else ():
-        if reg.polygon is not None:
-            out["regions"].append({"camera": reg.camera,
-                                   "polygon": [[float(a), float(b)] for a, b in reg.polygon]})
-        else:
-            out["regions"].append({"camera": reg.camera, "centre": list(reg.centre),
-                                   "semi_axes": list(reg.semi_axes),
-                                   "angle_deg": reg.angle_deg})
-    for mo in campaign.mobile:
-        if mo.route is not None:
-            xy = route_of(mo, pts).xy_m
-            out["route"] = [[float(a), float(b)] for a, b in xy]
-            break
-    seen = set()
-    for spec in campaign.sources.values():
-        path = spec.options.get("anchors")
-        if path and path not in seen:
-            seen.add(path)
-            a = read_anchors(path)
-            out["anchors"] += [[str(n), float(x), float(y)] for n, x, y in
-                               zip(a["anchor"], a["x_m"], a["y_m"], strict=True)]
+    out["regions"] = [r.to_dict() for r in (campaign.cameras.regions if campaign.cameras
+                                             else ())]
+    route = next((mo for mo in campaign.mobile if mo.route is not None), None)
+    if route is not None:
+        out["route"] = route_of(route, pts).xy_m.tolist()
+    a = campaign_anchors(campaign)
+    if a is not None:
+        out["anchors"] = [[str(n), float(x), float(y)] for n, x, y in
+                          zip(a["anchor"], a["x_m"], a["y_m"], strict=True)]
     return out
 
 
@@ -468,7 +455,8 @@ margin. Circles to scale.</p>
   site.points.forEach(p => grow(p[1], p[2], 1));
   site.anchors.forEach(a => grow(a[1], a[2], 1));
   site.route.forEach(p => grow(p[0], p[1], 1));
-  site.regions.forEach(r => (r.polygon || [r.centre]).forEach(p => grow(p[0], p[1], 0)));
+  site.regions.forEach(r => (r.polygon || [r.ellipse.centre]).forEach(
+      p => grow(p[0], p[1], 0)));
   document.getElementById("site-summary").textContent = "Site: " + site.points.length +
       " GT points, " + site.regions.length + " camera regions, " +
       (site.route.length ? "a GT route, " : "no route, ") + site.anchors.length +
@@ -497,11 +485,12 @@ margin. Circles to scale.</p>
                                       : ctx.moveTo(sx(p[0]), sy(p[1])));
         ctx.closePath();
       } else {
-        ctx.ellipse(sx(r.centre[0]), sy(r.centre[1]), k * r.semi_axes[0],
-                    k * r.semi_axes[1], -r.angle_deg * Math.PI / 180, 0, 2 * Math.PI);
+        const e = r.ellipse;
+        ctx.ellipse(sx(e.centre[0]), sy(e.centre[1]), k * e.semi_axes[0],
+                    k * e.semi_axes[1], -e.angle_deg * Math.PI / 180, 0, 2 * Math.PI);
       }
       ctx.fill(); ctx.stroke();
-      const top = (r.polygon || [r.centre]).reduce(
+      const top = (r.polygon || [r.ellipse.centre]).reduce(
           (a, p) => (p[1] > a[1] || (p[1] === a[1] && p[0] < a[0]) ? p : a));
       ctx.fillStyle = "#3d6ea5";
       ctx.fillText(r.camera, sx(top[0]) + 3, sy(top[1]) + 12);

@@ -390,19 +390,10 @@ def source_anchors(result: CampaignResult, configs: Sequence[ConfigurationResult
                    ) -> pd.DataFrame | None:
     """The anchors of the range or TDoA sources (an ``anchors`` file) of ``configs``, or
     None when they have none."""
-    from rtls_eval.io.ranges import read_anchors
+    from rtls_eval.engine.plan import campaign_anchors
 
-    files = []
-    for c in configs:
-        name = getattr(c.configuration, "source", None)
-        spec = result.campaign.sources.get(name) if name else None
-        path = spec.options.get("anchors") if spec is not None else None
-        if path and path not in files:
-            files.append(path)
-    if not files:
-        return None
-    frames = [read_anchors(f) for f in files]
-    return pd.concat(frames, ignore_index=True).drop_duplicates("anchor")
+    names = [n for c in configs if (n := getattr(c.configuration, "source", None))]
+    return campaign_anchors(result.campaign, names)
 
 
 def _draw_reference(result: CampaignResult, c: ConfigurationResult, ax: Any, colour: str,

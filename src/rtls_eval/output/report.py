@@ -19,16 +19,15 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
-import orjson
 import pandas as pd
 
 from rtls_eval._version import __version__
 from rtls_eval.exceptions import InputError
 from rtls_eval.models.compare import comparison_table
-from rtls_eval.output.results_json import campaign_document
+from rtls_eval.output.results_json import campaign_document, read_document
 from rtls_eval.output.tables import (
     DETECTION_DECIMALS,
-    GATE_COLUMNS,
+    GATE_DECIMALS,
     ISO18305_DECIMALS,
     TABLE4_DECIMALS,
     detection_columns,
@@ -37,6 +36,7 @@ from rtls_eval.output.tables import (
     fmt_cell,
     gate_table,
     iso18305_table,
+    json_number,
     not_computable_notes,
     registration_lines,
     table3,
@@ -111,8 +111,8 @@ class Section:
 
 
 def _cm(v: Any, factor: float = 100.0) -> float:
-    """A results.json length (null where NaN) in another unit (cm by default)."""
-    return float("nan") if v is None else factor * float(v)
+    """A results.json length in another unit (cm by default)."""
+    return factor * json_number(v)
 
 
 def frame_table(df: pd.DataFrame, decimals: int | Mapping[str, int] = 0, *,
@@ -185,12 +185,11 @@ def _detection(doc: Mapping[str, Any]) -> Section | None:
         return None
     s = Section("detection", "Detection and tracking")
     s.tables.append(frame_table(detection_table(cols), DETECTION_DECIMALS))
-    gate_dec = {label: d for label, _, d in GATE_COLUMNS}
     for label, block in cols:
         g = gate_table(block)
         if g is not None:
             s.tables.append(records_table(list(g.columns), g.itertuples(index=False),
-                                          decimals=gate_dec, caption=f"{label} at each gate"))
+                                          decimals=GATE_DECIMALS, caption=f"{label} at each gate"))
         s.notes += not_computable_notes(label, block)
     return s
 
@@ -382,10 +381,7 @@ def build_report_from_dir(out_dir: str | Path) -> str:
     path = d / "results.json"
     if not path.is_file():
         raise InputError("not an output folder of rtls-eval fit (no results.json)", path=d)
-    try:
-        doc = orjson.loads(path.read_bytes())
-    except orjson.JSONDecodeError as exc:
-        raise InputError(f"not JSON: {exc}", path=path) from None
+    doc = read_document(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("configurations"), list):
         raise InputError("not a results.json of rtls-eval fit (no configurations)", path=path)
     pngs = [(p.stem, p.read_bytes()) for p in sorted((d / "figures").glob("*.png"))]

@@ -120,6 +120,22 @@ def campaign_document(result: CampaignResult) -> dict[str, Any]:
     }
 
 
+def read_document(path: str | Path) -> dict[str, Any]:
+    """A results.json file, parsed.
+
+    Raises
+    ------
+    InputError
+        The file is missing or not JSON.
+    """
+    try:
+        return orjson.loads(read_bytes(path))
+    except FileNotFoundError:
+        raise InputError("results file not found", path=str(path)) from None
+    except orjson.JSONDecodeError as exc:
+        raise InputError(f"not JSON: {exc}", path=str(path)) from None
+
+
 def read_margins(path: str | Path) -> SafetyMargins:
     """The Table 6 margins of a fitted campaign's results.json file (what the run-time
     monitor and the drill take; :func:`rtls_eval.safety.margins_from_document` checks
@@ -130,11 +146,4 @@ def read_margins(path: str | Path) -> SafetyMargins:
     InputError
         The file is missing, not JSON, or holds no usable ``safety_margins``.
     """
-    where = str(path)
-    try:
-        doc = orjson.loads(read_bytes(path))
-    except FileNotFoundError:
-        raise InputError("results file not found", path=where) from None
-    except orjson.JSONDecodeError as exc:
-        raise InputError(f"not JSON: {exc}", path=where) from None
-    return margins_from_document(doc, where)
+    return margins_from_document(read_document(path), str(path))

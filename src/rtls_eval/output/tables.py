@@ -48,7 +48,7 @@ def document(source: TableSource) -> Mapping[str, Any]:
     return source
 
 
-def _num(v: Any) -> float:
+def json_number(v: Any) -> float:
     """A results.json number (null where the value is NaN) as a float."""
     return float("nan") if v is None else float(v)
 
@@ -69,7 +69,7 @@ def columns_of(entries: Sequence[Mapping[str, Any]]) -> pd.MultiIndex:
 def table3(source: TableSource) -> pd.DataFrame:
     """Paper Table 3: average, std, median and maximum of each configuration [cm]."""
     cfgs = ordered(document(source)["configurations"])
-    data = np.array([[_num(c["stats_m"][attr]) * 100.0 for c in cfgs]
+    data = np.array([[json_number(c["stats_m"][attr]) * 100.0 for c in cfgs]
                      for _, attr in TABLE3_ROWS]).reshape(len(TABLE3_ROWS), len(cfgs))
     return pd.DataFrame(data, index=[r for r, _ in TABLE3_ROWS], columns=columns_of(cfgs))
 
@@ -207,16 +207,16 @@ def table4(source: TableSource) -> pd.DataFrame:
     nan = float("nan")
     for c in cfgs:
         g = c["gamma"]
-        rows["α"].append(_num(g["shape"]))
-        rows["β [cm]"].append(_num(g["scale_m"]) * 100)
-        rows["S"].append(_num(g.get("skewness_sample")))
-        rows["GOF"].append(_num(g.get("gof_mse")))
-        rows["S model (2/√α)"].append(_num(g.get("skewness_model")))
+        rows["α"].append(json_number(g["shape"]))
+        rows["β [cm]"].append(json_number(g["scale_m"]) * 100)
+        rows["S"].append(json_number(g.get("skewness_sample")))
+        rows["GOF"].append(json_number(g.get("gof_mse")))
+        rows["S model (2/√α)"].append(json_number(g.get("skewness_model")))
         ci = g.get("ci")
-        rows["α 95% low"].append(_num(ci["shape"][0]) if ci else nan)
-        rows["α 95% high"].append(_num(ci["shape"][1]) if ci else nan)
-        rows["β 95% low [cm]"].append(_num(ci["scale"][0]) * 100 if ci else nan)
-        rows["β 95% high [cm]"].append(_num(ci["scale"][1]) * 100 if ci else nan)
+        rows["α 95% low"].append(json_number(ci["shape"][0]) if ci else nan)
+        rows["α 95% high"].append(json_number(ci["shape"][1]) if ci else nan)
+        rows["β 95% low [cm]"].append(json_number(ci["scale"][0]) * 100 if ci else nan)
+        rows["β 95% high [cm]"].append(json_number(ci["scale"][1]) * 100 if ci else nan)
         rows["n"].append(float(g["n"]))
     return pd.DataFrame(rows, index=columns_of(cfgs)).T
 
@@ -233,8 +233,8 @@ def table5(source: TableSource) -> pd.DataFrame:
     data = []
     nan = float("nan")
     for lv in levels:
-        pairs = [(_num(p["experimental_m"]), _num(p["estimated_m"])) if p else (nan, nan)
-                 for p in (_percentile(c, lv) for c in cfgs)]
+        pairs = [(json_number(p["experimental_m"]), json_number(p["estimated_m"])) if p
+                 else (nan, nan) for p in (_percentile(c, lv) for c in cfgs)]
         for q, f in (("Experimental [cm]", lambda e, m: e), ("Estimated [cm]", lambda e, m: m),
                      ("Deviation [cm]", lambda e, m: m - e)):
             idx.append((f"{lv:g}%", q))
@@ -246,7 +246,7 @@ def table5(source: TableSource) -> pd.DataFrame:
 def _tail_count(c: Mapping[str, Any], level: float) -> float:
     """Expected effective samples beyond a level (``ConfigurationResult.tail_count``)."""
     p = level / 100.0
-    return _num(c.get("n_effective", c["n"])) * min(p, 1.0 - p)
+    return json_number(c.get("n_effective", c["n"])) * min(p, 1.0 - p)
 
 
 def table5_notes(source: TableSource) -> list[str]:
@@ -258,7 +258,7 @@ def table5_notes(source: TableSource) -> list[str]:
         weak = [lv for lv in _levels(c) if not (_percentile(c, lv) or {}).get("reliable")]
         if weak:
             out.append(f"{c['label']}: {', '.join(f'{lv:g}%' for lv in weak)} not supported "
-                       f"by the data (n_eff = {_num(c['n_effective']):.0f}; n_eff (1 - p) = "
+                       f"by the data (n_eff = {json_number(c['n_effective']):.0f}; n_eff (1 - p) = "
                        + ", ".join(f"{_tail_count(c, lv):.2g}" for lv in weak)
                        + f" < {MIN_TAIL_COUNT:g})")
     return out
@@ -292,7 +292,7 @@ def table6(source: TableSource) -> pd.DataFrame | None:
          ("Hazard Situation", "Mobile Human Worker")])
 
     def at(block: Mapping[str, Any], level: float) -> float:
-        return next(_num(v) for k, v in block.items() if float(k) == level)
+        return next(json_number(v) for k, v in block.items() if float(k) == level)
 
     rows = []
     for lv in (99.9, 90.0, 50.0):
@@ -396,6 +396,8 @@ GATE_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("precision", "precision", 3), ("recall", "recall", 3), ("MODA", "moda", 3),
     ("MODP", "modp", 3), ("MOTA", "tracking.mota", 3), ("IDF1", "tracking.idf1", 3),
     ("HOTA", "tracking.hota", 3))
+#: Display decimals of those columns.
+GATE_DECIMALS: dict[str, int] = {label: d for label, _, d in GATE_COLUMNS}
 
 
 def detection_columns(source: TableSource) -> list[tuple[str, Mapping[str, Any]]]:
@@ -413,10 +415,10 @@ def detection_table(columns: Sequence[tuple[str, Mapping[str, Any]]]) -> pd.Data
     """A row per metric (CLEAR-MOD, and the tracking metrics where any column has them;
     NaN where a metric is not computable), a column per detection block."""
     rows: dict[str, list[float]] = {
-        label: [_num(d.get(key)) for _, d in columns] for label, key, _ in DETECTION_ROWS}
+        label: [json_number(d.get(key)) for _, d in columns] for label, key, _ in DETECTION_ROWS}
     if any(d.get("tracking") for _, d in columns):
         for label, key, _ in TRACKING_ROWS:
-            rows[label] = [_num((d.get("tracking") or {}).get(key)) for _, d in columns]
+            rows[label] = [json_number((d.get("tracking") or {}).get(key)) for _, d in columns]
     return pd.DataFrame(rows, index=[label for label, _ in columns], dtype=float).T
 
 
@@ -430,7 +432,7 @@ def gate_table(block: Mapping[str, Any]) -> pd.DataFrame | None:
     def get(g: Mapping[str, Any], key: str) -> float:
         for part in key.split("."):
             g = (g or {}).get(part)  # type: ignore[assignment]
-        return _num(g)
+        return json_number(g)
 
     return pd.DataFrame([[get(g, key) for _, key, _ in GATE_COLUMNS] for g in gates],
                         columns=[label for label, _, _ in GATE_COLUMNS], dtype=float)

@@ -25,6 +25,7 @@ from rtls_eval.output.tables import (
     TABLE4_DECIMALS,
     detection_columns,
     detection_table,
+    document,
     fmt_cell,
     iso18305_table,
     table3,
@@ -76,7 +77,8 @@ class Tables:
 
     def notes(self) -> list[str]:
         """The † notes under Tables 5 and 6."""
-        return [*table5_notes(self._r), *table6_notes(self._r)]
+        doc = document(self._r)
+        return [*table5_notes(doc), *table6_notes(doc)]
 
     def models(self, name: str) -> pd.DataFrame:
         """The model comparison of configuration ``name``, best first
@@ -218,14 +220,15 @@ def campaign_html(result: CampaignResult) -> str:
     """A campaign result in a notebook: Table 3, Table 4 (with models), the † notes and
     the count of warnings (every string escaped)."""
     name = html.escape(result.campaign.name)
+    doc = document(result)
     parts = [f"<div class='rtls-eval'><p><b>{name}</b> — {len(result.configurations)} "
              f"configurations, engine {html.escape(result.engine)}, "
              f"{len(result.warnings)} warning(s)</p>",
-             "<p>Table 3 — accuracy statistics [cm]</p>", to_html(table3(result), 1)]
+             "<p>Table 3 — accuracy statistics [cm]</p>", to_html(table3(doc), 1)]
     if any(c.gamma is not None for c in result.configurations):
         parts += ["<p>Table 4 — Gamma error models</p>",
-                  to_html(table4(result), TABLE4_DECIMALS)]
-    notes = [*table5_notes(result), *table6_notes(result)]
+                  to_html(table4(doc), TABLE4_DECIMALS)]
+    notes = [*table5_notes(doc), *table6_notes(doc)]
     notes += [f"{c.name}: no model ({c.fit_error})" for c in result.configurations
               if c.fit_error]
     if notes:

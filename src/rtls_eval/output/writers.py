@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 
 from rtls_eval._version import __version__
 from rtls_eval.fileio import staged_folder
+from rtls_eval.memory import room_for
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.output.results_json import campaign_document
@@ -241,8 +242,6 @@ def figure_worker_fits() -> bool:
     """Whether this process's resident memory now plus :data:`FIGURE_WORKER_RSS` stays
     within the larger of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where
     the system does not say: ``/proc/self/status``)."""
-    from rtls_eval.memory import room_for
-
     return room_for(FIGURE_WORKER_RSS, FIGURE_WORKER_MEMORY)
 
 
@@ -308,17 +307,17 @@ def write_results(result: CampaignResult, out_dir: str | Path, *,
     doc = results_document(result)
     name = result.campaign.name
     tables: list[tuple[str, Any, int | dict[str, int], str]] = [
-        ("table3", table3(result), 0, "Table 3")]
+        ("table3", table3(doc), 0, "Table 3")]
     if any(c.gamma is not None for c in result.configurations):
-        tables += [("table4", table4(result), TABLE4_DECIMALS, "Table 4"),
-                   ("table5", table5(result), 0, "Table 5")]
-        t6 = table6(result)
+        tables += [("table4", table4(doc), TABLE4_DECIMALS, "Table 4"),
+                   ("table5", table5(doc), 0, "Table 5")]
+        t6 = table6(doc)
         if t6 is not None:
             tables.append(("table6", t6, 2, "Table 6"))
-    iso = iso18305_table(result)
+    iso = iso18305_table(doc)
     if iso is not None:
         tables.append(("iso18305", iso, ISO18305_DECIMALS, "ISO/IEC 18305 metrics"))
-    notes = {"table5": table5_notes(result), "table6": table6_notes(result)}
+    notes = {"table5": table5_notes(doc), "table6": table6_notes(doc)}
     for key, df, dec, title in tables:
         (out / "tables" / f"{key}.csv").write_text(to_csv(flat_index(df), decimals=6))
         md = to_markdown_any(df, decimals=dec, title=f"{title} — {name}")
