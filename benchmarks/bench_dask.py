@@ -1,14 +1,22 @@
-"""The Dask engine at 10^8 samples: wall time, peak memory per worker, and the ratio to the
-in-memory engine at 10^7 measured in the same run.
+"""The Dask engine at 10^8 (or 10^9) samples: wall time, peak memory per worker, the cost
+per partition, and the ratio to the in-memory engine at 10^7 measured in the same run.
 
 A static UWB campaign of ``--samples`` samples (50 Hz, a tag moved between the 11 GT points
 every 10 minutes) is written as Parquet files of 10^6 samples (as many captures would be),
 ingested into a store (``rtls-eval ingest``: partitioned by source and day), then fitted
-with ``--engine dask`` on a LocalCluster of 2 worker processes. The peak resident memory of
-each worker (VmHWM) must stay below 4 GB: no worker holds more than a partition and its
-summary. For the ratio, the first 10^7 samples are fitted by both engines.
+with ``--engine dask``. The peak resident memory of each worker (VmHWM) must stay below
+4 GB: no worker holds more than a partition and its summary. A campaign of 10^7 samples
+is fitted by both engines: the time ratio, and the results compared.
+
+``--cluster local`` (default) uses the engine's own LocalCluster of 2 worker processes, as
+``rtls-eval fit --engine dask`` starts it. ``--cluster processes`` starts the cluster as a
+user would on several machines: ``dask scheduler`` and two ``dask worker`` commands as
+separate processes (127.0.0.1, a scheduler file), and runs ``rtls-eval fit ... --engine
+dask --scheduler ADDRESS`` as its own process; the workers' CPU time before and after gives
+the cost per partition.
 
     .venv/bin/python benchmarks/bench_dask.py [--samples 100000000] [--keep DIR]
+    .venv/bin/python benchmarks/bench_dask.py --samples 1e9 --cluster processes --drop-raw
 """
 
 from __future__ import annotations
@@ -21,9 +29,15 @@ os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")  # rtls_eval.memory.NUMPY_H
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
 import argparse
+import json
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -79,11 +93,149 @@ def worker_peak(client: object) -> dict[str, int]:
     return client.run(hwm)  # type: ignore[attr-defined,no-any-return]
 
 
+def worker_cpu(client: object) -> dict[str, float]:
+    """CPU time (user + system) of each worker process so far [s]."""
+    def cpu() -> float:
+        t = os.times()
+        return t.user + t.system
+
+    return client.run(cpu)  # type: ignore[attr-defined,no-any-return]
+
+
+@contextmanager
+def separate_cluster(folder: Path, workers: int = 2) -> Iterator[str]:
+    """``dask scheduler`` and ``workers`` ``dask worker`` processes, each started as its own
+    command on 127.0.0.1 (as on several machines); yields the scheduler's address."""
+    dask_cli = str(Path(sys.executable).with_name("dask"))
+    sched_file = folder / "scheduler.json"
+    sched_file.unlink(missing_ok=True)
+    # the allocator setting docs/dask.md gives for workers a user starts
+    env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "67108864"}
+    logs = [open(folder / f"dask-{k}.log", "w") for k in range(workers + 1)]
+    procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=logs[0], stderr=subprocess.STDOUT, env=env)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() or not sched_file.read_text().strip():
+            if time.monotonic() > deadline or procs[0].poll() is not None:
+                raise RuntimeError("dask scheduler did not start: see " + logs[0].name)
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        for k in range(workers):
+            procs.append(subprocess.Popen(
+                [dask_cli, "worker", address, "--nthreads", "1", "--nworkers", "1",
+                 "--memory-limit", "4GB", "--no-dashboard", "--host", "127.0.0.1",
+                 "--local-directory", str(folder / f"worker-{k}")],
+                stdout=logs[k + 1], stderr=subprocess.STDOUT, env=env))
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for fh in logs:
+            fh.close()
+
+
+def cli_fit(manifest: Path, out: Path, address: str) -> float:
+    """``rtls-eval fit MANIFEST --engine dask --scheduler ADDRESS`` as its own process;
+    returns its wall time [s]."""
+    t = time.perf_counter()
+    with open(out.with_suffix(".log"), "w") as log:  # the tables it prints
+        subprocess.run([str(Path(sys.executable).with_name("rtls-eval")), "fit",
+                        str(manifest), "--engine", "dask", "--scheduler", address, "--out",
+                        str(out), "-q"], check=True, stdout=log, stderr=subprocess.STDOUT)
+    return time.perf_counter() - t
+
+
+def compare_engines(mem: object, dask_doc: dict[str, object]) -> None:
+    """Print the in-memory result next to the Dask one (results.json) at 10^7."""
+    c = mem.configurations[0]  # type: ignore[attr-defined]
+    d = dask_doc["configurations"][0]  # type: ignore[index]
+    g = d["gamma"]
+    st = d["stats_m"]
+    rel = abs(g["shape"] - c.gamma.shape) / c.gamma.shape
+    print(f"10^7 in memory vs on the cluster: n {c.n:,} / {d['n']:,}; alpha "
+          f"{c.gamma.shape:.6f} / {g['shape']:.6f} (relative difference {rel:.1e}); mean "
+          f"{c.stats.mean:.6f} / {st['mean']:.6f} m; p95 {c.stats.p95:.6f} / "
+          f"{st['p95']:.6f} m (histogram bins of 1 um)")
+
+
+def main_separate(args: argparse.Namespace, d: Path, n: int) -> None:
+    from distributed import Client
+
+    from rtls_eval.engine import evaluate
+    from rtls_eval.engine.ingest import ingest
+
+    t = time.perf_counter()
+    small = make_campaign(d / "small", min(n, 10_000_000))
+    big = make_campaign(d / "big", n)
+    t_write = time.perf_counter() - t
+    print(f"written {n:,} + {min(n, 10**7):,} samples as Parquet files of {PER_FILE:,} in "
+          f"{t_write:.0f} s")
+    t = time.perf_counter()
+    rep_big = ingest(big, d / "store-big")
+    t_ing = time.perf_counter() - t
+    print(f"ingest {n:,}: {t_ing:.0f} s ({n / t_ing / 1e6:.1f} M samples/s), "
+          f"{rep_big.parts} Parquet parts")
+    if args.drop_raw:
+        shutil.rmtree(d / "big" / "uwb")
+    rep_small = ingest(small, d / "store-small")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t = time.perf_counter()
+        r_mem = evaluate(small, compare=False)
+        t_mem = time.perf_counter() - t
+    with separate_cluster(d) as address:
+        client = Client(address, timeout=60)
+        try:
+            client.wait_for_workers(2, timeout=120)
+            cpu0 = worker_cpu(client)
+            t_small = cli_fit(rep_small.manifest, d / "out-small", address)
+            cpu1 = worker_cpu(client)
+            t_big = cli_fit(rep_big.manifest, d / "out-big", address)
+            cpu2 = worker_cpu(client)
+            peaks = worker_peak(client)
+        finally:
+            client.close()
+    doc_small = json.loads((d / "out-small" / "results.json").read_text())
+    doc_big = json.loads((d / "out-big" / "results.json").read_text())
+    per_small = sum(cpu1[w] - cpu0[w] for w in cpu0) / (rep_small.parts or 1)
+    per_big = sum(cpu2[w] - cpu1[w] for w in cpu1) / (rep_big.parts or 1)
+    print(f"in-memory engine, one process, 10^7 samples: {t_mem:6.1f} s "
+          f"({t_mem / 10:.2f} s per 10^6 samples)")
+    print("cluster (dask scheduler + 2 dask worker processes), `rtls-eval fit --engine dask "
+          "--scheduler`:")
+    print(f"  10^7: {t_small:6.1f} s (in-memory / cluster {t_mem / t_small:.2f}); workers' "
+          f"CPU {per_small:.2f} s per partition ({rep_small.parts} parts)")
+    print(f"  {n:.0e}: {t_big:6.1f} s ({n / t_big / 1e6:.2f} M samples/s; "
+          f"{t_big / t_small:.0f}x the 10^7 time for {n / 10**7:.0f}x the samples); workers' "
+          f"CPU {per_big:.2f} s per partition ({rep_big.parts} parts; against "
+          f"{t_mem / 10:.2f} s per 10^6 samples in one process at 10^7)")
+    for w, p in peaks.items():
+        print(f"  worker {w}: peak RSS {p / 1e9:.2f} GB (limit 4 GB)")
+    c = doc_big["configurations"][0]
+    print(f"fitted at {n:.0e}: n = {c['n']:,}, alpha = {c['gamma']['shape']:.4f}, beta = "
+          f"{c['gamma']['scale_m']:.5f} m (generated 2.5, 0.06)")
+    compare_engines(r_mem, doc_small)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=float, default=1e8)
     ap.add_argument("--keep", type=Path, default=None, help="keep the data in this folder")
+    ap.add_argument("--cluster", choices=("local", "processes"), default="local")
+    ap.add_argument("--drop-raw", action="store_true",
+                    help="delete the generated Parquet files once ingested (disk space)")
     args = ap.parse_args()
+    if args.cluster == "processes":
+        with tempfile.TemporaryDirectory(dir=args.keep) as tmp:
+            main_separate(args, Path(tmp), int(args.samples))
+        return
     from distributed import Client
 
     from rtls_eval.engine import evaluate

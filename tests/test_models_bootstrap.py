@@ -335,3 +335,34 @@ def test_n_eff_is_stable_across_series_and_outliers():
     dirty[rng.choice(x.size, 10, replace=False)] = 5.0  # 5 m outliers
     moved = bootstrap_gamma(dirty, method="block", n_resamples=0).n_eff
     assert 1 / 1.3 < moved / clean < 1.3
+
+
+def test_monte_carlo_error_matches_the_spread_between_seeds():
+    """``mc_error`` (order-statistic standard errors of the ends over the width) against
+    the spread of the ends over 24 seeds on one series: within the noise of 24 seeds
+    (a factor 1.6 either way), for the calibrated jackknife-t and the percentile
+    bootstrap (at 250 series not below it); Student t intervals draw nothing."""
+    from rtls_eval.models.coverage import draw
+
+    x = draw(2.13, 0.1458, 1, 936, correlated=True, rng=np.random.default_rng(5))
+    y = np.random.default_rng(1).gamma(2.44, 0.0493, 2000)
+    for values, method in ((x, "block"), (y, "iid")):
+        cis = [bootstrap_gamma(values, method=method, n_resamples=1000, rng=s)
+               for s in range(24)]
+        for q in bs.QUANTITIES:
+            ends = np.array([getattr(c, q) for c in cis])
+            spread = float((ends.std(axis=0, ddof=1) / (ends[:, 1] - ends[:, 0]).mean()).max())
+            said = float(np.mean([c.mc_error[q] for c in cis]))
+            assert spread / 1.6 < said < spread * 1.6, (method, q, said, spread)
+    # a few hundred series: not understated (the tails' few draws overstate it)
+    cis = [bootstrap_gamma(x, n_resamples=250, rng=s) for s in range(16)]
+    for q in bs.QUANTITIES:
+        ends = np.array([getattr(c, q) for c in cis])
+        spread = float((ends.std(axis=0, ddof=1) / (ends[:, 1] - ends[:, 0]).mean()).max())
+        assert spread / 1.6 < float(np.mean([c.mc_error[q] for c in cis])) < 2.5 * spread
+    t = bootstrap_gamma(x, n_resamples=20, rng=0)  # too few series: Student t
+    assert t.mc_error is None and t.to_dict()["mc_error"] is None
+    sorted_draws = np.sort(np.random.default_rng(0).standard_normal(100_000))
+    # the binomial bracket against the asymptotic sd of a normal quantile
+    assert bs.order_statistic_se(sorted_draws, 0.025) == pytest.approx(
+        np.sqrt(0.025 * 0.975 / 1e5) / stats.norm.pdf(stats.norm.ppf(0.025)), rel=0.1)

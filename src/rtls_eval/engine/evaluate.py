@@ -45,6 +45,7 @@ from rtls_eval.engine.steps import (
 )
 from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
 from rtls_eval.metrics import point_position_sums
+from rtls_eval.models.bootstrap import MC_ERROR_NOTE
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
 from rtls_eval.schema import ErrorsHook, Progress, no_progress
 
@@ -185,9 +186,35 @@ def evaluate(
     notes = [*collected, *red.notes]
     for c in configs:  # what a configuration lacks, once, in the campaign's warnings too
         notes.extend(n for n in c.notes if n not in notes)
+    mc = mc_error_note(configs)
+    if mc:
+        notes.append(mc)
     return CampaignResult(campaign=camp, points=plan.points, configurations=configs,
                           sources=red.sources, warnings=tuple(notes), safety=safety,
                           engine=eng.name, registration=registration)
+
+
+def mc_error_note(configs: tuple[ConfigurationResult, ...]) -> str:
+    """One line naming the configurations whose simulated 95% intervals carry a Monte Carlo
+    error above :data:`~rtls_eval.models.bootstrap.MC_ERROR_NOTE` of their width (empty
+    when none does), with the simulated series that would bring it under."""
+    worst = []
+    for c in configs:
+        ci = c.ci
+        if ci is None or not ci.mc_error:
+            continue
+        err = max(ci.mc_error.values())
+        if err > MC_ERROR_NOTE:
+            need = ci.n_resamples * (err / MC_ERROR_NOTE) ** 2
+            worst.append((c.name, err, ci.n_resamples, need))
+    if not worst:
+        return ""
+    need = max(w[3] for w in worst)
+    return ("Monte Carlo error of the simulated 95% intervals, as a share of their width "
+            "(it falls as 1/sqrt(series)): "
+            + ", ".join(f"{quote(n)} {e:.1%} ({m:,} series)" for n, e, m, _ in worst)
+            + f"; under {MC_ERROR_NOTE:.0%} takes about {math.ceil(need / 1000) * 1000:,} "
+            "(--bootstrap)")
 
 
 def _fit_or_record(c: ConfigurationResult, **kw: Any) -> ConfigurationResult:

@@ -102,6 +102,13 @@ class BootstrapCI:
         ``CALIBRATE_MAX_VALUES`` values would be simulated: Student t, which under-covers).
     ar_order
         AR order of the calibration's latent process (0 when not calibrated).
+    mc_error
+        Monte Carlo error of a simulated interval (the calibrated jackknife-t and the
+        percentile bootstrap; None for the others, which draw nothing): per quantity
+        (``shape``, ``scale``, ``q90``, ``q999``) the larger of its two ends' Monte Carlo
+        standard errors as a fraction of the interval's width
+        (:func:`order_statistic_se`). It falls as ``1 / sqrt(n_resamples)``, about 0.03
+        at 1000 series for five time batches, whatever the sample size.
     """
 
     method: str
@@ -119,11 +126,45 @@ class BootstrapCI:
     interval: str = "percentile"
     ar_order: int = 0
     n_eff_interval: float = math.nan
+    mc_error: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         d = asdict(self)
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+#: The quantities of an interval, in the order of the (..., 4) parameter arrays.
+QUANTITIES: tuple[str, ...] = ("shape", "scale", "q90", "q999")
+
+#: Monte Carlo error of a simulated interval above which a run says so, as a fraction of
+#: the interval's width (:attr:`BootstrapCI.mc_error`).
+MC_ERROR_NOTE = 0.01
+
+
+def order_statistic_se(sorted_draws: np.ndarray, p: float) -> float:
+    """Monte Carlo standard error of the ``p`` quantile of ``sorted_draws`` as an order
+    statistic estimates it: half the distance between the order statistics one binomial
+    standard deviation, ``sqrt(m p (1 - p))`` ranks, either side of rank ``m p``
+    (interpolated; distribution-free). With a few draws in the tail (a few hundred series
+    for a 95% interval) it overstates the error of a heavy-tailed pivot by up to about 2x;
+    from 1000 series on it agrees with the spread between seeds."""
+    m = sorted_draws.size
+    c = math.sqrt(m * p * (1.0 - p))
+    # 1-based ranks m p -/+ c, interpolated between the order statistics
+    lo, hi = np.interp([m * p - c - 1.0, m * p + c - 1.0], np.arange(m), sorted_draws)
+    return float(hi - lo) / 2.0
+
+
+def _mc_errors(low_se: np.ndarray, high_se: np.ndarray, ends: list[tuple[float, float]]
+               ) -> dict[str, float]:
+    """Per quantity the larger end's Monte Carlo standard error over the interval width."""
+    out = {}
+    for j, name in enumerate(QUANTITIES):
+        width = ends[j][1] - ends[j][0]
+        worst = max(float(low_se[j]), float(high_se[j]))
+        out[name] = worst / width if width > 0 else math.inf
+    return out
 
 
 def _autocov(d: np.ndarray, lags: int) -> np.ndarray:
@@ -631,16 +672,24 @@ def time_series_interval(a: np.ndarray, la: np.ndarray | None = None, *,
         raise FitError("the batches have no spread: no interval")
     pv, coef = _simulate_pivots(a, full, k, n_resamples, gen, progress, label)
     lo, hi = np.empty(4), np.empty(4)
+    lo_se, hi_se = np.empty(4), np.empty(4)
+    tail = (1 - level) / 2
     for j in range(4):  # order statistics: the pivot quantiles' coverage is exact
         v = np.sort(pv[np.isfinite(pv[:, j]), j])  # (degenerate simulated series dropped)
         m = v.size
         if m < math.ceil(2 / (1 - level)):
             raise FitError("too few usable simulated series for the interval")
-        k_lo = max(1, math.floor((m + 1) * (1 - level) / 2))
+        k_lo = max(1, math.floor((m + 1) * tail))
         lo[j], hi[j] = v[k_lo - 1], v[m - k_lo]
-    return _make_ci(full, se, lo, hi, n=n, var=var, var_mean=float(var_mean),
-                    method="block", kind="time", k=k, resamples=n_resamples, level=level,
-                    tau=tau, interval="calibrated jackknife-t", ar_order=int(coef.size))
+        lo_se[j], hi_se[j] = order_statistic_se(v, tail), order_statistic_se(v, 1 - tail)
+    ci = _make_ci(full, se, lo, hi, n=n, var=var, var_mean=float(var_mean),
+                  method="block", kind="time", k=k, resamples=n_resamples, level=level,
+                  tau=tau, interval="calibrated jackknife-t", ar_order=int(coef.size))
+    ends = [ci.shape, ci.scale, ci.q90, ci.q999]
+    # an end exp(theta - q se) moves by end * se * dq when the pivot quantile q does
+    low_end_se = np.array([ends[j][0] * se[j] * hi_se[j] for j in range(4)])
+    high_end_se = np.array([ends[j][1] * se[j] * lo_se[j] for j in range(4)])
+    return replace(ci, mc_error=_mc_errors(low_end_se, high_end_se, ends))
 
 
 #: Values interpolated at once by :func:`interp_grid` (its temporaries: 0.5 MB each).
@@ -767,11 +816,16 @@ def bootstrap_blocks(stats: np.ndarray, n: int, var: float, *, method: str = "ii
     lp = _log_params(nn, sx, sl)
     good = np.all(np.isfinite(lp), axis=1)
     alpha = (1 - level) / 2
-    lo, hi = np.percentile(np.exp(lp[good]), [alpha * 100, (1 - alpha) * 100], axis=0)
+    draws = np.exp(lp[good])
+    lo, hi = np.percentile(draws, [alpha * 100, (1 - alpha) * 100], axis=0)
     ends = [(float(lo[j]), float(hi[j])) for j in range(4)]
+    ordered = np.sort(draws, axis=0)
+    mc = _mc_errors(np.array([order_statistic_se(ordered[:, j], alpha) for j in range(4)]),
+                    np.array([order_statistic_se(ordered[:, j], 1 - alpha)
+                              for j in range(4)]), ends)
     var_mean = float(np.var(sx / nn, ddof=1))
     own = float(var / var_mean) if var_mean > 0 else math.inf
     return BootstrapCI(method=method, blocks=kind, n_blocks=k, block_len=n / k,
                        n_resamples=int(good.sum()), level=level, shape=ends[0],
                        scale=ends[1], q90=ends[2], q999=ends[3], n_eff=own, tau_int=tau,
-                       interval="percentile", n_eff_interval=own)
+                       interval="percentile", n_eff_interval=own, mc_error=mc)
