@@ -145,10 +145,16 @@ def cli_fit(manifest: Path, out: Path, address: str) -> float:
     """``rtls-eval fit MANIFEST --engine dask --scheduler ADDRESS`` as its own process;
     returns its wall time [s]."""
     t = time.perf_counter()
-    with open(out.with_suffix(".log"), "w") as log:  # the tables it prints
-        subprocess.run([str(Path(sys.executable).with_name("rtls-eval")), "fit",
-                        str(manifest), "--engine", "dask", "--scheduler", address, "--out",
-                        str(out), "-q"], check=True, stdout=log, stderr=subprocess.STDOUT)
+    log = out.with_suffix(".log")  # the tables it prints
+    with open(log, "w") as fh:
+        code = subprocess.run([str(Path(sys.executable).with_name("rtls-eval")), "fit",
+                               str(manifest), "--engine", "dask", "--scheduler", address,
+                               "--out", str(out), "-q"], stdout=fh,
+                              stderr=subprocess.STDOUT).returncode
+    if code:
+        # exit 1: a configuration without a model, the rest written (the log says which)
+        print(f"rtls-eval fit exited with {code}; the end of {log}:\n"
+              + "\n".join(log.read_text().splitlines()[-15:]))
     return time.perf_counter() - t
 
 
@@ -233,8 +239,12 @@ def main() -> None:
                     help="delete the generated Parquet files once ingested (disk space)")
     args = ap.parse_args()
     if args.cluster == "processes":
-        with tempfile.TemporaryDirectory(dir=args.keep) as tmp:
-            main_separate(args, Path(tmp), int(args.samples))
+        if args.keep is not None:  # kept, also when a step fails
+            args.keep.mkdir(parents=True, exist_ok=True)
+            main_separate(args, args.keep, int(args.samples))
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                main_separate(args, Path(tmp), int(args.samples))
         return
     from distributed import Client
 

@@ -418,6 +418,13 @@ class DaskEngine:
         def partitions(source: str) -> list[Any]:
             return [delayed(_read_part)(p) for p in parts[source]]
 
+        def once(value: Any) -> Any:
+            """``value`` as one key of the graph, which every partition's task depends
+            on: a static configuration's windows (0.9 MB for 33,000 of them) and a
+            delta's list of parts go to each worker once, not into each of the (10^3)
+            tasks (a 1 GB graph at 10^9 samples)."""
+            return delayed(value, pure=True, traverse=False)
+
         client, own = self._connect()
         try:
             progress("computing on the Dask cluster")
@@ -428,12 +435,15 @@ class DaskEngine:
                 return dict(zip(keys, client.gather(futures), strict=True))
 
             def configurations(todo: dict[str, _Task]) -> dict[str, Any]:
-                return compute({
-                    n: _tree([delayed(_config_part if t.cfg.one_target
-                                      else _detection_part)(p, t)
-                              for p in partitions(t.cfg.source)],
-                             ErrorSummary.merge if t.cfg.one_target else _merge_detection)
-                    for n, t in todo.items()})
+                graphs = {}
+                for n, t in todo.items():
+                    shared = once(t)
+                    graphs[n] = _tree([delayed(_config_part if t.cfg.one_target
+                                               else _detection_part)(p, shared)
+                                       for p in partitions(t.cfg.source)],
+                                      ErrorSummary.merge if t.cfg.one_target
+                                      else _merge_detection)
+                return compute(graphs)
 
             summaries = configurations(tasks)
             # a configuration with few enough samples of a source too large to ship series
@@ -446,15 +456,18 @@ class DaskEngine:
             graphs: dict[str, Any] = {}
             for de in plan.deltas:
                 ta, tb = tasks[de.a], tasks[de.b]
+                shared_de = once(de)
                 if de.scenario == "static":
                     for side, t, want in (("a", ta, de.a_id), ("b", tb, de.b_id)):
+                        shared = once(t)
                         graphs[f"{de.name}\0{side}"] = _tree(
-                            [delayed(_position_sums_part)(p, t, want, de, side)
+                            [delayed(_position_sums_part)(p, shared, want, shared_de, side)
                              for p in partitions(t.cfg.source)], merge_position_sums)
                 else:
                     a_tot = summaries[de.a].total
+                    a_parts, sa, sb = once(parts[ta.cfg.source]), once(ta), once(tb)
                     graphs[de.name] = _tree(
-                        [delayed(_mobile_delta_part)(p, parts[ta.cfg.source], ta, tb, de,
+                        [delayed(_mobile_delta_part)(p, a_parts, sa, sb, shared_de,
                                                      (a_tot.tmin, a_tot.tmax), self.width_m,
                                                      limit)
                          for p in partitions(tb.cfg.source)], ErrorSummary.merge)
