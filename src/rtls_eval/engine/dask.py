@@ -422,7 +422,7 @@ class DaskEngine:
             """``value`` as one key of the graph, which every partition's task depends
             on: a static configuration's windows (0.9 MB for 33,000 of them) and a
             delta's list of parts go to each worker once, not into each of the (10^3)
-            tasks (a 1 GB graph at 10^9 samples)."""
+            tasks (about 1 GB of task messages at 10^9 samples)."""
             return delayed(value, pure=True, traverse=False)
 
         client, own = self._connect()
