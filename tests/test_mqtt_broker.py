@@ -591,3 +591,67 @@ def test_replay_says_why_it_cannot_connect(tmp_path, broker):
         replay(cap, BrokerConfig.parse(f"mqtts://{broker.address}", cafile=str(cert)),
                speed=None)
     assert "TLS handshake fails" in str(info.value) and "plain MQTT port" in str(info.value)
+
+
+def test_block_reading_client_hands_paho_every_packet_in_order_and_at_once(broker):
+    """The client of every command reads its socket in blocks: through a real mosquitto,
+    payloads of every remaining-length encoding (1 to 4 bytes, one longer than a block)
+    arrive complete and in order, as paho's own client receives them; a message after a
+    burst is handed over as it arrives (not when more bytes wake ``select``); the block
+    left by a closed connection is dropped."""
+    from paho.mqtt.client import Client
+
+    from rtls_eval.live.mqtt import RECEIVE_CHUNK, BufferedClient
+
+    cfg = BrokerConfig(host="127.0.0.1", port=broker.port)
+    sizes = [0, 1, 100, 127, 128, 300, 16_383, 16_384, 70_000, 2 * RECEIVE_CHUNK + 5,
+             2_097_151, 2_097_152, *range(1, 3000)]
+    payloads = [bytes([k % 251]) * n for k, n in enumerate(sizes)]
+    received: dict[str, list[tuple[bytes, float]]] = {"buffered": [], "paho": []}
+    clients = {}
+    for name in received:
+        c = make_client(cfg, f"reader-{name}") if name == "buffered" else Client(
+            mqtt_version2(), client_id="reader-paho")
+        c.on_message = (lambda got: lambda cl, u, m: got.append((m.payload, time.monotonic()))
+                        )(received[name])
+        c.connect("127.0.0.1", broker.port)
+        c.subscribe("block/#", qos=1)
+        c.loop_start()
+        clients[name] = c
+    assert isinstance(clients["buffered"], BufferedClient)
+    pub = Client(mqtt_version2(), client_id="writer")
+    pub.connect("127.0.0.1", broker.port)
+    pub.loop_start()
+    time.sleep(0.3)
+    try:
+        for p in payloads:
+            pub.publish("block/a", p, qos=1)
+        deadline = time.monotonic() + 30
+        while min(map(len, received.values())) < len(payloads) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the burst is read; then one more message on a quiet socket
+        # nothing of the burst waits in a block for bytes that will not come
+        assert [len(g) for g in received.values()] == [len(payloads)] * 2
+        sent = time.monotonic()
+        pub.publish("block/a", b"last", qos=1).wait_for_publish(5)
+        deadline = time.monotonic() + 5
+        while min(map(len, received.values())) < len(payloads) + 1 and \
+                time.monotonic() < deadline:
+            time.sleep(0.005)
+        for name, got in received.items():
+            assert [g[0] for g in got] == [*payloads, b"last"], name
+        assert received["buffered"][-1][1] - sent < 0.25
+        assert clients["buffered"].buffered() == 0
+        clients["buffered"]._block, clients["buffered"]._block_at = b"stale", 0
+        clients["buffered"]._sock_close()
+        assert clients["buffered"].buffered() == 0
+    finally:
+        for c in (*clients.values(), pub):
+            c.loop_stop()
+            c.disconnect()
+
+
+def mqtt_version2():
+    from paho.mqtt.client import CallbackAPIVersion
+
+    return CallbackAPIVersion.VERSION2

@@ -165,13 +165,68 @@ def _system_cafile() -> str | None:
     return ssl.get_default_verify_paths().cafile
 
 
+#: Bytes :class:`BufferedClient` asks of the socket at once.
+RECEIVE_CHUNK = 65536
+
+
+class BufferedClient(mqtt.Client):
+    """paho's client reading its socket in :data:`RECEIVE_CHUNK` blocks.
+
+    paho reads each packet with three or more ``recv`` calls (the command byte, each
+    byte of the remaining length, the rest); at 10^4 small messages a second those system
+    calls were most of its cost. This client serves them from one block read at a time
+    (about 20 instead of 32 us of CPU per Pozyx message against a local mosquitto:
+    ``benchmarks/bench_monitor.py`` prints it) and keeps reading packets while its block
+    holds data, since ``select`` no longer sees bytes the block took off the socket. The
+    bytes and packets are paho's own: only where they are read from changes. A closed
+    socket drops what its block held.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._block = b""
+        self._block_at = 0
+
+    def buffered(self) -> int:
+        """Bytes read off the socket and not yet handed to paho."""
+        return len(self._block) - self._block_at
+
+    def _sock_recv(self, bufsize: int) -> bytes:
+        if self._block_at >= len(self._block):
+            data: bytes = super()._sock_recv(RECEIVE_CHUNK)  # BlockingIOError: none yet
+            if not data:  # the connection closed
+                return data
+            self._block, self._block_at = data, 0
+        out = self._block[self._block_at:self._block_at + bufsize]
+        self._block_at += len(out)
+        return out
+
+    def _sock_close(self) -> None:
+        super()._sock_close()
+        self._block, self._block_at = b"", 0
+
+    def loop_read(self, max_packets: int = 1) -> Any:
+        rc = super().loop_read(max_packets)
+        while (rc == mqtt.MQTT_ERR_SUCCESS and self._sock is not None
+               and self._block_at < len(self._block)):
+            rc = super().loop_read(1)
+        return rc
+
+
+#: paho's private methods :class:`BufferedClient` overrides; without them (another paho
+#: major version) :func:`make_client` makes paho's own client.
+_BUFFERED_HOOKS = ("_sock_recv", "_sock_close", "_packet_read")
+
+
 def make_client(cfg: BrokerConfig, client_id: str = "", *, clean_session: bool = True) -> Any:
     """A paho client for ``cfg`` (callback API version 2, MQTT 3.1.1, reconnect backoff
-    from 0.5 s to 30 s)."""
+    from 0.5 s to 30 s), reading its socket in blocks (:class:`BufferedClient`)."""
 
-    c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id,
-                    clean_session=clean_session, protocol=mqtt.MQTTv311,
-                    transport="websockets" if cfg.transport == "websockets" else "tcp")
+    cls = (BufferedClient if all(hasattr(mqtt.Client, h) for h in _BUFFERED_HOOKS)
+           else mqtt.Client)
+    c = cls(mqtt.CallbackAPIVersion.VERSION2, client_id=client_id,
+            clean_session=clean_session, protocol=mqtt.MQTTv311,
+            transport="websockets" if cfg.transport == "websockets" else "tcp")
     if cfg.transport == "websockets":
         c.ws_set_options(path=cfg.ws_path or "/mqtt")
     if cfg.username is not None:
