@@ -655,3 +655,16 @@ def mqtt_version2():
     from paho.mqtt.client import CallbackAPIVersion
 
     return CallbackAPIVersion.VERSION2
+
+
+def test_a_paho_without_the_hooks_gets_its_own_client(monkeypatch):
+    """Another paho whose private read methods are gone: make_client falls back to paho's
+    client rather than breaking every command."""
+    from paho.mqtt.client import Client
+
+    from rtls_eval.live import mqtt as live_mqtt
+
+    assert isinstance(make_client(BrokerConfig()), live_mqtt.BufferedClient)
+    monkeypatch.setattr(live_mqtt, "_BUFFERED_HOOKS", ("_sock_recv", "_no_such_method"))
+    c = make_client(BrokerConfig())
+    assert type(c) is Client
