@@ -171,6 +171,28 @@ def compare_engines(mem: object, dask_doc: dict[str, object]) -> None:
           f"{st['p95']:.6f} m (histogram bins of 1 um)")
 
 
+def partition_work_in_one_process(manifest: Path) -> float:
+    """What the workers do with each part (read, prepare, align, summarise), for every
+    part of a store in this process: seconds per 10^6 samples."""
+    from rtls_eval.campaign import load_campaign
+    from rtls_eval.engine.dask import SERIES_LIMIT, _config_part, _read_part, _Task
+    from rtls_eval.engine.plan import make_plan
+    from rtls_eval.io.store import source_parts
+    from rtls_eval.models.summary import DEFAULT_WIDTH_M
+
+    plan = make_plan(load_campaign(manifest))
+    cfg = plan.configurations[0]
+    task = _Task(cfg, plan.sources[cfg.source], DEFAULT_WIDTH_M, SERIES_LIMIT,
+                 ship_series=False)
+    rows = 0
+    t = time.perf_counter()
+    for part in source_parts(plan.campaign.sources[cfg.source].path):
+        df = _read_part(str(part))
+        rows += len(df)
+        _config_part(df, task)
+    return (time.perf_counter() - t) / rows * 1e6
+
+
 def main_separate(args: argparse.Namespace, d: Path, n: int) -> None:
     from distributed import Client
 
@@ -191,6 +213,7 @@ def main_separate(args: argparse.Namespace, d: Path, n: int) -> None:
     if args.drop_raw:
         shutil.rmtree(d / "big" / "uwb")
     rep_small = ingest(small, d / "store-small")
+    per_part_1e6 = partition_work_in_one_process(rep_small.manifest)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t = time.perf_counter()
@@ -214,14 +237,17 @@ def main_separate(args: argparse.Namespace, d: Path, n: int) -> None:
     per_big = sum(cpu2[w] - cpu1[w] for w in cpu1) / (rep_big.parts or 1)
     print(f"in-memory engine, one process, 10^7 samples: {t_mem:6.1f} s "
           f"({t_mem / 10:.2f} s per 10^6 samples)")
+    print(f"the workers' per-partition work (read, align, summarise) in one process, 10^7 "
+          f"store: {per_part_1e6:.2f} s per 10^6 samples")
     print("cluster (dask scheduler + 2 dask worker processes), `rtls-eval fit --engine dask "
           "--scheduler`:")
     print(f"  10^7: {t_small:6.1f} s (in-memory / cluster {t_mem / t_small:.2f}); workers' "
           f"CPU {per_small:.2f} s per partition ({rep_small.parts} parts)")
     print(f"  {n:.0e}: {t_big:6.1f} s ({n / t_big / 1e6:.2f} M samples/s; "
           f"{t_big / t_small:.0f}x the 10^7 time for {n / 10**7:.0f}x the samples); workers' "
-          f"CPU {per_big:.2f} s per partition ({rep_big.parts} parts; against "
-          f"{t_mem / 10:.2f} s per 10^6 samples in one process at 10^7)")
+          f"CPU {per_big:.2f} s per partition of {n / rep_big.parts / 1e6:.2f} x 10^6 "
+          f"samples ({per_big * rep_big.parts / n * 1e6:.2f} s per 10^6, against "
+          f"{per_part_1e6:.2f} s for the same work in one process at 10^7)")
     for w, p in peaks.items():
         print(f"  worker {w}: peak RSS {p / 1e9:.2f} GB (limit 4 GB)")
     c = doc_big["configurations"][0]
