@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,14 @@ import pandas as pd
 import pytest
 
 from broker import Mosquitto
+
+# A suite started in the background of a non-interactive shell (``cmd &`` in a script)
+# inherits SIGINT ignored, as POSIX has it, and so does every command the tests start:
+# they would never see the Ctrl-C the tests send them (``rtls-eval record``, ``monitor``)
+# and be killed at the tests' timeout instead. The tests' processes get Python's own
+# handler back, which their children see as the default disposition.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "src" / "rtls_eval" / "data" / "sample"

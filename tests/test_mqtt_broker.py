@@ -668,3 +668,51 @@ def test_a_paho_without_the_hooks_gets_its_own_client(monkeypatch):
     monkeypatch.setattr(live_mqtt, "_BUFFERED_HOOKS", ("_sock_recv", "_no_such_method"))
     c = make_client(BrokerConfig())
     assert type(c) is Client
+
+
+@pytest.mark.parametrize("chunk", [37, 65536])
+def test_block_reading_client_stops_under_a_flood(broker, tmp_path, monkeypatch, chunk):
+    """A flood of small messages (mosquitto_pub -l at QoS 0, as fast as it can): the network
+    loop still gets to its writes, so the disconnect ends ``loop_forever`` within a second
+    while the flood goes on, because it reads no further than the block it has. The
+    callback is slower than the flood and holds paho's callback lock, so the disconnect is
+    written by the network loop, not by the caller (reading on from the socket, the loop
+    never got to it; blocks of 37 bytes cut nearly every packet)."""
+    from rtls_eval.live import mqtt as live_mqtt
+
+    monkeypatch.setattr(live_mqtt, "RECEIVE_CHUNK", chunk)
+    pub_bin = need("mosquitto_pub")
+    lines = tmp_path / "flood.txt"
+    lines.write_bytes(b"".join(b"%08d some payload of a pozyx-sized message....\n" % k
+                               for k in range(1_000_000)))
+    c = make_client(BrokerConfig(host="127.0.0.1", port=broker.port), "flooded")
+    got = []
+
+    def slow(cl, u, m):  # slower than the flood: the socket always has more
+        until = time.perf_counter() + 1e-4
+        while time.perf_counter() < until:
+            pass
+        got.append(len(m.payload))
+
+    c.on_message = slow
+    c.on_connect = lambda cl, u, f, rc, p=None: cl.subscribe("flood", qos=0)
+    c.connect("127.0.0.1", broker.port)
+    loop = threading.Thread(target=c.loop_forever, daemon=True)
+    loop.start()
+    time.sleep(0.5)
+    with lines.open("rb") as fh:
+        pub = subprocess.Popen([pub_bin, "-h", "127.0.0.1", "-p", str(broker.port), "-t",
+                                "flood", "-q", "0", "-l"], stdin=fh)
+        try:
+            deadline = time.monotonic() + 20
+            while len(got) < 5_000 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert len(got) >= 5_000
+            t = time.monotonic()
+            c.disconnect()
+            loop.join(timeout=5)
+            assert not loop.is_alive() and time.monotonic() - t < 1.0
+            assert pub.poll() is None  # the flood was still on
+        finally:
+            pub.kill()
+            pub.wait()

@@ -177,15 +177,17 @@ class BufferedClient(mqtt.Client):
     calls were most of its cost. This client serves them from one block read at a time
     (about 20 instead of 32 us of CPU per Pozyx message against a local mosquitto:
     ``benchmarks/bench_monitor.py`` prints it) and keeps reading packets while its block
-    holds data, since ``select`` no longer sees bytes the block took off the socket. The
-    bytes and packets are paho's own: only where they are read from changes. A closed
-    socket drops what its block held.
+    holds data, since ``select`` no longer sees bytes the block took off the socket (but
+    not beyond the block: a flood must not keep the loop from writing). The bytes and
+    packets are paho's own: only where they are read from changes. A closed socket drops
+    what its block held.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._block = b""
         self._block_at = 0
+        self._draining = False
 
     def buffered(self) -> int:
         """Bytes read off the socket and not yet handed to paho."""
@@ -193,6 +195,8 @@ class BufferedClient(mqtt.Client):
 
     def _sock_recv(self, bufsize: int) -> bytes:
         if self._block_at >= len(self._block):
+            if self._draining:  # the block is used up: back to select (and to writing)
+                raise BlockingIOError
             data: bytes = super()._sock_recv(RECEIVE_CHUNK)  # BlockingIOError: none yet
             if not data:  # the connection closed
                 return data
@@ -207,9 +211,16 @@ class BufferedClient(mqtt.Client):
 
     def loop_read(self, max_packets: int = 1) -> Any:
         rc = super().loop_read(max_packets)
-        while (rc == mqtt.MQTT_ERR_SUCCESS and self._sock is not None
-               and self._block_at < len(self._block)):
-            rc = super().loop_read(1)
+        # the packets the block still holds, without reading the socket again: a packet
+        # cut at the block's end waits for select, so a flood of messages cannot keep
+        # the network loop from its writes (acknowledgements, pings, the disconnect)
+        self._draining = True
+        try:
+            while (rc == mqtt.MQTT_ERR_SUCCESS and self._sock is not None
+                   and self._block_at < len(self._block)):
+                rc = super().loop_read(1)
+        finally:
+            self._draining = False
         return rc
 
 
