@@ -106,11 +106,13 @@ def worker_cpu(client: object) -> dict[str, float]:
 def separate_cluster(folder: Path, workers: int = 2) -> Iterator[str]:
     """``dask scheduler`` and ``workers`` ``dask worker`` processes, each started as its own
     command on 127.0.0.1 (as on several machines); yields the scheduler's address."""
+    from rtls_eval.engine.dask import WORKER_MMAP_THRESHOLD
+
     dask_cli = str(Path(sys.executable).with_name("dask"))
     sched_file = folder / "scheduler.json"
     sched_file.unlink(missing_ok=True)
-    # the allocator setting docs/dask.md gives for workers a user starts
-    env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "67108864"}
+    # the allocator setting the engine's LocalCluster gives its workers (docs/dask.md)
+    env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": str(WORKER_MMAP_THRESHOLD)}
     logs = [open(folder / f"dask-{k}.log", "w") for k in range(workers + 1)]
     procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--scheduler-file", str(sched_file)],

@@ -175,7 +175,8 @@ class BufferedClient(mqtt.Client):
     paho reads each packet with three or more ``recv`` calls (the command byte, each
     byte of the remaining length, the rest); at 10^4 small messages a second those system
     calls were most of its cost. This client serves them from one block read at a time
-    (about 20 instead of 32 us of CPU per Pozyx message against a local mosquitto:
+    (about 20 instead of 32 us of CPU per Pozyx message against a local mosquitto; the
+    monitor under 200 tags at 50 Hz at about 40 instead of 70 % of a core, as
     ``benchmarks/bench_monitor.py`` prints it) and keeps reading packets while its block
     holds data, since ``select`` no longer sees bytes the block took off the socket (but
     not beyond the block: a flood must not keep the loop from writing). The bytes and
@@ -224,8 +225,9 @@ class BufferedClient(mqtt.Client):
         return rc
 
 
-#: paho's private methods :class:`BufferedClient` overrides; without them (another paho
-#: major version) :func:`make_client` makes paho's own client.
+#: paho's private methods :class:`BufferedClient` overrides (``_sock_recv``,
+#: ``_sock_close``) or relies on (``_packet_read``, which ``loop_read`` calls); without
+#: them (another paho major version) :func:`make_client` makes paho's own client.
 _BUFFERED_HOOKS = ("_sock_recv", "_sock_close", "_packet_read")
 
 
