@@ -10,8 +10,10 @@ process that imports it (a notebook, a service): only the CLI calls
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
+from typing import Any
 
 #: Arrow's allocator for the CLI's process (and the Dask workers it starts), unless the
 #: user's ``ARROW_DEFAULT_MEMORY_POOL`` says otherwise. Arrow's default, mimalloc, maps
@@ -35,25 +37,80 @@ NUMPY_HUGEPAGE = "0"
 #: with one (benchmarks/README.md).
 MALLOC_ARENAS = 1
 
-#: ``mallopt``'s parameter for the most arenas (glibc's malloc.h).
+#: Size [bytes] from which glibc's malloc maps a block of its own for the CLI's process
+#: (``M_MMAP_THRESHOLD``), unless the user's ``MALLOC_MMAP_THRESHOLD_`` says otherwise.
+#: glibc's own threshold stops at 32 MiB, below a 10^7-sample column of the 10^7-sample
+#: benchmark's configurations (39 MB): every such temporary was mapped, first touched page
+#: by page and unmapped on release, about 1.4 million page faults and 3-4 s of kernel time
+#: in a full fit. Above the threshold, blocks come from the heap and are reused
+#: (benchmarks/README.md).
+MALLOC_MMAP_THRESHOLD = 256 << 20
+
+#: Free memory [bytes] at the top of glibc's heap above which malloc returns it to the
+#: system (``M_TRIM_THRESHOLD``) for the CLI's process, unless the user's
+#: ``MALLOC_TRIM_THRESHOLD_`` says otherwise: large enough that a step's temporaries are
+#: reused by the next one instead of being returned and faulted in again;
+#: :func:`release_free_memory` returns what is free between the steps that would otherwise
+#: keep it at the run's peak.
+MALLOC_TRIM_THRESHOLD = 128 << 20
+
+#: ``mallopt``'s parameters (glibc's malloc.h).
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
 M_ARENA_MAX = -8
+
+
+@functools.cache
+def _glibc() -> Any:
+    """The C library's handle where it is glibc on Linux (``mallopt``, ``malloc_trim``),
+    else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+        libc.mallopt.restype = ctypes.c_int
+        libc.malloc_trim.argtypes = (ctypes.c_size_t,)
+        libc.malloc_trim.restype = ctypes.c_int
+    except (OSError, AttributeError):  # another C library (musl has no malloc_trim)
+        return None
+    return libc
+
+
+def _mallopt(parameter: int, value: int, variable: str) -> bool:
+    """``mallopt(parameter, value)`` unless the user set ``variable`` (glibc read it at
+    start) or the C library is not glibc; True when done."""
+    if variable in os.environ:
+        return False
+    libc = _glibc()
+    return libc is not None and libc.mallopt(parameter, value) == 1
 
 
 def limit_malloc_arenas() -> bool:
     """Limit glibc's malloc to :data:`MALLOC_ARENAS` arenas for the rest of the process
     (threads started later share them); True when done. Nothing on another C library or
     system, or when the user set ``MALLOC_ARENA_MAX`` (glibc read it at start)."""
-    if "MALLOC_ARENA_MAX" in os.environ or not sys.platform.startswith("linux"):
-        return False
-    import ctypes
+    return _mallopt(M_ARENA_MAX, MALLOC_ARENAS, "MALLOC_ARENA_MAX")
 
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
-        return False
-    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
-    mallopt.restype = ctypes.c_int
-    return mallopt(M_ARENA_MAX, MALLOC_ARENAS) == 1
+
+def keep_freed_blocks() -> tuple[bool, bool]:
+    """Set glibc's mapping and trimming thresholds (:data:`MALLOC_MMAP_THRESHOLD`,
+    :data:`MALLOC_TRIM_THRESHOLD`) for the rest of the process; (mapping, trimming): True
+    where set. Nothing where the user's variable says otherwise or the C library is not
+    glibc."""
+    return (_mallopt(M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD, "MALLOC_MMAP_THRESHOLD_"),
+            _mallopt(M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD, "MALLOC_TRIM_THRESHOLD_"))
+
+
+def release_free_memory() -> bool:
+    """Return the C heap's free memory to the system (glibc's ``malloc_trim(0)``: the top
+    of the heap and the free pages inside it); True when some was returned. The engine
+    calls it between the model fits of configurations, whose temporaries the next one
+    does not reuse in full; a no-op on other C libraries."""
+    libc = _glibc()
+    return libc is not None and libc.malloc_trim(0) == 1
 
 
 def configure_process() -> dict[str, str]:
@@ -65,10 +122,18 @@ def configure_process() -> dict[str, str]:
     os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", ARROW_POOL)
     os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", NUMPY_HUGEPAGE)
     arenas = limit_malloc_arenas()
+    mapping, trimming = keep_freed_blocks()
+
+    def said(variable: str, done: bool, value: int) -> str:
+        return str(value) if done else os.environ.get(variable, "the C library's")
+
     return {"ARROW_DEFAULT_MEMORY_POOL": os.environ["ARROW_DEFAULT_MEMORY_POOL"],
             "NUMPY_MADVISE_HUGEPAGE": os.environ["NUMPY_MADVISE_HUGEPAGE"],
-            "MALLOC_ARENA_MAX": (str(MALLOC_ARENAS) if arenas
-                                 else os.environ.get("MALLOC_ARENA_MAX", "the C library's"))}
+            "MALLOC_ARENA_MAX": said("MALLOC_ARENA_MAX", arenas, MALLOC_ARENAS),
+            "MALLOC_MMAP_THRESHOLD_": said("MALLOC_MMAP_THRESHOLD_", mapping,
+                                           MALLOC_MMAP_THRESHOLD),
+            "MALLOC_TRIM_THRESHOLD_": said("MALLOC_TRIM_THRESHOLD_", trimming,
+                                           MALLOC_TRIM_THRESHOLD)}
 
 
 def resident_memory() -> tuple[int, int] | None:

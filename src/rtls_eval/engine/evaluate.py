@@ -44,6 +44,7 @@ from rtls_eval.engine.steps import (
     target_positions,
 )
 from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
+from rtls_eval.memory import release_free_memory
 from rtls_eval.metrics import point_position_sums
 from rtls_eval.models.bootstrap import MC_ERROR_NOTE
 from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
@@ -178,10 +179,15 @@ def evaluate(
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     safety = None
     if models:
-        configs = tuple(_fit_or_record(c, levels=lv, bootstrap=bootstrap, method=meth,
-                                       compare=compare, rng=config_rng(seed, c.name),
-                                       progress=say)
-                        for c in configs)
+        fitted = []
+        for c in configs:
+            # what the errors and the last fit freed goes back before the next fit (its
+            # temporaries are not the same sizes): the run's peak is a fit's, not a heap's
+            release_free_memory()
+            fitted.append(_fit_or_record(c, levels=lv, bootstrap=bootstrap, method=meth,
+                                         compare=compare, rng=config_rng(seed, c.name),
+                                         progress=say))
+        configs = tuple(fitted)
         safety = safety_from(configs, camp.safety)
     notes = [*collected, *red.notes]
     for c in configs:  # what a configuration lacks, once, in the campaign's warnings too
