@@ -41,29 +41,32 @@ def io_floor(files: list[Path], errors_dir: Path) -> tuple[float, float, float]:
     return t_read, t_write, t_read + t_write
 
 
-def _rss(pid: int) -> tuple[int, list[int]]:
-    """Resident set [bytes] of process ``pid`` and its children's pids (0 and [] once it
-    has ended)."""
+def _pss(pid: int) -> tuple[int, list[int]]:
+    """Proportional set size [bytes] of process ``pid`` (its resident pages, each shared
+    page divided among the processes sharing it: a forked figure worker's pages that its
+    parent holds too count once in the sum) and its children's pids (0 and [] once it has
+    ended)."""
     try:
-        with open(f"/proc/{pid}/status") as fh:
-            rss = next((int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("VmRSS:")), 0)
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            pss = next((int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("Pss:")), 0)
         kids: list[int] = []
         for task in Path(f"/proc/{pid}/task").iterdir():
             kids += [int(k) for k in (task / "children").read_text().split()]
-        return rss, kids
+        return pss, kids
     except (FileNotFoundError, ProcessLookupError):
         return 0, []
 
 
-def tree_rss_peak(proc: subprocess.Popen[str]) -> int:
-    """The largest sum of the resident sets of ``proc`` and its descendants (the fit's
-    figure worker) [bytes], sampled every 10 ms until ``proc`` ends."""
+def tree_pss_peak(proc: subprocess.Popen[str]) -> int:
+    """The largest sum of the proportional set sizes of ``proc`` and its descendants (the
+    fit's figure worker) [bytes], sampled every 10 ms until ``proc`` ends: the memory the
+    tree holds (a sum of resident sets would count the pages a fork shares twice)."""
     peak = 0
     while proc.poll() is None:
         total, todo = 0, [proc.pid]
         while todo:
-            rss, kids = _rss(todo.pop())
-            total += rss
+            pss, kids = _pss(todo.pop())
+            total += pss
             todo += kids
         peak = max(peak, total)
         time.sleep(0.01)
@@ -105,7 +108,7 @@ def bench_fit(n_uwb: int) -> None:
             with tempfile.TemporaryFile("w+") as log:  # not a pipe: nothing waits on it
                 proc = subprocess.Popen([sys.executable, "-c", code], stdout=log,
                                         stderr=subprocess.STDOUT, text=True)
-                tree_peak = tree_rss_peak(proc)
+                tree_peak = tree_pss_peak(proc)
                 log.seek(0)
                 stdout = log.read()
             if proc.returncode:
@@ -122,7 +125,8 @@ def bench_fit(n_uwb: int) -> None:
             target = "2x" if "Table 3 only" in label else "3x"
             print(f"  {label}: wall {wall:.2f} s, {wall / floor:.1f}x the I/O floor (target "
                   f"<= {target}); peak RSS {rss_gb:.2f} GB (target <= 1 GB); with the "
-                  f"figure worker, sampled every 10 ms: {tree_peak / 1e9:.2f} GB")
+                  "figure worker (proportional set sizes, sampled every 10 ms): "
+                  f"{tree_peak / 1e9:.2f} GB")
 
 
 def bench_align(n: int) -> None:

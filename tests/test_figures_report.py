@@ -157,6 +157,7 @@ def test_fit_writes_figures(tmp_path, monkeypatch):
                                                (writers.FIGURE_WORKER_MEMORY, 2**40))):
         monkeypatch.setattr(writers, "FIGURE_WORKER_MEMORY", memory)  # 1 TB: room ...
         monkeypatch.setattr(writers, "FIGURE_WORKER_RSS", worker_rss)  # ... or none
+        monkeypatch.setattr(writers, "FORKED_FIGURE_WORKER_RSS", worker_rss)
         with pytest.raises(SystemExit) as ei:
             main(["fit", "--out", str(tmp_path / f"r{k}"), "-q", "--bootstrap", "50",
                   "--no-compare"])
@@ -467,8 +468,107 @@ def _table_rows(page: str, section: str) -> dict:
     return out
 
 
+def plotting_forks() -> bool:
+    from rtls_eval.output import plotting
+
+    return plotting.FORK_WORKER
+
+
+@pytest.mark.skipif(not plotting_forks(), reason="a forked figure worker is Linux's")
+def test_a_forked_process_draws_half_of_the_same_figures(result, tmp_path, monkeypatch):
+    """save_figures(processes=2) on Linux: a fork of this process draws half of the
+    figures from the result it shares, with a thread of this process busy meanwhile (as
+    the errors writer is in a fit); the files are byte for byte those one process
+    writes, in the same order. Its warnings are issued here with their category; its
+    failure fails the call with its message; where the system refuses the fork, the new
+    interpreter draws them."""
+    import threading
+
+    from rtls_eval.exceptions import OutputError
+    from rtls_eval.output import plotting
+
+    result = dataclasses.replace(result, configurations=tuple(
+        c for c in result.configurations if c.name in ("UWB (human)", "UWB mobile",
+                                                       "mobile case")))
+    one = save_figures(result, tmp_path / "one", svg=True)
+    names = [n for n, _ in plotting._figure_jobs(result)]
+    me = os.getpid()
+    real_draw = plotting.draw_figures
+    drawn_by = {}
+
+    def draw(res, out, *, svg=False, names=None):
+        files = real_draw(res, out, svg=svg, names=names)
+        if os.getpid() == me:
+            drawn_by["here"] = list(names)
+        return files
+
+    monkeypatch.setattr(plotting, "draw_figures", draw)
+    stop = threading.Event()
+    busy = threading.Thread(target=lambda: [sum(range(1000)) for _ in iter(stop.is_set,
+                                                                          True)])
+    busy.start()
+    try:
+        two = save_figures(result, tmp_path / "two", svg=True, processes=2)
+    finally:
+        stop.set()
+        busy.join()
+    assert [p.name for p in two] == [p.name for p in one]
+    import re
+
+    def content(p):  # an SVG carries the time it was written and random path ids
+        b = p.read_bytes()
+        if p.suffix == ".svg":
+            b = re.sub(rb"<dc:date>[^<]*</dc:date>", b"", b)
+            b = re.sub(rb"\b(h|m|p|image)[0-9a-f]{10}\b", b"id", b)
+        return b
+
+    for a, b in zip(one, two, strict=True):
+        assert content(a) == content(b), a.name
+    theirs = set(names) - set(drawn_by["here"])  # the fork drew half, this one the rest
+    assert len(theirs) == len(names) // 2 and theirs == set(plotting._worker_share(
+        names, forked=True))
+
+    # The child's warnings, issued here; its failure, with its message.
+    def warn_or_fail(res, out, *, svg=False, names=None):
+        if os.getpid() != me:
+            import warnings
+
+            from rtls_eval.exceptions import InputWarning
+            warnings.warn("a warning of the fork", InputWarning, stacklevel=1)
+            if (out / "fail").exists():
+                raise ValueError("no figures here")
+        return real_draw(res, out, svg=svg, names=names)
+
+    monkeypatch.setattr(plotting, "draw_figures", warn_or_fail)
+    from rtls_eval.exceptions import InputWarning
+
+    with pytest.warns(InputWarning, match="a warning of the fork"):
+        warned = save_figures(result, tmp_path / "warn", processes=2)
+    assert [p.name for p in warned] == [p.name for p in one if p.suffix == ".png"]
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "fail").touch()
+    with pytest.raises(OutputError, match=r"figure worker failed \(exit code 1\): "
+                                          r"ValueError: no figures here"):
+        save_figures(result, tmp_path / "bad", processes=2)
+    # A refused fork: the other worker.
+    monkeypatch.setattr(plotting, "draw_figures", real_draw)
+
+    def no_fork():
+        raise OSError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    started = []
+    real_start = plotting._FigureWorker.start
+    monkeypatch.setattr(plotting._FigureWorker, "start",
+                        lambda *a: started.append(a[3]) or real_start(*a))
+    three = save_figures(result, tmp_path / "three", processes=2)
+    assert len(started) == 1 and [p.name for p in three] == [p.name for p in one
+                                                             if p.suffix == ".png"]
+
+
 def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, capsys):
-    """save_figures(processes=2): a second Python process draws some of the figures from
+    """save_figures(processes=2) without a fork: a new Python process draws some of the
+    figures from
     figure_data's copy of the result (kilobytes of what is drawn, not the samples); the
     files are byte for byte those one process writes, in the same order. A worker that
     fails fails the call with its message; where no process can start, one draws all."""
@@ -492,6 +592,7 @@ def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, 
         return real_start(*args)
 
     monkeypatch.setattr(plotting._FigureWorker, "start", start)
+    monkeypatch.setattr(plotting, "FORK_WORKER", False)  # the new interpreter (macOS's)
     two = save_figures(result, tmp_path / "two", svg=True, processes=2)
     assert len(started) == 1 and 0 < len(started[0]) < len(one) / 4  # png and svg each
     assert [p.name for p in two] == [p.name for p in one]

@@ -579,6 +579,12 @@ WORKER_MIN_FIGURES = 6
 #: Figures the second process's start costs (its imports and first figure, here): it takes
 #: that many fewer than this one.
 WORKER_START_FIGURES = 4
+#: The second process is a fork of this one (Linux): it starts in milliseconds with
+#: everything imported and the result in memory (shared, copy on write), so it takes half
+#: of the figures, and two figures are enough to share. Elsewhere (macOS, where a fork may
+#: not use the system's frameworks, and Windows) it is a new interpreter,
+#: ``python -m rtls_eval.output.figure_worker``, sent :func:`figure_data`'s copy.
+FORK_WORKER = sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
 def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False,
@@ -599,10 +605,11 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     svg
         SVG files too.
     processes
-        2: a second Python process (``python -m rtls_eval.output.figure_worker``) draws
-        some of the figures from :func:`figure_data`'s copy of the result while this one
-        draws the rest (matplotlib draws on one core). The files are byte for byte those
-        one process writes. 1 (or fewer than :data:`WORKER_MIN_FIGURES` figures): all here.
+        2: a second process draws some of the figures while this one draws the rest
+        (matplotlib draws on one core): a fork of this one where :data:`FORK_WORKER`, else
+        ``python -m rtls_eval.output.figure_worker`` with :func:`figure_data`'s copy of
+        the result. The files are byte for byte those one process writes. 1 (or too few
+        figures to share): all here.
 
     Returns
     -------
@@ -617,8 +624,12 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     names = [name for name, _ in _figure_jobs(result)]
-    theirs = _worker_share(names) if processes > 1 else []
-    worker = _FigureWorker.start(result, out, svg, theirs) if theirs else None
+    theirs = _worker_share(names, forked=FORK_WORKER) if processes > 1 else []
+    worker: _ForkedWorker | _FigureWorker | None = None
+    if theirs and FORK_WORKER:
+        worker = _ForkedWorker.start(result, out, svg, theirs)
+    if theirs and worker is None:
+        worker = _FigureWorker.start(result, out, svg, theirs)
     if worker is None:  # none asked for, or none could start: all drawn here
         theirs = []
     try:
@@ -673,9 +684,12 @@ def usable_cores() -> int:
     return os.cpu_count() or 1
 
 
-def _worker_share(names: list[str]) -> list[str]:
+def _worker_share(names: list[str], *, forked: bool = False) -> list[str]:
     """The figures the second process draws: every other one from the last (the model
-    checks, among the costliest), fewer than half, as it starts later."""
+    checks, among the costliest); half of them when it is a fork (:data:`FORK_WORKER`),
+    fewer otherwise, as a new interpreter starts later."""
+    if forked:
+        return names[::-1][::2][:len(names) // 2]
     if len(names) < WORKER_MIN_FIGURES:
         return []
     count = (len(names) - WORKER_START_FIGURES) // 2
@@ -849,8 +863,137 @@ def _worker_command() -> list[str]:
     return [sys.executable, "-m", "rtls_eval.output.figure_worker"]
 
 
+#: Bytes of a forked worker's error message kept (its last line is the one shown).
+_FORK_MESSAGE_BYTES = 1 << 16
+
+
+class _ForkedWorker:
+    """The second process of :func:`save_figures` where :data:`FORK_WORKER`: a fork of
+    this one that draws its figures from the result it shares (no copy, no pickle, no
+    imports) and reports on a pipe: the files it wrote and the warnings it caught, or its
+    error, as JSON. It never returns into this process's code: whatever happens it ends
+    with ``os._exit`` (no exit handlers, no buffers of this process flushed twice).
+
+    Safe to fork with other threads running (the errors writer, Arrow's pools): the child
+    runs only matplotlib and numpy on the main thread, takes no lock another thread may
+    hold (no progress display, no logging, no pyarrow; its warnings are recorded, not
+    printed), and the objects made before the fork are frozen out of its garbage
+    collector, which would otherwise write to, and so copy, every page holding one."""
+
+    def __init__(self, pid: int, reader: int) -> None:
+        self.pid = pid
+        self.reader = reader
+
+    @classmethod
+    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str]
+              ) -> _ForkedWorker | None:
+        """Fork the worker (None when the system refuses: the caller starts the other
+        kind)."""
+        import json
+        import warnings
+
+        reader, writer = os.pipe()
+        for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
+            with contextlib.suppress(Exception):
+                stream.flush()
+        frozen = not gc.get_freeze_count()
+        if frozen:
+            gc.freeze()
+        try:
+            with warnings.catch_warnings():
+                # Python 3.12+ warns of any fork with threads running; this child's work
+                # is the one described above
+                warnings.simplefilter("ignore", DeprecationWarning)
+                pid = os.fork()
+        except OSError:
+            if frozen:
+                gc.unfreeze()
+            os.close(reader)
+            os.close(writer)
+            return None
+        if pid == 0:  # the child: draw, report, end
+            code = 1
+            try:
+                os.close(reader)
+                try:
+                    with warnings.catch_warnings(record=True) as caught:
+                        warnings.simplefilter("default")
+                        files = draw_figures(result, out, svg=svg, names=names)
+                    report = {"files": [str(p) for p in files],
+                              "warnings": [[w.category.__name__, str(w.message)]
+                                           for w in caught]}
+                    code = 0
+                except BaseException as exc:  # reported to the parent
+                    report = {"error": f"{type(exc).__name__}: {exc}"[-_FORK_MESSAGE_BYTES:]}
+                data = json.dumps(report).encode()
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(writer, view):]
+            finally:
+                os._exit(code)
+        if frozen:
+            gc.unfreeze()
+        os.close(writer)
+        return cls(pid, reader)
+
+    def wait(self) -> list[Path]:
+        """The files the worker wrote, once it has finished (its warnings issued here).
+
+        Raises
+        ------
+        OutputError
+            It failed.
+        """
+        import json
+        import warnings
+
+        chunks = []
+        with open(self.reader, "rb", closefd=True) as fh:  # until the child's end
+            chunks.append(fh.read())
+        _, status = os.waitpid(self.pid, 0)
+        code = os.waitstatus_to_exitcode(status)
+        try:
+            report = json.loads(b"".join(chunks) or b"{}")
+        except ValueError:
+            report = {}
+        if code != 0 or "files" not in report:
+            why = report.get("error") or "no message"
+            raise OutputError(f"the figure worker failed (exit code {code}): "
+                              f"{why.splitlines()[-1] if why.strip() else 'no message'}")
+        for category, message in report.get("warnings", []):
+            warnings.warn(message, _warning_class(category), stacklevel=2)
+        return [Path(p) for p in report["files"]]
+
+    def kill(self) -> None:
+        """Stop the worker (this process failed)."""
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, 9)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(self.pid, 0)
+        with contextlib.suppress(OSError):
+            os.close(self.reader)
+
+
+def _warning_class(name: str) -> type[Warning]:
+    """The warning category a forked worker named: a built-in one, rtls_eval's, or
+    matplotlib's; UserWarning for any other."""
+    import builtins
+
+    from rtls_eval import exceptions
+
+    for where in (builtins, exceptions):
+        kind = getattr(where, name, None)
+        if isinstance(kind, type) and issubclass(kind, Warning):
+            return kind
+    if name == "MatplotlibDeprecationWarning":
+        from matplotlib import MatplotlibDeprecationWarning
+
+        return MatplotlibDeprecationWarning
+    return UserWarning
+
+
 class _FigureWorker:
-    """The second process of :func:`save_figures`: ``python -m
+    """The second process of :func:`save_figures` elsewhere: ``python -m
     rtls_eval.output.figure_worker`` reads (the figures' data, the folder, svg, the names,
     this process's matplotlib rcParams) as a pickle on its standard input and prints the
     files it wrote, one per line."""

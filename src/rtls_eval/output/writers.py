@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 
 from rtls_eval._version import __version__
 from rtls_eval.fileio import staged_folder
-from rtls_eval.memory import room_for
+from rtls_eval.memory import release_free_memory, room_for
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.output.results_json import campaign_document
@@ -215,6 +215,7 @@ class RunWriter:
             # matplotlib: only when drawn
             from rtls_eval.output.plotting import save_figures, usable_cores
 
+            release_free_memory()  # the models' temporaries: before the room is judged
             procs = 2 if usable_cores() > 1 and figure_worker_fits() else 1
             for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg,
                                                processes=procs)):
@@ -230,19 +231,28 @@ class RunWriter:
         return {k: self.out / p.relative_to(tmp) for k, p in written.items()}
 
 
-#: Resident memory of the figures' second process [bytes] (measured: 0.14-0.16 GB with
-#: what it draws; 0.25 GB leaves room for this process's own growth while they draw) ...
+#: Resident memory of the figures' second process [bytes] when it is a new interpreter
+#: (measured: 0.14-0.16 GB with what it draws; 0.25 GB leaves room for this process's own
+#: growth while they draw) ...
 FIGURE_WORKER_RSS = 250 * 2**20
+#: ... and when it is a fork of this one (``plotting.FORK_WORKER``): only the memory it
+#: writes is its own (measured: 71 MB at most on the 10^7-sample benchmark, this process
+#: drawing the other half meanwhile; benchmarks/README.md) ...
+FORKED_FIGURE_WORKER_RSS = 100 * 2**20
 #: ... and the memory a run may reach with it [bytes] (issue 19's target), or its own peak
 #: so far where that is higher: a large run draws on one process rather than raise its peak.
 FIGURE_WORKER_MEMORY = 2**30
 
 
 def figure_worker_fits() -> bool:
-    """Whether this process's resident memory now plus :data:`FIGURE_WORKER_RSS` stays
-    within the larger of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where
-    the system does not say: ``/proc/self/status``)."""
-    return room_for(FIGURE_WORKER_RSS, FIGURE_WORKER_MEMORY)
+    """Whether this process's resident memory now plus the second process's
+    (:data:`FORKED_FIGURE_WORKER_RSS` or :data:`FIGURE_WORKER_RSS`) stays within the larger
+    of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where the system does not
+    say: ``/proc/self/status``)."""
+    from rtls_eval.output.plotting import FORK_WORKER
+
+    return room_for(FORKED_FIGURE_WORKER_RSS if FORK_WORKER else FIGURE_WORKER_RSS,
+                    FIGURE_WORKER_MEMORY)
 
 
 #: Rows of an errors file's row group (pyarrow's default, 1024 x 1024); the writer converts
