@@ -41,34 +41,44 @@ def io_floor(files: list[Path], errors_dir: Path) -> tuple[float, float, float]:
     return t_read, t_write, t_read + t_write
 
 
-def _pss(pid: int) -> tuple[int, list[int]]:
-    """Proportional set size [bytes] of process ``pid`` (its resident pages, each shared
-    page divided among the processes sharing it: a forked figure worker's pages that its
-    parent holds too count once in the sum) and its children's pids (0 and [] once it has
-    ended)."""
+def _pss(pid: int) -> int:
+    """Proportional set size [bytes] of process ``pid``: its resident pages, each shared
+    page divided among the processes sharing it (a forked figure worker's pages that its
+    parent holds too count once in a sum); 0 once it has ended."""
     try:
         with open(f"/proc/{pid}/smaps_rollup") as fh:
-            pss = next((int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("Pss:")), 0)
-        kids: list[int] = []
-        for task in Path(f"/proc/{pid}/task").iterdir():
-            kids += [int(k) for k in (task / "children").read_text().split()]
-        return pss, kids
+            return next((int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("Pss:")), 0)
     except (FileNotFoundError, ProcessLookupError):
-        return 0, []
+        return 0
+
+
+def _tree(pid: int) -> list[int]:
+    """``pid`` and its descendants' pids (those still running)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        try:
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(k) for k in (task / "children").read_text().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            pass
+    return sorted(out)
 
 
 def tree_pss_peak(proc: subprocess.Popen[str]) -> int:
     """The largest sum of the proportional set sizes of ``proc`` and its descendants (the
     fit's figure worker) [bytes], sampled every 10 ms until ``proc`` ends: the memory the
-    tree holds (a sum of resident sets would count the pages a fork shares twice)."""
+    tree holds (a sum of resident sets would count the pages a fork shares twice). A sample
+    during which a process started or ended is dropped: a parent read before its fork
+    (whole) and its child after (half of the same pages) would count them one and a half
+    times."""
     peak = 0
     while proc.poll() is None:
-        total, todo = 0, [proc.pid]
-        while todo:
-            pss, kids = _pss(todo.pop())
-            total += pss
-            todo += kids
-        peak = max(peak, total)
+        pids = _tree(proc.pid)
+        total = sum(_pss(p) for p in pids)
+        if _tree(proc.pid) == pids:
+            peak = max(peak, total)
         time.sleep(0.01)
     return peak
 
