@@ -869,8 +869,8 @@ _FORK_MESSAGE_BYTES = 1 << 16
 
 class _ForkedWorker:
     """The second process of :func:`save_figures` where :data:`FORK_WORKER`: a fork of
-    this one that draws its figures from the result it shares (no copy, no pickle, no
-    imports) and reports on a pipe: the files it wrote and the warnings it caught, or its
+    this one that draws its figures from :func:`figure_data`'s copy of the result, made
+    before the fork and shared (no pickle, no imports), and reports on a pipe: the files it wrote and the warnings it caught, or its
     error, as JSON. It never returns into this process's code: whatever happens it ends
     with ``os._exit`` (no exit handlers, no buffers of this process flushed twice).
 
@@ -892,6 +892,10 @@ class _ForkedWorker:
         import json
         import warnings
 
+        # what the figures draw, made here: the child then computes nothing of the samples
+        # (a sorted copy of each configuration's errors, in both processes, was 0.18 GB at
+        # 10^7 without models) and the files are those of the result itself
+        drawn = figure_data(result)
         reader, writer = os.pipe()
         for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
             with contextlib.suppress(Exception):
@@ -918,7 +922,7 @@ class _ForkedWorker:
                 try:
                     with warnings.catch_warnings(record=True) as caught:
                         warnings.simplefilter("default")
-                        files = draw_figures(result, out, svg=svg, names=names)
+                        files = draw_figures(drawn, out, svg=svg, names=names)
                     report = {"files": [str(p) for p in files],
                               "warnings": [[w.category.__name__, str(w.message)]
                                            for w in caught]}

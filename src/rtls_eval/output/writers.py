@@ -211,16 +211,22 @@ class RunWriter:
         handed = {n: (f, p) for n, (f, p, _) in self._handed.items()}
         written = write_results(result, tmp, defer=lambda job: pending.append(
             self._pool.submit(job)), handed=handed)
+        early = [(p, f) for _, p, f in self._handed.values()] + self._stale
         if figures:
             # matplotlib: only when drawn
             from rtls_eval.output.plotting import save_figures, usable_cores
 
-            release_free_memory()  # the models' temporaries: before the room is judged
-            procs = 2 if usable_cores() > 1 and figure_worker_fits() else 1
+            procs = 2 if usable_cores() > 1 else 1
+            if procs > 1:
+                # the errors files first: a fork shares this process's pages, and each one
+                # the writer's buffers reuse while it lives is copied (0.18 GB at 10^7)
+                for _, fut in early:
+                    fut.result()
+                release_free_memory()  # the models' temporaries: before the room is judged
+                procs = 2 if figure_worker_fits() else 1
             for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg,
                                                processes=procs)):
                 written[f"figure:{i}"] = p
-        early = [(p, f) for _, p, f in self._handed.values()] + self._stale
         for _, fut in early:
             fut.result()  # a failed write fails the run (the folder is not swapped)
         for fut in pending:
