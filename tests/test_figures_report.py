@@ -148,9 +148,15 @@ def test_fit_writes_figures(tmp_path, monkeypatch):
     asked = []
     real = plotting.save_figures
 
-    def spy(*args, **kw):
-        asked.append(kw["processes"])
-        return real(*args, **kw)
+    def spy(*args, **kw):  # what the room check answers, for which kind of process
+        room = kw["room"]
+        assert kw["processes"] == 2
+
+        def judged(forked):
+            asked.append((forked, room(forked)))
+            return asked[-1][1]
+
+        return real(*args, **{**kw, "room": judged})
 
     monkeypatch.setattr(plotting, "save_figures", spy)
     for k, (memory, worker_rss) in enumerate(((2**40, writers.FIGURE_WORKER_RSS),
@@ -163,7 +169,9 @@ def test_fit_writes_figures(tmp_path, monkeypatch):
                   "--no-compare"])
         assert ei.value.code == 0
         assert (tmp_path / f"r{k}" / "figures" / "cdf_static.png").is_file()
-    assert asked == [2, 1]
+    fork = plotting.FORK_WORKER  # a fork where there is one; without room, neither kind
+    assert asked == ([(True, True), (True, False), (False, False)] if fork
+                     else [(False, True), (False, False)])
 
 
 def _chromium() -> str | None:

@@ -98,3 +98,26 @@ def test_importing_the_library_changes_no_setting():
     out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
                          capture_output=True, text=True).stdout.split()
     assert out == ["None", "None"]
+
+
+def test_the_engine_returns_free_memory_before_each_model_fit(monkeypatch):
+    """evaluate() gives the heap's free memory back before each configuration's fit (what
+    the last fit freed is not the next one's sizes), and not at all without models."""
+    import importlib
+
+    from conftest import SAMPLE
+
+    ev = importlib.import_module("rtls_eval.engine.evaluate")  # the module, not the function
+
+    calls: list[int] = []
+    fitted: list[str] = []
+    real_fit = ev._fit_or_record
+    monkeypatch.setattr(ev, "release_free_memory", lambda: calls.append(len(fitted)) or True)
+    monkeypatch.setattr(ev, "_fit_or_record",
+                        lambda c, **kw: fitted.append(c.name) or real_fit(c, **kw))
+    result = ev.evaluate(SAMPLE / "campaign.toml", bootstrap=20, compare=False)
+    assert fitted == [c.name for c in result.configurations]
+    assert calls == list(range(len(fitted)))  # one before each fit, none after
+    calls.clear()
+    ev.evaluate(SAMPLE / "campaign.toml", models=False)
+    assert calls == []

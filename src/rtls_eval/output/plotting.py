@@ -588,7 +588,8 @@ FORK_WORKER = sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
 def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = False,
-                 processes: int = 1) -> list[Path]:
+                 processes: int = 1, room: Callable[[bool], bool] | None = None
+                 ) -> list[Path]:
     """Write the study's figures (PNG, and SVG with ``svg``) into ``out_dir``.
 
     Files: ``cdf_<kind>.png`` per configuration kind, ``ccdf_<kind>.png``, ``scatter_<kind>``
@@ -610,6 +611,10 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
         ``python -m rtls_eval.output.figure_worker`` with :func:`figure_data`'s copy of
         the result. The files are byte for byte those one process writes. 1 (or too few
         figures to share): all here.
+    room
+        Asked, once what the figures draw is made and just before the second process
+        starts, whether one may start (its argument: whether it is a fork); False: all
+        drawn here. None: it starts.
 
     Returns
     -------
@@ -627,9 +632,9 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     theirs = _worker_share(names, forked=FORK_WORKER) if processes > 1 else []
     worker: _ForkedWorker | _FigureWorker | None = None
     if theirs and FORK_WORKER:
-        worker = _ForkedWorker.start(result, out, svg, theirs)
-    if theirs and worker is None:
-        worker = _FigureWorker.start(result, out, svg, theirs)
+        worker = _ForkedWorker.start(result, out, svg, theirs, room)
+    if theirs and worker is None:  # no fork here, or it had no room (then neither has
+        worker = _FigureWorker.start(result, out, svg, theirs, room)  # this larger one)
     if worker is None:  # none asked for, or none could start: all drawn here
         theirs = []
     try:
@@ -870,9 +875,10 @@ _FORK_MESSAGE_BYTES = 1 << 16
 class _ForkedWorker:
     """The second process of :func:`save_figures` where :data:`FORK_WORKER`: a fork of
     this one that draws its figures from :func:`figure_data`'s copy of the result, made
-    before the fork and shared (no pickle, no imports), and reports on a pipe: the files it wrote and the warnings it caught, or its
-    error, as JSON. It never returns into this process's code: whatever happens it ends
-    with ``os._exit`` (no exit handlers, no buffers of this process flushed twice).
+    before the fork and shared (no pickle, no imports), and reports on a pipe: the files it
+    wrote and the warnings it caught, or its error, as JSON. It never returns into this
+    process's code: whatever happens it ends with ``os._exit`` (no exit handlers, no
+    buffers of this process flushed twice).
 
     Safe to fork with other threads running (the errors writer, Arrow's pools): the child
     runs only matplotlib and numpy on the main thread, takes no lock another thread may
@@ -885,10 +891,10 @@ class _ForkedWorker:
         self.reader = reader
 
     @classmethod
-    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str]
-              ) -> _ForkedWorker | None:
-        """Fork the worker (None when the system refuses: the caller starts the other
-        kind)."""
+    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str],
+              room: Callable[[bool], bool] | None = None) -> _ForkedWorker | None:
+        """Fork the worker (None when ``room(True)`` says no, or the system refuses: the
+        caller then starts the other kind, or draws all)."""
         import json
         import warnings
 
@@ -896,6 +902,8 @@ class _ForkedWorker:
         # (a sorted copy of each configuration's errors, in both processes, was 0.18 GB at
         # 10^7 without models) and the files are those of the result itself
         drawn = figure_data(result)
+        if room is not None and not room(True):  # judged with the drawn data made
+            return None
         reader, writer = os.pipe()
         for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
             with contextlib.suppress(Exception):
@@ -1007,10 +1015,10 @@ class _FigureWorker:
         self.feeder = feeder
 
     @classmethod
-    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str]
-              ) -> _FigureWorker | None:
-        """Start the worker (None when no process can be started: the caller draws
-        everything)."""
+    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str],
+              room: Callable[[bool], bool] | None = None) -> _FigureWorker | None:
+        """Start the worker (None when ``room(False)`` says no or no process can be
+        started: the caller draws everything)."""
         import matplotlib as mpl
 
         rc = {k: v for k, v in mpl.rcParams.items() if k != "backend"}  # this one's style
@@ -1019,6 +1027,8 @@ class _FigureWorker:
                                    protocol=pickle.HIGHEST_PROTOCOL)
         except (pickle.PicklingError, TypeError, AttributeError):
             return None  # a result holding what cannot be pickled (an engine's own objects)
+        if room is not None and not room(False):
+            return None
         try:
             proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -219,13 +219,12 @@ class RunWriter:
             procs = 2 if usable_cores() > 1 else 1
             if procs > 1:
                 # the errors files first: a fork shares this process's pages, and each one
-                # the writer's buffers reuse while it lives is copied (0.18 GB at 10^7)
+                # the writer's buffers reuse while it lives is copied
                 for _, fut in early:
                     fut.result()
                 release_free_memory()  # the models' temporaries: before the room is judged
-                procs = 2 if figure_worker_fits() else 1
             for i, p in enumerate(save_figures(result, tmp / "figures", svg=svg,
-                                               processes=procs)):
+                                               processes=procs, room=figure_worker_fits)):
                 written[f"figure:{i}"] = p
         for _, fut in early:
             fut.result()  # a failed write fails the run (the folder is not swapped)
@@ -250,14 +249,17 @@ FORKED_FIGURE_WORKER_RSS = 100 * 2**20
 FIGURE_WORKER_MEMORY = 2**30
 
 
-def figure_worker_fits() -> bool:
-    """Whether this process's resident memory now plus the second process's
-    (:data:`FORKED_FIGURE_WORKER_RSS` or :data:`FIGURE_WORKER_RSS`) stays within the larger
-    of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where the system does not
-    say: ``/proc/self/status``)."""
-    from rtls_eval.output.plotting import FORK_WORKER
+def figure_worker_fits(forked: bool | None = None) -> bool:
+    """Whether this process's resident memory now plus the second figure process's
+    (:data:`FORKED_FIGURE_WORKER_RSS` for a fork, else :data:`FIGURE_WORKER_RSS`; None:
+    the kind ``plotting.FORK_WORKER`` gives) stays within the larger of its peak so far
+    and :data:`FIGURE_WORKER_MEMORY` (False where the system does not say:
+    ``/proc/self/status``). ``save_figures`` asks it once what the figures draw is made."""
+    if forked is None:
+        from rtls_eval.output.plotting import FORK_WORKER
 
-    return room_for(FORKED_FIGURE_WORKER_RSS if FORK_WORKER else FIGURE_WORKER_RSS,
+        forked = FORK_WORKER
+    return room_for(FORKED_FIGURE_WORKER_RSS if forked else FIGURE_WORKER_RSS,
                     FIGURE_WORKER_MEMORY)
 
 
