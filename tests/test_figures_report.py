@@ -476,6 +476,18 @@ def _table_rows(page: str, section: str) -> dict:
     return out
 
 
+def _figure_content(p):
+    """A figure file's bytes, less what differs between two drawings of one figure: an
+    SVG carries the time it was written and random path ids."""
+    import re
+
+    b = p.read_bytes()
+    if p.suffix == ".svg":
+        b = re.sub(rb"<dc:date>[^<]*</dc:date>", b"", b)
+        b = re.sub(rb"\b(h|m|p|image)[0-9a-f]{10}\b", b"id", b)
+    return b
+
+
 def plotting_forks() -> bool:
     from rtls_eval.output import plotting
 
@@ -521,17 +533,8 @@ def test_a_forked_process_draws_half_of_the_same_figures(result, tmp_path, monke
         stop.set()
         busy.join()
     assert [p.name for p in two] == [p.name for p in one]
-    import re
-
-    def content(p):  # an SVG carries the time it was written and random path ids
-        b = p.read_bytes()
-        if p.suffix == ".svg":
-            b = re.sub(rb"<dc:date>[^<]*</dc:date>", b"", b)
-            b = re.sub(rb"\b(h|m|p|image)[0-9a-f]{10}\b", b"id", b)
-        return b
-
     for a, b in zip(one, two, strict=True):
-        assert content(a) == content(b), a.name
+        assert _figure_content(a) == _figure_content(b), a.name
     theirs = set(names) - set(drawn_by["here"])  # the fork drew half, this one the rest
     assert len(theirs) == len(names) // 2 and theirs == set(plotting._worker_share(
         names, forked=True))
@@ -604,17 +607,8 @@ def test_a_second_process_draws_the_same_figures(result, tmp_path, monkeypatch, 
     two = save_figures(result, tmp_path / "two", svg=True, processes=2)
     assert len(started) == 1 and 0 < len(started[0]) < len(one) / 4  # png and svg each
     assert [p.name for p in two] == [p.name for p in one]
-    import re
-
-    def content(p):  # an SVG carries the time it was written and random path ids
-        b = p.read_bytes()
-        if p.suffix == ".svg":
-            b = re.sub(rb"<dc:date>[^<]*</dc:date>", b"", b)
-            b = re.sub(rb"\b(h|m|p|image)[0-9a-f]{10}\b", b"id", b)
-        return b
-
     for a, b in zip(one, two, strict=True):
-        assert content(a) == content(b), a.name
+        assert _figure_content(a) == _figure_content(b), a.name
     # The copy holds what the figures draw; asked for anything else it says so.
     drawn = plotting.figure_data(full)
     assert len(pickle.dumps(drawn)) < len(pickle.dumps(full)) / 2  # 3.7 MB at 10^7
