@@ -82,7 +82,10 @@ def read_points(
         out["level"] = raw[cmap["level"]].astype(str).str.strip()
     for c in ("x_m", "y_m", "z_m"):  # a surveyed point is never skipped: an error
         v = out[c].to_numpy(dtype="float64")
-        bad = np.flatnonzero(~usable(v) & ~(np.isnan(v) if c == "z_m" else False))
+        broken = ~usable(v)
+        if c == "z_m":  # a NaN height is no height, not a fault
+            broken &= ~np.isnan(v)
+        bad = np.flatnonzero(broken)
         if bad.size:
             what = ("missing coordinate" if np.isnan(v[bad[0]]) else
                     f"unusable coordinate {v[bad[0]]!r} (infinite, or beyond "
