@@ -631,10 +631,14 @@ def save_figures(result: CampaignResult, out_dir: str | Path, *, svg: bool = Fal
     names = [name for name, _ in _figure_jobs(result)]
     theirs = _worker_share(names, forked=FORK_WORKER) if processes > 1 else []
     worker: _ForkedWorker | _FigureWorker | None = None
+    # what the second process draws, made once here whichever kind starts: a fork then
+    # computes nothing of the samples (a sorted copy of each configuration's errors in
+    # both processes was 0.18 GB at 10^7 without models), and the room is judged with it
+    data = figure_data(result) if theirs else result
     if theirs and FORK_WORKER:
-        worker = _ForkedWorker.start(result, out, svg, theirs, room)
+        worker = _ForkedWorker.start(data, out, svg, theirs, room)
     if theirs and worker is None:  # no fork here, or it had no room (then neither has
-        worker = _FigureWorker.start(result, out, svg, theirs, room)  # this larger one)
+        worker = _FigureWorker.start(data, out, svg, theirs, room)  # this larger one)
     if worker is None:  # none asked for, or none could start: all drawn here
         theirs = []
     try:
@@ -891,18 +895,15 @@ class _ForkedWorker:
         self.reader = reader
 
     @classmethod
-    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str],
+    def start(cls, drawn: CampaignResult, out: Path, svg: bool, names: list[str],
               room: Callable[[bool], bool] | None = None) -> _ForkedWorker | None:
-        """Fork the worker (None when ``room(True)`` says no, or the system refuses: the
-        caller then starts the other kind, or draws all)."""
+        """Fork the worker to draw ``names`` from ``drawn`` (:func:`figure_data`'s copy);
+        None when ``room(True)`` says no, or the system refuses: the caller then starts
+        the other kind, or draws all."""
         import json
         import warnings
 
-        # what the figures draw, made here: the child then computes nothing of the samples
-        # (a sorted copy of each configuration's errors, in both processes, was 0.18 GB at
-        # 10^7 without models) and the files are those of the result itself
-        drawn = figure_data(result)
-        if room is not None and not room(True):  # judged with the drawn data made
+        if room is not None and not room(True):
             return None
         reader, writer = os.pipe()
         for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
@@ -959,13 +960,12 @@ class _ForkedWorker:
         import json
         import warnings
 
-        chunks = []
         with open(self.reader, "rb", closefd=True) as fh:  # until the child's end
-            chunks.append(fh.read())
+            data = fh.read()
         _, status = os.waitpid(self.pid, 0)
         code = os.waitstatus_to_exitcode(status)
         try:
-            report = json.loads(b"".join(chunks) or b"{}")
+            report = json.loads(data or b"{}")
         except ValueError:
             report = {}
         if code != 0 or "files" not in report:
@@ -1015,15 +1015,16 @@ class _FigureWorker:
         self.feeder = feeder
 
     @classmethod
-    def start(cls, result: CampaignResult, out: Path, svg: bool, names: list[str],
+    def start(cls, drawn: CampaignResult, out: Path, svg: bool, names: list[str],
               room: Callable[[bool], bool] | None = None) -> _FigureWorker | None:
-        """Start the worker (None when ``room(False)`` says no or no process can be
-        started: the caller draws everything)."""
+        """Start the worker to draw ``names`` from ``drawn`` (:func:`figure_data`'s copy);
+        None when ``room(False)`` says no or no process can be started: the caller draws
+        everything."""
         import matplotlib as mpl
 
         rc = {k: v for k, v in mpl.rcParams.items() if k != "backend"}  # this one's style
         try:
-            payload = pickle.dumps((figure_data(result), str(out), svg, list(names), rc),
+            payload = pickle.dumps((drawn, str(out), svg, list(names), rc),
                                    protocol=pickle.HIGHEST_PROTOCOL)
         except (pickle.PicklingError, TypeError, AttributeError):
             return None  # a result holding what cannot be pickled (an engine's own objects)

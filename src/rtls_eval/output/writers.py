@@ -249,16 +249,12 @@ FORKED_FIGURE_WORKER_RSS = 100 * 2**20
 FIGURE_WORKER_MEMORY = 2**30
 
 
-def figure_worker_fits(forked: bool | None = None) -> bool:
+def figure_worker_fits(forked: bool) -> bool:
     """Whether this process's resident memory now plus the second figure process's
-    (:data:`FORKED_FIGURE_WORKER_RSS` for a fork, else :data:`FIGURE_WORKER_RSS`; None:
-    the kind ``plotting.FORK_WORKER`` gives) stays within the larger of its peak so far
-    and :data:`FIGURE_WORKER_MEMORY` (False where the system does not say:
-    ``/proc/self/status``). ``save_figures`` asks it once what the figures draw is made."""
-    if forked is None:
-        from rtls_eval.output.plotting import FORK_WORKER
-
-        forked = FORK_WORKER
+    (:data:`FORKED_FIGURE_WORKER_RSS` for a fork, else :data:`FIGURE_WORKER_RSS`) stays
+    within the larger of its peak so far and :data:`FIGURE_WORKER_MEMORY` (False where the
+    system does not say: ``/proc/self/status``). ``save_figures`` asks it once what the
+    figures draw is made."""
     return room_for(FORKED_FIGURE_WORKER_RSS if forked else FIGURE_WORKER_RSS,
                     FIGURE_WORKER_MEMORY)
 
