@@ -95,6 +95,45 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     assert _left_behind(tmp_path) == []
 
 
+SWALLOWED_SIGNAL = """
+import signal, sys, weakref
+from rtls_eval.cli import _handle_signals
+from rtls_eval.exceptions import Terminated
+
+_handle_signals()
+class Lock:
+    pass
+
+def callback(_):  # as the import system's module locks have: Python cannot raise here
+    signal.raise_signal(getattr(signal, sys.argv[1]))
+    sum(range(1000))  # the handler runs (and raises) in this frame
+
+lock = Lock()
+ref = weakref.ref(lock, callback)
+try:
+    del lock
+    for _ in range(10 ** 6):  # where the signal delivered again lands
+        pass
+    print("went on")
+except Terminated:
+    print("Terminated")
+except KeyboardInterrupt:
+    print("KeyboardInterrupt")
+"""
+
+
+@pytest.mark.parametrize(("signal_name", "raised"), [("SIGTERM", "Terminated"),
+                                                     ("SIGINT", "KeyboardInterrupt")])
+def test_a_signal_that_lands_in_a_weakref_callback_still_stops_the_run(signal_name, raised):
+    """The handlers' exception raised inside a weakref callback (CI's SIGTERM during an
+    import: "Exception ignored in: <function _get_module_lock.<locals>.cb>", and the fit
+    went on to exit 0) is delivered again to the main thread. (In a child process.)"""
+    done = subprocess.run([sys.executable, "-c", SWALLOWED_SIGNAL, signal_name],
+                          capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == raised, done.stderr
+    assert "Exception ignored" not in done.stderr
+
+
 INTERRUPTED_READ = """
 import signal, sys
 import pandas as pd

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import sys
 import traceback
+from collections.abc import Callable
+from typing import Any
 
 from rtls_eval._version import __version__
 
@@ -68,7 +70,13 @@ def _handle_signals() -> None:
     :class:`~rtls_eval.exceptions.Terminated`, exit 143), and both are recorded, so that a
     reader whose library turned the interrupt into a parse error re-raises it as the
     interrupt it was. Commands that stop cleanly on SIGTERM (``record``, ``monitor``)
-    install their own handler while they run."""
+    install their own handler while they run.
+
+    A handler's exception raised while Python runs a weakref callback or a finalizer
+    (the import system's module locks have one) is not raised but passed to
+    ``sys.unraisablehook``, and the run would go on to exit 0: the signal is delivered
+    again to the main thread (``_thread.interrupt_main``) until it lands in code that
+    raises it."""
     import signal
     import threading
 
@@ -88,6 +96,44 @@ def _handle_signals() -> None:
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, on_interrupt)
     signal.signal(signal.SIGTERM, on_terminate)
+    if not isinstance(sys.unraisablehook, _Redeliver):
+        sys.unraisablehook = _Redeliver(sys.unraisablehook)
+
+
+class _Redeliver:
+    """``sys.unraisablehook`` that delivers an interrupt again to the main thread when
+    the handlers' exception was raised where Python cannot raise it (a weakref callback,
+    a finalizer); any other unraisable exception goes to the hook it replaced."""
+
+    def __init__(self, previous: Callable[[Any], object]) -> None:
+        self.previous = previous
+
+    #: How long the delivery waits [s]: the main thread has left this hook (a handler that
+    #: ran in it would be lost again) and, almost always, the callback.
+    DELAY_S = 0.002
+
+    def __call__(self, info: Any) -> None:
+        import signal
+        import threading
+
+        from rtls_eval.exceptions import Terminated, interrupted
+
+        signum = interrupted()
+        if isinstance(info.exc_value, (Terminated, KeyboardInterrupt)) and signum is not None:
+            # from another thread: delivered here, the handler would raise in this hook
+            # (a callback it lands in again comes back here)
+            later = threading.Timer(self.DELAY_S, _interrupt_main, (signal.Signals(signum),))
+            later.daemon = True
+            later.start()
+            return
+        self.previous(info)
+
+
+def _interrupt_main(signum: int) -> None:
+    import _thread
+    import signal
+
+    _thread.interrupt_main(signal.Signals(signum))
 
 
 __all__ = ["main"]
