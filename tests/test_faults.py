@@ -295,9 +295,10 @@ def test_an_impossible_position_is_flagged(camp, tmp_path, capsys, value, skippe
 
 
 def test_errors_files_are_written_while_the_evaluation_runs(camp, tmp_path):
-    """The CLI hands each configuration's frame to RunWriter as the engine makes it: the
-    writes start before the evaluation returns, the files equal the result's frames, and
-    the folder holds nothing else of theirs."""
+    """The CLI hands each configuration's errors to RunWriter as the engine makes them: the
+    writes start before the evaluation returns, the files equal the result's frames (the
+    static ones' ground truth joined back from its values per GT point), and the folder
+    holds nothing else of theirs."""
     import pandas as pd
 
     import rtls_eval
@@ -306,9 +307,9 @@ def test_errors_files_are_written_while_the_evaluation_runs(camp, tmp_path):
     out = tmp_path / "o"
     handed = {}
     with RunWriter(out) as run_:
-        def hook(name, frame):
-            handed[name] = frame
-            run_.errors(name, frame)
+        def hook(name, errors):
+            handed[name] = errors
+            run_.errors(name, errors)
 
         result = rtls_eval.evaluate(camp / "campaign.toml", models=False, on_errors=hook)
         assert handed  # during the evaluation, before finish
@@ -319,7 +320,7 @@ def test_errors_files_are_written_while_the_evaluation_runs(camp, tmp_path):
     for c in result.configurations:
         if c.errors.frame is None:
             continue
-        assert handed[c.name] is c.errors.frame
+        assert handed[c.name] is c.errors
         got = pd.read_parquet(written[f"errors:{c.name}"])
         cols = [k for k in ERROR_FILE_COLUMNS if k in c.errors.frame.columns]
         pd.testing.assert_frame_equal(got, c.errors.frame[cols].reset_index(drop=True),
@@ -366,11 +367,12 @@ def test_a_handed_frame_the_result_does_not_hold_is_not_written(camp, tmp_path):
     import pandas as pd
 
     import rtls_eval
+    from rtls_eval.engine.sample_errors import SampleErrors
     from rtls_eval.output.writers import RunWriter
 
     result = rtls_eval.evaluate(camp / "campaign.toml", models=False)
     c = result.configurations[0]
-    stale = c.errors.frame.assign(error_m=-1.0)
+    stale = SampleErrors(c.errors.frame.assign(error_m=-1.0))
     with RunWriter(tmp_path / "o") as run_:
         run_.errors(c.name, stale)
         run_.errors("no such configuration", stale)

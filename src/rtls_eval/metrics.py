@@ -8,7 +8,7 @@ percentiles use numpy's default linear interpolation between order statistics
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -83,16 +83,131 @@ def _difference(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
             df["y_m"].to_numpy() - df["y_gt_m"].to_numpy())
 
 
-def error_vectors(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray] | None:
+def error_vectors(df: pd.DataFrame, point_columns: PointColumns | None = None
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
     """The error vector ``(dx, dy)`` [m] of each row of an errors frame: the position minus
     the ground truth (the frame's own ``dx_m`` and ``dy_m`` columns where it has them, as a
-    per-sample CSV export does). None for a frame without both (a CV-UWB delta)."""
+    per-sample CSV export does). None for a frame without both (a CV-UWB delta).
+
+    ``point_columns``: the ground truth of rows that keep it once per GT point
+    (:func:`split_point_columns`); each vector is then made with one array per axis, as
+    from the per-sample columns."""
     cols = set(df.columns)
     if {"dx_m", "dy_m"} <= cols:
         return df["dx_m"].to_numpy(), df["dy_m"].to_numpy()
     if {"x_m", "y_m", "x_gt_m", "y_gt_m"} <= cols:
         return _difference(df)
-    return None
+    kept = set(point_columns.values) if point_columns is not None else set()
+    if not ({"x_m", "y_m"} <= cols and {"x_gt_m", "y_gt_m"} <= cols | kept):
+        return None
+    out = []
+    for axis in ("x", "y"):
+        gt = f"{axis}_gt_m"
+        if gt in cols:
+            out.append(df[f"{axis}_m"].to_numpy() - df[gt].to_numpy())
+        else:
+            assert point_columns is not None
+            d = point_columns.column(df, gt)
+            np.subtract(df[f"{axis}_m"].to_numpy(dtype="float64"), d, out=d)
+            out.append(d)
+    return out[0], out[1]
+
+
+#: Columns of an errors frame that a static configuration has once per GT point (each
+#: sample of a point gets the point's surveyed coordinates) [m].
+POINT_COLUMNS: tuple[str, ...] = ("x_gt_m", "y_gt_m", "z_gt_m")
+
+#: Rows per block when :func:`split_point_columns` checks that a column is one value per
+#: point (a block's look-up is the only temporary) ...
+POINT_CHECK_ROWS = 1 << 18
+#: ... unless the points come in at most this many runs of rows, checked run by run.
+POINT_CHECK_RUNS = 4096
+
+
+@dataclass(frozen=True)
+class PointColumns:
+    """The columns of an errors frame that are one value per GT point, kept once per point
+    instead of once per sample (:func:`split_point_columns`; :meth:`join` restores them).
+
+    Attributes
+    ----------
+    values
+        Column name -> its value for each category of the rows' ``point`` categorical, in
+        category order (NaN for a point without samples) [m].
+    order
+        The frame's columns in their order (where the point columns go back).
+    """
+
+    values: Mapping[str, np.ndarray]
+    order: tuple[str, ...]
+
+    def column(self, rows: pd.DataFrame, name: str) -> np.ndarray:
+        """Column ``name`` for each of ``rows`` (a new array) [m]."""
+        codes = np.asarray(rows["point"].cat.codes)
+        return self.values[name].take(codes)
+
+    def join(self, rows: pd.DataFrame, names: Iterable[str] | None = None) -> pd.DataFrame:
+        """``rows`` with the point columns back (only those in ``names`` when given), in
+        the frame's column order (the rows' own columns are not copied)."""
+        want = set(self.values) if names is None else set(self.values) & set(names)
+        made = {c: self.column(rows, c) for c in self.values if c in want}
+        return pd.DataFrame({c: made[c] if c in made else rows[c] for c in self.order
+                             if c in made or c not in self.values},
+                            index=rows.index, copy=False)
+
+
+def _one_value_per_point(v: np.ndarray, per: np.ndarray, codes: np.ndarray,
+                         starts: np.ndarray) -> bool:
+    """Whether every row's ``v`` is ``per`` of its point (NaN equal to NaN): run by run
+    when the points come in few runs (static samples in time order), else block by
+    block."""
+    def same(a: np.ndarray, b: np.ndarray | float) -> bool:
+        eq = a == b
+        return bool(eq.all()) or bool(np.all(eq | (np.isnan(a) & np.isnan(b))))
+
+    if starts.size <= POINT_CHECK_RUNS:
+        ends = np.r_[starts[1:], codes.size]
+        return all(same(v[a:b], per[codes[a]]) for a, b in zip(starts, ends, strict=True))
+    return all(same(v[a:a + POINT_CHECK_ROWS], per.take(codes[a:a + POINT_CHECK_ROWS]))
+               for a in range(0, v.size, POINT_CHECK_ROWS))
+
+
+def split_point_columns(frame: pd.DataFrame
+                        ) -> tuple[pd.DataFrame, PointColumns | None]:
+    """The rows of an errors frame without its :data:`POINT_COLUMNS` that are one value per
+    category of its ``point`` categorical, and those columns once per point; the frame
+    itself and None when there is nothing to split (no categorical ``point``, a row
+    without a point, or no such column that is one value per point: a column whose value
+    varies within a point stays in the rows).
+
+    A static configuration's frame of 4.85 x 10^6 samples keeps 78 MB less this way;
+    ``PointColumns.join`` gives the frame back, equal column for column.
+    """
+    pt = frame["point"] if "point" in frame.columns else None
+    if pt is None or not isinstance(pt.dtype, pd.CategoricalDtype) or not len(frame):
+        return frame, None
+    codes = np.asarray(pt.cat.codes)
+    starts = run_starts(codes)
+    seen = codes[starts]
+    if seen.min() < 0:
+        return frame, None
+    first = np.full(len(pt.cat.categories), -1, dtype=np.int64)
+    first[seen[::-1]] = starts[::-1]  # each point's first row
+    present = first >= 0
+    values: dict[str, np.ndarray] = {}
+    for c in POINT_COLUMNS:
+        if c not in frame.columns or frame[c].dtype != np.float64:
+            continue
+        v = frame[c].to_numpy()
+        per = np.full(first.size, np.nan)
+        per[present] = v[first[present]]
+        if _one_value_per_point(v, per, codes, starts):
+            values[c] = per
+    if not values:
+        return frame, None
+    rows = pd.DataFrame({c: frame[c] for c in frame.columns if c not in values},
+                        index=frame.index, copy=False)
+    return rows, PointColumns(values, tuple(frame.columns))
 
 
 def _f(v: float) -> float | None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -27,7 +27,7 @@ from rtls_eval.campaign import Campaign
 from rtls_eval.config import Configuration
 from rtls_eval.detection import DetectionCounts
 from rtls_eval.io.meta import ReadMeta
-from rtls_eval.metrics import PERCENTILES, Iso18305, SummaryStats
+from rtls_eval.metrics import PERCENTILES, Iso18305, PointColumns, SummaryStats
 from rtls_eval.models.bootstrap import BootstrapCI
 from rtls_eval.models.compare import ModelFit
 from rtls_eval.models.gamma import GammaFit, GammaSuffStats
@@ -93,7 +93,15 @@ class ErrorData(Protocol):
         Per-sample rows (positions, ``point``, ``x_gt_m``, ``y_gt_m``, ``error_m``; the
         error vector is :func:`rtls_eval.metrics.error_vectors`; for a delta ``t_s, point,
         delta_m``), or None when the engine keeps no per-sample rows (:attr:`note` says
-        so).
+        so). Where the engine keeps a static configuration's ground-truth columns once
+        per GT point (:attr:`point_columns`), the frame is made on each access.
+    rows
+        The per-sample rows as the engine keeps them: :attr:`frame` without the columns
+        in :attr:`point_columns` (the same frame when there are none); None with
+        :attr:`frame`.
+    point_columns
+        The columns kept once per GT point (:class:`rtls_eval.metrics.PointColumns`:
+        ``x_gt_m``, ``y_gt_m`` and ``z_gt_m`` of a static configuration), or None.
     positions
         Measured positions ``t_s, x_m, y_m`` to draw (every sample, or an even sample).
     note
@@ -104,9 +112,27 @@ class ErrorData(Protocol):
     min_error_m: float | None
     n_floored: int
     bin_width_m: float
-    frame: pd.DataFrame | None
-    positions: pd.DataFrame
     note: str
+
+    @property
+    def frame(self) -> pd.DataFrame | None:
+        """Per-sample rows with every documented column, or None (see above)."""
+        ...
+
+    @property
+    def rows(self) -> pd.DataFrame | None:
+        """Per-sample rows as kept, or None (see above)."""
+        ...
+
+    @property
+    def point_columns(self) -> PointColumns | None:
+        """The columns kept once per GT point, or None (see above)."""
+        ...
+
+    @property
+    def positions(self) -> pd.DataFrame:
+        """Measured positions ``t_s, x_m, y_m`` to draw."""
+        ...
 
     def summary(self) -> SummaryStats:
         """Statistics of the magnitudes (Table 3) [m]."""
@@ -174,6 +200,12 @@ class ErrorData(Protocol):
     def compare_sample(self, max_n: int) -> np.ndarray:
         """At most ``max_n`` evenly spaced floored values for the model comparison."""
         ...
+
+
+#: Called by an engine that keeps per-sample rows with a configuration's (or delta's) name
+#: and its :class:`ErrorData` as soon as it exists: ``on_errors(name, errors)`` (the CLI
+#: starts writing the errors file of ``errors.frame`` while the rest is evaluated).
+ErrorsHook = Callable[[str, ErrorData], None]
 
 
 @dataclass(frozen=True)
@@ -415,7 +447,7 @@ class ConfigurationResult:
     @property
     def values_m(self) -> np.ndarray | None:
         """Magnitudes [m] in sample order; None when the engine keeps no per-sample rows."""
-        d = self.errors.frame
+        d = self.errors.rows
         if d is None:
             return None
         return d[self.value_column].to_numpy(dtype="float64")

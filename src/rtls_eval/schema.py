@@ -30,12 +30,6 @@ CV_FRAME_PERIOD_S: float = 0.04
 #: ``progress(message, done, total)`` during one (the CLI draws it; the library never prints).
 Progress = Callable[..., None]
 
-#: Called by an engine that keeps per-sample rows with a configuration's (or delta's) name
-#: and its errors frame as soon as it exists: ``on_errors(name, frame)`` (the CLI starts
-#: writing its errors file while the rest is evaluated).
-ErrorsHook = Callable[[str, pd.DataFrame], None]
-
-
 def with_columns(df: pd.DataFrame, **columns: object) -> pd.DataFrame:
     """``df`` with ``columns`` added (or replaced), copying no column.
 

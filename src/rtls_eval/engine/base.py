@@ -51,7 +51,8 @@ class Engine(Protocol):
         """Align every configuration and delta of ``plan`` and reduce their magnitudes.
 
         An engine that keeps per-sample rows may also take ``on_errors`` (an
-        :data:`~rtls_eval.schema.ErrorsHook`) and call it with each configuration's frame
-        as soon as it exists; :func:`evaluate` passes it only when it is given one.
+        :data:`~rtls_eval.results.ErrorsHook`) and call it with each configuration's
+        :class:`~rtls_eval.results.ErrorData` as soon as it exists; :func:`evaluate` passes
+        it only when it is given one.
         """
         ...

@@ -68,7 +68,8 @@ from rtls_eval.metrics import (
     static_delta_from_sums,
 )
 from rtls_eval.models.summary import DEFAULT_WIDTH_M, ErrorSummary, summarize
-from rtls_eval.schema import ErrorsHook, Progress, no_progress
+from rtls_eval.results import ErrorsHook
+from rtls_eval.schema import Progress, no_progress
 
 #: Positions kept per partition for the scatter figures (every sample is in the statistics).
 SAMPLE_PER_PART = 2000

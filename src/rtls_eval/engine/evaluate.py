@@ -47,8 +47,8 @@ from rtls_eval.exceptions import FitError, InputError, InputWarning, quote
 from rtls_eval.memory import release_free_memory
 from rtls_eval.metrics import point_position_sums
 from rtls_eval.models.bootstrap import MC_ERROR_NOTE
-from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult
-from rtls_eval.schema import ErrorsHook, Progress, no_progress
+from rtls_eval.results import DEFAULT_LEVELS, CampaignResult, ConfigurationResult, ErrorsHook
+from rtls_eval.schema import Progress, no_progress
 
 
 def get_engine(name: str | EngineName | Engine, **options: Any) -> Engine:
@@ -130,9 +130,9 @@ def evaluate(
     progress
         Called with a short message before each step (for progress displays).
     on_errors
-        Called with each configuration's (and delta's) name and per-sample errors frame as
-        soon as the engine has it (engines that keep per-sample rows); the frame is the one
-        the result holds. :class:`rtls_eval.output.writers.RunWriter` writes the errors
+        Called with each configuration's (and delta's) name and :class:`ErrorData` as soon
+        as the engine has it (engines that keep per-sample rows); it is the one the result
+        holds. :class:`rtls_eval.output.writers.RunWriter` writes the errors
         files this way while the rest is evaluated.
     **engine_options
         Passed to the engine (:func:`get_engine`).

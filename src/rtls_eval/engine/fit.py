@@ -126,14 +126,20 @@ def finish(configuration: Configuration, system: str, errors: ErrorData,
         warn_extent(name, stats, extent_m,
                     errors.count_above(extent_m) if stats.max > extent_m else 0, deltas)
     notes: tuple[str, ...] = (errors.note,) if errors.note else ()
-    solver = solver_note(name, errors.frame, stats.mean)
+    # the columns kept once per GT point that the notes and metrics below read (the ISO
+    # heights; the fixes' ground truth where a range log's least-squares fixes are kept)
+    frame, per_point = errors.rows, errors.point_columns
+    if frame is not None and per_point is not None:
+        frame = per_point.join(frame, ("z_gt_m", *(("x_gt_m", "y_gt_m")
+                                                  if "x_ls_m" in frame.columns else ())))
+    solver = solver_note(name, frame, stats.mean)
     if solver is not None:
         warnings.warn(solver, InputWarning, stacklevel=2)
         notes += (solver,)
     iso = None
     if isinstance(configuration, TargetConfiguration):
-        if errors.frame is not None:
-            iso = iso18305(errors.frame, stats, update_rate_hz=update_rate_hz,
+        if frame is not None:
+            iso = iso18305(frame, stats, update_rate_hz=update_rate_hz,
                            static=configuration.stationary)
         else:
             notes += ("iso18305: not computed, the engine keeps no per-sample rows "
@@ -319,7 +325,7 @@ def _censored_interval(cfg: ConfigurationResult, policy: SmallValues
     values = cfg.values_m
     assert values is not None and policy.threshold_m is not None
     blocks = None
-    frame = cfg.errors.frame
+    frame = cfg.errors.rows
     if cfg.scenario == "static" and frame is not None and "point" in frame.columns:
         point = frame["point"]
         blocks = (np.asarray(point.cat.codes) if isinstance(point.dtype, pd.CategoricalDtype)
@@ -430,7 +436,7 @@ def heterogeneity(cfg: ConfigurationResult) -> Heterogeneity | None:
     between = float(np.sum(n * (mu - grand) ** 2) / n.sum())
     within = float(np.sum(n * var) / n.sum())
     fits: dict[str, GammaFit] = {}
-    frame = cfg.errors.frame
+    frame = cfg.errors.rows
     if frame is not None and "point" in frame.columns:
         rule = cfg.small_values
         for p, v in _values_by_point(frame):

@@ -29,9 +29,11 @@ from rtls_eval.io import ReadMeta, read_positions
 from rtls_eval.metrics import (
     mobile_delta,
     point_position_sums,
+    split_point_columns,
     static_delta_from_sums,
 )
-from rtls_eval.schema import ErrorsHook, Progress, no_progress
+from rtls_eval.results import ErrorsHook
+from rtls_eval.schema import Progress, no_progress
 
 
 def read_source(camp: Campaign, name: str, *, fuse: bool = True,
@@ -89,9 +91,11 @@ class MemoryEngine:
 
         This engine always keeps the samples; with ``keep_series`` (the models follow)
         each configuration's statistics keep their sorted values for them (see
-        :class:`SampleErrors`). ``on_errors`` is called with each configuration's and
-        delta's name and per-sample frame as soon as it exists (the frame its result
-        holds), so that its errors file can be written while the rest is evaluated.
+        :class:`SampleErrors`), a static configuration's ground truth once per GT point
+        (:func:`rtls_eval.metrics.split_point_columns`). ``on_errors`` is called with each
+        configuration's and delta's name and :class:`SampleErrors` as soon as it exists
+        (the one its result holds), so that its errors file can be written while the rest
+        is evaluated.
         """
 
         camp = plan.campaign
@@ -125,12 +129,17 @@ class MemoryEngine:
             if counts is not None:
                 detection[cfg.name] = counts
             del df
-            errors[cfg.name] = SampleErrors(aligned, "error_m", cfg.min_error_m,
+            # a static configuration's ground truth once per GT point, not per sample
+            rows, point_columns = (split_point_columns(aligned) if cfg.stationary
+                                   else (aligned, None))
+            del aligned
+            errors[cfg.name] = SampleErrors(rows, "error_m", cfg.min_error_m,
                                             keep_sorted=keep_series,
-                                            name=f"errors of {cfg.name!r}")
+                                            name=f"errors of {cfg.name!r}",
+                                            point_columns=point_columns)
             excluded[cfg.name] = add_counts(meta.skipped, excl)
             if on_errors is not None:
-                on_errors(cfg.name, aligned)
+                on_errors(cfg.name, errors[cfg.name])
         for de in plan.deltas:
             progress(f"computing delta {de.name}")
             df, excl = self._delta(de, errors)
@@ -139,14 +148,14 @@ class MemoryEngine:
                                            name=f"errors of {de.name!r}")
             excluded[de.name] = excl
             if on_errors is not None:
-                on_errors(de.name, df)
+                on_errors(de.name, errors[de.name])
         return Reduction(errors, excluded, metas, ids_seen=seen, detection=detection)
 
     @staticmethod
     def _delta(de: DeltaPlan, errors: dict[str, Any]
                ) -> tuple[pd.DataFrame, dict[str, int]]:
-        a = de.a_side(pick_id(errors[de.a].frame, de.a_id, de.name, "a"))
-        b = pick_id(errors[de.b].frame, de.b_id, de.name, "b")
+        a = de.a_side(pick_id(errors[de.a].rows, de.a_id, de.name, "a"))
+        b = pick_id(errors[de.b].rows, de.b_id, de.name, "b")
         if de.scenario == "static":
             return static_delta_from_sums(point_position_sums(a), point_position_sums(b))
         return mobile_delta(a, b, de.max_gap_s)

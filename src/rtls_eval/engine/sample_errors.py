@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from rtls_eval.metrics import (
+    PointColumns,
     SummaryStats,
     error_vectors,
     group_codes,
@@ -45,6 +46,10 @@ class SampleErrors:
         The models follow: the statistics keep their sorted copy of the values for them
         (one sort, not two). Without, the statistics drop theirs (less memory when nothing
         else needs it).
+    point_columns
+        The columns ``frame`` keeps once per GT point instead of per sample
+        (:func:`rtls_eval.metrics.split_point_columns`), or None: :attr:`frame` joins them
+        back, :attr:`rows` is ``frame`` as given.
     """
 
     bin_width_m = 0.0
@@ -52,8 +57,10 @@ class SampleErrors:
 
     def __init__(self, frame: pd.DataFrame, value: str = "error_m",
                  min_error_m: float | None = None, *, name: str = "values",
-                 keep_sorted: bool = False) -> None:
-        self.frame: pd.DataFrame | None = frame
+                 keep_sorted: bool = False, point_columns: PointColumns | None = None
+                 ) -> None:
+        self.rows: pd.DataFrame | None = frame
+        self.point_columns = point_columns
         self.value = value
         self.min_error_m = min_error_m
         self.name = name
@@ -64,9 +71,18 @@ class SampleErrors:
         self.n_floored = int(np.count_nonzero(self._v < floor)) if floor else 0
 
     @property
+    def frame(self) -> pd.DataFrame | None:
+        """The per-sample rows with every documented column: :attr:`rows`, with the
+        columns kept once per GT point joined back (made on each access, so that a static
+        configuration of 4.85 x 10^6 samples keeps 78 MB less)."""
+        if self.rows is None or self.point_columns is None:
+            return self.rows
+        return self.point_columns.join(self.rows)
+
+    @property
     def positions(self) -> pd.DataFrame:
         """Measured positions of every sample (empty for a delta)."""
-        f = self.frame
+        f = self.rows
         if f is None or "x_m" not in f.columns:
             return pd.DataFrame({c: np.empty(0) for c in _POSITION_COLUMNS})
         return f[_POSITION_COLUMNS]
@@ -94,13 +110,13 @@ class SampleErrors:
     def _summaries(self) -> tuple[SummaryStats, dict[str, SummaryStats]]:
         """The pooled and the per-point statistics, from one computation of the error
         vectors (two columns of the frame's length)."""
-        f = self.frame
+        f = self.rows
         assert f is not None
         # the magnitudes first: their sorted copy (unless the models keep it) is gone
         # before the vectors are made
         pooled = SummaryStats.from_values(self._v,
                                           sorted_err=self._sorted if self.keep_sorted else None)
-        vec = error_vectors(f)
+        vec = error_vectors(f, self.point_columns)
         by_point = summarize_by_point(f, self.value, vectors=vec)
         if vec is None:
             return pooled, by_point
@@ -115,7 +131,7 @@ class SampleErrors:
 
     def id_summaries(self) -> dict[str, SummaryStats]:
         """Per tag / track id statistics [m] (ids in order of first sight)."""
-        f = self.frame
+        f = self.rows
         assert f is not None
         if "id" in f.columns and len(f):
             ids = f["id"]
@@ -124,13 +140,15 @@ class SampleErrors:
                    if isinstance(ids.dtype, pd.CategoricalDtype) else bool((ids == first).all()))
             if one and pd.notna(first):  # one tag: its statistics are the pooled ones
                 return {str(first): self.summary()}
-        return summarize_by_point(f, self.value, by="id")
+        vec = (error_vectors(f, self.point_columns) if self.point_columns is not None
+               else None)  # (else the rows have what the statistics make them from)
+        return summarize_by_point(f, self.value, by="id", vectors=vec)
 
     def point_means(self) -> dict[str, tuple[int, float, float, float]]:
         """Per point (count, mean t [s], mean x [m], mean y [m])."""
-        assert self.frame is not None
+        assert self.rows is not None
         return {p: (int(v[0]), v[1] / v[0], v[2] / v[0], v[3] / v[0])
-                for p, v in point_position_sums(self.frame).items()}
+                for p, v in point_position_sums(self.rows).items()}
 
     def order_stats(self, ranks: Any) -> np.ndarray:
         """Sorted magnitudes at 0-based ranks [m] (exact)."""
@@ -165,8 +183,8 @@ class SampleErrors:
 
     def point_sums(self) -> np.ndarray:
         """(K, 3) count, sum, sum of logs of the floored values per GT point."""
-        assert self.frame is not None
-        pt = self.frame["point"]
+        assert self.rows is not None
+        pt = self.rows["point"]
         if isinstance(pt.dtype, pd.CategoricalDtype):
             codes = group_codes(pt)[0]  # the points present, in category order
         else:

@@ -58,6 +58,8 @@ class SummaryErrors:
     """
 
     frame = None
+    rows = None
+    point_columns = None
 
     def __init__(self, summary: ErrorSummary, min_error_m: float | None,
                  point_order: Sequence[str], *, note: str, name: str = "values") -> None:

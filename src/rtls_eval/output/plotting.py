@@ -500,7 +500,7 @@ def error_time_plot(configs: Sequence[ConfigurationResult], axes: Any = None, *,
         axes = axes[:, 0]
     cols = colours(len(configs))
     for ax, c, col in zip(axes, configs, cols, strict=True):
-        d = c.errors.frame
+        d = c.errors.rows
         if d is None or "t_s" not in d.columns:
             ax.set_axis_off()
             continue
@@ -779,7 +779,7 @@ def _figure_jobs(result: CampaignResult) -> list[tuple[str, Job]]:
             jobs.append(("scatter_static", functools.partial(scatter_static, cfgs)))
         elif issubclass(kind, MobileConfiguration):
             jobs.append(("scatter_mobile", functools.partial(scatter_mobile, cfgs)))
-            walks = [c for c in cfgs if c.errors.frame is not None]
+            walks = [c for c in cfgs if c.errors.rows is not None]
             if walks:
                 jobs.append(("error_time_mobile", functools.partial(error_time, walks)))
     for kind, cfgs in by_type.items():
@@ -822,6 +822,13 @@ class DrawnErrors:
             raise KeyError("the figures' copy of the errors keeps only the ranks they draw")
         return self.values[at]
 
+    @property
+    def rows(self) -> pd.DataFrame | None:
+        """The drawn walk series (:attr:`frame`: nothing is kept once per GT point)."""
+        return self.frame
+
+    point_columns = None
+
     def percentile(self, levels: Any) -> np.ndarray:
         """Percentiles at the configuration's levels [%] [m]."""
         return np.array([self.percentiles[float(lv)] for lv in np.atleast_1d(levels)])
@@ -853,8 +860,8 @@ def figure_data(result: CampaignResult) -> CampaignResult:
         e = c.errors
         ranks = drawn_ranks(c.n)
         frame = None
-        if e.frame is not None:
-            frame = _even_rows(e.frame, ["t_s", c.value_column])
+        if e.rows is not None:
+            frame = _even_rows(e.rows, ["t_s", c.value_column])
         drawn = DrawnErrors(
             n=e.n, min_error_m=e.min_error_m, n_floored=e.n_floored,
             bin_width_m=e.bin_width_m, frame=frame,

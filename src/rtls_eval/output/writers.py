@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 from rtls_eval._version import __version__
 from rtls_eval.fileio import staged_folder
 from rtls_eval.memory import release_free_memory, room_for
+from rtls_eval.metrics import PointColumns
 from rtls_eval.models.compare import comparison_table
 from rtls_eval.models.error_model import ErrorModel
 from rtls_eval.output.results_json import campaign_document
@@ -49,7 +50,7 @@ from rtls_eval.output.tables import (
     to_csv,
     to_markdown_any,
 )
-from rtls_eval.results import CampaignResult, ConfigurationResult
+from rtls_eval.results import CampaignResult, ConfigurationResult, ErrorData
 
 #: Columns of the per-sample error files (the rest is derivable or constant).
 ERROR_FILE_COLUMNS: tuple[str, ...] = (
@@ -101,7 +102,7 @@ def results_document(result: CampaignResult) -> dict[str, Any]:
 
 def _has_samples(cfg: ConfigurationResult) -> bool:
     """Whether the engine kept the configuration's per-sample rows (its notes say why not)."""
-    return cfg.errors.frame is not None
+    return cfg.errors.rows is not None
 
 
 def write_run(result: CampaignResult, out_dir: str | Path, *, figures: bool = True,
@@ -160,7 +161,7 @@ class RunWriter:
     def __init__(self, out_dir: str | Path) -> None:
         self.out = Path(out_dir)
         self._stack = ExitStack()
-        self._handed: dict[str, tuple[pd.DataFrame, Path, Future[None]]] = {}
+        self._handed: dict[str, tuple[ErrorData, Path, Future[None]]] = {}
         self._stale: list[tuple[Path, Future[None]]] = []
         self._count = 0
         self._finished = False
@@ -184,9 +185,10 @@ class RunWriter:
             raise err
         return self._stack.__exit__(None, None, None)
 
-    def errors(self, name: str, frame: pd.DataFrame) -> None:
-        """Start writing configuration ``name``'s per-sample errors ``frame`` (the frame
-        its result will hold; it must not change afterwards)."""
+    def errors(self, name: str, errors: ErrorData) -> None:
+        """Start writing the per-sample errors file of configuration ``name``'s
+        ``errors`` (an :data:`~rtls_eval.results.ErrorsHook`: the errors its result will
+        hold, whose rows must not change afterwards)."""
         if self._finished:
             raise RuntimeError("errors() after finish()")
         (self._tmp / "errors").mkdir(exist_ok=True)
@@ -194,8 +196,10 @@ class RunWriter:
         self._count += 1
         if name in self._handed:  # handed again: the later frame is the one
             self._stale.append(self._handed[name][1:])
-        self._handed[name] = (frame, part,
-                              self._pool.submit(write_errors_file, frame, part))
+        rows = errors.rows
+        assert rows is not None, "handed errors keep their rows"
+        self._handed[name] = (errors, part, self._pool.submit(
+            write_errors_file, rows, part, point_columns=errors.point_columns))
 
     def finish(self, result: CampaignResult, *, figures: bool = True, svg: bool = False
                ) -> dict[str, Path]:
@@ -203,8 +207,8 @@ class RunWriter:
         files, and return what was written, by role, at its final path (valid once the
         block ends).
 
-        A frame handed to :meth:`errors` that is not the one ``result`` holds (or whose
-        configuration ``result`` lacks) is not used: the result's own frame is written.
+        Errors handed to :meth:`errors` that are not the ones ``result`` holds (or whose
+        configuration ``result`` lacks) are not used: the result's own are written.
         """
         tmp = self._tmp
         pending: list[Future[None]] = []
@@ -264,7 +268,8 @@ def figure_worker_fits(forked: bool) -> bool:
 ERRORS_ROW_GROUP_ROWS = 1 << 20
 
 
-def write_errors_file(frame: pd.DataFrame, path: Path) -> None:
+def write_errors_file(frame: pd.DataFrame, path: Path, *,
+                      point_columns: PointColumns | None = None) -> None:
     """A configuration's per-sample errors file: the :data:`ERROR_FILE_COLUMNS` it has,
     Parquet with lz4.
 
@@ -272,14 +277,19 @@ def write_errors_file(frame: pd.DataFrame, path: Path) -> None:
     the writer holds a row group's copy of the frame, not a whole one (0.24 GB for 4.85 x
     10^6 UWB samples). The file is byte for byte the one a single
     ``pyarrow.parquet.write_table`` of the whole frame, with row groups of that size, writes.
+    ``point_columns``: the columns ``frame`` keeps once per GT point (an
+    :attr:`~rtls_eval.results.ErrorData.rows` frame), joined back a row group at a time.
     """
-    cols = [c for c in ERROR_FILE_COLUMNS if c in frame.columns]
+    have = point_columns.order if point_columns is not None else tuple(frame.columns)
+    cols = [c for c in ERROR_FILE_COLUMNS if c in have]
     rows = ERRORS_ROW_GROUP_ROWS
 
     def arrow(start: int) -> pa.Table:
+        part = frame.iloc[start:start + rows]
+        if point_columns is not None:
+            part = point_columns.join(part)
         # one conversion thread: the writer runs beside the evaluation, on the core it leaves
-        return pa.Table.from_pandas(frame.iloc[start:start + rows], columns=cols,
-                                    preserve_index=False, nthreads=1)
+        return pa.Table.from_pandas(part, columns=cols, preserve_index=False, nthreads=1)
 
     table = arrow(0)
     with pq.ParquetWriter(path, table.schema, compression="lz4") as writer:
@@ -291,7 +301,7 @@ def write_errors_file(frame: pd.DataFrame, path: Path) -> None:
 
 def write_results(result: CampaignResult, out_dir: str | Path, *,
                   defer: Callable[[Callable[[], None]], None] | None = None,
-                  handed: Mapping[str, tuple[pd.DataFrame, Path]] | None = None
+                  handed: Mapping[str, tuple[ErrorData, Path]] | None = None
                   ) -> dict[str, Path]:
     """Write results.json, the tables, models.json and per-sample errors into ``out_dir``
     (as they are: :func:`write_run` makes the folder atomic).
@@ -302,9 +312,9 @@ def write_results(result: CampaignResult, out_dir: str | Path, *,
         Runs each per-sample errors file's write (default: at once); :class:`RunWriter`
         passes a thread pool's submit, and waits for them.
     handed
-        Per configuration, a frame whose errors file ``defer``'s executor is already
-        writing, first in first out, and that file: when the result holds that very frame,
-        the file is moved into place instead of written again (:class:`RunWriter`).
+        Per configuration, the errors whose file ``defer``'s executor is already writing,
+        first in first out, and that file: when the result holds those very errors, the
+        file is moved into place instead of written again (:class:`RunWriter`).
 
     Returns
     -------
@@ -353,12 +363,13 @@ def write_results(result: CampaignResult, out_dir: str | Path, *,
         if not _has_samples(cfg):
             continue
         p = out / "errors" / f"{names[cfg.name]}.parquet"
-        frame = cfg.errors.frame
+        frame = cfg.errors.rows
         assert frame is not None
         early = (handed or {}).get(cfg.name)
         job: Callable[[], None] = (
-            partial(os.replace, early[1], p) if early is not None and early[0] is frame
-            else partial(write_errors_file, frame, p))
+            partial(os.replace, early[1], p) if early is not None and early[0] is cfg.errors
+            else partial(write_errors_file, frame, p,
+                         point_columns=cfg.errors.point_columns))
         if defer is None:
             job()
         else:
