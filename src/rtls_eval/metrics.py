@@ -144,7 +144,8 @@ class PointColumns:
     def column(self, rows: pd.DataFrame, name: str) -> np.ndarray:
         """Column ``name`` for each of ``rows`` (a new array) [m]."""
         codes = np.asarray(rows["point"].cat.codes)
-        return self.values[name].take(codes)
+        # an index, not ``take``: take copies int8 codes to intp first (8 bytes a sample)
+        return self.values[name][codes]
 
     def join(self, rows: pd.DataFrame, names: Iterable[str] | None = None) -> pd.DataFrame:
         """``rows`` with the point columns back (only those in ``names`` when given), in
@@ -168,7 +169,7 @@ def _one_value_per_point(v: np.ndarray, per: np.ndarray, codes: np.ndarray,
     if starts.size <= POINT_CHECK_RUNS:
         ends = np.r_[starts[1:], codes.size]
         return all(same(v[a:b], per[codes[a]]) for a, b in zip(starts, ends, strict=True))
-    return all(same(v[a:a + POINT_CHECK_ROWS], per.take(codes[a:a + POINT_CHECK_ROWS]))
+    return all(same(v[a:a + POINT_CHECK_ROWS], per[codes[a:a + POINT_CHECK_ROWS]])
                for a in range(0, v.size, POINT_CHECK_ROWS))
 
 
