@@ -510,7 +510,7 @@ def test_a_forked_process_draws_half_of_the_same_figures(result, tmp_path, monke
     result = dataclasses.replace(result, configurations=tuple(
         c for c in result.configurations if c.name in ("UWB (human)", "UWB mobile",
                                                        "mobile case")))
-    one = save_figures(result, tmp_path / "one", svg=True)
+    one = save_figures(result, tmp_path / "one")  # (SVG: the new interpreter's test)
     names = [n for n, _ in plotting._figure_jobs(result)]
     me = os.getpid()
     real_draw = plotting.draw_figures
@@ -524,11 +524,13 @@ def test_a_forked_process_draws_half_of_the_same_figures(result, tmp_path, monke
 
     monkeypatch.setattr(plotting, "draw_figures", draw)
     stop = threading.Event()
-    busy = threading.Thread(target=lambda: [sum(range(1000)) for _ in iter(stop.is_set,
-                                                                          True)])
+    work = np.random.default_rng(0).random(1 << 18)
+    # busy as the errors writer is: in native code that releases the GIL (a pure-Python
+    # loop would make this a test of the GIL's convoy: 60-150 s for the same figures)
+    busy = threading.Thread(target=lambda: [np.sort(work) for _ in iter(stop.is_set, True)])
     busy.start()
     try:
-        two = save_figures(result, tmp_path / "two", svg=True, processes=2)
+        two = save_figures(result, tmp_path / "two", processes=2)
     finally:
         stop.set()
         busy.join()
