@@ -124,7 +124,7 @@ POINT_CHECK_ROWS = 1 << 18
 POINT_CHECK_RUNS = 4096
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # (arrays: identity, not an ambiguous ==)
 class PointColumns:
     """The columns of an errors frame that are one value per GT point, kept once per point
     instead of once per sample (:func:`split_point_columns`; :meth:`join` restores them).

@@ -105,12 +105,12 @@ class _Redeliver:
     the handlers' exception was raised where Python cannot raise it (a weakref callback,
     a finalizer); any other unraisable exception goes to the hook it replaced."""
 
-    def __init__(self, previous: Callable[[Any], object]) -> None:
-        self.previous = previous
-
     #: How long the delivery waits [s]: the main thread has left this hook (a handler that
     #: ran in it would be lost again) and, almost always, the callback.
     DELAY_S = 0.002
+
+    def __init__(self, previous: Callable[[Any], object]) -> None:
+        self.previous = previous
 
     def __call__(self, info: Any) -> None:
         import signal
