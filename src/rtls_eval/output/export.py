@@ -102,8 +102,10 @@ ERRORS_CSV_COLUMNS: tuple[str, ...] = (
 
 def error_frames(result: CampaignResult) -> dict[str, tuple[str, pd.DataFrame]]:
     """(kind, per-sample rows) of every configuration and delta that kept them."""
-    return {c.name: (c.kind, c.errors.frame) for c in result.configurations
-            if c.errors.frame is not None and len(c.errors.frame.columns)}
+    frames = {c.name: (c.kind, c.errors.frame) for c in result.configurations
+              if c.errors.rows is not None}  # (each frame made once)
+    return {name: (kind, f) for name, (kind, f) in frames.items()
+            if f is not None and len(f.columns)}
 
 
 def error_frames_from_results(path: str | Path, *, kinds: tuple[str, ...] | None = None

@@ -205,7 +205,7 @@ def simulate_twin_campaign(twins: TwinSet, layout: CampaignResult | Campaign | s
         gts = {c.name: [(i, t, xy, SEGMENT_GAP_S) for i, t, xy in recorded_tracks(c)]
                for c in layout.configurations
                if isinstance(c.configuration, TargetConfiguration)
-               and c.errors.frame is not None}
+               and c.errors.rows is not None}
     else:
         camp = layout if isinstance(layout, Campaign) else load_campaign(layout, layout=True)
         gts = {c.name: layout_tracks(c) for c in make_plan(camp).configurations

@@ -288,7 +288,7 @@ def round_trip(original: CampaignResult, simulated: CampaignResult,
     out: list[Check] = []
     rng = np.random.default_rng([seed, 31])
     for c in simulated.configurations:
-        if c.name not in twins or c.errors.frame is None:
+        if c.name not in twins or c.errors.rows is None:
             continue
         o = next(x for x in original.configurations if x.name == c.name)
         frames = [c.errors.frame] + [error_frame(o, twins[c.name], rng)
