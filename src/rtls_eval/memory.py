@@ -107,8 +107,9 @@ def keep_freed_blocks() -> tuple[bool, bool]:
 def release_free_memory() -> bool:
     """Return the C heap's free memory to the system (glibc's ``malloc_trim(0)``: the top
     of the heap and the free pages inside it); True when some was returned. The engine
-    calls it between the model fits of configurations, whose temporaries the next one
-    does not reuse in full; a no-op on other C libraries."""
+    calls it before each configuration's model fit (the last one's temporaries are not
+    the next one's sizes) and the writer before the figures; a no-op on other C
+    libraries."""
     libc = _glibc()
     return libc is not None and libc.malloc_trim(0) == 1
 

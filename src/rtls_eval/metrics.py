@@ -78,11 +78,6 @@ def add_errors(df: pd.DataFrame) -> pd.DataFrame:
 ERROR_BLOCK_ROWS = 1 << 18
 
 
-def _difference(df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    return (df["x_m"].to_numpy() - df["x_gt_m"].to_numpy(),
-            df["y_m"].to_numpy() - df["y_gt_m"].to_numpy())
-
-
 def error_vectors(df: pd.DataFrame, point_columns: PointColumns | None = None
                   ) -> tuple[np.ndarray, np.ndarray] | None:
     """The error vector ``(dx, dy)`` [m] of each row of an errors frame: the position minus
@@ -95,13 +90,11 @@ def error_vectors(df: pd.DataFrame, point_columns: PointColumns | None = None
     cols = set(df.columns)
     if {"dx_m", "dy_m"} <= cols:
         return df["dx_m"].to_numpy(), df["dy_m"].to_numpy()
-    if {"x_m", "y_m", "x_gt_m", "y_gt_m"} <= cols:
-        return _difference(df)
     kept = set(point_columns.values) if point_columns is not None else set()
     if not ({"x_m", "y_m"} <= cols and {"x_gt_m", "y_gt_m"} <= cols | kept):
         return None
     out = []
-    for axis in ("x", "y"):
+    for axis in ("x", "y"):  # each ground truth from where it is kept
         gt = f"{axis}_gt_m"
         if gt in cols:
             out.append(df[f"{axis}_m"].to_numpy() - df[gt].to_numpy())
