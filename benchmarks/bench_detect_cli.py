@@ -92,10 +92,13 @@ def main() -> None:
     ap.add_argument("--gate", type=float, default=0.5)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
-    floor, m_floor, _ = timed([sys.executable, "-c", "import pandas, scipy.optimize"],
-                              a.repeat)
-    print(f"start-up floor (a new python importing pandas and scipy.optimize, which both "
-          f"commands need): {floor:.2f} s, peak {m_floor:.0f} MB")
+    floor, m_floor, _ = timed([sys.executable, "-c", "import pandas"], a.repeat)
+    floor_ref, m_floor_ref, _ = timed([sys.executable, "-c", "import pandas, scipy.optimize"],
+                                      a.repeat)
+    print(f"start-up floors: a new python importing pandas (rtls-eval: its matching solves "
+          f"small problems without scipy.optimize) {floor:.2f} s, peak {m_floor:.0f} MB; "
+          f"pandas and scipy.optimize (py-motmetrics) {floor_ref:.2f} s, peak "
+          f"{m_floor_ref:.0f} MB")
     with tempfile.TemporaryDirectory() as d:
         script = Path(d) / "motmetrics_eval.py"
         script.write_text(MOTMETRICS)
@@ -115,8 +118,9 @@ def main() -> None:
                      == theirs["num_fragmentations"])
             print(f"{frames:6,} frames x {a.people} people: rtls-eval detect {ours:.2f} s "
                   f"(peak {m_ours:.0f} MB), py-motmetrics script {ref:.2f} s (peak "
-                  f"{m_ref:.0f} MB): {ref / ours:.2f}x; beyond the floor {ours - floor:.2f} s "
-                  f"against {ref - floor:.2f} s ({(ref - floor) / max(ours - floor, 1e-3):.1f}x)"
+                  f"{m_ref:.0f} MB): {ref / ours:.2f}x; beyond each one's floor "
+                  f"{ours - floor:.2f} s against {ref - floor_ref:.2f} s "
+                  f"({(ref - floor_ref) / max(ours - floor, 1e-3):.1f}x)"
                   f"; metrics agree: {agree}")
     print("target >= 3x at 40 frames")
 

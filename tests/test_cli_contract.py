@@ -140,8 +140,10 @@ def test_import_and_version_stay_light():
 
 def test_the_engine_imports_no_optimiser_nor_sparse_graphs():
     """The evaluation engine loads scipy.optimize (0.25-0.5 s) and scipy.sparse (0.15 s)
-    only where they are used: an assignment of several people, a censored or a compared
-    fit, a clock offset, a multilateration; the detection evaluation's components. Nor
+    only where they are used: a censored or a compared fit, a clock offset, a
+    multilateration, an assignment past the budget solved by hand
+    (:mod:`rtls_eval.assignment`: not the two people here); the detection evaluation's
+    components. Nor
     scipy.special and scipy.fft (0.17 s, with numpy's testing and f2py modules they pull
     in): the models reach them through ``scipy.special`` / ``scipy.fft`` when they run."""
     import subprocess
@@ -155,7 +157,7 @@ def test_the_engine_imports_no_optimiser_nor_sparse_graphs():
             "print('scipy.optimize' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
-    assert out == ["-", "True"]
+    assert out == ["-", "False"]
 
 
 def test_a_fit_without_models_loads_neither_scipy_stats_nor_signal(tmp_path):

@@ -3,7 +3,7 @@
 CV persons to UWB tags (the run-time safety rule, batch and streaming), detections to
 ground-truth people (the CLEAR-MOD detection evaluation): pairs farther apart than their
 gate are never matched; among the rest, the assignment with the most pairs and then the
-smallest total distance (scipy.optimize.linear_sum_assignment).
+smallest total distance (scipy's linear sum assignment, :mod:`rtls_eval.assignment`).
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from rtls_eval.assignment import linear_sum_assignment
 
 #: Cost of a pair beyond its gate: larger than any sum of real distances [m].
 BEYOND_GATE = 1e9
@@ -45,10 +47,6 @@ def match(cv_xy: Any, uwb_xy: Any, gates: Any) -> tuple[Any, Any]:
     nearest = d.min(axis=1)
     g = np.asarray(gates, dtype=float).reshape(-1, 1)
     cost = np.where(d <= g, d, BEYOND_GATE)
-    # imported where used: scipy.optimize takes 0.25-0.5 s, and a fit whose frames hold
-    # one person each never assigns
-    from scipy.optimize import linear_sum_assignment
-
     rows, cols = linear_sum_assignment(cost)
     ok = cost[rows, cols] < BEYOND_GATE
     out[rows[ok]] = cols[ok]

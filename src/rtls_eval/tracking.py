@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from rtls_eval.assignment import linear_sum_assignment
+
 #: HOTA's localisation thresholds (TrackEval's ``np.arange(0.05, 0.99, 0.05)``).
 HOTA_ALPHAS: np.ndarray = np.arange(0.05, 0.99, 0.05)
 #: A person tracked in at least this share of their frames is mostly tracked ...
@@ -185,14 +187,59 @@ def _gated_pairs(g_frame: np.ndarray, d_frame: np.ndarray, gxy: np.ndarray, dxy:
     """Every (ground-truth row, detection row, distance) of one frame within ``gate_m``,
     in frame order (then ground-truth row, then detection row).
 
-    One k-d tree over all frames at once: each frame is moved along x by its index times
-    more than the floor's extent plus the gate, so only rows of one frame can be within
-    the gate of each other; the distances are then recomputed from the positions."""
-    from scipy.spatial import cKDTree
-
+    Up to :data:`ALL_PAIRS_MAX` same-frame pairs, every one of them is measured
+    (:func:`_same_frame_pairs`); beyond, one k-d tree over all frames at once: each frame
+    is moved along x by its index times more than the floor's extent plus the gate, so
+    only rows of one frame can be within the gate of each other, and the distances are
+    then recomputed from the positions. Both give the same pairs and distances (tested):
+    the first spares a small evaluation scipy.spatial's import (0.3 s)."""
     empty = (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
     if not g_frame.size or not d_frame.size:
         return empty
+    pairs_all = _same_frame_pairs(g_frame, d_frame)
+    if pairs_all is not None:
+        gi, di = pairs_all
+    else:
+        gi, di = _tree_pairs(g_frame, d_frame, gxy, dxy, gate_m)
+    dist = np.hypot(gxy[gi, 0] - dxy[di, 0], gxy[gi, 1] - dxy[di, 1])
+    keep = dist <= gate_m
+    gi, di, dist = gi[keep], di[keep], dist[keep]
+    order = np.lexsort((di, gi, g_frame[gi]))
+    return gi[order], di[order], dist[order]
+
+
+#: Most same-frame (ground truth, detection) pairs :func:`_gated_pairs` measures one by
+#: one (about 40 MB of temporaries); more go through a k-d tree.
+ALL_PAIRS_MAX = 1_000_000
+
+
+def _same_frame_pairs(g_frame: np.ndarray, d_frame: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every (ground-truth row, detection row) of one frame, or None when they are more
+    than :data:`ALL_PAIRS_MAX`."""
+    og = np.argsort(g_frame, kind="stable")
+    od = np.argsort(d_frame, kind="stable")
+    gs, ds = g_frame[og], d_frame[od]
+    # each ground-truth row's frame's detections: [lo, hi) of the sorted detections
+    lo = np.searchsorted(ds, gs, side="left")
+    hi = np.searchsorted(ds, gs, side="right")
+    count = hi - lo
+    total = int(count.sum())
+    if total > ALL_PAIRS_MAX:
+        return None
+    gi = np.repeat(og, count)
+    first = np.cumsum(count) - count  # each ground-truth row's first pair
+    offset = np.arange(total) - np.repeat(first, count)
+    di = od[np.repeat(lo, count) + offset]
+    return gi.astype(np.int64, copy=False), di.astype(np.int64, copy=False)
+
+
+def _tree_pairs(g_frame: np.ndarray, d_frame: np.ndarray, gxy: np.ndarray, dxy: np.ndarray,
+                gate_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The same-frame (ground-truth row, detection row) pairs a k-d tree finds within a
+    little more than ``gate_m`` (see :func:`_gated_pairs`)."""
+    from scipy.spatial import cKDTree
+
     _, inv = np.unique(np.r_[g_frame, d_frame], return_inverse=True)
     both = np.r_[gxy, dxy]
     lo = np.nanmin(both, axis=0)
@@ -207,12 +254,7 @@ def _gated_pairs(g_frame: np.ndarray, d_frame: np.ndarray, gxy: np.ndarray, dxy:
     gi = pairs["i"].astype(np.int64)
     di = pairs["j"].astype(np.int64)
     same = g_frame[gi] == d_frame[di]
-    gi, di = gi[same], di[same]
-    dist = np.hypot(gxy[gi, 0] - dxy[di, 0], gxy[gi, 1] - dxy[di, 1])
-    keep = dist <= gate_m
-    gi, di, dist = gi[keep], di[keep], dist[keep]
-    order = np.lexsort((di, gi, g_frame[gi]))
-    return gi[order], di[order], dist[order]
+    return gi[same], di[same]
 
 
 def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_id: Any,
@@ -246,8 +288,6 @@ def tracking_metrics(gt_frame: Any, gt_id: Any, gt_xy: Any, det_frame: Any, det_
     person, the usual case) has one matching under every rule, so it is settled with array
     operations; only the others go through the per-frame assignments.
     """
-    from scipy.optimize import linear_sum_assignment
-
     gf = np.asarray(gt_frame, dtype=np.int64)
     df = np.asarray(det_frame, dtype=np.int64)
     people, go = np.unique(np.asarray(gt_id, dtype=np.int64), return_inverse=True)
@@ -461,8 +501,6 @@ def _compact(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _assign(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rows' columns (-1: none) of the assignment with the most finite pairs, then the
     smallest total cost (py-motmetrics' rule for gated pairs)."""
-    from scipy.optimize import linear_sum_assignment
-
     finite = np.isfinite(cost)
     out = np.full(cost.shape[0], -1, dtype=np.int64)
     if not finite.any():
