@@ -147,3 +147,16 @@ def test_a_fresh_process_solves_small_problems_by_hand_and_hands_large_ones_to_s
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["False", "False", "True"]
+
+
+def test_a_long_running_matcher_imports_the_solver_before_its_stream():
+    """``use_library`` (the live monitor calls it when it starts): from then on even a
+    1 x 1 problem goes to scipy, so no import lands in the middle of a stream."""
+    code = ("import sys\n"
+            "from rtls_eval import assignment\n"
+            "assignment.use_library()\n"
+            "assignment.solve = None\n"
+            "print(assignment.linear_sum_assignment([[1.0]]), 'scipy.optimize' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.split()[-1] == "True" and "array([0])" in out

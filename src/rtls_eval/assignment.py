@@ -72,6 +72,13 @@ def linear_sum_assignment(cost: np.ndarray, maximize: bool = False
     return rows, cols
 
 
+def use_library() -> None:
+    """Import scipy's solver now, so that every later problem goes to it: for a process
+    that matches for long and answers within milliseconds (the live monitor), which
+    should pay the import before its stream, not in the middle of it."""
+    import scipy.optimize  # noqa: F401  (its presence in sys.modules is the switch)
+
+
 def _by_hand(work: int) -> bool:
     """Whether a problem of ``work`` (:func:`_work`) is solved by hand: while scipy's
     solver is not imported and the process's work by hand stays within

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import orjson
 
+from rtls_eval.assignment import use_library
 from rtls_eval.io import cv, pozyx
 from rtls_eval.io.captures import check_topic_filter, topic_matches
 from rtls_eval.live.mqtt import LOG_EVERY_S, BrokerConfig, ConnectionStats, Subscriber, logger
@@ -381,7 +382,9 @@ class Monitor(Subscriber):
         return out
 
     def start(self) -> None:
-        """Connect in the background (retried until it works)."""
+        """Connect in the background (retried until it works). The assignment's solver
+        is imported first: not in the middle of the stream (:mod:`rtls_eval.assignment`)."""
+        use_library()
         self._start_network()
 
     def publish_status(self) -> dict[str, Any]:
