@@ -128,9 +128,9 @@ def test_the_association_is_the_same_whichever_solver(monkeypatch):
 
 
 def test_a_fresh_process_solves_small_problems_by_hand_and_hands_large_ones_to_scipy():
-    """Without scipy.optimize imported, problems within the budget never import it (nor
-    scipy.spatial for the gated pairs); the first problem past the budget does, and from
-    then on scipy solves every problem."""
+    """Without scipy.optimize imported, small problems never import it (nor scipy.spatial
+    for the gated pairs); a problem whose worst case does not fit in the budget goes to
+    scipy at once, and from then on scipy solves every problem."""
     code = (
         "import sys, numpy as np\n"
         "from rtls_eval import assignment\n"
@@ -141,12 +141,33 @@ def test_a_fresh_process_solves_small_problems_by_hand_and_hands_large_ones_to_s
         "xy = rng.uniform(0, 3, (200, 2))\n"
         "tracking_metrics(f, i, xy, f, i + 10, xy + 0.05, 0.5)\n"
         "print('scipy.optimize' in sys.modules, 'scipy.spatial' in sys.modules)\n"
-        "n = int(round((assignment.BY_HAND_BUDGET) ** (1 / 3))) + 1\n"
-        "assignment.linear_sum_assignment(rng.random((n, n)))\n"
-        "print('scipy.optimize' in sys.modules)\n")
+        "spent = assignment._spent\n"
+        "assignment.linear_sum_assignment(rng.random((200, 200)))\n"
+        "print('scipy.optimize' in sys.modules, assignment._spent == spent)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
-    assert out == ["False", "False", "True"]
+    assert out == ["False", "False", "True", "True"]
+
+
+def test_the_time_spent_by_hand_stays_within_the_budget_then_scipy_takes_over():
+    """Many small problems: solved by hand while the measured time fits the budget (here
+    0.05 s), then scipy's import; the time spent by hand is within the budget, and more
+    than the budget less the worst case of one problem."""
+    code = (
+        "import sys, numpy as np\n"
+        "from rtls_eval import assignment\n"
+        "assignment.BY_HAND_SECONDS = 0.05\n"
+        "rng = np.random.default_rng(1)\n"
+        "k = 0\n"
+        "while 'scipy.optimize' not in sys.modules and k < 100000:\n"
+        "    assignment.linear_sum_assignment(rng.random((12, 15)))\n"
+        "    k += 1\n"
+        "print(k, assignment._spent, assignment._worst_seconds(12, 15))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    k, spent, worst = int(out[0]), float(out[1]), float(out[2])
+    assert 10 < k < 100000
+    assert 0.05 - worst < spent <= 0.05 + worst  # the last one may run a little over
 
 
 def test_a_long_running_matcher_imports_the_solver_before_its_stream():

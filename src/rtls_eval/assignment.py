@@ -9,9 +9,11 @@ scipy uses (the shortest augmenting path of Crouse 2016, as scipy's
 ``rectangular_lsap.cpp`` implements it, operation for operation: the same floating-point
 sums in the same order, the same choice among ties), and hands over to
 :func:`scipy.optimize.linear_sum_assignment` once scipy is imported anyway or the
-problems' work passes :data:`BY_HAND_BUDGET` (then the C implementation is faster and
-the import pays). Either way the answer is scipy's: the tests compare the two on random,
-tied and rectangular matrices.
+time spent by hand reaches what the import costs, :data:`BY_HAND_SECONDS` (the
+ski-rental rule: whatever problems come later, the run never spends more than about
+twice what the better of the two choices, made in hindsight, would have cost). Either
+way the answer is scipy's: the tests compare the two on random, tied and rectangular
+matrices.
 
 Reference: D. F. Crouse, "On implementing 2D rectangular assignment algorithms", IEEE
 Transactions on Aerospace and Electronic Systems 52(4), 2016, pp. 1679-1696.
@@ -22,18 +24,22 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 
 import numpy as np
 
-#: Work solved by hand in one process before scipy's solver is imported, in units of
-#: :func:`_work` (about 20 ns each on a 2-core machine): about 0.05 s of Python, a tenth
-#: of the import it saves.
-BY_HAND_BUDGET = 2_500_000
+#: Time a process may spend solving by hand before it imports scipy's solver [s]: about
+#: what the import costs on a 2-core machine (0.35-0.6 s).
+BY_HAND_SECONDS = 0.35
 
-#: A call's own overhead by hand, in the units of :func:`_work` (about 20 us).
-_CALL_WORK = 1_000
+#: Upper bound of one inner step of the search by hand [s] (at most 0.5 us measured, in a
+#: 1 x 10^5 row; 10-70 ns in square problems) and of a call's own overhead (18 us for a
+#: 2 x 2): a problem whose worst case does not fit in what is left of the budget goes to
+#: scipy at once, so a single large one cannot overrun it.
+_STEP_SECONDS = 5e-7
+_CALL_SECONDS = 2e-5
 
-_spent = 0
+_spent = 0.0  # [s] by hand in this process
 _lock = threading.Lock()
 
 
@@ -64,8 +70,12 @@ def linear_sum_assignment(cost: np.ndarray, maximize: bool = False
     c = np.asarray(cost, dtype=np.float64)
     if c.ndim != 2:
         raise ValueError(f"expected a matrix (2-d array), got a {c.ndim}-d array")
-    if _by_hand(_work(*c.shape)):
-        return solve(c, maximize=maximize)
+    if _by_hand(_worst_seconds(*c.shape)):
+        start = time.perf_counter()
+        try:
+            return solve(c, maximize=maximize)
+        finally:
+            _charge(time.perf_counter() - start)
     from scipy.optimize import linear_sum_assignment as scipy_lsa
 
     rows, cols = scipy_lsa(c, maximize=maximize)
@@ -79,22 +89,27 @@ def use_library() -> None:
     import scipy.optimize  # noqa: F401  (its presence in sys.modules is the switch)
 
 
-def _by_hand(work: int) -> bool:
-    """Whether a problem of ``work`` (:func:`_work`) is solved by hand: while scipy's
-    solver is not imported and the process's work by hand stays within
-    :data:`BY_HAND_BUDGET` (counted here)."""
+def _by_hand(worst_s: float) -> bool:
+    """Whether a problem that takes at most ``worst_s`` [s] by hand is solved by hand:
+    while scipy's solver is not imported and it fits in what is left of
+    :data:`BY_HAND_SECONDS`."""
+    with _lock:
+        return "scipy.optimize" not in sys.modules and _spent + worst_s <= BY_HAND_SECONDS
+
+
+def _charge(seconds: float) -> None:
+    """Count ``seconds`` spent by hand against the budget."""
     global _spent
     with _lock:
-        if "scipy.optimize" in sys.modules or _spent + work > BY_HAND_BUDGET:
-            return False
-        _spent += work
-        return True
+        _spent += seconds
 
 
-def _work(n: int, m: int) -> int:
-    """An upper bound of the inner steps of an (n, m) problem by hand (rows x columns x
-    augmentations), plus the call's own overhead."""
-    return n * m * min(n, m) + _CALL_WORK
+def _worst_seconds(n: int, m: int) -> float:
+    """An upper bound of the time of an (n, m) problem by hand [s]: with k = min(n, m)
+    and l = max(n, m), augmentation r scans at most r rows' l columns, k (k + 1) / 2 x l
+    inner steps in all."""
+    k, length = min(n, m), max(n, m)
+    return k * (k + 1) / 2 * length * _STEP_SECONDS + _CALL_SECONDS
 
 
 def solve(cost: np.ndarray, maximize: bool = False) -> tuple[np.ndarray, np.ndarray]:
