@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 
-#: Time a process may spend solving by hand before it imports scipy's solver [s]: about
-#: what the import costs on a 2-core machine (0.35-0.6 s).
+#: CPU time a process may spend solving by hand before it imports scipy's solver [s]:
+#: about what the import costs on a 2-core machine (0.35-0.6 s).
 BY_HAND_SECONDS = 0.35
 
 #: Upper bound of one inner step of the search by hand [s] (at most 0.5 us measured, in a
@@ -39,7 +39,7 @@ BY_HAND_SECONDS = 0.35
 _STEP_SECONDS = 5e-7
 _CALL_SECONDS = 2e-5
 
-_spent = 0.0  # [s] by hand in this process
+_spent = 0.0  # [s] of CPU time by hand in this process
 _lock = threading.Lock()
 
 
@@ -71,11 +71,11 @@ def linear_sum_assignment(cost: np.ndarray, maximize: bool = False
     if c.ndim != 2:
         raise ValueError(f"expected a matrix (2-d array), got a {c.ndim}-d array")
     if _by_hand(_worst_seconds(*c.shape)):
-        start = time.perf_counter()
+        start = time.thread_time()  # CPU time: a loaded machine does not inflate it
         try:
             return solve(c, maximize=maximize)
         finally:
-            _charge(time.perf_counter() - start)
+            _charge(time.thread_time() - start)
     from scipy.optimize import linear_sum_assignment as scipy_lsa
 
     rows, cols = scipy_lsa(c, maximize=maximize)
