@@ -113,6 +113,31 @@ def test_tracking_metrics_are_the_same_whichever_solver_and_pair_search(monkeypa
     assert (calls["hand"] > 10) == (solver == "by hand")  # the solver under test ran
 
 
+@pytest.mark.parametrize("pairs", ["all pairs", "k-d tree"])
+def test_a_position_that_is_not_finite_is_within_no_gate(monkeypatch, pairs):
+    """A NaN or infinite position (a library caller's; the readers drop them) neither
+    fails the tracking metrics nor matches: every metric is the one of the same scene with
+    those rows far beyond every gate, whichever way the pairs are found (the k-d tree
+    raised on them before)."""
+    if pairs == "k-d tree":
+        monkeypatch.setattr(tracking, "ALL_PAIRS_MAX", -1)
+    gt, det = scene(3, frames=60, people=6)
+    bad_gt, bad_det = gt.copy(), det.copy()
+    bad_gt[5, 2] = np.nan
+    bad_gt[17, 2:] = np.inf
+    bad_det[9, 3] = -np.inf
+    bad_det[30, 2:] = np.nan
+    far_gt, far_det = gt.copy(), det.copy()
+    far_gt[[5, 17], 2:] = 1e6
+    far_det[[9, 30], 2:] = -1e6
+    got = tracking.tracking_metrics(bad_gt[:, 0], bad_gt[:, 1], bad_gt[:, 2:], bad_det[:, 0],
+                                    bad_det[:, 1], bad_det[:, 2:], 0.5)
+    far = tracking.tracking_metrics(far_gt[:, 0], far_gt[:, 1], far_gt[:, 2:], far_det[:, 0],
+                                    far_det[:, 1], far_det[:, 2:], 0.5)
+    assert asdict(got) == asdict(far)
+    assert got.n_gt == len(gt) and got.n_det == len(det)
+
+
 def test_the_association_is_the_same_whichever_solver(monkeypatch):
     """The CV-to-UWB association of random crowds (gated per row) with either solver."""
     rng = np.random.default_rng(7)

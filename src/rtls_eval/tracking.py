@@ -237,22 +237,28 @@ def _same_frame_pairs(g_frame: np.ndarray, d_frame: np.ndarray
 def _tree_pairs(g_frame: np.ndarray, d_frame: np.ndarray, gxy: np.ndarray, dxy: np.ndarray,
                 gate_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The same-frame (ground-truth row, detection row) pairs a k-d tree finds within a
-    little more than ``gate_m`` (see :func:`_gated_pairs`)."""
+    little more than ``gate_m`` (see :func:`_gated_pairs`). A row whose position is not
+    finite is within no gate (as in the pairs measured one by one), so it is left out of
+    the trees."""
     from scipy.spatial import cKDTree
 
-    _, inv = np.unique(np.r_[g_frame, d_frame], return_inverse=True)
-    both = np.r_[gxy, dxy]
-    lo = np.nanmin(both, axis=0)
-    span = float(np.nanmax(both[:, 0]) - lo[0]) + 4.0 * gate_m + 1.0
+    g_rows = np.flatnonzero(np.isfinite(gxy).all(axis=1))
+    d_rows = np.flatnonzero(np.isfinite(dxy).all(axis=1))
+    if not g_rows.size or not d_rows.size:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    _, inv = np.unique(np.r_[g_frame[g_rows], d_frame[d_rows]], return_inverse=True)
+    both = np.r_[gxy[g_rows], dxy[d_rows]]
+    lo = both.min(axis=0)
+    span = float(both[:, 0].max() - lo[0]) + 4.0 * gate_m + 1.0
     shifted = both - lo
     shifted[:, 0] += inv * span
-    n_g = g_frame.size
+    n_g = g_rows.size
     tree_d = cKDTree(shifted[n_g:])
     tree_g = cKDTree(shifted[:n_g])
     pairs = tree_g.sparse_distance_matrix(tree_d, gate_m * (1 + 1e-9) + 1e-9,
                                           output_type="ndarray")
-    gi = pairs["i"].astype(np.int64)
-    di = pairs["j"].astype(np.int64)
+    gi = g_rows[pairs["i"]].astype(np.int64)
+    di = d_rows[pairs["j"]].astype(np.int64)
     same = g_frame[gi] == d_frame[di]
     return gi[same], di[same]
 
