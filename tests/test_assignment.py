@@ -31,6 +31,12 @@ def answer(cost: np.ndarray, maximize: bool, how) -> tuple[np.ndarray, np.ndarra
     return np.asarray(rows), np.asarray(cols)
 
 
+def fresh_python(code: str) -> str:
+    """What ``code`` prints in a new interpreter (nothing imported before it)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout
+
+
 def same(a, b) -> bool:
     if isinstance(a, str) or isinstance(b, str):
         return a == b
@@ -169,8 +175,7 @@ def test_a_fresh_process_solves_small_problems_by_hand_and_hands_large_ones_to_s
         "spent = assignment._spent\n"
         "assignment.linear_sum_assignment(rng.random((200, 200)))\n"
         "print('scipy.optimize' in sys.modules, assignment._spent == spent)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
+    out = fresh_python(code).split()
     assert out == ["False", "False", "True", "True"]
 
 
@@ -188,8 +193,7 @@ def test_the_time_spent_by_hand_stays_within_the_budget_then_scipy_takes_over():
         "    assignment.linear_sum_assignment(rng.random((12, 15)))\n"
         "    k += 1\n"
         "print(k, assignment._spent, assignment._worst_seconds(12, 15))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
+    out = fresh_python(code).split()
     k, spent, worst = int(out[0]), float(out[1]), float(out[2])
     assert 10 < k < 100000
     assert 0.05 - worst < spent <= 0.05 + worst  # the last one may run a little over
@@ -203,6 +207,5 @@ def test_a_long_running_matcher_imports_the_solver_before_its_stream():
             "assignment.use_library()\n"
             "assignment.solve = None\n"
             "print(assignment.linear_sum_assignment([[1.0]]), 'scipy.optimize' in sys.modules)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout
+    out = fresh_python(code)
     assert out.split()[-1] == "True" and "array([0])" in out
